@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# One entry point for a fresh machine (Debian/Ubuntu, Python 3.10+):
+#   ./dev.sh demo   set up .venv and run the main job (writes to out/)
+#   ./dev.sh test   set up .venv and run the whole test suite (lint + pytest)
+#   ./dev.sh setup  only set up .venv
+#   ./dev.sh bench  set up .venv with the optional peers (Pinocchio, MuJoCo) and run bench/
+# Re-running is cheap: the venv is reused and pip only installs what changed.
+set -euo pipefail
+cd "$(dirname "$0")"
+ROOT=$PWD
+VENV=${EXO_VENV:-$ROOT/.venv}
+PY=${PYTHON:-python3}
+
+log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
+
+setup() {
+  if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
+    echo "exo_ros needs Python 3.10 or newer ($PY is $("$PY" -V 2>&1))" >&2
+    exit 1
+  fi
+  if [ ! -x "$VENV/bin/python" ]; then
+    if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+      if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        log "installing python3-venv"
+        apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
+        "$PY" -m venv "$VENV"
+      else
+        echo "cannot create a venv: install python3-venv (sudo apt-get install python3-venv)" >&2
+        exit 1
+      fi
+    fi
+  fi
+  local stamp="$VENV/.exo_ros-installed"
+  local want
+  want=$(cat requirements*.txt setup.py | sha256sum | cut -c1-16)
+  if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+    log "installing dependencies into $VENV"
+    "$VENV/bin/python" -m pip install -q --upgrade pip
+    "$VENV/bin/python" -m pip install -q -r requirements-dev.txt
+    echo "$want" > "$stamp"
+  fi
+  # Editable: the tests and the console scripts run this checkout's code.
+  "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e . >/dev/null
+  export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
+}
+
+case "${1:-}" in
+  setup)
+    setup
+    log "ready: source $VENV/bin/activate"
+    ;;
+  demo)
+    shift
+    setup
+    export OPENBLAS_NUM_THREADS=1
+    out=${1:-out/model-report}
+    log "model report of the paper's subject (90 kg, 1.90 m) into $out"
+    exo_model params --mass 90 --height 1.90
+    exo_model feasibility --patient config/patients/subject1_90kg_190cm.yaml
+    exo_model report --mass 90 --height 1.90 --out "$out"
+    ;;
+  test)
+    shift
+    setup
+    if [ "$(id -u)" = 0 ] && [ -x scripts/vm-deps.sh ]; then
+      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip"
+    fi
+    log "ruff"
+    ruff check .
+    log "pytest (inside an isolated network namespace where possible)"
+    exec scripts/in-netns.sh python -m pytest "$@"
+    ;;
+  bench)
+    shift
+    setup
+    "$VENV/bin/python" -m pip install -q -r requirements-bench.txt
+    export OPENBLAS_NUM_THREADS=1
+    for bench in bench/bench_*.py; do
+      log "$bench"
+      scripts/in-netns.sh python "$bench" "$@"
+    done
+    ;;
+  *)
+    sed -n '2,7p' "$0" | sed 's/^# \{0,1\}//'
+    exit 2
+    ;;
+esac

@@ -1,0 +1,1 @@
+"""Command-line tools (the only modules, with the nodes, that print)."""

@@ -1,0 +1,209 @@
+"""Patient anthropometry: segment lengths, masses and inertias from body mass and height.
+
+The pipeline is the paper's (Hanavan frustum segments, Drillis & Contini lengths, density from
+the ponderal index), with its errata fixed; see docs/model.md for each step and where we differ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: Drillis & Contini segment lengths as fractions of body height.
+SHANK_LENGTH_FRACTION = 0.246
+FOOT_LENGTH_FRACTION = 0.152
+#: Hanavan radius ratios (small end / large end) measured by the paper's authors.
+SHANK_RADIUS_RATIO = 1.0 / 1.54
+FOOT_RADIUS_RATIO = 0.77
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentTable:
+    """Mass fractions of body mass and centre-of-mass positions (fraction of length from the
+    proximal joint) for the shank and the foot. Segment parameters are the largest error source
+    in gravity compensation, so the table is data the user chooses, not a constant.
+    """
+
+    name: str
+    source: str
+    shank_mass_fraction: float
+    foot_mass_fraction: float
+    shank_com_fraction: float = 0.5
+    foot_com_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        for field in ("shank_mass_fraction", "foot_mass_fraction"):
+            value = getattr(self, field)
+            if not 0.0 < value < 0.2:
+                raise ValueError(f"{self.name}: {field}={value} outside (0, 0.2)")
+        for field in ("shank_com_fraction", "foot_com_fraction"):
+            value = getattr(self, field)
+            if not 0.0 < value < 1.0:
+                raise ValueError(f"{self.name}: {field}={value} outside (0, 1)")
+
+
+SEGMENT_TABLES: dict[str, SegmentTable] = {
+    table.name: table
+    for table in (
+        SegmentTable(
+            "paper",
+            "Dempster fractions as the paper's numbers use them (shank 0.0465, foot 0.0145), "
+            "centres of mass at mid-length",
+            0.0465,
+            0.0145,
+        ),
+        SegmentTable(
+            "winter",
+            "Winter, Biomechanics and Motor Control of Human Movement, 4th ed., Table 4.1",
+            0.0465,
+            0.0145,
+            shank_com_fraction=0.433,
+            foot_com_fraction=0.50,
+        ),
+        SegmentTable(
+            "de_leva_male",
+            "de Leva 1996, J. Biomech. 29(9), Table 4 (male)",
+            0.0433,
+            0.0137,
+            shank_com_fraction=0.4459,
+            foot_com_fraction=0.4415,
+        ),
+        SegmentTable(
+            "de_leva_female",
+            "de Leva 1996, J. Biomech. 29(9), Table 4 (female)",
+            0.0481,
+            0.0129,
+            shank_com_fraction=0.4416,
+            foot_com_fraction=0.4014,
+        ),
+    )
+}
+
+
+def segment_table(name: str) -> SegmentTable:
+    """Look a segment table up by name, with an error that lists the valid names."""
+    try:
+        return SEGMENT_TABLES[name]
+    except KeyError:
+        valid = ", ".join(sorted(SEGMENT_TABLES))
+        raise ValueError(f"unknown segment table {name!r}; valid: {valid}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class AddedMasses:
+    """Exoskeleton masses carried by each link (kg), placed like the segment's own mass.
+
+    Paper defaults: the structure (0.13 kg) on the shank; the ankle motor and gear (0.57 kg) plus
+    structure (0.13 kg) on the foot. The knee motor sits on the thigh and does not load the shank.
+    """
+
+    shank_kg: float = 0.13
+    foot_kg: float = 0.57 + 0.13
+
+    def __post_init__(self) -> None:
+        for field in ("shank_kg", "foot_kg"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and 0.0 <= value <= 20.0):
+                raise ValueError(f"added mass {field}={value} outside [0, 20] kg")
+
+
+def ponderal_index(mass_kg: float, height_m: float) -> float:
+    """Ponderal index c = H / W^(1/3) (m/kg^(1/3)), not the "ratio" the paper's text says."""
+    return height_m / mass_kg ** (1.0 / 3.0)
+
+
+def body_density(mass_kg: float, height_m: float) -> float:
+    """Drillis & Contini average body density in kg/m³ (the paper's Eq. (4) gives kg/L)."""
+    return (0.69 + 0.9 * ponderal_index(mass_kg, height_m)) * 1000.0
+
+
+def frustum_inertia(mass: float, density: float, length: float, radius_ratio: float) -> float:
+    """Moment of inertia (kg·m²) of a solid frustum about a transverse axis through its centroid.
+
+    Eq. (5) of the paper. It depends only on mass, density, length and the ratio of the radii;
+    the absolute radii follow from the mass and density.
+    """
+    mu = radius_ratio
+    s2 = 1.0 + mu + mu * mu
+    s4 = s2 + mu**3 + mu**4
+    q = 1.0 + 4.0 * mu + 10.0 * mu * mu + 4.0 * mu**3 + mu**4
+    radial = 9.0 * mass / (20.0 * math.pi * density * length) * s4 / (s2 * s2)
+    axial = 3.0 * length * length / 80.0 * q / (s2 * s2)
+    return mass * (radial + axial)
+
+
+def frustum_small_radius(mass: float, density: float, length: float, radius_ratio: float) -> float:
+    """Small-end radius of a frustum of given mass: Eq. (3) with the paper's garbling fixed."""
+    k = 1.0 / radius_ratio  # large / small
+    return math.sqrt(3.0 * mass / (density * math.pi * length * (1.0 + k + k * k)))
+
+
+@dataclass(frozen=True, slots=True)
+class Anthropometry:
+    """Derived segment parameters of one leg (SI units). Link 1 is the shank, link 2 the foot."""
+
+    mass_kg: float
+    height_m: float
+    ponderal_index: float
+    density: float
+    shank_length: float
+    foot_length: float
+    shank_segment_mass: float
+    foot_segment_mass: float
+    shank_mass: float
+    foot_mass: float
+    shank_com: float
+    foot_com: float
+    shank_inertia: float
+    foot_inertia: float
+    shank_radii: tuple[float, float]
+    foot_radii: tuple[float, float]
+    table: str
+
+
+def compute_anthropometry(
+    mass_kg: float,
+    height_m: float,
+    added: AddedMasses | None = None,
+    table: SegmentTable | str = "paper",
+) -> Anthropometry:
+    """Every segment parameter of the model from body mass and height.
+
+    The frustum inertia uses the link's total mass (segment plus exoskeleton), which is what the
+    paper's Eq. (28) numbers need; the added mass is thus spread like the segment's own tissue.
+    """
+    if not (math.isfinite(mass_kg) and mass_kg > 0.0):
+        raise ValueError(f"mass_kg={mass_kg} must be a positive number")
+    if not (math.isfinite(height_m) and height_m > 0.0):
+        raise ValueError(f"height_m={height_m} must be a positive number")
+    added = added or AddedMasses()
+    tab = segment_table(table) if isinstance(table, str) else table
+    rho = body_density(mass_kg, height_m)
+    l1 = SHANK_LENGTH_FRACTION * height_m
+    l2 = FOOT_LENGTH_FRACTION * height_m
+    shank_seg = tab.shank_mass_fraction * mass_kg
+    foot_seg = tab.foot_mass_fraction * mass_kg
+    m1 = shank_seg + added.shank_kg
+    m2 = foot_seg + added.foot_kg
+    r_shank = frustum_small_radius(shank_seg, rho, l1, SHANK_RADIUS_RATIO)
+    # Table 1 fixes the foot radii from height alone (R_f = 0.0195 H); kept for reference/URDF.
+    big_foot = 0.5 * 0.039 * height_m
+    return Anthropometry(
+        mass_kg=mass_kg,
+        height_m=height_m,
+        ponderal_index=ponderal_index(mass_kg, height_m),
+        density=rho,
+        shank_length=l1,
+        foot_length=l2,
+        shank_segment_mass=shank_seg,
+        foot_segment_mass=foot_seg,
+        shank_mass=m1,
+        foot_mass=m2,
+        shank_com=tab.shank_com_fraction * l1,
+        foot_com=tab.foot_com_fraction * l2,
+        shank_inertia=frustum_inertia(m1, rho, l1, SHANK_RADIUS_RATIO),
+        foot_inertia=frustum_inertia(m2, rho, l2, FOOT_RADIUS_RATIO),
+        shank_radii=(r_shank, r_shank / SHANK_RADIUS_RATIO),
+        foot_radii=(FOOT_RADIUS_RATIO * big_foot, big_foot),
+        table=tab.name,
+    )

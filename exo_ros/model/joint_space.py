@@ -1,0 +1,64 @@
+"""The leg's dynamics in anatomical joint coordinates, for the controller and the plant.
+
+Wraps `LegDynamics` with the `JointFrame` mapping so that callers outside the model never see
+the paper's frame. Tuples are ordered (knee, ankle).
+"""
+
+from __future__ import annotations
+
+from exo_ros.model.dynamics import LegDynamics, LegModel
+from exo_ros.model.frames import JointFrame
+
+JOINT_NAMES: tuple[str, str] = ("knee", "ankle")
+
+
+class JointSpaceLeg:
+    """Gravity, forward and inverse dynamics in anatomical (knee, ankle) coordinates."""
+
+    __slots__ = ("dynamics", "frame")
+
+    def __init__(self, model: LegModel, frame: JointFrame | None = None) -> None:
+        self.dynamics = LegDynamics(model)
+        self.frame = frame or JointFrame()
+
+    @property
+    def model(self) -> LegModel:
+        """The underlying constant model."""
+        return self.dynamics.model
+
+    def gravity_torque(self, knee: float, ankle: float) -> tuple[float, float]:
+        """Joint torques (N·m) that hold the leg still at this pose."""
+        q1, q2 = self.frame.to_model(knee, ankle)
+        g1, g2 = self.dynamics.gravity(q1, q2)
+        return -g1, g2
+
+    def forward(
+        self,
+        position: tuple[float, float],
+        velocity: tuple[float, float],
+        torque: tuple[float, float],
+    ) -> tuple[float, float]:
+        """Joint accelerations (rad/s²) under the given joint torques."""
+        q1, q2 = self.frame.to_model(*position)
+        qdd1, qdd2 = self.dynamics.forward(
+            q1, q2, -velocity[0], velocity[1], -torque[0], torque[1]
+        )
+        return -qdd1, qdd2
+
+    def inverse(
+        self,
+        position: tuple[float, float],
+        velocity: tuple[float, float],
+        acceleration: tuple[float, float],
+    ) -> tuple[float, float]:
+        """Joint torques (N·m) that produce the given motion."""
+        q1, q2 = self.frame.to_model(*position)
+        t1, t2 = self.dynamics.inverse(
+            q1, q2, -velocity[0], velocity[1], -acceleration[0], acceleration[1]
+        )
+        return -t1, t2
+
+    def energy(self, position: tuple[float, float], velocity: tuple[float, float]) -> float:
+        """Total mechanical energy (J)."""
+        q1, q2 = self.frame.to_model(*position)
+        return self.dynamics.energy(q1, q2, -velocity[0], velocity[1])

@@ -1,0 +1,158 @@
+"""Time integration of the leg model: fixed-step RK4 (the real-time plant's integrator) and a
+scipy `solve_ivp` reference. State is the model frame's (θ1, θ2, θ̇1, θ̇2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from exo_ros.model.dynamics import LegDynamics, LegModel
+
+State = tuple[float, float, float, float]
+#: Torque input: constant (τ1, τ2) or a function of (t, state).
+TorqueInput = tuple[float, float] | Callable[[float, State], tuple[float, float]]
+
+#: The paper's initial condition: both links horizontal/in line, at rest.
+HORIZONTAL_REST: State = (0.0, 0.0, 0.0, 0.0)
+
+
+def rk4_step(leg: LegDynamics, state: State, tau: tuple[float, float], dt: float) -> State:
+    """One classical Runge–Kutta step with the torque held over the step (zero-order hold)."""
+    q1, q2, w1, w2 = state
+    t1, t2 = tau
+    f = leg.forward
+    a1, a2 = f(q1, q2, w1, w2, t1, t2)
+    h = 0.5 * dt
+    b1, b2 = f(q1 + h * w1, q2 + h * w2, w1 + h * a1, w2 + h * a2, t1, t2)
+    c1, c2 = f(
+        q1 + h * (w1 + h * a1), q2 + h * (w2 + h * a2), w1 + h * b1, w2 + h * b2, t1, t2
+    )
+    d1, d2 = f(
+        q1 + dt * (w1 + h * b1), q2 + dt * (w2 + h * b2), w1 + dt * c1, w2 + dt * c2, t1, t2
+    )
+    s = dt / 6.0
+    return (
+        q1 + s * (w1 + 2.0 * (w1 + h * a1) + 2.0 * (w1 + h * b1) + (w1 + dt * c1)),
+        q2 + s * (w2 + 2.0 * (w2 + h * a2) + 2.0 * (w2 + h * b2) + (w2 + dt * c2)),
+        w1 + s * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+        w2 + s * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+    )
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Sampled response: t (s), q (N×2, rad), qd (N×2, rad/s), tau (N×2, N·m), model frame."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+
+
+def _torque_fn(torque: TorqueInput) -> Callable[[float, State], tuple[float, float]]:
+    if callable(torque):
+        return torque
+    const = (float(torque[0]), float(torque[1]))
+    return lambda _t, _x: const
+
+
+def simulate_rk4(
+    model: LegModel,
+    duration: float,
+    dt: float = 1e-3,
+    initial: State = HORIZONTAL_REST,
+    torque: TorqueInput = (0.0, 0.0),
+    record_every: int = 1,
+) -> Trajectory:
+    """Fixed-step RK4 from `initial` for `duration` seconds; torque sampled once per step."""
+    if not (dt > 0.0 and duration > 0.0):
+        raise ValueError("dt and duration must be positive")
+    leg = LegDynamics(model)
+    u = _torque_fn(torque)
+    steps = int(round(duration / dt))
+    n_rec = steps // record_every + 1
+    out = np.empty((n_rec, 7))
+    state = tuple(float(v) for v in initial)
+    k = 0
+    for i in range(steps + 1):
+        t = i * dt
+        tau = u(t, state)  # type: ignore[arg-type]
+        if i % record_every == 0:
+            out[k] = (t, state[0], state[1], state[2], state[3], tau[0], tau[1])
+            k += 1
+        if i < steps:
+            state = rk4_step(leg, state, tau, dt)  # type: ignore[arg-type]
+    out = out[:k]
+    return Trajectory(out[:, 0], out[:, 1:3], out[:, 3:5], out[:, 5:7])
+
+
+def simulate_reference(
+    model: LegModel,
+    duration: float,
+    initial: State = HORIZONTAL_REST,
+    torque: TorqueInput = (0.0, 0.0),
+    sample_dt: float = 1e-2,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> Trajectory:
+    """Adaptive scipy `solve_ivp` (DOP853) reference for checking the fixed-step integrator."""
+    from scipy.integrate import solve_ivp
+
+    leg = LegDynamics(model)
+    u = _torque_fn(torque)
+
+    def rhs(t: float, x: np.ndarray) -> list[float]:
+        state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+        tau = u(t, state)
+        a1, a2 = leg.forward(state[0], state[1], state[2], state[3], tau[0], tau[1])
+        return [state[2], state[3], a1, a2]
+
+    t_eval = np.arange(0.0, duration + 0.5 * sample_dt, sample_dt)
+    sol = solve_ivp(
+        rhs, (0.0, float(t_eval[-1])), list(initial), method="DOP853", t_eval=t_eval,
+        rtol=rtol, atol=atol,
+    )
+    if not sol.success:
+        raise RuntimeError(f"solve_ivp failed: {sol.message}")
+    taus = np.array([u(t, tuple(sol.y[:, i])) for i, t in enumerate(sol.t)])  # type: ignore[arg-type]
+    return Trajectory(sol.t, sol.y[0:2].T, sol.y[2:4].T, taus)
+
+
+def simulate_linear(
+    A: np.ndarray,
+    B: np.ndarray,
+    duration: float,
+    x0: np.ndarray,
+    u: tuple[float, float] = (0.0, 0.0),
+    sample_dt: float = 1e-2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact response of ẋ = Ax + Bu to a constant input (matrix exponential): (t, x[N×4])."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    aug = np.zeros((n + 2, n + 2))
+    aug[:n, :n] = A
+    aug[:n, n:] = B
+    phi = expm(aug * sample_dt)
+    ad, bd = phi[:n, :n], phi[:n, n:]
+    steps = int(round(duration / sample_dt))
+    xs = np.empty((steps + 1, n))
+    x = np.asarray(x0, dtype=float)
+    uu = np.asarray(u, dtype=float)
+    for i in range(steps + 1):
+        xs[i] = x
+        x = ad @ x + bd @ uu
+    return np.arange(steps + 1) * sample_dt, xs
+
+
+def settling_time(t: np.ndarray, signal: np.ndarray, final: float, band: float) -> float:
+    """Last time the signal is outside ±band of `final` (s); 0 if it never leaves the band."""
+    outside = np.nonzero(np.abs(signal - final) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    return float(t[min(last + 1, len(t) - 1)]) if last + 1 < len(t) else math.inf

@@ -1,0 +1,23 @@
+"""Shared fixtures: the paper's subject and paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from exo_ros.model import LegModel
+
+ROOT = Path(__file__).resolve().parent.parent
+PATIENTS = ROOT / "config" / "patients"
+
+
+@pytest.fixture(scope="session")
+def paper_leg() -> LegModel:
+    """The paper's subject 1: 90 kg, 1.90 m, paper segment table, b = 0.3, g = 9.8."""
+    return LegModel.from_anthropometrics(90.0, 1.90)
+
+
+@pytest.fixture(scope="session")
+def subject1_file() -> Path:
+    return PATIENTS / "subject1_90kg_190cm.yaml"
