@@ -1,0 +1,233 @@
+"""Motor side of the AK MIT protocol, for the simulated plant and for tests.
+
+It behaves like the firmware as far as the host can tell: silent until ENTER, silent and torque-free
+after EXIT, silent for ``zero_silence_s`` after SET_ZERO, replies quantised by the same codec, a
+wrapped position field, and no torque on a fatal error. The plant owns the physics: it calls
+:meth:`AkMotorEmulator.torque` for the drive torque and :meth:`AkMotorEmulator.set_state` with the
+resulting motion. Bus routing is the caller's: feed frames addressed to ``motor_id`` to
+:meth:`AkMotorEmulator.handle` and send its payload on ``reply_arbitration_id``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from exo_ros.canbus.ak_mit import (
+    ZERO_COMMAND,
+    MitCommand,
+    MitReply,
+    MotorError,
+    SpecialFrame,
+    decode_command,
+    encode_reply,
+    error_severity,
+    parse_special,
+)
+from exo_ros.canbus.errors import Severity
+from exo_ros.canbus.specs import MotorSpec
+
+__all__ = ["AkMotorEmulator"]
+
+
+class AkMotorEmulator:
+    """One emulated AK driver in MIT mode.
+
+    Fault injection is by plain attributes: ``drop_replies``, ``freeze_encoder``,
+    ``temperature_override_c``, ``error_code`` and ``reply_dlc`` (6 or 8).
+
+    Example:
+        >>> from exo_ros.canbus.ak_mit import special_frame_data
+        >>> from exo_ros.canbus.specs import motor_spec
+        >>> emu = AkMotorEmulator(1, motor_spec("AK80-9"))
+        >>> emu.handle(special_frame_data(SpecialFrame.ENTER_MOTOR_MODE), now=0.0)[0]
+        1
+    """
+
+    def __init__(
+        self,
+        motor_id: int,
+        spec: MotorSpec,
+        *,
+        master_id: int = 0,
+        zero_silence_s: float = 0.5,
+        ambient_c: float = 25.0,
+        thermal_time_constant_s: float = 300.0,
+        thermal_rise_c_per_nm2: float = 0.1,
+        over_temperature_c: float = 80.0,
+        reply_dlc: int = 8,
+    ) -> None:
+        if not 1 <= motor_id <= 0xFF:
+            raise ValueError(f"motor_id must be in 1..255, got {motor_id}")
+        if reply_dlc not in (6, 8):
+            raise ValueError(f"reply_dlc must be 6 or 8, got {reply_dlc}")
+        for name, value in (("zero_silence_s", zero_silence_s), ("ambient_c", ambient_c),
+                            ("thermal_rise_c_per_nm2", thermal_rise_c_per_nm2),
+                            ("over_temperature_c", over_temperature_c)):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+        if zero_silence_s < 0 or thermal_rise_c_per_nm2 < 0:
+            raise ValueError("zero_silence_s and thermal_rise_c_per_nm2 must be >= 0")
+        if not thermal_time_constant_s > 0:
+            raise ValueError(f"thermal_time_constant_s must be > 0, got {thermal_time_constant_s}")
+        self.motor_id = motor_id
+        self.spec = spec
+        self.reply_arbitration_id = master_id
+        self.zero_silence_s = zero_silence_s
+        self.ambient_c = ambient_c
+        self.thermal_time_constant_s = thermal_time_constant_s
+        self.thermal_rise_c_per_nm2 = thermal_rise_c_per_nm2
+        self.over_temperature_c = over_temperature_c
+        # Fault injection.
+        self.drop_replies = False
+        self.freeze_encoder = False
+        self.temperature_override_c: float | None = None
+        self.error_code = 0
+        self.reply_dlc = reply_dlc
+        # Firmware state.
+        self._motor_mode = False
+        self._silent_until = -math.inf
+        self._zero = 0.0  # encoder reading taken as zero at the last SET_ZERO
+        self._target = ZERO_COMMAND
+        # Plant and sensor state (absolute motor output position, rad).
+        self._position = 0.0
+        self._velocity = 0.0
+        self._measured_torque: float | None = None
+        self._encoder_position = 0.0
+        self._encoder_velocity = 0.0
+        self._last_torque = 0.0
+        self._temperature_c = ambient_c
+        self._last_time: float | None = None
+
+    # ----- what the host can observe --------------------------------------------------------
+
+    @property
+    def motor_mode(self) -> bool:
+        """True between ENTER and EXIT."""
+        return self._motor_mode
+
+    @property
+    def target(self) -> MitCommand:
+        """Last decoded (quantised) command; zero after EXIT."""
+        return self._target
+
+    @property
+    def zero_position(self) -> float:
+        """Absolute position taken as zero by the last SET_ZERO, rad."""
+        return self._zero
+
+    @property
+    def temperature_c(self) -> float:
+        """Temperature the firmware would report (override or thermal model), °C."""
+        if self.temperature_override_c is not None:
+            return self.temperature_override_c
+        return self._temperature_c
+
+    @property
+    def model_temperature_c(self) -> float:
+        """Thermal-model temperature, ignoring the override, °C."""
+        return self._temperature_c
+
+    @property
+    def reported_error(self) -> int:
+        """Error byte: the injected code, else over-temperature, else none."""
+        if self.error_code:
+            return self.error_code
+        if self.temperature_c > self.over_temperature_c:
+            return int(MotorError.OVER_TEMPERATURE)
+        return int(MotorError.NONE)
+
+    def is_silent(self, now: float) -> bool:
+        """True while the firmware ignores frames after SET_ZERO."""
+        return now < self._silent_until
+
+    def accepts(self, arbitration_id: int, is_extended_id: bool = False) -> bool:
+        """Whether a frame with this id is addressed to this driver."""
+        return not is_extended_id and arbitration_id == self.motor_id
+
+    # ----- protocol -------------------------------------------------------------------------
+
+    def handle(self, data: bytes | bytearray, now: float) -> bytes | None:
+        """Process one frame addressed to this driver at time ``now`` (s); return the reply."""
+        self.advance(now)
+        if len(data) != 8 or self.is_silent(now):
+            return None
+        kind = parse_special(data)
+        if kind is SpecialFrame.ENTER_MOTOR_MODE:
+            self._motor_mode = True
+            return self._reply()
+        if kind is SpecialFrame.EXIT_MOTOR_MODE:
+            self._motor_mode = False
+            self._target = ZERO_COMMAND
+            return None
+        if kind is SpecialFrame.SET_ZERO:
+            # The held target is kept, as on firmware: zeroing is the host's job to do at rest.
+            self._zero = self._encoder_position
+            self._silent_until = now + self.zero_silence_s
+            return None
+        if not self._motor_mode:
+            return None
+        self._target = decode_command(data, self.spec)
+        return self._reply()
+
+    def reply_payload(self) -> bytes:
+        """The reply the driver would send now (ignores ``drop_replies`` and the mode)."""
+        spec = self.spec
+        period = spec.p_max - spec.p_min
+        wrapped = (self._encoder_position - self._zero - spec.p_min) % period + spec.p_min
+        torque = self._measured_torque if self._measured_torque is not None else self._last_torque
+        error: MotorError | int = self.reported_error
+        reply = MitReply(self.motor_id, wrapped, self._encoder_velocity, torque,
+                         self.temperature_c, error)
+        return encode_reply(reply, spec, self.reply_dlc)
+
+    def _reply(self) -> bytes | None:
+        return None if self.drop_replies else self.reply_payload()
+
+    # ----- plant interface ------------------------------------------------------------------
+
+    def torque(self, position: float, velocity: float) -> float:
+        """Drive torque for the plant at absolute ``position`` (rad) and ``velocity`` (rad/s).
+
+        ``tau = kp (p_des - p) + kd (v_des - v) + t_ff`` with p relative to the zero, clamped to
+        the spec's torque range; zero outside motor mode or on a fatal error. A frozen encoder
+        feeds its stale reading (and zero velocity) to the law, as real firmware would.
+        """
+        tau = 0.0
+        if self._motor_mode and error_severity(self.reported_error) is not Severity.FATAL:
+            if self.freeze_encoder:
+                position, velocity = self._encoder_position, self._encoder_velocity
+            t = self._target
+            tau = t.kp * (t.p_des - (position - self._zero)) + t.kd * (t.v_des - velocity) + t.t_ff
+            tau = min(self.spec.t_max, max(self.spec.t_min, tau))
+        self._last_torque = tau
+        return tau
+
+    def set_state(self, position: float, velocity: float,
+                  measured_torque: float | None = None) -> None:
+        """Plant state: absolute position (rad), velocity (rad/s), torque actually produced (N·m).
+
+        ``measured_torque=None`` reports the last torque from :meth:`torque`.
+        """
+        self._position = position
+        self._velocity = velocity
+        self._measured_torque = measured_torque
+        if self.freeze_encoder:
+            self._encoder_velocity = 0.0
+        else:
+            self._encoder_position = position
+            self._encoder_velocity = velocity
+
+    def advance(self, now: float) -> None:
+        """Integrate the thermal model up to ``now`` (s); called by :meth:`handle` too.
+
+        First order: ``T' = (ambient + rise * tau**2 - T) / time_constant``, integrated exactly for
+        the torque held since the previous call.
+        """
+        last = self._last_time
+        self._last_time = now if last is None else max(last, now)
+        if last is None or now <= last:
+            return
+        torque = self._measured_torque if self._measured_torque is not None else self._last_torque
+        steady = self.ambient_c + self.thermal_rise_c_per_nm2 * torque * torque
+        decay = math.exp(-(now - last) / self.thermal_time_constant_s)
+        self._temperature_c = steady + (self._temperature_c - steady) * decay

@@ -1,0 +1,158 @@
+"""The one place where joint units become motor units and back (sign, zero, gearing, torque scale).
+
+Definitions, with motor values as the firmware reports them (output of the motor's own gearbox,
+position already unwrapped) and ``G = joint_gear``, ``d = direction``, ``s = torque_scale``:
+
+* position   ``q   = d (theta - zero_offset) / G``    <=>  ``theta = zero_offset + d G q``
+* velocity   ``dq  = d omega / G``                    <=>  ``omega = d G dq``
+* torque     ``tau = d G s tau_m``                    <=>  ``tau_m = d tau / (G s)``
+* gains      ``kp_m = kp / (G**2 s)``, ``kd_m = kd / (G**2 s)``  (joint N·m/rad -> motor; d**2 = 1)
+
+``s`` is the calibration "true torque / reported torque": the firmware's torque estimate and its
+commanded torque share units, so one factor corrects both directions. Every frame type (command,
+DLC-6 and DLC-8 reply, protocol feedback) goes through these two functions only, so the sign can
+never be applied twice or forgotten.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Protocol
+
+from exo_ros.canbus.ak_mit import MitCommand
+from exo_ros.canbus.specs import MotorSpec, motor_spec
+
+__all__ = [
+    "JointMotorMap",
+    "MotorReading",
+    "clamp_effort",
+    "joint_to_motor_command",
+    "motor_to_joint_state",
+]
+
+
+class MotorReading(Protocol):
+    """Anything with motor-side position, velocity and torque (MitReply, Feedback)."""
+
+    @property
+    def position(self) -> float: ...  # noqa: D102
+    @property
+    def velocity(self) -> float: ...  # noqa: D102
+    @property
+    def torque(self) -> float: ...  # noqa: D102
+
+
+@dataclasses.dataclass(frozen=True, slots=True, kw_only=True)
+class JointMotorMap:
+    """How one joint is driven by one motor.
+
+    Example:
+        >>> m = JointMotorMap.from_model("AK80-9", joint="knee", can_id=1, direction=-1,
+        ...                              torque_limit=10.0)
+        >>> joint_to_motor_command(m, 0.5, 0.0, 2.0, 0.0, 0.0).p_des
+        -0.5
+    """
+
+    joint: str
+    can_id: int
+    spec: MotorSpec
+    torque_limit: float  # joint side, N·m; effort is clamped to ±torque_limit
+    direction: int = 1  # +1 or -1: joint positive = motor positive?
+    zero_offset: float = 0.0  # motor position (rad) at joint zero
+    joint_gear: float = 1.0  # motor output rad per joint rad (external reduction)
+    torque_scale: float = 1.0  # true output torque / firmware-reported torque
+
+    def __post_init__(self) -> None:
+        """Refuse maps that would silently invert, scale by zero, or ask for impossible torque."""
+        if not isinstance(self.joint, str) or not self.joint:
+            raise ValueError(f"JointMotorMap.joint must be a non-empty string, got {self.joint!r}")
+        where = f"JointMotorMap({self.joint})"
+        if isinstance(self.can_id, bool) or not isinstance(self.can_id, int) or not (
+            1 <= self.can_id <= 0x7FF
+        ):
+            raise ValueError(f"{where}.can_id must be an int in 1..0x7FF, got {self.can_id!r}")
+        if not isinstance(self.spec, MotorSpec):
+            raise TypeError(f"{where}.spec must be a MotorSpec, got {self.spec!r}")
+        if self.direction not in (1, -1) or isinstance(self.direction, bool):
+            raise ValueError(f"{where}.direction must be +1 or -1, got {self.direction!r}")
+        for name in ("zero_offset", "joint_gear", "torque_scale", "torque_limit"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value
+            ):
+                raise ValueError(f"{where}.{name} must be a finite number, got {value!r}")
+        for name in ("joint_gear", "torque_scale", "torque_limit"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{where}.{name} must be > 0, got {getattr(self, name)}")
+        if self.torque_limit > self.max_joint_torque:
+            raise ValueError(
+                f"{where}.torque_limit {self.torque_limit} N·m exceeds what {self.spec.model} can "
+                f"command at the joint: {self.max_joint_torque:.6g} N·m "
+                f"(min(|t_min|, t_max) × joint_gear × torque_scale)"
+            )
+
+    @classmethod
+    def from_model(cls, model: str, **fields: object) -> JointMotorMap:
+        """Build a map from a registry model name (``fields`` as the dataclass)."""
+        return cls(spec=motor_spec(model), **fields)  # type: ignore[arg-type]
+
+    @property
+    def max_joint_torque(self) -> float:
+        """Largest symmetric joint torque the motor's torque field can express, N·m."""
+        return self.spec.torque_abs_max * self.joint_gear * self.torque_scale
+
+
+def clamp_effort(joint_map: JointMotorMap, effort: float) -> tuple[float, bool]:
+    """Clamp a joint effort to ±torque_limit; returns (value, was_clamped). NaN is refused."""
+    if effort != effort:
+        raise ValueError(f"effort for joint {joint_map.joint} is NaN")
+    limit = joint_map.torque_limit
+    if effort > limit:
+        return limit, True
+    if effort < -limit:
+        return -limit, True
+    return effort, False
+
+
+def joint_to_motor_command(
+    joint_map: JointMotorMap,
+    position: float,
+    velocity: float,
+    effort: float,
+    kp: float = 0.0,
+    kd: float = 0.0,
+) -> MitCommand:
+    """Joint impedance target (rad, rad/s, N·m, N·m/rad, N·m·s/rad) -> motor command.
+
+    The effort is clamped to ±torque_limit first; position, velocity and gain ranges are left to
+    the codec, which clamps and reports them. NaN in any argument raises ``ValueError``.
+    """
+    for name, value in (("position", position), ("velocity", velocity), ("kp", kp), ("kd", kd)):
+        if value != value:
+            raise ValueError(f"{name} for joint {joint_map.joint} is NaN")
+    effort, _ = clamp_effort(joint_map, effort)
+    d = joint_map.direction
+    g = joint_map.joint_gear
+    gs = g * joint_map.torque_scale
+    ggs = g * gs
+    return MitCommand(
+        joint_map.zero_offset + d * g * position,
+        d * g * velocity,
+        kp / ggs,
+        kd / ggs,
+        d * effort / gs,
+    )
+
+
+def motor_to_joint_state(
+    joint_map: JointMotorMap, reading: MotorReading
+) -> tuple[float, float, float]:
+    """Motor reading (reply or feedback) -> joint (position rad, velocity rad/s, effort N·m)."""
+    d = joint_map.direction
+    g = joint_map.joint_gear
+    return (
+        d * (reading.position - joint_map.zero_offset) / g,
+        d * reading.velocity / g,
+        d * g * joint_map.torque_scale * reading.torque,
+    )
