@@ -175,7 +175,7 @@ def modes(A: np.ndarray) -> tuple[Mode, ...]:
     for lam in sorted(np.linalg.eigvals(A), key=lambda z: (abs(z), z.imag)):
         wn = abs(lam)
         zeta = -lam.real / wn if wn > 0.0 else 1.0
-        period = 2.0 * math.pi / abs(lam.imag) if abs(lam.imag) > 1e-12 else math.inf
+        period = 2.0 * math.pi / float(abs(lam.imag)) if abs(lam.imag) > 1e-12 else math.inf
         result.append(Mode(complex(lam), float(wn), float(zeta), period))
     return tuple(result)
 

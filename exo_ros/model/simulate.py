@@ -155,4 +155,5 @@ def settling_time(t: np.ndarray, signal: np.ndarray, final: float, band: float) 
     if outside.size == 0:
         return 0.0
     last = outside[-1]
-    return float(t[min(last + 1, len(t) - 1)]) if last + 1 < len(t) else math.inf
+    # Still outside at the final sample: it has not settled within the record.
+    return float(t[last + 1]) if last + 1 < len(t) else math.inf
