@@ -1,0 +1,488 @@
+"""Host side of the motor bus: one object that owns the bus, the motors' states and the faults.
+
+The `can_driver` node is a thin lifecycle shell around `MotorDriver`; everything that decides
+what reaches a motor is here, testable on a python-can `virtual` bus against the emulator.
+Rules (each has a test that provokes it):
+
+* only fresh, finite commands for known joints reach a motor; a command older than
+  `command_timeout` becomes zero torque (WARN), and enabling never feeds the watchdog;
+* a motor silent for `reply_timeout` while enabled, a fatal error code, an over-temperature, an
+  e-stop or a bus send error latch a fault: every motor gets zero torque (and, where the fault
+  says so, exit motor mode); recovery only through `disable()` + `enable()` or `reset()`;
+* torque is ramped in from zero after every enable and derated between the soft and hard
+  temperature limits; the joint limit is min(device torque_limit, patient max_effort);
+* foreign or malformed frames are ignored and counted.
+
+The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
+firmware keeps its last command, so the last torque persists until power is cut. That is why
+the hardware e-stop cuts motor power; see the README's safety section.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import errno
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from exo_ros.canbus.ak_mit import ZERO_COMMAND, PositionUnwrapper
+from exo_ros.canbus.errors import CanbusError, Severity
+from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
+from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
+
+if TYPE_CHECKING:
+    import can
+
+#: Bits of an 8-byte standard data frame including typical stuffing (reference: 111..135).
+FRAME_BITS = 125
+
+
+class DriverState(enum.Enum):
+    """Where the driver is; the lifecycle node mirrors it."""
+
+    CLOSED = "closed"
+    CONNECTED = "connected"  # bus open, motors answered, motor mode off
+    ENABLED = "enabled"  # motor mode on, commands flow
+    FAULT = "fault"  # latched: zero torque until reset or re-enable
+
+
+class Fault(enum.Enum):
+    """Latched faults; each names what the operator has to check."""
+
+    REPLY_TIMEOUT = "motor stopped replying"
+    MOTOR_ERROR = "motor reported a fatal error"
+    OVER_TEMPERATURE = "motor over its hard temperature limit"
+    ESTOP = "emergency stop"
+    BUS_ERROR = "CAN send failed"
+
+
+class NoReplyError(CanbusError):
+    """A motor did not answer at start-up; the message says what to check."""
+
+
+@dataclass
+class JointCommand:
+    """The latest accepted command for one joint (joint units) and when it arrived."""
+
+    effort: float = 0.0
+    position: float | None = None
+    velocity: float | None = None
+    received_at: float = -math.inf
+
+
+@dataclass
+class MotorStatus:
+    """What the driver knows about one motor, for states and diagnostics."""
+
+    joint: str
+    can_id: int
+    position: float = math.nan  # joint units, unwrapped
+    velocity: float = math.nan
+    effort: float = math.nan
+    temperature_c: float | None = None
+    error_code: int | None = None
+    severity: Severity = Severity.OK
+    last_reply: float = -math.inf
+    sent: int = 0
+    received: int = 0
+    missed: int = 0  # cycles that ended without a reply from this motor
+    clamped: int = 0
+    derate: float = 1.0
+    _replied_this_cycle: bool = False
+
+    def reply_age(self, now: float) -> float:
+        """Seconds since the last reply (inf if never)."""
+        return now - self.last_reply
+
+
+@dataclass
+class DriverCounters:
+    """Bus-level counters."""
+
+    foreign_frames: int = 0
+    rejected_commands: int = 0
+    unknown_joints: int = 0
+    nonfinite_commands: int = 0
+    send_errors: int = 0
+    command_timeouts: int = 0
+    frames_window: list[tuple[float, int]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Timing and thermal limits (s, °C); validated so a typo cannot disable a watchdog."""
+
+    reply_timeout: float = 0.02
+    command_timeout: float = 0.05
+    ramp_time: float = 0.5
+    temperature_soft_c: float = 60.0
+    temperature_hard_c: float = 80.0
+    startup_timeout: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("reply_timeout", "command_timeout", "startup_timeout"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= 2.0):
+                raise ValueError(f"{name}={value} must be in (0, 2] s")
+        if not (math.isfinite(self.ramp_time) and 0.0 <= self.ramp_time <= 10.0):
+            raise ValueError(f"ramp_time={self.ramp_time} must be in [0, 10] s")
+        if not self.temperature_soft_c < self.temperature_hard_c:
+            raise ValueError("temperature_soft_c must be below temperature_hard_c")
+
+
+@dataclass(frozen=True)
+class JointReading:
+    """One joint's measured state, joint units (rad, rad/s, N·m); NaN before the first reply."""
+
+    position: float
+    velocity: float
+    effort: float
+    fresh: bool  # replied within reply_timeout
+
+
+class MotorDriver:
+    """Owns the bus and the motors: enable/disable, the per-cycle exchange, and the faults."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        motors: Mapping[str, JointMotorMap],
+        *,
+        protocol: str | MotorProtocol = "ak_mit",
+        config: DriverConfig | None = None,
+        effort_limits: Mapping[str, float] | None = None,
+        gains: Mapping[str, tuple[float, float]] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.bus = bus
+        self.motors = dict(motors)
+        self.joints = tuple(self.motors)
+        self.config = config or DriverConfig()
+        self.clock = clock
+        if isinstance(protocol, str):
+            specs = {m.can_id: m.spec for m in self.motors.values()}
+            protocol = get_protocol(protocol, specs)
+        self.protocol = protocol
+        self._by_id = {m.can_id: j for j, m in self.motors.items()}
+        limits = dict(effort_limits or {})
+        self.effort_limit = {j: min(m.torque_limit, limits.get(j, math.inf))
+                             for j, m in self.motors.items()}
+        self.gains = {j: (gains or {}).get(j, (0.0, 0.0)) for j in self.joints}
+        self.status = {j: MotorStatus(j, m.can_id) for j, m in self.motors.items()}
+        self.commands = {j: JointCommand() for j in self.joints}
+        self.counters = DriverCounters()
+        self._unwrap = {j: PositionUnwrapper.from_spec(m.spec) for j, m in self.motors.items()}
+        self._unwrap_ready = dict.fromkeys(self.joints, False)
+        self.state = DriverState.CONNECTED
+        self.fault: Fault | None = None
+        self.fault_detail = ""
+        self.command_stale = False
+        self._enabled_at = -math.inf
+        self._exit_on_fault = True
+        self._closed = False
+
+    # ----- frames ---------------------------------------------------------------------------
+
+    def _send(self, frame: Frame) -> bool:
+        """Send one frame; a send error (ENOBUFS, interface down) is counted, never raised."""
+        try:
+            self.bus.send(to_message(frame), timeout=0.002)
+        except Exception as exc:
+            self.counters.send_errors += 1
+            no_buffer = getattr(exc, "errno", None) == errno.ENOBUFS or "105" in str(exc)
+            detail = "send buffer full (ENOBUFS)" if no_buffer else f"{exc}"
+            self._latch(Fault.BUS_ERROR, detail, exit_mode=False, send=False)
+            return False
+        joint = self._by_id.get(frame.arbitration_id)
+        if joint is not None:
+            self.status[joint].sent += 1
+        self._count_frame()
+        return True
+
+    def _count_frame(self) -> None:
+        now = self.clock()
+        window = self.counters.frames_window
+        if window and now - window[-1][0] < 0.1:
+            window[-1] = (window[-1][0], window[-1][1] + 1)
+        else:
+            window.append((now, 1))
+            while window and now - window[0][0] > 1.0:
+                window.pop(0)
+
+    def bus_load(self, bitrate: int) -> float:
+        """Fraction of the bus used over the last second (sent + received frames)."""
+        now = self.clock()
+        frames = sum(n for t, n in self.counters.frames_window if now - t <= 1.0)
+        return frames * FRAME_BITS / float(bitrate)
+
+    def poll(self) -> int:
+        """Read every pending frame without blocking; returns how many were ours."""
+        ours = 0
+        while True:
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except Exception:
+                return ours
+            if msg is None:
+                return ours
+            if msg.is_error_frame or msg.is_remote_frame:
+                self.counters.foreign_frames += 1
+                continue
+            feedback = self.protocol.parse_feedback(msg.arbitration_id, bytes(msg.data),
+                                                    msg.is_extended_id)
+            if feedback is None or feedback.motor_id not in self._by_id:
+                self.counters.foreign_frames += 1
+                continue
+            self._count_frame()
+            self._accept(feedback)
+            ours += 1
+
+    def _accept(self, fb: Feedback) -> None:
+        joint = self._by_id[fb.motor_id]
+        st = self.status[joint]
+        m = self.motors[joint]
+        if not self._unwrap_ready[joint]:
+            self._unwrap[joint].reset()
+            self._unwrap_ready[joint] = True
+        unwrapped = self._unwrap[joint].update(fb.position)
+        reading = Feedback(fb.motor_id, unwrapped, fb.velocity, fb.torque)
+        st.position, st.velocity, st.effort = motor_to_joint_state(m, reading)
+        st.temperature_c = fb.temperature_c
+        st.error_code = fb.error_code
+        st.severity = fb.severity
+        st.last_reply = self.clock()
+        st.received += 1
+        st._replied_this_cycle = True
+
+    def _wait_replies(self, joints: Iterable[str], since: float, timeout: float) -> list[str]:
+        """Poll until every joint replied after `since`; returns the ones that did not."""
+        pending = set(joints)
+        deadline = self.clock() + timeout
+        while pending:
+            self.poll()
+            pending = {j for j in pending if self.status[j].last_reply < since}
+            if not pending or self.clock() > deadline:
+                break
+            time.sleep(0.0005)
+        return sorted(pending)
+
+    # ----- lifecycle ------------------------------------------------------------------------
+
+    def check_motors(self) -> dict[str, MotorStatus]:
+        """Start-up check: every motor answers enter-motor-mode, then is left in rest mode.
+
+        Raises NoReplyError naming the silent motors, or an implausible temperature.
+        """
+        start = self.clock()
+        for joint in self.joints:
+            for frame in self.protocol.enable_frames(self.motors[joint].can_id):
+                self._send(frame)
+        silent = self._wait_replies(self.joints, start, self.config.startup_timeout)
+        for joint in self.joints:
+            self._send(self.protocol.command_frame(self.motors[joint].can_id, ZERO_COMMAND).frame)
+            for frame in self.protocol.disable_frames(self.motors[joint].can_id):
+                self._send(frame)
+        if silent:
+            ids = ", ".join(f"{j} (id {self.motors[j].can_id})" for j in silent)
+            raise NoReplyError(f"no reply from {ids} after enter motor mode within "
+                               f"{self.config.startup_timeout:g} s: check power, wiring, the "
+                               "CAN id, MIT mode and firmware")
+        for joint in self.joints:
+            t = self.status[joint].temperature_c
+            if t is not None and not -20.0 <= t <= self.config.temperature_soft_c:
+                raise NoReplyError(f"{joint}: implausible start-up temperature {t:g} °C: check "
+                                   "the temperature offset of this firmware "
+                                   "(motors.<joint>.temperature_offset_c)")
+        return self.status
+
+    def enable(self) -> None:
+        """Enter motor mode on every motor, read the state first, then ramp torque from zero."""
+        self.fault = None
+        self.fault_detail = ""
+        self._unwrap_ready = dict.fromkeys(self.joints, False)
+        start = self.clock()
+        for joint in self.joints:
+            for frame in self.protocol.enable_frames(self.motors[joint].can_id):
+                self._send(frame)
+        silent = self._wait_replies(self.joints, start, self.config.startup_timeout)
+        if silent or self.fault is not None:
+            self._stop_all(exit_mode=True)
+            self.state = DriverState.CONNECTED
+            what = self.fault_detail if self.fault is not None else (
+                "no reply from " + ", ".join(silent))
+            raise NoReplyError(f"enable failed: {what}")
+        # Enabling must not feed the command watchdog (field lesson): old commands stay old.
+        self.commands = {j: JointCommand() for j in self.joints}
+        self._enabled_at = self.clock()
+        self.state = DriverState.ENABLED
+
+    def disable(self) -> None:
+        """Zero torque, then exit motor mode on every motor."""
+        self._stop_all(exit_mode=True)
+        if self.state is not DriverState.CLOSED:
+            self.state = DriverState.CONNECTED
+        self.fault = None
+
+    def reset(self) -> None:
+        """Clear a latched fault without leaving the lifecycle state: re-enables with a ramp."""
+        if self.state in (DriverState.FAULT, DriverState.ENABLED):
+            self.enable()
+
+    def estop(self) -> None:
+        """Latched emergency stop: zero torque and exit motor mode."""
+        self._latch(Fault.ESTOP, "e-stop pressed", exit_mode=True)
+
+    def close(self) -> None:
+        """Stop the motors if needed and release the bus; safe to call twice."""
+        if self._closed:
+            return
+        if self.state in (DriverState.ENABLED, DriverState.FAULT):
+            self._stop_all(exit_mode=True)
+        self._closed = True
+        self.state = DriverState.CLOSED
+        with contextlib.suppress(Exception):
+            self.bus.shutdown()
+
+    def zero(self, joint: str | None = None) -> list[str]:
+        """Set the encoder zero of one or all motors; refused while enabled."""
+        if self.state is DriverState.ENABLED:
+            raise CanbusError("refusing to set zero while motors are enabled")
+        joints = [joint] if joint else list(self.joints)
+        for j in joints:
+            if j not in self.motors:
+                raise CanbusError(f"unknown joint {j!r}")
+            for frame in self.protocol.zero_frames(self.motors[j].can_id):
+                self._send(frame)
+        return joints
+
+    def _stop_all(self, exit_mode: bool) -> None:
+        for joint in self.joints:
+            can_id = self.motors[joint].can_id
+            self._send(self.protocol.command_frame(can_id, ZERO_COMMAND).frame)
+            if exit_mode:
+                for frame in self.protocol.disable_frames(can_id):
+                    self._send(frame)
+
+    def _latch(self, fault: Fault, detail: str, *, exit_mode: bool, send: bool = True) -> None:
+        if self.fault is None or fault is Fault.ESTOP:
+            self.fault = fault
+            self.fault_detail = detail
+        if self.state is DriverState.ENABLED or fault is Fault.ESTOP:
+            self.state = DriverState.FAULT
+        self._exit_on_fault = exit_mode
+        if send:
+            self._stop_all(exit_mode)
+
+    # ----- commands -------------------------------------------------------------------------
+
+    def set_command(self, joint: str, effort: float, position: float | None = None,
+                    velocity: float | None = None) -> bool:
+        """Accept one joint's command if it is for a known joint and entirely finite."""
+        if joint not in self.commands:
+            self.counters.unknown_joints += 1
+            self.counters.rejected_commands += 1
+            return False
+        values = [effort] + [v for v in (position, velocity) if v is not None]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            self.counters.nonfinite_commands += 1
+            self.counters.rejected_commands += 1
+            return False
+        self.commands[joint] = JointCommand(float(effort), position, velocity, self.clock())
+        return True
+
+    def ramp_factor(self, now: float) -> float:
+        """0 → 1 over `ramp_time` after enable (smooth cosine), so enabling never steps torque."""
+        if self.config.ramp_time <= 0.0:
+            return 1.0
+        x = (now - self._enabled_at) / self.config.ramp_time
+        if x >= 1.0:
+            return 1.0
+        if x <= 0.0:
+            return 0.0
+        return 0.5 - 0.5 * math.cos(math.pi * x)
+
+    def _derate(self, st: MotorStatus) -> float:
+        t = st.temperature_c
+        soft, hard = self.config.temperature_soft_c, self.config.temperature_hard_c
+        if t is None or t <= soft:
+            return 1.0
+        return max(0.0, (hard - t) / (hard - soft))
+
+    def cycle(self) -> dict[str, JointReading]:
+        """One bus cycle: read replies, check watchdogs and faults, send one command per motor."""
+        now = self.clock()
+        self.poll()
+        if self.state is DriverState.ENABLED:
+            self._check_faults(now)
+        for st in self.status.values():
+            if self.state is DriverState.ENABLED and not st._replied_this_cycle:
+                st.missed += 1
+            st._replied_this_cycle = False
+        if self.state is DriverState.ENABLED:
+            self._send_commands(now)
+        elif self.state is DriverState.FAULT and not self._exit_on_fault:
+            # Motors still in motor mode: keep them at zero torque (and keep reading them).
+            self._stop_all(exit_mode=False)
+        return self.readings(now)
+
+    def _check_faults(self, now: float) -> None:
+        for joint, st in self.status.items():
+            if st.reply_age(now) > self.config.reply_timeout:
+                self._latch(Fault.REPLY_TIMEOUT, f"{joint} (id {st.can_id}) silent for "
+                            f"{st.reply_age(now) * 1e3:.0f} ms", exit_mode=False)
+                return
+            if st.severity is Severity.FATAL:
+                self._latch(Fault.MOTOR_ERROR, f"{joint} (id {st.can_id}) error code "
+                            f"{st.error_code}", exit_mode=True)
+                return
+            if st.temperature_c is not None and st.temperature_c >= self.config.temperature_hard_c:
+                self._latch(Fault.OVER_TEMPERATURE, f"{joint} at {st.temperature_c:.0f} °C",
+                            exit_mode=True)
+                return
+
+    def _send_commands(self, now: float) -> None:
+        ramp = self.ramp_factor(now)
+        stale = False
+        for joint in self.joints:
+            cmd = self.commands[joint]
+            st = self.status[joint]
+            m = self.motors[joint]
+            if now - cmd.received_at > self.config.command_timeout:
+                stale = True
+                motor_cmd = ZERO_COMMAND
+            else:
+                st.derate = self._derate(st)
+                limit = self.effort_limit[joint] * st.derate
+                effort = max(-limit, min(limit, cmd.effort)) * ramp
+                kp, kd = self.gains[joint]
+                # Without a desired position the impedance holds nothing: gains off.
+                position = cmd.position if cmd.position is not None else st.position
+                if cmd.position is None or not math.isfinite(position):
+                    kp, position = 0.0, 0.0
+                velocity = cmd.velocity if cmd.velocity is not None else 0.0
+                if cmd.velocity is None and cmd.position is None:
+                    kd = 0.0
+                motor_cmd = joint_to_motor_command(m, position, velocity, effort,
+                                                   kp * ramp * st.derate, kd * ramp * st.derate)
+            encoded = self.protocol.command_frame(m.can_id, motor_cmd)
+            if encoded.clamped:
+                st.clamped += 1
+            if not self._send(encoded.frame):
+                return
+        if stale and not self.command_stale:
+            self.counters.command_timeouts += 1
+        self.command_stale = stale
+
+    def readings(self, now: float | None = None) -> dict[str, JointReading]:
+        """Latest joint states; `fresh` is False for a motor silent longer than reply_timeout."""
+        now = self.clock() if now is None else now
+        return {
+            j: JointReading(st.position, st.velocity, st.effort,
+                            st.reply_age(now) <= self.config.reply_timeout)
+            for j, st in self.status.items()
+        }
+

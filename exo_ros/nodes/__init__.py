@@ -1,0 +1,1 @@
+"""rclpy nodes: thin shells around the core (the only modules, with cli/, that import ROS)."""

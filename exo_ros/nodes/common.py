@@ -1,0 +1,263 @@
+"""What every exo_ros node shares: declared parameters, patient/device loading, QoS, main().
+
+Nodes are thin: they declare parameters from a table (with descriptors and ranges, so
+`ros2 param describe` documents them and an invalid `ros2 param set` is refused with a reason),
+load the patient and device files through the core's validators, and hand every computation to
+the core. `run_node` gives them one start-up/shutdown path: an invalid file stops the node with a
+one-line message naming the field (exit status 2), never a traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from exo_ros.device import Device, config_path, load_device_file, validate_device
+from exo_ros.patient import (
+    ConfigError,
+    Patient,
+    load_patient_file,
+    validate_patient,
+)
+
+#: Joint states and commands: reliable, shallow (a late sample is worse than none at 500 Hz).
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST)
+#: The e-stop is latched for late joiners: transient-local, reliable, depth 1.
+ESTOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                       history=HistoryPolicy.KEEP_LAST)
+
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter: name, default, description, and its allowed values."""
+
+    name: str
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+    dynamic: bool = False  # may be changed at run time (validated by `check`)
+    check: Callable[[Any], str] | None = field(default=None, compare=False)
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The rcl descriptor, with the range where ROS can enforce one."""
+        d = ParameterDescriptor(name=self.name, description=self.description,
+                                read_only=self.read_only)
+        kind = type(self.default)
+        if kind in _TYPES:
+            d.type = _TYPES[kind]
+        elif isinstance(self.default, list):
+            d.type = ParameterType.PARAMETER_STRING_ARRAY if all(
+                isinstance(v, str) for v in self.default) else ParameterType.PARAMETER_DOUBLE_ARRAY
+        if self.range is not None:
+            lo, hi = self.range
+            if kind is int:
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+            elif kind is float:
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                             to_value=float(hi), step=0.0)]
+        if self.choices:
+            d.additional_constraints = "one of: " + ", ".join(self.choices)
+        elif self.range is not None:
+            d.additional_constraints = f"in [{self.range[0]:g}, {self.range[1]:g}]"
+        return d
+
+    def reason(self, value: Any) -> str:
+        """Empty when the value is acceptable, else why not (shown to `ros2 param set`)."""
+        if isinstance(self.default, float) and isinstance(value, int) and not isinstance(
+                value, bool):
+            value = float(value)
+        if type(value) is not type(self.default):
+            return f"{self.name}: expected {type(self.default).__name__}, got {value!r}"
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{self.name}: must be finite"
+        if self.range is not None and not self.range[0] <= value <= self.range[1]:
+            return f"{self.name}: {value!r} outside [{self.range[0]:g}, {self.range[1]:g}]"
+        if self.choices is not None and value not in self.choices:
+            return f"{self.name}: {value!r} is not one of {', '.join(self.choices)}"
+        if self.check is not None:
+            return self.check(value)
+        return ""
+
+
+class DeclaredParameters:
+    """A node's parameter table: declares, validates start-up values and run-time changes.
+
+    `values` is a plain dict snapshot the node's loop reads; `on_change` callbacks run after an
+    accepted `ros2 param set`.
+    """
+
+    def __init__(self, node: Node, specs: Iterable[ParamSpec]) -> None:
+        self.node = node
+        self.specs = {s.name: s for s in specs}
+        self.values: dict[str, Any] = {}
+        self.on_change: list[Callable[[dict[str, Any]], None]] = []
+        problems = []
+        for spec in self.specs.values():
+            value = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
+            if isinstance(spec.default, float) and isinstance(value, int):
+                value = float(value)
+            reason = spec.reason(value)
+            if reason:
+                problems.append(reason)
+            self.values[spec.name] = value
+        if problems:
+            raise ConfigError(f"node {node.get_name()}: parameter " + "; ".join(problems))
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._apply)
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+    def _validate(self, params: Sequence[Parameter]) -> SetParametersResult:
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:
+                continue
+            if not spec.dynamic:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} is fixed while the node runs")
+            reason = spec.reason(p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: Sequence[Parameter]) -> None:
+        changed = {}
+        for p in params:
+            if p.name in self.specs:
+                spec = self.specs[p.name]
+                value = float(p.value) if isinstance(spec.default, float) else p.value
+                self.values[p.name] = value
+                changed[p.name] = value
+        if changed:
+            for callback in self.on_change:
+                callback(changed)
+
+
+def _declare_tree(node: Node, prefix: str) -> dict[str, Any]:
+    """Values of every override under `prefix` (from --params-file), declared read-only."""
+    out: dict[str, Any] = {}
+    for name, param in node._parameter_overrides.items():
+        if name.startswith(prefix) and not node.has_parameter(name):
+            descriptor = ParameterDescriptor(name=name, read_only=True,
+                                             description="from the patient/device file")
+            out[name] = node.declare_parameter(name, param.value, descriptor).value
+        elif name.startswith(prefix):
+            out[name] = node.get_parameter(name).value
+    return out
+
+
+def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None) -> Patient:
+    """The patient from `patient_file:=PATH` or from the `patient.*` etc. parameters.
+
+    Declared read-only: the patient cannot change while the node runs (restart to change).
+    """
+    path = node.declare_parameter(
+        "patient_file", "", ParameterDescriptor(
+            description="patient YAML (alternative to --params-file)", read_only=True)).value
+    if path:
+        return load_patient_file(path, motor_torque_limits)
+    params: dict[str, Any] = {}
+    for prefix in ("patient.", "added_mass.", "friction.", "joint_limits."):
+        params.update(_declare_tree(node, prefix))
+    if not params:
+        raise ConfigError("no patient given: pass --params-file PATIENT.yaml or "
+                          "-p patient_file:=PATIENT.yaml")
+    return validate_patient(params, "patient parameters", motor_torque_limits)
+
+
+def declare_device(node: Node) -> Device:
+    """The device from `exoskeleton_file:=PATH`, `bus.*`/`motors.*` parameters, or the default.
+
+    `bus.*` parameters override the file's (so `-p bus.interface:=virtual` always works).
+    """
+    path = node.declare_parameter(
+        "exoskeleton_file", "", ParameterDescriptor(
+            description="device YAML; default: the shipped config/exoskeleton.yaml",
+            read_only=True)).value
+    base = (load_device_file(path) if path else None)
+    params: dict[str, Any] = {}
+    for prefix in ("motors.", "protocol", "joints"):
+        params.update(_declare_tree(node, prefix))
+    if base is None and not any(k.startswith("motors.") for k in params):
+        base = load_device_file(config_path("exoskeleton.yaml"))
+    merged = dict(base.to_parameters()) if base is not None else {}
+    merged.update(params)
+    defaults = merged or {}
+    bus_specs = [
+        ParamSpec("bus.interface", str(defaults.get("bus.interface", "socketcan")),
+                  "python-can interface: socketcan, virtual, udp_multicast, ...", read_only=True),
+        ParamSpec("bus.channel", str(defaults.get("bus.channel", "can0")),
+                  "CAN channel: can0, vcan0, a virtual channel name or a multicast group",
+                  read_only=True),
+        ParamSpec("bus.bitrate", int(defaults.get("bus.bitrate", 1_000_000)),
+                  "bit rate (bit/s); ignored by virtual buses", (10_000, 8_000_000),
+                  read_only=True),
+    ]
+    for spec in bus_specs:
+        merged[spec.name] = node.declare_parameter(spec.name, spec.default,
+                                                   spec.descriptor()).value
+    source = path or ("device parameters" if params else str(config_path("exoskeleton.yaml")))
+    return validate_device(merged, source)
+
+
+def run_node(make: Callable[[], Node], *, events_executor: bool = True,
+             args: list[str] | None = None,
+             on_exit: Callable[[Node], None] | None = None) -> int:
+    """Initialise rclpy, build the node, spin it, and always run `on_exit` (safe stop).
+
+    A ConfigError while building the node is printed as one line and exits with status 2.
+    The EventsExecutor holds a 1 kHz timer with far less jitter and CPU than the default
+    executors on this class of machine (bench/README.md).
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node: Node | None = None
+    status = 0
+    try:
+        try:
+            node = make()
+        except ConfigError as exc:
+            print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - before logging
+            return 2
+        if events_executor:
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+        else:
+            from rclpy.executors import SingleThreadedExecutor
+
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
+            executor.spin()
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                on_exit(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status

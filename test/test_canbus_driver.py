@@ -1,0 +1,319 @@
+"""MotorDriver against emulated AK motors on a python-can virtual bus: real encoded frames.
+
+Each fail-safe rule of the driver is provoked here through the emulator's fault injection.
+"""
+
+import errno
+import itertools
+import math
+import threading
+import time
+
+import can
+import pytest
+
+from exo_ros.canbus.ak_mit import decode_command
+from exo_ros.canbus.driver import DriverConfig, DriverState, Fault, MotorDriver, NoReplyError
+from exo_ros.canbus.emulator import AkMotorEmulator
+from exo_ros.canbus.joint_map import JointMotorMap
+
+_channels = itertools.count()
+
+
+class Motors:
+    """Two emulated motors answering on their own bus end, in a background thread."""
+
+    def __init__(self, channel, maps):
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.emulators = {m.can_id: AkMotorEmulator(m.can_id, m.spec) for m in maps.values()}
+        self.positions = dict.fromkeys(self.emulators, 0.0)
+        self.received = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.001)
+            if msg is None:
+                continue
+            self.received.append(msg)
+            emu = self.emulators.get(msg.arbitration_id)
+            if emu is None:
+                continue
+            emu.set_state(self.positions[msg.arbitration_id], 0.0)
+            reply = emu.handle(bytes(msg.data), time.monotonic())
+            if reply is not None:
+                self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id, data=reply,
+                                          is_extended_id=False))
+
+    def last_command(self, can_id):
+        for msg in reversed(self.received):
+            if msg.arbitration_id == can_id and bytes(msg.data[:7]) != b"\xff" * 7:
+                return decode_command(bytes(msg.data), self.emulators[can_id].spec)
+        return None
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(1)
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def maps():
+    return {
+        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=1, torque_limit=25.0),
+        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=2, direction=-1,
+                                          torque_limit=15.0),
+    }
+
+
+@pytest.fixture
+def rig(maps):
+    channel = f"driver-test-{next(_channels)}"
+    motors = Motors(channel, maps)
+    host = can.Bus(interface="virtual", channel=channel)
+    config = DriverConfig(reply_timeout=0.05, command_timeout=0.05, ramp_time=0.2,
+                          startup_timeout=0.3)
+    driver = MotorDriver(host, maps, config=config, effort_limits={"knee": 12.0})
+    yield driver, motors
+    driver.close()
+    motors.close()
+
+
+def run_cycles(driver, seconds, command=None, period=0.002):
+    end = time.monotonic() + seconds
+    readings = None
+    while time.monotonic() < end:
+        if command:
+            for joint, effort in command.items():
+                driver.set_command(joint, effort)
+        readings = driver.cycle()
+        time.sleep(period)
+    return readings
+
+
+def test_check_motors_answers(rig):
+    driver, motors = rig
+    status = driver.check_motors()
+    assert all(st.received >= 1 for st in status.values())
+    time.sleep(0.02)  # the responder thread handles the exit frames asynchronously
+    assert not any(e.motor_mode for e in motors.emulators.values())  # left in rest mode
+
+
+def test_check_motors_names_the_silent_motor(rig):
+    driver, motors = rig
+    motors.emulators[2].drop_replies = True
+    with pytest.raises(NoReplyError, match=r"ankle \(id 2\).*MIT mode and firmware"):
+        driver.check_motors()
+
+
+def test_enable_ramps_torque_from_zero(rig):
+    driver, motors = rig
+    driver.enable()
+    assert driver.state is DriverState.ENABLED
+    driver.set_command("knee", 10.0)
+    driver.cycle()
+    time.sleep(0.02)
+    first = motors.last_command(1)
+    assert first is not None and abs(first.t_ff) < 1.0  # no kick on enable
+    run_cycles(driver, 0.4, {"knee": 10.0, "ankle": 2.0})
+    time.sleep(0.02)
+    assert motors.last_command(1).t_ff == pytest.approx(10.0, abs=0.02)
+    # direction −1 applied in the one mapping function
+    assert motors.last_command(2).t_ff == pytest.approx(-2.0, abs=0.02)
+
+
+def test_effort_limited_by_patient_and_device(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.35, {"knee": 40.0, "ankle": -40.0})
+    time.sleep(0.02)
+    assert motors.last_command(1).t_ff == pytest.approx(12.0, abs=0.02)  # patient max_effort
+    assert motors.last_command(2).t_ff == pytest.approx(15.0, abs=0.02)  # device limit, sign −1
+
+
+def test_command_timeout_gives_zero_torque(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.3, {"knee": 8.0, "ankle": 1.0})
+    assert not driver.command_stale
+    run_cycles(driver, 0.12)  # nothing fresh for longer than command_timeout
+    time.sleep(0.02)
+    assert driver.command_stale
+    assert driver.counters.command_timeouts == 1
+    cmd = motors.last_command(1)
+    assert (cmd.t_ff, cmd.kp, cmd.kd) == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
+    assert driver.state is DriverState.ENABLED  # not latched: fresh commands resume
+
+
+def test_enabling_does_not_feed_the_watchdog(rig):
+    driver, _motors = rig
+    driver.set_command("knee", 8.0)  # arrives before enable
+    driver.enable()
+    driver.cycle()
+    assert driver.command_stale
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nonfinite_commands_rejected(rig, bad):
+    driver, _ = rig
+    assert not driver.set_command("knee", bad)
+    assert not driver.set_command("knee", 1.0, position=bad)
+    assert driver.counters.nonfinite_commands == 2
+    assert driver.commands["knee"].effort == 0.0
+
+
+def test_unknown_joint_rejected(rig):
+    driver, _ = rig
+    assert not driver.set_command("hip", 1.0)
+    assert driver.counters.unknown_joints == 1
+
+
+def test_reply_timeout_latches_and_zeroes_all(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.3, {"knee": 6.0, "ankle": 1.0})
+    motors.emulators[2].drop_replies = True
+    run_cycles(driver, 0.15, {"knee": 6.0, "ankle": 1.0})
+    assert driver.state is DriverState.FAULT
+    assert driver.fault is Fault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
+    time.sleep(0.02)
+    assert motors.last_command(1).t_ff == pytest.approx(0.0, abs=0.01)  # the other motor too
+    motors.emulators[2].drop_replies = False
+    run_cycles(driver, 0.1, {"knee": 6.0, "ankle": 1.0})
+    assert driver.state is DriverState.FAULT  # no silent recovery
+    driver.reset()
+    assert driver.state is DriverState.ENABLED
+
+
+def test_fatal_error_code_exits_motor_mode(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.1, {"knee": 3.0, "ankle": 0.0})
+    motors.emulators[1].error_code = 2  # over-current
+    run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
+    assert driver.fault is Fault.MOTOR_ERROR
+    time.sleep(0.02)
+    assert not motors.emulators[1].motor_mode and not motors.emulators[2].motor_mode
+
+
+def test_under_voltage_is_not_fatal(rig):
+    driver, motors = rig
+    driver.enable()
+    motors.emulators[1].error_code = 4
+    run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
+    assert driver.state is DriverState.ENABLED
+
+
+def test_temperature_derates_then_faults(rig):
+    driver, motors = rig
+    driver.enable()
+    motors.emulators[1].temperature_override_c = 70.0  # halfway between 60 and 80
+    run_cycles(driver, 0.35, {"knee": 10.0, "ankle": 0.0})
+    time.sleep(0.02)
+    # The torque limit (12 N·m for this patient) is derated to half: 10 N·m asked, 6 given.
+    assert motors.last_command(1).t_ff == pytest.approx(6.0, abs=0.1)
+    motors.emulators[1].temperature_override_c = 85.0
+    run_cycles(driver, 0.05, {"knee": 10.0, "ankle": 0.0})
+    assert driver.fault is Fault.OVER_TEMPERATURE
+
+
+def test_estop_latched_until_reenabled(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.1, {"knee": 5.0, "ankle": 0.0})
+    driver.estop()
+    time.sleep(0.02)
+    assert driver.fault is Fault.ESTOP
+    assert not motors.emulators[1].motor_mode
+    run_cycles(driver, 0.05, {"knee": 5.0, "ankle": 0.0})
+    assert driver.state is DriverState.FAULT
+    driver.disable()
+    driver.enable()
+    assert driver.state is DriverState.ENABLED and driver.fault is None
+
+
+def test_foreign_and_malformed_frames_counted(rig, maps):
+    driver, motors = rig
+    driver.enable()
+    for msg in (
+        can.Message(arbitration_id=0x123, data=b"\x01\x02"),
+        can.Message(arbitration_id=0, data=b"\x01\x02\x03"),  # our reply id, wrong DLC
+        can.Message(arbitration_id=0, data=b"\x09" + bytes(7)),  # unknown motor in D0
+        can.Message(arbitration_id=0x18FF0001, data=bytes(8), is_extended_id=True),
+    ):
+        motors.bus.send(msg)
+    time.sleep(0.02)
+    driver.cycle()
+    assert driver.counters.foreign_frames >= 4
+    assert driver.state is DriverState.ENABLED
+
+
+class FailingBus(can.BusABC):
+    """A bus whose send fails like a full SocketCAN queue."""
+
+    def __init__(self):
+        super().__init__(channel="failing")
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("Failed to transmit: No buffer space available",
+                                    error_code=errno.ENOBUFS)
+
+    def _recv_internal(self, timeout):
+        return None, False
+
+
+def test_send_error_is_a_fault_not_a_traceback(maps):
+    driver = MotorDriver(FailingBus(), maps, config=DriverConfig(startup_timeout=0.05))
+    with pytest.raises(NoReplyError, match="ENOBUFS"):
+        driver.enable()
+    # A send failure in the middle of a session, with the motors otherwise healthy:
+    driver.fault = None
+    driver.state = DriverState.ENABLED
+    for st in driver.status.values():
+        st.last_reply = time.monotonic()
+    driver.set_command("knee", 1.0)
+    driver.cycle()
+    assert driver.fault is Fault.BUS_ERROR
+    assert "ENOBUFS" in driver.fault_detail
+    assert driver.counters.send_errors >= 1
+    driver.close()
+    driver.close()  # idempotent
+
+
+def test_zero_refused_while_enabled(rig):
+    driver, _motors = rig
+    driver.enable()
+    with pytest.raises(Exception, match="refusing to set zero"):
+        driver.zero()
+    driver.disable()
+    assert driver.zero("knee") == ["knee"]
+
+
+def test_close_exits_motor_mode(rig):
+    driver, motors = rig
+    driver.enable()
+    run_cycles(driver, 0.05, {"knee": 2.0, "ankle": 0.0})
+    driver.close()
+    time.sleep(0.02)
+    assert not any(e.motor_mode for e in motors.emulators.values())
+
+
+def test_readings_report_joint_units(rig, maps):
+    driver, motors = rig
+    motors.positions[1] = 0.7
+    motors.positions[2] = 0.3
+    driver.enable()
+    readings = run_cycles(driver, 0.05)
+    assert readings["knee"].position == pytest.approx(0.7, abs=1e-3)
+    assert readings["ankle"].position == pytest.approx(-0.3, abs=1e-3)  # direction −1
+    assert readings["knee"].fresh
+
+
+def test_bus_load_estimate(rig):
+    driver, _ = rig
+    driver.enable()
+    run_cycles(driver, 0.3, {"knee": 1.0, "ankle": 0.0}, period=0.001)
+    load = driver.bus_load(1_000_000)
+    assert 0.05 < load < 1.0
