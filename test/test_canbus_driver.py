@@ -250,6 +250,27 @@ def test_foreign_and_malformed_frames_counted(rig, maps):
     assert driver.state is DriverState.ENABLED
 
 
+def test_own_frames_echoed_back_are_not_replies(maps):
+    """udp_multicast delivers a sender's own frames: a command must never read as a reply."""
+    channel = f"driver-echo-{next(_channels)}"
+    motors = Motors(channel, maps)
+    host = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+    driver = MotorDriver(host, maps, config=DriverConfig(startup_timeout=0.3))
+    try:
+        driver.enable()
+        # A command whose first byte is the motor's own id (p_des ≈ −12.4 rad) would parse as
+        # a reply from that motor if the echo were not recognised.
+        driver.commands["knee"].received_at = time.monotonic()
+        driver.commands["knee"].position = -12.4
+        driver.gains["knee"] = (1.0, 0.0)
+        run_cycles(driver, 0.05, {"ankle": 0.0})
+        assert driver.counters.echoed_frames > 0
+        assert driver.status["knee"].position == pytest.approx(0.0, abs=1e-3)
+    finally:
+        driver.close()
+        motors.close()
+
+
 class FailingBus(can.BusABC):
     """A bus whose send fails like a full SocketCAN queue."""
 

@@ -104,6 +104,7 @@ class DriverCounters:
     """Bus-level counters."""
 
     foreign_frames: int = 0
+    echoed_frames: int = 0
     rejected_commands: int = 0
     unknown_joints: int = 0
     nonfinite_commands: int = 0
@@ -183,6 +184,7 @@ class MotorDriver:
         self.command_stale = False
         self._enabled_at = -math.inf
         self._exit_on_fault = True
+        self._last_sent: dict[int, bytes] = {}
         self._closed = False
 
     # ----- frames ---------------------------------------------------------------------------
@@ -200,6 +202,7 @@ class MotorDriver:
         joint = self._by_id.get(frame.arbitration_id)
         if joint is not None:
             self.status[joint].sent += 1
+            self._last_sent[frame.arbitration_id] = frame.data
         self._count_frame()
         return True
 
@@ -232,7 +235,12 @@ class MotorDriver:
             if msg.is_error_frame or msg.is_remote_frame:
                 self.counters.foreign_frames += 1
                 continue
-            feedback = self.protocol.parse_feedback(msg.arbitration_id, bytes(msg.data),
+            data = bytes(msg.data)
+            if self._last_sent.get(msg.arbitration_id) == data and not msg.is_extended_id:
+                # Our own frame echoed back (udp_multicast, receive_own_messages buses).
+                self.counters.echoed_frames += 1
+                continue
+            feedback = self.protocol.parse_feedback(msg.arbitration_id, data,
                                                     msg.is_extended_id)
             if feedback is None or feedback.motor_id not in self._by_id:
                 self.counters.foreign_frames += 1
