@@ -1,0 +1,183 @@
+"""Master–slave control law of the slave leg: scalar math, one call per control tick.
+
+Modes (τ per joint, Ĝ = the patient model's gravity torque, f = gravity fraction)::
+
+    OFF      τ = 0
+    GRAVITY  τ = f Ĝ(q)                                   transparent: the leg feels weightless
+    FOLLOW   τ = f Ĝ(q) + Kp (q_m − q) + Kd (q̇_m − q̇) [+ M(q) q̈_m + V(q, q̇_m)]
+    HOLD     τ = f Ĝ(q) + Kp (q_hold − q) − Kd q̇          q_hold captured when HOLD is entered
+
+The optional feedforward uses the master's velocity and acceleration estimate (not the slave's
+noisy ones) and includes the model's viscous friction. Everything here may produce NaN from NaN
+input: the safety layer after it rejects that, and limits every torque.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+
+from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.patient import JointLimits
+
+#: Largest gains accepted (knee, ankle): beyond them the loop is stiff enough to hurt.
+MAX_KP = (150.0, 50.0)  # N·m/rad
+MAX_KD = (10.0, 3.0)  # N·m·s/rad
+
+
+class Mode(IntEnum):
+    """Control modes of the slave leg."""
+
+    OFF = 0
+    GRAVITY = 1
+    FOLLOW = 2
+    HOLD = 3
+
+
+@dataclass(frozen=True, slots=True)
+class ControlGains:
+    """PD gains per joint (knee, ankle), feedforward switch and gravity fraction (0..1).
+
+    Defaults: with gravity compensation they track a 0.5 Hz ±20° knee sine within about 2°
+    RMS for a 65 kg patient (test_control_closed_loop.py) and stay soft (a 10° knee error
+    costs 7 N·m). The damping gives ζ ≈ 0.6 at the knee (65 kg), ~10 % overshoot on a step
+    instead of ~40 % with kd = 2, and costs 1.4 N·m at 1 rad/s of velocity error.
+    """
+
+    kp: tuple[float, float] = (40.0, 10.0)
+    kd: tuple[float, float] = (5.0, 0.7)
+    feedforward: bool = False
+    gravity_fraction: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, maxima in (("kp", MAX_KP), ("kd", MAX_KD)):
+            values = getattr(self, name)
+            if not (isinstance(values, tuple) and len(values) == 2):
+                raise ValueError(f"ControlGains.{name}={values!r} must be a (knee, ankle) tuple")
+            for joint, value, top in zip(JOINT_NAMES, values, maxima, strict=True):
+                if not (isinstance(value, (int, float)) and math.isfinite(value)
+                        and 0.0 <= value <= top):
+                    raise ValueError(f"ControlGains.{name}[{joint}]={value!r} outside [0, {top}]")
+        if not isinstance(self.feedforward, bool):
+            raise ValueError(f"ControlGains.feedforward={self.feedforward!r} must be a bool")
+        f = self.gravity_fraction
+        if not (isinstance(f, (int, float)) and math.isfinite(f) and 0.0 <= f <= 1.0):
+            raise ValueError(f"ControlGains.gravity_fraction={f!r} outside [0, 1]")
+
+
+class Controller:
+    """The control law with its one piece of state: the mode and the captured hold pose.
+
+    With `limits` (a patient's ``limits``), references are clipped into each joint's range of
+    motion, and the reference velocity and acceleration of a clipped joint are zeroed.
+    """
+
+    __slots__ = ("_gains", "_hold", "_leg", "_limits", "_mode")
+
+    def __init__(
+        self,
+        leg: JointSpaceLeg,
+        gains: ControlGains | None = None,
+        limits: Mapping[str, JointLimits] | None = None,
+    ) -> None:
+        self._leg = leg
+        self._gains = gains or ControlGains()
+        self._limits = (
+            None if limits is None else tuple(
+                (limits[n].min_position, limits[n].max_position) for n in JOINT_NAMES)
+        )
+        self._mode = Mode.OFF
+        self._hold = (0.0, 0.0)
+
+    @property
+    def mode(self) -> Mode:
+        """The current mode."""
+        return self._mode
+
+    @property
+    def hold_pose(self) -> tuple[float, float]:
+        """(knee, ankle) pose held in HOLD mode (rad)."""
+        return self._hold
+
+    @property
+    def gains(self) -> ControlGains:
+        """The gains in use."""
+        return self._gains
+
+    def set_gains(self, gains: ControlGains) -> None:
+        """Replace the gains (already validated by `ControlGains`)."""
+        if not isinstance(gains, ControlGains):
+            raise TypeError(f"gains must be ControlGains, got {type(gains).__name__}")
+        self._gains = gains
+
+    def set_mode(self, mode: Mode, q_now: Sequence[float] | None = None) -> None:
+        """Switch mode; entering HOLD captures `q_now` (clipped into range) as the pose to hold.
+
+        Raises ValueError when HOLD gets no finite pose: holding an unknown pose is never
+        what the caller meant.
+        """
+        mode = Mode(mode)
+        if mode == Mode.HOLD:
+            if q_now is None or not all(math.isfinite(v) for v in q_now):
+                raise ValueError(f"HOLD needs a finite measured pose, got {q_now!r}")
+            self._hold = self._clip(q_now[0], q_now[1])
+        self._mode = mode
+
+    def _clip(self, knee: float, ankle: float) -> tuple[float, float]:
+        if self._limits is None:
+            return knee, ankle
+        (k_lo, k_hi), (a_lo, a_hi) = self._limits
+        return min(max(knee, k_lo), k_hi), min(max(ankle, a_lo), a_hi)
+
+    def compute(
+        self,
+        q: Sequence[float],
+        qd: Sequence[float],
+        q_ref: Sequence[float],
+        qd_ref: Sequence[float],
+        qdd_ref: Sequence[float] | None = None,
+    ) -> tuple[float, float]:
+        """(knee, ankle) torques (N·m) for measured q, q̇ and the master's q_m, q̇_m, q̈_m.
+
+        `q_ref`, `qd_ref`, `qdd_ref` are used in FOLLOW only (HOLD uses its own pose).
+        """
+        mode = self._mode
+        if mode == Mode.OFF:
+            return 0.0, 0.0
+        g = self._gains
+        q0, q1 = q
+        f = g.gravity_fraction
+        if f > 0.0:
+            g0, g1 = self._leg.gravity_torque(q0, q1)
+            g0 *= f
+            g1 *= f
+        else:
+            g0 = g1 = 0.0
+        if mode == Mode.GRAVITY:
+            return g0, g1
+        qd0, qd1 = qd
+        kp0, kp1 = g.kp
+        kd0, kd1 = g.kd
+        if mode == Mode.HOLD:
+            h0, h1 = self._hold
+            return g0 + kp0 * (h0 - q0) - kd0 * qd0, g1 + kp1 * (h1 - q1) - kd1 * qd1
+        # FOLLOW
+        r0, r1 = q_ref
+        v0, v1 = qd_ref
+        a0, a1 = (0.0, 0.0) if qdd_ref is None else qdd_ref
+        if self._limits is not None:
+            c0, c1 = self._clip(r0, r1)
+            if c0 != r0:
+                r0, v0, a0 = c0, 0.0, 0.0
+            if c1 != r1:
+                r1, v1, a1 = c1, 0.0, 0.0
+        t0 = g0 + kp0 * (r0 - q0) + kd0 * (v0 - qd0)
+        t1 = g1 + kp1 * (r1 - q1) + kd1 * (v1 - qd1)
+        if g.feedforward:
+            i0, i1 = self._leg.inverse((q0, q1), (v0, v1), (a0, a1))
+            s0, s1 = self._leg.gravity_torque(q0, q1)
+            t0 += i0 - s0
+            t1 += i1 - s1
+        return t0, t1

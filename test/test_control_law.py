@@ -1,0 +1,151 @@
+"""Control law modes, gains validation, hold capture, feedforward and holding feasibility."""
+
+import math
+
+import pytest
+from conftest import PATIENTS
+
+from exo_ros.control import MAX_KP, ControlGains, Controller, HoldingCheck, Mode, holding_feasible
+from exo_ros.patient import load_patient_file
+
+PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+HEAVY = load_patient_file(PATIENTS / "subject1_90kg_190cm.yaml")
+LEG = PATIENT.joint_space_leg()
+Q = (0.7, -0.1)
+QD = (0.3, -0.2)
+
+
+def controller(**gains):
+    return Controller(LEG, ControlGains(**gains), PATIENT.limits)
+
+
+def test_default_gains_are_gentle():
+    g = ControlGains()
+    assert g.kp == (40.0, 10.0) and g.kd == (5.0, 0.7)
+    assert g.gravity_fraction == 1.0 and g.feedforward is False
+
+
+@pytest.mark.parametrize(
+    ("field", "kwargs"),
+    [
+        ("kp", dict(kp=(-1.0, 10.0))),
+        ("kp", dict(kp=(MAX_KP[0] + 1, 10.0))),
+        ("kp", dict(kp=(40.0, math.nan))),
+        ("kp", dict(kp=40.0)),
+        ("kd", dict(kd=(2.0, math.inf))),
+        ("kd", dict(kd=(2.0,))),
+        ("gravity_fraction", dict(gravity_fraction=1.5)),
+        ("gravity_fraction", dict(gravity_fraction=math.nan)),
+        ("feedforward", dict(feedforward=1)),
+    ],
+)
+def test_gains_validation_names_the_field(field, kwargs):
+    with pytest.raises(ValueError, match=field):
+        ControlGains(**kwargs)
+
+
+def test_off_gives_zero_and_is_the_initial_mode():
+    c = controller()
+    assert c.mode == Mode.OFF
+    assert c.compute(Q, QD, (1.0, 0.0), (0.0, 0.0)) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.6, 1.0])
+def test_gravity_mode_is_the_scaled_model_gravity(fraction):
+    c = controller(gravity_fraction=fraction)
+    c.set_mode(Mode.GRAVITY)
+    g = LEG.gravity_torque(*Q)
+    assert c.compute(Q, QD, (1.0, 0.0), (0.0, 0.0)) == pytest.approx(
+        (fraction * g[0], fraction * g[1]))
+
+
+def test_follow_is_gravity_plus_pd():
+    c = controller()
+    c.set_mode(Mode.FOLLOW)
+    ref, vref = (0.8, 0.05), (0.5, 0.0)
+    g = LEG.gravity_torque(*Q)
+    expected = (g[0] + 40.0 * (ref[0] - Q[0]) + 5.0 * (vref[0] - QD[0]),
+                g[1] + 10.0 * (ref[1] - Q[1]) + 0.7 * (vref[1] - QD[1]))
+    assert c.compute(Q, QD, ref, vref) == pytest.approx(expected)
+
+
+def test_follow_feedforward_adds_inverse_dynamics_minus_gravity():
+    c = controller(feedforward=True, kp=(0.0, 0.0), kd=(0.0, 0.0))
+    c.set_mode(Mode.FOLLOW)
+    ref, vref, aref = Q, (0.5, -0.3), (2.0, 1.0)
+    # with zero gains and full gravity: τ = M(q) q̈_m + V(q, q̇_m) + G(q) = inverse dynamics
+    assert c.compute(Q, QD, ref, vref, aref) == pytest.approx(LEG.inverse(Q, vref, aref))
+    # without an acceleration estimate: velocity terms only
+    assert c.compute(Q, QD, ref, vref) == pytest.approx(LEG.inverse(Q, vref, (0.0, 0.0)))
+
+
+def test_follow_clips_references_and_drops_their_rates():
+    c = controller(gravity_fraction=0.0)
+    c.set_mode(Mode.FOLLOW)
+    knee_max = PATIENT.limits["knee"].max_position
+    tau = c.compute((knee_max, 0.0), (0.0, 0.0), (knee_max + 0.5, 0.0), (3.0, 0.0), (9.0, 0.0))
+    assert tau == pytest.approx((0.0, 0.0))
+
+
+def test_hold_captures_the_pose_and_damps_motion():
+    c = controller()
+    c.set_mode(Mode.HOLD, (0.9, 0.05))
+    assert c.hold_pose == (0.9, 0.05)
+    g = LEG.gravity_torque(*Q)
+    tau = c.compute(Q, QD, (5.0, 5.0), (9.0, 9.0))  # master ignored while holding
+    assert tau == pytest.approx((g[0] + 40.0 * (0.9 - Q[0]) - 5.0 * QD[0],
+                                 g[1] + 10.0 * (0.05 - Q[1]) - 0.7 * QD[1]))
+    c.set_mode(Mode.HOLD, (-1.0, 2.0))  # captured pose clipped into range
+    assert c.hold_pose == (0.0, PATIENT.limits["ankle"].max_position)
+
+
+def test_hold_at_the_measured_pose_holds_the_leg_still():
+    c = controller()
+    c.set_mode(Mode.HOLD, Q)
+    tau = c.compute(Q, (0.0, 0.0), None, None)
+    assert LEG.forward(Q, (0.0, 0.0), tau) == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+@pytest.mark.parametrize("pose", [None, (math.nan, 0.0), (0.5, math.inf)])
+def test_hold_refuses_an_unknown_pose(pose):
+    c = controller()
+    with pytest.raises(ValueError, match="HOLD"):
+        c.set_mode(Mode.HOLD, pose)
+    assert c.mode == Mode.OFF
+
+
+def test_set_gains_and_mode_values():
+    c = controller()
+    c.set_gains(ControlGains(kp=(20.0, 5.0)))
+    assert c.gains.kp == (20.0, 5.0)
+    with pytest.raises(TypeError):
+        c.set_gains({"kp": (1.0, 1.0)})
+    c.set_mode(2)
+    assert c.mode is Mode.FOLLOW
+    with pytest.raises(ValueError):
+        c.set_mode(7)
+
+
+def test_nan_input_propagates_for_the_safety_layer_to_reject():
+    c = controller()
+    c.set_mode(Mode.FOLLOW)
+    tau = c.compute(Q, QD, (math.nan, 0.0), (0.0, 0.0))
+    assert math.isnan(tau[0])
+
+
+def test_holding_feasible_reports_the_straight_knee_of_a_heavy_patient():
+    leg = HEAVY.joint_space_leg()
+    knee, ankle = holding_feasible(leg, (0.0, 0.0), HEAVY.limits)
+    assert isinstance(knee, HoldingCheck)
+    assert not knee.ok and abs(knee.required) == pytest.approx(19.07, abs=0.01)
+    assert knee.message() == "knee cannot be held at 0.0° with 15.0 N·m (needs 19.1 N·m)"
+    assert ankle.ok and "ankle holds" in ankle.message()
+    knee, _ = holding_feasible(leg, (math.radians(90), 0.0), HEAVY.limits)
+    assert knee.ok
+    knee, _ = holding_feasible(leg, (math.radians(60), 0.0), HEAVY.limits, torque_limits=(5, 15))
+    assert not knee.ok and knee.limit == 5
+
+
+def test_holding_feasible_with_a_nan_reference_is_not_ok():
+    knee, ankle = holding_feasible(LEG, (math.nan, 0.0), PATIENT.limits)
+    assert not knee.ok and not ankle.ok
