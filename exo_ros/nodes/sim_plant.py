@@ -1,0 +1,297 @@
+"""`sim_plant`: the slave leg and its motors, simulated behind a real CAN bus.
+
+Stands in for the hardware: `can_driver` talks to it exactly as to the AK motors (vcan0,
+a virtual or a udp_multicast bus), and the leg it moves is the patient model, optionally heavier
+or lighter than the controller's (`plant.mass_scale`) so that model error shows. Faults are
+parameters that can be changed at run time (`ros2 param set /sim_plant fault.knee.drop_replies
+true`). Publishes the true state on /sim/joint_states and timing, traffic and faults on
+/diagnostics (1 Hz).
+
+    ros2 run exo_ros sim_plant --ros-args -p bus.channel:=vcan0
+        -p patient_file:=config/patients/subject2_65kg_170cm.yaml    (one line)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from exo_ros.canbus.bus import BusOpenError, open_bus
+from exo_ros.device import Device
+from exo_ros.model.frames import JointFrame
+from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.nodes.common import (
+    STATE_QOS,
+    DeclaredParameters,
+    ParamSpec,
+    declare_device,
+    declare_patient,
+    run_node,
+)
+from exo_ros.patient import ConfigError, Patient
+from exo_ros.sim.plant import PlantDivergedError, SimulatedPlant, hanging_pose
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+#: Fault parameters per joint: name suffix -> SimulatedPlant.set_fault keyword.
+FAULTS = ("drop_replies", "freeze_encoder", "temperature_c", "error_code", "latency_s",
+          "reply_dlc")
+
+
+def _dlc(value: Any) -> str:
+    return "" if value in (6, 8) else f"reply_dlc must be 6 or 8, got {value!r}"
+
+
+def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[ParamSpec]:
+    """The node's parameter table; descriptions are the documentation (`ros2 param describe`)."""
+    specs = [
+        ParamSpec("rate_hz", 1000.0, "physics step and bus polling rate (dt = 1/rate_hz), Hz",
+                  (50.0, 5000.0), read_only=True),
+        ParamSpec("publish_rate_hz", 100.0, "rate of /sim/joint_states, Hz", (1.0, 1000.0),
+                  read_only=True),
+        ParamSpec("plant.mass_scale", 1.0, "plant masses and inertias / the patient file's: "
+                  "model error against the controller", (0.5, 2.0), read_only=True),
+        ParamSpec("plant.initial_knee", hanging[0], "initial knee flexion, rad (default: "
+                  "hanging at rest, π/2 + thigh_pitch)", (-math.pi, 1.5 * math.pi),
+                  read_only=True),
+        ParamSpec("plant.initial_ankle", hanging[1], "initial ankle dorsiflexion, rad (default "
+                  "−π/2: the passive foot hangs in line with the shank)", (-math.pi, math.pi),
+                  read_only=True),
+        ParamSpec("plant.encoder_noise_std", 0.0, "Gaussian noise on the reported position, "
+                  "motor rad (std)", (0.0, 0.1), read_only=True),
+        ParamSpec("plant.seed", 0, "seed of the encoder noise", (0, 2**31 - 1), read_only=True),
+        ParamSpec("plant.coulomb_velocity", 0.05, "tanh smoothing velocity of the Coulomb "
+                  "friction, rad/s (raised if needed for stability)", (1e-4, 1.0),
+                  read_only=True),
+        ParamSpec("plant.max_catch_up", 50, "most steps run in one timer callback after a "
+                  "stall; the rest are skipped and counted", (1, 1000), read_only=True),
+        ParamSpec("plant.latency_s", 0.0, "bus latency added to every reply, s (dynamic; "
+                  "resolution 1/rate_hz)", (0.0, 0.5), dynamic=True),
+    ]
+    for joint in joints:
+        specs.append(ParamSpec(f"plant.coulomb_friction.{joint}", 0.0,
+                               f"{joint} Coulomb friction, N·m (smoothed)", (0.0, 10.0),
+                               read_only=True))
+    for joint in joints:
+        p = f"fault.{joint}."
+        specs += [
+            ParamSpec(p + "drop_replies", False, f"{joint} motor obeys but never replies",
+                      dynamic=True),
+            ParamSpec(p + "freeze_encoder", False, f"{joint} encoder stuck at its last "
+                      "reading (the firmware's law sees the stale angle too)", dynamic=True),
+            ParamSpec(p + "temperature_c", -1.0, f"{joint} reported temperature, °C; "
+                      "negative = the thermal model", (-1.0, 250.0), dynamic=True),
+            ParamSpec(p + "error_code", 0, f"{joint} error byte in replies (0 none, 1 over-"
+                      "temperature, 2 over-current, ... 5 encoder); fatal codes remove torque",
+                      (0, 255), dynamic=True),
+            ParamSpec(p + "latency_s", 0.0, f"{joint} extra reply latency, s", (0.0, 0.5),
+                      dynamic=True),
+            ParamSpec(p + "reply_dlc", 8, f"{joint} reply length: 8, or 6 (firmware without "
+                      "temperature and error bytes)", (6, 8), dynamic=True, check=_dlc),
+        ]
+    return specs
+
+
+class SimPlantNode(Node):
+    """The simulated slave leg: emulated AK motors on the configured bus, RK4 at rate_hz."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_plant", **kwargs)
+        try:
+            self.device: Device = declare_device(self)
+            self.patient: Patient = declare_patient(self, self.device.torque_limits())
+            joints = self.device.joints
+            nominal = self.patient.joint_space_leg()
+            self.params = DeclaredParameters(self, plant_params(joints, hanging_pose(nominal)))
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            # rclpy checks type and range itself on declaration (-p rate_hz:=fast, :=3.0 for
+            # plant.mass_scale, an unquoted y read as a bool): one line, not a traceback.
+            raise ConfigError(f"node sim_plant: {exc}") from None
+        v = self.params.values
+        leg = JointSpaceLeg(self.patient.leg_model().scaled(v["plant.mass_scale"]),
+                            JointFrame(self.patient.thigh_pitch))
+        bus_cfg = self.device.bus
+        try:
+            self.bus = open_bus(bus_cfg.interface, bus_cfg.channel, bus_cfg.bitrate)
+        except BusOpenError as exc:
+            raise ConfigError(str(exc)) from None
+        try:
+            self.plant = SimulatedPlant(
+                leg, self.device.motors, self.bus, dt=1.0 / v["rate_hz"],
+                initial_position=(v["plant.initial_knee"], v["plant.initial_ankle"]),
+                coulomb_friction={j: v[f"plant.coulomb_friction.{j}"] for j in joints},
+                coulomb_velocity=v["plant.coulomb_velocity"],
+                encoder_noise_std=v["plant.encoder_noise_std"], seed=v["plant.seed"],
+                latency_s=v["plant.latency_s"], max_catch_up=v["plant.max_catch_up"])
+        except ValueError as exc:
+            self.bus.shutdown()
+            raise ConfigError(f"node sim_plant: {exc}") from None
+        for joint in joints:
+            self._apply_faults(joint, v)
+        self.params.on_change.append(self._on_change)
+        self._failed: str | None = None
+        self._cost_sum = 0.0
+        self._cost_max = 0.0
+        self._ticks = 0
+        self._window: tuple[float, int, int, int] | None = None  # time, steps, overruns, skipped
+        self.joint_pub = self.create_publisher(JointState, "/sim/joint_states", STATE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.step_timer = self.create_timer(1.0 / v["rate_hz"], self._tick)
+        self.create_timer(1.0 / v["publish_rate_hz"], self._publish_state)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f"sim_plant on {bus_cfg.interface}:{bus_cfg.channel}, patient "
+            f"{self.patient.id} (mass ×{v['plant.mass_scale']:g}), motors "
+            + ", ".join(f"{j}=id {m.can_id} {m.spec.model}" for j, m in self.device.motors.items())
+            + f", {v['rate_hz']:g} Hz")
+
+    # ----- parameters ---------------------------------------------------------------------
+
+    def _apply_faults(self, joint: str, values: dict[str, Any]) -> None:
+        p = f"fault.{joint}."
+        self.plant.set_fault(joint, **{name: values[p + name] for name in FAULTS})
+
+    def _on_change(self, changed: dict[str, Any]) -> None:
+        if "plant.latency_s" in changed:
+            self.plant.latency_s = changed["plant.latency_s"]
+        for joint in {name.split(".")[1] for name in changed if name.startswith("fault.")}:
+            self._apply_faults(joint, self.params.values)
+        self.get_logger().warn(f"fault injection changed: {changed}; active: "
+                               f"{self.plant.active_faults() or 'none'}")
+
+    # ----- the real-time loop -------------------------------------------------------------
+
+    def _tick(self) -> None:
+        """One timer callback: frames first, then the due steps, then frames again.
+
+        Replies carry the last step's state; the second pass answers frames that arrived while
+        stepping and sends replies whose latency ran out.
+        """
+        if self._failed:
+            return
+        start = time.perf_counter()
+        plant = self.plant
+        now = time.monotonic()
+        plant.process_frames(now)
+        try:
+            stepped = plant.advance(now)
+        except PlantDivergedError as exc:
+            self._failed = str(exc)
+            self.step_timer.cancel()
+            self.get_logger().error(f"plant stopped: {exc}")
+            return
+        if stepped or plant.pending_replies:
+            plant.process_frames(time.monotonic())
+        cost = time.perf_counter() - start
+        self._cost_sum += cost
+        self._ticks += 1
+        if cost > self._cost_max:
+            self._cost_max = cost
+
+    def _publish_state(self) -> None:
+        s = self.plant.state
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(JOINT_NAMES)
+        msg.position = list(s.position)
+        msg.velocity = list(s.velocity)
+        msg.effort = list(s.effort)
+        self.joint_pub.publish(msg)
+
+    # ----- diagnostics --------------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        plant = self.plant
+        sched = plant.scheduler
+        last = self._window or (now - sched.elapsed(now), 0, 0, 0)
+        span = max(now - last[0], 1e-9)
+        rate = (sched.steps - last[1]) / span
+        new_overruns = sched.overruns - last[2]
+        new_skipped = sched.skipped - last[3]
+        self._window = (now, sched.steps, sched.overruns, sched.skipped)
+        target = 1.0 / plant.dt
+        mean_us = 1e6 * self._cost_sum / self._ticks if self._ticks else 0.0
+        max_us = 1e6 * self._cost_max
+        self._cost_sum = self._cost_max = 0.0
+        self._ticks = 0
+
+        timing = DiagnosticStatus(name="sim_plant: timing", hardware_id="sim_plant")
+        timing.values = _kv(
+            step_rate_hz=f"{rate:.1f}", target_rate_hz=f"{target:g}",
+            real_time_factor=f"{rate / target:.4f}",
+            real_time_factor_total=f"{sched.real_time_factor(now):.4f}",
+            steps=sched.steps, late_steps=sched.late, skipped_steps=sched.skipped,
+            overruns=sched.overruns, overruns_last_window=new_overruns,
+            tick_cost_mean_us=f"{mean_us:.1f}", tick_cost_max_us=f"{max_us:.1f}",
+            plant_time_s=f"{plant.state.time:.3f}")
+        if self._failed:
+            timing.level, timing.message = ERROR, self._failed
+        elif rate < 0.95 * target or new_skipped:
+            timing.level, timing.message = WARN, (
+                f"{rate:.0f} of {target:g} steps/s, {new_skipped} steps skipped in the last "
+                "window")
+        else:
+            timing.level, timing.message = OK, f"{rate:.0f} steps/s"
+
+        c = plant.counters
+        bus = DiagnosticStatus(name="sim_plant: bus", hardware_id=self.device.bus.channel)
+        bus.values = _kv(interface=self.device.bus.interface, channel=self.device.bus.channel,
+                         **c.as_dict(), replies_pending=plant.pending_replies,
+                         latency_s=plant.latency_s)
+        bad = c.malformed + c.send_errors + c.recv_errors
+        bus.level = WARN if bad else OK
+        bus.message = (f"rx {c.rx} tx {c.tx}, foreign {c.foreign}, malformed {c.malformed}, "
+                       f"send errors {c.send_errors}")
+
+        statuses = [timing, bus]
+        faults = plant.active_faults()
+        s = plant.state
+        for i, (joint, emu) in enumerate(plant.emulators.items()):
+            st = DiagnosticStatus(name=f"sim_plant: {joint} motor",
+                                  hardware_id=f"can id {emu.motor_id}")
+            active = faults.get(joint, {})
+            st.values = _kv(model=emu.spec.model, motor_mode=emu.motor_mode,
+                            temperature_c=f"{emu.temperature_c:.1f}",
+                            model_temperature_c=f"{emu.model_temperature_c:.1f}",
+                            error_byte=emu.reported_error,
+                            position_rad=f"{s.position[i]:.5f}",
+                            velocity_rad_s=f"{s.velocity[i]:.5f}",
+                            effort_nm=f"{s.effort[i]:.4f}",
+                            active_faults=", ".join(f"{k}={v}" for k, v in active.items())
+                            or "none")
+            st.level = WARN if active else OK
+            st.message = ("injected: " + ", ".join(active)) if active else (
+                "motor mode" if emu.motor_mode else "idle (no motor mode)")
+            statuses.append(st)
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = statuses
+        self.diag_pub.publish(msg)
+
+    def close(self) -> None:
+        """Release the bus (the motors are simulated: nothing else to stop)."""
+        self.bus.shutdown()
+
+
+def _kv(**values: Any) -> list[KeyValue]:
+    return [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+
+
+def _close(node: Node) -> None:
+    if isinstance(node, SimPlantNode):
+        node.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script `sim_plant`."""
+    return run_node(SimPlantNode, args=args, on_exit=_close)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,261 @@
+"""sim_plant as a process: CAN replies over udp_multicast, topics and dynamic faults over DDS.
+
+Run inside an isolated network namespace (multicast and DDS discovery must not leave the box):
+``scripts/in-netns.sh python -m pytest -q test/test_sim_plant_node.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+#: Not `from conftest import ...`: test/vm has a conftest too, and the name is ambiguous.
+ROOT = Path(__file__).resolve().parent.parent
+PATIENTS = ROOT / "config" / "patients"
+
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.ros,
+    pytest.mark.skipif(os.environ.get("EXO_IN_NETNS") != "1",
+                       reason="needs an isolated network namespace: scripts/in-netns.sh"),
+]
+
+GROUP = "239.74.163.2"
+DOMAIN = 40 + os.getpid() % 50
+PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while not (value := predicate()):
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(0.02)
+    return value
+
+
+def start_node(log: Path, *ros_args: str) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), PYTHONUNBUFFERED="1",
+               RCUTILS_COLORIZED_OUTPUT="0", OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
+                                          if p))
+    return subprocess.Popen(
+        [sys.executable, "-m", "exo_ros.nodes.sim_plant", "--ros-args", *ros_args],
+        stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT) -> int | None:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+            return None
+    return proc.returncode
+
+
+class Probe:
+    """rclpy in the test process, with its own context: subscriptions and a parameter client."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN)
+        self.node = rclpy.create_node(f"sim_plant_probe_{os.getpid()}", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list[Any]] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def subscribe(self, topic: str, msg_type: Any, qos: Any) -> None:
+        self.messages[topic] = []
+
+        def record(msg: Any) -> None:
+            with self._lock:
+                self.messages[topic].append(msg)
+
+        self.node.create_subscription(msg_type, topic, record, qos)
+
+    def received(self, topic: str) -> list[Any]:
+        with self._lock:
+            return list(self.messages[topic])
+
+    def set_parameters(self, **values: Any) -> list[Any]:
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.node.create_client(SetParameters, "/sim_plant/set_parameters")
+        wait_for(client.service_is_ready, 10.0, "/sim_plant/set_parameters")
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        future = client.call_async(request)
+        wait_for(future.done, 10.0, "set_parameters response")
+        self.node.destroy_client(client)
+        return future.result().results
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+class HostBus:
+    """The test as the CAN host on the node's udp_multicast group."""
+
+    def __init__(self) -> None:
+        import can
+
+        from exo_ros.canbus.protocol import AkMitProtocol
+        from exo_ros.device import load_device_file
+
+        self.device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
+        self.proto = AkMitProtocol({m.can_id: m.spec for m in self.device.motors.values()})
+        self.bus = can.Bus(interface="udp_multicast", channel=GROUP)
+
+    def enter(self, motor_id: int) -> None:
+        from exo_ros.canbus.protocol import to_message
+
+        self.bus.send(to_message(self.proto.enable_frames(motor_id)[0]))
+
+    def replies(self, seconds: float) -> list[Any]:
+        """Feedback received within ``seconds`` (udp_multicast echoes our own frames: skipped)."""
+        out = []
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=left)
+            if msg is None or msg.arbitration_id != self.proto.master_id:
+                continue
+            fb = self.proto.parse_feedback(msg.arbitration_id, msg.data, msg.is_extended_id)
+            if fb is not None:
+                out.append(fb)
+        return out
+
+    def ask(self, motor_id: int, seconds: float = 0.3) -> list[Any]:
+        self.enter(motor_id)
+        return [fb for fb in self.replies(seconds) if fb.motor_id == motor_id]
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def host() -> Iterator[HostBus]:
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    h = HostBus()
+    yield h
+    h.close()
+
+
+def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from exo_ros.nodes.common import STATE_QOS
+
+    proc = start_node(tmp_path / "sim_plant.log", "-p", "bus.interface:=udp_multicast",
+                      "-p", f"bus.channel:={GROUP}", "-p", f"patient_file:={PATIENT}",
+                      "-p", "fault.ankle.temperature_c:=55.0")
+    probe = Probe()
+    try:
+        probe.subscribe("/sim/joint_states", JointState, STATE_QOS)
+        probe.subscribe("/diagnostics", DiagnosticArray, 10)
+
+        def knee_reply() -> list[Any]:
+            assert proc.poll() is None, (tmp_path / "sim_plant.log").read_text()
+            return host.ask(1, 0.2)
+
+        (fb,) = wait_for(knee_reply, 20.0, "a reply from motor 1 after ENTER")
+        hanging = math.pi / 2  # seated: the default pose is the zero-torque rest
+        assert fb.position == pytest.approx(hanging, abs=1e-3) and fb.error_code == 0
+        (ankle,) = host.ask(2)
+        assert ankle.temperature_c == 55.0 and ankle.position == pytest.approx(-math.pi / 2,
+                                                                               abs=1e-3)
+
+        states = wait_for(lambda: probe.received("/sim/joint_states"), 10.0, "/sim/joint_states")
+        js = states[-1]
+        assert list(js.name) == ["knee", "ankle"]
+        assert js.position[0] == pytest.approx(hanging, abs=1e-3)
+        assert js.header.stamp.sec > 0
+
+        results = probe.set_parameters(**{"fault.knee.drop_replies": True})
+        assert results[0].successful, results[0].reason
+        assert host.ask(1) == []  # applied at once: the motor obeys but never answers
+        assert len(host.ask(2)) == 1
+        refused = probe.set_parameters(**{"fault.knee.error_code": 300})
+        assert not refused[0].successful
+        fixed = probe.set_parameters(**{"plant.mass_scale": 1.5})
+        assert not fixed[0].successful and "read-only" in fixed[0].reason
+        probe.set_parameters(**{"fault.knee.drop_replies": False, "fault.knee.error_code": 5})
+        (fb,) = host.ask(1)
+        assert fb.error_code == 5
+
+        def diag() -> dict[str, dict[str, str]]:
+            for array in reversed(probe.received("/diagnostics")):
+                named = {s.name: {kv.key: kv.value for kv in s.values} for s in array.status}
+                if "error_code=5" in named.get("sim_plant: knee motor", {}).get(
+                        "active_faults", ""):
+                    return named
+            return {}
+
+        named = wait_for(diag, 5.0, "/diagnostics with the knee fault")
+        timing, bus = named["sim_plant: timing"], named["sim_plant: bus"]
+        assert float(timing["step_rate_hz"]) > 0 and int(timing["steps"]) > 0
+        assert int(bus["tx"]) >= 3 and int(bus["dropped"]) == 1  # the ENTER while dropping
+        assert int(bus["host_bound"]) >= 1  # udp_multicast loops our own replies back
+        assert "temperature_c=55.0" in named["sim_plant: ankle motor"]["active_faults"]
+    finally:
+        probe.close()
+        code = stop(proc)
+    log = (tmp_path / "sim_plant.log").read_text()
+    assert code == 0, log
+    assert "Traceback" not in log
+
+
+@pytest.mark.parametrize(("case", "expected"), [
+    ("mass", "patient.mass_kg"),
+    ("type", "rate_hz"),
+    ("range", "plant.mass_scale"),
+])
+def test_bad_configuration_exits_2_with_one_line(tmp_path, case, expected) -> None:
+    patient = PATIENT
+    extra: list[str] = []
+    if case == "mass":
+        patient = tmp_path / "bad.yaml"
+        patient.write_text(PATIENT.read_text().replace("mass_kg: 65.0", "mass_kg: 5.0"))
+    elif case == "type":
+        extra = ["-p", "rate_hz:=fast"]
+    else:
+        extra = ["-p", "plant.mass_scale:=3.0"]
+    proc = start_node(tmp_path / "bad.log", "-p", "bus.interface:=virtual",
+                      "-p", "bus.channel:=unused", "-p", f"patient_file:={patient}", *extra)
+    try:
+        code = proc.wait(30)
+    finally:
+        stop(proc)
+    log = (tmp_path / "bad.log").read_text()
+    assert code == 2, log
+    assert expected in log and "Traceback" not in log
+    assert len(log.strip().splitlines()) == 1, log
