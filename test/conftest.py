@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
+from paths import PATIENTS
 
 from exo_ros.model import LegModel
-
-ROOT = Path(__file__).resolve().parent.parent
-PATIENTS = ROOT / "config" / "patients"
 
 
 @pytest.fixture(scope="session")
@@ -19,5 +15,5 @@ def paper_leg() -> LegModel:
 
 
 @pytest.fixture(scope="session")
-def subject1_file() -> Path:
+def subject1_file():
     return PATIENTS / "subject1_90kg_190cm.yaml"

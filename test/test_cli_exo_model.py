@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PATIENTS
+from paths import PATIENTS
 
 
 def run(*args, check=True):

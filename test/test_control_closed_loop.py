@@ -8,7 +8,7 @@ second cycle on. The plant has passive end stops (tissue) beyond the hard limits
 import math
 
 import pytest
-from conftest import PATIENTS
+from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.model.joint_space import JointSpaceLeg

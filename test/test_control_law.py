@@ -3,7 +3,7 @@
 import math
 
 import pytest
-from conftest import PATIENTS
+from paths import PATIENTS
 
 from exo_ros.control import MAX_KP, ControlGains, Controller, HoldingCheck, Mode, holding_feasible
 from exo_ros.patient import load_patient_file

@@ -8,7 +8,7 @@ import venv
 import xml.etree.ElementTree as ET
 
 import pytest
-from conftest import ROOT
+from paths import ROOT
 
 IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "install", "log", "out", "*.egg-info",
                                 "__pycache__", ".pytest_cache", ".ruff_cache")

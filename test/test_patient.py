@@ -4,7 +4,7 @@ import math
 import textwrap
 
 import pytest
-from conftest import PATIENTS
+from paths import PATIENTS
 
 from exo_ros.patient import (
     ConfigError,

@@ -6,9 +6,9 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PATIENTS, ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from paths import PATIENTS, ROOT
 
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import (

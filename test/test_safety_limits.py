@@ -3,9 +3,9 @@
 import math
 
 import pytest
-from conftest import PATIENTS
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paths import PATIENTS
 
 from exo_ros.patient import JointLimits, load_patient_file
 from exo_ros.safety import (

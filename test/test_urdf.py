@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from conftest import PATIENTS
+from paths import PATIENTS
 
 from exo_ros.model.urdf import leg_urdf
 from exo_ros.patient import load_patient_file

@@ -438,11 +438,13 @@ class MotorDriver:
         return self.readings(now)
 
     def _check_faults(self, now: float) -> None:
+        silent = [f"{j} (id {st.can_id}) silent for {st.reply_age(now) * 1e3:.0f} ms"
+                  for j, st in self.status.items()
+                  if st.reply_age(now) > self.config.reply_timeout]
+        if silent:
+            self._latch(Fault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
+            return
         for joint, st in self.status.items():
-            if st.reply_age(now) > self.config.reply_timeout:
-                self._latch(Fault.REPLY_TIMEOUT, f"{joint} (id {st.can_id}) silent for "
-                            f"{st.reply_age(now) * 1e3:.0f} ms", exit_mode=False)
-                return
             if st.severity is Severity.FATAL:
                 self._latch(Fault.MOTOR_ERROR, f"{joint} (id {st.can_id}) error code "
                             f"{st.error_code}", exit_mode=True)

@@ -230,34 +230,55 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
              on_exit: Callable[[Node], None] | None = None) -> int:
     """Initialise rclpy, build the node, spin it, and always run `on_exit` (safe stop).
 
-    A ConfigError while building the node is printed as one line and exits with status 2.
-    The EventsExecutor holds a 1 kHz timer with far less jitter and CPU than the default
-    executors on this class of machine (bench/README.md).
+    A ConfigError (or rclpy's own refusal of a parameter type or range) while building the
+    node is printed as one line and exits with status 2.
+
+    Executor: the EventsExecutor, driven by `spin_once` in a loop. On this class of machine it
+    holds a 1 kHz timer as well as the SingleThreadedExecutor at a third of the CPU
+    (bench/README.md); its `spin()` in the Jazzy wheels neither fires timers nor returns on
+    SIGINT, so it is never used. The loop ends when SIGINT/SIGTERM shut the context down.
     """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
     rclpy.init(args=args if args is not None else sys.argv)
     node: Node | None = None
-    status = 0
     try:
         try:
             node = make()
-        except ConfigError as exc:
+        except (ConfigError, InvalidParameterTypeException,
+                InvalidParameterValueException) as exc:
             print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - before logging
             return 2
-        if events_executor:
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-        else:
-            from rclpy.executors import SingleThreadedExecutor
-
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
-            executor.spin()
+        spin(node, events_executor=events_executor)
     finally:
         if node is not None:
             if on_exit is not None:
                 on_exit(node)
             node.destroy_node()
         rclpy.try_shutdown()
-    return status
+    return 0
+
+
+def make_executor(events_executor: bool = True, context: Any = None) -> Any:
+    """The executor every exo_ros process uses (see `run_node`)."""
+    if events_executor:
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(*nodes: Node, events_executor: bool = True,
+         until: Callable[[], bool] | None = None) -> None:
+    """Spin `nodes` until shutdown (SIGINT/SIGTERM) or until `until()` is true."""
+    context = nodes[0].context
+    executor = make_executor(events_executor, context)
+    for node in nodes:
+        executor.add_node(node)
+    with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
+        while context.ok() and not (until is not None and until()):
+            executor.spin_once(timeout_sec=0.1)
+    for node in nodes:
+        executor.remove_node(node)

@@ -1,0 +1,381 @@
+"""`can_driver`: lifecycle node around `MotorDriver` (the motors of the slave leg).
+
+configure  open the bus (kernel id filters on socketcan) and check every motor answers
+activate   enter motor mode, read the state, ramp torque in from zero
+deactivate zero torque, then exit motor mode
+cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, exit, close
+
+Subscribes /slave/joint_commands (JointState: effort N·m, optional position/velocity for the
+motor-side impedance with the configured gains; matched by joint name) and /estop (Bool,
+transient-local). Publishes /slave/joint_states at the bus cycle rate and /diagnostics.
+With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to active.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from exo_ros.canbus.bus import BusOpenError, open_bus
+from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
+from exo_ros.canbus.errors import CanbusError
+from exo_ros.device import Device
+from exo_ros.nodes.common import (
+    ESTOP_QOS,
+    STATE_QOS,
+    DeclaredParameters,
+    ParamSpec,
+    declare_device,
+    declare_patient,
+    run_node,
+)
+from exo_ros.patient import ConfigError, Patient
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
+    """The driver's parameter table (documentation is the description)."""
+    specs = [
+        ParamSpec("autostart", True, "configure and activate on start-up", read_only=True),
+        ParamSpec("autostart_retry_s", 1.0, "with autostart: retry a failed configure every this "
+                  "many s (motors not powered yet); 0 = give up", (0.0, 60.0), read_only=True),
+        ParamSpec("rate_hz", 500.0, "bus cycle rate: one command and one reply per motor",
+                  (10.0, 1900.0), read_only=True),
+        ParamSpec("command_timeout", 0.05, "s without a fresh command → zero torque (WARN)",
+                  (0.005, 1.0), read_only=True),
+        ParamSpec("reply_timeout", 0.02, "s without a motor reply → ERROR, all motors off",
+                  (0.002, 1.0), read_only=True),
+        ParamSpec("startup_timeout", 0.5, "s to wait for each motor at configure/activate",
+                  (0.05, 2.0), read_only=True),
+        ParamSpec("ramp_time", 0.5, "s to ramp torque in after every activation",
+                  (0.0, 5.0), read_only=True),
+        ParamSpec("temperature_soft_c", 60.0, "°C where torque derating starts",
+                  (20.0, 120.0), read_only=True),
+        ParamSpec("temperature_hard_c", 80.0, "°C where the driver faults",
+                  (25.0, 130.0), read_only=True),
+        ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
+                  read_only=True),
+    ]
+    for joint in joints:
+        specs += [
+            ParamSpec(f"gains.{joint}.kp", 0.0, f"{joint} motor-side stiffness, N·m/rad, used "
+                      "only with a commanded position", (0.0, 200.0), read_only=True),
+            ParamSpec(f"gains.{joint}.kd", 0.0, f"{joint} motor-side damping, N·m·s/rad, used "
+                      "only with a commanded position/velocity", (0.0, 5.0), read_only=True),
+        ]
+    return specs
+
+
+class CanDriverNode(LifecycleNode):
+    """The slave leg's motors as a ROS 2 lifecycle node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("can_driver", **kwargs)
+        self.device: Device = declare_device(self)
+        self.patient: Patient | None
+        try:
+            self.patient = declare_patient(self, self.device.torque_limits())
+        except ConfigError as exc:
+            if "no patient given" not in str(exc):
+                raise
+            self.patient = None
+            self.get_logger().warning("no patient file: torques limited by the device only")
+        self.params = DeclaredParameters(self, driver_params(self.device.joints))
+        self.driver: MotorDriver | None = None
+        self.estop_engaged = False
+        self._timer = None
+        self._diag_timer = None
+        self._states_pub = None
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._cycle_times: list[float] = []
+        self._published_rx: dict[str, int] = {}
+        self._last_cycle = math.nan
+        self._max_period = 0.0
+        self.create_subscription(JointState, "/slave/joint_commands", self._on_command, STATE_QOS)
+        self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_QOS)
+        self.create_service(Trigger, "~/zero", self._on_zero)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._retry_timer = None
+        if self.params["autostart"]:
+            self._autostart()
+
+    def lifecycle_state(self) -> str:
+        """The current lifecycle state label (unconfigured, inactive, active, ...)."""
+        return self._state_machine.current_state[1]
+
+    def _autostart(self) -> None:
+        """Configure and activate; with autostart_retry_s, keep trying until the motors answer."""
+        if self.lifecycle_state() == "unconfigured":
+            self.trigger_configure()
+        if self.lifecycle_state() == "inactive":
+            self.trigger_activate()
+        retry = self.params["autostart_retry_s"]
+        if self.lifecycle_state() == "active" or retry <= 0.0:
+            if self._retry_timer is not None:
+                self.destroy_timer(self._retry_timer)
+                self._retry_timer = None
+            return
+        if self._retry_timer is None:
+            self.get_logger().warning(f"autostart: retrying every {retry:g} s")
+            self._retry_timer = self.create_timer(retry, self._autostart)
+
+    # ----- lifecycle ------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bus and check every motor answers (→ inactive, or stay unconfigured)."""
+        p = self.params
+        bus_cfg = self.device.bus
+        try:
+            config = DriverConfig(
+                reply_timeout=p["reply_timeout"], command_timeout=p["command_timeout"],
+                ramp_time=p["ramp_time"], temperature_soft_c=p["temperature_soft_c"],
+                temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"])
+            limits = ({j: lim.max_effort for j, lim in self.patient.limits.items()}
+                      if self.patient else None)
+            gains = {j: (p[f"gains.{j}.kp"], p[f"gains.{j}.kd"]) for j in self.device.joints}
+            from exo_ros.canbus.protocol import get_protocol
+
+            protocol = get_protocol(self.device.protocol,
+                                    {m.can_id: m.spec for m in self.device.motors.values()})
+            bus = open_bus(bus_cfg.interface, bus_cfg.channel, bus_cfg.bitrate,
+                           can_filters=protocol.can_filters())
+        except (BusOpenError, ValueError, CanbusError) as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.driver = MotorDriver(bus, self.device.motors, protocol=protocol, config=config,
+                                  effort_limits=limits, gains=gains)
+        try:
+            self.driver.check_motors()
+        except CanbusError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            self.driver.close()
+            self.driver = None
+            return TransitionCallbackReturn.FAILURE
+        self._states_pub = self.create_publisher(JointState, "/slave/joint_states", STATE_QOS)
+        self._timer = self.create_timer(1.0 / p["rate_hz"], self._on_cycle)
+        self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate_hz"], self._publish_diag)
+        self.get_logger().info(
+            f"configured: {bus_cfg.interface}:{bus_cfg.channel}, motors "
+            + ", ".join(f"{j}=id {m.can_id} ({m.spec.model})"
+                        for j, m in self.device.motors.items()))
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
+        if self.estop_engaged:
+            self.get_logger().error("activate refused: /estop is engaged")
+            return TransitionCallbackReturn.FAILURE
+        assert self.driver is not None
+        try:
+            self.driver.enable()
+        except CanbusError as exc:
+            self.get_logger().error(f"activate failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info("active: motor mode on, torque ramping in")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Zero torque, exit motor mode (→ inactive)."""
+        if self.driver is not None:
+            self.driver.disable()
+        self.get_logger().info("inactive: zero torque, motor mode off")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the bus (→ unconfigured)."""
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Zero torque, exit motor mode, close the bus (→ finalized)."""
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """An exception in a transition: make the motors safe first."""
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _teardown(self) -> None:
+        for timer in (self._timer, self._diag_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._timer = self._diag_timer = None
+        if self._states_pub is not None:
+            self.destroy_publisher(self._states_pub)
+            self._states_pub = None
+        if self.driver is not None:
+            self.driver.close()
+            self.driver = None
+        self._published_rx = {}
+
+    def safe_stop(self) -> None:
+        """Every exit path: zero torque and exit motor mode, even after rclpy shut down."""
+        if self.driver is not None:
+            self.driver.close()
+
+    # ----- callbacks ------------------------------------------------------------------------
+
+    def _on_command(self, msg: JointState) -> None:
+        driver = self.driver
+        if driver is None:
+            return
+        n = len(msg.name)
+        if len(msg.effort) != n or len(msg.position) not in (0, n) or len(msg.velocity) not in (
+                0, n):
+            driver.counters.rejected_commands += 1
+            return
+        for i, joint in enumerate(msg.name):
+            driver.set_command(
+                joint, msg.effort[i],
+                msg.position[i] if msg.position else None,
+                msg.velocity[i] if msg.velocity else None)
+
+    def _on_estop(self, msg: Bool) -> None:
+        if msg.data and not self.estop_engaged:
+            self.get_logger().error("E-STOP: zero torque, motor mode off (latched until "
+                                    "re-activation)")
+            if self.driver is not None and self.driver.state in (DriverState.ENABLED,
+                                                                 DriverState.FAULT):
+                self.driver.estop()
+        self.estop_engaged = bool(msg.data)
+
+    def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        state = self.lifecycle_state()
+        if state != "inactive" or self.driver is None:
+            response.success = False
+            response.message = f"zero is only allowed when inactive (now {state})"
+            return response
+        try:
+            joints = self.driver.zero()
+        except CanbusError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.success = True
+        response.message = "zero set on " + ", ".join(joints) + " (motors silent ~1 s)"
+        self.get_logger().warning(response.message)
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        driver = self.driver
+        if driver is None or driver.state is not DriverState.FAULT:
+            response.success = False
+            response.message = "nothing to reset"
+            return response
+        if self.estop_engaged or (driver.fault is not None and driver.fault.name == "ESTOP"):
+            response.success = False
+            response.message = "e-stop: release /estop and re-activate the node"
+            return response
+        try:
+            driver.reset()
+        except CanbusError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.success, response.message = True, "fault cleared, torque ramping in"
+        self.get_logger().warning(response.message)
+        return response
+
+    def _on_cycle(self) -> None:
+        driver = self.driver
+        if driver is None:
+            return
+        now = time.monotonic()
+        if self._last_cycle == self._last_cycle:
+            self._max_period = max(self._max_period, now - self._last_cycle)
+        self._last_cycle = now
+        self._cycle_times.append(now)
+        if len(self._cycle_times) > 4000:
+            del self._cycle_times[:2000]
+        before = driver.fault
+        readings = driver.cycle()
+        if driver.fault is not None and before is None:
+            self.get_logger().error(f"FAULT {driver.fault.name}: {driver.fault_detail}; all "
+                                    "motors at zero torque")
+        # Only joints with a reply since the last message: an old reading never goes out with
+        # a new stamp (after exit motor mode the motors are silent and so is this topic).
+        fresh = []
+        for j, r in readings.items():
+            received = driver.status[j].received
+            if r.fresh and received > self._published_rx.get(j, 0):
+                fresh.append((j, r))
+                self._published_rx[j] = received
+        if fresh and self._states_pub is not None:
+            msg = JointState()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.name = [j for j, _ in fresh]
+            msg.position = [r.position for _, r in fresh]
+            msg.velocity = [r.velocity for _, r in fresh]
+            msg.effort = [r.effort for _, r in fresh]
+            self._states_pub.publish(msg)
+
+    def _publish_diag(self) -> None:
+        driver = self.driver
+        if driver is None:
+            return
+        now = time.monotonic()
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        times = [t for t in self._cycle_times if now - t <= 1.0]
+        rate = len(times) / 1.0
+        c = driver.counters
+        level = OK
+        message = driver.state.value
+        if driver.state is DriverState.FAULT:
+            level, message = ERROR, f"FAULT {driver.fault.name}: {driver.fault_detail}"
+        elif driver.state is DriverState.ENABLED and driver.command_stale:
+            level, message = WARN, "no fresh command: zero torque"
+        bus = DiagnosticStatus(level=level, name="can_driver: bus", message=message,
+                               hardware_id=f"{self.device.bus.interface}:{self.device.bus.channel}")
+        bus.values = _kv(
+            state=driver.state.value, fault=driver.fault.name if driver.fault else "none",
+            bus_load=f"{driver.bus_load(self.device.bus.bitrate):.3f}",
+            cycle_rate_hz=f"{rate:.1f}", max_cycle_period_ms=f"{self._max_period * 1e3:.2f}",
+            foreign_frames=c.foreign_frames, rejected_commands=c.rejected_commands,
+            nonfinite_commands=c.nonfinite_commands, unknown_joints=c.unknown_joints,
+            command_timeouts=c.command_timeouts, send_errors=c.send_errors,
+            estop=self.estop_engaged)
+        self._max_period = 0.0
+        arr.status.append(bus)
+        for joint, st in driver.status.items():
+            age = st.reply_age(now)
+            lvl, msg = OK, "ok"
+            if driver.state is DriverState.ENABLED and age > driver.config.reply_timeout:
+                lvl, msg = ERROR, "no reply"
+            elif st.severity.value >= 2:
+                lvl, msg = ERROR, f"error code {st.error_code}"
+            elif st.derate < 1.0 or st.severity.value == 1:
+                lvl, msg = WARN, f"hot: torque derated to {st.derate:.0%}"
+            status = DiagnosticStatus(level=lvl, name=f"can_driver: {joint} motor",
+                                      message=msg, hardware_id=f"can id {st.can_id}")
+            status.values = _kv(
+                temperature_c="n/a" if st.temperature_c is None else f"{st.temperature_c:.1f}",
+                error_code="n/a" if st.error_code is None else st.error_code,
+                reply_age_ms="inf" if math.isinf(age) else f"{age * 1e3:.1f}",
+                frames_sent=st.sent, frames_received=st.received, replies_missed=st.missed,
+                commands_clamped=st.clamped, derate=f"{st.derate:.2f}",
+                position=f"{st.position:.4f}", effort=f"{st.effort:.3f}")
+            arr.status.append(status)
+        self._diag_pub.publish(arr)
+
+
+def _kv(**values: Any) -> list[KeyValue]:
+    return [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+
+
+def main(args: list[str] | None = None) -> int:
+    """`ros2 run exo_ros can_driver`."""
+    return run_node(CanDriverNode, args=args,
+                    on_exit=lambda node: node.safe_stop())  # type: ignore[attr-defined]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,194 @@
+"""Process-level test harness: nodes as real processes, watched over real DDS.
+
+launch_testing is not on PyPI, so this plays its part with pytest: start nodes with
+`python -m exo_ros.nodes.<name>`, watch topics with an rclpy probe node in the test process,
+wait on conditions with timeouts, stop with SIGINT and check exit codes and logs.
+
+Multi-process tests need an isolated network namespace (DDS discovery and udp_multicast send
+multicast): they are marked `netns` and skip unless `scripts/in-netns.sh` set EXO_IN_NETNS=1.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from paths import PATIENTS, ROOT  # noqa: F401 - re-exported for the process tests
+
+needs_netns = pytest.mark.skipif(
+    os.environ.get("EXO_IN_NETNS") != "1",
+    reason="needs an isolated network namespace: run through scripts/in-netns.sh (./dev.sh test)",
+)
+
+_domains = iter(range(1, 100))
+_groups = iter(range(10, 250))
+
+
+def fresh_domain() -> int:
+    """A ROS_DOMAIN_ID not used by another test in this process (and offset per process)."""
+    return (next(_domains) + 7 * (os.getpid() % 13)) % 100 + 100
+
+
+def fresh_group() -> str:
+    """A multicast group for python-can's udp_multicast, unique within this process."""
+    return f"239.74.{(os.getpid() % 200) + 1}.{next(_groups)}"
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str, poll: float = 0.02) -> Any:
+    """Poll until `predicate()` is truthy; fail the test with `what` after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(poll)
+
+
+class NodeProcess:
+    """One node as a subprocess with its output in a log file."""
+
+    def __init__(self, module: str, ros_args: Iterable[str], domain: int, log_dir: Path,
+                 name: str | None = None, env: dict[str, str] | None = None) -> None:
+        self.name = name or module.rsplit(".", 1)[-1]
+        self.log_path = log_dir / f"{self.name}.log"
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
+        full_env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
+                        RCUTILS_COLORIZED_OUTPUT="0", OPENBLAS_NUM_THREADS="1")
+        full_env.update(env or {})
+        full_env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(ROOT), full_env.get("PYTHONPATH", "")) if p)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", module, "--ros-args", *ros_args],
+            stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT, env=full_env)
+
+    def log(self) -> str:
+        """Everything the process printed so far."""
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def running(self) -> bool:
+        """Whether the process is still alive."""
+        return self.proc.poll() is None
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Send `sig`, wait, and return the exit code (kills after `timeout`)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+class Probe:
+    """An rclpy node in the test process that records topics and calls services."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(f"test_probe_{os.getpid()}", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list[tuple[float, Any]]] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def subscribe(self, topic: str, msg_type: Any, qos: Any = None) -> None:
+        """Record every message on `topic` with its arrival time (monotonic)."""
+        from exo_ros.nodes.common import STATE_QOS
+
+        self.messages.setdefault(topic, [])
+
+        def record(msg: Any) -> None:
+            with self._lock:
+                self.messages[topic].append((time.monotonic(), msg))
+
+        self.node.create_subscription(msg_type, topic, record, qos or STATE_QOS)
+
+    def received(self, topic: str, since: float = -1.0) -> list[Any]:
+        """Messages on `topic` that arrived after `since`."""
+        with self._lock:
+            return [m for t, m in self.messages.get(topic, []) if t > since]
+
+    def last(self, topic: str) -> Any:
+        """The latest message on `topic`, or None."""
+        with self._lock:
+            items = self.messages.get(topic, [])
+            return items[-1][1] if items else None
+
+    def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
+        """A publisher on `topic`."""
+        from exo_ros.nodes.common import STATE_QOS
+
+        return self.node.create_publisher(msg_type, topic, qos or STATE_QOS)
+
+    def call(self, service: str, srv_type: Any, request: Any = None, timeout: float = 10.0
+             ) -> Any:
+        """Call a service and wait for the response."""
+        client = self.node.create_client(srv_type, service)
+        wait_for(lambda: client.service_is_ready(), timeout, f"service {service}")
+        future = client.call_async(request if request is not None else srv_type.Request())
+        wait_for(future.done, timeout, f"response from {service}")
+        self.node.destroy_client(client)
+        return future.result()
+
+    def set_parameters(self, node_name: str, timeout: float = 10.0, **values: Any) -> list[Any]:
+        """`ros2 param set` equivalent; returns the SetParametersResult list."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k.replace("__", "."), value=v).to_parameter_msg()
+                              for k, v in values.items()]
+        return self.call(f"/{node_name}/set_parameters", SetParameters, request, timeout).results
+
+    def lifecycle(self, node_name: str, transition: str, timeout: float = 10.0) -> bool:
+        """Trigger a lifecycle transition by label (configure, activate, deactivate, ...)."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        ids = {"configure": Transition.TRANSITION_CONFIGURE,
+               "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE,
+               "cleanup": Transition.TRANSITION_CLEANUP}
+        request = ChangeState.Request()
+        request.transition.id = ids[transition]
+        return bool(self.call(f"/{node_name}/change_state", ChangeState, request,
+                              timeout).success)
+
+    def lifecycle_state(self, node_name: str, timeout: float = 10.0) -> str:
+        """The node's current lifecycle state label."""
+        from lifecycle_msgs.srv import GetState
+
+        return self.call(f"/{node_name}/get_state", GetState, None, timeout).current_state.label
+
+    def close(self) -> None:
+        """Stop spinning and shut the probe's context down."""
+        self._stop.set()
+        self._thread.join(2)
+        self.node.destroy_node()
+        self.context.try_shutdown()

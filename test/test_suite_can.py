@@ -1,0 +1,306 @@
+"""can_driver + sim_plant as two processes over python-can udp_multicast, watched over DDS.
+
+Every fail-safe of the driver is provoked through the plant's fault injection (run-time
+parameters) or the driver's inputs, and observed on /slave/joint_states, /sim/joint_states (the
+plant's true torque) and /diagnostics. Runs inside an isolated network namespace.
+"""
+
+import math
+import signal
+import time
+
+import can
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from exo_ros.model.dynamics import LegDynamics
+from exo_ros.nodes.common import ESTOP_QOS
+from exo_ros.patient import load_patient_file
+
+pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
+
+PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
+KNEE, ANKLE = 0, 1
+
+
+class Suite:
+    """The two processes plus the probe, and helpers to read what they publish."""
+
+    def __init__(self, tmp_path, driver_args=(), plant_args=()):
+        self.domain = fresh_domain()
+        self.group = fresh_group()
+        bus = ["-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={self.group}",
+               "-p", f"patient_file:={PATIENT}"]
+        self.probe = Probe(self.domain)
+        for topic in ("/slave/joint_states", "/sim/joint_states"):
+            self.probe.subscribe(topic, JointState)
+        self.probe.subscribe("/diagnostics", DiagnosticArray)
+        self.commands = self.probe.publisher("/slave/joint_commands", JointState)
+        self.estop_pub = self.probe.publisher("/estop", Bool, ESTOP_QOS)
+        self.plant = NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "publish_rate_hz:=200.0",
+                                                             *plant_args], self.domain, tmp_path)
+        wait_for(lambda: self.probe.last("/sim/joint_states"), 60,
+                 "/sim/joint_states from the plant\n" + self.plant.log())
+        self._driver_args = [
+            # Generous timeouts: the test process publishes from Python on a shared machine;
+            # the watchdogs' exact timing is unit-tested in test_canbus_driver.py.
+            *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.25",
+            "-p", "command_timeout:=0.2",
+            "-p", "diagnostics_rate_hz:=10.0", *driver_args]
+        self._log_dir = tmp_path
+        self.start_driver()
+
+    def start_driver(self, name="can_driver"):
+        since = time.monotonic()
+        self.driver = NodeProcess("exo_ros.nodes.can_driver", self._driver_args, self.domain,
+                                  self._log_dir, name=name)
+        wait_for(lambda: self.slave_since(since), 60,
+                 "/slave/joint_states from the driver\n" + self.driver.log())
+        wait_for(lambda: self.commands.get_subscription_count() > 0, 10,
+                 "the driver's /slave/joint_commands subscription")
+
+    def close(self):
+        codes = (self.driver.stop(), self.plant.stop())
+        self.probe.close()
+        return codes
+
+    def command(self, knee=0.0, ankle=0.0, seconds=0.0, velocity=None, names=("knee", "ankle")):
+        """Publish effort commands at ~200 Hz for `seconds` (once if 0)."""
+        end = time.monotonic() + seconds
+        while True:
+            msg = JointState()
+            msg.name = list(names)
+            msg.effort = [float(knee), float(ankle)][: len(names)]
+            if velocity is not None:
+                msg.velocity = [float(v) for v in velocity][: len(names)]
+            self.commands.publish(msg)
+            if time.monotonic() >= end:
+                return
+            time.sleep(0.005)
+
+    def sim(self):
+        msg = self.probe.last("/sim/joint_states")
+        return None if msg is None else dict(zip(msg.name, zip(msg.position, msg.velocity,
+                                                                msg.effort, strict=True),
+                                                 strict=True))
+
+    def slave_since(self, t):
+        return self.probe.received("/slave/joint_states", since=t)
+
+    def status(self, name, since=-1.0):
+        for arr in reversed(self.probe.received("/diagnostics", since=since)):
+            for st in arr.status:
+                if st.name == name:
+                    return st
+        return None
+
+    def bus_value(self, key, since=-1.0):
+        st = self.status("can_driver: bus", since)
+        return None if st is None else {kv.key: kv.value for kv in st.values}.get(key)
+
+    def wait_bus(self, predicate, timeout, what):
+        def check():
+            st = self.status("can_driver: bus", time.monotonic() - 0.5)
+            return st if st is not None and predicate(st) else None
+        return wait_for(check, timeout, what + "\n" + self.driver.log()[-2000:])
+
+    def set_fault(self, **values):
+        results = self.probe.set_parameters("sim_plant", **values)
+        assert all(r.successful for r in results), [r.reason for r in results]
+
+    def reactivate(self):
+        assert self.probe.lifecycle("can_driver", "deactivate")
+        assert self.probe.lifecycle("can_driver", "activate")
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    s = Suite(tmp_path_factory.mktemp("suite_can"),
+              driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2"],
+              plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0"])
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def healthy(suite):
+    """Each test starts from an active driver, no plant fault, no e-stop."""
+    suite.estop_pub.publish(Bool(data=False))
+    suite.set_fault(fault__knee__drop_replies=False, fault__ankle__drop_replies=False,
+                    fault__knee__error_code=0, fault__knee__temperature_c=-1.0)
+    if suite.probe.lifecycle_state("can_driver") != "active" or suite.bus_value(
+            "fault", time.monotonic() - 0.3) not in (None, "none"):
+        suite.reactivate()
+    suite.command(0.0, 0.0, seconds=0.2, velocity=(0.0, 0.0))
+    return suite
+
+
+def test_leg_falls_and_swings_to_hanging(suite):
+    """A fresh plant starts straight; with zero torque the leg falls and swings about 90°."""
+    start = time.monotonic()
+    suite.command(0.0, 0.0, seconds=2.0)
+    sim = [m.position[m.name.index("knee")] for m in suite.probe.received("/sim/joint_states")]
+    assert min(sim) < 0.8  # started near straight (DDS discovery takes a few hundred ms)
+    assert max(sim) > math.radians(90)  # fell to and past hanging
+    states = suite.slave_since(start)
+    assert list(states[0].name) == ["knee", "ankle"] and states[0].header.stamp.sec > 0
+    knees = [m.position[0] for m in states]
+    assert math.radians(20) < min(knees) and max(knees) < math.radians(170)  # swinging
+    # What the driver reports is the plant's state (through the 16-bit protocol).
+    latest_slave = suite.probe.last("/slave/joint_states").position[0]
+    assert latest_slave == pytest.approx(suite.sim()["knee"][0], abs=math.radians(5))
+
+
+def test_constant_torque_gives_the_model_equilibrium(healthy):
+    """A constant knee torque holds the leg where the model says gravity balances it."""
+    s = healthy
+    tau_knee = -8.0  # extension torque, N·m
+    s.command(tau_knee, 0.0, seconds=6.0, velocity=(0.0, 0.0))
+    leg = load_patient_file(PATIENT).joint_space_leg()
+    q1, q2 = LegDynamics(leg.model).equilibrium(-tau_knee, 0.0)
+    knee_eq, ankle_eq = leg.frame.from_model(q1, q2)
+    measured = s.sim()
+    assert measured["knee"][0] == pytest.approx(knee_eq, abs=math.radians(2.0))
+    assert measured["ankle"][0] == pytest.approx(ankle_eq, abs=math.radians(3.0))
+    assert measured["knee"][2] == pytest.approx(tau_knee, abs=0.3)  # the motor's real torque
+
+
+def test_command_timeout_zero_torque_and_warn(healthy):
+    s = healthy
+    s.command(-5.0, 0.0, seconds=1.0, velocity=(0.0, 0.0))
+    assert abs(s.sim()["knee"][2]) > 3.0
+    st = s.wait_bus(lambda st: st.level == DiagnosticStatus.WARN, 3.0, "command-timeout WARN")
+    assert "no fresh command" in st.message
+    wait_for(lambda: abs(s.sim()["knee"][2]) < 0.05, 2.0, "zero torque after the timeout")
+
+
+def test_nonfinite_and_unknown_commands_rejected(healthy):
+    s = healthy
+    before = int(s.bus_value("nonfinite_commands") or 0)
+    unknown = int(s.bus_value("unknown_joints") or 0)
+    s.command(math.nan, 0.0, seconds=0.3)
+    s.command(3.0, 0.0, seconds=0.3, names=("hip", "ankle"))
+    s.wait_bus(lambda st: int({kv.key: kv.value for kv in st.values}["nonfinite_commands"])
+               > before, 3.0, "nonfinite command counter")
+    s.wait_bus(lambda st: int({kv.key: kv.value for kv in st.values}["unknown_joints"])
+               > unknown, 3.0, "unknown joint counter")
+    assert abs(s.sim()["knee"][2]) < 0.05  # nothing reached the knee motor
+
+
+def test_lost_motor_faults_and_recovers_only_through_lifecycle(healthy):
+    s = healthy
+    s.command(-5.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
+    s.set_fault(fault__ankle__drop_replies=True)
+    st = s.wait_bus(lambda st: st.level == DiagnosticStatus.ERROR, 3.0, "reply-timeout ERROR")
+    assert "REPLY_TIMEOUT" in st.message and "ankle" in st.message
+    s.command(-5.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
+    assert abs(s.sim()["knee"][2]) < 0.05  # the healthy knee motor is stopped too
+    s.set_fault(fault__ankle__drop_replies=False)
+    s.command(-5.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
+    assert abs(s.sim()["knee"][2]) < 0.05  # no silent recovery
+    response = s.probe.call("/can_driver/reset", Trigger)
+    assert response.success, response.message
+    s.command(-5.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1)
+
+
+def test_fatal_error_code_stops_and_exits_motor_mode(healthy):
+    s = healthy
+    s.command(-4.0, 0.0, seconds=0.5)
+    s.set_fault(fault__knee__error_code=2)
+    st = s.wait_bus(lambda st: "MOTOR_ERROR" in st.message, 3.0, "MOTOR_ERROR")
+    assert st.level == DiagnosticStatus.ERROR
+    t = time.monotonic()
+    s.command(-4.0, 0.0, seconds=0.5)
+    assert abs(s.sim()["knee"][2]) < 0.05
+    assert not s.slave_since(t + 0.2)  # motor mode off: the motors are silent
+
+
+def test_over_temperature_derates_then_faults(healthy):
+    s = healthy
+    s.set_fault(fault__knee__temperature_c=70.0)
+    s.command(-10.0, 0.0, seconds=1.0)  # no velocity: pure torque, no motor-side damping
+    knee = s.status("can_driver: knee motor", time.monotonic() - 0.3)
+    assert knee.level == DiagnosticStatus.WARN and "derated" in knee.message
+    # Patient limit 15 N·m derated to half at 70 °C (soft 60, hard 80): −7.5 N·m delivered.
+    assert s.sim()["knee"][2] == pytest.approx(-7.5, abs=0.4)
+    s.set_fault(fault__knee__temperature_c=85.0)
+    s.wait_bus(lambda st: "OVER_TEMPERATURE" in st.message, 3.0, "OVER_TEMPERATURE fault")
+
+
+def test_foreign_frames_ignored_and_counted(healthy):
+    s = healthy
+    before = int(s.bus_value("foreign_frames") or 0)
+    with can.Bus(interface="udp_multicast", channel=s.group) as bus:
+        for i in range(50):
+            # Foreign ids: dropped by the bus filter before Python (not counted); frames on our
+            # reply id with a wrong DLC reach the parser and are counted.
+            bus.send(can.Message(arbitration_id=0x123, data=bytes([i % 256, 1, 2])))
+            bus.send(can.Message(arbitration_id=0, data=b"\x01\x02\x03"))
+            time.sleep(0.002)
+    s.command(-3.0, 0.0, seconds=1.0)
+    counted = int(s.bus_value("foreign_frames")) - before
+    assert counted >= 45
+    assert s.bus_value("fault") == "none"
+    assert s.sim()["knee"][2] == pytest.approx(-3.0, abs=0.1)
+
+
+def test_estop_latched_until_reactivation(healthy):
+    s = healthy
+    s.command(-4.0, 0.0, seconds=0.6, velocity=(0.0, 0.0))
+    s.estop_pub.publish(Bool(data=True))
+    s.wait_bus(lambda st: "ESTOP" in st.message, 3.0, "ESTOP fault")
+    s.command(-4.0, 0.0, seconds=0.4)
+    assert abs(s.sim()["knee"][2]) < 0.05
+    s.estop_pub.publish(Bool(data=False))
+    s.command(-4.0, 0.0, seconds=0.4)
+    assert abs(s.sim()["knee"][2]) < 0.05  # released, still latched
+    assert not s.probe.call("/can_driver/reset", Trigger).success  # only re-activation
+    s.reactivate()
+    s.command(-4.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-4.0, abs=0.1)
+
+
+def test_zero_only_when_inactive_and_lifecycle_cycle(healthy):
+    s = healthy
+    refused = s.probe.call("/can_driver/zero", Trigger)
+    assert not refused.success and "inactive" in refused.message
+    s.command(-4.0, 0.0, seconds=0.6, velocity=(0.0, 0.0))
+    assert s.probe.lifecycle("can_driver", "deactivate")
+    s.command(-4.0, 0.0, seconds=0.3)
+    assert abs(s.sim()["knee"][2]) < 0.05  # deactivate: zero torque, motor mode off
+    assert s.probe.lifecycle_state("can_driver") == "inactive"
+    assert s.probe.call("/can_driver/zero", Trigger).success
+    time.sleep(1.0)  # the motors are silent for a while after setting zero
+    assert s.probe.lifecycle("can_driver", "activate")
+    assert s.probe.lifecycle_state("can_driver") == "active"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_zero_torque_before_exit(healthy, sig):
+    s = healthy
+    s.command(-5.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1), s.driver.log()
+    # Keep commanding while the driver dies: only the driver's own exit path can stop it.
+    s.driver.proc.send_signal(sig)
+    s.command(-5.0, 0.0, seconds=1.0)
+    assert s.driver.proc.wait(10) == 0, s.driver.log()
+    assert abs(s.sim()["knee"][2]) < 0.05
+    s.driver.stop()
+    s.start_driver(name=f"can_driver_after_{sig.name}")
+
+
+def test_invalid_patient_file_stops_with_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(PATIENT.read_text().replace("mass_kg: 65.0", "mass_kg: 650.0"))
+    proc = NodeProcess("exo_ros.nodes.can_driver", ["-p", f"patient_file:={bad}",
+                                                    "-p", "bus.interface:=virtual"],
+                       fresh_domain(), tmp_path)
+    assert proc.proc.wait(60) == 2
+    log = proc.log()
+    assert f"{bad}: patient.mass_kg: 650 outside the allowed range [20, 250]" in log
+    assert "Traceback" not in log
