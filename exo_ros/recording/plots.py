@@ -1,0 +1,187 @@
+"""The report's figures (matplotlib, Agg): angles, tracking error, torques, diagnostics.
+
+Angles are plotted in degrees (the therapist's unit), torques in N·m, time in seconds since the
+start of the bag (receive time, the one clock every topic shares).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from exo_ros.recording.metrics import (
+    SessionMetrics,
+    time_base,
+    tracking_error,
+)
+from exo_ros.recording.session import (
+    COMMANDS,
+    MASTER,
+    SIM,
+    SLAVE,
+    SessionData,
+)
+
+#: Legends beside the axes, so they never hide data.
+_LEGEND = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8, "frameon": False}
+_LEVEL_COLOURS = {1: ("WARN", "#f0a202"), 2: ("ERROR", "#d62728"), 3: ("STALE", "#7f7f7f")}
+
+
+def _t(session: SessionData, log_ns: np.ndarray) -> np.ndarray:
+    return (log_ns.astype(np.int64) - session.start_ns) * 1e-9
+
+
+def _axes(n: int, title: str) -> tuple[plt.Figure, list[plt.Axes]]:
+    fig, axes = plt.subplots(max(n, 1), 1, figsize=(12, 2.8 * max(n, 1) + 0.6), sharex=True,
+                             squeeze=False)
+    fig.suptitle(title)
+    return fig, list(axes[:, 0])
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _empty(ax: plt.Axes, text: str) -> None:
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="#555555")
+
+
+def plot_angles(session: SessionData, path: Path) -> Path:
+    """Master reference vs slave measured (and the simulated plant's truth) per joint."""
+    joints = session.joints
+    fig, axes = _axes(len(joints), "Joint angles: master (reference) vs slave (measured)")
+    for ax, joint in zip(axes, joints, strict=False):
+        drawn = False
+        for topic, label, style in ((MASTER, "master (reference)", "-"),
+                                    (SLAVE, "slave (measured)", "-"),
+                                    (SIM, "simulated plant (truth)", ":")):
+            s = session.joint(topic, joint)
+            if s is not None and np.isfinite(s.position).any():
+                ax.plot(_t(session, s.log_ns), np.degrees(s.position), style, lw=1.0,
+                        label=label)
+                drawn = True
+        if not drawn:
+            _empty(ax, "no joint positions recorded")
+        ax.set_title(joint)
+        ax.set_ylabel("angle (deg)")
+        ax.grid(alpha=0.3)
+        if drawn:
+            ax.legend(**_LEGEND)
+    axes[-1].set_xlabel("time since start of recording (s)")
+    return _save(fig, path)
+
+
+def plot_tracking_error(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
+    """The error slave − master per joint, with ±RMS bands."""
+    joints = session.joints
+    fig, axes = _axes(len(joints), "Tracking error (slave measured − master reference)")
+    for ax, joint in zip(axes, joints, strict=False):
+        ref, meas = session.joint(MASTER, joint), session.joint(SLAVE, joint)
+        m = metrics.joints.get(joint)
+        if ref is None or meas is None or m is None or m.samples == 0:
+            _empty(ax, "needs both /master/joint_states and /slave/joint_states")
+        else:
+            t, e = tracking_error(ref, meas, base=time_base(ref, meas))
+            ax.plot(_t(session, t), np.degrees(e), lw=0.8, label="error")
+            rms = m.rms_error_deg
+            ax.axhline(rms, color="#d62728", ls="--", lw=0.8, label=f"±RMS = {rms:.2f}°")
+            ax.axhline(-rms, color="#d62728", ls="--", lw=0.8)
+            ax.legend(**_LEGEND)
+        ax.set_title(joint)
+        ax.set_ylabel("error (deg)")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time since start of recording (s)")
+    return _save(fig, path)
+
+
+def plot_torques(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
+    """Commanded torque per joint against ±limit, saturated samples marked."""
+    joints = session.joints
+    fig, axes = _axes(len(joints), "Commanded torque (/slave/joint_commands) and limits")
+    for ax, joint in zip(axes, joints, strict=False):
+        cmd = session.joint(COMMANDS, joint)
+        m = metrics.joints.get(joint)
+        limit = m.torque_limit if m is not None else None
+        if cmd is None or not np.isfinite(cmd.effort).any():
+            _empty(ax, "no commanded torque recorded")
+        else:
+            t = _t(session, cmd.log_ns)
+            ax.plot(t, cmd.effort, lw=0.8, label="commanded")
+            if limit:
+                ax.axhline(limit, color="#d62728", ls="--", lw=1.0,
+                           label=f"±limit {limit:g} N·m ({metrics.limits_source})")
+                ax.axhline(-limit, color="#d62728", ls="--", lw=1.0)
+                sat = np.abs(cmd.effort) >= (1 - metrics.saturation_margin) * limit
+                if sat.any():
+                    ax.plot(t[sat], cmd.effort[sat], ".", ms=2, color="#d62728",
+                            label=f"saturated ({m.saturation_time:.2f} s)")
+            ax.legend(**_LEGEND)
+        ax.set_title(joint + ("" if limit else " (no torque limit known)"))
+        ax.set_ylabel("torque (N·m)")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time since start of recording (s)")
+    return _save(fig, path)
+
+
+def plot_diagnostics(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
+    """WARN/ERROR/STALE intervals per status name (a row each), and /estop engaged."""
+    names = sorted({s.name for s in session.statuses})
+    rows = [*names, "/estop"] if session.estop else names
+    end = max(metrics.duration, 1e-3)
+    fig, ax = plt.subplots(figsize=(12, 1.4 + 0.45 * max(len(rows), 1)))
+    ax.set_title("Diagnostics: WARN / ERROR / STALE over time (OK not drawn)")
+    by_name: dict[str, list[tuple[float, int]]] = {n: [] for n in names}
+    for s in sorted(session.statuses, key=lambda s: s.log_ns):
+        by_name[s.name].append(((s.log_ns - session.start_ns) * 1e-9, s.level))
+    used: set[int] = set()
+    for row, name in enumerate(names):
+        samples = by_name[name]
+        for i, (t0, level) in enumerate(samples):
+            t1 = samples[i + 1][0] if i + 1 < len(samples) else end
+            if level in _LEVEL_COLOURS:
+                ax.barh(row, max(t1 - t0, end * 2e-3), left=t0, height=0.6,
+                        color=_LEVEL_COLOURS[level][1])
+                used.add(level)
+    if session.estop:
+        row = len(names)
+        samples = [((t - session.start_ns) * 1e-9, v) for t, v in sorted(session.estop)]
+        for i, (t0, engaged) in enumerate(samples):
+            t1 = samples[i + 1][0] if i + 1 < len(samples) else end
+            if engaged:
+                ax.barh(row, max(t1 - t0, end * 2e-3), left=t0, height=0.6, color="#000000")
+                used.add(99)
+    for e in metrics.events:
+        if e.source in rows:
+            ax.plot(e.time, rows.index(e.source), marker="|", ms=14, color="#000000")
+    ax.set_yticks(range(len(rows)), rows if rows else [])
+    ax.set_ylim(-0.7, max(len(rows), 1) - 0.3)
+    ax.set_xlim(0, end)
+    ax.set_xlabel("time since start of recording (s)")
+    ax.grid(alpha=0.3, axis="x")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for lvl, (_, c) in _LEVEL_COLOURS.items()
+               if lvl in used]
+    labels = [n for lvl, (n, _) in _LEVEL_COLOURS.items() if lvl in used]
+    if 99 in used:
+        handles.append(plt.Rectangle((0, 0), 1, 1, color="#000000"))
+        labels.append("e-stop engaged")
+    if handles:
+        ax.legend(handles, labels, **_LEGEND)
+    if not rows:
+        _empty(ax, "no /diagnostics or /estop messages recorded")
+    return _save(fig, path)
+
+
+def fmt(value: float | None, digits: int = 3, scale: float = 1.0) -> str:
+    """A table cell: n/a for missing values."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return f"{value * scale:.{digits}f}"

@@ -1,0 +1,254 @@
+"""Read a session bag (ours, ``ros2 bag record``'s or rosbags') into arrays, with rosbags.
+
+Everything the metrics need, nothing ROS: joint series per topic and joint, diagnostics status
+samples, /estop samples, and the torque limits with where they came from. Times are kept twice:
+the receive (log) time of the bag, and the header stamp; `metrics` chooses which to align on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_ros.recording.metadata import read_metadata
+
+MASTER, SLAVE, COMMANDS, SIM = (
+    "/master/joint_states", "/slave/joint_states", "/slave/joint_commands", "/sim/joint_states")
+JOINT_TOPICS = (MASTER, SLAVE, COMMANDS, SIM)
+DIAGNOSTICS, ESTOP = "/diagnostics", "/estop"
+JOINTS = ("knee", "ankle")
+PATIENT_FILE = "patient.yaml"
+
+#: Diagnostic status levels (diagnostic_msgs/DiagnosticStatus).
+LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+
+
+class BagReadError(RuntimeError):
+    """The bag cannot be read (missing, truncated: run the recover command, ...)."""
+
+
+@dataclass
+class JointSeries:
+    """One joint on one topic: samples in arrival order (NaN where a field was absent)."""
+
+    log_ns: np.ndarray
+    stamp_ns: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.log_ns)
+
+
+@dataclass(frozen=True)
+class StatusSample:
+    """One DiagnosticStatus as received."""
+
+    log_ns: int
+    name: str
+    level: int
+    message: str
+    values: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass
+class SessionData:
+    """What a session bag holds, as plain arrays."""
+
+    source: str
+    start_ns: int
+    end_ns: int
+    series: dict[str, dict[str, JointSeries]] = field(default_factory=dict)
+    statuses: list[StatusSample] = field(default_factory=list)
+    estop: list[tuple[int, bool]] = field(default_factory=list)
+    limits: dict[str, float] | None = None
+    limits_source: str = "none"
+    patient_id: str | None = None
+    topic_counts: dict[str, int] = field(default_factory=dict)
+
+    def joint(self, topic: str, joint: str) -> JointSeries | None:
+        """The series of `joint` on `topic`, None if never seen."""
+        return self.series.get(topic, {}).get(joint)
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """Joints seen on any joint topic, knee and ankle first."""
+        seen = {j for per in self.series.values() for j in per}
+        return tuple([j for j in JOINTS if j in seen] + sorted(seen - set(JOINTS)))
+
+
+class _SeriesBuilder:
+    def __init__(self) -> None:
+        self.cols: dict[str, list[list[float]]] = {}
+
+    def add(self, log_ns: int, stamp_ns: int, names: Iterable[str], position: Any,
+            velocity: Any, effort: Any) -> None:
+        names = list(names)
+        n = len(names)
+        pos = list(position) if len(position) == n else [math.nan] * n
+        vel = list(velocity) if len(velocity) == n else [math.nan] * n
+        eff = list(effort) if len(effort) == n else [math.nan] * n
+        for i, name in enumerate(names):
+            col = self.cols.setdefault(name, [[], [], [], [], []])
+            col[0].append(log_ns)
+            col[1].append(stamp_ns)
+            col[2].append(pos[i])
+            col[3].append(vel[i])
+            col[4].append(eff[i])
+
+    def build(self) -> dict[str, JointSeries]:
+        out = {}
+        for name, (log, stamp, pos, vel, eff) in self.cols.items():
+            out[name] = JointSeries(np.asarray(log, dtype=np.int64),
+                                    np.asarray(stamp, dtype=np.int64),
+                                    np.asarray(pos, dtype=float), np.asarray(vel, dtype=float),
+                                    np.asarray(eff, dtype=float))
+        return out
+
+
+def limits_from_patient_text(text: str, source: str) -> dict[str, float] | None:
+    """``joint_limits.<joint>.max_effort`` of a patient parameters YAML (N·m), None if absent."""
+    import yaml
+
+    from exo_ros.patient import flatten
+
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return None
+    if not isinstance(document, Mapping):
+        return None
+    block = document.get("/**", {})
+    params = flatten(block.get("ros__parameters", {})) if isinstance(block, Mapping) else {}
+    limits = {}
+    for key, value in params.items():
+        parts = key.split(".")
+        if (len(parts) == 3 and parts[0] == "joint_limits" and parts[2] == "max_effort"
+                and isinstance(value, (int, float)) and not isinstance(value, bool)
+                and value > 0):
+            limits[parts[1]] = float(value)
+    return limits or None
+
+
+def patient_id_from_text(text: str) -> str | None:
+    """``patient.id`` of a patient file, if any."""
+    import yaml
+
+    try:
+        document = yaml.safe_load(text)
+        return str(document["/**"]["ros__parameters"]["patient"]["id"])
+    except (yaml.YAMLError, KeyError, TypeError):
+        return None
+
+
+def limits_from_diagnostics(statuses: Iterable[StatusSample], joints: Iterable[str]
+                            ) -> dict[str, float] | None:
+    """Torque limits published in diagnostics: the last value of a limit key per joint.
+
+    Keys recognised: ``<joint>_limit``, ``<joint>_max_effort``, ``<joint>_torque_limit`` (as
+    `exo_controller: torque` publishes) in any status, and ``max_effort``, ``torque_limit``,
+    ``effort_limit`` in a status whose name contains the joint (e.g. "can_driver: knee motor").
+    """
+    joints = list(joints)
+    limits: dict[str, float] = {}
+    for st in statuses:
+        lowered = st.name.lower()
+        for key, value in st.values:
+            for joint in joints:
+                if key in (f"{joint}_limit", f"{joint}_max_effort", f"{joint}_torque_limit") or (
+                        key in ("max_effort", "torque_limit", "effort_limit")
+                        and joint in lowered):
+                    try:
+                        number = float(value)
+                    except ValueError:
+                        continue
+                    if math.isfinite(number) and number > 0:
+                        limits[joint] = number
+    return limits or None
+
+
+def _patient_text(bag_dir: Path, info: Mapping[str, Any] | None) -> tuple[str, str] | None:
+    """The stored patient file: BAG/patient.yaml, metadata custom_data, or an MCAP attachment."""
+    path = bag_dir / PATIENT_FILE
+    if path.is_file():
+        return path.read_text(encoding="utf-8"), f"patient file {path.name} stored with the bag"
+    custom = (info or {}).get("custom_data") or {}
+    if custom.get("exo_ros.patient_yaml"):
+        return str(custom["exo_ros.patient_yaml"]), "patient file in metadata custom_data"
+    for mcap_path in sorted(bag_dir.glob("*.mcap")):
+        try:
+            from mcap.reader import make_reader
+
+            with open(mcap_path, "rb") as f:
+                for att in make_reader(f).iter_attachments():
+                    if att.name == PATIENT_FILE:
+                        return att.data.decode("utf-8"), "patient file attached to the MCAP"
+        except Exception:  # attachments are optional, never fatal
+            continue
+    return None
+
+
+def load_session(bag: str | Path) -> SessionData:
+    """Read a bag directory (or a single .mcap/.db3 file) with rosbags' AnyReader."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.rosbag2 import ReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = Path(bag)
+    if not bag.exists():
+        raise BagReadError(f"{bag}: no such bag")
+    bag_dir = bag if bag.is_dir() else bag.parent
+    builders = {t: _SeriesBuilder() for t in JOINT_TOPICS}
+    statuses: list[StatusSample] = []
+    estop: list[tuple[int, bool]] = []
+    counts: dict[str, int] = {}
+    try:
+        with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            start, end = reader.start_time, reader.end_time
+            wanted = [c for c in reader.connections
+                      if c.topic in builders or c.topic in (DIAGNOSTICS, ESTOP)]
+            for conn, log_ns, raw in reader.messages(connections=wanted):
+                counts[conn.topic] = counts.get(conn.topic, 0) + 1
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic in builders and conn.msgtype == "sensor_msgs/msg/JointState":
+                    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                    builders[conn.topic].add(log_ns, stamp, msg.name, msg.position,
+                                             msg.velocity, msg.effort)
+                elif conn.topic == DIAGNOSTICS and \
+                        conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+                    for st in msg.status:
+                        level = st.level if isinstance(st.level, int) else int.from_bytes(
+                            bytes(st.level), "little")
+                        statuses.append(StatusSample(
+                            log_ns, st.name, int(level), st.message,
+                            tuple((kv.key, kv.value) for kv in st.values)))
+                elif conn.topic == ESTOP and conn.msgtype == "std_msgs/msg/Bool":
+                    estop.append((log_ns, bool(msg.data)))
+    except (AnyReaderError, ReaderError) as exc:
+        hint = ""
+        if "magic" in str(exc).lower() or "footer" in str(exc).lower():
+            hint = f" (an interrupted recording? run: exo_record --recover {bag_dir})"
+        raise BagReadError(f"{bag}: {exc}{hint}") from None
+    except FileNotFoundError as exc:
+        raise BagReadError(f"{bag}: {exc} (run: exo_record --recover {bag_dir})") from None
+    session = SessionData(source=str(bag), start_ns=int(start) if counts else 0,
+                          end_ns=int(end) if counts else 0,
+                          series={t: b.build() for t, b in builders.items() if b.cols},
+                          statuses=statuses, estop=estop, topic_counts=counts)
+    info = read_metadata(bag_dir)
+    patient = _patient_text(bag_dir, info)
+    if patient is not None:
+        session.limits = limits_from_patient_text(patient[0], patient[1])
+        session.patient_id = patient_id_from_text(patient[0])
+        if session.limits:
+            session.limits_source = patient[1]
+    if not session.limits:
+        session.limits = limits_from_diagnostics(statuses, session.joints or JOINTS)
+        session.limits_source = "diagnostics" if session.limits else "none"
+    return session

@@ -1,0 +1,219 @@
+"""exo_report on synthetic bags: metrics equal values computed independently from the inputs.
+
+The bags are written by rosbags' own rosbag2 writer (standing in for `ros2 bag record`, MCAP and
+sqlite3) and by exo_record's BagWriter; both must give the same numbers.
+"""
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+from paths import PATIENTS
+
+from exo_ros.cli import exo_report
+from exo_ros.recording.metrics import compute_metrics, tracking_error
+from exo_ros.recording.session import JointSeries, SessionData, load_session
+from exo_ros.recording.synthetic import bool_msg, diagnostic_array, joint_state, write_bag
+
+T0 = 1_700_000_000 * 10**9
+RATE = 500.0
+DURATION = 4.0
+OFFSET = {"knee": 0.02, "ankle": -0.01}
+LIMIT = 15.0  # subject1's max_effort for both joints
+OK, WARN, ERROR = 0, 1, 2
+
+
+def master_q(t):
+    return {"knee": 0.5 + 0.4 * np.sin(np.pi * t), "ankle": 0.1 * np.sin(np.pi * t)}
+
+
+def knee_torque(t):
+    return np.clip(20.0 * np.sin(np.pi * t), -LIMIT, LIMIT)
+
+
+def session_entries(*, stamps=True, slave_shift=0.0, diag_limits=False):
+    """Master, slave (= master + OFFSET), commands, sim, diagnostics and e-stop messages."""
+    n = int(DURATION * RATE)
+    t = np.arange(n) / RATE
+    entries = []
+    qm = master_q(t)
+    for k in range(n):
+        ns = T0 + round(t[k] * 1e9)
+        stamp = ns if stamps else 0
+        entries.append(("/master/joint_states", ns,
+                        joint_state(stamp, ["knee", "ankle"], [qm["knee"][k], qm["ankle"][k]])))
+        ts = t[k] + slave_shift
+        if ts <= t[-1]:
+            qs = master_q(np.array([ts]))
+            sns = T0 + round(ts * 1e9)
+            entries.append(("/slave/joint_states", sns, joint_state(
+                sns if stamps else 0, ["knee", "ankle"],
+                [qs["knee"][0] + OFFSET["knee"], qs["ankle"][0] + OFFSET["ankle"]],
+                [0.0, 0.0], [0.0, 0.0])))
+        entries.append(("/slave/joint_commands", ns + 100_000, joint_state(
+            stamp, ["knee", "ankle"], effort=[knee_torque(t[k]), 2.0])))
+        entries.append(("/sim/joint_states", ns, joint_state(
+            stamp, ["knee", "ankle"], [qm["knee"][k] + OFFSET["knee"],
+                                       qm["ankle"][k] + OFFSET["ankle"]])))
+    levels = {  # t: (knee motor, bus, controller)
+        0.5: (OK, OK, OK), 1.0: (WARN, OK, OK), 1.5: (OK, OK, OK), 2.0: (OK, OK, OK),
+        2.5: (OK, ERROR, OK), 3.0: (OK, OK, WARN), 3.5: (OK, OK, WARN),
+    }
+    for td, (knee, bus, ctrl) in levels.items():
+        values = {"knee_limit": "12.5", "ankle_limit": "9"} if diag_limits else {}
+        entries.append(("/diagnostics", T0 + round(td * 1e9), diagnostic_array(T0, [
+            ("can_driver: knee motor", knee, "hot: torque derated" if knee else "ok", {}),
+            ("can_driver: bus", bus, "FAULT NO_REPLY" if bus else "enabled", {}),
+            ("exo_controller: torque", OK, "ok", values),
+            ("exo_controller: control", ctrl, "master data stale" if ctrl else "mode follow",
+             {}),
+        ])))
+    entries.append(("/estop", T0 + 1_000, bool_msg(False)))
+    entries.append(("/estop", T0 + round(3.2e9), bool_msg(True)))
+    return entries, t
+
+
+def expected_saturated_time(t):
+    tau = knee_torque(t)
+    return np.count_nonzero(np.abs(tau) >= 0.99 * LIMIT) / RATE
+
+
+@pytest.fixture(params=[("rosbags", "mcap"), ("rosbags", "sqlite3"), ("exo", "mcap")],
+                ids=["rosbags-mcap", "rosbags-sqlite3", "exo_record-mcap"])
+def session_bag(request, tmp_path):
+    writer, storage = request.param
+    entries, t = session_entries()
+    bag = write_bag(tmp_path / "session", entries, writer=writer, storage=storage)
+    shutil.copyfile(PATIENTS / "subject1_90kg_190cm.yaml", bag / "patient.yaml")
+    return bag, t
+
+
+def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
+    bag, t = session_bag
+    out = tmp_path / "report"
+    assert exo_report.main([str(bag), "--out", str(out)]) == 0
+    assert "knee: RMS error 1.15 deg" in capsys.readouterr().out
+    for name in ("angles.png", "tracking_error.png", "torques.png", "diagnostics.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["time_base"] == "header stamps"
+    assert m["limits_source"].startswith("patient file")
+    knee, ankle = m["joints"]["knee"], m["joints"]["ankle"]
+    # A constant offset: RMS = max = |offset|, mean = offset.
+    for joint, jm in (("knee", knee), ("ankle", ankle)):
+        assert jm["samples"] == len(t)
+        assert jm["rms_error"] == pytest.approx(abs(OFFSET[joint]), abs=1e-9)
+        assert jm["max_error"] == pytest.approx(abs(OFFSET[joint]), abs=1e-9)
+        assert jm["mean_error"] == pytest.approx(OFFSET[joint], abs=1e-9)
+        assert jm["torque_limit"] == LIMIT
+    tau = knee_torque(t)
+    assert knee["peak_torque"] == pytest.approx(np.max(np.abs(tau)))
+    assert knee["rms_torque"] == pytest.approx(np.sqrt(np.mean(tau**2)))
+    assert knee["saturation_time"] == pytest.approx(expected_saturated_time(t), abs=1e-9)
+    assert knee["saturation_fraction"] == pytest.approx(
+        expected_saturated_time(t) / DURATION, rel=1e-3)
+    assert ankle["peak_torque"] == pytest.approx(2.0)
+    assert ankle["rms_torque"] == pytest.approx(2.0)
+    assert ankle["saturation_time"] == 0.0
+    # Events: transitions into WARN/ERROR (a repeated WARN is one event) and the e-stop.
+    events = [(round(e["time"], 6), e["level"], e["source"], e["joint"]) for e in m["events"]]
+    assert events == [
+        (1.0, "WARN", "can_driver: knee motor", "knee"),
+        (2.5, "ERROR", "can_driver: bus", None),
+        (3.0, "WARN", "exo_controller: control", None),
+        (3.2, "ESTOP", "/estop", None),
+    ]
+    assert [e["time"] for e in knee["events"]] == [pytest.approx(1.0)]
+    assert ankle["events"] == []
+    report = (out / "report.md").read_text()
+    assert "| knee | 2000 | 1.146 | 1.146 |" in report
+    assert "RMS error (deg)" in report and "peak torque (N·m)" in report
+    assert "![Tracking error](tracking_error.png)" in report
+    assert "| 2.500 | ERROR | can_driver: bus | — | FAULT NO_REPLY |" in report
+
+
+def test_interpolation_aligns_samples_taken_between_master_samples(tmp_path):
+    # The slave sampled 1 ms after each master sample: interpolation must still give the
+    # offset (to the interpolation error of a 0.5 Hz sine at 500 Hz, ~2e-6 rad).
+    entries, _ = session_entries(slave_shift=0.001)
+    session = load_session(write_bag(tmp_path / "shifted", entries))
+    m = compute_metrics(session)
+    assert m.joints["knee"].rms_error == pytest.approx(0.02, abs=1e-5)
+    assert m.joints["ankle"].max_error == pytest.approx(0.01, abs=1e-5)
+
+
+def test_receive_time_is_used_when_header_stamps_are_missing(tmp_path):
+    entries, _ = session_entries(stamps=False)
+    m = compute_metrics(load_session(write_bag(tmp_path / "nostamps", entries)))
+    assert m.time_base == "receive time"
+    assert m.joints["knee"].rms_error == pytest.approx(0.02, abs=1e-9)
+
+
+def test_limits_come_from_diagnostics_without_a_patient_file(tmp_path):
+    entries, t = session_entries(diag_limits=True)
+    m = compute_metrics(load_session(write_bag(tmp_path / "diag", entries)))
+    assert m.limits_source == "diagnostics"
+    assert m.joints["knee"].torque_limit == 12.5
+    assert m.joints["ankle"].torque_limit == 9.0
+    tau = knee_torque(t)
+    assert m.joints["knee"].saturation_time == pytest.approx(
+        np.count_nonzero(np.abs(tau) >= 0.99 * 12.5) / RATE, abs=1e-9)
+
+
+def test_no_limits_known_gives_no_saturation_figure(tmp_path):
+    entries, _ = session_entries()
+    bag = write_bag(tmp_path / "nolimits", entries)
+    out = tmp_path / "out"
+    assert exo_report.main([str(bag), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["limits_source"] == "none"
+    assert m["joints"]["knee"]["saturation_time"] is None
+    assert m["joints"]["knee"]["torque_limit"] is None
+    assert "| n/a | n/a | n/a | 1 |" in (out / "report.md").read_text()
+
+
+def test_master_gaps_are_left_out_of_the_tracking_error():
+    t = np.arange(0, 2.0, 0.002)
+    keep = (t < 0.8) | (t > 1.3)  # a 0.5 s master dropout
+    ns = (t * 1e9).astype(np.int64)
+    nan = np.full(len(t), math.nan)
+    master = JointSeries(ns[keep], ns[keep], t[keep], nan[keep], nan[keep])
+    slave = JointSeries(ns, ns, t + 0.05, nan, nan)
+    t_err, err = tracking_error(master, slave)
+    assert len(err) == np.count_nonzero(keep)
+    assert np.allclose(err, 0.05)
+    assert not np.any((t_err > 0.81e9) & (t_err < 1.29e9))
+
+
+def test_compute_metrics_is_usable_without_a_bag():
+    # What the session runner does with its own arrays: SessionData in, SessionMetrics out.
+    ns = np.arange(0, 1000, dtype=np.int64) * 2_000_000
+    q = np.linspace(0, 1, 1000)
+    nan = np.full(1000, math.nan)
+    session = SessionData(source="memory", start_ns=0, end_ns=int(ns[-1]), series={
+        "/master/joint_states": {"knee": JointSeries(ns, ns, q, nan, nan)},
+        "/slave/joint_states": {"knee": JointSeries(ns, ns, q - 0.1, nan, nan)},
+        "/slave/joint_commands": {"knee": JointSeries(ns, ns, nan, nan, np.full(1000, 15.0))},
+    }, limits={"knee": 15.0}, limits_source="test")
+    m = compute_metrics(session)
+    knee = m.joints["knee"]
+    assert knee.rms_error == pytest.approx(0.1)
+    assert knee.saturation_time == pytest.approx(2.0)
+    assert knee.saturation_fraction == pytest.approx(1.0)
+    assert m.to_dict()["joints"]["knee"]["peak_torque"] == 15.0
+
+
+def test_report_of_an_interrupted_bag_points_to_the_recover_command(tmp_path, capsys):
+    entries, _ = session_entries()
+    bag = write_bag(tmp_path / "killed", entries, writer="exo")
+    mcap = bag / "killed_0.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "out"
+    assert exo_report.main([str(bag), "--out", str(out)]) == 2
+    assert f"exo_record --recover {bag}" in capsys.readouterr().err
+    assert exo_report.main([str(bag), "--out", str(out), "--recover"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert 0 < m["joints"]["knee"]["samples"] < 2000
