@@ -11,6 +11,13 @@ PACKAGE = "exo_ros"
 #: Executables, each `ros2 run exo_ros <name>` and a console script of the same name.
 EXECUTABLES = {
     "exo_model": "exo_ros.cli.exo_model:main",
+    "can_driver": "exo_ros.nodes.can_driver:main",
+    "sim_plant": "exo_ros.nodes.sim_plant:main",
+    "master_leg": "exo_ros.nodes.master_leg:main",
+    "exo_controller": "exo_ros.nodes.exo_controller:main",
+    "exo_can": "exo_ros.cli.exo_can:main",
+    "exo_record": "exo_ros.cli.exo_record:main",
+    "exo_report": "exo_ros.cli.exo_report:main",
 }
 
 

@@ -1,0 +1,83 @@
+"""The launch files, executed against a small stand-in for launch/launch_ros (not on PyPI):
+each starts the right executables with the patient and device files and the bus overrides."""
+
+import importlib.util
+import sys
+import types
+
+import pytest
+from paths import ROOT
+
+SETUP_EXECUTABLES = (ROOT / "setup.py").read_text()
+
+
+class Recorder:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def fake_launch_modules(monkeypatch):
+    launch = types.ModuleType("launch")
+    launch.LaunchDescription = lambda actions: list(actions)
+    actions = types.ModuleType("launch.actions")
+    actions.DeclareLaunchArgument = type("DeclareLaunchArgument", (Recorder,), {})
+    subs = types.ModuleType("launch.substitutions")
+    subs.LaunchConfiguration = lambda name: ("arg", name)
+    subs.PathJoinSubstitution = lambda parts: ("join", tuple(parts))
+    launch_ros = types.ModuleType("launch_ros")
+    ros_actions = types.ModuleType("launch_ros.actions")
+    ros_actions.Node = type("Node", (Recorder,), {})
+    ros_subs = types.ModuleType("launch_ros.substitutions")
+    ros_subs.FindPackageShare = lambda pkg: ("share", pkg)
+    for name, module in {"launch": launch, "launch.actions": actions,
+                         "launch.substitutions": subs, "launch_ros": launch_ros,
+                         "launch_ros.actions": ros_actions,
+                         "launch_ros.substitutions": ros_subs}.items():
+        monkeypatch.setitem(sys.modules, name, module)
+
+
+def load(monkeypatch, name):
+    fake_launch_modules(monkeypatch)
+    spec = importlib.util.spec_from_file_location(name, ROOT / "launch" / f"{name}.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.generate_launch_description()
+
+
+def nodes_of(description):
+    return {a.kwargs["executable"]: a.kwargs for a in description
+            if type(a).__name__ == "Node"}
+
+
+def args_of(description):
+    return {a.args[0]: a.kwargs for a in description
+            if type(a).__name__ == "DeclareLaunchArgument"}
+
+
+@pytest.mark.parametrize("name,executables", [
+    ("sim", {"sim_plant", "can_driver", "exo_controller", "master_leg"}),
+    ("hardware", {"can_driver", "exo_controller", "master_leg"}),
+])
+def test_launch_starts_the_suite(monkeypatch, name, executables):
+    description = load(monkeypatch, name)
+    nodes = nodes_of(description)
+    assert set(nodes) == executables
+    assert {"patient", "exoskeleton"} <= set(args_of(description))
+    for exe, kwargs in nodes.items():
+        assert kwargs["package"] == "exo_ros"
+        assert f'"{exe}"' in SETUP_EXECUTABLES  # a console script of that name exists
+        files = kwargs["parameters"][:2]
+        assert files == [("arg", "patient"), ("arg", "exoskeleton")]
+
+
+def test_sim_launch_uses_socketcan_vcan0(monkeypatch):
+    description = load(monkeypatch, "sim")
+    assert args_of(description)["channel"]["default_value"] == "vcan0"
+    for exe in ("sim_plant", "can_driver"):
+        overrides = nodes_of(description)[exe]["parameters"][-1]
+        assert overrides == {"bus.interface": "socketcan", "bus.channel": ("arg", "channel")}
+
+
+def test_hardware_master_reads_its_own_frame_passively(monkeypatch):
+    master = nodes_of(load(monkeypatch, "hardware"))["master_leg"]
+    assert master["parameters"][-1]["source"] == "can"
