@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # One entry point for a fresh machine (Debian/Ubuntu, Python 3.10+):
-#   ./dev.sh demo   set up .venv and run the main job (writes to out/)
+#   ./dev.sh demo   set up .venv and run the main job: a simulated master–slave session
+#                   (20 s, bag + report in out/session/; extra arguments go to exo_sim)
+#   ./dev.sh report set up .venv and reproduce the paper's model results (out/model-report/)
 #   ./dev.sh test   set up .venv and run the whole test suite (lint + pytest)
 #   ./dev.sh setup  only set up .venv
 #   ./dev.sh bench  set up .venv with the optional peers (Pinocchio, MuJoCo) and run bench/
@@ -52,11 +54,19 @@ case "${1:-}" in
   demo)
     shift
     setup
+    export OPENBLAS_NUM_THREADS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+    out=out/session-$(date +%Y%m%d-%H%M%S)
+    log "simulated session: exo_sim --out $out $*"
+    exo_sim --out "$out" "$@"
+    ;;
+  report)
+    shift
+    setup
     export OPENBLAS_NUM_THREADS=1
     out=${1:-out/model-report}
-    log "model report of the paper's subject (90 kg, 1.90 m) into $out"
+    log "model of the paper's subject (90 kg, 1.90 m) and its report into $out"
     exo_model params --mass 90 --height 1.90
-    exo_model feasibility --patient config/patients/subject1_90kg_190cm.yaml
+    exo_model feasibility --mass 90 --height 1.90 || true
     exo_model report --mass 90 --height 1.90 --out "$out"
     ;;
   test)
@@ -81,7 +91,7 @@ case "${1:-}" in
     done
     ;;
   *)
-    sed -n '2,7p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac

@@ -18,6 +18,7 @@ EXECUTABLES = {
     "exo_can": "exo_ros.cli.exo_can:main",
     "exo_record": "exo_ros.cli.exo_record:main",
     "exo_report": "exo_ros.cli.exo_report:main",
+    "exo_sim": "exo_ros.cli.exo_sim:main",
 }
 
 

@@ -121,7 +121,9 @@ class Suite:
 def suite(tmp_path_factory):
     s = Suite(tmp_path_factory.mktemp("suite_can"),
               driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2"],
-              plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0"])
+              # The model's free foot (no anatomical stops): equilibria as the model predicts.
+              plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0",
+                          "-p", "plant.passive_limits:=false"])
     yield s
     s.close()
 

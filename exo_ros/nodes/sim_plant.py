@@ -47,6 +47,17 @@ def _dlc(value: Any) -> str:
     return "" if value in (6, 8) else f"reply_dlc must be 6 or 8, got {value!r}"
 
 
+#: Passive (anatomical) range per joint, rad: knee −5°..150°, ankle −45°..+30°.
+PASSIVE_RANGE = {"knee": (math.radians(-5.0), math.radians(150.0)),
+                 "ankle": (math.radians(-45.0), math.radians(30.0))}
+
+
+def rest_pose(hanging: tuple[float, float]) -> tuple[float, float]:
+    """The relaxed seated leg: the model's hanging pose with the foot at its passive stop."""
+    return tuple(min(max(q, PASSIVE_RANGE[j][0]), PASSIVE_RANGE[j][1])  # type: ignore[return-value]
+                 for j, q in zip(("knee", "ankle"), hanging, strict=True))
+
+
 def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[ParamSpec]:
     """The node's parameter table; descriptions are the documentation (`ros2 param describe`)."""
     specs = [
@@ -59,8 +70,8 @@ def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[
         ParamSpec("plant.initial_knee", hanging[0], "initial knee flexion, rad (default: "
                   "hanging at rest, π/2 + thigh_pitch)", (-math.pi, 1.5 * math.pi),
                   read_only=True),
-        ParamSpec("plant.initial_ankle", hanging[1], "initial ankle dorsiflexion, rad (default "
-                  "−π/2: the passive foot hangs in line with the shank)", (-math.pi, math.pi),
+        ParamSpec("plant.initial_ankle", rest_pose(hanging)[1], "initial ankle dorsiflexion, rad "
+                  "(default: the relaxed foot at its passive stop, −45°)", (-math.pi, math.pi),
                   read_only=True),
         ParamSpec("plant.encoder_noise_std", 0.0, "Gaussian noise on the reported position, "
                   "motor rad (std)", (0.0, 0.1), read_only=True),
@@ -73,10 +84,20 @@ def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[
         ParamSpec("plant.latency_s", 0.0, "bus latency added to every reply, s (dynamic; "
                   "resolution 1/rate_hz)", (0.0, 0.5), dynamic=True),
     ]
+    specs.append(ParamSpec("plant.passive_limits", True, "model the joints' anatomical stops "
+                           "(plant.passive_min/max.<joint>): a relaxed foot hangs plantarflexed, "
+                           "not in line with the shank", read_only=True))
     for joint in joints:
         specs.append(ParamSpec(f"plant.coulomb_friction.{joint}", 0.0,
                                f"{joint} Coulomb friction, N·m (smoothed)", (0.0, 10.0),
                                read_only=True))
+        lo, hi = PASSIVE_RANGE[joint]
+        specs += [
+            ParamSpec(f"plant.passive_min.{joint}", lo, f"{joint} anatomical stop, rad",
+                      (-math.pi, math.pi), read_only=True),
+            ParamSpec(f"plant.passive_max.{joint}", hi, f"{joint} anatomical stop, rad",
+                      (-math.pi, math.pi), read_only=True),
+        ]
     for joint in joints:
         p = f"fault.{joint}."
         specs += [
@@ -127,7 +148,9 @@ class SimPlantNode(Node):
                 coulomb_friction={j: v[f"plant.coulomb_friction.{j}"] for j in joints},
                 coulomb_velocity=v["plant.coulomb_velocity"],
                 encoder_noise_std=v["plant.encoder_noise_std"], seed=v["plant.seed"],
-                latency_s=v["plant.latency_s"], max_catch_up=v["plant.max_catch_up"])
+                latency_s=v["plant.latency_s"], max_catch_up=v["plant.max_catch_up"],
+                passive_limits={j: (v[f"plant.passive_min.{j}"], v[f"plant.passive_max.{j}"])
+                                for j in joints} if v["plant.passive_limits"] else None)
         except ValueError as exc:
             self.bus.shutdown()
             raise ConfigError(f"node sim_plant: {exc}") from None

@@ -215,8 +215,16 @@ class SimulatedPlant:
         master_id: int = 0,
         max_frames_per_call: int = 256,
         emulator_options: Mapping[str, Any] | None = None,
+        passive_limits: Mapping[str, tuple[float, float]] | None = None,
+        passive_stiffness: float = 50.0,
+        passive_damping: float = 1.0,
     ) -> None:
         """Build the plant; ``bus=None`` gives the physics alone (no frames).
+
+        ``passive_limits`` (rad per joint) model the joint's anatomical stops: beyond them a
+        spring of ``passive_stiffness`` (N·m/rad) with ``passive_damping`` (N·m·s/rad) pushes
+        back, so a relaxed foot hangs plantarflexed instead of in line with the shank (the
+        paper's free pendulum, ankle −90°, which no real ankle reaches).
 
         ``coulomb_friction`` and ``motor_torque_limits`` are per joint (N·m; the latter at the
         motor, below the spec's range, e.g. a peak-current limit). ``encoder_noise_std`` is in
@@ -259,6 +267,14 @@ class SimulatedPlant:
             if j in limits:
                 limits[j] = _number(f"motor_torque_limits[{j}]", limits[j], positive=True)
         self._coulomb = coulomb
+        inf = math.inf
+        self._passive = {j: tuple(float(v) for v in (passive_limits or {}).get(j, (-inf, inf)))
+                         for j in JOINT_NAMES}
+        for j, (lo, hi) in self._passive.items():
+            if not lo < hi:
+                raise ValueError(f"passive limits of {j} must be increasing, got {(lo, hi)}")
+        self._passive_gains = (_number("passive_stiffness", passive_stiffness, lo=0.0),
+                               _number("passive_damping", passive_damping, lo=0.0))
         self._motor_limits = {j: limits.get(j, math.inf) for j in JOINT_NAMES}
         self._coulomb_velocity = self._stable_smoothing(
             _number("coulomb_velocity", coulomb_velocity, positive=True))
@@ -532,6 +548,9 @@ class SimulatedPlant:
         fck, fca = self._coulomb["knee"], self._coulomb["ankle"]
         vsk, vsa = self._coulomb_velocity["knee"], self._coulomb_velocity["ankle"]
         coulomb = fck > 0.0 or fca > 0.0
+        plk, phk = self._passive["knee"]
+        pla, pha = self._passive["ankle"]
+        kps, kds = self._passive_gains
 
         def accel(qk: float, qa: float, wk: float, wa: float
                   ) -> tuple[float, float, float, float]:
@@ -550,6 +569,14 @@ class SimulatedPlant:
             if coulomb:
                 tk -= fck * tanh(wk / vsk)
                 ta -= fca * tanh(wa / vsa)
+            if qk < plk:
+                tk += kps * (plk - qk) - kds * wk
+            elif qk > phk:
+                tk += kps * (phk - qk) - kds * wk
+            if qa < pla:
+                ta += kps * (pla - qa) - kds * wa
+            elif qa > pha:
+                ta += kps * (pha - qa) - kds * wa
             ak, aa = forward((qk, qa), (wk, wa), (tk, ta))
             return ak, aa, mk, ma
 

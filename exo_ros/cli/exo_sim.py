@@ -1,0 +1,245 @@
+"""`exo_sim`: a whole simulated master–slave session in one command.
+
+    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off]
+            [--duration S] --out DIR
+
+Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
+a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
+session into DIR/bag/ (rosbag2, MCAP) and writes DIR/report.md with plots and metrics. The
+nodes keep their ROS interfaces, so `ros2 topic echo`, RViz or Foxglove can watch them. Ctrl-C
+ends the session early; the bag is still closed and the report written. Errors in the inputs
+exit with status 2 and one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from exo_ros.patient import ConfigError, load_patient_file
+
+DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
+DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
+MODES = ("follow", "gravity", "hold", "off")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="exo_sim", description=__doc__.splitlines()[0])
+    p.add_argument("--patient", type=Path,
+                   help=f"patient YAML (default: the shipped {DEFAULT_PATIENT})")
+    p.add_argument("--exoskeleton", type=Path, help="device YAML (default: the shipped one)")
+    p.add_argument("--exercise", default=DEFAULT_EXERCISE,
+                   help=f"exercise from exercises.yaml (default {DEFAULT_EXERCISE})")
+    p.add_argument("--exercises-file", type=Path, help="exercises YAML (default: shipped)")
+    p.add_argument("--mode", default="follow", choices=MODES, help="controller mode")
+    p.add_argument("--duration", type=float, default=20.0, help="session length, s")
+    p.add_argument("--plant-mass-scale", type=float, default=1.0,
+                   help="plant masses / model masses: tests the controller against model error")
+    p.add_argument("--rate", type=float, default=500.0,
+                   help="control, bus and master rate, Hz (the plant steps at 1 kHz)")
+    p.add_argument("--out", type=Path, required=True, help="output directory (bag/, report.md)")
+    p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path]:
+    """Resolve and validate every input before any node starts (one-line errors)."""
+    from exo_ros.device import config_path, load_device_file
+    from exo_ros.master.trajectory import check_limits, load_exercise
+
+    if not 1.0 <= args.duration <= 3600.0:
+        raise ConfigError(f"--duration {args.duration:g} outside [1, 3600] s")
+    if not 0.5 <= args.plant_mass_scale <= 2.0:
+        raise ConfigError(f"--plant-mass-scale {args.plant_mass_scale:g} outside [0.5, 2]")
+    if not 50.0 <= args.rate <= 1000.0:
+        raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
+    device_path = args.exoskeleton or config_path("exoskeleton.yaml")
+    device = load_device_file(device_path)
+    patient_path = args.patient or config_path(f"patients/{DEFAULT_PATIENT}")
+    patient = load_patient_file(patient_path, device.torque_limits())
+    exercises = args.exercises_file or config_path("exercises.yaml")
+    check_limits(load_exercise(exercises, args.exercise), patient.limits, str(exercises))
+    return Path(patient_path), Path(device_path), Path(exercises)
+
+
+def _spin_thread(node: Any, events: bool, stop: threading.Event) -> threading.Thread:
+    from exo_ros.nodes.common import make_executor
+
+    executor = make_executor(events, node.context)
+    executor.add_node(node)
+
+    def run() -> None:
+        while not stop.is_set() and node.context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except Exception:  # context shut down under us: stop quietly
+                break
+
+    thread = threading.Thread(target=run, name=f"spin-{node.get_name()}", daemon=True)
+    thread.start()
+    return thread
+
+
+def run_session(args: argparse.Namespace) -> int:
+    """Build the four nodes (and the recorder), run for the duration, close, report."""
+    patient_path, device_path, exercises = _validate(args)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+    from exo_ros.nodes.common import make_executor
+    from exo_ros.nodes.exo_controller import ExoControllerNode
+    from exo_ros.nodes.master_leg import MasterLegNode
+    from exo_ros.nodes.sim_plant import SimPlantNode
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    bag_dir = out / "bag"
+    if bag_dir.exists() and not args.no_bag:
+        raise ConfigError(f"{bag_dir} exists: choose a new --out directory")
+    channel = f"exo_sim_{os.getpid()}"
+    ros_args = ["exo_sim", "--ros-args",
+                "-p", "bus.interface:=virtual", "-p", f"bus.channel:={channel}",
+                "-p", f"patient_file:={patient_path}", "-p", f"exoskeleton_file:={device_path}"]
+    rclpy.init(args=ros_args)
+    stop = threading.Event()
+    nodes: list[Any] = []
+    threads: list[threading.Thread] = []
+    background = None
+    recorder = None
+    driver = None
+    interrupted = False
+    started = time.monotonic()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        nonlocal interrupted
+        interrupted = True
+        stop.set()
+
+    # Three busy threads share the GIL: hand it over often so the 1 kHz plant keeps its pace.
+    sys.setswitchinterval(0.0005)
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    try:
+        rate = float(args.rate)
+        plant = SimPlantNode(parameter_overrides=[
+            Parameter("plant.mass_scale", value=float(args.plant_mass_scale))])
+        nodes.append(plant)
+        # The plant answers on its own thread, so the driver's blocking start-up check can run.
+        threads.append(_spin_thread(plant, True, stop))
+        if not args.no_bag:
+            from exo_ros.recording.bag import BackgroundWriter, BagWriter
+            from exo_ros.recording.recorder import RecorderNode
+            from exo_ros.recording.schemas import SESSION_TOPICS
+            from exo_ros.recording.session import PATIENT_FILE
+
+            text = patient_path.read_text(encoding="utf-8")
+            writer = BagWriter(bag_dir, custom_data={
+                "exo_ros.recorder": "exo_sim", "exo_ros.patient_file": PATIENT_FILE,
+                "exo_ros.patient_source": str(patient_path), "exo_ros.patient_yaml": text,
+                "exo_ros.exercise": args.exercise, "exo_ros.mode": args.mode})
+            (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
+            background = BackgroundWriter(writer)
+            recorder = RecorderNode(dict(SESSION_TOPICS), background)
+            nodes.append(recorder)
+            # Serialized subscriptions need the single-threaded executor (docs/recording.md).
+            threads.append(_spin_thread(recorder, False, stop))
+        driver = CanDriverNode(parameter_overrides=[
+            Parameter("rate_hz", value=rate),
+            # One process, three busy threads: allow for GIL pauses (the real motors reply
+            # within a millisecond; the 20 ms default is for them).
+            Parameter("reply_timeout", value=0.1), Parameter("command_timeout", value=0.1)])
+        nodes.append(driver)
+        if driver.lifecycle_state() != "active":
+            raise ConfigError("can_driver did not become active (see its log above)")
+        controller = ExoControllerNode(parameter_overrides=[
+            Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
+            Parameter("state_timeout", value=0.1)])
+        master = MasterLegNode(parameter_overrides=[
+            Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
+            Parameter("exercises_file", value=str(exercises))])
+        nodes += [controller, master]
+        executor = make_executor(True, driver.context)
+        for node in (driver, controller, master):
+            executor.add_node(node)
+        started = time.monotonic()
+        next_print = started + 1.0
+        if not args.quiet:
+            print(f"exo_sim: patient {controller.patient.id}, exercise {args.exercise}, mode "
+                  f"{args.mode}, {args.duration:g} s; Ctrl-C ends early", flush=True)
+        while not stop.is_set() and time.monotonic() - started < args.duration:
+            executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if not args.quiet and now >= next_print:
+                next_print += 1.0
+                _print_progress(now - started, args.duration, controller)
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        if driver is not None:
+            driver.safe_stop()  # zero torque and exit motor mode before anything else
+        stop.set()
+        for thread in threads:
+            thread.join(2.0)
+        received = recorder.finish() if recorder is not None else {}
+        for node in nodes:
+            close = getattr(node, "close", None)  # plant and master release their buses
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        if background is not None:
+            background.close()
+    elapsed = time.monotonic() - started
+    if interrupted:
+        print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)
+    if args.no_bag:
+        return 0
+    from exo_ros.recording.report import make_report
+
+    report = make_report(bag_dir, out)
+    counts = ", ".join(f"{topic} {n}" for topic, n in received.items())
+    print(f"exo_sim: bag {bag_dir} ({counts})")
+    for name, jm in report.metrics.joints.items():
+        print(f"  {name}: RMS tracking error {math.degrees(jm.rms_error):.2f}°, max "
+              f"{math.degrees(jm.max_error):.2f}°, peak torque {jm.peak_torque:.2f} N·m, "
+              f"saturated {jm.saturation_time:.2f} s")
+    print(f"  events: {len(report.metrics.events)}")
+    print(f"exo_sim: report {report.markdown}")
+    return 0
+
+
+def _print_progress(t: float, duration: float, controller: Any) -> None:
+    """One line a second: the controller's view (no extra subscriptions on the hot loop)."""
+    deg = math.degrees
+    ref, meas = controller.master.position, controller.slave.position
+    out = controller.last_output
+    torque = out.torque if out is not None else (math.nan, math.nan)
+    print(f"[{t:5.1f}/{duration:g} s] {controller.mode.name.lower():7s} knee ref "
+          f"{deg(ref[0]):6.1f}° meas {deg(meas[0]):6.1f}° err {deg(ref[0] - meas[0]):+5.1f}°  "
+          f"ankle ref {deg(ref[1]):5.1f}° meas {deg(meas[1]):5.1f}°  τ {torque[0]:+6.2f} "
+          f"{torque[1]:+5.2f} N·m  faults {controller.fault_names()}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`exo_sim` / `ros2 run exo_ros exo_sim`."""
+    args = _parser().parse_args(argv)
+    try:
+        return run_session(args)
+    except ConfigError as exc:
+        print(f"exo_sim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
