@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""Write docs/parameters.md from the nodes' own parameter tables (the single source of truth).
+
+    python scripts/gen_param_docs.py          # rewrite docs/parameters.md
+    python scripts/gen_param_docs.py --check  # exit 1 if it is out of date (a test runs this)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from exo_ros.device import config_path, load_device_file  # noqa: E402
+from exo_ros.nodes.can_driver import driver_params  # noqa: E402
+from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
+from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
+from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
+
+HEADER = """# Node parameters
+
+Generated from the nodes' parameter tables by `scripts/gen_param_docs.py` (a test checks it is
+current). Every parameter is declared with this description and range, so `ros2 param describe
+<node> <name>` shows the same; a `ros2 param set` outside the range, of the wrong type, or of a
+parameter fixed while the node runs is refused with the reason. Every node also reads the
+patient file (`--params-file PATIENT.yaml` or `-p patient_file:=PATIENT.yaml`) and the device
+file (`-p exoskeleton_file:=...`, default the shipped `config/exoskeleton.yaml`, with `bus.*`
+overridable: `-p bus.interface:=virtual -p bus.channel:=vcan0`); see the README.
+"""
+
+
+def table(title: str, specs: list) -> str:
+    lines = [f"## {title}", "", "| parameter | default | allowed | run-time | description |",
+             "|---|---|---|---|---|"]
+    for s in specs:
+        allowed = (", ".join(s.choices) if s.choices else
+                   f"[{s.range[0]:g}, {s.range[1]:g}]" if s.range else "")
+        default = f"{s.default:g}" if isinstance(s.default, float) else repr(s.default)
+        when = "settable" if s.dynamic else "fixed"
+        lines.append(f"| `{s.name}` | {default} | {allowed} | {when} | {s.description} |")
+    return "\n".join(lines) + "\n"
+
+
+def render() -> str:
+    device = load_device_file(config_path("exoskeleton.yaml"))
+    joints = device.joints
+    parts = [HEADER,
+             table("can_driver", driver_params(joints)),
+             table("sim_plant", plant_params(joints, (1.5707963267948966, -1.5707963267948966))),
+             table("exo_controller", controller_params()),
+             table("master_leg", master_params(device))]
+    return "\n".join(parts)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true")
+    args = parser.parse_args()
+    path = ROOT / "docs" / "parameters.md"
+    text = render()
+    if args.check:
+        if not path.is_file() or path.read_text(encoding="utf-8") != text:
+            print(f"{path} is out of date: run python scripts/gen_param_docs.py")
+            return 1
+        return 0
+    path.write_text(text, encoding="utf-8")
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
