@@ -590,3 +590,30 @@ def test_plant_advance_follows_the_scheduler(buses) -> None:
     assert plant.advance(10.0105) == 4  # 10 due, 4 run, 6 skipped
     assert plant.scheduler.skipped == 6
     assert plant.state.time == pytest.approx(0.004)
+
+
+def test_rest_pose_with_anatomical_stops_is_static():
+    """From `rest_pose` with the stops on and no motor torque, the leg does not move."""
+    from exo_ros.nodes.sim_plant import PASSIVE_RANGE
+    from exo_ros.sim.plant import rest_pose
+
+    leg = PATIENT.joint_space_leg()
+    start = rest_pose(leg, PASSIVE_RANGE)
+    assert PASSIVE_RANGE["ankle"][0] - 0.05 < start[1] < PASSIVE_RANGE["ankle"][0]
+    plant = SimulatedPlant(leg, DEVICE.motors, None, initial_position=start,
+                           passive_limits=PASSIVE_RANGE)
+    plant.integrate(1000)
+    end = plant.state
+    assert end.position == pytest.approx(start, abs=1e-4)
+    assert end.velocity == pytest.approx((0.0, 0.0), abs=1e-3)
+
+
+def test_passive_stop_pushes_back():
+    """A foot started in line with the shank (the paper's hanging pose) ends on its stop."""
+    from exo_ros.nodes.sim_plant import PASSIVE_RANGE
+
+    leg = PATIENT.joint_space_leg()
+    plant = SimulatedPlant(leg, DEVICE.motors, None, initial_position=hanging_pose(leg),
+                           passive_limits=PASSIVE_RANGE)
+    plant.integrate(3000)
+    assert plant.state.position[1] == pytest.approx(PASSIVE_RANGE["ankle"][0], abs=0.05)

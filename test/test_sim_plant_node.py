@@ -188,11 +188,21 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
             return host.ask(1, 0.2)
 
         (fb,) = wait_for(knee_reply, 20.0, "a reply from motor 1 after ENTER")
-        hanging = math.pi / 2  # seated: the default pose is the zero-torque rest
+        # The default pose is the zero-torque rest with the anatomical stops: the relaxed foot
+        # on its stop (about −46°, not the paper's free foot at −90°), the knee a little past
+        # 90° so that the leg's centre of mass hangs below it.
+        from exo_ros.nodes.sim_plant import PASSIVE_RANGE
+        from exo_ros.patient import load_patient_file
+        from exo_ros.sim.plant import rest_pose
+
+        hanging, rest_ankle = rest_pose(load_patient_file(PATIENT).joint_space_leg(),
+                                        PASSIVE_RANGE)
+        assert math.radians(90) < hanging < math.radians(100)
+        assert math.radians(-47) < rest_ankle < math.radians(-45)
         assert fb.position == pytest.approx(hanging, abs=1e-3) and fb.error_code == 0
         (ankle,) = host.ask(2)
-        assert ankle.temperature_c == 55.0 and ankle.position == pytest.approx(-math.pi / 2,
-                                                                               abs=1e-3)
+        assert ankle.temperature_c == 55.0
+        assert ankle.position == pytest.approx(rest_ankle, abs=1e-3)
 
         states = wait_for(lambda: probe.received("/sim/joint_states"), 10.0, "/sim/joint_states")
         js = states[-1]

@@ -226,7 +226,8 @@ def test_over_temperature_derates_then_faults(healthy):
     s = healthy
     s.set_fault(fault__knee__temperature_c=70.0)
     s.command(-10.0, 0.0, seconds=1.0)  # no velocity: pure torque, no motor-side damping
-    knee = s.status("can_driver: knee motor", time.monotonic() - 0.3)
+    knee = wait_for(lambda: s.status("can_driver: knee motor", time.monotonic() - 0.5), 5.0,
+                    "knee motor diagnostics")
     assert knee.level == DiagnosticStatus.WARN and "derated" in knee.message
     # Patient limit 15 N·m derated to half at 70 °C (soft 60, hard 80): −7.5 N·m delivered.
     assert s.sim()["knee"][2] == pytest.approx(-7.5, abs=0.4)

@@ -35,7 +35,7 @@ from exo_ros.nodes.common import (
     run_node,
 )
 from exo_ros.patient import ConfigError, Patient
-from exo_ros.sim.plant import PlantDivergedError, SimulatedPlant, hanging_pose
+from exo_ros.sim.plant import PlantDivergedError, SimulatedPlant, rest_pose
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 #: Fault parameters per joint: name suffix -> SimulatedPlant.set_fault keyword.
@@ -52,13 +52,7 @@ PASSIVE_RANGE = {"knee": (math.radians(-5.0), math.radians(150.0)),
                  "ankle": (math.radians(-45.0), math.radians(30.0))}
 
 
-def rest_pose(hanging: tuple[float, float]) -> tuple[float, float]:
-    """The relaxed seated leg: the model's hanging pose with the foot at its passive stop."""
-    return tuple(min(max(q, PASSIVE_RANGE[j][0]), PASSIVE_RANGE[j][1])  # type: ignore[return-value]
-                 for j, q in zip(("knee", "ankle"), hanging, strict=True))
-
-
-def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[ParamSpec]:
+def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[ParamSpec]:
     """The node's parameter table; descriptions are the documentation (`ros2 param describe`)."""
     specs = [
         ParamSpec("rate_hz", 1000.0, "physics step and bus polling rate (dt = 1/rate_hz), Hz",
@@ -67,11 +61,11 @@ def plant_params(joints: tuple[str, ...], hanging: tuple[float, float]) -> list[
                   read_only=True),
         ParamSpec("plant.mass_scale", 1.0, "plant masses and inertias / the patient file's: "
                   "model error against the controller", (0.5, 2.0), read_only=True),
-        ParamSpec("plant.initial_knee", hanging[0], "initial knee flexion, rad (default: "
-                  "hanging at rest, π/2 + thigh_pitch)", (-math.pi, 1.5 * math.pi),
+        ParamSpec("plant.initial_knee", rest[0], "initial knee flexion, rad (default: "
+                  "the leg at rest with zero torque)", (-math.pi, 1.5 * math.pi),
                   read_only=True),
-        ParamSpec("plant.initial_ankle", rest_pose(hanging)[1], "initial ankle dorsiflexion, rad "
-                  "(default: the relaxed foot at its passive stop, −45°)", (-math.pi, math.pi),
+        ParamSpec("plant.initial_ankle", rest[1], "initial ankle dorsiflexion, rad (default: "
+                  "the relaxed foot on its passive stop, about −46°)", (-math.pi, math.pi),
                   read_only=True),
         ParamSpec("plant.encoder_noise_std", 0.0, "Gaussian noise on the reported position, "
                   "motor rad (std)", (0.0, 0.1), read_only=True),
@@ -128,7 +122,8 @@ class SimPlantNode(Node):
             self.patient: Patient = declare_patient(self, self.device.torque_limits())
             joints = self.device.joints
             nominal = self.patient.joint_space_leg()
-            self.params = DeclaredParameters(self, plant_params(joints, hanging_pose(nominal)))
+            self.params = DeclaredParameters(
+                self, plant_params(joints, rest_pose(nominal, PASSIVE_RANGE)))
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             # rclpy checks type and range itself on declaration (-p rate_hz:=fast, :=3.0 for
             # plant.mass_scale, an unquoted y read as a bool): one line, not a traceback.

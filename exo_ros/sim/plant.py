@@ -54,6 +54,38 @@ def hanging_pose(leg: JointSpaceLeg) -> tuple[float, float]:
     return leg.frame.from_model(-HALF_PI, 0.0)
 
 
+def rest_pose(leg: JointSpaceLeg, passive_limits: Mapping[str, tuple[float, float]] | None,
+              stiffness: float = 50.0) -> tuple[float, float]:
+    """Static pose with zero motor torque, the anatomical stops included.
+
+    Without stops it is `hanging_pose`. With them the foot rests on its stop (sagging into it
+    by holding torque / stiffness) and the knee hangs where the whole leg's centre of mass is
+    below it (zero knee gravity torque, found by bisection around the hanging knee angle).
+    """
+    knee, ankle = hanging_pose(leg)
+    if not passive_limits:
+        return knee, ankle
+    lo, hi = passive_limits.get("ankle", (-math.inf, math.inf))
+    stop = lo if ankle < lo else hi if ankle > hi else None
+    if stop is not None:
+        ankle = stop
+    for _ in range(8):
+        if stop is not None and stiffness:
+            # The stop's spring carries the foot: k (stop − ankle) = holding torque at ankle.
+            ankle = stop - leg.gravity_torque(knee, ankle)[1] / stiffness
+        a, b = knee - 1.0, knee + 1.0
+        ga = leg.gravity_torque(a, ankle)[0]
+        for _ in range(60):
+            mid = 0.5 * (a + b)
+            gm = leg.gravity_torque(mid, ankle)[0]
+            if (gm > 0.0) == (ga > 0.0):
+                a, ga = mid, gm
+            else:
+                b = mid
+        knee = 0.5 * (a + b)
+    return knee, ankle
+
+
 def _number(name: str, value: float, *, lo: float = -math.inf, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
