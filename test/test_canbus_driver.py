@@ -187,6 +187,17 @@ def test_reply_timeout_latches_and_zeroes_all(rig):
     assert driver.state is DriverState.ENABLED
 
 
+def test_host_stall_is_not_a_lost_motor(rig):
+    """MIT motors answer commands only: a pause of the host's own loop (GC, scheduler) longer
+    than reply_timeout must not read as a silent motor."""
+    driver, _ = rig
+    driver.enable()
+    run_cycles(driver, 0.2, {"knee": 3.0, "ankle": 0.0})
+    time.sleep(3 * driver.config.reply_timeout)  # the host stalls; nothing was sent
+    run_cycles(driver, 0.1, {"knee": 3.0, "ankle": 0.0})
+    assert driver.state is DriverState.ENABLED and driver.fault is None
+
+
 def test_fatal_error_code_exits_motor_mode(rig):
     driver, motors = rig
     driver.enable()

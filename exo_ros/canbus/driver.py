@@ -87,6 +87,10 @@ class MotorStatus:
     error_code: int | None = None
     severity: Severity = Severity.OK
     last_reply: float = -math.inf
+    #: When the oldest command still without a reply was sent (None: all answered). MIT-mode
+    #: motors only answer commands, so silence is measured from a command, not from the last
+    #: reply: a stall of the host's own loop is then not mistaken for a lost motor.
+    unanswered_since: float | None = None
     sent: int = 0
     received: int = 0
     missed: int = 0  # cycles that ended without a reply from this motor
@@ -97,6 +101,10 @@ class MotorStatus:
     def reply_age(self, now: float) -> float:
         """Seconds since the last reply (inf if never)."""
         return now - self.last_reply
+
+    def silent_for(self, now: float) -> float:
+        """Seconds a command has been waiting for its reply (0 when every command was answered)."""
+        return 0.0 if self.unanswered_since is None else now - self.unanswered_since
 
 
 @dataclass
@@ -201,8 +209,11 @@ class MotorDriver:
             return False
         joint = self._by_id.get(frame.arbitration_id)
         if joint is not None:
-            self.status[joint].sent += 1
+            st = self.status[joint]
+            st.sent += 1
             self._last_sent[frame.arbitration_id] = frame.data
+            if frame.expects_reply and st.unanswered_since is None:
+                st.unanswered_since = self.clock()
         self._count_frame()
         return True
 
@@ -263,6 +274,7 @@ class MotorDriver:
         st.error_code = fb.error_code
         st.severity = fb.severity
         st.last_reply = self.clock()
+        st.unanswered_since = None
         st.received += 1
         st._replied_this_cycle = True
 
@@ -312,6 +324,8 @@ class MotorDriver:
         self.fault = None
         self.fault_detail = ""
         self._unwrap_ready = dict.fromkeys(self.joints, False)
+        for st in self.status.values():
+            st.unanswered_since = None
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -438,9 +452,9 @@ class MotorDriver:
         return self.readings(now)
 
     def _check_faults(self, now: float) -> None:
-        silent = [f"{j} (id {st.can_id}) silent for {st.reply_age(now) * 1e3:.0f} ms"
+        silent = [f"{j} (id {st.can_id}) silent for {st.silent_for(now) * 1e3:.0f} ms"
                   for j, st in self.status.items()
-                  if st.reply_age(now) > self.config.reply_timeout]
+                  if st.silent_for(now) > self.config.reply_timeout]
         if silent:
             self._latch(Fault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
