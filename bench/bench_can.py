@@ -74,8 +74,7 @@ BENCH = Path(__file__).resolve().parent
 PATIENT_FILE = ROOT / "config" / "patients" / "subject2_65kg_170cm.yaml"
 NETNS_MESSAGE = (
     "refusing to start ROS node processes / udp_multicast outside an isolated network "
-    "namespace: run `scripts/in-netns.sh python {script} ...` (or ./dev.sh bench); "
-    "`--only codec,plant` needs none")
+    "namespace: run `scripts/in-netns.sh python {script} ...` (or ./dev.sh bench){hint}")
 #: ROS_DOMAIN_ID of the driver-node part (bench_control uses 91..99).
 DOMAIN = 90
 KNEE_ID, ANKLE_ID, MASTER_ID = 1, 2, 0
@@ -87,10 +86,10 @@ PARTS = ("codec", "plant", "driver")
 # --------------------------------------------------------------------------------------------
 
 
-def require_netns(script: str) -> None:
+def require_netns(script: str, hint: str = "") -> None:
     """Exit with a clear message unless scripts/in-netns.sh isolated this process."""
     if os.environ.get("EXO_IN_NETNS") != "1":
-        raise SystemExit(NETNS_MESSAGE.format(script=script))
+        raise SystemExit(NETNS_MESSAGE.format(script=script, hint=hint))
 
 
 def stats(values: Iterable[float], scale: float = 1e3) -> dict[str, float]:
@@ -532,13 +531,16 @@ def plant_cases(patient: Patient, device: Device, steps: int = 100
         raise SystemExit("the plant part compares against MuJoCo: pip install mujoco "
                          "(requirements-bench.txt), or pass --only codec,driver") from None
 
+    from exo_ros.nodes.sim_plant import PASSIVE_RANGE  # the node's anatomical stops
+
     start = (math.radians(45.0), 0.0)
     leg = patient.joint_space_leg()
     dt = 1e-3
     holds = {j: _hold_command(device, j, start[i]) for i, j in enumerate(("knee", "ankle"))}
 
     # physics only: emulators put in motor mode directly, no bus
-    bare = SimulatedPlant(leg, device.motors, None, dt=dt, initial_position=start)
+    bare = SimulatedPlant(leg, device.motors, None, dt=dt, initial_position=start,
+                          passive_limits=PASSIVE_RANGE)
     for j, emu in bare.emulators.items():
         emu.handle(special_frame_data(SpecialFrame.ENTER_MOTOR_MODE), 0.0)
         emu.handle(holds[j], 0.0)
@@ -547,7 +549,8 @@ def plant_cases(patient: Patient, device: Device, steps: int = 100
     channel = f"bench-plant-{os.getpid()}"
     bus_p = can.Bus(interface="virtual", channel=channel)
     host = can.Bus(interface="virtual", channel=channel)
-    framed = SimulatedPlant(leg, device.motors, bus_p, dt=dt, initial_position=start)
+    framed = SimulatedPlant(leg, device.motors, bus_p, dt=dt, initial_position=start,
+                            passive_limits=PASSIVE_RANGE)
     clock = [0.0]
     for can_id in (KNEE_ID, ANKLE_ID):
         host.send(can.Message(arbitration_id=can_id, is_extended_id=False,
@@ -602,7 +605,8 @@ def plant_cases(patient: Patient, device: Device, steps: int = 100
     cases = [
         Case(c, "mujoco mj_step (RK4, torque held) (peer)", mj, steps),
         Case(c, "mujoco mj_step + Python PD law per step", mj_pd, steps),
-        Case(c, "SimulatedPlant.integrate (2 motors' law at every RK4 stage)", physics, steps),
+        Case(c, "SimulatedPlant.integrate (2 motors' law at every RK4 stage, stops)", physics,
+             steps),
         Case(c, "SimulatedPlant step + frames (2 cmds in, 2 replies out, virtual bus)",
              with_frames, steps),
     ]
@@ -612,7 +616,8 @@ def plant_cases(patient: Patient, device: Device, steps: int = 100
 
 def plant_cross_check(patient: Patient, device: Device, start: tuple[float, float],
                       dt: float, steps: int = 2000) -> dict[str, float]:
-    """Same model: 2 s unpowered fall, SimulatedPlant vs mj_step, max |Δq| (rad)."""
+    """Same model: 2 s unpowered fall, SimulatedPlant (no stops: MuJoCo has none) vs mj_step,
+    max |Δq| (rad)."""
     import mujoco
 
     leg = patient.joint_space_leg()
@@ -723,29 +728,45 @@ def _one_driver_run(probe: Probe, recorder: UdpRecorder, pub: Any, plant: NodePr
         # the run; periods over the production 20 ms are counted instead (over_20ms).
         "-p", "reply_timeout:=1.0", "-p", "command_timeout:=0.2",
         "-p", "diagnostics_rate_hz:=2.0"], DOMAIN, log_dir, name)
+    msg = JointState()
+    msg.name = ["knee", "ankle"]
+    period = 1.0 / publish_hz
+    state = {"k": 0, "next": time.monotonic()}
+
+    def publish(log: list[tuple[float, int]] | None) -> None:
+        """One command on the next code, paced at publish_hz."""
+        code = state["k"] % len(efforts)
+        msg.effort = [efforts[code], 0.0]
+        now = time.time()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
+        if log is not None:
+            log.append((time.time(), code))
+        pub.publish(msg)
+        state["k"] += 1
+        state["next"] += period
+        time.sleep(max(0.0, state["next"] - time.monotonic()))
+
     try:
         wait_for(lambda: command_frames(recorder.between(started, math.inf), KNEE_ID), 60,
                  f"command frames from {name}", [driver, plant])
-        time.sleep(1.0 if seconds > 3.0 else 0.5)  # warm-up
-        msg = JointState()
-        msg.name = ["knee", "ankle"]
+        # Warm-up: publish until our commands reach the bus (DDS discovery of the new process
+        # takes seconds on a loaded machine), then a little longer.
+        warm = time.time()
+        deadline = warm + 60.0
+        while not any(d in index for _, d in command_frames(recorder.between(warm, math.inf),
+                                                             KNEE_ID)):
+            if time.time() > deadline or not driver.running():
+                raise RuntimeError(f"{name} never sent our commands\n{driver.log()[-1500:]}")
+            publish(None)
+        settle = time.time() + (1.0 if seconds > 3.0 else 0.5)
+        while time.time() < settle:
+            publish(None)
         pubs: list[tuple[float, int]] = []
         cpu0 = {"driver": cpu_seconds(driver.pid), "plant": cpu_seconds(plant.pid)}
         floor = FloorProbe(rate, seconds)
         t0 = time.time()
-        period = 1.0 / publish_hz
-        k = 0
-        nxt = time.monotonic()
         while time.time() - t0 < seconds:
-            code = k % len(efforts)
-            msg.effort = [efforts[code], 0.0]
-            now = time.time()
-            msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
-            pubs.append((time.time(), code))
-            pub.publish(msg)
-            k += 1
-            nxt += period
-            time.sleep(max(0.0, nxt - time.monotonic()))
+            publish(pubs)
         t1 = time.time()
         cpu1 = {"driver": cpu_seconds(driver.pid), "plant": cpu_seconds(plant.pid)}
         floor_stats = floor.result()
@@ -881,7 +902,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         p.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
     if "driver" in parts:
-        require_netns("bench/bench_can.py")
+        require_netns("bench/bench_can.py", "; `--only codec,plant` needs none")
     quick = args.quick
     repeat, target = (3, 0.02) if quick else (7, 0.05)
     patient, device = load_config()

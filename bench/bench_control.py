@@ -84,7 +84,7 @@ from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
 from exo_ros.nodes.exo_controller import ExoControllerNode
 from exo_ros.nodes.master_leg import DEFAULT_EXERCISE
-from exo_ros.nodes.sim_plant import SimPlantNode
+from exo_ros.nodes.sim_plant import PASSIVE_RANGE, SimPlantNode
 from exo_ros.sim.plant import SimulatedPlant
 
 #: ROS_DOMAIN_IDs: in-process runs 91..94, process runs 95..98, a session retry 99 (bench_can: 90).
@@ -195,13 +195,14 @@ class HeldPlant(SimPlantNode):
 
 
 class PlantThread:
-    """The in-process plant: SimulatedPlant on a virtual bus, stepped by a 1 kHz thread."""
+    """The in-process plant: SimulatedPlant on a virtual bus, stepped by a 1 kHz thread, with
+    the sim_plant node's anatomical stops."""
 
     def __init__(self, channel: str) -> None:
         patient, device = load_config()
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.plant = SimulatedPlant(patient.joint_space_leg(), device.motors, self.bus,
-                                    initial_position=START)
+                                    initial_position=START, passive_limits=PASSIVE_RANGE)
         self.released_at: float | None = None
         self.log: list[tuple[float, float, float]] = []  # time.time(), knee, ankle (~100 Hz)
         self._stop = threading.Event()
