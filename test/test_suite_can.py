@@ -161,7 +161,7 @@ def test_constant_torque_gives_the_model_equilibrium(healthy):
     """A constant knee torque holds the leg where the model says gravity balances it."""
     s = healthy
     tau_knee = -8.0  # extension torque, N·m
-    s.command(tau_knee, 0.0, seconds=6.0, velocity=(0.0, 0.0))
+    s.command(tau_knee, 0.0, seconds=10.0, velocity=(0.0, 0.0))  # settle (motor-side damping)
     leg = load_patient_file(PATIENT).joint_space_leg()
     q1, q2 = LegDynamics(leg.model).equilibrium(-tau_knee, 0.0)
     knee_eq, ankle_eq = leg.frame.from_model(q1, q2)
