@@ -1,0 +1,813 @@
+"""The whole simulated exoskeleton end to end: four processes, real DDS, CAN over udp_multicast.
+
+master_leg → /master/joint_states → exo_controller → /slave/joint_commands → can_driver ⇄ CAN
+(python-can udp_multicast) ⇄ sim_plant, and can_driver → /slave/joint_states → exo_controller.
+The probe (this process) records every joint topic and /diagnostics, and plays the master leg
+itself where a test needs a reference master_leg cannot give: beyond the range, NaN, or a
+"therapist" reference that holds the leg where it is (/sim/joint_states) and then guides it to
+the exercise's start pose, so that torque returning after a fault never meets a stale reference.
+
+Rates are modest (plant 500 Hz, driver and controller 250 Hz, master 100 Hz) and the watchdogs
+generous (state, master, reply and command timeouts 0.5 s, tracking_time 1 s), and the
+controller's torque ramp short (0.3 s: a leg dropped by a stall is caught before it swings out
+of range); the exact timings are unit-tested in test_safety_layer.py and test_canbus_driver.py.
+The shared 2-core host still freezes now and then for 0.1–1 s (a plain sleeping process sees it,
+whatever its nice value), which the safety layer rightly turns into faults, so a test that
+fails while the host stalled runs once more (`stall_tolerant`). The controller's status
+history is written to control_history.txt next to the node logs.
+"""
+
+import functools
+import math
+import threading
+import time
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from exo_ros.device import config_path, load_device_file
+from exo_ros.model.joint_space import JOINT_NAMES
+from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
+from exo_ros.patient import load_patient_file
+from exo_ros.safety import SafetyLayer
+
+pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
+
+PATIENT_FILE = PATIENTS / "subject2_65kg_170cm.yaml"
+PATIENT = load_patient_file(PATIENT_FILE)
+LEG = PATIENT.joint_space_leg()
+DEVICE = load_device_file(config_path("exoskeleton.yaml"))
+#: min(patient max_effort, device torque_limit) per joint, N·m: (15, 15) for subject2.
+TORQUE_LIMIT = tuple(min(PATIENT.limits[j].max_effort, DEVICE.torque_limits()[j])
+                     for j in JOINT_NAMES)
+KNEE = PATIENT.limits["knee"]  # 0 .. 2.0944 rad (120°)
+KNEE_SOFT_MAX = SafetyLayer.for_patient(
+    PATIENT, [DEVICE.torque_limits()[j] for j in JOINT_NAMES]).joints[0].soft.soft_upper
+HOME = (math.radians(45.0), 0.0)  # the exercise's start pose
+REST = (math.radians(90.0), math.radians(-35.0))  # seated, relaxed: knee hanging, foot down
+RAMP = 2.0  # the exercise's ramp_s
+MASTER_TIMEOUT = 0.5  # s, exo_controller's (generous: the probe streams from Python)
+KP_KNEE = 40.0  # exo_controller's default knee stiffness, N·m/rad
+DEG = math.radians(1.0)
+#: A gap this long (s) in what the always-publishing nodes send means the host stalled.
+STALL = 0.1
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+CONTROL = "exo_controller: control"
+
+
+class Sample(NamedTuple):
+    """One JointState, by joint name (NaN where a joint is missing)."""
+
+    t: float  # arrival, time.monotonic()
+    stamp: float  # header stamp, s
+    position: tuple[float, float]
+    velocity: tuple[float, float]
+    effort: tuple[float, float]
+    complete: bool  # both joints present
+
+
+class Recorder:
+    """Compact records of the joint topics (whole 500 Hz messages would cost ~0.5 GB)."""
+
+    TOPICS = ("/master/joint_states", "/slave/joint_states", "/slave/joint_commands",
+              "/sim/joint_states")
+
+    def __init__(self, probe):
+        self._lock = threading.Lock()
+        self.data = {topic: [] for topic in self.TOPICS}
+        self.nonfinite_efforts = 0  # effort values of /slave/joint_commands that were not finite
+        for topic in self.TOPICS:
+            probe.node.create_subscription(JointState, topic, self._callback(topic), STATE_QOS)
+
+    def _callback(self, topic):
+        store = self.data[topic]
+        commands = topic == "/slave/joint_commands"
+
+        def record(msg):
+            t = time.monotonic()
+            pos, vel, eff = [math.nan] * 2, [math.nan] * 2, [math.nan] * 2
+            seen = 0
+            for i, name in enumerate(msg.name):
+                if name not in JOINT_NAMES:
+                    continue
+                j = JOINT_NAMES.index(name)
+                seen |= 1 << j
+                for values_, out in ((msg.position, pos), (msg.velocity, vel),
+                                     (msg.effort, eff)):
+                    if i < len(values_):
+                        out[j] = values_[i]
+            if commands:
+                self.nonfinite_efforts += sum(not math.isfinite(v) for v in msg.effort)
+            sample = Sample(t, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                            (pos[0], pos[1]), (vel[0], vel[1]), (eff[0], eff[1]), seen == 3)
+            with self._lock:
+                store.append(sample)
+
+        return record
+
+    def since(self, topic, t, until=math.inf):
+        with self._lock:
+            items = self.data[topic]
+            k = len(items)
+            while k > 0 and items[k - 1].t > t:  # newest last: walk back to t
+                k -= 1
+            return [s for s in items[k:] if s.t <= until]
+
+
+class Streamer:
+    """Publishes make(elapsed s) from a background thread at ~`rate` Hz until stop()."""
+
+    def __init__(self, publisher, make, rate=200.0):
+        self._pub, self._make, self._period = publisher, make, 1.0 / rate
+        self._stop = threading.Event()
+        self.started = time.monotonic()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            self._pub.publish(self._make(time.monotonic() - self.started))
+            time.sleep(self._period)
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(2)
+
+
+def blend(start, end, duration, t):
+    """Cosine blend start → end over `duration` s: (position, velocity) per joint."""
+    if t >= duration:
+        return tuple(end), (0.0, 0.0)
+    w = math.pi / duration
+    s, ds = 0.5 - 0.5 * math.cos(w * t), 0.5 * w * math.sin(w * t)
+    return (tuple(a + (b - a) * s for a, b in zip(start, end, strict=True)),
+            tuple((b - a) * ds for a, b in zip(start, end, strict=True)))
+
+
+def values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def deg(pose):
+    return None if pose is None else tuple(round(math.degrees(v), 1) for v in pose)
+
+
+class Therapist:
+    """A master reference played by the probe: the leg's pose when taken (`hold_here`), held
+    still, then blended to HOME (`home`). Torque coming back after a fault so meets no tracking
+    error, and the leg ends where the exercise starts. (A reference that followed the live pose
+    would be a delayed positive feedback: unstable as soon as the host stalls.)"""
+
+    #: The pose taken is clipped into this box (knee, ankle), rad: inside the soft limits.
+    BOX = ((math.radians(10.0), math.radians(110.0)), (math.radians(-35.0), math.radians(15.0)))
+
+    def __init__(self, session):
+        self.s = session
+        self._from = self._to = HOME
+        self._moved_at = math.inf
+        self.hold_here()
+        self._stream = session.stream_master(self._profile)
+
+    def _profile(self, t):
+        if self._moved_at == math.inf:
+            return self._from, (0.0, 0.0)
+        return blend(self._from, self._to, 2.0, time.monotonic() - self._moved_at)
+
+    def hold_here(self):
+        """Hold the leg's present (true) pose, clipped into BOX."""
+        pose = self.s.true_pose() or HOME
+        self._from = self._to = tuple(min(max(q, lo), hi)
+                                      for q, (lo, hi) in zip(pose, self.BOX, strict=True))
+        self._moved_at = math.inf
+
+    def home(self, to=HOME, tol=5 * DEG, timeout=8.0):
+        """Bring the leg to `to` (default HOME) and wait until it is there."""
+        self._from, self._to, self._moved_at = self._to, to, time.monotonic()
+        try:
+            wait_for(lambda: self.s.near(to, tol), timeout, f"the leg at {deg(to)}")
+        except pytest.fail.Exception:
+            st = self.s.control(time.monotonic() - 0.3)
+            pytest.fail(f"timed out after {timeout:g} s waiting for the leg at {deg(to)}: it "
+                        f"is at {deg(self.s.pose())}; exo_controller: {st and st.message}")
+
+    def stop(self):
+        self._stream.stop()
+
+
+class Session:
+    """The four processes, the probe and its recorder, and helpers to drive and read them."""
+
+    def __init__(self, log_dir):
+        self.plant = self.driver = self.controller = self.master = self.probe = None
+        self.log_dir = log_dir
+        try:
+            self._start(log_dir)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, log_dir):
+        self.domain = fresh_domain()
+        patient = ["-p", f"patient_file:={PATIENT_FILE}"]
+        bus = ["-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={fresh_group()}",
+               *patient]
+        self.probe = Probe(self.domain)
+        self.rec = Recorder(self.probe)
+        self.probe.subscribe("/diagnostics", DiagnosticArray)
+        self.master_pub = self.probe.publisher("/master/joint_states", JointState)
+        self.estop_pub = self.probe.publisher("/estop", Bool, ESTOP_QOS)
+        self.estop_pub.publish(Bool(data=False))
+        self.master_args = [*patient, "-p", "exercise:=knee_sine_20deg_0p5hz",
+                            "-p", "start_delay:=1.0", "-p", "rate_hz:=100.0"]
+        self.exercise_start = math.nan  # stamp (s) at which the exercise's ramp begins
+        self._masters = 0
+        # The plant starts at its default pose: knee hanging, the foot at its passive stop.
+        self.plant = NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "rate_hz:=500.0"],
+                                 self.domain, log_dir)
+        wait_for(lambda: self.rec.since("/sim/joint_states", 0.0), 60,
+                 "/sim/joint_states\n" + self.plant.log())
+        since = time.monotonic()
+        self.driver = NodeProcess("exo_ros.nodes.can_driver", [
+            *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
+            "-p", "command_timeout:=0.5", "-p", "diagnostics_rate_hz:=10.0"], self.domain,
+            log_dir)
+        wait_for(lambda: self.complete_slave(since), 60,
+                 "/slave/joint_states from the driver\n" + self.driver.log())
+        # The controller comes up following a therapist reference that lifts the leg from
+        # hanging to the exercise's start pose; master_leg then starts there.
+        therapist = self.therapist()
+        try:
+            self.controller = NodeProcess("exo_ros.nodes.exo_controller", [
+                *patient, "-p", "rate_hz:=250.0", "-p", "state_timeout:=0.5",
+                "-p", f"master_timeout:={MASTER_TIMEOUT}", "-p", "tracking_time:=1.0",
+                "-p", "ramp_time:=0.3", "-p", "diagnostics_rate_hz:=20.0"], self.domain,
+                log_dir)
+            self.wait_control(lambda st: values(st)["mode"] == "follow"
+                              and values(st)["ramp"] == "1.00", 60, "exo_controller following")
+            therapist.home()
+        finally:
+            therapist.stop()
+        self.assert_healthy("after start-up")
+        self.start_master()
+
+    # ----- processes ------------------------------------------------------------------------
+
+    def start_master(self):
+        """Start master_leg; `exercise_start` is the stamp at which the exercise ramps in."""
+        since = time.monotonic()
+        self._masters += 1
+        self.master = NodeProcess("exo_ros.nodes.master_leg", self.master_args, self.domain,
+                                  self.log_dir, name=f"master_leg_{self._masters}")
+
+        def start_ns():
+            for st in self.statuses("master_leg", since):
+                if "trajectory_start_ns" in values(st):
+                    return int(values(st)["trajectory_start_ns"])
+            return None
+
+        ns = wait_for(start_ns, 60, "master_leg's diagnostics\n" + self.master.log())
+        self.exercise_start = ns * 1e-9 + 1.0  # + start_delay
+
+    def stop_master(self):
+        if self.master is not None and self.master.running():
+            assert self.master.stop() == 0, self.master.log()
+
+    def close(self):
+        if self.probe is not None:
+            self.write_history(self.log_dir / "control_history.txt")
+        for proc in (self.master, self.controller, self.driver, self.plant):
+            if proc is not None:
+                proc.stop()
+        if self.probe is not None:
+            self.probe.close()
+
+    def write_history(self, path):
+        """Every change of exo_controller's status, with the slave pose: for a failure's story."""
+        lines, last = [], None
+        with self.probe._lock:
+            arrays = list(self.probe.messages.get("/diagnostics", []))
+        for t, arr in arrays:
+            for st in arr.status:
+                if st.name != CONTROL:
+                    continue
+                v = values(st)
+                key = (st.message, v["warnings"], v["faults"])
+                if key != last:
+                    states = self.complete_slave(t - 0.1, t)
+                    pose = deg(states[-1].position) if states else None
+                    lines.append(f"{t:.2f} {st.message} | warnings {v['warnings']} ramp "
+                                 f"{v['ramp']} max_period {v['max_period_ms']} ms | {pose}")
+                    last = key
+        path.write_text("\n".join(lines) + "\n")
+
+    # ----- reading --------------------------------------------------------------------------
+
+    def now_stamp(self):
+        return self.probe.node.get_clock().now().nanoseconds * 1e-9
+
+    def complete_slave(self, since, until=math.inf):
+        return [s for s in self.rec.since("/slave/joint_states", since, until) if s.complete]
+
+    def commands(self, since, until=math.inf):
+        return self.rec.since("/slave/joint_commands", since, until)
+
+    def sim(self, since, until=math.inf):
+        return self.rec.since("/sim/joint_states", since, until)
+
+    def pose(self):
+        """The slave's latest complete measured pose."""
+        states = self.complete_slave(time.monotonic() - 0.5)
+        return states[-1].position if states else None
+
+    def true_pose(self):
+        states = self.sim(time.monotonic() - 0.5)
+        return states[-1].position if states else None
+
+    def near(self, target, tol):
+        pose = self.pose()
+        return pose is not None and all(abs(p - q) < tol for p, q in zip(pose, target,
+                                                                           strict=True))
+
+    def statuses(self, name, since, until=math.inf):
+        arrays = self.probe.received("/diagnostics", since)
+        if until != math.inf:
+            later = {id(arr) for arr in self.probe.received("/diagnostics", until)}
+            arrays = [arr for arr in arrays if id(arr) not in later]
+        return [st for arr in arrays for st in arr.status if st.name == name]
+
+    def control(self, since):
+        found = self.statuses(CONTROL, since)
+        return found[-1] if found else None
+
+    def wait_control(self, predicate, timeout, what):
+        seen = []
+
+        def check():
+            st = self.control(time.monotonic() - 0.3)
+            if st is not None:
+                seen.append((st.level, st.message, values(st)["warnings"]))
+            return st if st is not None and predicate(st) else None
+        return wait_for(check, timeout, f"{what}; last statuses {seen[-3:]}\n"
+                        + self.controller.log()[-2000:])
+
+    def latest(self, name=CONTROL, timeout=3.0):
+        """The latest status `name` of the last 0.3 s (waiting for one: the host stalls)."""
+        def found():
+            statuses = self.statuses(name, time.monotonic() - 0.3)
+            return statuses[-1] if statuses else None
+        return wait_for(found, timeout, f"a fresh {name!r} status")
+
+    def driver_fault(self):
+        return values(self.latest("can_driver: bus"))["fault"]
+
+    def assert_healthy(self, when, torque=True):
+        st = self.latest()
+        assert st is not None and st.level != ERROR and values(st)["faults"] == "none", (
+            f"exo_controller {when}: {st and st.message}\n{self.controller.log()[-2000:]}")
+        recent = self.commands(time.monotonic() - 0.2)
+        assert recent and (not torque or all(abs(c.effort[0]) > 0.5 for c in recent)), (
+            f"no torque {when}")
+
+    def worst_stall(self, since):
+        """Longest silence (s) since `since` of what always flows: the controller's commands
+        (250 Hz, faulted or not) and the plant's true state (100 Hz), as the probe saw it."""
+        worst = 0.0
+        for topic in ("/slave/joint_commands", "/sim/joint_states"):
+            times = [since] + [x.t for x in self.rec.since(topic, since)] + [time.monotonic()]
+            worst = max(worst, *np.diff(times))
+        return float(worst)
+
+    def knee_tracking(self, start, end):
+        """(RMS error, min, max) of the slave knee vs the master's, stamps in [start, end] s."""
+        master = [s for s in self.rec.since("/master/joint_states", 0.0)
+                  if s.complete and start - 0.5 <= s.stamp <= end + 0.5]
+        slave = [s for s in self.complete_slave(0.0) if start <= s.stamp <= end]
+        assert len(master) > 100 and len(slave) > 100, (len(master), len(slave))
+        mt = np.array([s.stamp for s in master])
+        order = np.argsort(mt)
+        ref = np.interp([s.stamp for s in slave], mt[order],
+                        np.array([s.position[0] for s in master])[order])
+        knee = np.array([s.position[0] for s in slave])
+        return float(np.sqrt(np.mean((knee - ref) ** 2))), float(knee.min()), float(knee.max())
+
+    # ----- driving --------------------------------------------------------------------------
+
+    def set_fault(self, **fault):
+        results = self.probe.set_parameters("sim_plant", **fault)
+        assert all(r.successful for r in results), [r.reason for r in results]
+
+    def stream_master(self, profile):
+        """Play the master leg: profile(t) → (position, velocity); stop() the returned streamer."""
+        def make(t):
+            position, velocity = profile(t)
+            msg = JointState()
+            msg.header.stamp = self.probe.node.get_clock().now().to_msg()
+            msg.name = list(JOINT_NAMES)
+            msg.position = [float(v) for v in position]
+            msg.velocity = [float(v) for v in velocity]
+            return msg
+        return Streamer(self.master_pub, make)
+
+    def therapist(self):
+        """A probe-played master reference holding the leg where it is (see Therapist)."""
+        return Therapist(self)
+
+    def reset_controller(self, therapist, timeout=8.0):
+        """~/reset once the leg is inside its range (a swinging knee may latch RANGE again)."""
+        deadline = time.monotonic() + timeout
+        first = None
+        while True:
+            wait_for(lambda: KNEE.min_position < (self.true_pose() or (-1.0,))[0]
+                     < KNEE.max_position - 5 * DEG, 5.0, "the knee inside its range")
+            therapist.hold_here()
+            time.sleep(0.1)
+            response = self.probe.call("/exo_controller/reset", Trigger)
+            assert response.success, response.message
+            first = first or response
+            time.sleep(0.4)
+            st = self.control(time.monotonic() - 0.15)
+            if st is not None and values(st)["faults"] == "none":
+                return first
+            assert time.monotonic() < deadline, f"fault after ~/reset: {st and st.message}"
+
+    def restore(self):
+        """No e-stop, no plant fault, driver active without fault, controller holding HOME."""
+        self.estop_pub.publish(Bool(data=False))
+        self.set_fault(fault__knee__drop_replies=False, fault__ankle__drop_replies=False)
+        if self.probe.lifecycle_state("can_driver") != "active" or \
+                self.driver_fault() == "ESTOP":
+            self.probe.lifecycle("can_driver", "deactivate")
+            assert self.probe.lifecycle("can_driver", "activate")
+        elif self.driver_fault() != "none":
+            assert self.probe.call("/can_driver/reset", Trigger).success
+        since = time.monotonic()
+        wait_for(lambda: self.complete_slave(since), 5, "/slave/joint_states after restore")
+        time.sleep(0.3)
+        st = self.latest()
+        recent = self.commands(time.monotonic() - 0.2)
+        if (st is not None and values(st)["faults"] == "none" and st.level != ERROR
+                and recent and all(abs(c.effort[0]) > 0.5 for c in recent)):
+            return
+        self.stop_master()
+        therapist = self.therapist()
+        try:
+            time.sleep(0.2)
+            since = time.monotonic()
+            self.reset_controller(therapist)
+            ramped_back(self, since)
+            therapist.home()
+        finally:
+            therapist.stop()
+        self.assert_healthy("after restore")
+
+    def ensure_following(self, exercise_time):
+        """master_leg running, and its exercise at least `exercise_time` s in."""
+        if self.master is None or not self.master.running():
+            self.restore()
+            self.start_master()
+        wait = self.exercise_start + exercise_time - self.now_stamp()
+        if wait > 0:
+            time.sleep(wait)
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    s = Session(tmp_path_factory.mktemp("suite_session"))
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def healthy(session):
+    """Each fault test starts with nothing latched and the controller holding the leg."""
+    session.restore()
+    return session
+
+
+@pytest.fixture
+def following(session):
+    """master_leg's exercise past its ramp and a settling second, plus a 4 s window."""
+    session.ensure_following(RAMP + 1.0 + 4.0)
+    return session
+
+
+def stall_tolerant(test):
+    """Run `test` once more (after restoring the suite) if it failed while the host stalled.
+
+    The shared machine freezes now and then for up to ~0.4 s (a sleeping process measures
+    it, whatever its priority); a frozen controller is a real fault to the safety layer, so such
+    a failure says nothing about the nodes. A failure without a stall fails at once, and a
+    second failure fails with both stalls reported.
+    """
+    @functools.wraps(test)
+    def run(**fixtures):
+        s = next(v for k, v in fixtures.items() if k in ("session", "healthy", "following"))
+        started = time.monotonic()
+        try:
+            return test(**fixtures)
+        except (AssertionError, pytest.fail.Exception) as first:
+            stall = s.worst_stall(started)
+            if stall < STALL:
+                raise
+            print(f"host stalled {1e3 * stall:.0f} ms during a failure, running again: "
+                  f"{str(first).splitlines()[0]}")
+        s.restore()
+        if "following" in fixtures:
+            s.ensure_following(RAMP + 1.0 + 4.0)
+        started = time.monotonic()
+        try:
+            return test(**fixtures)
+        except (AssertionError, pytest.fail.Exception) as second:
+            raise AssertionError(f"failed twice (host stalls {1e3 * stall:.0f} ms, then "
+                                 f"{1e3 * s.worst_stall(started):.0f} ms)") from second
+    return run
+
+
+def assert_no_fault_between(s, t_from, t_to):
+    seen = s.statuses(CONTROL, t_from, t_to)
+    bad = [(st.level, st.message) for st in seen
+           if values(st)["faults"] != "none" or st.level == ERROR]
+    assert len(seen) > 5 and not bad, bad[:3]
+
+
+def ramped_back(s, since, timeout=4.0):
+    """Torque returns through the controller's ramp: 0 < ramp < 1 seen, then 1 with torque."""
+    def done():
+        ramps = [float(values(st)["ramp"]) for st in s.statuses(CONTROL, since)]
+        return ramps and ramps[-1] == 1.0 and any(0.0 < r < 1.0 for r in ramps)
+    wait_for(done, timeout, "torque ramping in again")
+    s.assert_healthy("after the ramp", torque=False)
+
+
+# ----- 1, 2: tracking ---------------------------------------------------------------------
+
+
+@stall_tolerant
+def test_slave_follows_knee_sine(following):
+    """After the ramp the slave knee follows the master's ±20° sine within 5° RMS."""
+    s = following
+    t0, start = time.monotonic(), s.now_stamp()
+    time.sleep(6.0)  # three periods
+    rms, low, high = s.knee_tracking(start, s.now_stamp() - 0.1)
+    print(f"knee RMS tracking error {math.degrees(rms):.2f}°, slave knee "
+          f"{math.degrees(low):.1f}°..{math.degrees(high):.1f}°")
+    assert_no_fault_between(s, t0, time.monotonic())
+    assert rms < math.radians(5.0)
+    assert low < math.radians(45.0 - 15.0) and high > math.radians(45.0 + 15.0)
+
+
+@stall_tolerant
+def test_gravity_compensation_reduces_tracking_error(following):
+    """gravity_fraction 1 → 0 at run time makes the knee RMS error more than twice as large."""
+    s = following
+    end = s.now_stamp() - 0.1
+    with_g, _, _ = s.knee_tracking(end - 4.0, end)
+    results = s.probe.set_parameters("exo_controller", gravity_fraction=0.0)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    try:
+        time.sleep(3.0)
+        t0, start = time.monotonic(), s.now_stamp()
+        time.sleep(4.0)
+        without_g, low, high = s.knee_tracking(start, s.now_stamp() - 0.1)
+        print(f"knee RMS error with gravity compensation {math.degrees(with_g):.2f}°, without "
+              f"{math.degrees(without_g):.2f}° (×{without_g / with_g:.1f}); slave knee "
+              f"{math.degrees(low):.1f}°..{math.degrees(high):.1f}° without")
+        assert_no_fault_between(s, t0, time.monotonic())
+    finally:
+        s.probe.set_parameters("exo_controller", gravity_fraction=1.0)
+    assert without_g > 2.0 * with_g
+    time.sleep(2.0)  # compensated again for whoever follows
+
+
+# ----- 3: master watchdog -----------------------------------------------------------------
+
+
+@stall_tolerant
+def test_master_stale_falls_back_to_hold(following):
+    """master_leg stopped → WARN "master data stale: hold"; the knee stays, torque ≈ G(q)."""
+    s = following
+    t0 = time.monotonic()
+    before = s.pose()
+    s.stop_master()
+    st = s.wait_control(lambda st: st.level == WARN and "master data stale" in st.message, 3.0,
+                        "WARN master data stale")
+    assert values(st)["mode"] == "hold" and values(st)["faults"] == "none"
+    time.sleep(3.0)
+    now = time.monotonic()
+    # HOLD captures the pose of the moment the master times out; until then the controller
+    # still follows the last reference and its velocity, which moves the knee a little on.
+    t_fallback = s.rec.since("/master/joint_states", t0 - 1.0)[-1].t + MASTER_TIMEOUT
+    at_fallback = s.complete_slave(t_fallback)[0].position[0]
+    window = [x.position[0] for x in s.complete_slave(t_fallback, now)]
+    settled = [x.position for x in s.complete_slave(now - 1.0, now)]
+    knee = float(np.mean([p[0] for p in settled]))
+    ankle = float(np.mean([p[1] for p in settled]))
+    print(f"knee at stop {math.degrees(before[0]):.1f}°, at the fallback "
+          f"{math.degrees(at_fallback):.1f}°, held at {math.degrees(knee):.1f}° "
+          f"({math.degrees(min(window)):.1f}..{math.degrees(max(window)):.1f}° meanwhile)")
+    assert abs(knee - at_fallback) < math.radians(5.0)
+    assert max(abs(k - at_fallback) for k in window) < math.radians(8.0)
+    assert abs(knee - before[0]) < math.radians(20.0)
+    assert knee < math.radians(75.0)  # hanging is 90°
+    efforts = [c.effort[0] for c in s.commands(t0 + 0.5, now)]
+    holding = LEG.gravity_torque(knee, ankle)[0]
+    mean_effort = float(np.mean([c.effort[0] for c in s.commands(now - 1.0, now)]))
+    print(f"knee effort {mean_effort:.2f} N·m, model holding torque {holding:.2f} N·m")
+    assert efforts and min(abs(e) for e in efforts) > 1.0
+    assert mean_effort == pytest.approx(holding, abs=1.0)
+    assert abs(holding) > 3.0
+
+
+# ----- 6: range of motion -----------------------------------------------------------------
+
+
+@stall_tolerant
+def test_reference_beyond_range_is_not_followed(healthy):
+    """A master knee of 2.5 rad: the slave stays ≤ max_position, no torque beyond holding."""
+    s = healthy
+    s.stop_master()
+    start, target = s.pose(), (2.5, 0.0)
+    t0 = time.monotonic()
+    stream = s.stream_master(lambda t: blend(start, target, 3.0, t))
+    try:
+        time.sleep(6.5)  # 3 s up, 3.5 s at 2.5 rad
+        t1 = time.monotonic()
+    finally:
+        stream.stop()
+    down = s.stream_master(lambda t: blend(target, HOME, 3.0, t))  # back, then hold there
+    try:
+        slave = s.complete_slave(t0, t1)
+        sim_max = max(x.position[0] for x in s.sim(t0, t1))
+        settled = [x.position for x in slave if x.t > t1 - 1.5]
+        knee = float(np.mean([p[0] for p in settled]))
+        holding = LEG.gravity_torque(knee, float(np.mean([p[1] for p in settled])))[0]
+        effort = float(np.mean([c.effort[0] for c in s.commands(t1 - 1.5, t1)]))
+        law = holding + KP_KNEE * (KNEE.max_position - knee)  # the PD at the clipped reference
+        print(f"max slave knee {math.degrees(max(x.position[0] for x in slave)):.2f}°, plant "
+              f"{math.degrees(sim_max):.2f}° (limit {math.degrees(KNEE.max_position):.1f}°, "
+              f"soft {math.degrees(KNEE_SOFT_MAX):.1f}°); settled {math.degrees(knee):.2f}° "
+              f"with {effort:.2f} N·m (holding {holding:.2f}, PD law {law:.2f})")
+        assert max(x.position[0] for x in slave) <= KNEE.max_position + DEG
+        assert sim_max <= KNEE.max_position + DEG
+        assert knee > KNEE_SOFT_MAX - 5.0 * DEG  # it did go up to the limit
+        # No outward (flexion) torque at or past the limit, and near it only holding torque.
+        times = np.array([x.t for x in slave])
+        for c in s.commands(t0, t1):
+            k = int(np.searchsorted(times, c.t)) - 1
+            if k >= 0 and slave[k].position[0] >= KNEE.max_position:
+                assert c.effort[0] <= 0.0
+        assert effort <= holding + 1.0 and effort < law - 2.0
+        assert_no_fault_between(s, t0, t1)
+        time.sleep(3.2)
+    finally:
+        down.stop()
+
+
+# ----- 7: NaN -----------------------------------------------------------------------------
+
+
+@stall_tolerant
+def test_nonfinite_master_zero_torque_latched_until_reset(healthy):
+    """A NaN master position: zero effort at once, ERROR "FAULT NONFINITE" latched (fresh
+    data does not clear it), never a non-finite effort; ~/reset with fresh data clears it."""
+    s = healthy
+    s.stop_master()
+    pose = s.pose()
+    stream = s.stream_master(lambda t: (pose, (0.0, 0.0)))  # FOLLOW, at rest
+    time.sleep(0.5)
+    stream.stop()
+    s.assert_healthy("following the probe")
+    since = time.monotonic()
+    stream = s.stream_master(lambda t: ((math.nan, pose[1]), (0.0, 0.0)))
+    time.sleep(0.3)
+    stream.stop()
+    t0 = next(x.t for x in s.rec.since("/master/joint_states", since)
+              if math.isnan(x.position[0]))  # the first NaN as the probe saw it
+    st = s.wait_control(lambda st: st.level == ERROR and "FAULT" in st.message
+                        and "NONFINITE" in st.message, 3.0, "ERROR FAULT NONFINITE")
+    assert "NONFINITE" in values(st)["faults"]
+    therapist = s.therapist()  # fresh finite data: still latched
+    try:
+        time.sleep(1.0)
+        cmds = s.commands(t0 + 0.05)
+        assert len(cmds) > 100 and all(c.effort == (0.0, 0.0) for c in cmds)
+        assert "NONFINITE" in values(s.latest())["faults"]
+        assert s.rec.nonfinite_efforts == 0
+        since = time.monotonic()
+        assert "NONFINITE" in s.reset_controller(therapist).message
+        ramped_back(s, since)
+        therapist.home()
+    finally:
+        therapist.stop()
+
+
+# ----- 4: slave-state watchdog ------------------------------------------------------------
+
+
+@stall_tolerant
+def test_slave_state_stale_zero_torque_until_fresh(healthy):
+    """Ankle replies dropped → /slave/joint_states incomplete → zero effort and ERROR "slave
+    data stale"; replies back and the driver reset → torque returns by itself (not latched).
+
+    From the seated rest pose (knee hanging, foot near its stop), so that the leg falling at
+    zero torque cannot swing out of range and latch RANGE, which would need a ~/reset."""
+    s = healthy
+    s.stop_master()
+    therapist = s.therapist()
+    try:
+        therapist.home(to=REST, tol=4 * DEG)
+        time.sleep(0.5)
+        s.assert_healthy("at rest", torque=False)
+        assert all(abs(c.effort[1]) > 0.5 for c in s.commands(time.monotonic() - 0.2))
+        s.set_fault(fault__ankle__drop_replies=True)
+        t0 = time.monotonic()
+        st = s.wait_control(lambda st: st.level == ERROR and "slave data stale" in st.message,
+                            3.0, "ERROR slave data stale")
+        assert "STATE_TIMEOUT" in values(st)["warnings"] and values(st)["faults"] == "none"
+        time.sleep(0.8)
+        assert not s.complete_slave(t0 + 0.05)  # the driver publishes the knee only
+        cmds = s.commands(t0 + 0.5 + 0.05)  # state_timeout + delivery
+        assert len(cmds) > 50 and all(c.effort == (0.0, 0.0) for c in cmds)
+        s.set_fault(fault__ankle__drop_replies=False)
+        wait_for(lambda: s.driver_fault() == "REPLY_TIMEOUT", 3.0, "the driver's REPLY_TIMEOUT")
+        therapist.hold_here()
+        since = time.monotonic()
+        response = s.probe.call("/can_driver/reset", Trigger)
+        assert response.success, response.message
+        wait_for(lambda: s.complete_slave(since), 3.0, "complete /slave/joint_states again")
+        print(f"fresh again at {deg(s.pose())}")
+        ramped_back(s, since)  # no ~/reset of the controller
+        therapist.home()
+    finally:
+        therapist.stop()
+
+
+# ----- 5: e-stop --------------------------------------------------------------------------
+
+
+@stall_tolerant
+def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
+    """/estop → zero command at once and zero motor torque; released, it stays latched until
+    exo_controller ~/reset and can_driver deactivate/activate; then torque ramps back in."""
+    s = healthy
+    s.stop_master()
+    s.assert_healthy("before")
+    assert all(abs(x.effort[0]) > 1.0 for x in s.sim(time.monotonic() - 0.2))
+    t0 = time.monotonic()
+    s.estop_pub.publish(Bool(data=True))
+    wait_for(lambda: s.sim(time.monotonic() - 0.05) and all(
+        abs(x.effort[j]) < 0.05 for x in s.sim(time.monotonic() - 0.05) for j in (0, 1)), 1.0,
+        "zero motor torque on /sim/joint_states")
+    first_zero = next(c.t for c in s.commands(t0) if c.effort == (0.0, 0.0))
+    print(f"first zero command {1e3 * (first_zero - t0):.1f} ms after the e-stop")
+    assert first_zero - t0 < 0.15
+    s.wait_control(lambda st: st.level == ERROR and "ESTOP" in values(st)["faults"], 2.0,
+                   "controller ESTOP fault")
+    wait_for(lambda: s.driver_fault() == "ESTOP", 2.0, "driver ESTOP fault")
+    s.estop_pub.publish(Bool(data=False))
+    therapist = s.therapist()
+    try:
+        time.sleep(1.0)  # released
+        cmds = s.commands(first_zero)
+        assert len(cmds) > 100 and all(c.effort == (0.0, 0.0) for c in cmds)
+        sim = s.sim(t0 + 0.3)
+        assert len(sim) > 50 and all(abs(x.effort[j]) < 0.05 for x in sim for j in (0, 1))
+        st = s.latest()
+        assert "ESTOP" in values(st)["faults"] and values(st)["estop"] == "False", st.message
+        assert s.driver_fault() == "ESTOP"
+        assert not s.probe.call("/can_driver/reset", Trigger).success  # only re-activation
+        assert s.probe.lifecycle("can_driver", "deactivate")
+        assert s.probe.lifecycle("can_driver", "activate")
+        since = time.monotonic()
+        wait_for(lambda: s.complete_slave(since), 3.0, "/slave/joint_states after re-activation")
+        time.sleep(0.3)
+        assert all(c.effort == (0.0, 0.0) for c in s.commands(first_zero))  # controller: latched
+        since = time.monotonic()
+        assert "ESTOP" in s.reset_controller(therapist).message
+        ramped_back(s, since)
+        therapist.home()
+        holding = LEG.gravity_torque(*HOME)[0]
+        assert all(x.effort[0] == pytest.approx(holding, abs=2.0)
+                   for x in s.sim(time.monotonic() - 0.2))  # the motor's torque is back
+    finally:
+        therapist.stop()
+
+
+# ----- 8: torque limit --------------------------------------------------------------------
+
+
+def test_commanded_torque_never_exceeds_limit(session):
+    """Over everything recorded: every command |τ| ≤ min(max_effort, torque_limit), finite."""
+    cmds = session.commands(0.0)
+    assert len(cmds) > 10_000
+    assert session.rec.nonfinite_efforts == 0
+    for j, limit in enumerate(TORQUE_LIMIT):
+        peak = max(abs(c.effort[j]) for c in cmds)
+        print(f"{JOINT_NAMES[j]}: peak |τ| {peak:.3f} of {limit:g} N·m over {len(cmds)}")
+        assert peak <= limit + 1e-9
