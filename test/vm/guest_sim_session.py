@@ -1,0 +1,133 @@
+"""Guest session: the simulated suite of launch/sim.launch.py as four processes on vcan0.
+
+Runs inside the qemu guest (``python test/vm/guest_sim_session.py``): sim_plant, can_driver,
+exo_controller (mode follow) and master_leg (trajectory, the launch file's default exercise
+knee_sine_20deg_0p5hz) on socketcan/vcan0 with rates and timeouts suited to emulation. Once
+the controller commands torque, /master/joint_states and /slave/joint_states are recorded for
+~10 s; the slave knee must follow the master's (lag-compensated RMS error, correlation).
+Prints one ``EXO_RESULT {json}`` line; exit status 1 if a check failed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import traceback
+from bisect import bisect_left
+from typing import Any
+
+from guest_lib import BUS, Probe, Proc, Session, diag_values, log
+from guest_lib import wait_for as wait
+
+RECORD_S = 10.0
+RMS_BOUND = math.radians(15.0)
+PLANT_ARGS = [*BUS, "-p", "rate_hz:=200.0", "-p", "publish_rate_hz:=10.0"]
+DRIVER_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "reply_timeout:=1.0",
+               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0"]
+# Timeouts and the tracking watchdog at their most generous bounds: the guest stalls.
+CONTROLLER_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "mode:=follow",
+                   "-p", "state_timeout:=0.5", "-p", "master_timeout:=2.0",
+                   "-p", "tracking_time:=2.0", "-p", "tracking_bound.knee:=0.7",
+                   "-p", "tracking_bound.ankle:=0.7"]
+MASTER_ARGS = [*BUS, "-p", "source:=trajectory", "-p", "exercise:=knee_sine_20deg_0p5hz",
+               "-p", "rate_hz:=25.0"]
+
+
+def _knee_series(probe: Probe, topic: str, since: float) -> list[tuple[float, float]]:
+    out = []
+    for t, m in probe.timed(topic, since):
+        if "knee" in m.name:
+            out.append((t, m.position[list(m.name).index("knee")]))
+    return out
+
+
+def _interp(series: list[tuple[float, float]], t: float) -> float | None:
+    times = [p[0] for p in series]
+    i = bisect_left(times, t)
+    if i == 0 or i >= len(series):
+        return None
+    (t0, v0), (t1, v1) = series[i - 1], series[i]
+    return v0 + (v1 - v0) * (t - t0) / (t1 - t0) if t1 > t0 else v0
+
+
+def tracking(master: list[tuple[float, float]], slave: list[tuple[float, float]]
+             ) -> dict[str, Any]:
+    """RMS error and correlation of the slave knee against the master's, best lag 0..1 s."""
+    best: dict[str, Any] = {}
+    zero_lag = None
+    for lag_ms in range(0, 1001, 25):
+        pairs = [(m, s) for t, s in slave
+                 if (m := _interp(master, t - lag_ms / 1e3)) is not None]
+        if len(pairs) < 20:
+            continue
+        rms = math.sqrt(sum((m - s) ** 2 for m, s in pairs) / len(pairs))
+        if not best or rms < best["rms"]:
+            mm = sum(m for m, _ in pairs) / len(pairs)
+            ms = sum(s for _, s in pairs) / len(pairs)
+            cov = sum((m - mm) * (s - ms) for m, s in pairs)
+            var = math.sqrt(sum((m - mm) ** 2 for m, _ in pairs)
+                            * sum((s - ms) ** 2 for _, s in pairs))
+            best = {"rms": rms, "lag_s": lag_ms / 1e3, "corr": cov / var if var else 0.0,
+                    "pairs": len(pairs)}
+        if lag_ms == 0:
+            zero_lag = rms
+    return {**best, "rms_zero_lag": zero_lag} if best else best
+
+
+def main() -> int:
+    s = Session()
+    procs: list[Proc] = []
+    try:
+        procs.append(Proc.node("sim_plant", PLANT_ARGS))
+        wait(lambda: "sim_plant on socketcan:vcan0" in procs[0].output(), 300)
+        for module, args in (("can_driver", DRIVER_ARGS), ("exo_controller", CONTROLLER_ARGS),
+                             ("master_leg", MASTER_ARGS)):
+            procs.append(Proc.node(module, args))
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+
+        probe = Probe()
+        for topic in ("/master/joint_states", "/slave/joint_states", "/slave/joint_commands"):
+            probe.subscribe(topic, JointState)
+        probe.subscribe("/diagnostics", DiagnosticArray)
+        t0 = time.monotonic()
+        flowing = wait(lambda: probe.received("/slave/joint_commands")
+                       and probe.received("/master/joint_states")
+                       and probe.received("/slave/joint_states"), 400, poll=0.5)
+        s.data["start_to_control_s"] = round(time.monotonic() - t0, 1)
+        s.check("all_four_running", bool(flowing) and all(p.running() for p in procs),
+                running={p.name: p.running() for p in procs})
+        if flowing:
+            time.sleep(4.0)  # the controller's ramp and the initial transient
+            start = time.monotonic()
+            time.sleep(RECORD_S)
+            master = _knee_series(probe, "/master/joint_states", start)
+            slave = _knee_series(probe, "/slave/joint_states", start)
+            result = tracking(master, slave)
+            span = (max(v for _, v in slave) - min(v for _, v in slave)) if slave else 0.0
+            diags = {}
+            for arr in probe.received("/diagnostics", start):
+                for name in ("exo_controller: control", "can_driver: bus"):
+                    values = diag_values(arr, name)
+                    if values is not None:
+                        diags[name] = values
+            s.data.update(tracking=result, slave_span_deg=math.degrees(span),
+                          samples={"master": len(master), "slave": len(slave)}, diags=diags)
+            s.check("slave_follows_master", bool(result) and result["rms"] < RMS_BOUND
+                    and result["corr"] > 0.8 and span > math.radians(20),
+                    rms_deg=result and math.degrees(result["rms"]),
+                    corr=result.get("corr"), lag_s=result.get("lag_s"),
+                    span_deg=math.degrees(span))
+            s.check("no_driver_fault", diags.get("can_driver: bus", {}).get("fault") == "none",
+                    bus=diags.get("can_driver: bus"))
+        probe.close()
+    except Exception:
+        s.check("session", False, error=traceback.format_exc()[-3000:])
+    rc = s.finish(procs)
+    log(f"session done, rc {rc}")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
