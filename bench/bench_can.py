@@ -43,14 +43,10 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import _common  # noqa: F401 - sys.path: exo_ros and test/ of this checkout
 import can
 import numpy as np
-
-try:
-    import exo_ros  # noqa: F401
-except ImportError:  # a source checkout without the package installed
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+import rosproc
 from bench_model import Case, build_mujoco, cpu_name, run_benchmark
 
 from exo_ros.canbus.ak_mit import (
@@ -272,69 +268,18 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str,
         time.sleep(0.02)
 
 
-class Probe:
-    """An rclpy node in the bench process: records topics (arrival time.time()), publishes."""
+class Probe(rosproc.Probe):
+    """test/rosproc.py's probe, arrivals on time.time() (the clock of the frame timestamps)."""
 
     def __init__(self, domain: int, name: str = "bench_probe") -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node(f"{name}_{os.getpid()}", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.messages: dict[str, list[tuple[float, Any]]] = {}
-        self._subs: dict[str, Any] = {}
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def subscribe(self, topic: str, msg_type: Any, qos: Any = None) -> None:
-        from exo_ros.nodes.common import STATE_QOS
-
-        self.messages.setdefault(topic, [])
-
-        def record(msg: Any) -> None:
-            with self._lock:
-                self.messages[topic].append((time.time(), msg))
-
-        self._subs[topic] = self.node.create_subscription(msg_type, topic, record,
-                                                          qos or STATE_QOS)
-
-    def unsubscribe(self, topic: str) -> None:
-        sub = self._subs.pop(topic, None)
-        if sub is not None:
-            self.node.destroy_subscription(sub)
-
-    def received(self, topic: str, since: float = -math.inf,
-                 until: float = math.inf) -> list[tuple[float, Any]]:
-        with self._lock:
-            return [(t, m) for t, m in self.messages.get(topic, []) if since < t <= until]
-
-    def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
-        from exo_ros.nodes.common import STATE_QOS
-
-        return self.node.create_publisher(msg_type, topic, qos or STATE_QOS)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        super().__init__(domain, name, clock=time.time)
 
 
 def diag_values(probe: Probe, name: str, since: float = -math.inf, until: float = math.inf
                 ) -> list[tuple[float, dict[str, str]]]:
     """(arrival, key → value) of every /diagnostics status called ``name``."""
     out = []
-    for t, arr in probe.received("/diagnostics", since, until):
+    for t, arr in probe.timed("/diagnostics", since, until):
         for status in arr.status:
             if status.name == name:
                 out.append((t, {kv.key: kv.value for kv in status.values}))

@@ -40,7 +40,6 @@ import contextlib
 import json
 import math
 import shutil
-import sys
 import tempfile
 import threading
 import time
@@ -48,14 +47,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import _common  # noqa: F401 - sys.path: exo_ros and test/ of this checkout
 import can
 import numpy as np
-
-try:
-    import exo_ros  # noqa: F401
-except ImportError:  # a source checkout without the package installed
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from bench_can import (
     ANKLE_ID,
     KNEE_ID,
@@ -515,7 +509,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[s
         "floor_period_ms": floor_stats}
     _window(result, dump["trace"], frames, rate, t0, t1)
     samples = [(stamp_ns(m.header.stamp) * 1e-9, m.position[0])
-               for _, m in probe.received("/sim/joint_states")]
+               for m in probe.received("/sim/joint_states")]
     rms_from = max(t0, moving + SINE_RAMP_S)
     result["knee_rms_deg"] = (knee_rms_deg(samples, start_ns, delay, rms_from, t1)
                               if t1 - rms_from >= 2.0 else math.nan)

@@ -10,6 +10,7 @@ multicast): they are marked `netns` and skip unless `scripts/in-netns.sh` set EX
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -94,9 +95,20 @@ class NodeProcess:
 
 
 class Probe:
-    """An rclpy node in the test process that records topics and calls services."""
+    """An rclpy node in the test process: records topics, publishes, calls services, sets
+    parameters and drives lifecycle transitions.
 
-    def __init__(self, domain: int) -> None:
+    It has its own context and spins in a thread of its own. Arrivals are stamped with `clock`
+    (time.monotonic; the benches use time.time, the clock of their frame timestamps). A
+    service that does not answer within the timeout fails the test: `_wait` is where a
+    subclass without a pytest verdict returns None instead (test/vm/guest_lib.py).
+    """
+
+    #: Default service timeout, s.
+    timeout = 10.0
+
+    def __init__(self, domain: int, name: str = "test_probe",
+                 clock: Callable[[], float] = time.monotonic) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -104,10 +116,12 @@ class Probe:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node(f"test_probe_{os.getpid()}", context=self.context)
+        self.node = rclpy.create_node(f"{name}_{os.getpid()}", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.clock = clock
         self.messages: dict[str, list[tuple[float, Any]]] = {}
+        self._subs: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -118,21 +132,34 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.05)
 
     def subscribe(self, topic: str, msg_type: Any, qos: Any = None) -> None:
-        """Record every message on `topic` with its arrival time (monotonic)."""
+        """Record every message on `topic` with its arrival time (`clock`)."""
         from exo_ros.nodes.common import STATE_QOS
 
         self.messages.setdefault(topic, [])
 
         def record(msg: Any) -> None:
             with self._lock:
-                self.messages[topic].append((time.monotonic(), msg))
+                self.messages[topic].append((self.clock(), msg))
 
-        self.node.create_subscription(msg_type, topic, record, qos or STATE_QOS)
+        self._subs[topic] = self.node.create_subscription(msg_type, topic, record,
+                                                          qos or STATE_QOS)
 
-    def received(self, topic: str, since: float = -1.0) -> list[Any]:
-        """Messages on `topic` that arrived after `since`."""
+    def unsubscribe(self, topic: str) -> None:
+        """Stop recording `topic` (what arrived so far stays)."""
+        sub = self._subs.pop(topic, None)
+        if sub is not None:
+            self.node.destroy_subscription(sub)
+
+    def timed(self, topic: str, since: float = -math.inf, until: float = math.inf
+              ) -> list[tuple[float, Any]]:
+        """(arrival time, message) on `topic` for arrivals in (`since`, `until`]."""
         with self._lock:
-            return [m for t, m in self.messages.get(topic, []) if t > since]
+            return [(t, m) for t, m in self.messages.get(topic, []) if since < t <= until]
+
+    def received(self, topic: str, since: float = -math.inf, until: float = math.inf
+                 ) -> list[Any]:
+        """Messages on `topic` that arrived after `since` (and not after `until`)."""
+        return [m for _, m in self.timed(topic, since, until)]
 
     def last(self, topic: str) -> Any:
         """The latest message on `topic`, or None."""
@@ -146,27 +173,39 @@ class Probe:
 
         return self.node.create_publisher(msg_type, topic, qos or STATE_QOS)
 
-    def call(self, service: str, srv_type: Any, request: Any = None, timeout: float = 10.0
-             ) -> Any:
-        """Call a service and wait for the response."""
-        client = self.node.create_client(srv_type, service)
-        wait_for(lambda: client.service_is_ready(), timeout, f"service {service}")
-        future = client.call_async(request if request is not None else srv_type.Request())
-        wait_for(future.done, timeout, f"response from {service}")
-        self.node.destroy_client(client)
-        return future.result()
+    def _wait(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+        """`wait_for`: fails the test on a timeout."""
+        return wait_for(predicate, timeout, what)
 
-    def set_parameters(self, node_name: str, timeout: float = 10.0, **values: Any) -> list[Any]:
-        """`ros2 param set` equivalent; returns the SetParametersResult list."""
+    def call(self, service: str, srv_type: Any, request: Any = None,
+             timeout: float | None = None) -> Any:
+        """Call a service and wait for the response (None if `_wait` gave up)."""
+        timeout = self.timeout if timeout is None else timeout
+        client = self.node.create_client(srv_type, service)
+        try:
+            if not self._wait(client.service_is_ready, timeout, f"service {service}"):
+                return None
+            future = client.call_async(request if request is not None else srv_type.Request())
+            if not self._wait(future.done, timeout, f"response from {service}"):
+                return None
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_parameters(self, node_name: str, timeout: float | None = None, **values: Any
+                       ) -> list[Any]:
+        """`ros2 param set` equivalent (`a__b` or "a.b" names `a.b`); the SetParametersResult
+        list (empty if the service did not answer)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
         request = SetParameters.Request()
         request.parameters = [Parameter(k.replace("__", "."), value=v).to_parameter_msg()
                               for k, v in values.items()]
-        return self.call(f"/{node_name}/set_parameters", SetParameters, request, timeout).results
+        res = self.call(f"/{node_name}/set_parameters", SetParameters, request, timeout)
+        return [] if res is None else res.results
 
-    def lifecycle(self, node_name: str, transition: str, timeout: float = 10.0) -> bool:
+    def lifecycle(self, node_name: str, transition: str, timeout: float | None = None) -> bool:
         """Trigger a lifecycle transition by label (configure, activate, deactivate, ...)."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
@@ -177,18 +216,19 @@ class Probe:
                "cleanup": Transition.TRANSITION_CLEANUP}
         request = ChangeState.Request()
         request.transition.id = ids[transition]
-        return bool(self.call(f"/{node_name}/change_state", ChangeState, request,
-                              timeout).success)
+        res = self.call(f"/{node_name}/change_state", ChangeState, request, timeout)
+        return bool(res is not None and res.success)
 
-    def lifecycle_state(self, node_name: str, timeout: float = 10.0) -> str:
-        """The node's current lifecycle state label."""
+    def lifecycle_state(self, node_name: str, timeout: float | None = None) -> str | None:
+        """The node's current lifecycle state label (None if the service did not answer)."""
         from lifecycle_msgs.srv import GetState
 
-        return self.call(f"/{node_name}/get_state", GetState, None, timeout).current_state.label
+        res = self.call(f"/{node_name}/get_state", GetState, None, timeout)
+        return None if res is None else res.current_state.label
 
     def close(self) -> None:
         """Stop spinning and shut the probe's context down."""
         self._stop.set()
-        self._thread.join(2)
+        self._thread.join(5)
         self.node.destroy_node()
         self.context.try_shutdown()

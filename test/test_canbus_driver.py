@@ -6,57 +6,21 @@ Each fail-safe rule of the driver is provoked here through the emulator's fault 
 import errno
 import itertools
 import math
-import threading
 import time
 
 import can
 import pytest
+from can_fixtures import EmulatedMotors
 
-from exo_ros.canbus.ak_mit import decode_command
 from exo_ros.canbus.driver import DriverConfig, DriverState, Fault, MotorDriver, NoReplyError
-from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.joint_map import JointMotorMap
 
 _channels = itertools.count()
 
 
-class Motors:
-    """Two emulated motors answering on their own bus end, in a background thread."""
-
-    def __init__(self, channel, maps):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.emulators = {m.can_id: AkMotorEmulator(m.can_id, m.spec) for m in maps.values()}
-        self.positions = dict.fromkeys(self.emulators, 0.0)
-        self.received = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            msg = self.bus.recv(timeout=0.001)
-            if msg is None:
-                continue
-            self.received.append(msg)
-            emu = self.emulators.get(msg.arbitration_id)
-            if emu is None:
-                continue
-            emu.set_state(self.positions[msg.arbitration_id], 0.0)
-            reply = emu.handle(bytes(msg.data), time.monotonic())
-            if reply is not None:
-                self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id, data=reply,
-                                          is_extended_id=False))
-
-    def last_command(self, can_id):
-        for msg in reversed(self.received):
-            if msg.arbitration_id == can_id and bytes(msg.data[:7]) != b"\xff" * 7:
-                return decode_command(bytes(msg.data), self.emulators[can_id].spec)
-        return None
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(1)
-        self.bus.shutdown()
+def emulated(channel, maps):
+    """The motors of ``maps``, emulated on ``channel``."""
+    return EmulatedMotors(channel, {m.can_id: m.spec for m in maps.values()})
 
 
 @pytest.fixture
@@ -71,7 +35,7 @@ def maps():
 @pytest.fixture
 def rig(maps):
     channel = f"driver-test-{next(_channels)}"
-    motors = Motors(channel, maps)
+    motors = emulated(channel, maps)
     host = can.Bus(interface="virtual", channel=channel)
     # reply_timeout 0.1 s: the emulated motors answer from a Python thread on a shared machine.
     config = DriverConfig(reply_timeout=0.1, command_timeout=0.05, ramp_time=0.2,
@@ -265,7 +229,7 @@ def test_foreign_and_malformed_frames_counted(rig, maps):
 def test_own_frames_echoed_back_are_not_replies(maps):
     """udp_multicast delivers a sender's own frames: a command must never read as a reply."""
     channel = f"driver-echo-{next(_channels)}"
-    motors = Motors(channel, maps)
+    motors = emulated(channel, maps)
     host = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
     driver = MotorDriver(host, maps, config=DriverConfig(startup_timeout=0.3))
     try:

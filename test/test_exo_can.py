@@ -15,9 +15,9 @@ import uuid
 
 import can
 import pytest
+from can_fixtures import EmulatedMotors
 
 from exo_ros.canbus.ak_mit import MitCommand, SpecialFrame, encode_command, special_frame_data
-from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.specs import motor_spec
 from exo_ros.canbus.tools import FrameDecoder, FrameKind, MotorInfo, format_ids, parse_ids
 from exo_ros.cli import exo_can
@@ -42,45 +42,9 @@ def channel():
     return f"exo-can-{uuid.uuid4().hex[:8]}"
 
 
-class Motors:
-    """Emulated motors answering on their own bus end, in a background thread."""
-
-    def __init__(self, channel, specs):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
-        self.positions = dict.fromkeys(self.emulators, 0.0)
-        self.received = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            msg = self.bus.recv(timeout=0.001)
-            if msg is None:
-                continue
-            self.received.append(msg)
-            emu = self.emulators.get(msg.arbitration_id)
-            if emu is None or msg.is_extended_id:
-                continue
-            emu.set_state(self.positions[msg.arbitration_id], 0.0)
-            reply = emu.handle(bytes(msg.data), time.monotonic())
-            if reply is not None:
-                self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id, data=reply,
-                                          is_extended_id=False))
-
-    def frames_to(self, can_id):
-        return [bytes(m.data) for m in self.received if m.arbitration_id == can_id]
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(1)
-        self.bus.shutdown()
-
-
 @pytest.fixture
 def motors(channel):
-    m = Motors(channel, {1: KNEE, 2: ANKLE})
+    m = EmulatedMotors(channel, {1: KNEE, 2: ANKLE})
     yield m
     m.close()
 
@@ -136,7 +100,7 @@ def test_scan_nothing_answers_exits_1_with_hint(channel, capsys):
 
 
 def test_scan_marks_assumed_model_for_unconfigured_id(channel, capsys):
-    m = Motors(channel, {5: motor_spec("AK80-9")})
+    m = EmulatedMotors(channel, {5: motor_spec("AK80-9")})
     try:
         rc = exo_can.main(["scan", *bus_args(channel), "--ids", "5", "--timeout", "0.05"])
     finally:
@@ -451,3 +415,4 @@ def test_decoder_fallback_model_decodes_unconfigured_ids():
     frame = FrameDecoder({}, fallback=motor_spec("AK80-9")).decode(9, data)
     assert frame.kind is FrameKind.COMMAND and frame.motor.model == "AK80-9?"
     assert frame.command.kp == pytest.approx(20.0, abs=0.07)
+

@@ -11,17 +11,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-
-#: Not `from conftest import ...`: test/vm has a conftest too, and the name is ambiguous.
-ROOT = Path(__file__).resolve().parent.parent
-PATIENTS = ROOT / "config" / "patients"
+from rosproc import PATIENTS, ROOT, Probe, wait_for
 
 pytestmark = [
     pytest.mark.netns,
@@ -33,15 +29,6 @@ pytestmark = [
 GROUP = "239.74.163.2"
 DOMAIN = 40 + os.getpid() % 50
 PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
-
-
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while not (value := predicate()):
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(0.02)
-    return value
 
 
 def start_node(log: Path, *ros_args: str) -> subprocess.Popen:
@@ -64,62 +51,6 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGINT) -> int | None:
             proc.wait(5)
             return None
     return proc.returncode
-
-
-class Probe:
-    """rclpy in the test process, with its own context: subscriptions and a parameter client."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN)
-        self.node = rclpy.create_node(f"sim_plant_probe_{os.getpid()}", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.messages: dict[str, list[Any]] = {}
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def subscribe(self, topic: str, msg_type: Any, qos: Any) -> None:
-        self.messages[topic] = []
-
-        def record(msg: Any) -> None:
-            with self._lock:
-                self.messages[topic].append(msg)
-
-        self.node.create_subscription(msg_type, topic, record, qos)
-
-    def received(self, topic: str) -> list[Any]:
-        with self._lock:
-            return list(self.messages[topic])
-
-    def set_parameters(self, **values: Any) -> list[Any]:
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        client = self.node.create_client(SetParameters, "/sim_plant/set_parameters")
-        wait_for(client.service_is_ready, 10.0, "/sim_plant/set_parameters")
-        request = SetParameters.Request()
-        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        future = client.call_async(request)
-        wait_for(future.done, 10.0, "set_parameters response")
-        self.node.destroy_client(client)
-        return future.result().results
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 class HostBus:
@@ -178,7 +109,7 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
     proc = start_node(tmp_path / "sim_plant.log", "-p", "bus.interface:=udp_multicast",
                       "-p", f"bus.channel:={GROUP}", "-p", f"patient_file:={PATIENT}",
                       "-p", "fault.ankle.temperature_c:=55.0")
-    probe = Probe()
+    probe = Probe(DOMAIN, "sim_plant_probe")
     try:
         probe.subscribe("/sim/joint_states", JointState, STATE_QOS)
         probe.subscribe("/diagnostics", DiagnosticArray, 10)
@@ -210,15 +141,16 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
         assert js.position[0] == pytest.approx(hanging, abs=1e-3)
         assert js.header.stamp.sec > 0
 
-        results = probe.set_parameters(**{"fault.knee.drop_replies": True})
+        results = probe.set_parameters("sim_plant", **{"fault.knee.drop_replies": True})
         assert results[0].successful, results[0].reason
         assert host.ask(1) == []  # applied at once: the motor obeys but never answers
         assert len(host.ask(2)) == 1
-        refused = probe.set_parameters(**{"fault.knee.error_code": 300})
+        refused = probe.set_parameters("sim_plant", **{"fault.knee.error_code": 300})
         assert not refused[0].successful
-        fixed = probe.set_parameters(**{"plant.mass_scale": 1.5})
+        fixed = probe.set_parameters("sim_plant", **{"plant.mass_scale": 1.5})
         assert not fixed[0].successful and "read-only" in fixed[0].reason
-        probe.set_parameters(**{"fault.knee.drop_replies": False, "fault.knee.error_code": 5})
+        probe.set_parameters("sim_plant", **{"fault.knee.drop_replies": False,
+                                             "fault.knee.error_code": 5})
         (fb,) = host.ask(1)
         assert fb.error_code == 5
 

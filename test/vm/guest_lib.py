@@ -10,12 +10,10 @@ emulated, Python ~15x slower than on the host).
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -30,6 +28,10 @@ DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "42"))
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # exo_ros from this checkout, as for the node processes
+if str(ROOT / "test") not in sys.path:
+    sys.path.append(str(ROOT / "test"))  # rosproc (Probe); the guest runs test/vm/guest_*.py
+import rosproc  # noqa: E402 - needs the sys.path entry above
+
 BUS = ["-p", "bus.interface:=socketcan", "-p", "bus.channel:=vcan0",
        "-p", f"patient_file:={PATIENT}"]
 
@@ -141,96 +143,19 @@ def decode_log(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
 
 
-class Probe:
-    """An rclpy node in this process: records topics, publishes, calls services."""
+class Probe(rosproc.Probe):
+    """test/rosproc.py's probe in the guest: the guest's ROS environment (localhost discovery,
+    logs in /dev/shm), 60 s service timeouts, and a timeout gives None (no pytest verdict
+    here: the session records checks)."""
+
+    timeout = 60.0
 
     def __init__(self) -> None:
         os.environ.update({k: v for k, v in node_env().items() if k.startswith("ROS")})
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        super().__init__(DOMAIN, "vm_probe")
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN)
-        self.node = rclpy.create_node(f"vm_probe_{os.getpid()}", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.messages: dict[str, list[tuple[float, Any]]] = {}
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def subscribe(self, topic: str, msg_type: Any, qos: Any = None) -> None:
-        """Record every message on ``topic`` with its arrival time (monotonic)."""
-        from exo_ros.nodes.common import STATE_QOS
-
-        self.messages.setdefault(topic, [])
-
-        def record(msg: Any) -> None:
-            with self._lock:
-                self.messages[topic].append((time.monotonic(), msg))
-
-        self.node.create_subscription(msg_type, topic, record, qos or STATE_QOS)
-
-    def received(self, topic: str, since: float = -math.inf) -> list[Any]:
-        """Messages on ``topic`` that arrived after ``since``."""
-        with self._lock:
-            return [m for t, m in self.messages.get(topic, []) if t > since]
-
-    def timed(self, topic: str, since: float = -math.inf) -> list[tuple[float, Any]]:
-        """(arrival time, message) on ``topic`` after ``since``."""
-        with self._lock:
-            return [(t, m) for t, m in self.messages.get(topic, []) if t > since]
-
-    def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
-        """A publisher on ``topic``."""
-        from exo_ros.nodes.common import STATE_QOS
-
-        return self.node.create_publisher(msg_type, topic, qos or STATE_QOS)
-
-    def call(self, service: str, srv_type: Any, request: Any = None, timeout: float = 60.0
-             ) -> Any:
-        """Call a service; the response, or None on timeout."""
-        client = self.node.create_client(srv_type, service)
-        try:
-            if not wait_for(client.service_is_ready, timeout):
-                return None
-            future = client.call_async(request if request is not None else srv_type.Request())
-            if not wait_for(future.done, timeout):
-                return None
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def lifecycle(self, node_name: str, transition: str, timeout: float = 60.0) -> bool:
-        """A lifecycle transition by label through ``/<node>/change_state``."""
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
-        request = ChangeState.Request()
-        request.transition.id = {"activate": Transition.TRANSITION_ACTIVATE,
-                                 "deactivate": Transition.TRANSITION_DEACTIVATE}[transition]
-        res = self.call(f"/{node_name}/change_state", ChangeState, request, timeout)
-        return bool(res is not None and res.success)
-
-    def lifecycle_state(self, node_name: str, timeout: float = 60.0) -> str | None:
-        """The node's lifecycle state label (None if the service did not answer)."""
-        from lifecycle_msgs.srv import GetState
-
-        res = self.call(f"/{node_name}/get_state", GetState, None, timeout)
-        return None if res is None else res.current_state.label
-
-    def close(self) -> None:
-        """Stop spinning and shut the probe's context down."""
-        self._stop.set()
-        self._thread.join(5)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+    def _wait(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+        return wait_for(predicate, timeout)
 
 
 def diag_values(msg: Any, name: str) -> dict[str, str] | None:

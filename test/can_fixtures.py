@@ -1,0 +1,62 @@
+"""Emulated AK motors answering on a python-can virtual bus (test_canbus_driver, test_exo_can)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+
+import can
+
+from exo_ros.canbus.ak_mit import MitCommand, decode_command
+from exo_ros.canbus.emulator import AkMotorEmulator
+from exo_ros.canbus.specs import MotorSpec
+
+
+class EmulatedMotors:
+    """Emulated motors answering on their own bus end, in a background thread.
+
+    ``specs`` maps CAN id → motor spec. Every frame received is kept in ``received``; a motor
+    answers standard-id frames to its id from ``positions[id]`` (rad, velocity 0).
+    """
+
+    def __init__(self, channel: str, specs: Mapping[int, MotorSpec]) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
+        self.positions = dict.fromkeys(self.emulators, 0.0)
+        self.received: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.001)
+            if msg is None:
+                continue
+            self.received.append(msg)
+            emu = self.emulators.get(msg.arbitration_id)
+            if emu is None or msg.is_extended_id:
+                continue
+            emu.set_state(self.positions[msg.arbitration_id], 0.0)
+            reply = emu.handle(bytes(msg.data), time.monotonic())
+            if reply is not None:
+                self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id, data=reply,
+                                          is_extended_id=False))
+
+    def frames_to(self, can_id: int) -> list[bytes]:
+        """The data of every frame received for ``can_id``."""
+        return [bytes(m.data) for m in self.received if m.arbitration_id == can_id]
+
+    def last_command(self, can_id: int) -> MitCommand | None:
+        """The latest MIT command (not a special frame) received for ``can_id``, decoded."""
+        for msg in reversed(self.received):
+            if msg.arbitration_id == can_id and bytes(msg.data[:7]) != b"\xff" * 7:
+                return decode_command(bytes(msg.data), self.emulators[can_id].spec)
+        return None
+
+    def close(self) -> None:
+        """Stop answering and shut the bus end down."""
+        self._stop.set()
+        self._thread.join(1)
+        self.bus.shutdown()
