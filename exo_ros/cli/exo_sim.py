@@ -97,7 +97,7 @@ def run_session(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from exo_ros.nodes.can_driver import CanDriverNode
-    from exo_ros.nodes.common import make_executor
+    from exo_ros.nodes.common import init_rclpy, make_executor
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
     from exo_ros.nodes.sim_plant import SimPlantNode
@@ -111,7 +111,7 @@ def run_session(args: argparse.Namespace) -> int:
     ros_args = ["exo_sim", "--ros-args",
                 "-p", "bus.interface:=virtual", "-p", f"bus.channel:={channel}",
                 "-p", f"patient_file:={patient_path}", "-p", f"exoskeleton_file:={device_path}"]
-    rclpy.init(args=ros_args)
+    init_rclpy(ros_args)
     stop = threading.Event()
     nodes: list[Any] = []
     threads: list[threading.Thread] = []

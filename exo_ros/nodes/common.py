@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import math
+import signal
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +30,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
 from exo_ros.patient import (
@@ -225,6 +228,45 @@ def declare_device(node: Node) -> Device:
     return validate_device(merged, source)
 
 
+def init_rclpy(args: list[str] | None = None) -> None:
+    """`rclpy.init` without rclpy's signal handlers: shutdown is ours (`stop_on_signals`).
+
+    rclpy's handler shuts the context down and lets Python raise KeyboardInterrupt wherever
+    the main thread happens to be, usually inside a timer callback, which the executor then
+    logs as "[FATAL] Exception in 'timers' callback" in the middle of a clean Ctrl-C.
+    """
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """SIGINT/SIGTERM set the yielded event: the spin loop ends between two callbacks.
+
+    Further signals do not interrupt the stop: a double Ctrl-C must not cut the driver's safe
+    stop (zero torque, exit motor mode) short. SIGKILL remains for a stop that hangs.
+    Handlers are restored on exit.
+    """
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            # Not the node's logger: it may be gone already (destroy_node).
+            sys.stderr.write("exo_ros: already stopping safely (SIGKILL forces it)\n")
+            sys.stderr.flush()
+        stop.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        yield stop  # signals reach the main thread only: nothing to install here
+        return
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def run_node(make: Callable[[], Node], *, events_executor: bool = True,
              args: list[str] | None = None,
              on_exit: Callable[[Node], None] | None = None) -> int:
@@ -236,26 +278,28 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
     Executor: the EventsExecutor, driven by `spin_once` in a loop. On this class of machine it
     holds a 1 kHz timer as well as the SingleThreadedExecutor at a third of the CPU
     (bench/README.md); its `spin()` in the Jazzy wheels neither fires timers nor returns on
-    SIGINT, so it is never used. The loop ends when SIGINT/SIGTERM shut the context down.
+    SIGINT, so it is never used. The loop ends on SIGINT/SIGTERM (`stop_on_signals`: between
+    two callbacks, never inside one) or when the node shuts its context down.
     """
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-    rclpy.init(args=args if args is not None else sys.argv)
+    init_rclpy(args)
     node: Node | None = None
-    try:
+    with stop_on_signals() as stop:
         try:
-            node = make()
-        except (ConfigError, InvalidParameterTypeException,
-                InvalidParameterValueException) as exc:
-            print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - before logging
-            return 2
-        spin(node, events_executor=events_executor)
-    finally:
-        if node is not None:
-            if on_exit is not None:
-                on_exit(node)
-            node.destroy_node()
-        rclpy.try_shutdown()
+            try:
+                node = make()
+            except (ConfigError, InvalidParameterTypeException,
+                    InvalidParameterValueException) as exc:
+                print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - no log yet
+                return 2
+            spin(node, events_executor=events_executor, until=stop.is_set)
+        finally:
+            if node is not None:
+                if on_exit is not None:
+                    on_exit(node)
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0
 
 
