@@ -6,6 +6,7 @@ Expected numbers are computed with the manual's formula ``x = x_int (x_max - x_m
 
 import io
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -416,3 +417,20 @@ def test_decoder_fallback_model_decodes_unconfigured_ids():
     assert frame.kind is FrameKind.COMMAND and frame.motor.model == "AK80-9?"
     assert frame.command.kp == pytest.approx(20.0, abs=0.07)
 
+
+def test_open_failure_is_one_line_and_python_can_logs_nothing(monkeypatch, caplog):
+    """python-can logs its own "Could not access SocketCAN device" record before raising
+    (seen on a kernel with CAN, in the VM); that record would be a second error line."""
+    from exo_ros.canbus import bus as bus_module
+
+    def logging_failure(**kwargs):
+        logging.getLogger("can.interfaces.socketcan.socketcan").error(
+            "Could not access SocketCAN device %s", kwargs["channel"])
+        raise OSError(19, "No such device")
+
+    monkeypatch.setattr(can, "Bus", logging_failure)
+    caplog.set_level(logging.DEBUG)
+    with pytest.raises(bus_module.BusOpenError, match="cannot open CAN bus socketcan:can0"):
+        bus_module.open_bus("socketcan", "can0")
+    assert not [r for r in caplog.records if r.name.startswith("can")], caplog.text
+    assert logging.getLogger("can").level == logging.NOTSET  # restored

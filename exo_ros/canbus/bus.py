@@ -6,7 +6,9 @@ unknown channel, no permission, a kernel without CAN) into one `BusOpenError` li
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import logging
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
 from exo_ros.canbus.errors import CanbusError
@@ -20,6 +22,20 @@ _NO_BITRATE = frozenset({"virtual", "udp_multicast", "socketcan"})
 
 class BusOpenError(CanbusError):
     """The configured bus cannot be opened; the message says which and why."""
+
+
+@contextlib.contextmanager
+def _quiet_python_can() -> Iterator[None]:
+    """python-can logs an open failure itself ("Could not access SocketCAN device can0") and
+    then raises; the raised error becomes our one line, so its log record is a duplicate.
+    """
+    logger = logging.getLogger("can")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def open_bus(
@@ -40,8 +56,9 @@ def open_bus(
     if interface not in _NO_BITRATE:
         options["bitrate"] = bitrate
     try:
-        return can.Bus(interface=interface, channel=channel,
-                       can_filters=list(can_filters) if can_filters else None, **options)
+        with _quiet_python_can():
+            return can.Bus(interface=interface, channel=channel,
+                           can_filters=list(can_filters) if can_filters else None, **options)
     except can.CanInterfaceNotImplementedError as exc:
         raise BusOpenError(f"CAN interface {interface!r} is not available: {exc}") from None
     except (OSError, can.CanError, ValueError) as exc:

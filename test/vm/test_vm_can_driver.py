@@ -210,10 +210,10 @@ def test_enobufs_is_a_bus_fault(session: dict[str, Any]) -> None:
           "enobufs_reset_succeeds", "recovered_by_reset_after_enobufs")
 
 
-@pytest.mark.xfail(reason="bug: the reply watchdog counts a stall of the driver itself as motor "
-                   "silence: autostart enables in CanDriverNode.__init__, the first cycle comes "
-                   "only after the executor is built; a gap > reply_timeout with no frame sent "
-                   "latches REPLY_TIMEOUT (exo_ros/canbus/driver.py _check_faults); racy")
+@pytest.mark.xfail(reason="emulation timing: the guest (TCG, ~15x slower than the host) can "
+                   "stall the plant or the driver for longer than the 1 s reply_timeout; the "
+                   "driver then rightly latches REPLY_TIMEOUT. The failure message carries the "
+                   "fault detail (which motor, how long)")
 def test_no_fault_nobody_provoked(session: dict[str, Any]) -> None:
     """Between the provoked faults the driver stays enabled (the guest resets and records any
     other fault, so that one stall does not fail every later check)."""
@@ -226,9 +226,6 @@ def test_sigint_stops_cleanly(session: dict[str, Any]) -> None:
     check(session, "driver_sigint_clean_exit", "plant_idle_after_shutdown")
 
 
-@pytest.mark.xfail(reason="bug: SIGINT during a timer callback raises KeyboardInterrupt in it; "
-                   "the EventsExecutor logs it as FATAL 'Exception in timers callback' "
-                   "(exo_ros/nodes/common.py run_node/spin); racy, so not strict")
 def test_sigint_logs_no_exception(session: dict[str, Any]) -> None:
     """A normal SIGINT shutdown logs no FATAL and no exception from a callback."""
     tail = session["result"]["data"]["sigint_log_tail"]
@@ -242,9 +239,6 @@ def test_exo_can_scan_and_zero(session: dict[str, Any]) -> None:
     check(session, "leg_at_rest_before_exo_can", "scan_finds_1_and_2", "zero_sets_id1_to_0")
 
 
-@pytest.mark.xfail(strict=True, reason="bug: python-can logs 'Could not access SocketCAN device "
-                   "can0' through logging's last-resort handler before exo_can's own error "
-                   "line (exo_ros/cli/exo_can.py main)")
 def test_exo_can_missing_channel_exits_2_with_one_line(session: dict[str, Any]) -> None:
     """`exo_can scan --channel can0` (no such interface): exit 2, exactly one stderr line."""
     got = session["result"]["data"]["scan_can0"]
