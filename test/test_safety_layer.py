@@ -83,15 +83,37 @@ def test_torque_limit_is_min_of_patient_and_motor():
     assert all(f & Limited.SATURATED for f in out.limited)
 
 
-def test_the_light_ankle_gets_at_most_k_velocity_times_v_max_at_rest(clock):
+def test_the_light_ankle_gets_at_most_k_velocity_times_v_max_around_gravity_at_rest(clock):
     # k_velocity is capped for the foot's inertia at 2 ms, so the soft law's bound at rest,
-    # k_v·v_max, is below the 15 N·m limit: still far above the ~2 N·m the ankle needs.
+    # k_v·v_max, is below the 15 N·m limit: still far above the ~2 N·m the ankle needs. The
+    # bounds are centred on the model's gravity torque (holding the foot costs none of it).
     ankle = clock.layer.joints[1]
     bound = ankle.soft.k_velocity * ankle.limits.max_velocity
-    assert 2.5 < bound < ankle.torque_limit
+    gravity = PATIENT.joint_space_leg().gravity_torque(*MID)[1]
+    assert 2.5 < bound < ankle.torque_limit and gravity > 0.5
     out = ramped(clock, tau=(0.0, -100.0))
-    assert out.torque[1] == pytest.approx(-bound)
+    assert out.torque[1] == pytest.approx(gravity - bound)
     assert out.limited[1] & Limited.SATURATED and out.limited[1] & Limited.VELOCITY
+    out = ramped(clock, tau=(0.0, 100.0))
+    assert out.torque[1] == pytest.approx(gravity + bound)
+
+
+@pytest.mark.parametrize("rate_hz", [50.0, 100.0, 500.0])
+def test_soft_law_lifts_the_foot_back_into_range_at_any_rate(rate_hz):
+    """The foot resting on its stop past the hard limit (a relaxed seated patient): even at a
+    slow loop, where k_v is small, the push-back is inward and more than the foot's weight."""
+    layer = SafetyLayer.for_patient(PATIENT, (25.0, 15.0), period=1.0 / rate_hz)
+    clock = Clock(layer)
+    ankle_lo = PATIENT.limits["ankle"].min_position
+    q = (math.radians(45.0), ankle_lo - math.radians(6.0))
+    gravity = PATIENT.joint_space_leg().gravity_torque(*q)[1]
+    # Desired: the controller pulling the ankle to 0 with its PD (10 N·m/rad).
+    out = clock.run(1.5, tau=(0.0, gravity + 10.0 * -q[1]), q=q, dt=1.0 / rate_hz)
+    kv_vmax = layer.joints[1].soft.k_velocity * PATIENT.limits["ankle"].max_velocity
+    print(f"{rate_hz:g} Hz: ankle torque {out.torque[1]:.2f} N·m, gravity {gravity:.2f}, "
+          f"k_v·v_max {kv_vmax:.2f}")
+    assert out.torque[1] == pytest.approx(gravity + kv_vmax)
+    assert out.torque[1] > gravity
 
 
 def test_soft_zone_pushes_back_and_hard_limit_cuts_outward_torque_at_once(clock):
@@ -114,11 +136,14 @@ def test_velocity_limit_leaves_only_braking(clock):
     vmax = PATIENT.limits["knee"].max_velocity
     out = clock.run(0.2, tau=(6.0, 0.0), qd=(vmax + 0.5, 0.0))
     assert out.torque[0] < 0.0 and out.joint_flags("knee") & Limited.VELOCITY
-    # the law demands at least k_v·(q̇ − v_max) of braking; more braking passes unchanged
+    # the law demands at least k_v·(q̇ − v_max) of braking beyond the holding torque G (the
+    # joint falling with gravity is braked relative to free fall); more passes unchanged
     kv = clock.layer.joints[0].soft.k_velocity
-    out = clock.run(0.2, tau=(-1.0, 0.0), qd=(vmax + 0.5, 0.0))
-    assert out.torque[0] == pytest.approx(-kv * 0.5)
-    out = clock.run(0.2, tau=(-14.0, 0.0), qd=(vmax + 0.5, 0.0))
+    gravity = PATIENT.joint_space_leg().gravity_torque(*MID)[0]
+    out = clock.run(0.2, tau=(-1.0, 0.0), qd=(vmax + 0.1, 0.0))
+    assert out.torque[0] == pytest.approx(gravity - kv * 0.1)
+    assert -14.0 < out.torque[0] < -1.0
+    out = clock.run(0.2, tau=(-14.0, 0.0), qd=(vmax + 0.1, 0.0))
     assert out.torque[0] == pytest.approx(-14.0)
 
 

@@ -36,7 +36,7 @@ false and then true again: a reset never starts motion by itself (re-arm, warnin
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
@@ -230,6 +230,7 @@ class SafetyLayer:
         "_armed",
         "_config",
         "_faults",
+        "_gravity",
         "_joints",
         "_last_now",
         "_prev",
@@ -242,7 +243,11 @@ class SafetyLayer:
         self,
         joints: Sequence[JointSafety] | Mapping[str, JointSafety],
         config: SafetyConfig | None = None,
+        gravity: Callable[[float, float], tuple[float, float]] | None = None,
     ) -> None:
+        """`gravity(q_knee, q_ankle)` → holding torques centres the soft-limit law on them
+        (`exo_ros.safety.limits`); `for_patient` passes the patient model's.
+        """
         if isinstance(joints, Mapping):
             joints = [joints[name] for name in JOINT_NAMES]
         joints = tuple(joints)
@@ -250,6 +255,7 @@ class SafetyLayer:
             raise ValueError("SafetyLayer.joints must be (knee, ankle) JointSafety")
         self._joints: tuple[JointSafety, JointSafety] = joints  # type: ignore[assignment]
         self._config = config or SafetyConfig()
+        self._gravity = gravity
         self._faults = Fault.NONE
         self._armed = True
         self._last_now: float | None = None
@@ -271,8 +277,9 @@ class SafetyLayer:
 
         The cap uses the smallest effective inertia of each joint over the range of motion (the
         other joint free), so the foot's light inertia sets the ankle's. Consequence: at rest
-        the ankle's soft-law bound is k_v·v_max (≈ 11.5 N·m for 65 kg at 2 ms), below 15 N·m
-        but far above the ~2 N·m the foot needs.
+        the ankle's soft-law bounds are G ± k_v·v_max (≈ 11.5 N·m for 65 kg at 2 ms, 1.1 N·m
+        at 20 ms), centred on the model's gravity torque G so that a slow loop still lifts the
+        foot (~2 N·m) back into its range.
         """
         inertia = _min_effective_inertia(patient.joint_space_leg(), patient.limits)
         joints = [
@@ -280,7 +287,7 @@ class SafetyLayer:
                                 inertia=inertia[i], period=period)
             for i, name in enumerate(JOINT_NAMES)
         ]
-        return cls(joints, config)
+        return cls(joints, config, gravity=patient.joint_space_leg().gravity_torque)
 
     @property
     def config(self) -> SafetyConfig:
@@ -425,13 +432,15 @@ class SafetyLayer:
             self._track_time[0] = self._track_time[1] = 0.0
 
         step_max = cfg.slew_rate * dt
-        out0, f0 = self._joint(0, tau0, q0, qd0, ramp, step_max)
-        out1, f1 = self._joint(1, tau1, q1, qd1, ramp, step_max)
+        g0, g1 = (0.0, 0.0) if self._gravity is None else self._gravity(q0, q1)
+        out0, f0 = self._joint(0, tau0, q0, qd0, ramp, step_max, g0)
+        out1, f1 = self._joint(1, tau1, q1, qd1, ramp, step_max, g1)
         return SafetyOutput((out0, out1), (Limited(f0), Limited(f1)), faults, warnings, ramp,
                             fallback, True)
 
     def _joint(
-        self, i: int, desired: float, q: float, qd: float, ramp: float, step_max: float
+        self, i: int, desired: float, q: float, qd: float, ramp: float, step_max: float,
+        gravity: float,
     ) -> tuple[float, int]:
         joint = self._joints[i]
         limit = joint.torque_limit
@@ -441,7 +450,7 @@ class SafetyLayer:
             target, flags = limit, Limited.SATURATED
         elif target < -limit:
             target, flags = -limit, Limited.SATURATED
-        lo, hi, why_lo, why_hi = effort_bounds(joint.limits, joint.soft, q, qd, limit)
+        lo, hi, why_lo, why_hi = effort_bounds(joint.limits, joint.soft, q, qd, limit, gravity)
         if target > hi:
             target, flags = hi, flags | why_hi
         elif target < lo:

@@ -4,7 +4,7 @@ The exoskeleton commands torque only, so every limit is expressed as an interval
 joint torque must lie in. Per joint, with q, q̇ measured and E the effort limit::
 
     v_lo = clip(−k_p (q − s_lo), −v_max, v_max)      v_hi = clip(−k_p (q − s_hi), −v_max, v_max)
-    lo   = clip(−k_v (q̇ − v_lo), −E, E)              hi   = clip(−k_v (q̇ − v_hi), −E, E)
+    lo   = clip(G − k_v (q̇ − v_lo), −E, E)          hi   = clip(G − k_v (q̇ − v_hi), −E, E)
 
 then the hard rules, which override the soft law:
 
@@ -15,9 +15,15 @@ then the hard rules, which override the soft law:
 What that means: away from the soft limits both velocity bounds are ±v_max and the bounds are
 ±E while |q̇| ≤ v_max − E/k_v. Approaching a soft limit the allowed velocity shrinks linearly
 (k_p per second), and past it the velocity bound turns inward, so the bound becomes a
-spring-damper −k_v k_p (q − s) − k_v q̇ pushing back. Consequence for a gravity-loaded joint:
-next to a limit that gravity pulls towards, the leg settles inside the soft limit by about
-G/(k_v k_p) (≈ 4° for a 65 kg knee near full extension with the defaults).
+spring-damper −k_v k_p (q − s) − k_v q̇ pushing back.
+
+G is the model's gravity (holding) torque at q (`bias`; ros2_control has none): the soft law
+is a velocity servo, and centred on G it spends its authority k_v·v_max on moving the joint,
+not on carrying it. Without it a gravity-loaded joint settles inside the soft limit by
+G/(k_v k_p), and where k_v is small (a light foot at a slow loop rate: k_v ≤ 0.5 I/dt) the
+push-back k_v·v_max (1.1 N·m for a 65 kg ankle at 50 Hz) cannot lift the foot back into its
+range at all, so the controller's tracking watchdog trips on a joint the limit itself holds
+out of range. The hard rules below still act on the total torque.
 
 Differences from ros2_control's `JointSoftLimiter`: velocities come from the measured q (there
 is no position command to use instead); the hard position rule applies whatever the velocity
@@ -122,13 +128,15 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 def effort_bounds(
-    limits: JointLimits, soft: SoftLimits, q: float, qd: float, max_effort: float
+    limits: JointLimits, soft: SoftLimits, q: float, qd: float, max_effort: float,
+    bias: float = 0.0,
 ) -> tuple[float, float, int, int]:
     """(lo, hi, lo_reason, hi_reason): the law of the module docstring, with why each bound is
-    what it is (REASON_SOFT: range of motion, REASON_VELOCITY: velocity limit). Never lo > hi;
-    non-finite q or q̇ gives (0, 0).
+    what it is (REASON_SOFT: range of motion, REASON_VELOCITY: velocity limit); `bias` is G,
+    the gravity torque at q. Never lo > hi; non-finite q, q̇ or bias gives (0, 0).
     """
-    if not (math.isfinite(q) and math.isfinite(qd)) or not max_effort > 0.0:
+    if not (math.isfinite(q) and math.isfinite(qd) and math.isfinite(bias)) \
+            or not max_effort > 0.0:
         return 0.0, 0.0, REASON_SOFT, REASON_SOFT
     vmax = limits.max_velocity
     kp = soft.k_position
@@ -139,8 +147,8 @@ def effort_bounds(
     why_hi = REASON_VELOCITY if raw_hi >= vmax else REASON_SOFT
     v_lo = _clip(raw_lo, -vmax, vmax)
     v_hi = _clip(raw_hi, -vmax, vmax)
-    lo = _clip(-kv * (qd - v_lo), -max_effort, max_effort)
-    hi = _clip(-kv * (qd - v_hi), -max_effort, max_effort)
+    lo = _clip(bias - kv * (qd - v_lo), -max_effort, max_effort)
+    hi = _clip(bias - kv * (qd - v_hi), -max_effort, max_effort)
     if q >= limits.max_position and hi > 0.0:
         hi, why_hi = 0.0, REASON_SOFT
     if q <= limits.min_position and lo < 0.0:
@@ -161,13 +169,15 @@ def compute_effort_limits(
     q: float,
     qd: float,
     max_effort: float | None = None,
+    bias: float = 0.0,
 ) -> tuple[float, float]:
     """(lo, hi) effort bounds (N·m) of one joint; `max_effort` defaults to the hard limit's.
 
-    See the module docstring for the law. Never lo > hi; non-finite q or q̇ gives (0, 0).
+    See the module docstring for the law (`bias`: G). Never lo > hi; non-finite q or q̇ gives
+    (0, 0).
     """
     effort = limits.max_effort if max_effort is None else max_effort
-    lo, hi, _, _ = effort_bounds(limits, soft, q, qd, effort)
+    lo, hi, _, _ = effort_bounds(limits, soft, q, qd, effort, bias)
     return lo, hi
 
 
