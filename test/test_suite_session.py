@@ -692,6 +692,8 @@ def test_nonfinite_master_zero_torque_latched_until_reset(healthy):
     st = s.wait_control(lambda st: st.level == ERROR and "FAULT" in st.message
                         and "NONFINITE" in st.message, 3.0, "ERROR FAULT NONFINITE")
     assert "NONFINITE" in values(st)["faults"]
+    wait_for(lambda: "FAULT NONFINITE: zero torque, latched" in s.controller.log(), 3.0,
+             "the fault in exo_controller's log")
     therapist = s.therapist()  # fresh finite data: still latched
     try:
         time.sleep(1.0)
@@ -730,6 +732,8 @@ def test_slave_state_stale_zero_torque_until_fresh(healthy):
         st = s.wait_control(lambda st: st.level == ERROR and "slave data stale" in st.message,
                             3.0, "ERROR slave data stale")
         assert "STATE_TIMEOUT" in values(st)["warnings"] and values(st)["faults"] == "none"
+        wait_for(lambda: "slave data stale" in s.controller.log(), 3.0,
+                 "stale slave data in exo_controller's log")
         time.sleep(0.8)
         assert not s.complete_slave(t0 + 0.05)  # the driver publishes the knee only
         cmds = s.commands(t0 + 0.5 + 0.05)  # state_timeout + delivery

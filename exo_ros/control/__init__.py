@@ -1,5 +1,6 @@
 """Master–slave control law and holding-torque checks (scalar math, no ROS import)."""
 
+from exo_ros.control.engage import EngageBlend
 from exo_ros.control.law import MAX_KD, MAX_KP, ControlGains, Controller, Mode
 from exo_ros.control.saturation import HoldingCheck, holding_feasible
 
@@ -8,6 +9,7 @@ __all__ = [
     "MAX_KP",
     "ControlGains",
     "Controller",
+    "EngageBlend",
     "HoldingCheck",
     "Mode",
     "holding_feasible",

@@ -20,7 +20,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
+from exo_ros.control import ControlGains, Controller, EngageBlend, Mode, holding_feasible
+from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.law import MAX_KD, MAX_KP
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
@@ -59,6 +60,9 @@ def controller_params() -> list[ParamSpec]:
                   read_only=True),
         ParamSpec("ramp_time", 1.0, "s ramp-in whenever torque is enabled", b["ramp_time"],
                   read_only=True),
+        ParamSpec("engage_time", 2.0, "s over which the reference blends from the slave's pose "
+                  "onto the master's when following starts or torque returns (0: step)",
+                  (0.0, MAX_ENGAGE_TIME), read_only=True),
         ParamSpec("tracking_time", 0.5, "s the tracking error may exceed its bound before a "
                   "fault", b["tracking_time"], read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
@@ -127,6 +131,8 @@ class ExoControllerNode(Node):
         self.period = 1.0 / p["rate_hz"]
         self.safety = SafetyLayer.for_patient(
             self.patient, [motor_limits[j] for j in JOINT_NAMES], config, period=self.period)
+        self.engage = EngageBlend(p["engage_time"])
+        self._engage_rearm = True  # re-arm the blend next tick (mode change, torque was off)
         self.master = JointSample()
         self.slave = JointSample()
         self.estop = False
@@ -138,6 +144,8 @@ class ExoControllerNode(Node):
         self._ticks: list[float] = []
         self._saturation_ticks = [0, 0]
         self._feasibility = ""
+        self._logged_faults = Fault.NONE
+        self._logged_state_stale = False
         self.params.on_change.append(self._on_params)
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -219,11 +227,15 @@ class ExoControllerNode(Node):
                 mode = Mode.OFF  # nothing measured to hold yet
             self.controller.set_mode(mode, q if mode == Mode.HOLD else None)
             self.mode = mode
+            self._engage_rearm = True
         q_ref: tuple[float, float] | None = None
         qd_ref = (0.0, 0.0)
         if mode == Mode.FOLLOW:
             q_ref = (self.master.position[0], self.master.position[1])
             qd_ref = (self.master.velocity[0], self.master.velocity[1])
+            if self._engage_rearm:
+                self.engage.rearm(now, q, q_ref)
+            q_ref, qd_ref = self.engage.apply(now, q_ref, qd_ref)
         elif mode == Mode.HOLD:
             q_ref = self.controller.hold_pose
         tau = self.controller.compute(q, qd, q_ref or q, qd_ref) if finite_q else (0.0, 0.0)
@@ -234,6 +246,13 @@ class ExoControllerNode(Node):
             master_age=self.master.age(now) if mode == Mode.FOLLOW else 0.0,
             state_age=self.slave.age(now))
         self.last_output = out
+        self._log_transitions(out, q, q_ref)
+        # No torque this tick (fault, e-stop, stale slave data, re-arm): when it returns, the
+        # reference starts again from wherever the leg is then, and blends only once the
+        # torque has ramped in.
+        self._engage_rearm = out.ramp == 0.0
+        if 0.0 < out.ramp < 1.0:
+            self.engage.postpone(now)
         for j in range(2):
             if out.limited[j] & out.limited[j].SATURATED:
                 self._saturation_ticks[j] += 1
@@ -242,6 +261,30 @@ class ExoControllerNode(Node):
         msg.name = list(JOINT_NAMES)
         msg.effort = [out.torque[0], out.torque[1]]
         self.cmd_pub.publish(msg)
+
+    def _log_transitions(self, out: Any, q: tuple[float, float],
+                         q_ref: tuple[float, float] | None) -> None:
+        """A fault latching and slave data going stale are logged once, with the pose, so the
+        session log tells what /diagnostics showed.
+        """
+        if out.faults != self._logged_faults:
+            if out.faults:
+                ref = "none" if q_ref is None else _degrees(q_ref)
+                self.get_logger().error(
+                    f"FAULT {out.faults.name}: zero torque, latched until ~/reset (measured "
+                    f"{_degrees(q)}, reference {ref})")
+            self._logged_faults = out.faults
+        # Stale before the first sample is start-up, not news.
+        stale = bool(out.warnings & SafetyWarning.STATE_TIMEOUT) and \
+            self.slave.received_at > -math.inf
+        if stale != self._logged_state_stale:
+            if stale:
+                self.get_logger().error(
+                    f"slave data stale ({min(self.slave.age(time.monotonic()), 1e9) * 1e3:.0f}"
+                    " ms): zero torque until it is fresh")
+            else:
+                self.get_logger().info("slave data fresh again: torque ramps in")
+            self._logged_state_stale = stale
 
     def _publish_diag(self) -> None:
         now = time.monotonic()
@@ -267,6 +310,7 @@ class ExoControllerNode(Node):
             "faults": out.faults.name if out and out.faults else "none",
             "warnings": out.warnings.name if out and out.warnings else "none",
             "ramp": f"{out.ramp:.2f}" if out else "0",
+            "engage": f"{self.engage.progress(now):.2f}" if self.mode == Mode.FOLLOW else "n/a",
             "rate_hz": f"{len(ticks):.0f}",
             "max_period_ms": f"{max(periods) * 1e3:.2f}" if periods else "n/a",
             "master_age_ms": f"{min(self.master.age(now), 1e9) * 1e3:.1f}",
@@ -313,6 +357,11 @@ class ExoControllerNode(Node):
     def fault_names(self) -> str:
         """Latched faults as text (for tests and the session runner)."""
         return self.safety.faults.name if self.safety.faults else "none"
+
+
+def _degrees(pose: tuple[float, float]) -> str:
+    return ", ".join(f"{name} {math.degrees(v):.1f}°" for name, v in zip(JOINT_NAMES, pose,
+                                                                          strict=True))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,169 @@
+"""Engagement blend: the reference joins the master's from the slave's pose, never steps."""
+
+import itertools
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from paths import PATIENTS
+
+from exo_ros.control import ControlGains, Controller, EngageBlend, Mode
+from exo_ros.patient import load_patient_file
+from exo_ros.safety import Fault, SafetyLayer
+
+angles = st.floats(-2.0, 2.0)
+speeds = st.floats(-5.0, 5.0)
+
+
+def test_duration_is_validated():
+    for bad in (-0.1, math.nan, math.inf, 10.5, "2"):
+        with pytest.raises(ValueError, match="engage duration"):
+            EngageBlend(bad)
+
+
+@given(q=st.tuples(angles, angles), r=st.tuples(angles, angles), v=st.tuples(speeds, speeds),
+       duration=st.floats(0.1, 10.0))
+def test_starts_at_the_measured_pose_with_the_master_velocity(q, r, v, duration):
+    blend = EngageBlend(duration)
+    blend.rearm(5.0, q, r)
+    pos, vel = blend.apply(5.0, r, v)
+    assert pos == pytest.approx(q, abs=1e-12)
+    assert vel == pytest.approx(v, abs=1e-12)  # ṡ(0) = 0: no velocity step either
+    assert blend.progress(5.0) == 0.0
+
+
+@given(q=st.tuples(angles, angles), r=st.tuples(angles, angles), v=st.tuples(speeds, speeds),
+       duration=st.floats(0.1, 10.0), late=st.floats(0.0, 100.0))
+def test_is_the_master_exactly_after_the_duration(q, r, v, duration, late):
+    blend = EngageBlend(duration)
+    blend.rearm(1.0, q, r)
+    assert blend.apply(1.0 + duration + late, r, v) == ((r[0], r[1]), (v[0], v[1]))
+    assert blend.progress(1.0 + duration + late) == 1.0
+
+
+def test_velocity_is_the_derivative_of_the_position():
+    """The reference velocity fed to the D term is consistent with the position it blends."""
+    blend, duration = EngageBlend(2.0), 2.0
+    q, r0 = (1.57, -0.6), (0.79, 0.0)
+    blend.rearm(0.0, q, r0)
+
+    def master(t):  # a moving master: the blend rides on its motion
+        return (r0[0] + 0.3 * math.sin(3.0 * t), 0.1 * t), (0.9 * math.cos(3.0 * t), 0.1)
+
+    h = 1e-6
+    for t in (0.1, 0.5, 1.0, 1.7, 1.99):
+        (p_plus, _), (p_minus, _) = (blend.apply(t + h, *master(t + h)),
+                                     blend.apply(t - h, *master(t - h)))
+        _, vel = blend.apply(t, *master(t))
+        for j in range(2):
+            assert vel[j] == pytest.approx((p_plus[j] - p_minus[j]) / (2 * h), abs=1e-6)
+    # Monotone: the remaining offset only shrinks.
+    gaps = [abs(blend.apply(t, r0, (0.0, 0.0))[0][0] - r0[0])
+            for t in [i * duration / 50 for i in range(51)]]
+    assert all(b <= a + 1e-15 for a, b in itertools.pairwise(gaps))
+    assert gaps[0] == pytest.approx(abs(q[0] - r0[0])) and gaps[-1] == 0.0
+
+
+def test_zero_duration_and_nonfinite_input_pass_the_master_through():
+    r, v = (0.5, 0.1), (0.2, 0.0)
+    step = EngageBlend(0.0)
+    step.rearm(0.0, (1.5, -0.5), r)
+    assert step.apply(0.0, r, v) == (r, v) and step.progress(0.0) == 1.0
+    blend = EngageBlend(2.0)
+    blend.rearm(0.0, (math.nan, -0.5), r)  # nothing measured: no offset to remove
+    assert blend.apply(0.1, r, v) == (r, v)
+    blend.rearm(0.0, (1.5, -0.5), (math.inf, 0.0))
+    assert blend.apply(0.1, r, v) == (r, v)
+
+
+def test_postpone_keeps_the_whole_offset():
+    blend = EngageBlend(2.0)
+    blend.rearm(0.0, (1.5, 0.0), (0.8, 0.0))
+    blend.postpone(0.7)  # torque still ramping in at 0.7 s
+    assert blend.apply(0.7, (0.8, 0.0), (0.0, 0.0))[0][0] == pytest.approx(1.5)
+    assert blend.apply(1.7, (0.8, 0.0), (0.0, 0.0))[0][0] == pytest.approx(1.15)
+    step = EngageBlend(0.0)
+    step.postpone(1.0)  # nothing armed: still a pass-through
+    assert step.apply(1.0, (0.8, 0.0), (0.0, 0.0))[0][0] == 0.8
+
+
+def test_rearm_restarts_from_the_new_pose():
+    blend = EngageBlend(2.0)
+    blend.rearm(0.0, (1.5, 0.0), (0.8, 0.0))
+    assert blend.apply(1.0, (0.8, 0.0), (0.0, 0.0))[0][0] == pytest.approx(1.15)
+    blend.rearm(1.0, (1.2, 0.0), (0.8, 0.0))  # torque came back with the leg elsewhere
+    assert blend.apply(1.0, (0.8, 0.0), (0.0, 0.0))[0][0] == pytest.approx(1.2)
+
+
+# ----- closed loop: a hanging leg engaging a master that is already at the exercise pose --------
+
+
+PLANT_DT, CONTROL_EVERY = 0.001, 2
+START = (math.radians(90.0), math.radians(-35.0))  # seated, knee hanging, foot down
+MASTER = (math.radians(45.0), 0.0)  # the exercise's start pose, held
+STOP_K, STOP_C = 30.0, 1.0  # passive end stops (tissue) at the hard limits: N·m/rad, N·m·s/rad
+
+
+def rk4(accel, q, qd, tau, h):
+    """One classical RK4 step of q̈ = accel(q, q̇, τ), torque held over the step."""
+    def moved(x, dx, k):
+        return tuple(a + k * b for a, b in zip(x, dx, strict=True))
+    k1q, k1v = qd, accel(q, qd, tau)
+    k2q, k2v = moved(qd, k1v, h / 2), accel(moved(q, k1q, h / 2), moved(qd, k1v, h / 2), tau)
+    k3q, k3v = moved(qd, k2v, h / 2), accel(moved(q, k2q, h / 2), moved(qd, k2v, h / 2), tau)
+    k4q, k4v = moved(qd, k3v, h), accel(moved(q, k3q, h), moved(qd, k3v, h), tau)
+    return (tuple(q[i] + h / 6 * (k1q[i] + 2 * k2q[i] + 2 * k3q[i] + k4q[i]) for i in range(2)),
+            tuple(qd[i] + h / 6 * (k1v[i] + 2 * k2v[i] + 2 * k3v[i] + k4v[i]) for i in range(2)))
+
+
+def engage_run(duration):
+    """(peak knee speed rad/s, peak |knee torque| N·m, faults, final knee error rad) over 4 s."""
+    patient = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+    leg = patient.joint_space_leg()
+    ctrl = Controller(leg, ControlGains(), patient.limits)
+    ctrl.set_mode(Mode.FOLLOW)
+    layer = SafetyLayer.for_patient(patient, (25.0, 15.0), period=PLANT_DT * CONTROL_EVERY)
+    blend = EngageBlend(duration)
+    limits = [(patient.limits[j].min_position, patient.limits[j].max_position)
+              for j in ("knee", "ankle")]
+
+    def accel(x, v, tau):
+        total = list(tau)
+        for i, (lo, hi) in enumerate(limits):
+            past = x[i] - lo if x[i] < lo else x[i] - hi if x[i] > hi else 0.0
+            if past:
+                total[i] += -STOP_K * past - STOP_C * v[i]
+        return leg.forward(x, v, (total[0], total[1]))
+
+    q, qd, tau = START, (0.0, 0.0), (0.0, 0.0)
+    rearm, peak_speed, peak_tau, faults = True, 0.0, 0.0, Fault.NONE
+    for k in range(round(4.0 / PLANT_DT)):
+        t = k * PLANT_DT
+        if k % CONTROL_EVERY == 0:
+            if rearm:
+                blend.rearm(t, q, MASTER)
+            ref, vel = blend.apply(t, MASTER, (0.0, 0.0))
+            out = layer.step(t, ctrl.compute(q, qd, ref, vel), q, qd, ref, enable=True)
+            rearm, tau, faults = out.ramp == 0.0, out.torque, faults | out.faults
+            if 0.0 < out.ramp < 1.0:
+                blend.postpone(t)
+            peak_tau = max(peak_tau, abs(tau[0]))
+        q, qd = rk4(accel, q, qd, tau, PLANT_DT)
+        peak_speed = max(peak_speed, abs(qd[0]))
+    return peak_speed, peak_tau, faults, abs(q[0] - MASTER[0])
+
+
+def test_engaging_a_distant_master_is_gentle_and_arrives():
+    """45° between the hanging knee and the master: a 2 s blend after the 1 s torque ramp
+    lifts the leg at under half the speed of a reference step (measured 0.64 vs 1.68 rad/s),
+    no faster than a pure 2 s cosine would, with no fault, and ends on the master."""
+    step_speed, step_tau, _, _ = engage_run(0.0)
+    speed, tau, faults, error = engage_run(2.0)
+    print(f"peak knee speed {speed:.2f} rad/s blended vs {step_speed:.2f} stepped; peak "
+          f"torque {tau:.1f} vs {step_tau:.1f} N·m; final error {math.degrees(error):.2f}°")
+    assert speed < 0.5 * step_speed
+    assert speed < 1.1 * math.pi / 2 * (MASTER[0] - START[0]) / -2.0  # cosine peak speed
+    assert tau <= step_tau
+    assert faults == Fault.NONE
+    assert error < math.radians(2.0)
