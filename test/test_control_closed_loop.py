@@ -8,10 +8,10 @@ second cycle on. The plant has passive end stops (tissue) beyond the hard limits
 import math
 
 import pytest
+from leg_sim import LegWithStops
 from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
-from exo_ros.model.joint_space import JointSpaceLeg
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 
@@ -20,7 +20,6 @@ CONTROL_EVERY = 2  # controller and safety layer at 2 ms
 MOTORS = (25.0, 15.0)  # config/exoskeleton.yaml: AK70-10 knee, AK60-6 ankle
 APPROACH = 2.0  # s
 CENTRE, AMPLITUDE, FREQ = math.radians(45.0), math.radians(20.0), 0.5
-STOP_K, STOP_C = 30.0, 1.0  # passive end stops: N·m/rad, N·m·s/rad
 
 
 def master(t, start):
@@ -41,19 +40,10 @@ def master(t, start):
 
 def simulate(patient, gains, config=None, plant_mass_scale=1.0, duration=8.0):
     leg = patient.joint_space_leg()
-    plant = JointSpaceLeg(patient.leg_model().scaled(plant_mass_scale), leg.frame)
+    plant = LegWithStops(patient, plant_mass_scale)
     limits = (patient.limits["knee"], patient.limits["ankle"])
     ctrl = Controller(leg, gains, patient.limits)
     layer = SafetyLayer.for_patient(patient, MOTORS, config, period=PLANT_DT * CONTROL_EVERY)
-
-    def accel(q, qd, tau):
-        total = list(tau)
-        for i, lim in enumerate(limits):
-            if q[i] < lim.min_position:
-                total[i] += -STOP_K * (q[i] - lim.min_position) - STOP_C * qd[i]
-            elif q[i] > lim.max_position:
-                total[i] += -STOP_K * (q[i] - lim.max_position) - STOP_C * qd[i]
-        return plant.forward(q, qd, (total[0], total[1]))
 
     start = (math.radians(90.0), limits[1].min_position)
     q, qd, tau = start, (0.0, 0.0), (0.0, 0.0)
@@ -76,20 +66,7 @@ def simulate(patient, gains, config=None, plant_mass_scale=1.0, duration=8.0):
                 n_err += 1
                 for i in range(2):
                     sq_err[i] += (qm[i] - q[i]) ** 2
-        # classical RK4, torque held over the step
-        h = PLANT_DT
-        a1 = accel(q, qd, tau)
-        q2 = (q[0] + 0.5 * h * qd[0], q[1] + 0.5 * h * qd[1])
-        v2 = (qd[0] + 0.5 * h * a1[0], qd[1] + 0.5 * h * a1[1])
-        a2 = accel(q2, v2, tau)
-        q3 = (q[0] + 0.5 * h * v2[0], q[1] + 0.5 * h * v2[1])
-        v3 = (qd[0] + 0.5 * h * a2[0], qd[1] + 0.5 * h * a2[1])
-        a3 = accel(q3, v3, tau)
-        q4 = (q[0] + h * v3[0], q[1] + h * v3[1])
-        v4 = (qd[0] + h * a3[0], qd[1] + h * a3[1])
-        a4 = accel(q4, v4, tau)
-        q = tuple(q[i] + h / 6 * (qd[i] + 2 * v2[i] + 2 * v3[i] + v4[i]) for i in range(2))
-        qd = tuple(qd[i] + h / 6 * (a1[i] + 2 * a2[i] + 2 * a3[i] + a4[i]) for i in range(2))
+        q, qd = plant.step(q, qd, tau, PLANT_DT)
     rms = tuple(math.degrees(math.sqrt(s / n_err)) for s in sq_err)
     return rms, tuple(peak_tau), faults
 

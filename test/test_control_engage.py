@@ -6,6 +6,7 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from leg_sim import LegWithStops
 from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, EngageBlend, Mode
@@ -102,19 +103,6 @@ def test_rearm_restarts_from_the_new_pose():
 PLANT_DT, CONTROL_EVERY = 0.001, 2
 START = (math.radians(90.0), math.radians(-35.0))  # seated, knee hanging, foot down
 MASTER = (math.radians(45.0), 0.0)  # the exercise's start pose, held
-STOP_K, STOP_C = 30.0, 1.0  # passive end stops (tissue) at the hard limits: N·m/rad, N·m·s/rad
-
-
-def rk4(accel, q, qd, tau, h):
-    """One classical RK4 step of q̈ = accel(q, q̇, τ), torque held over the step."""
-    def moved(x, dx, k):
-        return tuple(a + k * b for a, b in zip(x, dx, strict=True))
-    k1q, k1v = qd, accel(q, qd, tau)
-    k2q, k2v = moved(qd, k1v, h / 2), accel(moved(q, k1q, h / 2), moved(qd, k1v, h / 2), tau)
-    k3q, k3v = moved(qd, k2v, h / 2), accel(moved(q, k2q, h / 2), moved(qd, k2v, h / 2), tau)
-    k4q, k4v = moved(qd, k3v, h), accel(moved(q, k3q, h), moved(qd, k3v, h), tau)
-    return (tuple(q[i] + h / 6 * (k1q[i] + 2 * k2q[i] + 2 * k3q[i] + k4q[i]) for i in range(2)),
-            tuple(qd[i] + h / 6 * (k1v[i] + 2 * k2v[i] + 2 * k3v[i] + k4v[i]) for i in range(2)))
 
 
 def engage_run(duration):
@@ -125,17 +113,7 @@ def engage_run(duration):
     ctrl.set_mode(Mode.FOLLOW)
     layer = SafetyLayer.for_patient(patient, (25.0, 15.0), period=PLANT_DT * CONTROL_EVERY)
     blend = EngageBlend(duration)
-    limits = [(patient.limits[j].min_position, patient.limits[j].max_position)
-              for j in ("knee", "ankle")]
-
-    def accel(x, v, tau):
-        total = list(tau)
-        for i, (lo, hi) in enumerate(limits):
-            past = x[i] - lo if x[i] < lo else x[i] - hi if x[i] > hi else 0.0
-            if past:
-                total[i] += -STOP_K * past - STOP_C * v[i]
-        return leg.forward(x, v, (total[0], total[1]))
-
+    plant = LegWithStops(patient)
     q, qd, tau = START, (0.0, 0.0), (0.0, 0.0)
     rearm, peak_speed, peak_tau, faults = True, 0.0, 0.0, Fault.NONE
     for k in range(round(4.0 / PLANT_DT)):
@@ -149,7 +127,7 @@ def engage_run(duration):
             if 0.0 < out.ramp < 1.0:
                 blend.postpone(t)
             peak_tau = max(peak_tau, abs(tau[0]))
-        q, qd = rk4(accel, q, qd, tau, PLANT_DT)
+        q, qd = plant.step(q, qd, tau, PLANT_DT)
         peak_speed = max(peak_speed, abs(qd[0]))
     return peak_speed, peak_tau, faults, abs(q[0] - MASTER[0])
 
