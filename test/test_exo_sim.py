@@ -65,3 +65,32 @@ def test_bad_input_one_line_exit_2(tmp_path, args, needle):
     assert proc.returncode == 2, out
     lines = [line for line in out.strip().splitlines() if line]
     assert len(lines) == 1 and needle in lines[0], out
+
+
+
+@pytest.mark.parametrize("mass_scale", [1.0, 1.3])
+def test_gravity_model_mismatch_is_reported_at_rest(tmp_path, mass_scale):
+    """Holding still, exo_controller compares the model's gravity torque with the motors'.
+    Plant leg = model: no warning (friction and noise included). Plant leg 30 % heavier (a
+    wrong mass in the file): "exo_controller: model" goes WARN naming the knee's share."""
+    proc = exo_sim("--patient", str(PATIENTS / "subject3_50kg_150cm.yaml"), "--exercise",
+                   "hold", "--plant-mass-scale", str(mass_scale), "--duration", "12", "--quiet",
+                   "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    events = [e for e in metrics["events"] if e["source"] == "exo_controller: model"]
+    if mass_scale == 1.0:
+        assert not events, events
+        from exo_ros.recording.session import load_session
+
+        seen = [st.message for st in load_session(tmp_path / "bag").statuses
+                if st.name == "exo_controller: model"]
+        assert any("matches the motors at rest" in m for m in seen), seen[-3:]  # it did run
+        return
+    assert events, json.dumps(metrics["events"], indent=1)
+    message = events[0]["message"]
+    assert events[0]["level"] == "WARN" and "knee measured" in message, message
+    share = float(message.split("N·m (")[1].split(" %")[0])
+    assert 20.0 <= share <= 40.0, message
+    assert "gravity model off at rest" in (tmp_path / "report.md").read_text()

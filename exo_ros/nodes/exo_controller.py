@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from exo_ros.control import ControlGains, Controller, EngageBlend, Mode, holding_feasible
 from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.law import MAX_KD, MAX_KP
+from exo_ros.control.model_check import GravityCheck
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
     ESTOP_QOS,
@@ -84,11 +85,12 @@ def controller_params() -> list[ParamSpec]:
 class JointSample:
     """Latest (position, velocity) of both joints from a JointState, with arrival time."""
 
-    __slots__ = ("position", "received_at", "velocity")
+    __slots__ = ("effort", "position", "received_at", "velocity")
 
     def __init__(self) -> None:
         self.position = [math.nan, math.nan]
         self.velocity = [math.nan, math.nan]
+        self.effort = [math.nan, math.nan]
         self.received_at = -math.inf
 
     def update(self, msg: JointState, now: float) -> bool:
@@ -100,6 +102,7 @@ class JointSample:
             j = JOINT_NAMES.index(name)
             self.position[j] = msg.position[i]
             self.velocity[j] = msg.velocity[i] if i < len(msg.velocity) else 0.0
+            self.effort[j] = msg.effort[i] if i < len(msg.effort) else math.nan
             seen |= 1 << j
         if seen == 3:
             self.received_at = now
@@ -145,6 +148,9 @@ class ExoControllerNode(Node):
         self._saturation_ticks = [0, 0]
         self._feasibility = ""
         self._logged_faults = Fault.NONE
+        self.gravity_check = GravityCheck()
+        self._soft_ranges = [(j.soft.soft_lower, j.soft.soft_upper) for j in self.safety.joints]
+        self._last_tick = math.nan
         self._logged_state_stale = False
         self.params.on_change.append(self._on_params)
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
@@ -247,6 +253,7 @@ class ExoControllerNode(Node):
             state_age=self.slave.age(now))
         self.last_output = out
         self._log_transitions(out, q, q_ref)
+        self._check_gravity_model(now, out, q, qd)
         # No torque this tick (fault, e-stop, stale slave data, re-arm): when it returns, the
         # reference starts again from wherever the leg is then, and blends only once the
         # torque has ramped in.
@@ -261,6 +268,19 @@ class ExoControllerNode(Node):
         msg.name = list(JOINT_NAMES)
         msg.effort = [out.torque[0], out.torque[1]]
         self.cmd_pub.publish(msg)
+
+    def _check_gravity_model(self, now: float, out: Any, q: tuple[float, float],
+                             qd: tuple[float, float]) -> None:
+        """Feed the model check while it can hold: full torque on, fresh slave data and both
+        joints inside their soft limits (a stop or the soft law would carry part of the leg).
+        """
+        dt, self._last_tick = now - self._last_tick, now
+        fresh = self.slave.age(now) <= self.params["state_timeout"]
+        inside = all(lo < v < hi for v, (lo, hi) in zip(q, self._soft_ranges, strict=True))
+        if not (out.torque_on and out.ramp >= 1.0 and fresh and inside and dt == dt):
+            self.gravity_check.interrupt()
+            return
+        self.gravity_check.update(dt, qd, self.slave.effort, self.leg.gravity_torque(*q))
 
     def _log_transitions(self, out: Any, q: tuple[float, float],
                          q_ref: tuple[float, float] | None) -> None:
@@ -320,6 +340,7 @@ class ExoControllerNode(Node):
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr.status.append(status)
         arr.status.append(self._saturation_status(out))
+        arr.status.append(self._model_status())
         self.diag_pub.publish(arr)
 
     def _saturation_status(self, out: Any) -> DiagnosticStatus:
@@ -352,6 +373,27 @@ class ExoControllerNode(Node):
             KeyValue(key=f"{j}_limit", value=f"{self.safety.torque_limits[i]:.2f}")
             for i, j in enumerate(JOINT_NAMES)
         ]
+        return status
+
+    def _model_status(self) -> DiagnosticStatus:
+        """The gravity model against the motors' torque at rest (field lesson: a wrong mass or
+        a missing exoskeleton part makes gravity compensation drift).
+        """
+        status = DiagnosticStatus(name="exo_controller: model", hardware_id="exo_controller")
+        verdict = self.gravity_check.verdict()
+        if verdict is None:
+            status.level = OK
+            status.message = "no rest long enough yet to compare the gravity model"
+            return status
+        status.level = OK if verdict.ok else WARN
+        status.message = verdict.message()
+        status.values = [
+            KeyValue(key=f"{j}_{what}", value=f"{values[i]:.3f}")
+            for i, j in enumerate(JOINT_NAMES)
+            for what, values in (("gravity_model", verdict.model),
+                                 ("gravity_measured", verdict.measured),
+                                 ("gravity_mismatch", verdict.mismatch))
+        ] + [KeyValue(key="still_s", value=f"{verdict.still_s:.1f}")]
         return status
 
     def fault_names(self) -> str:
