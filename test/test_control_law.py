@@ -6,6 +6,7 @@ import pytest
 from paths import PATIENTS
 
 from exo_ros.control import MAX_KP, ControlGains, Controller, HoldingCheck, Mode, holding_feasible
+from exo_ros.control.law import MAX_SAMPLED_DAMPING, sampled_damping_warnings
 from exo_ros.patient import load_patient_file
 
 PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -149,3 +150,22 @@ def test_holding_feasible_reports_the_straight_knee_of_a_heavy_patient():
 def test_holding_feasible_with_a_nan_reference_is_not_ok():
     knee, ankle = holding_feasible(LEG, (math.nan, 0.0), PATIENT.limits)
     assert not knee.ok and not ankle.ok
+
+
+def test_damping_too_high_for_the_loop_period_is_explained():
+    """Defaults at 500 Hz: silent. At 50 Hz the light foot's kd·dt/I is past 0.5 (the guest
+    VM session oscillated exactly there); the warning names the joint and both ways out."""
+    patient = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+    ankle = patient.limits["ankle"]
+    inertia = patient.joint_space_leg().min_effective_inertia(
+        (ankle.min_position, ankle.max_position))
+    kd = ControlGains().kd
+    assert sampled_damping_warnings(kd, inertia, 1 / 500) == []
+    warnings = sampled_damping_warnings(kd, inertia, 1 / 50)
+    assert len(warnings) == 1 and warnings[0].startswith("gains.ankle.kd 0.7 N·m·s/rad at 50 Hz")
+    rate = float(warnings[0].split("rate_hz to ≥ ")[1].split(" Hz")[0])
+    kd_max = float(warnings[0].split("kd to ≤ ")[1])
+    # Both suggestions are exactly at the threshold.
+    assert kd[1] / rate / inertia[1] == pytest.approx(MAX_SAMPLED_DAMPING, rel=0.01)
+    assert sampled_damping_warnings((kd[0], kd_max * 0.999), inertia, 1 / 50) == []
+    assert sampled_damping_warnings(kd, inertia, 1 / (rate * 1.01)) == []

@@ -27,6 +27,32 @@ MAX_KP = (150.0, 50.0)  # N·m/rad
 MAX_KD = (10.0, 3.0)  # N·m·s/rad
 
 
+#: kd·dt/I above this and the sampled D term overshoots its own correction: with loop delay
+#: added, the joint oscillates (the safety layer caps its soft-limit damper at the same value).
+MAX_SAMPLED_DAMPING = 0.5
+
+
+def sampled_damping_warnings(
+    kd: Sequence[float], inertia: Sequence[float], period: float
+) -> list[str]:
+    """Why these damping gains are too high for this loop period (empty: fine).
+
+    A D term acts once per `period`: kd·dt/I is the fraction of a velocity error it removes in
+    one tick on inertia I (the smallest the joint sees). The defaults are tuned for 500 Hz; the
+    light foot makes the ankle the first joint to oscillate on a slower loop.
+    """
+    out = []
+    for name, k, i in zip(JOINT_NAMES, kd, inertia, strict=True):
+        ratio = k * period / i
+        if ratio > MAX_SAMPLED_DAMPING:
+            out.append(
+                f"gains.{name}.kd {k:g} N·m·s/rad at {1.0 / period:g} Hz: kd·dt/I = {ratio:.2f} "
+                f"on this patient's {name} (I = {i:.4f} kg·m²) exceeds {MAX_SAMPLED_DAMPING:g}: "
+                f"expect oscillation; raise rate_hz to ≥ {k / (MAX_SAMPLED_DAMPING * i):.0f} "
+                f"Hz or lower the kd to ≤ {MAX_SAMPLED_DAMPING * i / period:.3g}")
+    return out
+
+
 class Mode(IntEnum):
     """Control modes of the slave leg."""
 

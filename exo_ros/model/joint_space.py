@@ -6,6 +6,8 @@ the paper's frame. Tuples are ordered (knee, ankle).
 
 from __future__ import annotations
 
+import math
+
 from exo_ros.model.dynamics import LegDynamics, LegModel
 from exo_ros.model.frames import JointFrame
 
@@ -62,3 +64,19 @@ class JointSpaceLeg:
         """Total mechanical energy (J)."""
         q1, q2 = self.frame.to_model(*position)
         return self.dynamics.energy(q1, q2, -velocity[0], velocity[1])
+
+    def min_effective_inertia(self, ankle_range: tuple[float, float],
+                              samples: int = 13) -> tuple[float, float]:
+        """Smallest (knee, ankle) inertia (kg·m²) each joint sees with the other one free,
+        over the ankle's range (rad): what a sampled damper or PD at that joint acts on.
+        """
+        lo, hi = ankle_range
+        knee_min = ankle_min = math.inf
+        for k in range(samples):
+            ankle = lo + (hi - lo) * k / (samples - 1)
+            _, q2 = self.frame.to_model(0.0, ankle)
+            (m11, m12), (_, m22) = self.dynamics.mass_matrix(q2)
+            det = m11 * m22 - m12 * m12
+            knee_min = min(knee_min, det / m22)
+            ankle_min = min(ankle_min, det / m11)
+        return knee_min, ankle_min

@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 
 from exo_ros.control import ControlGains, Controller, EngageBlend, Mode, holding_feasible
 from exo_ros.control.engage import MAX_ENGAGE_TIME
-from exo_ros.control.law import MAX_KD, MAX_KP
+from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
@@ -132,6 +132,8 @@ class ExoControllerNode(Node):
             tracking_time=p["tracking_time"], master_timeout=p["master_timeout"],
             state_timeout=p["state_timeout"])
         self.period = 1.0 / p["rate_hz"]
+        ankle = self.patient.limits["ankle"]
+        self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
         self.safety = SafetyLayer.for_patient(
             self.patient, [motor_limits[j] for j in JOINT_NAMES], config, period=self.period)
         self.engage = EngageBlend(p["engage_time"])
@@ -166,6 +168,7 @@ class ExoControllerNode(Node):
             f"{self.patient.height_m:g} m), mode {p['mode']}, {p['rate_hz']:g} Hz, torque "
             f"limits knee {self.safety.torque_limits[0]:g} / ankle "
             f"{self.safety.torque_limits[1]:g} N·m")
+        self._warn_about_gains()
 
     def _gains(self) -> ControlGains:
         p = self.params
@@ -174,8 +177,15 @@ class ExoControllerNode(Node):
             kd=tuple(p[f"gains.{j}.kd"] for j in JOINT_NAMES),
             feedforward=p["feedforward"], gravity_fraction=p["gravity_fraction"])
 
+    def _warn_about_gains(self) -> None:
+        for warning in sampled_damping_warnings(self.controller.gains.kd, self.inertia,
+                                                self.period):
+            self.get_logger().warning(warning)
+
     def _on_params(self, changed: dict[str, Any]) -> None:
         self.controller.set_gains(self._gains())
+        if any(name.endswith(".kd") for name in changed):
+            self._warn_about_gains()
         if "mode" in changed:
             self.requested_mode = MODES[changed["mode"]]
             self.get_logger().info(f"mode → {changed['mode']}")

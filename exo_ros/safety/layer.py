@@ -40,7 +40,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
-from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.patient import JointLimits, Patient
 from exo_ros.safety.limits import (
     REASON_SOFT,
@@ -281,7 +281,9 @@ class SafetyLayer:
         at 20 ms), centred on the model's gravity torque G so that a slow loop still lifts the
         foot (~2 N·m) back into its range.
         """
-        inertia = _min_effective_inertia(patient.joint_space_leg(), patient.limits)
+        ankle = patient.limits["ankle"]
+        inertia = patient.joint_space_leg().min_effective_inertia(
+            (ankle.min_position, ankle.max_position))
         joints = [
             JointSafety.default(patient.limits[name], motor_torque_limits[i],
                                 inertia=inertia[i], period=period)
@@ -477,20 +479,3 @@ class SafetyLayer:
     def _off(self, faults: Fault, warnings: SafetyWarning, fallback: bool) -> SafetyOutput:
         self._stop()
         return SafetyOutput(_ZERO, _NO_LIMIT, faults, warnings, 0.0, fallback, False)
-
-
-def _min_effective_inertia(
-    leg: JointSpaceLeg, limits: Mapping[str, JointLimits], samples: int = 13
-) -> tuple[float, float]:
-    """Smallest (knee, ankle) inertia seen by each joint with the other free (kg·m²)."""
-    lim = limits["ankle"]
-    frame = leg.frame
-    knee_min = ankle_min = math.inf
-    for k in range(samples):
-        ankle = lim.min_position + (lim.max_position - lim.min_position) * k / (samples - 1)
-        _, q2 = frame.to_model(0.0, ankle)
-        (m11, m12), (_, m22) = leg.dynamics.mass_matrix(q2)
-        det = m11 * m22 - m12 * m12
-        knee_min = min(knee_min, det / m22)
-        ankle_min = min(ankle_min, det / m11)
-    return knee_min, ankle_min
