@@ -31,7 +31,8 @@ def test_starts_at_the_measured_pose_with_the_master_velocity(q, r, v, duration)
     pos, vel = blend.apply(5.0, r, v)
     assert pos == pytest.approx(q, abs=1e-12)
     assert vel == pytest.approx(v, abs=1e-12)  # ṡ(0) = 0: no velocity step either
-    assert blend.progress(5.0) == 0.0
+    if max(abs(a - b) for a, b in zip(q, r, strict=True)) > 1e-9:
+        assert blend.progress(5.0) == 0.0
 
 
 @given(q=st.tuples(angles, angles), r=st.tuples(angles, angles), v=st.tuples(speeds, speeds),
@@ -41,6 +42,18 @@ def test_is_the_master_exactly_after_the_duration(q, r, v, duration, late):
     blend.rearm(1.0, q, r)
     assert blend.apply(1.0 + duration + late, r, v) == ((r[0], r[1]), (v[0], v[1]))
     assert blend.progress(1.0 + duration + late) == 1.0
+
+
+@pytest.mark.parametrize("offset_deg, expected_s", [(40.0, 2.0), (20.0, 2.0), (10.0, 1.0),
+                                                    (2.0, 0.2), (-5.0, 0.5)])
+def test_small_offsets_blend_proportionally_faster(offset_deg, expected_s):
+    """A short master dropout (a few degrees of offset) does not cost a 2 s blend; from 20°
+    on the whole engage_time is used. The largest joint offset sets the time."""
+    blend = EngageBlend(2.0)
+    blend.rearm(0.0, (0.8 + math.radians(offset_deg), 0.01), (0.8, 0.0))
+    assert blend.progress(expected_s * 0.999) < 1.0
+    assert blend.progress(expected_s * 1.001) == 1.0
+    assert blend.progress(expected_s / 2) == pytest.approx(0.5)
 
 
 def test_velocity_is_the_derivative_of_the_position():

@@ -6,7 +6,8 @@ than the slave: a seated patient's knee hangs at ~90° while the exercise starts
 straight to the PD law that offset is a reference step: full torque, the shank flung up in a
 fraction of a second, and the tracking watchdog counting an error nobody caused.
 
-`EngageBlend` removes the offset over `duration` s with a cosine profile::
+`EngageBlend` removes the offset over `duration` s (less for offsets under `FULL_OFFSET`) with
+a cosine profile::
 
     r(t)  = r_m(t) + (1 − s(t)) · (q_0 − r_m(0))        s: 0 → 1, zero slope at both ends
     ṙ(t)  = ṙ_m(t) − ṡ(t) · (q_0 − r_m(0))
@@ -27,18 +28,22 @@ from collections.abc import Sequence
 
 #: Longest engagement accepted, s.
 MAX_ENGAGE_TIME = 10.0
+#: Offsets this large (rad, 20°) or larger take the whole `duration`; smaller ones blend in
+#: proportionally less time (same peak speed), so a short master dropout costs no 2 s blend.
+FULL_OFFSET = math.radians(20.0)
 
 
 class EngageBlend:
     """Time-based removal of the slave–master offset; `duration` 0 disables it."""
 
-    __slots__ = ("_duration", "_offset", "_started")
+    __slots__ = ("_blend", "_duration", "_offset", "_started")
 
     def __init__(self, duration: float) -> None:
         if not (isinstance(duration, (int, float)) and math.isfinite(duration)
                 and 0.0 <= duration <= MAX_ENGAGE_TIME):
             raise ValueError(f"engage duration {duration!r} outside [0, {MAX_ENGAGE_TIME:g}] s")
         self._duration = float(duration)
+        self._blend = self._duration  # this engagement's duration (≤ duration)
         self._offset = (0.0, 0.0)
         self._started = -math.inf
 
@@ -54,8 +59,10 @@ class EngageBlend:
         the caller's safety layer deals with the non-finite value.
         """
         offset = (q_measured[0] - q_ref[0], q_measured[1] - q_ref[1])
-        if self._duration > 0.0 and all(math.isfinite(v) for v in offset):
+        largest = max(abs(offset[0]), abs(offset[1]))
+        if self._duration > 0.0 and math.isfinite(largest) and largest > 0.0:
             self._offset, self._started = offset, now
+            self._blend = self._duration * min(1.0, largest / FULL_OFFSET)
         else:
             self._offset, self._started = (0.0, 0.0), -math.inf
 
@@ -66,9 +73,9 @@ class EngageBlend:
 
     def progress(self, now: float) -> float:
         """0 at `rearm`, 1 once the reference is the master's."""
-        if self._duration <= 0.0 or now >= self._started + self._duration:
+        if self._duration <= 0.0 or now >= self._started + self._blend:
             return 1.0
-        return max(0.0, min((now - self._started) / self._duration, 1.0))
+        return max(0.0, min((now - self._started) / self._blend, 1.0))
 
     def apply(
         self, now: float, q_ref: Sequence[float], qd_ref: Sequence[float]
@@ -77,7 +84,7 @@ class EngageBlend:
         x = self.progress(now)
         if x >= 1.0:
             return (q_ref[0], q_ref[1]), (qd_ref[0], qd_ref[1])
-        w = math.pi / self._duration
+        w = math.pi / self._blend
         remaining = 0.5 + 0.5 * math.cos(math.pi * x)  # 1 − s
         rate = 0.5 * w * math.sin(math.pi * x)  # ṡ
         o0, o1 = self._offset
