@@ -1,6 +1,7 @@
 """`exo_sim`, the README's main job, run as a user runs it (a subprocess in the netns)."""
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -37,6 +38,10 @@ def test_session_follows_records_and_reports(tmp_path):
     assert counts["/slave/joint_states"] > 1000 and counts["/master/joint_states"] > 1000
     knee = metrics["joints"]["knee"]
     assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9
+    # Once engaged the knee follows the ±20° sine closely (bench: 1.9° on this machine).
+    assert knee["following_samples"] > 1000, knee
+    assert knee["following_rms_error"] < math.radians(5.0), knee
+    assert "while following" in out
     assert f"report {tmp_path / 'report.md'}" in out
 
 

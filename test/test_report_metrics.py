@@ -68,7 +68,8 @@ def session_entries(*, stamps=True, slave_shift=0.0, diag_limits=False):
             ("can_driver: bus", bus, "FAULT NO_REPLY" if bus else "enabled", {}),
             ("exo_controller: torque", OK, "ok", values),
             ("exo_controller: control", ctrl, "master data stale" if ctrl else "mode follow",
-             {}),
+             {"mode": "hold" if ctrl else "follow", "ramp": "1.00",
+              "engage": "n/a" if ctrl else "1.00"}),
         ])))
     entries.append(("/estop", T0 + 1_000, bool_msg(False)))
     entries.append(("/estop", T0 + round(3.2e9), bool_msg(True)))
@@ -94,7 +95,8 @@ def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
     bag, t = session_bag
     out = tmp_path / "report"
     assert exo_report.main([str(bag), "--out", str(out)]) == 0
-    assert "knee: RMS error 1.15 deg" in capsys.readouterr().out
+    assert "knee: RMS error 1.15 deg while following (1.15 deg over the session)" in \
+        capsys.readouterr().out
     for name in ("angles.png", "tracking_error.png", "torques.png", "diagnostics.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     m = json.loads((out / "metrics.json").read_text())
@@ -108,6 +110,11 @@ def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
         assert jm["max_error"] == pytest.approx(abs(OFFSET[joint]), abs=1e-9)
         assert jm["mean_error"] == pytest.approx(OFFSET[joint], abs=1e-9)
         assert jm["torque_limit"] == LIMIT
+        # Following: between two consecutive OK "mode follow" controller statuses, i.e.
+        # 0.5 s < t ≤ 2.5 s (the status at 3.0 s is WARN: hold).
+        following = np.count_nonzero((t > 0.5 + 1e-9) & (t <= 2.5 + 1e-9))
+        assert abs(jm["following_samples"] - following) <= 1
+        assert jm["following_rms_error"] == pytest.approx(abs(OFFSET[joint]), abs=1e-9)
     tau = knee_torque(t)
     assert knee["peak_torque"] == pytest.approx(np.max(np.abs(tau)))
     assert knee["rms_torque"] == pytest.approx(np.sqrt(np.mean(tau**2)))
@@ -128,7 +135,7 @@ def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
     assert [e["time"] for e in knee["events"]] == [pytest.approx(1.0)]
     assert ankle["events"] == []
     report = (out / "report.md").read_text()
-    assert "| knee | 2000 | 1.146 | 1.146 |" in report
+    assert "| knee | 2000 | 1.146 | 2.0 | 1.146 | 1.146 |" in report
     assert "RMS error (deg)" in report and "peak torque (N·m)" in report
     assert "![Tracking error](tracking_error.png)" in report
     assert "| 2.500 | ERROR | can_driver: bus | — | FAULT NO_REPLY |" in report
@@ -217,3 +224,21 @@ def test_report_of_an_interrupted_bag_points_to_the_recover_command(tmp_path, ca
     assert exo_report.main([str(bag), "--out", str(out), "--recover"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert 0 < m["joints"]["knee"]["samples"] < 2000
+
+
+def test_following_needs_both_neighbouring_controller_statuses_to_say_so():
+    from exo_ros.recording.metrics import following_mask
+    from exo_ros.recording.session import StatusSample
+
+    def status(t, level=OK, **values):
+        base = {"mode": "follow", "ramp": "1.00", "engage": "1.00"}
+        return StatusSample(round(t * 1e9), "exo_controller: control", level, "",
+                            tuple({**base, **values}.items()))
+
+    statuses = [status(0.0, ramp="0.50"), status(1.0), status(2.0), status(3.0, engage="0.40"),
+                status(4.0), status(5.0), status(6.0, level=ERROR), status(7.0),
+                StatusSample(round(7.5e9), "can_driver: bus", ERROR, "")]
+    t = np.array([0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 8.0]) * 1e9
+    assert following_mask(statuses, t.astype(np.int64)).tolist() == [
+        False, True, False, False, True, False, False, False]
+    assert not following_mask([], t.astype(np.int64)).any()  # a bag without the controller

@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     m = report.metrics
     print(f"{args.bag}: {m.duration:.1f} s, {len(m.events)} events, limits: {m.limits_source}")
     for j in m.joints.values():
-        print(f"  {j.joint}: RMS error {fmt(j.rms_error_deg, 2)} deg, max "
+        print(f"  {j.joint}: RMS error {fmt(j.following_rms_error_deg, 2)} deg while "
+              f"following ({fmt(j.rms_error_deg, 2)} deg over the session), max "
               f"{fmt(j.max_error_deg, 2)} deg, peak torque {fmt(j.peak_torque, 2)} N·m, "
               f"saturated {fmt(j.saturation_time, 2)} s")
     print(f"wrote {report.markdown}")

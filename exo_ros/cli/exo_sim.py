@@ -8,7 +8,8 @@ a python-can `virtual` bus (real encoded CAN frames between driver and plant), r
 session into DIR/bag/ (rosbag2, MCAP) and writes DIR/report.md with plots and metrics. The
 nodes keep their ROS interfaces, so `ros2 topic echo`, RViz or Foxglove can watch them. Ctrl-C
 ends the session early; the bag is still closed and the report written. Errors in the inputs
-exit with status 2 and one line.
+exit with status 2 and one line. The watchdogs are those of the nodes with timeouts of
+`SIM_TIMEOUT` (host pauses are not faults of a simulation).
 """
 
 from __future__ import annotations
@@ -28,6 +29,11 @@ from exo_ros.patient import ConfigError, load_patient_file
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
 MODES = ("follow", "gravity", "hold", "off")
+#: Watchdog timeouts (s) of the simulated session: four nodes and a recorder share one process
+#: on a possibly busy host, whose pauses of 100–150 ms (measured on the 2-core CI class of
+#: machine) would otherwise drop the simulated leg every few sessions. On hardware the nodes'
+#: defaults apply (reply 20 ms, command and slave state 50 ms, master 100 ms).
+SIM_TIMEOUT = 0.25
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -156,15 +162,17 @@ def run_session(args: argparse.Namespace) -> int:
             threads.append(_spin_thread(recorder, False, stop))
         driver = CanDriverNode(parameter_overrides=[
             Parameter("rate_hz", value=rate),
-            # One process, three busy threads: allow for GIL pauses (the real motors reply
-            # within a millisecond; the 20 ms default is for them).
-            Parameter("reply_timeout", value=0.1), Parameter("command_timeout", value=0.1)])
+            # One process, three busy threads: allow for GIL and host pauses (the real motors
+            # reply within a millisecond; the 20 ms default is for them).
+            Parameter("reply_timeout", value=SIM_TIMEOUT),
+            Parameter("command_timeout", value=SIM_TIMEOUT)])
         nodes.append(driver)
         if driver.lifecycle_state() != "active":
             raise ConfigError("can_driver did not become active (see its log above)")
         controller = ExoControllerNode(parameter_overrides=[
             Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
-            Parameter("state_timeout", value=0.1)])
+            Parameter("state_timeout", value=SIM_TIMEOUT),
+            Parameter("master_timeout", value=SIM_TIMEOUT)])
         master = MasterLegNode(parameter_overrides=[
             Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
             Parameter("exercises_file", value=str(exercises))])
@@ -211,9 +219,10 @@ def run_session(args: argparse.Namespace) -> int:
     counts = ", ".join(f"{topic} {n}" for topic, n in received.items())
     print(f"exo_sim: bag {bag_dir} ({counts})")
     for name, jm in report.metrics.joints.items():
-        print(f"  {name}: RMS tracking error {math.degrees(jm.rms_error):.2f}°, max "
-              f"{math.degrees(jm.max_error):.2f}°, peak torque {jm.peak_torque:.2f} N·m, "
-              f"saturated {jm.saturation_time:.2f} s")
+        print(f"  {name}: RMS tracking error {math.degrees(jm.following_rms_error):.2f}° while "
+              f"following ({math.degrees(jm.rms_error):.2f}° over the session, engagement from "
+              f"rest included), max {math.degrees(jm.max_error):.2f}°, peak torque "
+              f"{jm.peak_torque:.2f} N·m, saturated {jm.saturation_time:.2f} s")
     print(f"  events: {len(report.metrics.events)}")
     print(f"exo_sim: report {report.markdown}")
     return 0

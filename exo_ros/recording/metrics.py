@@ -12,6 +12,11 @@ Definitions (SI units, angles in rad; the report shows degrees):
   clock), else the bag's receive times. Slave samples outside the master's time span, or inside
   a master gap longer than `max_gap`, are left out (a dropout is an event, not a tracking error).
 - RMS = sqrt(mean(e²)), max = max |e| over the samples kept.
+- RMS while following: the same over the samples at which exo_controller reported (its
+  "exo_controller: control" diagnostics, before and after the sample) that it was following
+  the master at full torque with its engagement complete: level OK, mode follow, ramp and
+  engage 1.00. The whole-session RMS includes the engagement from the seated rest pose and
+  every fault, which are not tracking; NaN when the bag has no such diagnostics.
 - torque: peak = max |τ|, RMS = sqrt(mean(τ²)) of the commanded effort.
 - time in saturation: each command sample holds until the next one (at most `max_gap`, the last
   one the median period); summed where |τ| ≥ (1 − margin)·limit, margin = 1 % by default.
@@ -42,6 +47,7 @@ from exo_ros.recording.session import (
 
 SATURATION_MARGIN = 0.01
 MAX_GAP = 0.1  # s
+CONTROL_STATUS = "exo_controller: control"
 
 
 @dataclass(frozen=True)
@@ -71,11 +77,18 @@ class JointMetrics:
     saturation_time: float
     saturation_fraction: float
     events: tuple[Event, ...] = ()
+    following_samples: int = 0
+    following_rms_error: float = math.nan
 
     @property
     def rms_error_deg(self) -> float:
         """RMS tracking error in degrees."""
         return math.degrees(self.rms_error)
+
+    @property
+    def following_rms_error_deg(self) -> float:
+        """RMS tracking error while following (engagement complete, no fault), degrees."""
+        return math.degrees(self.following_rms_error)
 
     @property
     def max_error_deg(self) -> float:
@@ -214,6 +227,29 @@ def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, b
     return events
 
 
+def _following(status: StatusSample) -> bool:
+    values = dict(status.values)
+    return (status.level == 0 and values.get("mode") == "follow"
+            and values.get("ramp") == "1.00" and values.get("engage", "1.00") == "1.00")
+
+
+def following_mask(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.ndarray:
+    """True at the times `t_ns` (receive ns) that lie between two consecutive controller
+    statuses which both say it was following (see the module docstring).
+    """
+    control = sorted((st.log_ns, _following(st)) for st in statuses
+                     if st.name == CONTROL_STATUS)
+    if len(control) < 2 or len(t_ns) == 0:
+        return np.zeros(len(t_ns), dtype=bool)
+    times = np.array([c[0] for c in control], dtype=np.int64)
+    ok = np.array([c[1] for c in control], dtype=bool)
+    after = np.searchsorted(times, t_ns, side="left")  # first status at or after t
+    inside = (after > 0) & (after < len(times))
+    mask = np.zeros(len(t_ns), dtype=bool)
+    mask[inside] = ok[after[inside] - 1] & ok[after[inside]]
+    return mask
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
@@ -236,6 +272,7 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
             t_err, err = tracking_error(ref, meas, base=base, max_gap=max_gap)
         else:
             t_err, err = np.zeros(0, dtype=np.int64), np.zeros(0)
+        following = err[following_mask(session.statuses, t_err)]
         if len(err):
             i_max = int(np.argmax(np.abs(err)))
             max_err, max_t = float(abs(err[i_max])), (int(t_err[i_max]) - session.start_ns) * 1e-9
@@ -259,7 +296,8 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
             joint=joint, samples=len(err), rms_error=_rms(err), max_error=max_err,
             max_error_time=max_t, mean_error=float(np.mean(err)) if len(err) else math.nan,
             peak_torque=peak, rms_torque=rms_tau, torque_limit=limit, saturation_time=sat,
-            saturation_fraction=frac, events=tuple(e for e in events if e.joint == joint))
+            saturation_fraction=frac, events=tuple(e for e in events if e.joint == joint),
+            following_samples=len(following), following_rms_error=_rms(following))
     base_name = {"stamp": "header stamps", "log": "receive time"}
     return SessionMetrics(
         duration=max(0, session.end_ns - session.start_ns) * 1e-9,

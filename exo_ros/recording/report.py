@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from exo_ros.recording.metrics import SessionMetrics, compute_metrics
+from exo_ros.recording.metrics import JointMetrics, SessionMetrics, compute_metrics
 from exo_ros.recording.plots import (
     fmt,
     plot_angles,
@@ -30,6 +30,11 @@ class Report:
     plots: tuple[Path, ...]
 
 
+def _following_seconds(j: JointMetrics, m: SessionMetrics) -> float:
+    """Time following, from the share of samples (the slave rate is uniform enough)."""
+    return m.duration * j.following_samples / j.samples if j.samples else math.nan
+
+
 def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -> str:
     lines = [
         "# Session report",
@@ -44,15 +49,22 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
         "",
         "## Metrics per joint",
         "",
-        "| joint | samples | RMS error (deg) | max error (deg) | at (s) | mean error (deg) "
+        "RMS while following: only where exo_controller reported it was following the master "
+        "at full torque with the engagement complete (no fault, no dropout); the other error "
+        "columns cover the whole session, engagement from rest included.",
+        "",
+        "| joint | samples | RMS while following (deg) | following (s) | RMS error (deg) "
+        "| max error (deg) | at (s) | mean error (deg) "
         "| peak torque (N·m) | RMS torque (N·m) | limit (N·m) | time in saturation (s) "
         "| saturation (% of time) | events (joint) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     deg = 180.0 / math.pi
     for j in m.joints.values():
         lines.append(
-            f"| {j.joint} | {j.samples} | {fmt(j.rms_error, 3, deg)} | {fmt(j.max_error, 3, deg)}"
+            f"| {j.joint} | {j.samples} | {fmt(j.following_rms_error, 3, deg)} "
+            f"| {fmt(_following_seconds(j, m), 1)} | {fmt(j.rms_error, 3, deg)} "
+            f"| {fmt(j.max_error, 3, deg)}"
             f" | {fmt(j.max_error_time, 2)} | {fmt(j.mean_error, 3, deg)} | {fmt(j.peak_torque)}"
             f" | {fmt(j.rms_torque)} | {fmt(j.torque_limit, 2)} | {fmt(j.saturation_time, 3)}"
             f" | {fmt(j.saturation_fraction, 2, 100.0)} | {len(j.events)} |")
