@@ -22,6 +22,8 @@
         torque_scale: 1.0      # calibrated true torque / reported torque
         torque_limit: 25.0     # N·m at the joint; never above the motor's range
         temperature_offset_c: 0.0
+        position_min: -0.1745  # rad (-10°): the frame's mechanical range at the joint; a
+        position_max: 2.7925   # rad (160°)  reading outside it at start-up = lost zero: refused
       ankle:
         can_id: 2
         model: "AK60-6"        # 15 N·m, the paper's motor class
@@ -31,3 +33,5 @@
         torque_scale: 1.0
         torque_limit: 15.0
         temperature_offset_c: 0.0
+        position_min: -0.9599  # rad (-55°)
+        position_max: 0.6981   # rad (40°)

@@ -63,11 +63,16 @@ class Device:
                 p + "torque_scale": m.torque_scale, p + "torque_limit": m.torque_limit,
                 p + "temperature_offset_c": m.spec.temperature_offset_c,
             })
+            lo, hi = m.position_range
+            if math.isfinite(lo):
+                out[p + "position_min"] = lo
+            if math.isfinite(hi):
+                out[p + "position_max"] = hi
         return out
 
 
 MOTOR_FIELDS = ("can_id", "model", "direction", "zero_offset", "joint_gear", "torque_scale",
-                "torque_limit", "temperature_offset_c")
+                "torque_limit", "temperature_offset_c", "position_min", "position_max")
 
 
 def _number(source: str, key: str, value: Any, lo: float, hi: float, integer: bool = False
@@ -129,10 +134,18 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
             raise ConfigError(f"{source}: {p}torque_limit: must be positive")
         zero = float(_number(source, p + "zero_offset", get(p + "zero_offset", 0.0),
                              spec.p_min, spec.p_max))
+        # The frame's mechanical range (optional): within one turn of the joint either way.
+        lo, hi = (float(_number(source, p + key, params[p + key], -2 * math.pi, 2 * math.pi))
+                  if p + key in params else default
+                  for key, default in (("position_min", -math.inf), ("position_max", math.inf)))
+        if not lo < hi:
+            raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
+                              f"position_max {hi:g}")
         try:
             motors[joint] = JointMotorMap(joint=joint, can_id=can_id, spec=spec,
                                           torque_limit=limit, direction=int(direction),
-                                          zero_offset=zero, joint_gear=gear, torque_scale=scale)
+                                          zero_offset=zero, joint_gear=gear, torque_scale=scale,
+                                          position_range=(lo, hi))
         except (ValueError, TypeError, CanbusError) as exc:
             raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
     ids = [m.can_id for m in motors.values()]

@@ -12,7 +12,14 @@ import can
 import pytest
 from can_fixtures import EmulatedMotors
 
-from exo_ros.canbus.driver import DriverConfig, DriverState, Fault, MotorDriver, NoReplyError
+from exo_ros.canbus.driver import (
+    DriverConfig,
+    DriverState,
+    Fault,
+    ImplausiblePositionError,
+    MotorDriver,
+    NoReplyError,
+)
 from exo_ros.canbus.joint_map import JointMotorMap
 
 _channels = itertools.count()
@@ -71,6 +78,40 @@ def test_check_motors_names_the_silent_motor(rig):
     motors.emulators[2].drop_replies = True
     with pytest.raises(NoReplyError, match=r"ankle \(id 2\).*MIT mode and firmware"):
         driver.check_motors()
+
+
+def ranged(maps, knee=(-0.17, 2.79)):
+    """`maps` with a mechanical range on the knee."""
+    from dataclasses import replace
+
+    return {**maps, "knee": replace(maps["knee"], position_range=knee)}
+
+
+@pytest.mark.parametrize("knee_position", [2.79 + 0.7, -0.17 - 0.7])  # a 40° zero shift
+def test_reading_outside_the_mechanical_range_is_refused_at_start_up(maps, knee_position):
+    """A lost zero makes the knee read a pose the frame cannot take: configure and activate
+    both refuse with what to do, and the motors are left out of motor mode."""
+    channel = f"driver-test-{next(_channels)}"
+    maps = ranged(maps)
+    motors = emulated(channel, maps)
+    motors.positions[1] = knee_position
+    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
+                         config=DriverConfig(reply_timeout=0.1, startup_timeout=0.5))
+    try:
+        for step in (driver.check_motors, driver.enable):
+            with pytest.raises(ImplausiblePositionError, match=(
+                    r"knee \(id 1\) reads -?\d+\.\d°, outside the frame's mechanical range "
+                    r"-10°..160° .*exo_can zero --id 1")):
+                step()
+            assert driver.state is not DriverState.ENABLED
+            time.sleep(0.05)
+            assert not any(e.motor_mode for e in motors.emulators.values())
+        motors.positions[1] = 1.0  # re-zeroed: a real pose again
+        driver.enable()
+        assert driver.state is DriverState.ENABLED
+    finally:
+        driver.close()
+        motors.close()
 
 
 def test_enable_ramps_torque_from_zero(rig):

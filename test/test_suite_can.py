@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
+from exo_ros.device import config_path
 from exo_ros.model.dynamics import LegDynamics
 from exo_ros.nodes.common import ESTOP_QOS
 from exo_ros.patient import load_patient_file
@@ -120,8 +121,16 @@ class Suite:
 @pytest.fixture(scope="module")
 def suite(tmp_path_factory):
     s = Suite(tmp_path_factory.mktemp("suite_can"),
-              driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2"],
               # The model's free foot (no anatomical stops): equilibria as the model predicts.
+              # It hangs at -90°, past the real frame's ankle range, and the zero test zeroes
+              # wherever the knee is: the driver gets a frame without mechanical range checks
+              # (test_canbus_driver.py tests them).
+              driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2",
+                           "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
+                           "-p", "motors.knee.position_min:=-6.0",
+                           "-p", "motors.knee.position_max:=6.0",
+                           "-p", "motors.ankle.position_min:=-6.0",
+                           "-p", "motors.ankle.position_max:=6.0"],
               plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0",
                           "-p", "plant.passive_limits:=false"])
     yield s

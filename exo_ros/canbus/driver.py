@@ -64,6 +64,10 @@ class NoReplyError(CanbusError):
     """A motor did not answer at start-up; the message says what to check."""
 
 
+class ImplausiblePositionError(NoReplyError):
+    """A motor answered with a joint position outside the frame's mechanical range."""
+
+
 @dataclass
 class JointCommand:
     """The latest accepted command for one joint (joint units) and when it arrived."""
@@ -297,6 +301,7 @@ class MotorDriver:
 
         Raises NoReplyError naming the silent motors, or an implausible temperature.
         """
+        self.poll()  # drop what is queued: only replies to these frames count
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -317,10 +322,29 @@ class MotorDriver:
                 raise NoReplyError(f"{joint}: implausible start-up temperature {t:g} °C: check "
                                    "the temperature offset of this firmware "
                                    "(motors.<joint>.temperature_offset_c)")
+        self._check_positions()
         return self.status
+
+    def _check_positions(self) -> None:
+        """Refuse to go on when a reading lies outside the frame's mechanical range: the
+        zero is lost or shifted (field lesson: multiples of 40° after a restart), and gravity
+        compensation computed from that reading would push the leg the wrong way.
+        """
+        for joint in self.joints:
+            m, st = self.motors[joint], self.status[joint]
+            lo, hi = m.position_range
+            if not lo <= st.position <= hi:
+                raise ImplausiblePositionError(
+                    f"{joint} (id {m.can_id}) reads {math.degrees(st.position):.1f}°, outside the "
+                    f"frame's mechanical range {math.degrees(lo):.0f}°..{math.degrees(hi):.0f}° "
+                    f"(motors.{joint}.position_min/max): lost or shifted zero? Check the leg, "
+                    f"then set the zero at a known pose (exo_can zero --id {m.can_id})")
 
     def enable(self) -> None:
         """Enter motor mode on every motor, read the state first, then ramp torque from zero."""
+        # Replies queued since the last disable carry an old pose: read them away first, so
+        # that the start-up check and the first command use the motors' answers to these frames.
+        self.poll()
         self.fault = None
         self.fault_detail = ""
         self._unwrap_ready = dict.fromkeys(self.joints, False)
@@ -337,6 +361,12 @@ class MotorDriver:
             what = self.fault_detail if self.fault is not None else (
                 "no reply from " + ", ".join(silent))
             raise NoReplyError(f"enable failed: {what}")
+        try:
+            self._check_positions()
+        except ImplausiblePositionError:
+            self._stop_all(exit_mode=True)
+            self.state = DriverState.CONNECTED
+            raise
         # Enabling must not feed the command watchdog (field lesson): old commands stay old.
         self.commands = {j: JointCommand() for j in self.joints}
         self._enabled_at = self.clock()

@@ -62,6 +62,9 @@ class JointMotorMap:
     zero_offset: float = 0.0  # motor position (rad) at joint zero
     joint_gear: float = 1.0  # motor output rad per joint rad (external reduction)
     torque_scale: float = 1.0  # true output torque / firmware-reported torque
+    #: The frame's mechanical range at the joint, rad (anatomical angle): a reading outside it
+    #: at start-up means a lost or shifted zero, never a real pose. Unbounded by default.
+    position_range: tuple[float, float] = (-math.inf, math.inf)
 
     def __post_init__(self) -> None:
         """Refuse maps that would silently invert, scale by zero, or ask for impossible torque."""
@@ -85,6 +88,11 @@ class JointMotorMap:
         for name in ("joint_gear", "torque_scale", "torque_limit"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{where}.{name} must be > 0, got {getattr(self, name)}")
+        lo, hi = self.position_range
+        if not (isinstance(lo, int | float) and isinstance(hi, int | float) and lo < hi
+                and not math.isnan(lo) and not math.isnan(hi)):
+            raise ValueError(f"{where}.position_range must be (min, max) with min < max, got "
+                             f"{self.position_range!r}")
         if self.torque_limit > self.max_joint_torque:
             raise ValueError(
                 f"{where}.torque_limit {self.torque_limit} N·m exceeds what {self.spec.model} can "
