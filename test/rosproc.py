@@ -10,6 +10,7 @@ multicast): they are marked `netns` and skip unless `scripts/in-netns.sh` set EX
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
 import signal
@@ -55,6 +56,19 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str, poll: floa
         time.sleep(poll)
 
 
+#: Node processes not stopped yet: killed when the test process exits, so that a fixture
+#: failing half-way never leaves a 1 kHz plant loading the machine for the tests after it.
+_LIVE: set[subprocess.Popen] = set()
+
+
+@atexit.register
+def _kill_leftovers() -> None:
+    for proc in list(_LIVE):
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
 class NodeProcess:
     """One node as a subprocess with its output in a log file."""
 
@@ -71,6 +85,7 @@ class NodeProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", module, "--ros-args", *ros_args],
             stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT, env=full_env)
+        _LIVE.add(self.proc)
 
     def log(self) -> str:
         """Everything the process printed so far."""
@@ -91,6 +106,7 @@ class NodeProcess:
                 self.proc.kill()
                 self.proc.wait(5)
         self._log.close()
+        _LIVE.discard(self.proc)
         return self.proc.returncode
 
 

@@ -32,6 +32,14 @@ class Suite:
     """The two processes plus the probe, and helpers to read what they publish."""
 
     def __init__(self, tmp_path, driver_args=(), plant_args=()):
+        self.plant = self.driver = self.probe = None
+        try:
+            self._start(tmp_path, driver_args, plant_args)
+        except BaseException:
+            self.close()  # a half-started suite must not leave its processes running
+            raise
+
+    def _start(self, tmp_path, driver_args, plant_args):
         self.domain = fresh_domain()
         self.group = fresh_group()
         bus = ["-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={self.group}",
@@ -65,8 +73,10 @@ class Suite:
                  "the driver's /slave/joint_commands subscription")
 
     def close(self):
-        codes = (self.driver.stop(), self.plant.stop())
-        self.probe.close()
+        codes = tuple(proc.stop() if proc is not None else None
+                      for proc in (self.driver, self.plant))
+        if self.probe is not None:
+            self.probe.close()
         return codes
 
     def command(self, knee=0.0, ankle=0.0, seconds=0.0, velocity=None, names=("knee", "ankle")):
