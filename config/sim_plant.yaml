@@ -11,14 +11,14 @@ sim_plant:
     plant:
       mass_scale: 1.0              # plant masses / patient file's: model error (0.5 .. 2.0)
       # initial_knee: 1.5708       # rad; default: the leg at rest with zero torque (~96°)
-      # initial_ankle: -0.80       # rad; default: the relaxed foot on its passive stop (~-46°)
+      # initial_ankle: -0.75       # rad; default: the relaxed foot on its passive stop (~-43°)
       passive_limits: true         # anatomical stops: a relaxed foot hangs plantarflexed
       passive_min:                 # rad
         knee: -0.0873              # -5°
-        ankle: -0.7854             # -45°
+        ankle: -0.7330             # -42°
       passive_max:
         knee: 2.618                # 150°
-        ankle: 0.5236              # 30°
+        ankle: 0.4363              # 25°
       encoder_noise_std: 0.0       # motor rad, Gaussian, on the reported position only
       seed: 0
       coulomb_friction:            # N·m, smoothed with tanh (viscous friction: patient file)

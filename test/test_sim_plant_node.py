@@ -120,7 +120,7 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
 
         (fb,) = wait_for(knee_reply, 20.0, "a reply from motor 1 after ENTER")
         # The default pose is the zero-torque rest with the anatomical stops: the relaxed foot
-        # on its stop (about −46°, not the paper's free foot at −90°), the knee a little past
+        # on its stop (about −43°, not the paper's free foot at −90°), the knee a little past
         # 90° so that the leg's centre of mass hangs below it.
         from exo_ros.nodes.sim_plant import PASSIVE_RANGE
         from exo_ros.patient import load_patient_file
@@ -129,7 +129,7 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
         hanging, rest_ankle = rest_pose(load_patient_file(PATIENT).joint_space_leg(),
                                         PASSIVE_RANGE)
         assert math.radians(90) < hanging < math.radians(100)
-        assert math.radians(-47) < rest_ankle < math.radians(-45)
+        assert PASSIVE_RANGE["ankle"][0] - math.radians(3) < rest_ankle < PASSIVE_RANGE["ankle"][0]
         assert fb.position == pytest.approx(hanging, abs=1e-3) and fb.error_code == 0
         (ankle,) = host.ask(2)
         assert ankle.temperature_c == 55.0

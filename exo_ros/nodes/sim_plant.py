@@ -47,9 +47,12 @@ def _dlc(value: Any) -> str:
     return "" if value in (6, 8) else f"reply_dlc must be 6 or 8, got {value!r}"
 
 
-#: Passive (anatomical) range per joint, rad: knee −5°..150°, ankle −45°..+30°.
+#: Passive (anatomical) range per joint, rad: knee −5°..150°, ankle −42°..+25°. The ankle's
+#: stops lie inside exo_controller's RANGE fault (the patient's −40°..20° ± 10°): a simulated
+#: foot that swings or drops onto its stop (and sags or bounces a few degrees into it) is a
+#: passive pose, not a lost zero, and must not latch a fault.
 PASSIVE_RANGE = {"knee": (math.radians(-5.0), math.radians(150.0)),
-                 "ankle": (math.radians(-45.0), math.radians(30.0))}
+                 "ankle": (math.radians(-42.0), math.radians(25.0))}
 
 
 def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[ParamSpec]:
@@ -65,7 +68,7 @@ def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[Par
                   "the leg at rest with zero torque)", (-math.pi, 1.5 * math.pi),
                   read_only=True),
         ParamSpec("plant.initial_ankle", rest[1], "initial ankle dorsiflexion, rad (default: "
-                  "the relaxed foot on its passive stop, about −46°)", (-math.pi, math.pi),
+                  "the relaxed foot on its passive stop, about −43°)", (-math.pi, math.pi),
                   read_only=True),
         ParamSpec("plant.encoder_noise_std", 0.0, "Gaussian noise on the reported position, "
                   "motor rad (std)", (0.0, 0.1), read_only=True),

@@ -35,8 +35,8 @@ DRIVER_ARGS = [*BUS, "-p", "rate_hz:=25.0", "-p", "reply_timeout:=1.0",
 PLANT_ARGS = [*BUS, "-p", "rate_hz:=100.0", "-p", "publish_rate_hz:=10.0"]
 EFFORT = -4.0  # knee extension torque, N·m (gravity about the hanging knee is ~9 N·m at 90°)
 #: The default rest pose (sim_plant's plant.initial_*): shank hanging, the relaxed foot on its
-#: passive plantarflexion stop, "about −46°" (since commit 41981ce; before: −π/2).
-ANKLE_REST = math.radians(-46.0)
+#: passive plantarflexion stop (−42°), sagging a little into it: about −43°.
+ANKLE_REST = math.radians(-43.0)
 VCAN = ["--interface", "socketcan", "--channel", "vcan0"]
 RUNNER = Path(__file__).with_name("guest_exo_can_runner.py")
 RUNNER_READY, RUNNER_GO = SHM / "runner_ready", SHM / "runner_go"

@@ -97,7 +97,7 @@ def test_session_ran(session: dict[str, Any]) -> None:
 
 def test_driver_active_and_leg_hangs(session: dict[str, Any]) -> None:
     """The driver reaches active; /slave/joint_states is the leg at rest: knee ≈ π/2 ± 0.2,
-    ankle on its passive stop (≈ −46° ± 10°, the plant's default rest pose), as the plant."""
+    ankle on its passive stop (≈ −43° ± 10°, the plant's default rest pose), as the plant."""
     check(session, "plant_starts", "driver_active", "hanging_leg", "slave_matches_plant")
 
 
