@@ -221,22 +221,30 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
-    """Flat parameters of a ROS 2 params YAML: the ``/**`` section, then the node's own section.
-
-    Raises ConfigError (never a YAML traceback) for unreadable or malformed files.
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's document; ConfigError naming the file (and the line) instead of a
+    traceback when it cannot be read or parsed.
     """
     import yaml
 
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
         raise ConfigError(f"{path}: not valid YAML{where}") from None
+
+
+def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """Flat parameters of a ROS 2 params YAML: the ``/**`` section, then the node's own section.
+
+    Raises ConfigError (never a YAML traceback) for unreadable or malformed files.
+    """
+    path = Path(path)
+    document = read_yaml(path)
     if not isinstance(document, Mapping):
         raise ConfigError(f"{path}: expected a mapping with '/**: ros__parameters:'")
     params: dict[str, Any] = {}

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.patient import ConfigError, JointLimits
+from exo_ros.patient import ConfigError, JointLimits, read_yaml
 
 __all__ = [
     "GAIT_RANGE",
@@ -733,18 +733,7 @@ def parse_exercises(document: Any, source: str) -> dict[str, Exercise]:
 
 def load_exercises(path: str | Path) -> dict[str, Exercise]:
     """Read and validate an exercises file; ConfigError (one line) for anything wrong."""
-    import yaml
-
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{path}: not valid YAML{where}") from None
-    return parse_exercises(document, str(path))
+    return parse_exercises(read_yaml(path), str(path))
 
 
 def load_exercise(path: str | Path, name: str) -> Exercise:
