@@ -30,7 +30,6 @@ import json
 import math
 import platform
 import shutil
-import signal
 import socket
 import struct
 import subprocess
@@ -204,52 +203,15 @@ def meta() -> dict[str, Any]:
     return out
 
 
-class NodeProc:
+class NodeProc(rosproc.NodeProcess):
     """One exo_ros node class as a process through this file's ``--node`` runner."""
 
     def __init__(self, spec: str, executor: str, ros_args: Sequence[str], domain: int,
                  log_dir: Path, name: str, env: dict[str, str] | None = None) -> None:
-        self.name = name
-        self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
-        full_env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
-                        RCUTILS_COLORIZED_OUTPUT="0", OPENBLAS_NUM_THREADS="1")
-        full_env.update(env or {})
-        full_env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(ROOT), str(BENCH), full_env.get("PYTHONPATH", "")) if p)
-        cmd = [sys.executable, str(BENCH / "bench_can.py"), "--node", spec, "--executor",
-               executor, "--", "--ros-args", *ros_args]
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                     env=full_env)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def running(self) -> bool:
-        return self.proc.poll() is None
-
-    def log(self) -> str:
-        with contextlib.suppress(ValueError):  # closed by stop()
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def interrupt(self) -> None:
-        """SIGINT: the node's own safe stop."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        """SIGINT (the node's safe stop), then SIGKILL after ``timeout``."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._log.close()
-        return self.proc.returncode
+        super().__init__(spec, ros_args, domain, log_dir, name=name, env=env,
+                         command=[sys.executable, str(BENCH / "bench_can.py"), "--node", spec,
+                                  "--executor", executor, "--", "--ros-args", *ros_args],
+                         python_path=[str(BENCH)])
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, what: str,

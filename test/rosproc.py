@@ -18,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -70,10 +70,15 @@ def _kill_leftovers() -> None:
 
 
 class NodeProcess:
-    """One node as a subprocess with its output in a log file."""
+    """One node as a subprocess with its output in a log file.
+
+    By default ``python -m <module> --ros-args <ros_args>``; `command` replaces that argv (the
+    benches' node runner) and `python_path` adds directories to the child's PYTHONPATH.
+    """
 
     def __init__(self, module: str, ros_args: Iterable[str], domain: int, log_dir: Path,
-                 name: str | None = None, env: dict[str, str] | None = None) -> None:
+                 name: str | None = None, env: dict[str, str] | None = None,
+                 command: Sequence[str] | None = None, python_path: Sequence[str] = ()) -> None:
         self.name = name or module.rsplit(".", 1)[-1]
         self.log_path = log_dir / f"{self.name}.log"
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
@@ -81,20 +86,32 @@ class NodeProcess:
                         RCUTILS_COLORIZED_OUTPUT="0", OPENBLAS_NUM_THREADS="1")
         full_env.update(env or {})
         full_env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(ROOT), full_env.get("PYTHONPATH", "")) if p)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", module, "--ros-args", *ros_args],
-            stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT, env=full_env)
+            p for p in (str(ROOT), *python_path, full_env.get("PYTHONPATH", "")) if p)
+        argv = list(command) if command is not None else [
+            sys.executable, "-m", module, "--ros-args", *ros_args]
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                     cwd=ROOT, env=full_env)
         _LIVE.add(self.proc)
 
+    @property
+    def pid(self) -> int:
+        """The child's process id."""
+        return self.proc.pid
+
     def log(self) -> str:
-        """Everything the process printed so far."""
-        self._log.flush()
+        """Everything the process printed so far (also after `stop`)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def running(self) -> bool:
         """Whether the process is still alive."""
         return self.proc.poll() is None
+
+    def interrupt(self) -> None:
+        """SIGINT without waiting: the node's own safe stop (several at once)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
         """Send `sig`, wait, and return the exit code (kills after `timeout`)."""
