@@ -35,11 +35,14 @@ def test_session_follows_records_and_reports(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "knee" in report and list(tmp_path.glob("*.png"))
     counts = metrics["topic_counts"]
-    assert counts["/slave/joint_states"] > 1000 and counts["/master/joint_states"] > 1000
+    # At least the slowest loop rate the suite supports (50 Hz) over the 8 s, whatever this
+    # host achieves of the nominal 500 Hz.
+    assert counts["/slave/joint_states"] > 400 and counts["/master/joint_states"] > 400
     knee = metrics["joints"]["knee"]
     assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9
-    # Once engaged the knee follows the ±20° sine closely (bench: 1.9° on this machine).
-    assert knee["following_samples"] > 1000, knee
+    # Torque ramps in over 1 s and the 51° engagement from rest takes 2 s: the knee is then
+    # following for the remaining ~5 s of 8, at any achieved rate (bench: 1.9° RMS).
+    assert knee["following_samples"] > 0.4 * knee["samples"], knee
     assert knee["following_rms_error"] < math.radians(5.0), knee
     assert "while following" in out
     assert f"report {tmp_path / 'report.md'}" in out

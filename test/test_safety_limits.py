@@ -35,9 +35,28 @@ def test_defaults_are_derived_from_the_hard_limits():
 
 def test_k_velocity_is_capped_for_a_light_joint_at_the_loop_rate():
     soft = SoftLimits.from_hard(ANKLE, inertia=0.02, period=0.002)
-    assert soft.k_velocity == pytest.approx(0.5 * 0.02 / 0.002)
-    assert soft.k_velocity * soft.k_position == pytest.approx(E / DEFAULT_MARGIN)
+    # damper: k_v·dt/I ≤ 0.5 → k_v = 0.5 · 0.02 / 0.002 = 5 N·m·s/rad
+    assert soft.k_velocity == pytest.approx(5.0)
+    # spring: K·dt²/I ≤ 0.02 → K = 0.02 · 0.02 / 0.002² = 100 N·m/rad, below E/margin
+    # (15 N·m / 5° = 171.9 N·m/rad), which it replaces
+    assert soft.k_velocity * soft.k_position == pytest.approx(100.0)
     assert SoftLimits.from_hard(KNEE, inertia=1.0, period=0.002).k_velocity == SOFT.k_velocity
+
+
+def test_the_push_back_stiffness_is_e_over_margin_where_the_loop_is_fast_enough():
+    # at 1 kHz the spring cap is 0.02 · 0.02 / 0.001² = 400 N·m/rad > 171.9: not binding
+    soft = SoftLimits.from_hard(ANKLE, inertia=0.02, period=0.001)
+    assert soft.k_velocity * soft.k_position == pytest.approx(E / DEFAULT_MARGIN)
+    assert soft.k_velocity * soft.k_position == pytest.approx(15.0 / math.radians(5.0))
+
+
+def test_capped_for_a_slower_period_softens_and_never_stiffens():
+    soft = SoftLimits.from_hard(ANKLE, inertia=0.02, period=0.002)
+    slow = soft.capped_for(0.02, 0.02)  # 50 Hz: k_v 0.5, K 0.02·0.02/0.02² = 1 N·m/rad
+    assert slow.k_velocity == pytest.approx(0.5)
+    assert slow.k_velocity * slow.k_position == pytest.approx(1.0)
+    assert soft.capped_for(0.02, 0.001) is soft  # a faster loop keeps the limits as they are
+    assert (slow.soft_lower, slow.soft_upper) == (soft.soft_lower, soft.soft_upper)
 
 
 @pytest.mark.parametrize(

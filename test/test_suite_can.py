@@ -161,12 +161,16 @@ def healthy(suite):
 
 
 def test_leg_falls_and_swings_to_hanging(suite):
-    """A fresh plant starts straight; with zero torque the leg falls and swings about 90°."""
+    """A fresh plant starts straight; with zero torque the leg falls and swings about 90°.
+
+    When the probe first sees the plant depends on DDS discovery on a loaded host (the leg may
+    be half-way down by then), so this checks the swing, not the start: the lightly damped
+    shank released from straight still swings ±20° or more about hanging seconds later.
+    """
     start = time.monotonic()
     suite.command(0.0, 0.0, seconds=2.0)
     sim = [m.position[m.name.index("knee")] for m in suite.probe.received("/sim/joint_states")]
-    assert min(sim) < 0.8  # started near straight (DDS discovery takes a few hundred ms)
-    assert max(sim) > math.radians(90)  # fell to and past hanging
+    assert min(sim) < math.radians(70) and max(sim) > math.radians(110)  # swings about 90°
     states = suite.slave_since(start)
     assert list(states[0].name) == ["knee", "ankle"] and states[0].header.stamp.sec > 0
     knees = [m.position[0] for m in states]

@@ -53,6 +53,8 @@ HOME = (math.radians(45.0), 0.0)  # the exercise's start pose
 REST = (math.radians(90.0), math.radians(-35.0))  # seated, relaxed: knee hanging, foot down
 RAMP = 2.0  # the exercise's ramp_s
 MASTER_TIMEOUT = 0.5  # s, exo_controller's (generous: the probe streams from Python)
+STATE_LOST_TIME = 10.0  # s, exo_controller's: longer than any gap a test makes on purpose
+STOP_TIME = 2.0  # s, exo_controller's longest controlled stop
 KP_KNEE = 40.0  # exo_controller's default knee stiffness, N·m/rad
 DEG = math.radians(1.0)
 #: A gap this long (s) in what the always-publishing nodes send means the host stalled.
@@ -246,8 +248,12 @@ class Session:
             self.controller = NodeProcess("exo_ros.nodes.exo_controller", [
                 *patient, "-p", "rate_hz:=250.0", "-p", "state_timeout:=0.5",
                 "-p", f"master_timeout:={MASTER_TIMEOUT}", "-p", "tracking_time:=1.0",
-                "-p", "ramp_time:=0.3", "-p", "diagnostics_rate_hz:=20.0"], self.domain,
-                log_dir)
+                "-p", "ramp_time:=0.3", "-p", "diagnostics_rate_hz:=20.0",
+                # Stale slave data latches only past state_lost_time: the stale-data test
+                # keeps it stale for seconds to show it is not latched (the latch itself is
+                # unit-tested in test_control_tick.py).
+                "-p", f"state_lost_time:={STATE_LOST_TIME}",
+                "-p", f"stop_time:={STOP_TIME}"], self.domain, log_dir)
             self.wait_control(lambda st: values(st)["mode"] == "follow"
                               and values(st)["ramp"] == "1.00", 60, "exo_controller following")
             therapist.home()
@@ -692,7 +698,7 @@ def test_nonfinite_master_zero_torque_latched_until_reset(healthy):
     st = s.wait_control(lambda st: st.level == ERROR and "FAULT" in st.message
                         and "NONFINITE" in st.message, 3.0, "ERROR FAULT NONFINITE")
     assert "NONFINITE" in values(st)["faults"]
-    wait_for(lambda: "FAULT NONFINITE: zero torque, latched" in s.controller.log(), 3.0,
+    wait_for(lambda: "FAULT NONFINITE: zero torque (category 0)" in s.controller.log(), 3.0,
              "the fault in exo_controller's log")
     therapist = s.therapist()  # fresh finite data: still latched
     try:
@@ -757,20 +763,26 @@ def test_slave_state_stale_zero_torque_until_fresh(healthy):
 
 @stall_tolerant
 def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
-    """/estop → zero command at once and zero motor torque; released, it stays latched until
-    exo_controller ~/reset and can_driver deactivate/activate; then torque ramps back in."""
+    """/estop → a category-1 controlled stop: the commands only damp (never above the torque
+    at the e-stop) and are zero within stop_time; the motors' torque ends at zero; released,
+    it stays latched until exo_controller ~/reset and can_driver deactivate/activate; then
+    torque ramps back in."""
     s = healthy
     s.stop_master()
     s.assert_healthy("before")
     assert all(abs(x.effort[0]) > 1.0 for x in s.sim(time.monotonic() - 0.2))
     t0 = time.monotonic()
+    at_estop = s.commands(t0 - 0.05)[-1].effort
     s.estop_pub.publish(Bool(data=True))
     wait_for(lambda: s.sim(time.monotonic() - 0.05) and all(
-        abs(x.effort[j]) < 0.05 for x in s.sim(time.monotonic() - 0.05) for j in (0, 1)), 1.0,
-        "zero motor torque on /sim/joint_states")
-    first_zero = next(c.t for c in s.commands(t0) if c.effort == (0.0, 0.0))
+        abs(x.effort[j]) < 0.05 for x in s.sim(time.monotonic() - 0.05) for j in (0, 1)),
+        STOP_TIME + 2.0, "zero motor torque on /sim/joint_states after the controlled stop")
+    first_zero = wait_for(lambda: next((c.t for c in s.commands(t0) if c.effort == (0.0, 0.0)),
+                                       None), STOP_TIME + 2.0, "the stop's zero command")
     print(f"first zero command {1e3 * (first_zero - t0):.1f} ms after the e-stop")
-    assert first_zero - t0 < 0.15
+    assert first_zero - t0 < STOP_TIME + 0.5
+    for c in s.commands(t0 + 0.1):  # the stop only removes energy
+        assert all(abs(c.effort[j]) <= abs(at_estop[j]) + 1e-6 for j in (0, 1)), (c, at_estop)
     s.wait_control(lambda st: st.level == ERROR and "ESTOP" in values(st)["faults"], 2.0,
                    "controller ESTOP fault")
     wait_for(lambda: s.driver_fault() == "ESTOP", 2.0, "driver ESTOP fault")
@@ -780,7 +792,7 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
         time.sleep(1.0)  # released
         cmds = s.commands(first_zero)
         assert len(cmds) > 100 and all(c.effort == (0.0, 0.0) for c in cmds)
-        sim = s.sim(t0 + 0.3)
+        sim = s.sim(first_zero + 0.3)
         assert len(sim) > 50 and all(abs(x.effort[j]) < 0.05 for x in sim for j in (0, 1))
         st = s.latest()
         assert "ESTOP" in values(st)["faults"] and values(st)["estop"] == "False", st.message

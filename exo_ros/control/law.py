@@ -100,7 +100,7 @@ class Controller:
     motion, and the reference velocity and acceleration of a clipped joint are zeroed.
     """
 
-    __slots__ = ("_gains", "_hold", "_leg", "_limits", "_mode")
+    __slots__ = ("_gains", "_hold", "_kd_cap", "_leg", "_limits", "_mode")
 
     def __init__(
         self,
@@ -116,6 +116,7 @@ class Controller:
         )
         self._mode = Mode.OFF
         self._hold = (0.0, 0.0)
+        self._kd_cap = (math.inf, math.inf)
 
     @property
     def mode(self) -> Mode:
@@ -137,6 +138,33 @@ class Controller:
         if not isinstance(gains, ControlGains):
             raise TypeError(f"gains must be ControlGains, got {type(gains).__name__}")
         self._gains = gains
+
+    def set_reference_range(self, ranges: Sequence[tuple[float, float]]) -> None:
+        """Clip references and the hold pose into these (knee, ankle) ranges (rad) instead of
+        the hard limits: the safety layer's soft-limit zones, so that the control law never
+        pulls the leg into a zone where the soft law pushes it back (two laws fighting at a
+        boundary chatter).
+        """
+        (k_lo, k_hi), (a_lo, a_hi) = ranges
+        if not (k_lo < k_hi and a_lo < a_hi):
+            raise ValueError(f"reference ranges {ranges!r} must be increasing")
+        self._limits = ((float(k_lo), float(k_hi)), (float(a_lo), float(a_hi)))
+
+    def set_damping_cap(self, cap: Sequence[float]) -> None:
+        """Upper bound (knee, ankle) on the kd actually applied, N·m·s/rad.
+
+        A sampled D term is stable only while kd·dt/I stays below `MAX_SAMPLED_DAMPING`; the
+        caller passes that bound for the period its loop achieves, so a late loop damps less
+        instead of oscillating (`exo_ros.control.tick`).
+        """
+        self._kd_cap = (float(cap[0]), float(cap[1]))
+
+    @property
+    def applied_kd(self) -> tuple[float, float]:
+        """The damping gains in effect: the configured kd, capped by `set_damping_cap`."""
+        kd0, kd1 = self._gains.kd
+        c0, c1 = self._kd_cap
+        return (kd0 if kd0 < c0 else c0), (kd1 if kd1 < c1 else c1)
 
     def set_mode(self, mode: Mode, q_now: Sequence[float] | None = None) -> None:
         """Switch mode; entering HOLD captures `q_now` (clipped into range) as the pose to hold.
@@ -185,7 +213,7 @@ class Controller:
             return g0, g1
         qd0, qd1 = qd
         kp0, kp1 = g.kp
-        kd0, kd1 = g.kd
+        kd0, kd1 = self.applied_kd
         if mode == Mode.HOLD:
             h0, h1 = self._hold
             return g0 + kp0 * (h0 - q0) - kd0 * qd0, g1 + kp1 * (h1 - q1) - kd1 * qd1

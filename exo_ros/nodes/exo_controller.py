@@ -20,10 +20,17 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from exo_ros.control import ControlGains, Controller, EngageBlend, Mode, holding_feasible
+from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
 from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
+from exo_ros.control.tick import (
+    MAX_STOP_TIME,
+    ControlCore,
+    ControlSettings,
+    JointSample,
+    StopCategory,
+)
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
     ESTOP_QOS,
@@ -66,10 +73,17 @@ def controller_params() -> list[ParamSpec]:
                   (0.0, MAX_ENGAGE_TIME), read_only=True),
         ParamSpec("tracking_time", 0.5, "s the tracking error may exceed its bound before a "
                   "fault", b["tracking_time"], read_only=True),
+        ParamSpec("state_lost_time", 1.0, "s: slave data stale this long → latched STATE_LOST "
+                  "(a shorter gap only zeroes torque until fresh data)", (0.05, 10.0),
+                  read_only=True),
+        ParamSpec("stop_time", 3.0, "s: longest category-1 controlled stop (e-stop, tracking "
+                  "fault, operator stop) before torque off", (0.1, MAX_STOP_TIME),
+                  read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
     ]
     defaults = ControlGains()
+    stop_damping = ControlSettings().stop_damping
     for i, joint in enumerate(JOINT_NAMES):
         specs += [
             ParamSpec(f"gains.{joint}.kp", defaults.kp[i], f"{joint} stiffness, N·m/rad",
@@ -78,40 +92,32 @@ def controller_params() -> list[ParamSpec]:
                       (0.0, MAX_KD[i]), dynamic=True),
             ParamSpec(f"tracking_bound.{joint}", 0.26, f"{joint} tracking error bound, rad",
                       SafetyConfig.TRACKING_BOUND, read_only=True),
+            ParamSpec(f"stop_damping.{joint}", stop_damping[i], f"{joint} damping of the "
+                      "controlled stop, N·m·s/rad", (0.1, 50.0), read_only=True),
         ]
     return specs
 
 
-class JointSample:
-    """Latest (position, velocity) of both joints from a JointState, with arrival time."""
-
-    __slots__ = ("effort", "position", "received_at", "velocity")
-
-    def __init__(self) -> None:
-        self.position = [math.nan, math.nan]
-        self.velocity = [math.nan, math.nan]
-        self.effort = [math.nan, math.nan]
-        self.received_at = -math.inf
-
-    def update(self, msg: JointState, now: float) -> bool:
-        """Take the joints by name; a message missing one of them does not refresh the age."""
-        seen = 0
-        for i, name in enumerate(msg.name):
-            if name not in JOINT_NAMES or i >= len(msg.position):
-                continue
-            j = JOINT_NAMES.index(name)
-            self.position[j] = msg.position[i]
-            self.velocity[j] = msg.velocity[i] if i < len(msg.velocity) else 0.0
-            self.effort[j] = msg.effort[i] if i < len(msg.effort) else math.nan
-            seen |= 1 << j
-        if seen == 3:
-            self.received_at = now
-            return True
+def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
+    """Store a JointState's knee and ankle by name; a message missing one of them (or its
+    position) changes nothing, so it does not refresh the sample's age either.
+    """
+    position = [math.nan, math.nan]
+    velocity = [0.0, 0.0]
+    effort = [math.nan, math.nan]
+    seen = 0
+    for i, name in enumerate(msg.name):
+        if name not in JOINT_NAMES or i >= len(msg.position):
+            continue
+        j = JOINT_NAMES.index(name)
+        position[j] = msg.position[i]
+        velocity[j] = msg.velocity[i] if i < len(msg.velocity) else 0.0
+        effort[j] = msg.effort[i] if i < len(msg.effort) else math.nan
+        seen |= 1 << j
+    if seen != 3:
         return False
-
-    def age(self, now: float) -> float:
-        """Seconds since the last complete sample."""
-        return now - self.received_at
+    sample.set(now, position, velocity, effort)
+    return True
 
 
 class ExoControllerNode(Node):
@@ -136,24 +142,22 @@ class ExoControllerNode(Node):
         self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
         self.safety = SafetyLayer.for_patient(
             self.patient, [motor_limits[j] for j in JOINT_NAMES], config, period=self.period)
-        self.engage = EngageBlend(p["engage_time"])
-        self._engage_rearm = True  # re-arm the blend next tick (mode change, torque was off)
+        self.core = ControlCore(self.leg, self.controller, self.safety, ControlSettings(
+            period=min(self.period, 0.1), fallback_mode=MODES[p["fallback_mode"]],
+            engage_time=p["engage_time"], state_lost_time=p["state_lost_time"],
+            stop_time=p["stop_time"],
+            stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES)),
+            inertia=self.inertia)
+        self.core.request_mode(MODES[p["mode"]])
         self.master = JointSample()
         self.slave = JointSample()
         self.estop = False
-        self.requested_mode = MODES[p["mode"]]
-        self.mode = Mode.OFF
-        self.fallback_active = False
         self.last_output = None
-        self._enable_latch = True  # False for one tick after ~/reset, so the layer re-arms
         self._ticks: list[float] = []
         self._saturation_ticks = [0, 0]
-        self._feasibility = ""
-        self._logged_faults = Fault.NONE
         self.gravity_check = GravityCheck()
         self._soft_ranges = [(j.soft.soft_lower, j.soft.soft_upper) for j in self.safety.joints]
         self._last_tick = math.nan
-        self._logged_state_stale = False
         self.params.on_change.append(self._on_params)
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -182,101 +186,79 @@ class ExoControllerNode(Node):
                                                 self.period):
             self.get_logger().warning(warning)
 
+    @property
+    def mode(self) -> Mode:
+        """The mode in effect (after the fallback)."""
+        return self.core.mode
+
+    @property
+    def requested_mode(self) -> Mode:
+        """The mode the operator asked for."""
+        return self.core.requested_mode
+
     def _on_params(self, changed: dict[str, Any]) -> None:
-        self.controller.set_gains(self._gains())
+        self.core.set_gains(self._gains())
         if any(name.endswith(".kd") for name in changed):
             self._warn_about_gains()
         if "mode" in changed:
-            self.requested_mode = MODES[changed["mode"]]
+            self.core.request_mode(MODES[changed["mode"]])
             self.get_logger().info(f"mode → {changed['mode']}")
 
     def _on_master(self, msg: JointState) -> None:
-        self.master.update(msg, time.monotonic())
+        take_joints(self.master, msg, time.monotonic())
 
     def _on_slave(self, msg: JointState) -> None:
-        self.slave.update(msg, time.monotonic())
+        take_joints(self.slave, msg, time.monotonic())
 
     def _on_estop(self, msg: Bool) -> None:
         if msg.data and not self.estop:
-            self.get_logger().error("E-STOP: zero torque, latched until ~/reset")
+            self.get_logger().error("E-STOP: controlled stop, then zero torque, latched until "
+                                    "~/reset")
         self.estop = bool(msg.data)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        if self.estop:
-            response.success, response.message = False, "release /estop first"
-            return response
-        faults = self.safety.faults
-        self.safety.reset()
-        self._enable_latch = False
-        response.success = True
-        response.message = (f"cleared {faults.name}" if faults else "nothing latched") + \
-            "; torque ramps in again"
-        self.get_logger().warning(response.message)
+        response.success, response.message = self.core.reset(self.estop)
+        if response.success:
+            self.get_logger().warning(response.message)
         return response
-
-    def _effective_mode(self, now: float) -> Mode:
-        """The requested mode, or the fallback while master data is stale (FOLLOW only)."""
-        stale = self.master.age(now) > self.params["master_timeout"]
-        want = self.requested_mode
-        if want == Mode.FOLLOW and stale:
-            want = Mode.HOLD if self.params["fallback_mode"] == "hold" else Mode.GRAVITY
-            if not self.fallback_active:
-                self.get_logger().warning(f"master data stale: fallback to {want.name.lower()}")
-            self.fallback_active = True
-        elif self.fallback_active and not stale:
-            self.fallback_active = False
-            self.get_logger().info("master data fresh again: following")
-        return want
 
     def _tick(self) -> None:
         now = time.monotonic()
         self._ticks.append(now)
         if len(self._ticks) > 5000:
             del self._ticks[:2500]
-        q = (self.slave.position[0], self.slave.position[1])
-        qd = (self.slave.velocity[0], self.slave.velocity[1])
-        mode = self._effective_mode(now)
-        finite_q = all(math.isfinite(v) for v in q)
-        if mode != self.mode:
-            if mode == Mode.HOLD and not finite_q:
-                mode = Mode.OFF  # nothing measured to hold yet
-            self.controller.set_mode(mode, q if mode == Mode.HOLD else None)
-            self.mode = mode
-            self._engage_rearm = True
-        q_ref: tuple[float, float] | None = None
-        qd_ref = (0.0, 0.0)
-        if mode == Mode.FOLLOW:
-            q_ref = (self.master.position[0], self.master.position[1])
-            qd_ref = (self.master.velocity[0], self.master.velocity[1])
-            if self._engage_rearm:
-                self.engage.rearm(now, q, q_ref)
-            q_ref, qd_ref = self.engage.apply(now, q_ref, qd_ref)
-        elif mode == Mode.HOLD:
-            q_ref = self.controller.hold_pose
-        tau = self.controller.compute(q, qd, q_ref or q, qd_ref) if finite_q else (0.0, 0.0)
-        enable = mode != Mode.OFF and self._enable_latch
-        self._enable_latch = True
-        out = self.safety.step(
-            now, tau, q, qd, q_ref, enable=enable, estop=self.estop,
-            master_age=self.master.age(now) if mode == Mode.FOLLOW else 0.0,
-            state_age=self.slave.age(now))
+        result = self.core.step(now, self.master, self.slave, self.estop)
+        out = result.safety
         self.last_output = out
-        self._log_transitions(out, q, q_ref)
-        self._check_gravity_model(now, out, q, qd)
-        # No torque this tick (fault, e-stop, stale slave data, re-arm): when it returns, the
-        # reference starts again from wherever the leg is then, and blends only once the
-        # torque has ramped in.
-        self._engage_rearm = out.ramp == 0.0
-        if 0.0 < out.ramp < 1.0:
-            self.engage.postpone(now)
+        for event in result.events:
+            self._log(event.level, event.message)
+        self._check_gravity_model(now, out, self.slave.position, self.slave.velocity)
         for j in range(2):
             if out.limited[j] & out.limited[j].SATURATED:
                 self._saturation_ticks[j] += 1
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.name = list(JOINT_NAMES)
-        msg.effort = [out.torque[0], out.torque[1]]
+        msg.effort = [result.torque[0], result.torque[1]]
+        self.cmd_pub.publish(msg)
+
+    def _log(self, level: str, message: str) -> None:
+        # One call site per severity: rclpy refuses a second severity from the same line.
+        log = self.get_logger()
+        if level == "error":
+            log.error(message)
+        elif level == "warning":
+            log.warning(message)
+        else:
+            log.info(message)
+
+    def send_zero(self) -> None:
+        """A final zero-torque command (exit path): the driver must not hold the last one."""
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(JOINT_NAMES)
+        msg.effort = [0.0, 0.0]
         self.cmd_pub.publish(msg)
 
     def _check_gravity_model(self, now: float, out: Any, q: tuple[float, float],
@@ -292,30 +274,6 @@ class ExoControllerNode(Node):
             return
         self.gravity_check.update(dt, qd, self.slave.effort, self.leg.gravity_torque(*q))
 
-    def _log_transitions(self, out: Any, q: tuple[float, float],
-                         q_ref: tuple[float, float] | None) -> None:
-        """A fault latching and slave data going stale are logged once, with the pose, so the
-        session log tells what /diagnostics showed.
-        """
-        if out.faults != self._logged_faults:
-            if out.faults:
-                ref = "none" if q_ref is None else _degrees(q_ref)
-                self.get_logger().error(
-                    f"FAULT {out.faults.name}: zero torque, latched until ~/reset (measured "
-                    f"{_degrees(q)}, reference {ref})")
-            self._logged_faults = out.faults
-        # Stale before the first sample is start-up, not news.
-        stale = bool(out.warnings & SafetyWarning.STATE_TIMEOUT) and \
-            self.slave.received_at > -math.inf
-        if stale != self._logged_state_stale:
-            if stale:
-                self.get_logger().error(
-                    f"slave data stale ({min(self.slave.age(time.monotonic()), 1e9) * 1e3:.0f}"
-                    " ms): zero torque until it is fresh")
-            else:
-                self.get_logger().info("slave data fresh again: torque ramps in")
-            self._logged_state_stale = stale
-
     def _publish_diag(self) -> None:
         now = time.monotonic()
         out = self.last_output
@@ -330,17 +288,23 @@ class ExoControllerNode(Node):
                 level, message = ERROR, f"FAULT {out.faults.name}: zero torque; ~/reset to clear"
             elif out.warnings & SafetyWarning.STATE_TIMEOUT:
                 level, message = ERROR, "slave data stale: zero torque"
-            elif out.warnings & SafetyWarning.MASTER_TIMEOUT or self.fallback_active:
+            elif out.warnings & SafetyWarning.MASTER_TIMEOUT or self.core.fallback_active:
                 level, message = WARN, f"master data stale: {self.mode.name.lower()}"
             elif self.estop:
                 level, message = ERROR, "e-stop"
+            if self.core.stopping == StopCategory.CONTROLLED:
+                level, message = ERROR, message + "; controlled stop in progress"
         status.level, status.message = level, message
         values = {
             "mode": self.mode.name.lower(), "requested_mode": self.requested_mode.name.lower(),
+            "stop": self.core.stopping.name.lower(),
+            "applied_kd": ", ".join(f"{k:.3g}" for k in self.controller.applied_kd),
+            "period_estimate_ms": f"{self.core.period_estimate * 1e3:.2f}",
             "faults": out.faults.name if out and out.faults else "none",
             "warnings": out.warnings.name if out and out.warnings else "none",
             "ramp": f"{out.ramp:.2f}" if out else "0",
-            "engage": f"{self.engage.progress(now):.2f}" if self.mode == Mode.FOLLOW else "n/a",
+            "engage": f"{self.core.engage.progress(now):.2f}" if self.mode == Mode.FOLLOW
+            else "n/a",
             "rate_hz": f"{len(ticks):.0f}",
             "max_period_ms": f"{max(periods) * 1e3:.2f}" if periods else "n/a",
             "master_age_ms": f"{min(self.master.age(now), 1e9) * 1e3:.1f}",
@@ -418,7 +382,8 @@ def _degrees(pose: tuple[float, float]) -> str:
 
 def main(args: list[str] | None = None) -> int:
     """`ros2 run exo_ros exo_controller`."""
-    return run_node(ExoControllerNode, args=args)
+    return run_node(ExoControllerNode, args=args,
+                    on_exit=lambda node: node.send_zero())  # type: ignore[attr-defined]
 
 
 if __name__ == "__main__":

@@ -9,8 +9,9 @@ configuration only moves thresholds inside bounded ranges. Pipeline per joint::
             → slew-rate limit (|Δτ| ≤ slew·dt per tick)
             → cut into [min(lo, 0), max(hi, 0)]
 
-Adding torque is always rate-limited; removing it never is: the final cut only moves the
-command towards zero (an outward push stops at once at a hard limit), and a fault gives zero
+Adding torque is always rate-limited, and so is a commanded decrease (the slew limit acts both
+ways); what is not rate-limited is removing torque for safety: the final cut moves the command
+towards zero at once (an outward push stops at once at a hard limit), and a fault gives zero
 torque in the same tick. Push-back torque (lo > 0 or hi < 0) builds up at the slew rate.
 
 Which condition does what, and why:
@@ -22,8 +23,10 @@ Which condition does what, and why:
 * TRACKING (|reference − measured| > bound for longer than `tracking_time`, checked once the
   ramp is complete) → zero, latched: a jam, a spasm or a motor that cannot hold.
 * ESTOP input → zero, latched until `reset()`.
-  Immediate zero for all faults: a seated patient's leg then swings down to hanging, which is
-  the passive, safe pose; a controlled lowering would need the data the fault distrusts.
+* STATE_LOST (the caller's `state_lost` input: slave data stale for too long) → zero, latched.
+  The layer's own output is zero for every latched fault; whether the leg is first lowered
+  under damping (a category-1 stop, for faults where the feedback is still trusted) is decided
+  by its caller, `exo_ros.control.tick.ControlCore`.
 * Slave state older than `state_timeout` → zero torque, not latched; with fresh data torque
   comes back through the ramp. Its values are not judged while stale.
 * Master data older than `master_timeout` → `fallback` set (warning MASTER_TIMEOUT); the node
@@ -76,6 +79,7 @@ class Fault(IntFlag):
     TRACKING = 2
     ESTOP = 4
     RANGE = 8
+    STATE_LOST = 16  # slave data stale for longer than the caller's state_lost_time
 
 
 class SafetyWarning(IntFlag):
@@ -123,6 +127,9 @@ class JointSafety:
     limits: JointLimits
     soft: SoftLimits
     motor_torque_limit: float
+    #: Smallest inertia the joint sees (kg·m²), for the soft-limit damper's cap at the period
+    #: the loop achieves (`SafetyLayer.set_period`); None: no cap beyond `soft`'s own.
+    inertia: float | None = None
 
     def __post_init__(self) -> None:
         if not (_finite(self.motor_torque_limit) and self.motor_torque_limit > 0.0):
@@ -159,7 +166,13 @@ class JointSafety:
         """Soft limits derived from the hard ones (`SoftLimits.from_hard` defaults)."""
         effort = min(limits.max_effort, motor_torque_limit)
         soft = SoftLimits.from_hard(limits, max_effort=effort, inertia=inertia, period=period)
-        return cls(limits, soft, motor_torque_limit)
+        return cls(limits, soft, motor_torque_limit, inertia)
+
+    def soft_for_period(self, period: float) -> SoftLimits:
+        """`soft` with its damper capped for a loop running at `period` s (kd·dt/I ≤ 0.5)."""
+        if self.inertia is None:
+            return self.soft
+        return self.soft.capped_for(self.inertia, period)
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,8 +246,10 @@ class SafetyLayer:
         "_gravity",
         "_joints",
         "_last_now",
+        "_period",
         "_prev",
         "_ramp_elapsed",
+        "_soft",
         "_torque_was_on",
         "_track_time",
     )
@@ -254,6 +269,8 @@ class SafetyLayer:
         if len(joints) != 2 or not all(isinstance(j, JointSafety) for j in joints):
             raise ValueError("SafetyLayer.joints must be (knee, ankle) JointSafety")
         self._joints: tuple[JointSafety, JointSafety] = joints  # type: ignore[assignment]
+        self._soft = [joints[0].soft, joints[1].soft]
+        self._period = 0.0
         self._config = config or SafetyConfig()
         self._gravity = gravity
         self._faults = Fault.NONE
@@ -316,6 +333,17 @@ class SafetyLayer:
         """The torque of the last tick (the slew limiter's start)."""
         return self._prev[0], self._prev[1]
 
+    def set_period(self, period: float) -> None:
+        """The period (s) the loop achieves: the soft-limit dampers are capped for it.
+
+        Recomputed only when it moved by more than 2 %, so calling it every tick is cheap.
+        """
+        if not (math.isfinite(period) and period > 0.0) or \
+                abs(period - self._period) <= 0.02 * self._period:
+            return
+        self._period = period
+        self._soft = [j.soft_for_period(period) for j in self._joints]
+
     def reset(self) -> None:
         """Clear latched faults (an active e-stop input latches again on the next tick).
 
@@ -343,13 +371,15 @@ class SafetyLayer:
         estop: bool = False,
         master_age: float = 0.0,
         state_age: float = 0.0,
+        state_lost: bool = False,
     ) -> SafetyOutput:
         """One tick: the torques (N·m) to send for desired `tau` at measured `q`, `qd`.
 
         `now` in s (any monotonic clock), ages in s. `q_ref` is the position reference the
         controller tracks (None in OFF/GRAVITY modes: no tracking check). An age whose magnitude
         exceeds its timeout (NaN included) counts as stale: a timestamp from the future means the
-        clocks disagree. Never raises for float inputs; every outcome is in the returned flags.
+        clocks disagree. `state_lost` (the caller's long stale-data watchdog) latches
+        STATE_LOST. Never raises for float inputs; every outcome is in the returned flags.
         """
         cfg = self._config
         warnings = SafetyWarning.NONE
@@ -369,6 +399,8 @@ class SafetyLayer:
         faults = self._faults
         if estop:
             faults |= Fault.ESTOP
+        if state_lost:
+            faults |= Fault.STATE_LOST
 
         state_fresh = abs(state_age) <= cfg.state_timeout  # NaN age → stale
         if not state_fresh:
@@ -452,7 +484,7 @@ class SafetyLayer:
             target, flags = limit, Limited.SATURATED
         elif target < -limit:
             target, flags = -limit, Limited.SATURATED
-        lo, hi, why_lo, why_hi = effort_bounds(joint.limits, joint.soft, q, qd, limit, gravity)
+        lo, hi, why_lo, why_hi = effort_bounds(joint.limits, self._soft[i], q, qd, limit, gravity)
         if target > hi:
             target, flags = hi, flags | why_hi
         elif target < lo:
@@ -464,7 +496,7 @@ class SafetyLayer:
             out, flags = prev + step_max, flags | Limited.SLEW
         elif target - prev < -step_max:
             out, flags = prev - step_max, flags | Limited.SLEW
-        # Removing torque is never rate-limited: cut outward pushes at once.
+        # A safety cut is never rate-limited: outward pushes stop at once.
         cut_hi = hi if hi > 0.0 else 0.0
         cut_lo = lo if lo < 0.0 else 0.0
         if out > cut_hi:

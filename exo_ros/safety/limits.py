@@ -46,6 +46,12 @@ DEFAULT_MARGIN = math.radians(5.0)
 K_VELOCITY_FACTOR = 3.0
 #: Upper bound of the sampled damper gain k_v·dt/I (stable, non-oscillating below 1).
 MAX_DAMPER_GAIN = 0.5
+#: Upper bound of the sampled spring gain K·dt²/I of the push-back (K = k_v·k_p): (ω·dt)² with
+#: ω·dt ≤ 0.14, so that the spring stays well damped with the two or three periods of delay a
+#: real loop has (measure → command → motor); beyond it the soft zone rings (in closed loop
+#: with two ticks of delay: the foot lifted off its stop rang at 8–12 Hz at 250–500 Hz, and at
+#: 50 Hz the fixed E/margin = 172 N·m/rad spring made the whole leg swing).
+MAX_SPRING_GAIN = 0.02
 
 #: Reasons a bound was active (bit values shared with `exo_ros.safety.layer.Limited`).
 REASON_SOFT = 2
@@ -94,10 +100,10 @@ class SoftLimits:
         """Defaults derived from the hard limits, so a patient file needs no extra values.
 
         Soft limits `margin` inside the hard ones; k_velocity = 3 E/v_max (full effort up to
-        ⅔ v_max), capped at 0.5·inertia/period when both are given, because the bound acts as
-        a sampled damper that would oscillate on a light joint (the foot) at the loop rate;
-        k_position = E/(k_velocity·margin), so the push-back reaches full effort E at the
-        hard limit (stiffness E/margin).
+        ⅔ v_max); k_position = E/(k_velocity·margin), so the push-back reaches full effort E
+        at the hard limit (stiffness E/margin). With `inertia` and `period` both given the
+        result is `capped_for` that loop: the bound acts as a sampled damper and spring that
+        would oscillate on a light joint (the foot) at a slow loop rate.
         """
         if not (math.isfinite(margin) and margin > 0.0):
             raise ValueError(f"margin={margin!r} must be positive and finite")
@@ -111,16 +117,30 @@ class SoftLimits:
             raise ValueError(f"max_effort={effort!r} must be positive and finite")
         if k_velocity is None:
             k_velocity = K_VELOCITY_FACTOR * effort / limits.max_velocity
-            if inertia is not None and period is not None:
-                if not (inertia > 0.0 and period > 0.0):
-                    raise ValueError(f"inertia={inertia!r}, period={period!r} must be positive")
-                k_velocity = min(k_velocity, MAX_DAMPER_GAIN * inertia / period)
-        return cls(
+        soft = cls(
             k_position=effort / (k_velocity * margin),
             k_velocity=k_velocity,
             soft_lower=limits.min_position + margin,
             soft_upper=limits.max_position - margin,
         )
+        if inertia is not None and period is not None:
+            soft = soft.capped_for(inertia, period)
+        return soft
+
+
+    def capped_for(self, inertia: float, period: float) -> SoftLimits:
+        """These limits made stable for a loop of `period` s on `inertia` kg·m²: k_velocity ≤
+        `MAX_DAMPER_GAIN`·I/dt and the push-back stiffness k_velocity·k_position ≤
+        `MAX_SPRING_GAIN`·I/dt² (a slower loop gets a softer soft zone, never an oscillating one).
+        """
+        if not (inertia > 0.0 and period > 0.0):
+            raise ValueError(f"inertia={inertia!r}, period={period!r} must be positive")
+        k_v = min(self.k_velocity, MAX_DAMPER_GAIN * inertia / period)
+        stiffness = min(self.k_velocity * self.k_position,
+                        MAX_SPRING_GAIN * inertia / (period * period))
+        if k_v == self.k_velocity and stiffness == self.k_velocity * self.k_position:
+            return self
+        return SoftLimits(stiffness / k_v, k_v, self.soft_lower, self.soft_upper)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

@@ -1,0 +1,407 @@
+"""One control tick of the slave leg, with no ROS: mode, fallback, engagement, stops, safety.
+
+`ControlCore.step(now, master, slave, estop)` is everything `exo_controller` (and `exo_sim`) does
+between reading the latest samples and publishing a command, so every sequencing rule is a plain
+unit test:
+
+* **mode** — the requested mode, or the fallback (HOLD or GRAVITY) while the master's data is
+  older than `master_timeout` (FOLLOW only);
+* **every re-enable starts from the measured pose** — whenever torque is off (start-up, fault,
+  e-stop, stale slave data, reset, mode change) the HOLD pose is re-captured from the live pose
+  and the FOLLOW engagement re-armed from it, so torque returning never drives the leg back to an
+  old pose or steps onto a distant master (`EngageBlend`);
+* **stop categories** (IEC 60204-1) — a latched fault where the motors' own feedback is still
+  trusted (e-stop, tracking fault) and an operator stop (mode → off, `stop()`) are a *category-1
+  controlled stop*: the leg is lowered under pure damping τ = −c·q̇, never above the torque applied
+  when the stop began, until it is at rest or `stop_time` has passed, then torque off. Where the
+  feedback is not trusted (non-finite data, a position beyond its range: a lost zero, slave data
+  stale or lost) the stop is *category 0*: zero torque in the same tick;
+* **slave data lost** — stale for longer than `state_lost_time` latches STATE_LOST (a short
+  gap only zeroes torque until fresh data, and the torque ramps in again);
+* **rate-aware gains** — the damping the loop applies (controller kd and the safety layer's
+  soft-limit damper) is capped for the period the loop *achieves*, not only the nominal one: a
+  loaded host that halves the rate must not turn a stable damper into an oscillator.
+
+Scalar math; one call per tick; not thread-safe (one loop).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+
+from exo_ros.control.engage import EngageBlend
+from exo_ros.control.law import MAX_SAMPLED_DAMPING, ControlGains, Controller, Mode
+from exo_ros.model.joint_space import JointSpaceLeg
+from exo_ros.safety.layer import MAX_TICK, Fault, SafetyLayer, SafetyOutput, SafetyWarning
+
+__all__ = [
+    "CATEGORY_0_FAULTS",
+    "ControlCore",
+    "ControlSettings",
+    "JointSample",
+    "StopCategory",
+    "TickEvent",
+    "TickResult",
+]
+
+#: Faults whose data cannot be trusted: immediate torque-off (category 0). Every other latched
+#: fault (ESTOP, TRACKING) is lowered under damping first (category 1).
+CATEGORY_0_FAULTS = Fault.NONFINITE | Fault.RANGE | Fault.STATE_LOST
+
+#: References and hold poses are kept this far inside the soft-limit zones (rad, 1°).
+REFERENCE_INSET = math.radians(1.0)
+#: Longest controlled stop accepted, s (the issue's bound: at most 5 s).
+MAX_STOP_TIME = 5.0
+#: A joint slower than this (rad/s) counts as at rest for the end of a controlled stop.
+REST_SPEED = 0.05
+#: ... for this long (s), and not before the stop has run `MIN_STOP_TIME` (a leg held still at
+#: the instant of the stop is about to move under gravity).
+REST_TIME = 0.3
+MIN_STOP_TIME = 0.5
+
+
+class StopCategory(IntEnum):
+    """How torque is being removed (IEC 60204-1 stop categories)."""
+
+    NONE = -1  # no stop in progress
+    IMMEDIATE = 0  # category 0: torque off at once
+    CONTROLLED = 1  # category 1: lowered under damping, then torque off
+
+
+@dataclass(frozen=True, slots=True)
+class ControlSettings:
+    """Sequencing parameters (s; damping N·m·s/rad per (knee, ankle))."""
+
+    period: float = 0.002
+    fallback_mode: Mode = Mode.HOLD
+    engage_time: float = 2.0
+    state_lost_time: float = 1.0
+    stop_time: float = 3.0
+    stop_damping: tuple[float, float] = (12.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.period) and 0.0 < self.period <= 0.1):
+            raise ValueError(f"ControlSettings.period={self.period!r} outside (0, 0.1] s")
+        if self.fallback_mode not in (Mode.HOLD, Mode.GRAVITY):
+            raise ValueError(
+                f"ControlSettings.fallback_mode={self.fallback_mode!r}: hold | gravity")
+        if not (math.isfinite(self.state_lost_time) and 0.05 <= self.state_lost_time <= 10.0):
+            raise ValueError(
+                f"ControlSettings.state_lost_time={self.state_lost_time!r} outside [0.05, 10] s")
+        if not (math.isfinite(self.stop_time) and 0.1 <= self.stop_time <= MAX_STOP_TIME):
+            raise ValueError(
+                f"ControlSettings.stop_time={self.stop_time!r} outside [0.1, {MAX_STOP_TIME}] s")
+        if len(self.stop_damping) != 2 or not all(
+                math.isfinite(c) and 0.0 < c <= 50.0 for c in self.stop_damping):
+            raise ValueError(
+                f"ControlSettings.stop_damping={self.stop_damping!r}: two values in (0, 50]")
+
+
+class JointSample:
+    """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s)."""
+
+    __slots__ = ("acceleration", "effort", "position", "received_at", "velocity")
+
+    def __init__(self) -> None:
+        self.position = (math.nan, math.nan)
+        self.velocity = (math.nan, math.nan)
+        self.effort = (math.nan, math.nan)
+        self.acceleration: tuple[float, float] | None = None
+        self.received_at = -math.inf
+
+    def set(self, now: float, position: Sequence[float], velocity: Sequence[float],
+            effort: Sequence[float] | None = None) -> None:
+        """Store one complete sample received at `now`."""
+        self.position = (float(position[0]), float(position[1]))
+        self.velocity = (float(velocity[0]), float(velocity[1]))
+        if effort is not None:
+            self.effort = (float(effort[0]), float(effort[1]))
+        self.received_at = now
+
+    def age(self, now: float) -> float:
+        """Seconds since the last complete sample (inf before the first)."""
+        return now - self.received_at
+
+    @property
+    def seen(self) -> bool:
+        """A sample has arrived at least once."""
+        return self.received_at > -math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class TickEvent:
+    """A transition worth one log line (`level`: info | warning | error)."""
+
+    level: str
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    """One tick: the torques to command and why."""
+
+    torque: tuple[float, float]  # N·m, always finite, within the layer's torque limits
+    safety: SafetyOutput
+    mode: Mode  # the mode in effect (after the fallback)
+    q_ref: tuple[float, float] | None  # the position reference tracked (None: no tracking)
+    stop: StopCategory
+    events: tuple[TickEvent, ...]
+
+
+def _deg(pose: Sequence[float]) -> str:
+    return f"knee {math.degrees(pose[0]):.1f}°, ankle {math.degrees(pose[1]):.1f}°"
+
+
+class ControlCore:
+    """The controller's per-tick sequencing around `Controller` and `SafetyLayer`."""
+
+    def __init__(
+        self,
+        leg: JointSpaceLeg,
+        controller: Controller,
+        safety: SafetyLayer,
+        settings: ControlSettings | None = None,
+        *,
+        inertia: tuple[float, float] | None = None,
+    ) -> None:
+        """`inertia`: the smallest (knee, ankle) inertia the joints see (kg·m²), for the
+        rate-aware damping cap; default: the leg's over the patient's ankle range.
+        """
+        self.leg = leg
+        self.controller = controller
+        self.safety = safety
+        self.settings = settings or ControlSettings()
+        if inertia is None:
+            ankle = safety.joints[1].limits
+            inertia = leg.min_effective_inertia((ankle.min_position, ankle.max_position))
+        self.inertia = inertia
+        # References stay a little inside the soft zones: on the boundary itself the control
+        # law and the soft-limit law would take turns, tick by tick.
+        controller.set_reference_range(
+            [(j.soft.soft_lower + REFERENCE_INSET, j.soft.soft_upper - REFERENCE_INSET)
+             for j in safety.joints])
+        self.engage = EngageBlend(self.settings.engage_time)
+        self.requested_mode = Mode.OFF
+        self.mode = Mode.OFF
+        self.fallback_active = False
+        self._torque_off = True  # torque was off last tick: re-capture/re-arm from the pose
+        self._enable_latch = True  # False for one tick after reset(): the layer re-arms
+        self._stop = StopCategory.NONE
+        self._stop_started = -math.inf
+        self._stop_cap = (0.0, 0.0)
+        self._still_since = math.inf
+        self._logged_faults = Fault.NONE
+        self._logged_stale = False
+        self._stale_since = math.inf
+        self._last_now = math.nan
+        self._period_estimate = self.settings.period
+        self.last: TickResult | None = None
+
+    # ----- operator requests ----------------------------------------------------------------
+
+    def request_mode(self, mode: Mode) -> None:
+        """The mode the operator wants; OFF from a torque-on mode is a controlled stop."""
+        self.requested_mode = Mode(mode)
+
+    def set_gains(self, gains: ControlGains) -> None:
+        """New gains (validated by ControlGains)."""
+        self.controller.set_gains(gains)
+
+    def reset(self, estop: bool) -> tuple[bool, str]:
+        """Clear latched faults (refused while the e-stop is pressed); torque ramps in again."""
+        if estop:
+            return False, "release /estop first"
+        faults = self.safety.faults
+        self.safety.reset()
+        self._enable_latch = False
+        self._end_stop()
+        return True, (f"cleared {faults.name}" if faults else "nothing latched") + \
+            "; torque ramps in again"
+
+    @property
+    def stopping(self) -> StopCategory:
+        """The stop in progress (NONE when there is none)."""
+        return self._stop
+
+    @property
+    def period_estimate(self) -> float:
+        """The loop period the damping caps use: the nominal one or the achieved one if longer."""
+        return self._period_estimate
+
+    # ----- the tick -------------------------------------------------------------------------
+
+    def step(self, now: float, master: JointSample, slave: JointSample,
+             estop: bool = False) -> TickResult:
+        """One tick at monotonic time `now` (s) with the latest samples and the e-stop input."""
+        events: list[TickEvent] = []
+        self._track_period(now)
+        q, qd = slave.position, slave.velocity
+        finite_q = math.isfinite(q[0]) and math.isfinite(q[1])
+        mode = self._effective_mode(now, master, events)
+        if mode == Mode.OFF and self.mode != Mode.OFF and not self._torque_off \
+                and self._stop == StopCategory.NONE and not self.safety.faults:
+            what = self._begin_stop(now, StopCategory.CONTROLLED)
+            events.append(TickEvent("warning", f"operator stop (mode off): {what}"))
+        if mode != self.mode:
+            self.mode = mode
+            self._torque_off = True  # a new mode starts from the pose, as after torque-off
+        if self._torque_off and finite_q:
+            # Torque is off: the hold pose and the engagement follow the live pose, so torque
+            # returning starts exactly where the leg is (never an old pose, never a step).
+            self.controller.set_mode(mode, q if mode == Mode.HOLD else None)
+        elif mode == Mode.HOLD and not finite_q:
+            mode = Mode.OFF  # nothing measured to hold yet
+            self.controller.set_mode(Mode.OFF)
+        elif self.controller.mode != mode:
+            self.controller.set_mode(mode, q if mode == Mode.HOLD else None)
+
+        q_ref: tuple[float, float] | None = None
+        qd_ref = (0.0, 0.0)
+        qdd_ref = None
+        if mode == Mode.FOLLOW:
+            q_ref, qd_ref = master.position, master.velocity
+            qdd_ref = master.acceleration
+            if self._torque_off:
+                self.engage.rearm(now, q, q_ref)
+            q_ref, qd_ref = self.engage.apply(now, q_ref, qd_ref)
+            if self.engage.progress(now) < 1.0:
+                qdd_ref = None  # the blend's own acceleration is not the master's
+        elif mode == Mode.HOLD:
+            q_ref = self.controller.hold_pose
+        self._cap_damping()
+        tau = self.controller.compute(q, qd, q_ref or q, qd_ref, qdd_ref) if finite_q \
+            else (0.0, 0.0)
+        enable = mode != Mode.OFF and self._enable_latch and self._stop == StopCategory.NONE
+        self._enable_latch = True
+        state_age = slave.age(now)
+        lost = slave.seen and state_age > self.settings.state_lost_time
+        out = self.safety.step(
+            now, tau, q, qd, q_ref, enable=enable, estop=estop,
+            master_age=master.age(now) if mode == Mode.FOLLOW else 0.0,
+            state_age=state_age, state_lost=lost)
+        torque = out.torque
+        new_faults = out.faults & ~self._logged_faults
+        if new_faults:
+            category = StopCategory.IMMEDIATE if new_faults & CATEGORY_0_FAULTS or \
+                self._stop == StopCategory.IMMEDIATE else StopCategory.CONTROLLED
+            what = self._begin_stop(now, category)
+            ref = "none" if q_ref is None else _deg(q_ref)
+            events.append(TickEvent(
+                "error", f"FAULT {new_faults.name}: {what}, latched until ~/reset (measured "
+                f"{_deg(q)}, reference {ref})"))
+        self._logged_faults = out.faults
+        self._log_stale(out, slave, now, events)
+        if self._stop != StopCategory.NONE:
+            torque = self._stop_torque(now, out, qd, finite_q, events)
+        # Torque off this tick (fault, e-stop, stale data, re-arm, stop): when it returns, the
+        # reference starts again from wherever the leg is then, and blends only once the
+        # torque has ramped in.
+        self._torque_off = out.ramp == 0.0
+        if 0.0 < out.ramp < 1.0:
+            self.engage.postpone(now)
+        result = TickResult(torque, out, mode, q_ref, self._stop, tuple(events))
+        self.last = result
+        return result
+
+    # ----- pieces ---------------------------------------------------------------------------
+
+    def _track_period(self, now: float) -> None:
+        """Achieved period, fast to rise and slow to fall (a loaded host's late ticks count)."""
+        dt = now - self._last_now
+        self._last_now = now
+        if not (math.isfinite(dt) and dt > 0.0):
+            return
+        dt = min(dt, MAX_TICK)
+        est = self._period_estimate
+        est = dt if dt > est else est + 0.01 * (dt - est)
+        self._period_estimate = max(est, self.settings.period)
+
+    def _cap_damping(self) -> None:
+        """Controller kd and the layer's soft-limit damper, capped for the achieved period."""
+        self.controller.set_damping_cap(tuple(
+            MAX_SAMPLED_DAMPING * i / self._period_estimate for i in self.inertia))
+        self.safety.set_period(self._period_estimate)
+
+    def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:
+        """The requested mode, or the fallback while master data is stale (FOLLOW only)."""
+        want = self.requested_mode
+        stale = not master.age(now) <= self.safety.config.master_timeout
+        if want == Mode.FOLLOW and stale:
+            want = self.settings.fallback_mode
+            if not self.fallback_active:
+                events.append(TickEvent(
+                    "warning", f"master data stale: fallback to {want.name.lower()}"))
+            self.fallback_active = True
+        elif self.fallback_active and (not stale or want != Mode.FOLLOW):
+            self.fallback_active = False
+            if want == Mode.FOLLOW:
+                events.append(TickEvent("info", "master data fresh again: following"))
+        return want
+
+    def _begin_stop(self, now: float, category: StopCategory) -> str:
+        """Start (or escalate to) a stop of `category`; returns what happens, for the log."""
+        if category == StopCategory.CONTROLLED and self._stop == StopCategory.NONE:
+            last = self.last.torque if self.last is not None else (0.0, 0.0)
+            self._stop_cap = (abs(last[0]), abs(last[1]))
+            self._stop_started = now
+            self._still_since = math.inf
+            self._stop = category
+            return (f"controlled stop (category 1: lowered under damping for at most "
+                    f"{self.settings.stop_time:g} s, then zero torque)")
+        if category == StopCategory.IMMEDIATE:
+            cut = self._stop == StopCategory.CONTROLLED
+            self._stop = category
+            return "zero torque (category 0" + (", controlled stop cut short)" if cut else ")")
+        return "zero torque" if self._stop == StopCategory.IMMEDIATE else "controlled stop"
+
+    def _end_stop(self) -> None:
+        self._stop = StopCategory.NONE
+        self._still_since = math.inf
+
+    def _stop_torque(self, now: float, out: SafetyOutput, qd: tuple[float, float],
+                     finite_q: bool, events: list[TickEvent]) -> tuple[float, float]:
+        """The stop's torque this tick: pure damping (category 1) or zero (category 0)."""
+        if self._stop == StopCategory.IMMEDIATE:
+            return 0.0, 0.0  # until reset()
+        fresh = not out.warnings & SafetyWarning.STATE_TIMEOUT
+        if not (fresh and finite_q and math.isfinite(qd[0]) and math.isfinite(qd[1])):
+            events.append(TickEvent("error", "controlled stop: slave data not trusted any more: "
+                                             "torque off now (category 0)"))
+            self._stop = StopCategory.IMMEDIATE
+            return 0.0, 0.0
+        elapsed = now - self._stop_started
+        if abs(qd[0]) < REST_SPEED and abs(qd[1]) < REST_SPEED:
+            self._still_since = min(self._still_since, now)
+        else:
+            self._still_since = math.inf
+        at_rest = elapsed >= MIN_STOP_TIME and now - self._still_since >= REST_TIME
+        if at_rest or elapsed >= self.settings.stop_time:
+            events.append(TickEvent(
+                "warning", f"controlled stop complete after {elapsed:.2f} s "
+                f"({'at rest' if at_rest else 'time limit'}): torque off"))
+            # A fault stays latched (zero torque until reset); an operator stop is over.
+            self._stop = StopCategory.IMMEDIATE if out.faults else StopCategory.NONE
+            return 0.0, 0.0
+        # The stop's damper is a sampled one too: capped for the achieved period.
+        c0, c1 = (min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
+                  for c, i in zip(self.settings.stop_damping, self.inertia, strict=True))
+        cap0, cap1 = self._stop_cap
+        t0 = max(-cap0, min(cap0, -c0 * qd[0]))
+        t1 = max(-cap1, min(cap1, -c1 * qd[1]))
+        return t0, t1
+
+    def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,
+                   events: list[TickEvent]) -> None:
+        # Stale before the first sample is start-up, not news.
+        stale = bool(out.warnings & SafetyWarning.STATE_TIMEOUT) and slave.seen
+        if stale != self._logged_stale:
+            if stale:
+                events.append(TickEvent(
+                    "error", f"slave data stale ({min(slave.age(now), 1e9) * 1e3:.0f} ms): "
+                    "zero torque until it is fresh"))
+            else:
+                events.append(TickEvent("info", "slave data fresh again: torque ramps in"))
+            self._logged_stale = stale

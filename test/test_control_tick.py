@@ -1,0 +1,392 @@
+"""ControlCore: the controller's per-tick sequencing (exo_ros.control.tick), with no ROS.
+
+Unit tests drive the core tick by tick with hand-made samples; closed-loop tests run it around
+the model leg with the simulated plant's anatomical stops (test/leg_sim.py `ClosedLoop`), with
+the loop delay a real chain has (the controller sees the leg one or two ticks late and its
+command arrives one or two ticks later).
+"""
+
+import itertools
+import math
+
+import pytest
+from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
+from paths import PATIENTS
+
+from exo_ros.control import ControlGains, Controller, Mode
+from exo_ros.control.law import MAX_SAMPLED_DAMPING
+from exo_ros.control.tick import (
+    ControlCore,
+    ControlSettings,
+    JointSample,
+    StopCategory,
+)
+from exo_ros.patient import load_patient_file
+from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
+from exo_ros.safety.limits import MAX_SPRING_GAIN
+from exo_ros.sim.plant import rest_pose
+
+SUBJECT2 = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+LEG = SUBJECT2.joint_space_leg()
+MOTORS = (25.0, 15.0)  # config/exoskeleton.yaml: AK70-10 knee, AK60-6 ankle
+#: The guest VM's gains (test/vm/guest_sim_session.py): what a 50–100 Hz loop runs with.
+SLOW_LOOP_GAINS = ControlGains(kp=(25.0, 3.0), kd=(2.5, 0.1))
+DEG = math.radians(1.0)
+REST = rest_pose(LEG, PASSIVE_RANGE)  # seated, relaxed: knee ≈ 96°, foot on its stop ≈ −43.5°
+
+
+def make_core(rate=500.0, gains=None, config=None, patient=SUBJECT2, **settings):
+    leg = patient.joint_space_leg()
+    period = 1.0 / rate
+    layer = SafetyLayer.for_patient(patient, MOTORS, config or SafetyConfig(), period=period)
+    return ControlCore(leg, Controller(leg, gains or ControlGains(), patient.limits), layer,
+                       ControlSettings(period=period, **settings))
+
+
+class Feed:
+    """Ticks a core at a fixed period with samples set by the test."""
+
+    def __init__(self, core, period=0.002):
+        self.core, self.period = core, period
+        self.t = 0.0
+        self.master, self.slave = JointSample(), JointSample()
+
+    def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False, slave_fresh=True):
+        results = []
+        for _ in range(round(seconds / self.period)):
+            if q is not None and slave_fresh:
+                self.slave.set(self.t, q, qd, (0.0, 0.0))
+            if master is not None:
+                self.master.set(self.t, master, (0.0, 0.0))
+            results.append(self.core.step(self.t, self.master, self.slave, estop))
+            self.t += self.period
+        return results
+
+
+# ----- settings ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("field, value", [
+    ("period", 0.0), ("period", math.nan), ("fallback_mode", Mode.FOLLOW),
+    ("state_lost_time", 0.0), ("stop_time", 6.0), ("stop_time", math.inf),
+    ("stop_damping", (0.0, 1.0)), ("stop_damping", (8.0,)),
+])
+def test_settings_are_validated(field, value):
+    with pytest.raises(ValueError, match=field):
+        ControlSettings(**{field: value})
+
+
+# ----- every re-enable starts from the measured pose --------------------------------------------
+
+def test_hold_recaptures_the_measured_pose_whenever_torque_returns():
+    """Old behaviour: the hold pose was captured only on entering HOLD, so after stale slave
+    data (not latched) the leg was driven back to the old pose at the velocity limit.
+    """
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    a = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=a)
+    assert core.controller.hold_pose == pytest.approx(a)
+    # The slave data stops (stale: zero torque, not latched); the leg is then found elsewhere.
+    off = feed.run(0.3, q=a, slave_fresh=False)
+    assert off[-1].torque == (0.0, 0.0) and not off[-1].safety.faults
+    b = (math.radians(85.0), math.radians(-10.0))
+    back = feed.run(1.5, q=b)
+    assert core.controller.hold_pose == pytest.approx(b)
+    # Holding where the leg is costs only its weight: no PD push towards the old pose.
+    gravity = LEG.gravity_torque(*b)
+    assert back[-1].torque == pytest.approx(gravity, abs=1e-6)
+
+
+def test_hold_after_reset_starts_from_the_pose_at_reset():
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    feed.run(1.5, q=(math.radians(40.0), 0.0))
+    feed.run(0.01, q=(math.radians(40.0), 0.0), estop=True)
+    b = (math.radians(90.0), math.radians(-20.0))
+    feed.run(4.0, q=b)  # the controlled stop ends, e-stop released, still faulted
+    assert core.safety.faults & Fault.ESTOP
+    assert core.reset(estop=False)[0]
+    after = feed.run(1.5, q=b)
+    assert core.controller.hold_pose == pytest.approx(b)
+    assert after[-1].torque == pytest.approx(LEG.gravity_torque(*b), abs=1e-6)
+
+
+def test_hold_with_no_measured_pose_gives_no_torque():
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    results = Feed(core).run(0.5)  # no slave sample at all
+    assert all(r.torque == (0.0, 0.0) for r in results)
+    assert results[-1].mode == Mode.OFF
+
+
+def test_fallback_gravity_when_the_master_goes_stale():
+    core = make_core(fallback_mode=Mode.GRAVITY)
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (math.radians(60.0), 0.0)
+    feed.run(2.0, q=q, master=q)
+    stale = feed.run(0.5, q=q)  # the master stops; torque stays on, gravity only
+    assert stale[-1].mode == Mode.GRAVITY
+    assert any(e.message.startswith("master data stale") for r in stale for e in r.events)
+    assert stale[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
+
+
+# ----- slave data: stale gaps and lost data -------------------------------------------------------
+
+def test_a_short_slave_gap_is_not_latched_and_torque_ramps_in_again():
+    core = make_core(state_lost_time=1.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(60.0), 0.0)
+    feed.run(1.5, q=q)
+    gap = feed.run(0.5, q=q, slave_fresh=False)
+    assert gap[-1].torque == (0.0, 0.0) and not gap[-1].safety.faults
+    back = feed.run(1.5, q=q)
+    assert 0.0 < back[0].safety.ramp < 0.05 or back[0].torque == (0.0, 0.0)
+    assert back[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
+
+
+def test_slave_data_lost_for_longer_than_state_lost_time_latches():
+    core = make_core(state_lost_time=1.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(60.0), 0.0)
+    feed.run(1.5, q=q)
+    feed.run(1.1, q=q, slave_fresh=False)
+    assert core.safety.faults & Fault.STATE_LOST
+    back = feed.run(1.0, q=q)  # fresh data does not bring torque back: reset does
+    assert all(r.torque == (0.0, 0.0) for r in back)
+    assert core.reset(estop=False)[0]
+    feed.run(0.01, q=q)
+    core.request_mode(Mode.GRAVITY)
+    again = feed.run(1.5, q=q)
+    assert again[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
+
+
+def test_no_slave_data_at_start_up_is_not_a_lost_state():
+    core = make_core(state_lost_time=0.1)
+    core.request_mode(Mode.GRAVITY)
+    Feed(core).run(1.0)
+    assert not core.safety.faults
+
+
+# ----- stop categories ---------------------------------------------------------------------------
+
+def test_estop_is_a_controlled_stop_that_only_removes_energy():
+    core = make_core(stop_time=2.0, stop_damping=(8.0, 1.0))
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    before = feed.run(1.5, q=q)[-1].torque
+    # The leg falls while the e-stop is pressed: knee −1 rad/s (extending... any sign).
+    stop = feed.run(0.5, q=q, qd=(3.0, -2.0), estop=True)
+    assert stop[0].stop == StopCategory.CONTROLLED
+    for r in stop:
+        assert abs(r.torque[0]) <= abs(before[0]) + 1e-12
+        assert abs(r.torque[1]) <= abs(before[1]) + 1e-12
+        # pure damping: opposite to the motion
+        assert r.torque[0] <= 0.0 and r.torque[1] >= 0.0
+    assert stop[-1].torque[0] == pytest.approx(-min(8.0 * 3.0, abs(before[0])))
+    # It ends within stop_time (the leg keeps moving here), then torque off, still latched.
+    rest = feed.run(2.0, q=q, qd=(3.0, -2.0), estop=True)
+    assert rest[-1].torque == (0.0, 0.0) and rest[-1].stop == StopCategory.IMMEDIATE
+    ended = next(i for i, r in enumerate(stop + rest) if r.torque == (0.0, 0.0))
+    assert ended * feed.period <= 2.0 + 2 * feed.period
+
+
+def test_a_controlled_stop_ends_early_once_the_leg_is_at_rest():
+    core = make_core(stop_time=5.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    stop = feed.run(2.0, q=q, qd=(0.0, 0.0), estop=True)
+    end = next(i for i, r in enumerate(stop) if r.stop == StopCategory.IMMEDIATE) * feed.period
+    assert 0.5 <= end <= 0.9  # MIN_STOP_TIME, then REST_TIME still — not the 5 s limit
+
+
+@pytest.mark.parametrize("bad", ["nan_master", "range"])
+def test_untrusted_data_is_a_category_0_stop_in_the_same_tick(bad):
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    assert feed.run(3.0, q=q, master=q)[-1].torque != (0.0, 0.0)
+    if bad == "nan_master":
+        result = feed.run(0.002, q=q, master=(math.nan, 0.0))[0]
+    else:  # a lost zero: the knee reads 30° past its limit
+        result = feed.run(0.002, q=(math.radians(150.0), 0.0), master=q)[0]
+    assert result.torque == (0.0, 0.0)
+    assert result.stop == StopCategory.IMMEDIATE
+
+
+def test_a_category_0_fault_cuts_a_controlled_stop_short():
+    core = make_core(stop_time=3.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    stop = feed.run(0.2, q=q, qd=(1.0, 0.0), estop=True)
+    assert stop[-1].torque[0] < 0.0
+    cut = feed.run(0.002, q=(math.nan, 0.0), qd=(1.0, 0.0), estop=True)[0]
+    assert cut.torque == (0.0, 0.0) and cut.stop == StopCategory.IMMEDIATE
+
+
+def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
+    core = make_core(stop_time=2.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    core.request_mode(Mode.OFF)
+    stop = feed.run(0.2, q=q, qd=(1.0, 0.0))
+    assert stop[0].stop == StopCategory.CONTROLLED and stop[-1].torque[0] < 0.0
+    done = feed.run(2.0, q=q, qd=(1.0, 0.0))
+    assert done[-1].torque == (0.0, 0.0) and done[-1].stop == StopCategory.NONE
+    assert not core.safety.faults  # an operator stop is no fault
+    core.request_mode(Mode.GRAVITY)  # torque comes back by asking for it
+    assert feed.run(1.5, q=q)[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
+
+
+def test_reset_is_refused_while_the_estop_is_pressed():
+    core = make_core()
+    ok, message = core.reset(estop=True)
+    assert not ok and "estop" in message
+
+
+# ----- damping capped for the achieved loop period ------------------------------------------------
+
+def test_damping_is_capped_for_the_period_the_loop_achieves():
+    core = make_core(rate=500.0)
+    core.request_mode(Mode.GRAVITY)
+    nominal = core.controller.applied_kd
+    assert nominal == ControlGains().kd  # fine at 500 Hz
+    late = 0.02  # MAX_TICK: the host only manages 50 Hz
+    feed = Feed(core, period=late)
+    feed.run(0.2, q=(math.radians(60.0), 0.0))
+    ankle_inertia = core.inertia[1]
+    cap = MAX_SAMPLED_DAMPING * ankle_inertia / late
+    assert cap < ControlGains().kd[1]  # the default ankle kd would ring at 50 Hz
+    assert core.controller.applied_kd[1] == pytest.approx(cap)
+    assert core.controller.applied_kd[0] == ControlGains().kd[0]  # the knee is heavy enough
+    soft = core.safety._soft[1]
+    assert soft.k_velocity * late / ankle_inertia <= MAX_SAMPLED_DAMPING + 1e-9
+    assert soft.k_velocity * soft.k_position * late ** 2 / ankle_inertia <= MAX_SPRING_GAIN + 1e-9
+    # Back to the nominal rate: the estimate decays and the configured kd returns.
+    Feed(core, period=0.002).run(3.0, q=(math.radians(60.0), 0.0))
+    assert core.controller.applied_kd == ControlGains().kd
+
+
+# ----- closed loop: enabling from rest ----------------------------------------------------------
+
+def engage_from_rest(rate, gains, delay=2, tick_period=None, patient=SUBJECT2, mass_scale=1.0):
+    """Follow a master parked at the exercise's start pose from the seated rest pose."""
+    core = make_core(rate=rate, gains=gains, patient=patient)
+    core.request_mode(Mode.FOLLOW)
+    leg = patient.joint_space_leg()
+    loop = ClosedLoop(core, plant_with_passive_stops(patient, mass_scale),
+                      rest_pose(leg, PASSIVE_RANGE), period=1.0 / rate, delay=delay)
+    target = (math.radians(45.0), 0.0)
+    loop.run(6.0, lambda t: (target, (0.0, 0.0)), tick_period=tick_period)
+    return loop, target
+
+
+def wiggle(trace, joint):
+    """Total variation of the commanded torque over its range: 1 for a monotonic ramp, about
+    2–3 for a ramp with one overshoot, much more for a command that oscillates.
+    """
+    values = [r[3][joint] for r in trace]
+    spread = max(values) - min(values)
+    return sum(abs(b - a) for a, b in itertools.pairwise(values)) / spread if spread > 0 else 0.0
+
+
+def torque_reversals(trace, joint):
+    """Sign changes of the commanded torque (ignoring sub-0.2 N·m wiggles around zero)."""
+    return sum(1 for a, b in itertools.pairwise(trace)
+               if a[3][joint] * b[3][joint] < 0.0 and abs(a[3][joint] - b[3][joint]) > 0.2)
+
+
+@pytest.mark.parametrize("rate, gains, delay", [
+    (1000.0, ControlGains(), 2), (500.0, ControlGains(), 2), (250.0, ControlGains(), 2),
+    (100.0, SLOW_LOOP_GAINS, 2), (50.0, SLOW_LOOP_GAINS, 1)])
+def test_enabling_from_the_seated_rest_pose_is_smooth_at_every_supported_rate(rate, gains,
+                                                                            delay):
+    """Old behaviour (references clipped to the hard limits, the soft zone a fixed 172 N·m/rad
+    spring): the foot, resting on its stop below the patient's range, chattered ±2 N·m at
+    ~12 Hz at 500 Hz with two ticks of delay, and at 50 Hz the knee swung to 128° and latched.
+    `delay` ticks each way: a round trip of 4 ticks (8 ms at 500 Hz) is pessimistic for the
+    nodes; at 50 Hz 2 ticks (40 ms, as in the VM session) is the realistic one.
+    """
+    loop, target = engage_from_rest(rate, gains, delay=delay)
+    trace = loop.trace
+    assert not any(r[4].safety.faults for r in trace)
+    assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
+    assert wiggle(trace, 0) < 3.0 and wiggle(trace, 1) < 3.0
+    peak = [max(abs(r[2][j]) for r in trace) for j in range(2)]
+    assert peak[0] < 1.0 and peak[1] < 1.5  # the 2 s blend of 51° peaks at 0.7 rad/s
+    last = [r for r in trace if r[0] > 5.0]  # holding at the target: a steady command
+    spread = [max(r[3][j] for r in last) - min(r[3][j] for r in last) for j in range(2)]
+    assert spread[0] < 0.5 and spread[1] < 0.3
+    assert abs(loop.q[0] - target[0]) < 2 * DEG and abs(loop.q[1] - target[1]) < 2 * DEG
+
+
+@pytest.mark.parametrize("achieved", [0.008, "jitter"])
+def test_enabling_stays_smooth_when_the_loop_runs_slower_than_nominal(achieved):
+    ticks = iter([0.002] * 7 + [0.02, 0.01, 0.004] for _ in range(10**6))
+    flat = (p for group in ticks for p in group)
+    loop, target = engage_from_rest(500.0, ControlGains(), tick_period=(
+        (lambda t: achieved) if achieved != "jitter" else (lambda t: next(flat))))
+    trace = loop.trace
+    assert not any(r[4].safety.faults for r in trace)
+    assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
+    assert abs(loop.q[0] - target[0]) < 2 * DEG
+
+
+@pytest.mark.parametrize("mass_scale", [0.8, 1.2])
+def test_enabling_survives_a_twenty_percent_model_error(mass_scale):
+    loop, target = engage_from_rest(500.0, ControlGains(), mass_scale=mass_scale)
+    trace = loop.trace
+    assert not any(r[4].safety.faults for r in trace)
+    assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
+    # Gravity error × 20 % against kp: a few degrees of offset, well inside the bound.
+    assert abs(loop.q[0] - target[0]) < 5 * DEG
+
+
+# ----- closed loop: the two stop categories from knee 30° --------------------------------------
+
+@pytest.mark.parametrize("rate", [500.0, 100.0])
+def test_a_controlled_stop_from_knee_30_lowers_the_leg_without_a_swing(rate):
+    """The issue's numbers: after a category-1 stop from knee 30° in follow the knee never
+    passes the hanging pose by more than 5° and its speed stays under 1.5 rad/s. Before
+    (immediate torque-off) the knee swung to 149°, 55° past hanging.
+    """
+    core = make_core(rate=rate, gains=ControlGains() if rate >= 250 else SLOW_LOOP_GAINS)
+    core.request_mode(Mode.FOLLOW)
+    pose = (math.radians(30.0), 0.0)
+    loop = ClosedLoop(core, plant_with_passive_stops(SUBJECT2), pose, period=1.0 / rate)
+    loop.run(3.0, lambda t: (pose, (0.0, 0.0)))
+    start = len(loop.trace)
+    loop.run(9.0, lambda t: (pose, (0.0, 0.0)), estop=lambda t: True)
+    after = loop.trace[start:]
+    knee_max = max(r[1][0] for r in after)
+    speed = max(abs(r[2][0]) for r in after)
+    assert knee_max <= REST[0] + 5 * DEG
+    assert speed < 1.5
+    assert after[-1][3] == (0.0, 0.0)  # torque off at the end
+    assert after[0][4].stop == StopCategory.CONTROLLED
+
+
+def test_an_immediate_stop_from_knee_30_is_zero_torque_within_one_cycle():
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    pose = (math.radians(30.0), 0.0)
+    loop = ClosedLoop(core, plant_with_passive_stops(SUBJECT2), pose, period=0.002)
+    loop.run(3.0, lambda t: (pose, (0.0, 0.0)))
+    assert loop.trace[-1][3] != (0.0, 0.0)
+    start = len(loop.trace)
+    loop.run(3.5, lambda t: ((math.nan, 0.0), (0.0, 0.0)))
+    first = loop.trace[start]
+    assert first[3] == (0.0, 0.0) and first[4].stop == StopCategory.IMMEDIATE
+    assert all(r[3] == (0.0, 0.0) for r in loop.trace[start:])
