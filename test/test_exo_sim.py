@@ -102,3 +102,14 @@ def test_gravity_model_mismatch_is_reported_at_rest(tmp_path, mass_scale):
     share = float(message.split("N·m (")[1].split(" %")[0])
     assert 20.0 <= share <= 40.0, message
     assert "gravity model off at rest" in (tmp_path / "report.md").read_text()
+
+
+def test_a_slow_rate_runs_with_damping_it_can_hold(tmp_path):
+    """At 50 Hz the default ankle kd rings on the foot (exo_controller refuses it): exo_sim
+    says so, runs with 90 % of the stable kd, and the leg engages without a fault."""
+    proc = exo_sim("--rate", "50", "--duration", "6", "--no-bag", "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    assert "the default ankle kd would ring on this patient: gains.ankle.kd 0.516" in out, out
+    progress = [line for line in out.splitlines() if "/6 s] " in line]
+    assert progress and all("faults none" in line for line in progress), out

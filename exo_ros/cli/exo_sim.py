@@ -172,7 +172,8 @@ def run_session(args: argparse.Namespace) -> int:
         controller = ExoControllerNode(parameter_overrides=[
             Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
             Parameter("state_timeout", value=SIM_TIMEOUT),
-            Parameter("master_timeout", value=SIM_TIMEOUT)])
+            Parameter("master_timeout", value=SIM_TIMEOUT),
+            *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
         master = MasterLegNode(parameter_overrides=[
             Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
             Parameter("exercises_file", value=str(exercises))])
@@ -226,6 +227,33 @@ def run_session(args: argparse.Namespace) -> int:
     print(f"  events: {len(report.metrics.events)}")
     print(f"exo_sim: report {report.markdown}")
     return 0
+
+
+def _damping_for_rate(patient_path: Path, device_path: Path, rate: float, quiet: bool
+                      ) -> list[Any]:
+    """Damping overrides where a default kd would ring at `rate` on this patient
+    (exo_controller refuses those): 90 % of the largest stable kd, said on stdout.
+    """
+    from rclpy.parameter import Parameter
+
+    from exo_ros.control.law import MAX_SAMPLED_DAMPING, ControlGains
+    from exo_ros.device import load_device_file
+    from exo_ros.model.joint_space import JOINT_NAMES
+
+    patient = load_patient_file(patient_path, load_device_file(device_path).torque_limits())
+    ankle = patient.limits["ankle"]
+    inertia = patient.joint_space_leg().min_effective_inertia(
+        (ankle.min_position, ankle.max_position))
+    out = []
+    for name, kd, i in zip(JOINT_NAMES, ControlGains().kd, inertia, strict=True):
+        stable = MAX_SAMPLED_DAMPING * i * rate
+        if kd > stable:
+            kd = round(0.9 * stable, 3)
+            out.append(Parameter(f"gains.{name}.kd", value=kd))
+            if not quiet:
+                print(f"exo_sim: at {rate:g} Hz the default {name} kd would ring on this "
+                      f"patient: gains.{name}.kd {kd:g} N·m·s/rad", flush=True)
+    return out
 
 
 def _print_progress(t: float, duration: float, controller: Any) -> None:

@@ -47,9 +47,10 @@ def sampled_damping_warnings(
         if ratio > MAX_SAMPLED_DAMPING:
             out.append(
                 f"gains.{name}.kd {k:g} N·m·s/rad at {1.0 / period:g} Hz: kd·dt/I = {ratio:.2f} "
-                f"on this patient's {name} (I = {i:.4f} kg·m²) exceeds {MAX_SAMPLED_DAMPING:g}: "
-                f"expect oscillation; raise rate_hz to ≥ {k / (MAX_SAMPLED_DAMPING * i):.0f} "
-                f"Hz or lower the kd to ≤ {MAX_SAMPLED_DAMPING * i / period:.3g}")
+                f"on this patient's {name} (I = {i:.4f} kg·m²) exceeds {MAX_SAMPLED_DAMPING:g} "
+                f"and would oscillate; raise rate_hz to ≥ "
+                f"{k / (MAX_SAMPLED_DAMPING * i):.0f} Hz or lower the kd to ≤ "
+                f"{MAX_SAMPLED_DAMPING * i / period:.3g}")
     return out
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -47,8 +48,13 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD}
 
 
-def controller_params() -> list[ParamSpec]:
-    """The controller's parameter table; gains and mode may change at run time."""
+def controller_params(kd_check: Callable[[int, float], str] | None = None
+                      ) -> list[ParamSpec]:
+    """The controller's parameter table; gains and mode may change at run time.
+
+    `kd_check(joint_index, kd)` says why a damping gain is refused (empty: accepted): the node
+    passes the sampled-damping rule for its rate and patient.
+    """
     b = SafetyConfig.BOUNDS
     specs = [
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
@@ -88,8 +94,11 @@ def controller_params() -> list[ParamSpec]:
         specs += [
             ParamSpec(f"gains.{joint}.kp", defaults.kp[i], f"{joint} stiffness, N·m/rad",
                       (0.0, MAX_KP[i]), dynamic=True),
-            ParamSpec(f"gains.{joint}.kd", defaults.kd[i], f"{joint} damping, N·m·s/rad",
-                      (0.0, MAX_KD[i]), dynamic=True),
+            ParamSpec(f"gains.{joint}.kd", defaults.kd[i], f"{joint} damping, N·m·s/rad; "
+                      "refused where kd·dt/I > 0.5 at rate_hz for this patient (it would ring)",
+                      (0.0, MAX_KD[i]), dynamic=True,
+                      check=None if kd_check is None else
+                      (lambda value, i=i: kd_check(i, value))),
             ParamSpec(f"tracking_bound.{joint}", 0.26, f"{joint} tracking error bound, rad",
                       SafetyConfig.TRACKING_BOUND, read_only=True),
             ParamSpec(f"stop_damping.{joint}", stop_damping[i], f"{joint} damping of the "
@@ -128,18 +137,18 @@ class ExoControllerNode(Node):
         device = declare_device(self)
         motor_limits = device.torque_limits()
         self.patient = declare_patient(self, motor_limits)
-        self.params = DeclaredParameters(self, controller_params())
-        p = self.params
         self.leg = self.patient.joint_space_leg()
+        ankle = self.patient.limits["ankle"]
+        self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
+        self.period = 1.0 / self._declared_rate()
+        self.params = DeclaredParameters(self, controller_params(self._kd_reason))
+        p = self.params
         self.controller = Controller(self.leg, self._gains(), self.patient.limits)
         config = SafetyConfig(
             slew_rate=p["slew_rate"], ramp_time=p["ramp_time"],
             tracking_bound=tuple(p[f"tracking_bound.{j}"] for j in JOINT_NAMES),
             tracking_time=p["tracking_time"], master_timeout=p["master_timeout"],
             state_timeout=p["state_timeout"])
-        self.period = 1.0 / p["rate_hz"]
-        ankle = self.patient.limits["ankle"]
-        self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
         self.safety = SafetyLayer.for_patient(
             self.patient, [motor_limits[j] for j in JOINT_NAMES], config, period=self.period)
         self.core = ControlCore(self.leg, self.controller, self.safety, ControlSettings(
@@ -172,7 +181,21 @@ class ExoControllerNode(Node):
             f"{self.patient.height_m:g} m), mode {p['mode']}, {p['rate_hz']:g} Hz, torque "
             f"limits knee {self.safety.torque_limits[0]:g} / ankle "
             f"{self.safety.torque_limits[1]:g} N·m")
-        self._warn_about_gains()
+
+    def _declared_rate(self) -> float:
+        """rate_hz as given (its spec, declared with the others, validates the range)."""
+        overrides = self._parameter_overrides
+        value = overrides["rate_hz"].value if "rate_hz" in overrides else 500.0
+        return float(value) if isinstance(value, (int, float)) and value > 0 else 500.0
+
+    def _kd_reason(self, joint: int, kd: float) -> str:
+        """Why `kd` is refused for this joint at this rate and patient (empty: accepted)."""
+        if not isinstance(kd, (int, float)):
+            return ""
+        kd_all = [0.0, 0.0]
+        kd_all[joint] = float(kd)
+        return "; ".join(w for w in sampled_damping_warnings(kd_all, self.inertia, self.period)
+                         if w.startswith(f"gains.{JOINT_NAMES[joint]}."))
 
     def _gains(self) -> ControlGains:
         p = self.params
@@ -180,11 +203,6 @@ class ExoControllerNode(Node):
             kp=tuple(p[f"gains.{j}.kp"] for j in JOINT_NAMES),
             kd=tuple(p[f"gains.{j}.kd"] for j in JOINT_NAMES),
             feedforward=p["feedforward"], gravity_fraction=p["gravity_fraction"])
-
-    def _warn_about_gains(self) -> None:
-        for warning in sampled_damping_warnings(self.controller.gains.kd, self.inertia,
-                                                self.period):
-            self.get_logger().warning(warning)
 
     @property
     def mode(self) -> Mode:
@@ -198,8 +216,6 @@ class ExoControllerNode(Node):
 
     def _on_params(self, changed: dict[str, Any]) -> None:
         self.core.set_gains(self._gains())
-        if any(name.endswith(".kd") for name in changed):
-            self._warn_about_gains()
         if "mode" in changed:
             self.core.request_mode(MODES[changed["mode"]])
             self.get_logger().info(f"mode → {changed['mode']}")
