@@ -63,6 +63,8 @@ class Device:
                 p + "torque_scale": m.torque_scale, p + "torque_limit": m.torque_limit,
                 p + "temperature_offset_c": m.spec.temperature_offset_c,
             })
+            if not m.temperature_reported:
+                out[p + "temperature"] = "none"
             lo, hi = m.position_range
             if math.isfinite(lo):
                 out[p + "position_min"] = lo
@@ -72,7 +74,11 @@ class Device:
 
 
 MOTOR_FIELDS = ("can_id", "model", "direction", "zero_offset", "joint_gear", "torque_scale",
-                "torque_limit", "temperature_offset_c", "position_min", "position_max")
+                "torque_limit", "temperature_offset_c", "temperature", "position_min",
+                "position_max")
+#: `motors.<joint>.temperature`: "reported" (default: the replies must carry it) or "none"
+#: (6-byte replies accepted knowingly, without over-temperature protection).
+TEMPERATURE_CHOICES = ("reported", "none")
 
 
 def _number(source: str, key: str, value: Any, lo: float, hi: float, integer: bool = False
@@ -141,11 +147,16 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
         if not lo < hi:
             raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
                               f"position_max {hi:g}")
+        temperature = get(p + "temperature", "reported")
+        if temperature not in TEMPERATURE_CHOICES:
+            raise ConfigError(f"{source}: {p}temperature: {temperature!r} is not one of "
+                              f"{', '.join(TEMPERATURE_CHOICES)}")
         try:
             motors[joint] = JointMotorMap(joint=joint, can_id=can_id, spec=spec,
                                           torque_limit=limit, direction=int(direction),
                                           zero_offset=zero, joint_gear=gear, torque_scale=scale,
-                                          position_range=(lo, hi))
+                                          position_range=(lo, hi),
+                                          temperature_reported=temperature == "reported")
         except (ValueError, TypeError, CanbusError) as exc:
             raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
     ids = [m.can_id for m in motors.values()]

@@ -17,14 +17,18 @@ class EmulatedMotors:
     """Emulated motors answering on their own bus end, in a background thread.
 
     ``specs`` maps CAN id → motor spec. Every frame received is kept in ``received``; a motor
-    answers standard-id frames to its id from ``positions[id]`` (rad, velocity 0).
+    answers standard-id frames to its id from ``positions[id]`` and ``velocities[id]`` (rad,
+    rad/s). ``handled`` counts frames fully processed (reply sent): `wait_handled` lets a test
+    with a fake clock step the driver in lock-step with the motors.
     """
 
     def __init__(self, channel: str, specs: Mapping[int, MotorSpec]) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
         self.positions = dict.fromkeys(self.emulators, 0.0)
+        self.velocities = dict.fromkeys(self.emulators, 0.0)
         self.received: list[can.Message] = []
+        self.handled = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -36,13 +40,29 @@ class EmulatedMotors:
                 continue
             self.received.append(msg)
             emu = self.emulators.get(msg.arbitration_id)
-            if emu is None or msg.is_extended_id:
-                continue
-            emu.set_state(self.positions[msg.arbitration_id], 0.0)
-            reply = emu.handle(bytes(msg.data), time.monotonic())
-            if reply is not None:
-                self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id, data=reply,
-                                          is_extended_id=False))
+            if emu is not None and not msg.is_extended_id:
+                emu.set_state(self.positions[msg.arbitration_id],
+                              self.velocities[msg.arbitration_id])
+                reply = emu.handle(bytes(msg.data), time.monotonic())
+                if reply is not None:
+                    self.bus.send(can.Message(arbitration_id=emu.reply_arbitration_id,
+                                              data=reply, is_extended_id=False))
+            self.handled += 1
+
+    def wait_handled(self, count: int, timeout: float = 5.0) -> None:
+        """Wait until ``count`` frames have been processed (their replies are on the bus)."""
+        deadline = time.monotonic() + timeout
+        while self.handled < count:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"emulated motors handled {self.handled} of {count} frames")
+            time.sleep(0.0002)
+
+    def commands_to(self, can_id: int, since: int = 0) -> list[MitCommand]:
+        """Every MIT command (special frames left out) received for ``can_id`` from index
+        ``since`` of `received` on, decoded."""
+        spec = self.emulators[can_id].spec
+        return [decode_command(bytes(m.data), spec) for m in self.received[since:]
+                if m.arbitration_id == can_id and bytes(m.data[:7]) != b"\xff" * 7]
 
     def frames_to(self, can_id: int) -> list[bytes]:
         """The data of every frame received for ``can_id``."""

@@ -215,12 +215,18 @@ def test_fatal_error_code_exits_motor_mode(rig):
     assert not motors.emulators[1].motor_mode and not motors.emulators[2].motor_mode
 
 
-def test_under_voltage_is_not_fatal(rig):
+def test_under_voltage_latches_zero_torque_in_motor_mode(rig):
+    """Under-voltage (code 4) is not fatal for the motor, but no check may only warn: zero
+    torque on every motor, latched; motor mode kept so the motors are still read
+    (test_driver_safety.py decodes the frames)."""
     driver, motors = rig
     driver.enable()
     motors.emulators[1].error_code = 4
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
-    assert driver.state is DriverState.ENABLED
+    assert driver.state is DriverState.FAULT and driver.fault is Fault.MOTOR_ERROR
+    assert "error code 4 (under voltage)" in driver.fault_detail
+    time.sleep(0.02)
+    assert motors.emulators[1].motor_mode
 
 
 def test_temperature_derates_then_faults(rig):
@@ -240,9 +246,10 @@ def test_estop_latched_until_reenabled(rig):
     driver, motors = rig
     driver.enable()
     run_cycles(driver, 0.1, {"knee": 5.0, "ankle": 0.0})
-    driver.estop()
+    driver.estop()  # a controlled stop first (test_driver_safety.py), then exit
+    assert driver.fault is Fault.ESTOP and driver.state is DriverState.STOPPING
+    run_cycles(driver, 0.7, {"knee": 5.0, "ankle": 0.0})  # at rest: ends after 0.5..0.8 s
     time.sleep(0.02)
-    assert driver.fault is Fault.ESTOP
     assert not motors.emulators[1].motor_mode
     run_cycles(driver, 0.05, {"knee": 5.0, "ankle": 0.0})
     assert driver.state is DriverState.FAULT

@@ -44,7 +44,22 @@ def test_mechanical_range_is_optional(params):
     assert "motors.knee.position_min" not in device.to_parameters()
 
 
+def test_temperature_none_must_be_explicit(params):
+    """Replies without a temperature are only accepted when the file says so (the driver
+    refuses them otherwise: test_driver_safety.py)."""
+    device = validate_device(params, "x.yaml")
+    assert device.motors["knee"].temperature_reported
+    params["motors.knee.temperature"] = "none"
+    device = validate_device(params, "x.yaml")
+    assert not device.motors["knee"].temperature_reported
+    assert device.motors["ankle"].temperature_reported
+    assert device.to_parameters()["motors.knee.temperature"] == "none"
+    assert validate_device(device.to_parameters(), "again").motors == device.motors
+
+
 @pytest.mark.parametrize("key, value, message", [
+    ("motors.knee.temperature", "off", "x.yaml: motors.knee.temperature: 'off' is not one of "
+                                       "reported, none"),
     ("motors.knee.model", "AK99-1", "x.yaml: motors.knee.model: 'AK99-1' is not one of"),
     ("motors.knee.can_id", 0, "x.yaml: motors.knee.can_id: 0 outside the allowed range"),
     ("motors.ankle.can_id", 1, "x.yaml: motors: CAN ids must be distinct, got [1, 1]"),

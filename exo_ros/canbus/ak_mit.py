@@ -87,7 +87,8 @@ _SEVERITY: dict[int, Severity] = {
     MotorError.NONE: Severity.OK,
     # The driver derates on the temperature reading itself; the flag alone is not a stop.
     MotorError.OVER_TEMPERATURE: Severity.WARNING,
-    # Battery sag under load: stop pushing, but it recovers when the voltage does.
+    # Battery sag under load: the motor itself recovers when the voltage does, but the driver
+    # latches zero torque on every motor (a check that only warns is no check).
     MotorError.UNDER_VOLTAGE: Severity.NONFATAL,
     # Hardware or sensing is wrong: torque off, explicit recovery.
     MotorError.OVER_CURRENT: Severity.FATAL,

@@ -5,12 +5,20 @@ what reaches a motor is here, testable on a python-can `virtual` bus against the
 Rules (each has a test that provokes it):
 
 * only fresh, finite commands for known joints reach a motor; a command older than
-  `command_timeout` becomes zero torque (WARN), and enabling never feeds the watchdog;
-* a motor silent for `reply_timeout` while enabled, a fatal error code, an over-temperature, an
-  e-stop or a bus send error latch a fault: every motor gets zero torque (and, where the fault
-  says so, exit motor mode); recovery only through `disable()` + `enable()` or `reset()`;
+  `command_timeout` becomes zero torque (WARN), enabling never feeds the watchdog, a command
+  whose stamp is older than `command_timeout` (a replayed bag) is refused and counted, and after
+  any gap torque ramps in again from zero;
+* a motor silent for `reply_timeout` while enabled, a motor error code (under-voltage
+  included), an over-temperature or a bus send error latch a fault with an immediate zero
+  torque on every motor (stop category 0: the motors' feedback is not trusted), and exit motor
+  mode where the fault says so; an exit lost to a send error is resent on the next cycles;
+* an e-stop is a controlled stop (category 1): up to `stop_time` of pure motor-side damping
+  (kp = 0, t_ff = 0) that only removes energy, then zero torque and exit motor mode; a
+  category-0 fault during it cuts it at once. Every fault stays latched: recovery only through
+  `disable()` + `enable()` or `reset()` (a failed reset stays in FAULT);
 * torque is ramped in from zero after every enable and derated between the soft and hard
-  temperature limits; the joint limit is min(device torque_limit, patient max_effort);
+  temperature limits; the joint limit is min(device torque_limit, patient max_effort), and it
+  bounds the torque a motor-side impedance will produce too (predicted from the latest state);
 * foreign or malformed frames are ignored and counted.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -29,7 +37,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from exo_ros.canbus.ak_mit import ZERO_COMMAND, PositionUnwrapper
+from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand, PositionUnwrapper, motor_fault
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
@@ -40,6 +48,18 @@ if TYPE_CHECKING:
 #: Bits of an 8-byte standard data frame including typical stuffing (reference: 111..135).
 FRAME_BITS = 125
 
+#: E-stop damping per joint, N·m·s/rad at the joint (clipped to what the motor can encode).
+DEFAULT_STOP_DAMPING = {"knee": 8.0, "ankle": 1.0}
+#: A joint slower than this (rad/s) counts as at rest for ending a controlled stop early.
+STOP_REST_VELOCITY = 0.05
+#: Every joint must stay at rest this long (s) to end the stop early ...
+STOP_REST_TIME = 0.3
+#: ... and never before this much of the stop has passed (s): a leg held still at the instant
+#: of the stop has not started to fall yet.
+STOP_MIN_TIME = 0.5
+#: Cycles an exit-motor-mode lost to a send error is resent before the driver gives up.
+EXIT_RETRIES = 50
+
 
 class DriverState(enum.Enum):
     """Where the driver is; the lifecycle node mirrors it."""
@@ -47,6 +67,7 @@ class DriverState(enum.Enum):
     CLOSED = "closed"
     CONNECTED = "connected"  # bus open, motors answered, motor mode off
     ENABLED = "enabled"  # motor mode on, commands flow
+    STOPPING = "stopping"  # e-stop: controlled stop (motor-side damping), then FAULT
     FAULT = "fault"  # latched: zero torque until reset or re-enable
 
 
@@ -58,6 +79,7 @@ class Fault(enum.Enum):
     OVER_TEMPERATURE = "motor over its hard temperature limit"
     ESTOP = "emergency stop"
     BUS_ERROR = "CAN send failed"
+    COMMAND_SOURCE = "commands from more than one source"
 
 
 class NoReplyError(CanbusError):
@@ -100,6 +122,10 @@ class MotorStatus:
     missed: int = 0  # cycles that ended without a reply from this motor
     clamped: int = 0
     derate: float = 1.0
+    #: Joint torque the last command will produce, predicted from the state it was sent on.
+    commanded_torque: float = 0.0
+    #: Tries left to resend an exit-motor-mode that a send error lost (0: none owed).
+    exit_owed: int = 0
     _replied_this_cycle: bool = False
 
     def reply_age(self, now: float) -> float:
@@ -122,6 +148,8 @@ class DriverCounters:
     nonfinite_commands: int = 0
     send_errors: int = 0
     command_timeouts: int = 0
+    stale_commands: int = 0  # refused: stamp older than command_timeout, or no stamp
+    exit_retries_exhausted: int = 0
     frames_window: list[tuple[float, int]] = field(default_factory=list)
 
 
@@ -135,6 +163,13 @@ class DriverConfig:
     temperature_soft_c: float = 60.0
     temperature_hard_c: float = 80.0
     startup_timeout: float = 0.5
+    #: Start-up plausibility window: a motor that has been standing is at room temperature.
+    temperature_startup_min_c: float = 5.0
+    temperature_startup_max_c: float = 50.0
+    #: Longest e-stop controlled stop (s) before zero torque and exit motor mode.
+    stop_time: float = 3.0
+    #: Damping torque always allowed during a stop (N·m), even for a leg at rest when stopped.
+    stop_torque_floor: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("reply_timeout", "command_timeout", "startup_timeout"):
@@ -145,6 +180,14 @@ class DriverConfig:
             raise ValueError(f"ramp_time={self.ramp_time} must be in [0, 10] s")
         if not self.temperature_soft_c < self.temperature_hard_c:
             raise ValueError("temperature_soft_c must be below temperature_hard_c")
+        lo, hi = self.temperature_startup_min_c, self.temperature_startup_max_c
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi <= self.temperature_hard_c):
+            raise ValueError(f"start-up temperature window {lo}..{hi} °C must be increasing and "
+                             "end at or below temperature_hard_c")
+        if not (math.isfinite(self.stop_time) and 0.0 < self.stop_time <= 5.0):
+            raise ValueError(f"stop_time={self.stop_time} must be in (0, 5] s")
+        if not (math.isfinite(self.stop_torque_floor) and 0.0 <= self.stop_torque_floor <= 5.0):
+            raise ValueError(f"stop_torque_floor={self.stop_torque_floor} must be in [0, 5] N·m")
 
 
 @dataclass(frozen=True)
@@ -169,8 +212,14 @@ class MotorDriver:
         config: DriverConfig | None = None,
         effort_limits: Mapping[str, float] | None = None,
         gains: Mapping[str, tuple[float, float]] | None = None,
+        position_limits: Mapping[str, tuple[float, float]] | None = None,
+        stop_damping: Mapping[str, float] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """`effort_limits` and `position_limits` are the patient's (joint units, per joint);
+        without them the device's torque_limit and mechanical position range apply.
+        `stop_damping` is the e-stop's motor-side damping per joint (N·m·s/rad).
+        """
         self.bus = bus
         self.motors = dict(motors)
         self.joints = tuple(self.motors)
@@ -185,6 +234,20 @@ class MotorDriver:
         self.effort_limit = {j: min(m.torque_limit, limits.get(j, math.inf))
                              for j, m in self.motors.items()}
         self.gains = {j: (gains or {}).get(j, (0.0, 0.0)) for j in self.joints}
+        # A commanded position is clipped into the patient's range, else the frame's.
+        ranges = dict(position_limits or {})
+        self.position_limit = {j: tuple(ranges.get(j, m.position_range))
+                               for j, m in self.motors.items()}
+        for j, (lo, hi) in self.position_limit.items():
+            if not lo < hi:
+                raise ValueError(f"position limits of {j} must be increasing, got {(lo, hi)}")
+        damping = {**DEFAULT_STOP_DAMPING, **(stop_damping or {})}
+        #: E-stop damping per joint, clipped to the largest kd the motor's frame can carry.
+        self.stop_damping = {j: min(float(damping.get(j, 1.0)), self._max_kd(m))
+                             for j, m in self.motors.items()}
+        for j, kd in self.stop_damping.items():
+            if not (math.isfinite(kd) and kd >= 0.0):
+                raise ValueError(f"stop damping of {j} must be >= 0, got {kd}")
         self.status = {j: MotorStatus(j, m.can_id) for j, m in self.motors.items()}
         self.commands = {j: JointCommand() for j in self.joints}
         self.counters = DriverCounters()
@@ -198,6 +261,16 @@ class MotorDriver:
         self._exit_on_fault = True
         self._last_sent: dict[int, bytes] = {}
         self._closed = False
+        # Controlled stop (e-stop, category 1): when it began, the torque bound per joint,
+        # and since when every joint has been at rest.
+        self._stop_started = -math.inf
+        self._stop_bound: dict[str, float] = {}
+        self._rest_since: float | None = None
+
+    @staticmethod
+    def _max_kd(m: JointMotorMap) -> float:
+        """Largest joint damping (N·m·s/rad) the motor's kd field can express."""
+        return m.spec.kd_max * m.joint_gear * m.joint_gear * m.torque_scale
 
     # ----- frames ---------------------------------------------------------------------------
 
@@ -285,11 +358,12 @@ class MotorDriver:
     def _wait_replies(self, joints: Iterable[str], since: float, timeout: float) -> list[str]:
         """Poll until every joint replied after `since`; returns the ones that did not."""
         pending = set(joints)
-        deadline = self.clock() + timeout
+        # A real wait (it sleeps): the deadline is on the wall clock, whatever `clock` is.
+        deadline = time.monotonic() + timeout
         while pending:
             self.poll()
             pending = {j for j in pending if self.status[j].last_reply < since}
-            if not pending or self.clock() > deadline:
+            if not pending or time.monotonic() > deadline:
                 break
             time.sleep(0.0005)
         return sorted(pending)
@@ -316,14 +390,31 @@ class MotorDriver:
             raise NoReplyError(f"no reply from {ids} after enter motor mode within "
                                f"{self.config.startup_timeout:g} s: check power, wiring, the "
                                "CAN id, MIT mode and firmware")
+        self._check_temperature_reported()
+        lo, hi = self.config.temperature_startup_min_c, self.config.temperature_startup_max_c
         for joint in self.joints:
             t = self.status[joint].temperature_c
-            if t is not None and not -20.0 <= t <= self.config.temperature_soft_c:
-                raise NoReplyError(f"{joint}: implausible start-up temperature {t:g} °C: check "
-                                   "the temperature offset of this firmware "
-                                   "(motors.<joint>.temperature_offset_c)")
+            if t is not None and not lo <= t <= hi:
+                raise NoReplyError(
+                    f"{joint} (id {self.motors[joint].can_id}): implausible start-up temperature "
+                    f"{t:g} °C, outside the room-temperature window {lo:g}..{hi:g} °C "
+                    "(temperature_startup_min_c/max_c): a firmware temperature offset (motors."
+                    f"{joint}.temperature_offset_c, e.g. 40), or a motor still hot: let it cool")
         self._check_positions()
         return self.status
+
+    def _check_temperature_reported(self) -> None:
+        """Refuse motors whose replies carry no temperature (6-byte replies) unless the device
+        file says so explicitly: without it nothing protects them from over-temperature.
+        """
+        for joint in self.joints:
+            m = self.motors[joint]
+            if self.status[joint].temperature_c is None and m.temperature_reported:
+                raise NoReplyError(
+                    f"{joint} (id {m.can_id}) replies without a temperature (6-byte replies): "
+                    "no over-temperature protection is possible. Use firmware with 8-byte "
+                    f"replies, or accept it explicitly with motors.{joint}.temperature: none "
+                    "in the device file")
 
     def _check_positions(self) -> None:
         """Refuse to go on when a reading lies outside the frame's mechanical range: the
@@ -362,13 +453,18 @@ class MotorDriver:
                 "no reply from " + ", ".join(silent))
             raise NoReplyError(f"enable failed: {what}")
         try:
+            self._check_temperature_reported()
             self._check_positions()
-        except ImplausiblePositionError:
+        except NoReplyError:
             self._stop_all(exit_mode=True)
             self.state = DriverState.CONNECTED
             raise
         # Enabling must not feed the command watchdog (field lesson): old commands stay old.
         self.commands = {j: JointCommand() for j in self.joints}
+        for st in self.status.values():
+            st.exit_owed = 0  # motor mode is what we want now
+            st.commanded_torque = 0.0
+        self.command_stale = False
         self._enabled_at = self.clock()
         self.state = DriverState.ENABLED
 
@@ -380,19 +476,76 @@ class MotorDriver:
         self.fault = None
 
     def reset(self) -> None:
-        """Clear a latched fault without leaving the lifecycle state: re-enables with a ramp."""
-        if self.state in (DriverState.FAULT, DriverState.ENABLED):
+        """Clear a latched fault without leaving the lifecycle state: re-enables with a ramp.
+
+        A reset that fails leaves the driver in FAULT (motors out of motor mode), with the
+        reason added to the fault's detail; the error is raised for the caller to report.
+        """
+        if self.state not in (DriverState.FAULT, DriverState.ENABLED):
+            return
+        fault, detail = self.fault, self.fault_detail
+        try:
             self.enable()
+        except CanbusError as exc:
+            self.fault = fault or Fault.REPLY_TIMEOUT
+            self.fault_detail = f"{detail}; reset failed: {exc}" if detail else (
+                f"reset failed: {exc}")
+            self.state = DriverState.FAULT
+            self._exit_on_fault = True  # enable's failure path exited motor mode
+            raise
 
     def estop(self) -> None:
-        """Latched emergency stop: zero torque and exit motor mode."""
-        self._latch(Fault.ESTOP, "e-stop pressed", exit_mode=True)
+        """Latched emergency stop.
+
+        Enabled motors get a controlled stop (category 1, IEC 60204-1): their feedback is
+        trusted, so for up to `stop_time` each cycle commands pure motor-side damping (kp = 0,
+        t_ff = 0: still safe if the host dies, the motor keeps it), bounded so that it only
+        removes energy; then zero torque and exit motor mode. Otherwise (already in a fault,
+        not enabled) at once: zero torque and exit motor mode.
+        """
+        if self.state is DriverState.STOPPING:
+            return
+        if self.state is not DriverState.ENABLED:
+            self._latch(Fault.ESTOP, "e-stop pressed", exit_mode=True)
+            return
+        now = self.clock()
+        self.fault = Fault.ESTOP
+        self.fault_detail = "e-stop pressed: controlled stop"
+        self.state = DriverState.STOPPING
+        self._stop_started = now
+        self._rest_since = None
+        floor = self.config.stop_torque_floor
+        # The damping may never brake harder than the torque the joint had when the stop
+        # began (nor than its limit); a small floor keeps a leg at rest damped if it falls.
+        self._stop_bound = {
+            j: min(self.effort_limit[j], max(floor, abs(st.commanded_torque),
+                                             abs(st.effort) if math.isfinite(st.effort) else 0.0))
+            for j, st in self.status.items()}
+        self._send_stop_damping()
+
+    @property
+    def stopping(self) -> bool:
+        """True during the e-stop's controlled stop."""
+        return self.state is DriverState.STOPPING
+
+    def stop_elapsed(self, now: float | None = None) -> float:
+        """Seconds since the controlled stop began (0 when not stopping)."""
+        if self.state is not DriverState.STOPPING:
+            return 0.0
+        return (self.clock() if now is None else now) - self._stop_started
+
+    def refuse_commands(self, fault: Fault, detail: str) -> None:
+        """Latch a fault from outside the bus (e.g. a second command source): zero torque on
+        every motor, motor mode kept so that the motors are still read (category 0).
+        """
+        self._latch(fault, detail, exit_mode=False)
 
     def close(self) -> None:
         """Stop the motors if needed and release the bus; safe to call twice."""
         if self._closed:
             return
-        if self.state in (DriverState.ENABLED, DriverState.FAULT):
+        if self.state in (DriverState.ENABLED, DriverState.FAULT, DriverState.STOPPING) or any(
+                st.exit_owed for st in self.status.values()):
             self._stop_all(exit_mode=True)
         self._closed = True
         self.state = DriverState.CLOSED
@@ -413,17 +566,46 @@ class MotorDriver:
 
     def _stop_all(self, exit_mode: bool) -> None:
         for joint in self.joints:
+            st = self.status[joint]
             can_id = self.motors[joint].can_id
             self._send(self.protocol.command_frame(can_id, ZERO_COMMAND).frame)
+            st.commanded_torque = 0.0
             if exit_mode:
-                for frame in self.protocol.disable_frames(can_id):
-                    self._send(frame)
+                # An exit lost to a send error is owed: resent on the next cycles.
+                sent = all([self._send(frame) for frame in self.protocol.disable_frames(can_id)])
+                st.exit_owed = 0 if sent else EXIT_RETRIES
+        if exit_mode and self.state is DriverState.FAULT:
+            self._exit_on_fault = True  # a send error on the way does not undo the exit
+
+    def _resend_owed_exits(self) -> None:
+        """Retry exit motor mode where a send error lost it (bounded: EXIT_RETRIES cycles)."""
+        for joint in self.joints:
+            st = self.status[joint]
+            if not st.exit_owed:
+                continue
+            can_id = self.motors[joint].can_id
+            sent = self._send(self.protocol.command_frame(can_id, ZERO_COMMAND).frame) and all(
+                [self._send(frame) for frame in self.protocol.disable_frames(can_id)])
+            if sent:
+                st.exit_owed = 0
+            else:
+                st.exit_owed -= 1
+                if not st.exit_owed:
+                    self.counters.exit_retries_exhausted += 1
 
     def _latch(self, fault: Fault, detail: str, *, exit_mode: bool, send: bool = True) -> None:
-        if self.fault is None or fault is Fault.ESTOP:
+        if self.state is DriverState.STOPPING and fault is not Fault.ESTOP:
+            # A category-0 fault during the controlled stop cuts it at once: the e-stop stays
+            # the latched fault (recovery only by re-activation), the cause is in the detail.
+            self.fault_detail = f"{self.fault_detail}; cut by {fault.name}: {detail}"
+            exit_mode = True
+            if not send:  # a send error: zero torque and exit on the next cycles
+                for st in self.status.values():
+                    st.exit_owed = EXIT_RETRIES
+        elif self.fault is None or fault is Fault.ESTOP:
             self.fault = fault
             self.fault_detail = detail
-        if self.state is DriverState.ENABLED or fault is Fault.ESTOP:
+        if self.state in (DriverState.ENABLED, DriverState.STOPPING) or fault is Fault.ESTOP:
             self.state = DriverState.FAULT
         self._exit_on_fault = exit_mode
         if send:
@@ -432,8 +614,13 @@ class MotorDriver:
     # ----- commands -------------------------------------------------------------------------
 
     def set_command(self, joint: str, effort: float, position: float | None = None,
-                    velocity: float | None = None) -> bool:
-        """Accept one joint's command if it is for a known joint and entirely finite."""
+                    velocity: float | None = None, *, age: float | None = None) -> bool:
+        """Accept one joint's command if it is for a known joint, entirely finite and fresh.
+
+        `age` is how old the command's stamp is (s, the caller's clock); a command older than
+        `command_timeout` (a replayed bag) or without a stamp (age inf) is refused and counted
+        in `stale_commands`. None: the caller has no stamp to check (core callers, tests).
+        """
         if joint not in self.commands:
             self.counters.unknown_joints += 1
             self.counters.rejected_commands += 1
@@ -443,11 +630,17 @@ class MotorDriver:
             self.counters.nonfinite_commands += 1
             self.counters.rejected_commands += 1
             return False
+        if age is not None and not age <= self.config.command_timeout:
+            self.counters.stale_commands += 1
+            self.counters.rejected_commands += 1
+            return False
         self.commands[joint] = JointCommand(float(effort), position, velocity, self.clock())
         return True
 
     def ramp_factor(self, now: float) -> float:
-        """0 → 1 over `ramp_time` after enable (smooth cosine), so enabling never steps torque."""
+        """0 → 1 over `ramp_time` after enable and after every command gap (smooth cosine), so
+        that neither enabling nor fresh commands after a gap ever step the torque.
+        """
         if self.config.ramp_time <= 0.0:
             return 1.0
         x = (now - self._enabled_at) / self.config.ramp_time
@@ -468,7 +661,7 @@ class MotorDriver:
         """One bus cycle: read replies, check watchdogs and faults, send one command per motor."""
         now = self.clock()
         self.poll()
-        if self.state is DriverState.ENABLED:
+        if self.state in (DriverState.ENABLED, DriverState.STOPPING):
             self._check_faults(now)
         for st in self.status.values():
             if self.state is DriverState.ENABLED and not st._replied_this_cycle:
@@ -476,12 +669,17 @@ class MotorDriver:
             st._replied_this_cycle = False
         if self.state is DriverState.ENABLED:
             self._send_commands(now)
+        elif self.state is DriverState.STOPPING:
+            self._stop_cycle(now)
         elif self.state is DriverState.FAULT and not self._exit_on_fault:
             # Motors still in motor mode: keep them at zero torque (and keep reading them).
             self._stop_all(exit_mode=False)
+        if self.state is not DriverState.CLOSED:
+            self._resend_owed_exits()
         return self.readings(now)
 
     def _check_faults(self, now: float) -> None:
+        """Category-0 faults: the motors' own feedback is not trusted, torque off at once."""
         silent = [f"{j} (id {st.can_id}) silent for {st.silent_for(now) * 1e3:.0f} ms"
                   for j, st in self.status.items()
                   if st.silent_for(now) > self.config.reply_timeout]
@@ -489,41 +687,123 @@ class MotorDriver:
             self._latch(Fault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
         for joint, st in self.status.items():
-            if st.severity is Severity.FATAL:
+            if st.severity >= Severity.NONFATAL:
+                # Fatal codes exit motor mode; a non-fatal one (under-voltage) keeps it, so the
+                # motor is still read, but at zero torque until an explicit recovery.
+                what = motor_fault(st.can_id, st.error_code or 0).description
                 self._latch(Fault.MOTOR_ERROR, f"{joint} (id {st.can_id}) error code "
-                            f"{st.error_code}", exit_mode=True)
+                            f"{st.error_code} ({what})", exit_mode=st.severity is Severity.FATAL)
                 return
             if st.temperature_c is not None and st.temperature_c >= self.config.temperature_hard_c:
                 self._latch(Fault.OVER_TEMPERATURE, f"{joint} at {st.temperature_c:.0f} °C",
                             exit_mode=True)
                 return
 
+    def _stop_cycle(self, now: float) -> None:
+        """One cycle of the controlled stop: damping, or its end (zero torque, exit)."""
+        elapsed = now - self._stop_started
+        at_rest = all(abs(st.velocity) < STOP_REST_VELOCITY for st in self.status.values())
+        if not at_rest:
+            self._rest_since = None
+        elif self._rest_since is None:
+            self._rest_since = now
+        rested = self._rest_since is not None and now - self._rest_since >= STOP_REST_TIME
+        if elapsed >= self.config.stop_time or (elapsed >= STOP_MIN_TIME and rested):
+            self.fault_detail = (f"e-stop pressed: controlled stop ended after {elapsed:.2f} s"
+                                 + (" (at rest)" if rested else ""))
+            self.state = DriverState.FAULT
+            self._exit_on_fault = True
+            self._stop_all(exit_mode=True)
+            return
+        self._send_stop_damping()
+
+    def _send_stop_damping(self) -> None:
+        """Pure motor-side damping: kp = 0, p_des = v_des = t_ff = 0, kd bounded so that
+        kd·|v| never exceeds the torque the joint had when the stop began.
+        """
+        for joint in self.joints:
+            st, m = self.status[joint], self.motors[joint]
+            kd = self.stop_damping[joint]
+            speed = abs(st.velocity) if math.isfinite(st.velocity) else 0.0
+            if kd * speed > self._stop_bound[joint]:
+                kd = self._stop_bound[joint] / speed
+            motor_cmd = MitCommand(0.0, 0.0, 0.0, kd / (m.joint_gear * m.joint_gear
+                                                        * m.torque_scale), 0.0)
+            st.commanded_torque = -kd * (st.velocity if math.isfinite(st.velocity) else 0.0)
+            encoded = self.protocol.command_frame(m.can_id, motor_cmd)
+            if encoded.clamped:
+                st.clamped += 1
+            if not self._send(encoded.frame):
+                return
+
+    def _impedance(self, joint: str, cmd: JointCommand, ramp: float
+                   ) -> tuple[float, float, float, float, float, bool]:
+        """The joint command (p_des, v_des, t_ff, kp, kd) and whether a limit changed it.
+
+        The limit L = min(device torque_limit, patient max_effort) × ramp × thermal derate
+        bounds what the motor will produce, kp·(p_des − p) + kd·(v_des − v) + t_ff, evaluated
+        from the latest measured state: p_des is clipped into the joint's range, then kp is
+        lowered until the spring alone fits, kd until spring + damper fit, and t_ff last.
+        """
+        st = self.status[joint]
+        st.derate = self._derate(st)
+        derated = self.effort_limit[joint] * st.derate
+        clamped = abs(cmd.effort) > derated
+        effort = max(-derated, min(derated, cmd.effort)) * ramp
+        limit = derated * ramp
+        kp, kd = self.gains[joint]
+        kp, kd = kp * ramp * st.derate, kd * ramp * st.derate
+        p, v = st.position, st.velocity
+        measured = math.isfinite(p) and math.isfinite(v)
+        # Without a desired position the impedance holds nothing: gains off.
+        if cmd.position is None or not measured:
+            kp, position = 0.0, 0.0
+        else:
+            lo, hi = self.position_limit[joint]
+            position = max(lo, min(hi, cmd.position))
+            clamped |= position != cmd.position
+        velocity = cmd.velocity if cmd.velocity is not None else 0.0
+        if (cmd.velocity is None and cmd.position is None) or not measured:
+            kd = 0.0
+        spring = kp * (position - p) if kp else 0.0
+        if abs(spring) > limit:
+            kp = limit / abs(position - p)
+            spring = math.copysign(limit, spring)
+            clamped = True
+        error_v = velocity - v if kd else 0.0
+        damper = kd * error_v
+        if abs(spring + damper) > limit:
+            # Largest kd in [0, kd] that keeps spring + damper within ±limit (|spring| ≤ limit).
+            room = (limit - spring) if error_v > 0.0 else (limit + spring)
+            kd = max(0.0, room / abs(error_v))
+            damper = kd * error_v
+            clamped = True
+        low, high = -limit - (spring + damper), limit - (spring + damper)
+        if not low <= effort <= high:
+            effort = max(low, min(high, effort))
+            clamped = True
+        st.commanded_torque = spring + damper + effort
+        return position, velocity, effort, kp, kd, clamped
+
     def _send_commands(self, now: float) -> None:
+        stale = any(now - self.commands[j].received_at > self.config.command_timeout
+                    for j in self.joints)
+        if self.command_stale and not stale:
+            self._enabled_at = now  # fresh commands after a gap: ramp in again from zero
         ramp = self.ramp_factor(now)
-        stale = False
         for joint in self.joints:
             cmd = self.commands[joint]
             st = self.status[joint]
             m = self.motors[joint]
             if now - cmd.received_at > self.config.command_timeout:
-                stale = True
                 motor_cmd = ZERO_COMMAND
+                st.commanded_torque = 0.0
+                limited = False
             else:
-                st.derate = self._derate(st)
-                limit = self.effort_limit[joint] * st.derate
-                effort = max(-limit, min(limit, cmd.effort)) * ramp
-                kp, kd = self.gains[joint]
-                # Without a desired position the impedance holds nothing: gains off.
-                position = cmd.position if cmd.position is not None else st.position
-                if cmd.position is None or not math.isfinite(position):
-                    kp, position = 0.0, 0.0
-                velocity = cmd.velocity if cmd.velocity is not None else 0.0
-                if cmd.velocity is None and cmd.position is None:
-                    kd = 0.0
-                motor_cmd = joint_to_motor_command(m, position, velocity, effort,
-                                                   kp * ramp * st.derate, kd * ramp * st.derate)
+                position, velocity, effort, kp, kd, limited = self._impedance(joint, cmd, ramp)
+                motor_cmd = joint_to_motor_command(m, position, velocity, effort, kp, kd)
             encoded = self.protocol.command_frame(m.can_id, motor_cmd)
-            if encoded.clamped:
+            if encoded.clamped or limited:
                 st.clamped += 1
             if not self._send(encoded.frame):
                 return

@@ -25,7 +25,8 @@ class Severity(enum.IntEnum):
 
     OK = 0
     WARNING = 1  # keep running, the driver derates (e.g. temperature)
-    NONFATAL = 2  # stop pushing, recoverable without re-enabling power (e.g. under-voltage)
+    NONFATAL = 2  # stop pushing: the driver latches zero torque on every motor but keeps
+    #               motor mode, so the motor is still read (e.g. under-voltage)
     FATAL = 3  # torque off, explicit recovery needed
 
 

@@ -65,6 +65,9 @@ class JointMotorMap:
     #: The frame's mechanical range at the joint, rad (anatomical angle): a reading outside it
     #: at start-up means a lost or shifted zero, never a real pose. Unbounded by default.
     position_range: tuple[float, float] = (-math.inf, math.inf)
+    #: Whether the motor's replies carry its temperature (8-byte replies). False only when the
+    #: device file says ``temperature: none``: the driver then runs without thermal protection.
+    temperature_reported: bool = True
 
     def __post_init__(self) -> None:
         """Refuse maps that would silently invert, scale by zero, or ask for impossible torque."""
@@ -88,6 +91,9 @@ class JointMotorMap:
         for name in ("joint_gear", "torque_scale", "torque_limit"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{where}.{name} must be > 0, got {getattr(self, name)}")
+        if not isinstance(self.temperature_reported, bool):
+            raise ValueError(f"{where}.temperature_reported must be a bool, got "
+                             f"{self.temperature_reported!r}")
         lo, hi = self.position_range
         if not (isinstance(lo, int | float) and isinstance(hi, int | float) and lo < hi
                 and not math.isnan(lo) and not math.isnan(hi)):

@@ -1,0 +1,435 @@
+"""MotorDriver's safety rules from the safety review, on a virtual bus with a fake clock.
+
+The emulated motors answer in their own thread; `step` advances the fake clock, runs one
+driver cycle and waits until the motors have handled every frame, so each cycle sees the
+replies to the previous one and no assertion depends on wall-clock timing. Every check decodes
+the frames the motors received: what the motor would do, not what the driver says it did.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import replace
+
+import can
+import pytest
+from can_fixtures import EmulatedMotors
+
+from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
+from exo_ros.canbus.driver import (
+    EXIT_RETRIES,
+    DriverConfig,
+    DriverState,
+    Fault,
+    MotorDriver,
+    NoReplyError,
+)
+from exo_ros.canbus.joint_map import JointMotorMap
+
+_channels = itertools.count()
+KNEE, ANKLE = 1, 2
+KNEE_LIMIT = 12.0  # the patient's max_effort, below the device's 25 N·m
+KNEE_RANGE = (0.0, 2.0944)  # the patient's knee range, rad
+#: Quantisation of the decoded prediction: kp (0.12 N·m/rad per LSB) over ~1 rad, kd, t_ff.
+TOL = 0.15
+
+
+class FakeClock:
+    """Monotonic fake time: `advance` moves it; each read adds 1 µs so it strictly increases."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+def knee_maps():
+    return {
+        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=KNEE, torque_limit=25.0,
+                                         position_range=(-0.17, 2.79)),
+        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ANKLE, direction=-1,
+                                          torque_limit=15.0),
+    }
+
+
+class Rig:
+    """Driver + emulated motors + fake clock."""
+
+    def __init__(self, maps=None, bus_wrapper=None, **driver_kwargs):
+        self.maps = maps or knee_maps()
+        channel = f"safety-{next(_channels)}"
+        self.motors = EmulatedMotors(channel, {m.can_id: m.spec for m in self.maps.values()})
+        self.clock = FakeClock()
+        bus = can.Bus(interface="virtual", channel=channel)
+        if bus_wrapper is not None:
+            bus = bus_wrapper(bus)
+        config = driver_kwargs.pop("config", DriverConfig(
+            reply_timeout=0.02, command_timeout=0.05, ramp_time=0.2, startup_timeout=0.5))
+        driver_kwargs.setdefault("effort_limits", {"knee": KNEE_LIMIT})
+        driver_kwargs.setdefault("position_limits", {"knee": KNEE_RANGE})
+        self.driver = MotorDriver(bus, self.maps, config=config, clock=self.clock,
+                                  **driver_kwargs)
+
+    def settle(self):
+        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
+
+    def enable(self):
+        self.clock.advance(0.01)
+        self.driver.enable()
+        self.settle()
+
+    def step(self, dt=0.002, **commands):
+        """Advance `dt`, set `commands` (joint=effort or joint=(effort, position, velocity)),
+        run one cycle and wait for the motors to handle its frames."""
+        self.clock.advance(dt)
+        for joint, value in commands.items():
+            effort, position, velocity = value if isinstance(value, tuple) else (value, None,
+                                                                                  None)
+            self.driver.set_command(joint, effort, position, velocity)
+        self.driver.cycle()
+        self.settle()
+
+    def run(self, seconds, dt=0.002, **commands):
+        for _ in range(round(seconds / dt)):
+            self.step(dt, **commands)
+
+    def mark(self):
+        return len(self.motors.received)
+
+    def last(self, can_id):
+        return self.motors.last_command(can_id)
+
+    def close(self):
+        self.driver.close()
+        self.motors.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig(gains={"knee": (200.0, 1.0)})
+    yield r
+    r.close()
+
+
+def predicted(cmd, position, velocity):
+    """Torque the motor produces for a decoded command at its measured state (motor units)."""
+    return cmd.kp * (cmd.p_des - position) + cmd.kd * (cmd.v_des - velocity) + cmd.t_ff
+
+
+# ----- 1. the motor-side impedance is bounded like a pure torque command ---------------------
+
+@pytest.mark.parametrize("outside", [KNEE_RANGE[1] + 2.0, KNEE_RANGE[0] - 2.0])
+def test_impedance_far_outside_the_range_stays_within_the_torque_limit(rig, outside):
+    """kp = 200 and a position 2 rad outside the patient's range: p_des is clipped into the
+    range and the torque the motor will produce (from the decoded frame) fits the limit."""
+    rig.motors.positions[KNEE] = 1.0
+    rig.enable()
+    rig.run(0.3, knee=(0.0, outside, 0.0), ankle=0.0)  # ramp complete
+    cmd = rig.last(KNEE)
+    assert KNEE_RANGE[0] - 1e-3 <= cmd.p_des <= KNEE_RANGE[1] + 1e-3
+    assert abs(predicted(cmd, 1.0, 0.0)) <= KNEE_LIMIT + TOL
+    assert abs(predicted(cmd, 1.0, 0.0)) > 0.9 * KNEE_LIMIT  # still pushes, at the limit
+    assert rig.driver.status["knee"].clamped > 0
+
+
+def test_impedance_bound_holds_during_the_ramp_and_under_derating(rig):
+    rig.motors.positions[KNEE] = 1.0
+    rig.enable()
+    for _ in range(100):  # every frame of the ramp
+        rig.step(knee=(5.0, KNEE_RANGE[1] + 2.0, 0.0), ankle=0.0)
+        bound = KNEE_LIMIT * rig.driver.ramp_factor(rig.clock.t)
+        assert abs(predicted(rig.last(KNEE), 1.0, 0.0)) <= bound + TOL
+    rig.motors.emulators[KNEE].temperature_override_c = 70.0  # derated to half
+    rig.run(0.05, knee=(5.0, KNEE_RANGE[1] + 2.0, 0.0), ankle=0.0)
+    assert rig.driver.status["knee"].derate == pytest.approx(0.5)
+    assert abs(predicted(rig.last(KNEE), 1.0, 0.0)) <= 0.5 * KNEE_LIMIT + TOL
+
+
+def test_damping_term_and_feed_forward_are_bounded_together(rig):
+    """A fast joint with a damping command and a feed-forward in the same direction: the sum
+    of the terms the motor computes stays within the limit."""
+    rig.driver.gains["knee"] = (0.0, 5.0)
+    rig.motors.positions[KNEE] = 1.0
+    rig.motors.velocities[KNEE] = -3.0
+    rig.enable()
+    rig.run(0.3, knee=(10.0, None, 0.0), ankle=0.0)  # damper +15, feed-forward +10
+    assert abs(predicted(rig.last(KNEE), 1.0, -3.0)) <= KNEE_LIMIT + TOL
+
+
+# ----- 6. e-stop: category-1 controlled stop ----------------------------------------------
+
+def held_then_estop(rig, knee_velocity, knee_effort=8.0):
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.motors.positions[KNEE] = 0.5
+    rig.enable()
+    rig.run(0.3, knee=knee_effort, ankle=1.0)
+    rig.motors.velocities[KNEE] = knee_velocity
+    rig.step(knee=knee_effort, ankle=1.0)  # the driver reads the new velocity
+    rig.driver.estop()
+    rig.settle()
+    assert rig.driver.state is DriverState.STOPPING
+    assert rig.driver.fault is Fault.ESTOP
+
+
+def test_estop_damps_with_kp_zero_and_no_feed_forward(rig):
+    held_then_estop(rig, knee_velocity=2.0)
+    since = rig.mark()
+    rig.run(0.1, knee=8.0, ankle=1.0)  # commands are ignored while stopping
+    knee, ankle = rig.motors.commands_to(KNEE, since), rig.motors.commands_to(ANKLE, since)
+    assert len(knee) >= 40 and len(ankle) >= 40
+    for cmd in knee + ankle:
+        assert cmd.kp == 0.0 and cmd.kd > 0.0 and abs(cmd.t_ff) < 0.02
+        assert cmd.v_des == pytest.approx(0.0, abs=0.02)
+    # The stop only removes energy: kd·|v| (v as measured, through the 12-bit velocity
+    # field) never exceeds the 8 N·m the knee had.
+    speed = abs(rig.driver.status["knee"].velocity)
+    assert speed == pytest.approx(2.0, abs=0.03)
+    assert max(cmd.kd * speed for cmd in knee) <= 8.0 + 0.01
+    assert max(cmd.kd for cmd in knee) == pytest.approx(8.0 / speed, abs=0.01)
+    assert rig.motors.emulators[KNEE].motor_mode
+
+
+def test_estop_of_a_leg_at_rest_still_damps_a_fall(rig):
+    """No torque when stopped, then the leg starts to fall: the floor (2 N·m) still damps."""
+    held_then_estop(rig, knee_velocity=0.0, knee_effort=0.0)
+    rig.motors.velocities[KNEE] = 1.0
+    rig.run(0.05)
+    cmd = rig.last(KNEE)
+    speed = abs(rig.driver.status["knee"].velocity)
+    assert cmd.kp == 0.0 and cmd.kd * speed == pytest.approx(2.0, abs=0.01)
+
+
+def test_estop_ends_within_stop_time_with_zero_torque_and_exit(rig):
+    held_then_estop(rig, knee_velocity=0.5)  # never at rest
+    start = rig.clock.t
+    while rig.driver.state is DriverState.STOPPING:
+        rig.step(0.01)
+        assert rig.clock.t - start <= rig.driver.config.stop_time + 0.02
+    assert rig.clock.t - start >= rig.driver.config.stop_time - 0.02
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is Fault.ESTOP
+    cmd = rig.last(KNEE)
+    assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+    assert not any(e.motor_mode for e in rig.motors.emulators.values())
+    rig.driver.disable()
+    rig.enable()
+    assert rig.driver.state is DriverState.ENABLED and rig.driver.fault is None
+
+
+def test_estop_of_a_leg_at_rest_does_not_end_at_once(rig):
+    held_then_estop(rig, knee_velocity=0.0)
+    start = rig.clock.t
+    rig.run(0.45)
+    assert rig.driver.state is DriverState.STOPPING  # gravity may be about to move it
+    while rig.driver.state is DriverState.STOPPING:
+        rig.step(0.01)
+    assert rig.clock.t - start < 1.0  # at rest throughout: ends soon after the minimum
+    assert not rig.motors.emulators[KNEE].motor_mode
+
+
+@pytest.mark.parametrize("fault", ["reply_timeout", "error_code"])
+def test_category_0_fault_during_the_stop_cuts_it_within_one_cycle(rig, fault):
+    held_then_estop(rig, knee_velocity=2.0)
+    rig.run(0.05)
+    if fault == "reply_timeout":
+        rig.motors.emulators[ANKLE].drop_replies = True
+    else:
+        rig.motors.emulators[ANKLE].error_code = 5  # encoder fault
+    for _ in range(100):
+        since = rig.mark()
+        rig.step()
+        if rig.driver.state is not DriverState.STOPPING:
+            break
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is Fault.ESTOP
+    assert "cut by " + ("REPLY_TIMEOUT" if fault == "reply_timeout" else "MOTOR_ERROR") in (
+        rig.driver.fault_detail)
+    # The cycle that saw the fault sent zero torque (then exit) to every motor, no damping.
+    for can_id in (KNEE, ANKLE):
+        sent = rig.motors.commands_to(can_id, since)
+        assert sent and all((c.kp, c.kd) == (0.0, 0.0) and abs(c.t_ff) < 0.02 for c in sent)
+    since = rig.mark()
+    rig.run(0.05)
+    assert not rig.motors.commands_to(KNEE, since)  # motor mode off: nothing more
+    assert not rig.motors.emulators[KNEE].motor_mode
+
+
+# ----- 3. under-voltage gives zero torque ----------------------------------------------------
+
+def test_under_voltage_zeroes_every_motor_latched(rig):
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=2.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(8.0, abs=0.02)
+    rig.motors.emulators[KNEE].error_code = 4  # under-voltage
+    rig.run(0.01, knee=8.0, ankle=2.0)
+    assert rig.driver.fault is Fault.MOTOR_ERROR
+    assert "knee (id 1) error code 4 (under voltage)" in rig.driver.fault_detail
+    since = rig.mark()
+    rig.motors.emulators[KNEE].error_code = 0  # the voltage recovers: still latched
+    rig.run(0.05, knee=8.0, ankle=2.0)
+    for can_id in (KNEE, ANKLE):
+        sent = rig.motors.commands_to(can_id, since)
+        assert len(sent) >= 20
+        assert all((c.kp, c.kd) == (0.0, 0.0) and abs(c.t_ff) < 0.02 for c in sent)
+    assert rig.driver.state is DriverState.FAULT
+    rig.driver.reset()
+    assert rig.driver.state is DriverState.ENABLED
+
+
+# ----- 5. a failed reset stays in FAULT; a lost exit is resent ------------------------------
+
+def test_failed_reset_stays_in_fault(rig):
+    rig.enable()
+    rig.run(0.05, knee=3.0, ankle=0.0)
+    rig.motors.emulators[ANKLE].drop_replies = True
+    rig.run(0.05, knee=3.0, ankle=0.0)
+    assert rig.driver.fault is Fault.REPLY_TIMEOUT
+    with pytest.raises(NoReplyError):
+        rig.driver.reset()
+    assert rig.driver.state is DriverState.FAULT
+    assert rig.driver.fault is Fault.REPLY_TIMEOUT
+    assert "reset failed" in rig.driver.fault_detail
+    rig.run(0.02, knee=3.0, ankle=0.0)
+    assert rig.driver.state is DriverState.FAULT
+    rig.motors.emulators[ANKLE].drop_replies = False
+    rig.driver.reset()
+    assert rig.driver.state is DriverState.ENABLED and rig.driver.fault is None
+
+
+class LosesExits(can.BusABC):
+    """A bus whose sends of exit-motor-mode fail `failures` times (ENOBUFS-like)."""
+
+    def __init__(self, inner, failures=0):
+        super().__init__(channel="loses-exits")
+        self.inner = inner
+        self.failures = failures
+
+    def send(self, msg, timeout=None):
+        if self.failures and bytes(msg.data) == special_frame_data(SpecialFrame.EXIT_MOTOR_MODE):
+            self.failures -= 1
+            raise can.CanOperationError("Failed to transmit: No buffer space available")
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner.recv(timeout), True
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_exit_lost_to_a_send_error_is_resent():
+    rig = Rig(bus_wrapper=LosesExits)
+    try:
+        rig.enable()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        rig.driver.bus.failures = 3
+        rig.driver.disable()
+        rig.settle()
+        assert any(e.motor_mode for e in rig.motors.emulators.values())  # the exit was lost
+        assert any(st.exit_owed for st in rig.driver.status.values())
+        rig.run(0.02)
+        assert not any(e.motor_mode for e in rig.motors.emulators.values())
+        assert not any(st.exit_owed for st in rig.driver.status.values())
+    finally:
+        rig.close()
+
+
+def test_exit_resend_is_bounded():
+    rig = Rig(bus_wrapper=LosesExits)
+    try:
+        rig.enable()
+        rig.driver.bus.failures = 10**6
+        rig.driver.disable()
+        rig.run(0.002 * (EXIT_RETRIES + 5))
+        assert not any(st.exit_owed for st in rig.driver.status.values())
+        assert rig.driver.counters.exit_retries_exhausted == 2
+        attempts = 10**6 - rig.driver.bus.failures
+        assert attempts == 2 * (EXIT_RETRIES + 1)
+    finally:
+        rig.close()
+
+
+# ----- 4. start-up temperature: room temperature, and a missing reading ---------------------
+
+@pytest.mark.parametrize("reading, accepted", [(25.0, True), (65.0, False), (3.0, False),
+                                               (49.0, True)])
+def test_startup_temperature_is_checked_against_room_temperature(reading, accepted):
+    rig = Rig()
+    try:
+        rig.motors.emulators[ANKLE].temperature_override_c = reading  # 65 = 25 + a 40 offset
+        if accepted:
+            rig.driver.check_motors()
+        else:
+            with pytest.raises(NoReplyError, match=r"ankle \(id 2\): implausible start-up "
+                               r"temperature .* outside the room-temperature window 5..50 °C"):
+                rig.driver.check_motors()
+    finally:
+        rig.close()
+
+
+def test_startup_temperature_window_is_configurable():
+    rig = Rig(config=DriverConfig(temperature_startup_min_c=10.0, temperature_startup_max_c=70.0))
+    try:
+        rig.motors.emulators[ANKLE].temperature_override_c = 65.0
+        rig.driver.check_motors()
+    finally:
+        rig.close()
+    with pytest.raises(ValueError, match="start-up temperature window"):
+        DriverConfig(temperature_startup_min_c=30.0, temperature_startup_max_c=20.0)
+
+
+def test_replies_without_temperature_are_refused_unless_declared():
+    rig = Rig()
+    try:
+        rig.motors.emulators[KNEE].reply_dlc = 6
+        for step in (rig.driver.check_motors, rig.driver.enable):
+            with pytest.raises(NoReplyError, match=r"knee \(id 1\) replies without a temperature"
+                               r".*motors.knee.temperature: none"):
+                step()
+            assert rig.driver.state is not DriverState.ENABLED
+    finally:
+        rig.close()
+    maps = knee_maps()
+    maps["knee"] = replace(maps["knee"], temperature_reported=False)
+    rig = Rig(maps=maps)
+    try:
+        rig.motors.emulators[KNEE].reply_dlc = 6
+        rig.driver.check_motors()
+        rig.enable()
+        assert rig.driver.state is DriverState.ENABLED
+    finally:
+        rig.close()
+
+
+# ----- 2. stale stamps and the ramp after a command gap -------------------------------------
+
+def test_commands_with_old_or_no_stamp_are_refused(rig):
+    d = rig.driver
+    assert not d.set_command("knee", 5.0, age=0.5)  # a replayed bag
+    assert not d.set_command("knee", 5.0, age=math.inf)  # no stamp
+    assert d.counters.stale_commands == 2
+    assert d.commands["knee"].effort == 0.0
+    assert d.set_command("knee", 5.0, age=0.01)
+    assert d.commands["knee"].effort == 5.0
+
+
+def test_torque_ramps_in_again_after_a_command_gap(rig):
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=10.0, ankle=0.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.02)
+    rig.run(0.1)  # gap: zero torque
+    assert rig.driver.command_stale
+    assert abs(rig.last(KNEE).t_ff) < 0.02
+    rig.step(knee=10.0, ankle=0.0)
+    assert abs(rig.last(KNEE).t_ff) < 1.0  # no step back to 10 N·m
+    rig.run(0.1, knee=10.0, ankle=0.0)
+    assert 1.0 < rig.last(KNEE).t_ff < 9.0  # half-way through the ramp
+    rig.run(0.15, knee=10.0, ankle=0.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.02)
