@@ -140,16 +140,18 @@ def test_estop_is_a_controlled_stop_down_to_hanging(rig):
     assert knee0 == pytest.approx(SEATED_30[0], abs=math.radians(5))
     driver.estop()
     start = time.monotonic()
-    knees, speeds = [], []
-    while driver.state is DriverState.STOPPING and time.monotonic() - start < 6.0:
+    knees, speeds, ended = [], [], None
+    while time.monotonic() - start < 3.5:  # watch the whole stop (stop_time 3 s)
         driver.cycle()
+        if ended is None and driver.state.value != "stopping":
+            ended = time.monotonic() - start
         s = plant.plant.state
         knees.append(s.position[0])
         speeds.append(abs(s.velocity[0]))
         time.sleep(0.002)
     assert driver.state is DriverState.FAULT and driver.fault is not None
     assert driver.fault.name == "ESTOP"
-    assert time.monotonic() - start <= driver.config.stop_time + 0.5
+    assert ended is not None and ended <= 3.1
     hanging = hanging_pose(PATIENT.joint_space_leg())[0]
     assert max(knees) > hanging - math.radians(10)  # it was lowered, not held
     assert max(knees) - hanging < math.radians(5.0)  # never swung far past hanging
