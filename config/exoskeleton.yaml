@@ -4,6 +4,13 @@
 #
 # Sign and zero: joint = direction * (motor - zero_offset) / joint_gear, in anatomical joint
 # angles (knee flexion, ankle dorsiflexion). Check both on the bench before strapping anyone in.
+#
+# Temperature: can_driver needs it in every reply (8-byte replies) and refuses to run a motor
+# whose firmware sends 6-byte replies (no temperature, no error code), unless that motor says
+#   temperature: none     # "reported" (default) | "none": NO over-temperature protection
+# explicitly; the driver then warns at every configure. At configure each reading must lie in
+# a room-temperature window (can_driver temperature_startup_min_c/max_c, 5..50 °C): a firmware
+# that adds 40 °C fails there; set temperature_offset_c to what it adds.
 /**:
   ros__parameters:
     bus:

@@ -12,6 +12,7 @@ import time
 import can
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.duration import Duration
 from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -79,16 +80,20 @@ class Suite:
             self.probe.close()
         return codes
 
-    def command(self, knee=0.0, ankle=0.0, seconds=0.0, velocity=None, names=("knee", "ankle")):
-        """Publish effort commands at ~200 Hz for `seconds` (once if 0)."""
+    def command(self, knee=0.0, ankle=0.0, seconds=0.0, velocity=None, names=("knee", "ankle"),
+                stamp_age=0.0, publisher=None):
+        """Publish effort commands at ~200 Hz for `seconds` (once if 0), stamped `stamp_age`
+        seconds in the past (the driver refuses stamps older than its command_timeout)."""
         end = time.monotonic() + seconds
+        clock = self.probe.node.get_clock()
         while True:
             msg = JointState()
+            msg.header.stamp = (clock.now() - Duration(seconds=stamp_age)).to_msg()
             msg.name = list(names)
             msg.effort = [float(knee), float(ankle)][: len(names)]
             if velocity is not None:
                 msg.velocity = [float(v) for v in velocity][: len(names)]
-            self.commands.publish(msg)
+            (publisher or self.commands).publish(msg)
             if time.monotonic() >= end:
                 return
             time.sleep(0.005)
@@ -220,6 +225,10 @@ def test_lost_motor_faults_and_recovers_only_through_lifecycle(healthy):
     assert "REPLY_TIMEOUT" in st.message and "ankle" in st.message
     s.command(-5.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
     assert abs(s.sim()["knee"][2]) < 0.05  # the healthy knee motor is stopped too
+    failed = s.probe.call("/can_driver/reset", Trigger)  # the ankle is still silent
+    assert not failed.success and "ankle" in failed.message
+    s.wait_bus(lambda st: st.level == DiagnosticStatus.ERROR and "reset failed" in st.message,
+               3.0, "a failed reset reported as ERROR")
     s.set_fault(fault__ankle__drop_replies=False)
     s.command(-5.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
     assert abs(s.sim()["knee"][2]) < 0.05  # no silent recovery
@@ -275,7 +284,9 @@ def test_estop_latched_until_reactivation(healthy):
     s = healthy
     s.command(-4.0, 0.0, seconds=0.6, velocity=(0.0, 0.0))
     s.estop_pub.publish(Bool(data=True))
-    s.wait_bus(lambda st: "ESTOP" in st.message, 3.0, "ESTOP fault")
+    # Category 1: a controlled stop (motor-side damping) first, then zero torque and exit.
+    s.wait_bus(lambda st: "STOPPING ESTOP" in st.message, 3.0, "the e-stop's controlled stop")
+    s.wait_bus(lambda st: st.message.startswith("FAULT ESTOP"), 8.0, "the end of the stop")
     s.command(-4.0, 0.0, seconds=0.4)
     assert abs(s.sim()["knee"][2]) < 0.05
     s.estop_pub.publish(Bool(data=False))
@@ -285,6 +296,41 @@ def test_estop_latched_until_reactivation(healthy):
     s.reactivate()
     s.command(-4.0, 0.0, seconds=1.2)
     assert s.sim()["knee"][2] == pytest.approx(-4.0, abs=0.1)
+
+
+def test_second_command_publisher_is_a_fault_naming_it(healthy):
+    """A second node on /slave/joint_commands (another controller, `ros2 bag play`): fault,
+    zero torque, and the diagnostics name the publishers."""
+    import rclpy
+
+    s = healthy
+    s.command(-5.0, 0.0, seconds=1.0)
+    assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1)
+    rogue = rclpy.create_node("rogue_commander", context=s.probe.context)
+    try:
+        pub = rogue.create_publisher(JointState, "/slave/joint_commands", 10)
+        st = s.wait_bus(lambda st: "COMMAND_SOURCE" in st.message, 5.0, "COMMAND_SOURCE fault")
+        assert "rogue_commander" in st.message and st.level == DiagnosticStatus.ERROR
+        s.command(-5.0, 0.0, seconds=0.3, publisher=pub)
+        s.command(-5.0, 0.0, seconds=0.3)
+        assert abs(s.sim()["knee"][2]) < 0.05
+    finally:
+        rogue.destroy_node()
+    # The next test needs the driver to see one publisher again before it re-activates.
+    s.wait_bus(lambda st: {kv.key: kv.value for kv in st.values}["command_publishers"] == "1",
+               10.0, "the second publisher gone from the graph")
+
+
+def test_commands_with_old_stamps_are_not_executed(healthy):
+    """A replayed bag: stamps older than command_timeout are refused and counted."""
+    s = healthy
+    before = int(s.bus_value("stale_commands") or 0)
+    s.command(-5.0, 0.0, seconds=1.0, stamp_age=5.0)
+    assert abs(s.sim()["knee"][2]) < 0.05
+    s.wait_bus(lambda st: int({kv.key: kv.value for kv in st.values}["stale_commands"])
+               > before + 50, 3.0, "stale command counter")
+    s.command(-5.0, 0.0, seconds=1.2)  # fresh stamps: executed (ramped in)
+    assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1), s.bus_value("fault")
 
 
 def test_zero_only_when_inactive_and_lifecycle_cycle(healthy):

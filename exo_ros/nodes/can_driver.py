@@ -19,12 +19,19 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.bus import BusOpenError, open_bus
-from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
+from exo_ros.canbus.driver import (
+    DEFAULT_STOP_DAMPING,
+    DriverConfig,
+    DriverState,
+    Fault,
+    MotorDriver,
+)
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.device import Device
 from exo_ros.nodes.common import (
@@ -39,6 +46,9 @@ from exo_ros.nodes.common import (
 from exo_ros.patient import ConfigError, Patient
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+COMMAND_TOPIC = "/slave/joint_commands"
+#: Seconds between two checks of the command topic's publishers from the command callback.
+SOURCE_CHECK_PERIOD = 0.05
 
 
 def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
@@ -63,6 +73,14 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (25.0, 130.0), read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
+        ParamSpec("temperature_startup_min_c", 5.0, "°C: a motor colder than this at configure "
+                  "is refused (room-temperature plausibility: a firmware offset?)",
+                  (-20.0, 30.0), read_only=True),
+        ParamSpec("temperature_startup_max_c", 50.0, "°C: a motor warmer than this at configure "
+                  "is refused (a +40 °C firmware offset, or a motor still hot)",
+                  (25.0, 80.0), read_only=True),
+        ParamSpec("stop_time", 3.0, "s: longest e-stop controlled stop (motor-side damping) "
+                  "before zero torque and exit motor mode", (0.1, 5.0), read_only=True),
     ]
     for joint in joints:
         specs += [
@@ -70,6 +88,10 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                       "only with a commanded position", (0.0, 200.0), read_only=True),
             ParamSpec(f"gains.{joint}.kd", 0.0, f"{joint} motor-side damping, N·m·s/rad, used "
                       "only with a commanded position/velocity", (0.0, 5.0), read_only=True),
+            ParamSpec(f"stop_damping.{joint}", DEFAULT_STOP_DAMPING.get(joint, 1.0),
+                      f"{joint} motor-side damping during the e-stop's controlled stop, "
+                      "N·m·s/rad (clipped to what the motor's kd field can carry)",
+                      (0.0, 20.0), read_only=True),
         ]
     return specs
 
@@ -104,6 +126,7 @@ class CanDriverNode(LifecycleNode):
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._retry_timer = None
+        self._source_checked = -math.inf
         if self.params["autostart"]:
             self._autostart()
 
@@ -137,9 +160,15 @@ class CanDriverNode(LifecycleNode):
             config = DriverConfig(
                 reply_timeout=p["reply_timeout"], command_timeout=p["command_timeout"],
                 ramp_time=p["ramp_time"], temperature_soft_c=p["temperature_soft_c"],
-                temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"])
+                temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"],
+                temperature_startup_min_c=p["temperature_startup_min_c"],
+                temperature_startup_max_c=p["temperature_startup_max_c"],
+                stop_time=p["stop_time"])
             limits = ({j: lim.max_effort for j, lim in self.patient.limits.items()}
                       if self.patient else None)
+            positions = ({j: (lim.min_position, lim.max_position)
+                          for j, lim in self.patient.limits.items()} if self.patient else None)
+            stop_damping = {j: p[f"stop_damping.{j}"] for j in self.device.joints}
             gains = {j: (p[f"gains.{j}.kp"], p[f"gains.{j}.kd"]) for j in self.device.joints}
             from exo_ros.canbus.protocol import get_protocol
 
@@ -151,7 +180,18 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
         self.driver = MotorDriver(bus, self.device.motors, protocol=protocol, config=config,
-                                  effort_limits=limits, gains=gains)
+                                  effort_limits=limits, gains=gains, position_limits=positions,
+                                  stop_damping=stop_damping)
+        for joint, kd in self.driver.stop_damping.items():
+            if kd < stop_damping[joint]:
+                self.get_logger().warning(
+                    f"stop_damping.{joint}: {stop_damping[joint]:g} N·m·s/rad is more than the "
+                    f"motor's kd field can carry: the e-stop damps with {kd:g}")
+        for joint, m in self.device.motors.items():
+            if not m.temperature_reported:
+                self.get_logger().warning(
+                    f"{joint} (id {m.can_id}): motors.{joint}.temperature: none: this motor's "
+                    "temperature is not read, NO over-temperature protection or derating")
         try:
             self.driver.check_motors()
         except CanbusError as exc:
@@ -228,16 +268,42 @@ class CanDriverNode(LifecycleNode):
         driver = self.driver
         if driver is None:
             return
+        now = time.monotonic()
+        if now - self._source_checked >= SOURCE_CHECK_PERIOD:
+            self._source_checked = now
+            self._check_command_source()
         n = len(msg.name)
         if len(msg.effort) != n or len(msg.position) not in (0, n) or len(msg.velocity) not in (
                 0, n):
             driver.counters.rejected_commands += 1
             return
+        # A replayed bag carries old stamps, a hand-made message none: both are refused.
+        stamp = Time.from_msg(msg.header.stamp, clock_type=self.get_clock().clock_type)
+        age = (math.inf if stamp.nanoseconds == 0
+               else abs((self.get_clock().now() - stamp).nanoseconds) * 1e-9)
         for i, joint in enumerate(msg.name):
             driver.set_command(
                 joint, msg.effort[i],
                 msg.position[i] if msg.position else None,
-                msg.velocity[i] if msg.velocity else None)
+                msg.velocity[i] if msg.velocity else None, age=age)
+
+    def _check_command_source(self) -> None:
+        """One publisher only on the command topic: a second node or a `ros2 bag play` is a
+        fault (zero torque, latched), naming every publisher's node.
+        """
+        driver = self.driver
+        if driver is None or driver.state is not DriverState.ENABLED:
+            return
+        if self.count_publishers(COMMAND_TOPIC) <= 1:
+            return
+        infos = self.get_publishers_info_by_topic(COMMAND_TOPIC)
+        if len(infos) <= 1:
+            return
+        names = sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
+                       for i in infos)
+        detail = f"{len(infos)} publishers on {COMMAND_TOPIC}: " + ", ".join(names)
+        driver.refuse_commands(Fault.COMMAND_SOURCE, detail)
+        self.get_logger().error(f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")
 
     def _on_estop(self, msg: Bool) -> None:
         if msg.data and not self.estop_engaged:
@@ -321,6 +387,7 @@ class CanDriverNode(LifecycleNode):
         driver = self.driver
         if driver is None:
             return
+        self._check_command_source()
         now = time.monotonic()
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -329,7 +396,11 @@ class CanDriverNode(LifecycleNode):
         c = driver.counters
         level = OK
         message = driver.state.value
-        if driver.state is DriverState.FAULT:
+        if driver.state is DriverState.STOPPING:
+            level, message = ERROR, (f"STOPPING {driver.fault.name}: controlled stop, motor-side "
+                                     f"damping for {driver.stop_elapsed():.1f} s of "
+                                     f"{driver.config.stop_time:g} s")
+        elif driver.state is DriverState.FAULT:
             level, message = ERROR, f"FAULT {driver.fault.name}: {driver.fault_detail}"
         elif driver.state is DriverState.ENABLED and driver.command_stale:
             level, message = WARN, "no fresh command: zero torque"
@@ -341,8 +412,10 @@ class CanDriverNode(LifecycleNode):
             cycle_rate_hz=f"{rate:.1f}", max_cycle_period_ms=f"{self._max_period * 1e3:.2f}",
             foreign_frames=c.foreign_frames, rejected_commands=c.rejected_commands,
             nonfinite_commands=c.nonfinite_commands, unknown_joints=c.unknown_joints,
-            command_timeouts=c.command_timeouts, send_errors=c.send_errors,
-            estop=self.estop_engaged)
+            command_timeouts=c.command_timeouts, stale_commands=c.stale_commands,
+            send_errors=c.send_errors, exit_retries_exhausted=c.exit_retries_exhausted,
+            command_publishers=self.count_publishers(COMMAND_TOPIC),
+            stopping=driver.stopping, estop=self.estop_engaged)
         self._max_period = 0.0
         arr.status.append(bus)
         for joint, st in driver.status.items():
@@ -352,6 +425,8 @@ class CanDriverNode(LifecycleNode):
                 lvl, msg = ERROR, "no reply"
             elif st.severity.value >= 2:
                 lvl, msg = ERROR, f"error code {st.error_code}"
+            elif st.temperature_c is None and not driver.motors[joint].temperature_reported:
+                lvl, msg = WARN, "temperature not reported: no thermal protection"
             elif st.derate < 1.0 or st.severity.value == 1:
                 lvl, msg = WARN, f"hot: torque derated to {st.derate:.0%}"
             status = DiagnosticStatus(level=lvl, name=f"can_driver: {joint} motor",
@@ -362,6 +437,7 @@ class CanDriverNode(LifecycleNode):
                 reply_age_ms="inf" if math.isinf(age) else f"{age * 1e3:.1f}",
                 frames_sent=st.sent, frames_received=st.received, replies_missed=st.missed,
                 commands_clamped=st.clamped, derate=f"{st.derate:.2f}",
+                exit_owed=st.exit_owed,
                 position=f"{st.position:.4f}", effort=f"{st.effort:.3f}")
             arr.status.append(status)
         self._diag_pub.publish(arr)

@@ -54,6 +54,7 @@ class Commander:
 
         self._msg_type = JointState
         self.pub = probe.publisher("/slave/joint_commands", JointState)
+        self._clock = probe.node.get_clock()  # the driver refuses unstamped commands
         self.effort: tuple[float, float] | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -64,6 +65,7 @@ class Commander:
             effort = self.effort
             if effort is not None:
                 msg = self._msg_type()
+                msg.header.stamp = self._clock.now().to_msg()
                 msg.name = ["knee", "ankle"]
                 msg.effort = [float(effort[0]), float(effort[1])]
                 self.pub.publish(msg)
