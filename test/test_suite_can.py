@@ -372,3 +372,21 @@ def test_invalid_patient_file_stops_with_one_line(tmp_path):
     log = proc.log()
     assert f"{bad}: patient.mass_kg: 650 outside the allowed range [20, 250]" in log
     assert "Traceback" not in log
+
+
+def test_motor_without_temperature_is_announced_at_configure(tmp_path):
+    """`motors.<joint>.temperature: none` runs that motor without thermal protection: the
+    driver says so at every configure (here one that then fails: no motors on the bus)."""
+    proc = NodeProcess("exo_ros.nodes.can_driver", [
+        "-p", f"patient_file:={PATIENT}", "-p", "bus.interface:=virtual",
+        "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
+        "-p", "motors.knee.temperature:=none", "-p", "autostart_retry_s:=0.0",
+        "-p", "startup_timeout:=0.1"], fresh_domain(), tmp_path)
+    try:
+        wait_for(lambda: "configure failed" in proc.log(), 60, "the failed configure")
+    finally:
+        proc.stop()
+    log = proc.log()
+    assert "knee (id 1): motors.knee.temperature: none" in log
+    assert "NO over-temperature protection" in log and "ankle (id 2): motors.ankle" not in log
+    assert "Traceback" not in log
