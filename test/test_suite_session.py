@@ -765,9 +765,14 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
     assert all(abs(x.effort[0]) > 1.0 for x in s.sim(time.monotonic() - 0.2))
     t0 = time.monotonic()
     s.estop_pub.publish(Bool(data=True))
+    # can_driver: a controlled stop first (category 1, motor-side damping for at most
+    # stop_time = 3 s), then zero torque and exit motor mode (test_driver_safety.py).
+    wait_for(lambda: s.latest("can_driver: bus").message.startswith("FAULT ESTOP"), 5.0,
+             "the end of the controlled stop")
     wait_for(lambda: s.sim(time.monotonic() - 0.05) and all(
         abs(x.effort[j]) < 0.05 for x in s.sim(time.monotonic() - 0.05) for j in (0, 1)), 1.0,
         "zero motor torque on /sim/joint_states")
+    stopped = time.monotonic()
     first_zero = next(c.t for c in s.commands(t0) if c.effort == (0.0, 0.0))
     print(f"first zero command {1e3 * (first_zero - t0):.1f} ms after the e-stop")
     assert first_zero - t0 < 0.15
@@ -780,7 +785,7 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
         time.sleep(1.0)  # released
         cmds = s.commands(first_zero)
         assert len(cmds) > 100 and all(c.effort == (0.0, 0.0) for c in cmds)
-        sim = s.sim(t0 + 0.3)
+        sim = s.sim(stopped)
         assert len(sim) > 50 and all(abs(x.effort[j]) < 0.05 for x in sim for j in (0, 1))
         st = s.latest()
         assert "ESTOP" in values(st)["faults"] and values(st)["estop"] == "False", st.message
