@@ -1,4 +1,7 @@
-"""Shared fixtures: the paper's subject and paths."""
+"""Shared fixtures (the paper's subject, paths) and the suite's plugins.
+
+required_layers: skips of the netns, vcan and engines layers fail under CI (see there).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,8 @@ import pytest
 from paths import PATIENTS
 
 from exo_ros.model import LegModel
+
+pytest_plugins = ["required_layers"]
 
 
 @pytest.fixture(scope="session")
