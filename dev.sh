@@ -5,7 +5,7 @@
 #   ./dev.sh report set up .venv and reproduce the paper's model results (out/model-report/)
 #   ./dev.sh test   set up .venv and run the whole test suite (lint + pytest)
 #   ./dev.sh setup  only set up .venv
-#   ./dev.sh bench  set up .venv with the optional peers (Pinocchio, MuJoCo) and run bench/
+#   ./dev.sh bench  set up .venv (it has the peers Pinocchio and MuJoCo) and run bench/
 # Re-running is cheap: the venv is reused and pip only installs what changed.
 set -euo pipefail
 cd "$(dirname "$0")"

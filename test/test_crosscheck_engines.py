@@ -1,7 +1,8 @@
-"""exo_ros' closed-form leg dynamics vs two independent rigid-body engines (optional peers).
+"""exo_ros' closed-form leg dynamics vs two independent rigid-body engines.
 
-Pinocchio (`pip install pin`) and MuJoCo (`pip install mujoco`) are not test dependencies:
-each engine's tests skip cleanly when it is absent. The models are built by
+Pinocchio (`pin`) and MuJoCo (`mujoco`) are test dependencies (requirements-dev.txt). The
+module is marked `engines`: an engine missing skips its tests locally and fails them under CI
+(test/required_layers.py). The models are built by
 bench/bench_model.py so the benchmark measures exactly what is verified here.
 """
 
@@ -19,6 +20,8 @@ import pytest
 from exo_ros.model import LegDynamics, LegModel
 
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "bench_model.py"
+pytestmark = pytest.mark.engines
+
 TOL = 1e-9  # |Δ| / max(1, |reference|∞): relative for large values, absolute near zero
 
 
