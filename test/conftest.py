@@ -1,16 +1,25 @@
 """Shared fixtures (the paper's subject, paths) and the suite's plugins.
 
 required_layers: skips of the netns, vcan and engines layers fail under CI (see there).
+
+Hypothesis runs with the profile "exo": no per-example deadline and no too_slow health check.
+No property here is about timing, and the shared host freezes for 0.1–1 s now and then, which
+the default 200 ms deadline reports as flaky "unreliable timings". Timing itself is tested with
+explicit clocks and bounds, not with Hypothesis' deadline.
 """
 
 from __future__ import annotations
 
 import pytest
+from hypothesis import HealthCheck, settings
 from paths import PATIENTS
 
 from exo_ros.model import LegModel
 
 pytest_plugins = ["required_layers"]
+
+settings.register_profile("exo", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("exo")
 
 
 @pytest.fixture(scope="session")
