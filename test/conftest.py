@@ -1,6 +1,7 @@
 """Shared fixtures (the paper's subject, paths) and the suite's plugins.
 
 required_layers: skips of the netns, vcan and engines layers fail under CI (see there).
+rosproc: a node the harness stopped that exited badly fails the test at its teardown.
 
 Hypothesis runs with the profile "exo": no per-example deadline and no too_slow health check.
 No property here is about timing, and the shared host freezes for 0.1–1 s now and then, which
@@ -16,7 +17,7 @@ from paths import PATIENTS
 
 from exo_ros.model import LegModel
 
-pytest_plugins = ["required_layers"]
+pytest_plugins = ["required_layers", "rosproc"]
 
 settings.register_profile("exo", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("exo")

@@ -6,6 +6,12 @@ wait on conditions with timeouts, stop with SIGINT and check exit codes and logs
 
 Multi-process tests need an isolated network namespace (DDS discovery and udp_multicast send
 multicast): they are marked `netns` and skip unless `scripts/in-netns.sh` set EXO_IN_NETNS=1.
+
+It is also a pytest plugin (test/conftest.py loads it): a node that the harness stopped with
+SIGINT/SIGTERM and that exited non-zero, died of a signal or had to be killed is recorded in
+`BAD_EXITS` by `NodeProcess.stop`, and the test during which that happened (fixture teardown
+included) fails at its teardown with the node's exit and the tail of its log, whether or not
+the fixture looked at the exit code.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +63,35 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str, poll: floa
         time.sleep(poll)
 
 
+@dataclass(frozen=True)
+class NodeExit:
+    """A node that did not exit cleanly when the harness stopped it."""
+
+    name: str
+    how: str  # "exit 1 after SIGINT", "killed by SIGSEGV after SIGINT", ...
+    log_tail: str
+
+    def __str__(self) -> str:
+        return f"node {self.name}: {self.how}; the end of its log:\n{self.log_tail}"
+
+
+#: Bad exits at `NodeProcess.stop`, in order; the plugin hooks below fail the test they fall in.
+BAD_EXITS: list[NodeExit] = []
+#: How much of a bad node's log the failure shows, characters.
+LOG_TAIL = 2000
+
+
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit {code}"
+
+
 #: Node processes not stopped yet: killed when the test process exits, so that a fixture
 #: failing half-way never leaves a 1 kHz plant loading the machine for the tests after it.
 _LIVE: set[subprocess.Popen] = set()
@@ -80,6 +116,8 @@ class NodeProcess:
                  name: str | None = None, env: dict[str, str] | None = None,
                  command: Sequence[str] | None = None, python_path: Sequence[str] = ()) -> None:
         self.name = name or module.rsplit(".", 1)[-1]
+        self._interrupted = False  # interrupt() sent SIGINT
+        self._checked = False  # stop() looked at the exit already
         self.log_path = log_dir / f"{self.name}.log"
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
         full_env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
@@ -112,9 +150,19 @@ class NodeProcess:
         """SIGINT without waiting: the node's own safe stop (several at once)."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
+            self._interrupted = True
 
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        """Send `sig`, wait, and return the exit code (kills after `timeout`)."""
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0, ok: Sequence[int] = (0,)
+             ) -> int:
+        """Send `sig`, wait, and return the exit code (kills after `timeout`).
+
+        A bad exit is recorded in BAD_EXITS, so that the test fails at its teardown: stopped by
+        SIGINT/SIGTERM (here or by `interrupt`), an exit code not in `ok` or a death by a
+        signal; a kill after `timeout`; or a node found dead already with a code not in `ok`.
+        Pass ``ok`` for a code the test expects (a SIGKILL sent here is never a bad exit).
+        """
+        graceful = sig in (signal.SIGINT, signal.SIGTERM)
+        how = None
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
             try:
@@ -122,9 +170,19 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
+                how = f"did not exit within {timeout:g} s of {signal.Signals(sig).name}: killed"
+            if how is None and graceful and self.proc.returncode not in ok:
+                how = f"{_exit_text(self.proc.returncode)} after {signal.Signals(sig).name}"
+        elif self.proc.returncode not in ok:
+            how = (f"{_exit_text(self.proc.returncode)} after SIGINT" if self._interrupted
+                   else f"had died already: {_exit_text(self.proc.returncode)}")
+        code = self.proc.returncode
+        if how is not None and not self._checked:
+            BAD_EXITS.append(NodeExit(self.name, how, self.log()[-LOG_TAIL:]))
+        self._checked = True
         self._log.close()
         _LIVE.discard(self.proc)
-        return self.proc.returncode
+        return code
 
 
 class Probe:
@@ -265,3 +323,30 @@ class Probe:
         self._thread.join(5)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+# ----- pytest plugin: bad node exits fail the test they happen in ---------------------------
+
+_EXITS_BEFORE = pytest.StashKey[int]()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Note where BAD_EXITS stood when `item` started."""
+    item.stash[_EXITS_BEFORE] = len(BAD_EXITS)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> pytest.TestReport:
+    """At teardown: fail the test if a node it stopped (fixtures included) exited badly."""
+    report: pytest.TestReport = yield
+    if report.when != "teardown":
+        return report
+    bad = BAD_EXITS[item.stash.get(_EXITS_BEFORE, len(BAD_EXITS)):]
+    if bad:
+        text = "\n".join(f"a node did not stop cleanly: {b}" for b in bad)
+        if report.failed and report.longrepr is not None:
+            text = f"{report.longrepr}\n{text}"
+        report.outcome = "failed"
+        report.longrepr = text
+    return report
