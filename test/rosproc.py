@@ -17,6 +17,7 @@ the fixture looked at the exit code.
 from __future__ import annotations
 
 import atexit
+import itertools
 import math
 import os
 import signal
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -325,6 +327,31 @@ class Probe:
         self.context.try_shutdown()
 
 
+# ----- host stalls and reruns -----------------------------------------------------------------
+
+
+class RerunWarning(UserWarning):
+    """A test was run again because the host stalled during its failure."""
+
+
+#: Tests run again after a host stall: (node id, why), printed in the terminal summary.
+RERUNS: list[tuple[str, str]] = []
+
+
+def longest_gap(times: Sequence[float], since: float, until: float) -> tuple[float, float]:
+    """(length, start) of the longest gap in `times` within [since, until], both ends counted
+    as arrivals: the longest silence of a stream that always flows, overlapping that window."""
+    points = [since, *sorted(t for t in times if since < t < until), until]
+    return max((b - a, a) for a, b in itertools.pairwise(points))
+
+
+def report_rerun(why: str) -> None:
+    """Record and warn that the current test runs again (see RERUNS)."""
+    nodeid = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" (", 1)[0]
+    RERUNS.append((nodeid, why))
+    warnings.warn(RerunWarning(f"{nodeid} runs again: {why}"), stacklevel=2)
+
+
 # ----- pytest plugin: bad node exits fail the test they happen in ---------------------------
 
 _EXITS_BEFORE = pytest.StashKey[int]()
@@ -350,3 +377,12 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> pytes
         report.outcome = "failed"
         report.longrepr = text
     return report
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """List every test that was run again after a host stall."""
+    if RERUNS:
+        terminalreporter.write_sep("=", f"exo_ros: {len(RERUNS)} reruns after host stalls",
+                                   yellow=True)
+        for nodeid, why in RERUNS:
+            terminalreporter.write_line(f"RERUN {nodeid}: {why}", yellow=True)

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
+import rosproc
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
 from sensor_msgs.msg import JointState
@@ -55,8 +56,13 @@ RAMP = 2.0  # the exercise's ramp_s
 MASTER_TIMEOUT = 0.5  # s, exo_controller's (generous: the probe streams from Python)
 KP_KNEE = 40.0  # exo_controller's default knee stiffness, N·m/rad
 DEG = math.radians(1.0)
-#: A gap this long (s) in what the always-publishing nodes send means the host stalled.
-STALL = 0.1
+#: The session's watchdogs, s (Session._start): exo_controller's master and state timeouts,
+#: can_driver's reply and command timeouts.
+WATCHDOGS = {"master_timeout": MASTER_TIMEOUT, "state_timeout": 0.5, "reply_timeout": 0.5,
+             "command_timeout": 0.5}
+#: A gap at least this long (s) in what the always-publishing nodes send is a host stall that
+#: can trip a watchdog: the shortest of them. Only such a stall excuses a failure (rerun once).
+STALL = min(WATCHDOGS.values())
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 CONTROL = "exo_controller: control"
 
@@ -497,13 +503,26 @@ def following(session):
     return session
 
 
-def stall_tolerant(test):
-    """Run `test` once more (after restoring the suite) if it failed while the host stalled.
+def host_stall(s, since, until):
+    """(length, start) of the longest time in [since, until] during which the probe received
+    neither the controller's commands (250 Hz, faulted or not) nor the plant's true state: a
+    frozen host silences both, a dead or faulted node only its own."""
+    times = [x.t for topic in ("/slave/joint_commands", "/sim/joint_states")
+             for x in s.rec.since(topic, since, until)]
+    return rosproc.longest_gap(times, since, until)
 
-    The shared machine freezes now and then for up to ~0.4 s (a sleeping process measures
-    it, whatever its priority); a frozen controller is a real fault to the safety layer, so such
-    a failure says nothing about the nodes. A failure without a stall fails at once, and a
-    second failure fails with both stalls reported.
+
+def stall_tolerant(test):
+    """Run `test` once more (after restoring the suite) if it failed while the host stalled
+    long enough to trip a watchdog.
+
+    The shared machine freezes now and then (a sleeping process measures it, whatever its
+    priority); a controller frozen beyond a watchdog is a real fault to the safety layer, so
+    such a failure says nothing about the nodes. A rerun needs a stall of at least STALL (the
+    session's watchdogs, 0.5 s) within the failure window, from the test's start to its
+    failure: a shorter freeze cannot trip a watchdog, and that failure fails at once. Every
+    rerun is reported (a RerunWarning and a line in the terminal summary), and a second
+    failure fails with both stalls reported.
     """
     @functools.wraps(test)
     def run(**fixtures):
@@ -512,11 +531,14 @@ def stall_tolerant(test):
         try:
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as first:
-            stall = s.worst_stall(started)
+            failed = time.monotonic()
+            stall, at = host_stall(s, started, failed)
             if stall < STALL:
                 raise
-            print(f"host stalled {1e3 * stall:.0f} ms during a failure, running again: "
-                  f"{str(first).splitlines()[0]}")
+            what = (str(first).splitlines() or [type(first).__name__])[0]
+            rosproc.report_rerun(
+                f"host stalled {1e3 * stall:.0f} ms (≥ the {STALL:g} s watchdogs) from "
+                f"{at - started:.1f} s into a failed run of {failed - started:.1f} s: {what}")
         s.restore()
         if "following" in fixtures:
             s.ensure_following(RAMP + 1.0 + 4.0)
@@ -524,8 +546,9 @@ def stall_tolerant(test):
         try:
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as second:
+            again, _ = host_stall(s, started, time.monotonic())
             raise AssertionError(f"failed twice (host stalls {1e3 * stall:.0f} ms, then "
-                                 f"{1e3 * s.worst_stall(started):.0f} ms)") from second
+                                 f"{1e3 * again:.0f} ms)") from second
     return run
 
 

@@ -1,0 +1,216 @@
+"""The process harness itself (test/rosproc.py, test_suite_session.stall_tolerant).
+
+Node exits: fake nodes (plain Python, no ROS) stand in for the nodes: one exits 0 on SIGINT,
+one exits 1 and prints a last word on stderr, one dies of SIGABRT, one ignores SIGINT. A fake
+suite run with pytester stops them in fixture teardowns that ignore the exit code, as the suites do.
+
+Reruns: a fake session (arrivals every 4 ms, with silences put where a case needs them) under
+`stall_tolerant`: only a host stall as long as the watchdogs excuses a failure, and every
+rerun is reported.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import textwrap
+import time
+from types import SimpleNamespace
+
+import pytest
+import rosproc
+import test_suite_session
+
+pytest_plugins = ["pytester"]
+
+FAKE_NODE = textwrap.dedent("""
+    import os, signal, sys, time
+    mode = sys.argv[1]
+    def on_sigint(signum, frame):
+        if mode == "clean":
+            sys.exit(0)
+        if mode == "crash":
+            print("Traceback: boom in the shutdown path", file=sys.stderr, flush=True)
+            sys.exit(1)
+        if mode == "abort":
+            signal.signal(signal.SIGABRT, signal.SIG_DFL)
+            os.abort()
+    signal.signal(signal.SIGINT, on_sigint if mode != "ignore" else signal.SIG_IGN)
+    print("ready", flush=True)
+    while True:
+        time.sleep(0.05)
+""")
+
+FAKE_SUITE = """
+import sys
+import pytest
+from rosproc import NodeProcess, wait_for
+
+def start(tmp_path, mode):
+    node = NodeProcess("fake", [], 0, tmp_path, name="fake_" + mode,
+                       command=[sys.executable, "-c", FAKE_NODE, mode])
+    wait_for(lambda: "ready" in node.log(), 20, "the fake node\\n" + node.log())
+    return node
+
+@pytest.fixture(params=["clean", "crash", "abort", "ignore"])
+def node(request, tmp_path):
+    n = start(tmp_path, request.param)
+    yield n
+    n.stop(timeout=1.0)  # the exit code ignored, as in the suites' fixtures
+
+def test_with_a_node(node):
+    assert node.running()
+
+def test_expected_code(tmp_path):
+    n = start(tmp_path, "crash")
+    assert n.stop(ok=(1,)) == 1
+
+def test_died_before_teardown(tmp_path):
+    n = start(tmp_path, "crash")
+    n.interrupt()
+    n.proc.wait(10)  # exited 1 by itself after the SIGINT: stop() later finds it dead
+    n2 = start(tmp_path, "clean")
+    n2.proc.kill()
+    n2.proc.wait(10)
+    n.stop()
+    n2.stop()
+
+def test_sigkill_is_not_a_bad_exit(tmp_path):
+    import signal
+    n = start(tmp_path, "clean")
+    assert n.stop(signal.SIGKILL) == -signal.SIGKILL
+"""
+
+
+@pytest.fixture
+def fake_run(pytester: pytest.Pytester) -> pytest.RunResult:
+    """One in-process run of the fake suite; its bad exits removed from this process' list."""
+    pytester.makepyfile(test_fake=f"FAKE_NODE = {FAKE_NODE!r}\n" + FAKE_SUITE)
+    before = len(rosproc.BAD_EXITS)
+    try:
+        return pytester.runpytest_inprocess("-p", "rosproc", "-rA", "-p", "no:cacheprovider")
+    finally:
+        # The inner run shares this module: what it recorded must not fail this test.
+        del rosproc.BAD_EXITS[before:]
+
+
+def test_bad_exits_at_teardown_fail_the_test(fake_run: pytest.RunResult) -> None:
+    fake_run.assert_outcomes(passed=7, errors=4)
+    out = fake_run.stdout.str()
+    errors = {line.split()[1] for line in fake_run.outlines if line.startswith("ERROR ")}
+    assert errors == {"test_fake.py::test_with_a_node[crash]",
+                      "test_fake.py::test_with_a_node[abort]",
+                      "test_fake.py::test_with_a_node[ignore]",
+                      "test_fake.py::test_died_before_teardown"}
+    assert "node fake_crash: exit 1 after SIGINT" in out
+    assert "Traceback: boom in the shutdown path" in out  # the node's stderr tail
+    assert "node fake_abort: killed by SIGABRT after SIGINT" in out
+    assert "node fake_ignore: did not exit within 1 s of SIGINT: killed" in out
+    assert "node fake_crash: exit 1 after SIGINT" in out
+    assert "node fake_clean: had died already: killed by SIGKILL" in out
+    assert "node fake_clean:" not in out.split("test_died_before_teardown")[0]
+
+
+def test_exit_text() -> None:
+    assert rosproc._exit_text(0) == "exit 0"
+    assert rosproc._exit_text(-signal.SIGSEGV) == "killed by SIGSEGV"
+
+
+# ----- reruns ---------------------------------------------------------------------------------
+
+
+def test_longest_gap() -> None:
+    assert rosproc.longest_gap([0.1, 0.2, 0.9, 1.0], 0.0, 1.2) == pytest.approx((0.7, 0.2))
+    assert rosproc.longest_gap([], 1.0, 1.5) == (0.5, 1.0)  # silent throughout
+    assert rosproc.longest_gap([-5.0, 0.4, 9.0], 0.0, 1.0) == pytest.approx((0.6, 0.4))
+
+
+class FakeRec:
+    """Arrivals every 4 ms on every topic, except in the silences (topic or None: all)."""
+
+    def __init__(self) -> None:
+        self.silences: list[tuple[str | None, float, float]] = []
+
+    def since(self, topic: str, t: float, until: float = math.inf) -> list[SimpleNamespace]:
+        until = min(until, time.monotonic())
+        out, x = [], t
+        while x <= until:
+            if not any(who in (None, topic) and a <= x < b for who, a, b in self.silences):
+                out.append(SimpleNamespace(t=x))
+            x += 0.004
+        return out
+
+
+class FakeSession:
+    def __init__(self) -> None:
+        self.rec = FakeRec()
+        self.restores = 0
+
+    def restore(self) -> None:
+        self.restores += 1
+
+
+def _flaky(silence: float, topic: str | None = None):
+    """A stall_tolerant test that fails once, after a silence of `silence` s, then passes."""
+    runs = []
+
+    @test_suite_session.stall_tolerant
+    def test_fake(healthy):
+        runs.append(time.monotonic())
+        if len(runs) == 1:
+            start = time.monotonic()
+            healthy.rec.silences.append((topic, start + 0.01, start + 0.01 + silence))
+            time.sleep(silence + 0.05)
+            raise AssertionError("knee RMS 7° > 5°")
+
+    return test_fake, runs
+
+
+@pytest.fixture
+def reruns():
+    """rosproc.RERUNS as the case left it, then emptied of it again."""
+    before = len(rosproc.RERUNS)
+    yield lambda: rosproc.RERUNS[before:]
+    del rosproc.RERUNS[before:]
+
+
+def test_stall_shorter_than_the_watchdogs_fails_at_once(reruns) -> None:
+    s = FakeSession()
+    test, runs = _flaky(0.3)  # well over the old 0.1 s threshold, under the 0.5 s watchdogs
+    with pytest.raises(AssertionError, match="knee RMS"):
+        test(healthy=s)
+    assert len(runs) == 1 and s.restores == 0 and not reruns()
+
+
+def test_one_stream_silent_is_not_a_host_stall(reruns) -> None:
+    s = FakeSession()
+    test, runs = _flaky(0.6, topic="/slave/joint_commands")  # the controller died, say
+    with pytest.raises(AssertionError, match="knee RMS"):
+        test(healthy=s)
+    assert len(runs) == 1 and not reruns()
+
+
+def test_watchdog_long_stall_reruns_once_and_is_reported(reruns) -> None:
+    assert test_suite_session.STALL == 0.5
+    s = FakeSession()
+    test, runs = _flaky(0.6)
+    with pytest.warns(rosproc.RerunWarning, match="host stalled 6[01][0-9] ms"):
+        test(healthy=s)
+    assert len(runs) == 2 and s.restores == 1
+    (entry,) = reruns()
+    assert "test_watchdog_long_stall_reruns_once_and_is_reported" in entry[0]
+    assert "knee RMS 7° > 5°" in entry[1]
+
+
+def test_reruns_are_listed_in_the_terminal_summary(pytester: pytest.Pytester, reruns) -> None:
+    pytester.makepyfile(test_fake="""
+        import rosproc
+
+        def test_x():
+            rosproc.report_rerun("host stalled 612 ms")
+        """)
+    result = pytester.runpytest_inprocess("-p", "rosproc", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1, warnings=1)
+    result.stdout.fnmatch_lines(["*RerunWarning: test_fake.py::test_x runs again*",
+                                 "*exo_ros: 1 reruns after host stalls*",
+                                 "RERUN test_fake.py::test_x: host stalled 612 ms"])
