@@ -23,14 +23,27 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from guest_lib import BUS, SHM, Probe, Proc, Session, cpu_fraction, diag_values, log, run
+from guest_lib import (
+    BUS,
+    SHM,
+    Heartbeat,
+    Probe,
+    Proc,
+    Session,
+    cpu_fraction,
+    diag_values,
+    log,
+    longest_silence,
+    run,
+)
 from guest_lib import wait_for as wait
 
 BUS_STATUS = "can_driver: bus"
 # Low rates and the watchdogs at their most generous (1 s): the emulated guest on a shared
 # host stalls for hundreds of ms; watchdog timing is unit-tested on the host.
-DRIVER_ARGS = [*BUS, "-p", "rate_hz:=25.0", "-p", "reply_timeout:=1.0",
-               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0",
+REPLY_TIMEOUT = 1.0  # s, can_driver's reply_timeout (and command_timeout)
+DRIVER_ARGS = [*BUS, "-p", "rate_hz:=25.0", "-p", f"reply_timeout:={REPLY_TIMEOUT}",
+               "-p", f"command_timeout:={REPLY_TIMEOUT}", "-p", "startup_timeout:=2.0",
                "-p", "diagnostics_rate_hz:=2.0"]
 PLANT_ARGS = [*BUS, "-p", "rate_hz:=100.0", "-p", "publish_rate_hz:=10.0"]
 EFFORT = -4.0  # knee extension torque, N·m (gravity about the hanging knee is ~9 N·m at 90°)
@@ -94,6 +107,7 @@ class Rig:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
 
+        self.heartbeat = Heartbeat()
         self.probe = Probe()
         for topic in ("/slave/joint_states", "/sim/joint_states"):
             self.probe.subscribe(topic, JointState)
@@ -164,9 +178,34 @@ class Rig:
         return None if got is None else got[0]
 
 
+    def fault_window(self) -> tuple[float, float] | None:
+        """(start, end) monotonic of where the present fault arose: from the driver's last
+        enabled bus status (less one reply_timeout: the silence that trips it starts earlier,
+        but not before that enabled run began) to its first non-enabled status after it."""
+        seen = [(t, v["state"] == "enabled") for t, arr in self.probe.timed("/diagnostics")
+                if (v := diag_values(arr, BUS_STATUS)) is not None]
+        last = max((k for k, (_, enabled) in enumerate(seen) if enabled), default=None)
+        if last is None or last + 1 >= len(seen):
+            return None
+        first = last
+        while first > 0 and seen[first - 1][1]:
+            first -= 1
+        return max(seen[last][0] - REPLY_TIMEOUT, seen[first][0]), seen[last + 1][0]
+
+    def stalls(self, since: float, until: float) -> dict[str, float]:
+        """The longest silence (s) overlapping [since, until] of the plant (/sim/joint_states,
+        10 Hz), of the driver (/slave/joint_states, 25 Hz) and of this process (Heartbeat)."""
+        out = {topic: longest_silence([t for t, _ in self.probe.timed(topic)], since, until)
+               for topic in ("/sim/joint_states", "/slave/joint_states")}
+        out["guest"] = max((b - a for a, b in self.heartbeat.gaps if b > since and a < until),
+                           default=0.0)
+        return {k: round(v, 3) for k, v in out.items()}
+
     def ensure_enabled(self, where: str) -> None:
         """Before a phase that needs torque: a fault nobody provoked is recorded (with the
-        driver's bus status) and cleared through ~/reset, so one stall does not fail the rest.
+        driver's bus status and the longest stall measured where it arose) and cleared
+        through ~/reset, so one stall does not fail the rest. The host excuses it only if it
+        was a REPLY_TIMEOUT during a stall at least as long as reply_timeout.
         """
         from std_srvs.srv import Trigger
 
@@ -174,9 +213,13 @@ class Rig:
         if values is None or values["state"] == "enabled":
             return
         self.mark(f"unprovoked_fault_{where}")
+        window = self.fault_window()
+        stalls = self.stalls(*window) if window is not None else {}
         res = self.probe.call("/can_driver/reset", Trigger, Trigger.Request())
         self.s.data.setdefault("unprovoked_faults", []).append(
-            {"before": where, "bus": values, "reset": None if res is None else res.success})
+            {"before": where, "bus": values, "reset": None if res is None else res.success,
+             "window_s": None if window is None else [round(t - self.s.t0, 2) for t in window],
+             "stalls_s": stalls, "stall_s": max(stalls.values(), default=None)})
         self.wait_bus(lambda v: v["state"] == "enabled", 30)
 
 
@@ -440,6 +483,7 @@ def phase_exo_can(r: Rig) -> None:
 def main() -> int:
     session = Session()
     session.data["outdir"] = sys.argv[1] if len(sys.argv) > 1 else str(SHM)
+    session.data["reply_timeout_s"] = REPLY_TIMEOUT
     try:
         rig = Rig(session)
     except Exception:
@@ -453,6 +497,9 @@ def main() -> int:
         if name == "start" and not session.checks.get("driver_active", {}).get("ok"):
             break
     rig.cmd.close()
+    rig.heartbeat.close()
+    session.data["guest_stalls_s"] = sorted((round(b - a, 3) for a, b in rig.heartbeat.gaps),
+                                            reverse=True)[:10]
     session.data["driver_errors"] = [ln for ln in rig.driver.output().splitlines()
                                      if "FAULT" in ln or "ERROR" in ln][:20]
     for proc in rig.procs:  # every log next to the capture, for diagnosis on the host

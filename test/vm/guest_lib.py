@@ -9,11 +9,13 @@ emulated, Python ~15x slower than on the host).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -105,6 +107,42 @@ class Proc:
                 return None
         self._log.close()
         return self.proc.returncode
+
+
+class Heartbeat:
+    """A thread that sleeps `period` s at a time and notes every wake-up more than `slack` s
+    late: the guest (or this process) frozen. `gaps` holds (start, end) monotonic times; the
+    thread runs at the session's priority, below the nodes' (nice -5), so it sees a starved
+    guest at least as long as they do."""
+
+    def __init__(self, period: float = 0.05, slack: float = 0.1) -> None:
+        self.period, self.slack = period, slack
+        self.gaps: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.period):
+            now = time.monotonic()
+            if now - last > self.period + self.slack:
+                self.gaps.append((last, now))
+            last = now
+
+    def close(self) -> None:
+        """Stop the thread."""
+        self._stop.set()
+        self._thread.join(2)
+
+
+def longest_silence(times: Sequence[float], since: float, until: float) -> float:
+    """The longest gap between consecutive `times` that overlaps [since, until], in full (a
+    stall that began before `since` or ended after `until` counts whole). Only gaps that
+    ended count: a stream that never resumes is a dead node, not a stall."""
+    points = sorted(times)
+    return max((b - a for a, b in itertools.pairwise(points)
+                if b > since and a < until), default=0.0)
 
 
 def cpu_fraction(proc: Proc, seconds: float) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -210,15 +211,29 @@ def test_enobufs_is_a_bus_fault(session: dict[str, Any]) -> None:
           "enobufs_reset_succeeds", "recovered_by_reset_after_enobufs")
 
 
-@pytest.mark.xfail(reason="emulation timing: the guest (TCG, ~15x slower than the host) can "
-                   "stall the plant or the driver for longer than the 1 s reply_timeout; the "
-                   "driver then rightly latches REPLY_TIMEOUT. The failure message carries the "
-                   "fault detail (which motor, how long)")
+def excused(fault: dict[str, Any], timeout: float) -> bool:
+    """A fault nobody provoked is excused only as a REPLY_TIMEOUT that arose during a stall
+    (of the plant, the driver or the whole guest, measured by the guest) at least as long as
+    the reply_timeout: the emulated guest can freeze that long, and a frozen motor emulation or
+    driver is rightly a fault. Anything else is a driver bug."""
+    stall = fault.get("stall_s")
+    return (fault["bus"].get("fault") == "REPLY_TIMEOUT" and stall is not None
+            and stall >= timeout)
+
+
 def test_no_fault_nobody_provoked(session: dict[str, Any]) -> None:
-    """Between the provoked faults the driver stays enabled (the guest resets and records any
-    other fault, so that one stall does not fail every later check)."""
-    assert not session["result"]["data"].get("unprovoked_faults"), json.dumps(
-        session["result"]["data"]["unprovoked_faults"], indent=1)
+    """Between the provoked faults the driver stays enabled. The guest resets and records any
+    other fault (so that one stall does not fail every later check) with the longest stall
+    around where it arose; only a REPLY_TIMEOUT during a stall ≥ reply_timeout is excused
+    (and reported as a warning)."""
+    data = session["result"]["data"]
+    faults = data.get("unprovoked_faults", [])
+    timeout = data["reply_timeout_s"]
+    bad = [f for f in faults if not excused(f, timeout)]
+    assert not bad, json.dumps(bad, indent=1)
+    for f in faults:
+        warnings.warn(f"excused unprovoked fault before {f['before']}: {f['bus'].get('fault')}"
+                      f" during a {f['stall_s']:.2f} s stall ({f['stalls_s']})", stacklevel=1)
 
 
 def test_sigint_stops_cleanly(session: dict[str, Any]) -> None:
