@@ -4,7 +4,8 @@ Runs inside the qemu guest (``python test/vm/guest_sim_session.py``): sim_plant,
 exo_controller (mode follow) and master_leg (trajectory, the launch file's default exercise
 knee_sine_20deg_0p5hz) on socketcan/vcan0 with rates and timeouts suited to emulation. Once
 the controller commands torque, /master/joint_states and /slave/joint_states are recorded for
-~10 s; the slave knee must follow the master's (lag-compensated RMS error, correlation).
+~10 s; the slave knee must follow the master's (RMS error and correlation, compensating a lag
+of at most MAX_LAG_S = 0.3 s, what the loop delay explains).
 Prints one ``EXO_RESULT {json}`` line; exit status 1 if a check failed.
 """
 
@@ -21,6 +22,11 @@ from guest_lib import BUS, Probe, Proc, Session, diag_values, log
 from guest_lib import wait_for as wait
 
 RECORD_S = 10.0
+#: The largest lag (s) of the slave behind the master that the tracking check compensates:
+#: what the loop explains — ~50 ms of loop delay (50 Hz controller and driver, DDS, the
+#: emulated CPU) plus the soft PD's phase lag at 0.5 Hz — with margin. Not more: at 0.5 Hz a
+#: lag of 1 s (half the period) would let a response 180° out of phase pass.
+MAX_LAG_S = 0.3
 RMS_BOUND = math.radians(12.0)  # measured 5-7° (host: ~2°): function, not host timing
 PLANT_ARGS = [*BUS, "-p", "rate_hz:=200.0", "-p", "publish_rate_hz:=10.0"]
 DRIVER_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "reply_timeout:=1.0",
@@ -58,10 +64,12 @@ def _interp(series: list[tuple[float, float]], t: float) -> float | None:
 
 def tracking(master: list[tuple[float, float]], slave: list[tuple[float, float]]
              ) -> dict[str, Any]:
-    """RMS error and correlation of the slave knee against the master's, best lag 0..1 s."""
+    """RMS error and correlation of the slave knee against the master's at the best lag in
+    0..MAX_LAG_S (25 ms steps); `lag_at_cap` says the best was the cap itself."""
     best: dict[str, Any] = {}
     zero_lag = None
-    for lag_ms in range(0, 1001, 25):
+    cap_ms = round(MAX_LAG_S * 1e3)
+    for lag_ms in range(0, cap_ms + 1, 25):
         pairs = [(m, s) for t, s in slave
                  if (m := _interp(master, t - lag_ms / 1e3)) is not None]
         if len(pairs) < 20:
@@ -77,7 +85,9 @@ def tracking(master: list[tuple[float, float]], slave: list[tuple[float, float]]
                     "pairs": len(pairs)}
         if lag_ms == 0:
             zero_lag = rms
-    return {**best, "rms_zero_lag": zero_lag} if best else best
+    if best:
+        best.update(rms_zero_lag=zero_lag, lag_at_cap=best["lag_s"] * 1e3 >= cap_ms)
+    return best
 
 
 def main() -> int:

@@ -1,14 +1,17 @@
 """The host-side and guest-side verdict logic of the VM sessions, without a VM.
 
 The guest measures stalls (guest_lib.longest_silence, guest_can_session.Rig.fault_window) and
-the host decides what they excuse (test_vm_can_driver.excused); both are plain Python.
+the host decides what they excuse (test_vm_can_driver.excused); the four-node session scores
+tracking with a capped lag (guest_sim_session.tracking). All plain Python.
 """
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import guest_can_session
+import guest_sim_session
 import pytest
 from guest_lib import longest_silence
 from test_vm_can_driver import excused
@@ -63,3 +66,25 @@ def _fault(kind: str, stall: float | None) -> dict:
 def test_only_a_reply_timeout_during_a_long_stall_is_excused(kind: str, stall: float | None,
                                                              ok: bool) -> None:
     assert excused(_fault(kind, stall), 1.0) is ok
+
+
+# ----- the four-node session's tracking check ----------------------------------------------
+
+
+def _sine(lag: float, amplitude: float = math.radians(20.0)) -> list[tuple[float, float]]:
+    """The master's 0.5 Hz knee sine sampled at 25 Hz for 10 s, delayed by `lag` s."""
+    return [(k / 25.0, math.radians(45.0) + amplitude * math.sin(math.pi * (k / 25.0 - lag)))
+            for k in range(250)]
+
+
+def test_tracking_compensates_a_loop_delay() -> None:
+    got = guest_sim_session.tracking(_sine(0.0), _sine(0.2))
+    assert got["lag_s"] == pytest.approx(0.2) and not got["lag_at_cap"]
+    assert got["rms"] < math.radians(0.5) and got["corr"] > 0.99
+
+
+def test_tracking_does_not_excuse_a_response_out_of_phase() -> None:
+    """180° out of phase (a 1 s lag at 0.5 Hz) must fail the session's bounds."""
+    got = guest_sim_session.tracking(_sine(0.0), _sine(1.0))
+    assert got["lag_s"] <= guest_sim_session.MAX_LAG_S and got["lag_at_cap"]
+    assert got["rms"] > guest_sim_session.RMS_BOUND and got["corr"] < 0.9
