@@ -291,11 +291,11 @@ def test_canbus_imports_only_stdlib_and_python_can() -> None:
                     assert name.startswith("exo_ros.canbus"), f"{path.name} imports {name}"
 
 
-def test_import_does_not_load_rclpy_or_python_can() -> None:
-    """Importing the package must not pull in ROS, and python-can only when a message is built."""
+def test_import_does_not_load_python_can() -> None:
+    """python-can is imported only when a message is built (no ROS: test_core_no_ros.py)."""
     code = ("import sys, exo_ros; before = 'can' in sys.modules; "
             "import exo_ros.canbus, exo_ros.canbus.emulator; "
-            "print('rclpy' in sys.modules, 'can' in sys.modules and not before)")
+            "print('can' in sys.modules and not before)")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                          check=True, timeout=60)
-    assert out.stdout.split() == ["False", "False"]
+    assert out.stdout.split() == ["False"]

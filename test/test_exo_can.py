@@ -8,7 +8,6 @@ import io
 import json
 import logging
 import math
-import subprocess
 import sys
 import threading
 import time
@@ -377,14 +376,11 @@ def test_invalid_device_file_exits_2_with_one_line(tmp_path, capsys):
     assert "exo.yaml" in one_error_line(capsys.readouterr().err)
 
 
-def test_help_and_no_ros_import():
+def test_help():
+    """--help exits 0 (that exo_can imports no ROS: test_core_no_ros.py)."""
     with pytest.raises(SystemExit) as exc:
         exo_can.main(["--help"])
     assert exc.value.code == 0
-    probe = subprocess.run(
-        [sys.executable, "-c", "import sys, exo_ros.cli.exo_can; print('rclpy' in sys.modules)"],
-        capture_output=True, text=True, check=True)
-    assert probe.stdout.strip() == "False"
 
 
 # ----- pure helpers ---------------------------------------------------------------------------

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import itertools
 import math
-import subprocess
-import sys
 
 import can
 import pytest
-from paths import ROOT
 
 from exo_ros.canbus.ak_mit import MotorError, SpecialFrame, parse_special
 from exo_ros.canbus.emulator import AkMotorEmulator
@@ -197,9 +194,3 @@ def test_send_errors_are_counted_not_raised() -> None:
     r.motor_bus.shutdown()
 
 
-def test_master_package_does_not_import_ros() -> None:
-    code = ("import sys, exo_ros.master, exo_ros.master.can_source; print(sorted(m for m in "
-            "sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'diagnostic_msgs')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=ROOT).stdout
-    assert out.strip() == "[]"

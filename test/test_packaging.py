@@ -1,4 +1,5 @@
-"""The package installs the way ROS 2 users and pip users expect, and the core stays ROS-free."""
+"""The package installs the way ROS 2 users and pip users expect (ROS-free core: see
+test_core_no_ros.py)."""
 
 import os
 import shutil
@@ -12,7 +13,6 @@ from paths import ROOT
 
 IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "install", "log", "out", "*.egg-info",
                                 "__pycache__", ".pytest_cache", ".ruff_cache")
-CORE = ["exo_ros.model", "exo_ros.patient", "exo_ros.canbus"]
 
 
 def setup_executables():
@@ -32,14 +32,6 @@ def test_package_xml_declares_runtime_dependencies():
                     "lifecycle_msgs", "python3-numpy", "python3-scipy", "python3-can",
                     "python3-yaml"}
     assert root.findtext("export/build_type") == "ament_python"
-
-
-def test_core_does_not_import_ros():
-    code = "import sys; import " + ", ".join(CORE) + "; print(sorted(m for m in sys.modules " \
-        "if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', 'sensor_msgs')))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=ROOT).stdout
-    assert out.strip() == "[]"
 
 
 @pytest.mark.slow

@@ -274,21 +274,6 @@ def test_patient_file_is_validated_before_recording(tmp_path):
     assert patient_id == "subject2" and "ros__parameters" in text
 
 
-def test_pure_parts_do_not_import_rclpy():
-    """The session runner and exo_report use these without a ROS graph."""
-    import subprocess
-    import sys
-
-    modules = ["exo_ros.recording." + m for m in (
-        "bag", "metadata", "recover", "schemas", "session", "metrics", "plots", "report",
-        "synthetic")] + ["exo_ros.cli.exo_report", "exo_ros.cli.exo_record"]
-    code = ("import sys; import " + ", ".join(modules)
-            + "; print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "[]"
-
-
 def test_recorder_qos_follows_the_publishers_like_rosbag2():
     from types import SimpleNamespace
 
