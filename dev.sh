@@ -73,7 +73,7 @@ case "${1:-}" in
     shift
     setup
     if [ "$(id -u)" = 0 ] && [ -x scripts/vm-deps.sh ]; then
-      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip"
+      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip (fail under CI)"
     fi
     log "ruff"
     ruff check .
