@@ -7,11 +7,12 @@ wait on conditions with timeouts, stop with SIGINT and check exit codes and logs
 Multi-process tests need an isolated network namespace (DDS discovery and udp_multicast send
 multicast): they are marked `netns` and skip unless `scripts/in-netns.sh` set EXO_IN_NETNS=1.
 
-It is also a pytest plugin (test/conftest.py loads it): a node that the harness stopped with
-SIGINT/SIGTERM and that exited non-zero, died of a signal or had to be killed is recorded in
-`BAD_EXITS` by `NodeProcess.stop`, and the test during which that happened (fixture teardown
-included) fails at its teardown with the node's exit and the tail of its log, whether or not
-the fixture looked at the exit code.
+It is also a pytest plugin (test/conftest.py loads it): a node that `NodeProcess.stop` stopped
+with SIGINT/SIGTERM and that exited non-zero, died of a signal or had to be killed, or that it
+found dead already with a non-zero code, is recorded in `BAD_EXITS`; the test during which
+that happened (fixture teardown included) fails at its teardown with the node's exit and the
+tail of its log, whether or not the fixture looked at the exit code. Tests run again after a
+host stall (`report_rerun`) are listed at the end of the run.
 """
 
 from __future__ import annotations
