@@ -141,10 +141,20 @@ class FakeRec:
         return out
 
 
+def _status(**kv: str) -> SimpleNamespace:
+    return SimpleNamespace(values=[SimpleNamespace(key=k, value=v) for k, v in kv.items()])
+
+
 class FakeSession:
-    def __init__(self) -> None:
+    def __init__(self, warnings: str = "none", fault: str = "none") -> None:
         self.rec = FakeRec()
         self.restores = 0
+        self._warnings, self._fault = warnings, fault
+
+    def statuses(self, name: str, since: float, until: float) -> list[SimpleNamespace]:
+        if name == "can_driver: bus":
+            return [_status(fault=self._fault)]
+        return [_status(warnings=self._warnings, faults="none")]
 
     def restore(self) -> None:
         self.restores += 1
@@ -194,12 +204,27 @@ def test_watchdog_long_stall_reruns_once_and_is_reported(reruns) -> None:
     assert test_suite_session.STALL == 0.5
     s = FakeSession()
     test, runs = _flaky(0.6)
-    with pytest.warns(rosproc.RerunWarning, match="host stalled 6[01][0-9] ms"):
+    with pytest.warns(rosproc.RerunWarning, match=r"host stalled 6[01][0-9] ms \(host;"):
         test(healthy=s)
     assert len(runs) == 2 and s.restores == 1
     (entry,) = reruns()
     assert "test_watchdog_long_stall_reruns_once_and_is_reported" in entry[0]
     assert "knee RMS 7° > 5°" in entry[1]
+
+
+def test_a_tripped_watchdogs_silent_input_is_a_stall(reruns) -> None:
+    """Only the driver's states silent (its process stalled), and the controller's state
+    watchdog tripped: a rerun; the same silence with no watchdog tripped: none."""
+    s = FakeSession(warnings="STATE_TIMEOUT|REARM")
+    test, runs = _flaky(0.6, topic="/slave/joint_states")
+    with pytest.warns(rosproc.RerunWarning, match=r"STATE_TIMEOUT \(/slave/joint_states\)"):
+        test(healthy=s)
+    assert len(runs) == 2 and len(reruns()) == 1
+    s = FakeSession(warnings="MASTER_TIMEOUT")  # the tests stop the master on purpose
+    test, runs = _flaky(0.6, topic="/slave/joint_states")
+    with pytest.raises(AssertionError, match="knee RMS"):
+        test(healthy=s)
+    assert len(runs) == 1 and len(reruns()) == 1
 
 
 def test_reruns_are_listed_in_the_terminal_summary(pytester: pytest.Pytester, reruns) -> None:

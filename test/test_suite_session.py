@@ -503,13 +503,36 @@ def following(session):
     return session
 
 
+#: Watchdogs that a stall of one process trips, as the statuses name them (exo_controller's
+#: warnings, can_driver's fault), and the streams whose silence shows that stall. The master
+#: watchdog is left out: the tests stop the master reference on purpose.
+TRIPPED_BY = {"STATE_TIMEOUT": ("/slave/joint_states",),
+              "REPLY_TIMEOUT": ("/sim/joint_states", "/slave/joint_states")}
+
+
+def tripped(s, since, until):
+    """The TRIPPED_BY watchdogs that the statuses of [since, until] report."""
+    names = {w for st in s.statuses(CONTROL, since, until)
+             for w in values(st)["warnings"].split("|")}
+    names |= {values(st)["fault"] for st in s.statuses("can_driver: bus", since, until)}
+    return sorted(names & TRIPPED_BY.keys())
+
+
 def host_stall(s, since, until):
-    """(length, start) of the longest time in [since, until] during which the probe received
-    neither the controller's commands (250 Hz, faulted or not) nor the plant's true state: a
-    frozen host silences both, a dead or faulted node only its own."""
+    """(length, start, what) of the longest stall in [since, until] as the probe saw it: a
+    freeze of the host (neither the controller's commands, 250 Hz faulted or not, nor the
+    plant's true state arrived: "host"), or the silence of a tripped watchdog's input stream
+    (a process or its DDS path stalled: the watchdog's name). A dead node silences only its
+    own stream and trips nothing else."""
     times = [x.t for topic in ("/slave/joint_commands", "/sim/joint_states")
              for x in s.rec.since(topic, since, until)]
-    return rosproc.longest_gap(times, since, until)
+    best = (*rosproc.longest_gap(times, since, until), "host")
+    for name in tripped(s, since, until):
+        for topic in TRIPPED_BY[name]:
+            gap = rosproc.longest_gap([x.t for x in s.rec.since(topic, since, until)], since,
+                                      until)
+            best = max(best, (*gap, f"{name} ({topic})"))
+    return best
 
 
 def stall_tolerant(test):
@@ -518,9 +541,9 @@ def stall_tolerant(test):
 
     The shared machine freezes now and then (a sleeping process measures it, whatever its
     priority); a controller frozen beyond a watchdog is a real fault to the safety layer, so
-    such a failure says nothing about the nodes. A rerun needs a stall of at least STALL (the
-    session's watchdogs, 0.5 s) within the failure window, from the test's start to its
-    failure: a shorter freeze cannot trip a watchdog, and that failure fails at once. Every
+    such a failure says nothing about the nodes. A rerun needs a stall (host_stall) of at least
+    STALL (the session's watchdogs, 0.5 s) within the failure window, from the test's start to
+    its failure: a shorter freeze cannot trip a watchdog, and that failure fails at once. Every
     rerun is reported (a RerunWarning and a line in the terminal summary), and a second
     failure fails with both stalls reported.
     """
@@ -532,12 +555,12 @@ def stall_tolerant(test):
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as first:
             failed = time.monotonic()
-            stall, at = host_stall(s, started, failed)
+            stall, at, kind = host_stall(s, started, failed)
             if stall < STALL:
                 raise
             what = (str(first).splitlines() or [type(first).__name__])[0]
             rosproc.report_rerun(
-                f"host stalled {1e3 * stall:.0f} ms (≥ the {STALL:g} s watchdogs) from "
+                f"host stalled {1e3 * stall:.0f} ms ({kind}; ≥ the {STALL:g} s watchdogs) from "
                 f"{at - started:.1f} s into a failed run of {failed - started:.1f} s: {what}")
         s.restore()
         if "following" in fixtures:
@@ -546,7 +569,7 @@ def stall_tolerant(test):
         try:
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as second:
-            again, _ = host_stall(s, started, time.monotonic())
+            again = host_stall(s, started, time.monotonic())[0]
             raise AssertionError(f"failed twice (host stalls {1e3 * stall:.0f} ms, then "
                                  f"{1e3 * again:.0f} ms)") from second
     return run
