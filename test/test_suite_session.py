@@ -852,12 +852,42 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
 # ----- 8: torque limit --------------------------------------------------------------------
 
 
-def test_commanded_torque_never_exceeds_limit(session):
-    """Over everything recorded: every command |τ| ≤ min(max_effort, torque_limit), finite."""
-    cmds = session.commands(0.0)
-    assert len(cmds) > 10_000
-    assert session.rec.nonfinite_efforts == 0
+@stall_tolerant
+def test_commanded_torque_never_exceeds_limit(healthy):
+    """Knee moves of 40° in 0.4 s (down to 85°, then lifted back to HOME, every 2 s) make the
+    law ask for more than the limit while lifting: the commands reach min(max_effort,
+    torque_limit) and never exceed it, neither here nor over everything this session recorded
+    (whatever ran before), and every effort is finite. Self-contained: it brings its own load,
+    so it passes alone and in any order."""
+    s = healthy
+    s.stop_master()
+    low = (math.radians(85.0), HOME[1])
+
+    def moves(t):
+        k = int(t // 2.0)
+        start, end = (HOME, low) if k % 2 == 0 else (low, HOME)
+        return blend(start, end, 0.4, t - 2.0 * k)
+
+    t0 = time.monotonic()
+    stream = s.stream_master(moves)
+    try:
+        time.sleep(8.0)  # down, up, down, up
+    finally:
+        stream.stop()
+    t1 = time.monotonic()
+    therapist = s.therapist()  # back at HOME for whoever follows
+    try:
+        therapist.home()
+    finally:
+        therapist.stop()
+    mine = s.commands(t0, t1)
+    assert len(mine) > 1000
+    cmds = s.commands(0.0)
+    assert s.rec.nonfinite_efforts == 0
     for j, limit in enumerate(TORQUE_LIMIT):
         peak = max(abs(c.effort[j]) for c in cmds)
-        print(f"{JOINT_NAMES[j]}: peak |τ| {peak:.3f} of {limit:g} N·m over {len(cmds)}")
+        print(f"{JOINT_NAMES[j]}: peak |τ| {peak:.3f} of {limit:g} N·m over {len(cmds)} "
+              f"commands, {max(abs(c.effort[j]) for c in mine):.3f} during the moves")
         assert peak <= limit + 1e-9
+    knee_peak = max(abs(c.effort[0]) for c in mine)
+    assert knee_peak >= 0.95 * TORQUE_LIMIT[0], "the moves never reached the limit"
