@@ -5,7 +5,7 @@
 #   ./dev.sh report set up .venv and reproduce the paper's model results (out/model-report/)
 #   ./dev.sh test   set up .venv and run the whole test suite (lint + pytest)
 #   ./dev.sh setup  only set up .venv
-#   ./dev.sh bench  set up .venv with the optional peers (Pinocchio, MuJoCo) and run bench/
+#   ./dev.sh bench  set up .venv (it has the peers Pinocchio and MuJoCo) and run bench/
 # Re-running is cheap: the venv is reused and pip only installs what changed.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -73,7 +73,7 @@ case "${1:-}" in
     shift
     setup
     if [ "$(id -u)" = 0 ] && [ -x scripts/vm-deps.sh ]; then
-      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip"
+      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip (fail under CI)"
     fi
     log "ruff"
     ruff check .

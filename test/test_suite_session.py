@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
+import rosproc
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
 from sensor_msgs.msg import JointState
@@ -57,8 +58,13 @@ STATE_LOST_TIME = 10.0  # s, exo_controller's: longer than any gap a test makes 
 STOP_TIME = 2.0  # s, exo_controller's longest controlled stop
 KP_KNEE = 40.0  # exo_controller's default knee stiffness, N·m/rad
 DEG = math.radians(1.0)
-#: A gap this long (s) in what the always-publishing nodes send means the host stalled.
-STALL = 0.1
+#: The session's watchdogs, s (Session._start): exo_controller's master and state timeouts,
+#: can_driver's reply and command timeouts.
+WATCHDOGS = {"master_timeout": MASTER_TIMEOUT, "state_timeout": 0.5, "reply_timeout": 0.5,
+             "command_timeout": 0.5}
+#: A gap at least this long (s) in what the always-publishing nodes send is a host stall that
+#: can trip a watchdog: the shortest of them. Only such a stall excuses a failure (rerun once).
+STALL = min(WATCHDOGS.values())
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 CONTROL = "exo_controller: control"
 
@@ -503,13 +509,49 @@ def following(session):
     return session
 
 
-def stall_tolerant(test):
-    """Run `test` once more (after restoring the suite) if it failed while the host stalled.
+#: Watchdogs that a stall of one process trips, as the statuses name them (exo_controller's
+#: warnings, can_driver's fault), and the streams whose silence shows that stall. The master
+#: watchdog is left out: the tests stop the master reference on purpose.
+TRIPPED_BY = {"STATE_TIMEOUT": ("/slave/joint_states",),
+              "REPLY_TIMEOUT": ("/sim/joint_states", "/slave/joint_states")}
 
-    The shared machine freezes now and then for up to ~0.4 s (a sleeping process measures
-    it, whatever its priority); a frozen controller is a real fault to the safety layer, so such
-    a failure says nothing about the nodes. A failure without a stall fails at once, and a
-    second failure fails with both stalls reported.
+
+def tripped(s, since, until):
+    """The TRIPPED_BY watchdogs that the statuses of [since, until] report."""
+    names = {w for st in s.statuses(CONTROL, since, until)
+             for w in values(st)["warnings"].split("|")}
+    names |= {values(st)["fault"] for st in s.statuses("can_driver: bus", since, until)}
+    return sorted(names & TRIPPED_BY.keys())
+
+
+def host_stall(s, since, until):
+    """(length, start, what) of the longest stall in [since, until] as the probe saw it: a
+    freeze of the host (neither the controller's commands, 250 Hz faulted or not, nor the
+    plant's true state arrived: "host"), or the silence of a tripped watchdog's input stream
+    (a process or its DDS path stalled: the watchdog's name). A dead node silences only its
+    own stream and trips nothing else."""
+    times = [x.t for topic in ("/slave/joint_commands", "/sim/joint_states")
+             for x in s.rec.since(topic, since, until)]
+    best = (*rosproc.longest_gap(times, since, until), "host")
+    for name in tripped(s, since, until):
+        for topic in TRIPPED_BY[name]:
+            gap = rosproc.longest_gap([x.t for x in s.rec.since(topic, since, until)], since,
+                                      until)
+            best = max(best, (*gap, f"{name} ({topic})"))
+    return best
+
+
+def stall_tolerant(test):
+    """Run `test` once more (after restoring the suite) if it failed while the host stalled
+    long enough to trip a watchdog.
+
+    The shared machine freezes now and then (a sleeping process measures it, whatever its
+    priority); a controller frozen beyond a watchdog is a real fault to the safety layer, so
+    such a failure says nothing about the nodes. A rerun needs a stall (host_stall) of at least
+    STALL (the session's watchdogs, 0.5 s) within the failure window, from the test's start to
+    its failure: a shorter freeze cannot trip a watchdog, and that failure fails at once. Every
+    rerun is reported (a RerunWarning and a line in the terminal summary), and a second
+    failure fails with both stalls reported.
     """
     @functools.wraps(test)
     def run(**fixtures):
@@ -518,11 +560,14 @@ def stall_tolerant(test):
         try:
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as first:
-            stall = s.worst_stall(started)
+            failed = time.monotonic()
+            stall, at, kind = host_stall(s, started, failed)
             if stall < STALL:
                 raise
-            print(f"host stalled {1e3 * stall:.0f} ms during a failure, running again: "
-                  f"{str(first).splitlines()[0]}")
+            what = (str(first).splitlines() or [type(first).__name__])[0]
+            rosproc.report_rerun(
+                f"host stalled {1e3 * stall:.0f} ms ({kind}; ≥ the {STALL:g} s watchdogs) from "
+                f"{at - started:.1f} s into a failed run of {failed - started:.1f} s: {what}")
         s.restore()
         if "following" in fixtures:
             s.ensure_following(RAMP + 1.0 + 4.0)
@@ -530,8 +575,9 @@ def stall_tolerant(test):
         try:
             return test(**fixtures)
         except (AssertionError, pytest.fail.Exception) as second:
+            again = host_stall(s, started, time.monotonic())[0]
             raise AssertionError(f"failed twice (host stalls {1e3 * stall:.0f} ms, then "
-                                 f"{1e3 * s.worst_stall(started):.0f} ms)") from second
+                                 f"{1e3 * again:.0f} ms)") from second
     return run
 
 
@@ -823,12 +869,42 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
 # ----- 8: torque limit --------------------------------------------------------------------
 
 
-def test_commanded_torque_never_exceeds_limit(session):
-    """Over everything recorded: every command |τ| ≤ min(max_effort, torque_limit), finite."""
-    cmds = session.commands(0.0)
-    assert len(cmds) > 10_000
-    assert session.rec.nonfinite_efforts == 0
+@stall_tolerant
+def test_commanded_torque_never_exceeds_limit(healthy):
+    """Knee moves of 40° in 0.4 s (down to 85°, then lifted back to HOME, every 2 s) make the
+    law ask for more than the limit while lifting: the commands reach min(max_effort,
+    torque_limit) and never exceed it, neither here nor over everything this session recorded
+    (whatever ran before), and every effort is finite. Self-contained: it brings its own load,
+    so it passes alone and in any order."""
+    s = healthy
+    s.stop_master()
+    low = (math.radians(85.0), HOME[1])
+
+    def moves(t):
+        k = int(t // 2.0)
+        start, end = (HOME, low) if k % 2 == 0 else (low, HOME)
+        return blend(start, end, 0.4, t - 2.0 * k)
+
+    t0 = time.monotonic()
+    stream = s.stream_master(moves)
+    try:
+        time.sleep(8.0)  # down, up, down, up
+    finally:
+        stream.stop()
+    t1 = time.monotonic()
+    therapist = s.therapist()  # back at HOME for whoever follows
+    try:
+        therapist.home()
+    finally:
+        therapist.stop()
+    mine = s.commands(t0, t1)
+    assert len(mine) > 1000
+    cmds = s.commands(0.0)
+    assert s.rec.nonfinite_efforts == 0
     for j, limit in enumerate(TORQUE_LIMIT):
         peak = max(abs(c.effort[j]) for c in cmds)
-        print(f"{JOINT_NAMES[j]}: peak |τ| {peak:.3f} of {limit:g} N·m over {len(cmds)}")
+        print(f"{JOINT_NAMES[j]}: peak |τ| {peak:.3f} of {limit:g} N·m over {len(cmds)} "
+              f"commands, {max(abs(c.effort[j]) for c in mine):.3f} during the moves")
         assert peak <= limit + 1e-9
+    knee_peak = max(abs(c.effort[0]) for c in mine)
+    assert knee_peak >= 0.95 * TORQUE_LIMIT[0], "the moves never reached the limit"
