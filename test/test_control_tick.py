@@ -390,3 +390,55 @@ def test_an_immediate_stop_from_knee_30_is_zero_torque_within_one_cycle():
     first = loop.trace[start]
     assert first[3] == (0.0, 0.0) and first[4].stop == StopCategory.IMMEDIATE
     assert all(r[3] == (0.0, 0.0) for r in loop.trace[start:])
+
+
+# ----- the master's acceleration, for the model feedforward ----------------------------------
+
+def test_a_sample_estimates_its_acceleration_from_stamped_velocities():
+    """v = A ω cos ωt sampled at 500 Hz: the estimate follows a = −A ω² sin ωt delayed by the
+    filter's time constant (20 ms), within 3 % of the amplitude A ω²."""
+    from exo_ros.control.tick import ACCELERATION_TAU
+
+    sample = JointSample()
+    amplitude, w = math.radians(20.0), 2.0 * math.pi * 0.5
+    worst = 0.0
+    for k in range(2000):
+        t = k * 0.002
+        sample.set(100.0 + t, (0.0, 0.0), (amplitude * w * math.cos(w * t), 0.0), stamp=t)
+        if t > 0.5:
+            expected = -amplitude * w * w * math.sin(w * (t - ACCELERATION_TAU))
+            worst = max(worst, abs(sample.acceleration[0] - expected))
+    assert worst < 0.03 * amplitude * w * w
+
+
+def test_a_gap_in_the_stamps_restarts_the_acceleration_estimate():
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    assert sample.acceleration is None
+    sample.set(0.002, (0.0, 0.0), (0.01, 0.0), stamp=0.002)
+    assert sample.acceleration == pytest.approx((5.0, 0.0))
+    sample.set(0.5, (0.0, 0.0), (1.0, 0.0), stamp=0.5)  # 0.5 s later: no derivative across it
+    assert sample.acceleration is None
+
+
+def test_feedforward_uses_the_masters_estimated_acceleration():
+    """The documented inertial feedforward M(q)·q̈_m: with the acceleration estimated from the
+    master's stamped velocities the knee's 0.5 Hz ±20° tracking error falls about tenfold
+    (measured 1.8° → 0.19° RMS); without an acceleration (the old node never had one) the
+    feedforward did almost nothing (1.8°)."""
+    def rms(feedforward):
+        core = make_core(gains=ControlGains(feedforward=feedforward))
+        core.request_mode(Mode.FOLLOW)
+        centre = (math.radians(45.0), 0.0)
+        loop = ClosedLoop(core, plant_with_passive_stops(SUBJECT2), centre, period=0.002)
+        amplitude, w = math.radians(20.0), 2.0 * math.pi * 0.5
+
+        def master(t):
+            return ((centre[0] + amplitude * math.sin(w * t), 0.0),
+                    (amplitude * w * math.cos(w * t), 0.0))
+
+        loop.run(8.0, master)
+        errors = [master(r[0])[0][0] - r[1][0] for r in loop.trace if r[0] > 4.0]
+        return math.sqrt(sum(e * e for e in errors) / len(errors))
+
+    assert rms(True) < 0.25 * rms(False)

@@ -100,10 +100,23 @@ class ControlSettings:
                 f"ControlSettings.stop_damping={self.stop_damping!r}: two values in (0, 50]")
 
 
-class JointSample:
-    """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s)."""
+#: Time constant (s) of the low-pass on the differentiated velocity that estimates a sample's
+#: acceleration: the estimate lags the true one by about this much.
+ACCELERATION_TAU = 0.02
+#: Samples further apart than this (s) restart the acceleration estimate.
+ACCELERATION_GAP = 0.1
 
-    __slots__ = ("acceleration", "effort", "position", "received_at", "velocity")
+
+class JointSample:
+    """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s).
+
+    `acceleration` is estimated from consecutive velocities and their stamps (the sender's
+    clock, so delivery jitter does not enter the derivative), low-passed with
+    `ACCELERATION_TAU`: JointState carries no acceleration, and the model feedforward needs
+    the master's. None until two samples close enough in time have arrived.
+    """
+
+    __slots__ = ("_stamp", "acceleration", "effort", "position", "received_at", "velocity")
 
     def __init__(self) -> None:
         self.position = (math.nan, math.nan)
@@ -111,12 +124,28 @@ class JointSample:
         self.effort = (math.nan, math.nan)
         self.acceleration: tuple[float, float] | None = None
         self.received_at = -math.inf
+        self._stamp = math.nan
 
     def set(self, now: float, position: Sequence[float], velocity: Sequence[float],
-            effort: Sequence[float] | None = None) -> None:
-        """Store one complete sample received at `now`."""
+            effort: Sequence[float] | None = None, stamp: float | None = None) -> None:
+        """Store one complete sample received at `now`, sent at `stamp` (default: `now`)."""
+        stamp = now if stamp is None else stamp
+        v0, v1 = float(velocity[0]), float(velocity[1])
+        dt = stamp - self._stamp
+        if 0.0 < dt <= ACCELERATION_GAP and math.isfinite(v0) and math.isfinite(v1):
+            p0, p1 = self.velocity
+            raw0, raw1 = (v0 - p0) / dt, (v1 - p1) / dt
+            if self.acceleration is None:
+                self.acceleration = (raw0, raw1) if math.isfinite(raw0 + raw1) else None
+            else:
+                k = dt / (ACCELERATION_TAU + dt)
+                a0, a1 = self.acceleration
+                self.acceleration = (a0 + k * (raw0 - a0), a1 + k * (raw1 - a1))
+        elif not 0.0 < dt <= ACCELERATION_GAP:
+            self.acceleration = None
+        self._stamp = stamp
         self.position = (float(position[0]), float(position[1]))
-        self.velocity = (float(velocity[0]), float(velocity[1]))
+        self.velocity = (v0, v1)
         if effort is not None:
             self.effort = (float(effort[0]), float(effort[1]))
         self.received_at = now

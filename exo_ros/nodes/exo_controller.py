@@ -125,7 +125,8 @@ def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
         seen |= 1 << j
     if seen != 3:
         return False
-    sample.set(now, position, velocity, effort)
+    stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+    sample.set(now, position, velocity, effort, stamp=stamp if stamp > 0.0 else None)
     return True
 
 
