@@ -19,6 +19,7 @@ EXECUTABLES = {
     "exo_record": "exo_ros.cli.exo_record:main",
     "exo_report": "exo_ros.cli.exo_report:main",
     "exo_sim": "exo_ros.cli.exo_sim:main",
+    "exo_estop": "exo_ros.cli.exo_estop:main",
 }
 
 

@@ -377,8 +377,10 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
             *common, *(Parameter(k, value=v) for k, v in CONTROLLER_PARAMS.items())])
         nodes.append(ctrl)
         driver = CanDriverNode(context=context, parameter_overrides=[
-            *common, *bus, *(Parameter(k, value=v) for k, v in DRIVER_PARAMS.items())])
+            *common, *bus, *(Parameter(k, value=v) for k, v in DRIVER_PARAMS.items()),
+            Parameter("estop.startup_wait_s", value=0.0)])
         nodes.append(driver)
+        driver.complete_startup()
         moving = master._start_ns * 1e-9 + start_delay
         deadline = time.time() + 60.0
 

@@ -1,11 +1,17 @@
 """The real device: master leg over CAN, controller, and the slave leg's CAN driver.
 
     sudo ip link set can0 up type can bitrate 1000000
+    exo_estop --heartbeat          # in its own terminal, first: the software e-stop
     ros2 launch exo_ros hardware.launch.py patient:=/path/to/patient.yaml
 
 The master leg's frame reads its motors in passive MIT mode (kp = kd = t_ff = 0) on
 `master_channel` (default can1, a second bus); the slave leg's motors are on the device file's
 bus (can0). Check the e-stop and the joint signs with the patient out of the device first.
+
+The e-stop deadman is on (`estop.heartbeat_timeout`, HEARTBEAT_TIMEOUT): can_driver and
+exo_controller treat /estop silence as a press, so `exo_estop --heartbeat` must run and be
+released before the driver starts (else it stays out of motor mode until released and
+`ros2 service call /can_driver/reset std_srvs/srv/Trigger`).
 """
 
 from launch.actions import DeclareLaunchArgument
@@ -14,6 +20,9 @@ from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
 from launch import LaunchDescription
+
+#: s without an /estop message before the driver and the controller treat it as pressed.
+HEARTBEAT_TIMEOUT = 0.5
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -30,9 +39,10 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("mode", default_value="gravity",
                               description="exo_controller start mode (follow after checks)"),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
-             parameters=files),
+             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),
         Node(package="exo_ros", executable="exo_controller", name="exo_controller",
-             output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode")}]),
+             output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode"),
+                                                   "estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),
         Node(package="exo_ros", executable="master_leg", name="master_leg", output="screen",
              parameters=[*files, {"source": "can",
                                   "master_bus.interface": "socketcan",

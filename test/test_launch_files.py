@@ -81,3 +81,12 @@ def test_sim_launch_uses_socketcan_vcan0(monkeypatch):
 def test_hardware_master_reads_its_own_frame_passively(monkeypatch):
     master = nodes_of(load(monkeypatch, "hardware"))["master_leg"]
     assert master["parameters"][-1]["source"] == "can"
+
+
+def test_hardware_turns_the_estop_deadman_on(monkeypatch):
+    from exo_ros.nodes.common import heartbeat_param
+
+    nodes = nodes_of(load(monkeypatch, "hardware"))
+    for exe in ("can_driver", "exo_controller"):
+        timeout = nodes[exe]["parameters"][-1]["estop.heartbeat_timeout"]
+        assert timeout > 0.0 and heartbeat_param().reason(timeout) == ""

@@ -165,9 +165,11 @@ def run_session(args: argparse.Namespace) -> int:
             # One process, three busy threads: allow for GIL and host pauses (the real motors
             # reply within a millisecond; the 20 ms default is for them).
             Parameter("reply_timeout", value=SIM_TIMEOUT),
-            Parameter("command_timeout", value=SIM_TIMEOUT)])
+            Parameter("command_timeout", value=SIM_TIMEOUT),
+            # No e-stop publisher in a simulated session: nothing to wait for.
+            Parameter("estop.startup_wait_s", value=0.0)])
         nodes.append(driver)
-        if driver.lifecycle_state() != "active":
+        if driver.complete_startup() != "active":
             raise ConfigError("can_driver did not become active (see its log above)")
         controller = ExoControllerNode(parameter_overrides=[
             Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),

@@ -6,9 +6,13 @@ deactivate zero torque, then exit motor mode
 cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, exit, close
 
 Subscribes /slave/joint_commands (JointState: effort N·m, optional position/velocity for the
-motor-side impedance with the configured gains; matched by joint name) and /estop (Bool,
-transient-local). Publishes /slave/joint_states at the bus cycle rate and /diagnostics.
-With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to active.
+motor-side impedance with the configured gains; matched by joint name) and /estop (Bool, from
+a volatile or a transient-local publisher; with `estop.heartbeat_timeout`, silence is a press).
+Publishes /slave/joint_states at the bus cycle rate and /diagnostics.
+With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to active, on
+its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop state
+and does not start while the e-stop is engaged (or, with the deadman on, silent). An autostart
+stopped by the e-stop is never retried: release it, then `~/reset` or configure/activate.
 """
 
 from __future__ import annotations
@@ -20,7 +24,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.bus import BusOpenError, open_bus
@@ -28,13 +31,16 @@ from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.device import Device
 from exo_ros.nodes.common import (
-    ESTOP_QOS,
     STATE_QOS,
     DeclaredParameters,
+    EstopInput,
     ParamSpec,
     declare_device,
     declare_patient,
+    heartbeat_param,
+    make_executor,
     run_node,
+    steady_timer,
 )
 from exo_ros.patient import ConfigError, Patient
 
@@ -47,6 +53,10 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
         ParamSpec("autostart", True, "configure and activate on start-up", read_only=True),
         ParamSpec("autostart_retry_s", 1.0, "with autostart: retry a failed configure every this "
                   "many s (motors not powered yet); 0 = give up", (0.0, 60.0), read_only=True),
+        ParamSpec("estop.startup_wait_s", 2.0, "with autostart: s to wait for the /estop state "
+                  "before starting (pressed, or silent with the deadman on: no start); ends "
+                  "with the first message; DDS discovery takes 1-2 s on a loaded host",
+                  (0.0, 30.0), read_only=True),
         ParamSpec("rate_hz", 500.0, "bus cycle rate: one command and one reply per motor",
                   (10.0, 1900.0), read_only=True),
         ParamSpec("command_timeout", 0.05, "s without a fresh command → zero torque (WARN)",
@@ -63,6 +73,7 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (25.0, 130.0), read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
+        heartbeat_param(),
     ]
     for joint in joints:
         specs += [
@@ -90,9 +101,10 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().warning("no patient file: torques limited by the device only")
         self.params = DeclaredParameters(self, driver_params(self.device.joints))
         self.driver: MotorDriver | None = None
-        self.estop_engaged = False
         self._timer = None
-        self._diag_timer = None
+        # From the start: the e-stop's state is reported while unconfigured too.
+        self._diag_timer = steady_timer(self, 1.0 / self.params["diagnostics_rate_hz"],
+                                        self._publish_diag)
         self._states_pub = None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._cycle_times: list[float] = []
@@ -100,23 +112,93 @@ class CanDriverNode(LifecycleNode):
         self._last_cycle = math.nan
         self._max_period = 0.0
         self.create_subscription(JointState, "/slave/joint_commands", self._on_command, STATE_QOS)
-        self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_QOS)
+        # Silent from the start: the start-up wait decides (no message in it = refuse).
+        self.estop = EstopInput(self, self._on_estop, self.params["estop.heartbeat_timeout"],
+                                first_message_grace=self.params["estop.startup_wait_s"])
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._retry_timer = None
+        self._startup_timer = None
+        self.autostart_refused = ""  # why the e-stop stopped the autostart ("" = it did not)
         if self.params["autostart"]:
-            self._autostart()
+            # Not here: before the first spin no /estop message can have arrived.
+            wait = self.params["estop.startup_wait_s"]
+            self._startup_deadline = time.monotonic() + wait
+            self._startup_timer = steady_timer(self, 0.02, self._startup_step)
+            self.get_logger().info(f"waiting up to {wait:g} s for the /estop state before "
+                                   "starting")
+
+    @property
+    def estop_engaged(self) -> bool:
+        """The e-stop is pressed (or its heartbeat is lost)."""
+        return self.estop.engaged
 
     def lifecycle_state(self) -> str:
         """The current lifecycle state label (unconfigured, inactive, active, ...)."""
         return self._state_machine.current_state[1]
 
+    @property
+    def startup_pending(self) -> bool:
+        """The autostart still waits for the e-stop state (its first step has not run)."""
+        return self._startup_timer is not None
+
+    def complete_startup(self, timeout: float = 30.0) -> str:
+        """Spin this node alone until the autostart has run; the lifecycle state after it.
+
+        For in-process sessions (exo_sim, benches) that need the driver started before they
+        build the other nodes.
+        """
+        executor = make_executor(False, self.context)
+        executor.add_node(self)
+        try:
+            deadline = time.monotonic() + timeout
+            while self.startup_pending and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            executor.remove_node(self)
+        return self.lifecycle_state()
+
+    def _startup_step(self) -> None:
+        """Polled on the first spins: start once the e-stop state is known or the wait ends."""
+        estop = self.estop
+        if not (estop.received or estop.engaged) and time.monotonic() < self._startup_deadline:
+            return
+        self.destroy_timer(self._startup_timer)
+        self._startup_timer = None
+        wait = self.params["estop.startup_wait_s"]
+        if not estop.received and not estop.engaged:
+            if estop.heartbeat_timeout > 0.0:
+                self._refuse_autostart(f"no /estop heartbeat within {wait:g} s (deadman on: "
+                                       "silence is a press; is exo_estop --heartbeat running?)")
+                return
+            self.get_logger().warning(f"no /estop message within {wait:g} s: starting without "
+                                      "an e-stop state (no e-stop publisher yet?)")
+        self._autostart()
+
+    def _refuse_autostart(self, why: str) -> None:
+        """The e-stop stops the autostart for good: only an operator starts it again."""
+        if self._retry_timer is not None:
+            self.destroy_timer(self._retry_timer)
+            self._retry_timer = None
+        self.autostart_refused = why
+        self.get_logger().error(
+            f"autostart refused: {why}; motors left out of motor mode. Release the e-stop, "
+            "then call ~/reset (std_srvs/Trigger) or configure/activate the lifecycle node")
+
     def _autostart(self) -> None:
-        """Configure and activate; with autostart_retry_s, keep trying until the motors answer."""
+        """Configure and activate; with autostart_retry_s, keep trying until the motors answer,
+        unless the e-stop is engaged: that refusal is final (`_refuse_autostart`).
+        """
+        if self.estop_engaged:
+            self._refuse_autostart(f"e-stop {self.estop.describe()}")
+            return
         if self.lifecycle_state() == "unconfigured":
             self.trigger_configure()
-        if self.lifecycle_state() == "inactive":
+        if self.lifecycle_state() == "inactive" and not self.estop_engaged:
             self.trigger_activate()
+        if self.estop_engaged and self.lifecycle_state() != "active":
+            self._refuse_autostart(f"e-stop {self.estop.describe()}")
+            return
         retry = self.params["autostart_retry_s"]
         if self.lifecycle_state() == "active" or retry <= 0.0:
             if self._retry_timer is not None:
@@ -125,12 +207,18 @@ class CanDriverNode(LifecycleNode):
             return
         if self._retry_timer is None:
             self.get_logger().warning(f"autostart: retrying every {retry:g} s")
-            self._retry_timer = self.create_timer(retry, self._autostart)
+            self._retry_timer = steady_timer(self, retry, self._autostart)
 
     # ----- lifecycle ------------------------------------------------------------------------
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Open the bus and check every motor answers (→ inactive, or stay unconfigured)."""
+        """Open the bus and check every motor answers (→ inactive, or stay unconfigured).
+
+        Refused while the e-stop is engaged: the check enters motor mode.
+        """
+        if self.estop_engaged:
+            self.get_logger().error(f"configure refused: e-stop {self.estop.describe()}")
+            return TransitionCallbackReturn.FAILURE
         p = self.params
         bus_cfg = self.device.bus
         try:
@@ -161,7 +249,6 @@ class CanDriverNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._states_pub = self.create_publisher(JointState, "/slave/joint_states", STATE_QOS)
         self._timer = self.create_timer(1.0 / p["rate_hz"], self._on_cycle)
-        self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate_hz"], self._publish_diag)
         self.get_logger().info(
             f"configured: {bus_cfg.interface}:{bus_cfg.channel}, motors "
             + ", ".join(f"{j}=id {m.can_id} ({m.spec.model})"
@@ -179,6 +266,7 @@ class CanDriverNode(LifecycleNode):
         except CanbusError as exc:
             self.get_logger().error(f"activate failed: {exc}")
             return TransitionCallbackReturn.FAILURE
+        self.autostart_refused = ""
         self.get_logger().info("active: motor mode on, torque ramping in")
         return super().on_activate(state)
 
@@ -205,10 +293,9 @@ class CanDriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _teardown(self) -> None:
-        for timer in (self._timer, self._diag_timer):
-            if timer is not None:
-                self.destroy_timer(timer)
-        self._timer = self._diag_timer = None
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        self._timer = None
         if self._states_pub is not None:
             self.destroy_publisher(self._states_pub)
             self._states_pub = None
@@ -239,14 +326,16 @@ class CanDriverNode(LifecycleNode):
                 msg.position[i] if msg.position else None,
                 msg.velocity[i] if msg.velocity else None)
 
-    def _on_estop(self, msg: Bool) -> None:
-        if msg.data and not self.estop_engaged:
-            self.get_logger().error("E-STOP: zero torque, motor mode off (latched until "
-                                    "re-activation)")
-            if self.driver is not None and self.driver.state in (DriverState.ENABLED,
-                                                                 DriverState.FAULT):
-                self.driver.estop()
-        self.estop_engaged = bool(msg.data)
+    def _on_estop(self, engaged: bool) -> None:
+        if not engaged:
+            return
+        if self._retry_timer is not None:  # a release must not let the retries start it
+            self._refuse_autostart(f"e-stop {self.estop.describe()} while retrying")
+        self.get_logger().error(f"E-STOP ({self.estop.describe()}): zero torque, motor mode "
+                                "off (latched until re-activation)")
+        if self.driver is not None and self.driver.state in (DriverState.ENABLED,
+                                                             DriverState.FAULT):
+            self.driver.estop()
 
     def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         state = self.lifecycle_state()
@@ -267,6 +356,8 @@ class CanDriverNode(LifecycleNode):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         driver = self.driver
+        if self.autostart_refused and self.lifecycle_state() != "active":
+            return self._restart(response)
         if driver is None or driver.state is not DriverState.FAULT:
             response.success = False
             response.message = "nothing to reset"
@@ -282,6 +373,21 @@ class CanDriverNode(LifecycleNode):
             return response
         response.success, response.message = True, "fault cleared, torque ramping in"
         self.get_logger().warning(response.message)
+        return response
+
+    def _restart(self, response: Trigger.Response) -> Trigger.Response:
+        """~/reset after the e-stop refused the autostart: the operator's start."""
+        if self.estop_engaged:
+            response.success = False
+            response.message = f"e-stop {self.estop.describe()}: release it first"
+            return response
+        self.get_logger().warning("~/reset: starting (autostart was refused by the e-stop)")
+        self.autostart_refused = ""
+        self._autostart()
+        response.success = self.lifecycle_state() == "active"
+        response.message = ("started: motor mode on, torque ramping in" if response.success
+                            else "start failed (see the log); retrying"
+                            if self._retry_timer is not None else "start failed (see the log)")
         return response
 
     def _on_cycle(self) -> None:
@@ -319,11 +425,13 @@ class CanDriverNode(LifecycleNode):
 
     def _publish_diag(self) -> None:
         driver = self.driver
-        if driver is None:
-            return
-        now = time.monotonic()
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
+        if driver is None:  # unconfigured: only the e-stop
+            arr.status.append(self.estop.status("can_driver: e-stop"))
+            self._diag_pub.publish(arr)
+            return
+        now = time.monotonic()
         times = [t for t in self._cycle_times if now - t <= 1.0]
         rate = len(times) / 1.0
         c = driver.counters
@@ -345,6 +453,7 @@ class CanDriverNode(LifecycleNode):
             estop=self.estop_engaged)
         self._max_period = 0.0
         arr.status.append(bus)
+        arr.status.append(self.estop.status("can_driver: e-stop"))
         for joint, st in driver.status.items():
             age = st.reply_age(now)
             lvl, msg = OK, "ok"

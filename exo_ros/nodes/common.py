@@ -14,11 +14,13 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -26,11 +28,14 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.timer import Timer
+from std_msgs.msg import Bool
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
 from exo_ros.patient import (
@@ -43,10 +48,16 @@ from exo_ros.patient import (
 #: Joint states and commands: reliable, shallow (a late sample is worse than none at 500 Hz).
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
-#: The e-stop is latched for late joiners: transient-local, reliable, depth 1.
+#: The e-stop is latched for late joiners: transient-local, reliable, depth 1. Publishers
+#: use it (exo_estop); a subscription with it alone would hear no volatile publisher (`ros2
+#: topic pub /estop ...`), so listeners use `EstopInput` (this and `ESTOP_VOLATILE_QOS`).
 ESTOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL,
                        history=HistoryPolicy.KEEP_LAST)
+#: The e-stop subscription every publisher is compatible with (volatile or transient-local).
+ESTOP_VOLATILE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE,
+                                history=HistoryPolicy.KEEP_LAST)
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -226,6 +237,139 @@ def declare_device(node: Node) -> Device:
                                                    spec.descriptor()).value
     source = path or ("device parameters" if params else str(config_path("exoskeleton.yaml")))
     return validate_device(merged, source)
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
+    """A timer on the steady clock: loops and watchdogs never depend on ROS time.
+
+    On the node's ROS clock a timer stops when `use_sim_time` is set and no /clock arrives:
+    the bus cycle, the command timeout and the reply checks would stop while the motors keep
+    their last torque.
+    """
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+SIM_TIME_REFUSED = ("use_sim_time: true is refused: this node drives the motors on the steady "
+                    "clock and stamps with the system clock; a simulated /clock must never pace "
+                    "or stamp it")
+
+
+def refuse_sim_time(node: Node) -> None:
+    """`use_sim_time: true` stops the node at start (ConfigError) and is refused at run time."""
+    if node.get_parameter("use_sim_time").value is True:
+        raise ConfigError(f"node {node.get_name()}: {SIM_TIME_REFUSED}")
+
+    def check(params: Sequence[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == "use_sim_time" and param.value is True:
+                return SetParametersResult(successful=False, reason=SIM_TIME_REFUSED)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(check)
+
+
+#: Shortest heartbeat timeout accepted (the deadman check runs at 20 Hz).
+MIN_HEARTBEAT_TIMEOUT = 0.1
+
+
+def _heartbeat_check(value: float) -> str:
+    if 0.0 < value < MIN_HEARTBEAT_TIMEOUT:
+        return (f"estop.heartbeat_timeout: {value:g} s: 0 (off) or at least "
+                f"{MIN_HEARTBEAT_TIMEOUT:g} s")
+    return ""
+
+
+def heartbeat_param() -> ParamSpec:
+    """`estop.heartbeat_timeout`, the same in every node that listens to /estop."""
+    return ParamSpec("estop.heartbeat_timeout", 0.0, "s without any /estop message → treated as "
+                     "pressed (deadman: run `exo_estop --heartbeat`); 0 = off", (0.0, 10.0),
+                     read_only=True, check=_heartbeat_check)
+
+
+class EstopInput:
+    """/estop from any publisher, with the optional heartbeat deadman.
+
+    Two subscriptions feed one handler: a volatile one (every reliable publisher is compatible
+    with it: `ros2 topic pub /estop std_msgs/Bool "data: true"`) and a transient-local one
+    (the latched value of a publisher that was there first). A message heard twice is
+    harmless: the state is a level, and `on_change` runs only when `engaged` changes. With
+    `heartbeat_timeout` > 0, no message for that long counts as pressed (logged once); before
+    the first message the silence may last `first_message_grace` (DDS discovery of a running
+    publisher takes 1-2 s on a loaded host) before it counts.
+    """
+
+    def __init__(self, node: Node, on_change: Callable[[bool], None],
+                 heartbeat_timeout: float = 0.0, first_message_grace: float = 5.0) -> None:
+        self.node = node
+        self.heartbeat_timeout = heartbeat_timeout
+        self._grace = max(first_message_grace - heartbeat_timeout, 0.0)
+        self.pressed = False
+        self.received = False  # any message since the node started
+        self.heartbeat_lost = False
+        self._last_message = self._last_check = time.monotonic()
+        self._on_change = on_change
+        self.subscriptions = [node.create_subscription(Bool, "/estop", self._on_message, qos)
+                              for qos in (ESTOP_VOLATILE_QOS, ESTOP_QOS)]
+        self._timer = (steady_timer(node, 0.05, self.check_heartbeat)
+                       if heartbeat_timeout > 0.0 else None)
+
+    @property
+    def engaged(self) -> bool:
+        """Pressed, or the heartbeat is lost."""
+        return self.pressed or self.heartbeat_lost
+
+    def describe(self) -> str:
+        """What the e-stop input says, for logs and diagnostics."""
+        if self.heartbeat_lost:
+            if not self.received:
+                return (f"no /estop heartbeat since the start "
+                        f"({self.heartbeat_timeout + self._grace:g} s)")
+            return f"heartbeat lost: no /estop message for {self.heartbeat_timeout:g} s"
+        if self.pressed:
+            return "pressed"
+        return "released" if self.received else "no /estop message yet"
+
+    def _on_message(self, msg: Bool) -> None:
+        before = self.engaged
+        self._last_message = time.monotonic()
+        self.received = True
+        if self.heartbeat_lost:
+            self.heartbeat_lost = False
+            self.node.get_logger().warning("/estop heartbeat back "
+                                           f"({'pressed' if msg.data else 'released'})")
+        self.pressed = bool(msg.data)
+        if self.engaged != before:
+            self._on_change(self.engaged)
+
+    def check_heartbeat(self) -> None:
+        """The deadman: no message within the timeout is a press (steady timer, 20 Hz)."""
+        now = time.monotonic()
+        blocked = now - self._last_check > 0.5 * self.heartbeat_timeout
+        self._last_check = now
+        if self.heartbeat_timeout <= 0.0 or self.heartbeat_lost or blocked:
+            # After a long callback (a blocking configure) messages may still be queued:
+            # silence counts only while the node was spinning.
+            return
+        silence = now - self._last_message - (0.0 if self.received else self._grace)
+        if silence > self.heartbeat_timeout:
+            before = self.engaged
+            self.heartbeat_lost = True
+            self.node.get_logger().error(f"E-STOP: {self.describe()}: treated as pressed")
+            if not before:
+                self._on_change(True)
+
+    def status(self, name: str) -> DiagnosticStatus:
+        """ERROR while engaged, WARN before the first message, else OK."""
+        level = (DiagnosticStatus.ERROR if self.engaged else
+                 DiagnosticStatus.OK if self.received else DiagnosticStatus.WARN)
+        status = DiagnosticStatus(level=level, name=name, message=self.describe(),
+                                  hardware_id="/estop")
+        status.values = [KeyValue(key="engaged", value=str(self.engaged)),
+                         KeyValue(key="heartbeat_timeout_s", value=f"{self.heartbeat_timeout:g}"),
+                         KeyValue(key="age_s",
+                                  value=f"{time.monotonic() - self._last_message:.2f}"
+                                  if self.received else "inf")]
+        return status
 
 
 def init_rclpy(args: list[str] | None = None) -> None:

@@ -17,7 +17,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from exo_ros.control import ControlGains, Controller, EngageBlend, Mode, holding_feasible
@@ -26,12 +25,13 @@ from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
-    ESTOP_QOS,
     STATE_QOS,
     DeclaredParameters,
+    EstopInput,
     ParamSpec,
     declare_device,
     declare_patient,
+    heartbeat_param,
     run_node,
 )
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
@@ -68,6 +68,7 @@ def controller_params() -> list[ParamSpec]:
                   "fault", b["tracking_time"], read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
+        heartbeat_param(),
     ]
     defaults = ControlGains()
     for i, joint in enumerate(JOINT_NAMES):
@@ -159,7 +160,7 @@ class ExoControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
-        self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_QOS)
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(self.period, self._tick)
         self.create_timer(1.0 / p["diagnostics_rate_hz"], self._publish_diag)
@@ -196,10 +197,11 @@ class ExoControllerNode(Node):
     def _on_slave(self, msg: JointState) -> None:
         self.slave.update(msg, time.monotonic())
 
-    def _on_estop(self, msg: Bool) -> None:
-        if msg.data and not self.estop:
-            self.get_logger().error("E-STOP: zero torque, latched until ~/reset")
-        self.estop = bool(msg.data)
+    def _on_estop(self, engaged: bool) -> None:
+        if engaged:
+            self.get_logger().error(f"E-STOP ({self.estop_input.describe()}): zero torque, "
+                                    "latched until ~/reset")
+        self.estop = engaged
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -351,6 +353,7 @@ class ExoControllerNode(Node):
         arr.status.append(status)
         arr.status.append(self._saturation_status(out))
         arr.status.append(self._model_status())
+        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         self.diag_pub.publish(arr)
 
     def _saturation_status(self, out: Any) -> DiagnosticStatus:
