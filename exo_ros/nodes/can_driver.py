@@ -13,6 +13,8 @@ With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to
 its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop state
 and does not start while the e-stop is engaged (or, with the deadman on, silent). An autostart
 stopped by the e-stop is never retried: release it, then `~/reset` or configure/activate.
+Every timer runs on the steady clock, and `use_sim_time: true` is refused (start and run time):
+a simulated /clock can neither stop the bus cycle and its watchdogs nor stamp its messages.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from exo_ros.nodes.common import (
     declare_patient,
     heartbeat_param,
     make_executor,
+    refuse_sim_time,
     run_node,
     steady_timer,
 )
@@ -90,6 +93,7 @@ class CanDriverNode(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("can_driver", **kwargs)
+        refuse_sim_time(self)
         self.device: Device = declare_device(self)
         self.patient: Patient | None
         try:
@@ -248,7 +252,7 @@ class CanDriverNode(LifecycleNode):
             self.driver = None
             return TransitionCallbackReturn.FAILURE
         self._states_pub = self.create_publisher(JointState, "/slave/joint_states", STATE_QOS)
-        self._timer = self.create_timer(1.0 / p["rate_hz"], self._on_cycle)
+        self._timer = steady_timer(self, 1.0 / p["rate_hz"], self._on_cycle)
         self.get_logger().info(
             f"configured: {bus_cfg.interface}:{bus_cfg.channel}, motors "
             + ", ".join(f"{j}=id {m.can_id} ({m.spec.model})"

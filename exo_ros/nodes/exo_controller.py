@@ -32,7 +32,9 @@ from exo_ros.nodes.common import (
     declare_device,
     declare_patient,
     heartbeat_param,
+    refuse_sim_time,
     run_node,
+    steady_timer,
 )
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
@@ -120,6 +122,7 @@ class ExoControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("exo_controller", **kwargs)
+        refuse_sim_time(self)
         device = declare_device(self)
         motor_limits = device.torque_limits()
         self.patient = declare_patient(self, motor_limits)
@@ -162,8 +165,8 @@ class ExoControllerNode(Node):
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
         self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_timer(self.period, self._tick)
-        self.create_timer(1.0 / p["diagnostics_rate_hz"], self._publish_diag)
+        steady_timer(self, self.period, self._tick)
+        steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
         self.get_logger().info(
             f"patient {self.patient.id} ({self.patient.mass_kg:g} kg, "
             f"{self.patient.height_m:g} m), mode {p['mode']}, {p['rate_hz']:g} Hz, torque "

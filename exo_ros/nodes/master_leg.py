@@ -40,6 +40,7 @@ from exo_ros.nodes.common import (
     declare_device,
     declare_patient,
     run_node,
+    steady_timer,
 )
 from exo_ros.patient import ConfigError
 
@@ -129,8 +130,8 @@ class MasterLegNode(Node):
         self.achieved_rate_hz = 0.0
         tick = self._tick_trajectory if self.source == "trajectory" else self._tick_can
         self._start_ns = self.get_clock().now().nanoseconds
-        self._timer = self.create_timer(1.0 / self.rate_hz, tick)
-        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._timer = steady_timer(self, 1.0 / self.rate_hz, tick)
+        self._diag_timer = steady_timer(self, 1.0, self._publish_diagnostics)
         self.get_logger().info(
             f"master_leg: source {self.source} at {self.rate_hz:g} Hz, "
             + (f"exercise {self.exercise.name} (rom_scale {p['rom_scale']:g}, "

@@ -33,6 +33,7 @@ from exo_ros.nodes.common import (
     declare_device,
     declare_patient,
     run_node,
+    steady_timer,
 )
 from exo_ros.patient import ConfigError, Patient
 from exo_ros.sim.plant import PlantDivergedError, SimulatedPlant, rest_pose
@@ -162,9 +163,9 @@ class SimPlantNode(Node):
         self._window: tuple[float, int, int, int] | None = None  # time, steps, overruns, skipped
         self.joint_pub = self.create_publisher(JointState, "/sim/joint_states", STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.step_timer = self.create_timer(1.0 / v["rate_hz"], self._tick)
-        self.create_timer(1.0 / v["publish_rate_hz"], self._publish_state)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.step_timer = steady_timer(self, 1.0 / v["rate_hz"], self._tick)
+        steady_timer(self, 1.0 / v["publish_rate_hz"], self._publish_state)
+        steady_timer(self, 1.0, self._publish_diagnostics)
         self.get_logger().info(
             f"sim_plant on {bus_cfg.interface}:{bus_cfg.channel}, patient "
             f"{self.patient.id} (mass ×{v['plant.mass_scale']:g}), motors "
