@@ -329,3 +329,13 @@ def test_can_source_reads_passive_motors_and_never_publishes_stale(tmp_path: Pat
     assert rc == 0, node.logs()
     assert sorted(set(motors.exits)) == [1, 2], "exit motor mode not sent on shutdown"
     assert all(not e.motor_mode for e in motors.emus.values())
+
+
+def test_can_source_on_the_slaves_bus_and_ids_is_an_error(tmp_path: Path) -> None:
+    """Its zero-gain frames would interleave with can_driver's commands to the slave."""
+    rc, err = _run_to_failure(tmp_path, "source:=can", "bus.interface:=udp_multicast",
+                              f"bus.channel:={GROUP}")
+    assert rc == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert f"ids [1, 2] are the slave leg's motors on its bus udp_multicast:{GROUP}" in lines[0]

@@ -201,3 +201,29 @@ def test_bad_configuration_exits_2_with_one_line(tmp_path, case, expected) -> No
     assert code == 2, log
     assert expected in log and "Traceback" not in log
     assert len(log.strip().splitlines()) == 1, log
+
+
+@pytest.mark.parametrize(("interface", "channel", "simulated"), [
+    ("virtual", "any", True), ("udp_multicast", "239.74.163.2", True),
+    ("socketcan", "vcan0", True), ("socketcan", "vcan_test", True),
+    ("socketcan", "can0", False), ("socketcan", "can1", False), ("pcan", "PCAN_USBBUS1", False),
+])
+def test_only_simulated_buses_are_accepted_by_default(interface, channel, simulated) -> None:
+    from exo_ros.nodes.sim_plant import is_simulated_bus
+
+    assert is_simulated_bus(interface, channel) is simulated
+
+
+@pytest.mark.parametrize("allow", [False, True])
+def test_a_real_bus_is_refused_unless_allowed(tmp_path, allow) -> None:
+    """The device file's default bus is socketcan:can0: the plant would answer as the motors."""
+    extra = ["-p", "allow_real_bus:=true"] if allow else []
+    proc = start_node(tmp_path / "real.log", "-p", f"patient_file:={PATIENT}", *extra)
+    try:
+        code = proc.wait(30)
+    finally:
+        stop(proc)
+    log = (tmp_path / "real.log").read_text()
+    assert code == 2 and "Traceback" not in log, log
+    refused = "bus socketcan:can0 may carry real motors" in log
+    assert refused is not allow, log  # allowed: it tries to open can0 (not on this host)

@@ -112,7 +112,6 @@ class MasterLegNode(Node):
         self.exercises_file = ""
         self._reader = None
         self._bus = None
-        self._warnings: list[str] = []
         if self.source == "trajectory":
             self._setup_trajectory()
         else:
@@ -138,8 +137,6 @@ class MasterLegNode(Node):
                f"start_delay {p['start_delay']:g} s)" if self.exercise is not None else
                f"bus {p['master_bus.interface']}:{p['master_bus.channel']} ids "
                f"{p['master_ids.knee']}/{p['master_ids.ankle']}"))
-        for warning in self._warnings:
-            self.get_logger().warning(warning)
 
     # ----- set-up -----------------------------------------------------------------------------
 
@@ -178,10 +175,11 @@ class MasterLegNode(Node):
         same_bus = (interface, channel) == (self.device.bus.interface, self.device.bus.channel)
         shared = sorted(set(ids.values()) & {m.can_id for m in self.device.motors.values()})
         if same_bus and shared:
-            self._warnings.append(
-                f"master frame uses ids {shared} on the slave's bus {interface}:{channel}: if a "
-                "can_driver commands the slave there, both send to the same motors; give the "
-                "master frame its own bus (master_bus.*) or ids (master_ids.*)")
+            # Its zero-gain frames would interleave with can_driver's commands to the slave.
+            raise ConfigError(
+                f"node master_leg: parameter master_ids: ids {shared} are the slave leg's "
+                f"motors on its bus {interface}:{channel}: the master frame would command the "
+                "slave's motors; give it its own bus (master_bus.*) or ids (master_ids.*)")
         try:
             self._bus = open_bus(interface, channel, self.device.bus.bitrate,
                                  protocol.can_filters())
@@ -279,8 +277,6 @@ class MasterLegNode(Node):
                 dt > 0.5 and published0 > 0:
             level, message = DiagnosticStatus.WARN, (
                 f"rate {self.achieved_rate_hz:.1f} Hz below {self.rate_hz:g} Hz")
-        if self._warnings and level == DiagnosticStatus.OK:
-            level, message = DiagnosticStatus.WARN, self._warnings[0]
         status = DiagnosticStatus(level=level, name="master_leg", message=message,
                                   hardware_id=f"master_leg/{self.source}",
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])

@@ -5,7 +5,8 @@ a virtual or a udp_multicast bus), and the leg it moves is the patient model, op
 or lighter than the controller's (`plant.mass_scale`) so that model error shows. Faults are
 parameters that can be changed at run time (`ros2 param set /sim_plant fault.knee.drop_replies
 true`). Publishes the true state on /sim/joint_states and timing, traffic and faults on
-/diagnostics (1 Hz).
+/diagnostics (1 Hz). It refuses a bus that may carry real motors (anything but `virtual`,
+`udp_multicast` or a `vcan*` channel: it would answer in their place) unless `allow_real_bus`.
 
     ros2 run exo_ros sim_plant --ros-args -p bus.channel:=vcan0
         -p patient_file:=config/patients/subject2_65kg_170cm.yaml    (one line)
@@ -56,9 +57,17 @@ PASSIVE_RANGE = {"knee": (math.radians(-5.0), math.radians(150.0)),
                  "ankle": (math.radians(-42.0), math.radians(25.0))}
 
 
+def is_simulated_bus(interface: str, channel: str) -> bool:
+    """A bus no real motor can be on: python-can virtual, udp_multicast, or a vcan channel."""
+    return interface in ("virtual", "udp_multicast") or channel.startswith("vcan")
+
+
 def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[ParamSpec]:
     """The node's parameter table; descriptions are the documentation (`ros2 param describe`)."""
     specs = [
+        ParamSpec("allow_real_bus", False, "answer as the motors on a bus that may carry real "
+                  "ones (anything but virtual, udp_multicast or a vcan* channel): a bench with "
+                  "no motors attached only", read_only=True),
         ParamSpec("rate_hz", 1000.0, "physics step and bus polling rate (dt = 1/rate_hz), Hz",
                   (50.0, 5000.0), read_only=True),
         ParamSpec("publish_rate_hz", 100.0, "rate of /sim/joint_states, Hz", (1.0, 1000.0),
@@ -136,6 +145,12 @@ class SimPlantNode(Node):
         leg = JointSpaceLeg(self.patient.leg_model().scaled(v["plant.mass_scale"]),
                             JointFrame(self.patient.thigh_pitch))
         bus_cfg = self.device.bus
+        if not (v["allow_real_bus"] or is_simulated_bus(bus_cfg.interface, bus_cfg.channel)):
+            raise ConfigError(
+                f"node sim_plant: bus {bus_cfg.interface}:{bus_cfg.channel} may carry real "
+                "motors and the plant would answer in their place: use bus.interface:=virtual "
+                "or udp_multicast, or a vcan channel (bus.channel:=vcan0); -p "
+                "allow_real_bus:=true only on a bench with no motors attached")
         try:
             self.bus = open_bus(bus_cfg.interface, bus_cfg.channel, bus_cfg.bitrate)
         except BusOpenError as exc:
