@@ -35,6 +35,9 @@ KNEE_POSITION_BOUNDS = (math.radians(-10.0), math.radians(150.0))
 ANKLE_POSITION_BOUNDS = (math.radians(-60.0), math.radians(40.0))
 POSITION_BOUNDS = {"knee": KNEE_POSITION_BOUNDS, "ankle": ANKLE_POSITION_BOUNDS}
 MAX_JOINT_VELOCITY = 10.0  # rad/s
+#: A patient range of motion must exceed this: the safety layer's soft limits lie 5° inside
+#: each end (exo_ros.safety.limits.DEFAULT_MARGIN).
+MIN_RANGE_OF_MOTION = math.radians(10.0)
 
 
 class ConfigError(ValueError):
@@ -161,11 +164,14 @@ def validate_patient(
     params: Mapping[str, Any],
     source: str = "<parameters>",
     motor_torque_limits: Mapping[str, float] | None = None,
+    position_ranges: Mapping[str, tuple[float, float]] | None = None,
 ) -> Patient:
     """Validate flat (dotted) patient parameters; raise ConfigError naming source, key, range.
 
     Keys outside the patient's sections are ignored (node files may carry their own), but an
     unknown key inside them is an error, because a typo there would silently use a default.
+    `position_ranges` (joint → the device frame's mechanical range, rad) must contain the
+    patient's range: outside it the frame's stop, not the safety layer, would end a motion.
     """
     motor = {j: PAPER_MOTOR_TORQUE for j in JOINT_NAMES}
     motor.update(motor_torque_limits or {})
@@ -192,8 +198,31 @@ def validate_patient(
                 p + "min_position",
                 f"{lim.min_position:g} must be below max_position {lim.max_position:g}",
             )
+        rom = lim.max_position - lim.min_position
+        if rom <= MIN_RANGE_OF_MOTION:
+            raise _fail(
+                source,
+                p + "max_position",
+                f"range of motion {math.degrees(rom):.1f}° (min_position {lim.min_position:g} .. "
+                f"max_position {lim.max_position:g} rad) must be more than "
+                f"{math.degrees(MIN_RANGE_OF_MOTION):.0f}° (soft limits 5° inside each end)",
+            )
         if lim.max_effort <= 0.0:
             raise _fail(source, p + "max_effort", "must be positive")
+        frame = (position_ranges or {}).get(joint)
+        if frame is not None:
+            for field, value, bound, inside in (
+                ("min_position", lim.min_position, "position_min", lim.min_position >= frame[0]),
+                ("max_position", lim.max_position, "position_max", lim.max_position <= frame[1]),
+            ):
+                if not inside:
+                    raise _fail(
+                        source,
+                        p + field,
+                        f"{value:g} rad ({math.degrees(value):.1f}°) outside the device frame's "
+                        f"mechanical range {math.degrees(frame[0]):.1f}°.."
+                        f"{math.degrees(frame[1]):.1f}° (motors.{joint}.{bound})",
+                    )
         limits[joint] = lim
     return Patient(
         id=values["patient.id"],
@@ -264,7 +293,10 @@ def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict
 
 
 def load_patient_file(
-    path: str | Path, motor_torque_limits: Mapping[str, float] | None = None
+    path: str | Path,
+    motor_torque_limits: Mapping[str, float] | None = None,
+    position_ranges: Mapping[str, tuple[float, float]] | None = None,
 ) -> Patient:
     """Read and validate a patient file (see the module docstring for the layout)."""
-    return validate_patient(read_parameters_file(path), str(path), motor_torque_limits)
+    return validate_patient(read_parameters_file(path), str(path), motor_torque_limits,
+                            position_ranges)

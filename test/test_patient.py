@@ -141,3 +141,48 @@ def test_node_section_overrides(tmp_path):
     )
     assert read_parameters_file(path)["patient.mass_kg"] == 65.0
     assert read_parameters_file(path, "exo_controller")["patient.mass_kg"] == 66.0
+
+
+@pytest.mark.parametrize("joint", ["knee", "ankle"])
+def test_range_of_motion_under_10_degrees_is_refused(joint):
+    """A range the soft limits cannot live in: refused here, not a traceback in the node."""
+    params = good_params()
+    lo = params[f"joint_limits.{joint}.min_position"]
+    params[f"joint_limits.{joint}.max_position"] = lo + math.radians(5.0)
+    with pytest.raises(ConfigError) as err:
+        validate_patient(params, "p.yaml")
+    assert str(err.value).startswith(f"p.yaml: joint_limits.{joint}.max_position: ")
+    assert "range of motion 5.0°" in str(err.value) and "more than 10°" in str(err.value)
+
+
+def test_range_of_motion_of_10_degrees_is_accepted():
+    params = good_params()
+    params["joint_limits.knee.max_position"] = (params["joint_limits.knee.min_position"]
+                                                + math.radians(10.0) + 1e-9)
+    validate_patient(params, "p.yaml")
+
+
+@pytest.mark.parametrize(("key", "value", "frame_key"), [
+    ("joint_limits.knee.max_position", math.radians(145.0), "motors.knee.position_max"),
+    ("joint_limits.ankle.min_position", math.radians(-50.0), "motors.ankle.position_min"),
+])
+def test_patient_range_outside_the_frames_mechanical_range(key, value, frame_key):
+    frame = {"knee": (math.radians(-5.0), math.radians(140.0)),
+             "ankle": (math.radians(-45.0), math.radians(35.0))}
+    params = good_params()
+    params[key] = value
+    validate_patient(params, "p.yaml")  # without the device: within the physiological bounds
+    with pytest.raises(ConfigError) as err:
+        validate_patient(params, "p.yaml", position_ranges=frame)
+    message = str(err.value)
+    assert message.startswith(f"p.yaml: {key}: ") and frame_key in message, message
+    assert "outside the device frame's mechanical range" in message
+
+
+def test_shipped_patients_fit_the_shipped_frame():
+    from exo_ros.device import config_path, load_device_file
+
+    device = load_device_file(config_path("exoskeleton.yaml"))
+    ranges = {j: m.position_range for j, m in device.motors.items()}
+    for path in SHIPPED:
+        load_patient_file(path, device.torque_limits(), position_ranges=ranges)

@@ -6,13 +6,25 @@ plant's true torque) and /diagnostics. Runs inside an isolated network namespace
 """
 
 import math
+import os
 import signal
+import subprocess
+import sys
 import time
 
 import can
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rosproc import PATIENTS, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
+from rosproc import (
+    PATIENTS,
+    ROOT,
+    NodeProcess,
+    Probe,
+    fresh_domain,
+    fresh_group,
+    needs_netns,
+    wait_for,
+)
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -326,3 +338,23 @@ def test_invalid_patient_file_stops_with_one_line(tmp_path):
     log = proc.log()
     assert f"{bad}: patient.mass_kg: 650 outside the allowed range [20, 250]" in log
     assert "Traceback" not in log
+
+
+@pytest.mark.parametrize("node", ["can_driver", "exo_controller", "master_leg", "sim_plant"])
+def test_params_file_that_is_not_yaml_stops_with_one_line(tmp_path, node):
+    """rclpy.init would end in a traceback (RCLError "Couldn't parse params file")."""
+    bad = tmp_path / "broken.yaml"
+    bad.write_text(PATIENT.read_text().replace("mass_kg: 65.0", "mass_kg: [65.0"))
+    line = next(i for i, text in enumerate(bad.read_text().splitlines(), 1) if "[65.0" in text)
+    proc = subprocess.run([sys.executable, "-m", f"exo_ros.nodes.{node}", "--ros-args",
+                           "--params-file", str(bad), "-p", "bus.interface:=virtual"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()),
+                                   PYTHONPATH=str(ROOT)))
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2, out
+    lines = [text for text in out.splitlines() if text.strip()]
+    assert len(lines) == 1 and "Traceback" not in out, out
+    assert str(bad) in lines[0] and "not valid YAML (line" in lines[0], out
+    reported = int(lines[0].split("(line ")[1].split(")")[0])
+    assert abs(reported - line) <= 1, out  # the parser notices at the next token

@@ -39,6 +39,7 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
     heartbeat_param,
     make_executor,
     refuse_sim_time,
@@ -97,7 +98,8 @@ class CanDriverNode(LifecycleNode):
         self.device: Device = declare_device(self)
         self.patient: Patient | None
         try:
-            self.patient = declare_patient(self, self.device.torque_limits())
+            self.patient = declare_patient(self, self.device.torque_limits(),
+                                           frame_ranges(self.device))
         except ConfigError as exc:
             if "no patient given" not in str(exc):
                 raise

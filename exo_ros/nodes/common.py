@@ -42,6 +42,7 @@ from exo_ros.patient import (
     ConfigError,
     Patient,
     load_patient_file,
+    read_yaml,
     validate_patient,
 )
 
@@ -185,8 +186,16 @@ def _declare_tree(node: Node, prefix: str) -> dict[str, Any]:
     return out
 
 
-def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None) -> Patient:
-    """The patient from `patient_file:=PATH` or from the `patient.*` etc. parameters.
+def frame_ranges(device: Device) -> dict[str, tuple[float, float]]:
+    """The device frame's mechanical range per joint (rad), for patient validation."""
+    return {joint: motor.position_range for joint, motor in device.motors.items()}
+
+
+def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None,
+                    position_ranges: Mapping[str, tuple[float, float]] | None = None
+                    ) -> Patient:
+    """The patient from `patient_file:=PATH` or from the `patient.*` etc. parameters, checked
+    against the device (torque limits; the frame's mechanical range, `frame_ranges`).
 
     Declared read-only: the patient cannot change while the node runs (restart to change).
     """
@@ -194,14 +203,14 @@ def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None)
         "patient_file", "", ParameterDescriptor(
             description="patient YAML (alternative to --params-file)", read_only=True)).value
     if path:
-        return load_patient_file(path, motor_torque_limits)
+        return load_patient_file(path, motor_torque_limits, position_ranges)
     params: dict[str, Any] = {}
     for prefix in ("patient.", "added_mass.", "friction.", "joint_limits."):
         params.update(_declare_tree(node, prefix))
     if not params:
         raise ConfigError("no patient given: pass --params-file PATIENT.yaml or "
                           "-p patient_file:=PATIENT.yaml")
-    return validate_patient(params, "patient parameters", motor_torque_limits)
+    return validate_patient(params, "patient parameters", motor_torque_limits, position_ranges)
 
 
 def declare_device(node: Node) -> Device:
@@ -372,15 +381,31 @@ class EstopInput:
         return status
 
 
+def check_params_files(args: Sequence[str]) -> None:
+    """Every `--params-file PATH` after `--ros-args` parses as YAML, else ConfigError naming
+    the file and the line (rclpy.init would raise RCLError "Couldn't parse params file").
+    """
+    in_ros_args = False
+    for i, arg in enumerate(args):
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif in_ros_args and arg == "--params-file" and i + 1 < len(args):
+            read_yaml(args[i + 1])
+
+
 def init_rclpy(args: list[str] | None = None) -> None:
     """`rclpy.init` without rclpy's signal handlers: shutdown is ours (`stop_on_signals`).
 
     rclpy's handler shuts the context down and lets Python raise KeyboardInterrupt wherever
     the main thread happens to be, usually inside a timer callback, which the executor then
     logs as "[FATAL] Exception in 'timers' callback" in the middle of a clean Ctrl-C.
+    A params file that is not YAML raises ConfigError (one line) before rclpy sees it.
     """
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    args = args if args is not None else sys.argv
+    check_params_files(args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
 @contextlib.contextmanager
@@ -417,7 +442,7 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
     """Initialise rclpy, build the node, spin it, and always run `on_exit` (safe stop).
 
     A ConfigError (or rclpy's own refusal of a parameter type or range) while building the
-    node is printed as one line and exits with status 2.
+    node, or a `--params-file` that is not YAML, is printed as one line: exit status 2.
 
     Executor: the EventsExecutor, driven by `spin_once` in a loop. On this class of machine it
     holds a 1 kHz timer as well as the SingleThreadedExecutor at a third of the CPU
@@ -427,7 +452,11 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
     """
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-    init_rclpy(args)
+    try:
+        init_rclpy(args)
+    except ConfigError as exc:
+        print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - no log yet
+        return 2
     node: Node | None = None
     with stop_on_signals() as stop:
         try:

@@ -31,6 +31,7 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
     heartbeat_param,
     refuse_sim_time,
     run_node,
@@ -125,7 +126,7 @@ class ExoControllerNode(Node):
         refuse_sim_time(self)
         device = declare_device(self)
         motor_limits = device.torque_limits()
-        self.patient = declare_patient(self, motor_limits)
+        self.patient = declare_patient(self, motor_limits, frame_ranges(device))
         self.params = DeclaredParameters(self, controller_params())
         p = self.params
         self.leg = self.patient.joint_space_leg()

@@ -39,6 +39,7 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
     run_node,
     steady_timer,
 )
@@ -99,7 +100,8 @@ class MasterLegNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("master_leg", **kwargs)
         self.device = declare_device(self)
-        self.patient = declare_patient(self, self.device.torque_limits())
+        self.patient = declare_patient(self, self.device.torque_limits(),
+                                       frame_ranges(self.device))
         try:
             self.params = DeclaredParameters(self, parameter_specs(self.device))
         except InvalidParameterValueException as exc:  # outside a descriptor range

@@ -33,6 +33,7 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
     run_node,
     steady_timer,
 )
@@ -132,7 +133,8 @@ class SimPlantNode(Node):
         super().__init__("sim_plant", **kwargs)
         try:
             self.device: Device = declare_device(self)
-            self.patient: Patient = declare_patient(self, self.device.torque_limits())
+            self.patient: Patient = declare_patient(self, self.device.torque_limits(),
+                                                    frame_ranges(self.device))
             joints = self.device.joints
             nominal = self.patient.joint_space_leg()
             self.params = DeclaredParameters(
