@@ -368,9 +368,12 @@ class EstopInput:
                 self._on_change(True)
 
     def status(self, name: str) -> DiagnosticStatus:
-        """ERROR while engaged, WARN before the first message, else OK."""
+        """ERROR while engaged, WARN before the first message with the deadman on, else OK
+        (no e-stop publisher in a simulated session is not news).
+        """
         level = (DiagnosticStatus.ERROR if self.engaged else
-                 DiagnosticStatus.OK if self.received else DiagnosticStatus.WARN)
+                 DiagnosticStatus.WARN if not self.received and self.heartbeat_timeout > 0.0
+                 else DiagnosticStatus.OK)
         status = DiagnosticStatus(level=level, name=name, message=self.describe(),
                                   hardware_id="/estop")
         status.values = [KeyValue(key="engaged", value=str(self.engaged)),
