@@ -304,3 +304,58 @@ def test_signal_during_the_estop_wait_is_a_clean_stop(rig):
     wait_for(lambda: "waiting up to" in rig.driver.log(), 30, "the e-stop wait", rig.driver)
     assert rig.driver.stop(signal.SIGINT) == 0, rig.driver.log()
     assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE) == []
+
+
+def test_exo_estop_heartbeat_follows_stdin_commands_and_presses_on_quit(tmp_path):
+    domain = fresh_domain()
+    probe = Probe(domain)
+    tool = exo_estop(domain, "--heartbeat", "--release", "--rate", "50", stdin=subprocess.PIPE)
+    try:
+        probe.subscribe("/estop", Bool, STATE_QOS)
+        wait_for(lambda: len(probe.received("/estop")) > 10, 60, "the heartbeat")
+        assert not any(m.data for m in probe.received("/estop"))
+        tool.stdin.write("press\n")
+        tool.stdin.flush()
+        wait_for(lambda: probe.last("/estop").data, 5, "pressed")
+        tool.stdin.write("release\n")
+        tool.stdin.flush()
+        wait_for(lambda: not probe.last("/estop").data, 5, "released")
+        tool.stdin.write("quit\n")
+        tool.stdin.flush()
+        out = tool.communicate(timeout=30)[0]
+        assert tool.returncode == 0, out
+        assert probe.last("/estop").data is True, out  # leaving is a press
+    finally:
+        if tool.poll() is None:
+            tool.kill()
+            tool.wait(10)
+        probe.close()
+
+
+def test_exo_estop_on_a_terminal_toggles_with_space_and_quits_with_q(tmp_path):
+    import pty
+
+    domain = fresh_domain()
+    probe = Probe(domain)
+    leader, follower = pty.openpty()
+    tool = exo_estop(domain, stdin=follower)
+    os.close(follower)
+    try:
+        probe.subscribe("/estop", Bool, ESTOP_QOS)  # latched: nothing lost before matching
+        prompt = tool.stdout.readline()  # printed once the terminal is in cbreak mode
+        assert "space/Enter toggles" in prompt, prompt
+        wait_for(lambda: probe.node.count_publishers("/estop") > 0, 60, "exo_estop's publisher")
+        os.write(leader, b" ")
+        wait_for(lambda: probe.last("/estop") and probe.last("/estop").data, 10, "pressed")
+        os.write(leader, b" ")
+        wait_for(lambda: not probe.last("/estop").data, 10, "released")
+        os.write(leader, b"q")
+        out = tool.communicate(timeout=30)[0]
+        assert tool.returncode == 0, out
+        assert "PRESSED" in out and "released" in out, out
+    finally:
+        os.close(leader)
+        if tool.poll() is None:
+            tool.kill()
+            tool.wait(10)
+        probe.close()
