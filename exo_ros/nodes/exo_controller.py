@@ -18,7 +18,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
@@ -34,13 +33,17 @@ from exo_ros.control.tick import (
 )
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
-    ESTOP_QOS,
     STATE_QOS,
     DeclaredParameters,
+    EstopInput,
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
+    heartbeat_param,
+    refuse_sim_time,
     run_node,
+    steady_timer,
 )
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
@@ -87,6 +90,7 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
+        heartbeat_param(),
     ]
     defaults = ControlGains()
     stop_damping = ControlSettings().stop_damping
@@ -135,9 +139,10 @@ class ExoControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("exo_controller", **kwargs)
+        refuse_sim_time(self)
         device = declare_device(self)
         motor_limits = device.torque_limits()
-        self.patient = declare_patient(self, motor_limits)
+        self.patient = declare_patient(self, motor_limits, frame_ranges(device))
         self.leg = self.patient.joint_space_leg()
         ankle = self.patient.limits["ankle"]
         self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
@@ -173,10 +178,10 @@ class ExoControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
-        self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_QOS)
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_timer(self.period, self._tick)
-        self.create_timer(1.0 / p["diagnostics_rate_hz"], self._publish_diag)
+        steady_timer(self, self.period, self._tick)
+        steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
         self.get_logger().info(
             f"patient {self.patient.id} ({self.patient.mass_kg:g} kg, "
             f"{self.patient.height_m:g} m), mode {p['mode']}, {p['rate_hz']:g} Hz, torque "
@@ -227,11 +232,11 @@ class ExoControllerNode(Node):
     def _on_slave(self, msg: JointState) -> None:
         take_joints(self.slave, msg, time.monotonic())
 
-    def _on_estop(self, msg: Bool) -> None:
-        if msg.data and not self.estop:
-            self.get_logger().error("E-STOP: controlled stop, then zero torque, latched until "
-                                    "~/reset")
-        self.estop = bool(msg.data)
+    def _on_estop(self, engaged: bool) -> None:
+        if engaged:
+            self.get_logger().error(f"E-STOP ({self.estop_input.describe()}): controlled stop, "
+                                    "then zero torque, latched until ~/reset")
+        self.estop = engaged
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -332,6 +337,7 @@ class ExoControllerNode(Node):
         arr.status.append(status)
         arr.status.append(self._saturation_status(out))
         arr.status.append(self._model_status())
+        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         self.diag_pub.publish(arr)
 
     def _saturation_status(self, out: Any) -> DiagnosticStatus:

@@ -39,7 +39,9 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    frame_ranges,
     run_node,
+    steady_timer,
 )
 from exo_ros.patient import ConfigError
 
@@ -98,7 +100,8 @@ class MasterLegNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("master_leg", **kwargs)
         self.device = declare_device(self)
-        self.patient = declare_patient(self, self.device.torque_limits())
+        self.patient = declare_patient(self, self.device.torque_limits(),
+                                       frame_ranges(self.device))
         try:
             self.params = DeclaredParameters(self, parameter_specs(self.device))
         except InvalidParameterValueException as exc:  # outside a descriptor range
@@ -111,7 +114,6 @@ class MasterLegNode(Node):
         self.exercises_file = ""
         self._reader = None
         self._bus = None
-        self._warnings: list[str] = []
         if self.source == "trajectory":
             self._setup_trajectory()
         else:
@@ -129,16 +131,14 @@ class MasterLegNode(Node):
         self.achieved_rate_hz = 0.0
         tick = self._tick_trajectory if self.source == "trajectory" else self._tick_can
         self._start_ns = self.get_clock().now().nanoseconds
-        self._timer = self.create_timer(1.0 / self.rate_hz, tick)
-        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._timer = steady_timer(self, 1.0 / self.rate_hz, tick)
+        self._diag_timer = steady_timer(self, 1.0, self._publish_diagnostics)
         self.get_logger().info(
             f"master_leg: source {self.source} at {self.rate_hz:g} Hz, "
             + (f"exercise {self.exercise.name} (rom_scale {p['rom_scale']:g}, "
                f"start_delay {p['start_delay']:g} s)" if self.exercise is not None else
                f"bus {p['master_bus.interface']}:{p['master_bus.channel']} ids "
                f"{p['master_ids.knee']}/{p['master_ids.ankle']}"))
-        for warning in self._warnings:
-            self.get_logger().warning(warning)
 
     # ----- set-up -----------------------------------------------------------------------------
 
@@ -177,10 +177,11 @@ class MasterLegNode(Node):
         same_bus = (interface, channel) == (self.device.bus.interface, self.device.bus.channel)
         shared = sorted(set(ids.values()) & {m.can_id for m in self.device.motors.values()})
         if same_bus and shared:
-            self._warnings.append(
-                f"master frame uses ids {shared} on the slave's bus {interface}:{channel}: if a "
-                "can_driver commands the slave there, both send to the same motors; give the "
-                "master frame its own bus (master_bus.*) or ids (master_ids.*)")
+            # Its zero-gain frames would interleave with can_driver's commands to the slave.
+            raise ConfigError(
+                f"node master_leg: parameter master_ids: ids {shared} are the slave leg's "
+                f"motors on its bus {interface}:{channel}: the master frame would command the "
+                "slave's motors; give it its own bus (master_bus.*) or ids (master_ids.*)")
         try:
             self._bus = open_bus(interface, channel, self.device.bus.bitrate,
                                  protocol.can_filters())
@@ -278,8 +279,6 @@ class MasterLegNode(Node):
                 dt > 0.5 and published0 > 0:
             level, message = DiagnosticStatus.WARN, (
                 f"rate {self.achieved_rate_hz:.1f} Hz below {self.rate_hz:g} Hz")
-        if self._warnings and level == DiagnosticStatus.OK:
-            level, message = DiagnosticStatus.WARN, self._warnings[0]
         status = DiagnosticStatus(level=level, name="master_leg", message=message,
                                   hardware_id=f"master_leg/{self.source}",
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
