@@ -118,6 +118,19 @@ PATIENT_SCHEMA: tuple[tuple[str, type, Any, Any, str], ...] = (
 )
 
 
+def patient_schema(motor_torque_limits: Mapping[str, float] | None = None
+                   ) -> list[tuple[str, type, Any, Any, str]]:
+    """Every patient parameter as (key, type, default or None, range or choices, description):
+    the one schema the file validation and the nodes' declared parameters share.
+    """
+    motor = {j: PAPER_MOTOR_TORQUE for j in JOINT_NAMES}
+    motor.update(motor_torque_limits or {})
+    schema = list(PATIENT_SCHEMA)
+    for joint in JOINT_NAMES:
+        schema.extend(_joint_schema(joint, motor[joint]))
+    return schema
+
+
 def _joint_schema(joint: str, motor_limit: float) -> tuple[tuple[str, type, Any, Any, str], ...]:
     lo, hi = POSITION_BOUNDS[joint]
     p = f"joint_limits.{joint}."
@@ -173,11 +186,7 @@ def validate_patient(
     `position_ranges` (joint → the device frame's mechanical range, rad) must contain the
     patient's range: outside it the frame's stop, not the safety layer, would end a motion.
     """
-    motor = {j: PAPER_MOTOR_TORQUE for j in JOINT_NAMES}
-    motor.update(motor_torque_limits or {})
-    schema = list(PATIENT_SCHEMA)
-    for joint in JOINT_NAMES:
-        schema.extend(_joint_schema(joint, motor[joint]))
+    schema = patient_schema(motor_torque_limits)
     known = {entry[0] for entry in schema}
     for key in sorted(params):
         if key.startswith(KNOWN_SECTIONS) and key not in known:

@@ -102,3 +102,41 @@ def test_the_last_command_on_exit_is_zero_torque(tmp_path):
         thread.join(1.0)
         probe.close()
         assert node.stop() == 0, node.log()
+
+
+def test_the_patient_is_declared_with_the_schema_of_the_file_validation(tmp_path):
+    """`ros2 param describe /exo_controller patient.mass_kg`: the value in use, its range and
+    description come from exo_ros.patient.patient_schema, the one the file validation uses."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, GetParameters
+
+    from exo_ros.patient import patient_schema
+
+    domain = fresh_domain()
+    node = NodeProcess("exo_ros.nodes.exo_controller", ["-p", f"patient_file:={PATIENT}"],
+                       domain, tmp_path)
+    probe = Probe(domain)
+    try:
+        probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
+        wait_for(lambda: probe.received("/slave/joint_commands"), 30, "exo_controller up\n"
+                 + node.log())
+        schema = {entry[0]: entry for entry in patient_schema({"knee": 25.0, "ankle": 15.0})}
+        names = ["patient.mass_kg", "patient.side", "joint_limits.ankle.max_effort"]
+        described = probe.call("/exo_controller/describe_parameters", DescribeParameters,
+                               DescribeParameters.Request(names=names)).descriptors
+        values = probe.call("/exo_controller/get_parameters", GetParameters,
+                            GetParameters.Request(names=names)).values
+        mass, side, effort = described
+        assert mass.type == ParameterType.PARAMETER_DOUBLE and mass.read_only
+        assert mass.description == schema["patient.mass_kg"][4]
+        lo, hi = schema["patient.mass_kg"][3]
+        assert (mass.floating_point_range[0].from_value,
+                mass.floating_point_range[0].to_value) == (lo, hi)
+        assert values[0].double_value == 65.0
+        assert side.additional_constraints == "one of: left, right"
+        assert values[1].string_value == "right"
+        # the ankle's effort bound is the device's AK60-6 torque (15 N·m), not a copy
+        assert effort.floating_point_range[0].to_value == 15.0
+    finally:
+        probe.close()
+        assert node.stop() == 0, node.log()

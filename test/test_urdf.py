@@ -98,3 +98,18 @@ def test_urdf_motor_limit_caps_effort(patient):
     efforts = {j.get("name"): float(j.find("limit").get("effort"))
                for j in robot.findall("joint") if j.find("limit") is not None}
     assert efforts == {"knee": 12.0, "ankle": patient.limits["ankle"].max_effort}
+
+
+def test_urdf_puts_the_leg_on_the_patients_side(patient):
+    """patient.side is the slave leg: REP-103 +y is left, so a left leg's hip sits at
+    +0.0955·H beside base_link and a right one at −0.0955·H (half of Drillis & Contini's hip
+    width 0.191 H); the dynamics do not change with the side."""
+    import dataclasses
+
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        text = leg_urdf(dataclasses.replace(patient, side=side))
+        root = ET.fromstring(text)
+        assert root.get("name").endswith(f"_{side}")
+        mount = next(j for j in root.findall("joint") if j.get("name") == "thigh_mount")
+        y = float(mount.find("origin").get("xyz").split()[1])
+        assert y == pytest.approx(sign * 0.0955 * patient.height_m, abs=1e-6)

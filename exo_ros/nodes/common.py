@@ -39,9 +39,11 @@ from std_msgs.msg import Bool
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
 from exo_ros.patient import (
+    KNOWN_SECTIONS,
     ConfigError,
     Patient,
     load_patient_file,
+    patient_schema,
     read_yaml,
     validate_patient,
 )
@@ -197,20 +199,33 @@ def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None,
     """The patient from `patient_file:=PATH` or from the `patient.*` etc. parameters, checked
     against the device (torque limits; the frame's mechanical range, `frame_ranges`).
 
-    Declared read-only: the patient cannot change while the node runs (restart to change).
+    Every patient parameter is then declared read-only with its type, range and description
+    from the one schema the file validation uses (`exo_ros.patient.patient_schema`), holding
+    the validated value, so `ros2 param describe` / `ros2 param get` show the patient in use.
+    The patient cannot change while the node runs (restart to change).
     """
     path = node.declare_parameter(
         "patient_file", "", ParameterDescriptor(
             description="patient YAML (alternative to --params-file)", read_only=True)).value
+    overrides = node._parameter_overrides
     if path:
-        return load_patient_file(path, motor_torque_limits, position_ranges)
-    params: dict[str, Any] = {}
-    for prefix in ("patient.", "added_mass.", "friction.", "joint_limits."):
-        params.update(_declare_tree(node, prefix))
-    if not params:
-        raise ConfigError("no patient given: pass --params-file PATIENT.yaml or "
-                          "-p patient_file:=PATIENT.yaml")
-    return validate_patient(params, "patient parameters", motor_torque_limits, position_ranges)
+        patient = load_patient_file(path, motor_torque_limits, position_ranges)
+    else:
+        params = {name: p.value for name, p in overrides.items()
+                  if name.startswith(KNOWN_SECTIONS)}
+        if not params:
+            raise ConfigError("no patient given: pass --params-file PATIENT.yaml or "
+                              "-p patient_file:=PATIENT.yaml")
+        patient = validate_patient(params, "patient parameters", motor_torque_limits,
+                                   position_ranges)
+    values = patient.to_parameters()
+    for key, typ, _default, allowed, description in patient_schema(motor_torque_limits):
+        spec = ParamSpec(key, typ(values[key]), description,
+                         range=allowed if typ is float else None,
+                         choices=allowed if typ is str and allowed else None, read_only=True)
+        overrides.pop(key, None)  # validated above; the declared value is the validated one
+        node.declare_parameter(key, spec.default, spec.descriptor())
+    return patient
 
 
 def declare_device(node: Node) -> Device:

@@ -184,7 +184,8 @@ class ExoControllerNode(Node):
         steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
         self.get_logger().info(
             f"patient {self.patient.id} ({self.patient.mass_kg:g} kg, "
-            f"{self.patient.height_m:g} m), mode {p['mode']}, {p['rate_hz']:g} Hz, torque "
+            f"{self.patient.height_m:g} m, {self.patient.side} leg), mode {p['mode']}, "
+            f"{p['rate_hz']:g} Hz, torque "
             f"limits knee {self.safety.torque_limits[0]:g} / ankle "
             f"{self.safety.torque_limits[1]:g} N·m")
 
