@@ -1,0 +1,570 @@
+"""Safety paths the suite did not provoke yet (test-suite issue), at core level.
+
+Driver tests run `MotorDriver` against the emulated motors on a python-can `virtual` bus with a
+fake clock, lock-step (the same scheme as test_driver_safety.py), and decode the frames the
+motors received. Frames that need no reply (set zero) are captured with a second `virtual` bus
+on the same channel. Node refusals that have no core function (`CanDriverNode._on_command`,
+`on_activate`, `_on_reset`, `_on_zero`) are called unbound on a stand-in `self`: no rclpy
+init, no process, no spin.
+
+Driver faults are compared by name (``fault.name == "ESTOP"``): the driver's enum is being
+renamed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import types
+
+import can
+import pytest
+from can_fixtures import EmulatedMotors
+from paths import PATIENTS
+
+from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
+from exo_ros.canbus.joint_map import JointMotorMap
+from exo_ros.control import ControlGains, Controller, Mode
+from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
+from exo_ros.patient import load_patient_file
+from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
+
+_channels = itertools.count()
+KNEE, ANKLE = 1, 2
+KNEE_LIMIT = 12.0
+SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
+HEAVY = load_patient_file(PATIENTS / "subject1_90kg_190cm.yaml")
+LIGHT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+
+
+# ----- driver rig ------------------------------------------------------------------------------
+
+class FakeClock:
+    """Monotonic fake time; each read adds 1 µs so it strictly increases."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+def maps():
+    return {
+        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=KNEE, torque_limit=25.0,
+                                         position_range=(-0.17, 2.79)),
+        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ANKLE, direction=-1,
+                                          torque_limit=15.0),
+    }
+
+
+class Rig:
+    """Driver + emulated motors + fake clock + a sniffer bus on the same channel."""
+
+    def __init__(self, config=None, **driver_kwargs):
+        self.maps = maps()
+        self.channel = f"paths-{next(_channels)}"
+        self.motors = EmulatedMotors(self.channel,
+                                     {m.can_id: m.spec for m in self.maps.values()})
+        self.sniffer = can.Bus(interface="virtual", channel=self.channel)
+        self.clock = FakeClock()
+        config = config or DriverConfig(reply_timeout=0.02, command_timeout=0.05,
+                                        ramp_time=0.2, startup_timeout=0.5)
+        driver_kwargs.setdefault("effort_limits", {"knee": KNEE_LIMIT})
+        driver_kwargs.setdefault("position_limits", {"knee": (0.0, 2.0944)})
+        self.driver = MotorDriver(can.Bus(interface="virtual", channel=self.channel), self.maps,
+                                  config=config, clock=self.clock, **driver_kwargs)
+
+    def settle(self):
+        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
+
+    def enable(self):
+        self.clock.advance(0.01)
+        self.driver.enable()
+        self.settle()
+
+    def step(self, dt=0.002, **commands):
+        self.clock.advance(dt)
+        for joint, value in commands.items():
+            effort, position, velocity = value if isinstance(value, tuple) else (value, None,
+                                                                                  None)
+            self.driver.set_command(joint, effort, position, velocity)
+        self.driver.cycle()
+        self.settle()
+
+    def run(self, seconds, dt=0.002, **commands):
+        for _ in range(round(seconds / dt)):
+            self.step(dt, **commands)
+
+    def mark(self):
+        return len(self.motors.received)
+
+    def sniffed(self):
+        """Every frame on the bus since the last call (the driver's and the motors')."""
+        out = []
+        while (msg := self.sniffer.recv(timeout=0.0)) is not None:
+            out.append(msg)
+        return out
+
+    def close(self):
+        self.driver.close()
+        self.motors.close()
+        self.sniffer.shutdown()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def zero_torque(cmd):
+    return cmd.kp == 0.0 and cmd.kd == 0.0 and abs(cmd.t_ff) < 0.02
+
+
+# ----- e-stop: commands refused while latched; enable refused by the node --------------------
+
+def test_driver_after_an_estop_sends_no_torque_whatever_is_commanded(rig):
+    """Core level, "refuse" = while the ESTOP is latched no command reaches a motor (motor mode
+    off, nothing but zero-torque frames) until the driver is explicitly re-enabled. Enabling
+    itself is not guarded in MotorDriver: that refusal is CanDriverNode.on_activate (below)."""
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=2.0)
+    rig.driver.estop()
+    while rig.driver.state is DriverState.STOPPING:
+        rig.step(0.01, knee=8.0, ankle=2.0)
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name == "ESTOP"
+    since = rig.mark()
+    rig.run(0.2, knee=8.0, ankle=2.0)
+    for can_id in (KNEE, ANKLE):
+        assert all(zero_torque(c) for c in rig.motors.commands_to(can_id, since))
+        assert not rig.motors.emulators[can_id].motor_mode
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name == "ESTOP"
+
+
+def _node_self(**attrs):
+    logger = types.SimpleNamespace(error=lambda *_: None, warning=lambda *_: None,
+                                   info=lambda *_: None)
+    return types.SimpleNamespace(get_logger=lambda: logger, **attrs)
+
+
+class RecordingDriver:
+    """Stands in for MotorDriver where only the calls matter."""
+
+    def __init__(self, state=DriverState.CONNECTED, fault=None):
+        from exo_ros.canbus.driver import DriverCounters
+
+        self.state = state
+        self.fault = fault
+        self.counters = DriverCounters()
+        self.calls: list[tuple] = []
+
+    def enable(self):
+        self.calls.append(("enable",))
+
+    def reset(self):
+        self.calls.append(("reset",))
+
+    def set_command(self, joint, effort, position=None, velocity=None, *, age=None):
+        self.calls.append(("set_command", joint, effort, position, velocity, age))
+        return True
+
+
+def test_can_driver_on_activate_is_refused_while_the_estop_is_engaged():
+    from lifecycle_msgs.msg import State
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+
+    driver = RecordingDriver()
+    node = _node_self(estop_engaged=True, driver=driver)
+    assert CanDriverNode.on_activate(node, State()) == TransitionCallbackReturn.FAILURE
+    assert driver.calls == []  # motor mode never entered
+
+
+def test_can_driver_reset_after_an_estop_is_refused_even_when_released():
+    """The driver's fault is ESTOP, /estop released: ~/reset refuses (re-activation only)."""
+    from std_srvs.srv import Trigger
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+
+    estop_fault = types.SimpleNamespace(name="ESTOP")
+    driver = RecordingDriver(DriverState.FAULT, estop_fault)
+    node = _node_self(estop_engaged=False, driver=driver, autostart_refused="",
+                      lifecycle_state=lambda: "active")
+    response = CanDriverNode._on_reset(node, Trigger.Request(), Trigger.Response())
+    assert not response.success and "re-activate" in response.message
+    assert driver.calls == []
+
+
+# ----- commands with mismatched array lengths (node level: there is no core function) ---------
+
+def _command(names, effort, position=(), velocity=()):
+    from rclpy.clock import Clock
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header.stamp = Clock().now().to_msg()
+    msg.name, msg.effort = list(names), list(effort)
+    msg.position, msg.velocity = list(position), list(velocity)
+    return msg
+
+
+@pytest.mark.parametrize("fields", [
+    dict(effort=[1.0]),  # 2 names, 1 effort
+    dict(effort=[1.0, 2.0, 3.0]),
+    dict(effort=[1.0, 2.0], position=[0.5]),
+    dict(effort=[1.0, 2.0], velocity=[0.1, 0.2, 0.3]),
+])
+def test_a_command_with_mismatched_array_lengths_is_rejected_whole(fields):
+    from rclpy.clock import Clock
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+
+    driver = RecordingDriver(DriverState.ENABLED)
+    node = _node_self(driver=driver, _source_checked=math.inf, get_clock=Clock)
+    CanDriverNode._on_command(node, _command(("knee", "ankle"), **fields))
+    assert driver.calls == [] and driver.counters.rejected_commands == 1
+    # the same message with matching lengths is passed on joint by joint
+    CanDriverNode._on_command(node, _command(("knee", "ankle"), (1.0, 2.0), (0.5, 0.6)))
+    assert [c[:4] for c in driver.calls] == [("set_command", "knee", 1.0, 0.5),
+                                             ("set_command", "ankle", 2.0, 0.6)]
+    assert driver.counters.rejected_commands == 1
+
+
+# ----- set zero: the frame actually goes out -----------------------------------------------
+
+def test_zero_sends_the_set_zero_frame_to_each_motor(rig):
+    rig.sniffed()
+    assert rig.driver.zero() == ["knee", "ankle"]
+    frames = [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in rig.sniffed()]
+    assert frames == [(KNEE, SET_ZERO, False), (ANKLE, SET_ZERO, False)]
+    assert rig.driver.zero("ankle") == ["ankle"]
+    assert [(m.arbitration_id, bytes(m.data)) for m in rig.sniffed()] == [(ANKLE, SET_ZERO)]
+
+
+def test_zero_refused_while_enabled_sends_no_set_zero_frame(rig):
+    rig.enable()
+    rig.sniffed()
+    with pytest.raises(Exception, match="refusing to set zero"):
+        rig.driver.zero()
+    assert SET_ZERO not in [bytes(m.data) for m in rig.sniffed()]
+
+
+@pytest.mark.parametrize(("state", "sent"), [("inactive", True), ("active", False),
+                                              ("unconfigured", False)])
+def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, sent):
+    from std_srvs.srv import Trigger
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+
+    node = _node_self(driver=rig.driver, lifecycle_state=lambda: state)
+    rig.sniffed()
+    response = CanDriverNode._on_zero(node, Trigger.Request(), Trigger.Response())
+    ids = [m.arbitration_id for m in rig.sniffed() if bytes(m.data) == SET_ZERO]
+    assert response.success is sent
+    assert ids == ([KNEE, ANKLE] if sent else [])
+
+
+# ----- DriverConfig: every field's bounds -----------------------------------------------------
+
+@pytest.mark.parametrize(("field", "ok", "bad"), [
+    ("reply_timeout", [1e-4, 2.0], [0.0, -0.01, 2.01, math.nan, math.inf]),
+    ("command_timeout", [1e-4, 2.0], [0.0, 2.01, math.nan, math.inf]),
+    ("startup_timeout", [1e-4, 2.0], [0.0, 2.01, math.nan, math.inf]),
+    ("ramp_time", [0.0, 10.0], [-0.01, 10.01, math.nan, math.inf]),
+    ("stop_time", [1e-3, 5.0], [0.0, 5.01, math.nan, math.inf]),
+    ("stop_torque_floor", [0.0, 5.0], [-0.01, 5.01, math.nan, math.inf]),
+])
+def test_driver_config_bounds_of_every_timing_field(field, ok, bad):
+    for value in ok:
+        assert getattr(DriverConfig(**{field: value}), field) == value
+    for value in bad:
+        with pytest.raises(ValueError, match=field):
+            DriverConfig(**{field: value})
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(temperature_soft_c=80.0, temperature_hard_c=80.0),  # soft must be below hard
+    dict(temperature_soft_c=90.0),
+    dict(temperature_soft_c=math.nan),
+    dict(temperature_hard_c=math.nan),
+    dict(temperature_startup_min_c=50.0, temperature_startup_max_c=50.0),  # must increase
+    dict(temperature_startup_max_c=80.5),  # must end at or below temperature_hard_c
+    dict(temperature_startup_min_c=math.nan),
+    dict(temperature_startup_min_c=-math.inf),
+])
+def test_driver_config_temperature_bounds(kwargs):
+    with pytest.raises(ValueError, match="temperature"):
+        DriverConfig(**kwargs)
+    DriverConfig(temperature_startup_max_c=80.0)  # the window may end at the hard limit
+
+
+@pytest.mark.xfail(strict=True, reason="DriverConfig accepts temperature_hard_c=inf (only "
+                   "soft < hard is checked), so the over-temperature fault can never fire; "
+                   "the node's parameter range (25..130 °C) hides it, core users do not have it")
+def test_driver_config_refuses_a_non_finite_hard_temperature():
+    with pytest.raises(ValueError, match="temperature_hard_c"):
+        DriverConfig(temperature_hard_c=math.inf)
+
+
+# ----- start-up temperature plausibility: the window's edges ----------------------------------
+
+@pytest.mark.parametrize(("reading", "accepted"), [(5.0, True), (50.0, True), (4.0, False),
+                                                   (51.0, False)])
+def test_startup_temperature_window_edges_are_inclusive(reading, accepted):
+    rig = Rig()
+    try:
+        rig.motors.emulators[KNEE].temperature_override_c = reading  # 1 °C resolution
+        if accepted:
+            rig.driver.check_motors()
+        else:
+            with pytest.raises(Exception, match=r"knee \(id 1\): implausible start-up"):
+                rig.driver.check_motors()
+    finally:
+        rig.close()
+
+
+# ----- impedance gains scaled by the ramp and by thermal derating ----------------------------
+
+def test_motor_side_gains_follow_the_ramp_and_the_derating():
+    """kp = 200 N·m/rad, kd = 1 N·m·s/rad, a 0.02 rad position error: the spring (≤ 4 N·m) never
+    reaches the 12 N·m limit, so the gains the motor gets are exactly gain × ramp × derate.
+    AK70-10 with joint_gear = torque_scale = 1: motor kp, kd = joint kp, kd (12-bit fields,
+    kp LSB 500/4095 = 0.12, kd LSB 5/4095 = 0.0012)."""
+    rig = Rig(gains={"knee": (200.0, 1.0)})
+    try:
+        rig.motors.positions[KNEE] = 1.0
+        rig.enable()
+        t0 = rig.clock.t  # the driver's enable instant (its last clock read)
+        ramps, sent = [], []
+        for _ in range(12):
+            rig.step(0.02, knee=(0.0, 1.02, 0.0), ankle=0.0)
+            x = min(1.0, (rig.clock.t - t0) / 0.2)
+            ramps.append(0.5 - 0.5 * math.cos(math.pi * x))
+            sent.append(rig.motors.last_command(KNEE))
+        assert ramps[0] < 0.05 and 0.4 < ramps[4] < 0.6 and ramps[-1] == 1.0  # the whole ramp
+        for ramp, cmd in zip(ramps, sent, strict=True):
+            assert cmd.kp == pytest.approx(200.0 * ramp, abs=0.2)
+            assert cmd.kd == pytest.approx(1.0 * ramp, abs=0.003)
+            assert cmd.p_des == pytest.approx(1.02, abs=1e-3) and abs(cmd.t_ff) < 0.02
+        rig.motors.emulators[KNEE].temperature_override_c = 70.0  # derate (80 − 70)/(80 − 60)
+        rig.run(0.02, knee=(0.0, 1.02, 0.0), ankle=0.0)
+        assert rig.driver.status["knee"].derate == pytest.approx(0.5)
+        cmd = rig.motors.last_command(KNEE)
+        assert cmd.kp == pytest.approx(100.0, abs=0.2) and cmd.kd == pytest.approx(0.5, abs=0.003)
+    finally:
+        rig.close()
+
+
+# ----- the driver's enable ramp: values at quarters of ramp_time ------------------------------
+
+def test_driver_enable_ramp_shape_at_quarters(rig):
+    # ramp_time 0.2 s; 10 N·m asked: t_ff = 10 (0.5 − 0.5 cos(πx)) at x = 0, ¼, ½, ¾, 1:
+    #   0, 1.4644661, 5, 8.5355339, 10  (t_ff LSB 50/4095 = 0.012 N·m)
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    got = []
+    for dt in (0.0, 0.05, 0.05, 0.05, 0.05, 0.05):
+        rig.step(dt, knee=10.0, ankle=0.0)
+        got.append(rig.motors.last_command(KNEE).t_ff)
+    assert got == pytest.approx([0.0, 1.4644661, 5.0, 8.5355339, 10.0, 10.0], abs=0.02)
+
+
+# ----- counters of MotorStatus --------------------------------------------------------------
+
+def test_clamped_counts_every_limited_command_and_only_those(rig):
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=5.0, ankle=1.0)  # within the limits (the ramp scales limit and command)
+    assert rig.driver.status["knee"].clamped == 0 and rig.driver.status["ankle"].clamped == 0
+    rig.run(0.02, knee=20.0, ankle=1.0)  # 10 cycles above the 12 N·m limit
+    assert rig.driver.status["knee"].clamped == 10
+    assert rig.motors.last_command(KNEE).t_ff == pytest.approx(KNEE_LIMIT, abs=0.02)
+    rig.run(0.02, knee=(0.0, 3.0, 0.0), ankle=1.0)  # position beyond the range: clipped too
+    assert rig.driver.status["knee"].clamped == 20
+    rig.run(0.02, knee=5.0, ankle=1.0)
+    assert rig.driver.status["knee"].clamped == 20 and rig.driver.status["ankle"].clamped == 0
+
+
+def test_missed_counts_cycles_without_a_reply(rig):
+    rig.enable()
+    rig.run(0.02, knee=1.0, ankle=0.0)
+    assert rig.driver.status["knee"].missed == 0 and rig.driver.status["ankle"].missed == 0
+    rig.motors.emulators[ANKLE].drop_replies = True
+    # The first cycle still reads the reply to the previous command; the next 4 get none
+    # (5 × 2 ms = 10 ms: below the 20 ms reply_timeout, no fault).
+    rig.run(0.01, knee=1.0, ankle=0.0)
+    assert rig.driver.state is DriverState.ENABLED
+    assert rig.driver.status["ankle"].missed == 4 and rig.driver.status["knee"].missed == 0
+    rig.motors.emulators[ANKLE].drop_replies = False
+    rig.run(0.01, knee=1.0, ankle=0.0)  # the first of these cycles misses the dropped reply
+    assert rig.driver.status["ankle"].missed == 5
+
+
+# ----- e-stop on top of a latched fault -------------------------------------------------------
+
+@pytest.mark.parametrize("first", ["under_voltage", "reply_timeout"])
+def test_driver_estop_on_a_latched_fault_exits_at_once_and_latches_estop(rig, first):
+    """A fault that keeps motor mode (zero torque, motors still read), then the e-stop: no
+    controlled stop on a faulted bus, motor mode off at once, ESTOP is the latched fault (so
+    ~/reset refuses and only re-activation recovers)."""
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=2.0)
+    if first == "under_voltage":
+        rig.motors.emulators[KNEE].error_code = 4
+    else:
+        rig.motors.emulators[ANKLE].drop_replies = True
+    rig.run(0.04, knee=8.0, ankle=2.0)
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name != "ESTOP"
+    assert rig.motors.emulators[KNEE].motor_mode  # these faults keep motor mode
+    since = rig.mark()
+    rig.driver.estop()
+    rig.settle()
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name == "ESTOP"
+    rig.run(0.05, knee=8.0, ankle=2.0)
+    assert not any(e.motor_mode for e in rig.motors.emulators.values())
+    for can_id in (KNEE, ANKLE):
+        assert all(zero_torque(c) for c in rig.motors.commands_to(can_id, since))
+    assert rig.driver.fault.name == "ESTOP"
+
+
+DT = 0.002
+MID = (0.8, 0.0)
+
+
+def test_layer_estop_on_a_latched_fault_is_recorded_and_outlives_its_reset():
+    layer = SafetyLayer.for_patient(LIGHT, (25.0, 15.0))
+    t = 100.0
+    for _ in range(600):
+        t += DT
+        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
+    assert out.torque == (5.0, 1.0)
+    t += DT
+    assert layer.step(t, (math.nan, 1.0), MID, (0.0, 0.0), enable=True).faults == Fault.NONFINITE
+    t += DT
+    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True, estop=True)
+    assert out.faults == Fault.NONFINITE | Fault.ESTOP and out.torque == (0.0, 0.0)
+    layer.reset()  # the e-stop is still pressed: NONFINITE clears, ESTOP latches again
+    t += DT
+    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=False, estop=True)
+    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
+    for _ in range(10):  # released, enabled: still latched
+        t += DT
+        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
+    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
+
+
+# ----- ControlCore: reset refused, fallback gravity, hold without a pose, e-stop on a fault ----
+
+def make_core(patient=LIGHT, **settings):
+    leg = patient.joint_space_leg()
+    layer = SafetyLayer.for_patient(patient, (25.0, 15.0), SafetyConfig(), period=DT)
+    return ControlCore(leg, Controller(leg, ControlGains(), patient.limits), layer,
+                       ControlSettings(period=DT, **settings))
+
+
+class Feed:
+    def __init__(self, core):
+        self.core, self.t = core, 0.0
+        self.master, self.slave = JointSample(), JointSample()
+
+    def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False):
+        out = []
+        for _ in range(round(seconds / DT)):
+            if q is not None:
+                self.slave.set(self.t, q, qd, (0.0, 0.0))
+            if master is not None:
+                self.master.set(self.t, master, (0.0, 0.0))
+            out.append(self.core.step(self.t, self.master, self.slave, estop))
+            self.t += DT
+        return out
+
+
+def test_reset_refused_while_the_estop_is_pressed_leaves_the_fault_latched():
+    core = make_core(stop_time=0.5)
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    feed.run(1.0, q=q, estop=True)  # controlled stop, then zero torque
+    ok, message = core.reset(estop=True)
+    assert not ok and "estop" in message
+    assert core.safety.faults & Fault.ESTOP
+    after = feed.run(1.5, q=q)  # released, not reset: no torque
+    assert all(r.torque == (0.0, 0.0) for r in after) and after[-1].safety.faults & Fault.ESTOP
+    assert core.reset(estop=False)[0]
+    assert feed.run(1.5, q=q)[-1].torque != (0.0, 0.0)
+
+
+def test_fallback_gravity_carries_the_leg_where_it_is_without_pulling_it_back():
+    """Master stale, fallback gravity: wherever the leg moves, the torque is its gravity torque
+    alone (no PD to the pose at the fallback, no damping). Heavy patient, knee 60°, ankle −30°:
+    (−12.37052285, 2.8373156) N·m, derived by hand in test_independent_values.py."""
+    core = make_core(HEAVY, fallback_mode=Mode.GRAVITY)
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    a = (math.radians(40.0), 0.0)
+    feed.run(2.5, q=a, master=a)
+    b = (math.pi / 3, -math.pi / 6)
+    stale = feed.run(0.6, q=b, qd=(0.3, -0.2))  # master silent; the leg moved and moves
+    assert stale[-1].mode == Mode.GRAVITY and stale[-1].q_ref is None
+    assert stale[-1].torque == pytest.approx((-12.37052285, 2.8373156), abs=1e-5)
+
+
+def test_hold_without_a_pose_waits_then_holds_the_first_measured_pose():
+    core = make_core(HEAVY)
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    waiting = feed.run(0.3)  # no slave sample yet
+    assert all(r.torque == (0.0, 0.0) and r.mode == Mode.OFF for r in waiting)
+    assert not waiting[-1].safety.faults
+    b = (math.pi / 3, -math.pi / 6)
+    held = feed.run(1.5, q=b)
+    assert held[-1].mode == Mode.HOLD and core.controller.hold_pose == pytest.approx(b)
+    assert held[-1].torque == pytest.approx((-12.37052285, 2.8373156), abs=1e-5)
+
+
+def test_an_estop_during_a_tracking_stop_does_not_restart_the_controlled_stop():
+    """TRACKING starts a controlled stop (stop_time 1 s); the e-stop 0.5 s into it must not
+    restart the stop's clock (nor its torque cap): torque is off 1 s after the fault."""
+    core = make_core(stop_time=1.0)
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    far = (q[0] + 0.4, 0.0)  # beyond the 0.26 rad tracking bound, moving: never at rest
+    results = feed.run(0.7, q=far, qd=(0.2, 0.0))
+    first = next(i for i, r in enumerate(results) if r.safety.faults)
+    assert results[first].safety.faults == Fault.TRACKING
+    assert results[first].stop == StopCategory.CONTROLLED
+    stop_started = first * DT
+    elapsed_in_stop = (len(results) - first) * DT
+    results += feed.run(0.5 - elapsed_in_stop, q=far, qd=(0.2, 0.0))
+    results += feed.run(1.0, q=far, qd=(0.2, 0.0), estop=True)
+    assert results[-1].safety.faults == Fault.TRACKING | Fault.ESTOP
+    on = [i for i, r in enumerate(results) if r.torque != (0.0, 0.0)]
+    assert on and (on[-1] - first) * DT <= 1.0 + 2 * DT, (
+        f"controlled stop ran {(on[-1] - first) * DT:.3f} s from {stop_started:.3f} s")
+    assert results[-1].stop == StopCategory.IMMEDIATE
+
+
+def test_an_estop_on_a_category_0_fault_stays_category_0():
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    out_of_range = (LIGHT.limits["knee"].max_position + math.radians(20.0), 0.0)
+    cut = feed.run(0.1, q=out_of_range, qd=(0.5, 0.0))
+    assert cut[0].safety.faults == Fault.RANGE and cut[0].stop == StopCategory.IMMEDIATE
+    pressed = feed.run(0.5, q=out_of_range, qd=(0.5, 0.0), estop=True)
+    assert pressed[-1].safety.faults == Fault.RANGE | Fault.ESTOP
+    assert all(r.torque == (0.0, 0.0) and r.stop == StopCategory.IMMEDIATE for r in pressed)
