@@ -568,3 +568,23 @@ def test_an_estop_on_a_category_0_fault_stays_category_0():
     pressed = feed.run(0.5, q=out_of_range, qd=(0.5, 0.0), estop=True)
     assert pressed[-1].safety.faults == Fault.RANGE | Fault.ESTOP
     assert all(r.torque == (0.0, 0.0) and r.stop == StopCategory.IMMEDIATE for r in pressed)
+
+
+@pytest.mark.parametrize("pressed", [True, False])
+def test_exo_controller_reset_service_passes_the_estop_state_to_the_core(pressed):
+    """~/reset of exo_controller (called unbound): refused, fault kept, while /estop is
+    pressed; accepted once it is released."""
+    from std_srvs.srv import Trigger
+
+    from exo_ros.nodes.exo_controller import ExoControllerNode
+
+    core = make_core(stop_time=0.5)
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    feed.run(1.0, q=q, estop=True)
+    node = _node_self(core=core, estop=pressed)
+    response = ExoControllerNode._on_reset(node, Trigger.Request(), Trigger.Response())
+    assert response.success is not pressed
+    assert bool(core.safety.faults & Fault.ESTOP) is pressed
