@@ -306,12 +306,12 @@ def test_driver_config_temperature_bounds(kwargs):
     DriverConfig(temperature_startup_max_c=80.0)  # the window may end at the hard limit
 
 
-@pytest.mark.xfail(strict=True, reason="DriverConfig accepts temperature_hard_c=inf (only "
-                   "soft < hard is checked), so the over-temperature fault can never fire; "
-                   "the node's parameter range (25..130 °C) hides it, core users do not have it")
-def test_driver_config_refuses_a_non_finite_hard_temperature():
+@pytest.mark.parametrize("value", [math.inf, math.nan, 500.0])
+def test_driver_config_refuses_a_hard_temperature_that_disables_the_fault(value):
+    """It accepted inf (only soft < hard was checked): the over-temperature fault could never
+    fire for a core user (the node's parameter range hid it)."""
     with pytest.raises(ValueError, match="temperature_hard_c"):
-        DriverConfig(temperature_hard_c=math.inf)
+        DriverConfig(temperature_hard_c=value)
 
 
 # ----- start-up temperature plausibility: the window's edges ----------------------------------

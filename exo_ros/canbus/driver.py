@@ -178,6 +178,11 @@ class DriverConfig:
                 raise ValueError(f"{name}={value} must be in (0, 2] s")
         if not (math.isfinite(self.ramp_time) and 0.0 <= self.ramp_time <= 10.0):
             raise ValueError(f"ramp_time={self.ramp_time} must be in [0, 10] s")
+        for name, (lo, hi) in (("temperature_soft_c", (20.0, 120.0)),
+                               ("temperature_hard_c", (25.0, 130.0))):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and lo <= value <= hi):  # inf would disable the fault
+                raise ValueError(f"{name}={value} must be in [{lo:g}, {hi:g}] °C")
         if not self.temperature_soft_c < self.temperature_hard_c:
             raise ValueError("temperature_soft_c must be below temperature_hard_c")
         lo, hi = self.temperature_startup_min_c, self.temperature_startup_max_c
