@@ -12,6 +12,12 @@ The e-stop deadman is on (`estop.heartbeat_timeout`, HEARTBEAT_TIMEOUT): can_dri
 exo_controller treat /estop silence as a press, so `exo_estop --heartbeat` must run and be
 released before the driver starts (else it stays out of motor mode until released and
 `ros2 service call /can_driver/reset std_srvs/srv/Trigger`).
+
+Real-time hygiene is on (`realtime.*`, exo_ros/nodes/realtime.py): SCHED_FIFO (the driver,
+whose watchdogs are the last line, above the master leg, above the controller), memory locked,
+the start-up heap frozen out of the GC. It needs rtprio and memlock rights (a node that is
+refused says so in one warning line and runs without). CPU affinity stays off: which core to
+give a loop depends on the machine (isolcpus); pass `realtime.cpu` there.
 """
 
 from launch.actions import DeclareLaunchArgument
@@ -23,6 +29,14 @@ from launch import LaunchDescription
 
 #: s without an /estop message before the driver and the controller treat it as pressed.
 HEARTBEAT_TIMEOUT = 0.5
+#: SCHED_FIFO priority per node (1..98).
+REALTIME_PRIORITY = {"can_driver": 80, "master_leg": 75, "exo_controller": 70}
+
+
+def realtime(node: str) -> dict[str, object]:
+    """The `realtime.*` parameters of `node` on the device."""
+    return {"realtime.priority": REALTIME_PRIORITY[node], "realtime.lock_memory": True,
+            "realtime.gc": "freeze"}
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -39,12 +53,15 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("mode", default_value="gravity",
                               description="exo_controller start mode (follow after checks)"),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
-             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),
+             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
+                                 **realtime("can_driver")}]),
         Node(package="exo_ros", executable="exo_controller", name="exo_controller",
              output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode"),
-                                                   "estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),
+                                                   "estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
+                                                   **realtime("exo_controller")}]),
         Node(package="exo_ros", executable="master_leg", name="master_leg", output="screen",
              parameters=[*files, {"source": "can",
                                   "master_bus.interface": "socketcan",
-                                  "master_bus.channel": LaunchConfiguration("master_channel")}]),
+                                  "master_bus.channel": LaunchConfiguration("master_channel"),
+                                  **realtime("master_leg")}]),
     ])

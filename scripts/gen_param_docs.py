@@ -16,6 +16,7 @@ sys.path.insert(0, str(ROOT))
 
 from exo_ros.device import config_path, load_device_file  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
+from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
@@ -51,7 +52,9 @@ def render() -> str:
              table("can_driver", driver_params(joints)),
              table("sim_plant", plant_params(joints, (1.5707963267948966, -1.5707963267948966))),
              table("exo_controller", controller_params()),
-             table("master_leg", master_params(device))]
+             table("master_leg", master_params(device)),
+             table("every node: real-time hygiene (run_node; exo_ros/nodes/realtime.py)",
+                   realtime_params())]
     return "\n".join(parts)
 
 

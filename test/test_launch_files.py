@@ -90,3 +90,26 @@ def test_hardware_turns_the_estop_deadman_on(monkeypatch):
     for exe in ("can_driver", "exo_controller"):
         timeout = nodes[exe]["parameters"][-1]["estop.heartbeat_timeout"]
         assert timeout > 0.0 and heartbeat_param().reason(timeout) == ""
+
+
+def test_hardware_turns_real_time_hygiene_on_for_every_node(monkeypatch):
+    """Every hardware node asks for SCHED_FIFO, locked memory and the frozen GC, with values
+    its declared parameters accept; the simulation launch leaves them off (the defaults)."""
+    from exo_ros.nodes.common import realtime_params
+
+    specs = {spec.name: spec for spec in realtime_params()}
+    nodes = nodes_of(load(monkeypatch, "hardware"))
+    for exe, kwargs in nodes.items():
+        overrides = kwargs["parameters"][-1]
+        assert overrides["realtime.priority"] > 0, exe
+        assert overrides["realtime.lock_memory"] is True, exe
+        assert overrides["realtime.gc"] == "freeze", exe
+        for name, value in overrides.items():
+            if name.startswith("realtime."):
+                assert specs[name].reason(value) == "", (exe, name)
+    assert nodes["can_driver"]["parameters"][-1]["realtime.priority"] > max(
+        nodes[exe]["parameters"][-1]["realtime.priority"]
+        for exe in ("exo_controller", "master_leg"))
+    for kwargs in nodes_of(load(monkeypatch, "sim")).values():
+        assert not any(name.startswith("realtime.") for params in kwargs["parameters"]
+                       if isinstance(params, dict) for name in params)

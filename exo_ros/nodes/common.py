@@ -38,6 +38,15 @@ from rclpy.timer import Timer
 from std_msgs.msg import Bool
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
+from exo_ros.nodes.realtime import (
+    GC_PERIOD,
+    GC_POLICIES,
+    MAX_PRIORITY,
+    RealtimeReport,
+    RealtimeSettings,
+    YoungCollector,
+    apply_realtime,
+)
 from exo_ros.patient import (
     KNOWN_SECTIONS,
     ConfigError,
@@ -399,6 +408,52 @@ class EstopInput:
         return status
 
 
+def realtime_params() -> list[ParamSpec]:
+    """`realtime.*`, the same in every node (`run_node` declares and applies them): all off by
+    default; launch/hardware.launch.py turns them on. Fixed while the node runs (applied once,
+    after start-up: `exo_ros.nodes.realtime`).
+    """
+    return [
+        ParamSpec("realtime.priority", 0, "SCHED_FIFO priority of the process's threads "
+                  f"(1..{MAX_PRIORITY}); 0 = off (SCHED_OTHER)", (0, MAX_PRIORITY),
+                  read_only=True),
+        ParamSpec("realtime.cpu", -1, "the one CPU the process's threads run on (affinity); "
+                  "-1 = off", (-1, 1023), read_only=True),
+        ParamSpec("realtime.lock_memory", False, "mlockall(MCL_CURRENT + MCL_FUTURE): no page "
+                  "fault in the loop; false = off", read_only=True),
+        ParamSpec("realtime.gc", "default", "default: automatic GC; freeze: the start-up "
+                  "heap is frozen and never scanned, automatic collection off, a young "
+                  "collection once a second between ticks", choices=GC_POLICIES,
+                  read_only=True),
+    ]
+
+
+def apply_node_realtime(node: Node) -> RealtimeReport:
+    """Declare `realtime.*` on `node`, apply them to the process, log what was applied and,
+    one warning line each, what the system refused; with `gc: freeze` a steady timer does the
+    explicit collections (`realtime.YoungCollector`). Returns the `RealtimeReport`.
+    """
+    params = DeclaredParameters(node, realtime_params())
+    settings = RealtimeSettings(priority=params["realtime.priority"],
+                                cpu=params["realtime.cpu"],
+                                lock_memory=params["realtime.lock_memory"],
+                                gc=params["realtime.gc"])
+    if not settings.any:
+        return RealtimeReport()
+    report = apply_realtime(settings)
+    log = node.get_logger()
+    log.info(report.summary())
+    for warning in report.warnings:
+        log.warning(warning)
+    for note in report.notes:
+        log.info(note)
+    if settings.gc == "freeze" and "gc frozen" in " ".join(report.applied):
+        collector = YoungCollector()
+        node.realtime_gc = collector  # type: ignore[attr-defined]
+        steady_timer(node, GC_PERIOD, collector.collect)
+    return report
+
+
 def check_params_files(args: Sequence[str]) -> None:
     """Every `--params-file PATH` after `--ros-args` parses as YAML, else ConfigError naming
     the file and the line (rclpy.init would raise RCLError "Couldn't parse params file").
@@ -461,6 +516,7 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
 
     A ConfigError (or rclpy's own refusal of a parameter type or range) while building the
     node, or a `--params-file` that is not YAML, is printed as one line: exit status 2.
+    Once built, the node's `realtime.*` parameters are applied (`apply_node_realtime`).
 
     Executor: the EventsExecutor, driven by `spin_once` in a loop. On this class of machine it
     holds a 1 kHz timer as well as the SingleThreadedExecutor at a third of the CPU
@@ -480,6 +536,7 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
         try:
             try:
                 node = make()
+                apply_node_realtime(node)
             except (ConfigError, InvalidParameterTypeException,
                     InvalidParameterValueException) as exc:
                 print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - no log yet
