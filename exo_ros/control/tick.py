@@ -155,6 +155,13 @@ class JointSample:
         return now - self.received_at
 
     @property
+    def stamp(self) -> float:
+        """When the last sample was taken, on the sender's clock (its header stamp, s), or its
+        receive time `now` when it came without one; nan before the first.
+        """
+        return self._stamp
+
+    @property
     def seen(self) -> bool:
         """A sample has arrived at least once."""
         return self.received_at > -math.inf

@@ -31,6 +31,7 @@ from exo_ros.control.tick import (
     JointSample,
     StopCategory,
 )
+from exo_ros.control.window import TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
     STATE_QOS,
@@ -166,6 +167,11 @@ class ExoControllerNode(Node):
         self.core.request_mode(MODES[p["mode"]])
         self.master = JointSample()
         self.slave = JointSample()
+        #: The master sample's age when a tick uses it (wall clock − its header stamp, s),
+        #: per tick; the diagnostics give p50/p99/max over the last `age_window_s`.
+        self.age_window_s = 1.0
+        self.master_age_at_use = TimedRing(int(2 * p["rate_hz"] * self.age_window_s) + 16)
+        self._master_stamped = False  # the last master sample carried a header stamp
         self.estop = False
         self.last_output = None
         self._ticks: list[float] = []
@@ -228,7 +234,8 @@ class ExoControllerNode(Node):
             self.get_logger().info(f"mode → {changed['mode']}")
 
     def _on_master(self, msg: JointState) -> None:
-        take_joints(self.master, msg, time.monotonic())
+        if take_joints(self.master, msg, time.monotonic()):
+            self._master_stamped = msg.header.stamp.sec > 0 or msg.header.stamp.nanosec > 0
 
     def _on_slave(self, msg: JointState) -> None:
         take_joints(self.slave, msg, time.monotonic())
@@ -251,6 +258,9 @@ class ExoControllerNode(Node):
         self._ticks.append(now)
         if len(self._ticks) > 5000:
             del self._ticks[:2500]
+        if self._master_stamped:
+            # master_leg stamps with the system clock: this is the age at the moment of use
+            self.master_age_at_use.add(now, time.time() - self.master.stamp)
         result = self.core.step(now, self.master, self.slave, self.estop)
         out = result.safety
         self.last_output = out
@@ -333,6 +343,7 @@ class ExoControllerNode(Node):
             "master_age_ms": f"{min(self.master.age(now), 1e9) * 1e3:.1f}",
             "slave_age_ms": f"{min(self.slave.age(now), 1e9) * 1e3:.1f}",
             "estop": str(self.estop),
+            **self._master_age_values(now),
         }
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr.status.append(status)
@@ -340,6 +351,18 @@ class ExoControllerNode(Node):
         arr.status.append(self._model_status())
         arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         self.diag_pub.publish(arr)
+
+    def _master_age_values(self, now: float) -> dict[str, str]:
+        """p50/p99/max of the master sample's age at use over the last `age_window_s` (ms):
+        what the law actually followed, transport and waiting for the tick included.
+        """
+        stats = self.master_age_at_use.stats(now, self.age_window_s)
+        keys = ("master_age_at_use_p50_ms", "master_age_at_use_p99_ms",
+                "master_age_at_use_max_ms")
+        if stats is None:
+            return {**dict.fromkeys(keys, "n/a"), "master_age_at_use_ticks": "0"}
+        return {keys[0]: f"{stats.p50 * 1e3:.2f}", keys[1]: f"{stats.p99 * 1e3:.2f}",
+                keys[2]: f"{stats.max * 1e3:.2f}", "master_age_at_use_ticks": str(stats.count)}
 
     def _saturation_status(self, out: Any) -> DiagnosticStatus:
         """Saturation is reported, not hidden: where the model says a pose cannot be held."""
