@@ -5,6 +5,8 @@ error of a simulated session (subject2, knee ±20° at 0.5 Hz).
     scripts/in-netns.sh python bench/bench_control.py          # ~2 min (./dev.sh bench)
     scripts/in-netns.sh python bench/bench_control.py --quick  # ~20 s
     scripts/in-netns.sh python bench/bench_control.py --json
+    scripts/in-netns.sh python bench/bench_control.py --only xproc --rates 500 \
+        --executors events --realtime off,on,off,on        # real-time hygiene against none
 
 Two set-ups, each with the EventsExecutor (driven by spin_once, as run_node does) and the
 SingleThreadedExecutor in the same run:
@@ -23,6 +25,10 @@ send is wrapped) or by the kernel on receipt in the bench process (udp_multicast
 The plant starts at the exercise's start pose and is held there until the controller's torque
 has ramped in (the knee command reaches 95 % of the pose's gravity torque, + 0.3 s): the
 passive foot would otherwise fall out of its range of motion and latch a RANGE fault.
+
+`--realtime` (process runs): the nodes with the `realtime.*` parameters (SCHED_FIFO, mlockall,
+frozen GC; `realtime_args`), alternated with runs without in the same invocation; the
+controller's own `master_age_at_use_*` diagnostics are reported for every process run.
 
 Needs an isolated network namespace (DDS and udp_multicast): run it through scripts/in-netns.sh.
 """
@@ -102,6 +108,27 @@ DRIVER_PARAMS = {"ramp_time": 0.0, "reply_timeout": 1.0, "command_timeout": 1.0}
 #: torque and restarts the 1 s ramp, during which the passive foot leaves its range of motion
 #: (RANGE, latched). At the bound's maximum here; stalls over 50 ms are counted (over_50ms).
 CONTROLLER_PARAMS = {"state_timeout": 0.5, "master_timeout": 0.5}
+#: `--realtime on` (process runs): the `realtime.*` parameters of each node, as
+#: launch/hardware.launch.py sets them; the plant (the motors' stand-in) above the driver.
+REALTIME_PRIORITY = {"plant": 85, "driver": 80, "master": 75, "controller": 70}
+
+
+#: `--realtime` modes: which of the settings a process run gets.
+REALTIME_MODES = ("off", "on", "device", "priority", "memory")
+
+
+def realtime_args(node: str, mode: str) -> list[str]:
+    """`-p realtime.*` for one node of a process run: on = all, device = all but for the
+    plant (the motors' stand-in, which on the device is no process), priority = SCHED_FIFO
+    only, memory = mlockall and the frozen GC only, off = none."""
+    args: list[str] = []
+    if mode == "device":
+        mode = "off" if node == "plant" else "on"
+    if mode in ("on", "priority"):
+        args += ["-p", f"realtime.priority:={REALTIME_PRIORITY[node]}"]
+    if mode in ("on", "memory"):
+        args += ["-p", "realtime.lock_memory:=true", "-p", "realtime.gc:=freeze"]
+    return args
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,8 +467,10 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
 # --------------------------------------------------------------------------------------------
 
 
-def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[str, Any]:
-    """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg."""
+def xproc_run(rate: float, executor: str, seconds: float, domain: int,
+              realtime: str = "off") -> dict[str, Any]:
+    """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg;
+    `realtime`: a mode of `realtime_args`."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -459,19 +488,23 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[s
     try:
         procs["plant"] = NodeProc("bench_control:HeldPlant", "events", [
             *common, *bus, "-p", f"plant.initial_knee:={START[0]!r}",
-            "-p", "plant.initial_ankle:=0.0"], domain, log_dir, "sim_plant")
+            "-p", "plant.initial_ankle:=0.0", *realtime_args("plant", realtime)],
+            domain, log_dir, "sim_plant")
         procs["driver"] = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
             *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2",
-            *(a for k, v in DRIVER_PARAMS.items() for a in ("-p", f"{k}:={v!r}"))],
+            *(a for k, v in DRIVER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
+            *realtime_args("driver", realtime)],
             domain, log_dir, "can_driver")
         procs["controller"] = NodeProc("bench_control:TracedController", executor, [
             *common, *rate_arg,
-            *(a for k, v in CONTROLLER_PARAMS.items() for a in ("-p", f"{k}:={v!r}"))],
+            *(a for k, v in CONTROLLER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
+            *realtime_args("controller", realtime)],
             domain, log_dir, "exo_controller", env={"EXO_BENCH_TRACE": str(trace_path)})
         # All four at once: DDS discovery (seconds on a loaded machine) overlaps the plant's
         # hold; the master starts moving only after MASTER_DELAY_S, well after the release.
         procs["master"] = NodeProc("exo_ros.nodes.master_leg:MasterLegNode", executor, [
-            *common, *rate_arg, "-p", f"start_delay:={MASTER_DELAY_S}"],
+            *common, *rate_arg, "-p", f"start_delay:={MASTER_DELAY_S}",
+            *realtime_args("master", realtime)],
             domain, log_dir, "master_leg")
         started = time.time()
         live = list(procs.values())
@@ -507,6 +540,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[s
     wall = t1 - t0
     result: dict[str, Any] = {
         "setup": "processes", "rate_hz": rate, "executor": executor, "seconds": wall,
+        "realtime": realtime,
         "cpu_pct": {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0},
         "floor_period_ms": floor_stats}
     _window(result, dump["trace"], frames, rate, t0, t1)
@@ -524,6 +558,11 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[s
                         "driver": ", ".join(sorted({v.get("fault", "?") for _, v in bus_diag}))
                         or "n/a"}
     result["exit_codes"] = codes
+    result["master_age_at_use_ms"] = master_age_at_use(probe, t0, t1)
+    result["realtime_applied"] = {k: [line.split("]: ", 1)[-1] for line in p.log().splitlines()
+                                      if "realtime" in line and ("WARN" in line
+                                                                 or "realtime: " in line)]
+                                  for k, p in procs.items()} if realtime != "off" else {}
     released = [line for line in procs["plant"].log().splitlines() if "plant released" in line]
     if released:  # "[INFO] [<epoch s>] [sim_plant]: bench: plant released"
         result["plant_released_before_motion"] = float(released[0].split("]")[1][2:]) < moving
@@ -539,13 +578,28 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int) -> dict[s
 # --------------------------------------------------------------------------------------------
 
 
+def master_age_at_use(probe: Probe, t0: float, t1: float) -> dict[str, float]:
+    """The controller's own figure (its diagnostics, one per 0.5 s, each over the last second):
+    median of the reported p50 and p99, largest max."""
+    reports = [v for _, v in diag_values(probe, "exo_controller: control", t0 + 1.0, t1 + 0.5)
+               if v.get("master_age_at_use_p50_ms", "n/a") != "n/a"]
+    if not reports:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "reports": 0}
+    return {"p50": float(np.median([float(v["master_age_at_use_p50_ms"]) for v in reports])),
+            "p99": float(np.median([float(v["master_age_at_use_p99_ms"]) for v in reports])),
+            "max": max(float(v["master_age_at_use_max_ms"]) for v in reports),
+            "reports": len(reports)}
+
+
 def _f(x: float, fmt: str = ".2f") -> str:
     return "n/a" if x != x else format(x, fmt)
 
 
 def _label(r: dict[str, Any]) -> str:
     faulted = r["faults"]["controller"] != "none"
-    return r["setup"] + (f" (fault {r['faults']['controller']})" if faulted else "") + (
+    mode = r.get("realtime", "off")
+    return r["setup"] + (f", realtime {mode}" if mode != "off" else "") + (
+        f" (fault {r['faults']['controller']})" if faulted else "") + (
         ", retried" if r.get("retried") else "")
 
 
@@ -595,6 +649,14 @@ def markdown(result: dict[str, Any]) -> str:
             f"{r['controller_period_ms']['over_50ms']} / {r['driver_period_ms']['over_50ms']} / "
             f"{r['floor_period_ms']['over_50ms']} | "
             f"{gaps} | {faults} |")
+    aged = [r for r in result["runs"] if "master_age_at_use_ms" in r]
+    if aged:
+        lines += ["", "| set-up | rate | executor | master age at use p50 / p99 / max (ms, the "
+                  "controller's diagnostics) |", "| --- | ---: | --- | ---: |"]
+        for r in aged:
+            a = r["master_age_at_use_ms"]
+            lines.append(f"| {_label(r)} | {r['rate_hz']:g} Hz | {r['executor']} | "
+                         f"{_f(a['p50'])} / {_f(a['p99'])} / {_f(a['max'], '.1f')} |")
     return "\n".join(lines)
 
 
@@ -609,6 +671,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="events (EventsExecutor via spin_once), single (SingleThreadedExecutor)")
     p.add_argument("--seconds", type=float, default=None,
                    help="measuring window per run (default 5, quick 3)")
+    p.add_argument("--realtime", default="off",
+                   help="process runs: off, on (all realtime.* parameters), device (on but "
+                   "for the plant), priority "
+                   "(SCHED_FIFO only), memory (mlockall + frozen GC only), or a sequence such "
+                   "as off,on,off,on (each combination once per entry, in that order)")
     p.add_argument("--session-seconds", type=float, default=None,
                    help="window of the tracking session, in-process 500 Hz events (default 20)")
     args = p.parse_args(argv)
@@ -638,8 +705,13 @@ def main(argv: list[str] | None = None) -> int:
             result["runs"].append(run)
     if "xproc" in parts:
         combos = [(500.0, "events")] if args.quick else [(r, e) for r in rates for e in executors]
-        for i, (rate, executor) in enumerate(combos):
-            result["runs"].append(xproc_run(rate, executor, seconds, DOMAIN_XPROC + i % 4))
+        names = [m.strip() for m in args.realtime.split(",") if m.strip()]
+        if set(names) - set(REALTIME_MODES):
+            p.error(f"--realtime takes {', '.join(REALTIME_MODES)}")
+        modes = names
+        runs = [(rate, executor, rt) for rt in modes for rate, executor in combos]
+        for i, (rate, executor, rt) in enumerate(runs):
+            result["runs"].append(xproc_run(rate, executor, seconds, DOMAIN_XPROC + i % 4, rt))
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
