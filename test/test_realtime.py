@@ -152,7 +152,7 @@ def test_a_refused_lock_is_one_warning_with_the_remedy(restore, monkeypatch, err
 def test_gc_freeze_freezes_the_start_up_heap_and_stops_automatic_collection(restore):
     assert gc.isenabled()
     report = apply_realtime(RealtimeSettings(gc="freeze"))
-    assert report.applied[0].startswith("gc frozen")
+    assert report.applied[0].startswith("gc frozen") and report.gc_frozen
     assert not gc.isenabled()
     assert gc.get_freeze_count() > 1000  # the interpreter's and pytest's objects
 

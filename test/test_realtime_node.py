@@ -87,3 +87,40 @@ def test_a_priority_out_of_range_stops_the_node_with_one_line():
     fatal = [line for line in proc.stderr.splitlines() if line.startswith("[FATAL]")]
     assert len(fatal) == 1 and "realtime.priority" in fatal[0], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_the_parameters_are_declared_with_ranges_and_freeze_brings_its_collector():
+    """In this process: a plain node gets `realtime.*` declared read-only with their ranges,
+    and `gc: freeze` (automatic collection off) comes with the timer of explicit collections,
+    without which the node's cyclic garbage would never be freed."""
+    import gc
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from exo_ros.nodes import realtime
+    from exo_ros.nodes.common import apply_node_realtime
+
+    context = Context()
+    rclpy.init(context=context, domain_id=fresh_domain())
+    node = Node("rt_probe", context=context,
+                parameter_overrides=[Parameter("realtime.gc", value="freeze")])
+    try:
+        timers_before = len(list(node.timers))
+        report = apply_node_realtime(node)
+        assert report.gc_frozen and not gc.isenabled()
+        assert len(list(node.timers)) == timers_before + 1
+        assert node.realtime_gc.calls == 0
+        descriptor = node.describe_parameter("realtime.priority")
+        assert descriptor.read_only
+        assert (descriptor.integer_range[0].from_value,
+                descriptor.integer_range[0].to_value) == (0, realtime.MAX_PRIORITY)
+        assert node.describe_parameter("realtime.gc").additional_constraints == (
+            "one of: default, freeze")
+    finally:
+        realtime.restore_defaults()
+        node.destroy_node()
+        context.try_shutdown()
+    assert gc.isenabled()

@@ -447,7 +447,7 @@ def apply_node_realtime(node: Node) -> RealtimeReport:
         log.warning(warning)
     for note in report.notes:
         log.info(note)
-    if settings.gc == "freeze" and "gc frozen" in " ".join(report.applied):
+    if report.gc_frozen:
         collector = YoungCollector()
         node.realtime_gc = collector  # type: ignore[attr-defined]
         steady_timer(node, GC_PERIOD, collector.collect)

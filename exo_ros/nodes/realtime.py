@@ -61,6 +61,7 @@ class RealtimeReport:
     applied: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    gc_frozen: bool = False  # automatic collection is off: someone must call YoungCollector
 
     def summary(self) -> str:
         """One line for the node's log."""
@@ -182,6 +183,7 @@ def _freeze_gc(report: RealtimeReport) -> None:
     gc.collect()  # the start-up garbage goes now, not into the permanent generation
     gc.freeze()
     gc.disable()
+    report.gc_frozen = True
     report.applied.append(f"gc frozen ({gc.get_freeze_count()} start-up objects never "
                           f"scanned), automatic collection off")
 
