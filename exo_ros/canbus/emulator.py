@@ -26,14 +26,20 @@ from exo_ros.canbus.ak_mit import (
 from exo_ros.canbus.errors import Severity
 from exo_ros.canbus.specs import MotorSpec
 
-__all__ = ["AkMotorEmulator"]
+__all__ = ["DEFAULT_CONTROL_CYCLE_S", "AkMotorEmulator"]
+
+#: Period of the firmware's control loop that its "CAN Timeout (cycles)" setting counts, s.
+#: Firmware-dependent; 40 kHz is the assumption here (check the motor's serial menu).
+DEFAULT_CONTROL_CYCLE_S = 1.0 / 40_000
 
 
 class AkMotorEmulator:
     """One emulated AK driver in MIT mode.
 
     Fault injection is by plain attributes: ``drop_replies``, ``freeze_encoder``,
-    ``temperature_override_c``, ``error_code`` and ``reply_dlc`` (6 or 8).
+    ``temperature_override_c``, ``error_code`` and ``reply_dlc`` (6 or 8). The firmware's
+    host-silence timeout is ``timeout_cycles`` (0 = none, the default, as on units found in
+    labs); set it with :meth:`set_host_timeout`.
 
     Example:
         >>> from exo_ros.canbus.ak_mit import special_frame_data
@@ -83,6 +89,11 @@ class AkMotorEmulator:
         self.temperature_override_c: float | None = None
         self.error_code = 0
         self.reply_dlc = reply_dlc
+        # Firmware setting "CAN Timeout (cycles)": 0 = none; see set_host_timeout.
+        self.timeout_cycles = 0
+        self.cycle_s = DEFAULT_CONTROL_CYCLE_S
+        self.host_timeouts = 0  # how often the timeout zeroed a command
+        self._last_frame_time: float | None = None
         # Firmware state.
         self._motor_mode = False
         self._silent_until = -math.inf
@@ -149,6 +160,7 @@ class AkMotorEmulator:
     def handle(self, data: bytes | bytearray, now: float) -> bytes | None:
         """Process one frame addressed to this driver at time ``now`` (s); return the reply."""
         self.advance(now)
+        self._last_frame_time = now  # any frame re-arms the host-silence timeout
         if len(data) != 8 or self.is_silent(now):
             return None
         kind = parse_special(data)
@@ -223,6 +235,7 @@ class AkMotorEmulator:
         First order: ``T' = (ambient + rise * tau**2 - T) / time_constant``, integrated exactly for
         the torque held since the previous call.
         """
+        self._apply_host_timeout(now)
         last = self._last_time
         self._last_time = now if last is None else max(last, now)
         if last is None or now <= last:
@@ -231,3 +244,37 @@ class AkMotorEmulator:
         steady = self.ambient_c + self.thermal_rise_c_per_nm2 * torque * torque
         decay = math.exp(-(now - last) / self.thermal_time_constant_s)
         self._temperature_c = steady + (self._temperature_c - steady) * decay
+
+    # ----- firmware host-silence timeout ----------------------------------------------------
+
+    def set_host_timeout(self, cycles: int, cycle_s: float | None = None) -> None:
+        """Set the firmware's "CAN Timeout (cycles)": after ``cycles`` control cycles of
+        ``cycle_s`` without any frame the command is zeroed (kp = kd = t_ff = 0) and the motor
+        stays in motor mode; 0 disables it (the motor then keeps its last command forever).
+        """
+        if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 0:
+            raise ValueError(f"timeout cycles must be an int >= 0, got {cycles!r}")
+        if cycle_s is not None:
+            if not (math.isfinite(cycle_s) and cycle_s > 0):
+                raise ValueError(f"cycle_s must be > 0, got {cycle_s}")
+            self.cycle_s = cycle_s
+        self.timeout_cycles = cycles
+
+    @property
+    def host_timeout_s(self) -> float | None:
+        """The host-silence timeout in seconds, None when disabled."""
+        return self.timeout_cycles * self.cycle_s if self.timeout_cycles > 0 else None
+
+    def _apply_host_timeout(self, now: float) -> None:
+        """Zero the command once the host has been silent longer than the timeout; the current
+        loop follows at once, so the torque reported to any later frame is zero.
+        """
+        timeout = self.host_timeout_s
+        last = self._last_frame_time
+        if timeout is None or last is None or not self._motor_mode or now - last <= timeout:
+            return
+        if self._target != ZERO_COMMAND:
+            self._target = ZERO_COMMAND
+            self._last_torque = 0.0
+            self._measured_torque = None
+            self.host_timeouts += 1
