@@ -1,7 +1,8 @@
 """`exo_can`: bench tool for the AK motors on the CAN bus, no ROS needed.
 
-Subcommands: scan (which ids answer, and their state), zero (set the encoder zero), monitor (live
-decode of every frame) and decode (the same from a candump/asc/blf/csv log). The bus defaults and
+Subcommands: scan (which ids answer, and their state), zero (set the encoder zero), selftest (the
+bring-up checks of exo_ros.canbus.selftest), monitor (live decode of every frame) and decode (the
+same from a candump/asc/blf/csv log). The bus defaults and
 the id -> joint/model table come from the device file (config/exoskeleton.yaml), so what is printed
 matches what can_driver will do. Errors exit with status 2 and one line.
 """
@@ -24,7 +25,22 @@ import can
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
-from exo_ros.canbus.protocol import AkMitProtocol, Feedback, Frame, to_message
+from exo_ros.canbus.homing import pose_path_for, read_shutdown_pose
+from exo_ros.canbus.protocol import (
+    AkMitProtocol,
+    Feedback,
+    Frame,
+    MotorProtocol,
+    get_protocol,
+    to_message,
+)
+from exo_ros.canbus.selftest import (
+    Mover,
+    SelftestOptions,
+    Verdict,
+    format_table,
+    run_selftest,
+)
 from exo_ros.canbus.specs import VALID_MODELS, MotorSpec, motor_spec
 from exo_ros.canbus.tools import (
     DecodedFrame,
@@ -251,6 +267,68 @@ def cmd_zero(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----- selftest -------------------------------------------------------------------------------
+
+def _device_protocol(device: Device) -> MotorProtocol:
+    """The protocol the driver would use for this device (same construction as MotorDriver)."""
+    return get_protocol(device.protocol, {m.can_id: m.spec for m in device.motors.values()})
+
+
+def operator_mover() -> Mover:
+    """Ask the operator to move each joint; recording starts when they press Enter."""
+    if not sys.stdin.isatty():
+        raise Refused("the velocity and sign checks need an operator at a terminal to move the "
+                      "joints; pass --no-input to skip them (they are then reported as SKIP)")
+
+    def mover(joint: str, instruction: str) -> None:
+        input(f"\n{joint}: hands on the {joint}, patient out of the device. Press Enter, then "
+              f"{instruction}. ")
+        print(f"{joint}: recording ...", flush=True)
+    return mover
+
+
+def cmd_selftest(args: argparse.Namespace) -> int:
+    """Run the bring-up checks on every motor of the device file; exit 1 on any FAIL."""
+    device = _load_device(args)
+    options = SelftestOptions(
+        reply_timeout_s=args.timeout, max_latency_ms=args.max_latency_ms,
+        temperature_min_c=args.temperature_min, temperature_max_c=args.temperature_max,
+        velocity_ratio_min=args.velocity_ratio_min, velocity_ratio_max=args.velocity_ratio_max,
+        move_s=args.move_s, hold_torque_nm=args.hold_torque,
+        host_timeout_s=args.host_timeout_ms / 1e3)
+    mover = None if args.no_input else operator_mover()
+    pose_file = args.pose_file or pose_path_for(device.source)
+    stored = read_shutdown_pose(pose_file)
+    joints = [args.joint] if args.joint else list(device.joints)
+    bus = _open(args, device)
+    try:
+        _check_quiet(bus, FrameDecoder(_known_motors(device)), args.force, "a self-test")
+        if not args.json:
+            print(f"exo_can selftest: {_bus_name(args, device)}, device {device.source}, "
+                  f"protocol {device.protocol}; each motor is pushed with {args.hold_torque:g} "
+                  "N·m for a moment (the host-silence check): patient OUT of the device",
+                  flush=True)
+        results = run_selftest(bus, device.motors, _device_protocol(device), options,
+                               mover=mover,
+                               stored_pose=stored, joints=joints)
+    finally:
+        bus.shutdown()
+    failed = [r for r in results if r.verdict is Verdict.FAIL]
+    if args.json:
+        print(json.dumps({"device": device.source, "protocol": device.protocol,
+                          "pose_file": str(pose_file) if stored is not None else None,
+                          "passed": not failed, "results": [r.to_json() for r in results]},
+                         ensure_ascii=False, indent=1))
+    else:
+        print(format_table(results))
+        counts = {v: sum(r.verdict is v for r in results) for v in Verdict}
+        print(f"{counts[Verdict.PASS]} PASS, {counts[Verdict.FAIL]} FAIL, "
+              f"{counts[Verdict.SKIP]} SKIP (not verified)")
+        print("self-test FAILED: fix each FAIL before a patient is in the device" if failed
+              else "self-test passed")
+    return 1 if failed else 0
+
+
 # ----- monitor and decode ---------------------------------------------------------------------
 
 class _Printer:
@@ -367,6 +445,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="zero even if the bus carries MIT traffic from another host")
     p.set_defaults(func=cmd_zero)
+
+    p = sub.add_parser("selftest", parents=[common], help="bring-up checks of every motor",
+                       description="Per motor: answers in the configured protocol, reply "
+                       "latency, position inside the frame's range and against the last clean "
+                       "shutdown, temperature and error byte, velocity scaling and sign while "
+                       "the operator moves the joint, and the firmware's host-silence timeout "
+                       "(a small torque, then silence). Patient OUT of the device. Exit 1 on any "
+                       "FAIL.")
+    p.add_argument("--joint", choices=("knee", "ankle"), help="test one joint only")
+    p.add_argument("--no-input", action="store_true",
+                   help="no operator: skip the checks that need the joint moved by hand")
+    p.add_argument("--json", action="store_true", help="the table as JSON")
+    p.add_argument("--timeout", type=float, default=0.1, help="reply timeout per frame, s")
+    p.add_argument("--max-latency-ms", type=float, default=5.0,
+                   help="median reply latency allowed, ms (default 5)")
+    p.add_argument("--temperature-min", type=float, default=5.0, metavar="C",
+                   help="room-temperature window, low end (default 5 °C)")
+    p.add_argument("--temperature-max", type=float, default=50.0, metavar="C",
+                   help="room-temperature window, high end (default 50 °C)")
+    p.add_argument("--velocity-ratio-min", type=float, default=0.8,
+                   help="lowest accepted d(position)/dt over reported velocity (default 0.8)")
+    p.add_argument("--velocity-ratio-max", type=float, default=1.25,
+                   help="highest accepted ratio (default 1.25)")
+    p.add_argument("--move-s", type=float, default=5.0, metavar="S",
+                   help="how long each joint's motion is recorded (default 5 s)")
+    p.add_argument("--hold-torque", type=float, default=0.5, metavar="NM",
+                   help="joint torque held before the silence (kp = kd = 0; default 0.5 N·m)")
+    p.add_argument("--host-timeout-ms", type=float, default=100.0, metavar="MS",
+                   help="the motor must have dropped its command after this much host "
+                        "silence (default 100 ms)")
+    p.add_argument("--pose-file", type=Path, metavar="FILE",
+                   help="last-clean-shutdown pose (default: <device>.last_pose.yaml beside the "
+                        "device file; skipped when absent)")
+    p.add_argument("--force", action="store_true",
+                   help="test even if the bus carries MIT traffic from another host")
+    p.set_defaults(func=cmd_selftest)
 
     p = sub.add_parser("monitor", parents=[common], help="decode the live bus",
                        description="Print every frame: time, id, direction (-> to motor, <- "
