@@ -41,6 +41,8 @@ class Device:
     joints: tuple[str, ...]
     motors: dict[str, JointMotorMap]
     source: str = "<parameters>"
+    #: The calibration file whose zero offsets were applied (exo_ros.calibration), if any.
+    calibration: str | None = None
 
     def torque_limits(self) -> dict[str, float]:
         """Joint torque the device can deliver per joint (N·m): for patient validation."""
@@ -165,9 +167,23 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
     return Device(BusConfig(interface, channel, bitrate), protocol, joints, motors, source)
 
 
-def load_device_file(path: str | Path) -> Device:
-    """Read and validate a device file."""
-    return validate_device(read_parameters_file(path), str(path))
+def load_device_file(path: str | Path, calibration: str | Path | None = None) -> Device:
+    """Read and validate a device file, then apply its calibration file when there is one.
+
+    The calibration (the zeros written by `exo_can zero`) is ``calibration`` or, by default,
+    ``<device>.calibration.yaml`` beside the device file; its ``zero_offset`` replaces the
+    device file's (see exo_ros.calibration for the precedence). An explicit ``calibration``
+    path that does not exist is an error; a missing default file is not.
+    """
+    from exo_ros.calibration import apply_calibration, calibration_path_for, read_calibration
+
+    device = validate_device(read_parameters_file(path), str(path))
+    cal = Path(calibration) if calibration is not None else calibration_path_for(path)
+    if not cal.exists():
+        if calibration is not None:
+            raise ConfigError(f"{cal}: calibration file not found")
+        return device
+    return apply_calibration(device, read_calibration(cal), str(cal))
 
 
 def config_path(name: str) -> Path:

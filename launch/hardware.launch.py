@@ -39,7 +39,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("mode", default_value="gravity",
                               description="exo_controller start mode (follow after checks)"),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
-             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),
+             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
+                                  # finds the homing record beside it (exo_can zero)
+                                  "exoskeleton_file": LaunchConfiguration("exoskeleton")}]),
         Node(package="exo_ros", executable="exo_controller", name="exo_controller",
              output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode"),
                                                    "estop.heartbeat_timeout": HEARTBEAT_TIMEOUT}]),

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import can
 
+from exo_ros.calibration import ZeroRecord, calibration_path_for, write_zero_record
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
@@ -230,8 +231,43 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 # ----- zero -----------------------------------------------------------------------------------
 
+def _calibration_target(args: argparse.Namespace) -> Path | None:
+    """Where `zero` records the homing: --calibration, else beside the --exoskeleton file; the
+    shipped device file is a template, so without either nothing is recorded.
+    """
+    if args.calibration is not None:
+        return args.calibration
+    if args.exoskeleton is not None:
+        return calibration_path_for(args.exoskeleton)
+    return None
+
+
+def _record_zero(args: argparse.Namespace, device: Device, joint: str | None,
+                 reading: float | None) -> str:
+    """Write the homing record of ``joint``; returns the line to print about it.
+
+    ``reading`` is the motor position at the pose (rad), None after a SET_ZERO that was not
+    read back (the motor then reads 0 at the pose by definition).
+    """
+    target = _calibration_target(args)
+    if joint is None:
+        return "not recorded: the id is not in the device file"
+    if target is None:
+        return ("not recorded in a calibration file (this is the shipped device file): pass "
+                "--exoskeleton LAB_FILE or --calibration PATH so the zero survives a power cycle")
+    m = device.motors[joint]
+    pose = math.radians(args.pose)
+    offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
+    write_zero_record(target, ZeroRecord(
+        joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
+        method="host" if args.no_set_zero else "set_zero", protocol=device.protocol,
+        firmware=args.firmware))
+    return (f"recorded in {target}: {joint} zero_offset {offset:+.4f} rad at pose "
+            f"{args.pose:+g}° (replaces the device file's zero_offset at every start-up)")
+
+
 def cmd_zero(args: argparse.Namespace) -> int:
-    """Make the motor's current position its zero, after confirmation."""
+    """Make the motor's current position its zero, after confirmation, and record it."""
     device = _load_device(args)
     if not 1 <= args.id <= 0xFF:
         raise ValueError(f"--id must be in 1..255, got {args.id}")
@@ -241,29 +277,42 @@ def cmd_zero(args: argparse.Namespace) -> int:
     known = _known_motors(device)
     info = known.get(args.id)
     who = f"motor {args.id} ({info.joint})" if info else f"motor {args.id} (not in the device file)"
+    spec = info.spec if info else motor_spec(SCAN_FALLBACK_MODEL)
     bus = _open(args, device)
     try:
         _check_quiet(bus, FrameDecoder(known), args.force, "setting a zero")
         if not args.yes:
-            answer = input(f"Set the CURRENT position of {who} as its encoder zero? The joint must "
-                           "be at its reference pose and the motor not driven. [y/N] ")
+            what = ("Record the CURRENT position of {who} as its zero pose" if args.no_set_zero
+                    else "Set the CURRENT position of {who} as its encoder zero").format(who=who)
+            answer = input(f"{what}? The joint must be at its reference pose ({args.pose:+g}°) "
+                           "and the motor not driven. [y/N] ")
             if answer.strip().lower() not in ("y", "yes"):
                 print("not changed")
                 return 1
-        _send(bus, (Frame(args.id, special_frame_data(SpecialFrame.SET_ZERO)),))
-        print(f"zero set on {who}: its current position now reads 0 rad. The firmware ignores CAN "
-              f"for about 1 s after a zero: wait before enabling it. The device file's "
-              f"zero_offset still applies on top.")
-        if args.verify:
+        reading = None
+        if args.no_set_zero:
+            fb = probe(bus, args.id, spec, args.timeout)
+            if fb is None:
+                print(f"no reply from {who}: nothing recorded")
+                return 1
+            reading = fb.position
+            print(f"{who} reads {fb.position:+.4f} rad at the reference pose; its own zero is "
+                  "unchanged")
+        else:
+            _send(bus, (Frame(args.id, special_frame_data(SpecialFrame.SET_ZERO)),))
+            print(f"zero set on {who}: its current position now reads 0 rad. The firmware "
+                  "ignores CAN for about 1 s after a zero: wait before enabling it.")
+        if args.verify and not args.no_set_zero:
             time.sleep(ZERO_SILENCE_S)
-            fb = probe(bus, args.id, info.spec if info else motor_spec(SCAN_FALLBACK_MODEL),
-                       args.timeout)
+            fb = probe(bus, args.id, spec, args.timeout)
             if fb is None:
                 print(f"verify: no reply from {who} after {ZERO_SILENCE_S:g} s")
                 return 1
             print(f"verify: position {fb.position:+.4f} rad")
+            reading = fb.position
     finally:
         bus.shutdown()
+    print(_record_zero(args, device, info.joint if info else None, reading))
     return 0
 
 
@@ -444,6 +493,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=0.1, help="reply timeout for --verify, s")
     p.add_argument("--force", action="store_true",
                    help="zero even if the bus carries MIT traffic from another host")
+    p.add_argument("--pose", type=float, default=0.0, metavar="DEG",
+                   help="the joint's angle at the reference pose (default 0°)")
+    p.add_argument("--calibration", type=Path, metavar="FILE",
+                   help="homing record to update (default: <device>.calibration.yaml beside "
+                        "the --exoskeleton file; nothing is recorded for the shipped file)")
+    p.add_argument("--no-set-zero", action="store_true",
+                   help="leave the motor's zero alone: read its position at the pose and "
+                        "record the offset (firmware whose zero does not survive power)")
+    p.add_argument("--firmware", default="unknown",
+                   help="firmware version to note in the record, e.g. V2.1 (MIT mode cannot "
+                        "query it)")
     p.set_defaults(func=cmd_zero)
 
     p = sub.add_parser("selftest", parents=[common], help="bring-up checks of every motor",

@@ -260,7 +260,34 @@ def declare_device(node: Node) -> Device:
         merged[spec.name] = node.declare_parameter(spec.name, spec.default,
                                                    spec.descriptor()).value
     source = path or ("device parameters" if params else str(config_path("exoskeleton.yaml")))
-    return validate_device(merged, source)
+    return _calibrated(node, validate_device(merged, source), path)
+
+
+def _calibrated(node: Node, device: Device, device_file: str) -> Device:
+    """Apply the homing record (`exo_can zero`): `calibration_file:=PATH`, else the one beside
+    `exoskeleton_file` when it exists. Its zero offsets win over the device parameters, which a
+    launch file passes from the same device file (precedence: exo_ros/calibration.py).
+    """
+    from pathlib import Path
+
+    from exo_ros.calibration import apply_calibration, calibration_path_for, read_calibration
+
+    explicit = node.declare_parameter(
+        "calibration_file", "", ParameterDescriptor(
+            description="homing record written by exo_can zero; default: "
+                        "<exoskeleton_file>.calibration.yaml beside it, when present",
+            read_only=True)).value
+    if explicit:
+        cal = Path(explicit)
+        if not cal.exists():
+            raise ConfigError(f"{cal}: calibration file not found (calibration_file)")
+    elif device_file:
+        cal = calibration_path_for(device_file)
+        if not cal.exists():
+            return device
+    else:
+        return device
+    return apply_calibration(device, read_calibration(cal), str(cal))
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
