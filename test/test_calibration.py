@@ -185,3 +185,14 @@ def test_nodes_apply_the_record_over_the_device_parameters(device_file):
         bare.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+def test_re_homing_drops_the_joint_from_the_shutdown_pose(motors, channel, device_file, capsys):
+    """The stored pose was in the old zero's units: kept, it would look like a jump."""
+    from exo_ros.canbus.homing import pose_path_for, read_shutdown_pose, write_shutdown_pose
+
+    pose = pose_path_for(device_file)
+    write_shutdown_pose(pose, {"knee": 0.6, "ankle": 0.1})
+    assert zero(channel, "--id", "1", "--exoskeleton", str(device_file)) == 0
+    assert "dropped knee" in capsys.readouterr().out
+    assert read_shutdown_pose(pose) == {"ankle": 0.1}

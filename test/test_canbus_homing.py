@@ -95,3 +95,26 @@ def test_corrupt_pose_file_raises_naming_it(tmp_path, text):
     path.write_text(text)
     with pytest.raises(PoseFileError, match=r"pose\.yaml"):
         read_shutdown_pose(path)
+
+
+def test_homing_problems_over_joints():
+    from exo_ros.canbus.homing import homing_problems
+
+    stored = {"knee": 0.0, "ankle": 0.0}
+    measured = {"knee": DEG(36.0), "ankle": DEG(3.0), "hip": DEG(60.0)}
+    problems = homing_problems(stored, measured, {"knee": 10.0, "ankle": 6.0})
+    assert [(p.joint, p.revolutions) for p in problems] == [("knee", 1)]
+    assert homing_problems(stored, {"knee": math.nan}, {"knee": 10.0}) == []
+
+
+def test_forget_joint_after_a_re_home(tmp_path):
+    from exo_ros.canbus.homing import forget_joint
+
+    path = tmp_path / "pose.yaml"
+    assert not forget_joint(path, "knee")  # no file
+    write_shutdown_pose(path, {"knee": 0.1, "ankle": 0.2})
+    assert forget_joint(path, "knee")
+    assert read_shutdown_pose(path) == {"ankle": 0.2}
+    assert not forget_joint(path, "knee")
+    assert forget_joint(path, "ankle")
+    assert not path.exists()

@@ -34,6 +34,8 @@ __all__ = [
     "HomingProblem",
     "PoseFileError",
     "check_homing",
+    "forget_joint",
+    "homing_problems",
     "joint_revolution",
     "pose_path_for",
     "read_shutdown_pose",
@@ -184,3 +186,34 @@ def read_shutdown_pose(path: str | Path) -> dict[str, float] | None:
             raise PoseFileError(f"{path}: joints.{joint}: expected a finite number, got {value!r}")
         out[str(joint)] = float(value)
     return out
+
+
+def homing_problems(stored: Mapping[str, float], measured: Mapping[str, float],
+                    gears: Mapping[str, float], *, tolerance: float = DEFAULT_TOLERANCE_RAD
+                    ) -> list[HomingProblem]:
+    """:func:`check_homing` for every joint present in all three mappings (start-up use)."""
+    out = []
+    for joint, now in measured.items():
+        if joint in stored and joint in gears and math.isfinite(now):
+            problem = check_homing(stored[joint], now, gears[joint], joint=joint,
+                                   tolerance=tolerance)
+            if problem is not None:
+                out.append(problem)
+    return out
+
+
+def forget_joint(path: str | Path, joint: str) -> bool:
+    """Drop ``joint`` from the pose file after it was re-homed (its old pose is in the old
+    zero's units and would look like a jump); the file goes when no joint is left. True if
+    something was dropped.
+    """
+    path = Path(path)
+    pose = read_shutdown_pose(path)
+    if pose is None or joint not in pose:
+        return False
+    del pose[joint]
+    if pose:
+        write_shutdown_pose(path, pose)
+    else:
+        path.unlink()
+    return True

@@ -26,7 +26,7 @@ from exo_ros.calibration import ZeroRecord, calibration_path_for, write_zero_rec
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
-from exo_ros.canbus.homing import pose_path_for, read_shutdown_pose
+from exo_ros.canbus.homing import forget_joint, pose_path_for, read_shutdown_pose
 from exo_ros.canbus.protocol import (
     AkMitProtocol,
     Feedback,
@@ -258,6 +258,9 @@ def _record_zero(args: argparse.Namespace, device: Device, joint: str | None,
     m = device.motors[joint]
     pose = math.radians(args.pose)
     offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
+    if args.exoskeleton is not None and forget_joint(pose_path_for(args.exoskeleton), joint):
+        print(f"dropped {joint} from {pose_path_for(args.exoskeleton)} (its pose was in the old "
+              "zero)")
     write_zero_record(target, ZeroRecord(
         joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
         method="host" if args.no_set_zero else "set_zero", protocol=device.protocol,

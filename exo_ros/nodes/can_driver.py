@@ -38,6 +38,12 @@ from exo_ros.canbus.driver import (
     MotorDriver,
 )
 from exo_ros.canbus.errors import CanbusError
+from exo_ros.canbus.homing import (
+    homing_problems,
+    pose_path_for,
+    read_shutdown_pose,
+    write_shutdown_pose,
+)
 from exo_ros.device import Device
 from exo_ros.nodes.common import (
     STATE_QOS,
@@ -118,6 +124,9 @@ class CanDriverNode(LifecycleNode):
         super().__init__("can_driver", **kwargs)
         refuse_sim_time(self)
         self.device: Device = declare_device(self)
+        # The last-clean-shutdown pose beside the device file (only when it is known).
+        device_file = self.get_parameter("exoskeleton_file").value
+        self.pose_file = pose_path_for(device_file) if device_file else None
         self.patient: Patient | None
         try:
             self.patient = declare_patient(self, self.device.torque_limits(),
@@ -288,6 +297,7 @@ class CanDriverNode(LifecycleNode):
                     "temperature is not read, NO over-temperature protection or derating")
         try:
             self.driver.check_motors()
+            self._check_homing()
         except CanbusError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             self.driver.close()
@@ -319,6 +329,7 @@ class CanDriverNode(LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Zero torque, exit motor mode (→ inactive)."""
         if self.driver is not None:
+            self._record_shutdown_pose()
             self.driver.disable()
         self.get_logger().info("inactive: zero torque, motor mode off")
         return super().on_deactivate(state)
@@ -346,9 +357,43 @@ class CanDriverNode(LifecycleNode):
             self.destroy_publisher(self._states_pub)
             self._states_pub = None
         if self.driver is not None:
+            self._record_shutdown_pose()
             self.driver.close()
             self.driver = None
         self._published_rx = {}
+
+    def _check_homing(self) -> None:
+        """Refuse a joint that reads whole motor revolutions away from the last clean
+        shutdown's pose: a lost zero inside the frame's range (exo_ros.canbus.homing).
+        """
+        if self.pose_file is None or self.driver is None:
+            return
+        stored = read_shutdown_pose(self.pose_file)
+        if stored is None:
+            return
+        measured = {j: st.position for j, st in self.driver.status.items()}
+        gears = {j: m.spec.gear_ratio * m.joint_gear for j, m in self.device.motors.items()}
+        problems = homing_problems(stored, measured, gears)
+        if problems:
+            p = problems[0]
+            raise CanbusError(f"{p.message} ({self.pose_file}); "
+                              f"{p.recovery(self.device.motors[p.joint].can_id)}")
+
+    def _record_shutdown_pose(self) -> None:
+        """At a clean stop (no fault, every motor answering) write the pose for the next
+        start-up's homing check; a failure to write is logged, never raised (we are stopping).
+        """
+        driver = self.driver
+        if self.pose_file is None or driver is None or driver.fault is not None:
+            return
+        readings = driver.readings()
+        if not readings or not all(r.fresh and math.isfinite(r.position)
+                                   for r in readings.values()):
+            return
+        try:
+            write_shutdown_pose(self.pose_file, {j: r.position for j, r in readings.items()})
+        except (OSError, ValueError) as exc:
+            self.get_logger().warning(f"shutdown pose not recorded in {self.pose_file}: {exc}")
 
     def safe_stop(self) -> None:
         """Every exit path: zero torque and exit motor mode, even after rclpy shut down."""
