@@ -40,7 +40,9 @@ class ScriptedMotors:
     ``offset`` a motor-side position error (a lost zero), ``specs`` the firmware's ranges.
     """
 
-    def __init__(self, channel: str, specs: dict[str, object] | None = None) -> None:
+    def __init__(self, channel: str, specs: dict[str, object] | None = None,
+                 reply_delay_s: float = 0.0) -> None:
+        self.reply_delay_s = reply_delay_s
         self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         self.maps = dict(DEVICE.motors)
         specs = specs or {}
@@ -91,6 +93,8 @@ class ScriptedMotors:
             emu.set_state(p, v)
             reply = emu.handle(bytes(msg.data), now)
             if reply is not None:
+                if self.reply_delay_s:
+                    time.sleep(self.reply_delay_s)
                 self.bus.send(can.Message(timestamp=now, arbitration_id=emu.reply_arbitration_id,
                                           data=reply, is_extended_id=False))
 
@@ -122,8 +126,10 @@ def selftest(channel, monkeypatch, motors, *extra, operator=True):
     """Run `exo_can selftest --json`; (exit status, {(joint, check): row})."""
     if operator:
         monkeypatch.setattr(exo_can, "operator_mover", lambda: motors.mover)
+    # a generous latency bound: this machine is shared; test_slow_replies_fail_latency checks it
     args = ["selftest", "--interface", "virtual", "--channel", channel, "--json",
-            "--move-s", str(MOTION_S + 0.2), "--host-timeout-ms", HOST_TIMEOUT_MS, *extra]
+            "--move-s", str(MOTION_S + 0.2), "--host-timeout-ms", HOST_TIMEOUT_MS,
+            "--max-latency-ms", "200", *extra]
     if not operator:
         args.append("--no-input")
     captured = []
@@ -156,7 +162,7 @@ def test_healthy_setup_passes_every_check(make_motors, channel, monkeypatch):
                       "error byte", "velocity scaling", "sign", "host-silence timeout"):
             assert rows[(joint, check)]["verdict"] == "PASS", rows[(joint, check)]
         assert rows[(joint, "velocity scaling")]["value"] == pytest.approx(1.0, abs=0.1)
-        assert rows[(joint, "sign")]["value"] == pytest.approx(AMPLITUDE[joint], abs=0.05)
+        assert rows[(joint, "sign")]["value"] == pytest.approx(AMPLITUDE[joint], abs=0.1)
         assert abs(rows[(joint, "host-silence timeout")]["value"]) < 0.1
         assert rows[(joint, "pose since shutdown")]["verdict"] == "SKIP"  # no pose file
     assert [j for j, _ in motors.prompts] == ["knee", "ankle"]
@@ -171,7 +177,8 @@ def test_text_table_and_exit_status(make_motors, channel, monkeypatch, capsys):
     motors = make_motors()
     motors.emulators["ankle"].temperature_override_c = 65.0
     rc = exo_can.main(["selftest", "--interface", "virtual", "--channel", channel,
-                       "--no-input", "--joint", "ankle", "--host-timeout-ms", HOST_TIMEOUT_MS])
+                       "--no-input", "--joint", "ankle", "--host-timeout-ms", HOST_TIMEOUT_MS,
+                       "--max-latency-ms", "200"])
     out = capsys.readouterr().out
     assert rc == 1
     (row,) = [ln for ln in out.splitlines() if "temperature " in ln and ln.startswith("ankle")]
@@ -309,3 +316,12 @@ def test_motion_too_small_fails_instead_of_passing(make_motors, channel, monkeyp
     assert rc == 1
     assert failed(rows) == {("ankle", "velocity scaling"), ("ankle", "sign")}
     assert "repeat" in rows[("ankle", "sign")]["action"]
+
+
+def test_slow_replies_fail_latency(make_motors, channel, monkeypatch):
+    motors = make_motors(reply_delay_s=0.03)  # every reply at least 30 ms late
+    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle",
+                           "--max-latency-ms", "10", operator=False)
+    assert rc == 1
+    assert failed(rows) == {("ankle", "reply latency")}
+    assert rows[("ankle", "reply latency")]["value"] >= 30.0

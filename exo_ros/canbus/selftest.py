@@ -443,8 +443,10 @@ class _MotorTest:
         deadline = self.s.clock() + o.hold_s
         while True:
             got, _ = self.s.exchange(hold)
-            if got is not None:
-                held_nm = motor_to_joint_state(m, got.feedback)[2]
+            if got is not None:  # the largest torque reported toward the command
+                tau = motor_to_joint_state(m, got.feedback)[2]
+                if not tau * hold.t_ff * m.direction <= held_nm * hold.t_ff * m.direction:
+                    held_nm = tau
             if self.s.clock() >= deadline:
                 break
             self.sleep(o.command_period_s)
