@@ -235,7 +235,8 @@ class AkMotorEmulator:
         First order: ``T' = (ambient + rise * tau**2 - T) / time_constant``, integrated exactly for
         the torque held since the previous call.
         """
-        self._apply_host_timeout(now)
+        if self.timeout_cycles:
+            self._apply_host_timeout(now)
         last = self._last_time
         self._last_time = now if last is None else max(last, now)
         if last is None or now <= last:
