@@ -122,39 +122,35 @@ def make_motors(channel):
         m.close()
 
 
-def selftest(channel, monkeypatch, motors, *extra, operator=True):
-    """Run `exo_can selftest --json`; (exit status, {(joint, check): row})."""
-    if operator:
-        monkeypatch.setattr(exo_can, "operator_mover", lambda: motors.mover)
-    # a generous latency bound: this machine is shared; test_slow_replies_fail_latency checks it
-    args = ["selftest", "--interface", "virtual", "--channel", channel, "--json",
-            "--move-s", str(MOTION_S + 0.2), "--host-timeout-ms", HOST_TIMEOUT_MS,
-            "--max-latency-ms", "200", *extra]
-    if not operator:
-        args.append("--no-input")
-    captured = []
-    real_print = print
-
-    def capture(*a, **k):
-        captured.append(" ".join(str(x) for x in a))
-
-    monkeypatch.setattr("builtins.print", capture)
-    try:
+@pytest.fixture
+def selftest(channel, monkeypatch, capsys):
+    """``selftest(motors, *args, operator=True)`` runs `exo_can selftest --json`:
+    (exit status, {(joint, check): row}, the whole report)."""
+    def run(motors, *extra, operator=True):
+        if operator:
+            monkeypatch.setattr(exo_can, "operator_mover", lambda: motors.mover)
+        # a generous latency bound: this machine is shared; test_slow_replies_fail_latency
+        # checks the bound itself
+        args = ["selftest", "--interface", "virtual", "--channel", channel, "--json",
+                "--move-s", str(MOTION_S + 0.2), "--host-timeout-ms", HOST_TIMEOUT_MS,
+                "--max-latency-ms", "200", *extra]
+        if not operator:
+            args.append("--no-input")
+        capsys.readouterr()
         rc = exo_can.main(args)
-    finally:
-        monkeypatch.setattr("builtins.print", real_print)
-    report = json.loads("\n".join(captured))
-    rows = {(r["joint"], r["check"]): r for r in report["results"]}
-    return rc, rows, report
+        report = json.loads(capsys.readouterr().out)
+        rows = {(r["joint"], r["check"]): r for r in report["results"]}
+        return rc, rows, report
+    return run
 
 
 def failed(rows):
     return {key for key, r in rows.items() if r["verdict"] == "FAIL"}
 
 
-def test_healthy_setup_passes_every_check(make_motors, channel, monkeypatch):
+def test_healthy_setup_passes_every_check(make_motors, selftest):
     motors = make_motors()
-    rc, rows, report = selftest(channel, monkeypatch, motors)
+    rc, rows, report = selftest(motors)
     assert failed(rows) == set(), rows
     assert rc == 0 and report["passed"]
     for joint in ("knee", "ankle"):
@@ -188,9 +184,9 @@ def test_text_table_and_exit_status(make_motors, channel, monkeypatch, capsys):
     assert not any(ln.startswith("knee") for ln in out.splitlines())
 
 
-def test_no_input_skips_the_motion_checks_only(make_motors, channel, monkeypatch):
+def test_no_input_skips_the_motion_checks_only(make_motors, selftest):
     motors = make_motors()
-    rc, rows, _ = selftest(channel, monkeypatch, motors, operator=False)
+    rc, rows, _ = selftest(motors, operator=False)
     assert rc == 0
     for joint in ("knee", "ankle"):
         assert rows[(joint, "velocity scaling")]["verdict"] == "SKIP"
@@ -206,10 +202,10 @@ def test_no_tty_without_no_input_refuses(make_motors, channel, capsys):
     assert "--no-input" in capsys.readouterr().err
 
 
-def test_wrong_v_max_fails_velocity_scaling(make_motors, channel, monkeypatch):
+def test_wrong_v_max_fails_velocity_scaling(make_motors, selftest):
     # The ankle's firmware scales velocity with ±22.5 rad/s; the host decodes with AK60-6 ±45.
     motors = make_motors(specs={"ankle": motor_spec("AK60-6", v_min=-22.5, v_max=22.5)})
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle")
+    rc, rows, _ = selftest(motors, "--joint", "ankle")
     assert rc == 1
     assert failed(rows) == {("ankle", "velocity scaling")}
     row = rows[("ankle", "velocity scaling")]
@@ -217,10 +213,10 @@ def test_wrong_v_max_fails_velocity_scaling(make_motors, channel, monkeypatch):
     assert "check V_MAX / firmware ranges" in row["action"]
 
 
-def test_flipped_direction_fails_the_sign_check(make_motors, channel, monkeypatch):
+def test_flipped_direction_fails_the_sign_check(make_motors, selftest):
     motors = make_motors()
     motors.direction["ankle"] = -1  # mounted the other way round; the device file says 1
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle")
+    rc, rows, _ = selftest(motors, "--joint", "ankle")
     assert rc == 1
     assert failed(rows) == {("ankle", "sign")}
     row = rows[("ankle", "sign")]
@@ -231,11 +227,11 @@ def test_flipped_direction_fails_the_sign_check(make_motors, channel, monkeypatc
 
 @pytest.mark.parametrize("revolutions", [1, -1])
 def test_lost_zero_outside_the_range_fails_the_position_check(
-        make_motors, channel, monkeypatch, revolutions):
+        make_motors, selftest, revolutions):
     motors = make_motors()
     gear = DEVICE.motors["ankle"].spec.gear_ratio  # AK60-6: 6:1, one revolution = 60° at the joint
     motors.offset["ankle"] = revolutions * 2 * math.pi / gear
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle", operator=False)
+    rc, rows, _ = selftest(motors, "--joint", "ankle", operator=False)
     assert rc == 1
     assert failed(rows) == {("ankle", "position in range")}
     row = rows[("ankle", "position in range")]
@@ -245,13 +241,13 @@ def test_lost_zero_outside_the_range_fails_the_position_check(
 
 
 def test_lost_zero_inside_the_range_fails_against_the_shutdown_pose(
-        make_motors, channel, monkeypatch, tmp_path):
+        make_motors, selftest, tmp_path):
     motors = make_motors()
     gear = DEVICE.motors["knee"].spec.gear_ratio  # AK70-10: 36° at the joint, stays in range
     motors.offset["knee"] = 2 * math.pi / gear
     pose = tmp_path / "pose.yaml"
     write_shutdown_pose(pose, REST)
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "knee", "--pose-file",
+    rc, rows, _ = selftest(motors, "--joint", "knee", "--pose-file",
                            str(pose), operator=False)
     assert rc == 1
     assert rows[("knee", "position in range")]["verdict"] == "PASS"
@@ -260,16 +256,16 @@ def test_lost_zero_inside_the_range_fails_against_the_shutdown_pose(
     assert "+1 × 36°" in row["measured"] and "lost zero" in row["measured"]
     assert "exo_can zero --id 1" in row["action"]
     motors.offset["knee"] = 0.0
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "knee", "--pose-file",
+    rc, rows, _ = selftest(motors, "--joint", "knee", "--pose-file",
                            str(pose), operator=False)
     assert rc == 0 and rows[("knee", "pose since shutdown")]["verdict"] == "PASS"
 
 
-def test_implausible_temperature_and_error_byte_fail(make_motors, channel, monkeypatch):
+def test_implausible_temperature_and_error_byte_fail(make_motors, selftest):
     motors = make_motors()
     motors.emulators["knee"].temperature_override_c = 65.0  # a firmware that adds 40 °C
     motors.emulators["ankle"].error_code = 4  # under-voltage
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--temperature-max", "45",
+    rc, rows, _ = selftest(motors, "--temperature-max", "45",
                            operator=False)
     assert rc == 1
     assert failed(rows) == {("knee", "temperature"), ("ankle", "error byte")}
@@ -278,10 +274,10 @@ def test_implausible_temperature_and_error_byte_fail(make_motors, channel, monke
     assert "UNDER_VOLTAGE" in rows[("ankle", "error byte")]["measured"]
 
 
-def test_no_host_silence_timeout_fails(make_motors, channel, monkeypatch):
+def test_no_host_silence_timeout_fails(make_motors, selftest):
     motors = make_motors()
     motors.emulators["knee"].set_host_timeout(0)  # as units are found in labs
-    rc, rows, _ = selftest(channel, monkeypatch, motors, operator=False)
+    rc, rows, _ = selftest(motors, operator=False)
     assert rc == 1
     assert failed(rows) == {("knee", "host-silence timeout")}
     row = rows[("knee", "host-silence timeout")]
@@ -293,15 +289,15 @@ def test_no_host_silence_timeout_fails(make_motors, channel, monkeypatch):
     assert motors.emulators["knee"].target.t_ff == 0.0  # the probe left it torque-free
 
 
-def test_timeout_longer_than_allowed_fails(make_motors, channel, monkeypatch):
+def test_timeout_longer_than_allowed_fails(make_motors, selftest):
     motors = make_motors()
     motors.emulators["ankle"].set_host_timeout(40_000)  # 1 s, the test allows 300 ms
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle", operator=False)
+    rc, rows, _ = selftest(motors, "--joint", "ankle", operator=False)
     assert rc == 1 and failed(rows) == {("ankle", "host-silence timeout")}
 
 
-def test_silent_motor_fails_answers_and_skips_the_rest(channel, monkeypatch):
-    rc, rows, _ = selftest(channel, monkeypatch, None, "--joint", "ankle", "--timeout", "0.02",
+def test_silent_motor_fails_answers_and_skips_the_rest(selftest):
+    rc, rows, _ = selftest(None, "--joint", "ankle", "--timeout", "0.02",
                            operator=False)
     assert rc == 1
     row = rows[("ankle", "answers")]
@@ -309,18 +305,18 @@ def test_silent_motor_fails_answers_and_skips_the_rest(channel, monkeypatch):
     assert {r["verdict"] for k, r in rows.items() if k != ("ankle", "answers")} == {"SKIP"}
 
 
-def test_motion_too_small_fails_instead_of_passing(make_motors, channel, monkeypatch):
+def test_motion_too_small_fails_instead_of_passing(make_motors, selftest, monkeypatch):
     motors = make_motors()
     monkeypatch.setitem(AMPLITUDE, "ankle", 0.05)  # under 10°
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle")
+    rc, rows, _ = selftest(motors, "--joint", "ankle")
     assert rc == 1
     assert failed(rows) == {("ankle", "velocity scaling"), ("ankle", "sign")}
     assert "repeat" in rows[("ankle", "sign")]["action"]
 
 
-def test_slow_replies_fail_latency(make_motors, channel, monkeypatch):
+def test_slow_replies_fail_latency(make_motors, selftest):
     motors = make_motors(reply_delay_s=0.03)  # every reply at least 30 ms late
-    rc, rows, _ = selftest(channel, monkeypatch, motors, "--joint", "ankle",
+    rc, rows, _ = selftest(motors, "--joint", "ankle",
                            "--max-latency-ms", "10", operator=False)
     assert rc == 1
     assert failed(rows) == {("ankle", "reply latency")}
