@@ -1,7 +1,8 @@
 """`exo_can`: bench tool for the AK motors on the CAN bus, no ROS needed.
 
-Subcommands: scan (which ids answer, and their state), zero (set the encoder zero), monitor (live
-decode of every frame) and decode (the same from a candump/asc/blf/csv log). The bus defaults and
+Subcommands: scan (which ids answer, and their state), zero (set the encoder zero), selftest (the
+bring-up checks of exo_ros.canbus.selftest), monitor (live decode of every frame) and decode (the
+same from a candump/asc/blf/csv log). The bus defaults and
 the id -> joint/model table come from the device file (config/exoskeleton.yaml), so what is printed
 matches what can_driver will do. Errors exit with status 2 and one line.
 """
@@ -21,10 +22,26 @@ from pathlib import Path
 
 import can
 
+from exo_ros.calibration import ZeroRecord, calibration_path_for, write_zero_record
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
-from exo_ros.canbus.protocol import AkMitProtocol, Feedback, Frame, to_message
+from exo_ros.canbus.homing import forget_joint, pose_path_for, read_shutdown_pose
+from exo_ros.canbus.protocol import (
+    AkMitProtocol,
+    Feedback,
+    Frame,
+    MotorProtocol,
+    get_protocol,
+    to_message,
+)
+from exo_ros.canbus.selftest import (
+    Mover,
+    SelftestOptions,
+    Verdict,
+    format_table,
+    run_selftest,
+)
 from exo_ros.canbus.specs import VALID_MODELS, MotorSpec, motor_spec
 from exo_ros.canbus.tools import (
     DecodedFrame,
@@ -214,8 +231,46 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 # ----- zero -----------------------------------------------------------------------------------
 
+def _calibration_target(args: argparse.Namespace) -> Path | None:
+    """Where `zero` records the homing: --calibration, else beside the --exoskeleton file; the
+    shipped device file is a template, so without either nothing is recorded.
+    """
+    if args.calibration is not None:
+        return args.calibration
+    if args.exoskeleton is not None:
+        return calibration_path_for(args.exoskeleton)
+    return None
+
+
+def _record_zero(args: argparse.Namespace, device: Device, joint: str | None,
+                 reading: float | None) -> str:
+    """Write the homing record of ``joint``; returns the line to print about it.
+
+    ``reading`` is the motor position at the pose (rad), None after a SET_ZERO that was not
+    read back (the motor then reads 0 at the pose by definition).
+    """
+    target = _calibration_target(args)
+    if joint is None:
+        return "not recorded: the id is not in the device file"
+    if target is None:
+        return ("not recorded in a calibration file (this is the shipped device file): pass "
+                "--exoskeleton LAB_FILE or --calibration PATH so the zero survives a power cycle")
+    m = device.motors[joint]
+    pose = math.radians(args.pose)
+    offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
+    if args.exoskeleton is not None and forget_joint(pose_path_for(args.exoskeleton), joint):
+        print(f"dropped {joint} from {pose_path_for(args.exoskeleton)} (its pose was in the old "
+              "zero)")
+    write_zero_record(target, ZeroRecord(
+        joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
+        method="host" if args.no_set_zero else "set_zero", protocol=device.protocol,
+        firmware=args.firmware))
+    return (f"recorded in {target}: {joint} zero_offset {offset:+.4f} rad at pose "
+            f"{args.pose:+g}° (replaces the device file's zero_offset at every start-up)")
+
+
 def cmd_zero(args: argparse.Namespace) -> int:
-    """Make the motor's current position its zero, after confirmation."""
+    """Make the motor's current position its zero, after confirmation, and record it."""
     device = _load_device(args)
     if not 1 <= args.id <= 0xFF:
         raise ValueError(f"--id must be in 1..255, got {args.id}")
@@ -225,30 +280,105 @@ def cmd_zero(args: argparse.Namespace) -> int:
     known = _known_motors(device)
     info = known.get(args.id)
     who = f"motor {args.id} ({info.joint})" if info else f"motor {args.id} (not in the device file)"
+    spec = info.spec if info else motor_spec(SCAN_FALLBACK_MODEL)
     bus = _open(args, device)
     try:
         _check_quiet(bus, FrameDecoder(known), args.force, "setting a zero")
         if not args.yes:
-            answer = input(f"Set the CURRENT position of {who} as its encoder zero? The joint must "
-                           "be at its reference pose and the motor not driven. [y/N] ")
+            what = ("Record the CURRENT position of {who} as its zero pose" if args.no_set_zero
+                    else "Set the CURRENT position of {who} as its encoder zero").format(who=who)
+            answer = input(f"{what}? The joint must be at its reference pose ({args.pose:+g}°) "
+                           "and the motor not driven. [y/N] ")
             if answer.strip().lower() not in ("y", "yes"):
                 print("not changed")
                 return 1
-        _send(bus, (Frame(args.id, special_frame_data(SpecialFrame.SET_ZERO)),))
-        print(f"zero set on {who}: its current position now reads 0 rad. The firmware ignores CAN "
-              f"for about 1 s after a zero: wait before enabling it. The device file's "
-              f"zero_offset still applies on top.")
-        if args.verify:
+        reading = None
+        if args.no_set_zero:
+            fb = probe(bus, args.id, spec, args.timeout)
+            if fb is None:
+                print(f"no reply from {who}: nothing recorded")
+                return 1
+            reading = fb.position
+            print(f"{who} reads {fb.position:+.4f} rad at the reference pose; its own zero is "
+                  "unchanged")
+        else:
+            _send(bus, (Frame(args.id, special_frame_data(SpecialFrame.SET_ZERO)),))
+            print(f"zero set on {who}: its current position now reads 0 rad. The firmware "
+                  "ignores CAN for about 1 s after a zero: wait before enabling it.")
+        if args.verify and not args.no_set_zero:
             time.sleep(ZERO_SILENCE_S)
-            fb = probe(bus, args.id, info.spec if info else motor_spec(SCAN_FALLBACK_MODEL),
-                       args.timeout)
+            fb = probe(bus, args.id, spec, args.timeout)
             if fb is None:
                 print(f"verify: no reply from {who} after {ZERO_SILENCE_S:g} s")
                 return 1
             print(f"verify: position {fb.position:+.4f} rad")
+            reading = fb.position
     finally:
         bus.shutdown()
+    print(_record_zero(args, device, info.joint if info else None, reading))
     return 0
+
+
+# ----- selftest -------------------------------------------------------------------------------
+
+def _device_protocol(device: Device) -> MotorProtocol:
+    """The protocol the driver would use for this device (same construction as MotorDriver)."""
+    return get_protocol(device.protocol, {m.can_id: m.spec for m in device.motors.values()})
+
+
+def operator_mover() -> Mover:
+    """Ask the operator to move each joint; recording starts when they press Enter."""
+    if not sys.stdin.isatty():
+        raise Refused("the velocity and sign checks need an operator at a terminal to move the "
+                      "joints; pass --no-input to skip them (they are then reported as SKIP)")
+
+    def mover(joint: str, instruction: str) -> None:
+        input(f"\n{joint}: hands on the {joint}, patient out of the device. Press Enter, then "
+              f"{instruction}. ")
+        print(f"{joint}: recording ...", flush=True)
+    return mover
+
+
+def cmd_selftest(args: argparse.Namespace) -> int:
+    """Run the bring-up checks on every motor of the device file; exit 1 on any FAIL."""
+    device = _load_device(args)
+    options = SelftestOptions(
+        reply_timeout_s=args.timeout, max_latency_ms=args.max_latency_ms,
+        temperature_min_c=args.temperature_min, temperature_max_c=args.temperature_max,
+        velocity_ratio_min=args.velocity_ratio_min, velocity_ratio_max=args.velocity_ratio_max,
+        move_s=args.move_s, hold_torque_nm=args.hold_torque,
+        host_timeout_s=args.host_timeout_ms / 1e3)
+    mover = None if args.no_input else operator_mover()
+    pose_file = args.pose_file or pose_path_for(device.source)
+    stored = read_shutdown_pose(pose_file)
+    joints = [args.joint] if args.joint else list(device.joints)
+    bus = _open(args, device)
+    try:
+        _check_quiet(bus, FrameDecoder(_known_motors(device)), args.force, "a self-test")
+        if not args.json:
+            print(f"exo_can selftest: {_bus_name(args, device)}, device {device.source}, "
+                  f"protocol {device.protocol}; each motor is pushed with {args.hold_torque:g} "
+                  "N·m for a moment (the host-silence check): patient OUT of the device",
+                  flush=True)
+        results = run_selftest(bus, device.motors, _device_protocol(device), options,
+                               mover=mover,
+                               stored_pose=stored, joints=joints)
+    finally:
+        bus.shutdown()
+    failed = [r for r in results if r.verdict is Verdict.FAIL]
+    if args.json:
+        print(json.dumps({"device": device.source, "protocol": device.protocol,
+                          "pose_file": str(pose_file) if stored is not None else None,
+                          "passed": not failed, "results": [r.to_json() for r in results]},
+                         ensure_ascii=False, indent=1))
+    else:
+        print(format_table(results))
+        counts = {v: sum(r.verdict is v for r in results) for v in Verdict}
+        print(f"{counts[Verdict.PASS]} PASS, {counts[Verdict.FAIL]} FAIL, "
+              f"{counts[Verdict.SKIP]} SKIP (not verified)")
+        print("self-test FAILED: fix each FAIL before a patient is in the device" if failed
+              else "self-test passed")
+    return 1 if failed else 0
 
 
 # ----- monitor and decode ---------------------------------------------------------------------
@@ -366,7 +496,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=0.1, help="reply timeout for --verify, s")
     p.add_argument("--force", action="store_true",
                    help="zero even if the bus carries MIT traffic from another host")
+    p.add_argument("--pose", type=float, default=0.0, metavar="DEG",
+                   help="the joint's angle at the reference pose (default 0°)")
+    p.add_argument("--calibration", type=Path, metavar="FILE",
+                   help="homing record to update (default: <device>.calibration.yaml beside "
+                        "the --exoskeleton file; nothing is recorded for the shipped file)")
+    p.add_argument("--no-set-zero", action="store_true",
+                   help="leave the motor's zero alone: read its position at the pose and "
+                        "record the offset (firmware whose zero does not survive power)")
+    p.add_argument("--firmware", default="unknown",
+                   help="firmware version to note in the record, e.g. V2.1 (MIT mode cannot "
+                        "query it)")
     p.set_defaults(func=cmd_zero)
+
+    p = sub.add_parser("selftest", parents=[common], help="bring-up checks of every motor",
+                       description="Per motor: answers in the configured protocol, reply "
+                       "latency, position inside the frame's range and against the last clean "
+                       "shutdown, temperature and error byte, velocity scaling and sign while "
+                       "the operator moves the joint, and the firmware's host-silence timeout "
+                       "(a small torque, then silence). Patient OUT of the device. Exit 1 on any "
+                       "FAIL.")
+    p.add_argument("--joint", choices=("knee", "ankle"), help="test one joint only")
+    p.add_argument("--no-input", action="store_true",
+                   help="no operator: skip the checks that need the joint moved by hand")
+    p.add_argument("--json", action="store_true", help="the table as JSON")
+    p.add_argument("--timeout", type=float, default=0.1, help="reply timeout per frame, s")
+    p.add_argument("--max-latency-ms", type=float, default=5.0,
+                   help="median reply latency allowed, ms (default 5)")
+    p.add_argument("--temperature-min", type=float, default=5.0, metavar="C",
+                   help="room-temperature window, low end (default 5 °C)")
+    p.add_argument("--temperature-max", type=float, default=50.0, metavar="C",
+                   help="room-temperature window, high end (default 50 °C)")
+    p.add_argument("--velocity-ratio-min", type=float, default=0.8,
+                   help="lowest accepted d(position)/dt over reported velocity (default 0.8)")
+    p.add_argument("--velocity-ratio-max", type=float, default=1.25,
+                   help="highest accepted ratio (default 1.25)")
+    p.add_argument("--move-s", type=float, default=5.0, metavar="S",
+                   help="how long each joint's motion is recorded (default 5 s)")
+    p.add_argument("--hold-torque", type=float, default=0.5, metavar="NM",
+                   help="joint torque held before the silence (kp = kd = 0; default 0.5 N·m)")
+    p.add_argument("--host-timeout-ms", type=float, default=100.0, metavar="MS",
+                   help="the motor must have dropped its command after this much host "
+                        "silence (default 100 ms)")
+    p.add_argument("--pose-file", type=Path, metavar="FILE",
+                   help="last-clean-shutdown pose (default: <device>.last_pose.yaml beside the "
+                        "device file; skipped when absent)")
+    p.add_argument("--force", action="store_true",
+                   help="test even if the bus carries MIT traffic from another host")
+    p.set_defaults(func=cmd_selftest)
 
     p = sub.add_parser("monitor", parents=[common], help="decode the live bus",
                        description="Print every frame: time, id, direction (-> to motor, <- "
