@@ -140,3 +140,9 @@ def test_the_patient_is_declared_with_the_schema_of_the_file_validation(tmp_path
     finally:
         probe.close()
         assert node.stop() == 0, node.log()
+
+
+def test_a_lost_state_timeout_not_longer_than_the_stale_one_is_refused():
+    proc = run_controller("state_timeout:=0.5", "state_lost_time:=0.5")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "state_lost_time 0.5 s must exceed state_timeout 0.5 s" in proc.stderr

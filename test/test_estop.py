@@ -293,7 +293,7 @@ def test_use_sim_time_at_start_exits_2_with_one_line(tmp_path, module):
     try:
         assert proc.proc.wait(60) == 2, proc.log()
     finally:
-        proc.stop()
+        proc.stop(ok=(2,))  # the refusal's exit status is the point of the test
     log = proc.log()
     assert "use_sim_time: true is refused" in log and "Traceback" not in log, log
     assert len([line for line in log.splitlines() if line.strip()]) == 1, log

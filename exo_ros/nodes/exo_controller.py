@@ -46,6 +46,7 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
+from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -150,6 +151,10 @@ class ExoControllerNode(Node):
         self.period = 1.0 / self._declared_rate()
         self.params = DeclaredParameters(self, controller_params(self._kd_reason))
         p = self.params
+        if not p["state_lost_time"] > p["state_timeout"]:
+            raise ConfigError(
+                f"node exo_controller: state_lost_time {p['state_lost_time']:g} s must exceed "
+                f"state_timeout {p['state_timeout']:g} s (a gap is stale before it is lost)")
         self.controller = Controller(self.leg, self._gains(), self.patient.limits)
         config = SafetyConfig(
             slew_rate=p["slew_rate"], ramp_time=p["ramp_time"],
