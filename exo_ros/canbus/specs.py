@@ -1,8 +1,13 @@
-"""Per-model MIT-mode ranges of CubeMars/T-motor AK actuators.
+"""Per-model, per-firmware MIT-mode ranges of CubeMars/T-motor AK actuators.
 
 The ranges are the scaling of the CAN fields, not physical limits, and they differ between firmware
-versions (e.g. AK80-9 V2 uses V = ±25.64 rad/s), so they are per-motor configuration: start from
-:data:`MOTOR_SPECS` and override what your firmware reports, via :func:`motor_spec`.
+versions (e.g. AK80-9 V2 uses V = ±25.64 rad/s, V3 ±65), so they are looked up per (model,
+firmware) in :data:`FIRMWARE_SPECS` and can be overridden per motor via :func:`motor_spec`.
+Two firmware profiles exist (reference: can-mit-mode.md, "Firmware generations"):
+
+* ``legacy``: V1.x/V2.x MIT firmware, standard ids, ranges of the AK manual V1.0.8 §5.3;
+* ``v3``: the combined servo/MIT firmware motors ship with today, extended ids, its own ranges
+  (only where a V3 range has been reported; any other pair is an error, never a silent default).
 """
 
 from __future__ import annotations
@@ -14,7 +19,21 @@ from types import MappingProxyType
 
 from exo_ros.canbus.errors import UnknownModelError
 
-__all__ = ["MOTOR_SPECS", "VALID_MODELS", "MotorSpec", "motor_spec"]
+__all__ = [
+    "FIRMWARES",
+    "FIRMWARE_SPECS",
+    "MOTOR_SPECS",
+    "V3_SPEED_UNITS",
+    "VALID_MODELS",
+    "MotorSpec",
+    "motor_spec",
+]
+
+#: Firmware profiles a motor can speak (see the module docstring).
+FIRMWARES: tuple[str, ...] = ("legacy", "v3")
+#: What one LSB of the V3 reply's speed field is: 10 electrical RPM (divide by pole pairs and
+#: gear ratio for the output) or 10 deg/s at the output. Disputed between public drivers.
+V3_SPEED_UNITS: tuple[str, ...] = ("deg_s10", "erpm10")
 
 _RANGES = (("p_min", "p_max"), ("v_min", "v_max"), ("t_min", "t_max"),
            ("kp_min", "kp_max"), ("kd_min", "kd_max"))
@@ -46,12 +65,33 @@ class MotorSpec:
     kd_min: float = 0.0
     kd_max: float = 5.0
     temperature_offset_c: float = 0.0
+    #: Firmware profile: selects the framing (``legacy`` or ``v3``), see :data:`FIRMWARES`.
+    firmware: str = "legacy"
+    #: Rotor pole pairs (nominal datasheet value): V3 speed in electrical RPM -> output speed.
+    pole_pairs: int = 21
+    #: Output-side torque constant, N·m per phase ampere (nominal: datasheet 1/Kv × gear ratio,
+    #: not a calibration; real units differ by up to ~30 %). V3 replies report current, not torque.
+    kt_nm_per_a: float = 1.0
+    #: Unit of the V3 reply's speed field (see :data:`V3_SPEED_UNITS`); bring-up must confirm it
+    #: against the derivative of the reported position.
+    v3_speed_unit: str = "deg_s10"
 
     def __post_init__(self) -> None:
         """Reject ranges that would make the codec divide by zero or encode garbage."""
         if not isinstance(self.model, str) or not self.model.strip():
             raise ValueError(f"MotorSpec.model must be a non-empty string, got {self.model!r}")
-        for name in (*(n for pair in _RANGES for n in pair), "gear_ratio", "temperature_offset_c"):
+        if self.firmware not in FIRMWARES:
+            raise ValueError(f"MotorSpec({self.model}).firmware must be one of "
+                             f"{', '.join(FIRMWARES)}, got {self.firmware!r}")
+        if self.v3_speed_unit not in V3_SPEED_UNITS:
+            raise ValueError(f"MotorSpec({self.model}).v3_speed_unit must be one of "
+                             f"{', '.join(V3_SPEED_UNITS)}, got {self.v3_speed_unit!r}")
+        if isinstance(self.pole_pairs, bool) or not isinstance(self.pole_pairs, int) or (
+                self.pole_pairs < 1):
+            raise ValueError(f"MotorSpec({self.model}).pole_pairs must be an int >= 1, "
+                             f"got {self.pole_pairs!r}")
+        for name in (*(n for pair in _RANGES for n in pair), "gear_ratio", "temperature_offset_c",
+                     "kt_nm_per_a"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"MotorSpec({self.model}).{name} must be a number, got {value!r}")
@@ -67,9 +107,10 @@ class MotorSpec:
             if getattr(self, name) < 0:
                 raise ValueError(f"MotorSpec({self.model}).{name} must be >= 0 (negative gains "
                                  f"are unstable), got {getattr(self, name)}")
-        if self.gear_ratio <= 0:
-            raise ValueError(f"MotorSpec({self.model}).gear_ratio must be > 0, "
-                             f"got {self.gear_ratio}")
+        for name in ("gear_ratio", "kt_nm_per_a"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"MotorSpec({self.model}).{name} must be > 0, "
+                                 f"got {getattr(self, name)}")
 
     @property
     def p_lsb(self) -> float:
@@ -102,48 +143,98 @@ class MotorSpec:
         return min(-self.t_min, self.t_max)
 
 
-def _sym(model: str, p: float, v: float, t: float, gear: float) -> MotorSpec:
-    return MotorSpec(model=model, p_min=-p, p_max=p, v_min=-v, v_max=v, t_min=-t, t_max=t,
-                     gear_ratio=gear)
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Physical:
+    """Firmware-independent constants of a model (nominal datasheet values)."""
 
+    gear_ratio: float
+    pole_pairs: int
+    kt_motor: float  # motor-side torque constant, N·m/A (1/Kv, datasheet)
+
+
+#: Nominal constants per model: gear, pole pairs, motor Kt (datasheet 1/Kv, as used by the
+#: TMotorCANControl lineage). Nominal, not calibrated: the measured output Kt of an AK80-9 was
+#: ~26 % above the datasheet's; calibrate with motors.<joint>.torque_scale.
+_PHYSICAL: Mapping[str, _Physical] = MappingProxyType({
+    "AK60-6": _Physical(6.0, 14, 0.068),
+    "AK70-10": _Physical(10.0, 21, 0.095),
+    "AK80-9": _Physical(9.0, 21, 0.091),
+    "AK10-9": _Physical(9.0, 21, 0.16),
+    "AK80-64": _Physical(64.0, 21, 0.119),
+})
+
+#: MIT ranges (P rad, V rad/s, T N·m; symmetric) per (model, firmware), as reported
+#: (reference can-mit-mode.md): legacy = AK manual V1.0.8 §5.3; v3 = the values reported for V3
+#: firmware. A pair missing here (e.g. AK70-10 on V3) has no reported range: an error.
+_RANGE_TABLE: Mapping[tuple[str, str], tuple[float, float, float]] = MappingProxyType({
+    ("AK60-6", "legacy"): (12.5, 45.0, 15.0),
+    ("AK70-10", "legacy"): (12.5, 50.0, 25.0),
+    ("AK80-9", "legacy"): (12.5, 50.0, 18.0),
+    ("AK10-9", "legacy"): (12.5, 50.0, 65.0),
+    ("AK80-64", "legacy"): (12.5, 8.0, 144.0),
+    ("AK60-6", "v3"): (12.56, 60.0, 12.0),
+    ("AK80-9", "v3"): (12.56, 65.0, 18.0),
+    ("AK10-9", "v3"): (12.56, 28.0, 54.0),
+})
+
+
+def _build(model: str, firmware: str, p: float, v: float, t: float) -> MotorSpec:
+    phys = _PHYSICAL[model]
+    return MotorSpec(model=model, p_min=-p, p_max=p, v_min=-v, v_max=v, t_min=-t, t_max=t,
+                     gear_ratio=phys.gear_ratio, firmware=firmware, pole_pairs=phys.pole_pairs,
+                     kt_nm_per_a=phys.kt_motor * phys.gear_ratio)
+
+
+FIRMWARE_SPECS: Mapping[tuple[str, str], MotorSpec] = MappingProxyType({
+    key: _build(*key, *ranges) for key, ranges in _RANGE_TABLE.items()})
+"""Registry per (model, firmware); read-only."""
 
 MOTOR_SPECS: Mapping[str, MotorSpec] = MappingProxyType({
-    s.model: s
-    for s in (
-        _sym("AK60-6", 12.5, 45.0, 15.0, 6.0),
-        _sym("AK70-10", 12.5, 50.0, 25.0, 10.0),
-        _sym("AK80-9", 12.5, 50.0, 18.0, 9.0),
-        _sym("AK10-9", 12.5, 50.0, 65.0, 9.0),
-        _sym("AK80-64", 12.5, 8.0, 144.0, 64.0),
-    )
-})
-"""Default MIT-mode ranges per model (AK manual V1.0.8 §5.3); read-only."""
+    model: spec for (model, firmware), spec in FIRMWARE_SPECS.items() if firmware == "legacy"})
+"""Default (legacy firmware) MIT-mode ranges per model (AK manual V1.0.8 §5.3); read-only."""
 
 VALID_MODELS: frozenset[str] = frozenset(MOTOR_SPECS)
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(MotorSpec))
+_RANGE_FIELDS = frozenset(n for pair in _RANGES[:3] for n in pair)
 
 
-def motor_spec(model: str, **overrides: float) -> MotorSpec:
-    """Return the registry spec of ``model`` with per-motor ``overrides`` applied.
+def motor_spec(model: str, firmware: str = "legacy", **overrides: float | str) -> MotorSpec:
+    """Return the registry spec of ``(model, firmware)`` with per-motor ``overrides`` applied.
 
-    The lookup ignores case and surrounding spaces; overrides are validated like any spec.
+    The lookup ignores case and surrounding spaces; overrides are validated like any spec. A pair
+    without a reported range (e.g. AK70-10 on V3) is an :class:`UnknownModelError` naming both,
+    unless the overrides give all six P/V/T ends (then the model's nominal constants are used).
 
     Example:
         >>> motor_spec("ak80-9", v_min=-25.64, v_max=25.64).v_max
         25.64
+        >>> motor_spec("AK80-9", "v3").v_max
+        65.0
     """
     key = model.strip().upper() if isinstance(model, str) else model
-    try:
-        base = MOTOR_SPECS[key]
-    except (KeyError, TypeError):
+    if key not in _PHYSICAL:
         raise UnknownModelError(
             f"unknown motor model {model!r}; valid models: {', '.join(sorted(VALID_MODELS))}"
-        ) from None
+        )
+    fw = firmware.strip().lower() if isinstance(firmware, str) else firmware
+    if fw not in FIRMWARES:
+        raise UnknownModelError(f"unknown firmware {firmware!r} for motor model {key}; valid "
+                                f"firmware: {', '.join(FIRMWARES)}")
     unknown = sorted(set(overrides) - set(_FIELDS))
     if unknown:
         raise ValueError(
-            f"unknown MotorSpec field(s) {', '.join(unknown)} for {base.model}; "
+            f"unknown MotorSpec field(s) {', '.join(unknown)} for {key}; "
             f"valid fields: {', '.join(_FIELDS)}"
         )
+    overrides.pop("firmware", None)
+    base = FIRMWARE_SPECS.get((key, fw))
+    if base is None:
+        if not set(overrides) >= _RANGE_FIELDS:
+            documented = sorted(m for m, f in FIRMWARE_SPECS if f == fw)
+            raise UnknownModelError(
+                f"motor model {key} with firmware {fw}: no reported MIT range for this pair "
+                f"(documented for {fw}: {', '.join(documented)}); give the ranges explicitly "
+                f"from the motor's manual")
+        base = _build(key, fw, 1.0, 1.0, 1.0)
     return dataclasses.replace(base, **overrides) if overrides else base

@@ -1,0 +1,203 @@
+"""AK V3 firmware codec and the per-firmware spec registry: golden bytes built by hand from the
+reference tables (can-mit-mode.md, "Firmware generations"), round trips, range ends."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from exo_ros.canbus import ak_v3
+from exo_ros.canbus.ak_mit import MitCommand, MitReply
+from exo_ros.canbus.ak_mit import encode_command as legacy_encode
+from exo_ros.canbus.errors import CodecError, Severity, UnknownModelError
+from exo_ros.canbus.specs import FIRMWARE_SPECS, motor_spec
+
+AK80_9_V3 = motor_spec("AK80-9", "v3")  # P ±12.56 rad, V ±65 rad/s, T ±18 N·m, Kp 0..500, Kd 0..5
+V3_SPECS = st.sampled_from(sorted((s for (_, fw), s in FIRMWARE_SPECS.items() if fw == "v3"),
+                                  key=lambda s: s.model))
+
+
+# ----- the registry per (model, firmware) --------------------------------------------------------
+
+@pytest.mark.parametrize(("model", "firmware", "p", "v", "t"), [
+    ("AK60-6", "legacy", 12.5, 45.0, 15.0),   # manual V1.0.8
+    ("AK70-10", "legacy", 12.5, 50.0, 25.0),
+    ("AK80-9", "legacy", 12.5, 50.0, 18.0),
+    ("AK10-9", "legacy", 12.5, 50.0, 65.0),
+    ("AK60-6", "v3", 12.56, 60.0, 12.0),      # reported V3 values
+    ("AK80-9", "v3", 12.56, 65.0, 18.0),
+    ("AK10-9", "v3", 12.56, 28.0, 54.0),
+])
+def test_ranges_per_model_and_firmware(model: str, firmware: str, p: float, v: float,
+                                       t: float) -> None:
+    s = motor_spec(model, firmware)
+    assert (s.p_min, s.p_max, s.v_min, s.v_max, s.t_min, s.t_max) == (-p, p, -v, v, -t, t)
+    assert s.firmware == firmware
+
+
+def test_default_firmware_is_legacy() -> None:
+    assert motor_spec("AK80-9").firmware == "legacy"
+    assert motor_spec("AK80-9").v_max == 50.0
+
+
+def test_unknown_pair_is_an_error_naming_both() -> None:
+    with pytest.raises(UnknownModelError, match=r"AK70-10.*v3"):
+        motor_spec("AK70-10", "v3")
+    with pytest.raises(UnknownModelError, match=r"firmware 'v4'"):
+        motor_spec("AK80-9", "v4")
+
+
+def test_unknown_pair_with_explicit_ranges_uses_them() -> None:
+    s = motor_spec("AK70-10", "v3", p_min=-12.5, p_max=12.5, v_min=-50.0, v_max=50.0,
+                   t_min=-25.0, t_max=25.0)
+    assert (s.t_max, s.gear_ratio, s.firmware) == (25.0, 10.0, "v3")
+    with pytest.raises(UnknownModelError):  # partial ranges are not enough
+        motor_spec("AK70-10", "v3", t_min=-25.0, t_max=25.0)
+
+
+def test_overrides_win_over_the_v3_table() -> None:
+    assert motor_spec("AK80-9", "v3", v_min=-30.0, v_max=30.0).v_max == 30.0
+    with pytest.raises(ValueError, match="v3_speed_unit"):
+        motor_spec("AK80-9", "v3", v3_speed_unit="rpm")
+
+
+# ----- ids -------------------------------------------------------------------------------------
+
+def test_extended_ids() -> None:
+    assert ak_v3.command_id(1) == 0x801  # (8 << 8) | 1
+    assert ak_v3.set_origin_id(2) == 0x502  # (5 << 8) | 2
+    assert ak_v3.reply_id(1) == 0x2901  # (0x29 << 8) | 1
+    assert ak_v3.motor_id_of(0x2902) == 2
+    assert ak_v3.motor_id_of(0x802) is None
+    assert bytes(8) == ak_v3.SET_ORIGIN_DATA
+
+
+# ----- command golden bytes ----------------------------------------------------------------------
+
+def test_command_golden_bytes_at_the_range_ends() -> None:
+    # kp 500 -> 0xFFF, kd 0 -> 0x000, p +12.56 -> 0xFFFF, v -65 -> 0x000, t +18 -> 0xFFF
+    # D0 kp[11:4]=FF; D1 kp[3:0]<<4|kd[11:8]=F0; D2 kd[7:0]=00; D3-D4 p=FF FF;
+    # D5 v[11:4]=00; D6 v[3:0]<<4|t[11:8]=0F; D7 t[7:0]=FF
+    enc = ak_v3.encode_command(MitCommand(12.56, -65.0, 500.0, 0.0, 18.0), AK80_9_V3)
+    assert enc.data == bytes.fromhex("ff f0 00 ff ff 00 0f ff")
+    assert enc.clamped == ()
+    # The same values in the legacy order (p16 v12 kp12 kd12 t12) are other bytes:
+    legacy = legacy_encode(MitCommand(12.56, -65.0, 500.0, 0.0, 18.0), AK80_9_V3).data
+    assert legacy == bytes.fromhex("ff ff 00 0f ff 00 0f ff")
+
+
+def test_command_golden_bytes_mid_range() -> None:
+    # kp 100: 100*4095/500 = 819 = 0x333; kd 1.0: 1*4095/5 = 819 = 0x333
+    # p -12.56 -> 0x0000; v 13: (13+65)*4095/130 = 2457 = 0x999; t -9: 9*4095/36 = 1023.75 -> 1024
+    # = 0x400. D0 33; D1 3<<4|3 = 33; D2 33; D3-D4 00 00; D5 99; D6 9<<4|4 = 94; D7 00
+    enc = ak_v3.encode_command(MitCommand(-12.56, 13.0, 100.0, 1.0, -9.0), AK80_9_V3)
+    assert enc.data == bytes.fromhex("33 33 33 00 00 99 94 00")
+    back = ak_v3.decode_command(enc.data, AK80_9_V3)
+    assert (back.kp, back.kd, back.p_des, back.v_des) == pytest.approx((100.0, 1.0, -12.56, 13.0))
+    assert back.t_ff == pytest.approx(1024 * 36 / 4095 - 18)
+
+
+def test_command_clamps_and_names_the_fields() -> None:
+    enc = ak_v3.encode_command(MitCommand(100.0, -1e3, 600.0, -1.0, 30.0), AK80_9_V3)
+    # p -> FFFF, v -> 000, kp -> FFF, kd -> 000, t -> FFF
+    assert enc.data == bytes.fromhex("ff f0 00 ff ff 00 0f ff")
+    assert enc.clamped == ("p_des", "v_des", "kp", "kd", "t_ff")
+    with pytest.raises(CodecError):
+        ak_v3.encode_command(MitCommand(math.nan, 0, 0, 0, 0), AK80_9_V3)
+
+
+@given(spec=V3_SPECS, data=st.data())
+def test_command_round_trip_within_half_an_lsb(spec, data) -> None:
+    cmd = MitCommand(
+        data.draw(st.floats(spec.p_min, spec.p_max)), data.draw(st.floats(spec.v_min, spec.v_max)),
+        data.draw(st.floats(spec.kp_min, spec.kp_max)),
+        data.draw(st.floats(spec.kd_min, spec.kd_max)),
+        data.draw(st.floats(spec.t_min, spec.t_max)))
+    back = ak_v3.decode_command(ak_v3.encode_command(cmd, spec).data, spec)
+    eps = 1e-9
+    assert abs(back.p_des - cmd.p_des) <= spec.p_lsb / 2 + eps
+    assert abs(back.v_des - cmd.v_des) <= spec.v_lsb / 2 + eps
+    assert abs(back.kp - cmd.kp) <= spec.kp_lsb / 2 + eps
+    assert abs(back.kd - cmd.kd) <= spec.kd_lsb / 2 + eps
+    assert abs(back.t_ff - cmd.t_ff) <= spec.t_lsb / 2 + eps
+
+
+# ----- reply golden bytes ------------------------------------------------------------------------
+
+def test_reply_golden_bytes_positive() -> None:
+    # D0-D1 0x0384 = 900 -> 90.0°; D2-D3 0x0003 = 3 -> 30 deg/s (deg_s10) = 0.5236 rad/s;
+    # D4-D5 0x0064 = 100 -> 1.00 A × Kt 0.819 (nominal 0.091 × 9) = 0.819 N·m; D6 0x19 = 25 °C;
+    # D7 0 no error
+    r = ak_v3.decode_reply(1, bytes.fromhex("03 84 00 03 00 64 19 00"), AK80_9_V3)
+    assert r.motor_id == 1
+    assert r.position == pytest.approx(math.radians(90.0))
+    assert r.velocity == pytest.approx(math.radians(30.0))
+    assert r.torque == pytest.approx(0.819)
+    assert r.temperature_c == 25.0
+    assert r.error == ak_v3.V3Error.NONE
+
+
+def test_reply_golden_bytes_negative_and_signed_temperature() -> None:
+    # 0xFC7C = -900 -> -90.0°; 0xFFFD = -3 -> -30 deg/s; 0xFF06 = -250 -> -2.50 A × 0.819
+    # = -2.0475 N·m; D6 0xFB = -5 °C (signed int8); D7 7 = motor locked
+    r = ak_v3.decode_reply(2, bytes.fromhex("fc 7c ff fd ff 06 fb 07"), AK80_9_V3)
+    assert r.position == pytest.approx(math.radians(-90.0))
+    assert r.velocity == pytest.approx(math.radians(-30.0))
+    assert r.torque == pytest.approx(-2.0475)
+    assert r.temperature_c == -5.0
+    assert r.error == ak_v3.V3Error.MOTOR_LOCKED
+
+
+def test_reply_speed_in_electrical_rpm() -> None:
+    # erpm10: 0x00BD = 189 -> 1890 ERPM / 21 pole pairs / 9 (gear) = 10 rpm = 1.0472 rad/s
+    spec = motor_spec("AK80-9", "v3", v3_speed_unit="erpm10")
+    r = ak_v3.decode_reply(1, bytes.fromhex("00 00 00 bd 00 00 19 00"), spec)
+    assert r.velocity == pytest.approx(10.0 * 2.0 * math.pi / 60.0)
+
+
+def test_reply_temperature_offset() -> None:
+    spec = motor_spec("AK80-9", "v3", temperature_offset_c=40.0)
+    r = ak_v3.decode_reply(1, bytes.fromhex("00 00 00 00 00 00 41 00"), spec)  # 0x41 = 65
+    assert r.temperature_c == 25.0
+
+
+def test_encode_reply_golden_and_range_ends() -> None:
+    # The motor side writes the same bytes as the golden reply above.
+    reply = MitReply(1, math.radians(90.0), math.radians(30.0), 0.819, 25.0, 0)
+    assert ak_v3.encode_reply(reply, AK80_9_V3) == bytes.fromhex("03 84 00 03 00 64 19 00")
+    # Beyond the int16 fields they saturate: 0x7FFF / 0x8000; temperature at int8 ends.
+    hot = MitReply(1, 100.0, 1e4, 1e4, 300.0, 6)
+    assert ak_v3.encode_reply(hot, AK80_9_V3) == bytes.fromhex("7f ff 7f ff 7f ff 7f 06")
+    cold = MitReply(1, -100.0, -1e4, -1e4, -300.0, 0)
+    assert ak_v3.encode_reply(cold, AK80_9_V3) == bytes.fromhex("80 00 80 00 80 00 80 00")
+    assert pytest.approx(math.radians(3276.7)) == ak_v3.REPLY_POSITION_MAX
+    with pytest.raises(CodecError):
+        ak_v3.decode_reply(1, bytes(6), AK80_9_V3)
+
+
+@given(spec=V3_SPECS, unit=st.sampled_from(["deg_s10", "erpm10"]), data=st.data())
+def test_reply_round_trip_within_half_an_lsb(spec, unit, data) -> None:
+    import dataclasses
+
+    spec = dataclasses.replace(spec, v3_speed_unit=unit)
+    speed_lsb = ak_v3.speed_lsb(spec)
+    p = data.draw(st.floats(-50.0, 50.0))
+    v = data.draw(st.floats(-30000 * speed_lsb, 30000 * speed_lsb))
+    t = data.draw(st.floats(spec.t_min, spec.t_max))
+    back = ak_v3.decode_reply(3, ak_v3.encode_reply(MitReply(3, p, v, t, 30.0, 0), spec), spec)
+    assert abs(back.position - p) <= math.radians(0.05) + 1e-9
+    assert abs(back.velocity - v) <= speed_lsb / 2 + 1e-9
+    assert abs(back.torque - t) <= 0.005 * spec.kt_nm_per_a + 1e-9
+    assert back.temperature_c == 30.0
+
+
+def test_error_severities() -> None:
+    sev = ak_v3.error_severity
+    assert sev(0) is Severity.OK and sev(None) is Severity.OK
+    assert sev(1) is Severity.WARNING  # motor over-temperature: the host derates
+    assert sev(4) is Severity.NONFATAL
+    for code in (2, 3, 5, 6, 7, 8, 0xFF):  # 6 MOSFET over-temperature, 7 motor locked
+        assert sev(code) is Severity.FATAL
