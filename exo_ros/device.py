@@ -18,7 +18,7 @@ from typing import Any
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.canbus.protocol import VALID_PROTOCOLS
-from exo_ros.canbus.specs import VALID_MODELS, motor_spec
+from exo_ros.canbus.specs import FIRMWARE_SPECS, FIRMWARES, V3_SPEED_UNITS, VALID_MODELS, motor_spec
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.patient import ConfigError, read_parameters_file
 
@@ -58,11 +58,13 @@ class Device:
         for joint, m in self.motors.items():
             p = f"motors.{joint}."
             out.update({
-                p + "can_id": m.can_id, p + "model": m.spec.model, p + "direction": m.direction,
+                p + "can_id": m.can_id, p + "model": m.spec.model,
+                p + "firmware": m.spec.firmware, p + "direction": m.direction,
                 p + "zero_offset": m.zero_offset, p + "joint_gear": m.joint_gear,
                 p + "torque_scale": m.torque_scale, p + "torque_limit": m.torque_limit,
                 p + "temperature_offset_c": m.spec.temperature_offset_c,
             })
+            out.update(_explicit_ranges(m.spec, p))
             lo, hi = m.position_range
             if math.isfinite(lo):
                 out[p + "position_min"] = lo
@@ -71,8 +73,27 @@ class Device:
         return out
 
 
-MOTOR_FIELDS = ("can_id", "model", "direction", "zero_offset", "joint_gear", "torque_scale",
-                "torque_limit", "temperature_offset_c", "position_min", "position_max")
+MOTOR_FIELDS = ("can_id", "model", "firmware", "direction", "zero_offset", "joint_gear",
+                "torque_scale", "torque_limit", "temperature_offset_c", "position_min",
+                "position_max", "p_max", "v_max", "t_max", "v3_speed_unit")
+#: Per-motor range overrides (symmetric: the field spans ±value) -> MotorSpec (min, max) fields.
+RANGE_KEYS = {"p_max": ("p_min", "p_max"), "v_max": ("v_min", "v_max"),
+              "t_max": ("t_min", "t_max")}
+
+
+def _explicit_ranges(spec: Any, prefix: str) -> dict[str, Any]:
+    """The range and speed-unit keys that differ from the registry (for `to_parameters`), so
+    that a firmware changed on top of a device file is not pinned to the old firmware's ranges.
+    """
+    base = FIRMWARE_SPECS.get((spec.model, spec.firmware))
+    out: dict[str, Any] = {}
+    for key, (lo, hi) in RANGE_KEYS.items():
+        if base is None or getattr(base, hi) != getattr(spec, hi) or (
+                getattr(base, lo) != getattr(spec, lo)):
+            out[prefix + key] = getattr(spec, hi)
+    if spec.v3_speed_unit != "deg_s10":
+        out[prefix + "v3_speed_unit"] = spec.v3_speed_unit
+    return out
 
 
 def _number(source: str, key: str, value: Any, lo: float, hi: float, integer: bool = False
@@ -121,7 +142,25 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
                               f"{', '.join(sorted(VALID_MODELS))}")
         offset_c = _number(source, p + "temperature_offset_c", get(p + "temperature_offset_c", 0.0),
                            -100.0, 100.0)
-        spec = motor_spec(model, temperature_offset_c=float(offset_c))
+        firmware = get(p + "firmware", "legacy")
+        if firmware not in FIRMWARES:
+            raise ConfigError(f"{source}: {p}firmware: {firmware!r} is not one of "
+                              f"{', '.join(FIRMWARES)}")
+        overrides: dict[str, Any] = {"temperature_offset_c": float(offset_c)}
+        for key, (lo_name, hi_name) in RANGE_KEYS.items():
+            if p + key in params:
+                value = float(_number(source, p + key, params[p + key], 0.01, 1e4))
+                overrides.update({lo_name: -value, hi_name: value})
+        if p + "v3_speed_unit" in params:
+            unit = params[p + "v3_speed_unit"]
+            if unit not in V3_SPEED_UNITS:
+                raise ConfigError(f"{source}: {p}v3_speed_unit: {unit!r} is not one of "
+                                  f"{', '.join(V3_SPEED_UNITS)}")
+            overrides["v3_speed_unit"] = unit
+        try:
+            spec = motor_spec(model, firmware, **overrides)
+        except CanbusError as exc:
+            raise ConfigError(f"{source}: {p}firmware: {exc} ({p}p_max, v_max, t_max)") from None
         can_id = int(_number(source, p + "can_id", get(p + "can_id"), 1, 0x7F, integer=True))
         direction = get(p + "direction", 1)
         if direction not in (1, -1) or isinstance(direction, bool):
@@ -152,6 +191,54 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{source}: motors: CAN ids must be distinct, got {ids}")
     return Device(BusConfig(interface, channel, bitrate), protocol, joints, motors, source)
+
+
+def session_firmware(device: Device, firmware: str) -> tuple[dict[str, Any], list[str]]:
+    """Parameter overrides that make every motor of ``device`` speak ``firmware`` (exo_sim's
+    ``--firmware``), and one note per motor whose ranges had to be substituted.
+
+    A motor keeps its model's ranges for that firmware when they are documented and can express
+    its torque_limit, and any explicit range of the device file. Otherwise (AK70-10 has no
+    reported V3 range; an AK60-6 on V3 tops out at 12 N·m, below a 15 N·m limit) the session
+    uses the smallest documented range of that firmware that covers the torque_limit, and the
+    note says so: a simulation may substitute, hardware must not (set the ranges from the
+    motor's manual). Raises ConfigError when no documented range covers the limit.
+    """
+    if firmware not in FIRMWARES:
+        raise ConfigError(f"firmware {firmware!r} is not one of {', '.join(FIRMWARES)}")
+    params = device.to_parameters()
+    overrides: dict[str, Any] = {}
+    notes: list[str] = []
+    for joint, m in device.motors.items():
+        p = f"motors.{joint}."
+        overrides[p + "firmware"] = firmware
+        if any(p + key in params for key in RANGE_KEYS):
+            continue  # explicit ranges in the device file win
+        needed = m.torque_limit / (m.joint_gear * m.torque_scale)
+        own = FIRMWARE_SPECS.get((m.spec.model, firmware))
+        if own is not None and own.torque_abs_max >= needed:
+            continue
+        fits = sorted((s for (_, fw), s in FIRMWARE_SPECS.items()
+                       if fw == firmware and s.torque_abs_max >= needed),
+                      key=lambda s: s.torque_abs_max)
+        if not fits:
+            raise ConfigError(f"{device.source}: {p}torque_limit {m.torque_limit:g} N·m: no "
+                              f"documented {firmware} range can express it")
+        sub = fits[0]
+        overrides.update({p + "p_max": sub.p_max, p + "v_max": sub.v_max, p + "t_max": sub.t_max})
+        if own is None:
+            why = f"has no reported {firmware} range"
+            fix = f"set {p}p_max, v_max and t_max from the motor's manual"
+        else:
+            why = (f"on {firmware} spans only ±{own.t_max:g} N·m, below its torque_limit "
+                   f"{m.torque_limit:g} N·m")
+            fix = (f"lower {p}torque_limit (and the patient's max_effort) to "
+                   f"{own.torque_abs_max * m.joint_gear * m.torque_scale:g} N·m or use a "
+                   "motor with a larger range")
+        notes.append(f"{joint}: {m.spec.model} {why}; this simulated session uses the "
+                     f"{sub.model} {firmware} ranges (P ±{sub.p_max:g} rad, V ±{sub.v_max:g} "
+                     f"rad/s, T ±{sub.t_max:g} N·m). On hardware {fix}.")
+    return overrides, notes
 
 
 def load_device_file(path: str | Path) -> Device:

@@ -157,19 +157,24 @@ def test_master_id_only_mode() -> None:
     assert proto.parse_feedback(0x10, _reply(1)) is not None
     assert proto.parse_feedback(1, _reply(1)) is None
     assert proto.parse_feedback(0, _reply(1)) is None
-    assert proto.can_filters() == [{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}]
+    assert proto.can_filters() == [{"can_id": 0x10, "can_mask": 0x7FF, "extended": False},
+                                   {"can_id": 0x2901, "can_mask": 0x1FFFFFFF, "extended": True}]
 
 
 # ----- filters ----------------------------------------------------------------------------------
 
 def test_can_filters_exact_standard_ids(proto: AkMitProtocol) -> None:
-    """Exact 11-bit matches for the master id and our driver ids, nothing else."""
+    """Exact 11-bit matches for the master id and our driver ids, and exact 29-bit matches for
+    the V3 reply ids of our motors (both forms, whatever the firmware: a motor in the other
+    profile must reach the host to be named), nothing else."""
     assert proto.can_filters() == [
         {"can_id": 0, "can_mask": 0x7FF, "extended": False},
         {"can_id": 1, "can_mask": 0x7FF, "extended": False},
         {"can_id": 2, "can_mask": 0x7FF, "extended": False},
+        {"can_id": 0x2901, "can_mask": 0x1FFFFFFF, "extended": True},
+        {"can_id": 0x2902, "can_mask": 0x1FFFFFFF, "extended": True},
     ]
-    assert [f["can_id"] for f in proto.can_filters([2])] == [0, 2]
+    assert [f["can_id"] for f in proto.can_filters([2])] == [0, 2, 0x2902]
 
 
 def test_can_filters_work_on_a_python_can_bus(proto: AkMitProtocol) -> None:

@@ -41,6 +41,8 @@ __all__ = [
 
 _U16 = 0xFFFF
 _U12 = 0xFFF
+#: Where the V3 reply's position (int16 × 0.1°) wraps, rad: 32768 × 0.1°.
+V3_REPLY_WRAP = math.radians(3276.8)
 _SPECIAL_PREFIX = b"\xff" * 7
 
 
@@ -320,7 +322,13 @@ class PositionUnwrapper:
 
     @classmethod
     def from_spec(cls, spec: MotorSpec) -> PositionUnwrapper:
-        """Unwrapper for the position range of ``spec``."""
+        """Unwrapper for the reported position range of ``spec``.
+
+        Legacy replies wrap at the MIT range (±P_MAX); V3 replies report an int16 of 0.1° and
+        wrap at ±3276.8°.
+        """
+        if spec.firmware == "v3":
+            return cls(-V3_REPLY_WRAP, V3_REPLY_WRAP)
         return cls(spec.p_min, spec.p_max)
 
     @property

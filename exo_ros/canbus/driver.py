@@ -211,7 +211,7 @@ class MotorDriver:
             detail = "send buffer full (ENOBUFS)" if no_buffer else f"{exc}"
             self._latch(Fault.BUS_ERROR, detail, exit_mode=False, send=False)
             return False
-        joint = self._by_id.get(frame.arbitration_id)
+        joint = self._by_id.get(frame.addressee)  # V3 ids are (8 << 8) | motor id
         if joint is not None:
             st = self.status[joint]
             st.sent += 1
@@ -312,10 +312,12 @@ class MotorDriver:
             for frame in self.protocol.disable_frames(self.motors[joint].can_id):
                 self._send(frame)
         if silent:
+            hints, silent = self._wrong_profile_hints(silent)
             ids = ", ".join(f"{j} (id {self.motors[j].can_id})" for j in silent)
-            raise NoReplyError(f"no reply from {ids} after enter motor mode within "
-                               f"{self.config.startup_timeout:g} s: check power, wiring, the "
-                               "CAN id, MIT mode and firmware")
+            raise NoReplyError("; ".join(hints + ([
+                f"no reply from {ids} after enter motor mode within "
+                f"{self.config.startup_timeout:g} s: check power, wiring, the CAN id, MIT mode "
+                "and firmware"] if silent else [])))
         for joint in self.joints:
             t = self.status[joint].temperature_c
             if t is not None and not -20.0 <= t <= self.config.temperature_soft_c:
@@ -324,6 +326,44 @@ class MotorDriver:
                                    "(motors.<joint>.temperature_offset_c)")
         self._check_positions()
         return self.status
+
+    def _wrong_profile_hints(self, silent: list[str]) -> tuple[list[str], list[str]]:
+        """Probe silent motors in the other firmware profile (no torque either way): a motor
+        that answers there is named with the setting to change. Returns (hints, still silent).
+        """
+        probe = getattr(self.protocol, "probe_frames", None)
+        origin_of = getattr(self.protocol, "reply_origin", None)
+        if probe is None or origin_of is None:
+            return [], silent
+        other = {j: "legacy" if self.protocol.firmware(self.motors[j].can_id) == "v3" else "v3"
+                 for j in silent}
+        wanted = {(other[j], self.motors[j].can_id): j for j in silent}
+        for (firmware, can_id) in wanted:
+            for frame in probe(can_id, firmware):
+                self._send(frame)
+        found: set[str] = set()
+        # A real wait on the bus (not the injectable clock, which a test may hold still).
+        deadline = time.monotonic() + min(self.config.startup_timeout, 0.2)
+        while len(found) < len(wanted) and time.monotonic() < deadline:
+            try:
+                msg = self.bus.recv(timeout=0.005)
+            except Exception:
+                break
+            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            origin = origin_of(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+            if origin is not None and (origin.firmware, origin.motor_id) in wanted:
+                found.add(wanted[(origin.firmware, origin.motor_id)])
+        hints = []
+        for joint in silent:
+            if joint in found:
+                can_id = self.motors[joint].can_id
+                for frame in self.protocol.release_frames(can_id, other[joint]):
+                    self._send(frame)
+                kind = "V3" if other[joint] == "v3" else "legacy"
+                hints.append(f"{joint} (id {can_id}) answers with {kind} frames; set "
+                             f"motors.{joint}.firmware: {other[joint]}")
+        return hints, [j for j in silent if j not in found]
 
     def _check_positions(self) -> None:
         """Refuse to go on when a reading lies outside the frame's mechanical range: the
@@ -358,8 +398,9 @@ class MotorDriver:
         if silent or self.fault is not None:
             self._stop_all(exit_mode=True)
             self.state = DriverState.CONNECTED
-            what = self.fault_detail if self.fault is not None else (
-                "no reply from " + ", ".join(silent))
+            hints, silent = self._wrong_profile_hints(silent) if silent else ([], [])
+            what = self.fault_detail if self.fault is not None else "; ".join(
+                hints + (["no reply from " + ", ".join(silent)] if silent else []))
             raise NoReplyError(f"enable failed: {what}")
         try:
             self._check_positions()

@@ -1,18 +1,25 @@
-"""Motor side of the AK MIT protocol, for the simulated plant and for tests.
+"""Motor side of the AK MIT protocol, for the simulated plant and for tests, in either firmware.
 
-It behaves like the firmware as far as the host can tell: silent until ENTER, silent and torque-free
-after EXIT, silent for ``zero_silence_s`` after SET_ZERO, replies quantised by the same codec, a
-wrapped position field, and no torque on a fatal error. The plant owns the physics: it calls
+It behaves like the firmware as far as the host can tell. Legacy (``spec.firmware == "legacy"``):
+silent until ENTER, silent and torque-free after EXIT, silent for ``zero_silence_s`` after
+SET_ZERO, replies quantised by the same codec, a position field wrapped at ±P_MAX. V3: no special
+frames, an MIT command on ``(8 << 8) | id`` enables and is answered on ``(0x29 << 8) | id``
+with the servo-style reply (position wrapped at ±3276.8°, current from the torque), set origin
+on ``(5 << 8) | id``; frames in the other profile's framing are ignored, as a real motor does.
+Both remove torque on a fatal error. The plant owns the physics: it calls
 :meth:`AkMotorEmulator.torque` for the drive torque and :meth:`AkMotorEmulator.set_state` with the
-resulting motion. Bus routing is the caller's: feed frames addressed to ``motor_id`` to
-:meth:`AkMotorEmulator.handle` and send its payload on ``reply_arbitration_id``.
+resulting motion. Bus routing is the caller's: feed frames for which :meth:`accepts` is true to
+:meth:`AkMotorEmulator.handle` and send its payload on ``reply_arbitration_id``
+(``reply_is_extended_id``).
 """
 
 from __future__ import annotations
 
 import math
 
+from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import (
+    V3_REPLY_WRAP,
     ZERO_COMMAND,
     MitCommand,
     MitReply,
@@ -71,7 +78,15 @@ class AkMotorEmulator:
             raise ValueError(f"thermal_time_constant_s must be > 0, got {thermal_time_constant_s}")
         self.motor_id = motor_id
         self.spec = spec
-        self.reply_arbitration_id = master_id
+        self.firmware = spec.firmware
+        self._v3 = spec.firmware == "v3"
+        #: Identifier (and its kind) the motor replies on.
+        self.reply_arbitration_id = ak_v3.reply_id(motor_id) if self._v3 else master_id
+        self.reply_is_extended_id = self._v3
+        #: Identifiers (id, extended) the firmware listens on: the plant routes by these.
+        self.command_ids: frozenset[tuple[int, bool]] = (
+            frozenset({(ak_v3.command_id(motor_id), True), (ak_v3.set_origin_id(motor_id), True)})
+            if self._v3 else frozenset({(motor_id, False)}))
         self.zero_silence_s = zero_silence_s
         self.ambient_c = ambient_c
         self.thermal_time_constant_s = thermal_time_constant_s
@@ -141,16 +156,22 @@ class AkMotorEmulator:
         return now < self._silent_until
 
     def accepts(self, arbitration_id: int, is_extended_id: bool = False) -> bool:
-        """Whether a frame with this id is addressed to this driver."""
-        return not is_extended_id and arbitration_id == self.motor_id
+        """Whether a frame with this id is addressed to this driver (in its firmware's framing)."""
+        return (arbitration_id, bool(is_extended_id)) in self.command_ids
 
     # ----- protocol -------------------------------------------------------------------------
 
-    def handle(self, data: bytes | bytearray, now: float) -> bytes | None:
-        """Process one frame addressed to this driver at time ``now`` (s); return the reply."""
+    def handle(self, data: bytes | bytearray, now: float,
+               arbitration_id: int | None = None) -> bytes | None:
+        """Process one frame addressed to this driver at time ``now`` (s); return the reply.
+
+        ``arbitration_id`` tells a V3 motor's command from its set origin (default: command).
+        """
         self.advance(now)
         if len(data) != 8 or self.is_silent(now):
             return None
+        if self._v3:
+            return self._handle_v3(data, now, arbitration_id)
         kind = parse_special(data)
         if kind is SpecialFrame.ENTER_MOTOR_MODE:
             self._motor_mode = True
@@ -169,15 +190,32 @@ class AkMotorEmulator:
         self._target = decode_command(data, self.spec)
         return self._reply()
 
+    def _handle_v3(self, data: bytes | bytearray, now: float,
+                   arbitration_id: int | None) -> bytes | None:
+        if arbitration_id == ak_v3.set_origin_id(self.motor_id):
+            # Assumed like legacy (not documented for V3): zero taken, silent for a while.
+            self._zero = self._encoder_position
+            self._silent_until = now + self.zero_silence_s
+            return None
+        # Any MIT command enables (there are no enter/exit frames); zero torque is "disabled".
+        self._motor_mode = True
+        self._target = ak_v3.decode_command(data, self.spec)
+        return self._reply()
+
     def reply_payload(self) -> bytes:
         """The reply the driver would send now (ignores ``drop_replies`` and the mode)."""
         spec = self.spec
-        period = spec.p_max - spec.p_min
-        wrapped = (self._encoder_position - self._zero - spec.p_min) % period + spec.p_min
+        if self._v3:
+            lo, hi = -V3_REPLY_WRAP, V3_REPLY_WRAP
+        else:
+            lo, hi = spec.p_min, spec.p_max
+        wrapped = (self._encoder_position - self._zero - lo) % (hi - lo) + lo
         torque = self._measured_torque if self._measured_torque is not None else self._last_torque
         error: MotorError | int = self.reported_error
         reply = MitReply(self.motor_id, wrapped, self._encoder_velocity, torque,
                          self.temperature_c, error)
+        if self._v3:
+            return ak_v3.encode_reply(reply, spec)
         return encode_reply(reply, spec, self.reply_dlc)
 
     def _reply(self) -> bytes | None:
@@ -193,7 +231,8 @@ class AkMotorEmulator:
         feeds its stale reading (and zero velocity) to the law, as real firmware would.
         """
         tau = 0.0
-        if self._motor_mode and error_severity(self.reported_error) is not Severity.FATAL:
+        severity = (ak_v3.error_severity if self._v3 else error_severity)(self.reported_error)
+        if self._motor_mode and severity is not Severity.FATAL:
             if self.freeze_encoder:
                 position, velocity = self._encoder_position, self._encoder_velocity
             t = self._target

@@ -14,12 +14,15 @@ import importlib
 from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import (
+    ZERO_COMMAND,
     MitCommand,
     SpecialFrame,
     decode_reply,
     encode_command,
     error_severity,
+    parse_special,
     special_frame_data,
 )
 from exo_ros.canbus.errors import Severity, UnknownMotorIdError, UnknownProtocolError
@@ -36,22 +39,46 @@ __all__ = [
     "Feedback",
     "Frame",
     "MotorProtocol",
+    "ReplyOrigin",
     "get_protocol",
     "protocol_class",
     "to_message",
 ]
 
 _STD_ID_MAX = 0x7FF
+_EXT_ID_MAX = 0x1FFFFFFF
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Frame:
-    """One CAN frame to send; ``expects_reply`` tells the driver whether to wait for feedback."""
+    """One CAN frame to send; ``expects_reply`` tells the driver whether to wait for feedback.
+
+    ``motor_id`` names the motor the frame is for when the identifier is not simply the motor
+    id (V3 firmware: ``(8 << 8) | id``); :attr:`addressee` is what the driver books it under.
+    """
 
     arbitration_id: int
     data: bytes
     is_extended_id: bool = False
     expects_reply: bool = False
+    motor_id: int | None = None
+
+    @property
+    def addressee(self) -> int:
+        """The motor this frame is for."""
+        return self.arbitration_id if self.motor_id is None else self.motor_id
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ReplyOrigin:
+    """Which firmware profile's reply framing a frame has, and from which motor id."""
+
+    firmware: str  # "legacy" or "v3"
+    motor_id: int
+
+    def __str__(self) -> str:
+        kind = "V3" if self.firmware == "v3" else "legacy"
+        return f"{kind} reply from id {self.motor_id}"
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -124,20 +151,35 @@ def _std_filter(can_id: int) -> dict[str, Any]:
     return {"can_id": can_id, "can_mask": _STD_ID_MAX, "extended": False}
 
 
-class AkMitProtocol(MotorProtocol):
-    """AK-series MIT mode: commands to the driver id; replies carry the motor id in D0.
+def _ext_filter(can_id: int) -> dict[str, Any]:
+    return {"can_id": can_id, "can_mask": _EXT_ID_MAX, "extended": True}
 
-    The reply's arbitration id depends on firmware: the mini-cheetah lineage answers on the host
-    ("CAN master") id, 0 by default, others answer on their own driver id. Both are accepted by
-    default (``accept_driver_id_replies``); a reply on a driver id must also carry that id in D0.
+
+class AkMitProtocol(MotorProtocol):
+    """AK-series MIT mode, per motor in its firmware's framing (``spec.firmware``).
+
+    ``legacy`` (V1.x/V2.x): standard ids, ``FF…FC``/``FD``/``FE`` special frames, commands to
+    the driver id; replies carry the motor id in D0, DLC 8 or 6. The reply's arbitration id
+    depends on firmware: the mini-cheetah lineage answers on the host ("CAN master") id, 0 by
+    default, others answer on their own driver id. Both are accepted by default
+    (``accept_driver_id_replies``); a reply on a driver id must also carry that id in D0.
+
+    ``v3`` (combined servo/MIT firmware, :mod:`exo_ros.canbus.ak_v3`): extended ids, commands on
+    ``(8 << 8) | id``, replies on ``(0x29 << 8) | id``; a zero command enables and is the
+    "disable" (zero torque), set zero is ``(5 << 8) | id`` with 8 zero bytes.
+
+    :meth:`reply_origin` tells either framing apart whatever the configuration, so a motor that
+    answers in the other profile can be named (the driver's no-reply error does).
 
     Example:
         >>> from exo_ros.canbus.specs import motor_spec
-        >>> proto = AkMitProtocol({1: motor_spec("AK80-9")})
+        >>> proto = AkMitProtocol({1: motor_spec("AK80-9"), 2: motor_spec("AK80-9", "v3")})
         >>> proto.enable_frames(1)[0].data.hex(" ")
         'ff ff ff ff ff ff ff fc'
-        >>> [(f["can_id"], f["can_mask"]) for f in proto.can_filters()]
-        [(0, 2047), (1, 2047)]
+        >>> hex(proto.enable_frames(2)[0].arbitration_id)
+        '0x802'
+        >>> [(hex(f["can_id"]), f["extended"]) for f in proto.can_filters()]
+        [('0x0', False), ('0x1', False), ('0x2', False), ('0x2901', True), ('0x2902', True)]
     """
 
     name: ClassVar[str] = "ak_mit"
@@ -166,11 +208,12 @@ class AkMitProtocol(MotorProtocol):
         self._ids = tuple(sorted(self._specs))
         self._master_id = master_id
         self._driver_replies = accept_driver_id_replies
-        self._enable = {i: (self._special(i, SpecialFrame.ENTER_MOTOR_MODE, True),)
-                        for i in self._ids}
-        self._disable = {i: (self._special(i, SpecialFrame.EXIT_MOTOR_MODE, False),)
-                         for i in self._ids}
-        self._zero = {i: (self._special(i, SpecialFrame.SET_ZERO, False),) for i in self._ids}
+        self._v3 = frozenset(i for i, s in self._specs.items() if s.firmware == "v3")
+        self._enable = {i: self.probe_frames(i, self.firmware(i)) for i in self._ids}
+        self._disable = {i: self.release_frames(i, self.firmware(i))[-1:] for i in self._ids}
+        self._zero = {i: (Frame(ak_v3.set_origin_id(i), ak_v3.SET_ORIGIN_DATA, True, False, i)
+                          if i in self._v3 else self._special(i, SpecialFrame.SET_ZERO, False),)
+                      for i in self._ids}
         accepted = {master_id}
         if accept_driver_id_replies:
             accepted.update(self._ids)
@@ -199,6 +242,10 @@ class AkMitProtocol(MotorProtocol):
                 f"motor id {motor_id!r} is not configured; configured ids: {list(self._ids)}"
             ) from None
 
+    def firmware(self, motor_id: int) -> str:
+        """The firmware profile configured for ``motor_id`` (``legacy`` or ``v3``)."""
+        return self.spec(motor_id).firmware
+
     def _frames(self, table: dict[int, tuple[Frame, ...]], motor_id: int) -> tuple[Frame, ...]:
         try:
             return table[motor_id]
@@ -206,39 +253,79 @@ class AkMitProtocol(MotorProtocol):
             self.spec(motor_id)  # raises the descriptive error
             raise
 
+    def _command(self, motor_id: int, cmd: MitCommand, firmware: str) -> CommandFrame:
+        spec = self.spec(motor_id)
+        if firmware == "v3":
+            enc = ak_v3.encode_command(cmd, spec)
+            return CommandFrame(Frame(ak_v3.command_id(motor_id), enc.data, True, True, motor_id),
+                                enc.clamped)
+        enc = encode_command(cmd, spec)
+        return CommandFrame(Frame(motor_id, enc.data, False, True), enc.clamped)
+
+    def probe_frames(self, motor_id: int, firmware: str) -> tuple[Frame, ...]:
+        """Frames that make ``motor_id`` answer if it speaks ``firmware``, with no torque.
+
+        Legacy: enter motor mode (the held target is zero after power-up or exit). V3: a zero
+        MIT command, which is also how V3 is enabled.
+        """
+        if firmware == "v3":
+            return (self._command(motor_id, ZERO_COMMAND, "v3").frame,)
+        return (self._special(motor_id, SpecialFrame.ENTER_MOTOR_MODE, True),)
+
+    def release_frames(self, motor_id: int, firmware: str) -> tuple[Frame, ...]:
+        """Frames that leave a motor speaking ``firmware`` without torque: zero, then (legacy)
+        exit motor mode. The last one is the profile's "disable".
+        """
+        zero = self._command(motor_id, ZERO_COMMAND, firmware).frame
+        zero = dataclasses.replace(zero, expects_reply=False)
+        if firmware == "v3":
+            return (zero,)
+        return (zero, self._special(motor_id, SpecialFrame.EXIT_MOTOR_MODE, False))
+
     def enable_frames(self, motor_id: int) -> tuple[Frame, ...]:
-        """Enter motor mode; the motor answers with its state."""
+        """Legacy: enter motor mode; V3: a zero command. The motor answers with its state."""
         return self._frames(self._enable, motor_id)
 
     def disable_frames(self, motor_id: int) -> tuple[Frame, ...]:
-        """Exit motor mode; the motor goes silent and outputs no torque."""
+        """Legacy: exit motor mode (silent, no torque); V3: a zero-torque command."""
         return self._frames(self._disable, motor_id)
 
     def zero_frames(self, motor_id: int) -> tuple[Frame, ...]:
-        """Set zero; the firmware is silent for about 0.5-1.5 s afterwards."""
+        """Set zero; the legacy firmware is silent for about 0.5-1.5 s afterwards."""
         return self._frames(self._zero, motor_id)
 
     def state_request_frames(self, motor_id: int) -> tuple[Frame, ...]:
-        """Re-sending enter is the only state query MIT mode has."""
+        """Legacy: re-sending enter is the only state query; V3: a zero command (which also
+        sets zero torque: V3 has no pure query).
+        """
         return self._frames(self._enable, motor_id)
 
     def command_frame(self, motor_id: int, cmd: MitCommand) -> CommandFrame:
-        """Encode ``cmd`` with this motor's ranges."""
-        enc = encode_command(cmd, self.spec(motor_id))
-        return CommandFrame(Frame(motor_id, enc.data, False, True), enc.clamped)
+        """Encode ``cmd`` with this motor's ranges, in its firmware's framing."""
+        return self._command(motor_id, cmd, self.firmware(motor_id))
 
     def parse_feedback(
         self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool = False
     ) -> Feedback | None:
-        """Decode a reply addressed by D0; None for foreign ids, bad lengths or special frames."""
-        if is_extended_id or arbitration_id not in self._accepted_ids:
+        """Decode a reply in the framing of the motor it comes from; None for foreign ids, bad
+        lengths, special frames, or a reply in the framing the motor is not configured for.
+        """
+        if is_extended_id:
+            motor_id = ak_v3.motor_id_of(arbitration_id)
+            if motor_id is None or motor_id not in self._v3 or len(data) != 8:
+                return None
+            v3 = ak_v3.decode_reply(motor_id, data, self._specs[motor_id])
+            code = int(v3.error) if v3.error is not None else None
+            return Feedback(motor_id, v3.position, v3.velocity, v3.torque, v3.temperature_c,
+                            code, ak_v3.error_severity(code))
+        if arbitration_id not in self._accepted_ids:
             return None
         n = len(data)
         if n != 8 and n != 6:
             return None
         motor_id = data[0]
         spec = self._specs.get(motor_id)
-        if spec is None:
+        if spec is None or motor_id in self._v3:
             return None
         if arbitration_id != self._master_id and arbitration_id != motor_id:
             return None  # on a driver id, D0 must name the same motor
@@ -249,15 +336,45 @@ class AkMitProtocol(MotorProtocol):
         return Feedback(motor_id, reply.position, reply.velocity, reply.torque,
                         reply.temperature_c, code, error_severity(code))
 
+    def reply_origin(
+        self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool = False
+    ) -> ReplyOrigin | None:
+        """Classify a frame as "legacy reply from id N" or "V3 reply from id N", whatever the
+        motor is configured for; None when it has neither reply's shape.
+
+        Legacy: a standard frame of 6 or 8 bytes on the master id, or on id N with N in D0, that
+        is not a special frame. V3: an extended frame of 8 bytes on ``(0x29 << 8) | N``.
+        """
+        if is_extended_id:
+            motor_id = ak_v3.motor_id_of(arbitration_id)
+            if motor_id is None or motor_id == 0 or len(data) != 8:
+                return None
+            return ReplyOrigin("v3", motor_id)
+        n = len(data)
+        if (n != 8 and n != 6) or data[0] == 0:
+            return None
+        if arbitration_id != self._master_id and arbitration_id != data[0]:
+            return None
+        if n == 8 and parse_special(data) is not None:
+            return None
+        return ReplyOrigin("legacy", data[0])
+
     def can_filters(self, motor_ids: Iterable[int] | None = None) -> list[dict[str, Any]]:
-        """Exact-match standard-id filters: the master id, plus driver ids when accepted."""
+        """Exact-match kernel filters for both reply forms of every motor: standard (the master
+        id, plus driver ids when accepted) and extended ``(0x29 << 8) | id``.
+
+        Both forms pass for every motor, whatever its configured firmware, so that a motor
+        answering in the other profile reaches the host and can be named instead of looking
+        silent.
+        """
         ids = self._ids if motor_ids is None else tuple(motor_ids)
         for motor_id in ids:
             self.spec(motor_id)
         wanted = {self._master_id}
         if self._driver_replies:
             wanted.update(ids)
-        return [_std_filter(i) for i in sorted(wanted)]
+        return ([_std_filter(i) for i in sorted(wanted)]
+                + [_ext_filter(ak_v3.reply_id(i)) for i in sorted(ids)])
 
 
 PROTOCOLS: dict[str, tuple[str, str]] = {

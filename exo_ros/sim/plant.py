@@ -196,9 +196,9 @@ class FrameCounters:
 
     rx: int = 0  # frames received
     accepted: int = 0  # addressed to one of our motors, 8 bytes, handed to its emulator
-    foreign: int = 0  # other ids, extended ids, remote and error frames
+    foreign: int = 0  # other ids (incl. the other firmware's framing), remote and error frames
     malformed: int = 0  # one of our ids but not 8 data bytes
-    host_bound: int = 0  # on the reply id: our own replies echoed (udp_multicast), other motors'
+    host_bound: int = 0  # on a reply id: our own replies echoed (udp_multicast), other motors'
     tx: int = 0  # replies sent
     dropped: int = 0  # replies suppressed by the drop_replies fault
     send_errors: int = 0  # bus.send failed (e.g. ENOBUFS); the reply is lost, the plant goes on
@@ -287,7 +287,10 @@ class SimulatedPlant:
         self._emus = MappingProxyType({
             j: AkMotorEmulator(m.can_id, m.spec, master_id=master_id, **options)
             for j, m in self._maps.items()})
-        self._by_id = {self._maps[j].can_id: (j, e) for j, e in self._emus.items()}
+        # Routing by (identifier, extended): each emulator listens in its firmware's framing.
+        self._routes = {key: (j, e) for j, e in self._emus.items() for key in e.command_ids}
+        self._reply_ids = frozenset({(master_id, False)} | {
+            (e.reply_arbitration_id, e.reply_is_extended_id) for e in self._emus.values()})
         coulomb = dict(coulomb_friction or {})
         limits = dict(motor_torque_limits or {})
         for name, table in (("coulomb_friction", coulomb), ("motor_torque_limits", limits)):
@@ -314,7 +317,7 @@ class SimulatedPlant:
         self._rng = random.Random(seed)
         self._latency = _number("latency_s", latency_s, lo=0.0)
         self._joint_latency = dict.fromkeys(JOINT_NAMES, 0.0)
-        self._queue: list[tuple[float, int, int, bytes]] = []
+        self._queue: list[tuple[float, int, int, bool, bytes]] = []
         self._seq = itertools.count()
         self._effort_motor = [0.0, 0.0]
         self._qk = self._qa = self._wk = self._wa = 0.0
@@ -500,12 +503,13 @@ class SimulatedPlant:
     def _on_frame(self, msg: can.Message, now: float) -> None:
         c = self.counters
         c.rx += 1
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        if msg.is_error_frame or msg.is_remote_frame:
             c.foreign += 1
             return
-        hit = self._by_id.get(msg.arbitration_id)
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
+        hit = self._routes.get(key)
         if hit is None:
-            if msg.arbitration_id == self._master_id:
+            if key in self._reply_ids:
                 c.host_bound += 1
             else:
                 c.foreign += 1
@@ -516,7 +520,7 @@ class SimulatedPlant:
             return
         c.accepted += 1
         joint, emu = hit
-        reply = emu.handle(data, now)
+        reply = emu.handle(data, now, msg.arbitration_id)
         if reply is None:
             if emu.drop_replies and emu.motor_mode and not emu.is_silent(now):
                 c.dropped += 1
@@ -524,22 +528,24 @@ class SimulatedPlant:
         latency = self._latency + self._joint_latency[joint]
         if latency > 0.0:
             heapq.heappush(self._queue, (now + latency, next(self._seq),
-                                         emu.reply_arbitration_id, reply))
+                                         emu.reply_arbitration_id, emu.reply_is_extended_id,
+                                         reply))
         else:
-            self._send(emu.reply_arbitration_id, reply)
+            self._send(emu.reply_arbitration_id, reply, emu.reply_is_extended_id)
 
     def _flush(self, now: float) -> None:
         queue = self._queue
         while queue and queue[0][0] <= now:
-            _, _, arbitration_id, data = heapq.heappop(queue)
-            self._send(arbitration_id, data)
+            _, _, arbitration_id, extended, data = heapq.heappop(queue)
+            self._send(arbitration_id, data, extended)
 
-    def _send(self, arbitration_id: int, data: bytes) -> None:
+    def _send(self, arbitration_id: int, data: bytes, extended: bool = False) -> None:
         bus = self._bus
         if bus is None:
             return
         try:
-            bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+            bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                 is_extended_id=extended))
         except (can.CanError, OSError):
             self.counters.send_errors += 1
             return
