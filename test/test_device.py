@@ -65,3 +65,71 @@ def test_invalid_values_name_the_file_and_the_key(params, key, value, message):
         validate_device(params, "x.yaml")
     assert str(info.value).startswith(message), str(info.value)
     assert "\n" not in str(info.value)
+
+
+# ----- firmware profiles ------------------------------------------------------------------------
+
+def test_firmware_defaults_to_legacy_and_selects_the_ranges(params):
+    device = validate_device(params, "x.yaml")
+    assert {m.spec.firmware for m in device.motors.values()} == {"legacy"}
+    assert device.motors["ankle"].spec.v_max == 45.0  # AK60-6, manual V1.0.8
+    params["motors.ankle.firmware"] = "v3"
+    params["motors.ankle.torque_limit"] = 12.0
+    ankle = validate_device(params, "x.yaml").motors["ankle"].spec
+    assert (ankle.firmware, ankle.p_max, ankle.v_max, ankle.t_max) == ("v3", 12.56, 60.0, 12.0)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ({"motors.knee.firmware": "V3.1"},
+     "x.yaml: motors.knee.firmware: 'V3.1' is not one of legacy, v3"),
+    ({"motors.knee.firmware": "v3"},
+     "x.yaml: motors.knee.firmware: motor model AK70-10 with firmware v3: no reported MIT range"),
+    ({"motors.ankle.firmware": "v3"},  # AK60-6 V3 spans ±12 N·m: 15 cannot be commanded
+     "x.yaml: motors.ankle.torque_limit: 15.0 outside the allowed range [0, 12]"),
+    ({"motors.knee.v3_speed_unit": "rpm"},
+     "x.yaml: motors.knee.v3_speed_unit: 'rpm' is not one of deg_s10, erpm10"),
+    ({"motors.knee.t_max": -3.0}, "x.yaml: motors.knee.t_max: -3.0 outside the allowed range"),
+])
+def test_firmware_errors_are_one_line(params, extra, message):
+    params.update(extra)
+    with pytest.raises(ConfigError) as err:
+        validate_device(params, "x.yaml")
+    assert str(err.value).startswith(message)
+    assert "\n" not in str(err.value)
+
+
+def test_explicit_ranges_win_and_round_trip(params):
+    params.update({"motors.knee.firmware": "v3", "motors.knee.p_max": 12.5,
+                   "motors.knee.v_max": 50.0, "motors.knee.t_max": 25.0,
+                   "motors.knee.v3_speed_unit": "erpm10"})
+    device = validate_device(params, "x.yaml")
+    knee = device.motors["knee"].spec
+    assert (knee.firmware, knee.t_min, knee.t_max, knee.v3_speed_unit) == (
+        "v3", -25.0, 25.0, "erpm10")
+    again = validate_device(device.to_parameters(), "again")
+    assert again.motors == device.motors
+    # Ranges equal to the registry's are not written out: changing the firmware on top of
+    # the parameters then picks the new firmware's ranges instead of pinning the old ones.
+    legacy = validate_device(dict(read_parameters_file(SHIPPED)), "x.yaml").to_parameters()
+    assert not any(k.endswith(("p_max", "v_max", "t_max")) for k in legacy)
+
+
+def test_session_firmware_substitutes_only_where_needed_and_says_so(params):
+    from exo_ros.device import session_firmware
+
+    device = validate_device(params, "x.yaml")
+    overrides, notes = session_firmware(device, "v3")
+    v3 = validate_device({**device.to_parameters(), **overrides}, "x.yaml")
+    assert {m.spec.firmware for m in v3.motors.values()} == {"v3"}
+    # Knee AK70-10: no V3 range reported -> the smallest documented V3 range covering 25 N·m.
+    assert (v3.motors["knee"].spec.t_max, v3.motors["knee"].spec.v_max) == (54.0, 28.0)
+    assert notes[0].startswith("knee: AK70-10 has no reported v3 range; this simulated session "
+                               "uses the AK10-9 v3 ranges")
+    # Ankle AK60-6: its V3 range (±12 N·m) cannot express 15 N·m -> AK80-9 V3 (±18).
+    assert v3.motors["ankle"].spec.t_max == 18.0
+    assert "lower motors.ankle.torque_limit" in notes[1]
+    assert session_firmware(device, "legacy") == (
+        {"motors.knee.firmware": "legacy", "motors.ankle.firmware": "legacy"}, [])
+    params.update({"motors.ankle.firmware": "v3", "motors.ankle.torque_limit": 12.0})
+    overrides, notes = session_firmware(validate_device(params, "x.yaml"), "v3")
+    assert "motors.ankle.t_max" not in overrides and len(notes) == 1  # its own V3 range fits

@@ -48,6 +48,30 @@ def test_session_follows_records_and_reports(tmp_path):
     assert f"report {tmp_path / 'report.md'}" in out
 
 
+def test_a_v3_firmware_session_tracks_like_legacy(tmp_path):
+    """`--firmware v3`: driver and emulated motors speak V3 framing (extended ids, servo-style
+    replies) end to end, the substituted ranges are said, and the knee follows as in legacy."""
+    proc = exo_sim("--firmware", "v3", "--duration", "8", "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    assert ("--firmware v3: knee: AK70-10 has no reported v3 range; this simulated session uses "
+            "the AK10-9 v3 ranges") in out
+    assert "--firmware v3: ankle: AK60-6 on v3 spans only ±12 N·m" in out
+    from exo_ros.recording.session import load_session
+
+    statuses = load_session(tmp_path / "bag").statuses
+    firmware = {st.name: dict(st.values).get("firmware") for st in statuses
+                if st.name.startswith("sim_plant: ") and st.name.endswith(" motor")}
+    assert firmware == {"sim_plant: knee motor": "v3", "sim_plant: ankle motor": "v3"}
+    bus = [dict(st.values) for st in statuses if st.name == "sim_plant: bus"][-1]
+    assert int(bus["accepted"]) > 1000 and int(bus["malformed"]) == 0, bus
+    knee = json.loads((tmp_path / "metrics.json").read_text())["joints"]["knee"]
+    assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9
+    # Same bounds as the legacy session above.
+    assert knee["following_samples"] > 0.4 * knee["samples"], knee
+    assert knee["following_rms_error"] < math.radians(5.0), knee
+
+
 def test_ctrl_c_still_closes_the_bag_and_writes_the_report(tmp_path):
     proc = exo_sim("--duration", "60", "--out", str(tmp_path))
     time.sleep(12)

@@ -1,7 +1,7 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off]
-            [--duration S] --out DIR
+            [--firmware legacy|v3] [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -9,7 +9,10 @@ session into DIR/bag/ (rosbag2, MCAP) and writes DIR/report.md with plots and me
 nodes keep their ROS interfaces, so `ros2 topic echo`, RViz or Foxglove can watch them. Ctrl-C
 ends the session early; the bag is still closed and the report written. Errors in the inputs
 exit with status 2 and one line. The watchdogs are those of the nodes with timeouts of
-`SIM_TIMEOUT` (host pauses are not faults of a simulation).
+`SIM_TIMEOUT` (host pauses are not faults of a simulation). `--firmware` puts every motor on
+one firmware profile for the session (driver and emulated motors alike); where a motor's model
+has no documented range for it, or one too small for its torque_limit, the session says which
+documented range it uses instead (`exo_ros.device.session_firmware`).
 """
 
 from __future__ import annotations
@@ -45,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"exercise from exercises.yaml (default {DEFAULT_EXERCISE})")
     p.add_argument("--exercises-file", type=Path, help="exercises YAML (default: shipped)")
     p.add_argument("--mode", default="follow", choices=MODES, help="controller mode")
+    p.add_argument("--firmware", choices=("legacy", "v3"),
+                   help="motor firmware profile of every motor for this session (default: "
+                        "each motor's motors.<joint>.firmware in the device file)")
     p.add_argument("--duration", type=float, default=20.0, help="session length, s")
     p.add_argument("--plant-mass-scale", type=float, default=1.0,
                    help="plant masses / model masses: tests the controller against model error")
@@ -56,9 +62,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path]:
-    """Resolve and validate every input before any node starts (one-line errors)."""
-    from exo_ros.device import config_path, load_device_file
+def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any]]:
+    """Resolve and validate every input before any node starts (one-line errors).
+
+    Returns the patient, device and exercises paths and the device parameter overrides of
+    ``--firmware`` (empty without it), which are printed with their notes.
+    """
+    from exo_ros.device import config_path, load_device_file, session_firmware, validate_device
     from exo_ros.master.trajectory import check_limits, load_exercise
 
     if not 1.0 <= args.duration <= 3600.0:
@@ -69,11 +79,17 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path]:
         raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
     device_path = args.exoskeleton or config_path("exoskeleton.yaml")
     device = load_device_file(device_path)
+    overrides: dict[str, Any] = {}
+    if args.firmware:
+        overrides, notes = session_firmware(device, args.firmware)
+        device = validate_device({**device.to_parameters(), **overrides}, str(device_path))
+        for note in notes:
+            print(f"exo_sim: --firmware {args.firmware}: {note}", flush=True)
     patient_path = args.patient or config_path(f"patients/{DEFAULT_PATIENT}")
     patient = load_patient_file(patient_path, device.torque_limits())
     exercises = args.exercises_file or config_path("exercises.yaml")
     check_limits(load_exercise(exercises, args.exercise), patient.limits, str(exercises))
-    return Path(patient_path), Path(device_path), Path(exercises)
+    return Path(patient_path), Path(device_path), Path(exercises), overrides
 
 
 def _spin_thread(node: Any, events: bool, stop: threading.Event) -> threading.Thread:
@@ -96,7 +112,7 @@ def _spin_thread(node: Any, events: bool, stop: threading.Event) -> threading.Th
 
 def run_session(args: argparse.Namespace) -> int:
     """Build the four nodes (and the recorder), run for the duration, close, report."""
-    patient_path, device_path, exercises = _validate(args)
+    patient_path, device_path, exercises, device_overrides = _validate(args)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import rclpy
@@ -117,6 +133,8 @@ def run_session(args: argparse.Namespace) -> int:
     ros_args = ["exo_sim", "--ros-args",
                 "-p", "bus.interface:=virtual", "-p", f"bus.channel:={channel}",
                 "-p", f"patient_file:={patient_path}", "-p", f"exoskeleton_file:={device_path}"]
+    for name, value in device_overrides.items():  # --firmware: the same for every node
+        ros_args += ["-p", f"{name}:={value}"]
     init_rclpy(ros_args)
     stop = threading.Event()
     nodes: list[Any] = []
@@ -153,7 +171,8 @@ def run_session(args: argparse.Namespace) -> int:
             writer = BagWriter(bag_dir, custom_data={
                 "exo_ros.recorder": "exo_sim", "exo_ros.patient_file": PATIENT_FILE,
                 "exo_ros.patient_source": str(patient_path), "exo_ros.patient_yaml": text,
-                "exo_ros.exercise": args.exercise, "exo_ros.mode": args.mode})
+                "exo_ros.exercise": args.exercise, "exo_ros.mode": args.mode,
+                "exo_ros.firmware": args.firmware or "device file"})
             (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
             background = BackgroundWriter(writer)
             recorder = RecorderNode(dict(SESSION_TOPICS), background)

@@ -1,8 +1,10 @@
 """`sim_plant`: the slave leg and its motors, simulated behind a real CAN bus.
 
 Stands in for the hardware: `can_driver` talks to it exactly as to the AK motors (vcan0,
-a virtual or a udp_multicast bus), and the leg it moves is the patient model, optionally heavier
-or lighter than the controller's (`plant.mass_scale`) so that model error shows. Faults are
+a virtual or a udp_multicast bus), each motor in its device-file firmware profile
+(`motors.<joint>.firmware`: legacy or v3 framing), and the leg it moves is the patient model,
+optionally heavier or lighter than the controller's (`plant.mass_scale`) so that model error
+shows. Faults are
 parameters that can be changed at run time (`ros2 param set /sim_plant fault.knee.drop_replies
 true`). Publishes the true state on /sim/joint_states and timing, traffic and faults on
 /diagnostics (1 Hz).
@@ -109,8 +111,9 @@ def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[Par
                       (0, 255), dynamic=True),
             ParamSpec(p + "latency_s", 0.0, f"{joint} extra reply latency, s", (0.0, 0.5),
                       dynamic=True),
-            ParamSpec(p + "reply_dlc", 8, f"{joint} reply length: 8, or 6 (firmware without "
-                      "temperature and error bytes)", (6, 8), dynamic=True, check=_dlc),
+            ParamSpec(p + "reply_dlc", 8, f"{joint} reply length: 8, or 6 (legacy firmware "
+                      "without temperature and error bytes; V3 replies are always 8)", (6, 8),
+                      dynamic=True, check=_dlc),
         ]
     return specs
 
@@ -168,7 +171,8 @@ class SimPlantNode(Node):
         self.get_logger().info(
             f"sim_plant on {bus_cfg.interface}:{bus_cfg.channel}, patient "
             f"{self.patient.id} (mass ×{v['plant.mass_scale']:g}), motors "
-            + ", ".join(f"{j}=id {m.can_id} {m.spec.model}" for j, m in self.device.motors.items())
+            + ", ".join(f"{j}=id {m.can_id} {m.spec.model} ({m.spec.firmware} firmware)"
+                        for j, m in self.device.motors.items())
             + f", {v['rate_hz']:g} Hz")
 
     # ----- parameters ---------------------------------------------------------------------
@@ -277,7 +281,8 @@ class SimPlantNode(Node):
             st = DiagnosticStatus(name=f"sim_plant: {joint} motor",
                                   hardware_id=f"can id {emu.motor_id}")
             active = faults.get(joint, {})
-            st.values = _kv(model=emu.spec.model, motor_mode=emu.motor_mode,
+            st.values = _kv(model=emu.spec.model, firmware=emu.firmware,
+                            motor_mode=emu.motor_mode,
                             temperature_c=f"{emu.temperature_c:.1f}",
                             model_temperature_c=f"{emu.model_temperature_c:.1f}",
                             error_byte=emu.reported_error,
