@@ -4,6 +4,15 @@
 #
 # Sign and zero: joint = direction * (motor - zero_offset) / joint_gear, in anatomical joint
 # angles (knee flexion, ankle dorsiflexion). Check both on the bench before strapping anyone in.
+#
+# Firmware (per motor): "legacy" (V1.x/V2.x MIT framing, standard ids) or "v3" (the combined
+# servo/MIT firmware many motors ship with today: extended ids). It selects the framing and the
+# MIT ranges (table per model and firmware in exo_ros/canbus/specs.py). A motor answering in the
+# other framing is named at start-up ("... answers with V3 frames; set motors.knee.firmware: v3").
+# Optional per motor, when your firmware's ranges differ from the table or the table has none
+# (AK70-10 on v3): p_max (rad), v_max (rad/s), t_max (N·m), symmetric (±value), from the motor's
+# manual; they always win. V3 only: v3_speed_unit "deg_s10" (default) or "erpm10": confirm at
+# bring-up against the derivative of the position.
 /**:
   ros__parameters:
     bus:
@@ -16,6 +25,7 @@
       knee:
         can_id: 1
         model: "AK70-10"       # 25 N·m: the paper's 15 N·m motors cannot hold a 90 kg knee straight
+        firmware: "legacy"     # legacy | v3 (no reported AK70-10 V3 range: v3 needs p/v/t_max)
         direction: 1
         zero_offset: 0.0       # motor rad at joint zero
         joint_gear: 1.0        # extra reduction between motor output and joint
@@ -27,6 +37,7 @@
       ankle:
         can_id: 2
         model: "AK60-6"        # 15 N·m, the paper's motor class
+        firmware: "legacy"     # legacy | v3 (on v3 the AK60-6 spans ±12 N·m: torque_limit <= 12)
         direction: 1
         zero_offset: 0.0
         joint_gear: 1.0
