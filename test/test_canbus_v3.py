@@ -201,3 +201,100 @@ def test_error_severities() -> None:
     assert sev(4) is Severity.NONFATAL
     for code in (2, 3, 5, 6, 7, 8, 0xFF):  # 6 MOSFET over-temperature, 7 motor locked
         assert sev(code) is Severity.FATAL
+
+
+# ----- protocol: a profile per motor -------------------------------------------------------------
+
+from exo_ros.canbus.ak_mit import ZERO_COMMAND, special_frame_data  # noqa: E402
+from exo_ros.canbus.emulator import AkMotorEmulator  # noqa: E402
+from exo_ros.canbus.protocol import AkMitProtocol, ReplyOrigin  # noqa: E402
+
+LEGACY_80_9 = motor_spec("AK80-9")
+ENTER = special_frame_data(0xFC)
+
+
+def _mixed() -> AkMitProtocol:
+    return AkMitProtocol({1: LEGACY_80_9, 2: AK80_9_V3})
+
+
+def test_frames_follow_each_motors_firmware() -> None:
+    proto = _mixed()
+    (legacy_enable,), (v3_enable,) = proto.enable_frames(1), proto.enable_frames(2)
+    assert (legacy_enable.arbitration_id, legacy_enable.is_extended_id) == (1, False)
+    assert legacy_enable.data == ENTER
+    # V3: enable = a zero MIT command on (8 << 8) | 2, answered
+    assert (v3_enable.arbitration_id, v3_enable.is_extended_id) == (0x802, True)
+    assert v3_enable.data == ak_v3.encode_command(ZERO_COMMAND, AK80_9_V3).data
+    assert v3_enable.expects_reply and v3_enable.addressee == 2
+    (v3_disable,) = proto.disable_frames(2)  # zero torque, no special frame
+    assert (v3_disable.arbitration_id, v3_disable.data) == (0x802, v3_enable.data)
+    (v3_zero,) = proto.zero_frames(2)
+    assert (v3_zero.arbitration_id, v3_zero.is_extended_id, v3_zero.data) == (0x502, True,
+                                                                             bytes(8))
+    cmd = proto.command_frame(2, MitCommand(-12.56, 13.0, 100.0, 1.0, -9.0)).frame
+    assert cmd.data == bytes.fromhex("33 33 33 00 00 99 94 00")  # golden bytes above
+    assert proto.command_frame(1, ZERO_COMMAND).frame.arbitration_id == 1
+
+
+def test_parse_feedback_per_firmware() -> None:
+    proto = _mixed()
+    golden = bytes.fromhex("03 84 00 03 00 64 19 00")
+    fb = proto.parse_feedback(0x2902, golden, True)
+    assert fb is not None and fb.motor_id == 2
+    assert fb.position == pytest.approx(math.radians(90.0)) and fb.torque == pytest.approx(0.819)
+    assert fb.severity is Severity.OK
+    locked = proto.parse_feedback(0x2902, bytes.fromhex("00 00 00 00 00 00 19 07"), True)
+    assert locked is not None and (locked.error_code, locked.severity) == (7, Severity.FATAL)
+    # A V3 reply from the legacy motor, or a legacy reply from the V3 motor, is not feedback.
+    assert proto.parse_feedback(0x2901, golden, True) is None
+    legacy_reply = bytes.fromhex("02 80 00 80 08 00 19 00")
+    assert proto.parse_feedback(0, legacy_reply) is None
+    assert proto.parse_feedback(0x2902, golden[:6], True) is None  # DLC 6 is legacy-only
+    assert proto.parse_feedback(0x802, golden, True) is None  # a command id, not a reply
+    # Legacy: master id or own id with the id in D0, DLC 8 or 6.
+    ours = b"\x01" + legacy_reply[1:]
+    for arb, data in ((0, ours), (1, ours), (0, ours[:6]), (1, ours[:6])):
+        fb = proto.parse_feedback(arb, data)
+        assert fb is not None and fb.motor_id == 1
+
+
+def test_reply_origin_names_either_framing_whatever_the_config() -> None:
+    proto = AkMitProtocol({1: LEGACY_80_9})
+    golden = bytes.fromhex("03 84 00 03 00 64 19 00")
+    assert proto.reply_origin(0x2901, golden, True) == ReplyOrigin("v3", 1)
+    assert str(proto.reply_origin(0x2901, golden, True)) == "V3 reply from id 1"
+    legacy = bytes.fromhex("01 80 00 80 08 00 19 00")
+    assert str(proto.reply_origin(0, legacy)) == "legacy reply from id 1"
+    assert proto.reply_origin(1, legacy[:6]) == ReplyOrigin("legacy", 1)
+    # Not replies: our own frames echoed, other ids.
+    assert proto.reply_origin(1, ENTER) is None
+    assert proto.reply_origin(0x801, golden, True) is None
+    assert proto.reply_origin(3, legacy) is None  # id 3 with D0 = 1
+
+
+# ----- emulator ----------------------------------------------------------------------------------
+
+def test_v3_emulator_answers_v3_frames_only() -> None:
+    emu = AkMotorEmulator(2, AK80_9_V3)
+    assert emu.accepts(0x802, True) and emu.accepts(0x502, True)
+    assert not emu.accepts(2, False) and not emu.accepts(0x2902, True)
+    assert (emu.reply_arbitration_id, emu.reply_is_extended_id) == (0x2902, True)
+    emu.set_state(math.radians(90.0), math.radians(30.0), 0.819)
+    reply = emu.handle(ak_v3.encode_command(ZERO_COMMAND, AK80_9_V3).data, 0.0, 0x802)
+    assert reply == bytes.fromhex("03 84 00 03 00 64 19 00")  # the golden reply
+    assert emu.motor_mode
+    cmd = ak_v3.encode_command(MitCommand(0.0, 0.0, 0.0, 0.0, 5.0), AK80_9_V3).data
+    emu.handle(cmd, 0.01, 0x802)
+    assert emu.torque(0.0, 0.0) == pytest.approx(5.0, abs=AK80_9_V3.t_lsb)
+    emu.error_code = 7  # motor locked: the firmware removes torque
+    assert emu.torque(0.0, 0.0) == 0.0
+    emu.error_code = 0
+    assert emu.handle(bytes(8), 0.02, 0x502) is None  # set origin
+    assert emu.zero_position == pytest.approx(math.radians(90.0))
+
+
+def test_v3_emulator_position_wraps_at_the_int16_field() -> None:
+    emu = AkMotorEmulator(1, AK80_9_V3)
+    emu.set_state(20.0, 0.0, 0.0)  # beyond the MIT range ±12.56 rad: not wrapped there
+    r = ak_v3.decode_reply(1, emu.reply_payload(), AK80_9_V3)
+    assert r.position == pytest.approx(20.0, abs=math.radians(0.05))
