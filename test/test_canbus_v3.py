@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exo_ros.canbus import ak_v3
@@ -109,6 +109,7 @@ def test_command_clamps_and_names_the_fields() -> None:
         ak_v3.encode_command(MitCommand(math.nan, 0, 0, 0, 0), AK80_9_V3)
 
 
+@settings(deadline=None)  # pure arithmetic: a deadline only measures the shared host's load
 @given(spec=V3_SPECS, data=st.data())
 def test_command_round_trip_within_half_an_lsb(spec, data) -> None:
     cmd = MitCommand(
@@ -178,6 +179,7 @@ def test_encode_reply_golden_and_range_ends() -> None:
         ak_v3.decode_reply(1, bytes(6), AK80_9_V3)
 
 
+@settings(deadline=None)
 @given(spec=V3_SPECS, unit=st.sampled_from(["deg_s10", "erpm10"]), data=st.data())
 def test_reply_round_trip_within_half_an_lsb(spec, unit, data) -> None:
     import dataclasses
