@@ -62,7 +62,8 @@ def _rig(plant_motors, driver_motors):
     driver = MotorDriver(host, driver_motors, effort_limits={
         j: lim.max_effort for j, lim in PATIENT.limits.items()},
         gains={"knee": (0.0, 1.5), "ankle": (0.0, 0.2)},
-        config=DriverConfig(reply_timeout=0.1, command_timeout=0.1, ramp_time=0.2,
+        # Watchdogs of exo_sim's size: host pauses on a loaded machine are not motor faults.
+        config=DriverConfig(reply_timeout=0.25, command_timeout=0.25, ramp_time=0.2,
                             startup_timeout=0.3))
     return driver, plant
 
@@ -75,10 +76,15 @@ def rig():
     plant.close()
 
 
-def loop(driver, seconds, effort=(0.0, 0.0), velocity=None, period=0.002):
+def loop(driver, seconds, effort=(0.0, 0.0), velocity=None, period=0.002, plant=None):
+    """Run the control loop for `seconds` of wall time, or of plant time when `plant` is given
+    (a starved plant thread on a loaded host then gets the time it needs to settle)."""
     end = time.monotonic() + seconds
+    if plant is not None:
+        plant_end = plant.plant.state.time + seconds
+        end = time.monotonic() + 10 * seconds  # only a cap
     knees = []
-    while time.monotonic() < end:
+    while time.monotonic() < end and (plant is None or plant.plant.state.time < plant_end):
         driver.set_command("knee", effort[0], velocity=velocity)
         driver.set_command("ankle", effort[1], velocity=velocity)
         readings = driver.cycle()
@@ -99,24 +105,25 @@ def test_v3_zero_command_leg_falls_and_swings_to_hanging(rig):
     assert plant.plant.counters.accepted > 100 and plant.plant.counters.malformed == 0
     assert knees[0] < 0.3
     assert max(knees) > math.radians(90)
-    # The V3 reply's 0.1° position field carries the plant's truth.
-    assert driver.readings()["knee"].position == pytest.approx(plant.plant.state.position[0],
-                                                                abs=0.02)
 
 
 def test_v3_constant_torque_reaches_the_analytic_equilibrium(rig):
     driver, plant = rig
     driver.enable()
     tau_knee = -6.0
-    loop(driver, 6.0, (tau_knee, 0.0), velocity=0.0)
+    loop(driver, 6.0, (tau_knee, 0.0), velocity=0.0, plant=plant)
     leg = PATIENT.joint_space_leg()
     q1, q2 = LegDynamics(leg.model).equilibrium(-tau_knee, 0.0)
     knee_eq, ankle_eq = leg.frame.from_model(q1, q2)
     knee, ankle = plant.plant.state.position
     assert knee == pytest.approx(knee_eq, abs=math.radians(1.5))
     assert ankle == pytest.approx(ankle_eq, abs=math.radians(3.0))
-    # Torque read back from the reply's current × the spec's Kt.
-    assert driver.readings()["knee"].effort == pytest.approx(tau_knee, abs=0.2)
+    # At rest (so no host lag matters) the V3 reply's 0.1° position field carries the plant's
+    # truth, and the torque is read back from the reply's current × the spec's Kt.
+    reading = driver.readings()
+    assert reading["knee"].position == pytest.approx(knee, abs=math.radians(0.5))
+    assert reading["ankle"].position == pytest.approx(ankle, abs=math.radians(0.5))
+    assert reading["knee"].effort == pytest.approx(tau_knee, abs=0.2)
 
 
 def test_v3_reply_silence_latches_the_watchdog(rig):
