@@ -157,19 +157,24 @@ def test_master_id_only_mode() -> None:
     assert proto.parse_feedback(0x10, _reply(1)) is not None
     assert proto.parse_feedback(1, _reply(1)) is None
     assert proto.parse_feedback(0, _reply(1)) is None
-    assert proto.can_filters() == [{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}]
+    assert proto.can_filters() == [{"can_id": 0x10, "can_mask": 0x7FF, "extended": False},
+                                   {"can_id": 0x2901, "can_mask": 0x1FFFFFFF, "extended": True}]
 
 
 # ----- filters ----------------------------------------------------------------------------------
 
 def test_can_filters_exact_standard_ids(proto: AkMitProtocol) -> None:
-    """Exact 11-bit matches for the master id and our driver ids, nothing else."""
+    """Exact 11-bit matches for the master id and our driver ids, and exact 29-bit matches for
+    the V3 reply ids of our motors (both forms, whatever the firmware: a motor in the other
+    profile must reach the host to be named), nothing else."""
     assert proto.can_filters() == [
         {"can_id": 0, "can_mask": 0x7FF, "extended": False},
         {"can_id": 1, "can_mask": 0x7FF, "extended": False},
         {"can_id": 2, "can_mask": 0x7FF, "extended": False},
+        {"can_id": 0x2901, "can_mask": 0x1FFFFFFF, "extended": True},
+        {"can_id": 0x2902, "can_mask": 0x1FFFFFFF, "extended": True},
     ]
-    assert [f["can_id"] for f in proto.can_filters([2])] == [0, 2]
+    assert [f["can_id"] for f in proto.can_filters([2])] == [0, 2, 0x2902]
 
 
 def test_can_filters_work_on_a_python_can_bus(proto: AkMitProtocol) -> None:
@@ -275,10 +280,15 @@ def test_host_and_emulator_on_a_virtual_bus() -> None:
 # ----- import hygiene ---------------------------------------------------------------------------
 
 def test_canbus_imports_only_stdlib_and_python_can() -> None:
-    """The core stays ROS-free and numpy-free (1 kHz path), checked on the source."""
+    """The core stays ROS-free and numpy-free (1 kHz path), checked on the source. PyYAML
+    only as a lazy import inside a function (the homing record's file I/O, off the cycle).
+    """
     allowed = set(sys.stdlib_module_names) | {"can", "exo_ros"}
     for path in sorted(CANBUS_DIR.glob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
+        lazy = {id(n) for f in ast.walk(tree)
+                if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+                for n in ast.walk(f)}
         for node in ast.walk(tree):
             names = []
             if isinstance(node, ast.Import):
@@ -286,7 +296,8 @@ def test_canbus_imports_only_stdlib_and_python_can() -> None:
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 names = [node.module]
             for name in names:
-                assert name.split(".")[0] in allowed, f"{path.name} imports {name}"
+                ok = allowed | ({"yaml"} if id(node) in lazy else set())
+                assert name.split(".")[0] in ok, f"{path.name} imports {name}"
                 if name.startswith("exo_ros"):
                     assert name.startswith("exo_ros.canbus"), f"{path.name} imports {name}"
 
