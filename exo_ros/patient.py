@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from exo_ros.errors import ExoError
 from exo_ros.model.anthropometry import SEGMENT_TABLES, AddedMasses
 from exo_ros.model.dynamics import LegModel
 from exo_ros.model.frames import JointFrame
@@ -40,7 +41,7 @@ MAX_JOINT_VELOCITY = 10.0  # rad/s
 MIN_RANGE_OF_MOTION = math.radians(10.0)
 
 
-class ConfigError(ValueError):
+class ConfigError(ExoError, ValueError):
     """A configuration value is missing or invalid; the message names source, key and range."""
 
 

@@ -14,8 +14,8 @@ from can_fixtures import EmulatedMotors
 
 from exo_ros.canbus.driver import (
     DriverConfig,
+    DriverFault,
     DriverState,
-    Fault,
     ImplausiblePositionError,
     MotorDriver,
     NoReplyError,
@@ -183,7 +183,7 @@ def test_reply_timeout_latches_and_zeroes_all(rig):
     motors.emulators[2].drop_replies = True
     run_cycles(driver, 0.3, {"knee": 6.0, "ankle": 1.0})
     assert driver.state is DriverState.FAULT
-    assert driver.fault is Fault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
+    assert driver.fault is DriverFault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
     time.sleep(0.02)
     assert motors.last_command(1).t_ff == pytest.approx(0.0, abs=0.01)  # the other motor too
     motors.emulators[2].drop_replies = False
@@ -210,7 +210,7 @@ def test_fatal_error_code_exits_motor_mode(rig):
     run_cycles(driver, 0.1, {"knee": 3.0, "ankle": 0.0})
     motors.emulators[1].error_code = 2  # over-current
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
-    assert driver.fault is Fault.MOTOR_ERROR
+    assert driver.fault is DriverFault.MOTOR_ERROR
     time.sleep(0.02)
     assert not motors.emulators[1].motor_mode and not motors.emulators[2].motor_mode
 
@@ -223,7 +223,7 @@ def test_under_voltage_latches_zero_torque_in_motor_mode(rig):
     driver.enable()
     motors.emulators[1].error_code = 4
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
-    assert driver.state is DriverState.FAULT and driver.fault is Fault.MOTOR_ERROR
+    assert driver.state is DriverState.FAULT and driver.fault is DriverFault.MOTOR_ERROR
     assert "error code 4 (under voltage)" in driver.fault_detail
     time.sleep(0.02)
     assert motors.emulators[1].motor_mode
@@ -239,7 +239,7 @@ def test_temperature_derates_then_faults(rig):
     assert motors.last_command(1).t_ff == pytest.approx(6.0, abs=0.1)
     motors.emulators[1].temperature_override_c = 85.0
     run_cycles(driver, 0.05, {"knee": 10.0, "ankle": 0.0})
-    assert driver.fault is Fault.OVER_TEMPERATURE
+    assert driver.fault is DriverFault.OVER_TEMPERATURE
 
 
 def test_estop_latched_until_reenabled(rig):
@@ -247,7 +247,7 @@ def test_estop_latched_until_reenabled(rig):
     driver.enable()
     run_cycles(driver, 0.1, {"knee": 5.0, "ankle": 0.0})
     driver.estop()  # a controlled stop first (test_driver_safety.py), then exit
-    assert driver.fault is Fault.ESTOP and driver.state is DriverState.STOPPING
+    assert driver.fault is DriverFault.ESTOP and driver.state is DriverState.STOPPING
     run_cycles(driver, 0.7, {"knee": 5.0, "ankle": 0.0})  # at rest: ends after 0.5..0.8 s
     time.sleep(0.02)
     assert not motors.emulators[1].motor_mode
@@ -320,7 +320,7 @@ def test_send_error_is_a_fault_not_a_traceback(maps):
         st.last_reply = time.monotonic()
     driver.set_command("knee", 1.0)
     driver.cycle()
-    assert driver.fault is Fault.BUS_ERROR
+    assert driver.fault is DriverFault.BUS_ERROR
     assert "ENOBUFS" in driver.fault_detail
     assert driver.counters.send_errors >= 1
     driver.close()

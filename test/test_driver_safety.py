@@ -20,8 +20,8 @@ from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
     EXIT_RETRIES,
     DriverConfig,
+    DriverFault,
     DriverState,
-    Fault,
     MotorDriver,
     NoReplyError,
 )
@@ -174,7 +174,7 @@ def held_then_estop(rig, knee_velocity, knee_effort=8.0):
     rig.driver.estop()
     rig.settle()
     assert rig.driver.state is DriverState.STOPPING
-    assert rig.driver.fault is Fault.ESTOP
+    assert rig.driver.fault is DriverFault.ESTOP
 
 
 def test_estop_damps_with_kp_zero_and_no_feed_forward(rig):
@@ -212,7 +212,7 @@ def test_estop_ends_within_stop_time_with_zero_torque_and_exit(rig):
         rig.step(0.01)
         assert rig.clock.t - start <= rig.driver.config.stop_time + 0.02
     assert rig.clock.t - start >= rig.driver.config.stop_time - 0.02
-    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is Fault.ESTOP
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
     cmd = rig.last(KNEE)
     assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
     assert not any(e.motor_mode for e in rig.motors.emulators.values())
@@ -245,7 +245,7 @@ def test_category_0_fault_during_the_stop_cuts_it_within_one_cycle(rig, fault):
         rig.step()
         if rig.driver.state is not DriverState.STOPPING:
             break
-    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is Fault.ESTOP
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
     assert "cut by " + ("REPLY_TIMEOUT" if fault == "reply_timeout" else "MOTOR_ERROR") in (
         rig.driver.fault_detail)
     # The cycle that saw the fault sent zero torque (then exit) to every motor, no damping.
@@ -267,7 +267,7 @@ def test_under_voltage_zeroes_every_motor_latched(rig):
     assert rig.last(KNEE).t_ff == pytest.approx(8.0, abs=0.02)
     rig.motors.emulators[KNEE].error_code = 4  # under-voltage
     rig.run(0.01, knee=8.0, ankle=2.0)
-    assert rig.driver.fault is Fault.MOTOR_ERROR
+    assert rig.driver.fault is DriverFault.MOTOR_ERROR
     assert "knee (id 1) error code 4 (under voltage)" in rig.driver.fault_detail
     since = rig.mark()
     rig.motors.emulators[KNEE].error_code = 0  # the voltage recovers: still latched
@@ -288,11 +288,11 @@ def test_failed_reset_stays_in_fault(rig):
     rig.run(0.05, knee=3.0, ankle=0.0)
     rig.motors.emulators[ANKLE].drop_replies = True
     rig.run(0.05, knee=3.0, ankle=0.0)
-    assert rig.driver.fault is Fault.REPLY_TIMEOUT
+    assert rig.driver.fault is DriverFault.REPLY_TIMEOUT
     with pytest.raises(NoReplyError):
         rig.driver.reset()
     assert rig.driver.state is DriverState.FAULT
-    assert rig.driver.fault is Fault.REPLY_TIMEOUT
+    assert rig.driver.fault is DriverFault.REPLY_TIMEOUT
     assert "reset failed" in rig.driver.fault_detail
     rig.run(0.02, knee=3.0, ankle=0.0)
     assert rig.driver.state is DriverState.FAULT

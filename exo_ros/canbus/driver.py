@@ -71,7 +71,7 @@ class DriverState(enum.Enum):
     FAULT = "fault"  # latched: zero torque until reset or re-enable
 
 
-class Fault(enum.Enum):
+class DriverFault(enum.Enum):
     """Latched faults; each names what the operator has to check."""
 
     REPLY_TIMEOUT = "motor stopped replying"
@@ -254,7 +254,7 @@ class MotorDriver:
         self._unwrap = {j: PositionUnwrapper.from_spec(m.spec) for j, m in self.motors.items()}
         self._unwrap_ready = dict.fromkeys(self.joints, False)
         self.state = DriverState.CONNECTED
-        self.fault: Fault | None = None
+        self.fault: DriverFault | None = None
         self.fault_detail = ""
         self.command_stale = False
         self._enabled_at = -math.inf
@@ -282,7 +282,7 @@ class MotorDriver:
             self.counters.send_errors += 1
             no_buffer = getattr(exc, "errno", None) == errno.ENOBUFS or "105" in str(exc)
             detail = "send buffer full (ENOBUFS)" if no_buffer else f"{exc}"
-            self._latch(Fault.BUS_ERROR, detail, exit_mode=False, send=False)
+            self._latch(DriverFault.BUS_ERROR, detail, exit_mode=False, send=False)
             return False
         joint = self._by_id.get(frame.arbitration_id)
         if joint is not None:
@@ -487,7 +487,7 @@ class MotorDriver:
         try:
             self.enable()
         except CanbusError as exc:
-            self.fault = fault or Fault.REPLY_TIMEOUT
+            self.fault = fault or DriverFault.REPLY_TIMEOUT
             self.fault_detail = f"{detail}; reset failed: {exc}" if detail else (
                 f"reset failed: {exc}")
             self.state = DriverState.FAULT
@@ -506,10 +506,10 @@ class MotorDriver:
         if self.state is DriverState.STOPPING:
             return
         if self.state is not DriverState.ENABLED:
-            self._latch(Fault.ESTOP, "e-stop pressed", exit_mode=True)
+            self._latch(DriverFault.ESTOP, "e-stop pressed", exit_mode=True)
             return
         now = self.clock()
-        self.fault = Fault.ESTOP
+        self.fault = DriverFault.ESTOP
         self.fault_detail = "e-stop pressed: controlled stop"
         self.state = DriverState.STOPPING
         self._stop_started = now
@@ -534,7 +534,7 @@ class MotorDriver:
             return 0.0
         return (self.clock() if now is None else now) - self._stop_started
 
-    def refuse_commands(self, fault: Fault, detail: str) -> None:
+    def refuse_commands(self, fault: DriverFault, detail: str) -> None:
         """Latch a fault from outside the bus (e.g. a second command source): zero torque on
         every motor, motor mode kept so that the motors are still read (category 0).
         """
@@ -593,8 +593,9 @@ class MotorDriver:
                 if not st.exit_owed:
                     self.counters.exit_retries_exhausted += 1
 
-    def _latch(self, fault: Fault, detail: str, *, exit_mode: bool, send: bool = True) -> None:
-        if self.state is DriverState.STOPPING and fault is not Fault.ESTOP:
+    def _latch(self, fault: DriverFault, detail: str, *, exit_mode: bool,
+               send: bool = True) -> None:
+        if self.state is DriverState.STOPPING and fault is not DriverFault.ESTOP:
             # A category-0 fault during the controlled stop cuts it at once: the e-stop stays
             # the latched fault (recovery only by re-activation), the cause is in the detail.
             self.fault_detail = f"{self.fault_detail}; cut by {fault.name}: {detail}"
@@ -602,10 +603,10 @@ class MotorDriver:
             if not send:  # a send error: zero torque and exit on the next cycles
                 for st in self.status.values():
                     st.exit_owed = EXIT_RETRIES
-        elif self.fault is None or fault is Fault.ESTOP:
+        elif self.fault is None or fault is DriverFault.ESTOP:
             self.fault = fault
             self.fault_detail = detail
-        if self.state in (DriverState.ENABLED, DriverState.STOPPING) or fault is Fault.ESTOP:
+        if self.state in (DriverState.ENABLED, DriverState.STOPPING) or fault is DriverFault.ESTOP:
             self.state = DriverState.FAULT
         self._exit_on_fault = exit_mode
         if send:
@@ -684,18 +685,18 @@ class MotorDriver:
                   for j, st in self.status.items()
                   if st.silent_for(now) > self.config.reply_timeout]
         if silent:
-            self._latch(Fault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
+            self._latch(DriverFault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
         for joint, st in self.status.items():
             if st.severity >= Severity.NONFATAL:
                 # Fatal codes exit motor mode; a non-fatal one (under-voltage) keeps it, so the
                 # motor is still read, but at zero torque until an explicit recovery.
                 what = motor_fault(st.can_id, st.error_code or 0).description
-                self._latch(Fault.MOTOR_ERROR, f"{joint} (id {st.can_id}) error code "
+                self._latch(DriverFault.MOTOR_ERROR, f"{joint} (id {st.can_id}) error code "
                             f"{st.error_code} ({what})", exit_mode=st.severity is Severity.FATAL)
                 return
             if st.temperature_c is not None and st.temperature_c >= self.config.temperature_hard_c:
-                self._latch(Fault.OVER_TEMPERATURE, f"{joint} at {st.temperature_c:.0f} °C",
+                self._latch(DriverFault.OVER_TEMPERATURE, f"{joint} at {st.temperature_c:.0f} °C",
                             exit_mode=True)
                 return
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import enum
 
+from exo_ros.errors import ExoError
+
 __all__ = [
     "CanbusError",
     "CodecError",
@@ -30,7 +32,7 @@ class Severity(enum.IntEnum):
     FATAL = 3  # torque off, explicit recovery needed
 
 
-class CanbusError(Exception):
+class CanbusError(ExoError):
     """Base of every error raised by ``exo_ros.canbus``."""
 
 

@@ -38,6 +38,7 @@ from exo_ros.canbus.tools import (
     parse_ids,
 )
 from exo_ros.device import Device, config_path, load_device_file
+from exo_ros.errors import ExoError
 from exo_ros.patient import ConfigError
 
 #: Spec used by `scan` for ids that are not in the device file (position and temperature do not
@@ -52,7 +53,7 @@ BUSY_LISTEN_S = 0.2
 ZERO_SILENCE_S = 1.5
 
 
-class Refused(Exception):  # noqa: N818 - a refusal, not a failure of the tool
+class Refused(ExoError):  # noqa: N818 - a refusal, not a failure of the tool
     """The tool declines to act (no confirmation, busy bus); the message says how to proceed."""
 
 

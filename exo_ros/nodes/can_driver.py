@@ -33,8 +33,8 @@ from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.driver import (
     DEFAULT_STOP_DAMPING,
     DriverConfig,
+    DriverFault,
     DriverState,
-    Fault,
     MotorDriver,
 )
 from exo_ros.canbus.errors import CanbusError
@@ -395,7 +395,7 @@ class CanDriverNode(LifecycleNode):
         names = sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
                        for i in infos)
         detail = f"{len(infos)} publishers on {COMMAND_TOPIC}: " + ", ".join(names)
-        driver.refuse_commands(Fault.COMMAND_SOURCE, detail)
+        driver.refuse_commands(DriverFault.COMMAND_SOURCE, detail)
         self.get_logger().error(f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")
 
     def _on_estop(self, engaged: bool) -> None:

@@ -50,6 +50,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from exo_ros.errors import ExoError
 from exo_ros.recording.metadata import (
     FileStats,
     TopicInfo,
@@ -71,7 +72,7 @@ def _library() -> str:
     return f"exo_ros exo_record; mcap-python/{mcap_version}"
 
 
-class BagError(RuntimeError):
+class BagError(ExoError, RuntimeError):
     """The bag cannot be created or written (exists already, disk full, ...)."""
 
 

@@ -34,6 +34,7 @@ from mcap.records import (
     Schema,
 )
 
+from exo_ros.errors import ExoError
 from exo_ros.recording.bag import MAGIC, PROFILE, McapState, _library, encode, write_tail
 from exo_ros.recording.metadata import bag_information, read_metadata, write_metadata
 
@@ -42,7 +43,7 @@ _CHUNK_HEADER = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _VALID_OPCODES = set(range(0x01, 0x10))
 
 
-class RecoveryError(RuntimeError):
+class RecoveryError(ExoError, RuntimeError):
     """Nothing can be recovered (not an MCAP file, no header, ...)."""
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from exo_ros.errors import ExoError
 from exo_ros.recording.metadata import read_metadata
 
 MASTER, SLAVE, COMMANDS, SIM = (
@@ -28,7 +29,7 @@ PATIENT_FILE = "patient.yaml"
 LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
 
-class BagReadError(RuntimeError):
+class BagReadError(ExoError, RuntimeError):
     """The bag cannot be read (missing, truncated: run the recover command, ...)."""
 
 

@@ -25,6 +25,7 @@ import can
 
 from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.joint_map import JointMotorMap
+from exo_ros.errors import ExoError
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 
 __all__ = [
@@ -41,7 +42,7 @@ HALF_PI = 0.5 * math.pi
 _KEEP: Any = object()
 
 
-class PlantDivergedError(RuntimeError):
+class PlantDivergedError(ExoError, RuntimeError):
     """The integrated state became non-finite (gains far too stiff for ``dt``)."""
 
 
