@@ -3,6 +3,7 @@
 Each fail-safe rule of the driver is provoked here through the emulator's fault injection.
 """
 
+import contextlib
 import errno
 import itertools
 import math
@@ -367,3 +368,31 @@ def test_bus_load_estimate(rig):
     assert frames > 20
     assert driver.bus_load(1_000_000) == pytest.approx(frames * FRAME_BITS / 1e6, rel=0.05)
     assert driver.bus_load(500_000) == pytest.approx(2 * driver.bus_load(1_000_000), rel=0.05)
+
+
+def _bus_is_closed(bus: can.BusABC) -> bool:
+    """A shut-down python-can bus refuses to send."""
+    try:
+        bus.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+    except can.CanOperationError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("body_raises", [False, True])
+def test_with_block_stops_the_motors_and_closes_the_bus(maps, body_raises):
+    channel = f"driver-test-{next(_channels)}"
+    motors = emulated(channel, maps)
+    host = can.Bus(interface="virtual", channel=channel)
+    try:
+        with contextlib.suppress(RuntimeError), MotorDriver(host, maps, config=DriverConfig(
+                reply_timeout=0.1, startup_timeout=0.5)) as driver:
+            driver.enable()
+            run_cycles(driver, 0.05, {"knee": 1.0, "ankle": 0.0})
+            if body_raises:
+                raise RuntimeError("the caller failed mid-session")
+        assert driver.state is DriverState.CLOSED and _bus_is_closed(host)
+        time.sleep(0.02)
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    finally:
+        motors.close()

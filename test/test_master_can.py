@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 
@@ -194,3 +195,21 @@ def test_send_errors_are_counted_not_raised() -> None:
     r.motor_bus.shutdown()
 
 
+
+
+@pytest.mark.parametrize("body_raises", [False, True])
+def test_with_block_exits_motor_mode_and_leaves_the_bus_to_its_owner(body_raises: bool) -> None:
+    r = Rig()
+    try:
+        with contextlib.suppress(RuntimeError), r.reader as reader:
+            reader.start(r.t)
+            r.pump()
+            r.cycle()
+            if body_raises:
+                raise RuntimeError("the caller failed mid-session")
+        r.pump()
+        assert all(not e.motor_mode for e in r.emus.values())
+        assert sorted(i for i, k in r.specials if k is SpecialFrame.EXIT_MOTOR_MODE) == [5, 6]
+        r.host.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+    finally:
+        r.close()

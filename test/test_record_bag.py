@@ -1,5 +1,6 @@
 """BagWriter and recover_bag without ROS: layout, readers, durability, recovery."""
 
+import contextlib
 import shutil
 import struct
 import threading
@@ -222,6 +223,26 @@ def test_background_writer_round_trip_and_error(tmp_path):
     broken.write("/never/added", T0, b"\x00\x01\x00\x00")  # unknown topic: writer thread fails
     with pytest.raises(BagError, match="failed"):
         broken.close()
+
+
+@pytest.mark.parametrize("body_raises", [False, True])
+def test_with_block_closes_the_bag(tmp_path, body_raises):
+    """Leaving the block, also by an exception, writes the tail and the final metadata."""
+    clock = FakeClock()
+    with contextlib.suppress(RuntimeError), BagWriter(tmp_path / "w", clock=clock) as writer:
+        fill(writer, clock, 10, [writer.add_topic(js_topic("/master/joint_states"))])
+        if body_raises:
+            raise RuntimeError("the caller failed mid-session")
+    assert writer.closed and mcap_is_complete(writer.path)
+    metadata = read_metadata(tmp_path / "w")
+    assert metadata["message_count"] == 10 and metadata["custom_data"]["exo_ros.state"] == "closed"
+    with contextlib.suppress(RuntimeError), BackgroundWriter(BagWriter(tmp_path / "bg")) as bw:
+        bw.add_topic(js_topic("/master/joint_states"))
+        bw.write("/master/joint_states", T0, cdr(0))
+        if body_raises:
+            raise RuntimeError("the caller failed mid-session")
+    assert bw.writer.closed and mcap_is_complete(bw.writer.path)
+    assert read_positions(tmp_path / "bg")[0] == {"/master/joint_states": 1}
 
 
 def test_writer_refuses_an_existing_directory(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import uuid
 from collections.abc import Iterator
@@ -423,6 +424,20 @@ def test_send_errors_are_counted_not_raised() -> None:
     plant = SimulatedPlant(LEG, DEVICE.motors, bus)
     assert plant.process_frames(0.0) == 2
     assert (plant.counters.send_errors, plant.counters.tx) == (2, 0)
+
+
+@pytest.mark.parametrize("body_raises", [False, True])
+def test_with_block_closes_the_bus(channel: str, body_raises: bool) -> None:
+    bus = can.Bus(interface="virtual", channel=channel)
+    with contextlib.suppress(RuntimeError), SimulatedPlant(LEG, DEVICE.motors, bus) as plant:
+        plant.process_frames(0.0)
+        if body_raises:
+            raise RuntimeError("the caller failed mid-session")
+    with pytest.raises(can.CanOperationError):
+        bus.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+    plant.close()  # twice is harmless
+    with SimulatedPlant(LEG, DEVICE.motors):  # no bus: nothing to close
+        pass
 
 
 def test_frames_per_call_are_bounded(buses) -> None:

@@ -552,6 +552,13 @@ class MotorDriver:
         with contextlib.suppress(Exception):
             self.bus.shutdown()
 
+    def __enter__(self) -> MotorDriver:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """`close` on every way out of the block: motors stopped, bus released."""
+        self.close()
+
     def zero(self, joint: str | None = None) -> list[str]:
         """Set the encoder zero of one or all motors; refused while enabled."""
         if self.state is DriverState.ENABLED:

@@ -120,6 +120,7 @@ def run_session(args: argparse.Namespace) -> int:
     init_rclpy(ros_args)
     stop = threading.Event()
     nodes: list[Any] = []
+    bus_owners: list[SimPlantNode | MasterLegNode] = []  # each closes its own bus
     threads: list[threading.Thread] = []
     background = None
     recorder = None
@@ -141,6 +142,7 @@ def run_session(args: argparse.Namespace) -> int:
         plant = SimPlantNode(parameter_overrides=[
             Parameter("plant.mass_scale", value=float(args.plant_mass_scale))])
         nodes.append(plant)
+        bus_owners.append(plant)
         # The plant answers on its own thread, so the driver's blocking start-up check can run.
         threads.append(_spin_thread(plant, True, stop))
         if not args.no_bag:
@@ -180,6 +182,7 @@ def run_session(args: argparse.Namespace) -> int:
             Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
             Parameter("exercises_file", value=str(exercises))])
         nodes += [controller, master]
+        bus_owners.append(master)
         executor = make_executor(True, driver.context)
         for node in (driver, controller, master):
             executor.add_node(node)
@@ -203,10 +206,9 @@ def run_session(args: argparse.Namespace) -> int:
         for thread in threads:
             thread.join(2.0)
         received = recorder.finish() if recorder is not None else {}
+        for owner in bus_owners:
+            owner.close()
         for node in nodes:
-            close = getattr(node, "close", None)  # plant and master release their buses
-            if close is not None:
-                close()
             node.destroy_node()
         rclpy.try_shutdown()
         if background is not None:

@@ -241,3 +241,12 @@ class PassiveMasterReader:
         for m in self._motors:
             for msg in m.exit:
                 self._send(msg)
+
+    def __enter__(self) -> PassiveMasterReader:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """`stop` on every way out of the block. The bus stays open: it belongs to the caller
+        (the master_leg node opens it and may share it).
+        """
+        self.stop()

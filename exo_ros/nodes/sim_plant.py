@@ -314,8 +314,8 @@ class SimPlantNode(Node):
         self.diag_pub.publish(msg)
 
     def close(self) -> None:
-        """Release the bus (the motors are simulated: nothing else to stop)."""
-        self.bus.shutdown()
+        """Release the bus (the motors are simulated: nothing else to stop); safe to call twice."""
+        self.plant.close()
 
 
 def _kv(**values: Any) -> list[KeyValue]:

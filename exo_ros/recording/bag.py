@@ -380,6 +380,15 @@ class BagWriter:
         self.closed = True
         self._write_metadata("closed")
 
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """`close` also when the block raised: what was written is valid data, so the bag gets
+        its tail and final metadata rather than waiting for a recover.
+        """
+        self.close()
+
     def abort(self) -> None:
         """Close the file as a crash would leave it (tests; the open chunk is lost)."""
         if not self.closed:
@@ -443,6 +452,13 @@ class BackgroundWriter:
             raise BagError(f"writer did not finish within {timeout:g} s")
         if self.error is not None:
             raise BagError(f"writing {self.writer.path} failed: {self.error}") from self.error
+
+    def __enter__(self) -> BackgroundWriter:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """`close` on every way out of the block: the queue drained, the bag closed."""
+        self.close()
 
     def _run(self) -> None:
         writer = self.writer

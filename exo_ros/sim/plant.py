@@ -275,6 +275,7 @@ class SimulatedPlant:
             raise ValueError(f"master_id {master_id} is also a motor id")
         self._leg = leg
         self._bus = bus
+        self._closed = False
         self._dt = _number("dt", dt, positive=True)
         self.scheduler = StepScheduler(self._dt, max_catch_up)
         self.counters = FrameCounters()
@@ -471,6 +472,18 @@ class SimulatedPlant:
             return self._emus[joint]
         except KeyError:
             raise ValueError(f"unknown joint {joint!r}; joints: {', '.join(JOINT_NAMES)}") from None
+
+    def close(self) -> None:
+        """Release the bus the plant answers on (nothing if ``bus=None``); safe to call twice."""
+        if self._bus is not None and not self._closed:
+            self._bus.shutdown()
+        self._closed = True
+
+    def __enter__(self) -> SimulatedPlant:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
 
     # ----- frames -------------------------------------------------------------------------
 
