@@ -9,6 +9,7 @@ import math
 
 from exo_ros.control.tick import JointSample
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.model.simulate import rk4
 
 STOP_K, STOP_C = 30.0, 1.0  # passive end stops (tissue) at the hard limits: N·m/rad, N·m·s/rad
 
@@ -36,19 +37,8 @@ class LegWithStops:
         return self.leg.forward(q, qd, (total[0], total[1]))
 
     def step(self, q, qd, tau, h):
-        """One classical RK4 step of `h` s, torque held over the step: (q, q̇)."""
-        def moved(x, dx, k):
-            return tuple(a + k * b for a, b in zip(x, dx, strict=True))
-        k1q, k1v = qd, self.accel(q, qd, tau)
-        k2q, k2v = moved(qd, k1v, h / 2), self.accel(moved(q, k1q, h / 2),
-                                                     moved(qd, k1v, h / 2), tau)
-        k3q, k3v = moved(qd, k2v, h / 2), self.accel(moved(q, k2q, h / 2),
-                                                     moved(qd, k2v, h / 2), tau)
-        k4q, k4v = moved(qd, k3v, h), self.accel(moved(q, k3q, h), moved(qd, k3v, h), tau)
-        return (tuple(q[i] + h / 6 * (k1q[i] + 2 * k2q[i] + 2 * k3q[i] + k4q[i])
-                      for i in range(2)),
-                tuple(qd[i] + h / 6 * (k1v[i] + 2 * k2v[i] + 2 * k3v[i] + k4v[i])
-                      for i in range(2)))
+        """One RK4 step (`exo_ros.model.simulate.rk4`) of `h` s, torque held over the step."""
+        return rk4(lambda q, qd: self.accel(q, qd, tau), q, qd, h)
 
 
 

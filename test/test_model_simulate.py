@@ -8,6 +8,7 @@ import pytest
 
 from exo_ros.model import LegDynamics
 from exo_ros.model.simulate import (
+    rk4,
     rk4_step,
     settling_time,
     simulate_linear,
@@ -82,6 +83,45 @@ def test_rk4_step_fourth_order(paper_leg):
             x = rk4_step(leg, x, (0.0, 0.0), dt)
         err.append(np.abs(np.array(x) - exact).max())
     assert 12 < err[0] / err[1] < 40
+
+
+def _textbook_rk4(f, x, dt):
+    """Classical RK4 on the first-order state x = (q1, q2, q̇1, q̇2), written out as in a
+    textbook: k1 = F(x), k2 = F(x + dt/2 k1), k3 = F(x + dt/2 k2), k4 = F(x + dt k3)."""
+    def F(x):
+        a1, a2 = f((x[0], x[1]), (x[2], x[3]))
+        return np.array([x[2], x[3], a1, a2])
+
+    x = np.asarray(x, dtype=float)
+    k1 = F(x)
+    k2 = F(x + dt / 2 * k1)
+    k3 = F(x + dt / 2 * k2)
+    k4 = F(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), [x, x + dt / 2 * k1, x + dt / 2 * k2,
+                                                      x + dt * k3]
+
+
+def test_shared_rk4_is_the_classical_step(paper_leg):
+    """`rk4` (used by the model, the simulated plant and the tests' leg) is the textbook step
+    for one nonlinear state, and evaluates the stages in order k1..k4 (the plant weights its
+    per-stage motor torques 1, 2, 2, 1 on that)."""
+    leg = LegDynamics(paper_leg)
+    stages = []
+
+    def accel(q, qd):
+        stages.append((*q, *qd))
+        # Nonlinear, velocity- and position-dependent, with a held torque.
+        return leg.forward(q[0], q[1], qd[0], qd[1], 4.0 - 2.0 * qd[0], math.sin(q[0]))
+
+    x0 = (0.4, -0.7, 1.5, -2.5)
+    dt = 0.01
+    q, qd = rk4(accel, x0[:2], x0[2:], dt)
+    expected, expected_stages = _textbook_rk4(accel, x0, dt)
+    assert [*q, *qd] == pytest.approx(expected, rel=1e-14, abs=1e-14)
+    assert len(stages) == 8  # four by rk4, four by the reference
+    assert np.array(stages[:4]) == pytest.approx(np.array(expected_stages), rel=1e-14, abs=1e-14)
+    assert rk4_step(leg, x0, (4.0, 0.0), dt) == pytest.approx(_textbook_rk4(
+        lambda q, w: leg.forward(*q, *w, 4.0, 0.0), x0, dt)[0], rel=1e-14, abs=1e-14)
 
 
 def test_linear_response_decays_to_zero(paper_leg):

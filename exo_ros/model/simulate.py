@@ -1,5 +1,5 @@
-"""Time integration of the leg model: fixed-step RK4 (the real-time plant's integrator) and a
-scipy `solve_ivp` reference. State is the model frame's (θ1, θ2, θ̇1, θ̇2).
+"""Time integration of the leg model: fixed-step RK4 (`rk4`, also the real-time plant's
+integrator) and a scipy `solve_ivp` reference. State is the model frame's (θ1, θ2, θ̇1, θ̇2).
 """
 
 from __future__ import annotations
@@ -20,27 +20,45 @@ TorqueInput = tuple[float, float] | Callable[[float, State], tuple[float, float]
 HORIZONTAL_REST: State = (0.0, 0.0, 0.0, 0.0)
 
 
+Pair = tuple[float, float]
+#: q̈ = accel(q, q̇) for two coordinates (inputs held over the step are bound inside).
+Accel = Callable[[Pair, Pair], Pair]
+
+
+def rk4(accel: Accel, q: Pair, qd: Pair, dt: float) -> tuple[Pair, Pair]:
+    """One classical Runge–Kutta step of q̈ = accel(q, q̇): the new (q, q̇).
+
+    The one RK4 of the project (the model's simulation, the simulated plant, the tests' leg).
+    ``accel`` is called exactly four times, in the order of the stages k1..k4, so a caller can
+    record what it evaluated per stage and weight it 1, 2, 2, 1 (the plant's mean motor torque).
+    """
+    q1, q2 = q
+    w1, w2 = qd
+    h = 0.5 * dt
+    a1, a2 = accel(q, qd)
+    v21 = w1 + h * a1
+    v22 = w2 + h * a2
+    b1, b2 = accel((q1 + h * w1, q2 + h * w2), (v21, v22))
+    v31 = w1 + h * b1
+    v32 = w2 + h * b2
+    c1, c2 = accel((q1 + h * v21, q2 + h * v22), (v31, v32))
+    v41 = w1 + dt * c1
+    v42 = w2 + dt * c2
+    d1, d2 = accel((q1 + dt * v31, q2 + dt * v32), (v41, v42))
+    s = dt / 6.0
+    return ((q1 + s * (w1 + 2.0 * v21 + 2.0 * v31 + v41),
+             q2 + s * (w2 + 2.0 * v22 + 2.0 * v32 + v42)),
+            (w1 + s * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+             w2 + s * (a2 + 2.0 * b2 + 2.0 * c2 + d2)))
+
+
 def rk4_step(leg: LegDynamics, state: State, tau: tuple[float, float], dt: float) -> State:
-    """One classical Runge–Kutta step with the torque held over the step (zero-order hold)."""
-    q1, q2, w1, w2 = state
+    """One `rk4` step of the model with the torque held over the step (zero-order hold)."""
     t1, t2 = tau
     f = leg.forward
-    a1, a2 = f(q1, q2, w1, w2, t1, t2)
-    h = 0.5 * dt
-    b1, b2 = f(q1 + h * w1, q2 + h * w2, w1 + h * a1, w2 + h * a2, t1, t2)
-    c1, c2 = f(
-        q1 + h * (w1 + h * a1), q2 + h * (w2 + h * a2), w1 + h * b1, w2 + h * b2, t1, t2
-    )
-    d1, d2 = f(
-        q1 + dt * (w1 + h * b1), q2 + dt * (w2 + h * b2), w1 + dt * c1, w2 + dt * c2, t1, t2
-    )
-    s = dt / 6.0
-    return (
-        q1 + s * (w1 + 2.0 * (w1 + h * a1) + 2.0 * (w1 + h * b1) + (w1 + dt * c1)),
-        q2 + s * (w2 + 2.0 * (w2 + h * a2) + 2.0 * (w2 + h * b2) + (w2 + dt * c2)),
-        w1 + s * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
-        w2 + s * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
-    )
+    (q1, q2), (w1, w2) = rk4(lambda q, w: f(q[0], q[1], w[0], w[1], t1, t2),
+                             (state[0], state[1]), (state[2], state[3]), dt)
+    return (q1, q2, w1, w2)
 
 
 @dataclass(frozen=True)

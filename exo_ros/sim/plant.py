@@ -27,6 +27,7 @@ from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.errors import ExoError
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.model.simulate import rk4
 
 __all__ = [
     "FrameCounters",
@@ -579,7 +580,9 @@ class SimulatedPlant:
             self._sync_emulators()
 
     def _run(self, n: int) -> None:
-        """``n`` RK4 steps; the motor law and friction are evaluated at every stage."""
+        """``n`` `rk4` steps; the motor law and friction are evaluated at every stage, and the
+        reported motor torque is the last step's RK4-weighted mean of the stage torques.
+        """
         forward = self._leg.forward
         tanh = math.tanh
         mk_map, ma_map = self._maps["knee"], self._maps["ankle"]
@@ -598,8 +601,13 @@ class SimulatedPlant:
         pla, pha = self._passive["ankle"]
         kps, kds = self._passive_gains
 
-        def accel(qk: float, qa: float, wk: float, wa: float
-                  ) -> tuple[float, float, float, float]:
+        # (knee, ankle) motor torque of each stage of the current step, in rk4's call order.
+        stage_torques: list[tuple[float, float]] = []
+        record, forget = stage_torques.append, stage_torques.clear
+
+        def accel(q: tuple[float, float], w: tuple[float, float]) -> tuple[float, float]:
+            qk, qa = q
+            wk, wa = w
             mk = torque_k(offk + dgk * qk, dgk * wk)
             if mk > limk:
                 mk = limk
@@ -623,29 +631,18 @@ class SimulatedPlant:
                 ta += kps * (pla - qa) - kds * wa
             elif qa > pha:
                 ta += kps * (pha - qa) - kds * wa
-            ak, aa = forward((qk, qa), (wk, wa), (tk, ta))
-            return ak, aa, mk, ma
+            record((mk, ma))
+            return forward(q, w, (tk, ta))
 
         dt = self._dt
-        h = 0.5 * dt
-        s = dt / 6.0
-        qk, qa, wk, wa = self._qk, self._qa, self._wk, self._wa
-        m_k = m_a = 0.0
+        q, w = (self._qk, self._qa), (self._wk, self._wa)
         for _ in range(n):
-            a1k, a1a, m1k, m1a = accel(qk, qa, wk, wa)
-            v2k = wk + h * a1k
-            v2a = wa + h * a1a
-            a2k, a2a, m2k, m2a = accel(qk + h * wk, qa + h * wa, v2k, v2a)
-            v3k = wk + h * a2k
-            v3a = wa + h * a2a
-            a3k, a3a, m3k, m3a = accel(qk + h * v2k, qa + h * v2a, v3k, v3a)
-            v4k = wk + dt * a3k
-            v4a = wa + dt * a3a
-            a4k, a4a, m4k, m4a = accel(qk + dt * v3k, qa + dt * v3a, v4k, v4a)
-            qk += s * (wk + 2.0 * (v2k + v3k) + v4k)
-            qa += s * (wa + 2.0 * (v2a + v3a) + v4a)
-            wk += s * (a1k + 2.0 * (a2k + a3k) + a4k)
-            wa += s * (a1a + 2.0 * (a2a + a3a) + a4a)
+            forget()
+            q, w = rk4(accel, q, w, dt)
+        (qk, qa), (wk, wa) = q, w
+        m_k = m_a = 0.0
+        if stage_torques:
+            (m1k, m1a), (m2k, m2a), (m3k, m3a), (m4k, m4a) = stage_torques
             m_k = (m1k + 2.0 * (m2k + m3k) + m4k) / 6.0
             m_a = (m1a + 2.0 * (m2a + m3a) + m4a) / 6.0
         if not (math.isfinite(qk) and math.isfinite(qa) and math.isfinite(wk)
