@@ -17,17 +17,17 @@ import pytest
 from exo_ros.model import Coefficients, JointSpaceLeg, LegDynamics, LegModel
 from exo_ros.model.feasibility import torque_feasibility
 from exo_ros.model.linear import analyze, linearize, linearize_paper_style, modes
-from exo_ros.model.report import (
+from exo_ros.model.simulate import simulate_rk4
+from exo_ros.paper_report import (
     PAPER_EQ28,
     PAPER_ROW2_M11,
     CoefficientDynamics,
-    _feasibility_section,
     printed_sweep,
     swing_facts,
     torque_sweep,
     write_report,
 )
-from exo_ros.model.simulate import simulate_rk4
+from exo_ros.paper_report.subjects import _feasibility_section
 
 DURATION = 10.0  # plotted span for the test run (the report's default is the paper's 20 s)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -232,7 +232,7 @@ def cmd_feasibility(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     """The paper's Section 3 reproduced as PNG plots and a Markdown summary."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from exo_ros.model.report import write_report
+    from exo_ros.paper_report import write_report
 
     patient = _patient(args)
     path = write_report(Path(args.out), patient.mass_kg, patient.height_m,
