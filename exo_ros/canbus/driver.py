@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand, PositionUnwrapper, motor_fault
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
+from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
 
 if TYPE_CHECKING:
@@ -312,30 +313,25 @@ class MotorDriver:
 
     def poll(self) -> int:
         """Read every pending frame without blocking; returns how many were ours."""
-        ours = 0
-        while True:
-            try:
-                msg = self.bus.recv(timeout=0.0)
-            except Exception:
-                return ours
-            if msg is None:
-                return ours
-            if msg.is_error_frame or msg.is_remote_frame:
-                self.counters.foreign_frames += 1
-                continue
-            data = bytes(msg.data)
-            if self._last_sent.get(msg.arbitration_id) == data and not msg.is_extended_id:
-                # Our own frame echoed back (udp_multicast, receive_own_messages buses).
-                self.counters.echoed_frames += 1
-                continue
-            feedback = self.protocol.parse_feedback(msg.arbitration_id, data,
-                                                    msg.is_extended_id)
-            if feedback is None or feedback.motor_id not in self._by_id:
-                self.counters.foreign_frames += 1
-                continue
-            self._count_frame()
-            self._accept(feedback)
-            ours += 1
+        return drain(self.bus, self._on_frame)
+
+    def _on_frame(self, msg: can.Message) -> bool:
+        """Classify one received frame; True if it was a reply of one of our motors."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            self.counters.foreign_frames += 1
+            return False
+        data = bytes(msg.data)
+        if self._last_sent.get(msg.arbitration_id) == data and not msg.is_extended_id:
+            # Our own frame echoed back (udp_multicast, receive_own_messages buses).
+            self.counters.echoed_frames += 1
+            return False
+        feedback = self.protocol.parse_feedback(msg.arbitration_id, data, msg.is_extended_id)
+        if feedback is None or feedback.motor_id not in self._by_id:
+            self.counters.foreign_frames += 1
+            return False
+        self._count_frame()
+        self._accept(feedback)
+        return True
 
     def _accept(self, fb: Feedback) -> None:
         joint = self._by_id[fb.motor_id]

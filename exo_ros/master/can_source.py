@@ -27,6 +27,7 @@ import can
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, PositionUnwrapper
 from exo_ros.canbus.errors import Severity
 from exo_ros.canbus.joint_map import JointMotorMap, motor_to_joint_state
+from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import MotorProtocol, get_protocol, to_message
 from exo_ros.master.velocity import VelocityEstimator, VelocityFilterConfig
 from exo_ros.model.joint_space import JOINT_NAMES
@@ -155,40 +156,35 @@ class PassiveMasterReader:
 
     def poll(self, now: float) -> int:
         """Read the replies waiting on the bus; returns how many motor replies were decoded."""
-        decoded = 0
-        parse = self._protocol.parse_feedback
-        for _ in range(_MAX_FRAMES_PER_POLL):
-            try:
-                msg = self._bus.recv(0.0)
-            except (can.CanError, OSError):
-                break
-            if msg is None:
-                break
-            if msg.is_error_frame or msg.is_remote_frame:
-                continue
-            fb = parse(msg.arbitration_id, msg.data, msg.is_extended_id)
-            m = self._by_id.get(fb.motor_id) if fb is not None else None
-            if m is None:
-                self.foreign_frames += 1
-                continue
-            stamp = msg.timestamp
-            if not stamp or abs(stamp - now) > _MAX_STAMP_SKEW_S:
-                stamp = now
-            decoded += 1
-            m.replies += 1
-            m.last_error = fb.error_code
-            if fb.severity is Severity.FATAL:
-                # Encoder fault, over-current...: the reported position cannot be trusted.
-                m.faults += 1
-                m.estimator.update(math.nan, stamp)
-                continue
-            if stamp - m.last_reply > self._config.timeout_s:
-                m.unwrapper.reset()  # a lost motor: forget the turn count with the history
-            m.last_reply = max(m.last_reply, stamp)
-            q, _, _ = motor_to_joint_state(
-                m.map, _Position(m.unwrapper.update(fb.position), fb.velocity, fb.torque))
-            m.estimator.update(q + m.offset, stamp)
-        return decoded
+        return drain(self._bus, lambda msg: self._on_frame(msg, now),
+                     limit=_MAX_FRAMES_PER_POLL, recv_errors=(can.CanError, OSError))
+
+    def _on_frame(self, msg: can.Message, now: float) -> bool:
+        """Decode one received frame; True if it was a reply of one of the master's motors."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return False
+        fb = self._protocol.parse_feedback(msg.arbitration_id, msg.data, msg.is_extended_id)
+        m = self._by_id.get(fb.motor_id) if fb is not None else None
+        if m is None:
+            self.foreign_frames += 1
+            return False
+        stamp = msg.timestamp
+        if not stamp or abs(stamp - now) > _MAX_STAMP_SKEW_S:
+            stamp = now
+        m.replies += 1
+        m.last_error = fb.error_code
+        if fb.severity is Severity.FATAL:
+            # Encoder fault, over-current...: the reported position cannot be trusted.
+            m.faults += 1
+            m.estimator.update(math.nan, stamp)
+            return True
+        if stamp - m.last_reply > self._config.timeout_s:
+            m.unwrapper.reset()  # a lost motor: forget the turn count with the history
+        m.last_reply = max(m.last_reply, stamp)
+        q, _, _ = motor_to_joint_state(
+            m.map, _Position(m.unwrapper.update(fb.position), fb.velocity, fb.torque))
+        m.estimator.update(q + m.offset, stamp)
+        return True
 
     def command(self, now: float) -> None:
         """The passive command to every motor; *enter* again to motors that fell silent."""

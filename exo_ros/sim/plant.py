@@ -25,6 +25,7 @@ import can
 
 from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.joint_map import JointMotorMap
+from exo_ros.canbus.poll import drain
 from exo_ros.errors import ExoError
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.model.simulate import rk4
@@ -497,20 +498,20 @@ class SimulatedPlant:
         bus = self._bus
         received = 0
         if bus is not None:
-            c = self.counters
-            while received < self._max_frames:
-                try:
-                    msg = bus.recv(timeout=0.0)
-                except (can.CanError, OSError):
-                    c.recv_errors += 1
-                    break
-                if msg is None:
-                    break
-                received += 1
+
+            def answer(msg: can.Message) -> bool:
                 self._on_frame(msg, now)
+                return True  # every frame received counts, ours or not
+
+            received = drain(bus, answer, limit=self._max_frames,
+                             recv_errors=(can.CanError, OSError),
+                             on_recv_error=self._count_recv_error)
         if self._queue:
             self._flush(now)
         return received
+
+    def _count_recv_error(self, exc: BaseException) -> None:
+        self.counters.recv_errors += 1
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
         c = self.counters
