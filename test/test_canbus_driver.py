@@ -3,6 +3,7 @@
 Each fail-safe rule of the driver is provoked here through the emulator's fault injection.
 """
 
+import contextlib
 import errno
 import itertools
 import math
@@ -14,8 +15,8 @@ from can_fixtures import EmulatedMotors
 
 from exo_ros.canbus.driver import (
     DriverConfig,
+    DriverFault,
     DriverState,
-    Fault,
     ImplausiblePositionError,
     MotorDriver,
     NoReplyError,
@@ -183,7 +184,7 @@ def test_reply_timeout_latches_and_zeroes_all(rig):
     motors.emulators[2].drop_replies = True
     run_cycles(driver, 0.3, {"knee": 6.0, "ankle": 1.0})
     assert driver.state is DriverState.FAULT
-    assert driver.fault is Fault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
+    assert driver.fault is DriverFault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
     time.sleep(0.02)
     assert motors.last_command(1).t_ff == pytest.approx(0.0, abs=0.01)  # the other motor too
     motors.emulators[2].drop_replies = False
@@ -210,7 +211,7 @@ def test_fatal_error_code_exits_motor_mode(rig):
     run_cycles(driver, 0.1, {"knee": 3.0, "ankle": 0.0})
     motors.emulators[1].error_code = 2  # over-current
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
-    assert driver.fault is Fault.MOTOR_ERROR
+    assert driver.fault is DriverFault.MOTOR_ERROR
     time.sleep(0.02)
     assert not motors.emulators[1].motor_mode and not motors.emulators[2].motor_mode
 
@@ -223,7 +224,7 @@ def test_under_voltage_latches_zero_torque_in_motor_mode(rig):
     driver.enable()
     motors.emulators[1].error_code = 4
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
-    assert driver.state is DriverState.FAULT and driver.fault is Fault.MOTOR_ERROR
+    assert driver.state is DriverState.FAULT and driver.fault is DriverFault.MOTOR_ERROR
     assert "error code 4 (under voltage)" in driver.fault_detail
     time.sleep(0.02)
     assert motors.emulators[1].motor_mode
@@ -239,7 +240,7 @@ def test_temperature_derates_then_faults(rig):
     assert motors.last_command(1).t_ff == pytest.approx(6.0, abs=0.1)
     motors.emulators[1].temperature_override_c = 85.0
     run_cycles(driver, 0.05, {"knee": 10.0, "ankle": 0.0})
-    assert driver.fault is Fault.OVER_TEMPERATURE
+    assert driver.fault is DriverFault.OVER_TEMPERATURE
 
 
 def test_estop_latched_until_reenabled(rig):
@@ -247,7 +248,7 @@ def test_estop_latched_until_reenabled(rig):
     driver.enable()
     run_cycles(driver, 0.1, {"knee": 5.0, "ankle": 0.0})
     driver.estop()  # a controlled stop first (test_driver_safety.py), then exit
-    assert driver.fault is Fault.ESTOP and driver.state is DriverState.STOPPING
+    assert driver.fault is DriverFault.ESTOP and driver.state is DriverState.STOPPING
     run_cycles(driver, 0.7, {"knee": 5.0, "ankle": 0.0})  # at rest: ends after 0.5..0.8 s
     time.sleep(0.02)
     assert not motors.emulators[1].motor_mode
@@ -320,7 +321,7 @@ def test_send_error_is_a_fault_not_a_traceback(maps):
         st.last_reply = time.monotonic()
     driver.set_command("knee", 1.0)
     driver.cycle()
-    assert driver.fault is Fault.BUS_ERROR
+    assert driver.fault is DriverFault.BUS_ERROR
     assert "ENOBUFS" in driver.fault_detail
     assert driver.counters.send_errors >= 1
     driver.close()
@@ -367,3 +368,31 @@ def test_bus_load_estimate(rig):
     assert frames > 20
     assert driver.bus_load(1_000_000) == pytest.approx(frames * FRAME_BITS / 1e6, rel=0.05)
     assert driver.bus_load(500_000) == pytest.approx(2 * driver.bus_load(1_000_000), rel=0.05)
+
+
+def _bus_is_closed(bus: can.BusABC) -> bool:
+    """A shut-down python-can bus refuses to send."""
+    try:
+        bus.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+    except can.CanOperationError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("body_raises", [False, True])
+def test_with_block_stops_the_motors_and_closes_the_bus(maps, body_raises):
+    channel = f"driver-test-{next(_channels)}"
+    motors = emulated(channel, maps)
+    host = can.Bus(interface="virtual", channel=channel)
+    try:
+        with contextlib.suppress(RuntimeError), MotorDriver(host, maps, config=DriverConfig(
+                reply_timeout=0.1, startup_timeout=0.5)) as driver:
+            driver.enable()
+            run_cycles(driver, 0.05, {"knee": 1.0, "ankle": 0.0})
+            if body_raises:
+                raise RuntimeError("the caller failed mid-session")
+        assert driver.state is DriverState.CLOSED and _bus_is_closed(host)
+        time.sleep(0.02)
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    finally:
+        motors.close()
