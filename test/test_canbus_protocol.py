@@ -298,8 +298,9 @@ def test_canbus_imports_only_stdlib_and_python_can() -> None:
             for name in names:
                 ok = allowed | ({"yaml"} if id(node) in lazy else set())
                 assert name.split(".")[0] in ok, f"{path.name} imports {name}"
-                if name.startswith("exo_ros"):
-                    assert name.startswith("exo_ros.canbus"), f"{path.name} imports {name}"
+                if name.startswith("exo_ros"):  # itself, and the project's error root
+                    assert name.startswith("exo_ros.canbus") or name == "exo_ros.errors", \
+                        f"{path.name} imports {name}"
 
 
 def test_import_does_not_load_python_can() -> None:
