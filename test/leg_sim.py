@@ -19,9 +19,11 @@ class LegWithStops:
     limits (`stops`: {joint: (lo, hi)} rad elsewhere, `stiffness` N·m/rad).
     """
 
-    def __init__(self, patient, mass_scale=1.0, stops=None, stiffness=STOP_K):
+    def __init__(self, patient, mass_scale=1.0, stops=None, stiffness=STOP_K, leg_model=None):
+        """`leg_model` (a LegModel) replaces the patient's: a plant with a deliberate error."""
         model = patient.joint_space_leg()
-        self.leg = JointSpaceLeg(patient.leg_model().scaled(mass_scale), model.frame)
+        plant = leg_model if leg_model is not None else patient.leg_model().scaled(mass_scale)
+        self.leg = JointSpaceLeg(plant, model.frame)
         self.limits = [stops[j] if stops else
                        (patient.limits[j].min_position, patient.limits[j].max_position)
                        for j in JOINT_NAMES]
@@ -94,9 +96,9 @@ class ClosedLoop:
         return self
 
 
-def plant_with_passive_stops(patient, mass_scale=1.0):
+def plant_with_passive_stops(patient, mass_scale=1.0, leg_model=None):
     """The leg with sim_plant's anatomical stops (stiffness 50 N·m/rad) instead of the hard
-    limits: the plant the nodes' sessions run against.
+    limits: the plant the nodes' sessions run against (`leg_model`: a deliberate model error).
     """
-    plant = LegWithStops(patient, mass_scale, stops=PASSIVE_RANGE, stiffness=50.0)
-    return plant
+    return LegWithStops(patient, mass_scale, stops=PASSIVE_RANGE, stiffness=50.0,
+                        leg_model=leg_model)

@@ -6,6 +6,7 @@ the loop delay a real chain has (the controller sees the leg one or two ticks la
 command arrives one or two ticks later).
 """
 
+import dataclasses
 import itertools
 import math
 
@@ -281,15 +282,16 @@ def test_damping_is_capped_for_the_period_the_loop_achieves():
 
 # ----- closed loop: enabling from rest ----------------------------------------------------------
 
-def engage_from_rest(rate, gains, delay=2, tick_period=None, patient=SUBJECT2, mass_scale=1.0):
+def engage_from_rest(rate, gains, delay=2, tick_period=None, patient=SUBJECT2, mass_scale=1.0,
+                     leg_model=None, seconds=6.0):
     """Follow a master parked at the exercise's start pose from the seated rest pose."""
     core = make_core(rate=rate, gains=gains, patient=patient)
     core.request_mode(Mode.FOLLOW)
     leg = patient.joint_space_leg()
-    loop = ClosedLoop(core, plant_with_passive_stops(patient, mass_scale),
+    loop = ClosedLoop(core, plant_with_passive_stops(patient, mass_scale, leg_model),
                       rest_pose(leg, PASSIVE_RANGE), period=1.0 / rate, delay=delay)
     target = (math.radians(45.0), 0.0)
-    loop.run(6.0, lambda t: (target, (0.0, 0.0)), tick_period=tick_period)
+    loop.run(seconds, lambda t: (target, (0.0, 0.0)), tick_period=tick_period)
     return loop, target
 
 
@@ -342,16 +344,6 @@ def test_enabling_stays_smooth_when_the_loop_runs_slower_than_nominal(achieved):
     assert not any(r[4].safety.faults for r in trace)
     assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
     assert abs(loop.q[0] - target[0]) < 2 * DEG
-
-
-@pytest.mark.parametrize("mass_scale", [0.8, 1.2])
-def test_enabling_survives_a_twenty_percent_model_error(mass_scale):
-    loop, target = engage_from_rest(500.0, ControlGains(), mass_scale=mass_scale)
-    trace = loop.trace
-    assert not any(r[4].safety.faults for r in trace)
-    assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
-    # Gravity error × 20 % against kp: a few degrees of offset, well inside the bound.
-    assert abs(loop.q[0] - target[0]) < 5 * DEG
 
 
 # ----- closed loop: the two stop categories from knee 30° --------------------------------------
@@ -442,3 +434,48 @@ def test_feedforward_uses_the_masters_estimated_acceleration():
         return math.sqrt(sum(e * e for e in errors) / len(errors))
 
     assert rms(True) < 0.25 * rms(False)
+
+
+def _model_errors():
+    model = SUBJECT2.leg_model()
+    longer = 1.1  # the shank 10 % longer than the anthropometric estimate, its COM with it
+    return {
+        "mass +20 %": model.scaled(1.2),
+        "mass -20 %": model.scaled(0.8),
+        "friction x2": dataclasses.replace(model, friction1=2 * model.friction1,
+                                           friction2=2 * model.friction2),
+        "shank +10 %": dataclasses.replace(model, length1=longer * model.length1,
+                                           lc1=longer * model.lc1,
+                                           inertia1=longer**2 * model.inertia1),
+    }
+
+
+@pytest.mark.parametrize("error", ["mass +20 %", "mass -20 %", "friction x2", "shank +10 %"])
+def test_a_plant_unlike_the_model_still_engages_holds_and_is_told_apart(error):
+    """The controller's model against a plant with a deliberate error (every other closed
+    loop here uses the controller's own model): engaging from rest still has no fault and no
+    torque reversal, the held pose stays well inside the tracking bound, and the gravity
+    check at rest (what exo_controller publishes as "exo_controller: model") warns exactly
+    for the errors that change the holding torque — not for friction, which does not act at
+    rest."""
+    from exo_ros.control.model_check import GravityCheck
+
+    loop, target = engage_from_rest(500.0, ControlGains(), leg_model=_model_errors()[error],
+                                    seconds=9.0)
+    trace = loop.trace
+    assert not any(r[4].safety.faults for r in trace)
+    assert torque_reversals(trace, 0) == 0 and torque_reversals(trace, 1) == 0
+    bound = SafetyConfig().tracking_bound
+    assert abs(loop.q[0] - target[0]) < 0.5 * bound[0]
+    assert abs(loop.q[1] - target[1]) < 0.5 * bound[1]
+    # Tighter tolerances than exo_controller's (1 N·m / 20 %), so that the 8.6 % of a 10 %
+    # longer shank counts as an error here.
+    check = GravityCheck(abs_tolerance=0.3, rel_tolerance=0.05)
+    for (t0, *_), (t1, q, qd, tau, _) in itertools.pairwise(trace):
+        if t1 > 5.0:  # held at the target: the motors carry the plant's true weight
+            check.update(t1 - t0, qd, tau, LEG.gravity_torque(*q))
+    verdict = check.verdict()
+    assert verdict is not None
+    true_weight = loop.plant.leg.gravity_torque(*loop.q)
+    assert verdict.measured == pytest.approx(true_weight, abs=0.05)  # it reads the plant
+    assert verdict.ok == (error == "friction x2"), verdict.message()

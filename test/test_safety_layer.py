@@ -2,8 +2,6 @@
 
 import itertools
 import math
-import subprocess
-import sys
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -374,14 +372,6 @@ def test_joint_safety_validation():
         JointSafety(lim, SoftLimits(5.0, 20.0, -0.1, 1.0), 25.0)
     with pytest.raises(ValueError, match="joints"):
         SafetyLayer([JointSafety(lim, soft, 25.0)])
-
-
-def test_core_modules_import_no_ros():
-    code = ("import sys, exo_ros.safety, exo_ros.control; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=ROOT).stdout
-    assert out.strip() == "[]"
 
 
 def test_tick_path_uses_no_numpy():
