@@ -15,7 +15,7 @@ from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
 from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
-from exo_ros.control.law import MAX_SAMPLED_DAMPING
+from exo_ros.control.law import MAX_SAMPLED_DAMPING, MAX_SAMPLED_STIFFNESS
 from exo_ros.control.tick import (
     ControlCore,
     ControlSettings,
@@ -264,20 +264,38 @@ def test_damping_is_capped_for_the_period_the_loop_achieves():
     core.request_mode(Mode.GRAVITY)
     nominal = core.controller.applied_kd
     assert nominal == ControlGains().kd  # fine at 500 Hz
-    late = 0.02  # MAX_TICK: the host only manages 50 Hz
+    late = 0.02  # the host only manages 50 Hz
     feed = Feed(core, period=late)
-    feed.run(0.2, q=(math.radians(60.0), 0.0))
+    feed.run(4.0, q=(math.radians(60.0), 0.0))  # 200 ticks: the running mean has settled
     ankle_inertia = core.inertia[1]
     cap = MAX_SAMPLED_DAMPING * ankle_inertia / late
     assert cap < ControlGains().kd[1]  # the default ankle kd would ring at 50 Hz
-    assert core.controller.applied_kd[1] == pytest.approx(cap)
+    assert core.controller.applied_kd[1] == pytest.approx(cap, rel=1e-2)
     assert core.controller.applied_kd[0] == ControlGains().kd[0]  # the knee is heavy enough
-    soft = core.safety._soft[1]
-    assert soft.k_velocity * late / ankle_inertia <= MAX_SAMPLED_DAMPING + 1e-9
-    assert soft.k_velocity * soft.k_position * late ** 2 / ankle_inertia <= MAX_SPRING_GAIN + 1e-9
+    # kp·dt²/I ≤ 0.0625: the ankle's kp 10 → 0.0625 · I / 0.02², the knee's 40 stays
+    assert core.controller.applied_kp[1] == pytest.approx(
+        MAX_SAMPLED_STIFFNESS * ankle_inertia / late**2, rel=1e-2)
+    assert core.controller.applied_kp[0] == ControlGains().kp[0]
+    soft = core.safety._soft[1]  # recomputed when the period moved by 2 %: within 3 % here
+    assert soft.k_velocity * late / ankle_inertia <= 1.03 * MAX_SAMPLED_DAMPING
+    assert soft.k_velocity * soft.k_position * late ** 2 / ankle_inertia <= 1.07 * MAX_SPRING_GAIN
     # Back to the nominal rate: the estimate decays and the configured kd returns.
     Feed(core, period=0.002).run(3.0, q=(math.radians(60.0), 0.0))
     assert core.controller.applied_kd == ControlGains().kd
+    assert core.controller.applied_kp == ControlGains().kp
+
+
+def test_a_single_host_stall_does_not_soften_the_loop():
+    """The caps follow the period the loop keeps, not one late tick: after one 300 ms stall
+    in a 500 Hz loop the gains stay as configured (the stall is the watchdogs' business)."""
+    core = make_core(rate=500.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core, period=0.002)
+    feed.run(1.0, q=(math.radians(60.0), 0.0))
+    feed.t += 0.3
+    feed.run(0.01, q=(math.radians(60.0), 0.0))
+    assert core.controller.applied_kp == ControlGains().kp
+    assert core.controller.applied_kd[0] == ControlGains().kd[0]
 
 
 # ----- closed loop: enabling from rest ----------------------------------------------------------

@@ -30,6 +30,9 @@ MAX_KD = (10.0, 3.0)  # N·m·s/rad
 #: kd·dt/I above this and the sampled D term overshoots its own correction: with loop delay
 #: added, the joint oscillates (the safety layer caps its soft-limit damper at the same value).
 MAX_SAMPLED_DAMPING = 0.5
+#: kp·dt²/I above this ((ω·dt)², ω·dt ≤ 0.25) and the sampled P term, with the two or three
+#: periods of delay of a real loop, loses its phase margin: the joint swings.
+MAX_SAMPLED_STIFFNESS = 0.0625
 
 
 def sampled_damping_warnings(
@@ -101,7 +104,7 @@ class Controller:
     motion, and the reference velocity and acceleration of a clipped joint are zeroed.
     """
 
-    __slots__ = ("_gains", "_hold", "_kd_cap", "_leg", "_limits", "_mode")
+    __slots__ = ("_gains", "_hold", "_kd_cap", "_kp_cap", "_leg", "_limits", "_mode")
 
     def __init__(
         self,
@@ -118,6 +121,7 @@ class Controller:
         self._mode = Mode.OFF
         self._hold = (0.0, 0.0)
         self._kd_cap = (math.inf, math.inf)
+        self._kp_cap = (math.inf, math.inf)
 
     @property
     def mode(self) -> Mode:
@@ -159,6 +163,19 @@ class Controller:
         instead of oscillating (`exo_ros.control.tick`).
         """
         self._kd_cap = (float(cap[0]), float(cap[1]))
+
+    def set_stiffness_cap(self, cap: Sequence[float]) -> None:
+        """Upper bound (knee, ankle) on the kp actually applied, N·m/rad: like the damping
+        cap, for the period the caller's loop achieves (`MAX_SAMPLED_STIFFNESS`).
+        """
+        self._kp_cap = (float(cap[0]), float(cap[1]))
+
+    @property
+    def applied_kp(self) -> tuple[float, float]:
+        """The stiffness gains in effect: the configured kp, capped by `set_stiffness_cap`."""
+        kp0, kp1 = self._gains.kp
+        c0, c1 = self._kp_cap
+        return (kp0 if kp0 < c0 else c0), (kp1 if kp1 < c1 else c1)
 
     @property
     def applied_kd(self) -> tuple[float, float]:
@@ -213,7 +230,7 @@ class Controller:
         if mode == Mode.GRAVITY:
             return g0, g1
         qd0, qd1 = qd
-        kp0, kp1 = g.kp
+        kp0, kp1 = self.applied_kp
         kd0, kd1 = self.applied_kd
         if mode == Mode.HOLD:
             h0, h1 = self._hold

@@ -33,9 +33,15 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from exo_ros.control.engage import EngageBlend
-from exo_ros.control.law import MAX_SAMPLED_DAMPING, ControlGains, Controller, Mode
+from exo_ros.control.law import (
+    MAX_SAMPLED_DAMPING,
+    MAX_SAMPLED_STIFFNESS,
+    ControlGains,
+    Controller,
+    Mode,
+)
 from exo_ros.model.joint_space import JointSpaceLeg
-from exo_ros.safety.layer import MAX_TICK, Fault, SafetyLayer, SafetyOutput, SafetyWarning
+from exo_ros.safety.layer import Fault, SafetyLayer, SafetyOutput, SafetyWarning
 
 __all__ = [
     "CATEGORY_0_FAULTS",
@@ -51,6 +57,10 @@ __all__ = [
 #: fault (ESTOP, TRACKING) is lowered under damping first (category 1).
 CATEGORY_0_FAULTS = Fault.NONFINITE | Fault.RANGE | Fault.STATE_LOST
 
+#: Ticks over which the achieved period is averaged for the rate-aware gain caps.
+PERIOD_WINDOW = 20
+#: Longest achieved period (s) the caps are computed for.
+MAX_PERIOD_ESTIMATE = 0.1
 #: References and hold poses are kept this far inside the soft-limit zones (rad, 1°).
 REFERENCE_INSET = math.radians(1.0)
 #: Longest controlled stop accepted, s (the issue's bound: at most 5 s).
@@ -345,20 +355,25 @@ class ControlCore:
     # ----- pieces ---------------------------------------------------------------------------
 
     def _track_period(self, now: float) -> None:
-        """Achieved period, fast to rise and slow to fall (a loaded host's late ticks count)."""
+        """The period the loop achieves: a running mean over about `PERIOD_WINDOW` ticks (a
+        single host stall is the watchdogs' business, a loop that stays slow is this one's),
+        never below the nominal period nor above `MAX_PERIOD_ESTIMATE`.
+        """
         dt = now - self._last_now
         self._last_now = now
         if not (math.isfinite(dt) and dt > 0.0):
             return
-        dt = min(dt, MAX_TICK)
-        est = self._period_estimate
-        est = dt if dt > est else est + 0.01 * (dt - est)
+        dt = min(dt, MAX_PERIOD_ESTIMATE)
+        est = self._period_estimate + (dt - self._period_estimate) / PERIOD_WINDOW
         self._period_estimate = max(est, self.settings.period)
 
     def _cap_damping(self) -> None:
-        """Controller kd and the layer's soft-limit damper, capped for the achieved period."""
+        """Controller kd and kp and the layer's soft-limit law, capped for the achieved period."""
+        period = self._period_estimate
         self.controller.set_damping_cap(tuple(
-            MAX_SAMPLED_DAMPING * i / self._period_estimate for i in self.inertia))
+            MAX_SAMPLED_DAMPING * i / period for i in self.inertia))
+        self.controller.set_stiffness_cap(tuple(
+            MAX_SAMPLED_STIFFNESS * i / (period * period) for i in self.inertia))
         self.safety.set_period(self._period_estimate)
 
     def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:

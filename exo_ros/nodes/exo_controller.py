@@ -336,6 +336,7 @@ class ExoControllerNode(Node):
         values = {
             "mode": self.mode.name.lower(), "requested_mode": self.requested_mode.name.lower(),
             "stop": self.core.stopping.name.lower(),
+            "applied_kp": ", ".join(f"{k:.3g}" for k in self.controller.applied_kp),
             "applied_kd": ", ".join(f"{k:.3g}" for k in self.controller.applied_kd),
             "period_estimate_ms": f"{self.core.period_estimate * 1e3:.2f}",
             "faults": out.faults.name if out and out.faults else "none",

@@ -286,10 +286,16 @@ def phase_filters(r: Rig) -> None:
     fil = Path("/proc/net/can/rcvlist_fil").read_text()
     s.data["rcvlist_fil"] = fil
     rows = [ln.split() for ln in fil.splitlines() if ln.strip().startswith("vcan0")]
-    ids = sorted(int(row[1], 16) & 0x7FF for row in rows)
+    # Both reply forms of both motors (AkMitProtocol.can_filters): standard ids 0 (the CAN
+    # master), 1, 2 (driver ids) and extended V3 replies (0x29 << 8) | id; the EFF flag
+    # (0x80000000) tells the two kinds apart in rcvlist_fil.
+    standard = sorted(int(row[1], 16) for row in rows if not int(row[1], 16) & 0x80000000)
+    extended = sorted(int(row[1], 16) & 0x1FFFFFFF for row in rows
+                      if int(row[1], 16) & 0x80000000)
     masks = {row[2].upper() for row in rows}
-    s.check("kernel_filters_installed", ids == [0, 1, 2] and len(masks) == 1, ids=ids,
-            masks=sorted(masks))
+    s.check("kernel_filters_installed", standard == [0, 1, 2]
+            and extended == [(0x29 << 8) | 1, (0x29 << 8) | 2] and len(masks) == 2,
+            standard=standard, extended=[hex(i) for i in extended], masks=sorted(masks))
     before = r.fresh()
     rx_before = _kernel_rx_frames()
     r.mark("flood_start")
