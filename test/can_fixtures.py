@@ -80,3 +80,31 @@ class EmulatedMotors:
         self._stop.set()
         self._thread.join(1)
         self.bus.shutdown()
+
+
+class FakeClock:
+    """Monotonic fake time for MotorDriver(clock=...): `advance` moves it; each read adds 1 µs
+    so that it strictly increases.
+    """
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+def knee_ankle_maps(knee_id: int = 1, ankle_id: int = 2) -> dict:
+    """The shipped device's two motors (AK70-10 knee with its frame range, AK60-6 ankle)."""
+    from exo_ros.canbus.joint_map import JointMotorMap
+
+    return {
+        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=knee_id,
+                                         torque_limit=25.0, position_range=(-0.17, 2.79)),
+        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ankle_id,
+                                          direction=-1, torque_limit=15.0),
+    }

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import can
 import pytest
-from can_fixtures import EmulatedMotors
+from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
 
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
@@ -25,7 +25,6 @@ from exo_ros.canbus.driver import (
     MotorDriver,
     NoReplyError,
 )
-from exo_ros.canbus.joint_map import JointMotorMap
 
 _channels = itertools.count()
 KNEE, ANKLE = 1, 2
@@ -35,34 +34,11 @@ KNEE_RANGE = (0.0, 2.0944)  # the patient's knee range, rad
 TOL = 0.15
 
 
-class FakeClock:
-    """Monotonic fake time: `advance` moves it; each read adds 1 µs so it strictly increases."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def advance(self, dt: float) -> None:
-        self.t += dt
-
-
-def knee_maps():
-    return {
-        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=KNEE, torque_limit=25.0,
-                                         position_range=(-0.17, 2.79)),
-        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ANKLE, direction=-1,
-                                          torque_limit=15.0),
-    }
-
-
 class Rig:
     """Driver + emulated motors + fake clock."""
 
     def __init__(self, maps=None, bus_wrapper=None, **driver_kwargs):
-        self.maps = maps or knee_maps()
+        self.maps = maps or knee_ankle_maps(KNEE, ANKLE)
         channel = f"safety-{next(_channels)}"
         self.motors = EmulatedMotors(channel, {m.can_id: m.spec for m in self.maps.values()})
         self.clock = FakeClock()
@@ -395,7 +371,7 @@ def test_replies_without_temperature_are_refused_unless_declared():
             assert rig.driver.state is not DriverState.ENABLED
     finally:
         rig.close()
-    maps = knee_maps()
+    maps = knee_ankle_maps(KNEE, ANKLE)
     maps["knee"] = replace(maps["knee"], temperature_reported=False)
     rig = Rig(maps=maps)
     try:

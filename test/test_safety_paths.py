@@ -19,11 +19,10 @@ import types
 
 import can
 import pytest
-from can_fixtures import EmulatedMotors
+from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
 from paths import PATIENTS
 
 from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
-from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
 from exo_ros.patient import load_patient_file
@@ -39,34 +38,11 @@ LIGHT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
 
 # ----- driver rig ------------------------------------------------------------------------------
 
-class FakeClock:
-    """Monotonic fake time; each read adds 1 µs so it strictly increases."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def advance(self, dt: float) -> None:
-        self.t += dt
-
-
-def maps():
-    return {
-        "knee": JointMotorMap.from_model("AK70-10", joint="knee", can_id=KNEE, torque_limit=25.0,
-                                         position_range=(-0.17, 2.79)),
-        "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ANKLE, direction=-1,
-                                          torque_limit=15.0),
-    }
-
-
 class Rig:
     """Driver + emulated motors + fake clock + a sniffer bus on the same channel."""
 
     def __init__(self, config=None, **driver_kwargs):
-        self.maps = maps()
+        self.maps = knee_ankle_maps(KNEE, ANKLE)
         self.channel = f"paths-{next(_channels)}"
         self.motors = EmulatedMotors(self.channel,
                                      {m.can_id: m.spec for m in self.maps.values()})
