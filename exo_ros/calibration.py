@@ -25,12 +25,11 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from exo_ros.canbus.homing import write_text_atomically
 from exo_ros.patient import ConfigError, read_yaml
 
 if TYPE_CHECKING:
@@ -131,14 +130,7 @@ def write_zero_record(path: str | Path, record: ZeroRecord) -> None:
     text = ("# written by exo_can zero: each motor's zero (see exo_ros/calibration.py);\n"
             "# applied over the device file's zero_offset by exo_ros.device\n"
             + yaml.safe_dump(body, sort_keys=False, allow_unicode=True))
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomically(path, text)
 
 
 def apply_calibration(device: Device, records: Mapping[str, ZeroRecord], source: str) -> Device:

@@ -152,6 +152,13 @@ def write_shutdown_pose(path: str | Path, pose: Mapping[str, float],
     text = ("# written by the CAN driver at a clean shutdown; compared at the next start-up\n"
             + yaml.safe_dump({"clean_shutdown": when.isoformat(), "joints": joints},
                              sort_keys=False))
+    write_text_atomically(path, text)
+
+
+def write_text_atomically(path: str | Path, text: str) -> None:
+    """Replace `path` with `text` in one rename: a crash mid-write leaves the previous file,
+    never half a file (the pose file here, the calibration file in exo_ros.calibration).
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
     try:
