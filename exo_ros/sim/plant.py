@@ -29,6 +29,7 @@ from exo_ros.canbus.poll import drain
 from exo_ros.errors import ExoError
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.model.simulate import rk4
+from exo_ros.sim.patient import SimulatedPatient
 
 __all__ = [
     "FrameCounters",
@@ -253,6 +254,7 @@ class SimulatedPlant:
         passive_limits: Mapping[str, tuple[float, float]] | None = None,
         passive_stiffness: float = 50.0,
         passive_damping: float = 1.0,
+        patient: SimulatedPatient | None = None,
     ) -> None:
         """Build the plant; ``bus=None`` gives the physics alone (no frames).
 
@@ -266,6 +268,8 @@ class SimulatedPlant:
         motor rad on the reported position only (the firmware's own law sees the true angle).
         ``coulomb_velocity`` is the tanh smoothing (rad/s); it is raised where needed so that the
         friction's slope stays stable for RK4 at ``dt`` (see :attr:`coulomb_velocities`).
+        ``patient`` adds a simulated patient's voluntary torque at the joints, evaluated once per
+        step (`exo_ros.sim.patient`).
         """
         missing = [j for j in JOINT_NAMES if j not in motors]
         if missing:
@@ -324,6 +328,7 @@ class SimulatedPlant:
         self._queue: list[tuple[float, int, int, bool, bytes]] = []
         self._seq = itertools.count()
         self._effort_motor = [0.0, 0.0]
+        self.patient = patient
         self._qk = self._qa = self._wk = self._wa = 0.0
         self._time = 0.0
         self.reset(initial_position, initial_velocity)
@@ -608,6 +613,8 @@ class SimulatedPlant:
         pla, pha = self._passive["ankle"]
         kps, kds = self._passive_gains
 
+        patient = self.patient
+        voluntary = [0.0, 0.0]
         # (knee, ankle) motor torque of each stage of the current step, in rk4's call order.
         stage_torques: list[tuple[float, float]] = []
         record, forget = stage_torques.append, stage_torques.clear
@@ -625,8 +632,8 @@ class SimulatedPlant:
                 ma = lima
             elif ma < -lima:
                 ma = -lima
-            tk = ck * mk
-            ta = ca * ma
+            tk = ck * mk + voluntary[0]
+            ta = ca * ma + voluntary[1]
             if coulomb:
                 tk -= fck * tanh(wk / vsk)
                 ta -= fca * tanh(wa / vsa)
@@ -643,9 +650,13 @@ class SimulatedPlant:
 
         dt = self._dt
         q, w = (self._qk, self._qa), (self._wk, self._wa)
+        t = self._time
         for _ in range(n):
             forget()
+            if patient is not None:
+                voluntary[0], voluntary[1] = patient.torque(t, q, w)
             q, w = rk4(accel, q, w, dt)
+            t += dt
         (qk, qa), (wk, wa) = q, w
         m_k = m_a = 0.0
         if stage_torques:
