@@ -55,16 +55,25 @@ class PlantThread:
         self.bus.shutdown()
 
 
-@pytest.fixture
-def rig(request):
-    initial = getattr(request, "param", (0.0, 0.0))
-    channel = f"inproc-{next(_channels)}"
-    plant = PlantThread(channel, initial)
+def make_driver(channel, support=True):
+    """A driver for the plant on `channel`; `support`: the patient model's gravity support in
+    the e-stop (as can_driver configures it), else pure damping (the peer)."""
     host = can.Bus(interface="virtual", channel=channel)
-    driver = MotorDriver(host, DEVICE.motors, effort_limits={
+    return MotorDriver(host, DEVICE.motors, effort_limits={
         j: lim.max_effort for j, lim in PATIENT.limits.items()},
         gains={"knee": (0.0, 1.5), "ankle": (0.0, 0.2)},
+        gravity=PATIENT.joint_space_leg().gravity_by_joint if support else None,
         config=DriverConfig(reply_timeout=0.1, command_timeout=0.1, ramp_time=0.2))
+
+
+@pytest.fixture
+def rig(request):
+    """Driver + plant thread; `request.param`: the plant's initial pose, or (pose, support)."""
+    param = getattr(request, "param", (0.0, 0.0))
+    initial, support = param if isinstance(param[0], tuple) else (param, True)
+    channel = f"inproc-{next(_channels)}"
+    plant = PlantThread(channel, initial)
+    driver = make_driver(channel, support)
     yield driver, plant
     driver.close()
     plant.close()
@@ -127,10 +136,16 @@ def hold_by_gravity_compensation(driver, seconds, pose, period=0.002):
 SEATED_30 = (math.radians(30.0), 0.0)
 
 
-@pytest.mark.parametrize("rig", [SEATED_30], indirect=True)
-def test_estop_is_a_controlled_stop_down_to_hanging(rig):
-    """Category 1: from the knee held at 30°, the e-stop's motor-side damping lowers the leg
-    to hanging without swinging through it; then zero torque and exit motor mode."""
+@pytest.mark.parametrize("rig, top_speed", [((SEATED_30, True), 1.5), ((SEATED_30, False), 2.0)],
+                         indirect=["rig"], ids=["gravity_support", "damping_only"])
+def test_estop_is_a_controlled_stop_down_to_hanging(rig, top_speed):
+    """Category 1: from the knee held at 30°, the e-stop lowers the leg to hanging without
+    swinging through it; then zero torque and exit motor mode.
+
+    The knee's damping is capped by the AK kd field (5 N·m·s/rad at this joint_gear): pure
+    damping lets the knee fall at about 1.8 rad/s (the free fall reaches about 4). The fading
+    gravity support from the patient model keeps it under the review's 1.5 rad/s.
+    """
     from exo_ros.sim.plant import hanging_pose
 
     driver, plant = rig
@@ -153,11 +168,11 @@ def test_estop_is_a_controlled_stop_down_to_hanging(rig):
     assert driver.fault.name == "ESTOP"
     assert ended is not None and ended <= 3.1
     hanging = hanging_pose(PATIENT.joint_space_leg())[0]
+    print(f"e-stop from 30°: peak knee speed {max(speeds):.2f} rad/s, ended after {ended:.2f} s,"
+          f" final knee {math.degrees(knees[-1]):.1f}° (hanging {math.degrees(hanging):.1f}°)")
     assert max(knees) > hanging - math.radians(10)  # it was lowered, not held
     assert max(knees) - hanging < math.radians(5.0)  # never swung far past hanging
-    # The knee's damping is capped by the AK kd field (5 N·m·s/rad at this joint_gear): the
-    # review's 1.5 rad/s needs about 8; the free fall (zero torque) reaches about 4 rad/s.
-    assert max(speeds) < 2.0
+    assert max(speeds) < top_speed
     deadline = time.monotonic() + 1.0  # the plant thread handles the exit frames
     while any(e.motor_mode for e in plant.plant.emulators.values()):
         assert time.monotonic() < deadline, driver.fault_detail

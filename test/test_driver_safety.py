@@ -208,6 +208,58 @@ def test_estop_of_a_leg_at_rest_does_not_end_at_once(rig):
     assert not rig.motors.emulators[KNEE].motor_mode
 
 
+def joint_torque(rig, joint, cmd):
+    """A motor command's feed-forward in joint units (N·m)."""
+    m = rig.maps[joint]
+    return m.direction * m.joint_gear * m.torque_scale * cmd.t_ff
+
+
+@pytest.mark.parametrize("held", [6.0, 20.0, math.nan],
+                         ids=["supported", "capped_at_the_torque_it_had", "nan_model"])
+def test_estop_gravity_support_fades_and_stays_bounded(held):
+    """With a gravity model the stop adds its holding torque as t_ff, fading linearly to zero
+    over stop_support_time (2 s), never above the torque the joint had when the stop began
+    (8 N·m here); a model that gives NaN gives no support; the stop ends only once the support
+    has faded, however still the leg is."""
+    rig = Rig(gravity=lambda q: {"knee": held, "ankle": 0.0})
+    try:
+        held_then_estop(rig, knee_velocity=0.0)
+        start = rig.clock.t
+        seen = []
+        while rig.driver.state is DriverState.STOPPING:
+            rig.step(0.01)
+            seen.append((rig.clock.t - start, joint_torque(rig, "knee", rig.last(KNEE)),
+                         rig.last(KNEE)))
+        elapsed = rig.clock.t - start
+        assert elapsed >= rig.driver.config.stop_support_time - 0.02  # not dropped supported
+        for t, support, cmd in seen[:-1]:
+            fade = max(0.0, 1.0 - t / rig.driver.config.stop_support_time)
+            expected = 0.0 if math.isnan(held) else min(8.0, held * fade)
+            assert support == pytest.approx(expected, abs=0.05), t
+            assert cmd.kp == 0.0
+        assert abs(seen[-1][1]) < 0.02  # then zero torque and exit
+        assert not rig.motors.emulators[KNEE].motor_mode
+    finally:
+        rig.driver.close()
+
+
+def test_estop_support_and_damping_together_stay_within_the_limit():
+    """A falling leg: support + kd·|v| never exceed the joint's limit (12 N·m)."""
+    rig = Rig(gravity=lambda q: {"knee": 8.0, "ankle": 0.0})
+    try:
+        held_then_estop(rig, knee_velocity=3.0, knee_effort=8.0)
+        m = rig.maps["knee"]
+        for _ in range(50):
+            rig.step()
+            cmd = rig.last(KNEE)
+            speed = abs(rig.driver.status["knee"].velocity)  # what this cycle's command used
+            kd = cmd.kd * m.joint_gear * m.joint_gear * m.torque_scale
+            assert speed > 2.9 and cmd.kp == 0.0
+            assert abs(joint_torque(rig, "knee", cmd)) + kd * speed <= KNEE_LIMIT + 0.05
+    finally:
+        rig.driver.close()
+
+
 @pytest.mark.parametrize("fault", ["reply_timeout", "error_code"])
 def test_category_0_fault_during_the_stop_cuts_it_within_one_cycle(rig, fault):
     held_then_estop(rig, knee_velocity=2.0)

@@ -257,13 +257,16 @@ def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, 
     ("ramp_time", [0.0, 10.0], [-0.01, 10.01, math.nan, math.inf]),
     ("stop_time", [1e-3, 5.0], [0.0, 5.01, math.nan, math.inf]),
     ("stop_torque_floor", [0.0, 5.0], [-0.01, 5.01, math.nan, math.inf]),
+    # The gravity support must fade before the stop ends (stop_time 3 s by default).
+    ("stop_support_time", [0.0, 2.99], [-0.01, 3.0, math.nan, math.inf]),
 ])
 def test_driver_config_bounds_of_every_timing_field(field, ok, bad):
+    other = {} if field == "stop_support_time" else {"stop_support_time": 0.0}
     for value in ok:
-        assert getattr(DriverConfig(**{field: value}), field) == value
+        assert getattr(DriverConfig(**{field: value, **other}), field) == value
     for value in bad:
         with pytest.raises(ValueError, match=field):
-            DriverConfig(**{field: value})
+            DriverConfig(**{field: value, **other})
 
 
 @pytest.mark.parametrize("kwargs", [

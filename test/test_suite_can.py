@@ -68,10 +68,12 @@ class Suite:
         wait_for(lambda: self.probe.last("/sim/joint_states"), 60,
                  "/sim/joint_states from the plant\n" + self.plant.log())
         self._driver_args = [
-            # Generous timeouts: the test process publishes from Python on a shared machine;
-            # the watchdogs' exact timing is unit-tested in test_canbus_driver.py.
-            *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.25",
-            "-p", "command_timeout:=0.2",
+            # Generous timeouts: the test process publishes from Python and the plant answers
+            # from Python on a shared 2-core machine, where a 250 ms freeze of one process
+            # happens (a CI run latched REPLY_TIMEOUT at 252 ms); the watchdogs' exact timing
+            # is unit-tested in test_canbus_driver.py, here only that each one trips.
+            *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
+            "-p", "command_timeout:=0.4",
             "-p", "diagnostics_rate_hz:=10.0", *driver_args]
         self._log_dir = tmp_path
         self.start_driver()

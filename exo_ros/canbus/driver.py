@@ -171,6 +171,9 @@ class DriverConfig:
     stop_time: float = 3.0
     #: Damping torque always allowed during a stop (N·m), even for a leg at rest when stopped.
     stop_torque_floor: float = 2.0
+    #: With a gravity model: the stop's gravity support fades from full to zero over this long
+    #: (s), then pure damping until rest; 0 = no support (pure damping from the start).
+    stop_support_time: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("reply_timeout", "command_timeout", "startup_timeout"):
@@ -194,6 +197,11 @@ class DriverConfig:
             raise ValueError(f"stop_time={self.stop_time} must be in (0, 5] s")
         if not (math.isfinite(self.stop_torque_floor) and 0.0 <= self.stop_torque_floor <= 5.0):
             raise ValueError(f"stop_torque_floor={self.stop_torque_floor} must be in [0, 5] N·m")
+        support = self.stop_support_time
+        if not (math.isfinite(support) and 0.0 <= support < self.stop_time):
+            raise ValueError(f"stop_support_time={support} must be in [0, stop_time="
+                             f"{self.stop_time:g}) s: the support has to fade before the stop "
+                             "ends, or the leg is dropped from a held pose")
 
 
 @dataclass(frozen=True)
@@ -220,11 +228,15 @@ class MotorDriver:
         gains: Mapping[str, tuple[float, float]] | None = None,
         position_limits: Mapping[str, tuple[float, float]] | None = None,
         stop_damping: Mapping[str, float] | None = None,
+        gravity: Callable[[Mapping[str, float]], Mapping[str, float]] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """`effort_limits` and `position_limits` are the patient's (joint units, per joint);
         without them the device's torque_limit and mechanical position range apply.
         `stop_damping` is the e-stop's motor-side damping per joint (N·m·s/rad).
+        `gravity` (joint positions → the torques that hold the leg still, N·m; the patient
+        model) lets the e-stop support the leg while it fades (`DriverConfig.stop_support_time`):
+        the motors' kd field alone cannot damp a falling knee slowly enough.
         """
         self.bus = bus
         self.motors = dict(motors)
@@ -254,6 +266,7 @@ class MotorDriver:
         for j, kd in self.stop_damping.items():
             if not (math.isfinite(kd) and kd >= 0.0):
                 raise ValueError(f"stop damping of {j} must be >= 0, got {kd}")
+        self.gravity = gravity
         self.status = {j: MotorStatus(j, m.can_id) for j, m in self.motors.items()}
         self.commands = {j: JointCommand() for j in self.joints}
         self.counters = DriverCounters()
@@ -540,10 +553,13 @@ class MotorDriver:
         """Latched emergency stop.
 
         Enabled motors get a controlled stop (category 1, IEC 60204-1): their feedback is
-        trusted, so for up to `stop_time` each cycle commands pure motor-side damping (kp = 0,
-        t_ff = 0: still safe if the host dies, the motor keeps it), bounded so that it only
-        removes energy; then zero torque and exit motor mode. Otherwise (already in a fault,
-        not enabled) at once: zero torque and exit motor mode.
+        trusted, so for up to `stop_time` each cycle commands motor-side damping (kp = 0),
+        bounded by the torque the joint had when the stop began; with a gravity model, plus a
+        gravity support t_ff that fades linearly to zero over `stop_support_time`, so that the
+        leg is lowered instead of dropped into the damper. If the host dies mid-stop the motor
+        keeps the last frame (a damper and a support no larger than the torque it had) until
+        its own CAN timeout. Then zero torque and exit motor mode. Otherwise (already in a
+        fault, not enabled) at once: zero torque and exit motor mode.
         """
         if self.state is DriverState.STOPPING:
             return
@@ -758,7 +774,11 @@ class MotorDriver:
         elif self._rest_since is None:
             self._rest_since = now
         rested = self._rest_since is not None and now - self._rest_since >= STOP_REST_TIME
-        if elapsed >= self.config.stop_time or (elapsed >= STOP_MIN_TIME and rested):
+        # At rest counts only once the support has faded: a supported leg at rest falls when
+        # the torque goes off.
+        supported = self.gravity is not None and elapsed < self.config.stop_support_time
+        if elapsed >= self.config.stop_time or (
+                elapsed >= STOP_MIN_TIME and rested and not supported):
             self.fault_detail = (f"e-stop pressed: controlled stop ended after {elapsed:.2f} s"
                                  + (" (at rest)" if rested else ""))
             self.state = DriverState.FAULT
@@ -767,19 +787,47 @@ class MotorDriver:
             return
         self._send_stop_damping()
 
-    def _send_stop_damping(self) -> None:
-        """Pure motor-side damping: kp = 0, p_des = v_des = t_ff = 0, kd bounded so that
-        kd·|v| never exceeds the torque the joint had when the stop began.
+    def _stop_support(self) -> dict[str, float]:
+        """The stop's gravity support per joint (N·m): the model's holding torque × a factor
+        fading from 1 to 0 over `stop_support_time`; zero without a model or a finite pose.
         """
+        zero = dict.fromkeys(self.joints, 0.0)
+        fade = self.config.stop_support_time
+        if self.gravity is None or fade <= 0.0:
+            return zero
+        factor = 1.0 - (self.clock() - self._stop_started) / fade
+        positions = {j: st.position for j, st in self.status.items()}
+        if factor <= 0.0 or not all(math.isfinite(p) for p in positions.values()):
+            return zero
+        try:
+            held = self.gravity(positions)
+        except (ValueError, ArithmeticError):
+            return zero
+        support = {}
+        for joint in self.joints:
+            value = factor * float(held.get(joint, 0.0))
+            bound = self._stop_bound[joint]
+            support[joint] = max(-bound, min(bound, value)) if math.isfinite(value) else 0.0
+        return support
+
+    def _send_stop_damping(self) -> None:
+        """Motor-side damping (kp = 0, p_des = v_des = 0) plus the fading gravity support as
+        t_ff; kd·|v| and the support each never exceed the torque the joint had when the stop
+        began, and together never the joint's torque limit.
+        """
+        support = self._stop_support()
         for joint in self.joints:
             st, m = self.status[joint], self.motors[joint]
             kd = self.stop_damping[joint]
             speed = abs(st.velocity) if math.isfinite(st.velocity) else 0.0
-            if kd * speed > self._stop_bound[joint]:
-                kd = self._stop_bound[joint] / speed
-            motor_cmd = MitCommand(0.0, 0.0, 0.0, kd / (m.joint_gear * m.joint_gear
-                                                        * m.torque_scale), 0.0)
-            st.commanded_torque = -kd * (st.velocity if math.isfinite(st.velocity) else 0.0)
+            t_ff = support[joint]
+            room = min(self._stop_bound[joint], self.effort_limit[joint] - abs(t_ff))
+            if kd * speed > room:
+                kd = max(0.0, room) / speed
+            motor_cmd = joint_to_motor_command(m, 0.0, 0.0, t_ff, 0.0, kd)
+            motor_cmd = MitCommand(0.0, 0.0, 0.0, motor_cmd.kd, motor_cmd.t_ff)  # kp = 0
+            st.commanded_torque = t_ff - kd * (st.velocity if math.isfinite(st.velocity)
+                                               else 0.0)
             encoded = self.protocol.command_frame(m.can_id, motor_cmd)
             if encoded.clamped:
                 st.clamped += 1

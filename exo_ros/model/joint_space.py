@@ -7,6 +7,7 @@ the paper's frame. Tuples are ordered (knee, ankle).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 from exo_ros.model.dynamics import LegDynamics, LegModel
 from exo_ros.model.frames import JointFrame
@@ -33,6 +34,13 @@ class JointSpaceLeg:
         q1, q2 = self.frame.to_model(knee, ankle)
         g1, g2 = self.dynamics.gravity(q1, q2)
         return -g1, g2
+
+    def gravity_by_joint(self, positions: Mapping[str, float]) -> dict[str, float]:
+        """`gravity_torque` keyed by joint name: for callers that hold joints by name (the
+        driver's e-stop support).
+        """
+        return dict(zip(JOINT_NAMES, self.gravity_torque(positions["knee"], positions["ankle"]),
+                        strict=True))
 
     def forward(
         self,

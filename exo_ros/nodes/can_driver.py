@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -101,6 +102,10 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (25.0, 80.0), read_only=True),
         ParamSpec("stop_time", 3.0, "s: longest e-stop controlled stop (motor-side damping) "
                   "before zero torque and exit motor mode", (0.1, 5.0), read_only=True),
+        ParamSpec("stop_support_time", 2.0, "s: during the e-stop's stop, the patient model's "
+                  "gravity support fades from full to zero over this long (the motors' kd field "
+                  "alone lets a knee fall too fast); 0 = pure damping; below stop_time",
+                  (0.0, 4.9), read_only=True),
         heartbeat_param(),
     ]
     for joint in joints:
@@ -249,6 +254,16 @@ class CanDriverNode(LifecycleNode):
 
     # ----- lifecycle ------------------------------------------------------------------------
 
+    def _gravity_support(self) -> Callable[[Mapping[str, float]], dict[str, float]] | None:
+        """The e-stop's gravity support: the patient model's holding torque by joint (None
+        without a patient file: the stop is pure damping, and the log says so).
+        """
+        if self.patient is None:
+            self.get_logger().warning("no patient file: the e-stop's controlled stop is pure "
+                                      "damping (no gravity support)")
+            return None
+        return self.patient.joint_space_leg().gravity_by_joint
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the bus and check every motor answers (→ inactive, or stay unconfigured).
 
@@ -266,7 +281,7 @@ class CanDriverNode(LifecycleNode):
                 temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"],
                 temperature_startup_min_c=p["temperature_startup_min_c"],
                 temperature_startup_max_c=p["temperature_startup_max_c"],
-                stop_time=p["stop_time"])
+                stop_time=p["stop_time"], stop_support_time=p["stop_support_time"])
             limits = ({j: lim.max_effort for j, lim in self.patient.limits.items()}
                       if self.patient else None)
             positions = ({j: (lim.min_position, lim.max_position)
@@ -284,7 +299,7 @@ class CanDriverNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.driver = MotorDriver(bus, self.device.motors, protocol=protocol, config=config,
                                   effort_limits=limits, gains=gains, position_limits=positions,
-                                  stop_damping=stop_damping)
+                                  stop_damping=stop_damping, gravity=self._gravity_support())
         for joint, kd in self.driver.stop_damping.items():
             if kd < stop_damping[joint]:
                 self.get_logger().warning(
