@@ -430,3 +430,45 @@ def test_open_failure_is_one_line_and_python_can_logs_nothing(monkeypatch, caplo
         bus_module.open_bus("socketcan", "can0")
     assert not [r for r in caplog.records if r.name.startswith("can")], caplog.text
     assert logging.getLogger("can").level == logging.NOTSET  # restored
+
+
+# ----- V3 firmware frames (extended ids) ------------------------------------------------------
+
+KNEE_V3 = motor_spec("AK80-9", "v3")  # AK70-10 has no published V3 ranges
+
+
+def test_decoder_reads_v3_commands_replies_and_set_origin():
+    from exo_ros.canbus import ak_v3
+    from exo_ros.canbus.ak_mit import MitReply
+    from exo_ros.canbus.tools import format_frame, frame_to_json
+
+    dec = FrameDecoder({1: MotorInfo("knee", KNEE_V3)})
+    cmd = dec.decode(ak_v3.command_id(1), ak_v3.encode_command(COMMAND, KNEE_V3).data,
+                     is_extended_id=True)
+    assert cmd.kind is FrameKind.COMMAND and cmd.motor_id == 1 and cmd.direction == "to_motor"
+    assert cmd.command.kp == pytest.approx(COMMAND.kp, abs=0.1)
+    assert cmd.command.t_ff == pytest.approx(COMMAND.t_ff, abs=0.05)
+    raw = ak_v3.encode_reply(MitReply(1, math.radians(90.0), 0.0, 1.0, 31.0,
+                                      ak_v3.V3Error.UNDER_VOLTAGE), KNEE_V3)
+    reply = dec.decode(ak_v3.reply_id(1), raw, is_extended_id=True)
+    assert reply.kind is FrameKind.REPLY and reply.motor.joint == "knee"
+    assert math.degrees(reply.reply.position) == pytest.approx(90.0, abs=0.1)
+    assert reply.reply.temperature_c == pytest.approx(31.0)
+    line = format_frame(reply, 0.0)
+    assert "00002901" in line and "err=UNDER_VOLTAGE" in line  # V3's code 4, not legacy's
+    assert frame_to_json(reply, 0.0)["firmware"] == "v3"
+    origin = dec.decode(ak_v3.set_origin_id(1), ak_v3.SET_ORIGIN_DATA, is_extended_id=True)
+    assert origin.kind is FrameKind.SPECIAL and origin.special is SpecialFrame.SET_ZERO
+
+
+def test_decoder_names_a_firmware_mismatch():
+    from exo_ros.canbus import ak_v3
+
+    legacy = FrameDecoder({1: MotorInfo("knee", KNEE)})
+    frame = legacy.decode(ak_v3.reply_id(1), bytes(8), is_extended_id=True)
+    assert frame.kind is FrameKind.FOREIGN and "motors.knee.firmware: v3" in frame.note
+    v3 = FrameDecoder({1: MotorInfo("knee", KNEE_V3)})
+    std = v3.decode(1, encode_command(COMMAND, KNEE).data)
+    assert std.kind is FrameKind.FOREIGN and "firmware v3" in std.note
+    other = v3.decode(0x1234567, bytes(8), is_extended_id=True)
+    assert other.kind is FrameKind.FOREIGN

@@ -10,9 +10,10 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
+from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import (
     MitCommand,
     MotorError,
@@ -82,12 +83,14 @@ def format_ids(ids: list[int]) -> str:
     return ", ".join(runs)
 
 
-def error_name(code: int | None) -> str:
-    """Name of a reply error byte: ``NONE``, ``UNDER_VOLTAGE``, ``UNKNOWN(9)``; ``n/a`` on DLC 6."""
+def error_name(code: int | None, firmware: str = "legacy") -> str:
+    """Name of a reply error byte in the firmware's table: ``NONE``, ``UNDER_VOLTAGE``,
+    ``UNKNOWN(9)``; ``n/a`` on DLC 6 (the same code means different faults in V3 and legacy).
+    """
     if code is None:
         return "n/a"
     try:
-        return MotorError(code).name
+        return (ak_v3.V3Error(code) if firmware == "v3" else MotorError(code)).name
     except ValueError:
         return f"UNKNOWN({code})"
 
@@ -206,8 +209,11 @@ class FrameDecoder:
         if is_fd:
             return foreign("CAN FD frame")
         if is_extended_id:
-            return foreign("extended id: MIT mode uses 11-bit ids")
+            return self._decode_v3(arbitration_id, data, foreign)
         motor = self._motors.get(arbitration_id)
+        if motor is not None and motor.spec.firmware == "v3":
+            return foreign(f"standard-id frame to motor {arbitration_id}, which is configured "
+                           "firmware v3 (V3 uses extended ids)")
         kind = parse_special(data)
         if kind is not None:
             self._awaiting[arbitration_id] = kind is SpecialFrame.ENTER_MOTOR_MODE
@@ -232,6 +238,35 @@ class FrameDecoder:
         return foreign("id not in the device file")
 
 
+    def _decode_v3(self, arbitration_id: int, data: bytes,
+                   foreign: Callable[[str], DecodedFrame]) -> DecodedFrame:
+        """An extended-id frame: a V3 command, reply or set-origin, named after its motor."""
+        mode, motor_id = arbitration_id >> 8, arbitration_id & 0xFF
+        motor = self._motors.get(motor_id)
+        if mode not in (ak_v3.COMMAND_MODE, ak_v3.REPLY_MODE, ak_v3.SET_ORIGIN_MODE) or (
+                arbitration_id >> 16):
+            return foreign("extended id outside the V3 MIT command/reply/set-origin modes")
+        if motor is None:
+            return foreign(f"V3 frame for motor id {motor_id}, not in the device file")
+        if motor.spec.firmware != "v3":
+            return foreign(f"V3 frame for motor {motor_id} ({motor.label}), which is configured "
+                           f"legacy: set motors.{motor.label}.firmware: v3 if it runs V3")
+        if len(data) != 8:
+            return foreign(f"V3 frame with DLC {len(data)} (8 bytes expected)")
+        if mode == ak_v3.REPLY_MODE:
+            fb = self._protocol.parse_feedback(arbitration_id, data, is_extended_id=True) \
+                if self._protocol else None
+            if fb is None:
+                return foreign("undecodable V3 reply")
+            return DecodedFrame(FrameKind.REPLY, arbitration_id, data, True, motor_id, motor,
+                                reply=fb)
+        if mode == ak_v3.SET_ORIGIN_MODE:
+            return DecodedFrame(FrameKind.SPECIAL, arbitration_id, data, True, motor_id, motor,
+                                special=SpecialFrame.SET_ZERO, note="V3 set origin")
+        return DecodedFrame(FrameKind.COMMAND, arbitration_id, data, True, motor_id, motor,
+                            command=ak_v3.decode_command(data, motor.spec))
+
+
 def format_frame(frame: DecodedFrame, t: float) -> str:
     """One human-readable line: time, id, direction, motor, and the decoded content."""
     arrow = {"to_motor": "->", "from_motor": "<-", None: "??"}[frame.direction]
@@ -254,7 +289,8 @@ def format_frame(frame: DecodedFrame, t: float) -> str:
         temp = "n/a" if r.temperature_c is None else f"{r.temperature_c:g} °C"
         return (f"{head}  reply p={r.position:+.4f} rad ({math.degrees(r.position):+.2f}°)"
                 f" v={r.velocity:+.3f} rad/s τ={r.torque:+.3f} N·m T={temp}"
-                f" err={error_name(r.error_code)} [{frame.motor.model}]{note}")
+                f" err={error_name(r.error_code, frame.motor.spec.firmware)}"
+                f" [{frame.motor.model}]{note}")
     return f"{head}  FOREIGN [{len(frame.data)}] {frame.data.hex(' ')}{note}"
 
 
@@ -268,7 +304,7 @@ def frame_to_json(frame: DecodedFrame, t: float, timestamp: float | None = None
     }
     if frame.motor is not None:
         out.update(joint=frame.motor.joint, model=frame.motor.spec.model,
-                   model_assumed=frame.motor.assumed)
+                   firmware=frame.motor.spec.firmware, model_assumed=frame.motor.assumed)
     if frame.special is not None:
         out["special"] = frame.special.name
     if frame.command is not None:
@@ -277,7 +313,9 @@ def frame_to_json(frame: DecodedFrame, t: float, timestamp: float | None = None
         r = frame.reply
         out.update(position=r.position, position_deg=math.degrees(r.position),
                    velocity=r.velocity, torque=r.torque, temperature_c=r.temperature_c,
-                   error_code=r.error_code, error=error_name(r.error_code),
+                   error_code=r.error_code,
+                   error=error_name(r.error_code, frame.motor.spec.firmware if frame.motor
+                                    else "legacy"),
                    severity=r.severity.name)
     if frame.note:
         out["note"] = frame.note
