@@ -104,3 +104,23 @@ def test_clean_deactivate_writes_the_pose_and_the_next_configure_accepts_it(cont
     finally:
         node.safe_stop()
         node.destroy_node()
+
+
+def test_an_exit_by_signal_writes_the_pose_too(context, setup):
+    """SIGINT/SIGTERM end in safe_stop (exo_ros.nodes.common.run_node): a clean stop there
+    is a clean shutdown for the homing check, like a deactivate."""
+    device_file, channel, motors = setup
+    pose_file = pose_path_for(device_file)
+    node = driver_node(context, device_file, channel)
+    try:
+        node.trigger_configure()
+        node.trigger_activate()
+        assert node.lifecycle_state() == "active"
+        motors.positions.update({1: 0.7, 2: -0.2})  # the leg was moved while active
+        spin(node, 0.3)
+    finally:
+        node.safe_stop()
+        node.destroy_node()
+    stored = read_shutdown_pose(pose_file)
+    assert stored["knee"] == pytest.approx(0.7, abs=1e-3)
+    assert stored["ankle"] == pytest.approx(-0.2, abs=1e-3)

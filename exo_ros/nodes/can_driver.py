@@ -411,8 +411,12 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().warning(f"shutdown pose not recorded in {self.pose_file}: {exc}")
 
     def safe_stop(self) -> None:
-        """Every exit path: zero torque and exit motor mode, even after rclpy shut down."""
+        """Every exit path (SIGINT, SIGTERM, an exception): record the pose of a clean stop
+        for the next start-up's homing check, then zero torque and exit motor mode, even
+        after rclpy shut down.
+        """
         if self.driver is not None:
+            self._record_shutdown_pose()
             self.driver.close()
 
     # ----- callbacks ------------------------------------------------------------------------
