@@ -11,6 +11,9 @@ explicit clocks and bounds, not with Hypothesis' deadline.
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
 from hypothesis import HealthCheck, settings
 from paths import PATIENTS
@@ -21,6 +24,11 @@ pytest_plugins = ["required_layers", "rosproc"]
 
 settings.register_profile("exo", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("exo")
+
+# can_driver records its last clean-shutdown pose beside the device file; the tests drive it
+# with the repository's config/exoskeleton.yaml, so the suite's pose files go to a directory of
+# its own (inherited by every node process and the test VM), never into the source tree.
+os.environ.setdefault("EXO_ROS_POSE_DIR", tempfile.mkdtemp(prefix="exo_ros_pose_"))
 
 
 @pytest.fixture(scope="session")

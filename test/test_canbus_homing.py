@@ -68,9 +68,13 @@ def test_non_finite_poses_raise(bad):
         check_homing(0.0, bad, 6.0)
 
 
-def test_pose_file_round_trip(tmp_path):
+def test_pose_file_round_trip(tmp_path, monkeypatch):
+    monkeypatch.delenv("EXO_ROS_POSE_DIR", raising=False)
     path = pose_path_for(tmp_path / "exoskeleton.yaml")
-    assert path == tmp_path / "exoskeleton.last_pose.yaml"
+    assert path == tmp_path / "exoskeleton.last_pose.yaml"  # beside the device file
+    monkeypatch.setenv("EXO_ROS_POSE_DIR", str(tmp_path / "state"))
+    assert pose_path_for(tmp_path / "exoskeleton.yaml") == (
+        tmp_path / "state" / "exoskeleton.last_pose.yaml")
     assert read_shutdown_pose(path) is None  # no file yet: nothing to compare
     when = datetime.datetime(2026, 12, 17, 12, 0, tzinfo=datetime.timezone.utc)
     write_shutdown_pose(path, {"knee": 0.31, "ankle": -0.02}, when)

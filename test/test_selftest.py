@@ -123,9 +123,11 @@ def make_motors(channel):
 
 
 @pytest.fixture
-def selftest(channel, monkeypatch, capsys):
+def selftest(channel, monkeypatch, capsys, tmp_path):
     """``selftest(motors, *args, operator=True)`` runs `exo_can selftest --json`:
-    (exit status, {(joint, check): row}, the whole report)."""
+    (exit status, {(joint, check): row}, the whole report). No shutdown pose on file unless a
+    test writes one (a pose directory of its own)."""
+    monkeypatch.setenv("EXO_ROS_POSE_DIR", str(tmp_path / "poses"))
     def run(motors, *extra, operator=True):
         if operator:
             monkeypatch.setattr(exo_can, "operator_mover", lambda: motors.mover)

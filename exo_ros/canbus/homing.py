@@ -129,12 +129,19 @@ def check_homing(stored: float, measured: float, gear: float, *, joint: str = "j
     return HomingProblem(joint, stored, measured, int(k), revolution)
 
 
+#: Environment variable naming a directory for the pose files instead of beside the device
+#: file (a read-only lab configuration; the test suite, which must not write into the source).
+POSE_DIR_ENV = "EXO_ROS_POSE_DIR"
+
+
 def pose_path_for(device_file: str | Path) -> Path:
     """The pose file beside a device file: ``config/exoskeleton.yaml`` →
-    ``config/exoskeleton.last_pose.yaml``.
+    ``config/exoskeleton.last_pose.yaml``; in ``$EXO_ROS_POSE_DIR`` when that is set.
     """
     path = Path(device_file)
-    return path.with_name(path.stem + POSE_FILE_SUFFIX)
+    name = path.stem + POSE_FILE_SUFFIX
+    directory = os.environ.get(POSE_DIR_ENV)
+    return Path(directory) / name if directory else path.with_name(name)
 
 
 def write_shutdown_pose(path: str | Path, pose: Mapping[str, float],

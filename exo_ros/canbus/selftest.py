@@ -28,16 +28,18 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand, MotorError
+from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand
 from exo_ros.canbus.homing import check_homing, joint_revolution
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, to_message
+from exo_ros.canbus.tools import error_name
 
 if TYPE_CHECKING:
     import can
 
 __all__ = [
     "CHECKS",
+    "CONFIGURE_CHECKS",
     "MOVE_INSTRUCTIONS",
     "CheckResult",
     "Mover",
@@ -60,6 +62,12 @@ class Verdict(str, enum.Enum):
 #: Check names, in the order they run per motor.
 CHECKS = ("answers", "reply latency", "position in range", "pose since shutdown", "temperature",
           "error byte", "velocity scaling", "sign", "host-silence timeout")
+
+#: The checks the driver runs at every configure (exo_ros.nodes.can_driver): those that need no
+#: operator and command no torque, so they are safe with the patient in the device (the pose
+#: since shutdown is the driver's own check, with the same `check_homing`).
+CONFIGURE_CHECKS = ("answers", "reply latency", "position in range", "temperature",
+                    "error byte")
 
 #: What the operator is asked to do per joint: the anatomical positive direction.
 MOVE_INSTRUCTIONS = {
@@ -225,7 +233,8 @@ class _MotorTest:
 
     def __init__(self, joint: str, m: JointMotorMap, session: _Session,
                  options: SelftestOptions, mover: Mover | None, stored_pose: float | None,
-                 sleep: Callable[[float], None]) -> None:
+                 sleep: Callable[[float], None], checks: frozenset[str] = frozenset(CHECKS)
+                 ) -> None:
         self.joint = joint
         self.m = m
         self.s = session
@@ -233,6 +242,7 @@ class _MotorTest:
         self.mover = mover
         self.stored_pose = stored_pose
         self.sleep = sleep
+        self.checks = checks
         self.results: list[CheckResult] = []
 
     def add(self, check: str, verdict: Verdict, measured: str, action: str = "",
@@ -261,11 +271,13 @@ class _MotorTest:
             self.position(first.feedback)
             self.homing(first.feedback)
             self.temperature_and_error(first.feedback)
-            self.motion()
-            self.host_silence()
+            if {"velocity scaling", "sign"} & self.checks:
+                self.motion()
+            if "host-silence timeout" in self.checks:
+                self.host_silence()
         finally:
             self.s.release()
-        return self.results
+        return [r for r in self.results if r.check in self.checks]
 
     # ----- checks -----------------------------------------------------------------------------
 
@@ -376,10 +388,7 @@ class _MotorTest:
         if code is None:
             self.add("error byte", Verdict.SKIP, "not reported (6-byte replies)")
             return
-        try:
-            name = MotorError(code).name
-        except ValueError:
-            name = f"UNKNOWN({code})"
+        name = error_name(code, self.m.spec.firmware)
         ok = code == 0
         self.add("error byte", Verdict.PASS if ok else Verdict.FAIL, f"{code} ({name})",
                  "" if ok else "clear the cause (supply voltage, wiring, encoder), power-cycle "
@@ -490,22 +499,29 @@ def run_selftest(
     mover: Mover | None = None,
     stored_pose: Mapping[str, float] | None = None,
     joints: Iterable[str] | None = None,
+    checks: Iterable[str] | None = None,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
 ) -> list[CheckResult]:
-    """Run every check on each joint's motor in turn; returns the table's rows.
+    """Run every check (or only `checks`, names from `CHECKS`) on each joint's motor in turn;
+    returns the table's rows.
 
     ``stored_pose`` is the last clean shutdown's joint pose (rad), see
     :mod:`exo_ros.canbus.homing`. The motors must not be driven by anyone else (the CLI checks
     the bus is quiet first); each is left with a zero command and out of motor mode.
     """
     options = options or SelftestOptions()
+    wanted = frozenset(CHECKS if checks is None else checks)
+    unknown = sorted(wanted - set(CHECKS))
+    if unknown:
+        raise ValueError(f"unknown self-test check(s) {unknown}; known: {', '.join(CHECKS)}")
     results: list[CheckResult] = []
     for joint in (motors if joints is None else joints):
         m = motors[joint]
         session = _Session(bus, protocol, m.can_id, options, clock)
         stored = None if stored_pose is None else stored_pose.get(joint)
-        results.extend(_MotorTest(joint, m, session, options, mover, stored, sleep).run())
+        results.extend(_MotorTest(joint, m, session, options, mover, stored, sleep,
+                                  wanted).run())
     return results
 
 

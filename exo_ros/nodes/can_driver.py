@@ -45,6 +45,8 @@ from exo_ros.canbus.homing import (
     read_shutdown_pose,
     write_shutdown_pose,
 )
+from exo_ros.canbus.protocol import MotorProtocol
+from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, run_selftest
 from exo_ros.device import Device
 from exo_ros.nodes.common import (
     STATE_QOS,
@@ -313,6 +315,7 @@ class CanDriverNode(LifecycleNode):
         try:
             self.driver.check_motors()
             self._check_homing()
+            self._bring_up_checks(protocol)
         except CanbusError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             self.driver.close()
@@ -393,6 +396,30 @@ class CanDriverNode(LifecycleNode):
             p = problems[0]
             raise CanbusError(f"{p.message} ({self.pose_file}); "
                               f"{p.recovery(self.device.motors[p.joint].can_id)}")
+
+    def _bring_up_checks(self, protocol: MotorProtocol) -> None:
+        """The bring-up self-test's checks that need no operator and no torque (exo_ros.canbus.
+        selftest.CONFIGURE_CHECKS): the same code as `exo_can selftest`. A reply slower than
+        half the reply_timeout would trip the driver's watchdog in use: that is the limit here.
+        Raises CanbusError naming every failed check and what to do.
+        """
+        p = self.params
+        options = SelftestOptions(
+            reply_timeout_s=p["startup_timeout"], latency_samples=5,
+            max_latency_ms=0.5e3 * p["reply_timeout"],
+            temperature_min_c=p["temperature_startup_min_c"],
+            temperature_max_c=p["temperature_startup_max_c"])
+        results = run_selftest(self.driver.bus, self.device.motors, protocol, options,
+                               checks=CONFIGURE_CHECKS)
+        failed = [r for r in results if r.verdict is Verdict.FAIL]
+        if failed:
+            raise CanbusError("bring-up check failed: " + "; ".join(
+                f"{r.joint} (id {r.motor_id}) {r.check}: {r.measured}"
+                + (f" -> {r.action}" if r.action else "") for r in failed))
+        latency = [r for r in results if r.check == "reply latency" and r.value is not None]
+        self.get_logger().info(
+            "bring-up checks passed (" + ", ".join(CONFIGURE_CHECKS) + "); reply latency "
+            + ", ".join(f"{r.joint} {r.value:.1f} ms" for r in latency))
 
     def _record_shutdown_pose(self) -> None:
         """At a clean stop (no fault, every motor answering) write the pose for the next

@@ -419,6 +419,8 @@ def venv_env(**extra: str) -> dict[str, str]:
     env = {"PATH": f"{Path(sys.executable).parent}:{BASE_PATH}", "PYTHONUNBUFFERED": "1"}
     if sys.prefix != sys.base_prefix:
         env["VIRTUAL_ENV"] = sys.prefix
+    if os.environ.get("EXO_ROS_POSE_DIR"):  # the suite keeps pose files out of the source
+        env["EXO_ROS_POSE_DIR"] = os.environ["EXO_ROS_POSE_DIR"]
     env.update(extra)
     return env
 
