@@ -55,12 +55,15 @@ class ClosedLoop:
     leg `delay` ticks later (driver cycle, DDS, motor), the plant integrates at 1 kHz.
 
     `tick_times` (optional) overrides the controller's tick instants, for a loaded host.
+    `patient` (optional, an `exo_ros.sim.patient.SimulatedPatient` on the plant's leg): its
+    intent is the master's sample (with the master's estimated acceleration) at every tick, and
+    its voluntary torque is added to the motor torque at every plant step.
     """
 
     PLANT_DT = 0.001
 
-    def __init__(self, core, plant, q0, *, period, delay=1):
-        self.core, self.plant = core, plant
+    def __init__(self, core, plant, q0, *, period, delay=1, patient=None):
+        self.core, self.plant, self.patient = core, plant, patient
         self.q, self.qd = tuple(q0), (0.0, 0.0)
         self.period, self.delay = period, delay
         self.master, self.slave = JointSample(), JointSample()
@@ -86,12 +89,19 @@ class ClosedLoop:
                 sample = master(t)
                 if sample is not None:
                     self.master.set(t, *sample)
+                    if self.patient is not None:
+                        m = self.master
+                        self.patient.set_intent(t, m.position, m.velocity, m.acceleration)
                 result = self.core.step(t, self.master, self.slave, estop(t))
                 self._pending.append((t + lag, result.torque))
                 self.trace.append((t, self.q, self.qd, result.torque, result))
             while self._pending and self._pending[0][0] <= t + 1e-9:
                 self.applied = self._pending.popleft()[1]
-            self.q, self.qd = self.plant.step(self.q, self.qd, self.applied, self.PLANT_DT)
+            tau = self.applied
+            if self.patient is not None:
+                own = self.patient.torque(t, self.q, self.qd)
+                tau = (tau[0] + own[0], tau[1] + own[1])
+            self.q, self.qd = self.plant.step(self.q, self.qd, tau, self.PLANT_DT)
             self.t = t + self.PLANT_DT
         return self
 

@@ -6,6 +6,8 @@ Modes (τ per joint, Ĝ = the patient model's gravity torque, f = gravity fracti
     GRAVITY  τ = f Ĝ(q)                                   transparent: the leg feels weightless
     FOLLOW   τ = f Ĝ(q) + Kp (q_m − q) + Kd (q̇_m − q̇) [+ M(q) q̈_m + V(q, q̇_m)]
     HOLD     τ = f Ĝ(q) + Kp (q_hold − q) − Kd q̇          q_hold captured when HOLD is entered
+    ASSIST   as FOLLOW with Kp, Kd set per tick by the caller (`set_assist_gains`): the
+             assist-as-needed stiffness of `exo_ros.control.assist`, capped like Kp and Kd
 
 The optional feedforward uses the master's velocity and acceleration estimate (not the slave's
 noisy ones) and includes the model's viscous friction. Everything here may produce NaN from NaN
@@ -64,6 +66,11 @@ class Mode(IntEnum):
     GRAVITY = 1
     FOLLOW = 2
     HOLD = 3
+    ASSIST = 4  # FOLLOW with the adaptive (assist-as-needed) stiffness
+
+
+#: Modes that track the master (engagement blend, master-stale fallback, tracking watchdog).
+TRACKING_MODES = (Mode.FOLLOW, Mode.ASSIST)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +111,8 @@ class Controller:
     motion, and the reference velocity and acceleration of a clipped joint are zeroed.
     """
 
-    __slots__ = ("_gains", "_hold", "_kd_cap", "_kp_cap", "_leg", "_limits", "_mode")
+    __slots__ = ("_assist_kd", "_assist_kp", "_gains", "_hold", "_kd_cap", "_kp_cap", "_leg",
+                 "_limits", "_mode")
 
     def __init__(
         self,
@@ -122,6 +130,8 @@ class Controller:
         self._hold = (0.0, 0.0)
         self._kd_cap = (math.inf, math.inf)
         self._kp_cap = (math.inf, math.inf)
+        self._assist_kp = self._gains.kp
+        self._assist_kd = self._gains.kd
 
     @property
     def mode(self) -> Mode:
@@ -170,17 +180,32 @@ class Controller:
         """
         self._kp_cap = (float(cap[0]), float(cap[1]))
 
+    def set_assist_gains(self, kp: Sequence[float], kd: Sequence[float]) -> None:
+        """The (knee, ankle) stiffness and damping ASSIST applies (before the caps): the caller
+        adapts them (`exo_ros.control.assist`) and keeps them within MAX_KP / MAX_KD.
+        """
+        self._assist_kp = (float(kp[0]), float(kp[1]))
+        self._assist_kd = (float(kd[0]), float(kd[1]))
+
+    def clip_reference(self, q_ref: Sequence[float]) -> tuple[float, float]:
+        """`q_ref` clipped into the reference range: the pose FOLLOW and ASSIST really track."""
+        return self._clip(q_ref[0], q_ref[1])
+
     @property
     def applied_kp(self) -> tuple[float, float]:
-        """The stiffness gains in effect: the configured kp, capped by `set_stiffness_cap`."""
-        kp0, kp1 = self._gains.kp
+        """The stiffness gains in effect: the configured kp (in ASSIST the adaptive one),
+        capped by `set_stiffness_cap`.
+        """
+        kp0, kp1 = self._assist_kp if self._mode == Mode.ASSIST else self._gains.kp
         c0, c1 = self._kp_cap
         return (kp0 if kp0 < c0 else c0), (kp1 if kp1 < c1 else c1)
 
     @property
     def applied_kd(self) -> tuple[float, float]:
-        """The damping gains in effect: the configured kd, capped by `set_damping_cap`."""
-        kd0, kd1 = self._gains.kd
+        """The damping gains in effect: the configured kd (in ASSIST the adaptive one), capped
+        by `set_damping_cap`.
+        """
+        kd0, kd1 = self._assist_kd if self._mode == Mode.ASSIST else self._gains.kd
         c0, c1 = self._kd_cap
         return (kd0 if kd0 < c0 else c0), (kd1 if kd1 < c1 else c1)
 
@@ -213,7 +238,8 @@ class Controller:
     ) -> tuple[float, float]:
         """(knee, ankle) torques (N·m) for measured q, q̇ and the master's q_m, q̇_m, q̈_m.
 
-        `q_ref`, `qd_ref`, `qdd_ref` are used in FOLLOW only (HOLD uses its own pose).
+        `q_ref`, `qd_ref`, `qdd_ref` are used in FOLLOW and ASSIST only (HOLD uses its own
+        pose).
         """
         mode = self._mode
         if mode == Mode.OFF:
@@ -235,7 +261,7 @@ class Controller:
         if mode == Mode.HOLD:
             h0, h1 = self._hold
             return g0 + kp0 * (h0 - q0) - kd0 * qd0, g1 + kp1 * (h1 - q1) - kd1 * qd1
-        # FOLLOW
+        # FOLLOW, ASSIST
         r0, r1 = q_ref
         v0, v1 = qd_ref
         a0, a1 = (0.0, 0.0) if qdd_ref is None else qdd_ref

@@ -18,6 +18,9 @@ unit test:
   stale or lost) the stop is *category 0*: zero torque in the same tick;
 * **slave data lost** — stale for longer than `state_lost_time` latches STATE_LOST (a short
   gap only zeroes torque until fresh data, and the torque ramps in again);
+* **assist-as-needed** — ASSIST is FOLLOW (same engagement, fallback, stops, ramp) with the
+  stiffness of `exo_ros.control.assist`: restarted at kp_max on every (re-)entry, adapted only
+  while torque is fully on, the engagement complete and no stop or stale data, else held;
 * **rate-aware gains** — the damping the loop applies (controller kd and the safety layer's
   soft-limit damper) is capped for the period the loop *achieves*, not only the nominal one: a
   loaded host that halves the rate must not turn a stable damper into an oscillator.
@@ -32,10 +35,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
+from exo_ros.control.assist import AssistAdaptation, AssistSettings, damping_for
 from exo_ros.control.engage import EngageBlend
 from exo_ros.control.law import (
+    MAX_KD,
     MAX_SAMPLED_DAMPING,
     MAX_SAMPLED_STIFFNESS,
+    TRACKING_MODES,
     ControlGains,
     Controller,
     Mode,
@@ -212,9 +218,11 @@ class ControlCore:
         settings: ControlSettings | None = None,
         *,
         inertia: tuple[float, float] | None = None,
+        assist: AssistSettings | None = None,
     ) -> None:
         """`inertia`: the smallest (knee, ankle) inertia the joints see (kg·m²), for the
-        rate-aware damping cap; default: the leg's over the patient's ankle range.
+        rate-aware damping cap; default: the leg's over the patient's ankle range. `assist`:
+        the bound and speed of ASSIST's adaptation (default `AssistSettings()`).
         """
         self.leg = leg
         self.controller = controller
@@ -230,6 +238,8 @@ class ControlCore:
             [(j.soft.soft_lower + REFERENCE_INSET, j.soft.soft_upper - REFERENCE_INSET)
              for j in safety.joints])
         self.engage = EngageBlend(self.settings.engage_time)
+        self.assist = AssistAdaptation(assist)
+        self._stiffness_cap = (math.inf, math.inf)  # this tick's rate-aware kp cap
         self.requested_mode = Mode.OFF
         self.mode = Mode.OFF
         self.fallback_active = False
@@ -255,6 +265,10 @@ class ControlCore:
     def set_gains(self, gains: ControlGains) -> None:
         """New gains (validated by ControlGains)."""
         self.controller.set_gains(gains)
+
+    def set_assist(self, settings: AssistSettings) -> None:
+        """New assist bound or speed (validated by AssistSettings); K is kept, clamped into it."""
+        self.assist.set_settings(settings)
 
     def reset(self, estop: bool) -> tuple[bool, str]:
         """Clear latched faults (refused while the e-stop is pressed); torque ramps in again."""
@@ -307,7 +321,7 @@ class ControlCore:
         q_ref: tuple[float, float] | None = None
         qd_ref = (0.0, 0.0)
         qdd_ref = None
-        if mode == Mode.FOLLOW:
+        if mode in TRACKING_MODES:
             q_ref, qd_ref = master.position, master.velocity
             qdd_ref = master.acceleration
             if self._torque_off:
@@ -318,6 +332,10 @@ class ControlCore:
         elif mode == Mode.HOLD:
             q_ref = self.controller.hold_pose
         self._cap_damping()
+        if mode == Mode.ASSIST:
+            if self._torque_off:
+                self.assist.restart(self._stiffness_cap)  # (re-)entry: full guidance
+            self._apply_assist_gains()
         tau = self.controller.compute(q, qd, q_ref or q, qd_ref, qdd_ref) if finite_q \
             else (0.0, 0.0)
         enable = mode != Mode.OFF and self._enable_latch and self._stop == StopCategory.NONE
@@ -326,7 +344,7 @@ class ControlCore:
         lost = slave.seen and state_age > self.settings.state_lost_time
         out = self.safety.step(
             now, tau, q, qd, q_ref, enable=enable, estop=estop,
-            master_age=master.age(now) if mode == Mode.FOLLOW else 0.0,
+            master_age=master.age(now) if mode in TRACKING_MODES else 0.0,
             state_age=state_age, state_lost=lost)
         torque = out.torque
         new_faults = out.faults & ~self._logged_faults
@@ -348,6 +366,8 @@ class ControlCore:
         self._torque_off = out.ramp == 0.0
         if 0.0 < out.ramp < 1.0:
             self.engage.postpone(now)
+        if mode == Mode.ASSIST:
+            self._adapt(now, out, q, q_ref)
         result = TickResult(torque, out, mode, q_ref, self._stop, tuple(events))
         self.last = result
         return result
@@ -372,23 +392,47 @@ class ControlCore:
         period = self._period_estimate
         self.controller.set_damping_cap(tuple(
             MAX_SAMPLED_DAMPING * i / period for i in self.inertia))
-        self.controller.set_stiffness_cap(tuple(
-            MAX_SAMPLED_STIFFNESS * i / (period * period) for i in self.inertia))
+        i0, i1 = self.inertia
+        self._stiffness_cap = (MAX_SAMPLED_STIFFNESS * i0 / (period * period),
+                               MAX_SAMPLED_STIFFNESS * i1 / (period * period))
+        self.controller.set_stiffness_cap(self._stiffness_cap)
         self.safety.set_period(self._period_estimate)
 
+    def _apply_assist_gains(self) -> None:
+        """ASSIST's kp and kd for this tick: the adapted stiffness, the damping that keeps the
+        follow gains' damping ratio (`damping_for`); the controller caps both for the period.
+        """
+        k0, k1 = self.assist.kp
+        (r0, r1), (d0, d1) = self.controller.gains.kp, self.controller.gains.kd
+        self.controller.set_assist_gains(
+            (k0, k1), (damping_for(k0, r0, d0, MAX_KD[0]), damping_for(k1, r1, d1, MAX_KD[1])))
+
+    def _adapt(self, now: float, out: SafetyOutput, q: tuple[float, float],
+               q_ref: tuple[float, float] | None) -> None:
+        """Adapt ASSIST's stiffness on this tick's error, only while it is the law that acts:
+        torque fully on (ramp complete), the engagement over, no fault, stop or stale data.
+        """
+        if (q_ref is None or self._stop != StopCategory.NONE or out.faults or not out.torque_on
+                or out.ramp < 1.0 or self.engage.progress(now) < 1.0
+                or out.warnings & (SafetyWarning.STATE_TIMEOUT | SafetyWarning.MASTER_TIMEOUT)):
+            self.assist.freeze()
+            return
+        r0, r1 = self.controller.clip_reference(q_ref)
+        self.assist.update(now, (r0 - q[0], r1 - q[1]), self._stiffness_cap)
+
     def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:
-        """The requested mode, or the fallback while master data is stale (FOLLOW only)."""
+        """The requested mode, or the fallback while master data is stale (FOLLOW, ASSIST)."""
         want = self.requested_mode
         stale = not master.age(now) <= self.safety.config.master_timeout
-        if want == Mode.FOLLOW and stale:
+        if want in TRACKING_MODES and stale:
             want = self.settings.fallback_mode
             if not self.fallback_active:
                 events.append(TickEvent(
                     "warning", f"master data stale: fallback to {want.name.lower()}"))
             self.fallback_active = True
-        elif self.fallback_active and (not stale or want != Mode.FOLLOW):
+        elif self.fallback_active and (not stale or want not in TRACKING_MODES):
             self.fallback_active = False
-            if want == Mode.FOLLOW:
+            if want in TRACKING_MODES:
                 events.append(TickEvent("info", "master data fresh again: following"))
         return want
 
