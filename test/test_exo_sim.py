@@ -137,3 +137,27 @@ def test_a_slow_rate_runs_with_damping_it_can_hold(tmp_path):
     assert "the default ankle kd would ring on this patient: gains.ankle.kd 0.516" in out, out
     progress = [line for line in out.splitlines() if "/6 s] " in line]
     assert progress and all("faults none" in line for line in progress), out
+
+
+def test_an_assist_session_reports_the_assistance_it_applies(tmp_path):
+    """`--mode assist`: the controller's "exo_controller: control" status carries
+    assist_kp.knee / assist_kp.ankle (N·m/rad) whenever it is in assist, inside the default
+    bound [kp_min, kp_max] = [5, 40] / [1, 10], and in no other mode. How far the stiffness
+    falls depends on the rate this host achieves (test_control_assist.py measures the law in
+    simulated time); that it is reported must hold at any rate."""
+    proc = exo_sim("--mode", "assist", "--duration", "6", "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    assert "/6 s] assist" in out and "assist kp " in out, out
+    from exo_ros.recording.session import load_session
+
+    control = [dict(st.values) for st in load_session(tmp_path / "bag").statuses
+               if st.name == "exo_controller: control"]
+    assisting = [v for v in control if v["mode"] == "assist"]
+    assert assisting, control[-3:]
+    for values in assisting:
+        knee, ankle = float(values["assist_kp.knee"]), float(values["assist_kp.ankle"])
+        assert 5.0 <= knee <= 40.0 and 1.0 <= ankle <= 10.0, values
+    assert not any("assist_kp.knee" in v for v in control if v["mode"] != "assist")
+    knee = json.loads((tmp_path / "metrics.json").read_text())["joints"]["knee"]
+    assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9

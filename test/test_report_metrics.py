@@ -242,3 +242,20 @@ def test_following_needs_both_neighbouring_controller_statuses_to_say_so():
     assert following_mask(statuses, t.astype(np.int64)).tolist() == [
         False, True, False, False, True, False, False, False]
     assert not following_mask([], t.astype(np.int64)).any()  # a bag without the controller
+
+
+def test_the_assist_mode_counts_as_following_the_master():
+    """Assist-as-needed tracks the master like follow (with less guidance): its tracking error
+    is the figure of interest; hold (a fallback) and gravity are not following."""
+    from exo_ros.recording.metrics import following_mask
+    from exo_ros.recording.session import StatusSample
+
+    def status(t, mode):
+        values = {"mode": mode, "ramp": "1.00", "engage": "1.00"}
+        return StatusSample(round(t * 1e9), "exo_controller: control", OK, "",
+                            tuple(values.items()))
+
+    statuses = [status(0.0, "assist"), status(1.0, "assist"), status(2.0, "hold"),
+                status(3.0, "gravity"), status(4.0, "gravity")]
+    t = (np.array([0.5, 1.5, 2.5, 3.5]) * 1e9).astype(np.int64)
+    assert following_mask(statuses, t).tolist() == [True, False, False, False]

@@ -1,6 +1,6 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
-    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off]
+    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist]
             [--firmware legacy|v3] [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
@@ -31,7 +31,7 @@ from exo_ros.patient import ConfigError, load_patient_file
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
-MODES = ("follow", "gravity", "hold", "off")
+MODES = ("follow", "gravity", "hold", "off", "assist")
 #: Watchdog timeouts (s) of the simulated session: four nodes and a recorder share one process
 #: on a possibly busy host, whose pauses of 100–150 ms (measured on the 2-core CI class of
 #: machine) would otherwise drop the simulated leg every few sessions. On hardware the nodes'
@@ -285,10 +285,14 @@ def _print_progress(t: float, duration: float, controller: Any) -> None:
     ref, meas = controller.master.position, controller.slave.position
     out = controller.last_output
     torque = out.torque if out is not None else (math.nan, math.nan)
+    assist = ""
+    if controller.mode.name == "ASSIST":
+        kp = controller.controller.applied_kp
+        assist = f"  assist kp {kp[0]:.1f} {kp[1]:.1f} N·m/rad"
     print(f"[{t:5.1f}/{duration:g} s] {controller.mode.name.lower():7s} knee ref "
           f"{deg(ref[0]):6.1f}° meas {deg(meas[0]):6.1f}° err {deg(ref[0] - meas[0]):+5.1f}°  "
           f"ankle ref {deg(ref[1]):5.1f}° meas {deg(meas[1]):5.1f}°  τ {torque[0]:+6.2f} "
-          f"{torque[1]:+5.2f} N·m  faults {controller.fault_names()}", flush=True)
+          f"{torque[1]:+5.2f} N·m{assist}  faults {controller.fault_names()}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

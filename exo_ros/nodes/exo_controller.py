@@ -4,6 +4,8 @@ Subscribes /master/joint_states (reference) and /slave/joint_states (measured), 
 /slave/joint_commands (effort, N·m) at `rate_hz` and /diagnostics. The law is
 τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`); every
 torque then passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
+Mode `assist` is follow with the assist-as-needed stiffness (`exo_ros.control.assist`) between
+`assist.kp_min.<joint>` and `assist.kp_max.<joint>`; diagnostics then report `assist_kp.<joint>`.
 The patient's model is built once at start-up; changing patient means restarting the node.
 """
 
@@ -12,17 +14,25 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
+from exo_ros.control.assist import (
+    ERROR_DEADBAND_RANGE,
+    ERROR_GAIN_RANGE,
+    FORGETTING_TIME_RANGE,
+    AssistSettings,
+)
 from exo_ros.control.engage import MAX_ENGAGE_TIME
-from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
+from exo_ros.control.law import MAX_KD, MAX_KP, TRACKING_MODES, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.tick import (
     MAX_STOP_TIME,
@@ -50,7 +60,29 @@ from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD}
+MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD,
+         "assist": Mode.ASSIST}
+#: The assist-as-needed parameters (`exo_ros.control.assist`), checked together.
+ASSIST_PARAMS = (*(f"assist.{bound}.{j}" for bound in ("kp_min", "kp_max") for j in JOINT_NAMES),
+                 "assist.forgetting_time", "assist.error_gain", "assist.error_deadband")
+
+
+def assist_settings_from(values: Mapping[str, Any]) -> AssistSettings:
+    """The assist settings from the node's parameter values (`ASSIST_PARAMS`); ValueError
+    names what is wrong, e.g. a kp_min above its kp_max.
+    """
+    def number(name: str) -> float:
+        value = values[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name} {value!r} must be a number")
+        return float(value)
+
+    return AssistSettings(
+        kp_min=tuple(number(f"assist.kp_min.{j}") for j in JOINT_NAMES),
+        kp_max=tuple(number(f"assist.kp_max.{j}") for j in JOINT_NAMES),
+        forgetting_time=number("assist.forgetting_time"),
+        error_gain=number("assist.error_gain"),
+        error_deadband=number("assist.error_deadband"))
 
 
 def controller_params(kd_check: Callable[[int, float], str] | None = None
@@ -64,7 +96,8 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
     specs = [
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
         ParamSpec("mode", "follow", "off | gravity (transparent) | follow (master-slave) | "
-                  "hold (hold the current pose)", choices=tuple(MODES), dynamic=True),
+                  "hold (hold the current pose) | assist (follow with assist-as-needed "
+                  "stiffness)", choices=tuple(MODES), dynamic=True),
         ParamSpec("gravity_fraction", 1.0, "fraction of the model's gravity torque applied",
                   (0.0, 1.0), dynamic=True),
         ParamSpec("feedforward", False, "add the model's inertial/Coriolis torque of the "
@@ -94,6 +127,18 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   read_only=True),
         heartbeat_param(),
     ]
+    assist = AssistSettings()
+    specs += [
+        ParamSpec("assist.forgetting_time", assist.forgetting_time, "s: assist mode: with "
+                  "no error above the deadband the stiffness decays to kp_min with this time "
+                  "constant", FORGETTING_TIME_RANGE, dynamic=True),
+        ParamSpec("assist.error_gain", assist.error_gain, "1/(rad·s): assist mode: share of "
+                  "kp_max − kp_min added per second per rad of error above the deadband; a "
+                  "patient who needs guidance settles at a mean absolute error ≤ error_deadband + "
+                  "1/(error_gain·forgetting_time)", ERROR_GAIN_RANGE, dynamic=True),
+        ParamSpec("assist.error_deadband", assist.error_deadband, "rad: assist mode: tracking "
+                  "error that adds no guidance", ERROR_DEADBAND_RANGE, dynamic=True),
+    ]
     defaults = ControlGains()
     stop_damping = ControlSettings().stop_damping
     for i, joint in enumerate(JOINT_NAMES):
@@ -109,6 +154,12 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                       SafetyConfig.TRACKING_BOUND, read_only=True),
             ParamSpec(f"stop_damping.{joint}", stop_damping[i], f"{joint} damping of the "
                       "controlled stop, N·m·s/rad", (0.1, 50.0), read_only=True),
+            ParamSpec(f"assist.kp_min.{joint}", assist.kp_min[i], f"{joint} stiffness the "
+                      "assist mode decays to when the patient follows, N·m/rad (≤ kp_max)",
+                      (0.0, MAX_KP[i]), dynamic=True),
+            ParamSpec(f"assist.kp_max.{joint}", assist.kp_max[i], f"{joint} stiffness the "
+                      "assist mode starts from and never exceeds, N·m/rad (≥ kp_min; the "
+                      "rate-aware cap applies too)", (0.0, MAX_KP[i]), dynamic=True),
         ]
     return specs
 
@@ -151,6 +202,10 @@ class ExoControllerNode(Node):
         self.period = 1.0 / self._declared_rate()
         self.params = DeclaredParameters(self, controller_params(self._kd_reason))
         p = self.params
+        try:
+            assist = assist_settings_from(p.values)
+        except ValueError as exc:
+            raise ConfigError(f"node exo_controller: parameter {exc}") from None
         if not p["state_lost_time"] > p["state_timeout"]:
             raise ConfigError(
                 f"node exo_controller: state_lost_time {p['state_lost_time']:g} s must exceed "
@@ -168,7 +223,7 @@ class ExoControllerNode(Node):
             engage_time=p["engage_time"], state_lost_time=p["state_lost_time"],
             stop_time=p["stop_time"],
             stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES)),
-            inertia=self.inertia)
+            inertia=self.inertia, assist=assist)
         self.core.request_mode(MODES[p["mode"]])
         self.master = JointSample()
         self.slave = JointSample()
@@ -185,6 +240,7 @@ class ExoControllerNode(Node):
         self._soft_ranges = [(j.soft.soft_lower, j.soft.soft_upper) for j in self.safety.joints]
         self._last_tick = math.nan
         self.params.on_change.append(self._on_params)
+        self.add_on_set_parameters_callback(self._check_assist)
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
@@ -232,8 +288,21 @@ class ExoControllerNode(Node):
         """The mode the operator asked for."""
         return self.core.requested_mode
 
+    def _check_assist(self, params: list[Parameter]) -> SetParametersResult:
+        """A run-time change of the assist bound is checked as a whole (kp_min ≤ kp_max)."""
+        proposed = {p.name: p.value for p in params if p.name in ASSIST_PARAMS}
+        if not proposed:
+            return SetParametersResult(successful=True)
+        try:
+            assist_settings_from({**self.params.values, **proposed})
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
     def _on_params(self, changed: dict[str, Any]) -> None:
         self.core.set_gains(self._gains())
+        if any(name in ASSIST_PARAMS for name in changed):
+            self.core.set_assist(assist_settings_from(self.params.values))
         if "mode" in changed:
             self.core.request_mode(MODES[changed["mode"]])
             self.get_logger().info(f"mode → {changed['mode']}")
@@ -342,7 +411,7 @@ class ExoControllerNode(Node):
             "faults": out.faults.name if out and out.faults else "none",
             "warnings": out.warnings.name if out and out.warnings else "none",
             "ramp": f"{out.ramp:.2f}" if out else "0",
-            "engage": f"{self.core.engage.progress(now):.2f}" if self.mode == Mode.FOLLOW
+            "engage": f"{self.core.engage.progress(now):.2f}" if self.mode in TRACKING_MODES
             else "n/a",
             "rate_hz": f"{len(ticks):.0f}",
             "max_period_ms": f"{max(periods) * 1e3:.2f}" if periods else "n/a",
@@ -351,6 +420,9 @@ class ExoControllerNode(Node):
             "estop": str(self.estop),
             **self._master_age_values(now),
         }
+        if self.mode == Mode.ASSIST:  # the stiffness the assist mode applies now, N·m/rad
+            for name, kp in zip(JOINT_NAMES, self.controller.applied_kp, strict=True):
+                values[f"assist_kp.{name}"] = f"{kp:.2f}"
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr.status.append(status)
         arr.status.append(self._saturation_status(out))
@@ -373,7 +445,7 @@ class ExoControllerNode(Node):
     def _saturation_status(self, out: Any) -> DiagnosticStatus:
         """Saturation is reported, not hidden: where the model says a pose cannot be held."""
         status = DiagnosticStatus(name="exo_controller: torque", hardware_id="exo_controller")
-        ref = self.master.position if self.mode == Mode.FOLLOW else self.slave.position
+        ref = self.master.position if self.mode in TRACKING_MODES else self.slave.position
         lines = []
         level = OK
         if all(math.isfinite(v) for v in ref):

@@ -14,8 +14,8 @@ Definitions (SI units, angles in rad; the report shows degrees):
 - RMS = sqrt(mean(e²)), max = max |e| over the samples kept.
 - RMS while following: the same over the samples at which exo_controller reported (its
   "exo_controller: control" diagnostics, before and after the sample) that it was following
-  the master at full torque with its engagement complete: level OK, mode follow, ramp and
-  engage 1.00. The whole-session RMS includes the engagement from the seated rest pose and
+  the master at full torque with its engagement complete: level OK, mode follow or assist,
+  ramp and engage 1.00. The whole-session RMS includes the engagement from the seated rest pose and
   every fault, which are not tracking; NaN when the bag has no such diagnostics.
 - torque: peak = max |τ|, RMS = sqrt(mean(τ²)) of the commanded effort.
 - time in saturation: each command sample holds until the next one (at most `max_gap`, the last
@@ -229,7 +229,7 @@ def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, b
 
 def _following(status: StatusSample) -> bool:
     values = dict(status.values)
-    return (status.level == 0 and values.get("mode") == "follow"
+    return (status.level == 0 and values.get("mode") in ("follow", "assist")
             and values.get("ramp") == "1.00" and values.get("engage", "1.00") == "1.00")
 
 
