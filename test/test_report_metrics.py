@@ -139,6 +139,11 @@ def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
     assert "RMS error (deg)" in report and "peak torque (N·m)" in report
     assert "![Tracking error](tracking_error.png)" in report
     assert "| 2.500 | ERROR | can_driver: bus | — | FAULT NO_REPLY |" in report
+    # No /slave/patient_effort and no assist_kp in this bag: said so, nothing invented.
+    assert m["participation"] is None and m["assistance"] == {}
+    assert "## Participation\n\nNot recorded: the bag has no `/slave/patient_effort`" in report
+    assert "## Assistance level\n\nNot recorded" in report
+    assert not (out / "participation.png").exists() and not (out / "assistance.png").exists()
 
 
 def test_interpolation_aligns_samples_taken_between_master_samples(tmp_path):

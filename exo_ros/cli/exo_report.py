@@ -4,7 +4,8 @@
 
 Reads any rosbag2 bag (``exo_record``'s, ``ros2 bag record``'s, MCAP or sqlite3) with rosbags
 and writes into DIR: ``angles.png``, ``tracking_error.png``, ``torques.png``,
-``diagnostics.png``, ``report.md`` and ``metrics.json``. ``--recover`` first finishes a bag whose
+``diagnostics.png`` (with ``participation.png`` and ``assistance.png`` when recorded),
+``report.md`` and ``metrics.json``. ``--recover`` first finishes a bag whose
 recorder was killed (same as ``exo_record --recover BAG``). Errors exit with status 2 and one
 line.
 """
@@ -54,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
               f"following ({fmt(j.rms_error_deg, 2)} deg over the session), max "
               f"{fmt(j.max_error_deg, 2)} deg, peak torque {fmt(j.peak_torque, 2)} N·m, "
               f"saturated {fmt(j.saturation_time, 2)} s")
+    if m.participation is not None:
+        shares = ", ".join(f"{j} {fmt(jp.all_repetitions.share, 1, 100.0)} %"
+                           for j, jp in m.participation.joints.items())
+        print(f"  participation (patient's share of the work, {len(m.repetitions)} "
+              f"repetitions): {shares}")
     print(f"wrote {report.markdown}")
     return 0
 

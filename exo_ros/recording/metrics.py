@@ -23,10 +23,33 @@ Definitions (SI units, angles in rad; the report shows degrees):
 - events: a diagnostic status entering WARN, ERROR or STALE from another level (repeats at the
   same level are one event), and /estop becoming true. An event belongs to a joint when the
   status name contains the joint's name ("can_driver: knee motor"), otherwise to the system.
+- repetitions: the exercise's cycles, from the master knee position q_m (receive time): the
+  intervals between successive upward crossings of its mean over the recording (crossing times
+  linearly interpolated). With hysteresis: a crossing counts only once q_m has been below
+  mean − 10 % of its range (max − min) since the last one; a master knee moving less than 2°
+  has no repetitions. Before the first and after the last crossing is no repetition.
+- range of motion: the median over the repetitions of each one's max − min of the measured
+  slave position; RMS over the repetitions: the median of each one's tracking-error RMS. The
+  median is the typical repetition: one that holds the engagement from rest, or a fault's
+  fall, does not move it. NaN without repetitions.
+- participation (only when the bag has /slave/patient_effort, the controller's estimate of the
+  patient's own torque τ_p): at each /slave/joint_states sample, the powers the patient and the
+  device put into the joint, P_p = τ_p·q̇ and P_d = τ_m·q̇ (τ_m = the measured motor torque,
+  /slave/joint_states effort; q̇ its velocity; τ_p linearly interpolated at the slave's
+  samples, on the header stamps when both topics carry them). Positive work over an interval:
+  W_p = ∫ max(P_p, 0) dt, W_d = ∫ max(P_d, 0) dt (each sample held until the next, at most
+  `max_gap`); the patient's share = W_p / (W_p + W_d), NaN when both are 0. Negative work
+  (braking) is left out of the share; the patient's is reported (W_brake = ∫ max(−P_p, 0) dt).
+  Per joint: per repetition, over all repetitions together, and over the whole recording.
+  Gravity's work belongs to neither. /sim/patient_effort (the simulated patient's true torque)
+  gets the same figures, and the estimate's RMS error against it (N·m).
+- assistance level: the `assist_kp.<joint>` values (N·m/rad) in the "exo_controller: control"
+  statuses (present only while the controller is in assist mode): samples, mean, min, max.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -39,6 +62,8 @@ from exo_ros.recording.session import (
     COMMANDS,
     LEVEL_NAMES,
     MASTER,
+    PATIENT_EFFORT,
+    SIM_PATIENT_EFFORT,
     SLAVE,
     JointSeries,
     SessionData,
@@ -48,6 +73,11 @@ from exo_ros.recording.session import (
 SATURATION_MARGIN = 0.01
 MAX_GAP = 0.1  # s
 CONTROL_STATUS = "exo_controller: control"
+ASSIST_KEY = "assist_kp."
+#: Repetition segmentation: hysteresis as a fraction of the master knee's range, and the
+#: smallest range that is an exercise at all (rad).
+REPETITION_HYSTERESIS = 0.1
+MIN_REPETITION_RANGE = math.radians(2.0)
 
 
 @dataclass(frozen=True)
@@ -79,6 +109,18 @@ class JointMetrics:
     events: tuple[Event, ...] = ()
     following_samples: int = 0
     following_rms_error: float = math.nan
+    range_of_motion: float = math.nan
+    repetition_rms_error: float = math.nan
+
+    @property
+    def range_of_motion_deg(self) -> float:
+        """Range of motion used in the repetitions, degrees."""
+        return math.degrees(self.range_of_motion)
+
+    @property
+    def repetition_rms_error_deg(self) -> float:
+        """RMS tracking error over the repetitions, degrees."""
+        return math.degrees(self.repetition_rms_error)
 
     @property
     def rms_error_deg(self) -> float:
@@ -97,6 +139,62 @@ class JointMetrics:
 
 
 @dataclass(frozen=True)
+class Repetition:
+    """One exercise cycle: between two successive upward crossings of the master knee's mean."""
+
+    index: int  # 1, 2, ...
+    start: float  # s since the start of the bag (receive time)
+    end: float
+
+
+@dataclass(frozen=True)
+class WorkShare:
+    """Positive mechanical work on one joint by the patient and by the device over an interval
+    (J), and the patient's share of it (see the module docstring).
+    """
+
+    start: float  # s since the start of the bag
+    end: float
+    patient_work: float
+    device_work: float
+    share: float  # W_p / (W_p + W_d); NaN when both are 0
+    patient_braking_work: float  # ∫ max(−τ_p·q̇, 0) dt: the patient resisting the motion
+
+
+@dataclass(frozen=True)
+class JointParticipation:
+    """One joint's work shares: per repetition, all repetitions together, the whole recording."""
+
+    joint: str
+    samples: int  # slave samples with q̇, τ_m and τ_p
+    session: WorkShare
+    all_repetitions: WorkShare
+    repetitions: tuple[WorkShare, ...] = ()
+
+
+@dataclass(frozen=True)
+class Participation:
+    """The patient's participation from `source` (the estimate), with the simulated truth."""
+
+    source: str
+    joints: dict[str, JointParticipation]
+    truth_source: str | None = None
+    truth: dict[str, JointParticipation] = field(default_factory=dict)
+    estimate_rms_error: dict[str, float] = field(default_factory=dict)  # N·m, vs the truth
+
+
+@dataclass(frozen=True)
+class AssistLevel:
+    """The assist mode's stiffness for one joint over the statuses that carry it (N·m/rad)."""
+
+    joint: str
+    samples: int
+    mean_kp: float
+    min_kp: float
+    max_kp: float
+
+
+@dataclass(frozen=True)
 class SessionMetrics:
     """Everything `exo_report` tabulates; `to_dict` gives plain JSON-able values."""
 
@@ -107,6 +205,9 @@ class SessionMetrics:
     limits_source: str
     saturation_margin: float = SATURATION_MARGIN
     topic_counts: dict[str, int] = field(default_factory=dict)
+    repetitions: tuple[Repetition, ...] = ()
+    participation: Participation | None = None  # None: /slave/patient_effort not recorded
+    assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
 
     def event_counts(self) -> dict[str, int]:
         """Events per level."""
@@ -169,13 +270,22 @@ def tracking_error(reference: JointSeries, measured: JointSeries, *, base: str =
     mt, mq, mlog = mt_all[keep], measured.position[keep], measured.log_ns[keep]
     if len(rt) < 2 or len(mt) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    inside = (mt >= rt[0]) & (mt <= rt[-1])
-    nxt = np.clip(np.searchsorted(rt, mt, side="left"), 1, len(rt) - 1)
-    gap = (rt[nxt] - rt[nxt - 1]) * 1e-9
-    exact = rt[np.clip(np.searchsorted(rt, mt), 0, len(rt) - 1)] == mt
-    inside &= (gap <= max_gap) | exact
-    ref = np.interp((mt - rt[0]).astype(float), (rt - rt[0]).astype(float), rq)
+    inside, ref = _interpolate(rt, rq, mt, max_gap)
     return mlog[inside], (mq - ref)[inside]
+
+
+def _interpolate(rt: np.ndarray, ry: np.ndarray, t: np.ndarray, max_gap: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(usable, ry linearly interpolated at `t`): usable = inside the span of the sorted
+    reference times `rt` (ns, at least two) and not inside a gap longer than `max_gap`, unless
+    `t` is one of the reference times.
+    """
+    inside = (t >= rt[0]) & (t <= rt[-1])
+    nxt = np.clip(np.searchsorted(rt, t, side="left"), 1, len(rt) - 1)
+    gap = (rt[nxt] - rt[nxt - 1]) * 1e-9
+    exact = rt[np.clip(np.searchsorted(rt, t), 0, len(rt) - 1)] == t
+    inside &= (gap <= max_gap) | exact
+    return inside, np.interp((t - rt[0]).astype(float), (rt - rt[0]).astype(float), ry)
 
 
 def hold_durations(t_ns: np.ndarray, max_gap: float = MAX_GAP) -> np.ndarray:
@@ -254,6 +364,165 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
 
 
+def _median(values: Sequence[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.median(finite)) if finite else math.nan
+
+
+def _span(series: JointSeries, start_ns: int, end_ns: int) -> float:
+    """The range (max − min) of the finite positions received in [start_ns, end_ns)."""
+    inside = (series.log_ns >= start_ns) & (series.log_ns < end_ns) & np.isfinite(series.position)
+    q = series.position[inside]
+    return float(np.max(q) - np.min(q)) if len(q) else math.nan
+
+
+def segment_repetitions(t: np.ndarray, q: np.ndarray, *,
+                        hysteresis: float = REPETITION_HYSTERESIS,
+                        min_range: float = MIN_REPETITION_RANGE) -> tuple[Repetition, ...]:
+    """The cycles between successive upward crossings of the mean of `q` (see the module
+    docstring); `t` in s, sorted.
+    """
+    keep = np.isfinite(q) & np.isfinite(t)
+    t, q = t[keep], q[keep]
+    if len(q) < 3:
+        return ()
+    span = float(np.max(q) - np.min(q))
+    if span < min_range:
+        return ()
+    mean = float(np.mean(q))
+    low = mean - hysteresis * span
+    # below[:k] counted with a cumulative sum: the loop runs over candidate crossings only.
+    below_before = np.concatenate(([0], np.cumsum(q <= low)))
+    crossings: list[float] = []
+    since = 0  # index from which q must have gone below `low` again
+    for k in np.flatnonzero((q[:-1] < mean) & (q[1:] >= mean)) + 1:
+        if below_before[k] - below_before[since] > 0:  # some q[since..k-1] ≤ low
+            crossings.append(float(t[k - 1] + (mean - q[k - 1]) / (q[k] - q[k - 1])
+                                   * (t[k] - t[k - 1])))
+            since = k
+    return tuple(Repetition(i + 1, a, b) for i, (a, b) in
+                 enumerate(itertools.pairwise(crossings)))
+
+
+def session_repetitions(session: SessionData) -> tuple[Repetition, ...]:
+    """`segment_repetitions` of the master knee (receive time, s since the start of the bag)."""
+    master = session.joint(MASTER, "knee")
+    if master is None:
+        return ()
+    order = np.argsort(master.log_ns, kind="stable")
+    t = (master.log_ns[order] - session.start_ns) * 1e-9
+    return segment_repetitions(t, master.position[order])
+
+
+def joint_power(session: SessionData, joint: str, patient_topic: str = PATIENT_EFFORT, *,
+                max_gap: float = MAX_GAP) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                    np.ndarray]:
+    """(t s since the start, hold s, P_patient W, P_device W) at the slave's samples where
+    q̇, τ_m and τ_p are all known (see the module docstring).
+    """
+    empty = np.zeros(0)
+    slave, patient = session.joint(SLAVE, joint), session.joint(patient_topic, joint)
+    if slave is None or patient is None:
+        return empty, empty, empty, empty
+    base = "stamp" if _stamps_usable(patient, slave) else "log"
+    p_time = patient.stamp_ns if base == "stamp" else patient.log_ns
+    pt, tau_p = _sorted_valid(p_time.astype(np.int64), patient.effort)
+    order = np.argsort(slave.log_ns, kind="stable")
+    s_log = slave.log_ns[order].astype(np.int64)
+    s_time = (slave.stamp_ns if base == "stamp" else slave.log_ns)[order].astype(np.int64)
+    qd, tau_m = slave.velocity[order], slave.effort[order]
+    if len(pt) < 2 or len(s_log) == 0:
+        return empty, empty, empty, empty
+    usable, tau_p_at = _interpolate(pt, tau_p, s_time, max_gap)
+    usable &= np.isfinite(qd) & np.isfinite(tau_m)
+    s_log, qd, tau_m, tau_p_at = s_log[usable], qd[usable], tau_m[usable], tau_p_at[usable]
+    return ((s_log - session.start_ns) * 1e-9, hold_durations(s_log, max_gap),
+            tau_p_at * qd, tau_m * qd)
+
+
+def work_share(t: np.ndarray, hold: np.ndarray, p_patient: np.ndarray, p_device: np.ndarray,
+               start: float, end: float) -> WorkShare:
+    """Positive work of each over the samples with start ≤ t < end (zero-order hold)."""
+    inside = (t >= start) & (t < end)
+    dt = hold[inside]
+    w_p = float(np.sum(np.maximum(p_patient[inside], 0.0) * dt))
+    w_d = float(np.sum(np.maximum(p_device[inside], 0.0) * dt))
+    brake = float(np.sum(np.maximum(-p_patient[inside], 0.0) * dt))
+    total = w_p + w_d
+    return WorkShare(start, end, w_p, w_d, w_p / total if total > 0 else math.nan, brake)
+
+
+def joint_participation(session: SessionData, joint: str, repetitions: Sequence[Repetition],
+                        patient_topic: str = PATIENT_EFFORT, *,
+                        max_gap: float = MAX_GAP) -> JointParticipation:
+    """The work shares of one joint from `patient_topic`."""
+    t, hold, p_p, p_d = joint_power(session, joint, patient_topic, max_gap=max_gap)
+    end = max(0, session.end_ns - session.start_ns) * 1e-9 + 1.0  # every sample
+    first = repetitions[0].start if repetitions else 0.0
+    last = repetitions[-1].end if repetitions else 0.0
+    return JointParticipation(
+        joint=joint, samples=len(t), session=work_share(t, hold, p_p, p_d, -1.0, end),
+        all_repetitions=work_share(t, hold, p_p, p_d, first, last),
+        repetitions=tuple(work_share(t, hold, p_p, p_d, r.start, r.end) for r in repetitions))
+
+
+def _estimate_error(session: SessionData, joint: str, max_gap: float) -> float:
+    """RMS of /slave/patient_effort − /sim/patient_effort (truth interpolated, receive time)."""
+    est, truth = session.joint(PATIENT_EFFORT, joint), session.joint(SIM_PATIENT_EFFORT, joint)
+    if est is None or truth is None:
+        return math.nan
+    tt, ty = _sorted_valid(truth.log_ns.astype(np.int64), truth.effort)
+    et, ey = _sorted_valid(est.log_ns.astype(np.int64), est.effort)
+    if len(tt) < 2 or len(et) == 0:
+        return math.nan
+    usable, ref = _interpolate(tt, ty, et, max_gap)
+    return _rms((ey - ref)[usable])
+
+
+def compute_participation(session: SessionData, repetitions: Sequence[Repetition], *,
+                          max_gap: float = MAX_GAP) -> Participation | None:
+    """Participation per joint, None when the bag has no /slave/patient_effort."""
+    if not session.series.get(PATIENT_EFFORT):
+        return None
+    joints = [j for j in session.joints if session.joint(PATIENT_EFFORT, j) is not None]
+    has_truth = bool(session.series.get(SIM_PATIENT_EFFORT))
+    return Participation(
+        source=PATIENT_EFFORT,
+        joints={j: joint_participation(session, j, repetitions, max_gap=max_gap)
+                for j in joints},
+        truth_source=SIM_PATIENT_EFFORT if has_truth else None,
+        truth={j: joint_participation(session, j, repetitions, SIM_PATIENT_EFFORT,
+                                      max_gap=max_gap)
+               for j in joints if session.joint(SIM_PATIENT_EFFORT, j) is not None},
+        estimate_rms_error={j: _estimate_error(session, j, max_gap) for j in joints
+                            if has_truth})
+
+
+def assist_series(statuses: Iterable[StatusSample]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per joint (receive ns, kp N·m/rad) of the controller statuses carrying assist_kp.*."""
+    out: dict[str, tuple[list[int], list[float]]] = {}
+    for st in sorted((s for s in statuses if s.name == CONTROL_STATUS), key=lambda s: s.log_ns):
+        for key, value in st.values:
+            if not key.startswith(ASSIST_KEY):
+                continue
+            try:
+                kp = float(value)
+            except ValueError:
+                continue
+            if math.isfinite(kp):
+                ts, ys = out.setdefault(key[len(ASSIST_KEY):], ([], []))
+                ts.append(st.log_ns)
+                ys.append(kp)
+    return {j: (np.asarray(ts, dtype=np.int64), np.asarray(ys)) for j, (ts, ys) in out.items()}
+
+
+def assistance_levels(statuses: Iterable[StatusSample]) -> dict[str, AssistLevel]:
+    """Mean, min, max of each joint's assist_kp over the statuses that carry it."""
+    return {j: AssistLevel(j, len(kp), float(np.mean(kp)), float(np.min(kp)),
+                           float(np.max(kp)))
+            for j, (_, kp) in assist_series(statuses).items()}
+
+
 def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATION_MARGIN,
                     max_gap: float = MAX_GAP,
                     limits: Mapping[str, float] | None = None) -> SessionMetrics:
@@ -262,6 +531,9 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
     limit_map = dict(limits) if limits is not None else dict(session.limits or {})
     limits_source = "given" if limits is not None else session.limits_source
     events = detect_events(session.statuses, session.estop, session.start_ns, joints)
+    repetitions = session_repetitions(session)
+    bounds = [(session.start_ns + round(r.start * 1e9), session.start_ns + round(r.end * 1e9))
+              for r in repetitions]
     bases = set()
     per_joint: dict[str, JointMetrics] = {}
     for joint in joints:
@@ -273,6 +545,8 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         else:
             t_err, err = np.zeros(0, dtype=np.int64), np.zeros(0)
         following = err[following_mask(session.statuses, t_err)]
+        rep_rms = [_rms(err[(t_err >= a) & (t_err < b)]) for a, b in bounds]
+        rep_rom = [_span(meas, a, b) for a, b in bounds] if meas is not None else []
         if len(err):
             i_max = int(np.argmax(np.abs(err)))
             max_err, max_t = float(abs(err[i_max])), (int(t_err[i_max]) - session.start_ns) * 1e-9
@@ -297,10 +571,14 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
             max_error_time=max_t, mean_error=float(np.mean(err)) if len(err) else math.nan,
             peak_torque=peak, rms_torque=rms_tau, torque_limit=limit, saturation_time=sat,
             saturation_fraction=frac, events=tuple(e for e in events if e.joint == joint),
-            following_samples=len(following), following_rms_error=_rms(following))
+            following_samples=len(following), following_rms_error=_rms(following),
+            range_of_motion=_median(rep_rom), repetition_rms_error=_median(rep_rms))
     base_name = {"stamp": "header stamps", "log": "receive time"}
     return SessionMetrics(
         duration=max(0, session.end_ns - session.start_ns) * 1e-9,
         time_base=" / ".join(base_name[b] for b in sorted(bases)) or "none",
         joints=per_joint, events=tuple(events), limits_source=limits_source,
-        saturation_margin=saturation_margin, topic_counts=dict(session.topic_counts))
+        saturation_margin=saturation_margin, topic_counts=dict(session.topic_counts),
+        repetitions=repetitions,
+        participation=compute_participation(session, repetitions, max_gap=max_gap),
+        assistance=assistance_levels(session.statuses))

@@ -1,4 +1,5 @@
-"""The report's figures (matplotlib, Agg): angles, tracking error, torques, diagnostics.
+"""The report's figures (matplotlib, Agg): angles, tracking error, torques, diagnostics,
+participation and assistance level.
 
 Angles are plotted in degrees (the therapist's unit), torques in N·m, time in seconds since the
 start of the bag (receive time, the one clock every topic shares).
@@ -17,13 +18,17 @@ import numpy as np
 
 from exo_ros.recording.metrics import (
     SessionMetrics,
+    assist_series,
+    joint_power,
     time_base,
     tracking_error,
 )
 from exo_ros.recording.session import (
     COMMANDS,
     MASTER,
+    PATIENT_EFFORT,
     SIM,
+    SIM_PATIENT_EFFORT,
     SLAVE,
     SessionData,
 )
@@ -180,8 +185,106 @@ def plot_diagnostics(session: SessionData, metrics: SessionMetrics, path: Path) 
     return _save(fig, path)
 
 
+#: Public names for the progress figure (exo_ros.recording.progress): one look everywhere.
+LEGEND, save_figure, empty_panel = _LEGEND, _save, _empty
+
+
 def fmt(value: float | None, digits: int = 3, scale: float = 1.0) -> str:
     """A table cell: n/a for missing values."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "n/a"
     return f"{value * scale:.{digits}f}"
+
+
+def _repetition_lines(ax: plt.Axes, metrics: SessionMetrics) -> None:
+    """Repetition boundaries as thin vertical lines."""
+    bounds = sorted({r.start for r in metrics.repetitions} | {r.end for r in metrics.repetitions})
+    for i, b in enumerate(bounds):
+        ax.axvline(b, color="#999999", lw=0.6, ls="--",
+                   label="repetition boundary" if i == 0 else None)
+
+
+def plot_participation(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
+    """Per joint: the patient's (estimated) and the device's torque, their powers on the joint,
+    repetition boundaries; last panel: the patient's share of the positive work per repetition.
+    """
+    part = metrics.participation
+    joints = list(part.joints) if part is not None else []
+    n = 2 * len(joints) + 1
+    fig, axes = plt.subplots(n, 1, figsize=(12, 2.3 * n + 0.6), squeeze=False)
+    axes = list(axes[:, 0])
+    fig.suptitle("Participation: the patient's own torque vs the device's (/slave/joint_states)")
+    for ax in axes[1:-1]:  # the time panels share their axis; the last one is per repetition
+        ax.sharex(axes[0])
+    for i, joint in enumerate(joints):
+        ax_tau, ax_pow = axes[2 * i], axes[2 * i + 1]
+        for topic, label, style in ((PATIENT_EFFORT, "patient (estimate)", "-"),
+                                    (SIM_PATIENT_EFFORT, "patient (simulated truth)", ":")):
+            s = session.joint(topic, joint)
+            if s is not None and np.isfinite(s.effort).any():
+                ax_tau.plot(_t(session, s.log_ns), s.effort, style, lw=0.9, label=label)
+        slave = session.joint(SLAVE, joint)
+        if slave is not None and np.isfinite(slave.effort).any():
+            ax_tau.plot(_t(session, slave.log_ns), slave.effort, lw=0.9, label="device (motor)")
+        t, _, p_p, p_d = joint_power(session, joint)
+        if len(t):
+            ax_pow.plot(t, p_p, lw=0.9, label="patient τ_p·q̇")
+            ax_pow.plot(t, p_d, lw=0.9, label="device τ_m·q̇")
+        else:
+            _empty(ax_pow, "no power: needs velocity and effort on /slave/joint_states")
+        for ax, unit in ((ax_tau, "torque (N·m)"), (ax_pow, "power (W)")):
+            _repetition_lines(ax, metrics)
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3)
+            ax.legend(**_LEGEND)
+        ax_tau.set_title(f"{joint}: torque")
+        ax_pow.set_title(f"{joint}: power into the joint (positive work counts)")
+    if joints:
+        axes[-2].set_xlabel("time since start of recording (s)")
+    ax = axes[-1]
+    ax.set_title("Patient's share of the positive work, per repetition")
+    width = 0.8 / max(len(joints), 1)
+    drawn = False
+    for i, joint in enumerate(joints):
+        jp = part.joints[joint]
+        if not jp.repetitions:
+            continue
+        idx = np.array([r.index for r in metrics.repetitions], dtype=float)
+        share = np.array([w.share for w in jp.repetitions]) * 100.0
+        bars = ax.bar(idx + (i - (len(joints) - 1) / 2) * width, share, width, label=joint)
+        total = jp.all_repetitions.share * 100.0
+        if math.isfinite(total):
+            ax.axhline(total, ls="--", lw=0.9, color=bars.patches[0].get_facecolor(),
+                       label=f"{joint}, all repetitions: {total:.1f} %")
+        drawn = True
+    if drawn:
+        ax.set_xticks([r.index for r in metrics.repetitions])
+        ax.legend(**_LEGEND)
+    else:
+        _empty(ax, "no repetitions (the master knee did not cycle)")
+    ax.set_xlabel("repetition")
+    ax.set_ylabel("patient share (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, path)
+
+
+def plot_assistance(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
+    """The assist mode's stiffness per joint over time, with its mean."""
+    fig, ax = plt.subplots(figsize=(12, 3.2))
+    ax.set_title("Assistance level: assist_kp per joint (exo_controller: control)")
+    for joint, (t_ns, kp) in assist_series(session.statuses).items():
+        line, = ax.step(_t(session, t_ns), kp, where="post", lw=1.0, label=joint)
+        level = metrics.assistance.get(joint)
+        if level is not None:
+            ax.axhline(level.mean_kp, ls="--", lw=0.8, color=line.get_color(),
+                       label=f"{joint} mean {level.mean_kp:.1f} N·m/rad")
+    if metrics.assistance:
+        ax.legend(**_LEGEND)
+    else:
+        _empty(ax, "no assist_kp in the diagnostics")
+    ax.set_xlim(0, max(metrics.duration, 1e-3))
+    ax.set_xlabel("time since start of recording (s)")
+    ax.set_ylabel("kp (N·m/rad)")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)

@@ -11,13 +11,16 @@ from exo_ros.recording.metrics import JointMetrics, SessionMetrics, compute_metr
 from exo_ros.recording.plots import (
     fmt,
     plot_angles,
+    plot_assistance,
     plot_diagnostics,
+    plot_participation,
     plot_torques,
     plot_tracking_error,
 )
 from exo_ros.recording.session import SessionData, load_session
 
 MAX_EVENT_ROWS = 100
+MAX_REPETITION_ROWS = 100
 
 
 @dataclass(frozen=True)
@@ -87,12 +90,110 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
                          f"| {message} |")
         if len(m.events) > MAX_EVENT_ROWS:
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
+    lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
     lines += ["", "## Plots", ""]
     titles = {"angles": "Master vs slave angles", "tracking_error": "Tracking error",
-              "torques": "Commanded torques and limits", "diagnostics": "Diagnostics timeline"}
+              "torques": "Commanded torques and limits", "diagnostics": "Diagnostics timeline",
+              "participation": "Participation: patient vs device",
+              "assistance": "Assistance level"}
     for key, path in plots.items():
         lines += [f"### {titles[key]}", "", f"![{titles[key]}]({path.name})", ""]
     return "\n".join(lines)
+
+
+def _pct(share: float) -> str:
+    return fmt(share, 1, 100.0)
+
+
+def _repetitions_markdown(m: SessionMetrics) -> list[str]:
+    deg = 180.0 / math.pi
+    reps = m.repetitions
+    lines = [
+        "",
+        "## Repetitions",
+        "",
+        f"{len(reps)} repetitions: the cycles between successive upward crossings of the master "
+        "knee's mean (a crossing counts once the knee has been 10 % of its range below the mean "
+        "since the last one). Per joint, the typical repetition (the median over the "
+        "repetitions, so that the one holding the engagement from rest, or a fault, does not "
+        "count): its range of motion (max − min of the measured angle) and its tracking-error "
+        "RMS; n/a without repetitions.",
+        "",
+        "| joint | range of motion (deg) | RMS error per repetition (deg) |",
+        "|---|---:|---:|",
+    ]
+    for j in m.joints.values():
+        lines.append(f"| {j.joint} | {fmt(j.range_of_motion, 1, deg)} "
+                     f"| {fmt(j.repetition_rms_error, 3, deg)} |")
+    return lines
+
+
+def _participation_markdown(m: SessionMetrics) -> list[str]:
+    lines = ["", "## Participation", ""]
+    part = m.participation
+    if part is None:
+        return [*lines, "Not recorded: the bag has no `/slave/patient_effort` (the controller's "
+                "estimate of the patient's own torque)."]
+    truth = bool(part.truth)
+    lines += [
+        "The patient's share of the positive mechanical work done on each joint: "
+        "W_patient = ∫ max(τ_patient·q̇, 0) dt (τ_patient: `/slave/patient_effort`), "
+        "W_device = ∫ max(τ_motor·q̇, 0) dt (τ_motor, q̇: `/slave/joint_states`), "
+        "share = W_patient / (W_patient + W_device). Braking = the patient's negative work "
+        "(resisting the motion), not in the share."
+        + (" \"truth\": the same from `/sim/patient_effort` (the simulated patient)." if truth
+           else ""),
+        "",
+        "| joint | samples | patient work (J) | device work (J) | patient share (%) "
+        "| share, all repetitions (%) | patient braking (J) "
+        + ("| truth share (%) | truth share, all repetitions (%) | estimate RMS error (N·m) "
+           if truth else "") + "|",
+        "|---|---:|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if truth else ""),
+    ]
+    for joint, jp in part.joints.items():
+        row = (f"| {joint} | {jp.samples} | {fmt(jp.session.patient_work, 2)} "
+               f"| {fmt(jp.session.device_work, 2)} | {_pct(jp.session.share)} "
+               f"| {_pct(jp.all_repetitions.share)} "
+               f"| {fmt(jp.session.patient_braking_work, 2)} |")
+        if truth:
+            tj = part.truth.get(joint)
+            row += (f" {_pct(tj.session.share if tj else math.nan)} "
+                    f"| {_pct(tj.all_repetitions.share if tj else math.nan)} "
+                    f"| {fmt(part.estimate_rms_error.get(joint, math.nan), 3)} |")
+        lines.append(row)
+    if not m.repetitions:
+        return lines
+    joints = list(part.joints)
+    lines += ["", "Per repetition (patient work / device work in J, patient share):", "",
+              "| repetition | start (s) | duration (s) | "
+              + " | ".join(f"{j} patient (J) | {j} device (J) | {j} share (%)" for j in joints)
+              + " |",
+              "|---:|---:|---:|" + "---:|---:|---:|" * len(joints)]
+    for i, rep in enumerate(m.repetitions[:MAX_REPETITION_ROWS]):
+        cells = []
+        for j in joints:
+            w = part.joints[j].repetitions[i]
+            cells.append(f"{fmt(w.patient_work, 2)} | {fmt(w.device_work, 2)} "
+                         f"| {_pct(w.share)}")
+        lines.append(f"| {rep.index} | {rep.start:.2f} | {rep.end - rep.start:.2f} | "
+                     + " | ".join(cells) + " |")
+    if len(m.repetitions) > MAX_REPETITION_ROWS:
+        lines.append(f"\n… {len(m.repetitions) - MAX_REPETITION_ROWS} more in metrics.json")
+    return lines
+
+
+def _assistance_markdown(m: SessionMetrics) -> list[str]:
+    lines = ["", "## Assistance level", ""]
+    if not m.assistance:
+        return [*lines, "Not recorded: no `assist_kp.*` in the `exo_controller: control` "
+                "diagnostics (the controller was not in assist mode)."]
+    lines += ["The assist mode's stiffness (`assist_kp.<joint>`, N·m/rad) over the controller "
+              "statuses that carry it (only while in assist mode).", "",
+              "| joint | statuses | mean (N·m/rad) | min | max |", "|---|---:|---:|---:|---:|"]
+    for a in m.assistance.values():
+        lines.append(f"| {a.joint} | {a.samples} | {fmt(a.mean_kp, 2)} | {fmt(a.min_kp, 2)} "
+                     f"| {fmt(a.max_kp, 2)} |")
+    return lines
 
 
 def make_report(bag: str | Path, out_dir: str | Path, *,
@@ -108,6 +209,10 @@ def make_report(bag: str | Path, out_dir: str | Path, *,
         "torques": plot_torques(session, metrics, out / "torques.png"),
         "diagnostics": plot_diagnostics(session, metrics, out / "diagnostics.png"),
     }
+    if metrics.participation is not None:
+        plots["participation"] = plot_participation(session, metrics, out / "participation.png")
+    if metrics.assistance:
+        plots["assistance"] = plot_assistance(session, metrics, out / "assistance.png")
     md = out / "report.md"
     md.write_text(_markdown(session, metrics, plots) + "\n", encoding="utf-8")
     js = out / "metrics.json"

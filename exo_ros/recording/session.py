@@ -20,7 +20,10 @@ from exo_ros.recording.metadata import read_metadata
 
 MASTER, SLAVE, COMMANDS, SIM = (
     "/master/joint_states", "/slave/joint_states", "/slave/joint_commands", "/sim/joint_states")
-JOINT_TOPICS = (MASTER, SLAVE, COMMANDS, SIM)
+#: The controller's estimate of the patient's own torque (effort only, N·m, stamped with the
+#: slave state's stamp), and the simulated patient's true torque (ground truth, sim_plant).
+PATIENT_EFFORT, SIM_PATIENT_EFFORT = "/slave/patient_effort", "/sim/patient_effort"
+JOINT_TOPICS = (MASTER, SLAVE, COMMANDS, SIM, PATIENT_EFFORT, SIM_PATIENT_EFFORT)
 DIAGNOSTICS, ESTOP = "/diagnostics", "/estop"
 JOINTS = ("knee", "ankle")
 PATIENT_FILE = "patient.yaml"

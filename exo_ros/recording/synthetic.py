@@ -90,3 +90,72 @@ def write_bag(path: str | Path, entries: Iterable[Entry], *, writer: str = "rosb
                 conns[topic] = bag.add_connection(topic, _type_of(topic, msg), typestore=store)
             bag.write(conns[topic], log_ns, store.serialize_cdr(msg, msg.__msgtype__))
     return path
+
+
+def _per_joint(value: Any, joint: str) -> Any:
+    return value[joint] if isinstance(value, Mapping) else value
+
+
+def exercise_session(start_ns: int, *, duration: float = 12.0, rate: float = 200.0,
+                     frequency: float = 0.5, centre: float = 0.6,
+                     amplitude: float | Mapping[str, float] = 0.3,
+                     tracking_offset: float | Mapping[str, float] = 0.02,
+                     share: float | Sequence[float] | Mapping[str, Any] = 0.3,
+                     damping: float = 4.0, stiffness: float = 10.0,
+                     patient_effort: bool = True, truth_bias: float | None = None,
+                     assist_kp: Mapping[str, float] | None = None, faults: int = 0,
+                     joints: Sequence[str] = ("knee", "ankle")) -> list[Entry]:
+    """A synthetic exercise whose report numbers are known by construction.
+
+    Master, per joint: q_m = centre + amplitude·sin(2π·f·t), sampled half a sample period off
+    the crossings (t = (n + ½)/rate), so repetition k (1-based) is the period [k/f, (k+1)/f).
+    Slave: q_m + `tracking_offset` (RMS error = |offset|, range of motion ≈ 2·amplitude), with
+    its velocity. The joint's total actuating torque is τ = damping·q̇ + stiffness·(q_m − centre);
+    the patient does α·τ (`/slave/patient_effort`, stamped with the slave's stamp), the motor
+    (1 − α)·τ (`/slave/joint_states` effort), so the patient's share of the positive work is α
+    exactly; `share` is α, or one α per period (period 0 is before the first repetition).
+    `amplitude`, `tracking_offset` and `share` may be given per joint (a mapping).
+    `truth_bias`: also `/sim/patient_effort` = estimate − bias. `assist_kp`: the controller's
+    status carries `assist_kp.<joint>` (mode assist) every 0.5 s. `faults`: that many ERROR
+    transitions of "can_driver: bus".
+    """
+    n = int(round(duration * rate))
+    t = (np.arange(n) + 0.5) / rate
+    w = 2.0 * np.pi * frequency
+    names = list(joints)
+    q_m, q_s, qd, tau_p, tau_m = (np.zeros((n, len(names))) for _ in range(5))
+    for c, joint in enumerate(names):
+        a = _per_joint(amplitude, joint)
+        q_m[:, c] = centre + a * np.sin(w * t)
+        qd[:, c] = a * w * np.cos(w * t)
+        q_s[:, c] = q_m[:, c] + _per_joint(tracking_offset, joint)
+        tau = damping * qd[:, c] + stiffness * (q_m[:, c] - centre)
+        alphas = _per_joint(share, joint)
+        alphas = [alphas] if isinstance(alphas, (int, float)) else list(alphas)
+        alpha = np.asarray(alphas, dtype=float)[
+            np.minimum((t * frequency).astype(int), len(alphas) - 1)]
+        tau_p[:, c], tau_m[:, c] = alpha * tau, (1.0 - alpha) * tau
+    entries: list[Entry] = []
+    for i in range(n):
+        ns = start_ns + round(t[i] * 1e9)
+        entries.append(("/master/joint_states", ns, joint_state(ns, names, q_m[i], qd[i])))
+        entries.append(("/slave/joint_states", ns + 200_000,
+                        joint_state(ns, names, q_s[i], qd[i], tau_m[i])))
+        entries.append(("/slave/joint_commands", ns + 300_000,
+                        joint_state(ns, names, effort=tau_m[i])))
+        if patient_effort:
+            entries.append(("/slave/patient_effort", ns + 400_000,
+                            joint_state(ns, names, effort=tau_p[i])))
+        if truth_bias is not None:
+            entries.append(("/sim/patient_effort", ns + 400_000,
+                            joint_state(ns, names, effort=tau_p[i] - truth_bias)))
+    fault_ticks = set(range(2, 2 + 2 * faults, 2))  # ERROR at these status ticks, OK between
+    for tick in range(1, int(duration / 0.5)):
+        values = {"mode": "assist" if assist_kp else "follow", "ramp": "1.00", "engage": "1.00"}
+        values.update({f"assist_kp.{j}": f"{kp:.3f}" for j, kp in (assist_kp or {}).items()})
+        bus = (2, "FAULT NO_REPLY") if tick in fault_ticks else (0, "enabled")
+        stamp = start_ns + round(tick * 0.5e9)
+        entries.append(("/diagnostics", stamp, diagnostic_array(stamp, [
+            ("exo_controller: control", 0, f"mode {values['mode']}", values),
+            ("can_driver: bus", bus[0], bus[1], {})])))
+    return entries
