@@ -369,10 +369,16 @@ def _median(values: Sequence[float]) -> float:
     return float(np.median(finite)) if finite else math.nan
 
 
-def _span(series: JointSeries, start_ns: int, end_ns: int) -> float:
-    """The range (max − min) of the finite positions received in [start_ns, end_ns)."""
-    inside = (series.log_ns >= start_ns) & (series.log_ns < end_ns) & np.isfinite(series.position)
-    q = series.position[inside]
+def _per_repetition(t_ns: np.ndarray, values: np.ndarray, bounds: Sequence[tuple[int, int]]
+                    ) -> list[np.ndarray]:
+    """The finite `values` received in each [start, end) of `bounds` (one sort, then slices)."""
+    keep = np.isfinite(values)
+    order = np.argsort(t_ns[keep], kind="stable")
+    t_sorted, v_sorted = t_ns[keep][order], values[keep][order]
+    return [v_sorted[slice(*np.searchsorted(t_sorted, (a, b), side="left"))] for a, b in bounds]
+
+
+def _span(q: np.ndarray) -> float:
     return float(np.max(q) - np.min(q)) if len(q) else math.nan
 
 
@@ -442,8 +448,10 @@ def joint_power(session: SessionData, joint: str, patient_topic: str = PATIENT_E
 
 def work_share(t: np.ndarray, hold: np.ndarray, p_patient: np.ndarray, p_device: np.ndarray,
                start: float, end: float) -> WorkShare:
-    """Positive work of each over the samples with start ≤ t < end (zero-order hold)."""
-    inside = (t >= start) & (t < end)
+    """Positive work of each over the samples with start ≤ t < end (zero-order hold); `t`
+    sorted, so that a session's repetitions cost one pass in all.
+    """
+    inside = slice(*np.searchsorted(t, (start, end), side="left"))
     dt = hold[inside]
     w_p = float(np.sum(np.maximum(p_patient[inside], 0.0) * dt))
     w_d = float(np.sum(np.maximum(p_device[inside], 0.0) * dt))
@@ -545,8 +553,9 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         else:
             t_err, err = np.zeros(0, dtype=np.int64), np.zeros(0)
         following = err[following_mask(session.statuses, t_err)]
-        rep_rms = [_rms(err[(t_err >= a) & (t_err < b)]) for a, b in bounds]
-        rep_rom = [_span(meas, a, b) for a, b in bounds] if meas is not None else []
+        rep_rms = [_rms(e) for e in _per_repetition(t_err, err, bounds)]
+        rep_rom = ([_span(q) for q in _per_repetition(meas.log_ns, meas.position, bounds)]
+                   if meas is not None else [])
         if len(err):
             i_max = int(np.argmax(np.abs(err)))
             max_err, max_t = float(abs(err[i_max])), (int(t_err[i_max]) - session.start_ns) * 1e-9
