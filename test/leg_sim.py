@@ -55,12 +55,16 @@ class ClosedLoop:
     leg `delay` ticks later (driver cycle, DDS, motor), the plant integrates at 1 kHz.
 
     `tick_times` (optional) overrides the controller's tick instants, for a loaded host.
+    `patient` (an `exo_ros.sim.patient.SimulatedPatient`, optional) adds its voluntary torque
+    to the motor torque at every plant step and gets the master's samples as its intent. The
+    slave sample's effort is the motor torque that produced its state (as the driver reports).
     """
 
     PLANT_DT = 0.001
 
-    def __init__(self, core, plant, q0, *, period, delay=1):
+    def __init__(self, core, plant, q0, *, period, delay=1, patient=None):
         self.core, self.plant = core, plant
+        self.patient = patient
         self.q, self.qd = tuple(q0), (0.0, 0.0)
         self.period, self.delay = period, delay
         self.master, self.slave = JointSample(), JointSample()
@@ -75,23 +79,29 @@ class ClosedLoop:
         """Advance to `until` s; `master(t)` → (q, q̇) of the master or None (silent)."""
         while self.t < until - 1e-12:
             t = self.t
-            self._seen.append((t, self.q, self.qd))
+            self._seen.append((t, self.q, self.qd, self.applied))
             if t + 1e-9 >= self._next_tick:
                 self._next_tick += self.period if tick_period is None else tick_period(t)
                 lag = self.delay * self.period
                 while len(self._seen) > 1 and self._seen[1][0] <= t - lag + 1e-9:
                     self._seen.popleft()
-                _, q, qd = self._seen[0]
-                self.slave.set(t, q, qd, self.applied)
+                _, q, qd, effort = self._seen[0]
+                self.slave.set(t, q, qd, effort)
                 sample = master(t)
                 if sample is not None:
                     self.master.set(t, *sample)
+                    if self.patient is not None:
+                        self.patient.set_intent(t, *sample, self.master.acceleration)
                 result = self.core.step(t, self.master, self.slave, estop(t))
                 self._pending.append((t + lag, result.torque))
                 self.trace.append((t, self.q, self.qd, result.torque, result))
             while self._pending and self._pending[0][0] <= t + 1e-9:
                 self.applied = self._pending.popleft()[1]
-            self.q, self.qd = self.plant.step(self.q, self.qd, self.applied, self.PLANT_DT)
+            tau = self.applied
+            if self.patient is not None:
+                v0, v1 = self.patient.torque(t, self.q, self.qd)
+                tau = (tau[0] + v0, tau[1] + v1)
+            self.q, self.qd = self.plant.step(self.q, self.qd, tau, self.PLANT_DT)
             self.t = t + self.PLANT_DT
         return self
 
