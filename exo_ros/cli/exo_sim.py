@@ -1,7 +1,7 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off]
-            [--firmware legacy|v3] [--duration S] --out DIR
+            [--firmware legacy|v3] [--patient-effort SPEC] [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -12,7 +12,10 @@ exit with status 2 and one line. The watchdogs are those of the nodes with timeo
 `SIM_TIMEOUT` (host pauses are not faults of a simulation). `--firmware` puts every motor on
 one firmware profile for the session (driver and emulated motors alike); where a motor's model
 has no documented range for it, or one too small for its torque_limit, the session says which
-documented range it uses instead (`exo_ros.device.session_firmware`).
+documented range it uses instead (`exo_ros.device.session_firmware`). `--patient-effort` gives
+the simulated leg a patient who pushes too (sim_plant's `patient_effort.*`, joining 3 s after
+the motors enter motor mode); the controller's estimate of that torque (/slave/patient_effort)
+and the truth (/sim/patient_effort) are recorded.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from exo_ros.patient import ConfigError, load_patient_file
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
 MODES = ("follow", "gravity", "hold", "off")
+#: `--patient-effort` forms, for the help and the error message.
+PATIENT_EFFORT_FORMS = ("passive", "fraction:F", "delayed:F:DELAY_S", "sine:KNEE[,ANKLE][:HZ]")
 #: Watchdog timeouts (s) of the simulated session: four nodes and a recorder share one process
 #: on a possibly busy host, whose pauses of 100–150 ms (measured on the 2-core CI class of
 #: machine) would otherwise drop the simulated leg every few sessions. On hardware the nodes'
@@ -51,6 +56,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--firmware", choices=("legacy", "v3"),
                    help="motor firmware profile of every motor for this session (default: "
                         "each motor's motors.<joint>.firmware in the device file)")
+    p.add_argument("--patient-effort", default="passive", metavar="SPEC",
+                   help="the simulated patient's own torque: passive (default: the leg is "
+                        "carried), fraction:F (F of what the master's motion needs, e.g. "
+                        "fraction:0.5), delayed:F:DELAY_S (the same, DELAY_S late, e.g. "
+                        "delayed:0.5:0.2), sine:KNEE[,ANKLE][:HZ] (N·m, default ankle 0 and "
+                        "0.5 Hz, e.g. sine:8,2:0.5); it joins 3 s after the motors enter motor "
+                        "mode")
     p.add_argument("--duration", type=float, default=20.0, help="session length, s")
     p.add_argument("--plant-mass-scale", type=float, default=1.0,
                    help="plant masses / model masses: tests the controller against model error")
@@ -60,6 +72,45 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
+
+
+def patient_effort_overrides(spec: str) -> dict[str, Any]:
+    """sim_plant's `patient_effort.*` parameters for a `--patient-effort` SPEC (empty for
+    passive: the plant's defaults); ConfigError with one line for a malformed or out-of-range
+    one.
+    """
+    from exo_ros.nodes.sim_plant import patient_params
+
+    kind, *fields = spec.strip().split(":")
+    bad = ConfigError(f"--patient-effort {spec!r}: expected one of "
+                      f"{', '.join(PATIENT_EFFORT_FORMS)}")
+    try:
+        numbers = [[float(x) for x in f.split(",")] for f in fields]
+    except ValueError:
+        raise bad from None
+    p = "patient_effort."
+    out: dict[str, Any]
+    if kind == "passive" and not numbers:
+        return {}
+    if kind == "fraction" and len(numbers) == 1 and len(numbers[0]) == 1:
+        out = {"fraction": numbers[0][0]}
+    elif kind == "delayed" and len(numbers) == 2 and all(len(n) == 1 for n in numbers):
+        out = {"fraction": numbers[0][0], "delay_s": numbers[1][0]}
+    elif kind == "sine" and 1 <= len(numbers) <= 2 and len(numbers[0]) <= 2 and (
+            len(numbers) == 1 or len(numbers[1]) == 1):
+        amplitude = numbers[0] + [0.0] * (2 - len(numbers[0]))
+        out = {"amplitude.knee": amplitude[0], "amplitude.ankle": amplitude[1]}
+        if len(numbers) == 2:
+            out["frequency_hz"] = numbers[1][0]
+    else:
+        raise bad
+    out = {p + "kind": kind, **{p + k: v for k, v in out.items()}}
+    specs = {s.name: s for s in patient_params()}
+    for name, value in out.items():
+        reason = specs[name].reason(value)
+        if reason:
+            raise ConfigError(f"--patient-effort {spec!r}: {reason}")
+    return out
 
 
 def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any]]:
@@ -77,6 +128,7 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
         raise ConfigError(f"--plant-mass-scale {args.plant_mass_scale:g} outside [0.5, 2]")
     if not 50.0 <= args.rate <= 1000.0:
         raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
+    patient_effort_overrides(args.patient_effort)
     device_path = args.exoskeleton or config_path("exoskeleton.yaml")
     device = load_device_file(device_path)
     overrides: dict[str, Any] = {}
@@ -158,7 +210,9 @@ def run_session(args: argparse.Namespace) -> int:
     try:
         rate = float(args.rate)
         plant = SimPlantNode(parameter_overrides=[
-            Parameter("plant.mass_scale", value=float(args.plant_mass_scale))])
+            Parameter("plant.mass_scale", value=float(args.plant_mass_scale)),
+            *(Parameter(name, value=value) for name, value
+              in patient_effort_overrides(args.patient_effort).items())])
         nodes.append(plant)
         bus_owners.append(plant)
         # The plant answers on its own thread, so the driver's blocking start-up check can run.

@@ -6,9 +6,12 @@ a virtual or a udp_multicast bus), each motor in its device-file firmware profil
 optionally heavier or lighter than the controller's (`plant.mass_scale`) so that model error
 shows. Faults are
 parameters that can be changed at run time (`ros2 param set /sim_plant fault.knee.drop_replies
-true`). Publishes the true state on /sim/joint_states and timing, traffic and faults on
-/diagnostics (1 Hz). It refuses a bus that may carry real motors (anything but `virtual`,
-`udp_multicast` or a `vcan*` channel: it would answer in their place) unless `allow_real_bus`.
+true`), and so is a simulated patient's own torque (`patient_effort.*`, `exo_ros.sim.patient`:
+passive, a fraction of what the master's motion needs, the same delayed, or a sine), which
+copies /master/joint_states. Publishes the true state on /sim/joint_states, the patient's true
+torque on /sim/patient_effort, and timing, traffic and faults on /diagnostics (1 Hz). It
+refuses a bus that may carry real motors (anything but `virtual`, `udp_multicast` or a `vcan*`
+channel: it would answer in their place) unless `allow_real_bus`.
 
     ros2 run exo_ros sim_plant --ros-args -p bus.channel:=vcan0
         -p patient_file:=config/patients/subject2_65kg_170cm.yaml    (one line)
@@ -26,6 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from exo_ros.canbus.bus import BusOpenError, open_bus
+from exo_ros.control.tick import JointSample
 from exo_ros.device import Device
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
@@ -39,7 +43,15 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
+from exo_ros.nodes.exo_controller import take_joints
 from exo_ros.patient import ConfigError, Patient
+from exo_ros.sim.patient import (
+    MAX_DELAY,
+    MAX_PATIENT_TORQUE,
+    PatientKind,
+    PatientSettings,
+    SimulatedPatient,
+)
 from exo_ros.sim.plant import PlantDivergedError, SimulatedPlant, rest_pose
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -58,6 +70,12 @@ def _dlc(value: Any) -> str:
 #: passive pose, not a lost zero, and must not latch a fault.
 PASSIVE_RANGE = {"knee": (math.radians(-5.0), math.radians(150.0)),
                  "ankle": (math.radians(-42.0), math.radians(25.0))}
+#: Upper bounds of the simulated patient's per-joint settings (knee, ankle), as PatientSettings
+#: accepts them: stiffness N·m/rad, damping N·m·s/rad, amplitude N·m.
+PATIENT_BOUNDS = {"stiffness": (200.0, 100.0), "damping": (20.0, 5.0),
+                  "amplitude": MAX_PATIENT_TORQUE}
+#: Kinds that copy the master's motion (they need /master/joint_states).
+INTENT_KINDS = (PatientKind.FRACTION, PatientKind.DELAYED)
 
 
 def is_simulated_bus(interface: str, channel: str) -> bool:
@@ -108,6 +126,7 @@ def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[Par
             ParamSpec(f"plant.passive_max.{joint}", hi, f"{joint} anatomical stop, rad",
                       (-math.pi, math.pi), read_only=True),
         ]
+    specs += patient_params()
     for joint in joints:
         p = f"fault.{joint}."
         specs += [
@@ -127,6 +146,47 @@ def plant_params(joints: tuple[str, ...], rest: tuple[float, float]) -> list[Par
                       dynamic=True, check=_dlc),
         ]
     return specs
+
+
+def patient_params() -> list[ParamSpec]:
+    """The simulated patient's parameters (all settable at run time)."""
+    p = "patient_effort."
+    specs = [
+        ParamSpec(p + "kind", "passive", "the simulated patient's own torque: passive (none), "
+                  "fraction (of what the master's motion needs on this leg), delayed (the same, "
+                  "delay_s late), sine (amplitude.<joint> at frequency_hz)",
+                  choices=tuple(k.value for k in PatientKind), dynamic=True),
+        ParamSpec(p + "fraction", 0.0, "fraction / delayed: share of the torque the master's "
+                  "motion needs (inverse dynamics of this leg)", (0.0, 1.5), dynamic=True),
+        ParamSpec(p + "delay_s", 0.0, "delayed: how late the patient copies the master, s",
+                  (0.0, MAX_DELAY), dynamic=True),
+        ParamSpec(p + "frequency_hz", 0.5, "sine: frequency, Hz", (0.01, 5.0), dynamic=True),
+        ParamSpec(p + "start_after_s", 3.0, "the patient pushes only once both motors have "
+                  "been in motor mode this long, s (a sine at its next zero crossing): a leg "
+                  "swung before the device holds it fails the driver's start-up checks",
+                  (0.0, 600.0), dynamic=True),
+    ]
+    what = {"stiffness": ("fraction / delayed: pull towards the master's pose", "N·m/rad"),
+            "damping": ("fraction / delayed: pull towards the master's velocity", "N·m·s/rad"),
+            "amplitude": ("sine: amplitude", "N·m")}
+    for name, (text, unit) in what.items():
+        for i, joint in enumerate(JOINT_NAMES):
+            specs.append(ParamSpec(f"{p}{name}.{joint}", 0.0, f"{text}, {joint}, {unit}",
+                                   (0.0, PATIENT_BOUNDS[name][i]), dynamic=True))
+    return specs
+
+
+def patient_settings(values: dict[str, Any]) -> PatientSettings:
+    """PatientSettings from the `patient_effort.*` parameter values."""
+    p = "patient_effort."
+
+    def pair(name: str) -> tuple[float, float]:
+        return values[f"{p}{name}.knee"], values[f"{p}{name}.ankle"]
+
+    return PatientSettings(
+        kind=values[p + "kind"], fraction=values[p + "fraction"],
+        delay_s=values[p + "delay_s"], stiffness=pair("stiffness"), damping=pair("damping"),
+        amplitude=pair("amplitude"), frequency_hz=values[p + "frequency_hz"])
 
 
 class SimPlantNode(Node):
@@ -175,6 +235,20 @@ class SimPlantNode(Node):
             raise ConfigError(f"node sim_plant: {exc}") from None
         for joint in joints:
             self._apply_faults(joint, v)
+        try:
+            settings = patient_settings(v)
+        except ValueError as exc:
+            self.plant.close()
+            raise ConfigError(f"node sim_plant: {exc}") from None
+        # The patient knows their own (the plant's) leg; it joins the plant once the device
+        # holds the leg (`_join_patient`), until then the plant has none.
+        self.simulated_patient = SimulatedPatient(leg, settings)
+        self.patient_joined = False
+        self._motor_mode_since = math.inf
+        self._sine_sign = 0.0
+        self._intent = JointSample()
+        self._intent_sub: Any = None
+        self._subscribe_intent()
         self.params.on_change.append(self._on_change)
         self._failed: str | None = None
         self._cost_sum = 0.0
@@ -182,6 +256,7 @@ class SimPlantNode(Node):
         self._ticks = 0
         self._window: tuple[float, int, int, int] | None = None  # time, steps, overruns, skipped
         self.joint_pub = self.create_publisher(JointState, "/sim/joint_states", STATE_QOS)
+        self.patient_pub = self.create_publisher(JointState, "/sim/patient_effort", STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.step_timer = steady_timer(self, 1.0 / v["rate_hz"], self._tick)
         steady_timer(self, 1.0 / v["publish_rate_hz"], self._publish_state)
@@ -191,7 +266,8 @@ class SimPlantNode(Node):
             f"{self.patient.id} (mass ×{v['plant.mass_scale']:g}), motors "
             + ", ".join(f"{j}=id {m.can_id} {m.spec.model} ({m.spec.firmware} firmware)"
                         for j, m in self.device.motors.items())
-            + f", {v['rate_hz']:g} Hz")
+            + f", {v['rate_hz']:g} Hz"
+            + (f", simulated patient {settings.kind.value}" if settings.active else ""))
 
     # ----- parameters ---------------------------------------------------------------------
 
@@ -200,6 +276,19 @@ class SimPlantNode(Node):
         self.plant.set_fault(joint, **{name: values[p + name] for name in FAULTS})
 
     def _on_change(self, changed: dict[str, Any]) -> None:
+        if any(name.startswith("patient_effort.") for name in changed):
+            try:
+                self.simulated_patient.settings = patient_settings(self.params.values)
+            except ValueError as exc:  # each value is in range; kept for a future rule
+                self.get_logger().error(f"simulated patient unchanged: {exc}")
+                return
+            self._subscribe_intent()
+            self._attach_patient()
+            self.get_logger().info(f"simulated patient: {self.simulated_patient.settings}")
+            changed = {k: val for k, val in changed.items()
+                       if not k.startswith("patient_effort.")}
+            if not changed:
+                return
         if "plant.latency_s" in changed:
             self.plant.latency_s = changed["plant.latency_s"]
         for joint in {name.split(".")[1] for name in changed if name.startswith("fault.")}:
@@ -239,12 +328,68 @@ class SimPlantNode(Node):
     def _publish_state(self) -> None:
         s = self.plant.state
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp
         msg.name = list(JOINT_NAMES)
         msg.position = list(s.position)
         msg.velocity = list(s.velocity)
         msg.effort = list(s.effort)
         self.joint_pub.publish(msg)
+        if not self.patient_joined:
+            self._join_patient(s.time)
+        truth = JointState()
+        truth.header.stamp = stamp
+        truth.name = list(JOINT_NAMES)
+        # Zero while the plant has no patient (not joined yet, or passive).
+        truth.effort = list(self.simulated_patient.last_torque) if self.plant.patient is not None \
+            else [0.0, 0.0]
+        self.patient_pub.publish(truth)
+
+    # ----- the simulated patient ----------------------------------------------------------
+
+    def _subscribe_intent(self) -> None:
+        """Listen to the master once a kind needs its motion (then for good: cheap)."""
+        if self._intent_sub is None and self.simulated_patient.settings.kind in INTENT_KINDS:
+            self._intent_sub = self.create_subscription(
+                JointState, "/master/joint_states", self._on_master, STATE_QOS)
+
+    def _on_master(self, msg: JointState) -> None:
+        """The master's sample is the patient's intent, at the plant's clock on receipt; its
+        acceleration is estimated from the stamped velocities (JointSample).
+        """
+        sample = self._intent
+        if take_joints(sample, msg, time.monotonic()):
+            self.simulated_patient.set_intent(self.plant.state.time, sample.position,
+                                              sample.velocity, sample.acceleration)
+
+    def _join_patient(self, plant_time: float) -> None:
+        """Let the patient push once both motors have been in motor mode `start_after_s`
+        (a sine at its next zero crossing, so its torque starts without a step).
+        """
+        now = time.monotonic()
+        if not all(e.motor_mode for e in self.plant.emulators.values()):
+            self._motor_mode_since = math.inf
+            return
+        self._motor_mode_since = min(self._motor_mode_since, now)
+        if now - self._motor_mode_since < self.params["patient_effort.start_after_s"]:
+            return
+        settings = self.simulated_patient.settings
+        if settings.kind == PatientKind.SINE:
+            sign = math.copysign(1.0, math.sin(2.0 * math.pi * settings.frequency_hz
+                                               * plant_time))
+            crossed = self._sine_sign != 0.0 and sign != self._sine_sign
+            self._sine_sign = sign
+            if not crossed:
+                return
+        self.patient_joined = True
+        self._attach_patient()
+        if settings.active:
+            self.get_logger().info(f"simulated patient joins: {settings}")
+
+    def _attach_patient(self) -> None:
+        """The plant adds the patient's torque once joined; a passive one is not evaluated."""
+        active = self.patient_joined and self.simulated_patient.settings.kind != PatientKind.PASSIVE
+        self.plant.patient = self.simulated_patient if active else None
 
     # ----- diagnostics --------------------------------------------------------------------
 
@@ -292,7 +437,17 @@ class SimPlantNode(Node):
         bus.message = (f"rx {c.rx} tx {c.tx}, foreign {c.foreign}, malformed {c.malformed}, "
                        f"send errors {c.send_errors}")
 
-        statuses = [timing, bus]
+        patient = DiagnosticStatus(name="sim_plant: patient", hardware_id="sim_plant")
+        sim = self.simulated_patient
+        tk, ta = sim.last_torque if self.plant.patient is not None else (0.0, 0.0)
+        kind = sim.settings.kind.value
+        patient.values = _kv(kind=kind, joined=self.patient_joined, knee_nm=f"{tk:.3f}",
+                             ankle_nm=f"{ta:.3f}")
+        patient.level = OK
+        patient.message = (f"{kind}: knee {tk:+.2f} N·m, ankle {ta:+.2f} N·m"
+                           if self.patient_joined else f"{kind}: waiting for motor mode")
+
+        statuses = [timing, bus, patient]
         faults = plant.active_faults()
         s = plant.state
         for i, (joint, emu) in enumerate(plant.emulators.items()):
