@@ -137,3 +137,71 @@ def test_a_slow_rate_runs_with_damping_it_can_hold(tmp_path):
     assert "the default ankle kd would ring on this patient: gains.ankle.kd 0.516" in out, out
     progress = [line for line in out.splitlines() if "/6 s] " in line]
     assert progress and all("faults none" in line for line in progress), out
+
+
+def test_a_pushing_patient_is_estimated_and_recorded(tmp_path):
+    """`--patient-effort sine:6,1.5:0.5`: the simulated patient joins once the device holds
+    the leg; the controller's estimate (/slave/patient_effort, one per slave sample, stamped
+    with it) and the truth (/sim/patient_effort) are both recorded, and where the model holds
+    (the leg off its anatomical stops) and the slave data flows at a supported rate (no gap
+    over 50 ms in the filter's memory) the estimate's RMS error is under 15 % of the
+    amplitude. The same stream at 0.5 Hz in the core loop: 4.7 %; here 6–9 %, lag included."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+
+    from exo_ros.control.participation import DEFAULT_FILTER_TAU
+    from exo_ros.nodes.sim_plant import PASSIVE_RANGE
+
+    amplitude = (6.0, 1.5)
+    proc = exo_sim("--patient-effort", "sine:6,1.5:0.5", "--duration", "7", "--quiet",
+                   "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    topics = ("/slave/patient_effort", "/sim/patient_effort", "/slave/joint_states",
+              "/sim/joint_states")
+    got = {t: [] for t in topics}
+    with AnyReader([tmp_path / "bag"]) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for c, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, c.msgtype)
+            got[c.topic].append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m))
+    estimates, truth = got["/slave/patient_effort"], got["/sim/patient_effort"]
+    assert estimates and truth, {t: len(v) for t, v in got.items()}
+    for _, m in estimates:
+        assert list(m.name) == ["knee", "ankle"] and len(m.position) == len(m.velocity) == 0
+        assert all(math.isfinite(v) for v in m.effort)
+    # One estimate per complete slave sample, carrying that sample's stamp.
+    slave = {s for s, m in got["/slave/joint_states"] if list(m.name) == ["knee", "ankle"]}
+    stamps = [s for s, _ in estimates]
+    assert set(stamps) <= slave and len(stamps) >= 0.9 * len(slave)
+    tt = np.array([s for s, _ in truth]) * 1e-9
+    tv = np.array([list(m.effort) for _, m in truth])
+    pushing = np.flatnonzero(np.abs(tv).sum(axis=1) > 0.0)
+    assert len(pushing), "the simulated patient never joined:\n" + out
+    joined = tt[pushing[0]]
+    assert np.abs(tv[: pushing[0]]).max() == 0.0  # zero until it joins
+    assert np.abs(tv[:, 0]).max() == pytest.approx(amplitude[0], rel=0.02)
+    # The comparison window: after the join, off the stops, no slave gap > 50 ms in the
+    # last 5 filter time constants.
+    et = np.array(stamps) * 1e-9
+    ev = np.array([list(m.effort) for _, m in estimates])
+    st = np.array([s for s, _ in got["/sim/joint_states"]]) * 1e-9
+    sq = np.array([list(m.position) for _, m in got["/sim/joint_states"]])
+    margin = math.radians(2.0)
+    inside = np.ones(len(et), bool)
+    for j, joint in enumerate(("knee", "ankle")):
+        lo, hi = PASSIVE_RANGE[joint]
+        q = np.interp(et, st, sq[:, j])
+        inside &= (q > lo + margin) & (q < hi - margin)
+    gap_at = et[1:][np.diff(et) > 0.05]
+    recent_gap = np.zeros(len(et), bool)
+    for g in gap_at:
+        recent_gap |= (et >= g) & (et < g + 5 * DEFAULT_FILTER_TAU)
+    window = (et > joined + 0.1) & inside & ~recent_gap
+    assert window.sum() >= 50 and np.ptp(et[window]) > 1.0, (
+        f"{window.sum()} clean samples after the join at {joined - tt[0]:.1f} s: the host "
+        "kept the slave data below 50 Hz")
+    for j in (0, 1):
+        err = ev[window, j] - np.interp(et[window], tt, tv[:, j])
+        rms = float(np.sqrt(np.mean(err**2)))
+        assert rms < 0.15 * amplitude[j], (j, rms, window.sum())

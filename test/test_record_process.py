@@ -184,4 +184,5 @@ def test_duration_stops_by_itself(tmp_path):
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert {t["topic_metadata"]["name"] for t in info["topics_with_message_count"]} == {
         "/master/joint_states", "/slave/joint_states", "/slave/joint_commands",
-        "/sim/joint_states", "/diagnostics", "/estop"}
+        "/sim/joint_states", "/slave/patient_effort", "/sim/patient_effort", "/diagnostics",
+        "/estop"}

@@ -1,8 +1,9 @@
 """`exo_controller`: gravity-compensated master–slave control of the slave leg.
 
 Subscribes /master/joint_states (reference) and /slave/joint_states (measured), publishes
-/slave/joint_commands (effort, N·m) at `rate_hz` and /diagnostics. The law is
-τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`); every
+/slave/joint_commands (effort, N·m) at `rate_hz`, /slave/patient_effort (the patient's own
+torque, estimated from every slave sample: `exo_ros.control.participation`) and /diagnostics.
+The law is τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`); every
 torque then passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
 The patient's model is built once at start-up; changing patient means restarting the node.
 """
@@ -24,6 +25,11 @@ from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
 from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
+from exo_ros.control.participation import (
+    DEFAULT_FILTER_TAU,
+    FILTER_TAU_RANGE,
+    ParticipationEstimator,
+)
 from exo_ros.control.tick import (
     MAX_STOP_TIME,
     ControlCore,
@@ -92,6 +98,9 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
+        ParamSpec("participation.filter_tau", DEFAULT_FILTER_TAU, "s: time constant of the "
+                  "first-order low-pass on /slave/patient_effort (the estimate lags by it)",
+                  FILTER_TAU_RANGE, dynamic=True),
         heartbeat_param(),
     ]
     defaults = ControlGains()
@@ -182,10 +191,13 @@ class ExoControllerNode(Node):
         self._ticks: list[float] = []
         self._saturation_ticks = [0, 0]
         self.gravity_check = GravityCheck()
+        self.participation = ParticipationEstimator(self.leg, p["participation.filter_tau"])
         self._soft_ranges = [(j.soft.soft_lower, j.soft.soft_upper) for j in self.safety.joints]
         self._last_tick = math.nan
         self.params.on_change.append(self._on_params)
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
+        self.patient_effort_pub = self.create_publisher(JointState, "/slave/patient_effort",
+                                                        STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
@@ -233,6 +245,8 @@ class ExoControllerNode(Node):
         return self.core.requested_mode
 
     def _on_params(self, changed: dict[str, Any]) -> None:
+        if "participation.filter_tau" in changed:
+            self.participation.filter_tau = changed["participation.filter_tau"]
         self.core.set_gains(self._gains())
         if "mode" in changed:
             self.core.request_mode(MODES[changed["mode"]])
@@ -243,7 +257,22 @@ class ExoControllerNode(Node):
             self._master_stamped = msg.header.stamp.sec > 0 or msg.header.stamp.nanosec > 0
 
     def _on_slave(self, msg: JointState) -> None:
-        take_joints(self.slave, msg, time.monotonic())
+        slave = self.slave
+        if not take_joints(slave, msg, time.monotonic()):
+            return
+        # Per slave sample, not per tick: the estimate differentiates the measured samples (a
+        # tick without a new one has nothing to add, two samples between ticks would merge).
+        estimate = self.participation.update(slave.stamp, slave.position, slave.velocity,
+                                             slave.effort)
+        if estimate is None:
+            return
+        out = JointState()
+        stamp = msg.header.stamp
+        out.header.stamp = stamp if stamp.sec > 0 or stamp.nanosec > 0 else \
+            self.get_clock().now().to_msg()
+        out.name = list(JOINT_NAMES)
+        out.effort = [estimate[0], estimate[1]]
+        self.patient_effort_pub.publish(out)
 
     def _on_estop(self, engaged: bool) -> None:
         if engaged:

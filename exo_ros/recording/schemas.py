@@ -22,6 +22,8 @@ SESSION_TOPICS: dict[str, str] = {
     "/slave/joint_states": "sensor_msgs/msg/JointState",
     "/slave/joint_commands": "sensor_msgs/msg/JointState",
     "/sim/joint_states": "sensor_msgs/msg/JointState",
+    "/slave/patient_effort": "sensor_msgs/msg/JointState",
+    "/sim/patient_effort": "sensor_msgs/msg/JointState",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/estop": "std_msgs/msg/Bool",
 }
