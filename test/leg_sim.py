@@ -55,9 +55,9 @@ class ClosedLoop:
     leg `delay` ticks later (driver cycle, DDS, motor), the plant integrates at 1 kHz.
 
     `tick_times` (optional) overrides the controller's tick instants, for a loaded host.
-    `patient` (optional, an `exo_ros.sim.patient.SimulatedPatient` on the plant's leg): its
-    intent is the master's sample (with the master's estimated acceleration) at every tick, and
-    its voluntary torque is added to the motor torque at every plant step.
+    `patient` (an `exo_ros.sim.patient.SimulatedPatient`, optional) adds its voluntary torque
+    to the motor torque at every plant step and gets the master's samples as its intent. The
+    slave sample's effort is the motor torque that produced its state (as the driver reports).
     """
 
     PLANT_DT = 0.001
@@ -78,14 +78,14 @@ class ClosedLoop:
         """Advance to `until` s; `master(t)` → (q, q̇) of the master or None (silent)."""
         while self.t < until - 1e-12:
             t = self.t
-            self._seen.append((t, self.q, self.qd))
+            self._seen.append((t, self.q, self.qd, self.applied))
             if t + 1e-9 >= self._next_tick:
                 self._next_tick += self.period if tick_period is None else tick_period(t)
                 lag = self.delay * self.period
                 while len(self._seen) > 1 and self._seen[1][0] <= t - lag + 1e-9:
                     self._seen.popleft()
-                _, q, qd = self._seen[0]
-                self.slave.set(t, q, qd, self.applied)
+                _, q, qd, effort = self._seen[0]
+                self.slave.set(t, q, qd, effort)
                 sample = master(t)
                 if sample is not None:
                     self.master.set(t, *sample)
