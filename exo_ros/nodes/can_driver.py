@@ -325,7 +325,7 @@ class CanDriverNode(LifecycleNode):
         self._timer = steady_timer(self, 1.0 / p["rate_hz"], self._on_cycle)
         self.get_logger().info(
             f"configured: {bus_cfg.interface}:{bus_cfg.channel}, motors "
-            + ", ".join(f"{j}=id {m.can_id} ({m.spec.model})"
+            + ", ".join(f"{j}=id {m.can_id} ({m.spec.model}, {m.spec.firmware} firmware)"
                         for j, m in self.device.motors.items()))
         return TransitionCallbackReturn.SUCCESS
 

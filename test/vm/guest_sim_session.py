@@ -28,9 +28,26 @@ RECORD_S = 10.0
 #: lag of 1 s (half the period) would let a response 180° out of phase pass.
 MAX_LAG_S = 0.3
 RMS_BOUND = math.radians(12.0)  # measured 5-7° (host: ~2°): function, not host timing
-PLANT_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "publish_rate_hz:=5.0"]
+
+
+def _ankle_on_v3() -> list[str]:
+    """Parameters that put the ankle motor (plant and driver alike) on the V3 firmware
+    profile, the knee staying legacy: both framings cross real SocketCAN in one session, the
+    kernel filters pass both id forms, and the foot's weight below travels in V3 frames."""
+    from exo_ros.device import config_path, load_device_file, session_firmware
+
+    device_file = config_path("exoskeleton.yaml")
+    overrides, _ = session_firmware(load_device_file(device_file), "v3")
+    # The overrides amend the device file (without it they would have to be a whole device).
+    return ["-p", f"exoskeleton_file:={device_file}", *(
+        arg for key, value in overrides.items() if key.startswith("motors.ankle.")
+        for arg in ("-p", f"{key}:={value}"))]
+
+
+ANKLE_V3 = _ankle_on_v3()
+PLANT_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "publish_rate_hz:=5.0", *ANKLE_V3]
 DRIVER_ARGS = [*BUS, "-p", "rate_hz:=20.0", "-p", "reply_timeout:=1.0",
-               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0"]
+               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0", *ANKLE_V3]
 # Timeouts and the tracking watchdog at their most generous bounds: the guest stalls. The
 # default gains are tuned for 500 Hz. The emulated guest (software CPU, four nodes) achieved
 # only ~22 of a nominal 50 Hz controller rate (plant at 200 Hz), with 100-300 ms stalls,
@@ -154,6 +171,10 @@ def main() -> int:
                     commanded=carried[-5:], reported=reported[-5:])
             s.check("no_driver_fault", diags.get("can_driver: bus", {}).get("fault") == "none",
                     bus=diags.get("can_driver: bus"))
+            configured = [ln for ln in procs[1].output().splitlines() if "configured:" in ln]
+            s.check("mixed_firmware_configured", bool(configured)
+                    and "(AK70-10, legacy firmware)" in configured[-1]
+                    and "(AK60-6, v3 firmware)" in configured[-1], line=configured[-1:])
         probe.close()
     except Exception:
         s.check("session", False, error=traceback.format_exc()[-3000:])
