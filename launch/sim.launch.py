@@ -33,7 +33,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("exercise", default_value="knee_sine_20deg_0p5hz",
                               description="exercise name in exercises.yaml"),
         DeclareLaunchArgument("mode", default_value="follow",
-                              description="exo_controller mode: off, gravity, follow, hold"),
+                              description="exo_controller mode: off, gravity, follow, hold, "
+                                          "mirror_gait"),
         DeclareLaunchArgument("channel", default_value="vcan0", description="CAN channel"),
         Node(package="exo_ros", executable="sim_plant", name="sim_plant", output="screen",
              parameters=[*files, bus]),

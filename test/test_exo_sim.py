@@ -137,3 +137,39 @@ def test_a_slow_rate_runs_with_damping_it_can_hold(tmp_path):
     assert "the default ankle kd would ring on this patient: gains.ankle.kd 0.516" in out, out
     progress = [line for line in out.splitlines() if "/6 s] " in line]
     assert progress and all("faults none" in line for line in progress), out
+
+
+def test_a_mirror_gait_session_holds_then_mirrors_half_a_cycle_late(tmp_path):
+    """`--mode mirror_gait` on 1.2 s knee cycles (±12° about 45°): held until the gait is
+    regular, then the slave's knee is the master's half a cycle earlier, which for a sine is the
+    master mirrored about its centre (meas ≈ 90° − ref), not the master (meas ≈ ref)."""
+    exercises = tmp_path / "exercises.yaml"
+    exercises.write_text(
+        "exercises:\n  quick_steps:\n    description: 1.2 s knee cycles\n"
+        "    knee: {type: sine, amplitude_deg: 12.0, centre_deg: 45.0, "
+        "frequency_hz: 0.8333333, ramp_s: 1.2}\n"
+        "    ankle: {type: hold, position_deg: 0.0}\n", encoding="utf-8")
+    proc = exo_sim("--mode", "mirror_gait", "--exercises-file", str(exercises), "--exercise",
+                   "quick_steps", "--duration", "11", "--no-bag", "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    assert "mirror_gait: master gait not regular (0 of 3 periods measured since the start)" \
+        in out, out
+    regular = [line for line in out.splitlines() if "master gait regular (period " in line]
+    assert regular, out
+    period = float(regular[0].split("(period ")[1].split(" s)")[0])
+    assert 1.14 <= period <= 1.26, regular[0]
+    progress = [line for line in out.splitlines() if "/11 s] " in line]
+    assert progress and all("faults none" in line for line in progress), out
+    mirrored = [line.split() for line in progress if "] mirror_gait " in line]
+    engaged = mirrored[2:]  # the first two seconds blend from the held pose (engage_time 2 s)
+    assert len(engaged) >= 2, out
+
+    def degrees(fields, key):  # "knee ref 45.0° meas 47.2°": the number after the key
+        return float(fields[fields.index(key) + 1].rstrip("°"))
+
+    ref = [degrees(f, "ref") for f in engaged]  # the first ref/meas pair is the knee's
+    meas = [degrees(f, "meas") for f in engaged]
+    off_mirror = sum(abs(r + m - 90.0) for r, m in zip(ref, meas, strict=True))
+    off_master = sum(abs(r - m) for r, m in zip(ref, meas, strict=True))
+    assert off_mirror < 0.5 * off_master, out

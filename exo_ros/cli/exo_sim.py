@@ -1,6 +1,6 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
-    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off]
+    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|mirror_gait]
             [--firmware legacy|v3] [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
@@ -31,7 +31,7 @@ from exo_ros.patient import ConfigError, load_patient_file
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
-MODES = ("follow", "gravity", "hold", "off")
+MODES = ("follow", "gravity", "hold", "off", "mirror_gait")
 #: Watchdog timeouts (s) of the simulated session: four nodes and a recorder share one process
 #: on a possibly busy host, whose pauses of 100–150 ms (measured on the 2-core CI class of
 #: machine) would otherwise drop the simulated leg every few sessions. On hardware the nodes'

@@ -6,6 +6,8 @@ Modes (τ per joint, Ĝ = the patient model's gravity torque, f = gravity fracti
     GRAVITY  τ = f Ĝ(q)                                   transparent: the leg feels weightless
     FOLLOW   τ = f Ĝ(q) + Kp (q_m − q) + Kd (q̇_m − q̇) [+ M(q) q̈_m + V(q, q̇_m)]
     HOLD     τ = f Ĝ(q) + Kp (q_hold − q) − Kd q̇          q_hold captured when HOLD is entered
+    MIRROR_GAIT  the FOLLOW law on the master delayed by half its gait period (the caller,
+             `exo_ros.control.tick`, passes the delayed reference: `exo_ros.control.gait`)
 
 The optional feedforward uses the master's velocity and acceleration estimate (not the slave's
 noisy ones) and includes the model's viscous friction. Everything here may produce NaN from NaN
@@ -64,6 +66,7 @@ class Mode(IntEnum):
     GRAVITY = 1
     FOLLOW = 2
     HOLD = 3
+    MIRROR_GAIT = 5  # FOLLOW on the master half a gait cycle ago (walking practice)
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,7 +216,8 @@ class Controller:
     ) -> tuple[float, float]:
         """(knee, ankle) torques (N·m) for measured q, q̇ and the master's q_m, q̇_m, q̈_m.
 
-        `q_ref`, `qd_ref`, `qdd_ref` are used in FOLLOW only (HOLD uses its own pose).
+        `q_ref`, `qd_ref`, `qdd_ref` are used in FOLLOW and MIRROR_GAIT only (HOLD uses its
+        own pose); MIRROR_GAIT is the FOLLOW law on whatever reference it is given.
         """
         mode = self._mode
         if mode == Mode.OFF:
@@ -235,7 +239,7 @@ class Controller:
         if mode == Mode.HOLD:
             h0, h1 = self._hold
             return g0 + kp0 * (h0 - q0) - kd0 * qd0, g1 + kp1 * (h1 - q1) - kd1 * qd1
-        # FOLLOW
+        # FOLLOW, MIRROR_GAIT
         r0, r1 = q_ref
         v0, v1 = qd_ref
         a0, a1 = (0.0, 0.0) if qdd_ref is None else qdd_ref

@@ -5,7 +5,12 @@ between reading the latest samples and publishing a command, so every sequencing
 unit test:
 
 * **mode** — the requested mode, or the fallback (HOLD or GRAVITY) while the master's data is
-  older than `master_timeout` (FOLLOW only);
+  older than `master_timeout` (FOLLOW and MIRROR_GAIT);
+* **gait mirroring** — MIRROR_GAIT follows the master as it was half its gait period ago
+  (`exo_ros.control.gait`: the period estimated online from the master's knee, fed every tick
+  in every mode) exactly as FOLLOW follows the live one; while that gait is not regular the
+  mode in effect is HOLD (a warning says why), and mirroring is re-engaged from the measured
+  pose once it is regular again;
 * **every re-enable starts from the measured pose** — whenever torque is off (start-up, fault,
   e-stop, stale slave data, reset, mode change) the HOLD pose is re-captured from the live pose
   and the FOLLOW engagement re-armed from it, so torque returning never drives the leg back to an
@@ -29,10 +34,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 from exo_ros.control.engage import EngageBlend
+from exo_ros.control.gait import GaitMirror, GaitSettings, Reference
 from exo_ros.control.law import (
     MAX_SAMPLED_DAMPING,
     MAX_SAMPLED_STIFFNESS,
@@ -52,6 +58,9 @@ __all__ = [
     "TickEvent",
     "TickResult",
 ]
+
+#: Modes that track the master (the master-stale fallback applies to them).
+FOLLOWING_MODES = (Mode.FOLLOW, Mode.MIRROR_GAIT)
 
 #: Faults whose data cannot be trusted: immediate torque-off (category 0). Every other latched
 #: fault (ESTOP, TRACKING) is lowered under damping first (category 1).
@@ -83,7 +92,9 @@ class StopCategory(IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class ControlSettings:
-    """Sequencing parameters (s; damping N·m·s/rad per (knee, ankle))."""
+    """Sequencing parameters (s; damping N·m·s/rad per (knee, ankle)); `gait`: the gait
+    mirror's period estimator (`exo_ros.control.gait.GaitSettings`).
+    """
 
     period: float = 0.002
     fallback_mode: Mode = Mode.HOLD
@@ -91,6 +102,7 @@ class ControlSettings:
     state_lost_time: float = 1.0
     stop_time: float = 3.0
     stop_damping: tuple[float, float] = (12.0, 1.0)
+    gait: GaitSettings = field(default_factory=GaitSettings)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and 0.0 < self.period <= 0.1):
@@ -104,6 +116,8 @@ class ControlSettings:
         if not (math.isfinite(self.stop_time) and 0.1 <= self.stop_time <= MAX_STOP_TIME):
             raise ValueError(
                 f"ControlSettings.stop_time={self.stop_time!r} outside [0.1, {MAX_STOP_TIME}] s")
+        if not isinstance(self.gait, GaitSettings):
+            raise ValueError(f"ControlSettings.gait={self.gait!r} must be GaitSettings")
         if len(self.stop_damping) != 2 or not all(
                 math.isfinite(c) and 0.0 < c <= 50.0 for c in self.stop_damping):
             raise ValueError(
@@ -233,6 +247,15 @@ class ControlCore:
         self.requested_mode = Mode.OFF
         self.mode = Mode.OFF
         self.fallback_active = False
+        #: The master's gait period and its delayed motion (fed every tick, in every mode).
+        #: A gap longer than master_timeout (the master was stale) restarts the estimate.
+        self.gait = GaitMirror(self.settings.gait, self.settings.period,
+                               safety.config.master_timeout)
+        #: MIRROR_GAIT requested but the gait is not regular: HOLD in effect.
+        self.gait_fallback = False
+        self._gait_announced = False  # the current mirror request has logged its state
+        self._gait_fed = -math.inf
+        self._mirror_ref: Reference | None = None
         self._torque_off = True  # torque was off last tick: re-capture/re-arm from the pose
         self._enable_latch = True  # False for one tick after reset(): the layer re-arms
         self._stop = StopCategory.NONE
@@ -284,6 +307,10 @@ class ControlCore:
         """One tick at monotonic time `now` (s) with the latest samples and the e-stop input."""
         events: list[TickEvent] = []
         self._track_period(now)
+        if master.received_at != self._gait_fed:
+            self._gait_fed = master.received_at
+            self.gait.feed(master.received_at, master.position, master.velocity,
+                           master.acceleration)
         q, qd = slave.position, slave.velocity
         finite_q = math.isfinite(q[0]) and math.isfinite(q[1])
         mode = self._effective_mode(now, master, events)
@@ -307,9 +334,12 @@ class ControlCore:
         q_ref: tuple[float, float] | None = None
         qd_ref = (0.0, 0.0)
         qdd_ref = None
-        if mode == Mode.FOLLOW:
-            q_ref, qd_ref = master.position, master.velocity
-            qdd_ref = master.acceleration
+        if mode in FOLLOWING_MODES:
+            if mode == Mode.FOLLOW:
+                q_ref, qd_ref = master.position, master.velocity
+                qdd_ref = master.acceleration
+            else:
+                q_ref, qd_ref, qdd_ref = self._mirror_ref  # type: ignore[misc]
             if self._torque_off:
                 self.engage.rearm(now, q, q_ref)
             q_ref, qd_ref = self.engage.apply(now, q_ref, qd_ref)
@@ -326,7 +356,7 @@ class ControlCore:
         lost = slave.seen and state_age > self.settings.state_lost_time
         out = self.safety.step(
             now, tau, q, qd, q_ref, enable=enable, estop=estop,
-            master_age=master.age(now) if mode == Mode.FOLLOW else 0.0,
+            master_age=master.age(now) if mode in FOLLOWING_MODES else 0.0,
             state_age=state_age, state_lost=lost)
         torque = out.torque
         new_faults = out.faults & ~self._logged_faults
@@ -377,20 +407,44 @@ class ControlCore:
         self.safety.set_period(self._period_estimate)
 
     def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:
-        """The requested mode, or the fallback while master data is stale (FOLLOW only)."""
+        """The requested mode, or the fallback while master data is stale (FOLLOW and
+        MIRROR_GAIT), or HOLD while the gait to mirror is not regular.
+        """
         want = self.requested_mode
         stale = not master.age(now) <= self.safety.config.master_timeout
-        if want == Mode.FOLLOW and stale:
+        if want in FOLLOWING_MODES and stale:
             want = self.settings.fallback_mode
             if not self.fallback_active:
                 events.append(TickEvent(
                     "warning", f"master data stale: fallback to {want.name.lower()}"))
             self.fallback_active = True
-        elif self.fallback_active and (not stale or want != Mode.FOLLOW):
+        elif self.fallback_active and (not stale or want not in FOLLOWING_MODES):
             self.fallback_active = False
             if want == Mode.FOLLOW:
                 events.append(TickEvent("info", "master data fresh again: following"))
+        if want == Mode.MIRROR_GAIT:
+            return self._mirror_or_hold(now, events)
+        self.gait_fallback = self._gait_announced = False
+        self._mirror_ref = None
         return want
+
+    def _mirror_or_hold(self, now: float, events: list[TickEvent]) -> Mode:
+        """MIRROR_GAIT with the master's delayed sample while its gait is regular, else HOLD."""
+        ref, why = self.gait.reference(now)
+        self._mirror_ref = ref
+        if ref is None:
+            if not self.gait_fallback:
+                events.append(TickEvent("warning", f"mirror_gait: master gait not regular "
+                                                   f"({why}): fallback to hold"))
+            self.gait_fallback = self._gait_announced = True
+            return Mode.HOLD
+        if self.gait_fallback or not self._gait_announced:
+            events.append(TickEvent(
+                "info", f"mirror_gait: master gait regular (period "
+                f"{self.gait.estimator.period:.2f} s): mirroring {self.gait.delay:.2f} s late"))
+        self.gait_fallback = False
+        self._gait_announced = True
+        return Mode.MIRROR_GAIT
 
     def _begin_stop(self, now: float, category: StopCategory) -> str:
         """Start (or escalate to) a stop of `category`; returns what happens, for the log."""

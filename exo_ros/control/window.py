@@ -4,12 +4,18 @@ The loop adds one value per tick (`add`: two list stores and an index step, no a
 once the ring is full), the diagnostics ask for p50 / p99 / max over the last second
 (`stats`: the sort happens there, at a few Hz, outside the loop). The ring holds `capacity`
 values; older ones are overwritten, so size it for the highest rate times the span.
+`around(t)` finds the two stored pairs either side of an instant by bisection (the gait mirror's
+delay line, `exo_ros.control.gait`, stores tuples of samples and interpolates between them).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+#: Slots `around` walks from its previous answer before it bisects instead.
+AROUND_WALK = 16
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,9 +39,12 @@ def nearest_rank(ordered: list[float], fraction: float) -> float:
 
 
 class TimedRing:
-    """The last `capacity` (time, value) pairs; times must not decrease."""
+    """The last `capacity` (time, value) pairs; times must not decrease.
 
-    __slots__ = ("_next", "_times", "_values", "capacity", "total")
+    Values are floats for `stats`; `add`, `recent` and `around` take any value.
+    """
+
+    __slots__ = ("_hint", "_next", "_times", "_values", "capacity", "total")
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
@@ -44,9 +53,10 @@ class TimedRing:
         self._times = [-math.inf] * capacity
         self._values = [math.nan] * capacity
         self._next = 0
+        self._hint = 0  # the slot `around` found last
         self.total = 0  # values ever added
 
-    def add(self, t: float, value: float) -> None:
+    def add(self, t: float, value: Any) -> None:
         """Store `value` seen at `t` (the loop's hot path: constant time, no allocation)."""
         i = self._next
         self._times[i] = t
@@ -54,7 +64,54 @@ class TimedRing:
         self._next = i + 1 if i + 1 < self.capacity else 0
         self.total += 1
 
-    def recent(self, now: float, span: float) -> list[float]:
+    def around(self, t: float) -> tuple[float, Any, float, Any] | None:
+        """(t0, v0, t1, v1): the newest stored pair at or before `t` and the one after it
+        (the same pair twice when `t` is the newest time); None when `t` lies outside the held
+        times. No allocation; a query a few samples after the previous one (a delay line read
+        once a tick) walks on from the pair found then, any other one bisects the ring.
+        """
+        held = self.total if self.total < self.capacity else self.capacity
+        if held == 0:
+            return None
+        cap = self.capacity
+        start = self._next if self.total >= cap else 0  # the oldest slot
+        newest = self._next - 1 if self._next > 0 else cap - 1
+        times = self._times
+        if not times[start] <= t <= times[newest]:
+            return None
+        i = self._hint
+        if times[start] <= times[i] <= t:  # still held, and at or before t: walk on
+            for _ in range(AROUND_WALK):
+                if i == newest:
+                    break
+                j = i + 1 if i + 1 < cap else 0
+                if times[j] > t:
+                    break
+                i = j
+            else:
+                if i != newest and times[i + 1 if i + 1 < cap else 0] <= t:
+                    i = self._bisect(t, start, held)
+        else:
+            i = self._bisect(t, start, held)
+        self._hint = i
+        j = i if i == newest else (i + 1 if i + 1 < cap else 0)
+        return times[i], self._values[i], times[j], self._values[j]
+
+    def _bisect(self, t: float, start: int, held: int) -> int:
+        """The slot of the last held time at or before `t` (the oldest is, by the caller)."""
+        cap, times = self.capacity, self._times
+        lo, hi = 0, held - 1
+        while lo < hi:
+            mid = (lo + hi + 1) >> 1
+            k = start + mid
+            if times[k - cap if k >= cap else k] <= t:
+                lo = mid
+            else:
+                hi = mid - 1
+        k = start + lo
+        return k - cap if k >= cap else k
+
+    def recent(self, now: float, span: float) -> list[Any]:
         """The values with `now − span < t ≤ now`, oldest first."""
         start = self._next
         times = self._times[start:] + self._times[:start]

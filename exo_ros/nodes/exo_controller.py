@@ -2,8 +2,9 @@
 
 Subscribes /master/joint_states (reference) and /slave/joint_states (measured), publishes
 /slave/joint_commands (effort, N·m) at `rate_hz` and /diagnostics. The law is
-τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`); every
-torque then passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
+τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`), on the
+live master (follow) or on the master half its gait period ago (mirror_gait); every torque then
+passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
 The patient's model is built once at start-up; changing patient means restarting the node.
 """
 
@@ -22,6 +23,7 @@ from std_srvs.srv import Trigger
 
 from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
 from exo_ros.control.engage import MAX_ENGAGE_TIME
+from exo_ros.control.gait import GaitSettings
 from exo_ros.control.law import MAX_KD, MAX_KP, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.tick import (
@@ -50,7 +52,10 @@ from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
-MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD}
+MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD,
+         "mirror_gait": Mode.MIRROR_GAIT}
+#: Modes whose reference is the master (live or delayed).
+FOLLOWING = (Mode.FOLLOW, Mode.MIRROR_GAIT)
 
 
 def controller_params(kd_check: Callable[[int, float], str] | None = None
@@ -64,7 +69,9 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
     specs = [
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
         ParamSpec("mode", "follow", "off | gravity (transparent) | follow (master-slave) | "
-                  "hold (hold the current pose)", choices=tuple(MODES), dynamic=True),
+                  "hold (hold the current pose) | mirror_gait (follow the master half its gait "
+                  "period late; hold while its gait is not regular)", choices=tuple(MODES),
+                  dynamic=True),
         ParamSpec("gravity_fraction", 1.0, "fraction of the model's gravity torque applied",
                   (0.0, 1.0), dynamic=True),
         ParamSpec("feedforward", False, "add the model's inertial/Coriolis torque of the "
@@ -93,6 +100,22 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
         heartbeat_param(),
+    ]
+    gait, gb = GaitSettings(), GaitSettings.BOUNDS
+    specs += [
+        ParamSpec("mirror_gait.min_period", gait.min_period, "s: shortest master gait period "
+                  "mirror_gait accepts as regular", gb["min_period"], read_only=True),
+        ParamSpec("mirror_gait.max_period", gait.max_period, "s: longest master gait period "
+                  "mirror_gait accepts (sizes its delay line: max_period / 2 of master samples)",
+                  gb["max_period"], read_only=True),
+        ParamSpec("mirror_gait.tolerance", gait.tolerance, "fraction: the last periods must "
+                  "each be within ± this of their median (and no knee crossing later than "
+                  "1 + this periods) for a regular gait", gb["tolerance"], read_only=True),
+        ParamSpec("mirror_gait.min_amplitude", gait.min_amplitude, "rad: smallest master knee "
+                  "amplitude (half its peak-to-trough) of a regular gait", gb["min_amplitude"],
+                  read_only=True),
+        ParamSpec("mirror_gait.periods", gait.periods, "how many last periods must agree "
+                  "(the estimate is their median)", gb["periods"], read_only=True),
     ]
     defaults = ControlGains()
     stop_damping = ControlSettings().stop_damping
@@ -155,6 +178,10 @@ class ExoControllerNode(Node):
             raise ConfigError(
                 f"node exo_controller: state_lost_time {p['state_lost_time']:g} s must exceed "
                 f"state_timeout {p['state_timeout']:g} s (a gap is stale before it is lost)")
+        if not p["mirror_gait.min_period"] < p["mirror_gait.max_period"]:
+            raise ConfigError(
+                f"node exo_controller: mirror_gait.min_period {p['mirror_gait.min_period']:g} s "
+                f"must be below mirror_gait.max_period {p['mirror_gait.max_period']:g} s")
         self.controller = Controller(self.leg, self._gains(), self.patient.limits)
         config = SafetyConfig(
             slew_rate=p["slew_rate"], ramp_time=p["ramp_time"],
@@ -167,7 +194,11 @@ class ExoControllerNode(Node):
             period=min(self.period, 0.1), fallback_mode=MODES[p["fallback_mode"]],
             engage_time=p["engage_time"], state_lost_time=p["state_lost_time"],
             stop_time=p["stop_time"],
-            stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES)),
+            stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES),
+            gait=GaitSettings(
+                min_period=p["mirror_gait.min_period"], max_period=p["mirror_gait.max_period"],
+                tolerance=p["mirror_gait.tolerance"],
+                min_amplitude=p["mirror_gait.min_amplitude"], periods=p["mirror_gait.periods"])),
             inertia=self.inertia)
         self.core.request_mode(MODES[p["mode"]])
         self.master = JointSample()
@@ -328,6 +359,9 @@ class ExoControllerNode(Node):
                 level, message = ERROR, "slave data stale: zero torque"
             elif out.warnings & SafetyWarning.MASTER_TIMEOUT or self.core.fallback_active:
                 level, message = WARN, f"master data stale: {self.mode.name.lower()}"
+            elif self.core.gait_fallback:
+                level, message = WARN, (f"master gait not regular "
+                                        f"({self.core.gait.estimator.irregular(now)}): hold")
             elif self.estop:
                 level, message = ERROR, "e-stop"
             if self.core.stopping == StopCategory.CONTROLLED:
@@ -342,7 +376,7 @@ class ExoControllerNode(Node):
             "faults": out.faults.name if out and out.faults else "none",
             "warnings": out.warnings.name if out and out.warnings else "none",
             "ramp": f"{out.ramp:.2f}" if out else "0",
-            "engage": f"{self.core.engage.progress(now):.2f}" if self.mode == Mode.FOLLOW
+            "engage": f"{self.core.engage.progress(now):.2f}" if self.mode in FOLLOWING
             else "n/a",
             "rate_hz": f"{len(ticks):.0f}",
             "max_period_ms": f"{max(periods) * 1e3:.2f}" if periods else "n/a",
@@ -350,6 +384,7 @@ class ExoControllerNode(Node):
             "slave_age_ms": f"{min(self.slave.age(now), 1e9) * 1e3:.1f}",
             "estop": str(self.estop),
             **self._master_age_values(now),
+            **self._gait_values(now),
         }
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr.status.append(status)
@@ -357,6 +392,15 @@ class ExoControllerNode(Node):
         arr.status.append(self._model_status())
         arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         self.diag_pub.publish(arr)
+
+    def _gait_values(self, now: float) -> dict[str, str]:
+        """The master's gait as mirror_gait sees it (estimated in every mode)."""
+        gait = self.core.gait.estimator
+        why = gait.irregular(now)
+        return {"gait_period_s": f"{gait.period:.3f}" if gait.period == gait.period else "n/a",
+                "gait_amplitude_deg": f"{math.degrees(gait.amplitude):.1f}"
+                if gait.amplitude == gait.amplitude else "n/a",
+                "gait_regular": str(not why).lower(), "gait_irregular_because": why or "-"}
 
     def _master_age_values(self, now: float) -> dict[str, str]:
         """p50/p99/max of the master sample's age at use over the last `age_window_s` (ms):
@@ -373,7 +417,7 @@ class ExoControllerNode(Node):
     def _saturation_status(self, out: Any) -> DiagnosticStatus:
         """Saturation is reported, not hidden: where the model says a pose cannot be held."""
         status = DiagnosticStatus(name="exo_controller: torque", hardware_id="exo_controller")
-        ref = self.master.position if self.mode == Mode.FOLLOW else self.slave.position
+        ref = self.master.position if self.mode in FOLLOWING else self.slave.position
         lines = []
         level = OK
         if all(math.isfinite(v) for v in ref):
