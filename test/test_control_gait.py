@@ -181,21 +181,28 @@ def test_a_period_longer_than_max_period_is_not_regular():
 
 @pytest.mark.parametrize("interrupt, reason", [
     ("nan", "since a master sample that was not finite"),
-    ("gap", "since a 0.30 s gap in the master's samples")])
+    ("gap", "since a 0.60 s gap in the master's samples")])
 def test_a_bad_sample_or_a_gap_starts_the_estimate_over(interrupt, reason):
-    est = GaitPeriod(max_gap=0.1)
+    est = GaitPeriod()  # max_gap: min_period / 2 = 0.5 s
     est, verdicts = feed_estimator(sine(2.0), 8.0, est)
     assert not verdicts[-1][1]
     if interrupt == "nan":
         est.update(8.0, math.nan)
         t0 = 8.0 + DT
     else:
-        t0 = 8.0 - DT + 0.3
+        t0 = 8.0 - DT + 0.6
     _, after = feed_estimator(sine(2.0), 2.0, est, t0=t0)
     assert all(why for _, why in after)
     assert reason in after[0][1] and est.restarts == 1
     _, later = feed_estimator(sine(2.0), 6.0, est, t0=t0 + 2.0)
     assert not later[-1][1]  # and it comes back
+
+
+def test_a_gap_shorter_than_half_the_shortest_period_is_bridged():
+    est, _ = feed_estimator(sine(2.0), 8.0)
+    _, after = feed_estimator(sine(2.0), 4.0, est, t0=8.0 - DT + 0.45)
+    assert not any(why for _, why in after) and est.restarts == 0
+    assert est.period == pytest.approx(2.0, rel=0.01)
 
 
 # ----- the delay line and TimedRing.around --------------------------------------------------
@@ -420,18 +427,29 @@ def test_switching_to_mirror_gait_during_a_regular_gait_mirrors_at_once():
         "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late"]
 
 
-def test_a_stale_master_in_mirror_gait_falls_back_and_restarts_the_estimate():
+@pytest.mark.parametrize("silence, restarted", [(0.3, False), (0.6, True)])
+def test_a_stale_master_in_mirror_gait_falls_back_like_follow(silence, restarted):
+    """Stale master: the follow fallback (hold). A gap shorter than min_period / 2 (a host
+    stall) is bridged and mirroring resumes as soon as the data is fresh, re-engaged from the
+    pose; a longer one may have hidden an excursion: the estimate starts over."""
     core = make_core(Mode.MIRROR_GAIT)
     feed = Feed(core)
     assert feed.run(8.0, sine(2.0))[-1].mode == Mode.MIRROR_GAIT
-    stale = feed.run(0.3)  # the master stops sending
+    stale = feed.run(silence)  # the master stops sending
     assert stale[-1].mode == Mode.HOLD and core.fallback_active
     assert any(e.message == "master data stale: fallback to hold" for r in stale
                for e in r.events)
-    back = feed.run(2.0, sine(2.0))  # fresh again, but the crossings across the gap are lost
-    assert all(r.mode == Mode.HOLD for r in back) and not core.fallback_active
+    back = feed.run(2.0, sine(2.0))
+    assert not core.fallback_active
+    if not restarted:
+        assert back[0].mode == Mode.MIRROR_GAIT
+        assert [e.message for e in back[0].events] == [
+            "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late"]
+        assert back[0].q_ref == pytest.approx(feed.slave.position)  # from the pose
+        return
+    assert all(r.mode == Mode.HOLD for r in back)
     assert [e.message for e in back[0].events] == [
-        "mirror_gait: master gait not regular (0 of 3 periods measured since a 0.30 s gap in "
+        "mirror_gait: master gait not regular (0 of 3 periods measured since a 0.60 s gap in "
         "the master's samples): fallback to hold"]
     assert feed.run(6.0, sine(2.0))[-1].mode == Mode.MIRROR_GAIT
 

@@ -24,7 +24,11 @@ needs:
   last excursion's amplitude (half the latest peak-to-trough) at least `min_amplitude`; and no
   crossing overdue (the latest crossing of each direction at most (1 + `tolerance`) · estimate
   ago: a master that stops is irregular within 1.1 periods). A non-finite sample, or a gap
-  between samples longer than `max_gap` (the master was stale), restarts the estimate.
+  between samples longer than `max_gap` (default: half of `min_period`, the shortest
+  excursion that could hide in it), restarts the estimate. A shorter gap (a host stall, a
+  short master dropout: the core falls back while it lasts) is bridged: the crossing instants
+  and the delay line interpolate across it, and a crossing lost in it makes the next period
+  disagree, which the rule above catches.
 
 * `DelayLine`, the master's (q, q̇, q̈) at an earlier instant, interpolated linearly between
   the two stored samples around it (`TimedRing` storage, found by bisection: O(log n)); its
@@ -46,6 +50,8 @@ __all__ = ["HYSTERESIS_FRACTION", "DelayLine", "GaitMirror", "GaitPeriod", "Gait
 #: Half-width of the hysteresis band around the tracked mean, as a fraction of `min_amplitude`:
 #: an excursion that is just big enough still crosses the band, noise well below it does not.
 HYSTERESIS_FRACTION = 0.5
+#: Gaps between master samples longer than this fraction of `min_period` restart the estimate.
+GAP_FRACTION = 0.5
 #: The delay line holds this many times the longest delay at the nominal loop period (a loop
 #: that ticks a little faster than nominal for a while still finds its sample).
 SPAN_MARGIN = 1.25
@@ -89,10 +95,13 @@ class GaitPeriod:
                  "_last_rise", "_max_gap", "_mean", "_peak", "_periods", "_q_prev",
                  "_reason", "_side", "_t_prev", "_why", "restarts", "settings")
 
-    def __init__(self, settings: GaitSettings | None = None, max_gap: float = math.inf) -> None:
-        """`max_gap` (s): samples further apart than this restart the estimate."""
+    def __init__(self, settings: GaitSettings | None = None,
+                 max_gap: float | None = None) -> None:
+        """`max_gap` (s): samples further apart than this restart the estimate (default
+        `GAP_FRACTION` · min_period).
+        """
         self.settings = settings or GaitSettings()
-        self._max_gap = max_gap
+        self._max_gap = GAP_FRACTION * self.settings.min_period if max_gap is None else max_gap
         self._h = HYSTERESIS_FRACTION * self.settings.min_amplitude
         self._periods = [math.nan] * self.settings.periods
         self.restarts = -1  # times the estimate started over (the first start is not one)
@@ -274,7 +283,7 @@ class GaitMirror:
     __slots__ = ("delay_line", "estimator")
 
     def __init__(self, settings: GaitSettings | None = None, period: float = 0.002,
-                 max_gap: float = math.inf) -> None:
+                 max_gap: float | None = None) -> None:
         """`period`: the loop's nominal period (s), which sizes the delay line's memory."""
         settings = settings or GaitSettings()
         self.estimator = GaitPeriod(settings, max_gap)

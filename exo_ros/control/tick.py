@@ -248,9 +248,7 @@ class ControlCore:
         self.mode = Mode.OFF
         self.fallback_active = False
         #: The master's gait period and its delayed motion (fed every tick, in every mode).
-        #: A gap longer than master_timeout (the master was stale) restarts the estimate.
-        self.gait = GaitMirror(self.settings.gait, self.settings.period,
-                               safety.config.master_timeout)
+        self.gait = GaitMirror(self.settings.gait, self.settings.period)
         #: MIRROR_GAIT requested but the gait is not regular: HOLD in effect.
         self.gait_fallback = False
         self._gait_announced = False  # the current mirror request has logged its state
