@@ -173,6 +173,16 @@ def test_a_small_knee_motion_is_not_a_gait(amplitude, reason):
     assert reason in verdicts[-1][1]
 
 
+def test_a_master_whose_steps_shrink_becomes_irregular():
+    big, small = sine(2.0), sine(2.0, 3.5 * DEG)
+    _, verdicts = feed_estimator(lambda t: big(t) if t < 8.0 else small(t), 12.0)
+    assert not any(why for t, why in verdicts if 6.0 < t < 8.0)
+    lost = next(t for t, why in verdicts if t > 6.0 and why)
+    assert 8.0 < lost < 10.0  # the first small excursion crosses the band late
+    # Its peak-to-trough is known once both halves have been seen (at most a cycle later).
+    assert all(why.startswith("knee amplitude 3.") for t, why in verdicts if 10.3 < t < 11.2)
+
+
 def test_a_period_longer_than_max_period_is_not_regular():
     _, verdicts = feed_estimator(sine(6.0), 30.0, GaitPeriod(GaitSettings(max_period=5.0)))
     assert all(why for _, why in verdicts)

@@ -21,7 +21,8 @@ needs:
 
   **Regular** when all of: `periods` measurements since the last restart; each within
   [`min_period`, `max_period`]; each within ± `tolerance` (a fraction) of their median; the
-  last excursion's amplitude (half the latest peak-to-trough) at least `min_amplitude`; and no
+  last excursion's amplitude (half the latest peak-to-trough, updated at every crossing) at
+  least `min_amplitude`; and no
   crossing overdue (the latest crossing of each direction at most (1 + `tolerance`) · estimate
   ago: a master that stops is irregular within 1.1 periods). A non-finite sample, or a gap
   between samples longer than `max_gap` (default: half of `min_period`, the shortest
@@ -93,7 +94,7 @@ class GaitPeriod:
 
     __slots__ = ("_amplitude", "_count", "_estimate", "_extreme", "_h", "_last_fall",
                  "_last_rise", "_max_gap", "_mean", "_peak", "_periods", "_q_prev",
-                 "_reason", "_side", "_t_prev", "_why", "restarts", "settings")
+                 "_reason", "_side", "_t_prev", "_trough", "_why", "restarts", "settings")
 
     def __init__(self, settings: GaitSettings | None = None,
                  max_gap: float | None = None) -> None:
@@ -119,7 +120,7 @@ class GaitPeriod:
         self._mean = math.nan
         self._side = 0  # +1 above the band, -1 below, 0 not yet outside it
         self._extreme = math.nan  # the peak (side +1) or trough (side -1) of this excursion
-        self._peak = math.nan
+        self._peak = self._trough = math.nan  # of the last excursions above / below
         self._last_rise = self._last_fall = -math.inf
         self._t_prev = self._q_prev = math.nan
         self._reason = self._count_reason()
@@ -131,7 +132,9 @@ class GaitPeriod:
 
     @property
     def amplitude(self) -> float:
-        """Half the latest peak-to-trough excursion (rad); nan before both are seen."""
+        """Half the latest peak-to-trough (rad): a sine's amplitude (the tracked mean's ripple
+        does not enter it); nan before both are seen.
+        """
         return self._amplitude
 
     @property
@@ -179,14 +182,14 @@ class GaitPeriod:
 
     def _crossed(self, tc: float, rising: bool) -> None:
         last = self._last_rise if rising else self._last_fall
+        # The excursion that just ended: below the band (rising) or above it (falling).
         if rising:
             self._last_rise = tc
-            trough = self._extreme  # the excursion below the band that just ended
-            if self._peak == self._peak:
-                self._amplitude = 0.5 * (self._peak - trough)
+            self._trough = self._extreme
         else:
             self._last_fall = tc
             self._peak = self._extreme
+        self._amplitude = 0.5 * (self._peak - self._trough)  # nan until both are seen
         if last > -math.inf:
             n = self.settings.periods
             self._periods[self._count % n] = tc - last
