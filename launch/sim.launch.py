@@ -34,7 +34,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="exercise name in exercises.yaml"),
         DeclareLaunchArgument("mode", default_value="follow",
                               description="exo_controller mode: off, gravity, follow, hold, "
-                                          "assist"),
+                                          "assist, mirror_gait"),
         DeclareLaunchArgument("channel", default_value="vcan0", description="CAN channel"),
         Node(package="exo_ros", executable="sim_plant", name="sim_plant", output="screen",
              parameters=[*files, bus]),

@@ -1,6 +1,6 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
-    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist]
+    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
             [--firmware legacy|v3] [--patient-effort SPEC] [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
@@ -34,7 +34,7 @@ from exo_ros.patient import ConfigError, load_patient_file
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
-MODES = ("follow", "gravity", "hold", "off", "assist")
+MODES = ("follow", "gravity", "hold", "off", "assist", "mirror_gait")
 #: `--patient-effort` forms, for the help and the error message.
 PATIENT_EFFORT_FORMS = ("passive", "fraction:F", "delayed:F:DELAY_S", "sine:KNEE[,ANKLE][:HZ]")
 #: Watchdog timeouts (s) of the simulated session: four nodes and a recorder share one process

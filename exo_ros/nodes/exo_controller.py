@@ -7,6 +7,8 @@ The law is τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforwar
 torque then passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
 Mode `assist` is follow with the assist-as-needed stiffness (`exo_ros.control.assist`) between
 `assist.kp_min.<joint>` and `assist.kp_max.<joint>`; diagnostics then report `assist_kp.<joint>`.
+Mode `mirror_gait` follows the master half its gait period ago (`exo_ros.control.gait`), and
+holds while its gait is not regular.
 The patient's model is built once at start-up; changing patient means restarting the node.
 """
 
@@ -33,6 +35,7 @@ from exo_ros.control.assist import (
     AssistSettings,
 )
 from exo_ros.control.engage import MAX_ENGAGE_TIME
+from exo_ros.control.gait import GaitSettings
 from exo_ros.control.law import MAX_KD, MAX_KP, TRACKING_MODES, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.participation import (
@@ -67,7 +70,7 @@ from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD,
-         "assist": Mode.ASSIST}
+         "assist": Mode.ASSIST, "mirror_gait": Mode.MIRROR_GAIT}
 #: The assist-as-needed parameters (`exo_ros.control.assist`), checked together.
 ASSIST_PARAMS = (*(f"assist.{bound}.{j}" for bound in ("kp_min", "kp_max") for j in JOINT_NAMES),
                  "assist.forgetting_time", "assist.error_gain", "assist.error_deadband")
@@ -103,7 +106,8 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
         ParamSpec("mode", "follow", "off | gravity (transparent) | follow (master-slave) | "
                   "hold (hold the current pose) | assist (follow with assist-as-needed "
-                  "stiffness)", choices=tuple(MODES), dynamic=True),
+                  "stiffness) | mirror_gait (follow the master half its gait period late; hold "
+                  "while its gait is not regular)", choices=tuple(MODES), dynamic=True),
         ParamSpec("gravity_fraction", 1.0, "fraction of the model's gravity torque applied",
                   (0.0, 1.0), dynamic=True),
         ParamSpec("feedforward", False, "add the model's inertial/Coriolis torque of the "
@@ -147,6 +151,22 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   "1/(error_gain·forgetting_time)", ERROR_GAIN_RANGE, dynamic=True),
         ParamSpec("assist.error_deadband", assist.error_deadband, "rad: assist mode: tracking "
                   "error that adds no guidance", ERROR_DEADBAND_RANGE, dynamic=True),
+    ]
+    gait, gb = GaitSettings(), GaitSettings.BOUNDS
+    specs += [
+        ParamSpec("mirror_gait.min_period", gait.min_period, "s: shortest master gait period "
+                  "mirror_gait accepts as regular", gb["min_period"], read_only=True),
+        ParamSpec("mirror_gait.max_period", gait.max_period, "s: longest master gait period "
+                  "mirror_gait accepts (sizes its delay line: max_period / 2 of master samples)",
+                  gb["max_period"], read_only=True),
+        ParamSpec("mirror_gait.tolerance", gait.tolerance, "fraction: the last periods must "
+                  "each be within ± this of their median (and no knee crossing later than "
+                  "1 + this periods) for a regular gait", gb["tolerance"], read_only=True),
+        ParamSpec("mirror_gait.min_amplitude", gait.min_amplitude, "rad: smallest master knee "
+                  "amplitude (half its peak-to-trough) of a regular gait", gb["min_amplitude"],
+                  read_only=True),
+        ParamSpec("mirror_gait.periods", gait.periods, "how many last periods must agree "
+                  "(the estimate is their median)", gb["periods"], read_only=True),
     ]
     defaults = ControlGains()
     stop_damping = ControlSettings().stop_damping
@@ -219,6 +239,10 @@ class ExoControllerNode(Node):
             raise ConfigError(
                 f"node exo_controller: state_lost_time {p['state_lost_time']:g} s must exceed "
                 f"state_timeout {p['state_timeout']:g} s (a gap is stale before it is lost)")
+        if not p["mirror_gait.min_period"] < p["mirror_gait.max_period"]:
+            raise ConfigError(
+                f"node exo_controller: mirror_gait.min_period {p['mirror_gait.min_period']:g} s "
+                f"must be below mirror_gait.max_period {p['mirror_gait.max_period']:g} s")
         self.controller = Controller(self.leg, self._gains(), self.patient.limits)
         config = SafetyConfig(
             slew_rate=p["slew_rate"], ramp_time=p["ramp_time"],
@@ -231,7 +255,11 @@ class ExoControllerNode(Node):
             period=min(self.period, 0.1), fallback_mode=MODES[p["fallback_mode"]],
             engage_time=p["engage_time"], state_lost_time=p["state_lost_time"],
             stop_time=p["stop_time"],
-            stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES)),
+            stop_damping=tuple(p[f"stop_damping.{j}"] for j in JOINT_NAMES),
+            gait=GaitSettings(
+                min_period=p["mirror_gait.min_period"], max_period=p["mirror_gait.max_period"],
+                tolerance=p["mirror_gait.tolerance"],
+                min_amplitude=p["mirror_gait.min_amplitude"], periods=p["mirror_gait.periods"])),
             inertia=self.inertia, assist=assist)
         self.core.request_mode(MODES[p["mode"]])
         self.master = JointSample()
@@ -426,6 +454,9 @@ class ExoControllerNode(Node):
                 level, message = ERROR, "slave data stale: zero torque"
             elif out.warnings & SafetyWarning.MASTER_TIMEOUT or self.core.fallback_active:
                 level, message = WARN, f"master data stale: {self.mode.name.lower()}"
+            elif self.core.gait_fallback:
+                level, message = WARN, (f"master gait not regular "
+                                        f"({self.core.gait.estimator.irregular(now)}): hold")
             elif self.estop:
                 level, message = ERROR, "e-stop"
             if self.core.stopping == StopCategory.CONTROLLED:
@@ -448,6 +479,7 @@ class ExoControllerNode(Node):
             "slave_age_ms": f"{min(self.slave.age(now), 1e9) * 1e3:.1f}",
             "estop": str(self.estop),
             **self._master_age_values(now),
+            **self._gait_values(now),
         }
         if self.mode == Mode.ASSIST:  # the stiffness the assist mode applies now, N·m/rad
             for name, kp in zip(JOINT_NAMES, self.controller.applied_kp, strict=True):
@@ -458,6 +490,15 @@ class ExoControllerNode(Node):
         arr.status.append(self._model_status())
         arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         self.diag_pub.publish(arr)
+
+    def _gait_values(self, now: float) -> dict[str, str]:
+        """The master's gait as mirror_gait sees it (estimated in every mode)."""
+        gait = self.core.gait.estimator
+        why = gait.irregular(now)
+        return {"gait_period_s": f"{gait.period:.3f}" if gait.period == gait.period else "n/a",
+                "gait_amplitude_deg": f"{math.degrees(gait.amplitude):.1f}"
+                if gait.amplitude == gait.amplitude else "n/a",
+                "gait_regular": str(not why).lower(), "gait_irregular_because": why or "-"}
 
     def _master_age_values(self, now: float) -> dict[str, str]:
         """p50/p99/max of the master sample's age at use over the last `age_window_s` (ms):
