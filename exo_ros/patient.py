@@ -12,10 +12,21 @@ Layout (keys under ``/**: ros__parameters:`` so every node reads the same file):
     joint_limits:
       knee:  {min_position, max_position, max_velocity, max_effort}
       ankle: {min_position, max_position, max_velocity, max_effort}
+    segments:                                     # optional: measured values, 0 = not measured
+      shank: {length_m, mass_kg, com_m, inertia_kgm2}
+      foot:  {length_m, mass_kg, com_m, inertia_kgm2}
+    model:                                        # optional: written by `exo_model identify`
+      gravity_scale: {knee, ankle}
+
+A measured segment field replaces the anthropometric estimate of that field only (see
+`exo_ros.model.anthropometry.compute_anthropometry`). Every field is declared as a ROS
+parameter, so "not measured" must be a value: 0.0 (every measured quantity is positive; a
+value between 0 and the field's physical range is refused, NaN is never accepted).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -23,7 +34,15 @@ from pathlib import Path
 from typing import Any
 
 from exo_ros.errors import ExoError
-from exo_ros.model.anthropometry import SEGMENT_TABLES, AddedMasses
+from exo_ros.model.anthropometry import (
+    SEGMENT_FIELDS,
+    SEGMENT_TABLES,
+    AddedMasses,
+    Anthropometry,
+    MeasuredSegments,
+    SegmentMeasurement,
+    compute_anthropometry,
+)
 from exo_ros.model.dynamics import LegModel
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
@@ -39,6 +58,25 @@ MAX_JOINT_VELOCITY = 10.0  # rad/s
 #: A patient range of motion must exceed this: the safety layer's soft limits lie 5° inside
 #: each end (exo_ros.safety.limits.DEFAULT_MARGIN).
 MIN_RANGE_OF_MOTION = math.radians(10.0)
+
+
+SEGMENTS = ("shank", "foot")
+#: The value of a segment field that was not measured (every measured one is positive).
+NOT_MEASURED = 0.0
+#: Physical range of each measured segment field (lo, hi) and what it is; the body segment
+#: alone (the exoskeleton is `added_mass`).
+SEGMENT_RANGES: dict[str, tuple[float, float, str]] = {
+    "shank.length_m": (0.15, 0.70, "shank length, knee to ankle joint centre, m"),
+    "shank.mass_kg": (0.3, 15.0, "shank mass without the exoskeleton, kg"),
+    "shank.com_m": (0.03, 0.60, "shank centre of mass from the knee, m"),
+    "shank.inertia_kgm2": (5e-4, 0.5, "shank inertia about its centre of mass, kg·m²"),
+    "foot.length_m": (0.08, 0.40, "foot lever, ankle to toe tip (the model's L2), m"),
+    "foot.mass_kg": (0.1, 5.0, "foot mass without the exoskeleton, kg"),
+    "foot.com_m": (0.01, 0.35, "foot centre of mass from the ankle, m"),
+    "foot.inertia_kgm2": (1e-4, 0.1, "foot inertia about its centre of mass, kg·m²"),
+}
+#: Identified gravity scales must stay in this range (beyond it the model, not a scale, is wrong).
+GRAVITY_SCALE_RANGE = (0.5, 2.0)
 
 
 class ConfigError(ExoError, ValueError):
@@ -69,15 +107,41 @@ class Patient:
     friction: tuple[float, float]
     limits: dict[str, JointLimits]
     source: str = "<parameters>"
+    segments: MeasuredSegments = dataclasses.field(default_factory=MeasuredSegments)
+    #: Identified gravity corrections (knee, ankle), 1 = none: see `LegModel.gravity_scale1`.
+    gravity_scale: tuple[float, float] = (1.0, 1.0)
+
+    def anthropometry(self) -> Anthropometry:
+        """Segment parameters: the measured fields, the anthropometric estimate for the rest."""
+        return compute_anthropometry(self.mass_kg, self.height_m, self.added,
+                                     self.segment_table, self.segments)
 
     def leg_model(self) -> LegModel:
-        """The patient's dynamic model (model frame)."""
+        """The controller's model of the leg (model frame): the body, with the identified
+        gravity scales.
+        """
         return LegModel.from_anthropometrics(
             self.mass_kg,
             self.height_m,
             added=self.added,
             table=self.segment_table,
             friction=self.friction,
+            measured=self.segments,
+            gravity_scale=self.gravity_scale,
+        )
+
+    def body_model(self) -> LegModel:
+        """The leg as the body is described (measured and estimated segments, friction),
+        without the identified gravity scales: what a simulated leg is built from, so that a
+        session re-run with an identified file meets the same leg with a corrected model.
+        """
+        return LegModel.from_anthropometrics(
+            self.mass_kg,
+            self.height_m,
+            added=self.added,
+            table=self.segment_table,
+            friction=self.friction,
+            measured=self.segments,
         )
 
     def joint_space_leg(self) -> JointSpaceLeg:
@@ -101,7 +165,15 @@ class Patient:
         for joint, lim in self.limits.items():
             for field in JointLimits.__slots__:
                 out[f"joint_limits.{joint}.{field}"] = getattr(lim, field)
+        for segment in SEGMENTS:
+            measured = getattr(self.segments, segment)
+            for field in SEGMENT_FIELDS:
+                value = getattr(measured, field)
+                out[f"segments.{segment}.{field}"] = NOT_MEASURED if value is None else value
+        for joint, scale in zip(JOINT_NAMES, self.gravity_scale, strict=True):
+            out[f"model.gravity_scale.{joint}"] = scale
         return out
+
 
 
 #: (key, type, default or None when required, (lo, hi) or choices, description)
@@ -116,6 +188,15 @@ PATIENT_SCHEMA: tuple[tuple[str, type, Any, Any, str], ...] = (
     ("added_mass.foot_kg", float, 0.70, (0.0, 10.0), "exoskeleton mass on the foot, kg"),
     ("friction.knee", float, 0.3, (0.0, 5.0), "viscous knee friction, N·m·s/rad"),
     ("friction.ankle", float, 0.3, (0.0, 5.0), "viscous ankle friction, N·m·s/rad"),
+    *((f"segments.{key}", float, NOT_MEASURED, (0.0, hi),
+       f"measured {what}: {lo:g}..{hi:g}; 0 = not measured (estimated from mass and height)")
+      for key, (lo, hi, what) in SEGMENT_RANGES.items()),
+    ("model.gravity_scale.knee", float, 1.0, GRAVITY_SCALE_RANGE,
+     "identified scale of the gravity moment only the knee carries, g(m1 lc1 + m2 L1); "
+     "1 = the body model (exo_model identify)"),
+    ("model.gravity_scale.ankle", float, 1.0, GRAVITY_SCALE_RANGE,
+     "identified scale of the foot's gravity moment about the ankle, g m2 lc2 (both joints "
+     "carry it); 1 = the body model (exo_model identify)"),
 )
 
 
@@ -171,7 +252,8 @@ def _check(source: str, params: Mapping[str, Any], entry: tuple) -> Any:
     return value
 
 
-KNOWN_SECTIONS = ("patient.", "added_mass.", "friction.", "joint_limits.")
+KNOWN_SECTIONS = ("patient.", "added_mass.", "friction.", "joint_limits.", "segments.",
+                  "model.")
 
 
 def validate_patient(
@@ -234,6 +316,13 @@ def validate_patient(
                         f"{math.degrees(frame[1]):.1f}° (motors.{joint}.{bound})",
                     )
         limits[joint] = lim
+    segments = _measured_segments(source, values)
+    try:
+        compute_anthropometry(values["patient.mass_kg"], values["patient.height_m"],
+                              table=values["patient.segment_table"], measured=segments)
+    except ValueError as exc:  # a centre of mass outside its segment
+        segment = "foot" if str(exc).startswith("foot") else "shank"
+        raise _fail(source, f"segments.{segment}.com_m", str(exc)) from None
     return Patient(
         id=values["patient.id"],
         mass_kg=values["patient.mass_kg"],
@@ -245,7 +334,27 @@ def validate_patient(
         friction=(values["friction.knee"], values["friction.ankle"]),
         limits=limits,
         source=source,
+        segments=segments,
+        gravity_scale=(values["model.gravity_scale.knee"], values["model.gravity_scale.ankle"]),
     )
+
+
+def _measured_segments(source: str, values: Mapping[str, Any]) -> MeasuredSegments:
+    """The segments section: 0 = not measured, anything else inside its physical range."""
+    out = {}
+    for segment in SEGMENTS:
+        fields: dict[str, float | None] = {}
+        for field in SEGMENT_FIELDS:
+            key = f"{segment}.{field}"
+            value = values[f"segments.{key}"]
+            lo, hi, what = SEGMENT_RANGES[key]
+            if value != NOT_MEASURED and not lo <= value <= hi:
+                raise _fail(source, f"segments.{key}",
+                            f"{value:g} outside the physical range [{lo:g}, {hi:g}] of the "
+                            f"{what} (0 = not measured)")
+            fields[field] = None if value == NOT_MEASURED else value
+        out[segment] = SegmentMeasurement(**fields)
+    return MeasuredSegments(**out)
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -264,17 +373,26 @@ def read_yaml(path: str | Path) -> Any:
     """A YAML file's document; ConfigError naming the file (and the line) instead of a
     traceback when it cannot be read or parsed.
     """
-    import yaml
-
     path = Path(path)
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """A YAML document from text (a patient file stored in a bag, ...); ConfigError naming
+    `source` (and the line) when it does not parse.
+    """
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{path}: not valid YAML{where}") from None
+        raise ConfigError(f"{source}: not valid YAML{where}") from None
 
 
 def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
@@ -282,8 +400,12 @@ def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict
 
     Raises ConfigError (never a YAML traceback) for unreadable or malformed files.
     """
-    path = Path(path)
-    document = read_yaml(path)
+    return parameters_of(read_yaml(path), str(path), node_name)
+
+
+def parameters_of(document: Any, source: str, node_name: str | None = None) -> dict[str, Any]:
+    """Flat parameters of a parsed ROS 2 params document (see `read_parameters_file`)."""
+    path = source
     if not isinstance(document, Mapping):
         raise ConfigError(f"{path}: expected a mapping with '/**: ros__parameters:'")
     params: dict[str, Any] = {}

@@ -22,7 +22,7 @@ class LegWithStops:
     def __init__(self, patient, mass_scale=1.0, stops=None, stiffness=STOP_K, leg_model=None):
         """`leg_model` (a LegModel) replaces the patient's: a plant with a deliberate error."""
         model = patient.joint_space_leg()
-        plant = leg_model if leg_model is not None else patient.leg_model().scaled(mass_scale)
+        plant = leg_model if leg_model is not None else patient.body_model().scaled(mass_scale)
         self.leg = JointSpaceLeg(plant, model.frame)
         self.limits = [stops[j] if stops else
                        (patient.limits[j].min_position, patient.limits[j].max_position)

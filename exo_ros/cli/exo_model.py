@@ -90,13 +90,11 @@ def _matrix(m: Any) -> list[list[float]]:
 
 def cmd_params(args: argparse.Namespace) -> int:
     """Every derived parameter and the Eq. (28) coefficients."""
-    from exo_ros.model import compute_anthropometry
-
     patient = _patient(args)
-    a = compute_anthropometry(patient.mass_kg, patient.height_m, patient.added,
-                              patient.segment_table)
+    a = patient.anthropometry()
     model = patient.leg_model()
     coeffs = model.coefficients
+    rows = a.segment_rows()
     data = {
         "patient": {"id": patient.id, "mass_kg": patient.mass_kg, "height_m": patient.height_m,
                     "segment_table": patient.segment_table},
@@ -109,6 +107,10 @@ def cmd_params(args: argparse.Namespace) -> int:
             "shank_radii": list(a.shank_radii), "foot_radii": list(a.foot_radii),
         },
         "coefficients": {name: getattr(coeffs, name) for name in coeffs.__slots__},
+        "sources": {row["field"]: row["source"] for row in rows},
+        "gravity_scale": {"knee": patient.gravity_scale[0], "ankle": patient.gravity_scale[1],
+                          "source": "identified" if patient.gravity_scale != (1.0, 1.0)
+                          else "default"},
     }
     if args.json:
         print(json.dumps(data, indent=2))
@@ -119,9 +121,16 @@ def cmd_params(args: argparse.Namespace) -> int:
           f"segment table {patient.segment_table}")
     print(f"  ponderal index c = {p['c']:.5f} m/kg^(1/3), density rho = {p['rho']:.1f} kg/m^3")
     print(f"  shank: L1 = {p['L1']:.4f} m, m1 = {p['m1']:.4f} kg, lc1 = {p['lc1']:.4f} m, "
-          f"I1 = {p['I1']:.6f} kg m^2")
+          f"I1 = {p['I1']:.6f} kg m^2  (link: segment + exoskeleton)")
     print(f"  foot:  L2 = {p['L2']:.4f} m, m2 = {p['m2']:.4f} kg, lc2 = {p['lc2']:.4f} m, "
           f"I2 = {p['I2']:.6f} kg m^2")
+    print("Segments (the body alone; a measured field replaces its estimate):")
+    for row in rows:
+        print(f"  {row['field']:20s} {row['value']:10.6f} {row['unit']:7s} {row['source']:9s} "
+              f"({row['how']})")
+    if patient.gravity_scale != (1.0, 1.0):
+        print(f"  gravity scale (identified): knee {patient.gravity_scale[0]:g}, ankle "
+              f"{patient.gravity_scale[1]:g} (in G below)")
     print("Equation (28) form (model frame):")
     print(f"  M11 = {c.M11_const:.4f} + {c.M11_cos:.4f} cos th2")
     print(f"  M12 = M21 = {c.M12_const:.4f} + {c.M12_cos:.4f} cos th2")
@@ -236,7 +245,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     patient = _patient(args)
     path = write_report(Path(args.out), patient.mass_kg, patient.height_m,
-                        motor_torque=args.motor_torque)
+                        motor_torque=args.motor_torque, patient=patient)
     print(f"report written to {path}")
     return 0
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 #: Drillis & Contini segment lengths as fractions of body height.
 SHANK_LENGTH_FRACTION = 0.246
@@ -107,6 +108,62 @@ class AddedMasses:
                 raise ValueError(f"added mass {field}={value} outside [0, 20] kg")
 
 
+#: The fields a patient file may give per segment, measured (e.g. from DXA, a pendulum test or a
+#: tape): each replaces the anthropometric estimate of that one field.
+SEGMENT_FIELDS: tuple[str, ...] = ("length_m", "mass_kg", "com_m", "inertia_kgm2")
+
+
+FIELD_UNITS = {"length_m": "m", "mass_kg": "kg", "com_m": "m", "inertia_kgm2": "kg·m²"}
+#: How each field is estimated when it is not measured.
+ESTIMATED_BY = {
+    "length_m": "Drillis & Contini fraction of height",
+    "mass_kg": "segment table fraction of body mass",
+    "com_m": "segment table fraction of the length",
+    "inertia_kgm2": "Hanavan frustum, Eq. (5), of the segment alone",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentMeasurement:
+    """Measured parameters of one body segment (None = not measured: the estimate is used).
+
+    All of the patient's body segment alone: the exoskeleton's mass is `AddedMasses`. `com_m`
+    is the distance of the centre of mass from the proximal joint (knee for the shank, ankle
+    for the foot); `inertia_kgm2` the transverse moment of inertia about that centre; the foot's
+    `length_m` is the ankle-to-toe lever of the model (L2), not the shoe size.
+    """
+
+    length_m: float | None = None
+    mass_kg: float | None = None
+    com_m: float | None = None
+    inertia_kgm2: float | None = None
+
+    def __post_init__(self) -> None:
+        for field in SEGMENT_FIELDS:
+            value = getattr(self, field)
+            if value is not None and not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"measured {field}={value} must be positive and finite")
+
+    @property
+    def given(self) -> tuple[str, ...]:
+        """The measured fields."""
+        return tuple(f for f in SEGMENT_FIELDS if getattr(self, f) is not None)
+
+
+@dataclass(frozen=True, slots=True)
+class MeasuredSegments:
+    """What was measured of the shank and the foot (any subset, field by field)."""
+
+    shank: SegmentMeasurement = SegmentMeasurement()
+    foot: SegmentMeasurement = SegmentMeasurement()
+
+    @property
+    def given(self) -> tuple[str, ...]:
+        """Measured fields as "shank.mass_kg", ...."""
+        return tuple(f"{seg}.{f}" for seg in ("shank", "foot")
+                     for f in getattr(self, seg).given)
+
+
 def ponderal_index(mass_kg: float, height_m: float) -> float:
     """Ponderal index c = H / W^(1/3) (m/kg^(1/3)), not the "ratio" the paper's text says."""
     return height_m / mass_kg ** (1.0 / 3.0)
@@ -156,9 +213,49 @@ class Anthropometry:
     foot_com: float
     shank_inertia: float
     foot_inertia: float
+    #: The body segment's own inertia about its centre of mass: measured, or the frustum of the
+    #: segment alone (the link's above includes the exoskeleton).
+    shank_segment_inertia: float
+    foot_segment_inertia: float
     shank_radii: tuple[float, float]
     foot_radii: tuple[float, float]
     table: str
+    #: The fields taken from measurements ("shank.mass_kg", ...); every other one is estimated.
+    measured: tuple[str, ...] = ()
+
+    def source(self, field: str) -> str:
+        """Whether a segment field such as "foot.com_m" is "measured" or "estimated"."""
+        return "measured" if field in self.measured else "estimated"
+
+    def segment_rows(self) -> list[dict[str, Any]]:
+        """Per segment field (the body alone): the value used, its unit, "measured" or
+        "estimated", and how (for `exo_model params` and the model report).
+        """
+        values = {
+            "shank": (self.shank_length, self.shank_segment_mass, self.shank_com,
+                      self.shank_segment_inertia),
+            "foot": (self.foot_length, self.foot_segment_mass, self.foot_com,
+                     self.foot_segment_inertia),
+        }
+        rows = []
+        for segment, vals in values.items():
+            for field, value in zip(SEGMENT_FIELDS, vals, strict=True):
+                key = f"{segment}.{field}"
+                source = self.source(key)
+                how = "patient file" if source == "measured" else ESTIMATED_BY[field]
+                rows.append({"field": key, "value": value, "unit": FIELD_UNITS[field],
+                             "source": source, "how": how})
+        return rows
+
+
+def _link_inertia(measured: float | None, segment_mass: float, link_mass: float,
+                  density: float, length: float, radius_ratio: float) -> float:
+    """The link's inertia about its centre of mass: the measured segment's, with the
+    exoskeleton's share in proportion to mass (placed like the tissue), else Eq. (5).
+    """
+    if measured is not None:
+        return measured * link_mass / segment_mass
+    return frustum_inertia(link_mass, density, length, radius_ratio)
 
 
 def compute_anthropometry(
@@ -166,23 +263,37 @@ def compute_anthropometry(
     height_m: float,
     added: AddedMasses | None = None,
     table: SegmentTable | str = "paper",
+    measured: MeasuredSegments | None = None,
 ) -> Anthropometry:
-    """Every segment parameter of the model from body mass and height.
+    """Every segment parameter of the model from body mass and height, with `measured`
+    fields replacing their estimates one by one.
 
     The frustum inertia uses the link's total mass (segment plus exoskeleton), which is what the
     paper's Eq. (28) numbers need; the added mass is thus spread like the segment's own tissue.
+    Estimated fields are derived from the best inputs there are: a measured length moves the
+    estimated centre of mass (table fraction × length) and enters the frustum inertia, a
+    measured mass enters the frustum inertia; a measured inertia replaces Eq. (5) (and with it
+    the radius ratio it rests on).
     """
     if not (math.isfinite(mass_kg) and mass_kg > 0.0):
         raise ValueError(f"mass_kg={mass_kg} must be a positive number")
     if not (math.isfinite(height_m) and height_m > 0.0):
         raise ValueError(f"height_m={height_m} must be a positive number")
     added = added or AddedMasses()
+    meas = measured or MeasuredSegments()
+    shank, foot = meas.shank, meas.foot
     tab = segment_table(table) if isinstance(table, str) else table
     rho = body_density(mass_kg, height_m)
-    l1 = SHANK_LENGTH_FRACTION * height_m
-    l2 = FOOT_LENGTH_FRACTION * height_m
-    shank_seg = tab.shank_mass_fraction * mass_kg
-    foot_seg = tab.foot_mass_fraction * mass_kg
+    l1 = shank.length_m if shank.length_m is not None else SHANK_LENGTH_FRACTION * height_m
+    l2 = foot.length_m if foot.length_m is not None else FOOT_LENGTH_FRACTION * height_m
+    shank_seg = shank.mass_kg if shank.mass_kg is not None else tab.shank_mass_fraction * mass_kg
+    foot_seg = foot.mass_kg if foot.mass_kg is not None else tab.foot_mass_fraction * mass_kg
+    lc1 = shank.com_m if shank.com_m is not None else tab.shank_com_fraction * l1
+    lc2 = foot.com_m if foot.com_m is not None else tab.foot_com_fraction * l2
+    for name, com, length in (("shank", lc1, l1), ("foot", lc2, l2)):
+        if not com < length:
+            raise ValueError(f"{name} centre of mass {com:g} m must lie inside the segment "
+                             f"(length {length:g} m)")
     m1 = shank_seg + added.shank_kg
     m2 = foot_seg + added.foot_kg
     r_shank = frustum_small_radius(shank_seg, rho, l1, SHANK_RADIUS_RATIO)
@@ -199,11 +310,17 @@ def compute_anthropometry(
         foot_segment_mass=foot_seg,
         shank_mass=m1,
         foot_mass=m2,
-        shank_com=tab.shank_com_fraction * l1,
-        foot_com=tab.foot_com_fraction * l2,
-        shank_inertia=frustum_inertia(m1, rho, l1, SHANK_RADIUS_RATIO),
-        foot_inertia=frustum_inertia(m2, rho, l2, FOOT_RADIUS_RATIO),
+        shank_com=lc1,
+        foot_com=lc2,
+        shank_inertia=_link_inertia(shank.inertia_kgm2, shank_seg, m1, rho, l1,
+                                    SHANK_RADIUS_RATIO),
+        foot_inertia=_link_inertia(foot.inertia_kgm2, foot_seg, m2, rho, l2, FOOT_RADIUS_RATIO),
+        shank_segment_inertia=shank.inertia_kgm2 if shank.inertia_kgm2 is not None
+        else frustum_inertia(shank_seg, rho, l1, SHANK_RADIUS_RATIO),
+        foot_segment_inertia=foot.inertia_kgm2 if foot.inertia_kgm2 is not None
+        else frustum_inertia(foot_seg, rho, l2, FOOT_RADIUS_RATIO),
         shank_radii=(r_shank, r_shank / SHANK_RADIUS_RATIO),
         foot_radii=(FOOT_RADIUS_RATIO * big_foot, big_foot),
         table=tab.name,
+        measured=meas.given,
     )

@@ -11,7 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from exo_ros.model.anthropometry import AddedMasses, SegmentTable, compute_anthropometry
+from exo_ros.model.anthropometry import (
+    AddedMasses,
+    MeasuredSegments,
+    SegmentTable,
+    compute_anthropometry,
+)
 
 #: Gravity used by the paper (m/s²).
 PAPER_GRAVITY = 9.8
@@ -28,6 +33,12 @@ class LegModel:
 
     `lc1`, `lc2` are the distances from the proximal joint to each link's centre of mass,
     `inertia1`, `inertia2` the moments of inertia about those centres.
+
+    `gravity_scale1`, `gravity_scale2` are identified corrections of the gravity torque
+    (`exo_ros.model.identify`), 1 = the body model as it is: the first multiplies the moment
+    only the knee carries, a = g (m1 lc1 + m2 L1) (the shank, and the foot's weight at the
+    ankle), the second the foot's moment about the ankle, b = g m2 lc2, which both joints
+    carry. They leave M, V and the inertial terms alone.
     """
 
     length1: float
@@ -41,6 +52,8 @@ class LegModel:
     friction1: float = PAPER_FRICTION
     friction2: float = PAPER_FRICTION
     gravity: float = PAPER_GRAVITY
+    gravity_scale1: float = 1.0
+    gravity_scale2: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("length1", "length2", "mass1", "mass2", "lc1", "lc2", "inertia1", "inertia2"):
@@ -51,6 +64,10 @@ class LegModel:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"LegModel.{name}={value} must be non-negative and finite")
+        for name in ("gravity_scale1", "gravity_scale2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"LegModel.{name}={value} must be positive and finite")
 
     @classmethod
     def from_anthropometrics(
@@ -62,9 +79,13 @@ class LegModel:
         table: SegmentTable | str = "paper",
         friction: tuple[float, float] = (PAPER_FRICTION, PAPER_FRICTION),
         gravity: float = PAPER_GRAVITY,
+        measured: MeasuredSegments | None = None,
+        gravity_scale: tuple[float, float] = (1.0, 1.0),
     ) -> LegModel:
-        """The patient's leg model from body mass and height (the paper's pipeline)."""
-        a = compute_anthropometry(mass_kg, height_m, added, table)
+        """The patient's leg model from body mass and height (the paper's pipeline), with
+        `measured` segment fields replacing their estimates.
+        """
+        a = compute_anthropometry(mass_kg, height_m, added, table, measured)
         return cls(
             length1=a.shank_length,
             length2=a.foot_length,
@@ -77,6 +98,8 @@ class LegModel:
             friction1=friction[0],
             friction2=friction[1],
             gravity=gravity,
+            gravity_scale1=gravity_scale[0],
+            gravity_scale2=gravity_scale[1],
         )
 
     def scaled(self, mass_scale: float) -> LegModel:
@@ -95,6 +118,8 @@ class LegModel:
             friction1=self.friction1,
             friction2=self.friction2,
             gravity=self.gravity,
+            gravity_scale1=self.gravity_scale1,
+            gravity_scale2=self.gravity_scale2,
         )
 
     @property
@@ -134,7 +159,7 @@ class Coefficients:
         m22 = leg.inertia2 + leg.mass2 * leg.lc2**2
         m11 = leg.inertia1 + leg.mass1 * leg.lc1**2 + leg.mass2 * leg.length1**2 + m22
         g = leg.gravity
-        foot = g * leg.mass2 * leg.lc2
+        foot = g * leg.mass2 * leg.lc2 * leg.gravity_scale2
         return cls(
             M11_const=m11,
             M11_cos=2.0 * h,
@@ -146,7 +171,7 @@ class Coefficients:
             V2_sin_th1d2=h,
             b1=leg.friction1,
             b2=leg.friction2,
-            G1_cos_th1=g * (leg.mass1 * leg.lc1 + leg.mass2 * leg.length1),
+            G1_cos_th1=g * (leg.mass1 * leg.lc1 + leg.mass2 * leg.length1) * leg.gravity_scale1,
             G1_cos_th12=foot,
             G2_cos_th12=foot,
         )
@@ -159,7 +184,7 @@ class LegDynamics:
     multiplications (about a microsecond in CPython).
     """
 
-    __slots__ = ("_a", "_b", "_b1", "_b2", "_h", "_l1", "_m1", "_m2", "_m11", "_m22", "model")
+    __slots__ = ("_a", "_b", "_b1", "_b2", "_h", "_m11", "_m22", "model")
 
     def __init__(self, model: LegModel) -> None:
         self.model = model
@@ -171,9 +196,6 @@ class LegDynamics:
         self._b2 = c.b2
         self._a = c.G1_cos_th1
         self._b = c.G2_cos_th12
-        self._m1 = model.mass1
-        self._m2 = model.mass2
-        self._l1 = model.length1
 
     def mass_matrix(self, q2: float) -> Mat2:
         """M(q): depends on the relative foot angle only."""
@@ -226,12 +248,8 @@ class LegDynamics:
         return 0.5 * (m11 * qd1 * qd1 + 2.0 * m12 * qd1 * qd2 + m22 * qd2 * qd2)
 
     def potential_energy(self, q1: float, q2: float) -> float:
-        """U relative to the knee height (J); its gradient is G."""
-        model = self.model
-        g = model.gravity
-        y1 = model.lc1 * math.sin(q1)
-        y2 = self._l1 * math.sin(q1) + model.lc2 * math.sin(q1 + q2)
-        return g * (self._m1 * y1 + self._m2 * y2)
+        """U relative to the knee height (J); its gradient is G (gravity scales included)."""
+        return self._a * math.sin(q1) + self._b * math.sin(q1 + q2)
 
     def energy(self, q1: float, q2: float, qd1: float, qd2: float) -> float:
         """Total mechanical energy (J): conserved when friction and torques are zero."""

@@ -147,7 +147,8 @@ class SimPlantNode(Node):
             # plant.mass_scale, an unquoted y read as a bool): one line, not a traceback.
             raise ConfigError(f"node sim_plant: {exc}") from None
         v = self.params.values
-        leg = JointSpaceLeg(self.patient.leg_model().scaled(v["plant.mass_scale"]),
+        # The body, not the controller's identified corrections: a re-run meets the same leg.
+        leg = JointSpaceLeg(self.patient.body_model().scaled(v["plant.mass_scale"]),
                             JointFrame(self.patient.thigh_pitch))
         bus_cfg = self.device.bus
         if not (v["allow_real_bus"] or is_simulated_bus(bus_cfg.interface, bus_cfg.channel)):

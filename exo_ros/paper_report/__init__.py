@@ -16,12 +16,13 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from exo_ros.paper_report.figures import write_figures
 from exo_ros.paper_report.free_response import _first_runaway, _nonlinear_section
 from exo_ros.paper_report.linear_vs_nonlinear import _linear_vs_nonlinear_section
 from exo_ros.paper_report.linearisation import _linear_section
-from exo_ros.paper_report.markdown import _figure
+from exo_ros.paper_report.markdown import _figure, _table
 from exo_ros.paper_report.paper_values import PAPER_EQ28, PAPER_ROW2_M11
 from exo_ros.paper_report.parameters import _eq28_section, _parameters_section
 from exo_ros.paper_report.runs import (
@@ -35,6 +36,9 @@ from exo_ros.paper_report.runs import (
     torque_sweep,
 )
 from exo_ros.paper_report.subjects import _feasibility_section, _subjects_section
+
+if TYPE_CHECKING:
+    from exo_ros.patient import Patient
 
 __all__ = [
     "PAPER_EQ28",
@@ -57,11 +61,14 @@ def write_report(
     subjects: Sequence[tuple[float, float]] = ((65.0, 1.70), (50.0, 1.50)),
     motor_torque: float = 15.0,
     duration: float = 20.0,
+    patient: Patient | None = None,
 ) -> Path:
     """Reproduce the paper's Section 3 (and Section 4 ranks) for one subject; return report.md.
 
     `duration` is the plotted time span (the paper's 20 s); runs that measure settling and
-    equilibria last at least SETTLE_DURATION so the slow knee mode has decayed.
+    equilibria last at least SETTLE_DURATION so the slow knee mode has decayed. With
+    `patient`, the report opens with the segment parameters the controller uses for them,
+    each marked measured or estimated (the paper's reproduction stays on mass and height).
     """
     import matplotlib
 
@@ -74,11 +81,32 @@ def write_report(
     runs = compute_runs(mass_kg, height_m, subjects, motor_torque, duration)
     write_figures(out, runs)
     path = out / "report.md"
-    path.write_text("\n".join(_markdown(runs, start)), encoding="utf-8")
+    path.write_text("\n".join(_markdown(runs, start, patient)), encoding="utf-8")
     return path
 
 
-def _markdown(r: ReportRuns, start: float) -> list[str]:
+def _patient_section(patient: Patient) -> list[str]:
+    """The patient's segments as the controller's model uses them: measured or estimated."""
+    a = patient.anthropometry()
+    rows = [[f"`segments.{r['field']}`", f"{r['value']:.6g} {r['unit']}", r["source"],
+             r["how"]] for r in a.segment_rows()]
+    lines = [
+        f"## 0. This patient's segments ({patient.id})",
+        "",
+        "The body segments alone (the exoskeleton's masses are added per link); a field the "
+        "patient file gives replaces its estimate. The paper's reproduction below always uses "
+        "the estimate from mass and height, which its printed numbers are for.",
+        "",
+        *_table(["field", "value", "source", "how"], rows),
+        "",
+    ]
+    if patient.gravity_scale != (1.0, 1.0):
+        lines += [f"Identified gravity scales (`model.gravity_scale`, `exo_model identify`): "
+                  f"knee {patient.gravity_scale[0]:g}, ankle {patient.gravity_scale[1]:g}.", ""]
+    return lines
+
+
+def _markdown(r: ReportRuns, start: float, patient: Patient | None = None) -> list[str]:
     """The report's Markdown lines; `start` (perf_counter) dates the generation time."""
     subjects, duration, model, c = r.subjects, r.duration, r.model, r.model.coefficients
     subj_label, facts, printed_sweeps = r.subject_label, r.facts, r.printed_sweeps
@@ -95,6 +123,8 @@ def _markdown(r: ReportRuns, start: float) -> list[str]:
     if not r.is_paper_subject:
         lines += ["> The paper's printed values are for 90 kg, 1.90 m; the comparisons below are "
                   "against them regardless.", ""]
+    if patient is not None:
+        lines += _patient_section(patient)
     lines += _parameters_section([(r.mass_kg, r.height_m), *subjects])
     eq28_lines, _ = _eq28_section(model)
     lines += eq28_lines
