@@ -46,6 +46,26 @@ exercises:
         - {position_deg: -10.0, duration_s: 4.0, hold_s: 2.0}
         - {position_deg: 0.0, duration_s: 4.0, hold_s: 2.0}
 
+  identify_slow_sweeps:
+    description: "For exo_model identify: slow knee 40..90°, ankle -20..10° sweeps, varied speed, holds"
+    knee:
+      type: min_jerk
+      start_deg: 60.0
+      repeat: true
+      waypoints:
+        - {position_deg: 90.0, duration_s: 6.0, hold_s: 1.5}
+        - {position_deg: 40.0, duration_s: 6.0, hold_s: 1.5}
+        - {position_deg: 90.0, duration_s: 4.0, hold_s: 1.5}
+        - {position_deg: 60.0, duration_s: 2.5, hold_s: 1.5}
+    ankle:
+      type: min_jerk
+      start_deg: 0.0
+      repeat: true
+      waypoints:
+        - {position_deg: -20.0, duration_s: 5.0, hold_s: 1.5}
+        - {position_deg: 10.0, duration_s: 6.0, hold_s: 1.5}
+        - {position_deg: 0.0, duration_s: 2.5, hold_s: 1.5}
+
   gait_like:
     description: "Stylised gait pattern at therapy speed: 24 steps/min (5 s stride), 5 s ramp"
     knee: {type: gait, cadence_spm: 24.0, ramp_s: 5.0}

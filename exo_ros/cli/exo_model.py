@@ -1,8 +1,8 @@
 """`exo_model`: the patient-specific leg model from the command line.
 
-Subcommands: params, linearize, feasibility, report, urdf. Angles on the command line are
-anatomical degrees (knee flexion, ankle dorsiflexion); JSON output is SI (rad, N·m, kg, m) in
-the model's frame unless a key says otherwise. Errors exit with status 2 and one line.
+Subcommands: params, linearize, feasibility, report, urdf, identify. Angles on the command
+line are anatomical degrees (knee flexion, ankle dorsiflexion); JSON output is SI (rad, N·m, kg,
+m) in the model's frame unless a key says otherwise. Errors exit with status 2 and one line.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from exo_ros.errors import ExoError
 from exo_ros.patient import (
     PAPER_MOTOR_TORQUE,
     ConfigError,
@@ -262,6 +263,94 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bag_patient(args: argparse.Namespace, session: Any
+                 ) -> tuple[Patient, Any, str, dict[str, float]]:
+    """The patient the session ran with (--patient, else the file stored with the bag), its
+    parsed document, a label, and the torque limits to validate it against: its own, which
+    were checked against the device when the session ran (exo_model does not know the device).
+    """
+    from exo_ros.patient import JOINT_NAMES, parameters_of, parse_yaml, read_yaml
+
+    if args.patient is not None:
+        document, source = read_yaml(args.patient), str(args.patient)
+    elif session.patient_yaml is not None:
+        source = f"{args.bag}: {session.patient_source}"
+        document = parse_yaml(session.patient_yaml, source)
+    else:
+        raise ConfigError(f"{args.bag}: no patient file stored with the bag: give --patient FILE "
+                          "(the file the session ran with)")
+    params = parameters_of(document, source)
+    limits = {}
+    for joint in JOINT_NAMES:
+        value = params.get(f"joint_limits.{joint}.max_effort")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            limits[joint] = max(PAPER_MOTOR_TORQUE, float(value))
+    return validate_patient(params, source, limits), document, source, limits
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Gravity scales and friction from a session bag, with 95 % CIs; a patient-file override."""
+    from exo_ros.model.frames import JointFrame
+    from exo_ros.model.identify import (
+        Selection,
+        identify,
+        override_values,
+        patient_override_text,
+        record_from_session,
+    )
+    from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+    from exo_ros.patient import parameters_of, parse_yaml, patient_schema
+    from exo_ros.recording.session import load_session
+
+    selection = Selection(max_speed=args.max_speed, max_accel=args.max_accel)
+    session = load_session(args.bag)
+    patient, document, source, torque_limits = _bag_patient(args, session)
+    body = JointSpaceLeg(patient.body_model(), JointFrame(patient.thigh_pitch))
+    limits = [(patient.limits[j].min_position, patient.limits[j].max_position)
+              for j in JOINT_NAMES]
+    ident = identify(record_from_session(session), body, limits, patient.friction,
+                     patient.gravity_scale, selection)
+    ranges = {entry[0]: entry[3] for entry in patient_schema()}
+    values = override_values(ident, ranges)
+    if args.json:
+        data = ident.to_json()
+        data["patient"] = {"id": patient.id, "source": source}
+        data["override"] = values
+        data["written"] = str(args.out) if args.out else None
+    else:
+        print(f"Identified from {args.bag} (patient {patient.id}, {source}):")
+        print(f"  used {ident.blocks_used} of {ident.blocks_total} blocks ({ident.used_s:.1f} s "
+              f"of {ident.duration_s:.1f} s): {selection.describe()}")
+        widen = math.sqrt((1 + ident.serial_correlation) / (1 - ident.serial_correlation))
+        print(f"  residual RMS knee {ident.residual_rms[0]:.3f} N m, ankle "
+              f"{ident.residual_rms[1]:.3f} N m; serial correlation "
+              f"{ident.serial_correlation:.2f} (standard errors widened x{widen:.2f})")
+        for line in ident.table():
+            print("  " + line)
+        print("  (coulomb.*: reported only, the control law does not compensate Coulomb "
+              "friction)")
+    if args.out:
+        import datetime
+
+        when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        header = (f"exo_model identify {args.bag} ({when}): from {source}; "
+                  f"{ident.used_s:.1f} s of slow motion or holds")
+        text = patient_override_text(document, values, ident, header)
+        # What is written must load exactly like any patient file.
+        validate_patient(parameters_of(parse_yaml(text, str(args.out)), str(args.out)),
+                         str(args.out), torque_limits)
+        Path(args.out).write_text(text, encoding="utf-8")
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    changes = ", ".join(f"{k} {v:g}" for k, v in values.items())
+    if args.out:
+        print(f"patient file with the identified values written to {args.out}: {changes}")
+    else:
+        print(f"override (not written; --out FILE writes the patient file with it): {changes}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the tests and the docs)."""
     parser = argparse.ArgumentParser(prog="exo_model", description=__doc__.splitlines()[0])
@@ -302,6 +391,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_patient_args(p)
     p.add_argument("--out", help="write to this file instead of stdout")
     p.set_defaults(func=cmd_urdf)
+
+    p = sub.add_parser("identify", help="gravity scales and friction from a session bag")
+    p.add_argument("bag", type=Path, help="session bag (directory or .mcap)")
+    p.add_argument("--patient", type=Path,
+                   help="the patient file the session ran with (default: the one in the bag)")
+    p.add_argument("--out", type=Path,
+                   help="write the patient file with the identified values here")
+    p.add_argument("--max-speed", type=float, default=1.0,
+                   help="slowest motion used: |joint velocity| at most this, rad/s (1)")
+    p.add_argument("--max-accel", type=float, default=0.3,
+                   help="... and |joint acceleration| at most this, rad/s^2 (0.3)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=cmd_identify)
     return parser
 
 
@@ -311,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, ValueError) as exc:
+    except (ExoError, ValueError) as exc:
         print(f"exo_model: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -56,7 +56,8 @@ class GravityVerdict:
                 parts.append(f"{name} measured {measured:.2f} vs model {model:.2f} N·m{rel}")
         return ("gravity model off at rest: " + "; ".join(parts)
                 + ": check the patient's mass and height, the device's added masses and the "
-                "motors' torque scale")
+                "motors' torque scale, or identify the leg from a session bag (exo_model "
+                "identify)")
 
 
 class GravityCheck:

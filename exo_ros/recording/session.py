@@ -72,6 +72,9 @@ class SessionData:
     limits_source: str = "none"
     patient_id: str | None = None
     topic_counts: dict[str, int] = field(default_factory=dict)
+    #: The patient file stored with the bag (text) and where it was found, None if none.
+    patient_yaml: str | None = None
+    patient_source: str = "none"
 
     def joint(self, topic: str, joint: str) -> JointSeries | None:
         """The series of `joint` on `topic`, None if never seen."""
@@ -245,6 +248,7 @@ def load_session(bag: str | Path) -> SessionData:
     info = read_metadata(bag_dir)
     patient = _patient_text(bag_dir, info)
     if patient is not None:
+        session.patient_yaml, session.patient_source = patient
         session.limits = limits_from_patient_text(patient[0], patient[1])
         session.patient_id = patient_id_from_text(patient[0])
         if session.limits:
