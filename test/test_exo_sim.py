@@ -227,3 +227,55 @@ def test_a_pushing_patient_is_estimated_and_recorded(tmp_path):
         err = ev[window, j] - np.interp(et[window], tt, tv[:, j])
         rms = float(np.sqrt(np.mean(err**2)))
         assert rms < 0.15 * amplitude[j], (j, rms, window.sum())
+def test_a_mirror_gait_session_holds_then_mirrors_half_a_cycle_late(tmp_path):
+    """`--mode mirror_gait` on 1.2 s knee cycles (±12° about 45°): held until the gait is
+    regular, then the slave's knee is the master's half a cycle earlier, which for a sine is the
+    master mirrored about its centre (meas ≈ 90° − ref), not the master (meas ≈ ref).
+
+    A host stall beyond the session's own watchdogs (`SIM_TIMEOUT`; the session logs it as
+    stale data or as a gap that restarted the estimate) may leave no 2 s of uninterrupted
+    mirroring in the 11 s: then only the safety and the start-up hold are checked here (the
+    core closed loop in test_control_gait.py measures the lag in simulated time)."""
+    exercises = tmp_path / "exercises.yaml"
+    exercises.write_text(
+        "exercises:\n  quick_steps:\n    description: 1.2 s knee cycles\n"
+        "    knee: {type: sine, amplitude_deg: 12.0, centre_deg: 45.0, "
+        "frequency_hz: 0.8333333, ramp_s: 1.2}\n"
+        "    ankle: {type: hold, position_deg: 0.0}\n", encoding="utf-8")
+    proc = exo_sim("--mode", "mirror_gait", "--exercises-file", str(exercises), "--exercise",
+                   "quick_steps", "--duration", "11", "--no-bag", "--out", str(tmp_path))
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, out
+    lines = out.splitlines()
+    first = "mirror_gait: master gait not regular (0 of 3 periods measured since the start)"
+    assert any(first in line for line in lines), out
+    progress = [line for line in lines if "/11 s] " in line]
+    assert progress and all("faults none" in line for line in progress), out
+    for line in lines:
+        if "master gait regular (period " in line:
+            period = float(line.split("(period ")[1].split(" s)")[0])
+            assert 1.14 <= period <= 1.26, line
+    # Progress lines with 2 s of uninterrupted mirroring behind them (the engagement blends
+    # from the held pose over engage_time, 2 s, again after any fallback).
+    engaged, run, stalled, started = [], 0, False, False
+    for line in lines:
+        started = started or first in line
+        if "fallback to hold" in line:
+            run = 0
+        elif "/11 s] " in line:
+            run = run + 1 if "] mirror_gait " in line else 0
+            if run >= 3:
+                engaged.append(line.split())
+        stalled = stalled or (started and ("data stale" in line or "s gap in the" in line))
+    assert engaged or stalled, out
+    if not engaged:
+        return
+
+    def degrees(fields, key):  # "knee ref 45.0° meas 47.2°": the number after the key
+        return float(fields[fields.index(key) + 1].rstrip("°"))
+
+    ref = [degrees(f, "ref") for f in engaged]  # the first ref/meas pair is the knee's
+    meas = [degrees(f, "meas") for f in engaged]
+    off_mirror = sum(abs(r + m - 90.0) for r, m in zip(ref, meas, strict=True))
+    off_master = sum(abs(r - m) for r, m in zip(ref, meas, strict=True))
+    assert off_mirror < 0.5 * off_master, out
