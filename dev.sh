@@ -78,7 +78,7 @@ case "${1:-}" in
     log "ruff"
     ruff check .
     log "pytest (inside an isolated network namespace where possible)"
-    exec scripts/in-netns.sh python -m pytest "$@"
+    exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
     ;;
   bench)
     shift

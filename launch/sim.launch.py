@@ -39,7 +39,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package="exo_ros", executable="sim_plant", name="sim_plant", output="screen",
              parameters=[*files, bus]),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
-             parameters=[*files, bus]),
+             parameters=[*files, {"homing.check": False}, bus]),  # a simulated plant
         Node(package="exo_ros", executable="exo_controller", name="exo_controller",
              output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode")}]),
         Node(package="exo_ros", executable="master_leg", name="master_leg", output="screen",

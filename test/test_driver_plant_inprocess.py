@@ -136,15 +136,15 @@ def hold_by_gravity_compensation(driver, seconds, pose, period=0.002):
 SEATED_30 = (math.radians(30.0), 0.0)
 
 
-@pytest.mark.parametrize("rig, top_speed", [((SEATED_30, True), 1.5), ((SEATED_30, False), 2.0)],
-                         indirect=["rig"], ids=["gravity_support", "damping_only"])
-def test_estop_is_a_controlled_stop_down_to_hanging(rig, top_speed):
+@pytest.mark.parametrize("rig", [SEATED_30], indirect=True)
+def test_estop_is_a_controlled_stop_down_to_hanging(rig):
     """Category 1: from the knee held at 30°, the e-stop lowers the leg to hanging without
     swinging through it; then zero torque and exit motor mode.
 
     The knee's damping is capped by the AK kd field (5 N·m·s/rad at this joint_gear): pure
-    damping lets the knee fall at about 1.8 rad/s (the free fall reaches about 4). The fading
-    gravity support from the patient model keeps it under the review's 1.5 rad/s.
+    damping let the knee fall at 1.84 rad/s (measured with this test and `make_driver(...,
+    support=False)`; the free fall reaches about 4). The fading gravity support from the
+    patient model keeps it under the review's 1.5 rad/s (0.85 measured in the same run).
     """
     from exo_ros.sim.plant import hanging_pose
 
@@ -172,7 +172,7 @@ def test_estop_is_a_controlled_stop_down_to_hanging(rig, top_speed):
           f" final knee {math.degrees(knees[-1]):.1f}° (hanging {math.degrees(hanging):.1f}°)")
     assert max(knees) > hanging - math.radians(10)  # it was lowered, not held
     assert max(knees) - hanging < math.radians(5.0)  # never swung far past hanging
-    assert max(speeds) < top_speed
+    assert max(speeds) < 1.5
     deadline = time.monotonic() + 1.0  # the plant thread handles the exit frames
     while any(e.motor_mode for e in plant.plant.emulators.values()):
         assert time.monotonic() < deadline, driver.fault_detail

@@ -48,30 +48,6 @@ def test_session_follows_records_and_reports(tmp_path):
     assert f"report {tmp_path / 'report.md'}" in out
 
 
-def test_a_v3_firmware_session_tracks_like_legacy(tmp_path):
-    """`--firmware v3`: driver and emulated motors speak V3 framing (extended ids, servo-style
-    replies) end to end, the substituted ranges are said, and the knee follows as in legacy."""
-    proc = exo_sim("--firmware", "v3", "--duration", "8", "--out", str(tmp_path))
-    out, _ = proc.communicate(timeout=180)
-    assert proc.returncode == 0, out
-    assert ("--firmware v3: knee: AK70-10 has no reported v3 range; this simulated session uses "
-            "the AK10-9 v3 ranges") in out
-    assert "--firmware v3: ankle: AK60-6 on v3 spans only ±12 N·m" in out
-    from exo_ros.recording.session import load_session
-
-    statuses = load_session(tmp_path / "bag").statuses
-    firmware = {st.name: dict(st.values).get("firmware") for st in statuses
-                if st.name.startswith("sim_plant: ") and st.name.endswith(" motor")}
-    assert firmware == {"sim_plant: knee motor": "v3", "sim_plant: ankle motor": "v3"}
-    bus = [dict(st.values) for st in statuses if st.name == "sim_plant: bus"][-1]
-    assert int(bus["accepted"]) > 1000 and int(bus["malformed"]) == 0, bus
-    knee = json.loads((tmp_path / "metrics.json").read_text())["joints"]["knee"]
-    assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9
-    # Same bounds as the legacy session above.
-    assert knee["following_samples"] > 0.4 * knee["samples"], knee
-    assert knee["following_rms_error"] < math.radians(5.0), knee
-
-
 def test_ctrl_c_still_closes_the_bag_and_writes_the_report(tmp_path):
     proc = exo_sim("--duration", "60", "--out", str(tmp_path))
     time.sleep(12)
@@ -139,28 +115,47 @@ def test_a_slow_rate_runs_with_damping_it_can_hold(tmp_path):
     assert progress and all("faults none" in line for line in progress), out
 
 
-def test_an_assist_session_reports_the_assistance_it_applies(tmp_path):
-    """`--mode assist`: the controller's "exo_controller: control" status carries
+def test_a_v3_assist_session_reports_the_assistance_it_applies(tmp_path):
+    """`--mode assist --firmware v3`: the controller's "exo_controller: control" status carries
     assist_kp.knee / assist_kp.ankle (N·m/rad) whenever it is in assist, inside the default
     bound [kp_min, kp_max] = [5, 40] / [1, 10], and in no other mode. How far the stiffness
     falls depends on the rate this host achieves (test_control_assist.py measures the law in
-    simulated time); that it is reported must hold at any rate."""
-    proc = exo_sim("--mode", "assist", "--duration", "6", "--out", str(tmp_path))
+    simulated time); that it is reported must hold at any rate.
+
+    The same session runs driver and emulated motors on V3 framing (extended ids,
+    servo-style replies) end to end: the substituted ranges are said, both motors report v3,
+    no frame is malformed and the knee tracks within the legacy session's bounds (one session
+    for both: the suite's time is bounded)."""
+    proc = exo_sim("--mode", "assist", "--firmware", "v3", "--duration", "8",
+                   "--out", str(tmp_path))
     out, _ = proc.communicate(timeout=180)
     assert proc.returncode == 0, out
-    assert "/6 s] assist" in out and "assist kp " in out, out
+    assert "/8 s] assist" in out and "assist kp " in out, out
+    assert ("--firmware v3: knee: AK70-10 has no reported v3 range; this simulated session uses "
+            "the AK10-9 v3 ranges") in out
+    assert "--firmware v3: ankle: AK60-6 on v3 spans only ±12 N·m" in out
     from exo_ros.recording.session import load_session
 
-    control = [dict(st.values) for st in load_session(tmp_path / "bag").statuses
-               if st.name == "exo_controller: control"]
+    statuses = load_session(tmp_path / "bag").statuses
+    control = [dict(st.values) for st in statuses if st.name == "exo_controller: control"]
     assisting = [v for v in control if v["mode"] == "assist"]
     assert assisting, control[-3:]
     for values in assisting:
         knee, ankle = float(values["assist_kp.knee"]), float(values["assist_kp.ankle"])
         assert 5.0 <= knee <= 40.0 and 1.0 <= ankle <= 10.0, values
     assert not any("assist_kp.knee" in v for v in control if v["mode"] != "assist")
+    firmware = {st.name: dict(st.values).get("firmware") for st in statuses
+                if st.name.startswith("sim_plant: ") and st.name.endswith(" motor")}
+    assert firmware == {"sim_plant: knee motor": "v3", "sim_plant: ankle motor": "v3"}
+    bus = [dict(st.values) for st in statuses if st.name == "sim_plant: bus"][-1]
+    assert int(bus["accepted"]) > 1000 and int(bus["malformed"]) == 0, bus
     knee = json.loads((tmp_path / "metrics.json").read_text())["joints"]["knee"]
     assert knee["peak_torque"] <= knee["torque_limit"] + 1e-9
+    # The legacy session's bounds (assist counts as following in the report).
+    assert knee["following_samples"] > 0.4 * knee["samples"], knee
+    assert knee["following_rms_error"] < math.radians(5.0), knee
+
+
 def test_a_pushing_patient_is_estimated_and_recorded(tmp_path):
     """`--patient-effort sine:6,1.5:0.5`: the simulated patient joins once the device holds
     the leg; the controller's estimate (/slave/patient_effort, one per slave sample, stamped

@@ -76,6 +76,8 @@ def test_sim_launch_uses_socketcan_vcan0(monkeypatch):
     for exe in ("sim_plant", "can_driver"):
         overrides = nodes_of(description)[exe]["parameters"][-1]
         assert overrides == {"bus.interface": "socketcan", "bus.channel": ("arg", "channel")}
+    # A simulated plant has no zero to lose: no homing check, no pose file beside the device.
+    assert {"homing.check": False} in nodes_of(description)["can_driver"]["parameters"]
 
 
 def test_hardware_master_reads_its_own_frame_passively(monkeypatch):

@@ -72,7 +72,8 @@ class Suite:
             # from Python on a shared 2-core machine, where a 250 ms freeze of one process
             # happens (a CI run latched REPLY_TIMEOUT at 252 ms); the watchdogs' exact timing
             # is unit-tested in test_canbus_driver.py, here only that each one trips.
-            *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
+            *bus, "-p", "homing.check:=false",  # the plant starts where each test puts it
+            "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
             "-p", "command_timeout:=0.4",
             "-p", "diagnostics_rate_hz:=10.0", *driver_args]
         self._log_dir = tmp_path

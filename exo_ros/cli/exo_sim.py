@@ -242,7 +242,10 @@ def run_session(args: argparse.Namespace) -> int:
             Parameter("reply_timeout", value=SIM_TIMEOUT),
             Parameter("command_timeout", value=SIM_TIMEOUT),
             # No e-stop publisher in a simulated session: nothing to wait for.
-            Parameter("estop.startup_wait_s", value=0.0)])
+            Parameter("estop.startup_wait_s", value=0.0),
+            # A simulated leg starts wherever the plant puts it: no zero to lose, and no pose
+            # file written beside the device file for the next (real) session to trip over.
+            Parameter("homing.check", value=False)])
         nodes.append(driver)
         if driver.complete_startup() != "active":
             raise ConfigError("can_driver did not become active (see its log above)")

@@ -74,6 +74,10 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
     """The driver's parameter table (documentation is the description)."""
     specs = [
         ParamSpec("autostart", True, "configure and activate on start-up", read_only=True),
+        ParamSpec("homing.check", True, "with exoskeleton_file: record the pose at every clean "
+                  "stop and refuse a configure that reads a whole number of motor revolutions "
+                  "away from it (lost zero); false for a simulated plant, whose start pose is "
+                  "not the last session's", read_only=True),
         ParamSpec("autostart_retry_s", 1.0, "with autostart: retry a failed configure every this "
                   "many s (motors not powered yet); 0 = give up", (0.0, 60.0), read_only=True),
         ParamSpec("estop.startup_wait_s", 2.0, "with autostart: s to wait for the /estop state "
@@ -131,9 +135,6 @@ class CanDriverNode(LifecycleNode):
         super().__init__("can_driver", **kwargs)
         refuse_sim_time(self)
         self.device: Device = declare_device(self)
-        # The last-clean-shutdown pose beside the device file (only when it is known).
-        device_file = self.get_parameter("exoskeleton_file").value
-        self.pose_file = pose_path_for(device_file) if device_file else None
         self.patient: Patient | None
         try:
             self.patient = declare_patient(self, self.device.torque_limits(),
@@ -144,6 +145,10 @@ class CanDriverNode(LifecycleNode):
             self.patient = None
             self.get_logger().warning("no patient file: torques limited by the device only")
         self.params = DeclaredParameters(self, driver_params(self.device.joints))
+        # The last-clean-shutdown pose beside the device file (only when it is known).
+        device_file = self.get_parameter("exoskeleton_file").value
+        self.pose_file = (pose_path_for(device_file) if device_file
+                          and self.params["homing.check"] else None)
         self.driver: MotorDriver | None = None
         self._timer = None
         # From the start: the e-stop's state is reported while unconfigured too.

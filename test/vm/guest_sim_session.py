@@ -47,7 +47,8 @@ def _ankle_on_v3() -> list[str]:
 ANKLE_V3 = _ankle_on_v3()
 PLANT_ARGS = [*BUS, "-p", "rate_hz:=50.0", "-p", "publish_rate_hz:=5.0", *ANKLE_V3]
 DRIVER_ARGS = [*BUS, "-p", "rate_hz:=20.0", "-p", "reply_timeout:=1.0",
-               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0", *ANKLE_V3]
+               "-p", "command_timeout:=1.0", "-p", "startup_timeout:=2.0", *ANKLE_V3,
+               "-p", "homing.check:=false"]  # a simulated plant: no zero to lose
 # Timeouts and the tracking watchdog at their most generous bounds: the guest stalls. The
 # default gains are tuned for 500 Hz. The emulated guest (software CPU, four nodes) achieved
 # only ~22 of a nominal 50 Hz controller rate (plant at 200 Hz), with 100-300 ms stalls,

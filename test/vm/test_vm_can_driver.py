@@ -128,18 +128,26 @@ def test_kernel_filters_keep_foreign_frames_out(session: dict[str, Any]) -> None
 
 def test_capture_start_up_sequence(session: dict[str, Any]) -> None:
     """On the wire: ENTER to 1 and 2, replies from both; zero torque + EXIT (configure leaves
-    the motors in rest mode); ENTER again at activate, replies, then the command stream."""
+    the motors in rest mode); the bring-up checks per motor (ENTER, zero-torque commands for
+    the reply latency, zero + EXIT); ENTER again at activate, replies, then the command
+    stream."""
+    import re
+
     frames = session["frames"]
     host = [i for i, f in enumerate(frames) if f["direction"] == "to_motor"]
-    tags = [_tag(frames[i]) for i in host[:9]]
-    assert tags[:8] == ["ENTER_MOTOR_MODE>1", "ENTER_MOTOR_MODE>2", "ZERO>1",
-                        "EXIT_MOTOR_MODE>1", "ZERO>2", "EXIT_MOTOR_MODE>2",
-                        "ENTER_MOTOR_MODE>1", "ENTER_MOTOR_MODE>2"], tags
-    assert tags[8] in ("ZERO>1", "CMD>1"), tags
-    for first, nxt in ((host[0], host[2]), (host[6], host[8])):  # ENTER 1 .. next frame
+    tags = [_tag(frames[i]) for i in host[:60]]
+    assert tags[:6] == ["ENTER_MOTOR_MODE>1", "ENTER_MOTOR_MODE>2", "ZERO>1",
+                        "EXIT_MOTOR_MODE>1", "ZERO>2", "EXIT_MOTOR_MODE>2"], tags
+    line = " ".join(tags[6:])
+    checks = re.match(r"(ENTER_MOTOR_MODE>1 (?:ZERO>1 ){7,}EXIT_MOTOR_MODE>1 )"
+                      r"(ENTER_MOTOR_MODE>2 (?:ZERO>2 ){7,}EXIT_MOTOR_MODE>2 )"
+                      r"ENTER_MOTOR_MODE>1 ENTER_MOTOR_MODE>2 (ZERO>1|CMD>1)", line)
+    assert checks, tags
+    activate = 6 + len(checks.group(1).split()) + len(checks.group(2).split())
+    for first, nxt in ((host[0], host[2]), (host[activate], host[activate + 2])):
         replies = {f["motor_id"] for f in frames[first:nxt] if f["kind"] == "reply"}
         assert replies == {1, 2}, [_tag(f) for f in frames[: nxt + 1]]
-    stream = [_tag(frames[i]) for i in host[8:28]]
+    stream = [_tag(frames[i]) for i in host[activate + 2:activate + 22]]
     assert set(stream) <= {"ZERO>1", "ZERO>2", "CMD>1", "CMD>2"}, stream
     assert any(_tag(f) == "CMD>1" and abs(f["t_ff"] - EFFORT) < 0.1 for f in frames)
 
