@@ -214,6 +214,27 @@ class JointReading:
     fresh: bool  # replied within reply_timeout
 
 
+class NewReplies:
+    """The readings of the joints that replied since the last `take`: an old reading never
+    goes out again with a new stamp (after exit motor mode the motors are silent, and so is
+    whatever reports them).
+    """
+
+    def __init__(self) -> None:
+        self._taken: dict[str, int] = {}
+
+    def take(self, driver: MotorDriver, readings: Mapping[str, JointReading]
+             ) -> list[tuple[str, JointReading]]:
+        """(joint, reading) of every fresh joint with a reply not taken before, in order."""
+        out = []
+        for joint, reading in readings.items():
+            received = driver.status[joint].received
+            if reading.fresh and received > self._taken.get(joint, 0):
+                out.append((joint, reading))
+                self._taken[joint] = received
+        return out
+
+
 class MotorDriver:
     """Owns the bus and the motors: enable/disable, the per-cycle exchange, and the faults."""
 
@@ -725,14 +746,34 @@ class MotorDriver:
 
     def cycle(self) -> dict[str, JointReading]:
         """One bus cycle: read replies, check watchdogs and faults, send one command per motor."""
+        readings = self.read()
+        self.write()
+        return readings
+
+    def read(self) -> dict[str, JointReading]:
+        """The first half of a cycle: read the replies, check the watchdogs and faults; the
+        latest readings. A caller that computes the next command from them (the composed
+        `exo_slave` loop) sets it between `read` and `write`, in the same cycle.
+        """
         now = self.clock()
         self.poll()
         if self.state in (DriverState.ENABLED, DriverState.STOPPING):
             self._check_faults(now)
         for st in self.status.values():
-            if self.state is DriverState.ENABLED and not st._replied_this_cycle:
+            # A cycle that wrote nothing since the last one expects no reply (can_driver
+            # writes commands as they arrive): only a command still unanswered is missed.
+            if self.state is DriverState.ENABLED and not st._replied_this_cycle and (
+                    st.unanswered_since is not None):
                 st.missed += 1
             st._replied_this_cycle = False
+        return self.readings(now)
+
+    def write(self) -> None:
+        """The second half of a cycle: one frame per motor from the latest commands (zero
+        torque once they are stale), the e-stop's controlled stop, or the zero torque of a
+        fault that keeps motor mode; then any exit-motor-mode a send error still owes.
+        """
+        now = self.clock()
         if self.state is DriverState.ENABLED:
             self._send_commands(now)
         elif self.state is DriverState.STOPPING:
@@ -742,7 +783,6 @@ class MotorDriver:
             self._stop_all(exit_mode=False)
         if self.state is not DriverState.CLOSED:
             self._resend_owed_exits()
-        return self.readings(now)
 
     def _check_faults(self, now: float) -> None:
         """Category-0 faults: the motors' own feedback is not trusted, torque off at once."""

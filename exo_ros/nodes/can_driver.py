@@ -8,7 +8,10 @@ cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, ex
 Subscribes /slave/joint_commands (JointState: effort N·m, optional position/velocity for the
 motor-side impedance with the configured gains; matched by joint name) and /estop (Bool, from
 a volatile or a transient-local publisher; with `estop.heartbeat_timeout`, silence is a press).
-Publishes /slave/joint_states at the bus cycle rate and /diagnostics.
+A command is written to the bus as it arrives (no wait for the next cycle), at most one
+write per motor per cycle period (`exo_ros.canbus.pacing`); the cycle reads the replies,
+publishes them on /slave/joint_states at once, runs the watchdogs and writes whatever the
+arrivals did not (zero torque once the commands are stale). Publishes /diagnostics.
 With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to active, on
 its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop state
 and does not start while the e-stop is engaged (or, with the deadman on, silent). An autostart
@@ -21,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -36,7 +39,9 @@ from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
     DriverState,
+    JointReading,
     MotorDriver,
+    NewReplies,
 )
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.homing import (
@@ -45,6 +50,7 @@ from exo_ros.canbus.homing import (
     read_shutdown_pose,
     write_shutdown_pose,
 )
+from exo_ros.canbus.pacing import WritePacer
 from exo_ros.canbus.protocol import MotorProtocol
 from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, run_selftest
 from exo_ros.device import Device
@@ -124,27 +130,38 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
     return specs
 
 
+def driver_config(p: Mapping[str, Any]) -> DriverConfig:
+    """The driver's timing and thermal limits from its parameter values (ValueError names an
+    inconsistent pair, e.g. stop_support_time not below stop_time).
+    """
+    return DriverConfig(
+        reply_timeout=p["reply_timeout"], command_timeout=p["command_timeout"],
+        ramp_time=p["ramp_time"], temperature_soft_c=p["temperature_soft_c"],
+        temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"],
+        temperature_startup_min_c=p["temperature_startup_min_c"],
+        temperature_startup_max_c=p["temperature_startup_max_c"],
+        stop_time=p["stop_time"], stop_support_time=p["stop_support_time"])
+
+
 class CanDriverNode(LifecycleNode):
     """The slave leg's motors as a ROS 2 lifecycle node."""
 
+    NODE_NAME = "can_driver"
+    #: Commands come from /slave/joint_commands (the composed exo_slave computes its own).
+    commands_from_topic = True
+
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("can_driver", **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         refuse_sim_time(self)
         self.device: Device = declare_device(self)
         # The last-clean-shutdown pose beside the device file (only when it is known).
         device_file = self.get_parameter("exoskeleton_file").value
         self.pose_file = pose_path_for(device_file) if device_file else None
-        self.patient: Patient | None
-        try:
-            self.patient = declare_patient(self, self.device.torque_limits(),
-                                           frame_ranges(self.device))
-        except ConfigError as exc:
-            if "no patient given" not in str(exc):
-                raise
-            self.patient = None
-            self.get_logger().warning("no patient file: torques limited by the device only")
-        self.params = DeclaredParameters(self, driver_params(self.device.joints))
+        self.patient: Patient | None = self._declare_patient()
+        self.params = DeclaredParameters(self, self._parameter_specs())
         self.driver: MotorDriver | None = None
+        self._pacer: WritePacer | None = None  # send-on-arrival budget (while configured)
+        self._new_replies = NewReplies()
         self._timer = None
         # From the start: the e-stop's state is reported while unconfigured too.
         self._diag_timer = steady_timer(self, 1.0 / self.params["diagnostics_rate_hz"],
@@ -152,12 +169,13 @@ class CanDriverNode(LifecycleNode):
         self._states_pub = None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._cycle_times: list[float] = []
-        self._published_rx: dict[str, int] = {}
         self._last_cycle = math.nan
         self._max_period = 0.0
-        self.create_subscription(JointState, "/slave/joint_commands", self._on_command, STATE_QOS)
+        if self.commands_from_topic:
+            self.create_subscription(JointState, COMMAND_TOPIC, self._on_command_arrival,
+                                     STATE_QOS)
         # Silent from the start: the start-up wait decides (no message in it = refuse).
-        self.estop = EstopInput(self, self._on_estop, self.params["estop.heartbeat_timeout"],
+        self.estop_input = EstopInput(self, self._on_estop, self.params["estop.heartbeat_timeout"],
                                 first_message_grace=self.params["estop.startup_wait_s"])
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -173,10 +191,28 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().info(f"waiting up to {wait:g} s for the /estop state before "
                                    "starting")
 
+    def _declare_patient(self) -> Patient | None:
+        """The patient file, optional here: without one the device's torque limits apply."""
+        try:
+            return declare_patient(self, self.device.torque_limits(), frame_ranges(self.device))
+        except ConfigError as exc:
+            if "no patient given" not in str(exc):
+                raise
+            self.get_logger().warning("no patient file: torques limited by the device only")
+            return None
+
+    def _parameter_specs(self) -> list[ParamSpec]:
+        """This node's parameter table (the composed exo_slave declares a union)."""
+        return driver_params(self.device.joints)
+
+    def _driver_values(self) -> Mapping[str, Any]:
+        """The driver's parameter values by their `driver_params` names."""
+        return self.params.values
+
     @property
     def estop_engaged(self) -> bool:
         """The e-stop is pressed (or its heartbeat is lost)."""
-        return self.estop.engaged
+        return self.estop_input.engaged
 
     def lifecycle_state(self) -> str:
         """The current lifecycle state label (unconfigured, inactive, active, ...)."""
@@ -205,7 +241,7 @@ class CanDriverNode(LifecycleNode):
 
     def _startup_step(self) -> None:
         """Polled on the first spins: start once the e-stop state is known or the wait ends."""
-        estop = self.estop
+        estop = self.estop_input
         if not (estop.received or estop.engaged) and time.monotonic() < self._startup_deadline:
             return
         self.destroy_timer(self._startup_timer)
@@ -235,14 +271,14 @@ class CanDriverNode(LifecycleNode):
         unless the e-stop is engaged: that refusal is final (`_refuse_autostart`).
         """
         if self.estop_engaged:
-            self._refuse_autostart(f"e-stop {self.estop.describe()}")
+            self._refuse_autostart(f"e-stop {self.estop_input.describe()}")
             return
         if self.lifecycle_state() == "unconfigured":
             self.trigger_configure()
         if self.lifecycle_state() == "inactive" and not self.estop_engaged:
             self.trigger_activate()
         if self.estop_engaged and self.lifecycle_state() != "active":
-            self._refuse_autostart(f"e-stop {self.estop.describe()}")
+            self._refuse_autostart(f"e-stop {self.estop_input.describe()}")
             return
         retry = self.params["autostart_retry_s"]
         if self.lifecycle_state() == "active" or retry <= 0.0:
@@ -272,18 +308,12 @@ class CanDriverNode(LifecycleNode):
         Refused while the e-stop is engaged: the check enters motor mode.
         """
         if self.estop_engaged:
-            self.get_logger().error(f"configure refused: e-stop {self.estop.describe()}")
+            self.get_logger().error(f"configure refused: e-stop {self.estop_input.describe()}")
             return TransitionCallbackReturn.FAILURE
-        p = self.params
+        p = self._driver_values()
         bus_cfg = self.device.bus
         try:
-            config = DriverConfig(
-                reply_timeout=p["reply_timeout"], command_timeout=p["command_timeout"],
-                ramp_time=p["ramp_time"], temperature_soft_c=p["temperature_soft_c"],
-                temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"],
-                temperature_startup_min_c=p["temperature_startup_min_c"],
-                temperature_startup_max_c=p["temperature_startup_max_c"],
-                stop_time=p["stop_time"], stop_support_time=p["stop_support_time"])
+            config = driver_config(p)
             limits = ({j: lim.max_effort for j, lim in self.patient.limits.items()}
                       if self.patient else None)
             positions = ({j: (lim.min_position, lim.max_position)
@@ -322,6 +352,7 @@ class CanDriverNode(LifecycleNode):
             self.driver = None
             return TransitionCallbackReturn.FAILURE
         self._states_pub = self.create_publisher(JointState, "/slave/joint_states", STATE_QOS)
+        self._pacer = WritePacer(1.0 / p["rate_hz"])
         self._timer = steady_timer(self, 1.0 / p["rate_hz"], self._on_cycle)
         self.get_logger().info(
             f"configured: {bus_cfg.interface}:{bus_cfg.channel}, motors "
@@ -378,7 +409,8 @@ class CanDriverNode(LifecycleNode):
             self._record_shutdown_pose()
             self.driver.close()
             self.driver = None
-        self._published_rx = {}
+        self._pacer = None
+        self._new_replies = NewReplies()
 
     def _check_homing(self) -> None:
         """Refuse a joint that reads whole motor revolutions away from the last clean
@@ -448,10 +480,20 @@ class CanDriverNode(LifecycleNode):
 
     # ----- callbacks ------------------------------------------------------------------------
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command_arrival(self, msg: JointState) -> None:
+        """/slave/joint_commands: take the command, and write it to the bus at once while
+        enabled and the frame budget allows (`WritePacer`); else the next cycle writes it.
+        """
+        driver, pacer = self.driver, self._pacer
+        if self._on_command(msg) and driver is not None and pacer is not None and (
+                driver.state is DriverState.ENABLED and pacer.on_arrival(time.monotonic())):
+            driver.write()
+
+    def _on_command(self, msg: JointState) -> bool:
+        """Take a command message joint by joint; True if the driver accepted any of it."""
         driver = self.driver
         if driver is None:
-            return
+            return False
         now = time.monotonic()
         if now - self._source_checked >= SOURCE_CHECK_PERIOD:
             self._source_checked = now
@@ -460,23 +502,26 @@ class CanDriverNode(LifecycleNode):
         if len(msg.effort) != n or len(msg.position) not in (0, n) or len(msg.velocity) not in (
                 0, n):
             driver.counters.rejected_commands += 1
-            return
+            return False
         # A replayed bag carries old stamps, a hand-made message none: both are refused.
         stamp = Time.from_msg(msg.header.stamp, clock_type=self.get_clock().clock_type)
         age = (math.inf if stamp.nanoseconds == 0
                else abs((self.get_clock().now() - stamp).nanoseconds) * 1e-9)
+        accepted = False
         for i, joint in enumerate(msg.name):
-            driver.set_command(
+            accepted |= driver.set_command(
                 joint, msg.effort[i],
                 msg.position[i] if msg.position else None,
                 msg.velocity[i] if msg.velocity else None, age=age)
+        return accepted
 
     def _check_command_source(self) -> None:
         """One publisher only on the command topic: a second node or a `ros2 bag play` is a
         fault (zero torque, latched), naming every publisher's node.
         """
         driver = self.driver
-        if driver is None or driver.state is not DriverState.ENABLED:
+        if driver is None or driver.state is not DriverState.ENABLED or (
+                not self.commands_from_topic):
             return
         if self.count_publishers(COMMAND_TOPIC) <= 1:
             return
@@ -493,9 +538,10 @@ class CanDriverNode(LifecycleNode):
         if not engaged:
             return
         if self._retry_timer is not None:  # a release must not let the retries start it
-            self._refuse_autostart(f"e-stop {self.estop.describe()} while retrying")
-        self.get_logger().error(f"E-STOP ({self.estop.describe()}): controlled stop, then zero "
-                                "torque and motor mode off (latched until re-activation)")
+            self._refuse_autostart(f"e-stop {self.estop_input.describe()} while retrying")
+        self.get_logger().error(f"E-STOP ({self.estop_input.describe()}): controlled stop, "
+                                "then zero torque and motor mode off (latched until "
+                                "re-activation)")
         if self.driver is not None and self.driver.state in (DriverState.ENABLED,
                                                              DriverState.FAULT):
             self.driver.estop()
@@ -542,7 +588,7 @@ class CanDriverNode(LifecycleNode):
         """~/reset after the e-stop refused the autostart: the operator's start."""
         if self.estop_engaged:
             response.success = False
-            response.message = f"e-stop {self.estop.describe()}: release it first"
+            response.message = f"e-stop {self.estop_input.describe()}: release it first"
             return response
         self.get_logger().warning("~/reset: starting (autostart was refused by the e-stop)")
         self.autostart_refused = ""
@@ -554,9 +600,24 @@ class CanDriverNode(LifecycleNode):
         return response
 
     def _on_cycle(self) -> None:
+        """The bus cycle: read the replies and publish them at once, run the watchdogs, and
+        write what the commands' arrival did not (`WritePacer.cycle_writes`).
+        """
         driver = self.driver
         if driver is None:
             return
+        now = self._note_cycle()
+        before = driver.fault
+        readings = driver.read()
+        self._publish_states(self._new_replies.take(driver, readings),
+                             self.get_clock().now().to_msg())
+        if driver.state is not DriverState.ENABLED or self._pacer is None or (
+                self._pacer.cycle_writes(now)):
+            driver.write()
+        self._log_new_fault(before)
+
+    def _note_cycle(self) -> float:
+        """A cycle starts now (monotonic s): for the rate and longest-period diagnostics."""
         now = time.monotonic()
         if self._last_cycle == self._last_cycle:
             self._max_period = max(self._max_period, now - self._last_cycle)
@@ -564,22 +625,22 @@ class CanDriverNode(LifecycleNode):
         self._cycle_times.append(now)
         if len(self._cycle_times) > 4000:
             del self._cycle_times[:2000]
-        before = driver.fault
-        readings = driver.cycle()
-        if driver.fault is not None and before is None:
+        return now
+
+    def _log_new_fault(self, before: DriverFault | None) -> None:
+        driver = self.driver
+        if driver is not None and driver.fault is not None and before is None:
             self.get_logger().error(f"FAULT {driver.fault.name}: {driver.fault_detail}; all "
                                     "motors at zero torque")
-        # Only joints with a reply since the last message: an old reading never goes out with
-        # a new stamp (after exit motor mode the motors are silent and so is this topic).
-        fresh = []
-        for j, r in readings.items():
-            received = driver.status[j].received
-            if r.fresh and received > self._published_rx.get(j, 0):
-                fresh.append((j, r))
-                self._published_rx[j] = received
+
+    def _publish_states(self, fresh: Sequence[tuple[str, JointReading]], stamp: Any) -> None:
+        """/slave/joint_states: only the joints with a reply since the last message (an old
+        reading never goes out with a new stamp: after exit motor mode the motors are silent
+        and so is this topic).
+        """
         if fresh and self._states_pub is not None:
             msg = JointState()
-            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.stamp = stamp
             msg.name = [j for j, _ in fresh]
             msg.position = [r.position for _, r in fresh]
             msg.velocity = [r.velocity for _, r in fresh]
@@ -587,13 +648,16 @@ class CanDriverNode(LifecycleNode):
             self._states_pub.publish(msg)
 
     def _publish_diag(self) -> None:
-        driver = self.driver
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        if driver is None:  # unconfigured: only the e-stop
-            arr.status.append(self.estop.status("can_driver: e-stop"))
-            self._diag_pub.publish(arr)
-            return
+        arr.status.extend(self._driver_statuses())
+        self._diag_pub.publish(arr)
+
+    def _driver_statuses(self) -> list[DiagnosticStatus]:
+        """The driver's diagnostics: bus, e-stop, one per motor (unconfigured: the e-stop)."""
+        driver = self.driver
+        if driver is None:
+            return [self.estop_input.status("can_driver: e-stop")]
         self._check_command_source()
         now = time.monotonic()
         times = [t for t in self._cycle_times if now - t <= 1.0]
@@ -622,8 +686,7 @@ class CanDriverNode(LifecycleNode):
             command_publishers=self.count_publishers(COMMAND_TOPIC),
             stopping=driver.stopping, estop=self.estop_engaged)
         self._max_period = 0.0
-        arr.status.append(bus)
-        arr.status.append(self.estop.status("can_driver: e-stop"))
+        statuses = [bus, self.estop_input.status("can_driver: e-stop")]
         for joint, st in driver.status.items():
             age = st.reply_age(now)
             lvl, msg = OK, "ok"
@@ -645,8 +708,8 @@ class CanDriverNode(LifecycleNode):
                 commands_clamped=st.clamped, derate=f"{st.derate:.2f}",
                 exit_owed=st.exit_owed,
                 position=f"{st.position:.4f}", effort=f"{st.effort:.3f}")
-            arr.status.append(status)
-        self._diag_pub.publish(arr)
+            statuses.append(status)
+        return statuses
 
 
 def _kv(**values: Any) -> list[KeyValue]:

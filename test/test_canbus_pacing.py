@@ -1,0 +1,136 @@
+"""can_driver writes a command as it arrives, within one write per motor per cycle period
+(`exo_ros.canbus.pacing.WritePacer`); the cycle writes only what the arrivals did not."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+import types
+
+import can
+import pytest
+from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
+
+from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
+from exo_ros.canbus.pacing import WritePacer
+
+P = 0.002  # cycle period, s
+_channels = itertools.count()
+
+
+def simulate(arrivals, seconds, period=P):
+    """Cycles every `period` s and the given arrival times: (arrival writes, cycle writes,
+    (arrival time, written-at time) per arrival)."""
+    pacer = WritePacer(period)
+    events = sorted([(t, "cmd") for t in arrivals] + [
+        (k * period + 0.37 * period, "cycle") for k in range(round(seconds / period))])
+    by_arrival, by_cycle, waits, waiting = 0, 0, [], []
+    for t, kind in events:
+        if kind == "cmd":
+            if pacer.on_arrival(t):
+                by_arrival += 1
+                waits.append(0.0)
+                waiting.clear()
+            else:
+                waiting.append(t)
+        elif pacer.cycle_writes(t):
+            by_cycle += 1
+            waits += [t - a for a in waiting]
+            waiting.clear()
+    return by_arrival, by_cycle, waits
+
+
+def test_commands_at_the_cycle_rate_are_all_written_as_they_arrive():
+    """A controller at the driver's rate with ±30 % jitter: every command goes out on arrival,
+    the cycle writes nothing while they flow."""
+    rng = random.Random(3)
+    arrivals = [k * P + rng.uniform(-0.3, 0.3) * P for k in range(1, 1000)]
+    by_arrival, by_cycle, waits = simulate(arrivals, 1000 * P)
+    assert by_arrival == len(arrivals) and max(waits) == 0.0
+    assert by_cycle <= 2  # before the first command, and after the last one
+
+
+def test_a_faster_publisher_gets_one_write_per_period():
+    """A controller at 4× the driver's rate: one write per period, never more."""
+    arrivals = [k * P / 4 for k in range(1, 4000)]
+    by_arrival, by_cycle, _ = simulate(arrivals, 1000 * P)
+    assert by_arrival + by_cycle <= 1000 + 2
+    assert by_arrival >= 990
+
+
+def test_a_backlog_delivered_at_once_writes_one_frame_and_the_cycle_the_latest():
+    pacer = WritePacer(P)
+    assert pacer.on_arrival(1.0)
+    assert not any(pacer.on_arrival(1.0 + 1e-5 * k) for k in range(1, 10))  # held back
+    assert pacer.pending and not pacer.cycle_writes(1.0 + 0.2 * P)  # over the budget yet
+    assert pacer.cycle_writes(1.0 + 0.4 * P)  # the next cycle writes the latest
+    assert not pacer.pending and not pacer.cycle_writes(1.0 + 1.4 * P)
+    assert pacer.on_arrival(2.0)  # and a command on time goes out on arrival
+
+
+def test_the_cycle_takes_over_when_the_commands_stop():
+    """No command written for 1.5 periods: the cycle writes every cycle again (zero torque
+    once the commands are stale, as without send-on-arrival)."""
+    pacer = WritePacer(P)
+    assert pacer.cycle_writes(0.0)  # no command yet: the cycle writes
+    assert pacer.on_arrival(1.0)
+    assert not pacer.cycle_writes(1.0 + 0.5 * P) and not pacer.cycle_writes(1.0 + 1.4 * P)
+    assert all(pacer.cycle_writes(1.0 + (1.6 + k) * P) for k in range(5))
+
+
+def test_a_slower_publisher_is_written_as_it_arrives():
+    """A controller at half the driver's rate: each command on arrival (the motors then reply
+    at the controller's rate)."""
+    arrivals = [k * 2 * P + 0.9 * P for k in range(500)]
+    by_arrival, _, waits = simulate(arrivals, 1000 * P)
+    assert by_arrival == len(arrivals) and max(waits) == 0.0
+
+
+@pytest.mark.parametrize("kwargs", [dict(period=0.0), dict(period=math.nan),
+                                    dict(period=P, tolerance=1.0),
+                                    dict(period=P, takeover=0.5)])
+def test_invalid_settings_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        WritePacer(**kwargs)
+
+
+def test_can_driver_writes_an_arriving_command_before_its_next_cycle():
+    """The node's subscription callback (called unbound on a stand-in): the command's frame
+    is on the bus at once; a second one within the budget waits for the cycle."""
+    from rclpy.clock import Clock
+    from sensor_msgs.msg import JointState
+
+    from exo_ros.nodes.can_driver import CanDriverNode
+
+    maps = knee_ankle_maps(1, 2)
+    channel = f"pacing-{next(_channels)}"
+    motors = EmulatedMotors(channel, {m.can_id: m.spec for m in maps.values()})
+    clock = FakeClock()
+    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
+                         config=DriverConfig(ramp_time=0.0), clock=clock)
+    try:
+        driver.enable()
+        assert driver.state is DriverState.ENABLED
+        # a long period: the second command below is "early" however slow this host is
+        node = types.SimpleNamespace(driver=driver, _pacer=WritePacer(10.0),
+                                     _source_checked=math.inf, get_clock=Clock)
+        node._on_command = lambda msg: CanDriverNode._on_command(node, msg)
+
+        def command(knee):
+            msg = JointState()
+            msg.header.stamp = Clock().now().to_msg()
+            msg.name, msg.effort = ["knee", "ankle"], [knee, 0.0]
+            CanDriverNode._on_command_arrival(node, msg)
+
+        sent, frames = driver.status["knee"].sent, len(motors.frames_to(1))
+        command(3.0)
+        assert driver.status["knee"].sent == sent + 1  # written in the callback, no cycle
+        assert driver.status["knee"].commanded_torque == pytest.approx(3.0)
+        motors.wait_handled(sum(st.sent for st in driver.status.values()))
+        assert len(motors.frames_to(1)) == frames + 1
+        command(4.0)  # within half a period of the last write: left to the cycle
+        assert driver.status["knee"].sent == sent + 1 and node._pacer.pending
+    finally:
+        driver.close()
+        motors.close()
