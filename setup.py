@@ -15,6 +15,7 @@ EXECUTABLES = {
     "sim_plant": "exo_ros.nodes.sim_plant:main",
     "master_leg": "exo_ros.nodes.master_leg:main",
     "exo_controller": "exo_ros.nodes.exo_controller:main",
+    "exo_slave": "exo_ros.nodes.exo_slave:main",
     "exo_can": "exo_ros.cli.exo_can:main",
     "exo_record": "exo_ros.cli.exo_record:main",
     "exo_report": "exo_ros.cli.exo_report:main",

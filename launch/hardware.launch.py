@@ -4,6 +4,11 @@
     exo_estop --heartbeat          # in its own terminal, first: the software e-stop
     ros2 launch exo_ros hardware.launch.py patient:=/path/to/patient.yaml
 
+`composed:=true` runs the slave side as one process, `exo_slave` (exo_controller's law inside
+can_driver's bus cycle: measurement → command → frames in one cycle, no DDS hop; its services
+are /exo_slave/reset and /exo_slave/zero) instead of can_driver + exo_controller; see the
+README (Composed slave loop) for when to use which.
+
 The master leg's frame reads its motors in passive MIT mode (kp = kd = t_ff = 0) on
 `master_channel` (default can1, a second bus); the slave leg's motors are on the device file's
 bus (can0). Check the e-stop and the joint signs with the patient out of the device first.
@@ -21,6 +26,7 @@ give a loop depends on the machine (isolcpus); pass `realtime.cpu` there.
 """
 
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -30,7 +36,7 @@ from launch import LaunchDescription
 #: s without an /estop message before the driver and the controller treat it as pressed.
 HEARTBEAT_TIMEOUT = 0.5
 #: SCHED_FIFO priority per node (1..98).
-REALTIME_PRIORITY = {"can_driver": 80, "master_leg": 75, "exo_controller": 70}
+REALTIME_PRIORITY = {"can_driver": 80, "exo_slave": 80, "master_leg": 75, "exo_controller": 70}
 
 
 def realtime(node: str) -> dict[str, object]:
@@ -40,9 +46,13 @@ def realtime(node: str) -> dict[str, object]:
 
 
 def generate_launch_description() -> LaunchDescription:
-    """master_leg (can) → exo_controller → can_driver ⇄ can0."""
+    """master_leg (can) → exo_controller → can_driver ⇄ can0 (or → exo_slave ⇄ can0)."""
     config = PathJoinSubstitution([FindPackageShare("exo_ros"), "config"])
     files = [LaunchConfiguration("patient"), LaunchConfiguration("exoskeleton")]
+    composed = LaunchConfiguration("composed")
+    driver = {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
+              # finds the homing record beside it (exo_can zero)
+              "exoskeleton_file": LaunchConfiguration("exoskeleton")}
     return LaunchDescription([
         DeclareLaunchArgument("patient", description="patient parameters YAML (required)"),
         DeclareLaunchArgument(
@@ -52,15 +62,21 @@ def generate_launch_description() -> LaunchDescription:
                               description="CAN channel of the master leg's frame"),
         DeclareLaunchArgument("mode", default_value="gravity",
                               description="exo_controller start mode (follow after checks)"),
+        DeclareLaunchArgument("composed", default_value="false",
+                              description="true: exo_slave (controller and driver in one loop) "
+                                          "instead of exo_controller + can_driver"),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
-             parameters=[*files, {"estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
-                                 # finds the homing record beside it (exo_can zero)
-                                 "exoskeleton_file": LaunchConfiguration("exoskeleton"),
-                                 **realtime("can_driver")}]),
+             parameters=[*files, {**driver, **realtime("can_driver")}],
+             condition=UnlessCondition(composed)),
         Node(package="exo_ros", executable="exo_controller", name="exo_controller",
              output="screen", parameters=[*files, {"mode": LaunchConfiguration("mode"),
                                                    "estop.heartbeat_timeout": HEARTBEAT_TIMEOUT,
-                                                   **realtime("exo_controller")}]),
+                                                   **realtime("exo_controller")}],
+             condition=UnlessCondition(composed)),
+        Node(package="exo_ros", executable="exo_slave", name="exo_slave", output="screen",
+             parameters=[*files, {**driver, "mode": LaunchConfiguration("mode"),
+                                  **realtime("exo_slave")}],
+             condition=IfCondition(composed)),
         Node(package="exo_ros", executable="master_leg", name="master_leg", output="screen",
              parameters=[*files, {"source": "can",
                                   "master_bus.interface": "socketcan",

@@ -18,6 +18,7 @@ from exo_ros.device import config_path, load_device_file  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
+from exo_ros.nodes.exo_slave import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
 
@@ -45,6 +46,17 @@ def table(title: str, specs: list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def slave_table(joints: tuple[str, ...]) -> str:
+    """exo_slave: only where its union differs from the two nodes' tables."""
+    specs = [s for s in slave_params(joints)
+             if s.name in SHARED or s.name.startswith(DRIVER_PREFIX)]
+    return table("exo_slave (exo_controller + can_driver in one loop)", specs) + (
+        "\nEvery other parameter of exo_controller and can_driver above, once, under the same "
+        "name, except can_driver's `gains.<joint>.kp/kd` (the commands are torques: no "
+        "motor-side impedance) and `command_timeout` (each command is set in the cycle that "
+        "writes it, so it is never stale).\n")
+
+
 def render() -> str:
     device = load_device_file(config_path("exoskeleton.yaml"))
     joints = device.joints
@@ -52,6 +64,7 @@ def render() -> str:
              table("can_driver", driver_params(joints)),
              table("sim_plant", plant_params(joints, (1.5707963267948966, -1.5707963267948966))),
              table("exo_controller", controller_params()),
+             slave_table(joints),
              table("master_leg", master_params(device)),
              table("every node: real-time hygiene (run_node; exo_ros/nodes/realtime.py)",
                    realtime_params())]

@@ -27,10 +27,14 @@ def fake_launch_modules(monkeypatch):
     launch_ros = types.ModuleType("launch_ros")
     ros_actions = types.ModuleType("launch_ros.actions")
     ros_actions.Node = type("Node", (Recorder,), {})
+    conditions = types.ModuleType("launch.conditions")
+    conditions.IfCondition = type("IfCondition", (Recorder,), {})
+    conditions.UnlessCondition = type("UnlessCondition", (Recorder,), {})
     ros_subs = types.ModuleType("launch_ros.substitutions")
     ros_subs.FindPackageShare = lambda pkg: ("share", pkg)
     for name, module in {"launch": launch, "launch.actions": actions,
-                         "launch.substitutions": subs, "launch_ros": launch_ros,
+                         "launch.substitutions": subs, "launch.conditions": conditions,
+                         "launch_ros": launch_ros,
                          "launch_ros.actions": ros_actions,
                          "launch_ros.substitutions": ros_subs}.items():
         monkeypatch.setitem(sys.modules, name, module)
@@ -56,7 +60,7 @@ def args_of(description):
 
 @pytest.mark.parametrize("name,executables", [
     ("sim", {"sim_plant", "can_driver", "exo_controller", "master_leg"}),
-    ("hardware", {"can_driver", "exo_controller", "master_leg"}),
+    ("hardware", {"can_driver", "exo_controller", "master_leg", "exo_slave"}),
 ])
 def test_launch_starts_the_suite(monkeypatch, name, executables):
     description = load(monkeypatch, name)
@@ -87,7 +91,7 @@ def test_hardware_turns_the_estop_deadman_on(monkeypatch):
     from exo_ros.nodes.common import heartbeat_param
 
     nodes = nodes_of(load(monkeypatch, "hardware"))
-    for exe in ("can_driver", "exo_controller"):
+    for exe in ("can_driver", "exo_controller", "exo_slave"):
         timeout = nodes[exe]["parameters"][-1]["estop.heartbeat_timeout"]
         assert timeout > 0.0 and heartbeat_param().reason(timeout) == ""
 
@@ -107,9 +111,31 @@ def test_hardware_turns_real_time_hygiene_on_for_every_node(monkeypatch):
         for name, value in overrides.items():
             if name.startswith("realtime."):
                 assert specs[name].reason(value) == "", (exe, name)
-    assert nodes["can_driver"]["parameters"][-1]["realtime.priority"] > max(
-        nodes[exe]["parameters"][-1]["realtime.priority"]
-        for exe in ("exo_controller", "master_leg"))
+    for driving in ("can_driver", "exo_slave"):
+        assert nodes[driving]["parameters"][-1]["realtime.priority"] > max(
+            nodes[exe]["parameters"][-1]["realtime.priority"]
+            for exe in ("exo_controller", "master_leg"))
     for kwargs in nodes_of(load(monkeypatch, "sim")).values():
         assert not any(name.startswith("realtime.") for params in kwargs["parameters"]
                        if isinstance(params, dict) for name in params)
+
+
+def test_hardware_composed_option_swaps_the_two_nodes_for_exo_slave(monkeypatch):
+    """`composed:=true` starts exo_slave instead of can_driver + exo_controller (default:
+    false, the separate processes); exo_slave gets the driver's device file and the
+    controller's start mode, and master_leg runs either way."""
+    description = load(monkeypatch, "hardware")
+    assert args_of(description)["composed"]["default_value"] == "false"
+    nodes = nodes_of(description)
+
+    def condition(exe):
+        c = nodes[exe].get("condition")
+        return None if c is None else (type(c).__name__, c.args[0])
+
+    assert condition("exo_slave") == ("IfCondition", ("arg", "composed"))
+    assert condition("can_driver") == condition("exo_controller") == (
+        "UnlessCondition", ("arg", "composed"))
+    assert condition("master_leg") is None
+    overrides = nodes["exo_slave"]["parameters"][-1]
+    assert overrides["exoskeleton_file"] == ("arg", "exoskeleton")
+    assert overrides["mode"] == ("arg", "mode")

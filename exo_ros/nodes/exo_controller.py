@@ -46,6 +46,7 @@ from exo_ros.control.tick import (
     ControlSettings,
     JointSample,
     StopCategory,
+    TickResult,
 )
 from exo_ros.control.window import TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES
@@ -196,29 +197,39 @@ def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
     return True
 
 
-class ExoControllerNode(Node):
-    """Master–slave controller with gravity compensation and the safety layer."""
+class ControlPart:
+    """The controller's share of a node: parameters, the core, its inputs, outputs and
+    diagnostics. A mixin for an rclpy Node: `exo_controller` is this plus its own timer and the
+    /slave/joint_states subscription; the composed `exo_slave` runs it in the driver's cycle.
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__("exo_controller", **kwargs)
-        refuse_sim_time(self)
-        device = declare_device(self)
-        motor_limits = device.torque_limits()
-        self.patient = declare_patient(self, motor_limits, frame_ranges(device))
+    The host node declares `self.patient` and then `self.params` from a table that contains
+    `controller_params` (`_control_model` before, for the rate-aware kd check; `_control_build`
+    after). Per tick: `_control_before(now)`, `self.core.step(...)`, `_control_after(now,
+    result)`, `_publish_command(result, stamp)`.
+    """
+
+    def _control_model(self) -> None:
+        """The patient's leg model, its smallest inertia and the loop period (`rate_hz`)."""
         self.leg = self.patient.joint_space_leg()
         ankle = self.patient.limits["ankle"]
         self.inertia = self.leg.min_effective_inertia((ankle.min_position, ankle.max_position))
         self.period = 1.0 / self._declared_rate()
-        self.params = DeclaredParameters(self, controller_params(self._kd_reason))
+
+    def _control_build(self, motor_limits: Mapping[str, float]) -> None:
+        """Controller, safety layer and core from the declared parameters; the samples, the
+        publishers of /slave/joint_commands and /slave/patient_effort, the master's
+        subscription and the run-time parameter callbacks.
+        """
         p = self.params
         try:
             assist = assist_settings_from(p.values)
         except ValueError as exc:
-            raise ConfigError(f"node exo_controller: parameter {exc}") from None
+            raise ConfigError(f"node {self.get_name()}: parameter {exc}") from None
         if not p["state_lost_time"] > p["state_timeout"]:
             raise ConfigError(
-                f"node exo_controller: state_lost_time {p['state_lost_time']:g} s must exceed "
-                f"state_timeout {p['state_timeout']:g} s (a gap is stale before it is lost)")
+                f"node {self.get_name()}: state_lost_time {p['state_lost_time']:g} s must "
+                f"exceed state_timeout {p['state_timeout']:g} s (a gap is stale before it is "
+                "lost)")
         self.controller = Controller(self.leg, self._gains(), self.patient.limits)
         config = SafetyConfig(
             slew_rate=p["slew_rate"], ramp_time=p["ramp_time"],
@@ -254,13 +265,10 @@ class ExoControllerNode(Node):
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.patient_effort_pub = self.create_publisher(JointState, "/slave/patient_effort",
                                                         STATE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
-        self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
-        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
-        self.create_service(Trigger, "~/reset", self._on_reset)
-        steady_timer(self, self.period, self._tick)
-        steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
+
+    def _control_log_start(self) -> None:
+        p = self.params
         self.get_logger().info(
             f"patient {self.patient.id} ({self.patient.mass_kg:g} kg, "
             f"{self.patient.height_m:g} m, {self.patient.side} leg), mode {p['mode']}, "
@@ -325,18 +333,19 @@ class ExoControllerNode(Node):
         if take_joints(self.master, msg, time.monotonic()):
             self._master_stamped = msg.header.stamp.sec > 0 or msg.header.stamp.nanosec > 0
 
-    def _on_slave(self, msg: JointState) -> None:
+    def _publish_participation(self, stamp: Any) -> None:
+        """The patient-effort estimate from the slave sample just taken, stamped `stamp` (the
+        sample's header stamp; the clock's now when it had none).
+
+        Per slave sample, not per tick: the estimate differentiates the measured samples (a
+        tick without a new one has nothing to add, two samples between ticks would merge).
+        """
         slave = self.slave
-        if not take_joints(slave, msg, time.monotonic()):
-            return
-        # Per slave sample, not per tick: the estimate differentiates the measured samples (a
-        # tick without a new one has nothing to add, two samples between ticks would merge).
         estimate = self.participation.update(slave.stamp, slave.position, slave.velocity,
                                              slave.effort)
         if estimate is None:
             return
         out = JointState()
-        stamp = msg.header.stamp
         out.header.stamp = stamp if stamp.sec > 0 or stamp.nanosec > 0 else \
             self.get_clock().now().to_msg()
         out.name = list(JOINT_NAMES)
@@ -356,15 +365,17 @@ class ExoControllerNode(Node):
             self.get_logger().warning(response.message)
         return response
 
-    def _tick(self) -> None:
-        now = time.monotonic()
+    def _control_before(self, now: float) -> None:
+        """Bookkeeping before a tick: its time, and the master sample's age at use."""
         self._ticks.append(now)
         if len(self._ticks) > 5000:
             del self._ticks[:2500]
         if self._master_stamped:
             # master_leg stamps with the system clock: this is the age at the moment of use
             self.master_age_at_use.add(now, time.time() - self.master.stamp)
-        result = self.core.step(now, self.master, self.slave, self.estop)
+
+    def _control_after(self, now: float, result: TickResult) -> None:
+        """After a tick: its log lines, the gravity-model check, the saturation counts."""
         out = result.safety
         self.last_output = out
         for event in result.events:
@@ -373,8 +384,13 @@ class ExoControllerNode(Node):
         for j in range(2):
             if out.limited[j] & out.limited[j].SATURATED:
                 self._saturation_ticks[j] += 1
+
+    def _publish_command(self, result: TickResult, stamp: Any) -> None:
+        """/slave/joint_commands: the tick's torque (the driver's input, or, composed, the
+        record of what the cycle commanded).
+        """
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = stamp
         msg.name = list(JOINT_NAMES)
         msg.effort = [result.torque[0], result.torque[1]]
         self.cmd_pub.publish(msg)
@@ -389,14 +405,6 @@ class ExoControllerNode(Node):
         else:
             log.info(message)
 
-    def send_zero(self) -> None:
-        """A final zero-torque command (exit path): the driver must not hold the last one."""
-        msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = list(JOINT_NAMES)
-        msg.effort = [0.0, 0.0]
-        self.cmd_pub.publish(msg)
-
     def _check_gravity_model(self, now: float, out: Any, q: tuple[float, float],
                              qd: tuple[float, float]) -> None:
         """Feed the model check while it can hold: full torque on, fresh slave data and both
@@ -410,11 +418,9 @@ class ExoControllerNode(Node):
             return
         self.gravity_check.update(dt, qd, self.slave.effort, self.leg.gravity_torque(*q))
 
-    def _publish_diag(self) -> None:
-        now = time.monotonic()
+    def _control_statuses(self, now: float) -> list[DiagnosticStatus]:
+        """The controller's diagnostics: control, torque, model (the e-stop's is the host's)."""
         out = self.last_output
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
         ticks = [t for t in self._ticks if now - t <= 1.0]
         periods = [b - a for a, b in itertools.pairwise(ticks)]
         status = DiagnosticStatus(name="exo_controller: control", hardware_id="exo_controller")
@@ -453,11 +459,7 @@ class ExoControllerNode(Node):
             for name, kp in zip(JOINT_NAMES, self.controller.applied_kp, strict=True):
                 values[f"assist_kp.{name}"] = f"{kp:.2f}"
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        arr.status.append(status)
-        arr.status.append(self._saturation_status(out))
-        arr.status.append(self._model_status())
-        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
-        self.diag_pub.publish(arr)
+        return [status, self._saturation_status(out), self._model_status()]
 
     def _master_age_values(self, now: float) -> dict[str, str]:
         """p50/p99/max of the master sample's age at use over the last `age_window_s` (ms):
@@ -527,6 +529,54 @@ class ExoControllerNode(Node):
     def fault_names(self) -> str:
         """Latched faults as text (for tests and the session runner)."""
         return self.safety.faults.name if self.safety.faults else "none"
+
+
+class ExoControllerNode(ControlPart, Node):
+    """Master–slave controller with gravity compensation and the safety layer."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("exo_controller", **kwargs)
+        refuse_sim_time(self)
+        device = declare_device(self)
+        motor_limits = device.torque_limits()
+        self.patient = declare_patient(self, motor_limits, frame_ranges(device))
+        self._control_model()
+        self.params = DeclaredParameters(self, controller_params(self._kd_reason))
+        self._control_build(motor_limits)
+        p = self.params
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        steady_timer(self, self.period, self._tick)
+        steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
+        self._control_log_start()
+
+    def _on_slave(self, msg: JointState) -> None:
+        if take_joints(self.slave, msg, time.monotonic()):
+            self._publish_participation(msg.header.stamp)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        self._control_before(now)
+        result = self.core.step(now, self.master, self.slave, self.estop)
+        self._control_after(now, result)
+        self._publish_command(result, self.get_clock().now().to_msg())
+
+    def send_zero(self) -> None:
+        """A final zero-torque command (exit path): the driver must not hold the last one."""
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(JOINT_NAMES)
+        msg.effort = [0.0, 0.0]
+        self.cmd_pub.publish(msg)
+
+    def _publish_diag(self) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.extend(self._control_statuses(time.monotonic()))
+        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
+        self.diag_pub.publish(arr)
 
 
 def _degrees(pose: tuple[float, float]) -> str:
