@@ -83,6 +83,7 @@ from bench_can import (
 from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
 from exo_ros.nodes.exo_controller import ExoControllerNode
+from exo_ros.nodes.exo_slave import ExoSlaveNode
 from exo_ros.nodes.master_leg import DEFAULT_EXERCISE
 from exo_ros.nodes.sim_plant import PASSIVE_RANGE, SimPlantNode
 from exo_ros.sim.plant import SimulatedPlant
@@ -110,7 +111,7 @@ DRIVER_PARAMS = {"ramp_time": 0.0, "reply_timeout": 1.0, "command_timeout": 1.0}
 CONTROLLER_PARAMS = {"state_timeout": 0.5, "master_timeout": 0.5}
 #: `--realtime on` (process runs): the `realtime.*` parameters of each node, as
 #: launch/hardware.launch.py sets them; the plant (the motors' stand-in) above the driver.
-REALTIME_PRIORITY = {"plant": 85, "driver": 80, "master": 75, "controller": 70}
+REALTIME_PRIORITY = {"plant": 85, "driver": 80, "slave": 80, "master": 75, "controller": 70}
 
 
 #: `--realtime` modes: which of the settings a process run gets.
@@ -139,7 +140,7 @@ def realtime_args(node: str, mode: str) -> list[str]:
 class _TracingPublisher:
     """Wraps the command publisher: (command stamp, master stamp used, efforts) per publish."""
 
-    def __init__(self, real: Any, node: TracedController) -> None:
+    def __init__(self, real: Any, node: _Traced) -> None:
         self._real = real
         self._node = node
 
@@ -149,8 +150,9 @@ class _TracingPublisher:
         self._real.publish(msg)
 
 
-class TracedController(ExoControllerNode):
-    """exo_controller that remembers which master sample each command was computed from."""
+class _Traced:
+    """A controller node that remembers which master sample each command was computed from
+    (exo_controller, or exo_slave whose /slave/joint_commands records its cycle's command)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -168,6 +170,14 @@ class TracedController(ExoControllerNode):
         if path:
             Path(path).write_text(json.dumps({"trace": self.bench_trace,
                                               "faults": self.fault_names()}))
+
+
+class TracedController(_Traced, ExoControllerNode):
+    """exo_controller, traced."""
+
+
+class TracedSlave(_Traced, ExoSlaveNode):
+    """exo_slave (controller and driver in one loop), traced."""
 
 
 class _Hold:
@@ -468,9 +478,10 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
 
 
 def xproc_run(rate: float, executor: str, seconds: float, domain: int,
-              realtime: str = "off") -> dict[str, Any]:
-    """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg;
-    `realtime`: a mode of `realtime_args`."""
+              realtime: str = "off", composed: bool = False) -> dict[str, Any]:
+    """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg
+    (`composed`: three, exo_slave for the driver and the controller); `realtime`: a mode of
+    `realtime_args`."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -490,16 +501,23 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
             *common, *bus, "-p", f"plant.initial_knee:={START[0]!r}",
             "-p", "plant.initial_ankle:=0.0", *realtime_args("plant", realtime)],
             domain, log_dir, "sim_plant")
-        procs["driver"] = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
-            *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2",
-            *(a for k, v in DRIVER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
-            *realtime_args("driver", realtime)],
-            domain, log_dir, "can_driver")
-        procs["controller"] = NodeProc("bench_control:TracedController", executor, [
-            *common, *rate_arg,
-            *(a for k, v in CONTROLLER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
-            *realtime_args("controller", realtime)],
-            domain, log_dir, "exo_controller", env={"EXO_BENCH_TRACE": str(trace_path)})
+        controller_args = [a for k, v in CONTROLLER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")]
+        if composed:  # exo_slave: the driver's ramp is driver.ramp_time, no command timeout
+            driver_args = ["-p", f"driver.ramp_time:={DRIVER_PARAMS['ramp_time']!r}", "-p",
+                           f"reply_timeout:={DRIVER_PARAMS['reply_timeout']!r}"]
+            procs["slave"] = NodeProc("bench_control:TracedSlave", executor, [
+                *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2", *driver_args,
+                *controller_args, *realtime_args("slave", realtime)],
+                domain, log_dir, "exo_slave", env={"EXO_BENCH_TRACE": str(trace_path)})
+        else:
+            procs["driver"] = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
+                *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2",
+                *(a for k, v in DRIVER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
+                *realtime_args("driver", realtime)],
+                domain, log_dir, "can_driver")
+            procs["controller"] = NodeProc("bench_control:TracedController", executor, [
+                *common, *rate_arg, *controller_args, *realtime_args("controller", realtime)],
+                domain, log_dir, "exo_controller", env={"EXO_BENCH_TRACE": str(trace_path)})
         # All four at once: DDS discovery (seconds on a loaded machine) overlaps the plant's
         # hold; the master starts moving only after MASTER_DELAY_S, well after the release.
         procs["master"] = NodeProc("exo_ros.nodes.master_leg:MasterLegNode", executor, [
@@ -509,7 +527,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
         started = time.time()
         live = list(procs.values())
         wait_for(lambda: command_frames(recorder.between(started, math.inf), KNEE_ID), 90,
-                 "command frames from can_driver", live)
+                 "command frames from the driver", live)
         diag = wait_for(lambda: diag_values(probe, "master_leg"), 60, "master_leg diagnostics",
                         live)
         start_ns = int(diag[0][1]["trajectory_start_ns"])
@@ -539,7 +557,8 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     frames = recorder.between(t0 - 0.5, t1 + 0.3)
     wall = t1 - t0
     result: dict[str, Any] = {
-        "setup": "processes", "rate_hz": rate, "executor": executor, "seconds": wall,
+        "setup": "exo_slave (composed)" if composed else "processes", "rate_hz": rate,
+        "executor": executor, "seconds": wall,
         "realtime": realtime,
         "cpu_pct": {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0},
         "floor_period_ms": floor_stats}
@@ -665,7 +684,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--quick", action="store_true", help="~20 s smoke run")
-    p.add_argument("--only", default="inproc,xproc", help="inproc, xproc (default both)")
+    p.add_argument("--only", default="inproc,xproc,composed",
+                   help="inproc, xproc (four processes), composed (exo_slave + plant + master, "
+                   "alternated with xproc when both are given); default all three")
     p.add_argument("--rates", default="500,1000", help="loop rates, Hz (default 500,1000)")
     p.add_argument("--executors", default="events,single",
                    help="events (EventsExecutor via spin_once), single (SingleThreadedExecutor)")
@@ -681,8 +702,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     require_netns("bench/bench_control.py")
     parts = {s.strip() for s in args.only.split(",") if s.strip()}
-    if parts - {"inproc", "xproc"}:
-        p.error("--only takes inproc and/or xproc")
+    if parts - {"inproc", "xproc", "composed"}:
+        p.error("--only takes inproc, xproc and/or composed")
     rates = [float(r) for r in args.rates.split(",")]
     executors = [e.strip() for e in args.executors.split(",")]
     if set(executors) - {"events", "single"}:
@@ -703,15 +724,19 @@ def main(argv: list[str] | None = None) -> int:
                 result["runs"].append(run)
                 run = inproc_run(rate, executor, session_s, DOMAIN_RETRY, session)
             result["runs"].append(run)
-    if "xproc" in parts:
+    arrangements = [c for c in (False, True) if ("composed" if c else "xproc") in parts]
+    if arrangements:
         combos = [(500.0, "events")] if args.quick else [(r, e) for r in rates for e in executors]
         names = [m.strip() for m in args.realtime.split(",") if m.strip()]
         if set(names) - set(REALTIME_MODES):
             p.error(f"--realtime takes {', '.join(REALTIME_MODES)}")
         modes = names
-        runs = [(rate, executor, rt) for rt in modes for rate, executor in combos]
-        for i, (rate, executor, rt) in enumerate(runs):
-            result["runs"].append(xproc_run(rate, executor, seconds, DOMAIN_XPROC + i % 4, rt))
+        # the two arrangements alternate, run for run, in the same window of the machine's load
+        runs = [(rate, executor, rt, c) for rt in modes for rate, executor in combos
+                for c in arrangements]
+        for i, (rate, executor, rt, composed) in enumerate(runs):
+            result["runs"].append(xproc_run(rate, executor, seconds, DOMAIN_XPROC + i % 4, rt,
+                                            composed))
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:

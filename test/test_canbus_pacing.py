@@ -134,3 +134,24 @@ def test_can_driver_writes_an_arriving_command_before_its_next_cycle():
     finally:
         driver.close()
         motors.close()
+
+
+def test_replies_go_out_together_a_late_one_is_waited_for_once():
+    """A command written between two reads: one motor's reply is read, the other's is still
+    on its way. The set waits one read for it (a complete /slave/joint_states message, which
+    is all exo_controller takes); a motor that stays silent does not hold the other back."""
+    from exo_ros.canbus.driver import JointReading, NewReplies
+
+    status = {j: types.SimpleNamespace(received=0) for j in ("knee", "ankle")}
+    driver = types.SimpleNamespace(status=status)
+    reading = JointReading(0.1, 0.0, 0.0, True)
+    readings = {"knee": reading, "ankle": reading}
+    new = NewReplies()
+    status["knee"].received = 1
+    assert new.take(driver, readings) == []  # the ankle's reply is on its way: held once
+    status["ankle"].received = 1
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+    assert new.take(driver, readings) == []  # nothing new: nothing again
+    status["knee"].received = 2  # the ankle is silent from now on
+    assert new.take(driver, readings) == []
+    assert [j for j, _ in new.take(driver, readings)] == ["knee"]

@@ -218,21 +218,29 @@ class NewReplies:
     """The readings of the joints that replied since the last `take`: an old reading never
     goes out again with a new stamp (after exit motor mode the motors are silent, and so is
     whatever reports them).
+
+    The joints go out together: when only some of them have a new reply (a command written
+    between two reads, as can_driver does on arrival: the other reply is still on its way),
+    the set is held back once, so that the next read takes them all; still incomplete then
+    (a motor that does not answer), it goes out as it is.
     """
 
     def __init__(self) -> None:
         self._taken: dict[str, int] = {}
+        self._held = False
 
     def take(self, driver: MotorDriver, readings: Mapping[str, JointReading]
              ) -> list[tuple[str, JointReading]]:
-        """(joint, reading) of every fresh joint with a reply not taken before, in order."""
-        out = []
-        for joint, reading in readings.items():
-            received = driver.status[joint].received
-            if reading.fresh and received > self._taken.get(joint, 0):
-                out.append((joint, reading))
-                self._taken[joint] = received
-        return out
+        """(joint, reading) of the fresh joints with a reply not taken before, in order."""
+        new = [(joint, reading) for joint, reading in readings.items()
+               if reading.fresh and driver.status[joint].received > self._taken.get(joint, 0)]
+        if new and len(new) < len(readings) and not self._held:
+            self._held = True
+            return []
+        self._held = False
+        for joint, _ in new:
+            self._taken[joint] = driver.status[joint].received
+        return new
 
 
 class MotorDriver:

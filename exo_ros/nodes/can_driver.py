@@ -175,8 +175,9 @@ class CanDriverNode(LifecycleNode):
             self.create_subscription(JointState, COMMAND_TOPIC, self._on_command_arrival,
                                      STATE_QOS)
         # Silent from the start: the start-up wait decides (no message in it = refuse).
-        self.estop_input = EstopInput(self, self._on_estop, self.params["estop.heartbeat_timeout"],
-                                first_message_grace=self.params["estop.startup_wait_s"])
+        self.estop_input = EstopInput(self, self._on_estop,
+                                      self.params["estop.heartbeat_timeout"],
+                                      first_message_grace=self.params["estop.startup_wait_s"])
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._retry_timer = None
