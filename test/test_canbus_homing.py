@@ -73,8 +73,11 @@ def test_pose_file_round_trip(tmp_path, monkeypatch):
     path = pose_path_for(tmp_path / "exoskeleton.yaml")
     assert path == tmp_path / "exoskeleton.last_pose.yaml"  # beside the device file
     monkeypatch.setenv("EXO_ROS_POSE_DIR", str(tmp_path / "state"))
-    assert pose_path_for(tmp_path / "exoskeleton.yaml") == (
-        tmp_path / "state" / "exoskeleton.last_pose.yaml")
+    elsewhere = pose_path_for(tmp_path / "lab2" / "exoskeleton.yaml")
+    in_dir = pose_path_for(tmp_path / "exoskeleton.yaml")
+    assert in_dir.parent == tmp_path / "state" and in_dir.name.startswith("exoskeleton-")
+    assert in_dir.name.endswith(".last_pose.yaml")
+    assert elsewhere != in_dir  # two device files of the same name never share a pose
     assert read_shutdown_pose(path) is None  # no file yet: nothing to compare
     when = datetime.datetime(2026, 12, 17, 12, 0, tzinfo=datetime.timezone.utc)
     write_shutdown_pose(path, {"knee": 0.31, "ankle": -0.02}, when)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import hashlib
 import math
 import os
 import tempfile
@@ -136,12 +137,16 @@ POSE_DIR_ENV = "EXO_ROS_POSE_DIR"
 
 def pose_path_for(device_file: str | Path) -> Path:
     """The pose file beside a device file: ``config/exoskeleton.yaml`` →
-    ``config/exoskeleton.last_pose.yaml``; in ``$EXO_ROS_POSE_DIR`` when that is set.
+    ``config/exoskeleton.last_pose.yaml``; in ``$EXO_ROS_POSE_DIR`` when that is set, named
+    after the device file and a hash of its path (``exoskeleton-1a2b3c4d.last_pose.yaml``).
     """
     path = Path(device_file)
-    name = path.stem + POSE_FILE_SUFFIX
     directory = os.environ.get(POSE_DIR_ENV)
-    return Path(directory) / name if directory else path.with_name(name)
+    if not directory:
+        return path.with_name(path.stem + POSE_FILE_SUFFIX)
+    # One directory for many device files: the name carries the device file's own path.
+    tag = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:8]
+    return Path(directory) / f"{path.stem}-{tag}{POSE_FILE_SUFFIX}"
 
 
 def write_shutdown_pose(path: str | Path, pose: Mapping[str, float],
