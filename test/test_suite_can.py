@@ -201,10 +201,27 @@ def test_leg_falls_and_swings_to_hanging(suite):
 
 
 def test_constant_torque_gives_the_model_equilibrium(healthy):
-    """A constant knee torque holds the leg where the model says gravity balances it."""
+    """A constant knee torque holds the leg where the model says gravity balances it.
+
+    The leg comes to rest there (motor-side damping; ~6 s on a quiet host). A host freeze
+    longer than the command timeout drops the torque for a moment and the leg settles again,
+    so the check waits for rest (knee within 0.2° over 1 s, up to 25 s), then compares: where
+    it rests, not when, is the point.
+    """
     s = healthy
     tau_knee = -8.0  # extension torque, N·m
-    s.command(tau_knee, 0.0, seconds=10.0, velocity=(0.0, 0.0))  # settle (motor-side damping)
+    s.command(tau_knee, 0.0, seconds=6.0, velocity=(0.0, 0.0))
+    deadline = time.monotonic() + 19.0
+    while True:
+        s.command(tau_knee, 0.0, seconds=0.5, velocity=(0.0, 0.0))
+        last = [m.position[m.name.index("knee")] for m in s.probe.received(
+            "/sim/joint_states", since=time.monotonic() - 1.0)]
+        if len(last) > 20 and max(last) - min(last) < math.radians(0.2):
+            break
+        span = math.degrees(max(last) - min(last)) if last else math.nan
+        assert time.monotonic() < deadline, (
+            f"the knee never came to rest: its last 1 s spans {span:.2f}°\n"
+            + s.driver.log()[-2000:])
     leg = load_patient_file(PATIENT).joint_space_leg()
     q1, q2 = LegDynamics(leg.model).equilibrium(-tau_knee, 0.0)
     knee_eq, ankle_eq = leg.frame.from_model(q1, q2)
