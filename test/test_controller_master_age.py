@@ -102,3 +102,31 @@ def test_no_age_without_a_stamped_master_sample(controller):
     controller._on_master(master_message(None))  # no header stamp: its age is unknown
     controller._tick()
     assert [control_values(controller)[k] for k in KEYS] == ["n/a"] * 3
+
+
+def test_a_sample_the_master_watchdog_refuses_is_no_age_at_use(controller):
+    """Arrived longer than master_timeout ago (a lost link): the tick falls back instead of
+    using it, so it adds no age; a fresh arrival does again."""
+    from exo_ros.nodes.exo_controller import take_joints
+
+    timeout = controller.params["master_timeout"]
+    take_joints(controller.master, master_message(time.time()), time.monotonic() - 2 * timeout)
+    controller._master_stamped = True
+    for _ in range(5):
+        controller._tick()
+    assert controller.core.fallback_active
+    values = control_values(controller)
+    assert [values[k] for k in KEYS] == ["n/a"] * 3 and values["master_age_at_use_ticks"] == "0"
+    controller._on_master(master_message(time.time()))
+    controller._tick()
+    assert control_values(controller)["master_age_at_use_ticks"] == "1"
+
+
+def test_the_master_subscription_does_not_wait_for_a_lost_sample(controller):
+    """Best effort: over a lossy link a reliable reader holds later samples back until a lost
+    one is resent, long enough to trip the master watchdog (bench/bench_two_hosts.py: 20
+    fallbacks a minute at 20 ± 5 ms and 1 % loss, none best effort)."""
+    from rclpy.qos import ReliabilityPolicy
+
+    (sub,) = [s for s in controller.subscriptions if s.topic_name == "/master/joint_states"]
+    assert sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT

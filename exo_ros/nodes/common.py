@@ -60,6 +60,13 @@ from exo_ros.patient import (
 #: Joint states and commands: reliable, shallow (a late sample is worse than none at 500 Hz).
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
+#: The controller's subscription to /master/joint_states: best effort (it matches the reliable
+#: publishers). A reference is only worth its newest sample: over a lossy link a reliable reader
+#: holds every later sample back until the lost one is resent (head-of-line blocking), and
+#: that gap trips the master watchdog. With the master on another host, 20 ± 5 ms and 1 %
+#: loss, reliable fell back 20 times a minute, best effort never (bench/README.md, two hosts).
+MASTER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        history=HistoryPolicy.KEEP_LAST)
 #: The e-stop is latched for late joiners: transient-local, reliable, depth 1. Publishers
 #: use it (exo_estop); a subscription with it alone would hear no volatile publisher (`ros2
 #: topic pub /estop ...`), so listeners use `EstopInput` (this and `ESTOP_VOLATILE_QOS`).

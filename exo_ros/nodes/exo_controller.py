@@ -53,6 +53,7 @@ from exo_ros.control.tick import (
 from exo_ros.control.window import TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
+    MASTER_QOS,
     STATE_QOS,
     DeclaredParameters,
     EstopInput,
@@ -269,6 +270,7 @@ class ExoControllerNode(Node):
         self.age_window_s = 1.0
         self.master_age_at_use = TimedRing(int(2 * p["rate_hz"] * self.age_window_s) + 16)
         self._master_stamped = False  # the last master sample carried a header stamp
+        self._master_timeout = p["master_timeout"]  # read-only
         self.estop = False
         self.last_output = None
         self._ticks: list[float] = []
@@ -283,7 +285,8 @@ class ExoControllerNode(Node):
         self.patient_effort_pub = self.create_publisher(JointState, "/slave/patient_effort",
                                                         STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
+        self.create_subscription(JointState, "/master/joint_states", self._on_master,
+                                 MASTER_QOS)
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
         self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -389,8 +392,10 @@ class ExoControllerNode(Node):
         self._ticks.append(now)
         if len(self._ticks) > 5000:
             del self._ticks[:2500]
-        if self._master_stamped:
-            # master_leg stamps with the system clock: this is the age at the moment of use
+        if self._master_stamped and self.master.age(now) <= self._master_timeout:
+            # master_leg stamps with the system clock: this is the age at the moment of use (a
+            # sample the master watchdog refuses is not used: a lost link is a fallback, not
+            # an age)
             self.master_age_at_use.add(now, time.time() - self.master.stamp)
         result = self.core.step(now, self.master, self.slave, self.estop)
         out = result.safety
