@@ -144,6 +144,8 @@ def test_report_metrics_equal_independent_values(session_bag, tmp_path, capsys):
     assert "## Participation\n\nNot recorded: the bag has no `/slave/patient_effort`" in report
     assert "## Assistance level\n\nNot recorded" in report
     assert not (out / "participation.png").exists() and not (out / "assistance.png").exists()
+    # No master age in these controller statuses either.
+    assert m["master_link"] is None and "## Master link\n\nNot recorded" in report
 
 
 def test_interpolation_aligns_samples_taken_between_master_samples(tmp_path):
@@ -264,3 +266,45 @@ def test_the_assist_mode_counts_as_following_the_master():
                 status(3.0, "gravity"), status(4.0, "gravity")]
     t = (np.array([0.5, 1.5, 2.5, 3.5]) * 1e9).astype(np.int64)
     assert following_mask(statuses, t).tolist() == [True, False, False, False]
+
+
+def test_the_master_link_figures_come_from_the_controller_statuses():
+    """Median of the 1-s p50s, worst p99, largest max; a fallback is an entry into the
+    master-stale state after the master was fresh once, also when an ERROR hides it in the
+    message (the MASTER_TIMEOUT warning says it)."""
+    from exo_ros.recording.metrics import compute_metrics, master_link
+    from exo_ros.recording.report import _master_link_markdown
+    from exo_ros.recording.session import StatusSample
+
+    def status(t, ages=None, message="mode follow", warnings="none",
+               name="exo_controller: control"):
+        p50, p99, top = ages or ("n/a", "n/a", "n/a")
+        values = {"mode": "follow", "warnings": warnings, "master_age_at_use_p50_ms": p50,
+                  "master_age_at_use_p99_ms": p99, "master_age_at_use_max_ms": top}
+        return StatusSample(round(t * 1e9), name, OK, message, tuple(values.items()))
+
+    stale = "master data stale: hold"
+    statuses = [
+        status(0.0, message=stale, warnings="MASTER_TIMEOUT"),  # waiting for the master
+        status(0.5, message=stale, warnings="MASTER_TIMEOUT"),
+        status(1.0, ("4.00", "9.00", "12.00")),
+        status(1.5, ("6.00", "30.00", "31.00")),
+        status(2.0, ("250.00", "255.00", "256.00"), message=stale),  # the link cut: 1
+        status(2.5, message=stale),
+        status(3.0, ("5.00", "8.00", "9.00")),
+        status(3.5, ("5.00", "8.00", "9.00"), message="slave data stale: zero torque",
+               warnings="STATE_TIMEOUT|MASTER_TIMEOUT"),  # 2, behind the slave's ERROR
+        status(4.0, ("7.00", "8.00", "9.00")),
+        status(4.2, ("900.00", "900.00", "900.00"), name="exo_controller: torque"),  # not it
+    ]
+    link = master_link(reversed(statuses))  # in time order whatever the input order
+    assert (link.statuses, link.p50_ms, link.p99_ms, link.max_ms, link.fallbacks) == (
+        6, 5.5, 255.0, 256.0, 2)
+    assert master_link(statuses[:2]) is None  # never a stamped master sample
+    assert master_link([status(0.0, message=stale), status(1.0, ("4.00", "5.00", "6.00")),
+                        status(2.0, message=stale)]).fallbacks == 1
+    session = SessionData(source="memory", start_ns=0, end_ns=4_000_000_000,
+                          statuses=statuses)
+    metrics = compute_metrics(session)
+    assert metrics.to_dict()["master_link"]["fallbacks"] == 2
+    assert "| 6 | 5.50 | 255.00 | 256.00 | 2 |" in "\n".join(_master_link_markdown(metrics))

@@ -45,6 +45,14 @@ Definitions (SI units, angles in rad; the report shows degrees):
   gets the same figures, and the estimate's RMS error against it (N·m).
 - assistance level: the `assist_kp.<joint>` values (N·m/rad) in the "exo_controller: control"
   statuses (present only while the controller is in assist mode): samples, mean, min, max.
+- master link: the age of the master sample at the tick that used it (wall clock − its header
+  stamp: transport, the link and the wait for the tick), from the controller statuses' 1-s
+  windows (`master_age_at_use_p50_ms` / `_p99_ms` / `_max_ms`): the median of their p50, the
+  largest p99 and the largest max; and the fallbacks: entries into the master-stale fallback
+  (a status saying "master data stale" or warning MASTER_TIMEOUT) after the master had been
+  fresh once (waiting for the master at the start is not one). With the master on another
+  host the age needs the two clocks synchronised (NTP/PTP); the fallback does not (it times
+  the arrivals on the controller's steady clock).
 """
 
 from __future__ import annotations
@@ -74,6 +82,8 @@ SATURATION_MARGIN = 0.01
 MAX_GAP = 0.1  # s
 CONTROL_STATUS = "exo_controller: control"
 ASSIST_KEY = "assist_kp."
+MASTER_AGE_KEYS = ("master_age_at_use_p50_ms", "master_age_at_use_p99_ms",
+                   "master_age_at_use_max_ms")
 #: Repetition segmentation: hysteresis as a fraction of the master knee's range, and the
 #: smallest range that is an exercise at all (rad).
 REPETITION_HYSTERESIS = 0.1
@@ -195,6 +205,19 @@ class AssistLevel:
 
 
 @dataclass(frozen=True)
+class MasterLink:
+    """The master samples' age at use (ms) over the controller statuses carrying it, and the
+    master-stale fallbacks (see the module docstring).
+    """
+
+    statuses: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    fallbacks: int
+
+
+@dataclass(frozen=True)
 class SessionMetrics:
     """Everything `exo_report` tabulates; `to_dict` gives plain JSON-able values."""
 
@@ -208,6 +231,7 @@ class SessionMetrics:
     repetitions: tuple[Repetition, ...] = ()
     participation: Participation | None = None  # None: /slave/patient_effort not recorded
     assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
+    master_link: MasterLink | None = None  # None: no master age in the diagnostics
 
     def event_counts(self) -> dict[str, int]:
         """Events per level."""
@@ -531,6 +555,35 @@ def assistance_levels(statuses: Iterable[StatusSample]) -> dict[str, AssistLevel
             for j, (_, kp) in assist_series(statuses).items()}
 
 
+def _number(text: str | None) -> float:
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
+
+
+def master_link(statuses: Iterable[StatusSample]) -> MasterLink | None:
+    """The master link figures of the controller statuses, None when none has a master age."""
+    ages: list[tuple[float, float, float]] = []
+    fallbacks, fresh_once, stale_before = 0, False, False
+    for st in sorted((s for s in statuses if s.name == CONTROL_STATUS), key=lambda s: s.log_ns):
+        values = dict(st.values)
+        age = tuple(_number(values.get(k)) for k in MASTER_AGE_KEYS)
+        stale = (st.message.startswith("master data stale")
+                 or "MASTER_TIMEOUT" in values.get("warnings", ""))
+        if stale and fresh_once and not stale_before:
+            fallbacks += 1
+        stale_before = stale
+        if all(math.isfinite(a) for a in age):
+            ages.append(age)
+            fresh_once = fresh_once or not stale
+    if not ages:
+        return None
+    p50, p99, top = (np.array(column) for column in zip(*ages, strict=True))
+    return MasterLink(len(ages), float(np.median(p50)), float(np.max(p99)), float(np.max(top)),
+                      fallbacks)
+
+
 def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATION_MARGIN,
                     max_gap: float = MAX_GAP,
                     limits: Mapping[str, float] | None = None) -> SessionMetrics:
@@ -590,4 +643,5 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         saturation_margin=saturation_margin, topic_counts=dict(session.topic_counts),
         repetitions=repetitions,
         participation=compute_participation(session, repetitions, max_gap=max_gap),
-        assistance=assistance_levels(session.statuses))
+        assistance=assistance_levels(session.statuses),
+        master_link=master_link(session.statuses))

@@ -90,6 +90,7 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
                          f"| {message} |")
         if len(m.events) > MAX_EVENT_ROWS:
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
+    lines += _master_link_markdown(m)
     lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
     lines += ["", "## Plots", ""]
     titles = {"angles": "Master vs slave angles", "tracking_error": "Tracking error",
@@ -103,6 +104,24 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
 
 def _pct(share: float) -> str:
     return fmt(share, 1, 100.0)
+
+
+def _master_link_markdown(m: SessionMetrics) -> list[str]:
+    lines = ["", "## Master link", ""]
+    link = m.master_link
+    if link is None:
+        return [*lines, "Not recorded: no `master_age_at_use_*` in the `exo_controller: control` "
+                "diagnostics (no stamped master sample reached the controller)."]
+    return [*lines,
+            "The age of the master sample at the control tick that used it (its header stamp "
+            "to the tick: transport, link, waiting for the tick; with the master on another host "
+            "this needs synchronised clocks), over the controller's 1-s windows: the median p50, "
+            "the worst p99 and the maximum. Fallbacks: times the master went stale and the "
+            "controller fell back (hold or gravity) after the master had been there once.", "",
+            "| statuses | age p50 (ms) | worst p99 (ms) | max (ms) | fallbacks |",
+            "|---:|---:|---:|---:|---:|",
+            f"| {link.statuses} | {fmt(link.p50_ms, 2)} | {fmt(link.p99_ms, 2)} "
+            f"| {fmt(link.max_ms, 2)} | {link.fallbacks} |"]
 
 
 def _repetitions_markdown(m: SessionMetrics) -> list[str]:
