@@ -1,7 +1,8 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
-            [--firmware legacy|v3] [--patient-effort SPEC] [--duration S] --out DIR
+            [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
+            [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -15,7 +16,10 @@ has no documented range for it, or one too small for its torque_limit, the sessi
 documented range it uses instead (`exo_ros.device.session_firmware`). `--patient-effort` gives
 the simulated leg a patient who pushes too (sim_plant's `patient_effort.*`, joining 3 s after
 the motors enter motor mode); the controller's estimate of that torque (/slave/patient_effort)
-and the truth (/sim/patient_effort) are recorded.
+and the truth (/sim/patient_effort) are recorded. `--master remote` runs the slave side only:
+no master_leg in the process, the controller follows whatever master_leg the DDS graph brings
+(another host: set ROS_STATIC_PEERS, README "Master and slave on two hosts"); the progress
+lines then show the master sample's age at use, and the report its link figures.
 """
 
 from __future__ import annotations
@@ -63,6 +67,10 @@ def _parser() -> argparse.ArgumentParser:
                         "delayed:0.5:0.2), sine:KNEE[,ANKLE][:HZ] (N·m, default ankle 0 and "
                         "0.5 Hz, e.g. sine:8,2:0.5); it joins 3 s after the motors enter motor "
                         "mode")
+    p.add_argument("--master", default="local", choices=("local", "remote"),
+                   help="local: master_leg plays --exercise in this process (default); remote: "
+                        "the slave side only, following the /master/joint_states of a "
+                        "master_leg elsewhere on the ROS graph (another host)")
     p.add_argument("--duration", type=float, default=20.0, help="session length, s")
     p.add_argument("--plant-mass-scale", type=float, default=1.0,
                    help="plant masses / model masses: tests the controller against model error")
@@ -227,7 +235,8 @@ def run_session(args: argparse.Namespace) -> int:
             writer = BagWriter(bag_dir, custom_data={
                 "exo_ros.recorder": "exo_sim", "exo_ros.patient_file": PATIENT_FILE,
                 "exo_ros.patient_source": str(patient_path), "exo_ros.patient_yaml": text,
-                "exo_ros.exercise": args.exercise, "exo_ros.mode": args.mode,
+                "exo_ros.exercise": args.exercise if args.master == "local" else "remote master",
+                "exo_ros.master": args.master, "exo_ros.mode": args.mode,
                 "exo_ros.firmware": args.firmware or "device file"})
             (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
             background = BackgroundWriter(writer)
@@ -251,25 +260,32 @@ def run_session(args: argparse.Namespace) -> int:
             Parameter("state_timeout", value=SIM_TIMEOUT),
             Parameter("master_timeout", value=SIM_TIMEOUT),
             *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
-        master = MasterLegNode(parameter_overrides=[
-            Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
-            Parameter("exercises_file", value=str(exercises))])
-        nodes += [controller, master]
-        bus_owners.append(master)
+        nodes.append(controller)
+        spun = [driver, controller]
+        if args.master == "local":  # remote: the master_leg of another host, over DDS
+            master = MasterLegNode(parameter_overrides=[
+                Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
+                Parameter("exercises_file", value=str(exercises))])
+            nodes.append(master)
+            bus_owners.append(master)
+            spun.append(master)
         executor = make_executor(True, driver.context)
-        for node in (driver, controller, master):
+        for node in spun:
             executor.add_node(node)
         started = time.monotonic()
         next_print = started + 1.0
         if not args.quiet:
-            print(f"exo_sim: patient {controller.patient.id}, exercise {args.exercise}, mode "
+            source = (f"exercise {args.exercise}" if args.master == "local"
+                      else f"remote master ({_discovery_note()})")
+            print(f"exo_sim: patient {controller.patient.id}, {source}, mode "
                   f"{args.mode}, {args.duration:g} s; Ctrl-C ends early", flush=True)
         while not stop.is_set() and time.monotonic() - started < args.duration:
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             if not args.quiet and now >= next_print:
                 next_print += 1.0
-                _print_progress(now - started, args.duration, controller)
+                _print_progress(now - started, args.duration, controller,
+                                args.master == "remote")
     finally:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
@@ -333,8 +349,24 @@ def _damping_for_rate(patient_path: Path, device_path: Path, rate: float, quiet:
     return out
 
 
-def _print_progress(t: float, duration: float, controller: Any) -> None:
-    """One line a second: the controller's view (no extra subscriptions on the hot loop)."""
+def _discovery_note() -> str:
+    """Where this process looks for the master (the ROS 2 discovery settings), and a hint
+    when a master on another host cannot be found.
+    """
+    scope = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    peers = os.environ.get("ROS_STATIC_PEERS", "")
+    note = f"ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}, discovery {scope}"
+    if peers:
+        return f"{note}, static peers {peers}"
+    if scope in ("LOCALHOST", "OFF"):
+        return f"{note}: a master on another host needs ROS_STATIC_PEERS=<its address>"
+    return note
+
+
+def _print_progress(t: float, duration: float, controller: Any, remote: bool = False) -> None:
+    """One line a second: the controller's view (no extra subscriptions on the hot loop);
+    `remote` adds the master sample's age at use (median over the last second).
+    """
     deg = math.degrees
     ref, meas = controller.master.position, controller.slave.position
     out = controller.last_output
@@ -346,7 +378,13 @@ def _print_progress(t: float, duration: float, controller: Any) -> None:
     print(f"[{t:5.1f}/{duration:g} s] {controller.mode.name.lower():7s} knee ref "
           f"{deg(ref[0]):6.1f}° meas {deg(meas[0]):6.1f}° err {deg(ref[0] - meas[0]):+5.1f}°  "
           f"ankle ref {deg(ref[1]):5.1f}° meas {deg(meas[1]):5.1f}°  τ {torque[0]:+6.2f} "
-          f"{torque[1]:+5.2f} N·m{assist}  faults {controller.fault_names()}", flush=True)
+          f"{torque[1]:+5.2f} N·m{assist}  faults {controller.fault_names()}"
+          f"{_master_age_text(controller) if remote else ''}", flush=True)
+
+
+def _master_age_text(controller: Any) -> str:
+    stats = controller.master_age_at_use.stats(time.monotonic(), controller.age_window_s)
+    return "  master age n/a" if stats is None else f"  master age {stats.p50 * 1e3:.1f} ms"
 
 
 def main(argv: list[str] | None = None) -> int:
