@@ -134,6 +134,32 @@ def test_fallback_gravity_when_the_master_goes_stale():
     assert stale[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
 
 
+def test_a_master_back_after_its_fallback_is_re_engaged_from_the_held_pose():
+    """A lost link: following, then hold while the master is silent, then the master fresh
+    again 30° away (it moved on meanwhile). The reference starts at the leg's pose, never a
+    step onto the master, and blends onto it within engage_time; no fault."""
+    core = make_core()  # fallback hold, engage_time 2 s
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (math.radians(60.0), 0.0)
+    feed.run(3.0, q=q, master=q)  # ramped in and following
+    held = feed.run(0.5, q=q)
+    assert held[-1].mode == Mode.HOLD and held[-1].q_ref == pytest.approx(q)
+    master = (math.radians(90.0), math.radians(-10.0))
+    back = []
+    for _ in range(1250):  # 2.5 s; an ideal leg: where the last reference was
+        back += feed.run(feed.period, q=back[-1].q_ref if back else q, master=master)
+    assert back[0].mode == Mode.FOLLOW
+    assert any(e.message == "master data fresh again: following" for e in back[0].events)
+    assert back[0].q_ref == pytest.approx(q, abs=1e-9)
+    knee = [r.q_ref[0] for r in back]
+    assert all(b >= a for a, b in itertools.pairwise(knee))  # towards the master, no step back
+    assert max(b - a for a, b in itertools.pairwise(knee)) < math.radians(0.1)  # per 2 ms tick
+    arrived = next(i for i, r in enumerate(back) if r.q_ref == pytest.approx(master, abs=1e-9))
+    assert arrived * feed.period <= 2.0 + 1e-9
+    assert not any(r.safety.faults for r in (*held, *back))
+
+
 # ----- slave data: stale gaps and lost data -------------------------------------------------------
 
 def test_a_short_slave_gap_is_not_latched_and_torque_ramps_in_again():
