@@ -47,6 +47,10 @@ from typing import IO, NamedTuple
 
 # Modules the guest loads (their dependencies are resolved from modules.dep).
 GUEST_MODULES = ("virtio_pci", "9pnet_virtio", "9p", "can-raw", "vcan")
+# Extra modules a caller may ask for (`prepare(extra)`, `run_in_vm(..., extra_modules=)`,
+# `run --extra-module`): a veth pair between network namespaces and netem on it, for the
+# two-host bench (bench/bench_two_hosts.py). Kept apart so that the suite's image stays as is.
+NETEM_MODULES = ("veth", "sch_netem")
 QEMU = "qemu-system-x86_64"
 KERNEL_METAPACKAGE = "linux-image-amd64"
 BASE_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
@@ -217,8 +221,8 @@ def _read_module(path: Path) -> bytes:
     return data
 
 
-def _prepare_kernel(dest: Path, pkg: str) -> None:
-    """Download and unpack ``pkg``; keep the kernel (bzImage + PVH ELF) and needed modules."""
+def _prepare_kernel(dest: Path, pkg: str, modules: tuple[str, ...] = GUEST_MODULES) -> None:
+    """Download and unpack ``pkg``; keep the kernel (bzImage + PVH ELF) and ``modules``."""
     with tempfile.TemporaryDirectory(dir=dest.parent, prefix=".dl-") as tmp:
         work = Path(tmp)
         # As root, apt drops to user _apt, which cannot write to our private temp dir.
@@ -244,7 +248,7 @@ def _prepare_kernel(dest: Path, pkg: str) -> None:
         if vmlinux is not None:
             (staging / "vmlinux").write_bytes(vmlinux)
         names = []
-        for rel in _module_load_order(moddir, GUEST_MODULES):
+        for rel in _module_load_order(moddir, modules):
             name = re.sub(r"\.ko(\..*)?$", ".ko", Path(rel).name)
             (staging / "modules" / name).write_bytes(_read_module(moddir / rel))
             names.append(name)
@@ -346,12 +350,13 @@ def _kernel_key(base: Path) -> tuple[str | None, str]:
     return pkg, key
 
 
-@functools.lru_cache(maxsize=1)
-def prepare() -> VmImage:
+@functools.lru_cache(maxsize=2)
+def prepare(extra: tuple[str, ...] = ()) -> VmImage:
     """Return the cached kernel + initramfs, building whatever is missing or outdated.
 
     Keyed by kernel package and version (a new Debian kernel triggers a rebuild) and by a hash
     of busybox + init logic for the initramfs. A lock file serialises concurrent preparers.
+    ``extra`` modules (e.g. NETEM_MODULES) get a kernel directory of their own.
     """
     base = cache_dir()
     base.mkdir(parents=True, exist_ok=True)
@@ -361,11 +366,11 @@ def prepare() -> VmImage:
     with open(base / "prepare.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         pkg, key = _kernel_key(base)
-        kdir = base / f"kernel{CACHE_LAYOUT}-{key}"
+        kdir = base / f"kernel{CACHE_LAYOUT}-{key}{''.join(f'+{m}' for m in extra)}"
         if not (kdir / "vmlinuz").exists():
             if pkg is None:
                 raise RuntimeError(f"kernel {key} is not cached and apt cannot resolve one")
-            _prepare_kernel(kdir, pkg)
+            _prepare_kernel(kdir, pkg, GUEST_MODULES + tuple(extra))
         digest = hashlib.sha256()
         for part in (INIT_TEMPLATE, NINEP_OPTS, (kdir / "load_order").read_text()):
             digest.update(part.encode())
@@ -461,15 +466,16 @@ def run_in_vm(
     memory_mb: int = 2048,
     cpus: int = 2,
     echo: IO[str] | None = None,
+    extra_modules: tuple[str, ...] = (),
 ) -> VmResult:
     """Boot the guest, run ``command`` via ``/bin/sh -c`` in ``cwd`` and power off.
 
     ``env`` is added to a minimal base environment (PATH, HOME, LANG, TERM) - the host's
     environment is NOT inherited. ``cwd`` defaults to the caller's cwd (same paths inside).
     ``timeout_s`` covers boot + command; on expiry qemu is killed. ``echo``, if given,
-    receives the command's output live (the CLI uses it).
+    receives the command's output live (the CLI uses it). ``extra_modules`` are loaded too.
     """
-    image = prepare()
+    image = prepare(tuple(extra_modules))
     nonce = secrets.token_hex(6)
     start_mark = f"EXO_VM_START_{nonce}\n".encode()
     exit_re = re.compile(rb"\nEXO_VM_EXIT_" + nonce.encode() + rb"=(\d+)\n")
@@ -573,7 +579,7 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point: ``prepare`` or ``run [--timeout S] -- CMD...``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="action", required=True)
-    sub.add_parser("prepare", help="download the kernel and build the initramfs (cached)")
+    prep = sub.add_parser("prepare", help="download the kernel and build the initramfs (cached)")
     sub.add_parser("check", help="print whether the VM can run here")
     run = sub.add_parser("run", help="run CMD in the guest; exit with its exit code")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds for boot + command")
@@ -581,6 +587,9 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("-e", "--env", action="append", default=[], metavar="K=V")
     run.add_argument("--memory-mb", type=int, default=2048)
     run.add_argument("--cpus", type=int, default=2)
+    for p in (prep, run):
+        p.add_argument("--extra-module", action="append", default=[], metavar="NAME",
+                       help=f"also load this kernel module (e.g. {' '.join(NETEM_MODULES)})")
     run.add_argument("cmd", nargs=argparse.REMAINDER)
     args = parser.parse_args(argv)
     if args.action == "check":
@@ -589,7 +598,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if ok else 1
     if args.action == "prepare":
         t0 = time.monotonic()
-        image = prepare()
+        image = prepare(tuple(args.extra_module))
         print(f"kernel {image.kernel}\ninitrd {image.initrd}\n({time.monotonic() - t0:.1f} s)")
         return 0
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
@@ -598,7 +607,8 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(kv.split("=", 1) for kv in args.env)
     command = cmd[0] if len(cmd) == 1 else shlex.join(cmd)
     res = run_in_vm(command, args.timeout, env=env, cwd=args.cwd, memory_mb=args.memory_mb,
-                    cpus=args.cpus, echo=sys.stdout)  # fmt: skip
+                    cpus=args.cpus, echo=sys.stdout,
+                    extra_modules=tuple(args.extra_module))  # fmt: skip
     if res.output.startswith(NOT_STARTED):
         sys.stdout.write(res.output)
     status = "timed out" if res.timed_out else f"exit {res.returncode}"
