@@ -4,6 +4,7 @@ over a clean, an impaired (netem) and a cut link.
     scripts/in-netns.sh python bench/bench_two_hosts.py            # this host: clean link only
     python bench/bench_two_hosts.py --vm                            # the qemu guest, with netem
     python bench/bench_two_hosts.py --vm --netem "delay 20ms 5ms loss 1%" --json
+    scripts/in-netns.sh python bench/bench_two_hosts.py --quick    # ~15 s smoke run
 
 Two hosts are two network namespaces joined by a veth pair (test/netns_pair.py): master_leg
 (trajectory source) on host a, and on host b exo_controller: two of them in one process, the
@@ -318,9 +319,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--master-rate", type=float, default=50.0, help="master_leg rate, Hz")
     p.add_argument("--domain", type=int, default=61, help="ROS_DOMAIN_ID of the run")
     p.add_argument("--json", action="store_true", help="JSON instead of the Markdown table")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run: one round of 5 s phases, 3 s after the cable")
     p.add_argument("--timeout", type=float, default=1500.0, help="--vm: boot + bench, s")
     p.add_argument("--slave", type=Path, help=argparse.SUPPRESS)  # host b's process
     args = p.parse_args(argv)
+    if args.quick:
+        args.seconds, args.rounds, args.after, args.settle = 5.0, 1, 3.0, 2.0
     if args.slave is not None:
         return run_slave(args.slave, args.rate)
     if args.vm:
