@@ -14,6 +14,7 @@ The patient's model is built once at start-up; changing patient means restarting
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
@@ -22,6 +23,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -54,6 +56,7 @@ from exo_ros.control.tick import (
 from exo_ros.control.window import TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
+    MASTER_QOS,
     STATE_QOS,
     DeclaredParameters,
     EstopInput,
@@ -69,6 +72,8 @@ from exo_ros.nodes.common import (
 from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
+#: How long the exit path waits for the driver to acknowledge the final zero command, s.
+ZERO_ACK_TIMEOUT = 0.2
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold": Mode.HOLD,
          "assist": Mode.ASSIST, "mirror_gait": Mode.MIRROR_GAIT}
@@ -281,6 +286,7 @@ class ControlPart:
         self.age_window_s = 1.0
         self.master_age_at_use = TimedRing(int(2 * p["rate_hz"] * self.age_window_s) + 16)
         self._master_stamped = False  # the last master sample carried a header stamp
+        self._master_timeout = p["master_timeout"]  # read-only
         self.estop = False
         self.last_output = None
         self._ticks: list[float] = []
@@ -294,7 +300,8 @@ class ControlPart:
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.patient_effort_pub = self.create_publisher(JointState, "/slave/patient_effort",
                                                         STATE_QOS)
-        self.create_subscription(JointState, "/master/joint_states", self._on_master, STATE_QOS)
+        self.create_subscription(JointState, "/master/joint_states", self._on_master,
+                                 MASTER_QOS)
 
     def _control_log_start(self) -> None:
         p = self.params
@@ -399,8 +406,10 @@ class ControlPart:
         self._ticks.append(now)
         if len(self._ticks) > 5000:
             del self._ticks[:2500]
-        if self._master_stamped:
-            # master_leg stamps with the system clock: this is the age at the moment of use
+        if self._master_stamped and self.master.age(now) <= self._master_timeout:
+            # master_leg stamps with the system clock: this is the age at the moment of use (a
+            # sample the master watchdog refuses is not used: a lost link is a fallback, not
+            # an age)
             self.master_age_at_use.add(now, time.time() - self.master.stamp)
 
     def _control_after(self, now: float, result: TickResult) -> None:
@@ -612,6 +621,11 @@ class ExoControllerNode(ControlPart, Node):
         msg.name = list(JOINT_NAMES)
         msg.effort = [0.0, 0.0]
         self.cmd_pub.publish(msg)
+        # The process exits next: give the reliable subscribers (the driver) a moment to
+        # acknowledge it, or it can die in the send queue and the driver holds the last torque
+        # until its command timeout.
+        with contextlib.suppress(Exception):  # rclpy may already be shutting down
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=ZERO_ACK_TIMEOUT))
 
     def _publish_diag(self) -> None:
         arr = DiagnosticArray()
