@@ -120,21 +120,16 @@ class Patient:
         """The controller's model of the leg (model frame): the body, with the identified
         gravity scales.
         """
-        return LegModel.from_anthropometrics(
-            self.mass_kg,
-            self.height_m,
-            added=self.added,
-            table=self.segment_table,
-            friction=self.friction,
-            measured=self.segments,
-            gravity_scale=self.gravity_scale,
-        )
+        return self._model(self.gravity_scale)
 
     def body_model(self) -> LegModel:
         """The leg as the body is described (measured and estimated segments, friction),
         without the identified gravity scales: what a simulated leg is built from, so that a
         session re-run with an identified file meets the same leg with a corrected model.
         """
+        return self._model((1.0, 1.0))
+
+    def _model(self, gravity_scale: tuple[float, float]) -> LegModel:
         return LegModel.from_anthropometrics(
             self.mass_kg,
             self.height_m,
@@ -142,6 +137,7 @@ class Patient:
             table=self.segment_table,
             friction=self.friction,
             measured=self.segments,
+            gravity_scale=gravity_scale,
         )
 
     def joint_space_leg(self) -> JointSpaceLeg:
