@@ -198,12 +198,13 @@ def test_leg_falls_and_swings_to_hanging(healthy):
     sim = [m.position[m.name.index("knee")]
            for m in suite.probe.received("/sim/joint_states", since=start)]
     assert min(sim) < math.radians(70) and max(sim) > math.radians(110)  # swings about 90°
-    states = suite.slave_since(start)
-    assert list(states[0].name) == ["knee", "ankle"] and states[0].header.stamp.sec > 0
-    knees = [m.position[0] for m in states]
+    # A message carries only the joints with a fresh reply (one may hold the ankle alone).
+    states = [m for m in suite.slave_since(start) if "knee" in m.name]
+    assert set(states[0].name) <= {"knee", "ankle"} and states[0].header.stamp.sec > 0
+    knees = [m.position[m.name.index("knee")] for m in states]
     assert math.radians(20) < min(knees) and max(knees) < math.radians(170)  # swinging
     # What the driver reports is the plant's state (through the 16-bit protocol).
-    latest_slave = suite.probe.last("/slave/joint_states").position[0]
+    latest_slave = knees[-1]
     assert latest_slave == pytest.approx(suite.sim()["knee"][0], abs=math.radians(5))
 
 
