@@ -104,6 +104,8 @@ def period_stats(times: Sequence[float], rate_hz: float) -> dict[str, float]:
     nominal = 1.0 / rate_hz
     out["jitter_p99"] = float(np.percentile(np.abs(d - nominal), 99) * 1e3) if d.size else math.nan
     out["late_pct"] = float(100.0 * np.mean(d > 1.5 * nominal)) if d.size else math.nan
+    out["over_2ms"] = int(np.sum(d > 0.002))
+    out["over_5ms"] = int(np.sum(d > 0.005))
     out["over_20ms"] = int(np.sum(d > 0.020))
     out["over_50ms"] = int(np.sum(d > 0.050))
     span = t[-1] - t[0] if t.size > 1 else math.nan
@@ -136,10 +138,18 @@ class FloorProbe:
     """The machine's floor, measured in the same window: a bare Python loop in its own process,
     paced like a timer (absolute deadlines, missed periods skipped), no ROS, no bus."""
 
-    def __init__(self, rate_hz: float, seconds: float) -> None:
+    def __init__(self, rate_hz: float, seconds: float, priority: int = 0) -> None:
+        """`priority` > 0: the loop runs under SCHED_FIFO at that priority (the floor of a
+        real-time loop), else as a normal process."""
         self.rate_hz = rate_hz
+
+        def schedule() -> None:
+            if priority > 0:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
         self.proc = subprocess.Popen([sys.executable, "-c", _FLOOR_SRC, str(rate_hz),
-                                      str(seconds)], stdout=subprocess.PIPE)
+                                      str(seconds)], stdout=subprocess.PIPE,
+                                     preexec_fn=schedule)
 
     def result(self) -> dict[str, float]:
         out, _ = self.proc.communicate(timeout=120)

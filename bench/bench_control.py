@@ -7,6 +7,9 @@ error of a simulated session (subject2, knee ±20° at 0.5 Hz).
     scripts/in-netns.sh python bench/bench_control.py --json
     scripts/in-netns.sh python bench/bench_control.py --only xproc --rates 500 \
         --executors events --realtime off,on,off,on        # real-time hygiene against none
+    scripts/in-netns.sh python bench/bench_control.py --only bare,xproc,composed --rates 1000 \
+        --executors events --realtime off,on --load 2 --watchdogs production --seconds 60
+                                                        # the loaded 1 kHz table (~9 min)
 
 Two set-ups, each with the EventsExecutor (driven by spin_once, as run_node does) and the
 SingleThreadedExecutor in the same run:
@@ -29,6 +32,12 @@ passive foot would otherwise fall out of its range of motion and latch a RANGE f
 `--realtime` (process runs): the nodes with the `realtime.*` parameters (SCHED_FIFO, mlockall,
 frozen GC; `realtime_args`), alternated with runs without in the same invocation; the
 controller's own `master_age_at_use_*` diagnostics are reported for every process run.
+
+`--load N`: N busy processes keep the cores loaded for the whole invocation (the same load for
+every row), the bench's own probe and frame recorder run under SCHED_FIFO below the nodes, and
+the report is one table with the bare loop's rows (`--only bare`: the loop alone, normal and
+SCHED_FIFO) as the floor, the slave topics' message rates and gaps, and each real-time 1 kHz
+row checked against its goals. `--watchdogs production` keeps every node's default timeouts.
 
 Needs an isolated network namespace (DDS and udp_multicast): run it through scripts/in-netns.sh.
 """
@@ -79,6 +88,7 @@ from bench_can import (
     stats,
     wait_for,
 )
+from rosproc import BusyLoad
 
 from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
@@ -109,6 +119,49 @@ DRIVER_PARAMS = {"ramp_time": 0.0, "reply_timeout": 1.0, "command_timeout": 1.0}
 #: torque and restarts the 1 s ramp, during which the passive foot leaves its range of motion
 #: (RANGE, latched). At the bound's maximum here; stalls over 50 ms are counted (over_50ms).
 CONTROLLER_PARAMS = {"state_timeout": 0.5, "master_timeout": 0.5}
+#: `--watchdogs production`: every watchdog at its node default (driver reply_timeout 20 ms and
+#: command_timeout, controller state_timeout 50 ms and master_timeout 0.1 s), as on the device.
+WATCHDOGS = ("relaxed", "production")
+#: `--load` runs: the bench's own threads (probe, frame recorder) under SCHED_FIFO at this
+#: priority, below every node's, so that the load does not starve the instrument (its children
+#: start as normal processes: SCHED_RESET_ON_FORK).
+INSTRUMENT_PRIORITY = 60
+
+
+def driver_params(watchdogs: str) -> dict[str, float]:
+    """can_driver's overrides: no driver ramp always; the relaxed timeouts unless production."""
+    return {"ramp_time": 0.0} if watchdogs == "production" else dict(DRIVER_PARAMS)
+
+
+def controller_params(watchdogs: str) -> dict[str, float]:
+    """exo_controller's overrides: the relaxed timeouts unless production."""
+    return {} if watchdogs == "production" else dict(CONTROLLER_PARAMS)
+
+
+#: The slave side's topics whose message rate and largest gap a process run reports.
+SLAVE_TOPICS = ("/slave/joint_states", "/slave/joint_commands")
+
+
+def topic_stats(probe: Probe, topic: str, t0: float, t1: float) -> dict[str, float]:
+    """Messages per second on `topic` stamped in [t0, t1] (those carrying the knee: a state
+    message may hold one joint) and the largest gap between their header stamps, ms."""
+    stamps = sorted(t for t in (stamp_ns(m.header.stamp) * 1e-9 for m in probe.received(topic)
+                                if "knee" in m.name) if t0 <= t <= t1)
+    gaps = np.diff(stamps) if len(stamps) > 1 else np.zeros(0)
+    return {"rate_hz": len(stamps) / (t1 - t0),
+            "gap_max_ms": float(gaps.max() * 1e3) if gaps.size else math.nan}
+
+
+def raise_instrument(priority: int) -> None:
+    """Every thread of this process to SCHED_FIFO `priority` (0: leave them), reset on fork."""
+    if priority <= 0:
+        return
+    for tid in map(int, os.listdir("/proc/self/task")):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                  os.sched_param(priority))
+
+
 #: `--realtime on` (process runs): the `realtime.*` parameters of each node, as
 #: launch/hardware.launch.py sets them; the plant (the motors' stand-in) above the driver.
 REALTIME_PRIORITY = {"plant": 85, "driver": 80, "slave": 80, "master": 75, "controller": 70}
@@ -478,10 +531,11 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
 
 
 def xproc_run(rate: float, executor: str, seconds: float, domain: int,
-              realtime: str = "off", composed: bool = False) -> dict[str, Any]:
+              realtime: str = "off", composed: bool = False, watchdogs: str = "relaxed",
+              instrument_priority: int = 0) -> dict[str, Any]:
     """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg
     (`composed`: three, exo_slave for the driver and the controller); `realtime`: a mode of
-    `realtime_args`."""
+    `realtime_args`; `watchdogs`: of `WATCHDOGS`; `instrument_priority`: `raise_instrument`."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -494,17 +548,23 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     probe = Probe(domain)
     probe.subscribe("/diagnostics", DiagnosticArray)
     probe.subscribe("/sim/joint_states", JointState)
+    for topic in SLAVE_TOPICS:
+        probe.subscribe(topic, JointState)
     recorder = UdpRecorder(group)
+    raise_instrument(instrument_priority)
     procs: dict[str, NodeProc] = {}
     try:
         procs["plant"] = NodeProc("bench_control:HeldPlant", "events", [
             *common, *bus, "-p", f"plant.initial_knee:={START[0]!r}",
             "-p", "plant.initial_ankle:=0.0", *realtime_args("plant", realtime)],
             domain, log_dir, "sim_plant")
-        controller_args = [a for k, v in CONTROLLER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")]
+        controller_args = [a for k, v in controller_params(watchdogs).items()
+                           for a in ("-p", f"{k}:={v!r}")]
+        driver = driver_params(watchdogs)
         if composed:  # exo_slave: the driver's ramp is driver.ramp_time, no command timeout
-            driver_args = ["-p", f"driver.ramp_time:={DRIVER_PARAMS['ramp_time']!r}", "-p",
-                           f"reply_timeout:={DRIVER_PARAMS['reply_timeout']!r}"]
+            driver_args = ["-p", f"driver.ramp_time:={driver['ramp_time']!r}", *(
+                ["-p", f"reply_timeout:={driver['reply_timeout']!r}"]
+                if "reply_timeout" in driver else [])]
             procs["slave"] = NodeProc("bench_control:TracedSlave", executor, [
                 *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2", *driver_args,
                 *controller_args, *realtime_args("slave", realtime)],
@@ -512,7 +572,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
         else:
             procs["driver"] = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
                 *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2",
-                *(a for k, v in DRIVER_PARAMS.items() for a in ("-p", f"{k}:={v!r}")),
+                *(a for k, v in driver.items() for a in ("-p", f"{k}:={v!r}")),
                 *realtime_args("driver", realtime)],
                 domain, log_dir, "can_driver")
             procs["controller"] = NodeProc("bench_control:TracedController", executor, [
@@ -559,7 +619,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     result: dict[str, Any] = {
         "setup": "exo_slave (composed)" if composed else "processes", "rate_hz": rate,
         "executor": executor, "seconds": wall,
-        "realtime": realtime,
+        "realtime": realtime, "watchdogs": watchdogs,
         "cpu_pct": {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0},
         "floor_period_ms": floor_stats}
     _window(result, dump["trace"], frames, rate, t0, t1)
@@ -577,6 +637,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
                         "driver": ", ".join(sorted({v.get("fault", "?") for _, v in bus_diag}))
                         or "n/a"}
     result["exit_codes"] = codes
+    result["topics"] = {topic: topic_stats(probe, topic, t0, t1) for topic in SLAVE_TOPICS}
     result["master_age_at_use_ms"] = master_age_at_use(probe, t0, t1)
     result["realtime_applied"] = {k: [line.split("]: ", 1)[-1] for line in p.log().splitlines()
                                       if "realtime" in line and ("WARN" in line
@@ -592,9 +653,78 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     return result
 
 
+def bare_run(rate: float, seconds: float, realtime: str) -> dict[str, Any]:
+    """The floor: the bare loop of `FloorProbe` alone for the window, as a normal process
+    (realtime off) or under SCHED_FIFO (the driver's priority)."""
+    priority = REALTIME_PRIORITY["driver"] if realtime != "off" else 0
+    t0 = time.time()
+    period = FloorProbe(rate, seconds, priority=priority).result()
+    return {"setup": "bare loop", "rate_hz": rate, "executor": "-", "seconds": time.time() - t0,
+            "realtime": "off" if priority == 0 else "on", "controller_period_ms": period,
+            "faults": {"controller": "none"}}
+
+
 # --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
+
+
+#: The composed real-time form's goals at 1 kHz under the load (issue: the real-time loop), and
+#: the four processes' (real-time on every node).
+COMPOSED_GOALS = "≥ 999 ticks/s, period p99 ≤ 1.1 ms, no period > 5 ms, master→frame p99 ≤ 1.5 ms"
+XPROC_GOALS = "≥ 990 messages/s on both slave topics, no gap > 5 ms"
+
+
+def goal_verdict(r: dict[str, Any]) -> str:
+    """Whether a real-time 1 kHz row under load met its goals, and which it missed."""
+    if r.get("realtime", "off") == "off" or r["rate_hz"] != 1000.0 or r["setup"] == "bare loop":
+        return ""
+    faulted = r["faults"]["controller"] != "none" or r["faults"].get("driver", "none") not in (
+        "none", "n/a")
+    missed = ["fault latched"] if faulted else []
+    if r["setup"].startswith("exo_slave"):
+        cp, mf = r["controller_period_ms"], r["master_to_frame_ms"]
+        missed += [name for name, ok in (
+            ("ticks/s", cp["rate_hz"] >= 999.0), ("period p99", cp["p99"] <= 1.1),
+            ("period > 5 ms", cp["over_5ms"] == 0), ("master→frame p99", mf["p99"] <= 1.5))
+            if not ok]
+        goals = COMPOSED_GOALS
+    else:
+        missed += [f"{topic} {name}" for topic, t in r["topics"].items() for name, ok in (
+            ("messages/s", t["rate_hz"] >= 990.0), ("gap", t["gap_max_ms"] <= 5.0)) if not ok]
+        goals = XPROC_GOALS
+    return f"{_label(r)}: goals ({goals}) " + ("met" if not missed else
+                                               "missed: " + ", ".join(missed))
+
+
+def loaded_markdown(result: dict[str, Any]) -> str:
+    """The table of a `--load` invocation: every row under the same load, the bare loop first."""
+    m = result["meta"]
+    lines = [f"Measured {m['date']} on {m['machine']} ({m['cpus']} CPUs), Python {m['python']}, "
+             f"rclpy {m['rclpy']}, python-can {m['python-can']}; load: {result['load']} busy "
+             f"processes for the whole invocation, load average at start "
+             f"{m['loadavg_at_start'][0]:.2f}; watchdogs {result['watchdogs']}.", "",
+             "| set-up | real-time | rate | ticks/s | period p50 / p99 / max (ms) | periods > 2 / "
+             "5 / 20 ms | master→frame p50 / p99 / max (ms) | /slave/joint_states, "
+             "/slave/joint_commands msgs/s (largest gap, ms) | CPU % | faults |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
+    for r in result["runs"]:
+        cp = r["controller_period_ms"]
+        mf = r.get("master_to_frame_ms", {"p50": math.nan, "p99": math.nan, "max": math.nan})
+        topics = " · ".join(f"{t['rate_hz']:.0f} ({_f(t['gap_max_ms'], '.1f')})"
+                            for t in r.get("topics", {}).values()) or "-"
+        cpu = " + ".join(f"{k} {v:.0f}" for k, v in r.get("cpu_pct", {}).items()) or "-"
+        faults = ", ".join(f"{k} {v}" for k, v in r["faults"].items()) if "topics" in r else "-"
+        lines.append(
+            f"| {r['setup']} | {r.get('realtime', 'off')} | {r['rate_hz']:g} Hz | "
+            f"{_f(cp['rate_hz'], '.1f')} | {_f(cp['p50'], '.3f')} / {_f(cp['p99'], '.3f')} / "
+            f"{_f(cp['max'], '.2f')} | {cp['over_2ms']} / {cp['over_5ms']} / {cp['over_20ms']} | "
+            f"{_f(mf['p50'])} / {_f(mf['p99'])} / {_f(mf['max'])} | {topics} | {cpu} | "
+            f"{faults} |")
+    verdicts = [v for v in map(goal_verdict, result["runs"]) if v]
+    if verdicts:
+        lines += ["", *(f"- {v}" for v in verdicts)]
+    return "\n".join(lines)
 
 
 def master_age_at_use(probe: Probe, t0: float, t1: float) -> dict[str, float]:
@@ -686,7 +816,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="~20 s smoke run")
     p.add_argument("--only", default="inproc,xproc,composed",
                    help="inproc, xproc (four processes), composed (exo_slave + plant + master, "
-                   "alternated with xproc when both are given); default all three")
+                   "alternated with xproc when both are given), bare (the bare loop alone, per "
+                   "--realtime entry: normal or SCHED_FIFO); default the first three")
     p.add_argument("--rates", default="500,1000", help="loop rates, Hz (default 500,1000)")
     p.add_argument("--executors", default="events,single",
                    help="events (EventsExecutor via spin_once), single (SingleThreadedExecutor)")
@@ -697,20 +828,53 @@ def main(argv: list[str] | None = None) -> int:
                    "for the plant), priority "
                    "(SCHED_FIFO only), memory (mlockall + frozen GC only), or a sequence such "
                    "as off,on,off,on (each combination once per entry, in that order)")
+    p.add_argument("--load", type=int, default=0, metavar="N",
+                   help="N busy processes (SCHED_OTHER) for the whole invocation, the bench's "
+                   "own threads real-time; adds the bare-loop rows and prints the loaded table")
+    p.add_argument("--watchdogs", default="relaxed", choices=WATCHDOGS,
+                   help="process runs: relaxed (the 0.5-1 s maxima, default) or production "
+                   "(every node default)")
     p.add_argument("--session-seconds", type=float, default=None,
                    help="window of the tracking session, in-process 500 Hz events (default 20)")
     args = p.parse_args(argv)
     require_netns("bench/bench_control.py")
     parts = {s.strip() for s in args.only.split(",") if s.strip()}
-    if parts - {"inproc", "xproc", "composed"}:
-        p.error("--only takes inproc, xproc and/or composed")
+    if parts - {"inproc", "xproc", "composed", "bare"}:
+        p.error("--only takes inproc, xproc, composed and/or bare")
     rates = [float(r) for r in args.rates.split(",")]
     executors = [e.strip() for e in args.executors.split(",")]
     if set(executors) - {"events", "single"}:
         p.error("--executors takes events and/or single")
     seconds = args.seconds or (3.0 if args.quick else 5.0)
     session_s = args.session_seconds or (seconds if args.quick else 20.0)
-    result: dict[str, Any] = {"meta": meta(), "runs": []}
+    result: dict[str, Any] = {"meta": meta(), "runs": [], "load": args.load,
+                              "watchdogs": args.watchdogs}
+    load = BusyLoad(args.load) if args.load > 0 else None
+    try:
+        _runs(args, parts, rates, executors, seconds, session_s, result, p)
+    finally:
+        if load is not None:
+            load.stop()
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    elif args.load > 0:
+        print(loaded_markdown(result))
+    else:
+        print(markdown(result))
+    return 0
+
+
+def _runs(args: argparse.Namespace, parts: set[str], rates: list[float], executors: list[str],
+          seconds: float, session_s: float, result: dict[str, Any],
+          p: argparse.ArgumentParser) -> None:
+    """The selected runs, appended to result["runs"] in order."""
+    names = [m.strip() for m in args.realtime.split(",") if m.strip()]
+    if set(names) - set(REALTIME_MODES):
+        p.error(f"--realtime takes {', '.join(REALTIME_MODES)}")
+    if "bare" in parts:
+        for rt in names:
+            for rate in rates:
+                result["runs"].append(bare_run(rate, seconds, rt))
     if "inproc" in parts:
         combos = [(500.0, "events")] if args.quick else [(r, e) for r in rates for e in executors]
         for i, (rate, executor) in enumerate(combos):
@@ -727,21 +891,14 @@ def main(argv: list[str] | None = None) -> int:
     arrangements = [c for c in (False, True) if ("composed" if c else "xproc") in parts]
     if arrangements:
         combos = [(500.0, "events")] if args.quick else [(r, e) for r in rates for e in executors]
-        names = [m.strip() for m in args.realtime.split(",") if m.strip()]
-        if set(names) - set(REALTIME_MODES):
-            p.error(f"--realtime takes {', '.join(REALTIME_MODES)}")
         modes = names
         # the two arrangements alternate, run for run, in the same window of the machine's load
         runs = [(rate, executor, rt, c) for rt in modes for rate, executor in combos
                 for c in arrangements]
         for i, (rate, executor, rt, composed) in enumerate(runs):
-            result["runs"].append(xproc_run(rate, executor, seconds, DOMAIN_XPROC + i % 4, rt,
-                                            composed))
-    if args.json:
-        print(json.dumps(result, indent=2, default=str))
-    else:
-        print(markdown(result))
-    return 0
+            result["runs"].append(xproc_run(
+                rate, executor, seconds, DOMAIN_XPROC + i % 4, rt, composed, args.watchdogs,
+                INSTRUMENT_PRIORITY if args.load > 0 else 0))
 
 
 if __name__ == "__main__":

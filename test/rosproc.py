@@ -188,6 +188,27 @@ class NodeProcess:
         return code
 
 
+class BusyLoad:
+    """Busy Python processes (SCHED_OTHER, one per core by default) until `stop`: the load of a
+    shared or busy host, the same for the real-time test and the bench (bench_control --load)."""
+
+    def __init__(self, count: int | None = None) -> None:
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                      for _ in range(count or os.cpu_count() or 2)]
+        for proc in self.procs:
+            _LIVE.add(proc)
+
+    def running(self) -> bool:
+        """Whether every busy process is still running."""
+        return all(p.poll() is None for p in self.procs)
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            proc.kill()
+            proc.wait()
+            _LIVE.discard(proc)
+
+
 class Probe:
     """An rclpy node in the test process: records topics, publishes, calls services, sets
     parameters and drives lifecycle transitions.

@@ -1,0 +1,152 @@
+"""A loaded real-time session with the production watchdogs latches no fault.
+
+The composed form as launch/hardware.launch.py runs it: exo_slave (controller and driver in one
+1 kHz loop) and master_leg with `realtime.*` on (SCHED_FIFO, locked memory, frozen GC) and every
+watchdog at its node default (reply 20 ms, slave state 50 ms, master 0.1 s); sim_plant stands in
+for the motors, real-time too and above the loop, as the motors' own controller would be. Once
+the slave follows the master, busy processes keep every core loaded (three per core: the load
+of a shared or busy host), and the session must go on as if they were not there: no fault
+latched, no fallback to hold, every command within the patient's limits.
+
+This is the functional half of the real-time requirement; the times (ticks per second, period
+percentiles, master → frame latency) are measured by bench/bench_control.py `--load` against
+the same session without real-time scheduling (bench/README.md), never asserted here. Needs
+SCHED_FIFO, which the suite has as root; the nodes say so in their log and the test checks
+every thread's policy. Runs in an isolated network namespace, like every process test.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rosproc import (
+    PATIENTS,
+    BusyLoad,
+    NodeProcess,
+    Probe,
+    fresh_domain,
+    fresh_group,
+    needs_netns,
+    wait_for,
+)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from exo_ros.nodes.common import ESTOP_QOS
+from exo_ros.patient import load_patient_file
+
+pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
+
+PATIENT_FILE = PATIENTS / "subject2_65kg_170cm.yaml"
+LIMITS = load_patient_file(PATIENT_FILE).limits
+RATE_HZ = 1000.0
+#: SCHED_FIFO priorities as launch/hardware.launch.py gives them, the plant (the motors) above.
+PRIORITY = {"plant": 85, "slave": 80, "master": 75}
+LOADED_S = 10.0
+#: Busy processes per core. Without `realtime.priority` the same session latched RANGE or
+#: TRACKING in both runs at 3 per core on the 2-core test machine (a stall leaves the leg
+#: open-loop), in neither of two at 1 per core (the scheduler favours a task that sleeps), and
+#: not in the one run at 6 per core: a load that can break a normal loop, not one that always does.
+#: The thread-policy checks are what fail for certain when real-time is not applied.
+LOAD_PER_CORE = 3
+CONTROL, BUS = "exo_controller: control", "can_driver: bus"
+
+
+def realtime(node: str) -> list[str]:
+    return ["-p", f"realtime.priority:={PRIORITY[node]}", "-p", "realtime.lock_memory:=true",
+            "-p", "realtime.gc:=freeze"]
+
+
+def values(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def thread_policies(pid: int) -> set[tuple[int, int]]:
+    """{(policy, priority)} over the threads of a process."""
+    out = set()
+    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            out.add((os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
+    return out
+
+
+@pytest.fixture
+def session(tmp_path):
+    domain = fresh_domain()
+    patient = ["-p", f"patient_file:={PATIENT_FILE}"]
+    bus = [*patient, "-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={fresh_group()}"]
+    probe = Probe(domain)
+    for topic in ("/slave/joint_states", "/slave/joint_commands"):
+        probe.subscribe(topic, JointState)
+    probe.subscribe("/diagnostics", DiagnosticArray)
+    probe.publisher("/estop", Bool, ESTOP_QOS).publish(Bool(data=False))
+    procs = {
+        "plant": NodeProcess("exo_ros.nodes.sim_plant", [
+            *bus, "-p", f"rate_hz:={RATE_HZ}", *realtime("plant")], domain, tmp_path),
+        "slave": NodeProcess("exo_ros.nodes.exo_slave", [
+            *bus, "-p", f"rate_hz:={RATE_HZ}", "-p", "diagnostics_rate_hz:=10.0",
+            *realtime("slave")], domain, tmp_path),
+        "master": NodeProcess("exo_ros.nodes.master_leg", [
+            *patient, "-p", "exercise:=knee_sine_20deg_0p5hz", "-p", "start_delay:=1.0",
+            "-p", f"rate_hz:={RATE_HZ}", *realtime("master")], domain, tmp_path),
+    }
+    try:
+        yield probe, procs
+    finally:
+        codes = {name: procs[name].stop() for name in ("slave", "master", "plant")}
+        probe.close()
+        assert codes == {"slave": 0, "master": 0, "plant": 0}, codes
+
+
+def test_a_loaded_realtime_session_latches_no_fault(session):
+    probe, procs = session
+    log = "\n".join(f"--- {n}\n{p.log()[-2000:]}" for n, p in procs.items())
+
+    def status(name, since):
+        for arr in reversed(probe.received("/diagnostics", since=since)):
+            for st in arr.status:
+                if st.name == name:
+                    return st
+        return None
+
+    def following():
+        st = status(CONTROL, time.monotonic() - 0.3)
+        return st is not None and values(st)["mode"] == "follow" and (
+            values(st)["engage"] == "1.00")
+
+    wait_for(following, 60, "exo_slave following the master\n" + log)
+    for name, proc in procs.items():
+        assert thread_policies(proc.pid) == {(os.SCHED_FIFO, PRIORITY[name])}, (
+            name, proc.log()[-2000:])
+
+    load = BusyLoad(LOAD_PER_CORE * (os.cpu_count() or 2))
+    try:
+        start = time.monotonic()
+        time.sleep(LOADED_S)
+        end = time.monotonic()
+        # Every process still has what it asked for while loaded, and the load ran.
+        for name, proc in procs.items():
+            assert thread_policies(proc.pid) == {(os.SCHED_FIFO, PRIORITY[name])}, name
+        assert load.running()
+    finally:
+        load.stop()
+    time.sleep(0.5)  # the window's last diagnostics on their way
+    seen = [st for arr in probe.received("/diagnostics", since=start)
+            for st in arr.status if st.name in (CONTROL, BUS)]
+    control = [values(st) for st in seen if st.name == CONTROL]
+    driver = [values(st) for st in seen if st.name == BUS]
+    print(f"{len(control)} control and {len(driver)} bus reports over {end - start:.1f} s loaded")
+    assert len(control) >= 10 and len(driver) >= 10, (len(control), len(driver))
+    assert {v["faults"] for v in control} == {"none"}, [st.message for st in seen]
+    assert {v["fault"] for v in driver} == {"none"}, [st.message for st in seen]
+    assert {v["mode"] for v in control} == {"follow"}, [st.message for st in seen]
+    assert probe.lifecycle_state("exo_slave") == "active"
+    commands = probe.received("/slave/joint_commands", since=start, until=end)
+    assert commands, "no command while loaded"
+    assert all(math.isfinite(e) and abs(e) <= LIMITS[j].max_effort
+               for c in commands for j, e in zip(c.name, c.effort, strict=True))
