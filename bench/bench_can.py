@@ -217,9 +217,12 @@ class NodeProc(rosproc.NodeProcess):
     """One exo_ros node class as a process through this file's ``--node`` runner."""
 
     def __init__(self, spec: str, executor: str, ros_args: Sequence[str], domain: int,
-                 log_dir: Path, name: str, env: dict[str, str] | None = None) -> None:
+                 log_dir: Path, name: str, env: dict[str, str] | None = None,
+                 prefix: Sequence[str] = ()) -> None:
+        """`prefix`: a command the node runs under (e.g. ``nice -n -20``)."""
         super().__init__(spec, ros_args, domain, log_dir, name=name, env=env,
-                         command=[sys.executable, str(BENCH / "bench_can.py"), "--node", spec,
+                         command=[*prefix, sys.executable, str(BENCH / "bench_can.py"),
+                                  "--node", spec,
                                   "--executor", executor, "--", "--ros-args", *ros_args],
                          python_path=[str(BENCH)])
 

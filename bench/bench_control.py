@@ -36,7 +36,8 @@ controller's own `master_age_at_use_*` diagnostics are reported for every proces
 `--load N`: N busy processes keep the cores loaded for the whole invocation (the same load for
 every row), the bench's own probe and frame recorder run under SCHED_FIFO below the nodes, and
 the report is one table with the bare loop's rows (`--only bare`: the loop alone, normal and
-SCHED_FIFO) as the floor, the slave topics' message rates and gaps, and each real-time 1 kHz
+SCHED_FIFO) as the floor, the slave topics' message rates and gaps (the publishing nodes record
+their header stamps: a subscriber in the loaded bench would miss messages), and each real-time 1 kHz
 row checked against its goals. `--watchdogs production` keeps every node's default timeouts.
 
 Needs an isolated network namespace (DDS and udp_multicast): run it through scripts/in-netns.sh.
@@ -92,6 +93,7 @@ from rosproc import BusyLoad
 
 from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
+from exo_ros.nodes.can_driver import CanDriverNode
 from exo_ros.nodes.exo_controller import ExoControllerNode
 from exo_ros.nodes.exo_slave import ExoSlaveNode
 from exo_ros.nodes.master_leg import DEFAULT_EXERCISE
@@ -122,10 +124,11 @@ CONTROLLER_PARAMS = {"state_timeout": 0.5, "master_timeout": 0.5}
 #: `--watchdogs production`: every watchdog at its node default (driver reply_timeout 20 ms and
 #: command_timeout, controller state_timeout 50 ms and master_timeout 0.1 s), as on the device.
 WATCHDOGS = ("relaxed", "production")
-#: `--load` runs: the bench's own threads (probe, frame recorder) under SCHED_FIFO at this
-#: priority, below every node's, so that the load does not starve the instrument (its children
-#: start as normal processes: SCHED_RESET_ON_FORK).
-INSTRUMENT_PRIORITY = 60
+#: `--load` runs: the bench's own threads (probe, frame recorder) at this nice value, so that
+#: the busy processes do not starve the instrument; not SCHED_FIFO, whose CPU would count
+#: against the real-time share the nodes need (RT throttling: 95 % of each CPU). Its children
+#: start at nice 0 (SCHED_RESET_ON_FORK).
+INSTRUMENT_NICE = -20
 
 
 def driver_params(watchdogs: str) -> dict[str, float]:
@@ -138,28 +141,24 @@ def controller_params(watchdogs: str) -> dict[str, float]:
     return {} if watchdogs == "production" else dict(CONTROLLER_PARAMS)
 
 
-#: The slave side's topics whose message rate and largest gap a process run reports.
-SLAVE_TOPICS = ("/slave/joint_states", "/slave/joint_commands")
-
-
-def topic_stats(probe: Probe, topic: str, t0: float, t1: float) -> dict[str, float]:
-    """Messages per second on `topic` stamped in [t0, t1] (those carrying the knee: a state
-    message may hold one joint) and the largest gap between their header stamps, ms."""
-    stamps = sorted(t for t in (stamp_ns(m.header.stamp) * 1e-9 for m in probe.received(topic)
-                                if "knee" in m.name) if t0 <= t <= t1)
+def topic_stats(stamps_ns: Sequence[int], t0: float, t1: float) -> dict[str, float]:
+    """Messages per second stamped in [t0, t1] (the publishers' own record of a topic's header
+    stamps) and the largest gap between them, ms."""
+    stamps = sorted(t for t in (ns * 1e-9 for ns in stamps_ns) if t0 <= t <= t1)
     gaps = np.diff(stamps) if len(stamps) > 1 else np.zeros(0)
     return {"rate_hz": len(stamps) / (t1 - t0),
             "gap_max_ms": float(gaps.max() * 1e3) if gaps.size else math.nan}
 
 
-def raise_instrument(priority: int) -> None:
-    """Every thread of this process to SCHED_FIFO `priority` (0: leave them), reset on fork."""
-    if priority <= 0:
+def favour_instrument(nice: int) -> None:
+    """Every thread of this process to `nice` (0: leave them), reset on fork."""
+    if nice == 0:
         return
     for tid in map(int, os.listdir("/proc/self/task")):
         with contextlib.suppress(OSError):
-            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
-                                  os.sched_param(priority))
+            os.sched_setscheduler(tid, os.SCHED_OTHER | os.SCHED_RESET_ON_FORK,
+                                  os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
 
 
 #: `--realtime on` (process runs): the `realtime.*` parameters of each node, as
@@ -173,8 +172,9 @@ REALTIME_MODES = ("off", "on", "device", "priority", "memory")
 
 def realtime_args(node: str, mode: str) -> list[str]:
     """`-p realtime.*` for one node of a process run: on = all, device = all but for the
-    plant (the motors' stand-in, which on the device is no process), priority = SCHED_FIFO
-    only, memory = mlockall and the frozen GC only, off = none."""
+    plant (the motors' stand-in, which on the device is no process: it runs at nice -20
+    instead, `plant_prefix`, outside the real-time share), priority = SCHED_FIFO only, memory =
+    mlockall and the frozen GC only, off = none."""
     args: list[str] = []
     if mode == "device":
         mode = "off" if node == "plant" else "on"
@@ -183,6 +183,12 @@ def realtime_args(node: str, mode: str) -> list[str]:
     if mode in ("on", "memory"):
         args += ["-p", "realtime.lock_memory:=true", "-p", "realtime.gc:=freeze"]
     return args
+
+
+def plant_prefix(mode: str) -> list[str]:
+    """The command the plant runs under: `device` mode, nice -20 (the motors have their own
+    processors; on this host the stand-in must neither starve nor take the nodes' RT share)."""
+    return ["nice", "-n", "-20"] if mode == "device" else []
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,6 +207,33 @@ class _TracingPublisher:
         self._node.bench_trace.append((stamp_ns(msg.header.stamp), self._node.bench_master_ns,
                                        msg.effort[0], msg.effort[1]))
         self._real.publish(msg)
+
+
+class _StateStamps:
+    """A driver node that remembers the header stamp of every /slave/joint_states message with
+    the knee it publishes: the topic's rate and gaps at the source, which a subscriber in the
+    bench process (itself starved under `--load`) would not see."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.bench_states: list[int] = []
+
+    def _publish_states(self, fresh: Sequence[tuple[str, Any]], stamp: Any) -> None:
+        if self._states_pub is not None and any(j == "knee" for j, _ in fresh):
+            self.bench_states.append(stamp_ns(stamp))
+        super()._publish_states(fresh, stamp)
+
+    def bench_dump(self) -> None:
+        """Write the stamps to $EXO_BENCH_STATES (process runs)."""
+        with contextlib.suppress(AttributeError):
+            super().bench_dump()  # type: ignore[misc]
+        path = os.environ.get("EXO_BENCH_STATES")
+        if path:
+            Path(path).write_text(json.dumps(self.bench_states))
+
+
+class TracedDriver(_StateStamps, CanDriverNode):
+    """can_driver, its state stamps recorded."""
 
 
 class _Traced:
@@ -229,8 +262,8 @@ class TracedController(_Traced, ExoControllerNode):
     """exo_controller, traced."""
 
 
-class TracedSlave(_Traced, ExoSlaveNode):
-    """exo_slave (controller and driver in one loop), traced."""
+class TracedSlave(_StateStamps, _Traced, ExoSlaveNode):
+    """exo_slave (controller and driver in one loop), traced, its state stamps recorded."""
 
 
 class _Hold:
@@ -446,7 +479,6 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from exo_ros.nodes.can_driver import CanDriverNode
     from exo_ros.nodes.common import spin
     from exo_ros.nodes.master_leg import MasterLegNode
 
@@ -532,10 +564,10 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
 
 def xproc_run(rate: float, executor: str, seconds: float, domain: int,
               realtime: str = "off", composed: bool = False, watchdogs: str = "relaxed",
-              instrument_priority: int = 0) -> dict[str, Any]:
+              instrument_nice: int = 0) -> dict[str, Any]:
     """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg
     (`composed`: three, exo_slave for the driver and the controller); `realtime`: a mode of
-    `realtime_args`; `watchdogs`: of `WATCHDOGS`; `instrument_priority`: `raise_instrument`."""
+    `realtime_args`; `watchdogs`: of `WATCHDOGS`; `instrument_nice`: `favour_instrument`."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -545,19 +577,18 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     bus = ["-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={group}"]
     rate_arg = ["-p", f"rate_hz:={rate:.1f}"]
     trace_path = log_dir / "controller_trace.json"
+    states_path = log_dir / "driver_states.json"
     probe = Probe(domain)
     probe.subscribe("/diagnostics", DiagnosticArray)
     probe.subscribe("/sim/joint_states", JointState)
-    for topic in SLAVE_TOPICS:
-        probe.subscribe(topic, JointState)
     recorder = UdpRecorder(group)
-    raise_instrument(instrument_priority)
+    favour_instrument(instrument_nice)
     procs: dict[str, NodeProc] = {}
     try:
         procs["plant"] = NodeProc("bench_control:HeldPlant", "events", [
             *common, *bus, "-p", f"plant.initial_knee:={START[0]!r}",
             "-p", "plant.initial_ankle:=0.0", *realtime_args("plant", realtime)],
-            domain, log_dir, "sim_plant")
+            domain, log_dir, "sim_plant", prefix=plant_prefix(realtime))
         controller_args = [a for k, v in controller_params(watchdogs).items()
                            for a in ("-p", f"{k}:={v!r}")]
         driver = driver_params(watchdogs)
@@ -568,13 +599,14 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
             procs["slave"] = NodeProc("bench_control:TracedSlave", executor, [
                 *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2", *driver_args,
                 *controller_args, *realtime_args("slave", realtime)],
-                domain, log_dir, "exo_slave", env={"EXO_BENCH_TRACE": str(trace_path)})
+                domain, log_dir, "exo_slave", env={"EXO_BENCH_TRACE": str(trace_path),
+                                                   "EXO_BENCH_STATES": str(states_path)})
         else:
-            procs["driver"] = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
+            procs["driver"] = NodeProc("bench_control:TracedDriver", executor, [
                 *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2",
                 *(a for k, v in driver.items() for a in ("-p", f"{k}:={v!r}")),
                 *realtime_args("driver", realtime)],
-                domain, log_dir, "can_driver")
+                domain, log_dir, "can_driver", env={"EXO_BENCH_STATES": str(states_path)})
             procs["controller"] = NodeProc("bench_control:TracedController", executor, [
                 *common, *rate_arg, *controller_args, *realtime_args("controller", realtime)],
                 domain, log_dir, "exo_controller", env={"EXO_BENCH_TRACE": str(trace_path)})
@@ -637,7 +669,10 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
                         "driver": ", ".join(sorted({v.get("fault", "?") for _, v in bus_diag}))
                         or "n/a"}
     result["exit_codes"] = codes
-    result["topics"] = {topic: topic_stats(probe, topic, t0, t1) for topic in SLAVE_TOPICS}
+    states = json.loads(states_path.read_text()) if states_path.exists() else []
+    result["topics"] = {"/slave/joint_states": topic_stats(states, t0, t1),
+                        "/slave/joint_commands": topic_stats([c for c, *_ in dump["trace"]],
+                                                             t0, t1)}
     result["master_age_at_use_ms"] = master_age_at_use(probe, t0, t1)
     result["realtime_applied"] = {k: [line.split("]: ", 1)[-1] for line in p.log().splitlines()
                                       if "realtime" in line and ("WARN" in line
@@ -871,8 +906,8 @@ def _runs(args: argparse.Namespace, parts: set[str], rates: list[float], executo
     names = [m.strip() for m in args.realtime.split(",") if m.strip()]
     if set(names) - set(REALTIME_MODES):
         p.error(f"--realtime takes {', '.join(REALTIME_MODES)}")
-    if "bare" in parts:
-        for rt in names:
+    if "bare" in parts:  # normal and/or SCHED_FIFO, once each
+        for rt in dict.fromkeys("off" if n == "off" else "on" for n in names):
             for rate in rates:
                 result["runs"].append(bare_run(rate, seconds, rt))
     if "inproc" in parts:
@@ -898,7 +933,7 @@ def _runs(args: argparse.Namespace, parts: set[str], rates: list[float], executo
         for i, (rate, executor, rt, composed) in enumerate(runs):
             result["runs"].append(xproc_run(
                 rate, executor, seconds, DOMAIN_XPROC + i % 4, rt, composed, args.watchdogs,
-                INSTRUMENT_PRIORITY if args.load > 0 else 0))
+                INSTRUMENT_NICE if args.load > 0 else 0))
 
 
 if __name__ == "__main__":
