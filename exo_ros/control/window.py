@@ -6,11 +6,14 @@ once the ring is full), the diagnostics ask for p50 / p99 / max over the last se
 values; older ones are overwritten, so size it for the highest rate times the span.
 `around(t)` finds the two stored pairs either side of an instant by bisection (the gait mirror's
 delay line, `exo_ros.control.gait`, stores tuples of samples and interpolates between them).
+`TickTimes` keeps a loop's tick times for its rate and longest period over the last second.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,11 +115,37 @@ class TimedRing:
         return k - cap if k >= cap else k
 
     def recent(self, now: float, span: float) -> list[Any]:
-        """The values with `now − span < t ≤ now`, oldest first."""
-        start = self._next
-        times = self._times[start:] + self._times[:start]
-        values = self._values[start:] + self._values[:start]
-        return [v for t, v in zip(times, values, strict=True) if now - span < t <= now]
+        """The values with `now − span < t ≤ now`, oldest first (found by bisection: the
+        diagnostics ask for the last second of a ring that may hold several).
+        """
+        held = self.total if self.total < self.capacity else self.capacity
+        if held == 0:
+            return []
+        cap = self.capacity
+        start = self._next if self.total >= cap else 0  # the oldest slot
+        a = start + self._first_after(now - span, start, held)
+        b = start + self._first_after(now, start, held)
+        values = self._values
+        if a >= b:
+            return []
+        if b <= cap:
+            return values[a:b]
+        if a >= cap:
+            return values[a - cap:b - cap]
+        return values[a:] + values[:b - cap]
+
+    def _first_after(self, t: float, start: int, held: int) -> int:
+        """How many held times, oldest first, are at or before `t`."""
+        cap, times = self.capacity, self._times
+        lo, hi = 0, held
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            k = start + mid
+            if times[k - cap if k >= cap else k] <= t:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
 
     def stats(self, now: float, span: float) -> WindowStats | None:
         """p50 / p99 / max of the finite values in the span; None when there is none."""
@@ -125,3 +154,38 @@ class TimedRing:
             return None
         return WindowStats(len(ordered), nearest_rank(ordered, 0.50),
                            nearest_rank(ordered, 0.99), ordered[-1])
+
+
+class TickTimes:
+    """A loop's tick times (ascending, monotonic s): how many fell in a recent span and the
+    longest period between them, for the diagnostics.
+
+    `add` is the loop's (an append; the oldest half goes once `keep` is exceeded), `window`
+    the diagnostics' (a few Hz): it bisects to the span's start instead of scanning the whole
+    history, because a scan of thousands of times inside the 1 kHz loop's thread delayed the
+    next tick.
+    """
+
+    __slots__ = ("_times", "keep")
+
+    def __init__(self, keep: int = 4000) -> None:
+        if keep < 2:
+            raise ValueError(f"keep {keep}: at least 2")
+        self.keep = keep
+        self._times: list[float] = []
+
+    def add(self, t: float) -> None:
+        """A tick at `t` (not before the previous one)."""
+        self._times.append(t)
+        if len(self._times) > self.keep:
+            del self._times[: self.keep // 2]
+
+    def window(self, now: float, span: float) -> tuple[int, float]:
+        """(ticks with now − span ≤ t ≤ now, the longest period between two of them in s;
+        NaN with fewer than two).
+        """
+        times = self._times
+        ticks = times[bisect.bisect_left(times, now - span):bisect.bisect_right(times, now)]
+        if len(ticks) < 2:
+            return len(ticks), math.nan
+        return len(ticks), max(map(operator.sub, ticks[1:], ticks[:-1]))

@@ -53,6 +53,7 @@ from exo_ros.canbus.homing import (
 from exo_ros.canbus.pacing import WritePacer
 from exo_ros.canbus.protocol import MotorProtocol
 from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, run_selftest
+from exo_ros.control.window import TickTimes
 from exo_ros.device import Device
 from exo_ros.nodes.common import (
     STATE_QOS,
@@ -173,7 +174,7 @@ class CanDriverNode(LifecycleNode):
                                         self._publish_diag)
         self._states_pub = None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._cycle_times: list[float] = []
+        self._cycle_times = TickTimes()
         self._last_cycle = math.nan
         self._max_period = 0.0
         if self.commands_from_topic:
@@ -628,9 +629,7 @@ class CanDriverNode(LifecycleNode):
         if self._last_cycle == self._last_cycle:
             self._max_period = max(self._max_period, now - self._last_cycle)
         self._last_cycle = now
-        self._cycle_times.append(now)
-        if len(self._cycle_times) > 4000:
-            del self._cycle_times[:2000]
+        self._cycle_times.add(now)
         return now
 
     def _log_new_fault(self, before: DriverFault | None) -> None:
@@ -666,8 +665,7 @@ class CanDriverNode(LifecycleNode):
             return [self.estop_input.status("can_driver: e-stop")]
         self._check_command_source()
         now = time.monotonic()
-        times = [t for t in self._cycle_times if now - t <= 1.0]
-        rate = len(times) / 1.0
+        rate = self._cycle_times.window(now, 1.0)[0] / 1.0
         c = driver.counters
         level = OK
         message = driver.state.value

@@ -15,7 +15,6 @@ The patient's model is built once at start-up; changing patient means restarting
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -53,7 +52,7 @@ from exo_ros.control.tick import (
     StopCategory,
     TickResult,
 )
-from exo_ros.control.window import TimedRing
+from exo_ros.control.window import TickTimes, TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
     MASTER_QOS,
@@ -289,7 +288,7 @@ class ControlPart:
         self._master_timeout = p["master_timeout"]  # read-only
         self.estop = False
         self.last_output = None
-        self._ticks: list[float] = []
+        self._ticks = TickTimes()
         self._saturation_ticks = [0, 0]
         self.gravity_check = GravityCheck()
         self.participation = ParticipationEstimator(self.leg, p["participation.filter_tau"])
@@ -403,9 +402,7 @@ class ControlPart:
 
     def _control_before(self, now: float) -> None:
         """Bookkeeping before a tick: its time, and the master sample's age at use."""
-        self._ticks.append(now)
-        if len(self._ticks) > 5000:
-            del self._ticks[:2500]
+        self._ticks.add(now)
         if self._master_stamped and self.master.age(now) <= self._master_timeout:
             # master_leg stamps with the system clock: this is the age at the moment of use (a
             # sample the master watchdog refuses is not used: a lost link is a fallback, not
@@ -459,8 +456,7 @@ class ControlPart:
     def _control_statuses(self, now: float) -> list[DiagnosticStatus]:
         """The controller's diagnostics: control, torque, model (the e-stop's is the host's)."""
         out = self.last_output
-        ticks = [t for t in self._ticks if now - t <= 1.0]
-        periods = [b - a for a, b in itertools.pairwise(ticks)]
+        ticks, longest = self._ticks.window(now, 1.0)
         status = DiagnosticStatus(name="exo_controller: control", hardware_id="exo_controller")
         level, message = OK, f"mode {self.mode.name.lower()}"
         if out is not None:
@@ -489,8 +485,8 @@ class ControlPart:
             "ramp": f"{out.ramp:.2f}" if out else "0",
             "engage": f"{self.core.engage.progress(now):.2f}" if self.mode in TRACKING_MODES
             else "n/a",
-            "rate_hz": f"{len(ticks):.0f}",
-            "max_period_ms": f"{max(periods) * 1e3:.2f}" if periods else "n/a",
+            "rate_hz": f"{ticks:.0f}",
+            "max_period_ms": f"{longest * 1e3:.2f}" if longest == longest else "n/a",
             "master_age_ms": f"{min(self.master.age(now), 1e9) * 1e3:.1f}",
             "slave_age_ms": f"{min(self.slave.age(now), 1e9) * 1e3:.1f}",
             "estop": str(self.estop),
