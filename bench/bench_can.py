@@ -156,6 +156,19 @@ class FloorProbe:
         return period_stats(json.loads(out), self.rate_hz)
 
 
+def steal_ticks() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs since boot (/proc/stat): the time a hypervisor gave
+    this machine's CPUs to someone else, which no scheduling inside it can win back."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return fields[7] if len(fields) > 7 else 0, sum(fields[:8])
+
+
+def steal_pct(before: tuple[int, int], after: tuple[int, int]) -> float:
+    """Steal time between two `steal_ticks` readings, % of the CPUs' time."""
+    total = after[1] - before[1]
+    return 100.0 * (after[0] - before[0]) / total if total > 0 else math.nan
+
+
 def cpu_seconds(pid: int | None = None) -> float:
     """User + system CPU seconds of a process (all threads); this process when None."""
     if pid is None:

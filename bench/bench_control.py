@@ -87,6 +87,8 @@ from bench_can import (
     require_netns,
     stamp_ns,
     stats,
+    steal_pct,
+    steal_ticks,
     wait_for,
 )
 from rosproc import BusyLoad
@@ -628,8 +630,9 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
         time.sleep(max(0.0, moving + 0.5 - time.time()))
         cpu0 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
         floor = FloorProbe(rate, seconds)
-        t0 = time.time()
+        steal0, t0 = steal_ticks(), time.time()
         time.sleep(seconds)
+        steal1 = steal_ticks()
         cpu1 = {k: cpu_seconds(p.pid) for k, p in procs.items()}
         t1 = time.time()
         floor_stats = floor.result()
@@ -653,7 +656,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
         "executor": executor, "seconds": wall,
         "realtime": realtime, "watchdogs": watchdogs,
         "cpu_pct": {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0},
-        "floor_period_ms": floor_stats}
+        "floor_period_ms": floor_stats, "steal_pct": steal_pct(steal0, steal1)}
     _window(result, dump["trace"], frames, rate, t0, t1)
     samples = [(stamp_ns(m.header.stamp) * 1e-9, m.position[0])
                for m in probe.received("/sim/joint_states")]
@@ -692,11 +695,11 @@ def bare_run(rate: float, seconds: float, realtime: str) -> dict[str, Any]:
     """The floor: the bare loop of `FloorProbe` alone for the window, as a normal process
     (realtime off) or under SCHED_FIFO (the driver's priority)."""
     priority = REALTIME_PRIORITY["driver"] if realtime != "off" else 0
-    t0 = time.time()
+    steal0, t0 = steal_ticks(), time.time()
     period = FloorProbe(rate, seconds, priority=priority).result()
     return {"setup": "bare loop", "rate_hz": rate, "executor": "-", "seconds": time.time() - t0,
             "realtime": "off" if priority == 0 else "on", "controller_period_ms": period,
-            "faults": {"controller": "none"}}
+            "faults": {"controller": "none"}, "steal_pct": steal_pct(steal0, steal_ticks())}
 
 
 # --------------------------------------------------------------------------------------------
@@ -741,8 +744,8 @@ def loaded_markdown(result: dict[str, Any]) -> str:
              f"{m['loadavg_at_start'][0]:.2f}; watchdogs {result['watchdogs']}.", "",
              "| set-up | real-time | rate | ticks/s | period p50 / p99 / max (ms) | periods > 2 / "
              "5 / 20 ms | master→frame p50 / p99 / max (ms) | /slave/joint_states, "
-             "/slave/joint_commands msgs/s (largest gap, ms) | CPU % | faults |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
+             "/slave/joint_commands msgs/s (largest gap, ms) | CPU % | steal % | faults |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | --- |"]
     for r in result["runs"]:
         cp = r["controller_period_ms"]
         mf = r.get("master_to_frame_ms", {"p50": math.nan, "p99": math.nan, "max": math.nan})
@@ -755,7 +758,7 @@ def loaded_markdown(result: dict[str, Any]) -> str:
             f"{_f(cp['rate_hz'], '.1f')} | {_f(cp['p50'], '.3f')} / {_f(cp['p99'], '.3f')} / "
             f"{_f(cp['max'], '.2f')} | {cp['over_2ms']} / {cp['over_5ms']} / {cp['over_20ms']} | "
             f"{_f(mf['p50'])} / {_f(mf['p99'])} / {_f(mf['max'])} | {topics} | {cpu} | "
-            f"{faults} |")
+            f"{_f(r.get('steal_pct', math.nan), '.1f')} | {faults} |")
     verdicts = [v for v in map(goal_verdict, result["runs"]) if v]
     if verdicts:
         lines += ["", *(f"- {v}" for v in verdicts)]
