@@ -18,6 +18,7 @@ host stall (`report_rerun`) are listed at the end of the run.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import itertools
 import math
 import os
@@ -188,6 +189,15 @@ class NodeProcess:
         return code
 
 
+def thread_policies(pid: int) -> dict[int, tuple[int, int]]:
+    """(scheduling policy, priority) of every thread of a process, by thread id."""
+    out = {}
+    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+    return out
+
+
 class BusyLoad:
     """Busy Python processes (SCHED_OTHER, one per core by default) until `stop`: the load of a
     shared or busy host, the same for the real-time test and the bench (bench_control --load)."""
@@ -281,6 +291,15 @@ class Probe:
         with self._lock:
             items = self.messages.get(topic, [])
             return items[-1][1] if items else None
+
+    def status(self, name: str, since: float = -math.inf) -> Any:
+        """The latest /diagnostics status called `name` that arrived after `since`, or None
+        (subscribe "/diagnostics" first)."""
+        for arr in reversed(self.received("/diagnostics", since=since)):
+            for st in arr.status:
+                if st.name == name:
+                    return st
+        return None
 
     def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
         """A publisher on `topic`."""

@@ -116,11 +116,7 @@ class Rig:
                  "both motors in motor mode", self.driver)
 
     def status(self, name: str, since: float) -> DiagnosticStatus | None:
-        for arr in reversed(self.probe.received("/diagnostics", since=since)):
-            for st in arr.status:
-                if st.name == name:
-                    return st
-        return None
+        return self.probe.status(name, since)
 
     def error_status(self, name: str, since: float) -> DiagnosticStatus | None:
         st = self.status(name, since)

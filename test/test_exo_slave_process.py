@@ -79,11 +79,7 @@ class Slave:
         return self.procs[name].log()[-3000:]
 
     def status(self, name, since=-math.inf):
-        for arr in reversed(self.probe.received("/diagnostics", since=since)):
-            for st in arr.status:
-                if st.name == name:
-                    return st
-        return None
+        return self.probe.status(name, since)
 
     def wait_status(self, name, predicate, timeout, what):
         def check():

@@ -7,14 +7,13 @@ test_realtime.py).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import subprocess
 import sys
 
 import pytest
 from paths import PATIENTS, ROOT
-from rosproc import NodeProcess, Probe, fresh_domain, needs_netns, wait_for
+from rosproc import NodeProcess, Probe, fresh_domain, needs_netns, thread_policies, wait_for
 from sensor_msgs.msg import JointState
 
 from exo_ros.nodes.common import STATE_QOS
@@ -22,15 +21,6 @@ from exo_ros.nodes.common import STATE_QOS
 pytestmark = [pytest.mark.netns, pytest.mark.ros, needs_netns]
 
 PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
-
-
-def _policies(pid: int) -> dict[int, tuple[int, int]]:
-    """(policy, priority) of every thread of the process."""
-    out = {}
-    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
-        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
-            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-    return out
 
 
 def test_a_node_started_with_a_priority_runs_under_sched_fifo(tmp_path):
@@ -46,7 +36,7 @@ def test_a_node_started_with_a_priority_runs_under_sched_fifo(tmp_path):
                  "exo_controller commands\n" + node.log())
         assert os.sched_getscheduler(node.pid) == os.SCHED_FIFO, node.log()
         assert os.sched_getparam(node.pid).sched_priority == 10
-        threads = _policies(node.pid)
+        threads = thread_policies(node.pid)
         assert len(threads) > 1  # DDS threads exist: they are real-time too
         assert set(threads.values()) == {(os.SCHED_FIFO, 10)}, threads
         log = node.log()
@@ -69,7 +59,7 @@ def test_a_node_without_realtime_parameters_stays_sched_other(tmp_path):
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
         wait_for(lambda: probe.received("/slave/joint_commands"), 30,
                  "exo_controller commands\n" + node.log())
-        assert set(_policies(node.pid).values()) == {(os.SCHED_OTHER, 0)}
+        assert set(thread_policies(node.pid).values()) == {(os.SCHED_OTHER, 0)}
         assert "realtime:" not in node.log()
     finally:
         probe.close()

@@ -17,7 +17,6 @@ every thread's policy. Runs in an isolated network namespace, like every process
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import time
@@ -32,6 +31,7 @@ from rosproc import (
     fresh_domain,
     fresh_group,
     needs_netns,
+    thread_policies,
     wait_for,
 )
 from sensor_msgs.msg import JointState
@@ -66,13 +66,9 @@ def values(status) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
-def thread_policies(pid: int) -> set[tuple[int, int]]:
-    """{(policy, priority)} over the threads of a process."""
-    out = set()
-    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
-        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
-            out.add((os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
-    return out
+def policies(proc: NodeProcess) -> set[tuple[int, int]]:
+    """{(policy, priority)} over the threads of a node's process."""
+    return set(thread_policies(proc.pid).values())
 
 
 @pytest.fixture
@@ -105,24 +101,19 @@ def session(tmp_path):
 
 def test_a_loaded_realtime_session_latches_no_fault(session):
     probe, procs = session
-    log = "\n".join(f"--- {n}\n{p.log()[-2000:]}" for n, p in procs.items())
-
-    def status(name, since):
-        for arr in reversed(probe.received("/diagnostics", since=since)):
-            for st in arr.status:
-                if st.name == name:
-                    return st
-        return None
 
     def following():
-        st = status(CONTROL, time.monotonic() - 0.3)
+        st = probe.status(CONTROL, time.monotonic() - 0.3)
         return st is not None and values(st)["mode"] == "follow" and (
             values(st)["engage"] == "1.00")
 
-    wait_for(following, 60, "exo_slave following the master\n" + log)
+    try:
+        wait_for(following, 60, "exo_slave following the master")
+    except BaseException:
+        print("\n".join(f"--- {n}\n{p.log()[-2000:]}" for n, p in procs.items()))
+        raise
     for name, proc in procs.items():
-        assert thread_policies(proc.pid) == {(os.SCHED_FIFO, PRIORITY[name])}, (
-            name, proc.log()[-2000:])
+        assert policies(proc) == {(os.SCHED_FIFO, PRIORITY[name])}, (name, proc.log()[-2000:])
 
     load = BusyLoad(LOAD_PER_CORE * (os.cpu_count() or 2))
     try:
@@ -131,7 +122,7 @@ def test_a_loaded_realtime_session_latches_no_fault(session):
         end = time.monotonic()
         # Every process still has what it asked for while loaded, and the load ran.
         for name, proc in procs.items():
-            assert thread_policies(proc.pid) == {(os.SCHED_FIFO, PRIORITY[name])}, name
+            assert policies(proc) == {(os.SCHED_FIFO, PRIORITY[name])}, name
         assert load.running()
     finally:
         load.stop()

@@ -123,11 +123,7 @@ class Suite:
         return self.probe.received("/slave/joint_states", since=t)
 
     def status(self, name, since=-1.0):
-        for arr in reversed(self.probe.received("/diagnostics", since=since)):
-            for st in arr.status:
-                if st.name == name:
-                    return st
-        return None
+        return self.probe.status(name, since)
 
     def bus_value(self, key, since=-1.0):
         st = self.status("can_driver: bus", since)
