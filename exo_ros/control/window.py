@@ -102,17 +102,8 @@ class TimedRing:
 
     def _bisect(self, t: float, start: int, held: int) -> int:
         """The slot of the last held time at or before `t` (the oldest is, by the caller)."""
-        cap, times = self.capacity, self._times
-        lo, hi = 0, held - 1
-        while lo < hi:
-            mid = (lo + hi + 1) >> 1
-            k = start + mid
-            if times[k - cap if k >= cap else k] <= t:
-                lo = mid
-            else:
-                hi = mid - 1
-        k = start + lo
-        return k - cap if k >= cap else k
+        k = start + self._first_after(t, start, held) - 1
+        return k - self.capacity if k >= self.capacity else k
 
     def recent(self, now: float, span: float) -> list[Any]:
         """The values with `now − span < t ≤ now`, oldest first (found by bisection: the
