@@ -227,8 +227,9 @@ class _StateStamps:
 
     def bench_dump(self) -> None:
         """Write the stamps to $EXO_BENCH_STATES (process runs)."""
-        with contextlib.suppress(AttributeError):
-            super().bench_dump()  # type: ignore[misc]
+        parent = getattr(super(), "bench_dump", None)  # the controller trace, when traced
+        if parent is not None:
+            parent()
         path = os.environ.get("EXO_BENCH_STATES")
         if path:
             Path(path).write_text(json.dumps(self.bench_states))
@@ -708,9 +709,15 @@ def bare_run(rate: float, seconds: float, realtime: str) -> dict[str, Any]:
 
 
 #: The composed real-time form's goals at 1 kHz under the load (issue: the real-time loop), and
-#: the four processes' (real-time on every node).
-COMPOSED_GOALS = "≥ 999 ticks/s, period p99 ≤ 1.1 ms, no period > 5 ms, master→frame p99 ≤ 1.5 ms"
-XPROC_GOALS = "≥ 990 messages/s on both slave topics, no gap > 5 ms"
+#: the four processes' (real-time on every node): (name, what is measured, bound, ≤ or ≥).
+COMPOSED_GOALS = (("ticks/s", ("controller_period_ms", "rate_hz"), 999.0, ">="),
+                  ("period p99 (ms)", ("controller_period_ms", "p99"), 1.1, "<="),
+                  ("periods > 5 ms", ("controller_period_ms", "over_5ms"), 0, "<="),
+                  ("master→frame p99 (ms)", ("master_to_frame_ms", "p99"), 1.5, "<="))
+XPROC_GOALS = tuple((f"{topic} {name}", ("topics", topic, key), bound, op)
+                    for topic in ("/slave/joint_states", "/slave/joint_commands")
+                    for name, key, bound, op in (("messages/s", "rate_hz", 990.0, ">="),
+                                                 ("largest gap (ms)", "gap_max_ms", 5.0, "<=")))
 
 
 def goal_verdict(r: dict[str, Any]) -> str:
@@ -719,20 +726,17 @@ def goal_verdict(r: dict[str, Any]) -> str:
         return ""
     faulted = r["faults"]["controller"] != "none" or r["faults"].get("driver", "none") not in (
         "none", "n/a")
+    goals = COMPOSED_GOALS if r["setup"].startswith("exo_slave") else XPROC_GOALS
     missed = ["fault latched"] if faulted else []
-    if r["setup"].startswith("exo_slave"):
-        cp, mf = r["controller_period_ms"], r["master_to_frame_ms"]
-        missed += [name for name, ok in (
-            ("ticks/s", cp["rate_hz"] >= 999.0), ("period p99", cp["p99"] <= 1.1),
-            ("period > 5 ms", cp["over_5ms"] == 0), ("master→frame p99", mf["p99"] <= 1.5))
-            if not ok]
-        goals = COMPOSED_GOALS
-    else:
-        missed += [f"{topic} {name}" for topic, t in r["topics"].items() for name, ok in (
-            ("messages/s", t["rate_hz"] >= 990.0), ("gap", t["gap_max_ms"] <= 5.0)) if not ok]
-        goals = XPROC_GOALS
-    return f"{_label(r)}: goals ({goals}) " + ("met" if not missed else
-                                               "missed: " + ", ".join(missed))
+    for name, path, bound, op in goals:
+        value: Any = r
+        for key in path:
+            value = value[key]
+        if not (value >= bound if op == ">=" else value <= bound):  # NaN: missed
+            missed.append(name)
+    text = ", ".join(f"{name} {op} {bound:g}" for name, _, bound, op in goals)
+    return f"{_label(r)}: goals ({text}, no fault) " + (
+        "met" if not missed else "missed: " + ", ".join(missed))
 
 
 def loaded_markdown(result: dict[str, Any]) -> str:
