@@ -41,13 +41,24 @@ needs_netns = pytest.mark.skipif(
     reason="needs an isolated network namespace: run through scripts/in-netns.sh (./dev.sh test)",
 )
 
-_domains = iter(range(1, 100))
+_domains = itertools.count()
 _groups = iter(range(10, 250))
+#: Domains a test must not get: 0 (ROS's default, what anything else on the host uses) and the
+#: one the VM guests' sessions use.
+_RESERVED_DOMAINS = frozenset({0, 42})
 
 
 def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID not used by another test in this process (and offset per process)."""
-    return (next(_domains) + 7 * (os.getpid() % 13)) % 100 + 100
+    """A ROS_DOMAIN_ID not used by another test in this process (and offset per process).
+
+    In 1..101, the range the ROS documentation gives for Linux: from 102 on a domain's DDS
+    ports fall in the kernel's ephemeral port range (32768-60999), where any socket's
+    ephemeral port can take one of them first.
+    """
+    while True:
+        domain = (next(_domains) + 7 * (os.getpid() % 13)) % 101 + 1
+        if domain not in _RESERVED_DOMAINS:
+            return domain
 
 
 def fresh_group() -> str:
@@ -231,6 +242,12 @@ class Probe:
 
     #: Default service timeout, s.
     timeout = 10.0
+    #: A request still without a response after this long is sent again (when that is safe:
+    #: see `call`), s. Fast DDS drops a response for good when the server has not matched the
+    #: client's reply reader within 100 ms of the request (the server logs "failed to send
+    #: response (timeout): client will not receive response"; ros2/rmw_fastrtps#392, #467):
+    #: a node busy starting on a loaded host does that to a new client's first request.
+    resend_after = 2.0
 
     def __init__(self, domain: int, name: str = "test_probe",
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -247,6 +264,7 @@ class Probe:
         self.clock = clock
         self.messages: dict[str, list[tuple[float, Any]]] = {}
         self._subs: dict[str, Any] = {}
+        self._clients: dict[tuple[str, Any], Any] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -311,20 +329,44 @@ class Probe:
         """`wait_for`: fails the test on a timeout."""
         return wait_for(predicate, timeout, what)
 
+    def _client(self, service: str, srv_type: Any) -> Any:
+        """The probe's client of `service`, made once: a later request on it does not race the
+        server's discovery of its reply reader again."""
+        key = (service, srv_type)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(srv_type, service)
+        return self._clients[key]
+
     def call(self, service: str, srv_type: Any, request: Any = None,
-             timeout: float | None = None) -> Any:
-        """Call a service and wait for the response (None if `_wait` gave up)."""
+             timeout: float | None = None, resend: bool = True) -> Any:
+        """Call a service and wait for the response (None if `_wait` gave up).
+
+        With `resend` the request goes again after each `resend_after` s without a response
+        and the first response to any copy is the answer: for a request whose repetition has
+        the same effect (a query, setting parameters). `resend=False` for one whose second
+        call answers differently (a ~/reset answers "nothing to reset" the second time).
+        """
         timeout = self.timeout if timeout is None else timeout
-        client = self.node.create_client(srv_type, service)
-        try:
-            if not self._wait(client.service_is_ready, timeout, f"service {service}"):
-                return None
-            future = client.call_async(request if request is not None else srv_type.Request())
-            if not self._wait(future.done, timeout, f"response from {service}"):
-                return None
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+        client = self._client(service, srv_type)
+        if not self._wait(client.service_is_ready, timeout, f"service {service}"):
+            return None
+        request = request if request is not None else srv_type.Request()
+        futures = [client.call_async(request)]
+        sent = [time.monotonic()]
+
+        def answered() -> Any:
+            done = next((f for f in futures if f.done()), None)
+            if done is None and resend and time.monotonic() - sent[-1] > self.resend_after:
+                futures.append(client.call_async(request))
+                sent.append(time.monotonic())
+            return done
+
+        again = f", sent again every {self.resend_after:g} s" if resend else ""
+        answer = self._wait(answered, timeout, f"response from {service}{again}")
+        for future in futures:
+            if future is not answer:
+                client.remove_pending_request(future)
+        return None if not answer else answer.result()
 
     def set_parameters(self, node_name: str, timeout: float | None = None, **values: Any
                        ) -> list[Any]:
@@ -340,7 +382,12 @@ class Probe:
         return [] if res is None else res.results
 
     def lifecycle(self, node_name: str, transition: str, timeout: float | None = None) -> bool:
-        """Trigger a lifecycle transition by label (configure, activate, deactivate, ...)."""
+        """Trigger a lifecycle transition by label (configure, activate, deactivate, cleanup).
+
+        A transition is not sent twice (the second would be refused): when its response has
+        not come after `resend_after` s, the node's state says whether it happened, and the
+        request goes again only while the node is still in the state it started from.
+        """
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
@@ -348,10 +395,39 @@ class Probe:
                "activate": Transition.TRANSITION_ACTIVATE,
                "deactivate": Transition.TRANSITION_DEACTIVATE,
                "cleanup": Transition.TRANSITION_CLEANUP}
+        goals = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
+                 "cleanup": "unconfigured"}
+        timeout = self.timeout if timeout is None else timeout
+        service = f"/{node_name}/change_state"
+        client = self._client(service, ChangeState)
+        if not self._wait(client.service_is_ready, timeout, f"service {service}"):
+            return False
+        start = self.lifecycle_state(node_name, timeout)
+        if start is None:
+            return False
         request = ChangeState.Request()
         request.transition.id = ids[transition]
-        res = self.call(f"/{node_name}/change_state", ChangeState, request, timeout)
-        return bool(res is not None and res.success)
+        futures = [client.call_async(request)]
+        sent = [time.monotonic()]
+
+        def settled() -> Any:
+            done = next((f for f in futures if f.done()), None)
+            if done is not None:
+                return done.result().success or "refused"
+            if start != goals[transition] and time.monotonic() - sent[-1] > self.resend_after:
+                state = self.lifecycle_state(node_name, timeout)
+                if state == goals[transition]:
+                    return "reached"  # its response was lost
+                if state == start:
+                    futures.append(client.call_async(request))
+                sent.append(time.monotonic())
+            return None
+
+        outcome = self._wait(settled, timeout, f"{transition} of {node_name} (from {start})")
+        for future in futures:
+            if not future.done():
+                client.remove_pending_request(future)
+        return outcome is True or outcome == "reached"
 
     def lifecycle_state(self, node_name: str, timeout: float | None = None) -> str | None:
         """The node's current lifecycle state label (None if the service did not answer)."""

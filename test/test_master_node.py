@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from paths import ROOT
+from rosproc import fresh_domain
 
 pytestmark = [
     pytest.mark.netns,
@@ -28,7 +29,7 @@ pytestmark = [
                        reason="needs an isolated network namespace: run via scripts/in-netns.sh"),
 ]
 
-DOMAIN_ID = 61
+DOMAIN_ID = fresh_domain()
 PATIENT = "config/patients/subject2_65kg_170cm.yaml"
 GROUP = "239.74.163.3"
 

@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 import yaml
 from rosbags.highlevel import AnyReader
-from rosproc import PATIENTS, ROOT, Probe, needs_netns, wait_for
+from rosproc import PATIENTS, ROOT, Probe, fresh_domain, needs_netns, wait_for
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
 
-DOMAIN_ID = 75
+DOMAIN_ID = fresh_domain()
 RATE = 200.0
 PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
 

@@ -7,6 +7,9 @@ suite run with pytester stops them in fixture teardowns that ignore the exit cod
 Reruns: a fake session (arrivals every 4 ms, with silences put where a case needs them) under
 `stall_tolerant`: only a host stall as long as the watchdogs excuses a failure, and every
 rerun is reported.
+
+Lost service responses: fake clients that never deliver the first response(s), as Fast DDS
+does when a server answers before it has matched the client's reply reader.
 """
 
 from __future__ import annotations
@@ -239,3 +242,100 @@ def test_reruns_are_listed_in_the_terminal_summary(pytester: pytest.Pytester, re
     result.stdout.fnmatch_lines(["*RerunWarning: test_fake.py::test_x runs again*",
                                  "*exo_ros: 1 reruns after host stalls*",
                                  "RERUN test_fake.py::test_x: host stalled 612 ms"])
+
+
+# ----- lost service responses -------------------------------------------------------------------
+
+
+class LosingClient:
+    """A service client whose first `lose` responses never come, as when the server dropped
+    them before it had matched the client's reply reader; `answer(request)` gives the rest."""
+
+    def __init__(self, lose: int, answer) -> None:
+        self.lose = lose
+        self.answer = answer
+        self.sent: list = []
+        self.futures: list = []
+        self.removed: list = []
+
+    def service_is_ready(self) -> bool:
+        return True
+
+    def call_async(self, request):
+        from rclpy.task import Future
+
+        future = Future()
+        self.sent.append(request)
+        self.futures.append(future)
+        if len(self.sent) > self.lose:
+            future.set_result(self.answer(request))
+        return future
+
+    def remove_pending_request(self, future) -> None:
+        self.removed.append(future)
+
+
+def probe_with(clients: dict) -> rosproc.Probe:
+    """A Probe without a ROS node whose clients are `clients` ({(service, type): client})."""
+    probe = rosproc.Probe.__new__(rosproc.Probe)
+    probe._clients = dict(clients)
+    probe.resend_after = 0.05
+    probe.timeout = 2.0
+    return probe
+
+
+def test_a_lost_response_is_asked_for_again_and_the_answer_kept() -> None:
+    from rcl_interfaces.srv import SetParameters
+
+    client = LosingClient(1, lambda _: SetParameters.Response())
+    probe = probe_with({("/node/set_parameters", SetParameters): client})
+    assert probe.set_parameters("node", rate_hz=100.0) == []
+    assert len(client.sent) == 2
+    assert client.removed == [client.futures[0]]  # the lost copy is forgotten
+
+
+def test_a_request_that_must_not_repeat_is_sent_once_and_fails_when_lost() -> None:
+    from std_srvs.srv import Trigger
+
+    client = LosingClient(1, lambda _: Trigger.Response(success=True))
+    probe = probe_with({("/node/reset", Trigger): client})
+    probe.timeout = 0.3
+    with pytest.raises(pytest.fail.Exception, match="response from /node/reset"):
+        probe.call("/node/reset", Trigger, resend=False)
+    assert len(client.sent) == 1
+
+
+def _lifecycle_probe(lose: int, states: list[str], success: bool = True):
+    from lifecycle_msgs.msg import State
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    change = LosingClient(lose, lambda _: ChangeState.Response(success=success))
+    replies = iter(states)
+    get = LosingClient(0, lambda _: GetState.Response(current_state=State(label=next(replies))))
+    probe = probe_with({("/node/change_state", ChangeState): change,
+                        ("/node/get_state", GetState): get})
+    return probe, change
+
+
+def test_a_transition_whose_response_was_lost_is_judged_by_the_state_it_reached() -> None:
+    probe, change = _lifecycle_probe(lose=1, states=["inactive", "active"])
+    assert probe.lifecycle("node", "activate")
+    assert len(change.sent) == 1  # a second activate would have been refused
+
+
+def test_a_transition_lost_before_it_ran_is_sent_again() -> None:
+    probe, change = _lifecycle_probe(lose=1, states=["inactive", "inactive"])
+    assert probe.lifecycle("node", "activate")
+    assert len(change.sent) == 2
+
+
+def test_a_refused_transition_is_false() -> None:
+    probe, change = _lifecycle_probe(lose=0, states=["inactive"], success=False)
+    assert not probe.lifecycle("node", "activate")
+    assert len(change.sent) == 1
+
+
+def test_fresh_domains_stay_where_dds_ports_are_not_ephemeral() -> None:
+    domains = [rosproc.fresh_domain() for _ in range(250)]
+    assert set(domains) <= set(range(1, 102)) - {0, 42}
+    assert len(set(domains[:50])) == 50  # no repeat among one run's first tests
