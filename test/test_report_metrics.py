@@ -308,3 +308,48 @@ def test_the_master_link_figures_come_from_the_controller_statuses():
     metrics = compute_metrics(session)
     assert metrics.to_dict()["master_link"]["fallbacks"] == 2
     assert "| 6 | 5.50 | 255.00 | 256.00 | 2 |" in "\n".join(_master_link_markdown(metrics))
+
+
+def test_mirror_gait_is_judged_against_the_master_half_a_period_earlier():
+    """A slave that replays the master exactly T/2 late (plus a 0.02 rad offset) tracks with an
+    RMS of 0.02 rad while mirroring; against the master itself it is off by the whole swing:
+    for a sine of amplitude A shifted by half its period, e = −2A sin(ωt), RMS √2·A."""
+    from exo_ros.recording.session import StatusSample
+
+    period, amplitude, offset = 1.2, 0.2, 0.02
+    t = np.arange(0.0, 8.0, 0.002)
+    ns = np.round(t * 1e9).astype(np.int64)
+    nan = np.full(len(t), math.nan)
+    master = 0.8 + amplitude * np.sin(2 * np.pi * t / period)
+    slave = 0.8 + amplitude * np.sin(2 * np.pi * (t - period / 2) / period) + offset
+
+    def status(at, mode, level=OK, period_s=f"{period:.3f}"):
+        values = {"mode": mode, "ramp": "1.00", "engage": "1.00", "gait_period_s": period_s}
+        return StatusSample(round(at * 1e9), "exo_controller: control", level, "",
+                            tuple(values.items()))
+
+    statuses = ([status(0.0, "mirror_gait", WARN, "n/a"), status(1.0, "mirror_gait", WARN)]
+                + [status(s, "mirror_gait") for s in range(2, 9)])
+    session = SessionData(source="memory", start_ns=0, end_ns=int(ns[-1]), series={
+        "/master/joint_states": {"knee": JointSeries(ns, ns, master, nan, nan)},
+        "/slave/joint_states": {"knee": JointSeries(ns, ns, slave, nan, nan)},
+    }, statuses=statuses)
+    knee = compute_metrics(session).joints["knee"]
+    assert knee.following_rms_error == pytest.approx(offset, abs=1e-4)
+    # following from the first regular status (2 s) to the last (8 s): 6 s of 2 ms samples
+    assert abs(knee.following_samples - 3000) <= 1
+    assert knee.rms_error == pytest.approx(math.sqrt(2) * amplitude, rel=0.02)
+
+
+def test_the_reference_delay_is_half_the_latest_mirror_gait_period():
+    from exo_ros.recording.metrics import reference_delay
+    from exo_ros.recording.session import StatusSample
+
+    def status(at, mode, period):
+        return StatusSample(round(at * 1e9), "exo_controller: control", OK, "",
+                            (("mode", mode), ("gait_period_s", period)))
+
+    statuses = [status(1.0, "mirror_gait", "1.000"), status(2.0, "mirror_gait", "1.400"),
+                status(3.0, "follow", "1.400"), status(4.0, "mirror_gait", "n/a")]
+    t = (np.array([0.5, 1.5, 2.5, 3.5, 4.5]) * 1e9).astype(np.int64)
+    assert reference_delay(statuses, t).tolist() == [0, 500_000_000, 700_000_000, 0, 0]

@@ -14,9 +14,13 @@ Definitions (SI units, angles in rad; the report shows degrees):
 - RMS = sqrt(mean(e²)), max = max |e| over the samples kept.
 - RMS while following: the same over the samples at which exo_controller reported (its
   "exo_controller: control" diagnostics, before and after the sample) that it was following
-  the master at full torque with its engagement complete: level OK, mode follow or assist,
-  ramp and engage 1.00. The whole-session RMS includes the engagement from the seated rest pose and
-  every fault, which are not tracking; NaN when the bag has no such diagnostics.
+  the master at full torque with its engagement complete: level OK, mode follow, assist or
+  mirror_gait (with a gait period), ramp and engage 1.00. In mirror_gait the reference is what
+  the controller replays, the master half a gait period earlier: e = q_slave(t) −
+  q_master(t − T/2), T the gait period in the latest control status before the sample (it is
+  published about once a second and changes slowly). The whole-session RMS includes the
+  engagement from the seated rest pose and every fault, which are not tracking, and is always
+  against the master itself; NaN when the bag has no such diagnostics.
 - torque: peak = max |τ|, RMS = sqrt(mean(τ²)) of the commanded effort.
 - time in saturation: each command sample holds until the next one (at most `max_gap`, the last
   one the median period); summed where |τ| ≥ (1 − margin)·limit, margin = 1 % by default.
@@ -283,13 +287,20 @@ def time_base(reference: JointSeries | None, measured: JointSeries | None) -> st
 
 
 def tracking_error(reference: JointSeries, measured: JointSeries, *, base: str = "log",
-                   max_gap: float = MAX_GAP) -> tuple[np.ndarray, np.ndarray]:
-    """(receive time ns of the measured samples kept, e = measured − reference in rad)."""
+                   max_gap: float = MAX_GAP, delay_ns: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(receive time ns of the measured samples kept, e = measured − reference in rad).
+
+    `delay_ns`, one per measured sample: the reference is taken that much earlier
+    (mirror_gait's half gait period, `reference_delay`).
+    """
     def times(s: JointSeries) -> np.ndarray:
         return (s.stamp_ns if base == "stamp" else s.log_ns).astype(np.int64)
 
     rt, rq = _sorted_valid(times(reference), reference.position)
     mt_all = times(measured)
+    if delay_ns is not None:
+        mt_all = mt_all - np.asarray(delay_ns, dtype=np.int64)
     keep = np.isfinite(measured.position)
     mt, mq, mlog = mt_all[keep], measured.position[keep], measured.log_ns[keep]
     if len(rt) < 2 or len(mt) == 0:
@@ -361,10 +372,46 @@ def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, b
     return events
 
 
+def _gait_period(values: Mapping[str, str]) -> float | None:
+    """The gait period (s) a control status reports, None when it has none."""
+    try:
+        period = float(values.get("gait_period_s", "n/a"))
+    except ValueError:
+        return None
+    return period if math.isfinite(period) and period > 0 else None
+
+
 def _following(status: StatusSample) -> bool:
     values = dict(status.values)
-    return (status.level == 0 and values.get("mode") in ("follow", "assist")
+    mode = values.get("mode")
+    tracking = mode in ("follow", "assist") or (
+        mode == "mirror_gait" and _gait_period(values) is not None)
+    return (status.level == 0 and tracking
             and values.get("ramp") == "1.00" and values.get("engage", "1.00") == "1.00")
+
+
+def mirrors(statuses: Iterable[StatusSample]) -> bool:
+    """Whether any controller status was in mirror_gait (its reference is delayed)."""
+    return any(st.name == CONTROL_STATUS and dict(st.values).get("mode") == "mirror_gait"
+               for st in statuses)
+
+
+def reference_delay(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.ndarray:
+    """How far (ns) the controller's reference lay behind the master at the receive times
+    `t_ns`: half the gait period of the latest control status before each time when that
+    status was in mirror_gait, else 0.
+    """
+    control = sorted((st.log_ns, dict(st.values)) for st in statuses
+                     if st.name == CONTROL_STATUS)
+    out = np.zeros(len(t_ns), dtype=np.int64)
+    if not control:
+        return out
+    times = np.array([c[0] for c in control], dtype=np.int64)
+    delays = np.array([round(0.5e9 * (_gait_period(v) or 0.0)) if v.get("mode") == "mirror_gait"
+                       else 0 for _, v in control], dtype=np.int64)
+    latest = np.searchsorted(times, t_ns, side="right") - 1
+    out[latest >= 0] = delays[latest[latest >= 0]]
+    return out
 
 
 def following_mask(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.ndarray:
@@ -596,6 +643,7 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
     bounds = [(session.start_ns + round(r.start * 1e9), session.start_ns + round(r.end * 1e9))
               for r in repetitions]
     bases = set()
+    mirrored = mirrors(session.statuses)
     per_joint: dict[str, JointMetrics] = {}
     for joint in joints:
         ref, meas = session.joint(MASTER, joint), session.joint(SLAVE, joint)
@@ -603,9 +651,14 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
             base = time_base(ref, meas)
             bases.add(base)
             t_err, err = tracking_error(ref, meas, base=base, max_gap=max_gap)
+            t_follow, e_follow = (tracking_error(
+                ref, meas, base=base, max_gap=max_gap,
+                delay_ns=reference_delay(session.statuses, meas.log_ns))
+                if mirrored else (t_err, err))
         else:
             t_err, err = np.zeros(0, dtype=np.int64), np.zeros(0)
-        following = err[following_mask(session.statuses, t_err)]
+            t_follow, e_follow = t_err, err
+        following = e_follow[following_mask(session.statuses, t_follow)]
         rep_rms = [_rms(e) for e in _per_repetition(t_err, err, bounds)]
         rep_rom = ([_span(q) for q in _per_repetition(meas.log_ns, meas.position, bounds)]
                    if meas is not None else [])

@@ -53,8 +53,10 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
         "## Metrics per joint",
         "",
         "RMS while following: only where exo_controller reported it was following the master "
-        "at full torque with the engagement complete (no fault, no dropout); the other error "
-        "columns cover the whole session, engagement from rest included.",
+        "at full torque with the engagement complete (no fault, no dropout); in mirror_gait "
+        "against what it replays, the master half a gait period earlier. The other error "
+        "columns cover the whole session against the master itself, engagement from rest "
+        "included.",
         "",
         "| joint | samples | RMS while following (deg) | following (s) | RMS error (deg) "
         "| max error (deg) | at (s) | mean error (deg) "
