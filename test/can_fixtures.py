@@ -108,3 +108,81 @@ def knee_ankle_maps(knee_id: int = 1, ankle_id: int = 2) -> dict:
         "ankle": JointMotorMap.from_model("AK60-6", joint="ankle", can_id=ankle_id,
                                           direction=-1, torque_limit=15.0),
     }
+
+
+class LockstepDriver:
+    """A MotorDriver on a virtual bus with the emulated motors and a fake clock, run in lock
+    step: `step` advances the clock, runs one cycle and waits until the motors have handled its
+    frames, so each cycle sees the replies to the previous one and nothing depends on
+    wall-clock timing (test_driver_safety, test_safety_paths).
+
+    `bus_wrapper` wraps the driver's bus (a bus that loses frames); `sniff` adds a second bus
+    on the channel that sees every frame, the ones that need no reply included. The patient's
+    knee limits (12 N·m, 0..120°) are the defaults of `effort_limits` and `position_limits`.
+    """
+
+    KNEE_LIMIT = 12.0
+    KNEE_RANGE = (0.0, 2.0944)
+    _channels = iter(range(1 << 30))
+
+    def __init__(self, maps: Mapping | None = None, bus_wrapper=None, sniff: bool = False,
+                 config=None, **driver_kwargs) -> None:
+        from exo_ros.canbus.driver import DriverConfig, MotorDriver
+
+        self.maps = maps or knee_ankle_maps()
+        channel = f"lockstep-{next(self._channels)}"
+        self.motors = EmulatedMotors(channel, {m.can_id: m.spec for m in self.maps.values()})
+        self.sniffer = can.Bus(interface="virtual", channel=channel) if sniff else None
+        self.clock = FakeClock()
+        bus = can.Bus(interface="virtual", channel=channel)
+        if bus_wrapper is not None:
+            bus = bus_wrapper(bus)
+        config = config or DriverConfig(reply_timeout=0.02, command_timeout=0.05,
+                                        ramp_time=0.2, startup_timeout=0.5)
+        driver_kwargs.setdefault("effort_limits", {"knee": self.KNEE_LIMIT})
+        driver_kwargs.setdefault("position_limits", {"knee": self.KNEE_RANGE})
+        self.driver = MotorDriver(bus, self.maps, config=config, clock=self.clock,
+                                  **driver_kwargs)
+
+    def settle(self) -> None:
+        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
+
+    def enable(self) -> None:
+        self.clock.advance(0.01)
+        self.driver.enable()
+        self.settle()
+
+    def step(self, dt: float = 0.002, **commands) -> None:
+        """Advance `dt`, set `commands` (joint=effort or joint=(effort, position, velocity)),
+        run one cycle and wait for the motors to handle its frames."""
+        self.clock.advance(dt)
+        for joint, value in commands.items():
+            effort, position, velocity = (value if isinstance(value, tuple)
+                                          else (value, None, None))
+            self.driver.set_command(joint, effort, position, velocity)
+        self.driver.cycle()
+        self.settle()
+
+    def run(self, seconds: float, dt: float = 0.002, **commands) -> None:
+        for _ in range(round(seconds / dt)):
+            self.step(dt, **commands)
+
+    def mark(self) -> int:
+        """How many frames the motors have received so far."""
+        return len(self.motors.received)
+
+    def last(self, can_id: int) -> MitCommand | None:
+        return self.motors.last_command(can_id)
+
+    def sniffed(self) -> list[can.Message]:
+        """Every frame on the bus since the last call (the driver's and the motors')."""
+        out = []
+        while (msg := self.sniffer.recv(timeout=0.0)) is not None:
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self.driver.close()
+        self.motors.close()
+        if self.sniffer is not None:
+            self.sniffer.shutdown()

@@ -8,13 +8,12 @@ the frames the motors received: what the motor would do, not what the driver say
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import replace
 
 import can
 import pytest
-from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
+from can_fixtures import LockstepDriver, knee_ankle_maps
 
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
@@ -22,68 +21,17 @@ from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
     DriverState,
-    MotorDriver,
     NoReplyError,
 )
 
-_channels = itertools.count()
 KNEE, ANKLE = 1, 2
-KNEE_LIMIT = 12.0  # the patient's max_effort, below the device's 25 N·m
-KNEE_RANGE = (0.0, 2.0944)  # the patient's knee range, rad
+KNEE_LIMIT = LockstepDriver.KNEE_LIMIT  # the patient's, below the device's 25 N·m
+KNEE_RANGE = LockstepDriver.KNEE_RANGE  # the patient's knee range, rad
 #: Quantisation of the decoded prediction: kp (0.12 N·m/rad per LSB) over ~1 rad, kd, t_ff.
 TOL = 0.15
 
 
-class Rig:
-    """Driver + emulated motors + fake clock."""
-
-    def __init__(self, maps=None, bus_wrapper=None, **driver_kwargs):
-        self.maps = maps or knee_ankle_maps(KNEE, ANKLE)
-        channel = f"safety-{next(_channels)}"
-        self.motors = EmulatedMotors(channel, {m.can_id: m.spec for m in self.maps.values()})
-        self.clock = FakeClock()
-        bus = can.Bus(interface="virtual", channel=channel)
-        if bus_wrapper is not None:
-            bus = bus_wrapper(bus)
-        config = driver_kwargs.pop("config", DriverConfig(
-            reply_timeout=0.02, command_timeout=0.05, ramp_time=0.2, startup_timeout=0.5))
-        driver_kwargs.setdefault("effort_limits", {"knee": KNEE_LIMIT})
-        driver_kwargs.setdefault("position_limits", {"knee": KNEE_RANGE})
-        self.driver = MotorDriver(bus, self.maps, config=config, clock=self.clock,
-                                  **driver_kwargs)
-
-    def settle(self):
-        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
-
-    def enable(self):
-        self.clock.advance(0.01)
-        self.driver.enable()
-        self.settle()
-
-    def step(self, dt=0.002, **commands):
-        """Advance `dt`, set `commands` (joint=effort or joint=(effort, position, velocity)),
-        run one cycle and wait for the motors to handle its frames."""
-        self.clock.advance(dt)
-        for joint, value in commands.items():
-            effort, position, velocity = value if isinstance(value, tuple) else (value, None,
-                                                                                  None)
-            self.driver.set_command(joint, effort, position, velocity)
-        self.driver.cycle()
-        self.settle()
-
-    def run(self, seconds, dt=0.002, **commands):
-        for _ in range(round(seconds / dt)):
-            self.step(dt, **commands)
-
-    def mark(self):
-        return len(self.motors.received)
-
-    def last(self, can_id):
-        return self.motors.last_command(can_id)
-
-    def close(self):
-        self.driver.close()
-        self.motors.close()
+Rig = LockstepDriver
 
 
 @pytest.fixture

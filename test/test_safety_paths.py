@@ -13,24 +13,21 @@ renamed.
 
 from __future__ import annotations
 
-import itertools
 import math
 import types
 
-import can
 import pytest
-from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
+from can_fixtures import LockstepDriver
 from paths import PATIENTS
 
-from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
+from exo_ros.canbus.driver import DriverConfig, DriverState
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 
-_channels = itertools.count()
 KNEE, ANKLE = 1, 2
-KNEE_LIMIT = 12.0
+KNEE_LIMIT = LockstepDriver.KNEE_LIMIT
 SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
 HEAVY = load_patient_file(PATIENTS / "subject1_90kg_190cm.yaml")
 LIGHT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -38,58 +35,11 @@ LIGHT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
 
 # ----- driver rig ------------------------------------------------------------------------------
 
-class Rig:
+class Rig(LockstepDriver):
     """Driver + emulated motors + fake clock + a sniffer bus on the same channel."""
 
     def __init__(self, config=None, **driver_kwargs):
-        self.maps = knee_ankle_maps(KNEE, ANKLE)
-        self.channel = f"paths-{next(_channels)}"
-        self.motors = EmulatedMotors(self.channel,
-                                     {m.can_id: m.spec for m in self.maps.values()})
-        self.sniffer = can.Bus(interface="virtual", channel=self.channel)
-        self.clock = FakeClock()
-        config = config or DriverConfig(reply_timeout=0.02, command_timeout=0.05,
-                                        ramp_time=0.2, startup_timeout=0.5)
-        driver_kwargs.setdefault("effort_limits", {"knee": KNEE_LIMIT})
-        driver_kwargs.setdefault("position_limits", {"knee": (0.0, 2.0944)})
-        self.driver = MotorDriver(can.Bus(interface="virtual", channel=self.channel), self.maps,
-                                  config=config, clock=self.clock, **driver_kwargs)
-
-    def settle(self):
-        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
-
-    def enable(self):
-        self.clock.advance(0.01)
-        self.driver.enable()
-        self.settle()
-
-    def step(self, dt=0.002, **commands):
-        self.clock.advance(dt)
-        for joint, value in commands.items():
-            effort, position, velocity = value if isinstance(value, tuple) else (value, None,
-                                                                                  None)
-            self.driver.set_command(joint, effort, position, velocity)
-        self.driver.cycle()
-        self.settle()
-
-    def run(self, seconds, dt=0.002, **commands):
-        for _ in range(round(seconds / dt)):
-            self.step(dt, **commands)
-
-    def mark(self):
-        return len(self.motors.received)
-
-    def sniffed(self):
-        """Every frame on the bus since the last call (the driver's and the motors')."""
-        out = []
-        while (msg := self.sniffer.recv(timeout=0.0)) is not None:
-            out.append(msg)
-        return out
-
-    def close(self):
-        self.driver.close()
-        self.motors.close()
-        self.sniffer.shutdown()
+        super().__init__(sniff=True, config=config, **driver_kwargs)
 
 
 @pytest.fixture
