@@ -1,7 +1,10 @@
-"""Emulated AK motors answering on a python-can virtual bus (test_canbus_driver, test_exo_can)."""
+"""CAN fixtures on python-can's virtual bus: emulated AK motors (test_canbus_driver,
+test_exo_can), a lock-step driver rig with a fake clock, and a simulated plant answering in real
+time on a thread of its own."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Mapping
@@ -98,6 +101,18 @@ class FakeClock:
         self.t += dt
 
 
+def shipped_device(firmware: str = "legacy"):
+    """config/exoskeleton.yaml with every motor on `firmware`, as `exo_sim --firmware` builds
+    it: same joints and ids, that profile's framing and ranges."""
+    from paths import ROOT
+
+    from exo_ros.device import load_device_file, session_firmware, validate_device
+
+    device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
+    overrides, _ = session_firmware(device, firmware)
+    return validate_device({**device.to_parameters(), **overrides}, "test")
+
+
 def knee_ankle_maps(knee_id: int = 1, ankle_id: int = 2) -> dict:
     """The shipped device's two motors (AK70-10 knee with its frame range, AK60-6 ankle)."""
     from exo_ros.canbus.joint_map import JointMotorMap
@@ -186,3 +201,56 @@ class LockstepDriver:
         self.motors.close()
         if self.sniffer is not None:
             self.sniffer.shutdown()
+
+
+class PlantThread:
+    """A SimulatedPlant answering on a virtual bus in real time on its own thread, as the
+    motors' firmware would (test_driver_plant_inprocess, test_driver_plant_v3)."""
+
+    def __init__(self, channel: str, leg, motors: Mapping, initial=(0.0, 0.0)) -> None:
+        from exo_ros.sim.plant import SimulatedPlant
+
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.plant = SimulatedPlant(leg, motors, self.bus, initial_position=initial)
+        self._stop = threading.Event()
+        self.loops = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            self.plant.process_frames(now)
+            self.plant.advance(now)
+            self.loops += 1
+            time.sleep(0.0003)
+
+    def thread_idle(self, loops: int = 3, timeout: float = 1.0) -> None:
+        """Wait until the plant thread has run `loops` more loops (drained the bus)."""
+        target = self.loops + loops
+        deadline = time.monotonic() + timeout
+        while self.loops < target and time.monotonic() < deadline:
+            time.sleep(0.0005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+        self.bus.shutdown()
+
+
+def drive(driver, seconds: float, effort=(0.0, 0.0), velocity=None, period: float = 0.002,
+          plant: PlantThread | None = None) -> list[float]:
+    """The host's control loop: constant `effort` for `seconds` of wall time, or of plant time
+    when `plant` is given (a plant thread starved on a loaded host then gets the time it needs
+    to settle; ten times `seconds` of wall time at most); the fresh knee readings."""
+    end = time.monotonic() + (10 * seconds if plant is not None else seconds)
+    plant_end = plant.plant.state.time + seconds if plant is not None else math.inf
+    knees = []
+    while time.monotonic() < end and (plant is None or plant.plant.state.time < plant_end):
+        driver.set_command("knee", effort[0], velocity=velocity)
+        driver.set_command("ankle", effort[1], velocity=velocity)
+        readings = driver.cycle()
+        if readings["knee"].fresh:
+            knees.append(readings["knee"].position)
+        time.sleep(period)
+    return knees

@@ -1,65 +1,34 @@
 """MotorDriver and SimulatedPlant in one process on a python-can virtual bus (real frames).
 
 The plant runs in real time on its own thread, like the firmware would; the test is the
-control loop. No ROS involved: this is the core of can_driver and sim_plant, end to end.
+control loop. No ROS involved: this is the core of can_driver and sim_plant, end to end. The
+closed-loop checks run with both firmware profiles (the V3 device is the shipped one with every
+motor on V3, as `exo_sim --firmware v3` builds it); what only V3 has is in
+test_driver_plant_v3.py.
 """
 
 import itertools
 import math
-import threading
 import time
 
 import can
 import pytest
-from paths import PATIENTS, ROOT
+from can_fixtures import PlantThread, drive, shipped_device
+from paths import PATIENTS
 
 from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
-from exo_ros.device import load_device_file
 from exo_ros.model.dynamics import LegDynamics
 from exo_ros.patient import load_patient_file
-from exo_ros.sim.plant import SimulatedPlant
 
 PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
-DEVICE = load_device_file(ROOT / "config" / "exoskeleton.yaml")
 _channels = itertools.count()
 
 
-class PlantThread:
-    def __init__(self, channel, initial):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.plant = SimulatedPlant(PATIENT.joint_space_leg(), DEVICE.motors, self.bus,
-                                    initial_position=initial)
-        self._stop = threading.Event()
-        self.loops = 0
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            now = time.monotonic()
-            self.plant.process_frames(now)
-            self.plant.advance(now)
-            self.loops += 1
-            time.sleep(0.0003)
-
-    def thread_idle(self, loops=3, timeout=1.0):
-        """Wait until the plant thread has run `loops` more loops (drained the bus)."""
-        target = self.loops + loops
-        deadline = time.monotonic() + timeout
-        while self.loops < target and time.monotonic() < deadline:
-            time.sleep(0.0005)
-
-    def close(self):
-        self._stop.set()
-        self.thread.join(2)
-        self.bus.shutdown()
-
-
-def make_driver(channel, support=True):
+def make_driver(channel, support=True, firmware="legacy"):
     """A driver for the plant on `channel`; `support`: the patient model's gravity support in
     the e-stop (as can_driver configures it), else pure damping (the peer)."""
     host = can.Bus(interface="virtual", channel=channel)
-    return MotorDriver(host, DEVICE.motors, effort_limits={
+    return MotorDriver(host, shipped_device(firmware).motors, effort_limits={
         j: lim.max_effort for j, lim in PATIENT.limits.items()},
         gains={"knee": (0.0, 1.5), "ankle": (0.0, 0.2)},
         gravity=PATIENT.joint_space_leg().gravity_by_joint if support else None,
@@ -67,56 +36,59 @@ def make_driver(channel, support=True):
 
 
 @pytest.fixture
-def rig(request):
-    """Driver + plant thread; `request.param`: the plant's initial pose, or (pose, support)."""
-    param = getattr(request, "param", (0.0, 0.0))
-    initial, support = param if isinstance(param[0], tuple) else (param, True)
+def firmware():
+    """Both sides' firmware profile (a test parametrizes it to run with each)."""
+    return "legacy"
+
+
+@pytest.fixture
+def rig(request, firmware):
+    """Driver + plant thread; `request.param`: the plant's initial pose."""
+    initial = getattr(request, "param", (0.0, 0.0))
     channel = f"inproc-{next(_channels)}"
-    plant = PlantThread(channel, initial)
-    driver = make_driver(channel, support)
+    plant = PlantThread(channel, PATIENT.joint_space_leg(), shipped_device(firmware).motors,
+                        initial)
+    driver = make_driver(channel, firmware=firmware)
     yield driver, plant
     driver.close()
     plant.close()
 
 
-def loop(driver, seconds, effort=(0.0, 0.0), velocity=None, period=0.002):
-    end = time.monotonic() + seconds
-    knees = []
-    while time.monotonic() < end:
-        driver.set_command("knee", effort[0], velocity=velocity)
-        driver.set_command("ankle", effort[1], velocity=velocity)
-        readings = driver.cycle()
-        if readings["knee"].fresh:
-            knees.append(readings["knee"].position)
-        time.sleep(period)
-    return knees
-
-
-def test_zero_command_leg_falls_and_swings_to_hanging(rig):
+@pytest.mark.parametrize("firmware", ["legacy", "v3"])
+def test_zero_command_leg_falls_and_swings_to_hanging(rig, firmware):
     driver, plant = rig
     driver.check_motors()
     driver.enable()
-    knees = loop(driver, 2.0)
+    knees = drive(driver, 2.0)
     assert driver.state is DriverState.ENABLED
+    assert {e.firmware for e in plant.plant.emulators.values()} == {firmware}
+    assert plant.plant.counters.accepted > 100 and plant.plant.counters.malformed == 0
     assert knees[0] < 0.3  # straight at the start
     assert max(knees) > math.radians(90)  # fell through hanging
-    # The driver's view is the plant's truth through the 16-bit position field.
+    # The driver's view is the plant's truth through the reply's position field.
     assert driver.readings()["knee"].position == pytest.approx(plant.plant.state.position[0],
                                                                 abs=0.02)
 
 
+@pytest.mark.parametrize("firmware", ["legacy", "v3"])
 def test_constant_torque_reaches_the_analytic_equilibrium(rig):
     driver, plant = rig
     driver.enable()
     tau_knee = -6.0
-    loop(driver, 6.0, (tau_knee, 0.0), velocity=0.0)  # velocity 0: motor-side damping only
+    # velocity 0: motor-side damping only; 6 s of plant time
+    drive(driver, 6.0, (tau_knee, 0.0), velocity=0.0, plant=plant)
     leg = PATIENT.joint_space_leg()
     q1, q2 = LegDynamics(leg.model).equilibrium(-tau_knee, 0.0)
     knee_eq, ankle_eq = leg.frame.from_model(q1, q2)
     knee, ankle = plant.plant.state.position
     assert knee == pytest.approx(knee_eq, abs=math.radians(1.5))
     assert ankle == pytest.approx(ankle_eq, abs=math.radians(3.0))
-    assert driver.readings()["knee"].effort == pytest.approx(tau_knee, abs=0.2)
+    # At rest (so no host lag matters) the reply carries the plant's truth (V3: a 0.1° field),
+    # and the torque read back (V3: the reply's current × the spec's Kt).
+    reading = driver.readings()
+    assert reading["knee"].position == pytest.approx(knee, abs=math.radians(0.5))
+    assert reading["ankle"].position == pytest.approx(ankle, abs=math.radians(0.5))
+    assert reading["knee"].effort == pytest.approx(tau_knee, abs=0.2)
 
 
 def hold_by_gravity_compensation(driver, seconds, pose, period=0.002):
