@@ -342,9 +342,12 @@ class Probe:
         """Call a service and wait for the response (None if `_wait` gave up).
 
         With `resend` the request goes again after each `resend_after` s without a response
-        and the first response to any copy is the answer: for a request whose repetition has
-        the same effect (a query, setting parameters). `resend=False` for one whose second
-        call answers differently (a ~/reset answers "nothing to reset" the second time).
+        and the first response to any copy is the answer (a slow first response still comes
+        first: a server answers in order). Right for a request whose repetition has the same
+        effect (a query, setting parameters) and harmless for this suite's Trigger services,
+        whose repetition changes nothing (a second ~/reset answers "nothing to reset", so a
+        reset whose response was lost fails on that answer instead of on a timeout).
+        `resend=False` sends once.
         """
         timeout = self.timeout if timeout is None else timeout
         client = self._client(service, srv_type)
