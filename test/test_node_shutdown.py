@@ -79,3 +79,31 @@ def test_more_signals_do_not_cut_the_safe_stop_short():
     assert proc.returncode == 0, out
     assert "on_exit after" in out and "already stopping safely" in out, out
     assert "Traceback" not in out and "FATAL" not in out, out
+
+
+def test_a_signal_after_the_safe_stop_is_not_a_kill():
+    """Ctrl-C again once run_node has returned, while the process finishes (a bag closing):
+    it exits 0, not "killed by SIGINT" with a KeyboardInterrupt in its last steps."""
+    tail = NODE.replace("sys.exit(run_node(Sender, args=[sys.argv[0]], on_exit=on_exit))",
+                        "rc = run_node(Sender, args=[sys.argv[0]], on_exit=on_exit)\n"
+                        "print('run_node returned', flush=True)\n"
+                        "time.sleep(1.0)\n"
+                        "print('finished', flush=True)\n"
+                        "sys.exit(rc)")
+    assert "run_node returned" in tail
+    env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
+    proc = subprocess.Popen([sys.executable, "-c", tail, "SIGINT"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = proc.stdout.readline()
+        while line and "run_node returned" not in line:
+            line = proc.stdout.readline()
+        assert line, "run_node never returned"
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=30)[0]
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, out
+    assert "finished" in out and "already stopping safely" in out, out
+    assert "KeyboardInterrupt" not in out and "Traceback" not in out, out

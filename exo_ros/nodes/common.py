@@ -521,7 +521,9 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
     Further signals do not interrupt the stop: a double Ctrl-C must not cut the driver's safe
     stop (zero torque, exit motor mode) short. SIGKILL remains for a stop that hangs.
-    Handlers are restored on exit.
+    Handlers are restored on exit, unless a signal ended the spin: the process is then on its
+    way out (closing a bag, shutting rclpy down), and a further Ctrl-C in those last steps
+    must neither cut them short nor end the process "killed by SIGINT".
     """
     stop = threading.Event()
 
@@ -539,8 +541,9 @@ def stop_on_signals() -> Iterator[threading.Event]:
     try:
         yield stop
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if not stop.is_set():
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def run_node(make: Callable[[], Node], *, events_executor: bool = True,
