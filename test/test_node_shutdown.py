@@ -58,25 +58,33 @@ def test_signal_inside_a_callback_is_a_clean_stop(signame):
         assert bad not in out, out
 
 
-def test_more_signals_do_not_cut_the_safe_stop_short():
-    """A double Ctrl-C while on_exit (the driver's safe stop) runs: it still completes."""
-    slow = NODE.replace('print(f"on_exit after', 'time.sleep(1.0); print(f"on_exit after')
+def interrupt_after(source: str, marker: str, signals: int, pause: float = 0.0
+                    ) -> tuple[int, str]:
+    """Run the node `source`, send it `signals` SIGINTs `pause` s after it printed `marker`;
+    (exit code, output)."""
     env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
-    proc = subprocess.Popen([sys.executable, "-c", slow, "SIGINT"], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", source, "SIGINT"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = proc.stdout.readline()
-        while line and "callback finished" not in line:
+        while line and marker not in line:
             line = proc.stdout.readline()
-        assert line, "the node never sent its signal"
-        time.sleep(0.3)  # in on_exit by now
-        proc.send_signal(signal.SIGINT)
-        proc.send_signal(signal.SIGINT)
+        assert line, f"the node never printed {marker!r}"
+        time.sleep(pause)
+        for _ in range(signals):
+            proc.send_signal(signal.SIGINT)
         out = proc.communicate(timeout=30)[0]
     finally:
         proc.kill()
         proc.wait()
-    assert proc.returncode == 0, out
+    return proc.returncode, out
+
+
+def test_more_signals_do_not_cut_the_safe_stop_short():
+    """A double Ctrl-C while on_exit (the driver's safe stop) runs: it still completes."""
+    slow = NODE.replace('print(f"on_exit after', 'time.sleep(1.0); print(f"on_exit after')
+    code, out = interrupt_after(slow, "callback finished", signals=2, pause=0.3)  # in on_exit
+    assert code == 0, out
     assert "on_exit after" in out and "already stopping safely" in out, out
     assert "Traceback" not in out and "FATAL" not in out, out
 
@@ -91,19 +99,7 @@ def test_a_signal_after_the_safe_stop_is_not_a_kill():
                         "print('finished', flush=True)\n"
                         "sys.exit(rc)")
     assert "run_node returned" in tail
-    env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
-    proc = subprocess.Popen([sys.executable, "-c", tail, "SIGINT"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        line = proc.stdout.readline()
-        while line and "run_node returned" not in line:
-            line = proc.stdout.readline()
-        assert line, "run_node never returned"
-        proc.send_signal(signal.SIGINT)
-        out = proc.communicate(timeout=30)[0]
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == 0, out
+    code, out = interrupt_after(tail, "run_node returned", signals=1)
+    assert code == 0, out
     assert "finished" in out and "already stopping safely" in out, out
     assert "KeyboardInterrupt" not in out and "Traceback" not in out, out
