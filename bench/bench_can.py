@@ -57,6 +57,7 @@ from exo_ros.canbus.ak_mit import (
     encode_reply,
     special_frame_data,
 )
+from exo_ros.canbus.bus import open_bus
 from exo_ros.canbus.driver import FRAME_BITS, DriverConfig, MotorDriver
 from exo_ros.canbus.joint_map import joint_to_motor_command
 from exo_ros.canbus.protocol import AkMitProtocol, to_message
@@ -278,7 +279,7 @@ class UdpRecorder:
     """Every frame on a udp_multicast group, with its kernel receive time (SO_TIMESTAMPNS)."""
 
     def __init__(self, group: str) -> None:
-        self.bus = can.Bus(interface="udp_multicast", channel=group)
+        self.bus = open_bus("udp_multicast", group)
         sock = getattr(getattr(self.bus, "_multicast", None), "_socket", None)
         if sock is not None:  # 4 MB: a starved recorder thread must not drop frames
             for opt in (33, socket.SO_RCVBUF):  # SO_RCVBUFFORCE (root, i.e. in the netns)

@@ -40,14 +40,14 @@ class Motors:
     """The device's two AK motors, emulated on the udp_multicast group; every frame recorded."""
 
     def __init__(self, group: str) -> None:
-        import can
 
+        from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.emulator import AkMotorEmulator
         from exo_ros.device import config_path, load_device_file
 
         device = load_device_file(config_path("exoskeleton.yaml"))
         self.emus = {m.can_id: AkMotorEmulator(m.can_id, m.spec) for m in device.motors.values()}
-        self.bus = can.Bus(interface="udp_multicast", channel=group)
+        self.bus = open_bus("udp_multicast", group)
         self.frames: list[tuple[float, int, bytes]] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()

@@ -217,8 +217,8 @@ class Motors:
     """Two emulated AK motors answering on the udp_multicast bus, driven by a thread here."""
 
     def __init__(self, motion: Callable[[float], dict[int, tuple[float, float]]]) -> None:
-        import can
 
+        from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.emulator import AkMotorEmulator
         from exo_ros.device import config_path, load_device_file
 
@@ -226,7 +226,7 @@ class Motors:
         self.emus = {m.can_id: AkMotorEmulator(m.can_id, m.spec)
                      for m in device.motors.values()}
         self.motion = motion
-        self.bus = can.Bus(interface="udp_multicast", channel=GROUP)
+        self.bus = open_bus("udp_multicast", GROUP)
         self.exits: list[int] = []
         self.frames = 0
         self._stop = threading.Event()

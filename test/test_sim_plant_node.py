@@ -57,14 +57,14 @@ class HostBus:
     """The test as the CAN host on the node's udp_multicast group."""
 
     def __init__(self) -> None:
-        import can
 
+        from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.protocol import AkMitProtocol
         from exo_ros.device import load_device_file
 
         self.device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
         self.proto = AkMitProtocol({m.can_id: m.spec for m in self.device.motors.values()})
-        self.bus = can.Bus(interface="udp_multicast", channel=GROUP)
+        self.bus = open_bus("udp_multicast", GROUP)
 
     def enter(self, motor_id: int) -> None:
         from exo_ros.canbus.protocol import to_message

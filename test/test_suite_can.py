@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
+from exo_ros.canbus.bus import open_bus
 from exo_ros.device import config_path
 from exo_ros.model.dynamics import LegDynamics
 from exo_ros.nodes.common import ESTOP_QOS
@@ -144,21 +145,35 @@ class Suite:
         assert self.probe.lifecycle("can_driver", "activate")
 
 
+def make_suite(tmp_path) -> Suite:
+    return Suite(tmp_path,
+                 # The model's free foot (no anatomical stops): equilibria as the model
+                 # predicts. It hangs at -90°, past the real frame's ankle range, and the zero
+                 # test zeroes wherever the knee is: the driver gets a frame without mechanical
+                 # range checks (test_canbus_driver.py tests them).
+                 driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2",
+                              "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
+                              "-p", "motors.knee.position_min:=-6.0",
+                              "-p", "motors.knee.position_max:=6.0",
+                              "-p", "motors.ankle.position_min:=-6.0",
+                              "-p", "motors.ankle.position_max:=6.0"],
+                 plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0",
+                             "-p", "plant.passive_limits:=false"])
+
+
 @pytest.fixture(scope="module")
 def suite(tmp_path_factory):
-    s = Suite(tmp_path_factory.mktemp("suite_can"),
-              # The model's free foot (no anatomical stops): equilibria as the model predicts.
-              # It hangs at -90°, past the real frame's ankle range, and the zero test zeroes
-              # wherever the knee is: the driver gets a frame without mechanical range checks
-              # (test_canbus_driver.py tests them).
-              driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2",
-                           "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
-                           "-p", "motors.knee.position_min:=-6.0",
-                           "-p", "motors.knee.position_max:=6.0",
-                           "-p", "motors.ankle.position_min:=-6.0",
-                           "-p", "motors.ankle.position_max:=6.0"],
-              plant_args=["-p", "plant.initial_knee:=0.0", "-p", "plant.initial_ankle:=0.0",
-                          "-p", "plant.passive_limits:=false"])
+    s = make_suite(tmp_path_factory.mktemp("suite_can"))
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def own_suite(tmp_path):
+    """A plant and driver of the test's own, for a test that changes what the motors keep
+    across tests (their zero): the module's plant would hand the new zero to every test after
+    it, whose readings would then be offset from the plant's truth."""
+    s = make_suite(tmp_path)
     yield s
     s.close()
 
@@ -306,7 +321,7 @@ def test_over_temperature_derates_then_faults(healthy):
 def test_foreign_frames_ignored_and_counted(healthy):
     s = healthy
     before = int(s.bus_value("foreign_frames") or 0)
-    with can.Bus(interface="udp_multicast", channel=s.group) as bus:
+    with open_bus("udp_multicast", s.group) as bus:
         for i in range(50):
             # Foreign ids: dropped by the bus filter before Python (not counted); frames on our
             # reply id with a wrong DLC reach the parser and are counted.
@@ -375,8 +390,10 @@ def test_commands_with_old_stamps_are_not_executed(healthy):
     assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1), s.bus_value("fault")
 
 
-def test_zero_only_when_inactive_and_lifecycle_cycle(healthy):
-    s = healthy
+def test_zero_only_when_inactive_and_lifecycle_cycle(own_suite):
+    s = own_suite
+    wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
+             "can_driver active\n" + s.driver.log())
     refused = s.probe.call("/can_driver/zero", Trigger)
     assert not refused.success and "inactive" in refused.message
     s.command(-4.0, 0.0, seconds=0.6, velocity=(0.0, 0.0))

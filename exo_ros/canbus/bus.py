@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import socket
+import sys
 from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +20,14 @@ if TYPE_CHECKING:
 
 #: Interfaces that take no bitrate (python-can would warn or fail).
 _NO_BITRATE = frozenset({"virtual", "udp_multicast", "socketcan"})
+
+
+#: Linux's IP_MULTICAST_ALL / IPV6_MULTICAST_ALL (<linux/in.h>, <linux/in6.h>; not in Python's
+#: socket module).
+_IP_MULTICAST_ALL = 49
+_IPV6_MULTICAST_ALL = 29
+
+_log = logging.getLogger(__name__)
 
 
 class BusOpenError(CanbusError):
@@ -57,8 +67,11 @@ def open_bus(
         options["bitrate"] = bitrate
     try:
         with _quiet_python_can():
-            return can.Bus(interface=interface, channel=channel,
-                           can_filters=list(can_filters) if can_filters else None, **options)
+            bus = can.Bus(interface=interface, channel=channel,
+                          can_filters=list(can_filters) if can_filters else None, **options)
+        if interface == "udp_multicast":
+            _own_group_only(bus)
+        return bus
     except can.CanInterfaceNotImplementedError as exc:
         raise BusOpenError(f"CAN interface {interface!r} is not available: {exc}") from None
     except (OSError, can.CanError, ValueError) as exc:
@@ -68,3 +81,23 @@ def open_bus(
                     f"can bitrate {bitrate}`, or for a simulation `ip link add dev {channel} "
                     "type vcan`)")
         raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: {exc}{hint}") from None
+
+
+def _own_group_only(bus: can.BusABC) -> None:
+    """Make a udp_multicast bus hear its own group only.
+
+    python-can binds every udp_multicast socket to the same port (43113) on all addresses, and
+    Linux delivers a datagram to each socket bound to its port that is in any group joined on
+    the host (IP_MULTICAST_ALL defaults to 1): two simulated sessions on different groups would
+    drive each other's motors. Turning the option off keeps a group one bus. Off Linux, or if
+    python-can's internals change, the bus works as before and this says so.
+    """
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if not isinstance(sock, socket.socket) or not sys.platform.startswith("linux"):
+        _log.warning("udp_multicast bus %s: cannot limit it to its own group; buses on other "
+                     "groups of this host may be heard", bus.channel_info)
+        return
+    if sock.family == socket.AF_INET6:
+        sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
+    else:
+        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
