@@ -4,6 +4,7 @@ time on a thread of its own."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -138,7 +139,7 @@ class LockstepDriver:
 
     KNEE_LIMIT = 12.0
     KNEE_RANGE = (0.0, 2.0944)
-    _channels = iter(range(1 << 30))
+    _channels = itertools.count()
 
     def __init__(self, maps: Mapping | None = None, bus_wrapper=None, sniff: bool = False,
                  config=None, **driver_kwargs) -> None:

@@ -24,11 +24,11 @@ PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
 _channels = itertools.count()
 
 
-def make_driver(channel, support=True, firmware="legacy"):
-    """A driver for the plant on `channel`; `support`: the patient model's gravity support in
-    the e-stop (as can_driver configures it), else pure damping (the peer)."""
+def make_driver(channel, motors, support=True):
+    """A driver of `motors` for the plant on `channel`; `support`: the patient model's gravity
+    support in the e-stop (as can_driver configures it), else pure damping (the peer)."""
     host = can.Bus(interface="virtual", channel=channel)
-    return MotorDriver(host, shipped_device(firmware).motors, effort_limits={
+    return MotorDriver(host, motors, effort_limits={
         j: lim.max_effort for j, lim in PATIENT.limits.items()},
         gains={"knee": (0.0, 1.5), "ankle": (0.0, 0.2)},
         gravity=PATIENT.joint_space_leg().gravity_by_joint if support else None,
@@ -46,9 +46,9 @@ def rig(request, firmware):
     """Driver + plant thread; `request.param`: the plant's initial pose."""
     initial = getattr(request, "param", (0.0, 0.0))
     channel = f"inproc-{next(_channels)}"
-    plant = PlantThread(channel, PATIENT.joint_space_leg(), shipped_device(firmware).motors,
-                        initial)
-    driver = make_driver(channel, firmware=firmware)
+    motors = shipped_device(firmware).motors
+    plant = PlantThread(channel, PATIENT.joint_space_leg(), motors, initial)
+    driver = make_driver(channel, motors)
     yield driver, plant
     driver.close()
     plant.close()

@@ -57,7 +57,6 @@ class HostBus:
     """The test as the CAN host on the node's udp_multicast group."""
 
     def __init__(self) -> None:
-
         from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.protocol import AkMitProtocol
         from exo_ros.device import load_device_file
