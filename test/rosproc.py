@@ -230,6 +230,38 @@ class BusyLoad:
             _LIVE.discard(proc)
 
 
+class _Copies:
+    """The copies of one request sent on a service client: the first response to any of them
+    is the answer (`Probe.call`, `Probe.lifecycle`)."""
+
+    def __init__(self, client: Any, request: Any) -> None:
+        self.client, self.request = client, request
+        self.futures: list[Any] = []
+        self.send()
+
+    def send(self) -> None:
+        self.futures.append(self.client.call_async(self.request))
+        self.waited()
+
+    def waited(self) -> None:
+        """Start timing the silence again (without sending)."""
+        self.last = time.monotonic()
+
+    def quiet_for(self) -> float:
+        """Seconds since the last copy went (or `waited`)."""
+        return time.monotonic() - self.last
+
+    def done(self) -> Any:
+        """The first future with a response, or None."""
+        return next((f for f in self.futures if f.done()), None)
+
+    def forget(self) -> None:
+        """Stop waiting for the copies still unanswered."""
+        for future in self.futures:
+            if not future.done():
+                self.client.remove_pending_request(future)
+
+
 class Probe:
     """An rclpy node in the test process: records topics, publishes, calls services, sets
     parameters and drives lifecycle transitions.
@@ -353,22 +385,17 @@ class Probe:
         client = self._client(service, srv_type)
         if not self._wait(client.service_is_ready, timeout, f"service {service}"):
             return None
-        request = request if request is not None else srv_type.Request()
-        futures = [client.call_async(request)]
-        sent = [time.monotonic()]
+        copies = _Copies(client, request if request is not None else srv_type.Request())
 
         def answered() -> Any:
-            done = next((f for f in futures if f.done()), None)
-            if done is None and resend and time.monotonic() - sent[-1] > self.resend_after:
-                futures.append(client.call_async(request))
-                sent.append(time.monotonic())
+            done = copies.done()
+            if done is None and resend and copies.quiet_for() > self.resend_after:
+                copies.send()
             return done
 
         again = f", sent again every {self.resend_after:g} s" if resend else ""
         answer = self._wait(answered, timeout, f"response from {service}{again}")
-        for future in futures:
-            if future is not answer:
-                client.remove_pending_request(future)
+        copies.forget()
         return None if not answer else answer.result()
 
     def set_parameters(self, node_name: str, timeout: float | None = None, **values: Any
@@ -410,26 +437,24 @@ class Probe:
             return False
         request = ChangeState.Request()
         request.transition.id = ids[transition]
-        futures = [client.call_async(request)]
-        sent = [time.monotonic()]
+        copies = _Copies(client, request)
 
         def settled() -> Any:
-            done = next((f for f in futures if f.done()), None)
+            done = copies.done()
             if done is not None:
                 return done.result().success or "refused"
-            if start != goals[transition] and time.monotonic() - sent[-1] > self.resend_after:
+            if start != goals[transition] and copies.quiet_for() > self.resend_after:
                 state = self.lifecycle_state(node_name, timeout)
                 if state == goals[transition]:
                     return "reached"  # its response was lost
                 if state == start:
-                    futures.append(client.call_async(request))
-                sent.append(time.monotonic())
+                    copies.send()
+                else:
+                    copies.waited()  # transitioning: look again later
             return None
 
         outcome = self._wait(settled, timeout, f"{transition} of {node_name} (from {start})")
-        for future in futures:
-            if not future.done():
-                client.remove_pending_request(future)
+        copies.forget()
         return outcome is True or outcome == "reached"
 
     def lifecycle_state(self, node_name: str, timeout: float | None = None) -> str | None:
