@@ -390,12 +390,6 @@ def _following(status: StatusSample) -> bool:
             and values.get("ramp") == "1.00" and values.get("engage", "1.00") == "1.00")
 
 
-def mirrors(statuses: Iterable[StatusSample]) -> bool:
-    """Whether any controller status was in mirror_gait (its reference is delayed)."""
-    return any(st.name == CONTROL_STATUS and dict(st.values).get("mode") == "mirror_gait"
-               for st in statuses)
-
-
 def reference_delay(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.ndarray:
     """How far (ns) the controller's reference lay behind the master at the receive times
     `t_ns`: half the gait period of the latest control status before each time when that
@@ -643,7 +637,6 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
     bounds = [(session.start_ns + round(r.start * 1e9), session.start_ns + round(r.end * 1e9))
               for r in repetitions]
     bases = set()
-    mirrored = mirrors(session.statuses)
     per_joint: dict[str, JointMetrics] = {}
     for joint in joints:
         ref, meas = session.joint(MASTER, joint), session.joint(SLAVE, joint)
@@ -651,10 +644,10 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
             base = time_base(ref, meas)
             bases.add(base)
             t_err, err = tracking_error(ref, meas, base=base, max_gap=max_gap)
-            t_follow, e_follow = (tracking_error(
-                ref, meas, base=base, max_gap=max_gap,
-                delay_ns=reference_delay(session.statuses, meas.log_ns))
-                if mirrored else (t_err, err))
+            delay = reference_delay(session.statuses, meas.log_ns)
+            t_follow, e_follow = (tracking_error(ref, meas, base=base, max_gap=max_gap,
+                                                 delay_ns=delay)
+                                  if delay.any() else (t_err, err))
         else:
             t_err, err = np.zeros(0, dtype=np.int64), np.zeros(0)
             t_follow, e_follow = t_err, err
