@@ -57,7 +57,7 @@ from exo_ros.canbus.ak_mit import (
     encode_reply,
     special_frame_data,
 )
-from exo_ros.canbus.bus import open_bus
+from exo_ros.canbus.bus import multicast_socket, open_bus
 from exo_ros.canbus.driver import FRAME_BITS, DriverConfig, MotorDriver
 from exo_ros.canbus.joint_map import joint_to_motor_command
 from exo_ros.canbus.protocol import AkMitProtocol, to_message
@@ -280,7 +280,7 @@ class UdpRecorder:
 
     def __init__(self, group: str) -> None:
         self.bus = open_bus("udp_multicast", group)
-        sock = getattr(getattr(self.bus, "_multicast", None), "_socket", None)
+        sock = multicast_socket(self.bus)
         if sock is not None:  # 4 MB: a starved recorder thread must not drop frames
             for opt in (33, socket.SO_RCVBUF):  # SO_RCVBUFFORCE (root, i.e. in the netns)
                 with contextlib.suppress(OSError):

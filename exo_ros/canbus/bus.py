@@ -83,6 +83,14 @@ def open_bus(
         raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: {exc}{hint}") from None
 
 
+def multicast_socket(bus: can.BusABC) -> socket.socket | None:
+    """The UDP socket under a python-can udp_multicast bus (python-can keeps it private), or
+    None when the bus has none or python-can's internals changed.
+    """
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
 def _own_group_only(bus: can.BusABC) -> None:
     """Make a udp_multicast bus hear its own group only.
 
@@ -92,8 +100,8 @@ def _own_group_only(bus: can.BusABC) -> None:
     drive each other's motors. Turning the option off keeps a group one bus. Off Linux, or if
     python-can's internals change, the bus works as before and this says so.
     """
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if not isinstance(sock, socket.socket) or not sys.platform.startswith("linux"):
+    sock = multicast_socket(bus)
+    if sock is None or not sys.platform.startswith("linux"):
         _log.warning("udp_multicast bus %s: cannot limit it to its own group; buses on other "
                      "groups of this host may be heard", bus.channel_info)
         return
