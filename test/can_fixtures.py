@@ -233,9 +233,17 @@ class PlantThread:
         while self.loops < target and time.monotonic() < deadline:
             time.sleep(0.0005)
 
-    def close(self) -> None:
+    def pause(self) -> None:
+        """Stop the thread: the leg stays where it is and answers only through `answer`."""
         self._stop.set()
         self.thread.join(2)
+
+    def answer(self) -> int:
+        """Answer the frames on the bus from the paused plant's state, without stepping it."""
+        return self.plant.process_frames(time.monotonic())
+
+    def close(self) -> None:
+        self.pause()
         self.bus.shutdown()
 
 

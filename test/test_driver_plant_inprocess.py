@@ -65,9 +65,18 @@ def test_zero_command_leg_falls_and_swings_to_hanging(rig, firmware):
     assert plant.plant.counters.accepted > 100 and plant.plant.counters.malformed == 0
     assert knees[0] < 0.3  # straight at the start
     assert max(knees) > math.radians(90)  # fell through hanging
-    # The driver's view is the plant's truth through the reply's position field.
-    assert driver.readings()["knee"].position == pytest.approx(plant.plant.state.position[0],
-                                                                abs=0.02)
+    # The driver's view is the plant's truth through the reply's position field: compared in
+    # one lock-step exchange with the plant paused, as the swinging leg moves on between a
+    # reply and a later look at the plant (4 ms of host lag at 5 rad/s is 0.02 rad).
+    plant.pause()
+    driver.write()
+    assert plant.answer() == 2
+    reading = driver.read()["knee"]
+    knee = driver.motors["knee"]
+    count = knee.spec.p_lsb if firmware == "legacy" else math.radians(0.1)  # the reply's field
+    resolution = count / knee.joint_gear
+    assert reading.fresh
+    assert reading.position == pytest.approx(plant.plant.state.position[0], abs=resolution)
 
 
 @pytest.mark.parametrize("firmware", ["legacy", "v3"])
