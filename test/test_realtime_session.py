@@ -13,13 +13,20 @@ percentiles, master → frame latency) are measured by bench/bench_control.py `-
 the same session without real-time scheduling (bench/README.md), never asserted here. Needs
 SCHED_FIFO, which the suite has as root; the nodes say so in their log and the test checks
 every thread's policy. Runs in an isolated network namespace, like every process test.
+
+sim_plant shares the host, which real motors do not: a failed run is run once more (reported)
+only when the plant's own loop was held off as long as the reply watchdog in it, as its
+`tick_gap_max_ms` diagnostics report.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -31,12 +38,14 @@ from rosproc import (
     fresh_domain,
     fresh_group,
     needs_netns,
+    report_rerun,
     thread_policies,
     wait_for,
 )
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
+from exo_ros.nodes.can_driver import driver_params
 from exo_ros.nodes.common import ESTOP_QOS
 from exo_ros.patient import load_patient_file
 
@@ -55,6 +64,9 @@ LOADED_S = 10.0
 #: The thread-policy checks are what fail for certain when real-time is not applied.
 LOAD_PER_CORE = 3
 CONTROL, BUS = "exo_controller: control", "can_driver: bus"
+#: can_driver's reply watchdog at its node default (20 ms), which the session runs with.
+REPLY_TIMEOUT = next(p.default for p in driver_params(("knee", "ankle"))
+                     if p.name == "reply_timeout")
 
 
 def realtime(node: str) -> list[str]:
@@ -71,8 +83,10 @@ def policies(proc: NodeProcess) -> set[tuple[int, int]]:
     return set(thread_policies(proc.pid).values())
 
 
-@pytest.fixture
-def session(tmp_path):
+@contextlib.contextmanager
+def realtime_session(tmp_path: Path) -> Iterator[tuple[Probe, dict[str, NodeProcess]]]:
+    """The three nodes, real-time, on a fresh domain and bus; the probe sees their topics."""
+    tmp_path.mkdir()
     domain = fresh_domain()
     patient = ["-p", f"patient_file:={PATIENT_FILE}"]
     bus = [*patient, "-p", "bus.interface:=udp_multicast", "-p", f"bus.channel:={fresh_group()}"]
@@ -99,8 +113,8 @@ def session(tmp_path):
         assert codes == {"slave": 0, "master": 0, "plant": 0}, codes
 
 
-def test_a_loaded_realtime_session_latches_no_fault(session):
-    probe, procs = session
+def check_a_loaded_session(probe: Probe, procs: dict[str, NodeProcess]) -> None:
+    """Follow, then load every core: no fault, no fallback, every command within limits."""
 
     def following():
         st = probe.status(CONTROL, time.monotonic() - 0.3)
@@ -141,3 +155,45 @@ def test_a_loaded_realtime_session_latches_no_fault(session):
     assert commands, "no command while loaded"
     assert all(math.isfinite(e) and abs(e) <= LIMITS[j].max_effort
                for c in commands for j, e in zip(c.name, c.effort, strict=True))
+
+
+def plant_hold_offs(probe: Probe) -> list[float]:
+    """The plant's longest hold-off (s) in each of its timing windows so far."""
+    return [float(kv.value) / 1e3 for arr in probe.received("/diagnostics")
+            for st in arr.status if st.name == "sim_plant: timing"
+            for kv in st.values if kv.key == "tick_gap_max_ms"]
+
+
+def test_a_loaded_realtime_session_latches_no_fault(tmp_path):
+    """Runs once more only if the plant, the motors' stand-in above every node, was itself
+    held off as long as the reply watchdog in a failed run.
+
+    Real motors keep answering while the host stalls; the plant shares the host, and a VM host
+    that takes the CPUs away stalls even the highest SCHED_FIFO priority (the bare loop's
+    longest period reached 102 ms on the test machine, bench/README.md). A driver then sees
+    silent motors and must fault: that failure says nothing about the nodes. Any other failure
+    fails at once; the rerun is reported (a RerunWarning and a line in the terminal summary),
+    and a second failure fails with both hold-offs.
+    """
+    held: list[float] = []
+    for attempt in (1, 2):
+        with realtime_session(tmp_path / f"run{attempt}") as (probe, procs):
+            try:
+                check_a_loaded_session(probe, procs)
+                return
+            except (AssertionError, pytest.fail.Exception) as failure:
+                time.sleep(1.2)  # the plant's timing window that holds the failure
+                windows = plant_hold_offs(probe)
+                held.append(max(windows, default=0.0))
+                failure.add_note(f"plant hold-off per 1 s window (ms): "
+                                 f"{[round(1e3 * w, 1) for w in windows]}")
+                if held[-1] < REPLY_TIMEOUT:
+                    raise
+                if attempt == 2:
+                    failure.add_note(f"failed twice (plant held off {1e3 * held[0]:.0f} ms, "
+                                     f"then {1e3 * held[1]:.0f} ms)")
+                    raise
+                what = (str(failure).splitlines() or [type(failure).__name__])[0]
+                report_rerun(f"the plant (the motors' stand-in, SCHED_FIFO "
+                             f"{PRIORITY['plant']}) was held off {1e3 * held[-1]:.0f} ms, ≥ the "
+                             f"{1e3 * REPLY_TIMEOUT:.0f} ms reply watchdog: {what}")

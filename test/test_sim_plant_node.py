@@ -175,6 +175,41 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
     assert "Traceback" not in log
 
 
+def test_a_held_off_loop_is_reported_as_the_longest_gap_between_ticks(tmp_path) -> None:
+    """The plant stands in for the motors: a stall of its loop silences them for a driver's
+    reply watchdog, so its timing status says how long the loop was held off (a SIGSTOP of
+    0.4 s from outside here), window by window."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    proc = start_node(tmp_path / "sim_plant.log", "-p", "bus.interface:=udp_multicast",
+                      "-p", f"bus.channel:={GROUP}", "-p", f"patient_file:={PATIENT}")
+    probe = Probe(DOMAIN, "sim_plant_probe")
+    held = 0.4
+    try:
+        probe.subscribe("/diagnostics", DiagnosticArray, 10)
+
+        def gaps(since: float = 0.0) -> list[float]:
+            assert proc.poll() is None, (tmp_path / "sim_plant.log").read_text()
+            return [float(kv.value) / 1e3 for array in probe.received("/diagnostics", since=since)
+                    for st in array.status if st.name == "sim_plant: timing"
+                    for kv in st.values if kv.key == "tick_gap_max_ms"]
+
+        wait_for(lambda: len(gaps()) >= 2, 20.0, "two timing windows")
+        before = gaps()[1:]  # the first window holds the node's start
+        stopped = time.monotonic()
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(held)
+        proc.send_signal(signal.SIGCONT)
+        after = wait_for(lambda: [g for g in gaps(stopped) if g >= held], 5.0,
+                         "a window with the hold-off")
+        assert after[0] < held + 0.2, after  # the hold-off, not the time since the start
+        assert all(0.0 < g < held for g in before), before  # a running loop is not held off
+    finally:
+        probe.close()
+        code = stop(proc)
+    assert code == 0, (tmp_path / "sim_plant.log").read_text()
+
+
 @pytest.mark.parametrize(("case", "expected"), [
     ("mass", "patient.mass_kg"),
     ("type", "rate_hz"),

@@ -255,6 +255,10 @@ class SimPlantNode(Node):
         self._cost_sum = 0.0
         self._cost_max = 0.0
         self._ticks = 0
+        # The longest wait between two ticks in a diagnostics window: how long the motors'
+        # stand-in was held off (a driver's reply watchdog sees it as silent motors).
+        self._last_tick: float | None = None
+        self._gap_max = 0.0
         self._window: tuple[float, int, int, int] | None = None  # time, steps, overruns, skipped
         self.joint_pub = self.create_publisher(JointState, "/sim/joint_states", STATE_QOS)
         self.patient_pub = self.create_publisher(JointState, "/sim/patient_effort", STATE_QOS)
@@ -310,6 +314,9 @@ class SimPlantNode(Node):
         start = time.perf_counter()
         plant = self.plant
         now = time.monotonic()
+        if self._last_tick is not None and now - self._last_tick > self._gap_max:
+            self._gap_max = now - self._last_tick
+        self._last_tick = now
         plant.process_frames(now)
         try:
             stepped = plant.advance(now)
@@ -407,7 +414,8 @@ class SimPlantNode(Node):
         target = 1.0 / plant.dt
         mean_us = 1e6 * self._cost_sum / self._ticks if self._ticks else 0.0
         max_us = 1e6 * self._cost_max
-        self._cost_sum = self._cost_max = 0.0
+        gap_ms = 1e3 * self._gap_max
+        self._cost_sum = self._cost_max = self._gap_max = 0.0
         self._ticks = 0
 
         timing = DiagnosticStatus(name="sim_plant: timing", hardware_id="sim_plant")
@@ -418,6 +426,7 @@ class SimPlantNode(Node):
             steps=sched.steps, late_steps=sched.late, skipped_steps=sched.skipped,
             overruns=sched.overruns, overruns_last_window=new_overruns,
             tick_cost_mean_us=f"{mean_us:.1f}", tick_cost_max_us=f"{max_us:.1f}",
+            tick_gap_max_ms=f"{gap_ms:.1f}",
             plant_time_s=f"{plant.state.time:.3f}")
         if self._failed:
             timing.level, timing.message = ERROR, self._failed
