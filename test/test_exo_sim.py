@@ -48,13 +48,18 @@ def test_session_follows_records_and_reports(tmp_path):
     assert f"report {tmp_path / 'report.md'}" in out
 
 
-def test_ctrl_c_still_closes_the_bag_and_writes_the_report(tmp_path):
+@pytest.mark.parametrize("presses", [1, 3])
+def test_ctrl_c_still_closes_the_bag_and_writes_the_report(tmp_path, presses):
+    """One Ctrl-C, or three (the next two while the session stops and writes its report)."""
     proc = exo_sim("--duration", "60", "--out", str(tmp_path))
     time.sleep(12)
-    proc.send_signal(signal.SIGINT)
+    for _ in range(presses):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.2)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out
-    assert "interrupted after" in out
+    assert "interrupted after" in out and "Traceback" not in out, out
+    assert ("already stopping safely" in out) is (presses > 1), out
     assert (tmp_path / "report.md").is_file()
     from rosbags.highlevel import AnyReader
 

@@ -20,12 +20,14 @@ import argparse
 import contextlib
 import os
 import queue
-import signal
 import sys
 import threading
 import time
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from exo_ros.nodes.common import StopFlag
 
 PRESS, RELEASE, TOGGLE, QUIT, EOF = "press", "release", "toggle", "quit", "eof"
 _WORDS = {"press": PRESS, "p": PRESS, "true": PRESS, "1": PRESS,
@@ -108,38 +110,34 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.duration import Duration
     from std_msgs.msg import Bool
 
-    from exo_ros.nodes.common import ESTOP_QOS, init_rclpy
+    from exo_ros.nodes.common import ESTOP_QOS, init_rclpy, stop_on_signals
 
     init_rclpy([sys.argv[0]])
     node = rclpy.create_node(f"exo_estop_{os.getpid()}")
     pub = node.create_publisher(Bool, "/estop", ESTOP_QOS)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        if not args.heartbeat and (args.press or args.release):
-            state = bool(args.press)
-            deadline = time.monotonic() + args.wait
-            while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-                time.sleep(0.02)
-            listeners = pub.get_subscription_count()
-            pub.publish(Bool(data=state))
-            pub.wait_for_all_acked(Duration(seconds=max(args.wait, 0.5)))
-            if listeners == 0:
-                _say(f"{'pressed' if state else 'released'}, but nobody listens on /estop")
-                return 1
-            _say(f"{'pressed' if state else 'released'} ({listeners} subscription(s))")
-            return 0
-        return _interactive(args, pub, Bool, stop)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        node.destroy_node()
-        rclpy.try_shutdown()
+    # Ctrl-C ends the loop; the press that leaving publishes is not cut short by another one.
+    with stop_on_signals() as stop:
+        try:
+            if not args.heartbeat and (args.press or args.release):
+                state = bool(args.press)
+                deadline = time.monotonic() + args.wait
+                while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                listeners = pub.get_subscription_count()
+                pub.publish(Bool(data=state))
+                pub.wait_for_all_acked(Duration(seconds=max(args.wait, 0.5)))
+                if listeners == 0:
+                    _say(f"{'pressed' if state else 'released'}, but nobody listens on /estop")
+                    return 1
+                _say(f"{'pressed' if state else 'released'} ({listeners} subscription(s))")
+                return 0
+            return _interactive(args, pub, Bool, stop)
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown()
 
 
-def _interactive(args: argparse.Namespace, pub: Any, bool_type: Any,
-                 stop: threading.Event) -> int:
+def _interactive(args: argparse.Namespace, pub: Any, bool_type: Any, stop: StopFlag) -> int:
     """Keys/lines change the state; the heartbeat republishes it at the rate."""
     tty_input = sys.stdin.isatty()
     commands: queue.Queue[str] = queue.Queue()

@@ -27,14 +27,16 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from exo_ros.patient import ConfigError, load_patient_file
+
+if TYPE_CHECKING:
+    from exo_ros.nodes.common import StopFlag
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
@@ -152,7 +154,7 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     return Path(patient_path), Path(device_path), Path(exercises), overrides
 
 
-def _spin_thread(node: Any, events: bool, stop: threading.Event) -> threading.Thread:
+def _spin_thread(node: Any, events: bool, stop: StopFlag) -> threading.Thread:
     from exo_ros.nodes.common import make_executor
 
     executor = make_executor(events, node.context)
@@ -179,7 +181,7 @@ def run_session(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from exo_ros.nodes.can_driver import CanDriverNode
-    from exo_ros.nodes.common import init_rclpy, make_executor
+    from exo_ros.nodes.common import init_rclpy, make_executor, stop_on_signals
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
     from exo_ros.nodes.sim_plant import SimPlantNode
@@ -196,117 +198,109 @@ def run_session(args: argparse.Namespace) -> int:
     for name, value in device_overrides.items():  # --firmware: the same for every node
         ros_args += ["-p", f"{name}:={value}"]
     init_rclpy(ros_args)
-    stop = threading.Event()
-    nodes: list[Any] = []
-    bus_owners: list[SimPlantNode | MasterLegNode] = []  # each closes its own bus
-    threads: list[threading.Thread] = []
-    background = None
-    recorder = None
-    driver = None
-    interrupted = False
-    started = time.monotonic()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        nonlocal interrupted
-        interrupted = True
-        stop.set()
-
-    # Three busy threads share the GIL: hand it over often so the 1 kHz plant keeps its pace.
-    sys.setswitchinterval(0.0005)
-    old_int = signal.signal(signal.SIGINT, on_signal)
-    old_term = signal.signal(signal.SIGTERM, on_signal)
-    try:
-        rate = float(args.rate)
-        plant = SimPlantNode(parameter_overrides=[
-            Parameter("plant.mass_scale", value=float(args.plant_mass_scale)),
-            *(Parameter(name, value=value) for name, value
-              in patient_effort_overrides(args.patient_effort).items())])
-        nodes.append(plant)
-        bus_owners.append(plant)
-        # The plant answers on its own thread, so the driver's blocking start-up check can run.
-        threads.append(_spin_thread(plant, True, stop))
-        if not args.no_bag:
-            from exo_ros.recording.bag import BackgroundWriter, BagWriter
-            from exo_ros.recording.recorder import RecorderNode
-            from exo_ros.recording.schemas import SESSION_TOPICS
-            from exo_ros.recording.session import PATIENT_FILE
-
-            text = patient_path.read_text(encoding="utf-8")
-            writer = BagWriter(bag_dir, custom_data={
-                "exo_ros.recorder": "exo_sim", "exo_ros.patient_file": PATIENT_FILE,
-                "exo_ros.patient_source": str(patient_path), "exo_ros.patient_yaml": text,
-                "exo_ros.exercise": args.exercise if args.master == "local" else "remote master",
-                "exo_ros.master": args.master, "exo_ros.mode": args.mode,
-                "exo_ros.firmware": args.firmware or "device file"})
-            (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
-            background = BackgroundWriter(writer)
-            recorder = RecorderNode(dict(SESSION_TOPICS), background)
-            nodes.append(recorder)
-            # Serialized subscriptions need the single-threaded executor (docs/recording.md).
-            threads.append(_spin_thread(recorder, False, stop))
-        driver = CanDriverNode(parameter_overrides=[
-            Parameter("rate_hz", value=rate),
-            # One process, three busy threads: allow for GIL and host pauses (the real motors
-            # reply within a millisecond; the 20 ms default is for them).
-            Parameter("reply_timeout", value=SIM_TIMEOUT),
-            Parameter("command_timeout", value=SIM_TIMEOUT),
-            # No e-stop publisher in a simulated session: nothing to wait for.
-            Parameter("estop.startup_wait_s", value=0.0),
-            # A simulated leg starts wherever the plant puts it: no zero to lose, and no pose
-            # file written beside the device file for the next (real) session to trip over.
-            Parameter("homing.check", value=False)])
-        nodes.append(driver)
-        if driver.complete_startup() != "active":
-            raise ConfigError("can_driver did not become active (see its log above)")
-        controller = ExoControllerNode(parameter_overrides=[
-            Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
-            Parameter("state_timeout", value=SIM_TIMEOUT),
-            Parameter("master_timeout", value=SIM_TIMEOUT),
-            *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
-        nodes.append(controller)
-        spun = [driver, controller]
-        if args.master == "local":  # remote: the master_leg of another host, over DDS
-            master = MasterLegNode(parameter_overrides=[
-                Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
-                Parameter("exercises_file", value=str(exercises))])
-            nodes.append(master)
-            bus_owners.append(master)
-            spun.append(master)
-        executor = make_executor(True, driver.context)
-        for node in spun:
-            executor.add_node(node)
+    # The signals stay ours through the safe stop and the bag closing: a second Ctrl-C
+    # there must not cut them short (stop_on_signals).
+    with stop_on_signals() as stop:
+        nodes: list[Any] = []
+        bus_owners: list[SimPlantNode | MasterLegNode] = []  # each closes its own bus
+        threads: list[threading.Thread] = []
+        background = None
+        recorder = None
+        driver = None
         started = time.monotonic()
-        next_print = started + 1.0
-        if not args.quiet:
-            source = (f"exercise {args.exercise}" if args.master == "local"
-                      else f"remote master ({_discovery_note()})")
-            print(f"exo_sim: patient {controller.patient.id}, {source}, mode "
-                  f"{args.mode}, {args.duration:g} s; Ctrl-C ends early", flush=True)
-        while not stop.is_set() and time.monotonic() - started < args.duration:
-            executor.spin_once(timeout_sec=0.05)
-            now = time.monotonic()
-            if not args.quiet and now >= next_print:
-                next_print += 1.0
-                _print_progress(now - started, args.duration, controller,
-                                args.master == "remote")
-    finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
-        if driver is not None:
-            driver.safe_stop()  # zero torque and exit motor mode before anything else
-        stop.set()
-        for thread in threads:
-            thread.join(2.0)
-        received = recorder.finish() if recorder is not None else {}
-        for owner in bus_owners:
-            owner.close()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if background is not None:
-            background.close()
+        # Three busy threads share the GIL: hand it over often so the 1 kHz plant keeps its pace.
+        sys.setswitchinterval(0.0005)
+        try:
+            rate = float(args.rate)
+            plant = SimPlantNode(parameter_overrides=[
+                Parameter("plant.mass_scale", value=float(args.plant_mass_scale)),
+                *(Parameter(name, value=value) for name, value
+                  in patient_effort_overrides(args.patient_effort).items())])
+            nodes.append(plant)
+            bus_owners.append(plant)
+            # The plant answers on its own thread, so the driver's blocking start-up check can run.
+            threads.append(_spin_thread(plant, True, stop))
+            if not args.no_bag:
+                from exo_ros.recording.bag import BackgroundWriter, BagWriter
+                from exo_ros.recording.recorder import RecorderNode
+                from exo_ros.recording.schemas import SESSION_TOPICS
+                from exo_ros.recording.session import PATIENT_FILE
+
+                text = patient_path.read_text(encoding="utf-8")
+                writer = BagWriter(bag_dir, custom_data={
+                    "exo_ros.recorder": "exo_sim", "exo_ros.patient_file": PATIENT_FILE,
+                    "exo_ros.patient_source": str(patient_path), "exo_ros.patient_yaml": text,
+                    "exo_ros.exercise": (args.exercise if args.master == "local"
+                                         else "remote master"),
+                    "exo_ros.master": args.master, "exo_ros.mode": args.mode,
+                    "exo_ros.firmware": args.firmware or "device file"})
+                (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
+                background = BackgroundWriter(writer)
+                recorder = RecorderNode(dict(SESSION_TOPICS), background)
+                nodes.append(recorder)
+                # Serialized subscriptions need the single-threaded executor (docs/recording.md).
+                threads.append(_spin_thread(recorder, False, stop))
+            driver = CanDriverNode(parameter_overrides=[
+                Parameter("rate_hz", value=rate),
+                # One process, three busy threads: allow for GIL and host pauses (the real motors
+                # reply within a millisecond; the 20 ms default is for them).
+                Parameter("reply_timeout", value=SIM_TIMEOUT),
+                Parameter("command_timeout", value=SIM_TIMEOUT),
+                # No e-stop publisher in a simulated session: nothing to wait for.
+                Parameter("estop.startup_wait_s", value=0.0),
+                # A simulated leg starts wherever the plant puts it: no zero to lose, and no pose
+                # file written beside the device file for the next (real) session to trip over.
+                Parameter("homing.check", value=False)])
+            nodes.append(driver)
+            if driver.complete_startup() != "active":
+                raise ConfigError("can_driver did not become active (see its log above)")
+            controller = ExoControllerNode(parameter_overrides=[
+                Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
+                Parameter("state_timeout", value=SIM_TIMEOUT),
+                Parameter("master_timeout", value=SIM_TIMEOUT),
+                *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
+            nodes.append(controller)
+            spun = [driver, controller]
+            if args.master == "local":  # remote: the master_leg of another host, over DDS
+                master = MasterLegNode(parameter_overrides=[
+                    Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
+                    Parameter("exercises_file", value=str(exercises))])
+                nodes.append(master)
+                bus_owners.append(master)
+                spun.append(master)
+            executor = make_executor(True, driver.context)
+            for node in spun:
+                executor.add_node(node)
+            started = time.monotonic()
+            next_print = started + 1.0
+            if not args.quiet:
+                source = (f"exercise {args.exercise}" if args.master == "local"
+                          else f"remote master ({_discovery_note()})")
+                print(f"exo_sim: patient {controller.patient.id}, {source}, mode "
+                      f"{args.mode}, {args.duration:g} s; Ctrl-C ends early", flush=True)
+            while not stop.is_set() and time.monotonic() - started < args.duration:
+                executor.spin_once(timeout_sec=0.05)
+                now = time.monotonic()
+                if not args.quiet and now >= next_print:
+                    next_print += 1.0
+                    _print_progress(now - started, args.duration, controller,
+                                    args.master == "remote")
+        finally:
+            if driver is not None:
+                driver.safe_stop()  # zero torque and exit motor mode before anything else
+            stop.set()
+            for thread in threads:
+                thread.join(2.0)
+            received = recorder.finish() if recorder is not None else {}
+            for owner in bus_owners:
+                owner.close()
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
+            if background is not None:
+                background.close()
     elapsed = time.monotonic() - started
-    if interrupted:
+    if stop.signals:
         print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)
     if args.no_bag:
         return 0

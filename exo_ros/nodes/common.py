@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -515,24 +516,59 @@ def init_rclpy(args: list[str] | None = None) -> None:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
+class StopFlag:
+    """A stop requested by SIGINT/SIGTERM (or by code), polled by the loops that end on it.
+
+    Not a threading.Event: a handler runs between two bytecodes of whatever the main thread was
+    doing, a second signal's handler can run inside the first one's, and Event.set() takes a
+    lock. A Ctrl-C landing inside another's set() then waited for itself forever, and the safe
+    stop never ran (a double Ctrl-C in a loaded run). Counting signals in attributes takes no
+    lock, and a handler that calls nothing (but one write) leaves no point for another to run.
+    """
+
+    __slots__ = ("requested", "signals", "warned")
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signals = 0  # SIGINT/SIGTERM received
+        self.warned = False  # "already stopping" said
+
+    def set(self) -> None:
+        """Request the stop from code (the end of a session)."""
+        self.requested = True
+
+    def is_set(self) -> bool:
+        """Whether a stop was requested, by a signal or by code."""
+        return self.requested
+
+
+_ALREADY_STOPPING = b"exo_ros: already stopping safely; further signals are ignored " \
+                    b"(SIGKILL forces it)\n"
+
+
 @contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """SIGINT/SIGTERM set the yielded event: the spin loop ends between two callbacks.
+def stop_on_signals() -> Iterator[StopFlag]:
+    """SIGINT/SIGTERM set the yielded flag: the loop polling it ends between two callbacks.
 
     Further signals do not interrupt the stop: a double Ctrl-C must not cut the driver's safe
-    stop (zero torque, exit motor mode) short. SIGKILL remains for a stop that hangs.
-    Handlers are restored on exit, unless a signal ended the spin: the process is then on its
-    way out (closing a bag, shutting rclpy down), and a further Ctrl-C in those last steps
-    must neither cut them short nor end the process "killed by SIGINT".
+    stop (zero torque, exit motor mode) short; the second one says so, once. SIGKILL remains
+    for a stop that hangs. Handlers are restored on exit, unless a signal arrived: the process
+    is then on its way out (closing a bag, shutting rclpy down), and a further Ctrl-C in those
+    last steps must neither cut them short nor end the process "killed by SIGINT".
     """
-    stop = threading.Event()
+    stop = StopFlag()
 
     def on_signal(signum: int, frame: Any) -> None:
-        if stop.is_set():
-            # Not the node's logger: it may be gone already (destroy_node).
-            sys.stderr.write("exo_ros: already stopping safely (SIGKILL forces it)\n")
-            sys.stderr.flush()
-        stop.set()
+        # Attribute stores only, and one raw write(2): not sys.stderr, which the interrupted
+        # code may be writing (a reentrant write raises), nor the node's logger (may be gone).
+        stop.signals += 1
+        stop.requested = True
+        if stop.signals > 1 and not stop.warned:
+            stop.warned = True
+            try:  # noqa: SIM105 - contextlib.suppress is a call another handler can run in
+                os.write(2, _ALREADY_STOPPING)
+            except OSError:
+                pass
 
     if threading.current_thread() is not threading.main_thread():
         yield stop  # signals reach the main thread only: nothing to install here
@@ -541,7 +577,7 @@ def stop_on_signals() -> Iterator[threading.Event]:
     try:
         yield stop
     finally:
-        if not stop.is_set():
+        if not stop.signals:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
