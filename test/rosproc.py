@@ -54,11 +54,26 @@ def fresh_domain() -> int:
     In 1..101, the range the ROS documentation gives for Linux: from 102 on a domain's DDS
     ports fall in the kernel's ephemeral port range (32768-60999), where any socket's
     ephemeral port can take one of them first.
+    Runs of the suite side by side on one host (Fast DDS shared memory crosses network
+    namespaces) each take a slice with EXO_TEST_DOMAINS=LO-HI, e.g. 1-25 and 26-50.
     """
+    lo, hi = _domain_range()
     while True:
-        domain = (next(_domains) + 7 * (os.getpid() % 13)) % 101 + 1
+        domain = (next(_domains) + 7 * (os.getpid() % 13)) % (hi - lo + 1) + lo
         if domain not in _RESERVED_DOMAINS:
             return domain
+
+
+def _domain_range() -> tuple[int, int]:
+    """The domains this run may use: EXO_TEST_DOMAINS=LO-HI inside 1..101, else all of it."""
+    text = os.environ.get("EXO_TEST_DOMAINS", "")
+    if not text:
+        return 1, 101
+    lo, _, hi = text.partition("-")
+    bounds = int(lo), int(hi or lo)
+    if not 1 <= bounds[0] <= bounds[1] <= 101:
+        raise ValueError(f"EXO_TEST_DOMAINS={text!r}: want LO-HI within 1-101")
+    return bounds
 
 
 def fresh_group() -> str:
