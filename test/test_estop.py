@@ -26,6 +26,9 @@ from std_srvs.srv import Trigger
 
 from exo_ros.canbus.ak_mit import SpecialFrame, parse_special
 from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
+from exo_ros.nodes.estop_input import ESTOP_SOURCES_TOPIC
+
+SOURCES = ESTOP_SOURCES_TOPIC
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
 
@@ -143,6 +146,11 @@ def rig(tmp_path):
     r.close()
 
 
+def pressed(arr: DiagnosticArray) -> bool:
+    """What an /estop/sources message says (one status: ERROR = pressed)."""
+    return arr.status[0].level != DiagnosticStatus.OK
+
+
 def exo_estop(domain: int, *args: str, **kwargs) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
@@ -178,9 +186,9 @@ def test_heartbeat_deadman_trips_when_the_heartbeat_stops(rig):
     """With estop.heartbeat_timeout, a heartbeat that stops (exo_estop killed) is a press."""
     heartbeat = exo_estop(rig.domain, "--heartbeat", "--release", stdin=subprocess.PIPE)
     try:
-        rig.probe.subscribe("/estop", Bool, STATE_QOS)
-        wait_for(lambda: len(rig.probe.received("/estop")) > 5, 60, "the heartbeat")
-        assert not any(m.data for m in rig.probe.received("/estop"))
+        rig.probe.subscribe(SOURCES, DiagnosticArray, STATE_QOS)
+        wait_for(lambda: len(rig.probe.received(SOURCES)) > 5, 60, "the heartbeat")
+        assert not any(pressed(m) for m in rig.probe.received(SOURCES))
         rig.start("-p", "estop.heartbeat_timeout:=0.5", "-p", "estop.startup_wait_s:=20.0")
         rig.wait_active()
         rig.command(-3.0, 1.0)
@@ -202,16 +210,17 @@ def test_heartbeat_deadman_trips_when_the_heartbeat_stops(rig):
         heartbeat.wait(10)
 
 
-def test_exo_estop_press_publishes_true_that_a_probe_receives(tmp_path):
+def test_exo_estop_press_publishes_a_press_that_a_probe_receives(tmp_path):
     domain = fresh_domain()
     probe = Probe(domain)
     try:
-        probe.subscribe("/estop", Bool, STATE_QOS)  # a volatile listener hears it too
+        probe.subscribe(SOURCES, DiagnosticArray, STATE_QOS)  # a volatile listener hears it too
         tool = exo_estop(domain, "--press", "--wait", "20")
         out = tool.communicate(timeout=60)[0]
         assert tool.returncode == 0, out
-        wait_for(lambda: probe.last("/estop"), 5, "/estop from exo_estop --press")
-        assert [m.data for m in probe.received("/estop")] == [True]
+        wait_for(lambda: probe.last(SOURCES), 5, "/estop/sources from exo_estop --press")
+        assert [(m.status[0].name, pressed(m)) for m in probe.received(SOURCES)] == \
+            [("oneshot", True)]
     finally:
         probe.close()
     lonely = exo_estop(fresh_domain(), "--press", "--wait", "0.3")
@@ -306,20 +315,21 @@ def test_exo_estop_heartbeat_follows_stdin_commands_and_presses_on_quit(tmp_path
     probe = Probe(domain)
     tool = exo_estop(domain, "--heartbeat", "--release", "--rate", "50", stdin=subprocess.PIPE)
     try:
-        probe.subscribe("/estop", Bool, STATE_QOS)
-        wait_for(lambda: len(probe.received("/estop")) > 10, 60, "the heartbeat")
-        assert not any(m.data for m in probe.received("/estop"))
+        probe.subscribe(SOURCES, DiagnosticArray, STATE_QOS)
+        wait_for(lambda: len(probe.received(SOURCES)) > 10, 60, "the heartbeat")
+        assert not any(pressed(m) for m in probe.received(SOURCES))
+        assert {m.status[0].name for m in probe.received(SOURCES)} == {"heartbeat"}
         tool.stdin.write("press\n")
         tool.stdin.flush()
-        wait_for(lambda: probe.last("/estop").data, 5, "pressed")
+        wait_for(lambda: pressed(probe.last(SOURCES)), 5, "pressed")
         tool.stdin.write("release\n")
         tool.stdin.flush()
-        wait_for(lambda: not probe.last("/estop").data, 5, "released")
+        wait_for(lambda: not pressed(probe.last(SOURCES)), 5, "released")
         tool.stdin.write("quit\n")
         tool.stdin.flush()
         out = tool.communicate(timeout=30)[0]
         assert tool.returncode == 0, out
-        assert probe.last("/estop").data is True, out  # leaving is a press
+        assert pressed(probe.last(SOURCES)), out  # leaving is a press
     finally:
         if tool.poll() is None:
             tool.kill()
@@ -336,14 +346,14 @@ def test_exo_estop_on_a_terminal_toggles_with_space_and_quits_with_q(tmp_path):
     tool = exo_estop(domain, stdin=follower)
     os.close(follower)
     try:
-        probe.subscribe("/estop", Bool, ESTOP_QOS)  # latched: nothing lost before matching
+        probe.subscribe(SOURCES, DiagnosticArray, ESTOP_QOS)  # latched: nothing lost
         prompt = tool.stdout.readline()  # printed once the terminal is in cbreak mode
-        assert "space/Enter toggles" in prompt, prompt
-        wait_for(lambda: probe.node.count_publishers("/estop") > 0, 60, "exo_estop's publisher")
+        assert "space/Enter toggles" in prompt and "'console'" in prompt, prompt
+        wait_for(lambda: probe.node.count_publishers(SOURCES) > 0, 60, "exo_estop's publisher")
         os.write(leader, b" ")
-        wait_for(lambda: probe.last("/estop") and probe.last("/estop").data, 10, "pressed")
+        wait_for(lambda: probe.last(SOURCES) and pressed(probe.last(SOURCES)), 10, "pressed")
         os.write(leader, b" ")
-        wait_for(lambda: not probe.last("/estop").data, 10, "released")
+        wait_for(lambda: not pressed(probe.last(SOURCES)), 10, "released")
         os.write(leader, b"q")
         out = tool.communicate(timeout=30)[0]
         assert tool.returncode == 0, out
@@ -354,3 +364,168 @@ def test_exo_estop_on_a_terminal_toggles_with_space_and_quits_with_q(tmp_path):
             tool.kill()
             tool.wait(10)
         probe.close()
+
+
+# ----- the e-stop is the OR of its sources (issue 17, item 2) -------------------------------
+
+
+def one_shot(domain: int, *args: str) -> str:
+    """Run `exo_estop <args>` to its end; its output (asserting exit status 0)."""
+    tool = exo_estop(domain, *args, "--wait", "10")
+    out = tool.communicate(timeout=60)[0]
+    assert tool.returncode == 0, out
+    return out
+
+
+def test_a_one_shot_press_beside_a_heartbeat_stays_pressed_until_released_by_name(rig):
+    """The issue's scenario: `exo_estop --heartbeat` sends "released" at 20 Hz; a one-shot
+    `exo_estop --press` from a second process latches the driver and the e-stop stays engaged:
+    deactivate/activate and ~/reset are refused until that press is released by name (or all)."""
+    heartbeat = exo_estop(rig.domain, "--heartbeat", "--release", stdin=subprocess.PIPE)
+    try:
+        rig.start("-p", "estop.heartbeat_timeout:=0.5", "-p", "estop.startup_wait_s:=20.0")
+        rig.wait_active()
+        pressed_at = time.monotonic()
+        out = one_shot(rig.domain, "--press")
+        wait_for(lambda: not rig.motors.in_motor_mode(), 5, "motors out of motor mode",
+                 rig.driver)
+        assert sorted(set(rig.motors.specials(SpecialFrame.EXIT_MOTOR_MODE, pressed_at))) == [1, 2]
+        time.sleep(0.5)  # ten heartbeat "released" messages later
+        assert rig.probe.lifecycle("can_driver", "deactivate")
+        assert not rig.probe.lifecycle("can_driver", "activate"), rig.driver.log()
+        assert not rig.probe.call("/can_driver/reset", Trigger).success
+        assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE, pressed_at) == []
+        since = time.monotonic()
+        st = wait_for(lambda: rig.error_status("can_driver: e-stop", since), 5,
+                      "e-stop diagnostics ERROR")
+        values = {kv.key: kv.value for kv in st.values}
+        assert st.message == "pressed by oneshot", st
+        assert values["source.oneshot"].startswith("PRESSED"), values
+        assert values["source.heartbeat"].startswith("released"), values
+        assert "can_driver: e-stop: pressed by oneshot" in out, out  # what the tool sees
+        # A second named press; the one-shot release clears its own source only.
+        one_shot(rig.domain, "--press", "--source", "bench")
+        one_shot(rig.domain, "--release")
+        assert not rig.probe.lifecycle("can_driver", "activate"), rig.driver.log()
+        assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE, pressed_at) == []
+        one_shot(rig.domain, "--release", "--all")
+        assert rig.probe.lifecycle("can_driver", "activate"), rig.driver.log()
+        rig.wait_active()
+    finally:
+        heartbeat.kill()
+        heartbeat.wait(10)
+
+
+def test_a_replayed_estop_is_no_heartbeat(rig):
+    """Recorded /estop/sources messages and a /estop Bool played back (a bag) after the real
+    heartbeat died: old stamps and old sequence numbers, so the deadman trips."""
+    heartbeat = exo_estop(rig.domain, "--heartbeat", "--release", stdin=subprocess.PIPE)
+    stop = threading.Event()
+    replay = None
+    try:
+        rig.probe.subscribe(SOURCES, DiagnosticArray, STATE_QOS)
+        rig.start("-p", "estop.heartbeat_timeout:=0.5", "-p", "estop.startup_wait_s:=20.0")
+        rig.wait_active()
+        recorded = rig.probe.received(SOURCES)[-20:]
+        sources_pub = rig.probe.publisher(SOURCES, DiagnosticArray, ESTOP_QOS)
+        bool_pub = rig.probe.publisher("/estop", Bool, STATE_QOS)
+
+        def play() -> None:
+            while not stop.is_set():
+                for msg in recorded or [None]:
+                    if msg is not None:
+                        sources_pub.publish(msg)
+                    bool_pub.publish(Bool(data=False))
+                    time.sleep(0.05)
+
+        replay = threading.Thread(target=play, daemon=True)
+        replay.start()
+        time.sleep(0.3)  # the replay runs before the real heartbeat goes
+        heartbeat.kill()
+        heartbeat.wait(10)
+        lost = time.monotonic()
+        wait_for(lambda: not rig.motors.in_motor_mode(), 5, "motors out of motor mode",
+                 rig.driver)
+        assert sorted(set(rig.motors.specials(SpecialFrame.EXIT_MOTOR_MODE, lost))) == [1, 2]
+        st = wait_for(lambda: rig.error_status("can_driver: e-stop", lost), 5,
+                      "e-stop diagnostics ERROR")
+        values = {kv.key: kv.value for kv in st.values}
+        assert "heartbeat lost" in st.message, st
+        assert int(values["refused.stale"]) + int(values["refused.replayed"]) > 0, values
+    finally:
+        stop.set()
+        if replay is not None:
+            replay.join(2.0)
+        if heartbeat.poll() is None:
+            heartbeat.kill()
+        heartbeat.wait(10)
+
+
+def press_and_release_until_heard(pub, proc: NodeProcess) -> None:
+    """A press and its release back to back (no spin of the listener between them, as a rule),
+    repeated every 0.1 s until the node logs the e-stop: the first pairs can go before the
+    listener has discovered this volatile publisher (it drops what came before the match)."""
+    wait_for(lambda: pub.get_subscription_count() > 0, 10, "a /estop subscription", proc)
+    deadline = time.monotonic() + 10.0
+    while "E-STOP" not in proc.log():
+        assert time.monotonic() < deadline, "the node never logged the e-stop\n" + proc.log()
+        pub.publish(Bool(data=True))
+        pub.publish(Bool(data=False))
+        time.sleep(0.1)
+
+
+def test_a_press_seen_during_the_startup_wait_refuses_the_autostart_for_good(rig):
+    """A press and its release while the autostart waits for the e-stop state: the press was
+    seen, so the driver does not start by itself (the issue's log: "E-STOP (pressed) ..." and
+    0.18 s later "active"); ~/reset does start it."""
+    rig.start("-p", "estop.startup_wait_s:=20.0")
+    wait_for(lambda: "waiting up to" in rig.driver.log(), 30, "the e-stop wait", rig.driver)
+    press_and_release_until_heard(rig.probe.publisher("/estop", Bool, STATE_QOS), rig.driver)
+    wait_for(lambda: "autostart refused" in rig.driver.log(), 10, "the refusal", rig.driver)
+    time.sleep(1.0)
+    assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE) == [], rig.driver.log()
+    assert rig.probe.lifecycle_state("can_driver") == "unconfigured"
+    response = rig.probe.call("/can_driver/reset", Trigger)
+    assert response.success, response.message
+    rig.wait_active()
+
+
+def test_a_press_and_release_within_one_controller_tick_latches_the_controller(tmp_path):
+    """exo_controller at 100 Hz, gravity mode on a still leg: a press and its release published
+    back to back (both heard between two ticks) latch the e-stop fault: zero torque after."""
+    domain = fresh_domain()
+    node = NodeProcess("exo_ros.nodes.exo_controller",
+                       ["-p", f"patient_file:={PATIENT}", "-p", "mode:=gravity",
+                        "-p", "rate_hz:=100.0", "-p", "state_timeout:=0.5",
+                        "-p", "diagnostics_rate_hz:=10.0"], domain, tmp_path)
+    probe = Probe(domain)
+    slave = probe.publisher("/slave/joint_states", JointState)
+    stop = threading.Event()
+
+    def stream() -> None:  # a still leg at knee 60°: gravity mode commands its holding torque
+        while not stop.is_set():
+            slave.publish(JointState(name=["knee", "ankle"], position=[1.047, 0.0],
+                                     velocity=[0.0, 0.0], effort=[0.0, 0.0]))
+            time.sleep(0.005)
+
+    thread = threading.Thread(target=stream, daemon=True)
+    thread.start()
+    try:
+        probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
+        probe.subscribe("/diagnostics", DiagnosticArray)
+        wait_for(lambda: any(abs(m.effort[0]) > 1.0 for m in probe.received(
+            "/slave/joint_commands")), 30, "a gravity torque command", node)
+        press_and_release_until_heard(probe.publisher("/estop", Bool, STATE_QOS), node)
+        pressed = time.monotonic()
+        st = wait_for(lambda: (s := probe.status("exo_controller: control", pressed + 0.3))
+                      and s.level == DiagnosticStatus.ERROR and s, 5,
+                      "the controller's latched e-stop fault", node)
+        assert "ESTOP" in st.message, st
+        time.sleep(0.5)
+        late = probe.received("/slave/joint_commands", since=pressed + 0.5)
+        assert late and all(abs(e) < 0.05 for m in late for e in m.effort), late[-1]
+    finally:
+        stop.set()
+        thread.join(1.0)
+        probe.close()
+        node.stop()

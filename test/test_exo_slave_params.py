@@ -31,6 +31,9 @@ def test_shared_parameters_take_both_ranges():
     driver = {s.name: s for s in driver_params(JOINTS)}
     control = {s.name: s for s in controller_params()}
     for name in SHARED:
+        if driver[name].range is None:  # a string (estop.heartbeat_source): the same spec
+            assert specs[name] == control[name] == driver[name]
+            continue
         lo = max(driver[name].range[0], control[name].range[0])
         hi = min(driver[name].range[1], control[name].range[1])
         assert specs[name].range == (lo, hi)

@@ -6,16 +6,19 @@ deactivate zero torque, then exit motor mode
 cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, exit, close
 
 Subscribes /slave/joint_commands (JointState: effort N·m, optional position/velocity for the
-motor-side impedance with the configured gains; matched by joint name) and /estop (Bool, from
-a volatile or a transient-local publisher; with `estop.heartbeat_timeout`, silence is a press).
+motor-side impedance with the configured gains; matched by joint name) and the e-stop:
+/estop (Bool, the anonymous source) and /estop/sources (identified, stamped), combined as the
+OR of their sources (`exo_ros.nodes.estop_input`); with `estop.heartbeat_timeout`, silence of
+the heartbeat source is a press.
 A command is written to the bus as it arrives (no wait for the next cycle), at most one
 write per motor per cycle period (`exo_ros.canbus.pacing`); the cycle reads the replies,
 publishes them on /slave/joint_states at once, runs the watchdogs and writes whatever the
 arrivals did not (zero torque once the commands are stale). Publishes /diagnostics.
 With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to active, on
 its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop state
-and does not start while the e-stop is engaged (or, with the deadman on, silent). An autostart
-stopped by the e-stop is never retried: release it, then `~/reset` or configure/activate.
+and does not start while the e-stop is engaged (or, with the deadman on, silent). A press seen
+at any time during the wait or the retries refuses the autostart for good, even if released
+since: release it, then `~/reset` or configure/activate.
 Every timer runs on the steady clock, and `use_sim_time: true` is refused (start and run time):
 a simulated /clock can neither stop the bus cycle and its watchdogs nor stamp its messages.
 """
@@ -62,8 +65,8 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    estop_params,
     frame_ranges,
-    heartbeat_param,
     make_executor,
     refuse_sim_time,
     run_node,
@@ -119,7 +122,7 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   "gravity support fades from full to zero over this long (the motors' kd field "
                   "alone lets a knee fall too fast); 0 = pure damping; below stop_time",
                   (0.0, 4.9), read_only=True),
-        heartbeat_param(),
+        *estop_params(),
     ]
     for joint in joints:
         specs += [
@@ -183,7 +186,8 @@ class CanDriverNode(LifecycleNode):
         # Silent from the start: the start-up wait decides (no message in it = refuse).
         self.estop_input = EstopInput(self, self._on_estop,
                                       self.params["estop.heartbeat_timeout"],
-                                      first_message_grace=self.params["estop.startup_wait_s"])
+                                      first_message_grace=self.params["estop.startup_wait_s"],
+                                      heartbeat_source=self.params["estop.heartbeat_source"])
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._retry_timer = None
@@ -249,22 +253,27 @@ class CanDriverNode(LifecycleNode):
     def _startup_step(self) -> None:
         """Polled on the first spins: start once the e-stop state is known or the wait ends."""
         estop = self.estop_input
-        if not (estop.received or estop.engaged) and time.monotonic() < self._startup_deadline:
+        if not estop.state_known and time.monotonic() < self._startup_deadline:
             return
-        self.destroy_timer(self._startup_timer)
-        self._startup_timer = None
+        self._end_startup_wait()
         wait = self.params["estop.startup_wait_s"]
-        if not estop.received and not estop.engaged:
+        if not estop.state_known:
             if estop.heartbeat_timeout > 0.0:
-                self._refuse_autostart(f"no /estop heartbeat within {wait:g} s (deadman on: "
+                self._refuse_autostart(f"no e-stop heartbeat within {wait:g} s (deadman on: "
                                        "silence is a press; is exo_estop --heartbeat running?)")
                 return
             self.get_logger().warning(f"no /estop message within {wait:g} s: starting without "
                                       "an e-stop state (no e-stop publisher yet?)")
         self._autostart()
 
+    def _end_startup_wait(self) -> None:
+        if self._startup_timer is not None:
+            self.destroy_timer(self._startup_timer)
+            self._startup_timer = None
+
     def _refuse_autostart(self, why: str) -> None:
         """The e-stop stops the autostart for good: only an operator starts it again."""
+        self._end_startup_wait()
         if self._retry_timer is not None:
             self.destroy_timer(self._retry_timer)
             self._retry_timer = None
@@ -275,8 +284,11 @@ class CanDriverNode(LifecycleNode):
 
     def _autostart(self) -> None:
         """Configure and activate; with autostart_retry_s, keep trying until the motors answer,
-        unless the e-stop is engaged: that refusal is final (`_refuse_autostart`).
+        unless the e-stop is engaged: that refusal is final (`_refuse_autostart`). A refused
+        autostart (a press seen during the wait or the retries) never runs again by itself.
         """
+        if self.autostart_refused:
+            return
         if self.estop_engaged:
             self._refuse_autostart(f"e-stop {self.estop_input.describe()}")
             return
@@ -542,10 +554,16 @@ class CanDriverNode(LifecycleNode):
         self.get_logger().error(f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")
 
     def _on_estop(self, engaged: bool) -> None:
+        """A press (any source's press edge, or the deadman): the driver's controlled stop; a
+        press seen while the autostart waits or retries refuses it for good.
+        """
         if not engaged:
             return
-        if self._retry_timer is not None:  # a release must not let the retries start it
-            self._refuse_autostart(f"e-stop {self.estop_input.describe()} while retrying")
+        if self._startup_timer is not None or self._retry_timer is not None:
+            # A later release must not let the start-up wait or the retries start it.
+            when = "while retrying" if self._retry_timer is not None else \
+                "during the start-up wait"
+            self._refuse_autostart(f"e-stop {self.estop_input.describe()} {when}")
         self.get_logger().error(f"E-STOP ({self.estop_input.describe()}): controlled stop, "
                                 "then zero torque and motor mode off (latched until "
                                 "re-activation)")

@@ -15,13 +15,11 @@ import os
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -36,7 +34,6 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
-from std_msgs.msg import Bool
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
 from exo_ros.nodes.realtime import (
@@ -349,98 +346,30 @@ def _heartbeat_check(value: float) -> str:
 
 def heartbeat_param() -> ParamSpec:
     """`estop.heartbeat_timeout`, the same in every node that listens to /estop."""
-    return ParamSpec("estop.heartbeat_timeout", 0.0, "s without any /estop message → treated as "
-                     "pressed (deadman: run `exo_estop --heartbeat`); 0 = off", (0.0, 10.0),
+    return ParamSpec("estop.heartbeat_timeout", 0.0, "s without a fresh message from the "
+                     "heartbeat source (estop.heartbeat_source) on /estop/sources → treated as "
+                     "pressed (deadman: run `exo_estop --heartbeat`; the anonymous /estop Bool "
+                     "is never a heartbeat); 0 = off", (0.0, 10.0),
                      read_only=True, check=_heartbeat_check)
 
 
-class EstopInput:
-    """/estop from any publisher, with the optional heartbeat deadman.
-
-    Two subscriptions feed one handler: a volatile one (every reliable publisher is compatible
-    with it: `ros2 topic pub /estop std_msgs/Bool "data: true"`) and a transient-local one
-    (the latched value of a publisher that was there first). A message heard twice is
-    harmless: the state is a level, and `on_change` runs only when `engaged` changes. With
-    `heartbeat_timeout` > 0, no message for that long counts as pressed (logged once); before
-    the first message the silence may last `first_message_grace` (DDS discovery of a running
-    publisher takes 1-2 s on a loaded host) before it counts.
+def estop_params() -> list[ParamSpec]:
+    """`estop.heartbeat_timeout` and `estop.heartbeat_source`, the same in every node that
+    listens to the e-stop (`EstopInput`).
     """
+    return [heartbeat_param(), ParamSpec(
+        "estop.heartbeat_source", "", "the /estop/sources source id the deadman must hear "
+        "(`exo_estop --heartbeat` sends as 'heartbeat'); '' = any identified source",
+        read_only=True)]
 
-    def __init__(self, node: Node, on_change: Callable[[bool], None],
-                 heartbeat_timeout: float = 0.0, first_message_grace: float = 5.0) -> None:
-        self.node = node
-        self.heartbeat_timeout = heartbeat_timeout
-        self._grace = max(first_message_grace - heartbeat_timeout, 0.0)
-        self.pressed = False
-        self.received = False  # any message since the node started
-        self.heartbeat_lost = False
-        self._last_message = self._last_check = time.monotonic()
-        self._on_change = on_change
-        self.subscriptions = [node.create_subscription(Bool, "/estop", self._on_message, qos)
-                              for qos in (ESTOP_VOLATILE_QOS, ESTOP_QOS)]
-        self._timer = (steady_timer(node, 0.05, self.check_heartbeat)
-                       if heartbeat_timeout > 0.0 else None)
 
-    @property
-    def engaged(self) -> bool:
-        """Pressed, or the heartbeat is lost."""
-        return self.pressed or self.heartbeat_lost
+def __getattr__(name: str) -> Any:
+    """`EstopInput` lives in exo_ros.nodes.estop_input (it needs this module): re-exported."""
+    if name == "EstopInput":
+        from exo_ros.nodes.estop_input import EstopInput
 
-    def describe(self) -> str:
-        """What the e-stop input says, for logs and diagnostics."""
-        if self.heartbeat_lost:
-            if not self.received:
-                return (f"no /estop heartbeat since the start "
-                        f"({self.heartbeat_timeout + self._grace:g} s)")
-            return f"heartbeat lost: no /estop message for {self.heartbeat_timeout:g} s"
-        if self.pressed:
-            return "pressed"
-        return "released" if self.received else "no /estop message yet"
-
-    def _on_message(self, msg: Bool) -> None:
-        before = self.engaged
-        self._last_message = time.monotonic()
-        self.received = True
-        if self.heartbeat_lost:
-            self.heartbeat_lost = False
-            self.node.get_logger().warning("/estop heartbeat back "
-                                           f"({'pressed' if msg.data else 'released'})")
-        self.pressed = bool(msg.data)
-        if self.engaged != before:
-            self._on_change(self.engaged)
-
-    def check_heartbeat(self) -> None:
-        """The deadman: no message within the timeout is a press (steady timer, 20 Hz)."""
-        now = time.monotonic()
-        blocked = now - self._last_check > 0.5 * self.heartbeat_timeout
-        self._last_check = now
-        if self.heartbeat_timeout <= 0.0 or self.heartbeat_lost or blocked:
-            # After a long callback (a blocking configure) messages may still be queued:
-            # silence counts only while the node was spinning.
-            return
-        silence = now - self._last_message - (0.0 if self.received else self._grace)
-        if silence > self.heartbeat_timeout:
-            before = self.engaged
-            self.heartbeat_lost = True
-            self.node.get_logger().error(f"E-STOP: {self.describe()}: treated as pressed")
-            if not before:
-                self._on_change(True)
-
-    def status(self, name: str) -> DiagnosticStatus:
-        """ERROR while engaged, WARN before the first message with the deadman on, else OK
-        (no e-stop publisher in a simulated session is not news).
-        """
-        level = (DiagnosticStatus.ERROR if self.engaged else
-                 DiagnosticStatus.WARN if not self.received and self.heartbeat_timeout > 0.0
-                 else DiagnosticStatus.OK)
-        status = DiagnosticStatus(level=level, name=name, message=self.describe(),
-                                  hardware_id="/estop")
-        status.values = [KeyValue(key="engaged", value=str(self.engaged)),
-                         KeyValue(key="heartbeat_timeout_s", value=f"{self.heartbeat_timeout:g}"),
-                         KeyValue(key="age_s",
-                                  value=f"{time.monotonic() - self._last_message:.2f}"
-                                  if self.received else "inf")]
-        return status
+        return EstopInput
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def realtime_params() -> list[ParamSpec]:

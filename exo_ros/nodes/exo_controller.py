@@ -62,8 +62,8 @@ from exo_ros.nodes.common import (
     ParamSpec,
     declare_device,
     declare_patient,
+    estop_params,
     frame_ranges,
-    heartbeat_param,
     refuse_sim_time,
     run_node,
     steady_timer,
@@ -143,7 +143,7 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
         ParamSpec("participation.filter_tau", DEFAULT_FILTER_TAU, "s: time constant of the "
                   "first-order low-pass on /slave/patient_effort (the estimate lags by it)",
                   FILTER_TAU_RANGE, dynamic=True),
-        heartbeat_param(),
+        *estop_params(),
     ]
     assist = AssistSettings()
     specs += [
@@ -593,7 +593,8 @@ class ExoControllerNode(ControlPart, Node):
         p = self.params
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
-        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"],
+                                      heartbeat_source=p["estop.heartbeat_source"])
         self.create_service(Trigger, "~/reset", self._on_reset)
         steady_timer(self, self.period, self._tick)
         steady_timer(self, 1.0 / p["diagnostics_rate_hz"], self._publish_diag)
@@ -606,7 +607,8 @@ class ExoControllerNode(ControlPart, Node):
     def _tick(self) -> None:
         now = time.monotonic()
         self._control_before(now)
-        result = self.core.step(now, self.master, self.slave, self.estop)
+        # The edge, not the level: a press released before this tick still latches it.
+        result = self.core.step(now, self.master, self.slave, self.estop_input.take_engaged())
         self._control_after(now, result)
         self._publish_command(result, self.get_clock().now().to_msg())
 

@@ -47,6 +47,7 @@ SHARED = {
                  "fault, operator stop) and the driver's motor-side e-stop stop",
     "diagnostics_rate_hz": None,
     "estop.heartbeat_timeout": None,
+    "estop.heartbeat_source": None,
 }
 #: The driver's parameters that mean something else than the controller's of the same name
 #: (ramp after activation, the e-stop's motor-side damping) get this prefix.
@@ -164,7 +165,9 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         stamp = self.get_clock().now()
         before = self.driver.fault
         self._control_before(now)
-        result = cycle.step(now, self.estop, stamp=stamp.nanoseconds * 1e-9)
+        # The edge, not the level: a press released before this cycle still latches it.
+        result = cycle.step(now, self.estop_input.take_engaged(),
+                            stamp=stamp.nanoseconds * 1e-9)
         self._control_after(now, result.tick)
         self._log_new_fault(before)
         msg_stamp = stamp.to_msg()
