@@ -14,7 +14,8 @@ The master leg's frame reads its motors in passive MIT mode (kp = kd = t_ff = 0)
 bus (can0). Check the e-stop and the joint signs with the patient out of the device first.
 
 The e-stop deadman is on (`estop.heartbeat_timeout`, HEARTBEAT_TIMEOUT): can_driver and
-exo_controller treat /estop silence as a press, so `exo_estop --heartbeat` must run and be
+exo_controller treat silence of the heartbeat (a fresh identified message on /estop/sources;
+the anonymous /estop Bool is never one) as a press, so `exo_estop --heartbeat` must run and be
 released before the driver starts (else it stays out of motor mode until released and
 `ros2 service call /can_driver/reset std_srvs/srv/Trigger`).
 
@@ -33,7 +34,8 @@ from launch_ros.substitutions import FindPackageShare
 
 from launch import LaunchDescription
 
-#: s without an /estop message before the driver and the controller treat it as pressed.
+#: s without a heartbeat on /estop/sources before the driver and the controller treat it as
+#: pressed.
 HEARTBEAT_TIMEOUT = 0.5
 #: SCHED_FIFO priority per node (1..98).
 REALTIME_PRIORITY = {"can_driver": 80, "exo_slave": 80, "master_leg": 75, "exo_controller": 70}

@@ -382,7 +382,7 @@ class CanDriverNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
         if self.estop_engaged:
-            self.get_logger().error("activate refused: /estop is engaged")
+            self.get_logger().error(f"activate refused: e-stop {self.estop_input.describe()}")
             return TransitionCallbackReturn.FAILURE
         assert self.driver is not None
         try:
@@ -598,7 +598,9 @@ class CanDriverNode(LifecycleNode):
             return response
         if self.estop_engaged or (driver.fault is not None and driver.fault.name == "ESTOP"):
             response.success = False
-            response.message = "e-stop: release /estop and re-activate the node"
+            response.message = (f"e-stop ({self.estop_input.describe()}): release it (every "
+                                "source: exo_estop --release [--source NAME | --all]) and "
+                                "re-activate the node")
             return response
         try:
             driver.reset()
