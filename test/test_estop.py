@@ -474,20 +474,24 @@ def press_and_release_until_heard(pub, proc: NodeProcess) -> None:
         time.sleep(0.1)
 
 
-def test_a_press_seen_during_the_startup_wait_refuses_the_autostart_for_good(rig):
+@pytest.mark.parametrize(("module", "name"), [("exo_ros.nodes.can_driver", "can_driver"),
+                                          ("exo_ros.nodes.exo_slave", "exo_slave")])
+def test_a_press_seen_during_the_startup_wait_refuses_the_autostart_for_good(rig, module, name):
     """A press and its release while the autostart waits for the e-stop state: the press was
-    seen, so the driver does not start by itself (the issue's log: "E-STOP (pressed) ..." and
+    seen, so the node does not start by itself (the issue's log: "E-STOP (pressed) ..." and
     0.18 s later "active"); ~/reset does start it."""
-    rig.start("-p", "estop.startup_wait_s:=20.0")
-    wait_for(lambda: "waiting up to" in rig.driver.log(), 30, "the e-stop wait", rig.driver)
-    press_and_release_until_heard(rig.probe.publisher("/estop", Bool, STATE_QOS), rig.driver)
-    wait_for(lambda: "autostart refused" in rig.driver.log(), 10, "the refusal", rig.driver)
+    node = rig.start("-p", "estop.startup_wait_s:=20.0", module=module, name=name)
+    wait_for(lambda: "waiting up to" in node.log(), 30, "the e-stop wait", node)
+    press_and_release_until_heard(rig.probe.publisher("/estop", Bool, STATE_QOS), node)
+    wait_for(lambda: "autostart refused" in node.log(), 10, "the refusal", node)
     time.sleep(1.0)
-    assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE) == [], rig.driver.log()
-    assert rig.probe.lifecycle_state("can_driver") == "unconfigured"
-    response = rig.probe.call("/can_driver/reset", Trigger)
+    assert rig.motors.specials(SpecialFrame.ENTER_MOTOR_MODE) == [], node.log()
+    assert rig.probe.lifecycle_state(name) == "unconfigured"
+    response = rig.probe.call(f"/{name}/reset", Trigger)
     assert response.success, response.message
-    rig.wait_active()
+    wait_for(lambda: all(e.motor_mode for e in rig.motors.emus.values()), 10,
+             "both motors in motor mode", node)
+    assert rig.probe.lifecycle_state(name) == "active"
 
 
 def test_a_press_and_release_within_one_controller_tick_latches_the_controller(tmp_path):
