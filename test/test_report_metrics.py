@@ -353,3 +353,30 @@ def test_the_reference_delay_is_half_the_latest_mirror_gait_period():
                 status(3.0, "follow", "1.400"), status(4.0, "mirror_gait", "n/a")]
     t = (np.array([0.5, 1.5, 2.5, 3.5, 4.5]) * 1e9).astype(np.int64)
     assert reference_delay(statuses, t).tolist() == [0, 500_000_000, 700_000_000, 0, 0]
+
+
+def test_the_estop_in_a_bag_is_the_or_of_its_sources_and_names_who_pressed(tmp_path):
+    """A heartbeat source saying "released" at 20 Hz does not clear a one-shot press in the
+    report (as it does not on the nodes): the e-stop stays engaged until the press is released
+    by name, and the event names the source that pressed.
+    """
+    def source(t_ns, name, pressed, sequence, release_all=False):
+        values = {"sequence": str(sequence)}
+        if release_all:
+            values["release_all"] = "true"
+        return ("/estop/sources", t_ns, diagnostic_array(
+            t_ns, [(name, 2 if pressed else 0, "", values)]))
+
+    entries = [source(T0 + i * 50_000_000, "heartbeat", False, i) for i in range(100)]
+    press, release = T0 + 1_010_000_000, T0 + 3_010_000_000  # between two heartbeats
+    entries += [source(press, "oneshot", True, 1), source(release, "oneshot", False, 2)]
+    entries.append(("/master/joint_states", T0, joint_state(T0, ["knee"], [0.1], [0.0])))
+    session = load_session(write_bag(tmp_path / "bag", entries))
+    level = dict(session.estop)
+    assert not level[T0 + 950_000_000]
+    assert all(engaged for t, engaged in session.estop if press <= t < release)
+    assert not level[T0 + 3_050_000_000]  # released by name
+    assert session.estop_presses == [(press, "oneshot")]
+    events = [e for e in compute_metrics(session).events if e.level == "ESTOP"]
+    assert [(round(e.time - (press - session.start_ns) * 1e-9, 6), e.message) for e in events] \
+        == [(0.0, "e-stop engaged (pressed by oneshot)")]

@@ -18,7 +18,13 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, steady_timer
-from exo_ros.safety.estop import ANONYMOUS, EstopSources, Refusal, SourceMessage
+from exo_ros.safety.estop import (
+    ANONYMOUS,
+    EstopSources,
+    Refusal,
+    SourceMessage,
+    source_messages,
+)
 
 #: The anonymous e-stop (std_msgs/Bool) and the identified one (diagnostic_msgs/DiagnosticArray).
 ESTOP_TOPIC = "/estop"
@@ -27,18 +33,7 @@ ESTOP_SOURCES_TOPIC = "/estop/sources"
 
 def source_message(msg: DiagnosticArray) -> list[SourceMessage]:
     """The identified messages an array carries (one per status; normally one)."""
-    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-    out = []
-    for status in msg.status:
-        values = {kv.key: kv.value for kv in status.values}
-        try:
-            sequence: int | None = int(values["sequence"])
-        except (KeyError, ValueError):
-            sequence = None
-        out.append(SourceMessage(
-            source=status.name, pressed=status.level != DiagnosticStatus.OK, stamp=stamp,
-            sequence=sequence, release_all=values.get("release_all", "").lower() == "true"))
-    return out
+    return source_messages(msg)
 
 
 def sources_array(source: str, pressed: bool, sequence: int, stamp_s: float,

@@ -352,8 +352,11 @@ def _joint_of(name: str, joints: Sequence[str]) -> str | None:
 
 
 def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, bool]],
-                  start_ns: int, joints: Sequence[str]) -> list[Event]:
-    """Status transitions into WARN/ERROR/STALE and /estop rising edges, in time order."""
+                  start_ns: int, joints: Sequence[str],
+                  presses: Iterable[tuple[int, str]] = ()) -> list[Event]:
+    """Status transitions into WARN/ERROR/STALE and e-stop rising edges, in time order; an
+    e-stop event names the source whose press engaged it (`presses`: (log_ns, source)).
+    """
     events: list[Event] = []
     last: dict[str, int] = {}
     for st in sorted(statuses, key=lambda s: s.log_ns):
@@ -363,10 +366,13 @@ def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, b
             events.append(Event((st.log_ns - start_ns) * 1e-9, st.name,
                                 LEVEL_NAMES.get(st.level, str(st.level)), st.message,
                                 _joint_of(st.name, joints)))
+    pressers = dict(sorted(presses, reverse=True))  # the first press logged at that time
     engaged = False
     for log_ns, data in sorted(estop):
         if data and not engaged:
-            events.append(Event((log_ns - start_ns) * 1e-9, "/estop", "ESTOP", "e-stop engaged"))
+            who = pressers.get(log_ns)
+            events.append(Event((log_ns - start_ns) * 1e-9, "/estop", "ESTOP",
+                                "e-stop engaged" + (f" (pressed by {who})" if who else "")))
         engaged = data
     events.sort(key=lambda e: e.time)
     return events
@@ -632,7 +638,8 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
     joints = session.joints
     limit_map = dict(limits) if limits is not None else dict(session.limits or {})
     limits_source = "given" if limits is not None else session.limits_source
-    events = detect_events(session.statuses, session.estop, session.start_ns, joints)
+    events = detect_events(session.statuses, session.estop, session.start_ns, joints,
+                           session.estop_presses)
     repetitions = session_repetitions(session)
     bounds = [(session.start_ns + round(r.start * 1e9), session.start_ns + round(r.end * 1e9))
               for r in repetitions]

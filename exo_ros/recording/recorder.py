@@ -33,7 +33,7 @@ from exo_ros.recording.schemas import SESSION_TOPICS, definition
 #: Deep enough for 2 s of a 500 Hz topic should the executor stall.
 RECORD_DEPTH = 1000
 #: Topics whose publishers are transient-local by design (ESTOP_QOS).
-LATCHED_TOPICS = ("/estop",)
+LATCHED_TOPICS = ("/estop", "/estop/sources")
 
 
 def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:

@@ -26,6 +26,7 @@ SESSION_TOPICS: dict[str, str] = {
     "/sim/patient_effort": "sensor_msgs/msg/JointState",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/estop": "std_msgs/msg/Bool",
+    "/estop/sources": "diagnostic_msgs/msg/DiagnosticArray",
 }
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from exo_ros.errors import ExoError
 from exo_ros.recording.metadata import read_metadata
+from exo_ros.safety.estop import ANONYMOUS, EstopSources, source_messages
 
 MASTER, SLAVE, COMMANDS, SIM = (
     "/master/joint_states", "/slave/joint_states", "/slave/joint_commands", "/sim/joint_states")
@@ -24,7 +25,7 @@ MASTER, SLAVE, COMMANDS, SIM = (
 #: slave state's stamp), and the simulated patient's true torque (ground truth, sim_plant).
 PATIENT_EFFORT, SIM_PATIENT_EFFORT = "/slave/patient_effort", "/sim/patient_effort"
 JOINT_TOPICS = (MASTER, SLAVE, COMMANDS, SIM, PATIENT_EFFORT, SIM_PATIENT_EFFORT)
-DIAGNOSTICS, ESTOP = "/diagnostics", "/estop"
+DIAGNOSTICS, ESTOP, ESTOP_SOURCES = "/diagnostics", "/estop", "/estop/sources"
 JOINTS = ("knee", "ankle")
 PATIENT_FILE = "patient.yaml"
 
@@ -70,7 +71,11 @@ class SessionData:
     end_ns: int
     series: dict[str, dict[str, JointSeries]] = field(default_factory=dict)
     statuses: list[StatusSample] = field(default_factory=list)
+    #: The e-stop's combined level after each /estop or /estop/sources message (the OR of its
+    #: sources, as the nodes combine them: `exo_ros.safety.estop`).
     estop: list[tuple[int, bool]] = field(default_factory=list)
+    #: Who pressed: (log_ns, source id) at each press edge of a source.
+    estop_presses: list[tuple[int, str]] = field(default_factory=list)
     limits: dict[str, float] | None = None
     limits_source: str = "none"
     patient_id: str | None = None
@@ -201,6 +206,35 @@ def _patient_text(bag_dir: Path, info: Mapping[str, Any] | None) -> tuple[str, s
     return None
 
 
+class _EstopLevel:
+    """The e-stop's level through a bag: its sources combined by the nodes' own core.
+
+    Each identified message is taken at its own stamp (it was fresh when sent; freshness and
+    replay are the nodes' concern, not the recording's), in the order the bag logged them.
+    """
+
+    def __init__(self) -> None:
+        self._sources = EstopSources()
+        self.levels: list[tuple[int, bool]] = []
+        self.presses: list[tuple[int, str]] = []
+
+    def anonymous(self, log_ns: int, pressed: bool) -> None:
+        count = self._sources.press_count
+        self._sources.anonymous(pressed, log_ns * 1e-9)
+        self._note(log_ns, count, ANONYMOUS)
+
+    def identified(self, log_ns: int, array: Any) -> None:
+        for message in source_messages(array):
+            count = self._sources.press_count
+            self._sources.identified(message, log_ns * 1e-9, message.stamp)
+            self._note(log_ns, count, message.source)
+
+    def _note(self, log_ns: int, count_before: int, source: str) -> None:
+        if self._sources.press_count != count_before:
+            self.presses.append((log_ns, source))
+        self.levels.append((log_ns, self._sources.engaged))
+
+
 def load_session(bag: str | Path) -> SessionData:
     """Read a bag directory (or a single .mcap/.db3 file) with rosbags' AnyReader."""
     from rosbags.highlevel import AnyReader, AnyReaderError
@@ -213,13 +247,13 @@ def load_session(bag: str | Path) -> SessionData:
     bag_dir = bag if bag.is_dir() else bag.parent
     builders = {t: _SeriesBuilder() for t in JOINT_TOPICS}
     statuses: list[StatusSample] = []
-    estop: list[tuple[int, bool]] = []
+    estop = _EstopLevel()
     counts: dict[str, int] = {}
     try:
         with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             start, end = reader.start_time, reader.end_time
             wanted = [c for c in reader.connections
-                      if c.topic in builders or c.topic in (DIAGNOSTICS, ESTOP)]
+                      if c.topic in builders or c.topic in (DIAGNOSTICS, ESTOP, ESTOP_SOURCES)]
             for conn, log_ns, raw in reader.messages(connections=wanted):
                 counts[conn.topic] = counts.get(conn.topic, 0) + 1
                 msg = reader.deserialize(raw, conn.msgtype)
@@ -236,7 +270,10 @@ def load_session(bag: str | Path) -> SessionData:
                             log_ns, st.name, int(level), st.message,
                             tuple((kv.key, kv.value) for kv in st.values)))
                 elif conn.topic == ESTOP and conn.msgtype == "std_msgs/msg/Bool":
-                    estop.append((log_ns, bool(msg.data)))
+                    estop.anonymous(log_ns, bool(msg.data))
+                elif conn.topic == ESTOP_SOURCES and \
+                        conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+                    estop.identified(log_ns, msg)
     except (AnyReaderError, ReaderError) as exc:
         hint = ""
         if "magic" in str(exc).lower() or "footer" in str(exc).lower():
@@ -247,7 +284,8 @@ def load_session(bag: str | Path) -> SessionData:
     session = SessionData(source=str(bag), start_ns=int(start) if counts else 0,
                           end_ns=int(end) if counts else 0,
                           series={t: b.build() for t, b in builders.items() if b.cols},
-                          statuses=statuses, estop=estop, topic_counts=counts)
+                          statuses=statuses, estop=estop.levels,
+                          estop_presses=estop.presses, topic_counts=counts)
     info = read_metadata(bag_dir)
     patient = _patient_text(bag_dir, info)
     if patient is not None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 #: The source id of the anonymous std_msgs/Bool /estop.
 ANONYMOUS = "anonymous"
@@ -252,5 +253,26 @@ class EstopSources:
         return rows
 
 
+def source_messages(array: Any) -> list[SourceMessage]:
+    """The identified messages a diagnostic_msgs/DiagnosticArray carries (one per status,
+    normally one), from rclpy's message or a bag reader's: the wire format of /estop/sources
+    (exo_ros.nodes.estop_input). Any level but OK counts as pressed.
+    """
+    stamp = array.header.stamp.sec + array.header.stamp.nanosec * 1e-9
+    out = []
+    for status in array.status:
+        values = {kv.key: kv.value for kv in status.values}
+        try:
+            sequence: int | None = int(values["sequence"])
+        except (KeyError, ValueError):
+            sequence = None
+        level = status.level if isinstance(status.level, int) else int.from_bytes(
+            bytes(status.level), "little")
+        out.append(SourceMessage(
+            source=status.name, pressed=level != 0, stamp=stamp, sequence=sequence,
+            release_all=values.get("release_all", "").lower() == "true"))
+    return out
+
+
 __all__ = ["ANONYMOUS", "MIN_FRESHNESS", "EstopSources", "Refusal", "SourceMessage",
-           "SourceState", "Verdict"]
+           "SourceState", "Verdict", "source_messages"]
