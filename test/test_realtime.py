@@ -85,8 +85,11 @@ def test_priority_notes_say_what_the_kernel_does_to_it(restore, tmp_path, monkey
     monkeypatch.setattr(realtime, "RT_PERIOD_PATH", str(tmp_path / "missing"))
     note = realtime.rt_throttling_note()
     assert "RT throttling is on" in note and "95 %" in note
+    # The advice keeps the kernel's guard against a runaway real-time thread (issue 17).
+    assert "=-1" not in note and "never -1" in note and "cpu.rt_runtime_us" in note
     runtime.write_text("-1\n")
-    assert realtime.rt_throttling_note() == ""
+    note = realtime.rt_throttling_note()
+    assert note.startswith("RT throttling is off (kernel.sched_rt_runtime_us = -1): a runaway")
     assert realtime.preempt_rt_note("#1 SMP PREEMPT_RT Thu Dec 17") == ""
     note = realtime.preempt_rt_note("#1 SMP PREEMPT_DYNAMIC")
     assert note.startswith("not a PREEMPT_RT kernel (uname -v: #1 SMP PREEMPT_DYNAMIC)")

@@ -84,15 +84,28 @@ def _read_int(path: str) -> int | None:
         return None
 
 
+#: What to do when the real-time share is too small, keeping the kernel's guard: a larger
+#: share below the period (never -1, which lets a runaway SCHED_FIFO thread own a CPU for good,
+#: the watchdogs' and the safe stop's threads included), or a cgroup of its own.
+RT_SHARE_ADVICE = ("if the nodes need more, raise the share but keep it below the period (e.g. "
+                   "sysctl -w kernel.sched_rt_runtime_us=980000) or give them a cgroup with "
+                   "cpu.rt_runtime_us; never -1, which removes the guard against a runaway "
+                   "real-time thread")
+
+
 def rt_throttling_note() -> str:
-    """Empty when RT throttling is off, else what it does to a SCHED_FIFO loop."""
+    """What RT throttling does to a SCHED_FIFO loop; a warning when the guard is off."""
     runtime = _read_int(RT_RUNTIME_PATH)
-    if runtime is None or runtime < 0:
+    if runtime is None:
         return ""
+    if runtime < 0:
+        return ("RT throttling is off (kernel.sched_rt_runtime_us = -1): a runaway SCHED_FIFO "
+                "thread can hold a CPU for good, starving every other thread on it; restore a "
+                "share below the period (default 950000 of 1000000 µs)")
     period = _read_int(RT_PERIOD_PATH) or 1_000_000
     return (f"RT throttling is on: kernel.sched_rt_runtime_us = {runtime} of {period} µs, so "
             f"SCHED_FIFO threads may use at most {100 * runtime / period:g} % of each "
-            f"{period / 1e6:g} s; -1 (sysctl -w kernel.sched_rt_runtime_us=-1) lifts it")
+            f"{period / 1e6:g} s; {RT_SHARE_ADVICE}")
 
 
 def preempt_rt_note(version: str | None = None) -> str:
