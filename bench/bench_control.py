@@ -118,7 +118,7 @@ MASTER_DELAY_S = 5.0
 #: longer than command_timeout zeroes the torque, after which the passive foot leaves its range
 #: of motion within ~0.1 s (RANGE, latched). Stalls over the production 20 / 50 ms are counted
 #: instead (``over_20ms``, ``over_50ms``).
-DRIVER_PARAMS = {"ramp_time": 0.0, "reply_timeout": 1.0, "command_timeout": 1.0}
+DRIVER_PARAMS = {"ramp_time": 0.05, "reply_timeout": 1.0, "command_timeout": 1.0}
 #: Likewise the controller: slave data older than state_timeout (node default 50 ms) zeroes the
 #: torque and restarts the 1 s ramp, during which the passive foot leaves its range of motion
 #: (RANGE, latched). At the bound's maximum here; stalls over 50 ms are counted (over_50ms).
@@ -134,8 +134,9 @@ INSTRUMENT_NICE = -20
 
 
 def driver_params(watchdogs: str) -> dict[str, float]:
-    """can_driver's overrides: no driver ramp always; the relaxed timeouts unless production."""
-    return {"ramp_time": 0.0} if watchdogs == "production" else dict(DRIVER_PARAMS)
+    """can_driver's overrides: the shortest driver ramp (0 is refused) always; the relaxed
+    timeouts unless production."""
+    return {"ramp_time": 0.05} if watchdogs == "production" else dict(DRIVER_PARAMS)
 
 
 def controller_params(watchdogs: str) -> dict[str, float]:

@@ -20,6 +20,14 @@
 # (AK70-10 on v3): p_max (rad), v_max (rad/s), t_max (N·m), symmetric (±value), from the motor's
 # manual; they always win. V3 only: v3_speed_unit "deg_s10" (default) or "erpm10": confirm at
 # bring-up against the derivative of the position.
+#
+# position_min/max (required per motor): the frame's mechanical range at the joint, rad. The
+# zero offset must keep all of it inside the MIT frame's position field (±p_max at the motor),
+# or the device file (and a calibration record) is refused: impedance targets there clamp.
+#
+# Homing: `exo_can zero --exoskeleton lab/exoskeleton.yaml` records the zeros beside the lab's
+# copy (lab/exoskeleton.calibration.yaml). Once homed, add   calibration: "required"   under
+# ros__parameters: a missing record is then an error at start, not the zero_offsets below.
 /**:
   ros__parameters:
     bus:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from exo_ros.canbus.homing import write_text_atomically
+from exo_ros.canbus.joint_map import position_field_problem
 from exo_ros.patient import ConfigError, read_yaml
 
 if TYPE_CHECKING:
@@ -40,6 +41,7 @@ __all__ = [
     "METHODS",
     "ZeroRecord",
     "apply_calibration",
+    "calibrate",
     "calibration_path_for",
     "read_calibration",
     "write_zero_record",
@@ -133,6 +135,34 @@ def write_zero_record(path: str | Path, record: ZeroRecord) -> None:
     write_text_atomically(path, text)
 
 
+def calibrate(device: Device, device_file: str | Path | None,
+              explicit: str | Path | None = None) -> Device:
+    """The device with its homing record applied: ``explicit`` (must exist), else the file
+    beside ``device_file`` when it exists. A device file that says ``calibration: required``
+    (its zeros were homed) without a record is a ConfigError: its own zero_offsets are not the
+    homing, and a leg driven from a wrong zero is pushed against its stops.
+    """
+    if explicit:
+        cal = Path(explicit)
+        if not cal.exists():
+            raise ConfigError(f"{cal}: calibration file not found (calibration_file)")
+    elif device_file:
+        cal = calibration_path_for(device_file)
+        if not cal.exists():
+            if device.calibration_required:
+                raise ConfigError(
+                    f"{device.source}: calibration: required, but {cal} is missing: home the "
+                    "motors (exo_can zero --exoskeleton FILE) or restore the record")
+            return device
+    elif device.calibration_required:
+        raise ConfigError(f"{device.source}: calibration: required, but no calibration file is "
+                          "known: pass exoskeleton_file:= (the record beside it) or "
+                          "calibration_file:=")
+    else:
+        return device
+    return apply_calibration(device, read_calibration(cal), str(cal))
+
+
 def apply_calibration(device: Device, records: Mapping[str, ZeroRecord], source: str) -> Device:
     """The device with each recorded joint's ``zero_offset``; ConfigError when a record does
     not belong to the device file's motor for that joint (id or model) or cannot be encoded.
@@ -152,4 +182,7 @@ def apply_calibration(device: Device, records: Mapping[str, ZeroRecord], source:
             raise ConfigError(f"{source}: calibration.{joint}.zero_offset: {rec.zero_offset:g} "
                               f"outside the position field {m.spec.p_min:g}..{m.spec.p_max:g}")
         motors[joint] = dataclasses.replace(m, zero_offset=rec.zero_offset)
+        problem = position_field_problem(motors[joint])
+        if problem:
+            raise ConfigError(f"{source}: calibration.{joint}.zero_offset: {problem}")
     return dataclasses.replace(device, motors=motors, calibration=source)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from exo_ros.canbus.errors import CanbusError
-from exo_ros.canbus.joint_map import JointMotorMap
+from exo_ros.canbus.joint_map import JointMotorMap, position_field_problem
 from exo_ros.canbus.protocol import VALID_PROTOCOLS
 from exo_ros.canbus.specs import FIRMWARE_SPECS, FIRMWARES, V3_SPEED_UNITS, VALID_MODELS, motor_spec
 from exo_ros.model.joint_space import JOINT_NAMES
@@ -43,6 +43,9 @@ class Device:
     source: str = "<parameters>"
     #: The calibration file whose zero offsets were applied (exo_ros.calibration), if any.
     calibration: str | None = None
+    #: The device file says its zeros were homed (`calibration: required`): a missing
+    #: calibration file is then an error, never a silent fall-back to the file's zero_offset.
+    calibration_required: bool = False
 
     def torque_limits(self) -> dict[str, float]:
         """Joint torque the device can deliver per joint (N·m): for patient validation."""
@@ -57,6 +60,8 @@ class Device:
             "protocol": self.protocol,
             "joints": list(self.joints),
         }
+        if self.calibration_required:
+            out["calibration"] = "required"
         for joint, m in self.motors.items():
             p = f"motors.{joint}."
             out.update({
@@ -80,6 +85,9 @@ class Device:
 MOTOR_FIELDS = ("can_id", "model", "firmware", "direction", "zero_offset", "joint_gear",
                 "torque_scale", "torque_limit", "temperature_offset_c", "temperature",
                 "position_min", "position_max", "p_max", "v_max", "t_max", "v3_speed_unit")
+#: `calibration` (top level): "optional" (default: the record beside the device file is applied
+#: when it exists) or "required" (the zeros were homed with `exo_can zero`: no record = error).
+CALIBRATION_CHOICES = ("optional", "required")
 #: `motors.<joint>.temperature`: "reported" (default: the replies must carry it) or "none"
 #: (6-byte replies accepted knowingly, without over-temperature protection).
 TEMPERATURE_CHOICES = ("reported", "none")
@@ -180,10 +188,15 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
             raise ConfigError(f"{source}: {p}torque_limit: must be positive")
         zero = float(_number(source, p + "zero_offset", get(p + "zero_offset", 0.0),
                              spec.p_min, spec.p_max))
-        # The frame's mechanical range (optional): within one turn of the joint either way.
+        # The frame's mechanical range (required: no silent ±inf): within one turn either way.
+        for key in ("position_min", "position_max"):
+            if p + key not in params:
+                raise ConfigError(
+                    f"{source}: {p}{key}: missing: give the frame's mechanical range at the "
+                    "joint in rad (e.g. position_min: -0.1745, position_max: 2.7925); a reading "
+                    "outside it at start-up is refused, and the driver cuts torque past it")
         lo, hi = (float(_number(source, p + key, params[p + key], -2 * math.pi, 2 * math.pi))
-                  if p + key in params else default
-                  for key, default in (("position_min", -math.inf), ("position_max", math.inf)))
+                  for key in ("position_min", "position_max"))
         if not lo < hi:
             raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
                               f"position_max {hi:g}")
@@ -199,10 +212,18 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
                                           temperature_reported=temperature == "reported")
         except (ValueError, TypeError, CanbusError) as exc:
             raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
+        problem = position_field_problem(motors[joint])
+        if problem:
+            raise ConfigError(f"{source}: {p}zero_offset: {problem}")
     ids = [m.can_id for m in motors.values()]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{source}: motors: CAN ids must be distinct, got {ids}")
-    return Device(BusConfig(interface, channel, bitrate), protocol, joints, motors, source)
+    calibration = get("calibration", "optional")
+    if calibration not in CALIBRATION_CHOICES:
+        raise ConfigError(f"{source}: calibration: {calibration!r} is not one of "
+                          f"{', '.join(CALIBRATION_CHOICES)}")
+    return Device(BusConfig(interface, channel, bitrate), protocol, joints, motors, source,
+                  calibration_required=calibration == "required")
 
 
 def load_device_file(path: str | Path, calibration: str | Path | None = None) -> Device:
@@ -211,17 +232,13 @@ def load_device_file(path: str | Path, calibration: str | Path | None = None) ->
     The calibration (the zeros written by `exo_can zero`) is ``calibration`` or, by default,
     ``<device>.calibration.yaml`` beside the device file; its ``zero_offset`` replaces the
     device file's (see exo_ros.calibration for the precedence). An explicit ``calibration``
-    path that does not exist is an error; a missing default file is not.
+    path that does not exist is an error; a missing default file is one only when the device
+    file says ``calibration: required``.
     """
-    from exo_ros.calibration import apply_calibration, calibration_path_for, read_calibration
+    from exo_ros.calibration import calibrate
 
     device = validate_device(read_parameters_file(path), str(path))
-    cal = Path(calibration) if calibration is not None else calibration_path_for(path)
-    if not cal.exists():
-        if calibration is not None:
-            raise ConfigError(f"{cal}: calibration file not found")
-        return device
-    return apply_calibration(device, read_calibration(cal), str(cal))
+    return calibrate(device, path, calibration)
 
 
 def session_firmware(device: Device, firmware: str) -> tuple[dict[str, Any], list[str]]:

@@ -133,6 +133,59 @@ def test_a_record_of_another_motor_is_refused(device_file):
         load_device_file(device_file)
 
 
+def _require_calibration(device_file):
+    text = device_file.read_text().replace("    protocol: \"ak_mit\"",
+                                           "    protocol: \"ak_mit\"\n    calibration: required")
+    assert "calibration: required" in text
+    device_file.write_text(text)
+
+
+def test_a_device_file_that_says_it_was_homed_needs_its_record(device_file):
+    """`calibration: required` and no record beside it: an error naming both, not the file's
+    own zero_offsets (issue 17); with the record, it is applied."""
+    _require_calibration(device_file)
+    cal = calibration_path_for(device_file)
+    with pytest.raises(ConfigError) as info:
+        load_device_file(device_file)
+    assert str(info.value) == (
+        f"{device_file}: calibration: required, but {cal} is missing: home the motors "
+        "(exo_can zero --exoskeleton FILE) or restore the record")
+    write_zero_record(cal, ZeroRecord("knee", 1, "AK70-10", 0.1))
+    device = load_device_file(device_file)
+    assert device.calibration_required and device.motors["knee"].zero_offset == 0.1
+    assert device.to_parameters()["calibration"] == "required"
+
+
+def test_a_record_whose_zero_puts_the_range_outside_the_position_field_is_refused(device_file):
+    """`exo_can zero --no-set-zero` records the motor's reading, anywhere in ±12.5 rad: near
+    the field's end the frame's range (here up to 160°) cannot be commanded (issue 17)."""
+    write_zero_record(calibration_path_for(device_file),
+                      ZeroRecord("knee", 1, "AK70-10", 11.0, method="host"))
+    with pytest.raises(ConfigError) as info:
+        load_device_file(device_file)
+    assert "calibration.knee.zero_offset: 11 rad puts knee's range -10.0°..160.0°" in str(
+        info.value)
+    assert "outside the MIT frame's position field -12.5..12.5 rad" in str(info.value)
+
+
+@pytest.mark.netns
+@pytest.mark.ros
+@needs_netns
+def test_can_driver_refuses_a_homed_device_file_without_its_record(device_file, tmp_path):
+    """From outside: can_driver started on a lab device file that says it was homed, with the
+    record gone, stops at start with one line (exit 2) before it opens the bus."""
+    from rosproc import NodeProcess
+
+    _require_calibration(device_file)
+    proc = NodeProcess("exo_ros.nodes.can_driver", [
+        "-p", f"exoskeleton_file:={device_file}", "-p", "bus.interface:=virtual"],
+        fresh_domain(), tmp_path)
+    assert proc.proc.wait(60) == 2
+    log = proc.log()
+    assert f"calibration: required, but {calibration_path_for(device_file)} is missing" in log
+    assert "Traceback" not in log
+
+
 @pytest.mark.parametrize(("text", "match"), [
     ("calibration: [1]\n", "calibration:"),
     ("calibration:\n  knee: {can_id: 1, model: AK70-10}\n", "zero_offset: missing"),

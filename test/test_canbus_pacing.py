@@ -108,9 +108,10 @@ def test_can_driver_writes_an_arriving_command_before_its_next_cycle():
     motors = EmulatedMotors(channel, {m.can_id: m.spec for m in maps.values()})
     clock = FakeClock()
     driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
-                         config=DriverConfig(ramp_time=0.0), clock=clock)
+                         config=DriverConfig(ramp_time=0.05), clock=clock)
     try:
         driver.enable()
+        clock.advance(0.1)  # past the ramp
         assert driver.state is DriverState.ENABLED
         # a long period: the second command below is "early" however slow this host is
         node = types.SimpleNamespace(driver=driver, _pacer=WritePacer(10.0),

@@ -36,12 +36,36 @@ def test_round_trip_through_parameters(params):
     assert again.motors == device.motors and again.bus == device.bus
 
 
-def test_mechanical_range_is_optional(params):
-    for key in [k for k in params if k.endswith(("position_min", "position_max"))]:
-        del params[key]
-    device = validate_device(params, "x.yaml")
-    assert device.motors["knee"].position_range == (-math.inf, math.inf)
-    assert "motors.knee.position_min" not in device.to_parameters()
+@pytest.mark.parametrize("key", ["motors.knee.position_min", "motors.ankle.position_max"])
+def test_mechanical_range_is_required(params, key):
+    """No silent ±inf: without the frame's range neither the start-up check nor the driver's
+    hard-range cut has anything to check against (issue 17)."""
+    del params[key]
+    with pytest.raises(ConfigError) as info:
+        validate_device(params, "x.yaml")
+    assert str(info.value).startswith(f"x.yaml: {key}: missing: give the frame's mechanical")
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("offset", "direction", "ok"), [
+    (0.0, 1, True), (9.7, 1, True), (-9.7, -1, True),
+    # 11 rad + 160° = 13.8 rad, past the AK70-10's +12.5 rad field: the top of the range
+    # cannot be commanded (the codec clamps p_des to 12.5 rad).
+    (11.0, 1, False), (-11.0, -1, False), (-12.4, 1, False),
+])
+def test_zero_offset_that_puts_the_range_outside_the_position_field_is_refused(
+        params, offset, direction, ok):
+    params["motors.knee.zero_offset"] = offset
+    params["motors.knee.direction"] = direction
+    if ok:
+        validate_device(params, "x.yaml")
+        return
+    with pytest.raises(ConfigError) as info:
+        validate_device(params, "x.yaml")
+    text = str(info.value)
+    assert text.startswith(f"x.yaml: motors.knee.zero_offset: {offset:g} rad puts knee's range "
+                           "-10.0°..160.0° at motor positions")
+    assert "outside the MIT frame's position field -12.5..12.5 rad (AK70-10)" in text
 
 
 def test_temperature_none_must_be_explicit(params):

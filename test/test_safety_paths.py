@@ -204,7 +204,8 @@ def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, 
     ("reply_timeout", [1e-4, 2.0], [0.0, -0.01, 2.01, math.nan, math.inf]),
     ("command_timeout", [1e-4, 2.0], [0.0, 2.01, math.nan, math.inf]),
     ("startup_timeout", [1e-4, 2.0], [0.0, 2.01, math.nan, math.inf]),
-    ("ramp_time", [0.0, 10.0], [-0.01, 10.01, math.nan, math.inf]),
+    # 0 would step the torque on at every enable (issue 17): refused.
+    ("ramp_time", [0.05, 10.0], [0.0, 0.049, -0.01, 10.01, math.nan, math.inf]),
     ("stop_time", [1e-3, 5.0], [0.0, 5.01, math.nan, math.inf]),
     ("stop_torque_floor", [0.0, 5.0], [-0.01, 5.01, math.nan, math.inf]),
     # The gravity support must fade before the stop ends (stop_time 3 s by default).

@@ -60,6 +60,8 @@ STOP_REST_TIME = 0.3
 STOP_MIN_TIME = 0.5
 #: Cycles an exit-motor-mode lost to a send error is resent before the driver gives up.
 EXIT_RETRIES = 50
+#: Shortest torque ramp after an enable or a command gap (s): 0 would step the torque on.
+MIN_RAMP_TIME = 0.05
 
 
 class DriverState(enum.Enum):
@@ -180,8 +182,9 @@ class DriverConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 2.0):
                 raise ValueError(f"{name}={value} must be in (0, 2] s")
-        if not (math.isfinite(self.ramp_time) and 0.0 <= self.ramp_time <= 10.0):
-            raise ValueError(f"ramp_time={self.ramp_time} must be in [0, 10] s")
+        if not (math.isfinite(self.ramp_time) and MIN_RAMP_TIME <= self.ramp_time <= 10.0):
+            raise ValueError(f"ramp_time={self.ramp_time} must be in [{MIN_RAMP_TIME:g}, 10] s: "
+                             "0 would step the torque on at every enable")
         for name, (lo, hi) in (("temperature_soft_c", (20.0, 120.0)),
                                ("temperature_hard_c", (25.0, 130.0))):
             value = getattr(self, name)
@@ -736,8 +739,6 @@ class MotorDriver:
         """0 → 1 over `ramp_time` after enable and after every command gap (smooth cosine), so
         that neither enabling nor fresh commands after a gap ever step the torque.
         """
-        if self.config.ramp_time <= 0.0:
-            return 1.0
         x = (now - self._enabled_at) / self.config.ramp_time
         if x >= 1.0:
             return 1.0

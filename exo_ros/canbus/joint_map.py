@@ -28,7 +28,9 @@ __all__ = [
     "MotorReading",
     "clamp_effort",
     "joint_to_motor_command",
+    "motor_position_span",
     "motor_to_joint_state",
+    "position_field_problem",
 ]
 
 
@@ -170,3 +172,35 @@ def motor_to_joint_state(
         d * reading.velocity / g,
         d * g * joint_map.torque_scale * reading.torque,
     )
+
+
+def motor_position_span(joint_map: JointMotorMap, lo: float, hi: float) -> tuple[float, float]:
+    """Motor positions (rad, sorted) of the joint range ``lo``..``hi``: the zero offset,
+    direction and gearing applied, as a command's p_des is.
+    """
+    a = joint_map.zero_offset + joint_map.direction * joint_map.joint_gear * lo
+    b = joint_map.zero_offset + joint_map.direction * joint_map.joint_gear * hi
+    return (min(a, b), max(a, b))
+
+
+def position_field_problem(joint_map: JointMotorMap,
+                           joint_range: tuple[float, float] | None = None) -> str:
+    """Why part of ``joint_range`` (default: the frame's position_range) cannot be expressed
+    in the MIT frame's position field, "" when it can (or the range is unbounded).
+
+    A motor-side impedance target outside the field is clamped by the codec to its end, and
+    the motor's spring then pulls toward a pose nobody commanded; the unwrapped reading also
+    depends on no wrap inside the range.
+    """
+    lo, hi = joint_range if joint_range is not None else joint_map.position_range
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return ""
+    spec = joint_map.spec
+    m_lo, m_hi = motor_position_span(joint_map, lo, hi)
+    if spec.p_min <= m_lo and m_hi <= spec.p_max:
+        return ""
+    return (f"{joint_map.zero_offset:g} rad puts {joint_map.joint}'s range "
+            f"{math.degrees(lo):.1f}°..{math.degrees(hi):.1f}° at motor positions "
+            f"{m_lo:.3f}..{m_hi:.3f} rad, outside the MIT frame's position field "
+            f"{spec.p_min:g}..{spec.p_max:g} rad ({spec.model}): the motor cannot be commanded "
+            "there. Home it nearer mid-field (exo_can zero, which sets the motor's own zero)")

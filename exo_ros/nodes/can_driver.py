@@ -36,6 +36,7 @@ from std_srvs.srv import Trigger
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.driver import (
     DEFAULT_STOP_DAMPING,
+    MIN_RAMP_TIME,
     DriverConfig,
     DriverFault,
     DriverState,
@@ -99,8 +100,9 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (0.002, 1.0), read_only=True),
         ParamSpec("startup_timeout", 0.5, "s to wait for each motor at configure/activate",
                   (0.05, 2.0), read_only=True),
-        ParamSpec("ramp_time", 0.5, "s to ramp torque in after every activation",
-                  (0.0, 5.0), read_only=True),
+        ParamSpec("ramp_time", 0.5, "s to ramp torque in after every activation and every "
+                  "command gap; 0 is refused (it would step the torque on)",
+                  (MIN_RAMP_TIME, 5.0), read_only=True),
         ParamSpec("temperature_soft_c", 60.0, "°C where torque derating starts",
                   (20.0, 120.0), read_only=True),
         ParamSpec("temperature_hard_c", 80.0, "°C where the driver faults",

@@ -193,14 +193,17 @@ class DeclaredParameters:
 
 
 def _declare_tree(node: Node, prefix: str) -> dict[str, Any]:
-    """Values of every override under `prefix` (from --params-file), declared read-only."""
+    """Values of every override under `prefix` (a tree when it ends in ".", else that one
+    name: "calibration" is not "calibration_file"), declared read-only.
+    """
     out: dict[str, Any] = {}
     for name, param in node._parameter_overrides.items():
-        if name.startswith(prefix) and not node.has_parameter(name):
+        under = name.startswith(prefix) if prefix.endswith(".") else name == prefix
+        if under and not node.has_parameter(name):
             descriptor = ParameterDescriptor(name=name, read_only=True,
                                              description="from the patient/device file")
             out[name] = node.declare_parameter(name, param.value, descriptor).value
-        elif name.startswith(prefix):
+        elif under:
             out[name] = node.get_parameter(name).value
     return out
 
@@ -256,7 +259,7 @@ def declare_device(node: Node) -> Device:
             read_only=True)).value
     base = (load_device_file(path) if path else None)
     params: dict[str, Any] = {}
-    for prefix in ("motors.", "protocol", "joints"):
+    for prefix in ("motors.", "protocol", "joints", "calibration"):
         params.update(_declare_tree(node, prefix))
     if base is None and not any(k.startswith("motors.") for k in params):
         base = load_device_file(config_path("exoskeleton.yaml"))
@@ -285,26 +288,15 @@ def _calibrated(node: Node, device: Device, device_file: str) -> Device:
     `exoskeleton_file` when it exists. Its zero offsets win over the device parameters, which a
     launch file passes from the same device file (precedence: exo_ros/calibration.py).
     """
-    from pathlib import Path
-
-    from exo_ros.calibration import apply_calibration, calibration_path_for, read_calibration
+    from exo_ros.calibration import calibrate
 
     explicit = node.declare_parameter(
         "calibration_file", "", ParameterDescriptor(
             description="homing record written by exo_can zero; default: "
-                        "<exoskeleton_file>.calibration.yaml beside it, when present",
+                        "<exoskeleton_file>.calibration.yaml beside it, when present (required "
+                        "when the device file says calibration: required)",
             read_only=True)).value
-    if explicit:
-        cal = Path(explicit)
-        if not cal.exists():
-            raise ConfigError(f"{cal}: calibration file not found (calibration_file)")
-    elif device_file:
-        cal = calibration_path_for(device_file)
-        if not cal.exists():
-            return device
-    else:
-        return device
-    return apply_calibration(device, read_calibration(cal), str(cal))
+    return calibrate(device, device_file, explicit)
 
 
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
