@@ -373,7 +373,7 @@ def test_motor_error_codes() -> None:
 
 
 @pytest.mark.parametrize(("code", "severity"), [
-    (None, Severity.OK), (0, Severity.OK), (1, Severity.WARNING), (2, Severity.FATAL),
+    (None, Severity.OK), (0, Severity.OK), (1, Severity.FATAL), (2, Severity.FATAL),
     (3, Severity.FATAL), (4, Severity.NONFATAL), (5, Severity.FATAL), (6, Severity.FATAL),
     (7, Severity.FATAL), (255, Severity.FATAL), (-1, Severity.FATAL),
 ])
@@ -387,7 +387,7 @@ def test_error_severity_table(code: int | None, severity: Severity) -> None:
 def test_severity_is_ordered() -> None:
     """max() over motors gives the worst condition."""
     assert Severity.OK < Severity.WARNING < Severity.NONFATAL < Severity.FATAL
-    assert max(error_severity(c) for c in (0, 1, 4)) is Severity.NONFATAL
+    assert max(error_severity(c) for c in (0, 4)) is Severity.NONFATAL
 
 
 def test_motor_fault_carries_id_and_code() -> None:

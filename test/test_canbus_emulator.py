@@ -183,7 +183,8 @@ def test_freeze_encoder(enabled: AkMotorEmulator) -> None:
 
 
 def test_temperature_override_and_over_temperature_flag(enabled: AkMotorEmulator) -> None:
-    """Above the limit the reply carries error 1; it is a warning, so torque stays on."""
+    """Above the limit the reply carries error 1; the emulated motor keeps its output: the
+    host's latched fault stops it (test_driver_safety.py)."""
     enabled.temperature_override_c = 70.0
     r = decode_reply(enabled.handle(_cmd(t=2.0), 0.0) or b"", AK80_9)
     assert (r.temperature_c, r.error) == (70.0, MotorError.NONE)
@@ -249,7 +250,8 @@ def test_fatal_error_reported_and_torque_off(enabled: AkMotorEmulator, code: int
 
 @pytest.mark.parametrize("code", [1, 4])
 def test_non_fatal_error_keeps_torque(enabled: AkMotorEmulator, code: int) -> None:
-    """Warning/non-fatal codes are reported; stopping is the host's decision."""
+    """Over-temperature and under-voltage codes are reported; stopping is the host's
+    decision (both latch a fault there)."""
     enabled.handle(_cmd(t=5.0), 0.0)
     enabled.error_code = code
     r = decode_reply(enabled.handle(ENTER, 0.0) or b"", AK80_9)

@@ -199,9 +199,9 @@ def test_reply_round_trip_within_half_an_lsb(spec, unit, data) -> None:
 def test_error_severities() -> None:
     sev = ak_v3.error_severity
     assert sev(0) is Severity.OK and sev(None) is Severity.OK
-    assert sev(1) is Severity.WARNING  # motor over-temperature: the host derates
     assert sev(4) is Severity.NONFATAL
-    for code in (2, 3, 5, 6, 7, 8, 0xFF):  # 6 MOSFET over-temperature, 7 motor locked
+    # 1 motor over-temperature: a latched fault, not a warning (issue 17)
+    for code in (1, 2, 3, 5, 6, 7, 8, 0xFF):  # 6 MOSFET over-temperature, 7 motor locked
         assert sev(code) is Severity.FATAL
 
 

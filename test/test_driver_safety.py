@@ -383,6 +383,59 @@ def test_replies_without_temperature_are_refused_unless_declared():
         rig.close()
 
 
+def test_a_motor_that_stops_reporting_its_temperature_is_derated_until_reactivated(rig):
+    """One 6-byte reply mid-session (no temperature, no error byte): the motor keeps its last
+    known temperature, is derated to temperature_lost_derate (0.5) with a notice for the log,
+    and stays so when the 8-byte replies come back, until the next enable (issue 17)."""
+    rig.enable()
+    rig.run(0.3, knee=10.0, ankle=0.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.05)
+    assert rig.driver.take_notices() == []
+    rig.motors.emulators[KNEE].reply_dlc = 6
+    rig.run(0.05, knee=10.0, ankle=0.0)
+    st = rig.driver.status["knee"]
+    assert st.temperature_lost and st.temperature_c == pytest.approx(25.0)
+    assert st.temperature_lost_replies > 0
+    # What the motor receives: the 12 N·m limit derated to half.
+    assert rig.last(KNEE).t_ff == pytest.approx(0.5 * KNEE_LIMIT, abs=0.05)
+    (notice,) = rig.driver.take_notices()
+    assert notice.startswith("knee (id 1) stopped reporting its temperature and error code "
+                             "(last 25 °C): torque derated to 50%")
+    rig.motors.emulators[KNEE].reply_dlc = 8
+    rig.run(0.05, knee=10.0, ankle=0.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(0.5 * KNEE_LIMIT, abs=0.05)  # still latched
+    rig.driver.disable()
+    rig.enable()
+    rig.run(0.3, knee=10.0, ankle=0.0)
+    assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.05)
+    assert not rig.driver.status["knee"].temperature_lost
+
+
+def test_temperature_lost_derate_bounds():
+    assert DriverConfig(temperature_lost_derate=0.0).temperature_lost_derate == 0.0
+    for bad in (0.95, 1.0, -0.1, math.nan):
+        with pytest.raises(ValueError, match="temperature_lost_derate"):
+            DriverConfig(temperature_lost_derate=bad)
+
+
+@pytest.mark.parametrize("code", [1])
+def test_the_motors_own_over_temperature_flag_is_a_latched_fault(rig, code):
+    """Error code 1 (over-temperature) at a reading below the driver's own limits: zero
+    torque and exit motor mode, latched OVER_TEMPERATURE (it was a warning)."""
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=0.0)
+    rig.motors.emulators[KNEE].error_code = code
+    rig.step(knee=8.0, ankle=0.0)
+    rig.step(knee=8.0, ankle=0.0)
+    assert rig.driver.state is DriverState.FAULT
+    assert rig.driver.fault is DriverFault.OVER_TEMPERATURE
+    assert "knee (id 1) reports over-temperature (error code 1) at 25 °C" in rig.driver.fault_detail
+    assert not rig.motors.emulators[KNEE].motor_mode
+    rig.motors.emulators[KNEE].error_code = 0
+    rig.run(0.05, knee=8.0, ankle=0.0)
+    assert rig.driver.state is DriverState.FAULT  # latched
+
+
 # ----- 2. stale stamps and the ramp after a command gap -------------------------------------
 
 def test_commands_with_old_or_no_stamp_are_refused(rig):

@@ -141,8 +141,8 @@ class Suite:
         assert all(r.successful for r in results), [r.reason for r in results]
 
     def reactivate(self):
-        assert self.probe.lifecycle("can_driver", "deactivate")
-        assert self.probe.lifecycle("can_driver", "activate")
+        assert self.probe.lifecycle("can_driver", "deactivate"), self.driver.log()[-2000:]
+        assert self.probe.lifecycle("can_driver", "activate"), self.driver.log()[-2000:]
 
 
 def make_suite(tmp_path) -> Suite:
@@ -152,6 +152,9 @@ def make_suite(tmp_path) -> Suite:
                  # test zeroes wherever the knee is: the driver gets a frame without mechanical
                  # range checks (test_canbus_driver.py tests them).
                  driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2",
+                              # 0.3 of 15 N·m: below the -6 N·m of the telemetry test, which
+                              # this stop-less leg holds without turning over the top
+                              "-p", "temperature_lost_derate:=0.3",
                               "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
                               "-p", "motors.knee.position_min:=-6.0",
                               "-p", "motors.knee.position_max:=6.0",
@@ -183,7 +186,8 @@ def healthy(suite):
     """Each test starts from an active driver, no plant fault, no e-stop."""
     suite.estop_pub.publish(Bool(data=False))
     suite.set_fault(fault__knee__drop_replies=False, fault__ankle__drop_replies=False,
-                    fault__knee__error_code=0, fault__knee__temperature_c=-1.0)
+                    fault__knee__error_code=0, fault__knee__temperature_c=-1.0,
+                    fault__knee__reply_dlc=8)
     if suite.probe.lifecycle_state("can_driver") != "active" or suite.bus_value(
             "fault", time.monotonic() - 0.3) not in (None, "none"):
         suite.reactivate()
@@ -316,6 +320,50 @@ def test_over_temperature_derates_then_faults(healthy):
     assert s.sim()["knee"][2] == pytest.approx(-7.5, abs=0.4)
     s.set_fault(fault__knee__temperature_c=85.0)
     s.wait_bus(lambda st: "OVER_TEMPERATURE" in st.message, 3.0, "OVER_TEMPERATURE fault")
+
+
+def test_a_motor_that_stops_reporting_its_temperature_is_derated_and_warned(healthy):
+    """The knee's replies turn 6-byte mid-session (no temperature, no error byte; set on
+    sim_plant): WARN with the last known temperature, a log line, and the torque derated to
+    temperature_lost_derate (0.3 of the patient's 15 N·m here), latched until re-activation."""
+    s = healthy
+    s.command(-6.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-6.0, abs=0.2)
+    try:
+        s.set_fault(fault__knee__reply_dlc=6)
+        s.command(-6.0, 0.0, seconds=1.0)
+        knee = s.status("can_driver: knee motor", time.monotonic() - 0.5)
+        assert knee.level == DiagnosticStatus.WARN, knee.message
+        assert knee.message.startswith("temperature no longer reported (last ")
+        assert knee.message.endswith(" °C): torque derated to 30%")
+        values = {kv.key: kv.value for kv in knee.values}
+        assert values["temperature_c"].endswith(" (last known)")
+        assert s.sim()["knee"][2] == pytest.approx(-4.5, abs=0.2)
+        assert "knee (id 1) stopped reporting its temperature and error code" in s.driver.log()
+    finally:
+        s.set_fault(fault__knee__reply_dlc=8)
+    s.command(-6.0, 0.0, seconds=0.5)
+    assert s.sim()["knee"][2] == pytest.approx(-4.5, abs=0.2)  # latched until re-activation
+    s.reactivate()
+    s.command(-6.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-6.0, abs=0.2)
+
+
+def test_the_motors_own_over_temperature_flag_is_a_latched_fault(healthy):
+    """Error code 1 in the knee's replies (set on sim_plant) at 25 °C: a latched
+    OVER_TEMPERATURE fault with zero torque (it was a warning with full torque)."""
+    s = healthy
+    s.command(-6.0, 0.0, seconds=1.2)
+    assert s.sim()["knee"][2] == pytest.approx(-6.0, abs=0.2)
+    s.set_fault(fault__knee__error_code=1)
+    st = s.wait_bus(lambda st: "OVER_TEMPERATURE" in st.message, 3.0, "OVER_TEMPERATURE")
+    assert st.level == DiagnosticStatus.ERROR
+    assert "knee (id 1) reports over-temperature (error code 1)" in st.message
+    s.command(-6.0, 0.0, seconds=0.5)
+    assert abs(s.sim()["knee"][2]) < 0.05  # the emulated motor keeps its output: the driver
+    s.set_fault(fault__knee__error_code=0)
+    s.command(-6.0, 0.0, seconds=0.5)
+    assert abs(s.sim()["knee"][2]) < 0.05  # latched
 
 
 def test_foreign_frames_ignored_and_counted(healthy):

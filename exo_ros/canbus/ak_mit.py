@@ -20,6 +20,7 @@ from exo_ros.canbus.errors import CodecError, MotorFault, Severity
 from exo_ros.canbus.specs import MotorSpec
 
 __all__ = [
+    "OVER_TEMPERATURE_CODES",
     "EncodedCommand",
     "MitCommand",
     "MitReply",
@@ -87,8 +88,9 @@ _ERROR_BY_CODE = {int(e): e for e in MotorError}
 
 _SEVERITY: dict[int, Severity] = {
     MotorError.NONE: Severity.OK,
-    # The driver derates on the temperature reading itself; the flag alone is not a stop.
-    MotorError.OVER_TEMPERATURE: Severity.WARNING,
+    # The motor itself says it is too hot: a latched fault with zero torque (issue 17), not a
+    # warning; the driver's own derating on the reading comes before it.
+    MotorError.OVER_TEMPERATURE: Severity.FATAL,
     # Battery sag under load: the motor itself recovers when the voltage does, but the driver
     # latches zero torque on every motor (a check that only warns is no check).
     MotorError.UNDER_VOLTAGE: Severity.NONFATAL,
@@ -100,12 +102,16 @@ _SEVERITY: dict[int, Severity] = {
 }
 
 
+#: Error codes that mean the motor is over temperature (the driver names the fault so).
+OVER_TEMPERATURE_CODES = frozenset({int(MotorError.OVER_TEMPERATURE)})
+
+
 def error_severity(code: int | None) -> Severity:
     """Map a reply error code to a severity; None (DLC 6, not reported) is OK, unknown is FATAL.
 
     Example:
-        >>> error_severity(4).name, error_severity(99).name
-        ('NONFATAL', 'FATAL')
+        >>> error_severity(4).name, error_severity(1).name, error_severity(99).name
+        ('NONFATAL', 'FATAL', 'FATAL')
     """
     if code is None:
         return Severity.OK

@@ -27,6 +27,7 @@ from exo_ros.canbus.specs import MotorSpec
 
 __all__ = [
     "COMMAND_MODE",
+    "OVER_TEMPERATURE_CODES",
     "REPLY_MODE",
     "REPLY_POSITION_MAX",
     "SET_ORIGIN_DATA",
@@ -103,8 +104,8 @@ _ERROR_BY_CODE = {int(e): e for e in V3Error}
 
 _SEVERITY: dict[int, Severity] = {
     V3Error.NONE: Severity.OK,
-    # As legacy: the host derates on the reported (motor) temperature itself.
-    V3Error.MOTOR_OVER_TEMPERATURE: Severity.WARNING,
+    # As legacy: the motor's own over-temperature flag is a latched fault (issue 17).
+    V3Error.MOTOR_OVER_TEMPERATURE: Severity.FATAL,
     V3Error.UNDER_VOLTAGE: Severity.NONFATAL,
     V3Error.OVER_CURRENT: Severity.FATAL,
     V3Error.OVER_VOLTAGE: Severity.FATAL,
@@ -114,6 +115,11 @@ _SEVERITY: dict[int, Severity] = {
     # Stalled against a load (a leg in the device): torque off.
     V3Error.MOTOR_LOCKED: Severity.FATAL,
 }
+
+
+#: Error codes that mean an over temperature (motor or MOSFET).
+OVER_TEMPERATURE_CODES = frozenset({int(V3Error.MOTOR_OVER_TEMPERATURE),
+                                    int(V3Error.MOSFET_OVER_TEMPERATURE)})
 
 
 def error_severity(code: int | None) -> Severity:

@@ -17,8 +17,11 @@ Rules (each has a test that provokes it):
   category-0 fault during it cuts it at once. Every fault stays latched: recovery only through
   `disable()` + `enable()` or `reset()` (a failed reset stays in FAULT);
 * torque is ramped in from zero after every enable and derated between the soft and hard
-  temperature limits; the joint limit is min(device torque_limit, patient max_effort), and it
-  bounds the torque a motor-side impedance will produce too (predicted from the latest state);
+  temperature limits, and to `temperature_lost_derate` (WARN, latched until the next enable)
+  once a motor that reported its temperature replies without it; the motor's own
+  over-temperature flag is a latched OVER_TEMPERATURE fault; the joint limit is min(device
+  torque_limit, patient max_effort), and it bounds the torque a motor-side impedance will
+  produce too (predicted from the latest state);
 * foreign or malformed frames are ignored and counted.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -37,7 +40,14 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand, PositionUnwrapper, motor_fault
+from exo_ros.canbus.ak_mit import (
+    OVER_TEMPERATURE_CODES,
+    ZERO_COMMAND,
+    MitCommand,
+    PositionUnwrapper,
+    motor_fault,
+)
+from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_CODES
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.poll import drain
@@ -60,6 +70,8 @@ STOP_REST_TIME = 0.3
 STOP_MIN_TIME = 0.5
 #: Cycles an exit-motor-mode lost to a send error is resent before the driver gives up.
 EXIT_RETRIES = 50
+#: Largest torque fraction a motor keeps once it stops reporting its temperature.
+TEMPERATURE_LOST_DERATE_MAX = 0.9
 #: Shortest torque ramp after an enable or a command gap (s): 0 would step the torque on.
 MIN_RAMP_TIME = 0.05
 
@@ -112,7 +124,12 @@ class MotorStatus:
     position: float = math.nan  # joint units, unwrapped
     velocity: float = math.nan
     effort: float = math.nan
+    #: The latest reported temperature; after a reply without one, the last known value.
     temperature_c: float | None = None
+    #: The motor reported its temperature and then replied without it (6-byte replies):
+    #: latched until the next enable, torque derated to `temperature_lost_derate` (WARN).
+    temperature_lost: bool = False
+    temperature_lost_replies: int = 0  # replies without temperature/error byte since enable
     error_code: int | None = None
     severity: Severity = Severity.OK
     last_reply: float = -math.inf
@@ -173,6 +190,9 @@ class DriverConfig:
     stop_time: float = 3.0
     #: Damping torque always allowed during a stop (N·m), even for a leg at rest when stopped.
     stop_torque_floor: float = 2.0
+    #: Torque fraction left to a motor that stopped reporting its temperature mid-session
+    #: (its over-temperature fault and derating would otherwise be blind); 0 = zero torque.
+    temperature_lost_derate: float = 0.5
     #: With a gravity model: the stop's gravity support fades from full to zero over this long
     #: (s), then pure damping until rest; 0 = no support (pure damping from the start).
     stop_support_time: float = 2.0
@@ -196,6 +216,11 @@ class DriverConfig:
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi <= self.temperature_hard_c):
             raise ValueError(f"start-up temperature window {lo}..{hi} °C must be increasing and "
                              "end at or below temperature_hard_c")
+        lost = self.temperature_lost_derate
+        if not (math.isfinite(lost) and 0.0 <= lost <= TEMPERATURE_LOST_DERATE_MAX):
+            raise ValueError(f"temperature_lost_derate={lost} must be in "
+                             f"[0, {TEMPERATURE_LOST_DERATE_MAX:g}]: a motor whose temperature "
+                             "is no longer read must not keep its full torque")
         if not (math.isfinite(self.stop_time) and 0.0 < self.stop_time <= 5.0):
             raise ValueError(f"stop_time={self.stop_time} must be in (0, 5] s")
         if not (math.isfinite(self.stop_torque_floor) and 0.0 <= self.stop_torque_floor <= 5.0):
@@ -317,6 +342,8 @@ class MotorDriver:
         self._stop_started = -math.inf
         self._stop_bound: dict[str, float] = {}
         self._rest_since: float | None = None
+        #: One-line warnings for the node's log (telemetry lost, ...): `take_notices`.
+        self._notices: list[str] = []
 
     @staticmethod
     def _max_kd(m: JointMotorMap) -> float:
@@ -393,9 +420,20 @@ class MotorDriver:
         unwrapped = self._unwrap[joint].update(fb.position)
         reading = Feedback(fb.motor_id, unwrapped, fb.velocity, fb.torque)
         st.position, st.velocity, st.effort = motor_to_joint_state(m, reading)
-        st.temperature_c = fb.temperature_c
-        st.error_code = fb.error_code
-        st.severity = fb.severity
+        if fb.temperature_c is None and m.temperature_reported:
+            # A reply without temperature and error byte from a motor that reports them: the
+            # last known values stay (visible), and the loss is latched (derated, WARN).
+            st.temperature_lost_replies += 1
+            if not st.temperature_lost and st.temperature_c is not None:
+                st.temperature_lost = True
+                self._notices.append(
+                    f"{joint} (id {m.can_id}) stopped reporting its temperature and error code "
+                    f"(last {st.temperature_c:.0f} °C): torque derated to "
+                    f"{self.config.temperature_lost_derate:.0%} until re-activation")
+        else:
+            st.temperature_c = fb.temperature_c
+            st.error_code = fb.error_code
+            st.severity = fb.severity
         st.last_reply = self.clock()
         st.unanswered_since = None
         st.received += 1
@@ -422,6 +460,7 @@ class MotorDriver:
         Raises NoReplyError naming the silent motors, or an implausible temperature.
         """
         self.poll()  # drop what is queued: only replies to these frames count
+        self._forget_temperatures()
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -451,13 +490,29 @@ class MotorDriver:
         self._check_positions()
         return self.status
 
+    def _forget_temperatures(self) -> None:
+        """Before the replies to an enter: only what they report counts (a temperature read in
+        an earlier session must not pass for one now).
+        """
+        for st in self.status.values():
+            st.temperature_c = None
+            st.temperature_lost = False
+            st.temperature_lost_replies = 0
+
+    def take_notices(self) -> list[str]:
+        """The one-line warnings since the last call (for the node's log); never silent."""
+        notices, self._notices = self._notices, []
+        return notices
+
     def _check_temperature_reported(self) -> None:
         """Refuse motors whose replies carry no temperature (6-byte replies) unless the device
         file says so explicitly: without it nothing protects them from over-temperature.
         """
         for joint in self.joints:
             m = self.motors[joint]
-            if self.status[joint].temperature_c is None and m.temperature_reported:
+            st = self.status[joint]
+            if (st.temperature_c is None or st.temperature_lost_replies) and (
+                    m.temperature_reported):
                 raise NoReplyError(
                     f"{joint} (id {m.can_id}) replies without a temperature (6-byte replies): "
                     "no over-temperature protection is possible. Use firmware with 8-byte "
@@ -527,6 +582,7 @@ class MotorDriver:
         self._unwrap_ready = dict.fromkeys(self.joints, False)
         for st in self.status.values():
             st.unanswered_since = None
+        self._forget_temperatures()
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -747,11 +803,15 @@ class MotorDriver:
         return 0.5 - 0.5 * math.cos(math.pi * x)
 
     def _derate(self, st: MotorStatus) -> float:
+        """Torque fraction: 1 up to the soft limit, falling to 0 at the hard one, and at most
+        `temperature_lost_derate` once the motor stopped reporting its temperature.
+        """
         t = st.temperature_c
         soft, hard = self.config.temperature_soft_c, self.config.temperature_hard_c
-        if t is None or t <= soft:
-            return 1.0
-        return max(0.0, (hard - t) / (hard - soft))
+        thermal = 1.0 if t is None or t <= soft else max(0.0, (hard - t) / (hard - soft))
+        if st.temperature_lost:
+            return min(thermal, self.config.temperature_lost_derate)
+        return thermal
 
     def cycle(self) -> dict[str, JointReading]:
         """One bus cycle: read replies, check watchdogs and faults, send one command per motor."""
@@ -802,6 +862,15 @@ class MotorDriver:
             self._latch(DriverFault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
         for joint, st in self.status.items():
+            firmware = self.motors[joint].spec.firmware
+            if st.severity >= Severity.NONFATAL and st.error_code in (
+                    V3_OVER_TEMPERATURE_CODES if firmware == "v3" else OVER_TEMPERATURE_CODES):
+                # The motor's own over-temperature flag: a latched fault, never a warning.
+                self._latch(DriverFault.OVER_TEMPERATURE, f"{joint} (id {st.can_id}) reports "
+                            f"over-temperature (error code {st.error_code}) at "
+                            + ("?" if st.temperature_c is None else f"{st.temperature_c:.0f}")
+                            + " °C", exit_mode=True)
+                return
             if st.severity >= Severity.NONFATAL:
                 # Fatal codes exit motor mode; a non-fatal one (under-voltage) keeps it, so the
                 # motor is still read, but at zero torque until an explicit recovery.

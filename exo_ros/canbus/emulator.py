@@ -243,8 +243,12 @@ class AkMotorEmulator:
         feeds its stale reading (and zero velocity) to the law, as real firmware would.
         """
         tau = 0.0
-        severity = (ak_v3.error_severity if self._v3 else error_severity)(self.reported_error)
-        if self._motor_mode and severity is not Severity.FATAL:
+        code = self.reported_error
+        severity = (ak_v3.error_severity if self._v3 else error_severity)(code)
+        # The motor over-temperature flag (code 1 in both profiles) is assumed to leave the
+        # output on, as before: stopping is the host's latched fault (what the tests prove).
+        cuts = severity is Severity.FATAL and code != int(MotorError.OVER_TEMPERATURE)
+        if self._motor_mode and not cuts:
             if self.freeze_encoder:
                 position, velocity = self._encoder_position, self._encoder_velocity
             t = self._target

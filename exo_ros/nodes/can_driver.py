@@ -37,6 +37,7 @@ from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.driver import (
     DEFAULT_STOP_DAMPING,
     MIN_RAMP_TIME,
+    TEMPERATURE_LOST_DERATE_MAX,
     DriverConfig,
     DriverFault,
     DriverState,
@@ -107,6 +108,10 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (20.0, 120.0), read_only=True),
         ParamSpec("temperature_hard_c", 80.0, "°C where the driver faults",
                   (25.0, 130.0), read_only=True),
+        ParamSpec("temperature_lost_derate", 0.5, "torque fraction left to a motor that "
+                  "reported its temperature and then replies without it (6-byte replies: no "
+                  "temperature, no error code): WARN, latched until re-activation; 0 = zero "
+                  "torque", (0.0, TEMPERATURE_LOST_DERATE_MAX), read_only=True),
         ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
                   read_only=True),
         ParamSpec("temperature_startup_min_c", 5.0, "°C: a motor colder than this at configure "
@@ -147,7 +152,8 @@ def driver_config(p: Mapping[str, Any]) -> DriverConfig:
         temperature_hard_c=p["temperature_hard_c"], startup_timeout=p["startup_timeout"],
         temperature_startup_min_c=p["temperature_startup_min_c"],
         temperature_startup_max_c=p["temperature_startup_max_c"],
-        stop_time=p["stop_time"], stop_support_time=p["stop_support_time"])
+        stop_time=p["stop_time"], stop_support_time=p["stop_support_time"],
+        temperature_lost_derate=p["temperature_lost_derate"])
 
 
 class CanDriverNode(LifecycleNode):
@@ -636,6 +642,9 @@ class CanDriverNode(LifecycleNode):
 
     def _log_new_fault(self, before: DriverFault | None) -> None:
         driver = self.driver
+        if driver is not None:
+            for notice in driver.take_notices():
+                self.get_logger().warning(notice)
         if driver is not None and driver.fault is not None and before is None:
             self.get_logger().error(f"FAULT {driver.fault.name}: {driver.fault_detail}; all "
                                     "motors at zero torque")
@@ -702,12 +711,18 @@ class CanDriverNode(LifecycleNode):
                 lvl, msg = ERROR, f"error code {st.error_code}"
             elif st.temperature_c is None and not driver.motors[joint].temperature_reported:
                 lvl, msg = WARN, "temperature not reported: no thermal protection"
+            elif st.temperature_lost:
+                lvl, msg = WARN, (f"temperature no longer reported (last {st.temperature_c:.0f} "
+                                  "°C): torque derated to "
+                                  f"{min(st.derate, driver.config.temperature_lost_derate):.0%}")
             elif st.derate < 1.0 or st.severity.value == 1:
                 lvl, msg = WARN, f"hot: torque derated to {st.derate:.0%}"
             status = DiagnosticStatus(level=lvl, name=f"can_driver: {joint} motor",
                                       message=msg, hardware_id=f"can id {st.can_id}")
             status.values = _kv(
-                temperature_c="n/a" if st.temperature_c is None else f"{st.temperature_c:.1f}",
+                temperature_c="n/a" if st.temperature_c is None else f"{st.temperature_c:.1f}"
+                + (" (last known)" if st.temperature_lost else ""),
+                temperature_lost_replies=st.temperature_lost_replies,
                 error_code="n/a" if st.error_code is None else st.error_code,
                 reply_age_ms="inf" if math.isinf(age) else f"{age * 1e3:.1f}",
                 frames_sent=st.sent, frames_received=st.received, replies_missed=st.missed,
