@@ -88,6 +88,90 @@ def test_damping_term_and_feed_forward_are_bounded_together(rig):
 
 # ----- 6. e-stop: category-1 controlled stop ----------------------------------------------
 
+# ----- the motor's p_des after the codec's clamp (issue 17, item 4) --------------------------
+
+def test_impedance_bound_uses_the_target_the_motor_receives_after_the_codec_clamp():
+    """A zero offset near the field's end (11.5 rad of ±12.5, as `exo_can zero --no-set-zero`
+    can record): the knee at 1.2 rad is motor 12.7 rad, a target of 1.3 rad is clamped by the
+    codec to 12.5 rad, and the motor's spring pulls back. The torque the motor produces from
+    the frame it received (its own law, at its own position) stays within the 12 N·m limit;
+    predicted from the unclamped target it was +12 N·m and the motor made about -24."""
+    maps = knee_ankle_maps(KNEE, ANKLE)
+    maps["knee"] = replace(maps["knee"], zero_offset=11.5)
+    rig = Rig(maps=maps, gains={"knee": (200.0, 0.0)})
+    try:
+        rig.motors.positions[KNEE] = 12.4  # joint 0.9 rad
+        rig.enable()
+        rig.run(0.3, knee=(0.0, 1.3, None), ankle=0.0)
+        for motor in (12.55, 12.65, 12.7):  # across the reply's wrap: the driver unwraps it
+            rig.motors.positions[KNEE] = motor
+            rig.run(0.01, knee=(0.0, 1.3, None), ankle=0.0)
+        assert rig.driver.readings()["knee"].position == pytest.approx(1.2, abs=1e-3)
+        cmd = rig.last(KNEE)
+        assert cmd.p_des == pytest.approx(12.5, abs=1e-3)  # what the codec made of 12.8
+        produced = rig.motors.emulators[KNEE].torque(12.7, 0.0)
+        assert abs(produced) <= KNEE_LIMIT + TOL, produced
+        assert produced == pytest.approx(rig.driver.status["knee"].commanded_torque, abs=TOL)
+    finally:
+        rig.close()
+
+
+# ----- the hard range from the driver's own measurement (issue 17, item 5) -------------------
+
+@pytest.fixture
+def ranged_rig():
+    """The knee (0..120°) and the ankle (direction -1, -0.5..0.3 rad) with hard ranges."""
+    r = Rig(gains={"knee": (200.0, 1.0), "ankle": (0.0, 0.5)},
+            position_limits={"knee": KNEE_RANGE, "ankle": (-0.5, 0.3)})
+    yield r
+    r.close()
+
+
+@pytest.mark.parametrize(("joint", "motor_position", "outward"), [
+    ("knee", KNEE_RANGE[1] + 0.1, 8.0),  # past full flexion, pushed to flex further
+    ("knee", KNEE_RANGE[0] - 0.1, -8.0),  # past full extension, pushed to extend further
+    ("ankle", -0.4, 3.0),  # direction -1: joint 0.4 rad, past 0.3, pushed further up
+])
+def test_torque_pushing_a_joint_further_past_its_hard_range_is_cut(
+        ranged_rig, joint, motor_position, outward):
+    """Whatever the controller commands (a spoofed state made it ask): at or beyond its hard
+    range the frame carries no torque outward, torque back inward goes through, and the cut
+    is counted."""
+    rig = ranged_rig
+    can_id = rig.maps[joint].can_id
+    rig.motors.positions[can_id] = motor_position
+    rig.enable()
+    other = "ankle" if joint == "knee" else "knee"
+    rig.run(0.3, **{joint: outward, other: 0.0})
+    assert rig.last(can_id).t_ff == pytest.approx(0.0, abs=0.02)
+    st = rig.driver.status[joint]
+    assert st.range_cuts > 0 and st.range_cut_active
+    assert any(n.startswith(f"{joint} measured at ") and "torque pushing it further out is "
+               "cut" in n for n in rig.driver.take_notices())
+    rig.run(0.05, **{joint: -outward, other: 0.0})  # back inward: allowed
+    inward = rig.maps[joint].direction * -outward
+    assert rig.last(can_id).t_ff == pytest.approx(inward, abs=0.05)
+    assert not st.range_cut_active
+
+
+def test_impedance_terms_pushing_past_the_hard_range_are_cut(ranged_rig):
+    """Knee 0.1 rad past full flexion and moving inward; an impedance command that asks for
+    a target past the range, an outward velocity and an outward feed-forward: the motor's
+    law at its measured state gives no outward torque (the spring toward the range end
+    only)."""
+    rig = ranged_rig
+    beyond = KNEE_RANGE[1] + 0.1
+    rig.motors.positions[KNEE] = beyond
+    rig.motors.velocities[KNEE] = -0.5
+    rig.enable()
+    rig.run(0.3, knee=(5.0, KNEE_RANGE[1] + 1.0, 3.0), ankle=0.0)
+    cmd = rig.last(KNEE)
+    assert predicted(cmd, beyond, -0.5) <= TOL
+    assert cmd.t_ff == pytest.approx(0.0, abs=0.02) and cmd.kd == pytest.approx(0.0, abs=1e-3)
+    assert predicted(cmd, beyond, -0.5) < -1.0  # the spring still pulls it back in
+    assert rig.driver.status["knee"].range_cuts > 0
+
+
 def held_then_estop(rig, knee_velocity, knee_effort=8.0):
     rig.driver.gains["knee"] = (0.0, 0.0)
     rig.motors.positions[KNEE] = 0.5

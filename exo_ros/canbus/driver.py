@@ -21,7 +21,9 @@ Rules (each has a test that provokes it):
   once a motor that reported its temperature replies without it; the motor's own
   over-temperature flag is a latched OVER_TEMPERATURE fault; the joint limit is min(device
   torque_limit, patient max_effort), and it bounds the torque a motor-side impedance will
-  produce too (predicted from the latest state);
+  produce too (predicted from the latest state and the p_des the motor will receive after
+  the codec's clamp), and at or beyond a joint's hard range (the patient's, else the frame's;
+  measured by the driver itself) torque pushing it further out is cut and counted;
 * foreign or malformed frames are ignored and counted.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -45,7 +47,9 @@ from exo_ros.canbus.ak_mit import (
     ZERO_COMMAND,
     MitCommand,
     PositionUnwrapper,
+    float_to_uint,
     motor_fault,
+    uint_to_float,
 )
 from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_CODES
 from exo_ros.canbus.errors import CanbusError, Severity
@@ -141,6 +145,10 @@ class MotorStatus:
     received: int = 0
     missed: int = 0  # cycles that ended without a reply from this motor
     clamped: int = 0
+    #: Commands whose torque pushing the joint further past its hard range was cut, and
+    #: whether the latest one was (the joint measured at or beyond it).
+    range_cuts: int = 0
+    range_cut_active: bool = False
     derate: float = 1.0
     #: Joint torque the last command will produce, predicted from the state it was sent on.
     commanded_torque: float = 0.0
@@ -607,6 +615,7 @@ class MotorDriver:
         for st in self.status.values():
             st.exit_owed = 0  # motor mode is what we want now
             st.commanded_torque = 0.0
+            st.range_cuts, st.range_cut_active = 0, False
         self.command_stale = False
         self._enabled_at = self.clock()
         self.state = DriverState.ENABLED
@@ -952,14 +961,28 @@ class MotorDriver:
             if not self._send(encoded.frame):
                 return
 
+    @staticmethod
+    def _received_position(m: JointMotorMap, position: float) -> float:
+        """The joint position the motor will actually hold as p_des for a commanded one: the
+        motor position after the codec's clamp into the frame's field and its 16-bit rounding,
+        mapped back (a zero offset near the field's end moves the target elsewhere).
+        """
+        spec = m.spec
+        motor = m.zero_offset + m.direction * m.joint_gear * position
+        sent = uint_to_float(float_to_uint(motor, spec.p_min, spec.p_max, 16), spec.p_min,
+                             spec.p_max, 16)
+        return m.direction * (sent - m.zero_offset) / m.joint_gear
+
     def _impedance(self, joint: str, cmd: JointCommand, ramp: float
                    ) -> tuple[float, float, float, float, float, bool]:
         """The joint command (p_des, v_des, t_ff, kp, kd) and whether a limit changed it.
 
         The limit L = min(device torque_limit, patient max_effort) × ramp × thermal derate
         bounds what the motor will produce, kp·(p_des − p) + kd·(v_des − v) + t_ff, evaluated
-        from the latest measured state: p_des is clipped into the joint's range, then kp is
+        from the latest measured state and with the p_des the motor will receive (after the
+        codec's clamp and rounding): p_des is clipped into the joint's range, then kp is
         lowered until the spring alone fits, kd until spring + damper fit, and t_ff last.
+        At or beyond the joint's hard range (measured), every term pushing further out is cut.
         """
         st = self.status[joint]
         st.derate = self._derate(st)
@@ -971,19 +994,20 @@ class MotorDriver:
         kp, kd = kp * ramp * st.derate, kd * ramp * st.derate
         p, v = st.position, st.velocity
         measured = math.isfinite(p) and math.isfinite(v)
+        lo, hi = self.position_limit[joint]
         # Without a desired position the impedance holds nothing: gains off.
         if cmd.position is None or not measured:
-            kp, position = 0.0, 0.0
+            kp, position, target = 0.0, 0.0, 0.0
         else:
-            lo, hi = self.position_limit[joint]
             position = max(lo, min(hi, cmd.position))
             clamped |= position != cmd.position
+            target = self._received_position(self.motors[joint], position)
         velocity = cmd.velocity if cmd.velocity is not None else 0.0
         if (cmd.velocity is None and cmd.position is None) or not measured:
             kd = 0.0
-        spring = kp * (position - p) if kp else 0.0
+        spring = kp * (target - p) if kp else 0.0
         if abs(spring) > limit:
-            kp = limit / abs(position - p)
+            kp = limit / abs(target - p)
             spring = math.copysign(limit, spring)
             clamped = True
         error_v = velocity - v if kd else 0.0
@@ -997,6 +1021,27 @@ class MotorDriver:
         low, high = -limit - (spring + damper), limit - (spring + damper)
         if not low <= effort <= high:
             effort = max(low, min(high, effort))
+            clamped = True
+        # The hard range, from the driver's own measurement: no command (nor a spoofed state
+        # the controller computed it from) pushes the joint further past it.
+        # Term by term: each one pushing outward is removed, so that the motor's law stays
+        # inward-only near the measured state too, not only in the sum.
+        outward = (1.0 if p >= hi else -1.0 if p <= lo else 0.0) if measured else 0.0
+        st.range_cut_active = outward * max(effort, damper, spring, key=lambda x: outward * x
+                                             ) > 0.0
+        if st.range_cut_active:
+            if outward * effort > 0.0:
+                effort = 0.0
+            if outward * damper > 0.0:
+                kd, damper = 0.0, 0.0
+            if outward * spring > 0.0:
+                kp, spring = 0.0, 0.0
+            st.range_cuts += 1
+            if st.range_cuts == 1:
+                self._notices.append(
+                    f"{joint} measured at {math.degrees(p):.1f}°, at or beyond its hard range "
+                    f"{math.degrees(lo):.1f}°..{math.degrees(hi):.1f}°: torque pushing it "
+                    "further out is cut (counted in range_cuts)")
             clamped = True
         st.commanded_torque = spring + damper + effort
         return position, velocity, effort, kp, kd, clamped
@@ -1014,6 +1059,7 @@ class MotorDriver:
             if now - cmd.received_at > self.config.command_timeout:
                 motor_cmd = ZERO_COMMAND
                 st.commanded_torque = 0.0
+                st.range_cut_active = False
                 limited = False
             else:
                 position, velocity, effort, kp, kd, limited = self._impedance(joint, cmd, ramp)

@@ -711,6 +711,8 @@ class CanDriverNode(LifecycleNode):
                 lvl, msg = ERROR, f"error code {st.error_code}"
             elif st.temperature_c is None and not driver.motors[joint].temperature_reported:
                 lvl, msg = WARN, "temperature not reported: no thermal protection"
+            elif st.range_cut_active:
+                lvl, msg = WARN, "at or beyond its hard range: outward torque cut"
             elif st.temperature_lost:
                 lvl, msg = WARN, (f"temperature no longer reported (last {st.temperature_c:.0f} "
                                   "°C): torque derated to "
@@ -726,7 +728,8 @@ class CanDriverNode(LifecycleNode):
                 error_code="n/a" if st.error_code is None else st.error_code,
                 reply_age_ms="inf" if math.isinf(age) else f"{age * 1e3:.1f}",
                 frames_sent=st.sent, frames_received=st.received, replies_missed=st.missed,
-                commands_clamped=st.clamped, derate=f"{st.derate:.2f}",
+                commands_clamped=st.clamped, range_cuts=st.range_cuts,
+                derate=f"{st.derate:.2f}",
                 exit_owed=st.exit_owed,
                 position=f"{st.position:.4f}", effort=f"{st.effort:.3f}")
             statuses.append(status)
