@@ -5,6 +5,7 @@ The V3 device is the shipped one with every motor on V3 as `exo_sim --firmware v
 (`session_firmware`): same joints and ids, V3 framing and ranges.
 """
 
+import dataclasses
 import itertools
 import time
 
@@ -13,7 +14,13 @@ import pytest
 from can_fixtures import PlantThread, drive, shipped_device
 from paths import PATIENTS
 
-from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver, NoReplyError
+from exo_ros.canbus.driver import (
+    DriverConfig,
+    DriverFault,
+    DriverState,
+    MotorDriver,
+    NoReplyError,
+)
 from exo_ros.patient import load_patient_file
 
 PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -21,9 +28,9 @@ V3 = shipped_device("v3")
 _channels = itertools.count()
 
 
-def _rig(plant_motors, driver_motors):
+def _rig(plant_motors, driver_motors, initial=(0.0, 0.0)):
     channel = f"inproc-v3-{next(_channels)}"
-    plant = PlantThread(channel, PATIENT.joint_space_leg(), plant_motors)
+    plant = PlantThread(channel, PATIENT.joint_space_leg(), plant_motors, initial)
     host = can.Bus(interface="virtual", channel=channel)
     driver = MotorDriver(host, driver_motors, effort_limits={
         j: lim.max_effort for j, lim in PATIENT.limits.items()},
@@ -97,6 +104,46 @@ def test_a_silent_motor_is_still_reported_as_silent():
         plant.plant.set_fault("knee", drop_replies=True)
         with pytest.raises(NoReplyError, match=r"^no reply from knee \(id 1\) after enter"):
             driver.check_motors()
+    finally:
+        driver.close()
+        plant.close()
+
+
+def _with_unit(motors, joint, unit):
+    return {**motors, joint: dataclasses.replace(
+        motors[joint], spec=dataclasses.replace(motors[joint].spec, v3_speed_unit=unit))}
+
+
+@pytest.mark.parametrize(("motor_unit", "driver_unit"), [("erpm10", "deg_s10"),
+                                                         ("deg_s10", "erpm10")])
+def test_a_v3_speed_unit_that_does_not_match_the_motor_latches_a_fault(motor_unit, driver_unit):
+    """The emulated knee reports its speed in the other unit (35× apart for the AK70-10's
+    gearing): as the released leg falls from straight, the driver compares the reported
+    speed with d(position)/dt and latches V3_SPEED_UNIT naming the setting (issue 17); the
+    motors end at zero torque, out of motor mode."""
+    driver, plant = _rig(_with_unit(V3.motors, "knee", motor_unit),
+                         _with_unit(V3.motors, "knee", driver_unit))
+    try:
+        driver.enable()
+        drive(driver, 1.0, plant=plant)
+        assert driver.state is DriverState.FAULT and driver.fault is DriverFault.V3_SPEED_UNIT
+        assert (f"motors.knee.v3_speed_unit is '{driver_unit}'; the motor's looks like "
+                f"'{motor_unit}' (") in driver.fault_detail
+        plant.thread_idle()
+        assert abs(plant.plant.emulators["knee"].torque(1.0, 0.0)) <= 0.05
+    finally:
+        driver.close()
+        plant.close()
+
+
+def test_a_matching_v3_speed_unit_is_verified_while_the_leg_moves():
+    driver, plant = _rig(V3.motors, V3.motors)
+    try:
+        driver.enable()
+        drive(driver, 1.0, plant=plant)
+        assert driver.state is DriverState.ENABLED, driver.fault_detail
+        assert driver.status["knee"].speed_verified > 0
+        assert driver.status["knee"].speed_mismatch == ""
     finally:
         driver.close()
         plant.close()

@@ -24,6 +24,11 @@ Rules (each has a test that provokes it):
   produce too (predicted from the latest state and the p_des the motor will receive after
   the codec's clamp), and at or beyond a joint's hard range (the patient's, else the frame's;
   measured by the driver itself) torque pushing it further out is cut and counted;
+* a V3 motor's reported speed is checked against d(position)/dt whenever the joint moves far
+  and fast enough (`exo_ros.canbus.speed_check`): a mismatch (the disputed unit,
+  `motors.<joint>.v3_speed_unit`) latches V3_SPEED_UNIT; until a window verified it, the
+  e-stop's damping bound and its end at rest take the larger of the reported and the
+  position-derived speed;
 * foreign or malformed frames are ignored and counted.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -34,6 +39,7 @@ the hardware e-stop cuts motor power; see the README's safety section.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import errno
 import math
@@ -52,10 +58,13 @@ from exo_ros.canbus.ak_mit import (
     uint_to_float,
 )
 from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_CODES
+from exo_ros.canbus.ak_v3 import speed_lsb
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
+from exo_ros.canbus.specs import V3_SPEED_UNITS
+from exo_ros.canbus.speed_check import SpeedCheckConfig, SpeedUnitCheck
 
 if TYPE_CHECKING:
     import can
@@ -99,6 +108,7 @@ class DriverFault(enum.Enum):
     ESTOP = "emergency stop"
     BUS_ERROR = "CAN send failed"
     COMMAND_SOURCE = "commands from more than one source"
+    V3_SPEED_UNIT = "V3 reply speed does not match the derivative of its position"
 
 
 class NoReplyError(CanbusError):
@@ -154,6 +164,10 @@ class MotorStatus:
     commanded_torque: float = 0.0
     #: Tries left to resend an exit-motor-mode that a send error lost (0: none owed).
     exit_owed: int = 0
+    #: V3 only: windows in which the reported speed matched d(position)/dt since enable, and
+    #: what a mismatch measured (latched as V3_SPEED_UNIT); None for legacy motors.
+    speed_verified: int | None = None
+    speed_mismatch: str = ""
     _replied_this_cycle: bool = False
 
     def reply_age(self, now: float) -> float:
@@ -295,6 +309,7 @@ class MotorDriver:
         stop_damping: Mapping[str, float] | None = None,
         gravity: Callable[[Mapping[str, float]], Mapping[str, float]] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        speed_check: SpeedCheckConfig | None = None,
     ) -> None:
         """`effort_limits` and `position_limits` are the patient's (joint units, per joint);
         without them the device's torque_limit and mechanical position range apply.
@@ -333,6 +348,11 @@ class MotorDriver:
                 raise ValueError(f"stop damping of {j} must be >= 0, got {kd}")
         self.gravity = gravity
         self.status = {j: MotorStatus(j, m.can_id) for j, m in self.motors.items()}
+        #: V3 motors: the reply's disputed speed unit checked against d(position)/dt.
+        self._speed_checks = {j: SpeedUnitCheck(speed_check) for j, m in self.motors.items()
+                              if m.spec.firmware == "v3"}
+        for joint in self._speed_checks:
+            self.status[joint].speed_verified = 0
         self.commands = {j: JointCommand() for j in self.joints}
         self.counters = DriverCounters()
         self._unwrap = {j: PositionUnwrapper.from_spec(m.spec) for j, m in self.motors.items()}
@@ -428,6 +448,9 @@ class MotorDriver:
         unwrapped = self._unwrap[joint].update(fb.position)
         reading = Feedback(fb.motor_id, unwrapped, fb.velocity, fb.torque)
         st.position, st.velocity, st.effort = motor_to_joint_state(m, reading)
+        check = self._speed_checks.get(joint)
+        if check is not None:
+            self._check_speed_unit(joint, check)
         if fb.temperature_c is None and m.temperature_reported:
             # A reply without temperature and error byte from a motor that reports them: the
             # last known values stay (visible), and the loss is latched (derated, WARN).
@@ -446,6 +469,40 @@ class MotorDriver:
         st.unanswered_since = None
         st.received += 1
         st._replied_this_cycle = True
+
+    def _check_speed_unit(self, joint: str, check: SpeedUnitCheck) -> None:
+        """Feed the V3 speed check one reply; a mismatch is recorded for `_check_faults`."""
+        st, m = self.status[joint], self.motors[joint]
+        ratio = check.update(self.clock(), st.position, st.velocity)
+        if ratio is None:
+            return
+        st.speed_verified = check.verified
+        if check.matches(ratio) or st.speed_mismatch:
+            return
+        unit = m.spec.v3_speed_unit
+        hint = ""
+        for other in V3_SPEED_UNITS:
+            if other != unit:
+                factor = speed_lsb(m.spec) / speed_lsb(dataclasses.replace(
+                    m.spec, v3_speed_unit=other))
+                if check.matches(ratio / factor):
+                    hint = f"; the motor's looks like '{other}' ({factor:.3g}× apart)"
+        st.speed_mismatch = (
+            f"{joint} (id {m.can_id}) reports {ratio:.3g}× the speed its position changes at "
+            f"(over {check.last_travel:+.2f} rad): motors.{joint}.v3_speed_unit is '{unit}'"
+            f"{hint}")
+
+    def _stop_speed(self, joint: str) -> float:
+        """|velocity| for the stop's decisions: for a V3 motor whose speed unit no window has
+        verified yet, the larger of the reported and the position-derived speed (a unit
+        31.5× too small would let the damping brake past its bound and end the stop while
+        the leg still moves).
+        """
+        speed = abs(self.status[joint].velocity)  # NaN stays NaN: never "at rest"
+        check = self._speed_checks.get(joint)
+        if check is not None and not check.verified and math.isfinite(speed):
+            speed = max(speed, check.derived_speed())
+        return speed
 
     def _wait_replies(self, joints: Iterable[str], since: float, timeout: float) -> list[str]:
         """Poll until every joint replied after `since`; returns the ones that did not."""
@@ -616,6 +673,12 @@ class MotorDriver:
             st.exit_owed = 0  # motor mode is what we want now
             st.commanded_torque = 0.0
             st.range_cuts, st.range_cut_active = 0, False
+            st.speed_mismatch = ""
+            if st.speed_verified is not None:
+                st.speed_verified = 0
+        for check in self._speed_checks.values():
+            check.reset()
+            check.verified = 0
         self.command_stale = False
         self._enabled_at = self.clock()
         self.state = DriverState.ENABLED
@@ -871,6 +934,10 @@ class MotorDriver:
             self._latch(DriverFault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
         for joint, st in self.status.items():
+            if st.speed_mismatch:
+                # The velocity is not what it says: the stop's damping bound cannot be trusted.
+                self._latch(DriverFault.V3_SPEED_UNIT, st.speed_mismatch, exit_mode=True)
+                return
             firmware = self.motors[joint].spec.firmware
             if st.severity >= Severity.NONFATAL and st.error_code in (
                     V3_OVER_TEMPERATURE_CODES if firmware == "v3" else OVER_TEMPERATURE_CODES):
@@ -895,7 +962,7 @@ class MotorDriver:
     def _stop_cycle(self, now: float) -> None:
         """One cycle of the controlled stop: damping, or its end (zero torque, exit)."""
         elapsed = now - self._stop_started
-        at_rest = all(abs(st.velocity) < STOP_REST_VELOCITY for st in self.status.values())
+        at_rest = all(self._stop_speed(j) < STOP_REST_VELOCITY for j in self.joints)
         if not at_rest:
             self._rest_since = None
         elif self._rest_since is None:
@@ -946,7 +1013,8 @@ class MotorDriver:
         for joint in self.joints:
             st, m = self.status[joint], self.motors[joint]
             kd = self.stop_damping[joint]
-            speed = abs(st.velocity) if math.isfinite(st.velocity) else 0.0
+            speed = self._stop_speed(joint)
+            speed = speed if math.isfinite(speed) else 0.0
             t_ff = support[joint]
             room = min(self._stop_bound[joint], self.effort_limit[joint] - abs(t_ff))
             if kd * speed > room:

@@ -729,6 +729,8 @@ class CanDriverNode(LifecycleNode):
                 reply_age_ms="inf" if math.isinf(age) else f"{age * 1e3:.1f}",
                 frames_sent=st.sent, frames_received=st.received, replies_missed=st.missed,
                 commands_clamped=st.clamped, range_cuts=st.range_cuts,
+                v3_speed_unit_verified="n/a" if st.speed_verified is None else (
+                    st.speed_verified),
                 derate=f"{st.derate:.2f}",
                 exit_owed=st.exit_owed,
                 position=f"{st.position:.4f}", effort=f"{st.effort:.3f}")
