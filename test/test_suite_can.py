@@ -366,6 +366,25 @@ def test_the_motors_own_over_temperature_flag_is_a_latched_fault(healthy):
     assert abs(s.sim()["knee"][2]) < 0.05  # latched
 
 
+def test_torque_pushing_the_knee_past_its_hard_range_is_cut_from_the_drivers_reading(healthy):
+    """A controller misled into pushing the knee past the patient's 120° (a spoofed
+    /slave/joint_states, say): +9 N·m of flexion would hold this leg near 133°. The driver
+    cuts the outward torque from its own reading at the limit, so the plant's knee stays at
+    120° (within the cycle's overshoot), and the cuts are counted in the diagnostics."""
+    s = healthy
+    limit = load_patient_file(PATIENT).limits["knee"].max_position
+    start = time.monotonic()
+    s.command(9.0, 0.0, seconds=4.0, velocity=(0.0, 0.0))
+    knees = [m.position[m.name.index("knee")] for m in s.probe.received(
+        "/sim/joint_states", since=start + 3.0)]
+    assert knees and max(knees) < limit + math.radians(3.0), math.degrees(max(knees))
+    assert max(knees) > limit - math.radians(5.0)  # it does push up to the limit
+    knee = s.status("can_driver: knee motor", start)
+    assert int({kv.key: kv.value for kv in knee.values}["range_cuts"]) > 0
+    assert "knee measured at " in s.driver.log() and "further out is cut" in s.driver.log()
+    s.command(0.0, 0.0, seconds=0.5, velocity=(0.0, 0.0))
+
+
 def test_foreign_frames_ignored_and_counted(healthy):
     s = healthy
     before = int(s.bus_value("foreign_frames") or 0)
