@@ -186,6 +186,29 @@ def test_can_driver_refuses_a_homed_device_file_without_its_record(device_file, 
     assert "Traceback" not in log
 
 
+@pytest.mark.netns
+@pytest.mark.ros
+@needs_netns
+def test_can_driver_refuses_a_zero_that_puts_the_range_outside_the_position_field(
+        device_file, tmp_path):
+    """From outside: a record written with --no-set-zero near the field's end (11 rad of
+    ±12.5): can_driver stops at start with one line naming the joint, the offset and the
+    ranges (exit 2), before any frame could carry a clamped impedance target."""
+    from rosproc import NodeProcess
+
+    write_zero_record(calibration_path_for(device_file),
+                      ZeroRecord("knee", 1, "AK70-10", 11.0, method="host"))
+    proc = NodeProcess("exo_ros.nodes.can_driver", [
+        "-p", f"exoskeleton_file:={device_file}", "-p", "bus.interface:=virtual"],
+        fresh_domain(), tmp_path)
+    assert proc.proc.wait(60) == 2
+    log = proc.log()
+    assert ("calibration.knee.zero_offset: 11 rad puts knee's range -10.0°..160.0° at motor "
+            "positions 10.825..13.793 rad, outside the MIT frame's position field -12.5..12.5 "
+            "rad (AK70-10)") in log
+    assert "Traceback" not in log
+
+
 @pytest.mark.parametrize(("text", "match"), [
     ("calibration: [1]\n", "calibration:"),
     ("calibration:\n  knee: {can_id: 1, model: AK70-10}\n", "zero_offset: missing"),
