@@ -1095,8 +1095,7 @@ class MotorDriver:
         # Term by term: each one pushing outward is removed, so that the motor's law stays
         # inward-only near the measured state too, not only in the sum.
         outward = (1.0 if p >= hi else -1.0 if p <= lo else 0.0) if measured else 0.0
-        st.range_cut_active = outward * max(effort, damper, spring, key=lambda x: outward * x
-                                             ) > 0.0
+        st.range_cut_active = any(outward * term > 0.0 for term in (effort, damper, spring))
         if st.range_cut_active:
             if outward * effort > 0.0:
                 effort = 0.0
