@@ -407,9 +407,11 @@ def driver_cycle_cases(patient: Patient, device: Device) -> tuple[list[Case], Ca
 
     responder = threading.Thread(target=respond, daemon=True)
     responder.start()
-    driver = MotorDriver(bus_d, device.motors, config=DriverConfig(ramp_time=0.0),
-                         clock=lambda: 1000.0)  # frozen clock: commands and replies stay fresh
+    now = [1000.0]
+    driver = MotorDriver(bus_d, device.motors, config=DriverConfig(ramp_time=0.05),
+                         clock=lambda: now[0])
     driver.enable()
+    now[0] += 1.0  # past the (shortest) ramp, then frozen: commands and replies stay fresh
     stop.set()
     responder.join()
     while bus_p.recv(0.0) is not None:
@@ -656,7 +658,7 @@ def _one_driver_run(probe: Probe, recorder: UdpRecorder, pub: Any, plant: NodePr
     name = f"can_driver_{executor}_{rate:g}"
     started = time.time()
     driver = NodeProc("exo_ros.nodes.can_driver:CanDriverNode", executor, [
-        *bus, "-p", f"rate_hz:={rate:.1f}", "-p", "ramp_time:=0.0",
+        *bus, "-p", f"rate_hz:={rate:.1f}", "-p", "ramp_time:=0.05",
         # A stall of the driver's loop longer than reply_timeout latches REPLY_TIMEOUT (no
         # command, no reply): at its maximum here, so a stall of the shared machine does not end
         # the run; periods over the production 20 ms are counted instead (over_20ms).
