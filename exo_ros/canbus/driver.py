@@ -17,8 +17,18 @@ Rules (each has a test that provokes it):
   category-0 fault during it cuts it at once. Every fault stays latched: recovery only through
   `disable()` + `enable()` or `reset()` (a failed reset stays in FAULT);
 * torque is ramped in from zero after every enable and derated between the soft and hard
-  temperature limits; the joint limit is min(device torque_limit, patient max_effort), and it
-  bounds the torque a motor-side impedance will produce too (predicted from the latest state);
+  temperature limits, and to `temperature_lost_derate` (WARN, latched until the next enable)
+  once a motor that reported its temperature replies without it; the motor's own
+  over-temperature flag is a latched OVER_TEMPERATURE fault; the joint limit is min(device
+  torque_limit, patient max_effort), and it bounds the torque a motor-side impedance will
+  produce too (predicted from the latest state and the p_des the motor will receive after
+  the codec's clamp), and at or beyond a joint's hard range (the patient's, else the frame's;
+  measured by the driver itself) torque pushing it further out is cut and counted;
+* a V3 motor's reported speed is checked against d(position)/dt whenever the joint moves far
+  and fast enough (`exo_ros.canbus.speed_check`): a mismatch (the disputed unit,
+  `motors.<joint>.v3_speed_unit`) latches V3_SPEED_UNIT; until a window verified it, the
+  e-stop's damping bound and its end at rest take the larger of the reported and the
+  position-derived speed;
 * foreign or malformed frames are ignored and counted.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -29,6 +39,7 @@ the hardware e-stop cuts motor power; see the README's safety section.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import errno
 import math
@@ -37,11 +48,23 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand, PositionUnwrapper, motor_fault
+from exo_ros.canbus.ak_mit import (
+    OVER_TEMPERATURE_CODES,
+    ZERO_COMMAND,
+    MitCommand,
+    PositionUnwrapper,
+    float_to_uint,
+    motor_fault,
+    uint_to_float,
+)
+from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_CODES
+from exo_ros.canbus.ak_v3 import speed_lsb
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
+from exo_ros.canbus.specs import V3_SPEED_UNITS
+from exo_ros.canbus.speed_check import SpeedCheckConfig, SpeedUnitCheck
 
 if TYPE_CHECKING:
     import can
@@ -60,6 +83,10 @@ STOP_REST_TIME = 0.3
 STOP_MIN_TIME = 0.5
 #: Cycles an exit-motor-mode lost to a send error is resent before the driver gives up.
 EXIT_RETRIES = 50
+#: Largest torque fraction a motor keeps once it stops reporting its temperature.
+TEMPERATURE_LOST_DERATE_MAX = 0.9
+#: Shortest torque ramp after an enable or a command gap (s): 0 would step the torque on.
+MIN_RAMP_TIME = 0.05
 
 
 class DriverState(enum.Enum):
@@ -81,6 +108,7 @@ class DriverFault(enum.Enum):
     ESTOP = "emergency stop"
     BUS_ERROR = "CAN send failed"
     COMMAND_SOURCE = "commands from more than one source"
+    V3_SPEED_UNIT = "V3 reply speed does not match the derivative of its position"
 
 
 class NoReplyError(CanbusError):
@@ -110,7 +138,12 @@ class MotorStatus:
     position: float = math.nan  # joint units, unwrapped
     velocity: float = math.nan
     effort: float = math.nan
+    #: The latest reported temperature; after a reply without one, the last known value.
     temperature_c: float | None = None
+    #: The motor reported its temperature and then replied without it (6-byte replies):
+    #: latched until the next enable, torque derated to `temperature_lost_derate` (WARN).
+    temperature_lost: bool = False
+    temperature_lost_replies: int = 0  # replies without temperature/error byte since enable
     error_code: int | None = None
     severity: Severity = Severity.OK
     last_reply: float = -math.inf
@@ -122,11 +155,19 @@ class MotorStatus:
     received: int = 0
     missed: int = 0  # cycles that ended without a reply from this motor
     clamped: int = 0
+    #: Commands whose torque pushing the joint further past its hard range was cut, and
+    #: whether the latest one was (the joint measured at or beyond it).
+    range_cuts: int = 0
+    range_cut_active: bool = False
     derate: float = 1.0
     #: Joint torque the last command will produce, predicted from the state it was sent on.
     commanded_torque: float = 0.0
     #: Tries left to resend an exit-motor-mode that a send error lost (0: none owed).
     exit_owed: int = 0
+    #: V3 only: windows in which the reported speed matched d(position)/dt since enable, and
+    #: what a mismatch measured (latched as V3_SPEED_UNIT); None for legacy motors.
+    speed_verified: int | None = None
+    speed_mismatch: str = ""
     _replied_this_cycle: bool = False
 
     def reply_age(self, now: float) -> float:
@@ -171,6 +212,9 @@ class DriverConfig:
     stop_time: float = 3.0
     #: Damping torque always allowed during a stop (N·m), even for a leg at rest when stopped.
     stop_torque_floor: float = 2.0
+    #: Torque fraction left to a motor that stopped reporting its temperature mid-session
+    #: (its over-temperature fault and derating would otherwise be blind); 0 = zero torque.
+    temperature_lost_derate: float = 0.5
     #: With a gravity model: the stop's gravity support fades from full to zero over this long
     #: (s), then pure damping until rest; 0 = no support (pure damping from the start).
     stop_support_time: float = 2.0
@@ -180,8 +224,9 @@ class DriverConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 2.0):
                 raise ValueError(f"{name}={value} must be in (0, 2] s")
-        if not (math.isfinite(self.ramp_time) and 0.0 <= self.ramp_time <= 10.0):
-            raise ValueError(f"ramp_time={self.ramp_time} must be in [0, 10] s")
+        if not (math.isfinite(self.ramp_time) and MIN_RAMP_TIME <= self.ramp_time <= 10.0):
+            raise ValueError(f"ramp_time={self.ramp_time} must be in [{MIN_RAMP_TIME:g}, 10] s: "
+                             "0 would step the torque on at every enable")
         for name, (lo, hi) in (("temperature_soft_c", (20.0, 120.0)),
                                ("temperature_hard_c", (25.0, 130.0))):
             value = getattr(self, name)
@@ -193,6 +238,11 @@ class DriverConfig:
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi <= self.temperature_hard_c):
             raise ValueError(f"start-up temperature window {lo}..{hi} °C must be increasing and "
                              "end at or below temperature_hard_c")
+        lost = self.temperature_lost_derate
+        if not (math.isfinite(lost) and 0.0 <= lost <= TEMPERATURE_LOST_DERATE_MAX):
+            raise ValueError(f"temperature_lost_derate={lost} must be in "
+                             f"[0, {TEMPERATURE_LOST_DERATE_MAX:g}]: a motor whose temperature "
+                             "is no longer read must not keep its full torque")
         if not (math.isfinite(self.stop_time) and 0.0 < self.stop_time <= 5.0):
             raise ValueError(f"stop_time={self.stop_time} must be in (0, 5] s")
         if not (math.isfinite(self.stop_torque_floor) and 0.0 <= self.stop_torque_floor <= 5.0):
@@ -259,6 +309,7 @@ class MotorDriver:
         stop_damping: Mapping[str, float] | None = None,
         gravity: Callable[[Mapping[str, float]], Mapping[str, float]] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        speed_check: SpeedCheckConfig | None = None,
     ) -> None:
         """`effort_limits` and `position_limits` are the patient's (joint units, per joint);
         without them the device's torque_limit and mechanical position range apply.
@@ -297,6 +348,11 @@ class MotorDriver:
                 raise ValueError(f"stop damping of {j} must be >= 0, got {kd}")
         self.gravity = gravity
         self.status = {j: MotorStatus(j, m.can_id) for j, m in self.motors.items()}
+        #: V3 motors: the reply's disputed speed unit checked against d(position)/dt.
+        self._speed_checks = {j: SpeedUnitCheck(speed_check) for j, m in self.motors.items()
+                              if m.spec.firmware == "v3"}
+        for joint in self._speed_checks:
+            self.status[joint].speed_verified = 0
         self.commands = {j: JointCommand() for j in self.joints}
         self.counters = DriverCounters()
         self._unwrap = {j: PositionUnwrapper.from_spec(m.spec) for j, m in self.motors.items()}
@@ -314,6 +370,8 @@ class MotorDriver:
         self._stop_started = -math.inf
         self._stop_bound: dict[str, float] = {}
         self._rest_since: float | None = None
+        #: One-line warnings for the node's log (telemetry lost, ...): `take_notices`.
+        self._notices: list[str] = []
 
     @staticmethod
     def _max_kd(m: JointMotorMap) -> float:
@@ -390,13 +448,61 @@ class MotorDriver:
         unwrapped = self._unwrap[joint].update(fb.position)
         reading = Feedback(fb.motor_id, unwrapped, fb.velocity, fb.torque)
         st.position, st.velocity, st.effort = motor_to_joint_state(m, reading)
-        st.temperature_c = fb.temperature_c
-        st.error_code = fb.error_code
-        st.severity = fb.severity
+        check = self._speed_checks.get(joint)
+        if check is not None:
+            self._check_speed_unit(joint, check)
+        if fb.temperature_c is None and m.temperature_reported:
+            # A reply without temperature and error byte from a motor that reports them: the
+            # last known values stay (visible), and the loss is latched (derated, WARN).
+            st.temperature_lost_replies += 1
+            if not st.temperature_lost and st.temperature_c is not None:
+                st.temperature_lost = True
+                self._notices.append(
+                    f"{joint} (id {m.can_id}) stopped reporting its temperature and error code "
+                    f"(last {st.temperature_c:.0f} °C): torque derated to "
+                    f"{self.config.temperature_lost_derate:.0%} until re-activation")
+        else:
+            st.temperature_c = fb.temperature_c
+            st.error_code = fb.error_code
+            st.severity = fb.severity
         st.last_reply = self.clock()
         st.unanswered_since = None
         st.received += 1
         st._replied_this_cycle = True
+
+    def _check_speed_unit(self, joint: str, check: SpeedUnitCheck) -> None:
+        """Feed the V3 speed check one reply; a mismatch is recorded for `_check_faults`."""
+        st, m = self.status[joint], self.motors[joint]
+        ratio = check.update(self.clock(), st.position, st.velocity)
+        if ratio is None:
+            return
+        st.speed_verified = check.verified
+        if check.matches(ratio) or st.speed_mismatch:
+            return
+        unit = m.spec.v3_speed_unit
+        hint = ""
+        for other in V3_SPEED_UNITS:
+            if other != unit:
+                factor = speed_lsb(m.spec) / speed_lsb(dataclasses.replace(
+                    m.spec, v3_speed_unit=other))
+                if check.matches(ratio / factor):
+                    hint = f"; the motor's looks like '{other}' ({factor:.3g}× apart)"
+        st.speed_mismatch = (
+            f"{joint} (id {m.can_id}) reports {ratio:.3g}× the speed its position changes at "
+            f"(over {check.last_travel:+.2f} rad): motors.{joint}.v3_speed_unit is '{unit}'"
+            f"{hint}")
+
+    def _stop_speed(self, joint: str) -> float:
+        """|velocity| for the stop's decisions: for a V3 motor whose speed unit no window has
+        verified yet, the larger of the reported and the position-derived speed (a unit
+        31.5× too small would let the damping brake past its bound and end the stop while
+        the leg still moves).
+        """
+        speed = abs(self.status[joint].velocity)  # NaN stays NaN: never "at rest"
+        check = self._speed_checks.get(joint)
+        if check is not None and not check.verified and math.isfinite(speed):
+            speed = max(speed, check.derived_speed())
+        return speed
 
     def _wait_replies(self, joints: Iterable[str], since: float, timeout: float) -> list[str]:
         """Poll until every joint replied after `since`; returns the ones that did not."""
@@ -419,6 +525,7 @@ class MotorDriver:
         Raises NoReplyError naming the silent motors, or an implausible temperature.
         """
         self.poll()  # drop what is queued: only replies to these frames count
+        self._forget_temperatures()
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -448,13 +555,29 @@ class MotorDriver:
         self._check_positions()
         return self.status
 
+    def _forget_temperatures(self) -> None:
+        """Before the replies to an enter: only what they report counts (a temperature read in
+        an earlier session must not pass for one now).
+        """
+        for st in self.status.values():
+            st.temperature_c = None
+            st.temperature_lost = False
+            st.temperature_lost_replies = 0
+
+    def take_notices(self) -> list[str]:
+        """The one-line warnings since the last call (for the node's log); never silent."""
+        notices, self._notices = self._notices, []
+        return notices
+
     def _check_temperature_reported(self) -> None:
         """Refuse motors whose replies carry no temperature (6-byte replies) unless the device
         file says so explicitly: without it nothing protects them from over-temperature.
         """
         for joint in self.joints:
             m = self.motors[joint]
-            if self.status[joint].temperature_c is None and m.temperature_reported:
+            st = self.status[joint]
+            if (st.temperature_c is None or st.temperature_lost_replies) and (
+                    m.temperature_reported):
                 raise NoReplyError(
                     f"{joint} (id {m.can_id}) replies without a temperature (6-byte replies): "
                     "no over-temperature protection is possible. Use firmware with 8-byte "
@@ -524,6 +647,7 @@ class MotorDriver:
         self._unwrap_ready = dict.fromkeys(self.joints, False)
         for st in self.status.values():
             st.unanswered_since = None
+        self._forget_temperatures()
         start = self.clock()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
@@ -548,6 +672,13 @@ class MotorDriver:
         for st in self.status.values():
             st.exit_owed = 0  # motor mode is what we want now
             st.commanded_torque = 0.0
+            st.range_cuts, st.range_cut_active = 0, False
+            st.speed_mismatch = ""
+            if st.speed_verified is not None:
+                st.speed_verified = 0
+        for check in self._speed_checks.values():
+            check.reset()
+            check.verified = 0
         self.command_stale = False
         self._enabled_at = self.clock()
         self.state = DriverState.ENABLED
@@ -736,8 +867,6 @@ class MotorDriver:
         """0 → 1 over `ramp_time` after enable and after every command gap (smooth cosine), so
         that neither enabling nor fresh commands after a gap ever step the torque.
         """
-        if self.config.ramp_time <= 0.0:
-            return 1.0
         x = (now - self._enabled_at) / self.config.ramp_time
         if x >= 1.0:
             return 1.0
@@ -746,11 +875,15 @@ class MotorDriver:
         return 0.5 - 0.5 * math.cos(math.pi * x)
 
     def _derate(self, st: MotorStatus) -> float:
+        """Torque fraction: 1 up to the soft limit, falling to 0 at the hard one, and at most
+        `temperature_lost_derate` once the motor stopped reporting its temperature.
+        """
         t = st.temperature_c
         soft, hard = self.config.temperature_soft_c, self.config.temperature_hard_c
-        if t is None or t <= soft:
-            return 1.0
-        return max(0.0, (hard - t) / (hard - soft))
+        thermal = 1.0 if t is None or t <= soft else max(0.0, (hard - t) / (hard - soft))
+        if st.temperature_lost:
+            return min(thermal, self.config.temperature_lost_derate)
+        return thermal
 
     def cycle(self) -> dict[str, JointReading]:
         """One bus cycle: read replies, check watchdogs and faults, send one command per motor."""
@@ -801,6 +934,19 @@ class MotorDriver:
             self._latch(DriverFault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
         for joint, st in self.status.items():
+            if st.speed_mismatch:
+                # The velocity is not what it says: the stop's damping bound cannot be trusted.
+                self._latch(DriverFault.V3_SPEED_UNIT, st.speed_mismatch, exit_mode=True)
+                return
+            firmware = self.motors[joint].spec.firmware
+            if st.severity >= Severity.NONFATAL and st.error_code in (
+                    V3_OVER_TEMPERATURE_CODES if firmware == "v3" else OVER_TEMPERATURE_CODES):
+                # The motor's own over-temperature flag: a latched fault, never a warning.
+                self._latch(DriverFault.OVER_TEMPERATURE, f"{joint} (id {st.can_id}) reports "
+                            f"over-temperature (error code {st.error_code}) at "
+                            + ("?" if st.temperature_c is None else f"{st.temperature_c:.0f}")
+                            + " °C", exit_mode=True)
+                return
             if st.severity >= Severity.NONFATAL:
                 # Fatal codes exit motor mode; a non-fatal one (under-voltage) keeps it, so the
                 # motor is still read, but at zero torque until an explicit recovery.
@@ -816,7 +962,7 @@ class MotorDriver:
     def _stop_cycle(self, now: float) -> None:
         """One cycle of the controlled stop: damping, or its end (zero torque, exit)."""
         elapsed = now - self._stop_started
-        at_rest = all(abs(st.velocity) < STOP_REST_VELOCITY for st in self.status.values())
+        at_rest = all(self._stop_speed(j) < STOP_REST_VELOCITY for j in self.joints)
         if not at_rest:
             self._rest_since = None
         elif self._rest_since is None:
@@ -867,7 +1013,8 @@ class MotorDriver:
         for joint in self.joints:
             st, m = self.status[joint], self.motors[joint]
             kd = self.stop_damping[joint]
-            speed = abs(st.velocity) if math.isfinite(st.velocity) else 0.0
+            speed = self._stop_speed(joint)
+            speed = speed if math.isfinite(speed) else 0.0
             t_ff = support[joint]
             room = min(self._stop_bound[joint], self.effort_limit[joint] - abs(t_ff))
             if kd * speed > room:
@@ -882,14 +1029,28 @@ class MotorDriver:
             if not self._send(encoded.frame):
                 return
 
+    @staticmethod
+    def _received_position(m: JointMotorMap, position: float) -> float:
+        """The joint position the motor will actually hold as p_des for a commanded one: the
+        motor position after the codec's clamp into the frame's field and its 16-bit rounding,
+        mapped back (a zero offset near the field's end moves the target elsewhere).
+        """
+        spec = m.spec
+        motor = m.zero_offset + m.direction * m.joint_gear * position
+        sent = uint_to_float(float_to_uint(motor, spec.p_min, spec.p_max, 16), spec.p_min,
+                             spec.p_max, 16)
+        return m.direction * (sent - m.zero_offset) / m.joint_gear
+
     def _impedance(self, joint: str, cmd: JointCommand, ramp: float
                    ) -> tuple[float, float, float, float, float, bool]:
         """The joint command (p_des, v_des, t_ff, kp, kd) and whether a limit changed it.
 
         The limit L = min(device torque_limit, patient max_effort) × ramp × thermal derate
         bounds what the motor will produce, kp·(p_des − p) + kd·(v_des − v) + t_ff, evaluated
-        from the latest measured state: p_des is clipped into the joint's range, then kp is
+        from the latest measured state and with the p_des the motor will receive (after the
+        codec's clamp and rounding): p_des is clipped into the joint's range, then kp is
         lowered until the spring alone fits, kd until spring + damper fit, and t_ff last.
+        At or beyond the joint's hard range (measured), every term pushing further out is cut.
         """
         st = self.status[joint]
         st.derate = self._derate(st)
@@ -901,19 +1062,20 @@ class MotorDriver:
         kp, kd = kp * ramp * st.derate, kd * ramp * st.derate
         p, v = st.position, st.velocity
         measured = math.isfinite(p) and math.isfinite(v)
+        lo, hi = self.position_limit[joint]
         # Without a desired position the impedance holds nothing: gains off.
         if cmd.position is None or not measured:
-            kp, position = 0.0, 0.0
+            kp, position, target = 0.0, 0.0, 0.0
         else:
-            lo, hi = self.position_limit[joint]
             position = max(lo, min(hi, cmd.position))
             clamped |= position != cmd.position
+            target = self._received_position(self.motors[joint], position)
         velocity = cmd.velocity if cmd.velocity is not None else 0.0
         if (cmd.velocity is None and cmd.position is None) or not measured:
             kd = 0.0
-        spring = kp * (position - p) if kp else 0.0
+        spring = kp * (target - p) if kp else 0.0
         if abs(spring) > limit:
-            kp = limit / abs(position - p)
+            kp = limit / abs(target - p)
             spring = math.copysign(limit, spring)
             clamped = True
         error_v = velocity - v if kd else 0.0
@@ -927,6 +1089,26 @@ class MotorDriver:
         low, high = -limit - (spring + damper), limit - (spring + damper)
         if not low <= effort <= high:
             effort = max(low, min(high, effort))
+            clamped = True
+        # The hard range, from the driver's own measurement: no command (nor a spoofed state
+        # the controller computed it from) pushes the joint further past it.
+        # Term by term: each one pushing outward is removed, so that the motor's law stays
+        # inward-only near the measured state too, not only in the sum.
+        outward = (1.0 if p >= hi else -1.0 if p <= lo else 0.0) if measured else 0.0
+        st.range_cut_active = any(outward * term > 0.0 for term in (effort, damper, spring))
+        if st.range_cut_active:
+            if outward * effort > 0.0:
+                effort = 0.0
+            if outward * damper > 0.0:
+                kd, damper = 0.0, 0.0
+            if outward * spring > 0.0:
+                kp, spring = 0.0, 0.0
+            st.range_cuts += 1
+            if st.range_cuts == 1:
+                self._notices.append(
+                    f"{joint} measured at {math.degrees(p):.1f}°, at or beyond its hard range "
+                    f"{math.degrees(lo):.1f}°..{math.degrees(hi):.1f}°: torque pushing it "
+                    "further out is cut (counted in range_cuts)")
             clamped = True
         st.commanded_torque = spring + damper + effort
         return position, velocity, effort, kp, kd, clamped
@@ -944,6 +1126,7 @@ class MotorDriver:
             if now - cmd.received_at > self.config.command_timeout:
                 motor_cmd = ZERO_COMMAND
                 st.commanded_torque = 0.0
+                st.range_cut_active = False
                 limited = False
             else:
                 position, velocity, effort, kp, kd, limited = self._impedance(joint, cmd, ramp)
