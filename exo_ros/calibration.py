@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from exo_ros.canbus.homing import write_text_atomically
+from exo_ros.canbus.homing import forget_joint, write_text_atomically
 from exo_ros.patient import ConfigError, read_yaml
 
 if TYPE_CHECKING:
@@ -42,6 +42,7 @@ __all__ = [
     "apply_calibration",
     "calibration_path_for",
     "read_calibration",
+    "record_zero",
     "write_zero_record",
 ]
 
@@ -131,6 +132,31 @@ def write_zero_record(path: str | Path, record: ZeroRecord) -> None:
             "# applied over the device file's zero_offset by exo_ros.device\n"
             + yaml.safe_dump(body, sort_keys=False, allow_unicode=True))
     write_text_atomically(path, text)
+
+
+def record_zero(device: Device, joint: str, target: str | Path, *, pose: float = 0.0,
+                reading: float | None = None, method: str = "set_zero",
+                firmware: str = "unknown", pose_file: str | Path | None = None) -> list[str]:
+    """Record a homing of ``joint`` in ``target``: the one path `exo_can zero` and the nodes'
+    ``~/zero`` share, so that no zero is set that the next start-up does not apply.
+
+    ``pose`` is the joint's angle at the reference pose (rad); ``reading`` the motor position
+    read there (rad), None after a SET_ZERO (the motor then reads 0 at the pose by definition).
+    The joint is dropped from the last-shutdown ``pose_file`` (its pose was in the old zero's
+    units and would look like a jump). Returns the lines to report.
+    """
+    m = device.motors[joint]
+    offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
+    lines = []
+    if pose_file is not None and forget_joint(pose_file, joint):
+        lines.append(f"dropped {joint} from {pose_file} (its pose was in the old zero)")
+    write_zero_record(target, ZeroRecord(
+        joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
+        method=method, protocol=device.protocol, firmware=firmware))
+    lines.append(f"recorded in {target}: {joint} zero_offset {offset:+.4f} rad at pose "
+                 f"{math.degrees(pose):+g}° (replaces the device file's zero_offset at every "
+                 "start-up)")
+    return lines
 
 
 def apply_calibration(device: Device, records: Mapping[str, ZeroRecord], source: str) -> Device:

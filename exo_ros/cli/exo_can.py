@@ -22,11 +22,11 @@ from pathlib import Path
 
 import can
 
-from exo_ros.calibration import ZeroRecord, calibration_path_for, write_zero_record
+from exo_ros.calibration import calibration_path_for, record_zero
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
-from exo_ros.canbus.homing import forget_joint, pose_path_for, read_shutdown_pose
+from exo_ros.canbus.homing import pose_path_for, read_shutdown_pose
 from exo_ros.canbus.protocol import (
     AkMitProtocol,
     Feedback,
@@ -256,18 +256,13 @@ def _record_zero(args: argparse.Namespace, device: Device, joint: str | None,
     if target is None:
         return ("not recorded in a calibration file (this is the shipped device file): pass "
                 "--exoskeleton LAB_FILE or --calibration PATH so the zero survives a power cycle")
-    m = device.motors[joint]
-    pose = math.radians(args.pose)
-    offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
-    if args.exoskeleton is not None and forget_joint(pose_path_for(args.exoskeleton), joint):
-        print(f"dropped {joint} from {pose_path_for(args.exoskeleton)} (its pose was in the old "
-              "zero)")
-    write_zero_record(target, ZeroRecord(
-        joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
-        method="host" if args.no_set_zero else "set_zero", protocol=device.protocol,
-        firmware=args.firmware))
-    return (f"recorded in {target}: {joint} zero_offset {offset:+.4f} rad at pose "
-            f"{args.pose:+g}° (replaces the device file's zero_offset at every start-up)")
+    lines = record_zero(
+        device, joint, target, pose=math.radians(args.pose), reading=reading,
+        method="host" if args.no_set_zero else "set_zero", firmware=args.firmware,
+        pose_file=pose_path_for(args.exoskeleton) if args.exoskeleton is not None else None)
+    for line in lines[:-1]:
+        print(line)
+    return lines[-1]
 
 
 def cmd_zero(args: argparse.Namespace) -> int:

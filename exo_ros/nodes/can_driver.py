@@ -1,7 +1,7 @@
 """`can_driver`: lifecycle node around `MotorDriver` (the motors of the slave leg).
 
 configure  open the bus (kernel id filters on socketcan) and check every motor answers
-activate   enter motor mode, read the state, ramp torque in from zero
+activate   enter motor mode, read the state, re-check the homing, ramp torque in from zero
 deactivate zero torque, then exit motor mode
 cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, exit, close
 
@@ -16,6 +16,10 @@ With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings it to
 its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop state
 and does not start while the e-stop is engaged (or, with the deadman on, silent). An autostart
 stopped by the e-stop is never retried: release it, then `~/reset` or configure/activate.
+`~/zero` (inactive only) sets every motor's zero at the current pose and records it in the
+calibration file beside `exoskeleton_file` (as `exo_can zero --pose 0`); without a lab device
+file it is refused (use `exo_can zero`), and after it the node refuses to activate until
+restarted (it still runs on the old offsets).
 Every timer runs on the steady clock, and `use_sim_time: true` is refused (start and run time):
 a simulated /clock can neither stop the bus cycle and its watchdogs nor stamp its messages.
 """
@@ -25,6 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -33,6 +38,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from exo_ros.calibration import calibration_path_for, record_zero
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.driver import (
     DEFAULT_STOP_DAMPING,
@@ -82,9 +88,9 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
     specs = [
         ParamSpec("autostart", True, "configure and activate on start-up", read_only=True),
         ParamSpec("homing.check", True, "with exoskeleton_file: record the pose at every clean "
-                  "stop and refuse a configure that reads a whole number of motor revolutions "
-                  "away from it (lost zero); false for a simulated plant, whose start pose is "
-                  "not the last session's", read_only=True),
+                  "stop and refuse a configure or activate that reads a whole number of motor "
+                  "revolutions away from it (lost zero); false for a simulated plant, whose "
+                  "start pose is not the last session's", read_only=True),
         ParamSpec("autostart_retry_s", 1.0, "with autostart: retry a failed configure every this "
                   "many s (motors not powered yet); 0 = give up", (0.0, 60.0), read_only=True),
         ParamSpec("estop.startup_wait_s", 2.0, "with autostart: s to wait for the /estop state "
@@ -187,6 +193,7 @@ class CanDriverNode(LifecycleNode):
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._retry_timer = None
+        self._zeroed_at: Path | None = None  # ~/zero recorded a zero here: restart to use it
         self._source_checked = -math.inf
         self._startup_timer = None
         self.autostart_refused = ""  # why the e-stop stopped the autostart ("" = it did not)
@@ -373,10 +380,17 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().error("activate refused: /estop is engaged")
             return TransitionCallbackReturn.FAILURE
         assert self.driver is not None
+        if self._zeroed_at is not None:
+            self.get_logger().error(
+                f"activate refused: a zero was set by ~/zero and recorded in {self._zeroed_at}; "
+                "this process still uses the old zero offsets: restart the node")
+            return TransitionCallbackReturn.FAILURE
         try:
             self.driver.enable()
+            self._check_homing()  # at every activate: a motor may have lost a turn meanwhile
         except CanbusError as exc:
             self.get_logger().error(f"activate failed: {exc}")
+            self.driver.disable()
             return TransitionCallbackReturn.FAILURE
         self.autostart_refused = ""
         self.get_logger().info("active: motor mode on, torque ramping in")
@@ -553,19 +567,49 @@ class CanDriverNode(LifecycleNode):
                                                              DriverState.FAULT):
             self.driver.estop()
 
+    def _zero_record_target(self) -> Path | None:
+        """Where ~/zero records the homing: `calibration_file`, else beside `exoskeleton_file`
+        (what the next start-up reads); None for the shipped device file (a template).
+        """
+        explicit = self.get_parameter("calibration_file").value
+        if explicit:
+            return Path(explicit)
+        device_file = self.get_parameter("exoskeleton_file").value
+        return calibration_path_for(device_file) if device_file else None
+
     def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Set every motor's zero at the current pose (joint 0) and record it as `exo_can zero
+        --pose 0` does (exo_ros.calibration.record_zero); refused without a lab device file,
+        whose calibration record the next start-up applies. The offsets this process uses are
+        the old ones: it refuses to activate until restarted.
+        """
         state = self.lifecycle_state()
         if state != "inactive" or self.driver is None:
             response.success = False
             response.message = f"zero is only allowed when inactive (now {state})"
             return response
+        target = self._zero_record_target()
+        if target is None:
+            response.success = False
+            response.message = (
+                "zero refused: no exoskeleton_file (the shipped device file is a template), so "
+                "the zero would not be recorded and the next start-up would not use it; run "
+                "exo_can zero --exoskeleton LAB_FILE --id ID, or start this node with "
+                "exoskeleton_file:=LAB_FILE")
+            self.get_logger().error(response.message)
+            return response
         try:
             joints = self.driver.zero()
-        except CanbusError as exc:
-            response.success, response.message = False, str(exc)
+            lines = [line for joint in joints for line in record_zero(
+                self.device, joint, target, pose_file=self.pose_file)]
+        except (CanbusError, ConfigError, OSError) as exc:
+            response.success, response.message = False, f"zero failed: {exc}"
+            self.get_logger().error(response.message)
             return response
+        self._zeroed_at = target
         response.success = True
-        response.message = "zero set on " + ", ".join(joints) + " (motors silent ~1 s)"
+        response.message = ("zero set on " + ", ".join(joints) + " (motors silent ~1 s); "
+                            + "; ".join(lines) + "; restart the node to use it")
         self.get_logger().warning(response.message)
         return response
 
