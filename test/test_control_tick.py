@@ -234,19 +234,75 @@ def test_a_controlled_stop_ends_early_once_the_leg_is_at_rest():
     assert 0.5 <= end <= 0.9  # MIN_STOP_TIME, then REST_TIME still — not the 5 s limit
 
 
-@pytest.mark.parametrize("bad", ["nan_master", "range"])
+@pytest.mark.parametrize("bad", ["nan_slave", "range"])
 def test_untrusted_data_is_a_category_0_stop_in_the_same_tick(bad):
     core = make_core()
     core.request_mode(Mode.FOLLOW)
     feed = Feed(core)
     q = (math.radians(40.0), 0.0)
     assert feed.run(3.0, q=q, master=q)[-1].torque != (0.0, 0.0)
-    if bad == "nan_master":
-        result = feed.run(0.002, q=q, master=(math.nan, 0.0))[0]
+    if bad == "nan_slave":  # the slave's own feedback: nothing to trust
+        result = feed.run(0.002, q=(math.nan, 0.0), master=q)[0]
     else:  # a lost zero: the knee reads 30° past its limit
         result = feed.run(0.002, q=(math.radians(150.0), 0.0), master=q)[0]
     assert result.torque == (0.0, 0.0)
     assert result.stop == StopCategory.IMMEDIATE
+
+
+def test_a_nan_master_sample_is_the_fallback_not_a_category_0_drop():
+    """The master is only a reference: a NaN in it leaves the slave's feedback trusted, so the
+    leg is held where it is (fallback hold), not dropped by a NONFINITE fault."""
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    before = feed.run(3.0, q=q, master=q)[-1].torque
+    bad = feed.run(0.5, q=q, master=(math.nan, 0.0))
+    assert all(r.mode == Mode.HOLD and not r.safety.faults for r in bad)
+    assert all(r.stop == StopCategory.NONE for r in bad)
+    assert any("master data not usable" in e.message for r in bad for e in r.events)
+    assert bad[-1].torque == pytest.approx(before, abs=1e-6)  # G(q): held, no drop, no jump
+    assert bad[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
+    back = feed.run(0.1, q=q, master=q)
+    assert back[-1].mode == Mode.FOLLOW and not back[-1].safety.faults
+
+
+def test_a_driver_fault_zeroes_torque_and_re_engages_from_the_measured_pose():
+    """A driver fault that kept motor mode (under-voltage, reply timeout, a second command
+    source) and its reset: while the driver is down the leg sinks from a to b; when it is back
+    the torque ramps in holding b, never pushing towards a, the HOLD target from before."""
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    a, b = (math.radians(40.0), 0.0), (math.radians(80.0), math.radians(-15.0))
+    feed.run(1.5, q=a)
+    down = [core.step(feed.t + i * feed.period, feed.master, feed.slave, driver_ok=False)
+            for i in range(100)]
+    feed.t += 100 * feed.period
+    assert all(r.torque == (0.0, 0.0) and not r.safety.faults for r in down)
+    assert any("driver fault" in e.message for e in down[0].events)
+    back = feed.run(1.5, q=b)
+    assert any("driver enabled again" in e.message for e in back[0].events)
+    assert core.controller.hold_pose == pytest.approx(b)
+    gravity = LEG.gravity_torque(*b)
+    for r in back:  # ramp·G(b) at most: nothing towards a
+        assert r.torque[0] == pytest.approx(r.safety.ramp * gravity[0], abs=1e-6)
+    assert back[-1].torque == pytest.approx(gravity, abs=1e-6)
+
+
+def test_a_second_slave_source_is_a_latched_category_0_fault():
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    assert feed.run(1.5, q=q)[-1].torque != (0.0, 0.0)
+    core.latch(Fault.STATE_SOURCE)
+    after = feed.run(0.5, q=q, qd=(1.0, 0.0))
+    assert all(r.torque == (0.0, 0.0) for r in after)
+    assert after[0].stop == StopCategory.IMMEDIATE and after[-1].safety.faults & Fault.STATE_SOURCE
+    assert "FAULT STATE_SOURCE: zero torque (category 0)" in after[0].events[0].message
+    assert core.reset(estop=False)[0]
+    assert feed.run(1.5, q=q)[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
 
 
 def test_a_category_0_fault_cuts_a_controlled_stop_short():
@@ -422,7 +478,9 @@ def test_an_immediate_stop_from_knee_30_is_zero_torque_within_one_cycle():
     loop.run(3.0, lambda t: (pose, (0.0, 0.0)))
     assert loop.trace[-1][3] != (0.0, 0.0)
     start = len(loop.trace)
-    loop.run(3.5, lambda t: ((math.nan, 0.0), (0.0, 0.0)))
+    # A category-0 fault (a NaN master is a fallback now, not one): a second slave source.
+    core.latch(Fault.STATE_SOURCE)
+    loop.run(3.5, lambda t: (pose, (0.0, 0.0)))
     first = loop.trace[start]
     assert first[3] == (0.0, 0.0) and first[4].stop == StopCategory.IMMEDIATE
     assert all(r[3] == (0.0, 0.0) for r in loop.trace[start:])

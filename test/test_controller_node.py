@@ -83,6 +83,7 @@ def test_the_last_command_on_exit_is_zero_torque(tmp_path):
         while not stop.is_set():
             msg = JointState(name=["knee", "ankle"], position=[math.radians(60.0), 0.0],
                              velocity=[0.0, 0.0], effort=[0.0, 0.0])
+            msg.header.stamp = probe.node.get_clock().now().to_msg()  # unstamped: dropped
             slave.publish(msg)
             time.sleep(0.005)
 

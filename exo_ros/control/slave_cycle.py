@@ -8,7 +8,8 @@ that loop for the slave leg. Per cycle, at one instant `now`:
    topic in between): only when every joint has a new reply, as `exo_controller` takes only a
    complete /slave/joint_states message;
 3. `ControlCore.step`: mode, fallback, engagement, stops and the safety layer, as in
-   `exo_controller`;
+   `exo_controller`, told whether the driver applies torque (enabled, no fault): after a
+   driver fault and its reset the controller re-engages from the measured pose;
 4. `MotorDriver.set_command` with the torques the core returned (stamped now);
 5. `MotorDriver.write`: the frames, with the driver's own limits, ramp, thermal derating,
    watchdogs and e-stop stop applied unchanged (a driver in fault or stopping ignores the
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from exo_ros.canbus.driver import JointReading, MotorDriver, NewReplies
+from exo_ros.canbus.driver import DriverState, JointReading, MotorDriver, NewReplies
 from exo_ros.control.tick import ControlCore, JointSample, TickResult
 from exo_ros.model.joint_space import JOINT_NAMES
 
@@ -40,6 +41,8 @@ class CycleResult:
     sample_updated: bool
     #: The controller's tick; its torque is what was handed to the driver.
     tick: TickResult
+    #: The driver applied torque this cycle (enabled, no fault): what the tick was told.
+    driver_ok: bool = True
 
 
 class SlaveCycle:
@@ -71,8 +74,9 @@ class SlaveCycle:
             knee, ankle = by_joint[JOINT_NAMES[0]], by_joint[JOINT_NAMES[1]]
             self.slave.set(now, (knee.position, ankle.position), (knee.velocity, ankle.velocity),
                            (knee.effort, ankle.effort), stamp=stamp)
-        tick = self.core.step(now, self.master, self.slave, estop)
+        driver_ok = driver.state is DriverState.ENABLED
+        tick = self.core.step(now, self.master, self.slave, estop, driver_ok)
         for joint, torque in zip(JOINT_NAMES, tick.torque, strict=True):
             driver.set_command(joint, torque)
         driver.write()
-        return CycleResult(fresh, updated, tick)
+        return CycleResult(fresh, updated, tick, driver_ok)

@@ -67,7 +67,7 @@ __all__ = [
 
 #: Faults whose data cannot be trusted: immediate torque-off (category 0). Every other latched
 #: fault (ESTOP, TRACKING) is lowered under damping first (category 1).
-CATEGORY_0_FAULTS = Fault.NONFINITE | Fault.RANGE | Fault.STATE_LOST
+CATEGORY_0_FAULTS = Fault.NONFINITE | Fault.RANGE | Fault.STATE_LOST | Fault.STATE_SOURCE
 
 #: Ticks over which the achieved period is averaged for the rate-aware gain caps.
 PERIOD_WINDOW = 20
@@ -177,6 +177,20 @@ class JointSample:
             self.effort = (float(effort[0]), float(effort[1]))
         self.received_at = now
 
+    def invalidate(self) -> None:
+        """A sample arrived that was refused: the sample is unusable (non-finite)
+        until the next one is stored; the stamp and the arrival age stay those of the last
+        stored one.
+        """
+        self.position = (math.nan, math.nan)
+        self.velocity = (math.nan, math.nan)
+        self.acceleration = None
+
+    @property
+    def finite(self) -> bool:
+        """Position and velocity are finite (a usable sample)."""
+        return all(math.isfinite(v) for v in (*self.position, *self.velocity))
+
     def age(self, now: float) -> float:
         """Seconds since the last complete sample (inf before the first)."""
         return now - self.received_at
@@ -262,6 +276,7 @@ class ControlCore:
         self._gait_fed = -math.inf
         self._mirror_ref: Reference | None = None
         self._torque_off = True  # torque was off last tick: re-capture/re-arm from the pose
+        self._driver_ok = True  # the driver applies torque (ControlCore.step's driver_ok)
         self._enable_latch = True  # False for one tick after reset(): the layer re-arms
         self._stop = StopCategory.NONE
         self._stop_started = -math.inf
@@ -311,10 +326,29 @@ class ControlCore:
 
     # ----- the tick -------------------------------------------------------------------------
 
+    def latch(self, fault: Fault) -> None:
+        """Latch a fault found outside the tick (e.g. STATE_SOURCE: a second publisher of the
+        slave's state); the next tick stops by its category and logs it.
+        """
+        self.safety.latch(fault)
+
     def step(self, now: float, master: JointSample, slave: JointSample,
-             estop: bool = False) -> TickResult:
-        """One tick at monotonic time `now` (s) with the latest samples and the e-stop input."""
+             estop: bool = False, driver_ok: bool = True) -> TickResult:
+        """One tick at monotonic time `now` (s) with the latest samples and the e-stop input.
+
+        `driver_ok` false: the driver is not applying torque (a fault that kept motor mode, or
+        not enabled): zero torque, not latched, and the hold pose and the engagement follow
+        the measured pose, so that after the driver's reset or re-activation the torque ramps
+        in from where the leg is, never towards a target captured before the fault.
+        """
         events: list[TickEvent] = []
+        if driver_ok != self._driver_ok:
+            self._driver_ok = driver_ok
+            events.append(TickEvent("error", "driver fault or not enabled: zero torque until "
+                                    "it is back, then re-engaged from the measured pose")
+                          if not driver_ok else
+                          TickEvent("info", "driver enabled again: torque ramps in from the "
+                                    "measured pose"))
         self._track_period(now)
         if master.received_at != self._gait_fed:
             self._gait_fed = master.received_at
@@ -363,7 +397,8 @@ class ControlCore:
             self._apply_assist_gains()
         tau = self.controller.compute(q, qd, q_ref or q, qd_ref, qdd_ref) if finite_q \
             else (0.0, 0.0)
-        enable = mode != Mode.OFF and self._enable_latch and self._stop == StopCategory.NONE
+        enable = mode != Mode.OFF and self._enable_latch and self._stop == StopCategory.NONE \
+            and driver_ok
         self._enable_latch = True
         state_age = slave.age(now)
         lost = slave.seen and state_age > self.settings.state_lost_time
@@ -450,12 +485,16 @@ class ControlCore:
         MIRROR_GAIT), or HOLD while the gait to mirror is not regular.
         """
         want = self.requested_mode
-        stale = not master.age(now) <= self.safety.config.master_timeout
+        aged = not master.age(now) <= self.safety.config.master_timeout
+        # A refused (non-finite) master sample is a fallback too, not a NONFINITE fault: the
+        # slave's own feedback is still trusted (category-1 reasoning).
+        stale = aged or not master.finite
         if want in TRACKING_MODES and stale:
             want = self.settings.fallback_mode
             if not self.fallback_active:
+                why = "stale" if aged else "not usable (non-finite or refused)"
                 events.append(TickEvent(
-                    "warning", f"master data stale: fallback to {want.name.lower()}"))
+                    "warning", f"master data {why}: fallback to {want.name.lower()}"))
             self.fallback_active = True
         elif self.fallback_active and (not stale or want not in TRACKING_MODES):
             self.fallback_active = False

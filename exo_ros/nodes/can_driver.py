@@ -394,6 +394,7 @@ class CanDriverNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.autostart_refused = ""
         self.get_logger().info("active: motor mode on, torque ramping in")
+        self._publish_diag()
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -401,6 +402,7 @@ class CanDriverNode(LifecycleNode):
         if self.driver is not None:
             self._record_shutdown_pose()
             self.driver.disable()
+            self._publish_diag()
         self.get_logger().info("inactive: zero torque, motor mode off")
         return super().on_deactivate(state)
 
@@ -554,6 +556,7 @@ class CanDriverNode(LifecycleNode):
         detail = f"{len(infos)} publishers on {COMMAND_TOPIC}: " + ", ".join(names)
         driver.refuse_commands(DriverFault.COMMAND_SOURCE, detail)
         self.get_logger().error(f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")
+        self._publish_diag()
 
     def _on_estop(self, engaged: bool) -> None:
         if not engaged:
@@ -633,6 +636,7 @@ class CanDriverNode(LifecycleNode):
             return response
         response.success, response.message = True, "fault cleared, torque ramping in"
         self.get_logger().warning(response.message)
+        self._publish_diag()  # the controller ramps in from the measured pose on this
         return response
 
     def _restart(self, response: Trigger.Response) -> Trigger.Response:
@@ -681,6 +685,7 @@ class CanDriverNode(LifecycleNode):
         if driver is not None and driver.fault is not None and before is None:
             self.get_logger().error(f"FAULT {driver.fault.name}: {driver.fault_detail}; all "
                                     "motors at zero torque")
+            self._publish_diag()  # at once: the controller re-engages after it (DRIVER_STATUS)
 
     def _publish_states(self, fresh: Sequence[tuple[str, JointReading]], stamp: Any) -> None:
         """/slave/joint_states: only the joints with a reply since the last message (an old

@@ -37,6 +37,13 @@ from exo_ros.control.assist import (
 )
 from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.gait import GaitSettings
+from exo_ros.control.inputs import (
+    MASTER_CHECK_BOUNDS,
+    MASTER_CHECK_DEFAULTS,
+    MasterBounds,
+    MasterInput,
+    stamp_problem,
+)
 from exo_ros.control.law import MAX_KD, MAX_KP, TRACKING_MODES, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.participation import (
@@ -71,6 +78,12 @@ from exo_ros.nodes.common import (
 from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
+MASTER_TOPIC = "/master/joint_states"
+SLAVE_TOPIC = "/slave/joint_states"
+#: The driver's status on /diagnostics (can_driver._driver_statuses) the controller follows.
+DRIVER_STATUS = "can_driver: bus"
+#: Seconds between two counts of an input topic's publishers (as can_driver's command check).
+SOURCE_CHECK_PERIOD = 0.05
 #: How long the exit path waits for the driver to acknowledge the final zero command, s.
 ZERO_ACK_TIMEOUT = 0.2
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -107,6 +120,7 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
     passes the sampled-damping rule for its rate and patient.
     """
     b = SafetyConfig.BOUNDS
+    master_defaults = MASTER_CHECK_DEFAULTS
     specs = [
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
         ParamSpec("mode", "follow", "off | gravity (transparent) | follow (master-slave) | "
@@ -121,8 +135,23 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   choices=("hold", "gravity"), read_only=True),
         ParamSpec("master_timeout", 0.1, "s: master data older than this → fallback mode",
                   b["master_timeout"], read_only=True),
-        ParamSpec("state_timeout", 0.05, "s: slave data older than this → zero torque",
+        ParamSpec("state_timeout", 0.05, "s: slave data older than this → zero torque; a "
+                  "slave sample stamped further than this from now (or unstamped) is dropped",
                   b["state_timeout"], read_only=True),
+        ParamSpec("master_check.max_velocity", master_defaults["max_velocity"], "rad/s: a master "
+                  "velocity above this (reported, or implied by the position's change) is "
+                  "refused → fallback_mode (no leg moves that fast; not the patient's limit)",
+                  MASTER_CHECK_BOUNDS["max_velocity"], read_only=True),
+        ParamSpec("master_check.max_acceleration", master_defaults["max_acceleration"], "rad/s²: a "
+                  "master velocity changing faster than this is refused → fallback_mode",
+                  MASTER_CHECK_BOUNDS["max_acceleration"], read_only=True),
+        ParamSpec("master_check.range_margin", master_defaults["range_margin"], "rad: a master "
+                  "position more than this outside the patient's range is refused → "
+                  "fallback_mode", MASTER_CHECK_BOUNDS["range_margin"], read_only=True),
+        ParamSpec("master_check.stamp_tolerance", master_defaults["stamp_tolerance"], "s: a master "
+                  "sample stamped further than this from now, or unstamped (a replayed bag, a "
+                  "wrong clock), is refused → fallback_mode",
+                  MASTER_CHECK_BOUNDS["stamp_tolerance"], read_only=True),
         ParamSpec("slew_rate", 100.0, "N·m/s torque slew-rate limit", b["slew_rate"],
                   read_only=True),
         ParamSpec("ramp_time", 1.0, "s ramp-in whenever torque is enabled", b["ramp_time"],
@@ -198,9 +227,10 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
     return specs
 
 
-def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
-    """Store a JointState's knee and ankle by name; a message missing one of them (or its
-    position) changes nothing, so it does not refresh the sample's age either.
+def joint_values(msg: JointState) -> tuple[list[float], list[float], list[float],
+                                            float | None] | None:
+    """A JointState's (position, velocity, effort, stamp s or None) of the knee and ankle by
+    name; None when one of them (or its position) is missing.
     """
     position = [math.nan, math.nan]
     velocity = [0.0, 0.0]
@@ -215,10 +245,27 @@ def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
         effort[j] = msg.effort[i] if i < len(msg.effort) else math.nan
         seen |= 1 << j
     if seen != 3:
-        return False
+        return None
     stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-    sample.set(now, position, velocity, effort, stamp=stamp if stamp > 0.0 else None)
+    return position, velocity, effort, stamp if stamp > 0.0 else None
+
+
+def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
+    """Store a JointState's knee and ankle by name; a message missing one of them (or its
+    position) changes nothing, so it does not refresh the sample's age either.
+    """
+    values = joint_values(msg)
+    if values is None:
+        return False
+    position, velocity, effort, stamp = values
+    sample.set(now, position, velocity, effort, stamp=stamp)
     return True
+
+
+def publisher_names(node: Node, topic: str) -> list[str]:
+    """The nodes publishing `topic` (namespace/name), sorted; for the one-source checks."""
+    return sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
+                  for i in node.get_publishers_info_by_topic(topic))
 
 
 class ControlPart:
@@ -231,6 +278,9 @@ class ControlPart:
     after). Per tick: `_control_before(now)`, `self.core.step(...)`, `_control_after(now,
     result)`, `_publish_command(result, stamp)`.
     """
+
+    #: The host reads the slave's state from /slave/joint_states (exo_slave: from its bus).
+    slave_from_topic = False
 
     def _control_model(self) -> None:
         """The patient's leg model, its smallest inertia and the loop period (`rate_hz`)."""
@@ -286,6 +336,21 @@ class ControlPart:
         self.master_age_at_use = TimedRing(int(2 * p["rate_hz"] * self.age_window_s) + 16)
         self._master_stamped = False  # the last master sample carried a header stamp
         self._master_timeout = p["master_timeout"]  # read-only
+        ranges = tuple((self.patient.limits[j].min_position, self.patient.limits[j].max_position)
+                       for j in JOINT_NAMES)
+        self.master_input = MasterInput(self.master, MasterBounds(
+            ranges=ranges,  # type: ignore[arg-type]
+            max_velocity=p["master_check.max_velocity"],
+            max_acceleration=p["master_check.max_acceleration"],
+            range_margin=p["master_check.range_margin"],
+            stamp_tolerance=p["master_check.stamp_tolerance"]), hold_off=self._master_timeout)
+        self._master_sources = ""  # the publishers when there is more than one, else ""
+        self._inputs_checked = -math.inf  # when the topics' publishers were last counted
+        self.slave_refused = 0  # slave samples dropped for their stamp
+        self._slave_refusing = False  # the last slave sample was dropped (one log line each)
+        #: The driver applies torque, as its "can_driver: bus" status last said (exo_slave:
+        #: read from its driver directly); with the reason when it does not.
+        self.driver_ok, self.driver_detail = True, ""
         self.estop = False
         self.last_output = None
         self._ticks = TickTimes()
@@ -299,8 +364,7 @@ class ControlPart:
         self.cmd_pub = self.create_publisher(JointState, "/slave/joint_commands", STATE_QOS)
         self.patient_effort_pub = self.create_publisher(JointState, "/slave/patient_effort",
                                                         STATE_QOS)
-        self.create_subscription(JointState, "/master/joint_states", self._on_master,
-                                 MASTER_QOS)
+        self.create_subscription(JointState, MASTER_TOPIC, self._on_master, MASTER_QOS)
 
     def _control_log_start(self) -> None:
         p = self.params
@@ -364,9 +428,64 @@ class ControlPart:
             self.core.request_mode(MODES[changed["mode"]])
             self.get_logger().info(f"mode → {changed['mode']}")
 
+    def _clock_s(self) -> float:
+        """The node clock's now, s (the clock the publishers stamp with)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _check_inputs(self, now: float) -> None:
+        """One publisher per input topic, checked every `SOURCE_CHECK_PERIOD` s: a second
+        master is a fallback (`_master_sources`), a second slave state a latched fault.
+        """
+        if now - self._inputs_checked < SOURCE_CHECK_PERIOD:
+            return
+        self._inputs_checked = now
+        sources = ""
+        if self.count_publishers(MASTER_TOPIC) > 1:
+            names = publisher_names(self, MASTER_TOPIC)
+            if len(names) > 1:
+                sources = f"{len(names)} publishers on {MASTER_TOPIC}: " + ", ".join(names)
+        if sources and sources != self._master_sources:
+            self.get_logger().error(f"master refused: {sources}; {self.params['fallback_mode']} "
+                                    "until one is left")
+        elif self._master_sources and not sources:
+            self.get_logger().info(f"one publisher on {MASTER_TOPIC} again")
+        self._master_sources = sources
+        if sources:
+            self.master_input.refuse_for(now, sources)
+        if self.slave_from_topic:
+            self._check_slave_source()
+
+    def _check_slave_source(self) -> None:
+        if self.count_publishers(SLAVE_TOPIC) <= 1 or \
+                self.safety.faults & Fault.STATE_SOURCE:
+            return
+        names = publisher_names(self, SLAVE_TOPIC)
+        if len(names) > 1:
+            self.core.latch(Fault.STATE_SOURCE)
+            self.get_logger().error(
+                f"FAULT STATE_SOURCE: {len(names)} publishers on {SLAVE_TOPIC}: "
+                + ", ".join(names) + " (a second node or a bag replay): which one is the leg "
+                "is not known: zero torque (category 0), latched until ~/reset")
+
     def _on_master(self, msg: JointState) -> None:
-        if take_joints(self.master, msg, time.monotonic()):
-            self._master_stamped = msg.header.stamp.sec > 0 or msg.header.stamp.nanosec > 0
+        """/master/joint_states through `MasterInput`: a refused sample is the fallback."""
+        now = time.monotonic()
+        self._check_inputs(now)
+        values = joint_values(msg)
+        if values is None:
+            return
+        position, velocity, _, stamp = values
+        if self._master_sources:
+            self.master_input.refuse_for(now, self._master_sources)
+            return
+        was_refusing = self.master_input.refusing(now)
+        why = self.master_input.offer(now, self._clock_s(), stamp, position, velocity)
+        if why and not was_refusing:
+            self.get_logger().warning(
+                f"master sample refused: {why}: {self.params['fallback_mode']} for at least "
+                f"{self._master_timeout:g} s (master_check.*)")
+        if not why:
+            self._master_stamped = True
 
     def _publish_participation(self, stamp: Any) -> None:
         """The patient-effort estimate from the slave sample just taken, stamped `stamp` (the
@@ -403,7 +522,8 @@ class ControlPart:
     def _control_before(self, now: float) -> None:
         """Bookkeeping before a tick: its time, and the master sample's age at use."""
         self._ticks.add(now)
-        if self._master_stamped and self.master.age(now) <= self._master_timeout:
+        if self._master_stamped and self.master.age(now) <= self._master_timeout and \
+                self.master.finite:
             # master_leg stamps with the system clock: this is the age at the moment of use (a
             # sample the master watchdog refuses is not used: a lost link is a fallback, not
             # an age)
@@ -460,10 +580,17 @@ class ControlPart:
         status = DiagnosticStatus(name="exo_controller: control", hardware_id="exo_controller")
         level, message = OK, f"mode {self.mode.name.lower()}"
         if out is not None:
+            refused = self.master_input.refusing(now)
             if out.faults:
                 level, message = ERROR, f"FAULT {out.faults.name}: zero torque; ~/reset to clear"
+            elif not self.driver_ok:
+                level, message = ERROR, (f"driver {self.driver_detail}: zero torque; "
+                                         "re-engages from the measured pose once it is back")
             elif out.warnings & SafetyWarning.STATE_TIMEOUT:
                 level, message = ERROR, "slave data stale: zero torque"
+            elif refused and self.core.fallback_active:
+                level, message = WARN, (f"master refused ({self.master_input.reason}): "
+                                        f"{self.mode.name.lower()}")
             elif out.warnings & SafetyWarning.MASTER_TIMEOUT or self.core.fallback_active:
                 level, message = WARN, f"master data stale: {self.mode.name.lower()}"
             elif self.core.gait_fallback:
@@ -490,6 +617,11 @@ class ControlPart:
             "master_age_ms": f"{min(self.master.age(now), 1e9) * 1e3:.1f}",
             "slave_age_ms": f"{min(self.slave.age(now), 1e9) * 1e3:.1f}",
             "estop": str(self.estop),
+            "master_refused": str(self.master_input.refused),
+            "master_refused_because": self.master_input.reason or "-",
+            "master_publishers": str(self.count_publishers(MASTER_TOPIC)),
+            "slave_refused_stamps": str(self.slave_refused),
+            "driver": "ok" if self.driver_ok else self.driver_detail,
             **self._master_age_values(now),
             **self._gait_values(now),
         }
@@ -581,6 +713,9 @@ class ControlPart:
 class ExoControllerNode(ControlPart, Node):
     """Master–slave controller with gravity compensation and the safety layer."""
 
+    #: The slave's state comes from /slave/joint_states (checked for a second publisher).
+    slave_from_topic = True
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("exo_controller", **kwargs)
         refuse_sim_time(self)
@@ -592,7 +727,8 @@ class ExoControllerNode(ControlPart, Node):
         self._control_build(motor_limits)
         p = self.params
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
+        self.create_subscription(JointState, SLAVE_TOPIC, self._on_slave, STATE_QOS)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"])
         self.create_service(Trigger, "~/reset", self._on_reset)
         steady_timer(self, self.period, self._tick)
@@ -600,13 +736,48 @@ class ExoControllerNode(ControlPart, Node):
         self._control_log_start()
 
     def _on_slave(self, msg: JointState) -> None:
-        if take_joints(self.slave, msg, time.monotonic()):
-            self._publish_participation(msg.header.stamp)
+        """/slave/joint_states: one publisher (else STATE_SOURCE), stamped within
+        state_timeout of now (else dropped and counted: a replayed bag never refreshes it).
+        """
+        now = time.monotonic()
+        self._check_inputs(now)
+        values = joint_values(msg)
+        if values is None:
+            return
+        position, velocity, effort, stamp = values
+        why = stamp_problem(stamp, self._clock_s(), self.params["state_timeout"])
+        if why:
+            self.slave_refused += 1
+            if not self._slave_refusing:
+                self.get_logger().warning(f"slave sample dropped: {why} (state_timeout)")
+            self._slave_refusing = True
+            return
+        self._slave_refusing = False
+        self.slave.set(now, position, velocity, effort, stamp=stamp)
+        self._publish_participation(msg.header.stamp)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """The driver's "can_driver: bus" status: torque is applied only while it is enabled
+        without a fault (it publishes every change of its fault at once).
+        """
+        for status in msg.status:
+            if status.name != DRIVER_STATUS:
+                continue
+            values = {kv.key: kv.value for kv in status.values}
+            state, fault = values.get("state", ""), values.get("fault", "none")
+            ok = state == "enabled" and fault == "none"
+            if ok != self.driver_ok:
+                self.get_logger().warning(
+                    f"driver: {status.message}: " + ("torque ramps in from the measured pose"
+                                                     if ok else "zero torque"))
+            self.driver_ok = ok
+            self.driver_detail = "" if ok else (f"{state} {fault}" if fault != "none"
+                                                else state)
 
     def _tick(self) -> None:
         now = time.monotonic()
         self._control_before(now)
-        result = self.core.step(now, self.master, self.slave, self.estop)
+        result = self.core.step(now, self.master, self.slave, self.estop, self.driver_ok)
         self._control_after(now, result)
         self._publish_command(result, self.get_clock().now().to_msg())
 

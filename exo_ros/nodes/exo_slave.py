@@ -165,6 +165,10 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         before = self.driver.fault
         self._control_before(now)
         result = cycle.step(now, self.estop, stamp=stamp.nanoseconds * 1e-9)
+        driver = self.driver
+        self.driver_ok = result.driver_ok
+        self.driver_detail = "" if result.driver_ok else (
+            f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value)
         self._control_after(now, result.tick)
         self._log_new_fault(before)
         msg_stamp = stamp.to_msg()

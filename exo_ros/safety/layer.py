@@ -24,6 +24,8 @@ Which condition does what, and why:
   ramp is complete) → zero, latched: a jam, a spasm or a motor that cannot hold.
 * ESTOP input → zero, latched until `reset()`.
 * STATE_LOST (the caller's `state_lost` input: slave data stale for too long) → zero, latched.
+* STATE_SOURCE (the caller's `latch`: a second publisher of the slave's state, a replayed bag
+  or a spoofer) → zero, latched: the feedback cannot be told from the impostor's.
   The layer's own output is zero for every latched fault; whether the leg is first lowered
   under damping (a category-1 stop, for faults where the feedback is still trusted) is decided
   by its caller, `exo_ros.control.tick.ControlCore`.
@@ -80,6 +82,7 @@ class Fault(IntFlag):
     ESTOP = 4
     RANGE = 8
     STATE_LOST = 16  # slave data stale for longer than the caller's state_lost_time
+    STATE_SOURCE = 32  # the slave's state came from more than one publisher (`latch`)
 
 
 class SafetyWarning(IntFlag):
@@ -352,6 +355,14 @@ class SafetyLayer:
         self._faults = Fault.NONE
         self._armed = False
         self._stop()
+
+    def latch(self, fault: Fault) -> None:
+        """Latch a fault the caller found outside `step` (STATE_SOURCE): zero torque from the
+        next step until `reset()` and a fresh enable.
+        """
+        if fault and not self._faults:
+            self._armed = False
+        self._faults |= fault
 
     def _stop(self) -> None:
         self._prev[0] = self._prev[1] = 0.0
