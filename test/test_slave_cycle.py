@@ -66,6 +66,10 @@ class Rig:
 
     def _enable(self) -> None:
         """`MotorDriver.enable` waits for replies in real time: the plant answers meanwhile."""
+        self.with_plant_answering(self.driver.enable)
+
+    def with_plant_answering(self, call) -> None:
+        """Run `call` (enable, reset: they wait for replies) while the plant answers."""
         stop = threading.Event()
 
         def answer() -> None:
@@ -76,7 +80,7 @@ class Rig:
         thread = threading.Thread(target=answer, daemon=True)
         thread.start()
         try:
-            self.driver.enable()
+            call()
         finally:
             stop.set()
             thread.join(2)
@@ -167,6 +171,39 @@ def test_a_silent_motor_stops_the_torque_and_the_slave_sample(rig):
     rig.run(0.01)
     # zero in the command's fixed-point torque field (one count off zero on this codec)
     assert all(abs(e) < 0.05 for e in rig.plant.state.effort)
+
+
+def test_after_an_under_voltage_fault_and_its_reset_the_loop_re_engages_from_the_pose(rig):
+    """Under-voltage keeps motor mode and the replies (the slave sample stays fresh): the core
+    is told the driver is down, commands zero, and after the reset re-engages from the pose
+    the leg sank to: the reference starts there, the torque ramps in from zero."""
+    held = (math.radians(70.0), 0.0)  # a fall from higher would swing out of the range
+
+    def run(seconds):
+        out = []
+        for _ in range(round(seconds / DT)):
+            rig.master.set(rig.t + DT, held, (0.0, 0.0))
+            out.append(rig.step(master=False))
+        return out
+
+    run(4.0)  # following a master at knee 70°
+    assert abs(rig.plant.state.position[0] - held[0]) < math.radians(4.0)
+    rig.plant.set_fault("knee", error_code=4)
+    down = run(1.0)
+    assert rig.driver.fault.name == "MOTOR_ERROR" and rig.driver.state is DriverState.FAULT
+    assert all(r.sample_updated for r in down[5:])  # still read
+    assert not down[-1].driver_ok and down[-1].tick.torque == (0.0, 0.0)
+    assert not rig.core.safety.faults  # not the controller's fault: not latched there
+    assert rig.plant.state.position[0] > held[0] + math.radians(10.0)  # it sank
+    rig.plant.set_fault("knee", error_code=0)
+    run(0.02)
+    rig.with_plant_answering(rig.driver.reset)
+    first = run(DT)[0]
+    assert first.driver_ok and first.tick.q_ref == pytest.approx(rig.slave.position, abs=1e-9)
+    assert first.tick.safety.ramp == 0.0
+    back = run(4.0)
+    assert rig.core.safety.faults == Fault.NONE and rig.driver.state is DriverState.ENABLED
+    assert back[-1].tick.safety.ramp == 1.0 and abs(back[-1].tick.torque[0]) > 1.0
 
 
 def test_a_driver_without_a_motor_for_a_joint_is_refused():
