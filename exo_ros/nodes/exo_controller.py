@@ -10,6 +10,18 @@ Mode `assist` is follow with the assist-as-needed stiffness (`exo_ros.control.as
 Mode `mirror_gait` follows the master half its gait period ago (`exo_ros.control.gait`), and
 holds while its gait is not regular.
 The patient's model is built once at start-up; changing patient means restarting the node.
+
+Inputs are checked like the driver's commands (`exo_ros.control.inputs`): a master sample that
+is not finite, unstamped or stamped more than `master_check.stamp_tolerance` from now, more
+than `master_check.range_margin` outside the patient's range, or faster than
+`master_check.max_velocity` / `max_acceleration`, and every master sample while the topic has
+two publishers, is refused → `fallback_mode` (the slave's own feedback is still trusted); a
+/slave/joint_states sample unstamped or stamped more than `state_timeout` from now is dropped
+(counted: `slave_refused_stamps`), and a second publisher of it latches STATE_SOURCE (zero
+torque, category 0: which source is the leg is not known). The driver's "can_driver: bus"
+status (/diagnostics, published at once on each change) says whether it applies torque: while
+it is in a fault or not enabled the controller commands zero, and after its reset or
+re-activation it re-engages from the measured pose (never a HOLD target from before).
 """
 
 from __future__ import annotations
