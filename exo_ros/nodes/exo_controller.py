@@ -595,11 +595,11 @@ class ControlPart:
             refused = self.master_input.refusing(now)
             if out.faults:
                 level, message = ERROR, f"FAULT {out.faults.name}: zero torque; ~/reset to clear"
+            elif out.warnings & SafetyWarning.STATE_TIMEOUT:
+                level, message = ERROR, "slave data stale: zero torque"
             elif not self.driver_ok:
                 level, message = ERROR, (f"driver {self.driver_detail}: zero torque; "
                                          "re-engages from the measured pose once it is back")
-            elif out.warnings & SafetyWarning.STATE_TIMEOUT:
-                level, message = ERROR, "slave data stale: zero torque"
             elif refused and self.core.fallback_active:
                 level, message = WARN, (f"master refused ({self.master_input.reason}): "
                                         f"{self.mode.name.lower()}")
