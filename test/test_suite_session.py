@@ -131,8 +131,11 @@ class Recorder:
 class Streamer:
     """Publishes make(elapsed s) from a background thread at ~`rate` Hz until stop()."""
 
-    def __init__(self, publisher, make, rate=200.0):
+    def __init__(self, publisher, make, rate=200.0, owner=None):
+        """`owner`: the node that made `publisher` and destroys it at stop() (a publisher
+        that outlives its stream is a second master to exo_controller)."""
         self._pub, self._make, self._period = publisher, make, 1.0 / rate
+        self._owner = owner
         self._stop = threading.Event()
         self.started = time.monotonic()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -146,6 +149,9 @@ class Streamer:
     def stop(self):
         self._stop.set()
         self._thread.join(2)
+        if self._owner is not None:
+            self._owner.destroy_publisher(self._pub)
+            self._owner = None
 
 
 def blend(start, end, duration, t):
@@ -228,7 +234,6 @@ class Session:
         self.probe = Probe(self.domain)
         self.rec = Recorder(self.probe)
         self.probe.subscribe("/diagnostics", DiagnosticArray)
-        self.master_pub = self.probe.publisher("/master/joint_states", JointState)
         self.estop_pub = self.probe.publisher("/estop", Bool, ESTOP_QOS)
         self.estop_pub.publish(Bool(data=False))
         self.master_args = [*patient, "-p", "exercise:=knee_sine_20deg_0p5hz",
@@ -424,7 +429,10 @@ class Session:
             msg.position = [float(v) for v in position]
             msg.velocity = [float(v) for v in velocity]
             return msg
-        return Streamer(self.master_pub, make)
+        # Its own publisher, gone with the stream: exo_controller refuses a master topic
+        # with two publishers (this one and master_leg).
+        return Streamer(self.probe.publisher("/master/joint_states", JointState), make,
+                        owner=self.probe.node)
 
     def therapist(self):
         """A probe-played master reference holding the leg where it is (see Therapist)."""
@@ -725,40 +733,37 @@ def test_reference_beyond_range_is_not_followed(healthy):
 
 
 @stall_tolerant
-def test_nonfinite_master_zero_torque_latched_until_reset(healthy):
-    """A NaN master position: zero effort at once, ERROR "FAULT NONFINITE" latched (fresh
-    data does not clear it), never a non-finite effort; ~/reset with fresh data clears it."""
+def test_nonfinite_master_falls_back_to_hold_not_a_fault(healthy):
+    """A NaN master position: refused → WARN "master refused (not finite)", the leg held where
+    it is (category-1 reasoning: the slave's own feedback is still trusted), no NONFINITE fault
+    and no drop of the leg, never a non-finite effort; the master back → following again
+    without a ~/reset. (NaN from the slave stays a category-0 fault: test_control_tick.py.)"""
     s = healthy
     s.stop_master()
     pose = s.pose()
-    stream = s.stream_master(lambda t: (pose, (0.0, 0.0)))  # FOLLOW, at rest
-    time.sleep(0.5)
-    stream.stop()
-    s.assert_healthy("following the probe")
-    since = time.monotonic()
-    stream = s.stream_master(lambda t: ((math.nan, pose[1]), (0.0, 0.0)))
-    time.sleep(0.3)
-    stream.stop()
-    t0 = next(x.t for x in s.rec.since("/master/joint_states", since)
-              if math.isnan(x.position[0]))  # the first NaN as the probe saw it
-    st = s.wait_control(lambda st: st.level == ERROR and "FAULT" in st.message
-                        and "NONFINITE" in st.message, 3.0, "ERROR FAULT NONFINITE")
-    assert "NONFINITE" in values(st)["faults"]
-    wait_for(lambda: "FAULT NONFINITE: zero torque (category 0)" in s.controller.log(), 3.0,
-             "the fault in exo_controller's log")
-    therapist = s.therapist()  # fresh finite data: still latched
+    knee = [pose[0]]  # one stream (one publisher): the pose, NaN for 0.3 s, the pose again
+    stream = s.stream_master(lambda t: ((knee[0], pose[1]), (0.0, 0.0)))  # FOLLOW, at rest
     try:
-        time.sleep(1.0)
-        cmds = s.commands(t0 + 0.05)
-        assert len(cmds) > 100 and all(c.effort == (0.0, 0.0) for c in cmds)
-        assert "NONFINITE" in values(s.latest())["faults"]
+        time.sleep(0.5)
+        s.assert_healthy("following the probe")
+        t0 = time.monotonic()
+        holding = float(np.mean([c.effort[0] for c in s.commands(t0 - 0.2)]))
+        knee[0] = math.nan
+        time.sleep(0.3)
+        knee[0] = pose[0]
+        st = s.wait_control(lambda st: st.level == WARN and "master refused" in st.message,
+                            3.0, "WARN master refused")
+        assert "not finite" in st.message and values(st)["mode"] == "hold"
+        time.sleep(0.5)
+        cmds = s.commands(t0)
+        assert len(cmds) > 100 and all(abs(c.effort[0] - holding) < 2.0 for c in cmds)
         assert s.rec.nonfinite_efforts == 0
-        since = time.monotonic()
-        assert "NONFINITE" in s.reset_controller(therapist).message
-        ramped_back(s, since)
-        therapist.home()
+        assert not [st.message for st in s.statuses(CONTROL, t0) if values(st)["faults"]
+                    != "none"]
+        s.wait_control(lambda st: values(st)["mode"] == "follow" and st.level == OK, 5.0,
+                       "following again")
     finally:
-        therapist.stop()
+        stream.stop()
 
 
 # ----- 4: slave-state watchdog ------------------------------------------------------------
