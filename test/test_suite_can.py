@@ -7,6 +7,7 @@ plant's true torque) and /diagnostics. Runs inside an isolated network namespace
 
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -145,14 +146,16 @@ class Suite:
         assert self.probe.lifecycle("can_driver", "activate")
 
 
-def make_suite(tmp_path) -> Suite:
+def make_suite(tmp_path, device_file=None) -> Suite:
+    """`device_file`: the device file the driver is given (default: the shipped one)."""
+    device_file = device_file or config_path("exoskeleton.yaml")
     return Suite(tmp_path,
                  # The model's free foot (no anatomical stops): equilibria as the model
                  # predicts. It hangs at -90°, past the real frame's ankle range, and the zero
                  # test zeroes wherever the knee is: the driver gets a frame without mechanical
                  # range checks (test_canbus_driver.py tests them).
                  driver_args=["-p", "gains.knee.kd:=1.5", "-p", "gains.ankle.kd:=0.2",
-                              "-p", f"exoskeleton_file:={config_path('exoskeleton.yaml')}",
+                              "-p", f"exoskeleton_file:={device_file}",
                               "-p", "motors.knee.position_min:=-6.0",
                               "-p", "motors.knee.position_max:=6.0",
                               "-p", "motors.ankle.position_min:=-6.0",
@@ -391,6 +394,8 @@ def test_commands_with_old_stamps_are_not_executed(healthy):
 
 
 def test_zero_only_when_inactive_and_lifecycle_cycle(own_suite):
+    """With the shipped device file (a template) ~/zero is refused: nothing could record it,
+    so the next start-up would run on another zero than the motors'; the lifecycle cycles."""
     s = own_suite
     wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
              "can_driver active\n" + s.driver.log())
@@ -401,10 +406,43 @@ def test_zero_only_when_inactive_and_lifecycle_cycle(own_suite):
     s.command(-4.0, 0.0, seconds=0.3)
     assert abs(s.sim()["knee"][2]) < 0.05  # deactivate: zero torque, motor mode off
     assert s.probe.lifecycle_state("can_driver") == "inactive"
-    assert s.probe.call("/can_driver/zero", Trigger).success
-    time.sleep(1.0)  # the motors are silent for a while after setting zero
+    refused = s.probe.call("/can_driver/zero", Trigger)
+    assert not refused.success and "exo_can zero --exoskeleton" in refused.message
+    assert not config_path("exoskeleton.yaml").with_name("exoskeleton.calibration.yaml").exists()
     assert s.probe.lifecycle("can_driver", "activate")
     assert s.probe.lifecycle_state("can_driver") == "active"
+
+
+def test_zero_is_recorded_beside_the_lab_device_file_and_needs_a_restart(tmp_path):
+    """~/zero on a running can_driver with a lab device file: the zero is set (the plant's
+    knee then reads 0 at its pose) and recorded in <device>.calibration.yaml as `exo_can
+    zero --pose 0` records it; this process still has the old offsets, so activate is refused
+    until a restart, which applies the record."""
+    from exo_ros.calibration import calibration_path_for, read_calibration
+
+    device_file = tmp_path / "lab_exoskeleton.yaml"
+    shutil.copy(config_path("exoskeleton.yaml"), device_file)
+    s = make_suite(tmp_path, device_file)
+    try:
+        wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
+                 "can_driver active\n" + s.driver.log())
+        assert s.probe.lifecycle("can_driver", "deactivate")
+        response = s.probe.call("/can_driver/zero", Trigger)
+        assert response.success, response.message
+        assert "restart the node" in response.message
+        records = read_calibration(calibration_path_for(device_file))
+        assert set(records) == {"knee", "ankle"}
+        assert all(r.method == "set_zero" and r.zero_offset == 0.0 for r in records.values())
+        time.sleep(1.0)  # the motors are silent for a while after setting zero
+        assert not s.probe.lifecycle("can_driver", "activate")
+        assert s.probe.lifecycle_state("can_driver") == "inactive"
+        assert "activate refused: a zero was set by ~/zero" in s.driver.log()
+        assert s.driver.stop() == 0, s.driver.log()
+        s.start_driver(name="can_driver_restarted")  # applies the record: may activate
+        wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
+                 "can_driver active after the restart\n" + s.driver.log())
+    finally:
+        s.close()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

@@ -26,6 +26,7 @@ a simulated /clock can neither stop the bus cycle and its watchdogs nor stamp it
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -60,7 +61,7 @@ from exo_ros.canbus.pacing import WritePacer
 from exo_ros.canbus.protocol import MotorProtocol
 from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, run_selftest
 from exo_ros.control.window import TickTimes
-from exo_ros.device import Device
+from exo_ros.device import Device, config_path
 from exo_ros.nodes.common import (
     STATE_QOS,
     DeclaredParameters,
@@ -578,7 +579,12 @@ class CanDriverNode(LifecycleNode):
         if explicit:
             return Path(explicit)
         device_file = self.get_parameter("exoskeleton_file").value
-        return calibration_path_for(device_file) if device_file else None
+        if not device_file:
+            return None
+        with contextlib.suppress(ConfigError):
+            if Path(device_file).resolve() == config_path("exoskeleton.yaml").resolve():
+                return None  # the shipped template: no tool writes beside it
+        return calibration_path_for(device_file)
 
     def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """Set every motor's zero at the current pose (joint 0) and record it as `exo_can zero
@@ -595,8 +601,8 @@ class CanDriverNode(LifecycleNode):
         if target is None:
             response.success = False
             response.message = (
-                "zero refused: no exoskeleton_file (the shipped device file is a template), so "
-                "the zero would not be recorded and the next start-up would not use it; run "
+                "zero refused: no lab exoskeleton_file (the shipped device file is a template), "
+                "so the zero would not be recorded and the next start-up would not use it; run "
                 "exo_can zero --exoskeleton LAB_FILE --id ID, or start this node with "
                 "exoskeleton_file:=LAB_FILE")
             self.get_logger().error(response.message)
