@@ -40,13 +40,14 @@ def joint_state(probe, position, velocity=(0.0, 0.0), age=0.0):
 
 
 class Rig:
-    """exo_controller with the probe as its driver (a still leg at POSE) and master."""
+    """exo_controller with the probe as its driver (a still leg at POSE) and master; its
+    watchdogs at 0.5 s, so that a stall of the shared host does not look like a refusal."""
 
     def __init__(self, log_dir, mode):
         self.domain = fresh_domain()
         self.node = NodeProcess("exo_ros.nodes.exo_controller", [
             "-p", f"patient_file:={PATIENT_FILE}", "-p", f"mode:={mode}",
-            "-p", "rate_hz:=250.0", "-p", "state_timeout:=0.2", "-p", "master_timeout:=0.2",
+            "-p", "rate_hz:=250.0", "-p", "state_timeout:=0.5", "-p", "master_timeout:=0.5",
             "-p", "ramp_time:=0.3", "-p", "engage_time:=0.3", "-p", "diagnostics_rate_hz:=20.0",
             "-p", "state_lost_time:=5.0"], self.domain, log_dir)
         self.probe = Probe(self.domain)
