@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from exo_ros.canbus.homing import write_text_atomically
+from exo_ros.canbus.homing import forget_joint, write_text_atomically
 from exo_ros.canbus.joint_map import position_field_problem
 from exo_ros.patient import ConfigError, read_yaml
 
@@ -44,6 +44,7 @@ __all__ = [
     "calibrate",
     "calibration_path_for",
     "read_calibration",
+    "record_zero",
     "write_zero_record",
 ]
 
@@ -161,6 +162,31 @@ def calibrate(device: Device, device_file: str | Path | None,
     else:
         return device
     return apply_calibration(device, read_calibration(cal), str(cal))
+
+
+def record_zero(device: Device, joint: str, target: str | Path, *, pose: float = 0.0,
+                reading: float | None = None, method: str = "set_zero",
+                firmware: str = "unknown", pose_file: str | Path | None = None) -> list[str]:
+    """Record a homing of ``joint`` in ``target``: the one path `exo_can zero` and the nodes'
+    ``~/zero`` share, so that no zero is set that the next start-up does not apply.
+
+    ``pose`` is the joint's angle at the reference pose (rad); ``reading`` the motor position
+    read there (rad), None after a SET_ZERO (the motor then reads 0 at the pose by definition).
+    The joint is dropped from the last-shutdown ``pose_file`` (its pose was in the old zero's
+    units and would look like a jump). Returns the lines to report.
+    """
+    m = device.motors[joint]
+    offset = (0.0 if reading is None else reading) - m.direction * m.joint_gear * pose
+    lines = []
+    if pose_file is not None and forget_joint(pose_file, joint):
+        lines.append(f"dropped {joint} from {pose_file} (its pose was in the old zero)")
+    write_zero_record(target, ZeroRecord(
+        joint=joint, can_id=m.can_id, model=m.spec.model, zero_offset=offset, zero_pose=pose,
+        method=method, protocol=device.protocol, firmware=firmware))
+    lines.append(f"recorded in {target}: {joint} zero_offset {offset:+.4f} rad at pose "
+                 f"{math.degrees(pose):+g}° (replaces the device file's zero_offset at every "
+                 "start-up)")
+    return lines
 
 
 def apply_calibration(device: Device, records: Mapping[str, ZeroRecord], source: str) -> Device:

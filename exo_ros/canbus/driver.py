@@ -504,18 +504,26 @@ class MotorDriver:
             speed = max(speed, check.derived_speed())
         return speed
 
-    def _wait_replies(self, joints: Iterable[str], since: float, timeout: float) -> list[str]:
-        """Poll until every joint replied after `since`; returns the ones that did not."""
+    def _wait_replies(self, joints: Iterable[str], counted: Mapping[str, int],
+                      timeout: float) -> list[str]:
+        """Poll until every joint replied again since its reply count was `counted`; returns
+        the ones that did not. Counted, not timed: on a driver clock that does not move while
+        it waits (a simulated one) an earlier reply would pass for the answer.
+        """
         pending = set(joints)
         # A real wait (it sleeps): the deadline is on the wall clock, whatever `clock` is.
         deadline = time.monotonic() + timeout
         while pending:
             self.poll()
-            pending = {j for j in pending if self.status[j].last_reply < since}
+            pending = {j for j in pending if self.status[j].received <= counted[j]}
             if not pending or time.monotonic() > deadline:
                 break
             time.sleep(0.0005)
         return sorted(pending)
+
+    def _reply_counts(self) -> dict[str, int]:
+        """Each motor's replies so far (for `_wait_replies`)."""
+        return {j: st.received for j, st in self.status.items()}
 
     # ----- lifecycle ------------------------------------------------------------------------
 
@@ -526,11 +534,11 @@ class MotorDriver:
         """
         self.poll()  # drop what is queued: only replies to these frames count
         self._forget_temperatures()
-        start = self.clock()
+        counted = self._reply_counts()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
                 self._send(frame)
-        silent = self._wait_replies(self.joints, start, self.config.startup_timeout)
+        silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
         for joint in self.joints:
             self._send(self.protocol.command_frame(self.motors[joint].can_id, ZERO_COMMAND).frame)
             for frame in self.protocol.disable_frames(self.motors[joint].can_id):
@@ -648,11 +656,11 @@ class MotorDriver:
         for st in self.status.values():
             st.unanswered_since = None
         self._forget_temperatures()
-        start = self.clock()
+        counted = self._reply_counts()
         for joint in self.joints:
             for frame in self.protocol.enable_frames(self.motors[joint].can_id):
                 self._send(frame)
-        silent = self._wait_replies(self.joints, start, self.config.startup_timeout)
+        silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
         if silent or self.fault is not None:
             self._stop_all(exit_mode=True)
             self.state = DriverState.CONNECTED
