@@ -6,6 +6,8 @@
 #   ./dev.sh test   set up .venv and run the whole test suite (lint + pytest)
 #   ./dev.sh setup  only set up .venv
 #   ./dev.sh bench  set up .venv (it has the peers Pinocchio and MuJoCo) and run bench/
+#   ./dev.sh mutants  set up .venv with mutmut and coverage and run the mutation testing of
+#                   the safety-critical modules (docs/mutation.md; outside the test suite)
 # Re-running is cheap: the venv is reused and pip only installs what changed.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -90,8 +92,15 @@ case "${1:-}" in
       scripts/in-netns.sh python "$bench" "$@"
     done
     ;;
+  mutants)
+    shift
+    setup
+    "$VENV/bin/python" -m pip install -q -r requirements-mutants.txt
+    export OPENBLAS_NUM_THREADS=1
+    python scripts/mutants.py "$@"
+    ;;
   *)
-    sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac
