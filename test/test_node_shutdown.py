@@ -11,10 +11,13 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
 from rosproc import fresh_domain, needs_netns
+
+from exo_ros.safety.process_exit import STOP_SIGNALS
 
 pytestmark = [pytest.mark.ros, pytest.mark.netns, needs_netns]
 
@@ -43,13 +46,23 @@ NODE = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+#: Each stop signal's exit status after the safe stop (SIGINT/SIGTERM as before: 0; the ones
+#: nobody asked for: 128 + the signal, as a shell reports a process that signal ended).
+STATUS = {"SIGINT": 0, "SIGTERM": 0, "SIGHUP": 129, "SIGQUIT": 131}
+
+
+@pytest.mark.parametrize("signame", list(STATUS))
 def test_signal_inside_a_callback_is_a_clean_stop(signame):
     env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
     proc = subprocess.run([sys.executable, "-c", NODE, signame], env=env, capture_output=True,
                           text=True, timeout=60)
     out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out
+    assert proc.returncode == STATUS[signame], out
+    # One line names the signal and the status, after the safe stop.
+    last = out.strip().splitlines()[-1]
+    assert last == (f"[INFO] exo_ros signal_sender: stopped by {signame} "
+                    f"({STOP_SIGNALS[getattr(signal, signame)].why}): safe stop done; exit "
+                    f"status {STATUS[signame]}"), out
     assert "callback finished after the signal" in out, out
     assert "on_exit after" in out, out
     ticks = int(out.split("on_exit after ")[1].split()[0])
@@ -103,3 +116,99 @@ def test_a_signal_after_the_safe_stop_is_not_a_kill():
     assert code == 0, out
     assert "finished" in out and "already stopping safely" in out, out
     assert "KeyboardInterrupt" not in out and "Traceback" not in out, out
+
+
+FAULTY = textwrap.dedent("""
+    import os, signal, sys, threading
+    from rclpy.node import Node
+    from exo_ros.nodes.common import run_node
+
+    where = sys.argv[1]
+
+    class Faulty(Node):
+        def __init__(self):
+            super().__init__("faulty")
+            self.ticks = 0
+            self.create_timer(0.002, self.tick)
+
+        def tick(self):
+            self.ticks += 1
+            if where == "pause" and self.ticks % 250 == 0:
+                print(f"tick {self.ticks}", flush=True)
+            if self.ticks == 100 and where == "callback":
+                raise RuntimeError("a bug in a timer callback")
+            if self.ticks == 100 and where == "thread":
+                def worker():
+                    raise RuntimeError("a bug in a worker thread")
+                threading.Thread(target=worker, name="worker").start()
+            if self.ticks == 100 and where == "on_exit":
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    def on_exit(node):
+        print(f"on_exit after {node.ticks} ticks", flush=True)
+        if where == "on_exit":
+            raise OSError(30, "Read-only file system")
+
+    sys.exit(run_node(Faulty, args=[sys.argv[0]], on_exit=on_exit))
+""")
+
+
+@pytest.mark.parametrize("where,reason", [
+    ("callback", "unhandled exception in a callback: RuntimeError: a bug in a timer callback"),
+    ("thread", "unhandled exception in thread 'worker': RuntimeError: a bug in a worker thread"),
+], ids=["callback", "thread"])
+def test_an_exception_anywhere_runs_the_safe_stop_and_exits_1_with_one_line(where, reason):
+    env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
+    proc = subprocess.run([sys.executable, "-c", FAULTY, where], env=env, capture_output=True,
+                          text=True, timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert "on_exit after" in out, out
+    ticks = int(out.split("on_exit after ")[1].split()[0])
+    assert ticks < 400, out  # stopped at once, not at the end of anything
+    assert "Traceback" in out, out  # the traceback is there for the developer, and then:
+    last = out.strip().splitlines()[-1]
+    assert last == f"[FATAL] exo_ros faulty: {reason}; safe stop done; exit status 1", out
+
+
+def test_an_exception_in_the_safe_stop_exits_1_with_one_line():
+    """on_exit (the driver's safe stop) raising after a SIGTERM: not a clean stop."""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
+    proc = subprocess.run([sys.executable, "-c", FAULTY, "on_exit"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    last = out.strip().splitlines()[-1]
+    assert last == ("[FATAL] exo_ros faulty: exception in the safe stop: OSError: [Errno 30] "
+                    "Read-only file system; exit status 1"), out
+
+
+def test_pause_signals_are_refused_and_the_node_keeps_running():
+    """Ctrl-Z (SIGTSTP), SIGTTIN, SIGTTOU would freeze a motor driver and its watchdogs with
+    torque on: refused, said once, the node keeps ticking; Ctrl-C then stops it as usual."""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
+    proc = subprocess.Popen([sys.executable, "-c", FAULTY, "pause"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # A stopped (paused) process would block the reads below: killed after 30 s, they end.
+    watchdog = threading.Timer(30.0, proc.kill)
+    watchdog.start()
+    try:
+        assert proc.stdout.readline().startswith("tick ")
+        for sig in (signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU, signal.SIGTSTP):
+            proc.send_signal(sig)
+        line = proc.stdout.readline()  # the refusal
+        ticks = [proc.stdout.readline() for _ in range(2)]  # it still runs: two more ticks
+        with open(f"/proc/{proc.pid}/stat") as stat:
+            assert stat.read().split(") ")[1][0] != "T"  # not stopped
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=30)[0]
+    finally:
+        watchdog.cancel()
+        proc.kill()
+        proc.wait()
+    assert line.startswith("exo_ros: SIGTSTP refused: a process that drives motors cannot be "
+                           "paused"), line
+    assert "Ctrl-C (SIGINT)" in line
+    assert all(t.startswith("tick ") for t in ticks), ticks
+    assert "refused" not in out, out  # said once
+    assert proc.returncode == 0 and "on_exit after" in out, out

@@ -11,12 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,6 +53,14 @@ from exo_ros.patient import (
     patient_schema,
     read_yaml,
     validate_patient,
+)
+from exo_ros.safety.process_exit import (  # noqa: F401 - StopFlag re-exported
+    StopFlag,
+    announce,
+    describe_exception,
+    exit_line,
+    print_traceback,
+    stop_on_signals,
 )
 
 #: Joint states and commands: reliable, shallow (a late sample is worse than none at 500 Hz).
@@ -516,72 +521,6 @@ def init_rclpy(args: list[str] | None = None) -> None:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
-class StopFlag:
-    """A stop requested by SIGINT/SIGTERM (or by code), polled by the loops that end on it.
-
-    Not a threading.Event: a handler runs between two bytecodes of whatever the main thread was
-    doing, a second signal's handler can run inside the first one's, and Event.set() takes a
-    lock. A Ctrl-C landing inside another's set() then waited for itself forever, and the safe
-    stop never ran (a double Ctrl-C in a loaded run). Counting signals in attributes takes no
-    lock, and a handler that calls nothing (but one write) leaves no point for another to run.
-    """
-
-    __slots__ = ("requested", "signals", "warned")
-
-    def __init__(self) -> None:
-        self.requested = False
-        self.signals = 0  # SIGINT/SIGTERM received
-        self.warned = False  # "already stopping" said
-
-    def set(self) -> None:
-        """Request the stop from code (the end of a session)."""
-        self.requested = True
-
-    def is_set(self) -> bool:
-        """Whether a stop was requested, by a signal or by code."""
-        return self.requested
-
-
-_ALREADY_STOPPING = b"exo_ros: already stopping safely; further signals are ignored " \
-                    b"(SIGKILL forces it)\n"
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[StopFlag]:
-    """SIGINT/SIGTERM set the yielded flag: the loop polling it ends between two callbacks.
-
-    Further signals do not interrupt the stop: a double Ctrl-C must not cut the driver's safe
-    stop (zero torque, exit motor mode) short; the second one says so, once. SIGKILL remains
-    for a stop that hangs. Handlers are restored on exit, unless a signal arrived: the process
-    is then on its way out (closing a bag, shutting rclpy down), and a further Ctrl-C in those
-    last steps must neither cut them short nor end the process "killed by SIGINT".
-    """
-    stop = StopFlag()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        # Attribute stores only, and one raw write(2): not sys.stderr, which the interrupted
-        # code may be writing (a reentrant write raises), nor the node's logger (may be gone).
-        stop.signals += 1
-        stop.requested = True
-        if stop.signals > 1 and not stop.warned:
-            stop.warned = True
-            try:  # noqa: SIM105 - contextlib.suppress is a call another handler can run in
-                os.write(2, _ALREADY_STOPPING)
-            except OSError:
-                pass
-
-    if threading.current_thread() is not threading.main_thread():
-        yield stop  # signals reach the main thread only: nothing to install here
-        return
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        if not stop.signals:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-
-
 def run_node(make: Callable[[], Node], *, events_executor: bool = True,
              args: list[str] | None = None,
              on_exit: Callable[[Node], None] | None = None) -> int:
@@ -594,8 +533,13 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
     Executor: the EventsExecutor, driven by `spin_once` in a loop. On this class of machine it
     holds a 1 kHz timer as well as the SingleThreadedExecutor at a third of the CPU
     (bench/README.md); its `spin()` in the Jazzy wheels neither fires timers nor returns on
-    SIGINT, so it is never used. The loop ends on SIGINT/SIGTERM (`stop_on_signals`: between
-    two callbacks, never inside one) or when the node shuts its context down.
+    SIGINT, so it is never used. The loop ends between two callbacks, never inside one, on a
+    stop signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT: `stop_on_signals`), on an unhandled
+    exception in another thread, or when the node shuts its context down; an exception in a
+    callback ends it at once. `on_exit` runs on every one of these ways out, and the process
+    ends with one line saying which it was and its exit status (`exo_ros.safety.process_exit`:
+    0 after SIGINT/SIGTERM, 128 + the signal after SIGHUP/SIGQUIT, 1 after an exception in a
+    callback, a thread or `on_exit` itself). Ctrl-Z is refused (`PAUSE_SIGNALS`).
     """
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
@@ -605,6 +549,7 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
         print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - no log yet
         return 2
     node: Node | None = None
+    stopped = "safe stop done" if on_exit is not None else "stopped"
     with stop_on_signals() as stop:
         try:
             try:
@@ -614,14 +559,31 @@ def run_node(make: Callable[[], Node], *, events_executor: bool = True,
                     InvalidParameterValueException) as exc:
                 print(f"[FATAL] {exc}", file=sys.stderr, flush=True)  # noqa: T201 - no log yet
                 return 2
-            spin(node, events_executor=events_executor, until=stop.is_set)
+            try:
+                spin(node, events_executor=events_executor, until=stop.is_set)
+            except Exception as exc:
+                print_traceback(exc)
+                stop.fail(f"unhandled exception in a callback: {describe_exception(exc)}")
         finally:
             if node is not None:
+                who = f"exo_ros {node.get_name()}"
                 if on_exit is not None:
-                    on_exit(node)
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return 0
+                    try:
+                        on_exit(node)
+                    except Exception as exc:
+                        print_traceback(exc)
+                        if stop.failure:
+                            stopped = f"then the safe stop raised {describe_exception(exc)}"
+                        else:
+                            stop.fail(f"exception in the safe stop: {describe_exception(exc)}")
+                            stopped = ""
+                with contextlib.suppress(Exception):
+                    node.destroy_node()
+                rclpy.try_shutdown()
+                announce(exit_line(who, stop, stopped))
+            else:
+                rclpy.try_shutdown()
+    return stop.exit_status()
 
 
 def make_executor(events_executor: bool = True, context: Any = None) -> Any:
