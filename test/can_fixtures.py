@@ -26,8 +26,14 @@ class EmulatedMotors:
     with a fake clock step the driver in lock-step with the motors.
     """
 
-    def __init__(self, channel: str, specs: Mapping[int, MotorSpec]) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, channel: str, specs: Mapping[int, MotorSpec],
+                 interface: str = "virtual") -> None:
+        if interface == "udp_multicast":  # across processes (a node's bus), in the netns
+            from exo_ros.canbus.bus import open_bus
+
+            self.bus = open_bus(interface, channel)
+        else:
+            self.bus = can.Bus(interface=interface, channel=channel)
         self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
         self.positions = dict.fromkeys(self.emulators, 0.0)
         self.velocities = dict.fromkeys(self.emulators, 0.0)

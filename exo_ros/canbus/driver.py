@@ -621,6 +621,23 @@ class MotorDriver:
             return 0.0
         return (self.clock() if now is None else now) - self._stop_started
 
+    def finish_stop(self, period: float, sleep: Callable[[float], None] = time.sleep) -> float:
+        """Run the e-stop's controlled stop to its end, one cycle per `period` s: a stop asked
+        for (Ctrl-C, SIGTERM, ...) while it damps the leg must not cut it to torque off at once.
+        Bounded by what is left of `stop_time` (plus a cycle) on the wall clock, so a stop that
+        never sees its end (motors silent) still returns. The seconds it cycled (0 when not
+        stopping); `close` then exits motor mode.
+        """
+        if self.state is not DriverState.STOPPING:
+            return 0.0
+        started = time.monotonic()
+        left = max(self.config.stop_time - self.stop_elapsed(), 0.0)
+        deadline = started + left + period
+        while self.state is DriverState.STOPPING and time.monotonic() < deadline:
+            self.cycle()
+            sleep(period)
+        return time.monotonic() - started
+
     def refuse_commands(self, fault: DriverFault, detail: str) -> None:
         """Latch a fault from outside the bus (e.g. a second command source): zero torque on
         every motor, motor mode kept so that the motors are still read (category 0).

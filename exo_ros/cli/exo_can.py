@@ -4,7 +4,9 @@ Subcommands: scan (which ids answer, and their state), zero (set the encoder zer
 bring-up checks of exo_ros.canbus.selftest), monitor (live decode of every frame) and decode (the
 same from a candump/asc/blf/csv log). The bus defaults and
 the id -> joint/model table come from the device file (config/exoskeleton.yaml), so what is printed
-matches what can_driver will do. Errors exit with status 2 and one line.
+matches what can_driver will do. Errors exit with status 2 and one line. SIGINT, SIGTERM, SIGHUP
+and SIGQUIT end it with the motors out of motor mode (every exchange that enters it exits it
+in a `finally`), one line, and status 128 + the signal (130 for Ctrl-C); Ctrl-Z is refused.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from exo_ros.canbus.tools import (
 from exo_ros.device import Device, config_path, load_device_file
 from exo_ros.errors import ExoError
 from exo_ros.patient import ConfigError
+from exo_ros.safety.process_exit import StopRequested, announce, raise_on_signals
 
 #: Spec used by `scan` for ids that are not in the device file (position and temperature do not
 #: depend on it; velocity and torque scaling do, so those columns are marked with "?").
@@ -569,6 +572,12 @@ def _one_line(exc: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (2 with one line on any input or bus error)."""
     args = build_parser().parse_args(argv)
+    with raise_on_signals():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The subcommand, with one line for every error and every stop signal."""
     try:
         return int(args.func(args))
     except (ConfigError, CanbusError, Refused, ValueError) as exc:
@@ -577,6 +586,11 @@ def main(argv: list[str] | None = None) -> int:
     except can.CanError as exc:
         print(f"exo_can: error: CAN: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except StopRequested as exc:
+        # Every exchange that enters motor mode exits it in its `finally` (probe, selftest).
+        announce(f"exo_can: {exc.describe()}: no motor left in motor mode; exit status "
+                 f"{exc.status}")
+        return exc.status
     except KeyboardInterrupt:
         print("exo_can: interrupted", file=sys.stderr)
         return 130

@@ -477,13 +477,24 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().warning(f"shutdown pose not recorded in {self.pose_file}: {exc}")
 
     def safe_stop(self) -> None:
-        """Every exit path (SIGINT, SIGTERM, an exception): record the pose of a clean stop
-        for the next start-up's homing check, then zero torque and exit motor mode, even
-        after rclpy shut down.
+        """Every exit path (a stop signal, an exception anywhere): finish the e-stop's
+        controlled stop if one is under way (category 1: up to stop_time), record the pose of
+        a clean stop for the next start-up's homing check, then zero torque and exit motor
+        mode on every motor, even after rclpy shut down and whatever the steps before raised.
         """
-        if self.driver is not None:
+        driver = self.driver
+        if driver is None:
+            return
+        try:
+            if driver.stopping:
+                left = max(driver.config.stop_time - driver.stop_elapsed(), 0.0)
+                self.get_logger().warning(
+                    f"stop requested during the e-stop's controlled stop: finishing it (up to "
+                    f"{left:.1f} s more) before zero torque and motor mode off")
+                driver.finish_stop(1.0 / self._driver_values()["rate_hz"])
             self._record_shutdown_pose()
-            self.driver.close()
+        finally:
+            driver.close()
 
     # ----- callbacks ------------------------------------------------------------------------
 

@@ -10,8 +10,9 @@ Two sources, chosen by ``source``:
 * ``can``: the master leg's own exoskeleton frame, its motors in passive MIT mode (zero gains,
   zero torque) read over CAN (`exo_ros.master.can_source`). A joint whose motor has not
   answered within ``stale_timeout`` is stale: nothing is published until both are fresh again
-  (the count is in the diagnostics). On exit the motors leave motor mode. Killed with SIGKILL,
-  they keep their last command, which is the zero-gain one: they stay torque-free.
+  (the count is in the diagnostics). On exit (SIGINT, SIGTERM, SIGHUP, SIGQUIT, an exception)
+  the motors leave motor mode; Ctrl-Z is refused. Killed with SIGKILL, they keep their last
+  command, which is the zero-gain one: they stay torque-free.
 
 All the computing is in `exo_ros.master`; this file only wires parameters, clock and topics.
 """
@@ -287,12 +288,16 @@ class MasterLegNode(Node):
         self._diag_pub.publish(array)
 
     def close(self) -> None:
-        """Take the master motors out of motor mode and close the bus (safe to call twice)."""
-        if self._reader is not None:
-            self._reader.stop()
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
+        """Take the master motors out of motor mode and close the bus (safe to call twice):
+        on every way the node ends (`run_node`: any stop signal, an exception anywhere).
+        """
+        try:
+            if self._reader is not None:
+                self._reader.stop()
+        finally:
+            if self._bus is not None:
+                self._bus.shutdown()
+                self._bus = None
 
 
 def main(args: list[str] | None = None) -> int:
