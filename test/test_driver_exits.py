@@ -116,6 +116,21 @@ def test_hangup_and_quit_stop_the_motors_before_exit(fresh, sig, status):
     s.start_driver(name=f"can_driver_after_{sig.name}")
 
 
+def test_exo_slave_hangup_exits_motor_mode(suite):
+    """exo_slave (controller and driver in one loop) has the same exit path."""
+    s = suite
+    s.driver.stop()
+    s.start_driver(name="exo_slave", module="exo_ros.nodes.exo_slave")
+    since = time.monotonic()
+    modes = wait_for(lambda: (m := s.plant_motor_modes(since)) and len(m) == 2 and m, 10,
+                     "the plant's motor diagnostics")
+    assert modes == {"knee": True, "ankle": True}, s.driver.log()
+    s.driver.proc.send_signal(signal.SIGHUP)
+    s.assert_motors_stopped()
+    assert s.ended(129).startswith("[INFO] exo_ros exo_slave: stopped by SIGHUP (")
+    s.start_driver(name="can_driver_after_exo_slave")
+
+
 def test_ctrl_z_is_refused_and_the_watchdogs_keep_running(fresh):
     """SIGTSTP would freeze the driver with the torque on: refused, said once in the log, and
     the driver keeps cycling: commands stop, its command watchdog zeroes the torque."""

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -14,11 +15,9 @@ from rosproc import fresh_domain, needs_netns
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
 
 
-def exo_sim(*args, **kwargs):
+def exo_sim(*args, env=None, python_path=(), **kwargs):
     env = {"ROS_DOMAIN_ID": str(fresh_domain()), "OPENBLAS_NUM_THREADS": "1",
-           "PYTHONPATH": str(ROOT)}
-    import os
-
+           "PYTHONPATH": os.pathsep.join([str(ROOT), *python_path]), **(env or {})}
     return subprocess.Popen([sys.executable, "-m", "exo_ros.cli.exo_sim", *args],
                             cwd=ROOT, env={**os.environ, **env}, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, **kwargs)
@@ -279,3 +278,58 @@ def test_a_mirror_gait_session_holds_then_mirrors_half_a_cycle_late(tmp_path):
     off_mirror = sum(abs(r + m - 90.0) for r, m in zip(ref, meas, strict=True))
     off_master = sum(abs(r - m) for r, m in zip(ref, meas, strict=True))
     assert off_mirror < 0.5 * off_master, out
+
+
+def test_hangup_stops_every_node_and_ctrl_z_is_refused(tmp_path):
+    """A closed terminal ends the session like Ctrl-C (motors stopped, bag closed, report),
+    with status 129; Ctrl-Z before it is refused and the session runs on."""
+    import threading
+
+    proc = exo_sim("--duration", "60", "--out", str(tmp_path))
+    watchdog = threading.Timer(90.0, proc.kill)  # a paused session would block the reads
+    watchdog.start()
+    try:
+        lines = []
+        while not any("/60 s]" in line for line in lines[-1:]):
+            lines.append(proc.stdout.readline())
+            assert lines[-1], "".join(lines)
+        proc.send_signal(signal.SIGTSTP)
+        refused = proc.stdout.readline()
+        progress = [proc.stdout.readline() for _ in range(2)]  # it still runs
+        proc.send_signal(signal.SIGHUP)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        watchdog.cancel()
+        proc.kill()
+        proc.wait()
+    assert refused.startswith("exo_ros: SIGTSTP refused"), refused
+    assert all("/60 s]" in line for line in progress), progress
+    assert proc.returncode == 129, out
+    assert ("[INFO] exo_sim: stopped by SIGHUP (terminal closed or SSH session lost): every "
+            "node stopped: the driver's motors at zero torque and out of motor mode, the bag "
+            "closed; exit status 129") in out.splitlines(), out
+    assert "Traceback" not in out, out
+    assert (tmp_path / "bag" / "metadata.yaml").is_file() and (tmp_path / "report.md").is_file()
+
+
+def test_an_exception_in_a_thread_stops_the_session_with_status_1(tmp_path):
+    """A bug in any thread of the session (test/fault_shim) stops every node like a signal
+    does, the bag closed, with one line and status 1."""
+    trigger = tmp_path / "raise-now"
+    proc = exo_sim("--duration", "60", "--out", str(tmp_path / "out"), python_path=[
+        str(ROOT / "test" / "fault_shim")], env={"EXO_TEST_FAULT": "thread",
+                                                "EXO_TEST_FAULT_TRIGGER": str(trigger)})
+    try:
+        line = proc.stdout.readline()
+        while line and "/60 s]" not in line:
+            line = proc.stdout.readline()
+        trigger.touch()
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 1, out
+    assert ("[FATAL] exo_sim: unhandled exception in thread 'worker': RuntimeError: injected: "
+            "a bug in a worker thread; every node stopped: the driver's motors at zero torque "
+            "and out of motor mode, the bag closed; exit status 1") in out.splitlines(), out
+    assert (tmp_path / "out" / "bag" / "metadata.yaml").is_file()

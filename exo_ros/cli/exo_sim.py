@@ -6,20 +6,23 @@
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
-session into DIR/bag/ (rosbag2, MCAP) and writes DIR/report.md with plots and metrics. The
-nodes keep their ROS interfaces, so `ros2 topic echo`, RViz or Foxglove can watch them. Ctrl-C
-ends the session early; the bag is still closed and the report written. Errors in the inputs
-exit with status 2 and one line. The watchdogs are those of the nodes with timeouts of
-`SIM_TIMEOUT` (host pauses are not faults of a simulation). `--firmware` puts every motor on
-one firmware profile for the session (driver and emulated motors alike); where a motor's model
-has no documented range for it, or one too small for its torque_limit, the session says which
-documented range it uses instead (`exo_ros.device.session_firmware`). `--patient-effort` gives
-the simulated leg a patient who pushes too (sim_plant's `patient_effort.*`, joining 3 s after
-the motors enter motor mode); the controller's estimate of that torque (/slave/patient_effort)
-and the truth (/sim/patient_effort) are recorded. `--master remote` runs the slave side only:
-no master_leg in the process, the controller follows whatever master_leg the DDS graph brings
-(another host: set ROS_STATIC_PEERS, README "Master and slave on two hosts"); the progress
-lines then show the master sample's age at use, and the report its link figures.
+session into DIR/bag/ (rosbag2, MCAP) and writes DIR/report.md with plots and metrics. The nodes
+keep their ROS interfaces, so `ros2 topic echo`, RViz or Foxglove can watch them. Ctrl-C ends
+the session early; the bag is still closed and the report written. So do SIGTERM (status 0 as
+for Ctrl-C), SIGHUP and SIGQUIT (status 128 + the signal); Ctrl-Z is refused; an unhandled
+exception in any node's callback or thread stops every node the same way, with one line and
+status 1 (the bag is closed, no report). Errors in the inputs exit with status 2 and one line.
+The watchdogs are those of the nodes with timeouts of `SIM_TIMEOUT` (host pauses are not faults
+of a simulation). `--firmware` puts every motor on one firmware profile for the session (driver
+and emulated motors alike); where a motor's model has no documented range for it, or one too
+small for its torque_limit, the session says which documented range it uses instead
+(`exo_ros.device.session_firmware`). `--patient-effort` gives the simulated leg a patient who
+pushes too (sim_plant's `patient_effort.*`, joining 3 s after the motors enter motor mode); the
+controller's estimate of that torque (/slave/patient_effort) and the truth (/sim/patient_effort)
+are recorded. `--master remote` runs the slave side only: no master_leg in the process, the
+controller follows whatever master_leg the DDS graph brings (another host: set ROS_STATIC_PEERS,
+README "Master and slave on two hosts"); the progress lines then show the master sample's age at
+use, and the report its link figures.
 """
 
 from __future__ import annotations
@@ -154,18 +157,25 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     return Path(patient_path), Path(device_path), Path(exercises), overrides
 
 
-def _spin_thread(node: Any, events: bool, stop: StopFlag) -> threading.Thread:
+def _spin_thread(node: Any, events: bool, halt: StopFlag) -> threading.Thread:
+    """Spin `node` on a thread of its own until `halt`. An exception in one of its callbacks
+    ends the thread through threading.excepthook, which `stop_on_signals` turns into the
+    session's stop (a failure: exit status 1); one from a context shut down under it ends the
+    thread quietly.
+    """
     from exo_ros.nodes.common import make_executor
 
     executor = make_executor(events, node.context)
     executor.add_node(node)
 
     def run() -> None:
-        while not stop.is_set() and node.context.ok():
+        while not halt.is_set() and node.context.ok():
             try:
                 executor.spin_once(timeout_sec=0.05)
-            except Exception:  # context shut down under us: stop quietly
-                break
+            except Exception:
+                if not node.context.ok():
+                    break  # context shut down under us: stop quietly
+                raise
 
     thread = threading.Thread(target=run, name=f"spin-{node.get_name()}", daemon=True)
     thread.start()
@@ -181,10 +191,16 @@ def run_session(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from exo_ros.nodes.can_driver import CanDriverNode
-    from exo_ros.nodes.common import init_rclpy, make_executor, stop_on_signals
+    from exo_ros.nodes.common import StopFlag, init_rclpy, make_executor, stop_on_signals
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
     from exo_ros.nodes.sim_plant import SimPlantNode
+    from exo_ros.safety.process_exit import (
+        announce,
+        describe_exception,
+        exit_line,
+        print_traceback,
+    )
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -207,6 +223,9 @@ def run_session(args: argparse.Namespace) -> int:
         background = None
         recorder = None
         driver = None
+        # The plant and the recorder spin until the driver's safe stop is over (the plant
+        # answers its motors during an e-stop's controlled stop), not until the signal.
+        halt = StopFlag()
         started = time.monotonic()
         # Three busy threads share the GIL: hand it over often so the 1 kHz plant keeps its pace.
         sys.setswitchinterval(0.0005)
@@ -219,7 +238,7 @@ def run_session(args: argparse.Namespace) -> int:
             nodes.append(plant)
             bus_owners.append(plant)
             # The plant answers on its own thread, so the driver's blocking start-up check can run.
-            threads.append(_spin_thread(plant, True, stop))
+            threads.append(_spin_thread(plant, True, halt))
             if not args.no_bag:
                 from exo_ros.recording.bag import BackgroundWriter, BagWriter
                 from exo_ros.recording.recorder import RecorderNode
@@ -239,7 +258,7 @@ def run_session(args: argparse.Namespace) -> int:
                 recorder = RecorderNode(dict(SESSION_TOPICS), background)
                 nodes.append(recorder)
                 # Serialized subscriptions need the single-threaded executor (docs/recording.md).
-                threads.append(_spin_thread(recorder, False, stop))
+                threads.append(_spin_thread(recorder, False, halt))
             driver = CanDriverNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate),
                 # One process, three busy threads: allow for GIL and host pauses (the real motors
@@ -278,16 +297,25 @@ def run_session(args: argparse.Namespace) -> int:
                           else f"remote master ({_discovery_note()})")
                 print(f"exo_sim: patient {controller.patient.id}, {source}, mode "
                       f"{args.mode}, {args.duration:g} s; Ctrl-C ends early", flush=True)
-            while not stop.is_set() and time.monotonic() - started < args.duration:
-                executor.spin_once(timeout_sec=0.05)
-                now = time.monotonic()
-                if not args.quiet and now >= next_print:
-                    next_print += 1.0
-                    _print_progress(now - started, args.duration, controller,
-                                    args.master == "remote")
+            try:
+                while not stop.is_set() and time.monotonic() - started < args.duration:
+                    executor.spin_once(timeout_sec=0.05)
+                    now = time.monotonic()
+                    if not args.quiet and now >= next_print:
+                        next_print += 1.0
+                        _print_progress(now - started, args.duration, controller,
+                                        args.master == "remote")
+            except Exception as exc:
+                print_traceback(exc)
+                stop.fail(f"unhandled exception in a callback: {describe_exception(exc)}")
         finally:
             if driver is not None:
-                driver.safe_stop()  # zero torque and exit motor mode before anything else
+                try:
+                    driver.safe_stop()  # zero torque and exit motor mode before anything else
+                except Exception as exc:
+                    print_traceback(exc)
+                    stop.fail(f"exception in the safe stop: {describe_exception(exc)}")
+            halt.set()
             stop.set()
             for thread in threads:
                 thread.join(2.0)
@@ -302,8 +330,11 @@ def run_session(args: argparse.Namespace) -> int:
     elapsed = time.monotonic() - started
     if stop.signals:
         print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)
-    if args.no_bag:
-        return 0
+    stopped = ("every node stopped: the driver's motors at zero torque and out of motor mode"
+               + (", the bag closed" if not args.no_bag else ""))
+    announce(exit_line("exo_sim", stop, stopped))
+    if stop.failure or args.no_bag:
+        return stop.exit_status()
     from exo_ros.recording.report import make_report
 
     report = make_report(bag_dir, out)
@@ -316,7 +347,7 @@ def run_session(args: argparse.Namespace) -> int:
               f"{jm.peak_torque:.2f} N·m, saturated {jm.saturation_time:.2f} s")
     print(f"  events: {len(report.metrics.events)}")
     print(f"exo_sim: report {report.markdown}")
-    return 0
+    return stop.exit_status()
 
 
 def _damping_for_rate(patient_path: Path, device_path: Path, rate: float, quiet: bool

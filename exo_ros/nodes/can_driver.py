@@ -3,7 +3,10 @@
 configure  open the bus (kernel id filters on socketcan) and check every motor answers
 activate   enter motor mode, read the state, ramp torque in from zero
 deactivate zero torque, then exit motor mode
-cleanup    close the bus            shutdown / SIGINT / SIGTERM: zero torque, exit, close
+cleanup    close the bus            shutdown / SIGINT / SIGTERM / SIGHUP / SIGQUIT / an exception
+                                    in any callback or thread: zero torque, exit, close (an
+                                    e-stop's controlled stop under way is finished first);
+                                    Ctrl-Z refused (`run_node`)
 
 Subscribes /slave/joint_commands (JointState: effort N·m, optional position/velocity for the
 motor-side impedance with the configured gains; matched by joint name) and /estop (Bool, from

@@ -599,7 +599,9 @@ def make_executor(events_executor: bool = True, context: Any = None) -> Any:
 
 def spin(*nodes: Node, events_executor: bool = True,
          until: Callable[[], bool] | None = None) -> None:
-    """Spin `nodes` until shutdown (SIGINT/SIGTERM) or until `until()` is true."""
+    """Spin `nodes` until their context shuts down or until `until()` is true (the stop flag
+    of `stop_on_signals`); an exception in a callback propagates.
+    """
     context = nodes[0].context
     executor = make_executor(events_executor, context)
     for node in nodes:

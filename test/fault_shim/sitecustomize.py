@@ -1,5 +1,6 @@
-"""Faults injected into a node process for test_driver_exits.py: on PYTHONPATH, Python imports
-this before the node's module, and with EXO_TEST_FAULT set it breaks one thing the node calls.
+"""Faults injected into a process for test_driver_exits.py and test_exo_sim.py: on PYTHONPATH,
+Python imports this before the node's module, and with EXO_TEST_FAULT set it breaks one thing
+the process calls.
 No parameter or bus frame can make a callback, a thread or the safe stop raise (their bugs are
 what the exit paths must survive), so the test provokes them here, from outside the product:
 
