@@ -71,12 +71,12 @@ def test_signal_inside_a_callback_is_a_clean_stop(signame):
         assert bad not in out, out
 
 
-def interrupt_after(source: str, marker: str, signals: int, pause: float = 0.0
-                    ) -> tuple[int, str]:
-    """Run the node `source`, send it `signals` SIGINTs `pause` s after it printed `marker`;
-    (exit code, output)."""
+def interrupt_after(source: str, marker: str, signals: int, pause: float = 0.0,
+                    sig: int = signal.SIGINT) -> tuple[int, str]:
+    """Run the node `source`, send it `signals` signals `sig` `pause` s after it printed
+    `marker`; (exit code, output)."""
     env = {**os.environ, "ROS_DOMAIN_ID": str(fresh_domain())}
-    proc = subprocess.Popen([sys.executable, "-c", source, "SIGINT"], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", source, signal.Signals(sig).name], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = proc.stdout.readline()
@@ -85,7 +85,7 @@ def interrupt_after(source: str, marker: str, signals: int, pause: float = 0.0
         assert line, f"the node never printed {marker!r}"
         time.sleep(pause)
         for _ in range(signals):
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(sig)
         out = proc.communicate(timeout=30)[0]
     finally:
         proc.kill()
@@ -93,11 +93,14 @@ def interrupt_after(source: str, marker: str, signals: int, pause: float = 0.0
     return proc.returncode, out
 
 
-def test_more_signals_do_not_cut_the_safe_stop_short():
-    """A double Ctrl-C while on_exit (the driver's safe stop) runs: it still completes."""
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGHUP"])
+def test_more_signals_do_not_cut_the_safe_stop_short(signame):
+    """A double Ctrl-C (or hang-up) while on_exit (the driver's safe stop) runs: it still
+    completes."""
     slow = NODE.replace('print(f"on_exit after', 'time.sleep(1.0); print(f"on_exit after')
-    code, out = interrupt_after(slow, "callback finished", signals=2, pause=0.3)  # in on_exit
-    assert code == 0, out
+    code, out = interrupt_after(slow, "callback finished", signals=2, pause=0.3,  # in on_exit
+                                sig=getattr(signal, signame))
+    assert code == STATUS[signame], out
     assert "on_exit after" in out and "already stopping safely" in out, out
     assert "Traceback" not in out and "FATAL" not in out, out
 
