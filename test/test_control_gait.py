@@ -465,7 +465,8 @@ def test_a_stale_master_in_mirror_gait_falls_back_like_follow(silence, restarted
 
 
 def test_a_non_finite_master_in_mirror_gait_holds_without_a_fault():
-    """follow would latch NONFINITE on it; the mirror never passes it on, it holds."""
+    """A non-finite master is refused before the mirror sees it (in follow too: a fallback,
+    not a NONFINITE drop); the mirror holds the pose, no fault."""
     core = make_core(Mode.MIRROR_GAIT)
     feed = Feed(core)
     feed.run(8.0, sine(2.0))
@@ -473,4 +474,4 @@ def test_a_non_finite_master_in_mirror_gait_holds_without_a_fault():
     assert all(r.mode == Mode.HOLD for r in bad)
     assert all(math.isfinite(v) for r in bad for v in r.torque)
     assert not core.safety.faults
-    assert "since a master sample that was not finite" in bad[0].events[0].message
+    assert "master data not usable (non-finite" in bad[0].events[0].message

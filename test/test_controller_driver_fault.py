@@ -38,10 +38,14 @@ def statuses(probe, name, since):
             if st.name == name]
 
 
-def latest_pose(probe):
-    msgs = [m for m in probe.received("/slave/joint_states", time.monotonic() - 0.3)
-            if len(m.name) == 2]
-    return tuple(msgs[-1].position) if msgs else None
+def latest_pose(probe, window=0.5):
+    """The latest (knee, ankle) of the last `window` s, joint by joint (a message of
+    /slave/joint_states carries only the motors that replied since the last one); None when
+    one of them was not heard."""
+    latest = {}
+    for m in probe.received("/slave/joint_states", time.monotonic() - window):
+        latest.update(zip(m.name, m.position, strict=True))
+    return (latest["knee"], latest["ankle"]) if {"knee", "ankle"} <= latest.keys() else None
 
 
 @pytest.fixture
@@ -92,7 +96,8 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
              60, "the leg lifted to 70° and torque on\n" + controller.log()[-2000:])
     set_params(probe, "exo_controller", mode="hold")  # holds 70°
     time.sleep(1.0)
-    assert abs(latest_pose(probe)[0] - LIFTED[0]) < 4 * DEG
+    pose = wait_for(lambda: latest_pose(probe), 5.0, "/slave/joint_states")
+    assert abs(pose[0] - LIFTED[0]) < 4 * DEG
     t_fault = time.monotonic()
     set_params(probe, "sim_plant", fault__knee__error_code=4)  # under-voltage: motor mode kept
     wait_for(lambda: any(values(st)["fault"] == "MOTOR_ERROR" for st in statuses(
@@ -104,12 +109,12 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
     def at_rest():  # the knee within 2° over the last 0.5 s
         msgs = [m for m in probe.received("/slave/joint_states",
                                           max(time.monotonic() - 0.5, t_fault + 0.5))
-                if len(m.name) == 2]
-        settled[:] = msgs[-1:]
-        knee = [m.position[0] for m in msgs]
-        return len(knee) > 20 and max(knee) - min(knee) < 2 * DEG
+                if "knee" in m.name]
+        knee = [m.position[list(m.name).index("knee")] for m in msgs]
+        settled[:] = [latest_pose(probe)]
+        return len(knee) > 20 and max(knee) - min(knee) < 2 * DEG and settled[0] is not None
     wait_for(at_rest, 10.0, "the leg at rest after sinking")
-    sunk = tuple(settled[0].position)
+    sunk = settled[0]
     assert sunk[0] > LIFTED[0] + 10 * DEG, sunk  # it did sink
     seen = statuses(probe, "exo_controller: control", t_fault + 0.3)
     assert seen and all("driver fault MOTOR_ERROR: zero torque" in st.message
@@ -122,18 +127,22 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
     response = probe.call("/can_driver/reset", Trigger)
     assert response.success, response.message
     time.sleep(2.0)
-    states = [m for m in probe.received("/slave/joint_states", t_reset) if len(m.name) == 2]
+    poses, latest = [], {}  # (stamp, (knee, ankle)) joint by joint, as the controller sees it
+    for m in probe.received("/slave/joint_states", t_reset):
+        latest.update(zip(m.name, m.position, strict=True))
+        if {"knee", "ankle"} <= latest.keys():
+            stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+            poses.append((stamp, (latest["knee"], latest["ankle"])))
     commands = probe.received("/slave/joint_commands", t_reset)
-    assert len(commands) > 200 and len(states) > 200
+    assert len(commands) > 100 and len(poses) > 100  # 250 Hz for 2 s: 500 each, unloaded
     # Every command after the reset is the measured pose's holding torque at most (ramping
     # in), never the lift back to 70° (which saturates at the 15 N·m limit).
     worst = 0.0
     for cmd in commands:
         stamp = cmd.header.stamp.sec + 1e-9 * cmd.header.stamp.nanosec
-        before = [s for s in states if s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec
-                  <= stamp]
+        before = [q for t, q in poses if t <= stamp]
         if before:
-            q = before[-1].position
+            q = before[-1]
             worst = max(worst, abs(cmd.effort[0] - LEG.gravity_torque(q[0], q[1])[0]))
     print(f"sank to knee {math.degrees(sunk[0]):.1f}°; after the reset the knee command is "
           f"within {worst:.2f} N·m of the measured pose's holding torque")

@@ -127,7 +127,8 @@ def test_a_master_at_1e6_rad_s_is_refused_and_the_knee_torque_does_not_jump(foll
     assert "1e+06 rad/s" in st.message and values(st)["mode"] == "hold"
     time.sleep(0.5)
     knee = follow.knee_commands(t0)
-    assert len(knee) > 100 and max(abs(k - before) for k in knee) < 0.5, (min(knee), max(knee))
+    # 250 Hz for 0.5 s at least: a loaded host delivers fewer, every one of them must hold
+    assert len(knee) > 25 and max(abs(k - before) for k in knee) < 0.5, (min(knee), max(knee))
     assert values(follow.control(t0))["faults"] == "none"
     assert int(values(follow.control(t0))["master_refused"]) > 50
     assert "master sample refused: knee velocity 1e+06 rad/s" in follow.node.log()

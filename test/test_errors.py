@@ -16,7 +16,7 @@ import exo_ros
 from exo_ros.errors import ExoError
 
 
-def _error_classes() -> list[type[BaseException]]:
+def _exception_classes() -> list[type[BaseException]]:
     """Public exception classes defined (not only imported) in any exo_ros module."""
     found = []
     for info in pkgutil.walk_packages(exo_ros.__path__, "exo_ros."):
@@ -26,6 +26,20 @@ def _error_classes() -> list[type[BaseException]]:
                     and obj.__module__ == module.__name__ and not name.startswith("_")):
                 found.append(obj)
     return found
+
+
+def _error_classes() -> list[type[BaseException]]:
+    """The errors among them (an Exception: what `except Exception` catches)."""
+    return [cls for cls in _exception_classes() if issubclass(cls, Exception)]
+
+
+def test_what_is_not_an_error_is_a_stop_request() -> None:
+    """A BaseException that is not an Exception is a stop (`StopRequested`, raised by a stop
+    signal so that the `finally` blocks that exit motor mode run): a KeyboardInterrupt, which
+    no `except Exception` swallows on its way out."""
+    others = [cls for cls in _exception_classes() if not issubclass(cls, Exception)]
+    assert others, "the walk finds the stop request"
+    assert all(issubclass(cls, KeyboardInterrupt) for cls in others), others
 
 
 def test_the_walk_finds_the_known_errors() -> None:

@@ -18,6 +18,7 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock
 from rosproc import PATIENTS, ROOT, NodeProcess, Probe, fresh_domain, fresh_group, needs_netns
 from rosproc import wait_for as _wait_for
 from sensor_msgs.msg import JointState
@@ -508,8 +509,10 @@ def test_a_press_and_release_within_one_controller_tick_latches_the_controller(t
 
     def stream() -> None:  # a still leg at knee 60°: gravity mode commands its holding torque
         while not stop.is_set():
-            slave.publish(JointState(name=["knee", "ankle"], position=[1.047, 0.0],
-                                     velocity=[0.0, 0.0], effort=[0.0, 0.0]))
+            msg = JointState(name=["knee", "ankle"], position=[1.047, 0.0],
+                             velocity=[0.0, 0.0], effort=[0.0, 0.0])
+            msg.header.stamp = Clock().now().to_msg()  # unstamped slave data is refused
+            slave.publish(msg)
             time.sleep(0.005)
 
     thread = threading.Thread(target=stream, daemon=True)

@@ -185,4 +185,4 @@ def test_duration_stops_by_itself(tmp_path):
     assert {t["topic_metadata"]["name"] for t in info["topics_with_message_count"]} == {
         "/master/joint_states", "/slave/joint_states", "/slave/joint_commands",
         "/sim/joint_states", "/slave/patient_effort", "/sim/patient_effort", "/diagnostics",
-        "/estop"}
+        "/estop", "/estop/sources"}

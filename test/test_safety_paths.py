@@ -77,7 +77,9 @@ def test_driver_after_an_estop_sends_no_torque_whatever_is_commanded(rig):
 def _node_self(**attrs):
     logger = types.SimpleNamespace(error=lambda *_: None, warning=lambda *_: None,
                                    info=lambda *_: None)
-    return types.SimpleNamespace(get_logger=lambda: logger, **attrs)
+    estop = types.SimpleNamespace(describe=lambda: "pressed by test")
+    return types.SimpleNamespace(get_logger=lambda: logger, estop_input=estop,
+                                 _publish_diag=lambda: None, **attrs)
 
 
 class RecordingDriver:
@@ -185,17 +187,22 @@ def test_zero_refused_while_enabled_sends_no_set_zero_frame(rig):
 
 @pytest.mark.parametrize(("state", "sent"), [("inactive", True), ("active", False),
                                               ("unconfigured", False)])
-def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, sent):
+def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, sent,
+                                                                    tmp_path):
     from std_srvs.srv import Trigger
 
     from exo_ros.nodes.can_driver import CanDriverNode
 
-    node = _node_self(driver=rig.driver, lifecycle_state=lambda: state)
+    record = tmp_path / "lab.calibration.yaml"
+    device = types.SimpleNamespace(motors=rig.maps, protocol="ak_mit")
+    node = _node_self(driver=rig.driver, lifecycle_state=lambda: state, device=device,
+                      pose_file=None, _zeroed_at=None, _zero_record_target=lambda: record)
     rig.sniffed()
     response = CanDriverNode._on_zero(node, Trigger.Request(), Trigger.Response())
     ids = [m.arbitration_id for m in rig.sniffed() if bytes(m.data) == SET_ZERO]
     assert response.success is sent
     assert ids == ([KNEE, ANKLE] if sent else [])
+    assert record.exists() is sent  # a zero set is a zero recorded
 
 
 # ----- DriverConfig: every field's bounds -----------------------------------------------------
