@@ -81,7 +81,7 @@ def test_special_frame_values_and_non_special() -> None:
     assert parse_special(b"\xff" * 7) is None
     assert parse_special(b"\xff" * 6 + b"\xfe\xfc") is None
     assert parse_special(b"\xff" * 7 + b"\xfc\x00") is None
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^not a special frame code: 251$"):
         special_frame_data(0xFB)
 
 
@@ -106,24 +106,38 @@ def test_float_to_uint_clamps_never_wraps(x: float, expected: int) -> None:
 
 
 def test_nan_is_never_encoded() -> None:
-    """NaN has no safe meaning on the wire; it is a ValueError (CodecError)."""
-    with pytest.raises(ValueError, match="NaN"):
+    """NaN has no safe meaning on the wire; it is a ValueError (CodecError) saying so."""
+    with pytest.raises(ValueError, match=r"^cannot encode NaN$"):
         float_to_uint(math.nan, -1.0, 1.0, 12)
     for field in FIELDS:
         values = dict.fromkeys(FIELDS, 0.0)
         values[field] = math.nan
-        with pytest.raises(CodecError):
+        with pytest.raises(CodecError, match=r"^cannot encode NaN$"):
             encode_command(MitCommand(**values), AK80_9)
+
+
+@pytest.mark.parametrize(("x", "expected"), [(math.inf, 0xFFF), (-math.inf, 0)])
+def test_infinity_saturates_and_is_reported(x: float, expected: int) -> None:
+    """inf is not NaN: it saturates at the end of its sign, and the field is named clamped."""
+    assert float_to_uint(x, AK80_9.t_min, AK80_9.t_max, 12) == expected
+    for field in FIELDS:
+        values = dict.fromkeys(FIELDS, 0.0)
+        values[field] = x
+        enc = encode_command(MitCommand(**values), AK80_9)
+        assert enc.clamped == (field,)
+        lo, hi, _ = _ranges(AK80_9)[field]
+        assert getattr(decode_command(enc.data, AK80_9), field) == (hi if x > 0 else lo)
 
 
 def test_uint_to_float_ends_and_width_check() -> None:
     """Decoding is exact at the ends and refuses integers that do not fit."""
     assert uint_to_float(0, -12.5, 12.5, 16) == -12.5
     assert uint_to_float(0xFFFF, -12.5, 12.5, 16) == 12.5
-    with pytest.raises(CodecError):
+    assert uint_to_float(0xFFF, -1.0, 1.0, 12) == 1.0
+    with pytest.raises(CodecError, match=r"^4096 does not fit in 12 bits$"):
         uint_to_float(0x1000, -1.0, 1.0, 12)
-    with pytest.raises(CodecError):
-        uint_to_float(-1, -1.0, 1.0, 12)
+    with pytest.raises(CodecError, match=r"^-1 does not fit in 16 bits$"):
+        uint_to_float(-1, -1.0, 1.0, 16)
 
 
 @given(spec=SPECS, field=st.sampled_from(FIELDS), frac=st.floats(0.0, 1.0))
@@ -264,6 +278,23 @@ def test_command_round_trip_at_edges_within_one_lsb(model: str) -> None:
             assert abs(back - min(hi, max(lo, x))) <= lsb
 
 
+def test_decode_command_scales_gains_over_the_specs_own_range() -> None:
+    """A spec with gain ranges that do not start at 0 (kp 10..210, kd 0.5..4.5): the field ends
+    decode to the spec's ends, and a mid code to 2048/4095 of the span above the minimum."""
+    spec = motor_spec("AK80-9", kp_min=10.0, kp_max=210.0, kd_min=0.5, kd_max=4.5)
+    low = decode_command(_pack_by_hand(0, 0, 0, 0, 0), spec)
+    assert (low.p_des, low.v_des, low.kp, low.kd, low.t_ff) == (-12.5, -50.0, 10.0, 0.5, -18.0)
+    high = decode_command(_pack_by_hand(0xFFFF, 0xFFF, 0xFFF, 0xFFF, 0), spec)
+    assert (high.p_des, high.v_des, high.kp, high.kd) == (12.5, 50.0, 210.0, 4.5)
+    mid = decode_command(_pack_by_hand(0x8000, 0x800, 0x800, 0x800, 0x800), spec)
+    assert mid.kp == pytest.approx(10.0 + 2048 * 200.0 / 4095)
+    assert mid.kd == pytest.approx(0.5 + 2048 * 4.0 / 4095)
+    # And the encoder measures from the same minimum: kp 10 is code 0, not clamped.
+    enc = encode_command(MitCommand(0.0, 0.0, 10.0, 0.5, 0.0), spec)
+    assert enc.data == _pack_by_hand(0x8000, 0x800, 0, 0, 0x800) and enc.clamped == ()
+    assert encode_command(MitCommand(0.0, 0.0, 9.99, 0.5, 0.0), spec).clamped == ("kp",)
+
+
 def test_decode_command_rejects_bad_payloads() -> None:
     """Wrong lengths and special frames are not commands."""
     with pytest.raises(CodecError, match="8 bytes"):
@@ -313,16 +344,25 @@ def test_reply_wrong_length_raises(length: int) -> None:
 def test_encode_reply_rejects_bad_arguments() -> None:
     """Bad DLC, id, NaN temperature and error codes are caller bugs."""
     ok = MitReply(1, 0.0, 0.0, 0.0, 25.0, 0)
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^reply DLC must be 6 or 8, got 7$"):
         encode_reply(ok, AK80_9, dlc=7)
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^reply motor id must fit in one byte, got 256$"):
         encode_reply(MitReply(256, 0.0, 0.0, 0.0), AK80_9)
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^cannot encode NaN temperature$"):
         encode_reply(MitReply(1, 0.0, 0.0, 0.0, math.nan), AK80_9)
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^error code must fit in one byte, got 300$"):
         encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 300), AK80_9)
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^cannot encode NaN$"):
         encode_reply(MitReply(1, math.nan, 0.0, 0.0), AK80_9)
+
+
+def test_encode_reply_error_byte_ends() -> None:
+    """The error byte takes 0..255 (unknown codes included); 256 and -1 do not fit."""
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 255), AK80_9)[7] == 0xFF
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 0), AK80_9)[7] == 0
+    for code in (256, -1):
+        with pytest.raises(CodecError, match=f"got {code}$"):
+            encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, code), AK80_9)
 
 
 def test_reply_temperature_offset_and_saturation() -> None:
@@ -397,7 +437,7 @@ def test_motor_fault_carries_id_and_code() -> None:
     assert isinstance(fault, CanbusError)
     assert (fault.motor_id, fault.code) == (2, 5)
     assert "motor 2" in str(fault) and "encoder fault" in str(fault)
-    assert "unknown" in str(motor_fault(1, 99))
+    assert str(motor_fault(1, 99)) == "motor 1 reported fault code 99 (unknown code)"
     again = pickle.loads(pickle.dumps(fault))
     assert (again.motor_id, again.code, str(again)) == (2, 5, str(fault))
     with pytest.raises(MotorFault):
@@ -452,9 +492,36 @@ def test_unwrapper_jump_of_just_under_half_is_motion() -> None:
     assert u.update(-0.52) == pytest.approx(1.48)
 
 
+def test_unwrapper_step_of_exactly_half_is_motion() -> None:
+    """The boundary itself: a step of exactly half the period is not larger, so not a wrap."""
+    u = PositionUnwrapper(-1.0, 1.0)
+    u.update(-0.5)
+    assert u.update(0.5) == 0.5  # delta +1.0 exactly
+    assert u.update(-0.5) == -0.5  # delta -1.0 exactly
+    assert u.turns == 0
+    assert u.update(0.5000001) == pytest.approx(0.5000001 - 2.0)  # just larger: a wrap
+    assert u.turns == -1
+
+
+def test_unwrapper_from_spec_follows_the_specs_range() -> None:
+    """Legacy: the spec's own ±P_MAX (here a 95.5 rad override); V3: the int16 of 0.1°."""
+    wide = PositionUnwrapper.from_spec(motor_spec("AK80-9", p_min=-95.5, p_max=95.5))
+    assert wide.period == 191.0
+    assert wide.update(90.0) == 90.0
+    assert wide.update(-90.0) == pytest.approx(101.0)  # across +95.5 -> -95.5: forwards
+    v3 = PositionUnwrapper.from_spec(motor_spec("AK80-9", "v3"))
+    assert v3.period == pytest.approx(math.radians(6553.6))
+    assert v3.update(20.0) == 20.0  # beyond ±12.56: no wrap at the MIT range
+    assert v3.update(-20.0) == -20.0
+    top = math.radians(3276.7)
+    v3.reset()
+    assert v3.update(top) == top
+    assert v3.update(-top) == pytest.approx(top + math.radians(0.2))  # int16 wrap: one count on
+
+
 def test_unwrapper_rejects_bad_range() -> None:
     """An empty period would loop or divide by zero."""
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"finite p_min < p_max, got 1.0, 1.0$"):
         PositionUnwrapper(1.0, 1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="finite"):
         PositionUnwrapper(-math.inf, 1.0)
