@@ -105,8 +105,61 @@ def test_command_clamps_and_names_the_fields() -> None:
     # p -> FFFF, v -> 000, kp -> FFF, kd -> 000, t -> FFF
     assert enc.data == bytes.fromhex("ff f0 00 ff ff 00 0f ff")
     assert enc.clamped == ("p_des", "v_des", "kp", "kd", "t_ff")
-    with pytest.raises(CodecError):
-        ak_v3.encode_command(MitCommand(math.nan, 0, 0, 0, 0), AK80_9_V3)
+    for i in range(5):
+        values = [0.0] * 5
+        values[i] = math.nan
+        with pytest.raises(CodecError, match=r"^cannot encode NaN$"):
+            ak_v3.encode_command(MitCommand(*values), AK80_9_V3)
+
+
+_V3_FIELDS = ("p_des", "v_des", "kp", "kd", "t_ff")
+
+
+def _v3_ends(spec) -> dict[str, tuple[float, float, float]]:
+    """(min, max, lsb) of each command field."""
+    return {"p_des": (spec.p_min, spec.p_max, spec.p_lsb),
+            "v_des": (spec.v_min, spec.v_max, spec.v_lsb),
+            "kp": (spec.kp_min, spec.kp_max, spec.kp_lsb),
+            "kd": (spec.kd_min, spec.kd_max, spec.kd_lsb),
+            "t_ff": (spec.t_min, spec.t_max, spec.t_lsb)}
+
+
+@pytest.mark.parametrize("field", _V3_FIELDS)
+def test_command_clamping_exactly_at_the_ends_and_one_step_beyond(field: str) -> None:
+    """Each field alone: its max and min are legal (decode exactly, nothing reported); one LSB
+    beyond either end, or inf, saturates at that end and names that field, and only it."""
+    lo, hi, lsb = _v3_ends(AK80_9_V3)[field]
+    base = {"p_des": 0.0, "v_des": 0.0, "kp": 0.0, "kd": 0.0, "t_ff": 0.0}
+    for x, expected, clamped in ((hi, hi, ()), (lo, lo, ()), (hi + lsb, hi, (field,)),
+                                 (lo - lsb, lo, (field,)), (math.inf, hi, (field,)),
+                                 (-math.inf, lo, (field,))):
+        enc = ak_v3.encode_command(MitCommand(**{**base, field: x}), AK80_9_V3)
+        assert enc.clamped == clamped, x
+        assert getattr(ak_v3.decode_command(enc.data, AK80_9_V3), field) == expected
+
+
+def test_decode_command_scales_gains_over_the_specs_own_range() -> None:
+    """Gain ranges that do not start at 0 (kp 10..210, kd 0.5..4.5): D0-D2 carry kp12 | kd12,
+    and their codes are measured from the spec's minimum."""
+    spec = motor_spec("AK80-9", "v3", kp_min=10.0, kp_max=210.0, kd_min=0.5, kd_max=4.5)
+    # kp 0x000, kd 0x000; p 0x0000, v 0x000, t 0x000: every field at its minimum
+    low = ak_v3.decode_command(bytes(8), spec)
+    assert (low.kp, low.kd, low.p_des, low.v_des, low.t_ff) == (10.0, 0.5, -12.56, -65.0, -18.0)
+    # kp 0xFFF, kd 0xFFF: D0 FF, D1 FF, D2 FF; the rest at the minimum
+    high = ak_v3.decode_command(bytes.fromhex("ff ff ff 00 00 00 00 00"), spec)
+    assert (high.kp, high.kd) == (210.0, 4.5)
+    # kp 0x800, kd 0x800: D0 80, D1 0<<4 | 8 = 08, D2 00
+    mid = ak_v3.decode_command(bytes.fromhex("80 08 00 00 00 00 00 00"), spec)
+    assert mid.kp == pytest.approx(10.0 + 2048 * 200.0 / 4095)
+    assert mid.kd == pytest.approx(0.5 + 2048 * 4.0 / 4095)
+    enc = ak_v3.encode_command(MitCommand(-12.56, -65.0, 10.0, 0.5, -18.0), spec)
+    assert enc.data == bytes(8) and enc.clamped == ()
+
+
+def test_decode_command_rejects_wrong_lengths() -> None:
+    for n in (0, 7, 9):
+        with pytest.raises(CodecError, match=rf"^V3 command payload must be 8 bytes, got {n}$"):
+            ak_v3.decode_command(bytes(n), AK80_9_V3)
 
 
 @settings(deadline=None)  # pure arithmetic: a deadline only measures the shared host's load
@@ -149,7 +202,17 @@ def test_reply_golden_bytes_negative_and_signed_temperature() -> None:
     assert r.velocity == pytest.approx(math.radians(-30.0))
     assert r.torque == pytest.approx(-2.0475)
     assert r.temperature_c == -5.0
-    assert r.error == ak_v3.V3Error.MOTOR_LOCKED
+    assert r.error is ak_v3.V3Error.MOTOR_LOCKED
+
+
+def test_reply_error_byte_known_codes_typed_unknown_kept_raw() -> None:
+    """Known codes decode to their V3Error; an unknown one keeps its raw value (and is fatal)."""
+    head = bytes.fromhex("00 00 00 00 00 00 19")
+    for code in range(8):
+        assert ak_v3.decode_reply(1, head + bytes((code,)), AK80_9_V3).error is ak_v3.V3Error(code)
+    unknown = ak_v3.decode_reply(1, head + b"\x2a", AK80_9_V3).error
+    assert unknown == 42 and not isinstance(unknown, ak_v3.V3Error)
+    assert ak_v3.error_severity(unknown) is Severity.FATAL
 
 
 def test_reply_speed_in_electrical_rpm() -> None:
@@ -175,8 +238,35 @@ def test_encode_reply_golden_and_range_ends() -> None:
     cold = MitReply(1, -100.0, -1e4, -1e4, -300.0, 0)
     assert ak_v3.encode_reply(cold, AK80_9_V3) == bytes.fromhex("80 00 80 00 80 00 80 00")
     assert pytest.approx(math.radians(3276.7)) == ak_v3.REPLY_POSITION_MAX
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match=r"^V3 reply payload must be 8 bytes, got 6$"):
         ak_v3.decode_reply(1, bytes(6), AK80_9_V3)
+
+
+def test_encode_reply_unreported_temperature_and_error_are_zero_bytes() -> None:
+    """None (not reported) is written as raw 0 in D6 and D7, whatever the offset."""
+    spec = motor_spec("AK80-9", "v3", temperature_offset_c=40.0)
+    raw = ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, None, None), spec)
+    assert raw == bytes(8)
+    # A reported temperature is written with the offset added: 25 °C + 40 = 65 = 0x41
+    assert ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 0), spec)[6] == 0x41
+
+
+def test_encode_reply_error_byte_ends() -> None:
+    """0..255 fit in D7 (unknown codes included); 256 and -1 do not."""
+    for code in (0, 7, 255):
+        assert ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, code), AK80_9_V3)[7] == code
+    for code in (256, -1):
+        with pytest.raises(CodecError, match=rf"^error code must fit in one byte, got {code}$"):
+            ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, code), AK80_9_V3)
+
+
+@pytest.mark.parametrize("field", ["position", "velocity", "torque", "temperature"])
+def test_encode_reply_refuses_nan_naming_the_field(field: str) -> None:
+    values = {"position": 0.0, "velocity": 0.0, "torque": 0.0, "temperature": 25.0, field: math.nan}
+    reply = MitReply(1, values["position"], values["velocity"], values["torque"],
+                     values["temperature"], 0)
+    with pytest.raises(CodecError, match=rf"^cannot encode NaN {field}$"):
+        ak_v3.encode_reply(reply, AK80_9_V3)
 
 
 @settings(deadline=None)
@@ -194,6 +284,23 @@ def test_reply_round_trip_within_half_an_lsb(spec, unit, data) -> None:
     assert abs(back.velocity - v) <= speed_lsb / 2 + 1e-9
     assert abs(back.torque - t) <= 0.005 * spec.kt_nm_per_a + 1e-9
     assert back.temperature_c == 30.0
+
+
+@pytest.mark.parametrize(("code", "severity"), [
+    (None, Severity.OK), (0, Severity.OK), (1, Severity.FATAL), (2, Severity.FATAL),
+    (3, Severity.FATAL), (4, Severity.NONFATAL), (5, Severity.FATAL), (6, Severity.FATAL),
+    (7, Severity.FATAL), (8, Severity.FATAL), (255, Severity.FATAL), (-1, Severity.FATAL),
+])
+def test_error_severity_table(code, severity) -> None:
+    """The table per code, typed or raw; anything unknown is the worst case."""
+    assert ak_v3.error_severity(code) is severity
+    if code is not None and 0 <= code <= 7:
+        assert ak_v3.error_severity(ak_v3.V3Error(code)) is severity
+
+
+def test_over_temperature_codes_are_motor_and_mosfet() -> None:
+    assert frozenset({1, 6}) == ak_v3.OVER_TEMPERATURE_CODES
+    assert (int(ak_v3.V3Error.MOSFET_OVER_TEMPERATURE), int(ak_v3.V3Error.MOTOR_LOCKED)) == (6, 7)
 
 
 def test_error_severities() -> None:
