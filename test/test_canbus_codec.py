@@ -373,6 +373,25 @@ def test_reply_temperature_offset_and_saturation() -> None:
     assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 500.0, 0), spec)[6] == 255
     assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, -100.0, 0), spec)[6] == 0
     assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, None, None), spec)[6:] == b"\x00\x00"
+    # One step past the byte's ends, and inf, saturate too (inf used to raise OverflowError).
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 215.0, 0), spec)[6] == 255
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 216.0, 0), spec)[6] == 255
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, -40.0, 0), spec)[6] == 0
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, -41.0, 0), spec)[6] == 0
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, -39.0, 0), spec)[6] == 1
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, math.inf, 0), spec)[6] == 255
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, -math.inf, 0), spec)[6] == 0
+    # Round to nearest: 24.4 °C + 40 -> 64, 24.6 -> 65
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 24.4, 0), spec)[6] == 64
+    assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 24.6, 0), spec)[6] == 65
+
+
+def test_reply_values_saturate_at_the_field_ends_inf_included() -> None:
+    """The motor side clamps p/v/t to the spec: inf is the end of its sign, never a wrap."""
+    raw = encode_reply(MitReply(1, math.inf, -math.inf, math.inf, 25.0, 0), AK80_9)
+    assert raw == bytes.fromhex("01 ff ff 00 0f ff 19 00")
+    r = decode_reply(raw, AK80_9)
+    assert (r.position, r.velocity, r.torque) == (12.5, -50.0, 18.0)
 
 
 def test_reply_unknown_error_code_is_kept_raw() -> None:

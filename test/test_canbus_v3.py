@@ -237,6 +237,11 @@ def test_encode_reply_golden_and_range_ends() -> None:
     assert ak_v3.encode_reply(hot, AK80_9_V3) == bytes.fromhex("7f ff 7f ff 7f ff 7f 06")
     cold = MitReply(1, -100.0, -1e4, -1e4, -300.0, 0)
     assert ak_v3.encode_reply(cold, AK80_9_V3) == bytes.fromhex("80 00 80 00 80 00 80 00")
+    # inf saturates like any large value (it used to raise OverflowError)
+    inf = MitReply(1, math.inf, math.inf, math.inf, math.inf, 0)
+    assert ak_v3.encode_reply(inf, AK80_9_V3) == bytes.fromhex("7f ff 7f ff 7f ff 7f 00")
+    ninf = MitReply(1, -math.inf, -math.inf, -math.inf, -math.inf, 0)
+    assert ak_v3.encode_reply(ninf, AK80_9_V3) == bytes.fromhex("80 00 80 00 80 00 80 00")
     assert pytest.approx(math.radians(3276.7)) == ak_v3.REPLY_POSITION_MAX
     with pytest.raises(CodecError, match=r"^V3 reply payload must be 8 bytes, got 6$"):
         ak_v3.decode_reply(1, bytes(6), AK80_9_V3)
@@ -249,6 +254,28 @@ def test_encode_reply_unreported_temperature_and_error_are_zero_bytes() -> None:
     assert raw == bytes(8)
     # A reported temperature is written with the offset added: 25 °C + 40 = 65 = 0x41
     assert ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 0), spec)[6] == 0x41
+
+
+def test_encode_reply_int16_ends_exactly_and_one_count_beyond() -> None:
+    """Position at ±3276.7° / -3276.8° is the int16's ends; one count (0.1°) beyond saturates;
+    half a count rounds to nearest; temperature likewise at 127 / -128 °C."""
+    def pos_bytes(deg: float) -> bytes:
+        return ak_v3.encode_reply(MitReply(1, math.radians(deg), 0.0, 0.0, 25.0, 0),
+                                  AK80_9_V3)[0:2]
+
+    assert pos_bytes(3276.7) == b"\x7f\xff"
+    assert pos_bytes(3276.8) == b"\x7f\xff"
+    assert pos_bytes(-3276.8) == b"\x80\x00"
+    assert pos_bytes(-3276.9) == b"\x80\x00"
+    assert pos_bytes(0.04) == b"\x00\x00" and pos_bytes(0.06) == b"\x00\x01"
+    assert pos_bytes(-0.04) == b"\x00\x00" and pos_bytes(-0.06) == b"\xff\xff"
+
+    def temp_byte(c: float) -> int:
+        return ak_v3.encode_reply(MitReply(1, 0.0, 0.0, 0.0, c, 0), AK80_9_V3)[6]
+
+    assert (temp_byte(127.0), temp_byte(128.0), temp_byte(-128.0), temp_byte(-129.0)) == (
+        0x7F, 0x7F, 0x80, 0x80)
+    assert (temp_byte(-20.4), temp_byte(-20.6)) == (0xEC, 0xEB)  # -20, -21
 
 
 def test_encode_reply_error_byte_ends() -> None:

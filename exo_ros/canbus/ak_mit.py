@@ -269,7 +269,7 @@ def encode_reply(reply: MitReply, spec: MotorSpec, dlc: int = 8) -> bytes:
     temp = 0 if reply.temperature_c is None else reply.temperature_c + spec.temperature_offset_c
     if temp != temp:
         raise CodecError("cannot encode NaN temperature")
-    raw_temp = min(255, max(0, math.floor(temp + 0.5)))
+    raw_temp = math.floor(min(255, max(0, temp + 0.5)))  # clamp first: ±inf saturates too
     error = 0 if reply.error is None else int(reply.error)
     if not 0 <= error <= 0xFF:
         raise CodecError(f"error code must fit in one byte, got {error}")

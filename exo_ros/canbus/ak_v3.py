@@ -210,7 +210,8 @@ def speed_to_rad_s(raw: int, spec: MotorSpec) -> float:
 def _int16(x: float, what: str) -> int:
     if x != x:
         raise CodecError(f"cannot encode NaN {what}")
-    return max(-0x8000, min(0x7FFF, math.floor(x + 0.5)))
+    # Clamp before floor: floor(±inf) raises OverflowError, and ±inf must saturate too.
+    return math.floor(max(-0x8000, min(0x7FFF, x + 0.5)))
 
 
 def encode_reply(reply: MitReply, spec: MotorSpec) -> bytes:
@@ -224,7 +225,7 @@ def encode_reply(reply: MitReply, spec: MotorSpec) -> bytes:
     temp = 0.0 if reply.temperature_c is None else reply.temperature_c + spec.temperature_offset_c
     if temp != temp:
         raise CodecError("cannot encode NaN temperature")
-    raw_temp = max(-128, min(127, math.floor(temp + 0.5)))
+    raw_temp = math.floor(max(-128, min(127, temp + 0.5)))
     error = 0 if reply.error is None else int(reply.error)
     if not 0 <= error <= 0xFF:
         raise CodecError(f"error code must fit in one byte, got {error}")
