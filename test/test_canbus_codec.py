@@ -234,6 +234,20 @@ def test_values_exactly_at_range_ends_are_not_clamped() -> None:
     assert enc.clamped == ()
 
 
+@pytest.mark.parametrize("field", FIELDS)
+def test_command_clamping_exactly_at_the_ends_and_one_step_beyond(field: str) -> None:
+    """Each field alone (P/V/T and the gains): its max and min are legal (they decode exactly and
+    nothing is reported); one LSB beyond either end saturates there and names only that field."""
+    lo, hi, _ = _ranges(AK80_9)[field]
+    lsb = {"p_des": AK80_9.p_lsb, "v_des": AK80_9.v_lsb, "kp": AK80_9.kp_lsb,
+           "kd": AK80_9.kd_lsb, "t_ff": AK80_9.t_lsb}[field]
+    for x, expected, clamped in ((hi, hi, ()), (lo, lo, ()), (hi + lsb, hi, (field,)),
+                                 (lo - lsb, lo, (field,))):
+        enc = encode_command(MitCommand(**{**dict.fromkeys(FIELDS, 0.0), field: x}), AK80_9)
+        assert enc.clamped == clamped, x
+        assert getattr(decode_command(enc.data, AK80_9), field) == expected
+
+
 def test_command_cannot_alias_a_special_frame() -> None:
     """All-max fields with t_ff three LSB below max would read as enter/exit/zero."""
     for code in (0xFFC, 0xFFD, 0xFFE):
