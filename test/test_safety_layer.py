@@ -19,6 +19,7 @@ from exo_ros.safety import (
     SafetyLayer,
     SafetyWarning,
     SoftLimits,
+    effort_bounds,
 )
 
 DT = 0.002
@@ -359,8 +360,15 @@ def test_stale_slave_state_gives_zero_torque_unlatched_then_ramps(clock, age):
     ],
 )
 def test_config_cannot_switch_a_check_off(field, value):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=rf"^SafetyConfig\.{field}="):
         SafetyConfig(**{field: value})
+
+
+def test_config_bounds_are_inclusive():
+    hi = {name: bounds[1] for name, bounds in SafetyConfig.BOUNDS.items()}
+    lo = {name: bounds[0] for name, bounds in SafetyConfig.BOUNDS.items()}
+    SafetyConfig(**hi, tracking_bound=(SafetyConfig.TRACKING_BOUND[1],) * 2)
+    SafetyConfig(**lo, tracking_bound=(SafetyConfig.TRACKING_BOUND[0],) * 2)
 
 
 def test_joint_safety_validation():
@@ -370,8 +378,64 @@ def test_joint_safety_validation():
         JointSafety(lim, soft, 0.0)
     with pytest.raises(ValueError, match="soft"):
         JointSafety(lim, SoftLimits(5.0, 20.0, -0.1, 1.0), 25.0)
-    with pytest.raises(ValueError, match="joints"):
+    with pytest.raises(ValueError,
+                       match=r"^SafetyLayer\.joints must be \(knee, ankle\) JointSafety$"):
         SafetyLayer([JointSafety(lim, soft, 25.0)])
+    assert JointSafety(lim, soft, 0.5).torque_limit == 0.5  # a weak motor is still a motor
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (dict(max_velocity=math.nan), r"JointSafety\.limits\.max_velocity=nan not finite"),
+        (dict(min_position=-math.inf), r"JointSafety\.limits\.min_position=-inf not finite"),
+        (dict(max_position=-0.5), r"JointSafety\.limits=.* inconsistent"),
+        (dict(max_velocity=0.0), r"JointSafety\.limits=.* inconsistent"),
+        (dict(max_effort=0.0), r"JointSafety\.limits=.* inconsistent"),
+    ],
+)
+def test_joint_safety_rejects_inconsistent_hard_limits(change, message):
+    from dataclasses import replace
+
+    lim = replace(PATIENT.limits["knee"], **change)
+    soft = SoftLimits(5.0, 20.0, -1.0, 1.0)  # inside [-inf, ...]: only the limits are at fault
+    with pytest.raises(ValueError, match=message):
+        JointSafety(lim, soft, 25.0)
+
+
+def test_joint_safety_accepts_small_limits_and_soft_limits_at_the_hard_ones():
+    from exo_ros.patient import JointLimits
+
+    lim = JointLimits(min_position=0.0, max_position=1.0, max_velocity=0.5, max_effort=0.5)
+    JointSafety(lim, SoftLimits(5.0, 20.0, 0.0, 1.0), 25.0)  # soft == hard at both ends
+
+
+def test_joint_safety_default_uses_the_smaller_of_patient_and_motor_effort():
+    lim = PATIENT.limits["knee"]  # 15 N·m, 2 rad/s
+    joint = JointSafety.default(lim, 10.0)
+    assert joint.soft.k_velocity == pytest.approx(3 * 10.0 / 2.0)
+    assert joint.inertia is None and joint.soft_for_period(0.02) is joint.soft
+    joint = JointSafety.default(lim, 25.0, inertia=0.02, period=0.002)
+    assert joint.inertia == 0.02
+    assert joint.soft_for_period(0.02) == joint.soft.capped_for(0.02, 0.02)
+    assert joint.soft_for_period(0.02).k_velocity == pytest.approx(0.5)
+
+
+def test_a_layer_takes_its_joints_by_name():
+    joints = make().joints
+    layer = SafetyLayer({"ankle": joints[1], "knee": joints[0]})
+    assert layer.joints == joints
+
+
+def test_without_a_gravity_model_the_bounds_are_centred_on_zero():
+    joints = make().joints
+    clock = Clock(SafetyLayer(joints))
+    bound = joints[1].soft.k_velocity * joints[1].limits.max_velocity
+    out = ramped(clock, tau=(0.0, -100.0))
+    assert out.torque[1] == pytest.approx(-bound)
+    out = ramped(clock, tau=(0.0, 100.0))
+    assert out.torque[1] == pytest.approx(bound)
+    assert ramped(clock, tau=(3.0, 0.0)).torque == (3.0, 0.0)
 
 
 def test_tick_path_uses_no_numpy():
@@ -509,3 +573,185 @@ def test_tick_cost_is_small():
         clock.tick(tau=(3.0, 0.5), q_ref=MID)
     per_tick = (time.perf_counter() - t0) / 2000
     assert per_tick < 300e-6  # budget 1 ms at 1 kHz; measured ~10 µs
+
+
+# --- boundaries and combinations of the step's checks -------------------------------------
+
+#: An exact binary time step (1/64 s), so that sums of ticks hit a bound exactly.
+EXACT_DT = 0.015625
+
+
+def test_a_repeated_timestamp_is_a_clock_warning_and_a_tick_of_exactly_max_tick_is_not():
+    layer = make()
+    layer.step(0.0, (0.0, 0.0), MID, REST, enable=True)
+    assert layer.step(0.0, (0.0, 0.0), MID, REST, enable=True).warnings & SafetyWarning.CLOCK
+    out = layer.step(MAX_TICK, (0.0, 0.0), MID, REST, enable=True)  # 0.02 − 0.0: exact
+    assert not out.warnings & SafetyWarning.CLOCK
+
+
+def test_warnings_of_one_tick_are_all_reported_together():
+    clock = Clock(make())
+    ramped(clock)
+    out = clock.tick(dt=0.0, master_age=1.0, state_age=1.0, enable=False)
+    assert out.warnings == (SafetyWarning.CLOCK | SafetyWarning.MASTER_TIMEOUT
+                            | SafetyWarning.STATE_TIMEOUT | SafetyWarning.DISABLED)
+    assert out.fallback is True and out.torque_on is False
+    out = clock.tick(dt=0.0, master_age=1.0)  # enabled again: ramping, master still stale
+    assert out.warnings == (SafetyWarning.CLOCK | SafetyWarning.MASTER_TIMEOUT
+                            | SafetyWarning.RAMPING)
+    out = clock.tick(dt=0.0, master_age=1.0, estop=True)
+    assert out.warnings == (SafetyWarning.CLOCK | SafetyWarning.MASTER_TIMEOUT
+                            | SafetyWarning.REARM)
+
+
+def test_a_zero_output_says_so_in_every_field(clock):
+    ramped(clock, tau=(5.0, 1.0))
+    out = clock.tick(tau=(5.0, 1.0), enable=False)
+    assert out.torque == (0.0, 0.0) and out.limited == (Limited.NONE, Limited.NONE)
+    assert out.ramp == 0.0 and out.fallback is False and out.torque_on is False
+
+
+def test_ages_exactly_at_their_timeouts_are_still_fresh(clock):
+    cfg = clock.layer.config
+    ramped(clock, tau=(3.0, 0.0))
+    out = clock.tick(tau=(3.0, 0.0), state_age=cfg.state_timeout, master_age=cfg.master_timeout)
+    assert out.torque == (3.0, 0.0) and not out.fallback and out.warnings == SafetyWarning.NONE
+
+
+def test_state_lost_latches_beside_the_other_faults(clock):
+    ramped(clock, tau=(3.0, 0.0))
+    out = clock.tick(tau=(3.0, 0.0), state_lost=True)
+    assert out.faults == Fault.STATE_LOST and out.torque == (0.0, 0.0)
+    assert out.warnings & SafetyWarning.REARM  # just latched: enable must go false first
+    out = clock.tick(tau=(3.0, 0.0), state_lost=True, estop=True)
+    assert out.faults == Fault.STATE_LOST | Fault.ESTOP
+
+
+def test_positions_exactly_at_the_range_fault_margin_are_no_fault(clock):
+    m = clock.layer.config.range_fault_margin
+    for name, i in (("knee", 0), ("ankle", 1)):
+        lim = PATIENT.limits[name]
+        for value in (lim.min_position - m, lim.max_position + m):
+            q = list(MID)
+            q[i] = value
+            assert clock.tick(q=tuple(q)).faults == Fault.NONE
+
+
+def test_latch_adds_a_fault_that_stops_torque_and_needs_a_re_arm(clock):
+    ramped(clock, tau=(3.0, 0.0))
+    clock.layer.latch(Fault.NONE)  # nothing to latch: torque goes on
+    assert clock.tick(tau=(3.0, 0.0)).torque == (3.0, 0.0)
+    clock.layer.latch(Fault.STATE_SOURCE)
+    clock.layer.latch(Fault.STATE_LOST)
+    out = clock.tick(tau=(3.0, 0.0))
+    assert out.faults == Fault.STATE_SOURCE | Fault.STATE_LOST and out.torque == (0.0, 0.0)
+    assert out.warnings & SafetyWarning.REARM
+
+
+def test_the_ramp_ends_exactly_at_ramp_time():
+    clock = Clock(make(SafetyConfig(ramp_time=0.125, ramp_shape=RampShape.LINEAR)), t=0.0)
+    outs = [clock.tick(tau=(4.0, 0.0), dt=EXACT_DT) for _ in range(9)]
+    assert [o.ramp for o in outs[:3]] == [0.0, 0.125, 0.25]  # linear, not the cosine's 0.146
+    assert outs[8].ramp == 1.0 and not outs[8].warnings & SafetyWarning.RAMPING
+    assert outs[7].warnings & SafetyWarning.RAMPING
+
+
+def test_tracking_error_exactly_at_the_bound_and_for_exactly_the_time_is_no_fault():
+    cfg = SafetyConfig(tracking_bound=(0.25, 0.25), tracking_time=0.125, ramp_time=0.1)
+    clock = Clock(make(cfg), t=0.0)
+    q = (0.5, 0.0)
+    clock.run(0.2, q=q, q_ref=q, dt=EXACT_DT)
+    out = clock.run(1.0, q=q, q_ref=(0.75, 0.0), dt=EXACT_DT)  # 0.75 − 0.5 = 0.25 exactly
+    assert out.faults == Fault.NONE
+    outs = [clock.tick(q=q, q_ref=(0.8, 0.0), dt=EXACT_DT) for _ in range(9)]
+    assert [o.faults for o in outs[:8]] == [Fault.NONE] * 8  # 8/64 s = tracking_time: not yet
+    assert outs[8].faults == Fault.TRACKING and outs[8].torque == (0.0, 0.0)
+    assert outs[8].warnings == SafetyWarning.NONE and outs[8].fallback is False
+    assert clock.tick(q=q, q_ref=q, dt=EXACT_DT).warnings & SafetyWarning.REARM  # latched
+
+
+def test_the_tracking_timer_restarts_when_the_reference_goes_away():
+    cfg = SafetyConfig(tracking_bound=(0.2, 0.1), tracking_time=0.3)
+    clock = Clock(make(cfg))
+    ramped(clock, q_ref=MID)
+    far = (MID[0] + 0.25, MID[1])
+    assert clock.run(0.28, q_ref=far).faults == Fault.NONE
+    clock.run(0.1)  # no reference (GRAVITY mode): no tracking, the timer restarts
+    assert clock.run(0.1, q_ref=far).faults == Fault.NONE
+
+
+def test_a_command_exactly_at_a_limit_is_not_flagged():
+    clock = Clock(make(SafetyConfig(slew_rate=64.0)), t=0.0)
+    limit = clock.layer.torque_limits[0]
+    ramped(clock, dt=EXACT_DT)
+    out = clock.tick(tau=(1.0, -1.0), dt=EXACT_DT)  # exactly one slew step: 64 · 1/64
+    assert out.torque == (1.0, -1.0) and out.limited == (Limited.NONE, Limited.NONE)
+    out = clock.run(1.0, tau=(limit, 0.0), dt=EXACT_DT)
+    assert out.torque[0] == limit and out.limited[0] == Limited.NONE
+    out = clock.run(1.0, tau=(-limit, 0.0), dt=EXACT_DT)
+    assert out.torque[0] == -limit and out.limited[0] == Limited.NONE
+
+
+def test_a_command_exactly_at_the_soft_law_bound_is_not_flagged(clock):
+    ankle = clock.layer.joints[1]
+    gravity = PATIENT.joint_space_leg().gravity_torque(*MID)[1]
+    lo, hi, _, _ = effort_bounds(ankle.limits, ankle.soft, MID[1], 0.0, ankle.torque_limit,
+                                 gravity)
+    assert ramped(clock, tau=(0.0, hi)).limited[1] == Limited.NONE
+    assert ramped(clock, tau=(0.0, lo)).limited[1] == Limited.NONE
+
+
+def test_a_small_outward_allowance_in_the_soft_zone_is_kept(clock):
+    knee = clock.layer.joints[0]
+    gravity_at = PATIENT.joint_space_leg().gravity_torque
+    stiffness = knee.soft.k_velocity * knee.soft.k_position
+    # past the soft limit, where the spring's push-back leaves hi = G − K·(q − s) ≈ 0.5 N·m
+    q = (knee.soft.soft_upper + (gravity_at(knee.soft.soft_upper, 0.0)[0] - 0.5) / stiffness,
+         0.0)
+    gravity = gravity_at(*q)[0]
+    _, hi, _, _ = effort_bounds(knee.limits, knee.soft, q[0], 0.0, knee.torque_limit, gravity)
+    assert 0.0 < hi < 1.0
+    out = clock.run(1.1, tau=(5.0, 0.0), q=q)
+    assert out.torque[0] == pytest.approx(hi) and out.limited[0] & Limited.SOFT_LIMIT
+
+
+def test_set_period_caps_the_soft_law_for_the_loop_achieved():
+    layer = make()
+    ankle = layer.joints[1]
+    gravity = PATIENT.joint_space_leg().gravity_torque(*MID)[1]
+
+    def floor():
+        return ramped(Clock(layer), tau=(0.0, -100.0)).torque[1]
+
+    def expected(period):  # the soft law's lower bound at rest with the soft limits capped
+        soft = ankle.soft if period is None else ankle.soft.capped_for(ankle.inertia, period)
+        return effort_bounds(ankle.limits, soft, MID[1], 0.0, ankle.torque_limit, gravity)[0]
+
+    assert floor() == pytest.approx(gravity - ankle.soft.k_velocity * ankle.limits.max_velocity)
+    assert floor() == pytest.approx(expected(None))
+    for bad in (math.nan, math.inf, 0.0, -0.02):
+        layer.set_period(bad)  # ignored
+        assert floor() == pytest.approx(expected(None))
+    layer.set_period(0.02)  # 50 Hz: k_v = 0.5·I/0.02, K = 0.02·I/0.02²
+    assert floor() == pytest.approx(expected(0.02))
+    assert expected(0.02) - gravity > 0.5 * (expected(None) - gravity)  # much softer
+    layer.set_period(0.0203)  # within 2 %: not recomputed
+    assert floor() == pytest.approx(expected(0.02), rel=1e-9)
+    assert expected(0.0203) != pytest.approx(expected(0.02), rel=1e-9)
+    layer.set_period(0.0205)  # beyond 2 %
+    assert floor() == pytest.approx(expected(0.0205), rel=1e-9)
+    layer.set_period(0.017)
+    layer.set_period(0.01734)  # 0.01734 − 0.017 is exactly 2 % of 0.017 (in floats too): kept
+    assert floor() == pytest.approx(expected(0.017), rel=1e-9)
+
+
+def test_the_first_set_period_applies_whatever_its_value():
+    layer = make()
+    ankle = layer.joints[1]
+    gravity = PATIENT.joint_space_leg().gravity_torque(*MID)[1]
+    layer.set_period(1.0)  # a loop of 1 s: a very soft soft zone
+    out = ramped(Clock(layer), tau=(0.0, -100.0))
+    soft = ankle.soft.capped_for(ankle.inertia, 1.0)
+    assert out.torque[1] == pytest.approx(effort_bounds(
+        ankle.limits, soft, MID[1], 0.0, ankle.torque_limit, gravity)[0], rel=1e-9)
+    assert out.torque[1] - gravity > -0.1
