@@ -278,3 +278,146 @@ def test_rows_list_every_source_with_state_age_and_refused_counts():
     assert rows["source.oneshot"] == "PRESSED, 2.00 s ago"
     assert rows["source.anonymous"] == "released, 1.00 s ago (anonymous Bool)"
     assert rows["refused.stale"] == "1" and rows["refused.replayed"] == "0"
+
+
+# ----- boundaries, verdicts, counts ----------------------------------------------------------
+
+
+def test_stamps_exactly_at_the_freshness_bound_are_fresh():
+    e = EstopSources()
+    a = Sender("a")
+    e.identified(a.msg(True), 0.0, WALL)
+    assert e.identified(a.msg(True, stamp=WALL - 0.5), 0.1, WALL).refusal is None
+    assert e.identified(a.msg(True, stamp=WALL + 0.5), 0.2, WALL).refusal is None
+    assert e.identified(a.msg(False, stamp=WALL + 0.5), 0.3, WALL).changed
+    assert not e.engaged
+
+
+def test_changed_says_whether_engaged_changed():
+    e = EstopSources()
+    a = Sender("a")
+    assert not e.anonymous(False, 0.0)  # released and stays released
+    assert not e.identified(a.msg(False), 0.0, WALL).changed
+    assert not e.release_all(0.1)
+    verdict = e.identified(a.msg(True, stamp=WALL - 60.0), 0.2, WALL)  # refused, obeyed
+    assert verdict.refusal is Refusal.STALE and verdict.changed is True
+    verdict = e.identified(a.msg(True, stamp=WALL - 60.0), 0.3, WALL)  # pressed already
+    assert verdict.refusal is Refusal.STALE and verdict.changed is False
+    verdict = e.identified(a.msg(False, stamp=WALL - 60.0), 0.4, WALL)
+    assert verdict.refusal is Refusal.STALE and verdict.changed is False and e.engaged
+
+
+def test_every_message_counts_as_received():
+    e = EstopSources()
+    e.anonymous(False, 0.0)
+    assert e.received and e.describe() == "released"
+    e = EstopSources()
+    e.identified(Sender("a").msg(False), 0.0, WALL)
+    assert e.received and e.describe() == "released"
+    e = EstopSources()
+    e.identified(Sender("a").msg(True, stamp=WALL - 60.0), 0.0, WALL)  # a refused press
+    assert e.received
+
+
+def test_a_refused_press_is_recorded_as_an_identified_source_heard_now():
+    e = EstopSources()
+    e.identified(Sender("a").msg(True, stamp=WALL - 60.0), 1.0, WALL)
+    assert e.rows(3.0)["source.a"] == "PRESSED, 2.00 s ago"
+
+
+def test_refusals_and_presses_are_counted_one_by_one():
+    e = EstopSources()
+    a = Sender("a")
+    for i in range(3):
+        e.identified(a.msg(False, stamp=WALL - 60.0), 0.1 * i, WALL)
+    assert e.refused[Refusal.STALE] == 3
+    for i in range(3):
+        e.identified(a.msg(True), 1.0 + i, WALL)
+        e.identified(a.msg(False), 1.5 + i, WALL)
+    assert e.sources["a"].presses == 3 and e.press_count == 3
+    assert e.rows(5.0)["presses"] == "3"
+
+
+def test_a_lost_heartbeat_is_one_more_press_edge():
+    e = EstopSources(heartbeat_timeout=0.5, first_message_grace=0.5)
+    e.anonymous(True, 0.0)
+    e.anonymous(False, 0.0)
+    assert e.press_count == 1
+    assert run_checks(e, 0.0, 1.0)
+    assert e.press_count == 2 and e.rows(1.0)["presses"] == "2"
+
+
+def test_with_the_deadman_off_no_message_is_a_heartbeat():
+    e = EstopSources()
+    e.identified(Sender("a").msg(False), 0.0, WALL)
+    assert not e.heartbeat_heard
+    assert not e.check_heartbeat(10.0) and not e.check_heartbeat(10.0)  # repeated: still off
+    assert not e.engaged
+
+
+def test_a_heartbeat_back_clears_the_loss():
+    e = EstopSources(heartbeat_timeout=0.5, first_message_grace=0.5)
+    run_checks(e, 0.0, 1.0)
+    assert e.heartbeat_lost is True
+    e.identified(Sender("hb").msg(False), 1.1, WALL)
+    assert e.heartbeat_lost is False and e.heartbeat_heard is True and not e.engaged
+
+
+def test_the_deadman_at_exactly_its_timeout_and_checks_half_a_timeout_apart():
+    e = EstopSources(heartbeat_timeout=0.5, first_message_grace=0.5)
+    e.identified(Sender("hb").msg(False), 0.0, WALL)
+    assert not e.check_heartbeat(0.25)  # checks exactly 0.25 s apart are not a blocked caller
+    assert not e.check_heartbeat(0.5)  # silent for exactly the timeout: not yet lost
+    assert e.check_heartbeat(0.75)
+
+
+def test_a_gap_of_more_than_half_a_timeout_is_a_blocked_caller():
+    e = EstopSources(heartbeat_timeout=0.5, first_message_grace=0.5)
+    e.identified(Sender("hb").msg(False), 0.0, WALL)
+    assert not e.check_heartbeat(0.05)
+    assert not e.check_heartbeat(0.6)  # 0.55 s since the last check: only noted
+    assert e.check_heartbeat(0.65)
+
+
+def test_describe_names_every_part():
+    e = EstopSources(heartbeat_timeout=0.5, first_message_grace=2.0)
+    e.identified(Sender("b").msg(True, stamp=WALL - 60.0), 0.0, WALL)
+    e.anonymous(True, 0.0)
+    run_checks(e, 0.0, 3.0)
+    assert e.describe() == ("no heartbeat (any identified source on /estop/sources) since the "
+                            "start (2 s); pressed by anonymous, b")
+    e.identified(Sender("hb").msg(False), 3.1, WALL)
+    run_checks(e, 3.15, 4.0)
+    assert e.describe() == ("heartbeat lost: nothing from any identified source for 0.5 s; "
+                            "pressed by anonymous, b")
+
+
+# ----- the wire format ---------------------------------------------------------------------
+
+
+def _array(sec, nanosec, *statuses):
+    """A diagnostic_msgs/DiagnosticArray as rclpy or a bag reader gives it (duck-typed)."""
+    from types import SimpleNamespace
+
+    ns = SimpleNamespace
+    return ns(header=ns(stamp=ns(sec=sec, nanosec=nanosec)), status=[
+        ns(name=name, level=level, values=[ns(key=k, value=v) for k, v in values.items()])
+        for name, level, values in statuses])
+
+
+def test_source_messages_read_a_diagnostic_array():
+    from exo_ros.safety.estop import source_messages
+
+    msgs = source_messages(_array(
+        1_700_000_000, 250_000_000,
+        ("console", b"\x00", {"sequence": "7"}),
+        ("button", b"\x02", {"sequence": "8", "release_all": "True"}),
+        ("bag", 1, {}),
+        ("op", 0, {"sequence": "x", "release_all": "false"})))
+    assert msgs == [
+        SourceMessage("console", False, 1_700_000_000.25, 7, False),
+        SourceMessage("button", True, 1_700_000_000.25, 8, True),
+        SourceMessage("bag", True, 1_700_000_000.25, None, False),
+        SourceMessage("op", False, 1_700_000_000.25, None, False),
+    ]
+    assert source_messages(_array(1, 0)) == []
