@@ -146,6 +146,13 @@ def test_velocity_limit_leaves_only_braking(clock):
     assert out.torque[0] == pytest.approx(-14.0)
 
 
+def test_last_torque_is_the_last_output_and_zero_after_a_stop(clock):
+    out = ramped(clock, tau=(5.0, -1.0))
+    assert clock.layer.last_torque == out.torque == (5.0, -1.0)
+    clock.tick(enable=False)
+    assert clock.layer.last_torque == (0.0, 0.0)
+
+
 def test_slew_rate_limits_a_step(clock):
     ramped(clock)
     rate = clock.layer.config.slew_rate
