@@ -397,6 +397,7 @@ def test_joint_safety_validation():
         (dict(max_velocity=math.nan), r"JointSafety\.limits\.max_velocity=nan not finite"),
         (dict(min_position=-math.inf), r"JointSafety\.limits\.min_position=-inf not finite"),
         (dict(max_position=-0.5), r"JointSafety\.limits=.* inconsistent"),
+        (dict(max_position=0.0), r"JointSafety\.limits=.* inconsistent"),  # == min
         (dict(max_velocity=0.0), r"JointSafety\.limits=.* inconsistent"),
         (dict(max_effort=0.0), r"JointSafety\.limits=.* inconsistent"),
     ],
@@ -443,6 +444,11 @@ def test_without_a_gravity_model_the_bounds_are_centred_on_zero():
     out = ramped(clock, tau=(0.0, 100.0))
     assert out.torque[1] == pytest.approx(bound)
     assert ramped(clock, tau=(3.0, 0.0)).torque == (3.0, 0.0)
+    # the knee half-way into its upper soft zone: the spring alone, −E/2 (no gravity term)
+    knee = joints[0]
+    q = (knee.soft.soft_upper + 0.5 * (knee.limits.max_position - knee.soft.soft_upper), 0.0)
+    out = ramped(clock, q=q)
+    assert out.torque[0] == pytest.approx(-0.5 * knee.torque_limit)
 
 
 def test_tick_path_uses_no_numpy():
@@ -649,6 +655,9 @@ def test_latch_adds_a_fault_that_stops_torque_and_needs_a_re_arm(clock):
     clock.layer.latch(Fault.NONE)  # nothing to latch: torque goes on
     assert clock.tick(tau=(3.0, 0.0)).torque == (3.0, 0.0)
     clock.layer.latch(Fault.STATE_SOURCE)
+    out = clock.tick(tau=(3.0, 0.0))
+    assert out.faults == Fault.STATE_SOURCE and out.torque == (0.0, 0.0)
+    assert out.warnings & SafetyWarning.REARM
     clock.layer.latch(Fault.STATE_LOST)
     out = clock.tick(tau=(3.0, 0.0))
     assert out.faults == Fault.STATE_SOURCE | Fault.STATE_LOST and out.torque == (0.0, 0.0)
@@ -741,6 +750,9 @@ def test_set_period_caps_the_soft_law_for_the_loop_achieved():
         assert floor() == pytest.approx(expected(None))
     layer.set_period(0.02)  # 50 Hz: k_v = 0.5·I/0.02, K = 0.02·I/0.02²
     assert floor() == pytest.approx(expected(0.02))
+    for bad in (math.nan, math.inf, 0.0, -0.02):
+        layer.set_period(bad)  # ignored after a good one too
+        assert floor() == pytest.approx(expected(0.02), rel=1e-9)
     assert expected(0.02) - gravity > 0.5 * (expected(None) - gravity)  # much softer
     layer.set_period(0.0203)  # within 2 %: not recomputed
     assert floor() == pytest.approx(expected(0.02), rel=1e-9)
