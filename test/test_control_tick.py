@@ -234,6 +234,64 @@ def test_a_controlled_stop_ends_early_once_the_leg_is_at_rest():
     assert 0.5 <= end <= 0.9  # MIN_STOP_TIME, then REST_TIME still — not the 5 s limit
 
 
+@pytest.mark.parametrize("operator", [False, True])
+def test_the_tick_a_controlled_stop_completes_in_is_already_zero_torque(operator):
+    """Old risk: the stop's "torque off" return could be anything — the next tick is zero
+    anyway (latched or mode off), so only the completing tick itself shows it. Here the leg
+    keeps moving, so the stop ends on its time limit; the knee's damping torque is non-zero up
+    to the tick before and exactly zero (both joints) from the completing tick on."""
+    core = make_core(stop_time=0.6)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    if operator:
+        core.request_mode(Mode.OFF)
+    results = feed.run(1.0, q=q, qd=(1.0, -1.0), estop=not operator)
+    assert results[0].stop == StopCategory.CONTROLLED
+    end = next(i for i, r in enumerate(results) if r.stop != StopCategory.CONTROLLED)
+    done = results[end]
+    assert results[end - 1].torque[0] < 0.0 and results[end - 1].torque[1] > 0.0
+    assert done.torque == (0.0, 0.0)
+    assert done.stop == (StopCategory.NONE if operator else StopCategory.IMMEDIATE)
+    messages = [e.message for e in done.events]
+    assert any(m.startswith("controlled stop complete after 0.60 s (time limit)")
+               for m in messages), messages
+    assert all(r.torque == (0.0, 0.0) for r in results[end:])
+    assert end * feed.period == pytest.approx(0.6, abs=1.5 * feed.period)
+
+
+def test_a_controlled_stop_at_rest_says_so_and_ends_with_zero_torque():
+    core = make_core(stop_time=5.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    results = feed.run(1.0, q=q, estop=True)
+    end = next(i for i, r in enumerate(results) if r.stop != StopCategory.CONTROLLED)
+    assert results[end].torque == (0.0, 0.0)
+    assert any("(at rest): torque off" in e.message for e in results[end].events)
+
+
+def test_slave_data_going_stale_during_a_controlled_stop_turns_it_into_category_0():
+    """The stop's damper needs the measured velocity: once the slave data is stale the stop
+    becomes category 0 in that same tick (zero torque, logged), not a damper on old data."""
+    core = make_core(stop_time=3.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    stop = feed.run(0.2, q=q, qd=(1.0, -1.0), estop=True)
+    assert stop[-1].torque[0] < 0.0 and stop[-1].stop == StopCategory.CONTROLLED
+    gap = feed.run(0.1, q=q, qd=(1.0, -1.0), estop=True, slave_fresh=False)
+    first = next(i for i, r in enumerate(gap) if r.stop != StopCategory.CONTROLLED)
+    assert first > 0 and gap[first - 1].torque[0] < 0.0  # the damper acts while data is fresh
+    assert gap[first].stop == StopCategory.IMMEDIATE
+    assert gap[first].torque == (0.0, 0.0)
+    assert any("slave data not trusted any more" in e.message for e in gap[first].events)
+    assert all(r.torque == (0.0, 0.0) for r in gap[first:])
+
+
 @pytest.mark.parametrize("bad", ["nan_slave", "range"])
 def test_untrusted_data_is_a_category_0_stop_in_the_same_tick(bad):
     core = make_core()
