@@ -292,6 +292,119 @@ def test_slave_data_going_stale_during_a_controlled_stop_turns_it_into_category_
     assert all(r.torque == (0.0, 0.0) for r in gap[first:])
 
 
+def step_at(core, t, q=(40 * DEG, 0.0), qd=(0.0, 0.0), estop=False, master=None,
+            slave=None):
+    """One tick at exactly `t` with a fresh slave sample (and the master's, if given)."""
+    slave = slave if slave is not None else JointSample()
+    slave.set(t, q, qd, (0.0, 0.0))
+    master = master if master is not None else JointSample()
+    return core.step(t, master, slave, estop)
+
+
+def stop_ticks(core, times, qd, estop=True):
+    slave = JointSample()
+    return [step_at(core, t, qd=qd(t) if callable(qd) else qd, estop=estop, slave=slave)
+            for t in times]
+
+
+def completed(results):
+    """(index, message) of the tick whose events say the controlled stop completed."""
+    return next((i, e) for i, r in enumerate(results) for e in r.events
+                if e.message.startswith("controlled stop complete"))
+
+
+def test_a_controlled_stop_at_rest_ends_at_exactly_min_stop_time():
+    """Still from the stop's first tick: at rest once it has run MIN_STOP_TIME (0.5 s, here
+    exactly on a tick) — not one tick later."""
+    core = make_core(stop_time=5.0)
+    results = stop_ticks(core, [k * 0.0625 for k in range(12)], qd=(0.0, 0.0))
+    assert results[0].stop == StopCategory.CONTROLLED
+    i, event = completed(results)
+    assert i == 8 and event.level == "warning"
+    assert event.message == "controlled stop complete after 0.50 s (at rest): torque off"
+    assert results[i].stop == StopCategory.IMMEDIATE  # the e-stop stays latched
+
+
+def test_a_controlled_stop_at_rest_needs_rest_time_still_exactly():
+    """Moving until t = 0, still from then on: at rest at exactly REST_TIME (0.3 s) later."""
+    core = make_core(stop_time=5.0)
+    times = [round(-1.0 + k * 0.1, 10) for k in range(16)]
+    results = stop_ticks(core, times, qd=lambda t: (0.5, 0.0) if t < 0.0 else (0.0, 0.0))
+    i, event = completed(results)
+    assert times[i] == 0.3 and "(at rest)" in event.message
+
+
+def test_a_controlled_stop_ends_at_exactly_stop_time_while_the_leg_moves():
+    core = make_core(stop_time=0.6)
+    times = [round(k * 0.1, 10) for k in range(10)]
+    results = stop_ticks(core, times, qd=(1.0, 0.0))
+    i, event = completed(results)
+    assert times[i] == 0.6
+    assert event.message == "controlled stop complete after 0.60 s (time limit): torque off"
+
+
+@pytest.mark.parametrize("qd", [(0.05, 0.0), (0.0, -0.05)])
+def test_a_joint_at_exactly_rest_speed_is_not_at_rest(qd):
+    from exo_ros.control.tick import REST_SPEED
+
+    assert max(abs(v) for v in qd) == REST_SPEED
+    core = make_core(stop_time=1.0)
+    times = [round(k * 0.1, 10) for k in range(14)]
+    i, event = completed(stop_ticks(core, times, qd=qd))
+    assert times[i] == 1.0 and "(time limit)" in event.message
+
+
+def test_an_estop_on_the_first_tick_has_no_torque_to_keep():
+    """The stop's torque never exceeds what was applied when it began: nothing, before the
+    first tick — the damper stays at zero however the leg moves."""
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    results = stop_ticks(core, [k * 0.002 for k in range(50)], qd=(2.0, -2.0))
+    assert results[0].stop == StopCategory.CONTROLLED
+    assert all(r.torque == (0.0, 0.0) for r in results)
+
+
+def test_the_stop_damper_is_capped_for_the_achieved_period():
+    """At 50 Hz the configured stop damping (12, 1) would ring: each joint's is capped at
+    MAX_SAMPLED_DAMPING·I/T (9.6 and 0.57 N·m·s/rad for this patient)."""
+    core = make_core(rate=50.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core, period=0.02)
+    q = (math.radians(60.0), math.radians(-20.0))
+    before = feed.run(4.0, q=q)[-1].torque
+    qd = (0.3, -0.5)
+    stop = feed.run(0.2, q=q, qd=qd, estop=True)
+    period = core.period_estimate
+    assert period == pytest.approx(0.02)
+    cap = [MAX_SAMPLED_DAMPING * i / period for i in core.inertia]
+    assert cap[0] < 12.0 and cap[1] < 1.0
+    expected = (-cap[0] * qd[0], -cap[1] * qd[1])
+    assert all(abs(e) < abs(b) for e, b in zip(expected, before, strict=True))  # not the cap
+    assert stop[-1].torque == pytest.approx(expected, rel=1e-9)
+
+
+def test_an_estop_during_an_operator_stop_continues_that_stop():
+    """One stop at a time: the e-stop pressed while an operator stop lowers the leg is logged
+    and latched, but the stop goes on (same damper, same deadline from its start) and,
+    latched now, ends in zero torque until reset."""
+    core = make_core(stop_time=1.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    core.request_mode(Mode.OFF)
+    operator = feed.run(0.4, q=q, qd=(1.0, 0.0))
+    pressed = feed.run(1.0, q=q, qd=(1.0, 0.0), estop=True)
+    fault = [e for e in pressed[0].events if e.message.startswith("FAULT")]
+    assert len(fault) == 1 and fault[0].level == "error"
+    assert fault[0].message.startswith("FAULT ESTOP: controlled stop, latched until ~/reset")
+    assert pressed[0].stop == StopCategory.CONTROLLED
+    assert pressed[0].torque == operator[-1].torque
+    i, _ = completed(operator + pressed)
+    assert i * feed.period == pytest.approx(1.0, abs=1.5 * feed.period)
+    assert (operator + pressed)[i].stop == StopCategory.IMMEDIATE
+
+
 @pytest.mark.parametrize("bad", ["nan_slave", "range"])
 def test_untrusted_data_is_a_category_0_stop_in_the_same_tick(bad):
     core = make_core()
@@ -358,7 +471,9 @@ def test_a_second_slave_source_is_a_latched_category_0_fault():
     after = feed.run(0.5, q=q, qd=(1.0, 0.0))
     assert all(r.torque == (0.0, 0.0) for r in after)
     assert after[0].stop == StopCategory.IMMEDIATE and after[-1].safety.faults & Fault.STATE_SOURCE
-    assert "FAULT STATE_SOURCE: zero torque (category 0)" in after[0].events[0].message
+    assert [e.level for e in after[0].events] == ["error"]  # the fault; no stop "completes"
+    assert after[0].events[0].message.startswith(
+        "FAULT STATE_SOURCE: zero torque (category 0), latched until ~/reset")
     assert core.reset(estop=False)[0]
     assert feed.run(1.5, q=q)[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
 
@@ -373,6 +488,9 @@ def test_a_category_0_fault_cuts_a_controlled_stop_short():
     assert stop[-1].torque[0] < 0.0
     cut = feed.run(0.002, q=(math.nan, 0.0), qd=(1.0, 0.0), estop=True)[0]
     assert cut.torque == (0.0, 0.0) and cut.stop == StopCategory.IMMEDIATE
+    assert [e.level for e in cut.events] == ["error"]  # one line: the fault, nothing else
+    assert cut.events[0].message.startswith(
+        "FAULT NONFINITE: zero torque (category 0, controlled stop cut short), latched")
 
 
 def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
@@ -394,7 +512,15 @@ def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
 def test_reset_is_refused_while_the_estop_is_pressed():
     core = make_core()
     ok, message = core.reset(estop=True)
-    assert not ok and "estop" in message
+    assert not ok and message == "release /estop first"
+
+
+def test_reset_says_what_it_cleared():
+    core = make_core()
+    assert core.reset(estop=False) == (True, "nothing latched; torque ramps in again")
+    core.latch(Fault.STATE_SOURCE)
+    assert core.reset(estop=False) == (True, "cleared STATE_SOURCE; torque ramps in again")
+    assert not core.safety.faults
 
 
 # ----- damping capped for the achieved loop period ------------------------------------------------
