@@ -765,3 +765,142 @@ def test_a_plant_unlike_the_model_still_engages_holds_and_is_told_apart(error):
     true_weight = loop.plant.leg.gravity_torque(*loop.q)
     assert verdict.measured == pytest.approx(true_weight, abs=0.05)  # it reads the plant
     assert verdict.ok == (error == "friction x2"), verdict.message()
+
+
+# ----- assist-as-needed and gait mirroring: the core's sequencing around them ------------------
+
+def assist_core(assist, gains=None):
+    from exo_ros.control.assist import AssistSettings  # noqa: F401  (the type of `assist`)
+
+    leg = SUBJECT2.joint_space_leg()
+    layer = SafetyLayer.for_patient(SUBJECT2, MOTORS, SafetyConfig(), period=0.002)
+    core = ControlCore(leg, Controller(leg, gains or ControlGains(), SUBJECT2.limits), layer,
+                       ControlSettings(period=0.002), assist=assist)
+    core.request_mode(Mode.ASSIST)
+    return core
+
+
+ASSIST_POSE = (45 * DEG, 10 * DEG)  # knee ≠ ankle: an error taken from the wrong joint shows
+
+
+def test_assist_adapts_only_once_torque_is_fully_on_and_keeps_the_damping_ratio():
+    """ASSIST enters at kp_max and keeps it while torque ramps in (1 s); then, the leg on the
+    master (no error), kp forgets towards kp_min on both joints; the damping follows as
+    kd·√(kp/kp_follow) (`damping_for`), the follow gains' damping ratio."""
+    from exo_ros.control.assist import AssistSettings, damping_for
+    from exo_ros.control.law import MAX_KD
+
+    settings = AssistSettings(forgetting_time=1.0)
+    core = assist_core(settings)
+    feed = Feed(core)
+    ramp = feed.run(0.9, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert all(r.mode == Mode.ASSIST and r.safety.ramp < 1.0 for r in ramp)
+    assert core.controller.applied_kp == settings.kp_max
+    feed.run(1.5, q=ASSIST_POSE, master=ASSIST_POSE)
+    kp = core.controller.applied_kp
+    assert all(lo < k < 0.6 * hi for k, lo, hi in zip(kp, settings.kp_min, settings.kp_max,
+                                                      strict=True))
+    follow = ControlGains()
+    expected = tuple(damping_for(kp[j], follow.kp[j], follow.kd[j], MAX_KD[j]) for j in (0, 1))
+    assert core.controller.applied_kd == pytest.approx(expected, rel=1e-12)
+
+
+def test_assist_is_held_at_kp_max_during_the_engagement_blend():
+    """12° from the master: the blend runs after the ramp; K stays kp_max until it is over
+    (the 12° error inside a 15° deadband adds nothing), then forgets."""
+    from exo_ros.control.assist import AssistSettings
+
+    settings = AssistSettings(forgetting_time=1.0, error_deadband=0.26)
+    core = assist_core(settings)
+    feed = Feed(core)
+    slave = (ASSIST_POSE[0] + 12 * DEG, ASSIST_POSE[1])
+    kps, blending = [], []
+    for _ in range(1500):
+        r = feed.run(0.002, q=slave, master=ASSIST_POSE)[0]
+        kps.append(core.controller.applied_kp)
+        blending.append(r.safety.ramp < 1.0 or r.q_ref[0] != pytest.approx(ASSIST_POSE[0],
+                                                                           abs=1e-12))
+    assert sum(blending) > 1.0 / feed.period  # ramp then blend: more than a second
+    assert all(kp == settings.kp_max for kp, b in zip(kps, blending, strict=True) if b)
+    assert kps[-1][0] < settings.kp_max[0]
+
+
+def test_assist_restarts_at_kp_max_when_torque_returns_and_takes_new_settings():
+    from exo_ros.control.assist import AssistSettings
+
+    settings = AssistSettings(forgetting_time=1.0)
+    core = assist_core(settings)
+    feed = Feed(core)
+    feed.run(3.0, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp[0] < 0.5 * settings.kp_max[0]
+    feed.run(0.1, q=ASSIST_POSE, master=ASSIST_POSE, slave_fresh=False)  # stale: torque off
+    feed.run(0.01, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp == settings.kp_max  # re-entry: full guidance
+    lower = AssistSettings(kp_min=(2.0, 0.5), kp_max=(20.0, 5.0), forgetting_time=1.0)
+    core.set_assist(lower)
+    feed.run(0.004, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp == lower.kp_max  # K clamped into the new bound
+
+
+def test_new_gains_take_effect_in_the_next_tick():
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (40 * DEG, 0.0)
+    feed.run(1.5, q=q)
+    stiffer = ControlGains(kp=(30.0, 5.0), kd=(1.0, 0.2))
+    core.set_gains(stiffer)
+    feed.run(0.002, q=q)
+    assert core.controller.gains == stiffer
+    assert core.controller.applied_kp == stiffer.kp and core.controller.applied_kd == stiffer.kd
+
+
+def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose():
+    """A 2 s sine on the master's knee: HOLD (one warning) until three periods agree, then
+    MIRROR_GAIT (one info line), engaged from the leg's pose, the reference then the master
+    half a period ago; a stale master falls back to hold and mirroring resumes, announced by
+    the mirror alone (no "following")."""
+    core = make_core()
+    core.request_mode(Mode.MIRROR_GAIT)
+    feed = Feed(core)
+    pose = (45 * DEG, 0.0)
+    w = 2.0 * math.pi / 2.0
+
+    def knee(t):
+        return 45 * DEG + 20 * DEG * math.sin(w * t)
+
+    results = []
+    for _ in range(round(10.0 / feed.period)):
+        feed.master.set(feed.t, (knee(feed.t), 0.0), (20 * DEG * w * math.cos(w * feed.t), 0.0))
+        feed.slave.set(feed.t, pose, (0.0, 0.0))
+        results.append(core.step(feed.t, feed.master, feed.slave))
+        feed.t += feed.period
+    events = [(i, e) for i, r in enumerate(results) for e in r.events]
+    assert results[0].mode == Mode.HOLD and core.gait_fallback is False
+    warned = [(i, e) for i, e in events if "not regular" in e.message]
+    assert [i for i, _ in warned] == [0] and warned[0][1].level == "warning"
+    assert warned[0][1].message.endswith("): fallback to hold")
+    first = next(i for i, r in enumerate(results) if r.mode == Mode.MIRROR_GAIT)
+    assert all(r.mode == Mode.HOLD for r in results[:first])
+    assert all(r.mode == Mode.MIRROR_GAIT for r in results[first:])
+    announced = [(i, e) for i, e in events if "gait regular" in e.message]
+    assert len(announced) == 1 and announced[0][0] == first
+    assert announced[0][1] == dataclasses.replace(announced[0][1], level="info")
+    assert announced[0][1].message == (
+        "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late")
+    assert results[first].q_ref == pytest.approx(pose, abs=1e-9)  # engaged from the pose
+    t_first = first * feed.period
+    assert t_first < 10.0 - 2.5
+    for i in range(first + round(2.2 / feed.period), len(results)):
+        t = i * feed.period
+        assert results[i].q_ref[0] == pytest.approx(knee(t - 1.0), abs=0.3 * DEG)
+    stale = feed.run(0.3, q=pose)  # the master stops sending
+    assert stale[-1].mode == Mode.HOLD
+    back = []
+    for _ in range(5):
+        feed.master.set(feed.t, (knee(feed.t), 0.0), (20 * DEG * w * math.cos(w * feed.t), 0.0))
+        back += feed.run(feed.period, q=pose)
+    assert back[0].mode == Mode.MIRROR_GAIT
+    assert [e.message for e in back[0].events] == [
+        "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late"]
+    assert not any(e for r in back[1:] for e in r.events)
