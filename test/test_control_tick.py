@@ -122,6 +122,14 @@ def test_hold_with_no_measured_pose_gives_no_torque():
     assert results[-1].mode == Mode.OFF
 
 
+@pytest.mark.parametrize("q", [(math.nan, 0.0), (0.5, math.nan)])
+def test_hold_with_half_a_measured_pose_holds_nothing(q):
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    results = Feed(core).run(0.1, q=q)
+    assert all(r.torque == (0.0, 0.0) and r.mode == Mode.OFF for r in results)
+
+
 def test_fallback_gravity_when_the_master_goes_stale():
     core = make_core(fallback_mode=Mode.GRAVITY)
     core.request_mode(Mode.FOLLOW)
@@ -451,9 +459,14 @@ def test_a_driver_fault_zeroes_torque_and_re_engages_from_the_measured_pose():
             for i in range(100)]
     feed.t += 100 * feed.period
     assert all(r.torque == (0.0, 0.0) and not r.safety.faults for r in down)
-    assert any("driver fault" in e.message for e in down[0].events)
+    assert [(i, e.level, e.message) for i, r in enumerate(down) for e in r.events
+            if "driver" in e.message] == [
+        (0, "error", "driver fault or not enabled: zero torque until it is back, then "
+                     "re-engaged from the measured pose")]
     back = feed.run(1.5, q=b)
-    assert any("driver enabled again" in e.message for e in back[0].events)
+    assert [(i, e.level, e.message) for i, r in enumerate(back) for e in r.events
+            if "driver" in e.message] == [
+        (0, "info", "driver enabled again: torque ramps in from the measured pose")]
     assert core.controller.hold_pose == pytest.approx(b)
     gravity = LEG.gravity_torque(*b)
     for r in back:  # ramp·G(b) at most: nothing towards a
@@ -697,6 +710,65 @@ def test_a_gap_in_the_stamps_restarts_the_acceleration_estimate():
     assert sample.acceleration == pytest.approx((5.0, 0.0))
     sample.set(0.5, (0.0, 0.0), (1.0, 0.0), stamp=0.5)  # 0.5 s later: no derivative across it
     assert sample.acceleration is None
+
+
+def test_a_sample_keeps_its_stamp_and_effort():
+    sample = JointSample()
+    assert math.isnan(sample.stamp) and not sample.seen
+    sample.set(5.0, (0.1, 0.2), (0.0, 0.0), (1.5, -2.5), stamp=4.9)
+    assert sample.stamp == 4.9 and sample.received_at == 5.0 and sample.age(5.25) == 0.25
+    assert sample.effort == (1.5, -2.5)
+    sample.set(5.002, (0.1, 0.2), (0.0, 0.0))  # no effort, no stamp: the effort is kept
+    assert sample.effort == (1.5, -2.5) and sample.stamp == 5.002
+
+
+def test_the_acceleration_estimate_of_both_joints_by_hand():
+    """First derivative as is, then the low-pass a + k (raw − a), k = dt / (τ + dt)."""
+    from exo_ros.control.tick import ACCELERATION_TAU
+
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (0.01, 0.02), stamp=0.002)
+    assert sample.acceleration == pytest.approx((5.0, 10.0))
+    sample.set(0.004, (0.0, 0.0), (0.01, 0.06), stamp=0.004)  # raw (0, 20)
+    k = 0.002 / (ACCELERATION_TAU + 0.002)
+    assert sample.acceleration == pytest.approx((5.0 - k * 5.0, 10.0 + k * 10.0), rel=1e-12)
+
+
+def test_acceleration_at_exactly_the_gap_and_on_a_repeated_stamp():
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.1, (0.0, 0.0), (0.1, 0.0), stamp=0.1)  # exactly ACCELERATION_GAP apart: used
+    assert sample.acceleration == pytest.approx((1.0, 0.0))
+    sample.set(0.2, (0.0, 0.0), (math.nan, 0.0), stamp=0.2)  # a refused velocity: kept
+    assert sample.acceleration == pytest.approx((1.0, 0.0))
+    sample.set(0.25, (0.0, 0.0), (0.0, 0.0), stamp=0.25)
+    sample.set(0.3, (0.0, 0.0), (0.05, 0.0), stamp=0.3)
+    assert sample.acceleration is not None
+    sample.set(0.3, (0.0, 0.0), (0.05, 0.0), stamp=0.3)  # the same stamp again: no derivative
+    assert sample.acceleration is None
+
+
+def test_an_acceleration_too_large_for_a_float_is_none():
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (-1e308, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (1e308, 0.0), stamp=0.002)  # (2e308 / dt) overflows
+    assert sample.acceleration is None
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (3e305, 3e305), stamp=0.002)  # each finite, not together
+    assert sample.acceleration is None
+
+
+def test_an_invalidated_sample_is_unusable_until_the_next_one():
+    sample = JointSample()
+    sample.set(0.0, (0.1, 0.2), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.1, 0.2), (0.01, 0.0), stamp=0.002)
+    sample.invalidate()
+    assert not sample.finite and sample.acceleration is None
+    assert sample.stamp == 0.002 and sample.age(0.01) == pytest.approx(0.008)
+    sample.set(0.004, (0.1, 0.2), (0.0, 0.0), stamp=0.004)
+    assert sample.finite
 
 
 def test_feedforward_uses_the_masters_estimated_acceleration():
