@@ -169,3 +169,83 @@ def test_damping_too_high_for_the_loop_period_is_explained():
     assert kd[1] / rate / inertia[1] == pytest.approx(MAX_SAMPLED_DAMPING, rel=0.01)
     assert sampled_damping_warnings((kd[0], kd_max * 0.999), inertia, 1 / 50) == []
     assert sampled_damping_warnings(kd, inertia, 1 / (rate * 1.01)) == []
+
+
+# ----- reference range, gain caps, ASSIST's gains, MIRROR_GAIT ------------------------------------
+
+def test_the_reference_range_clips_references_the_hold_pose_and_clip_reference():
+    c = controller(gravity_fraction=0.0, kd=(0.0, 0.0))
+    c.set_reference_range([(0.2, 1.5), (-0.4, 0.3)])
+    assert c.clip_reference((0.1, 0.5)) == (0.2, 0.3)
+    assert c.clip_reference((1.6, -0.5)) == (1.5, -0.4)
+    assert c.clip_reference((0.7, 0.0)) == (0.7, 0.0)
+    c.set_mode(Mode.HOLD, (2.0, -1.0))
+    assert c.hold_pose == (1.5, -0.4)
+    c.set_mode(Mode.FOLLOW)
+    # the ankle's reference clipped: its velocity and acceleration dropped, the knee's kept
+    tau = c.compute((0.7, 0.3), (0.0, 0.0), (0.8, 0.9), (1.0, 2.0), (0.0, 0.0))
+    assert tau == pytest.approx((40.0 * 0.1, 0.0), abs=1e-12)
+
+
+@pytest.mark.parametrize("ranges", [[(1.5, 0.2), (-0.4, 0.3)], [(0.2, 1.5), (0.3, 0.3)]])
+def test_a_reference_range_must_be_increasing(ranges):
+    c = controller()
+    with pytest.raises(ValueError, match=r"reference ranges .* must be increasing"):
+        c.set_reference_range(ranges)
+
+
+def test_without_limits_references_are_not_clipped():
+    c = Controller(LEG, ControlGains(gravity_fraction=0.0, kd=(0.0, 0.0)))
+    assert c.clip_reference((9.0, -9.0)) == (9.0, -9.0)
+    c.set_mode(Mode.FOLLOW)
+    assert c.compute((0.0, 0.0), (0.0, 0.0), (3.0, -2.0), (0.0, 0.0)) == pytest.approx(
+        (40.0 * 3.0, 10.0 * -2.0))
+
+
+def test_gain_caps_bound_the_applied_gains_per_joint():
+    c = controller()
+    assert c.applied_kp == (40.0, 10.0) and c.applied_kd == (5.0, 0.7)
+    c.set_stiffness_cap((30.0, 20.0))
+    c.set_damping_cap((6.0, 0.5))
+    assert c.applied_kp == (30.0, 10.0) and c.applied_kd == (5.0, 0.5)
+    c.set_stiffness_cap((50.0, 4.0))
+    c.set_damping_cap((2.0, 1.0))
+    assert c.applied_kp == (40.0, 4.0) and c.applied_kd == (2.0, 0.7)
+    c.set_mode(Mode.HOLD, (0.0, 0.0))
+    g = LEG.gravity_torque(*Q)
+    assert c.compute(Q, QD, None, None) == pytest.approx(
+        (g[0] - 40.0 * Q[0] - 2.0 * QD[0], g[1] - 4.0 * Q[1] - 0.7 * QD[1]))
+
+
+def test_assist_uses_its_own_gains_capped_and_the_follow_law():
+    c = controller(gravity_fraction=0.0)
+    c.set_assist_gains((20.0, 8.0), (3.0, 0.4))
+    assert c.applied_kp == (40.0, 10.0)  # not in ASSIST: the configured gains
+    c.set_mode(Mode.ASSIST)
+    assert c.applied_kp == (20.0, 8.0) and c.applied_kd == (3.0, 0.4)
+    ref, vref = (0.8, 0.05), (0.5, 0.1)
+    assert c.compute(Q, QD, ref, vref) == pytest.approx(
+        (20.0 * (ref[0] - Q[0]) + 3.0 * (vref[0] - QD[0]),
+         8.0 * (ref[1] - Q[1]) + 0.4 * (vref[1] - QD[1])))
+    c.set_stiffness_cap((10.0, 100.0))
+    c.set_damping_cap((100.0, 0.2))
+    assert c.applied_kp == (10.0, 8.0) and c.applied_kd == (3.0, 0.2)
+
+
+def test_mirror_gait_is_the_follow_law_on_the_reference_it_is_given():
+    follow, mirror = controller(feedforward=True), controller(feedforward=True)
+    follow.set_mode(Mode.FOLLOW)
+    mirror.set_mode(Mode.MIRROR_GAIT)
+    args = (Q, QD, (0.8, 0.05), (0.5, -0.2), (1.0, 2.0))
+    assert mirror.compute(*args) == follow.compute(*args)
+
+
+def test_feedforward_with_partial_gravity_removes_the_models_full_gravity():
+    """The inverse dynamics carry the full Ĝ; the law's own gravity term is f·Ĝ: the sum is
+    f·Ĝ + M q̈ + V, never (1 + f)·Ĝ."""
+    c = controller(feedforward=True, kp=(0.0, 0.0), kd=(0.0, 0.0), gravity_fraction=0.5)
+    c.set_mode(Mode.FOLLOW)
+    vref, aref = (0.5, -0.3), (2.0, 1.0)
+    inv, g = LEG.inverse(Q, vref, aref), LEG.gravity_torque(*Q)
+    assert c.compute(Q, QD, Q, vref, aref) == pytest.approx(
+        (inv[0] - 0.5 * g[0], inv[1] - 0.5 * g[1]), rel=1e-12)
