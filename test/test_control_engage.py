@@ -158,3 +158,24 @@ def test_engaging_a_distant_master_is_gentle_and_arrives():
     assert tau <= step_tau
     assert faults == Fault.NONE
     assert error < math.radians(2.0)
+
+
+def test_a_tick_before_the_blend_started_keeps_the_whole_offset():
+    """A clock that steps back (or a postponed start later than `now`): progress 0, the
+    reference the measured pose, the master's velocity — never beyond the pose."""
+    blend = EngageBlend(2.0)
+    blend.rearm(1.0, (1.5, -0.2), (0.8, 0.0))
+    assert blend.progress(0.5) == 0.0
+    assert blend.apply(0.5, (0.8, 0.0), (0.3, 0.1)) == ((1.5, -0.2), (0.3, 0.1))
+    assert blend.duration == 2.0
+
+
+def test_the_blend_midway_by_hand():
+    """Offset (0.7, −0.2) rad, 2 s: at 0.5 s s = (1 − cos(π/4))/2, ṡ = (π/4)·sin(π/4)."""
+    blend = EngageBlend(2.0)
+    blend.rearm(0.0, (1.5, -0.2), (0.8, 0.0))
+    (p0, p1), (v0, v1) = blend.apply(0.5, (0.8, 0.0), (0.1, -0.1))
+    remaining = 0.5 + 0.5 * math.cos(math.pi / 4)
+    rate = math.pi / 4 * math.sin(math.pi / 4)
+    assert (p0, p1) == pytest.approx((0.8 + remaining * 0.7, -remaining * 0.2), rel=1e-12)
+    assert (v0, v1) == pytest.approx((0.1 - rate * 0.7, -0.1 + rate * 0.2), rel=1e-12)
