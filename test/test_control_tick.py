@@ -296,7 +296,8 @@ def test_slave_data_going_stale_during_a_controlled_stop_turns_it_into_category_
     assert first > 0 and gap[first - 1].torque[0] < 0.0  # the damper acts while data is fresh
     assert gap[first].stop == StopCategory.IMMEDIATE
     assert gap[first].torque == (0.0, 0.0)
-    assert any("slave data not trusted any more" in e.message for e in gap[first].events)
+    assert ("error", "controlled stop: slave data not trusted any more: torque off now "
+                     "(category 0)") in [(e.level, e.message) for e in gap[first].events]
     assert all(r.torque == (0.0, 0.0) for r in gap[first:])
 
 
@@ -487,6 +488,8 @@ def test_a_second_slave_source_is_a_latched_category_0_fault():
     assert [e.level for e in after[0].events] == ["error"]  # the fault; no stop "completes"
     assert after[0].events[0].message.startswith(
         "FAULT STATE_SOURCE: zero torque (category 0), latched until ~/reset")
+    assert after[0].events[0].message.endswith(
+        "(measured knee 40.0°, ankle 0.0°, reference none)")
     assert core.reset(estop=False)[0]
     assert feed.run(1.5, q=q)[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
 
@@ -534,6 +537,8 @@ def test_reset_says_what_it_cleared():
     core.latch(Fault.STATE_SOURCE)
     assert core.reset(estop=False) == (True, "cleared STATE_SOURCE; torque ramps in again")
     assert not core.safety.faults
+    after = step_at(core, 0.0)  # no stop left over: nothing "completes", nothing stops
+    assert after.stop == StopCategory.NONE and after.events == ()
 
 
 # ----- damping capped for the achieved loop period ------------------------------------------------
@@ -961,6 +966,12 @@ def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose(
     assert announced[0][1].message == (
         "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late")
     assert results[first].q_ref == pytest.approx(pose, abs=1e-9)  # engaged from the pose
+    # The delayed reference carries the master's estimated acceleration (the feedforward's).
+    t = (len(results) - 1) * feed.period
+    _, _, acceleration = core.gait.reference(t)[0]
+    amplitude = 20 * DEG * w * w
+    assert acceleration[0] == pytest.approx(-amplitude * math.sin(w * (t - 1.0)),
+                                            abs=0.1 * amplitude)
     t_first = first * feed.period
     assert t_first < 10.0 - 2.5
     for i in range(first + round(2.2 / feed.period), len(results)):
