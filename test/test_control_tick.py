@@ -76,6 +76,93 @@ def test_settings_are_validated(field, value):
         ControlSettings(**{field: value})
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("period", 0.1000001, r"period=0.1000001 outside \(0, 0.1\] s"),
+    ("state_lost_time", 0.0499, r"state_lost_time=0.0499 outside \[0.05, 10\] s"),
+    ("state_lost_time", 10.01, r"state_lost_time=10.01 outside \[0.05, 10\] s"),
+    ("state_lost_time", math.nan, r"state_lost_time=nan outside"),
+    ("stop_time", 0.099, r"stop_time=0.099 outside \[0.1, 5.0\] s"),
+    ("stop_damping", (12.0, 50.01), r"stop_damping=\(12.0, 50.01\): two values in \(0, 50\]"),
+    ("stop_damping", (math.nan, 1.0), r"stop_damping=\(nan, 1.0\)"),
+    ("stop_damping", (1.0, 1.0, 1.0), r"stop_damping=\(1.0, 1.0, 1.0\)"),
+    ("fallback_mode", Mode.ASSIST, r"fallback_mode=.*: hold \| gravity"),
+    ("gait", {}, r"gait=\{\} must be GaitSettings"),
+])
+def test_settings_just_outside_their_bounds_are_refused_with_the_bound(field, value, message):
+    with pytest.raises(ValueError, match=rf"^ControlSettings\.{message}"):
+        ControlSettings(**{field: value})
+
+
+def test_settings_at_their_bounds_are_accepted():
+    ControlSettings(period=0.1, state_lost_time=0.05, stop_time=0.1, stop_damping=(50.0, 1e-3))
+    ControlSettings(state_lost_time=10.0, stop_time=5.0, fallback_mode=Mode.GRAVITY)
+
+
+def test_the_period_estimate_is_a_running_mean_of_the_achieved_period():
+    """est += (min(dt, 0.1) − est) / 20, never below the nominal period; a repeated or
+    backward tick changes nothing."""
+    core = make_core()
+    for t in (0.0, 0.002):
+        step_at(core, t)
+    assert core.period_estimate == 0.002
+    step_at(core, 0.012)  # one 10 ms tick
+    assert core.period_estimate == pytest.approx(0.002 + 0.008 / 20, rel=1e-12)
+    before = core.period_estimate
+    step_at(core, 0.012)
+    step_at(core, 0.011)
+    assert core.period_estimate == before
+    step_at(core, 0.511)  # a 0.5 s stall counts as 0.1 s
+    assert core.period_estimate == pytest.approx(before + (0.1 - before) / 20, rel=1e-12)
+    for k in range(1, 400):  # faster than nominal (1 kHz): decays, never below nominal
+        step_at(core, 0.511 + k * 0.001)
+    assert core.period_estimate == 0.002
+
+
+def test_master_data_exactly_master_timeout_old_is_still_fresh():
+    core = make_core(config=SafetyConfig(master_timeout=0.125))
+    core.request_mode(Mode.FOLLOW)
+    slave, master = JointSample(), JointSample()
+    q = (45 * DEG, 0.0)
+    master.set(1.0, q, (0.0, 0.0))
+    assert step_at(core, 1.125, q=q, master=master, slave=slave).mode == Mode.FOLLOW
+    late = step_at(core, 1.1251, q=q, master=master, slave=slave)
+    assert late.mode == Mode.HOLD and core.fallback_active
+    assert [(e.level, e.message) for e in late.events] == [
+        ("warning", "master data stale: fallback to hold")]
+
+
+def test_leaving_a_tracking_mode_during_its_fallback_ends_the_fallback_quietly():
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (45 * DEG, 0.0)
+    feed.run(0.5, q=q, master=q)
+    stale = feed.run(0.5, q=q)
+    assert core.fallback_active and stale[-1].mode == Mode.HOLD
+    core.request_mode(Mode.GRAVITY)
+    gravity = feed.run(0.1, q=q)
+    assert not core.fallback_active and gravity[0].mode == Mode.GRAVITY
+    assert not any("master data" in e.message for r in gravity for e in r.events)
+    core.request_mode(Mode.FOLLOW)  # still stale: the fallback, announced again
+    again = feed.run(0.01, q=q)
+    assert [e.message for e in again[0].events] == ["master data stale: fallback to hold"]
+
+
+def test_a_slave_gap_is_logged_once_when_it_starts_and_once_when_it_ends():
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (60 * DEG, 0.0)
+    feed.run(0.5, q=q)
+    results = feed.run(0.1, q=q, slave_fresh=False) + feed.run(0.1, q=q)
+    lines = [(e.level, e.message) for r in results for e in r.events]
+    assert len(lines) == 2
+    (level, stale), back = lines
+    assert level == "error" and stale.endswith(" ms): zero torque until it is fresh")
+    assert 20 <= int(stale.removeprefix("slave data stale (").split(" ms")[0]) <= 24
+    assert back == ("info", "slave data fresh again: torque ramps in")
+
+
 # ----- every re-enable starts from the measured pose --------------------------------------------
 
 def test_hold_recaptures_the_measured_pose_whenever_torque_returns():
