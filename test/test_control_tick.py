@@ -605,6 +605,9 @@ def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
     core.request_mode(Mode.OFF)
     stop = feed.run(0.2, q=q, qd=(1.0, 0.0))
     assert stop[0].stop == StopCategory.CONTROLLED and stop[-1].torque[0] < 0.0
+    assert [(e.level, e.message) for e in stop[0].events] == [
+        ("warning", "operator stop (mode off): controlled stop (category 1: lowered under "
+                    "damping for at most 2 s, then zero torque)")]
     done = feed.run(2.0, q=q, qd=(1.0, 0.0))
     assert done[-1].torque == (0.0, 0.0) and done[-1].stop == StopCategory.NONE
     assert not core.safety.faults  # an operator stop is no fault
@@ -960,6 +963,7 @@ def test_assist_adapts_only_once_torque_is_fully_on_and_keeps_the_damping_ratio(
     ramp = feed.run(0.9, q=ASSIST_POSE, master=ASSIST_POSE)
     assert all(r.mode == Mode.ASSIST and r.safety.ramp < 1.0 for r in ramp)
     assert core.controller.applied_kp == settings.kp_max
+    assert core.controller.applied_kd == ControlGains().kd  # kp_max = follow kp: follow kd
     feed.run(1.5, q=ASSIST_POSE, master=ASSIST_POSE)
     kp = core.controller.applied_kp
     assert all(lo < k < 0.6 * hi for k, lo, hi in zip(kp, settings.kp_min, settings.kp_max,
@@ -1017,6 +1021,19 @@ def test_new_gains_take_effect_in_the_next_tick():
     feed.run(0.002, q=q)
     assert core.controller.gains == stiffer
     assert core.controller.applied_kp == stiffer.kp and core.controller.applied_kd == stiffer.kd
+
+
+def test_mirror_gait_counts_the_periods_from_the_masters_first_sample():
+    """Ticks before the master's first sample feed the gait estimate nothing."""
+    core = make_core()
+    core.request_mode(Mode.MIRROR_GAIT)
+    feed = Feed(core)
+    feed.run(0.02, q=(45 * DEG, 0.0))  # no master yet: the stale fallback
+    first = feed.run(0.002, q=(45 * DEG, 0.0), master=(45 * DEG, 0.0))[0]
+    assert first.mode == Mode.HOLD
+    assert [e.message for e in first.events] == [
+        "mirror_gait: master gait not regular (0 of 3 periods measured since the start): "
+        "fallback to hold"]
 
 
 def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose():
