@@ -186,6 +186,21 @@ def test_hold_recaptures_the_measured_pose_whenever_torque_returns():
     assert back[-1].torque == pytest.approx(gravity, abs=1e-6)
 
 
+def test_hold_keeps_its_pose_while_torque_is_on():
+    """The pose is captured when torque comes on, not every tick: a leg pushed 5° off it
+    (torque on throughout) is pulled back towards it."""
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    a = (40 * DEG, 0.0)
+    feed.run(1.5, q=a)
+    pushed = (45 * DEG, 0.0)
+    r = feed.run(0.5, q=pushed)[-1]
+    assert r.safety.torque_on and core.controller.hold_pose == pytest.approx(a)
+    assert r.torque[0] == pytest.approx(LEG.gravity_torque(*pushed)[0] - 40.0 * 5 * DEG,
+                                        abs=1e-6)
+
+
 def test_hold_after_reset_starts_from_the_pose_at_reset():
     core = make_core()
     core.request_mode(Mode.HOLD)
