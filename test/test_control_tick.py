@@ -76,6 +76,93 @@ def test_settings_are_validated(field, value):
         ControlSettings(**{field: value})
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("period", 0.1000001, r"period=0.1000001 outside \(0, 0.1\] s"),
+    ("state_lost_time", 0.0499, r"state_lost_time=0.0499 outside \[0.05, 10\] s"),
+    ("state_lost_time", 10.01, r"state_lost_time=10.01 outside \[0.05, 10\] s"),
+    ("state_lost_time", math.nan, r"state_lost_time=nan outside"),
+    ("stop_time", 0.099, r"stop_time=0.099 outside \[0.1, 5.0\] s"),
+    ("stop_damping", (12.0, 50.01), r"stop_damping=\(12.0, 50.01\): two values in \(0, 50\]"),
+    ("stop_damping", (math.nan, 1.0), r"stop_damping=\(nan, 1.0\)"),
+    ("stop_damping", (1.0, 1.0, 1.0), r"stop_damping=\(1.0, 1.0, 1.0\)"),
+    ("fallback_mode", Mode.ASSIST, r"fallback_mode=.*: hold \| gravity"),
+    ("gait", {}, r"gait=\{\} must be GaitSettings"),
+])
+def test_settings_just_outside_their_bounds_are_refused_with_the_bound(field, value, message):
+    with pytest.raises(ValueError, match=rf"^ControlSettings\.{message}"):
+        ControlSettings(**{field: value})
+
+
+def test_settings_at_their_bounds_are_accepted():
+    ControlSettings(period=0.1, state_lost_time=0.05, stop_time=0.1, stop_damping=(50.0, 1e-3))
+    ControlSettings(state_lost_time=10.0, stop_time=5.0, fallback_mode=Mode.GRAVITY)
+
+
+def test_the_period_estimate_is_a_running_mean_of_the_achieved_period():
+    """est += (min(dt, 0.1) − est) / 20, never below the nominal period; a repeated or
+    backward tick changes nothing."""
+    core = make_core()
+    for t in (0.0, 0.002):
+        step_at(core, t)
+    assert core.period_estimate == 0.002
+    step_at(core, 0.012)  # one 10 ms tick
+    assert core.period_estimate == pytest.approx(0.002 + 0.008 / 20, rel=1e-12)
+    before = core.period_estimate
+    step_at(core, 0.012)
+    step_at(core, 0.011)
+    assert core.period_estimate == before
+    step_at(core, 0.511)  # a 0.5 s stall counts as 0.1 s
+    assert core.period_estimate == pytest.approx(before + (0.1 - before) / 20, rel=1e-12)
+    for k in range(1, 400):  # faster than nominal (1 kHz): decays, never below nominal
+        step_at(core, 0.511 + k * 0.001)
+    assert core.period_estimate == 0.002
+
+
+def test_master_data_exactly_master_timeout_old_is_still_fresh():
+    core = make_core(config=SafetyConfig(master_timeout=0.125))
+    core.request_mode(Mode.FOLLOW)
+    slave, master = JointSample(), JointSample()
+    q = (45 * DEG, 0.0)
+    master.set(1.0, q, (0.0, 0.0))
+    assert step_at(core, 1.125, q=q, master=master, slave=slave).mode == Mode.FOLLOW
+    late = step_at(core, 1.1251, q=q, master=master, slave=slave)
+    assert late.mode == Mode.HOLD and core.fallback_active
+    assert [(e.level, e.message) for e in late.events] == [
+        ("warning", "master data stale: fallback to hold")]
+
+
+def test_leaving_a_tracking_mode_during_its_fallback_ends_the_fallback_quietly():
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (45 * DEG, 0.0)
+    feed.run(0.5, q=q, master=q)
+    stale = feed.run(0.5, q=q)
+    assert core.fallback_active and stale[-1].mode == Mode.HOLD
+    core.request_mode(Mode.GRAVITY)
+    gravity = feed.run(0.1, q=q)
+    assert not core.fallback_active and gravity[0].mode == Mode.GRAVITY
+    assert not any("master data" in e.message for r in gravity for e in r.events)
+    core.request_mode(Mode.FOLLOW)  # still stale: the fallback, announced again
+    again = feed.run(0.01, q=q)
+    assert [e.message for e in again[0].events] == ["master data stale: fallback to hold"]
+
+
+def test_a_slave_gap_is_logged_once_when_it_starts_and_once_when_it_ends():
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (60 * DEG, 0.0)
+    feed.run(0.5, q=q)
+    results = feed.run(0.1, q=q, slave_fresh=False) + feed.run(0.1, q=q)
+    lines = [(e.level, e.message) for r in results for e in r.events]
+    assert len(lines) == 2
+    (level, stale), back = lines
+    assert level == "error" and stale.endswith(" ms): zero torque until it is fresh")
+    assert 20 <= int(stale.removeprefix("slave data stale (").split(" ms")[0]) <= 24
+    assert back == ("info", "slave data fresh again: torque ramps in")
+
+
 # ----- every re-enable starts from the measured pose --------------------------------------------
 
 def test_hold_recaptures_the_measured_pose_whenever_torque_returns():
@@ -99,6 +186,21 @@ def test_hold_recaptures_the_measured_pose_whenever_torque_returns():
     assert back[-1].torque == pytest.approx(gravity, abs=1e-6)
 
 
+def test_hold_keeps_its_pose_while_torque_is_on():
+    """The pose is captured when torque comes on, not every tick: a leg pushed 5° off it
+    (torque on throughout) is pulled back towards it."""
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    a = (40 * DEG, 0.0)
+    feed.run(1.5, q=a)
+    pushed = (45 * DEG, 0.0)
+    r = feed.run(0.5, q=pushed)[-1]
+    assert r.safety.torque_on and core.controller.hold_pose == pytest.approx(a)
+    assert r.torque[0] == pytest.approx(LEG.gravity_torque(*pushed)[0] - 40.0 * 5 * DEG,
+                                        abs=1e-6)
+
+
 def test_hold_after_reset_starts_from_the_pose_at_reset():
     core = make_core()
     core.request_mode(Mode.HOLD)
@@ -120,6 +222,14 @@ def test_hold_with_no_measured_pose_gives_no_torque():
     results = Feed(core).run(0.5)  # no slave sample at all
     assert all(r.torque == (0.0, 0.0) for r in results)
     assert results[-1].mode == Mode.OFF
+
+
+@pytest.mark.parametrize("q", [(math.nan, 0.0), (0.5, math.nan)])
+def test_hold_with_half_a_measured_pose_holds_nothing(q):
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    results = Feed(core).run(0.1, q=q)
+    assert all(r.torque == (0.0, 0.0) and r.mode == Mode.OFF for r in results)
 
 
 def test_fallback_gravity_when_the_master_goes_stale():
@@ -234,6 +344,178 @@ def test_a_controlled_stop_ends_early_once_the_leg_is_at_rest():
     assert 0.5 <= end <= 0.9  # MIN_STOP_TIME, then REST_TIME still — not the 5 s limit
 
 
+@pytest.mark.parametrize("operator", [False, True])
+def test_the_tick_a_controlled_stop_completes_in_is_already_zero_torque(operator):
+    """Old risk: the stop's "torque off" return could be anything — the next tick is zero
+    anyway (latched or mode off), so only the completing tick itself shows it. Here the leg
+    keeps moving, so the stop ends on its time limit; the knee's damping torque is non-zero up
+    to the tick before and exactly zero (both joints) from the completing tick on."""
+    core = make_core(stop_time=0.6)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    if operator:
+        core.request_mode(Mode.OFF)
+    results = feed.run(1.0, q=q, qd=(1.0, -1.0), estop=not operator)
+    assert results[0].stop == StopCategory.CONTROLLED
+    end = next(i for i, r in enumerate(results) if r.stop != StopCategory.CONTROLLED)
+    done = results[end]
+    assert results[end - 1].torque[0] < 0.0 and results[end - 1].torque[1] > 0.0
+    assert done.torque == (0.0, 0.0)
+    assert done.stop == (StopCategory.NONE if operator else StopCategory.IMMEDIATE)
+    messages = [e.message for e in done.events]
+    assert any(m.startswith("controlled stop complete after 0.60 s (time limit)")
+               for m in messages), messages
+    assert all(r.torque == (0.0, 0.0) for r in results[end:])
+    assert end * feed.period == pytest.approx(0.6, abs=1.5 * feed.period)
+
+
+def test_a_controlled_stop_at_rest_says_so_and_ends_with_zero_torque():
+    core = make_core(stop_time=5.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    results = feed.run(1.0, q=q, estop=True)
+    end = next(i for i, r in enumerate(results) if r.stop != StopCategory.CONTROLLED)
+    assert results[end].torque == (0.0, 0.0)
+    assert any("(at rest): torque off" in e.message for e in results[end].events)
+
+
+def test_slave_data_going_stale_during_a_controlled_stop_turns_it_into_category_0():
+    """The stop's damper needs the measured velocity: once the slave data is stale the stop
+    becomes category 0 in that same tick (zero torque, logged), not a damper on old data."""
+    core = make_core(stop_time=3.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    stop = feed.run(0.2, q=q, qd=(1.0, -1.0), estop=True)
+    assert stop[-1].torque[0] < 0.0 and stop[-1].stop == StopCategory.CONTROLLED
+    gap = feed.run(0.1, q=q, qd=(1.0, -1.0), estop=True, slave_fresh=False)
+    first = next(i for i, r in enumerate(gap) if r.stop != StopCategory.CONTROLLED)
+    assert first > 0 and gap[first - 1].torque[0] < 0.0  # the damper acts while data is fresh
+    assert gap[first].stop == StopCategory.IMMEDIATE
+    assert gap[first].torque == (0.0, 0.0)
+    assert ("error", "controlled stop: slave data not trusted any more: torque off now "
+                     "(category 0)") in [(e.level, e.message) for e in gap[first].events]
+    assert all(r.torque == (0.0, 0.0) for r in gap[first:])
+
+
+def step_at(core, t, q=(40 * DEG, 0.0), qd=(0.0, 0.0), estop=False, master=None,
+            slave=None):
+    """One tick at exactly `t` with a fresh slave sample (and the master's, if given)."""
+    slave = slave if slave is not None else JointSample()
+    slave.set(t, q, qd, (0.0, 0.0))
+    master = master if master is not None else JointSample()
+    return core.step(t, master, slave, estop)
+
+
+def stop_ticks(core, times, qd, estop=True):
+    slave = JointSample()
+    return [step_at(core, t, qd=qd(t) if callable(qd) else qd, estop=estop, slave=slave)
+            for t in times]
+
+
+def completed(results):
+    """(index, message) of the tick whose events say the controlled stop completed."""
+    return next((i, e) for i, r in enumerate(results) for e in r.events
+                if e.message.startswith("controlled stop complete"))
+
+
+def test_a_controlled_stop_at_rest_ends_at_exactly_min_stop_time():
+    """Still from the stop's first tick: at rest once it has run MIN_STOP_TIME (0.5 s, here
+    exactly on a tick) — not one tick later."""
+    core = make_core(stop_time=5.0)
+    results = stop_ticks(core, [k * 0.0625 for k in range(12)], qd=(0.0, 0.0))
+    assert results[0].stop == StopCategory.CONTROLLED
+    i, event = completed(results)
+    assert i == 8 and event.level == "warning"
+    assert event.message == "controlled stop complete after 0.50 s (at rest): torque off"
+    assert results[i].stop == StopCategory.IMMEDIATE  # the e-stop stays latched
+
+
+def test_a_controlled_stop_at_rest_needs_rest_time_still_exactly():
+    """Moving until t = 0, still from then on: at rest at exactly REST_TIME (0.3 s) later."""
+    core = make_core(stop_time=5.0)
+    times = [round(-1.0 + k * 0.1, 10) for k in range(16)]
+    results = stop_ticks(core, times, qd=lambda t: (0.5, 0.0) if t < 0.0 else (0.0, 0.0))
+    i, event = completed(results)
+    assert times[i] == 0.3 and "(at rest)" in event.message
+
+
+def test_a_controlled_stop_ends_at_exactly_stop_time_while_the_leg_moves():
+    core = make_core(stop_time=0.6)
+    times = [round(k * 0.1, 10) for k in range(10)]
+    results = stop_ticks(core, times, qd=(1.0, 0.0))
+    i, event = completed(results)
+    assert times[i] == 0.6
+    assert event.message == "controlled stop complete after 0.60 s (time limit): torque off"
+
+
+@pytest.mark.parametrize("qd", [(0.05, 0.0), (0.0, -0.05)])
+def test_a_joint_at_exactly_rest_speed_is_not_at_rest(qd):
+    from exo_ros.control.tick import REST_SPEED
+
+    assert max(abs(v) for v in qd) == REST_SPEED
+    core = make_core(stop_time=1.0)
+    times = [round(k * 0.1, 10) for k in range(14)]
+    i, event = completed(stop_ticks(core, times, qd=qd))
+    assert times[i] == 1.0 and "(time limit)" in event.message
+
+
+def test_an_estop_on_the_first_tick_has_no_torque_to_keep():
+    """The stop's torque never exceeds what was applied when it began: nothing, before the
+    first tick — the damper stays at zero however the leg moves."""
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    results = stop_ticks(core, [k * 0.002 for k in range(50)], qd=(2.0, -2.0))
+    assert results[0].stop == StopCategory.CONTROLLED
+    assert all(r.torque == (0.0, 0.0) for r in results)
+
+
+def test_the_stop_damper_is_capped_for_the_achieved_period():
+    """At 50 Hz the configured stop damping (12, 1) would ring: each joint's is capped at
+    MAX_SAMPLED_DAMPING·I/T (9.6 and 0.57 N·m·s/rad for this patient)."""
+    core = make_core(rate=50.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core, period=0.02)
+    q = (math.radians(60.0), math.radians(-20.0))
+    before = feed.run(4.0, q=q)[-1].torque
+    qd = (0.3, -0.5)
+    stop = feed.run(0.2, q=q, qd=qd, estop=True)
+    period = core.period_estimate
+    assert period == pytest.approx(0.02)
+    cap = [MAX_SAMPLED_DAMPING * i / period for i in core.inertia]
+    assert cap[0] < 12.0 and cap[1] < 1.0
+    expected = (-cap[0] * qd[0], -cap[1] * qd[1])
+    assert all(abs(e) < abs(b) for e, b in zip(expected, before, strict=True))  # not the cap
+    assert stop[-1].torque == pytest.approx(expected, rel=1e-9)
+
+
+def test_an_estop_during_an_operator_stop_continues_that_stop():
+    """One stop at a time: the e-stop pressed while an operator stop lowers the leg is logged
+    and latched, but the stop goes on (same damper, same deadline from its start) and,
+    latched now, ends in zero torque until reset."""
+    core = make_core(stop_time=1.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    q = (math.radians(40.0), 0.0)
+    feed.run(1.5, q=q)
+    core.request_mode(Mode.OFF)
+    operator = feed.run(0.4, q=q, qd=(1.0, 0.0))
+    pressed = feed.run(1.0, q=q, qd=(1.0, 0.0), estop=True)
+    fault = [e for e in pressed[0].events if e.message.startswith("FAULT")]
+    assert len(fault) == 1 and fault[0].level == "error"
+    assert fault[0].message.startswith("FAULT ESTOP: controlled stop, latched until ~/reset")
+    assert pressed[0].stop == StopCategory.CONTROLLED
+    assert pressed[0].torque == operator[-1].torque
+    i, _ = completed(operator + pressed)
+    assert i * feed.period == pytest.approx(1.0, abs=1.5 * feed.period)
+    assert (operator + pressed)[i].stop == StopCategory.IMMEDIATE
+
+
 @pytest.mark.parametrize("bad", ["nan_slave", "range"])
 def test_untrusted_data_is_a_category_0_stop_in_the_same_tick(bad):
     core = make_core()
@@ -280,9 +562,14 @@ def test_a_driver_fault_zeroes_torque_and_re_engages_from_the_measured_pose():
             for i in range(100)]
     feed.t += 100 * feed.period
     assert all(r.torque == (0.0, 0.0) and not r.safety.faults for r in down)
-    assert any("driver fault" in e.message for e in down[0].events)
+    assert [(i, e.level, e.message) for i, r in enumerate(down) for e in r.events
+            if "driver" in e.message] == [
+        (0, "error", "driver fault or not enabled: zero torque until it is back, then "
+                     "re-engaged from the measured pose")]
     back = feed.run(1.5, q=b)
-    assert any("driver enabled again" in e.message for e in back[0].events)
+    assert [(i, e.level, e.message) for i, r in enumerate(back) for e in r.events
+            if "driver" in e.message] == [
+        (0, "info", "driver enabled again: torque ramps in from the measured pose")]
     assert core.controller.hold_pose == pytest.approx(b)
     gravity = LEG.gravity_torque(*b)
     for r in back:  # ramp·G(b) at most: nothing towards a
@@ -300,7 +587,11 @@ def test_a_second_slave_source_is_a_latched_category_0_fault():
     after = feed.run(0.5, q=q, qd=(1.0, 0.0))
     assert all(r.torque == (0.0, 0.0) for r in after)
     assert after[0].stop == StopCategory.IMMEDIATE and after[-1].safety.faults & Fault.STATE_SOURCE
-    assert "FAULT STATE_SOURCE: zero torque (category 0)" in after[0].events[0].message
+    assert [e.level for e in after[0].events] == ["error"]  # the fault; no stop "completes"
+    assert after[0].events[0].message.startswith(
+        "FAULT STATE_SOURCE: zero torque (category 0), latched until ~/reset")
+    assert after[0].events[0].message.endswith(
+        "(measured knee 40.0°, ankle 0.0°, reference none)")
     assert core.reset(estop=False)[0]
     assert feed.run(1.5, q=q)[-1].torque == pytest.approx(LEG.gravity_torque(*q), abs=1e-6)
 
@@ -315,6 +606,9 @@ def test_a_category_0_fault_cuts_a_controlled_stop_short():
     assert stop[-1].torque[0] < 0.0
     cut = feed.run(0.002, q=(math.nan, 0.0), qd=(1.0, 0.0), estop=True)[0]
     assert cut.torque == (0.0, 0.0) and cut.stop == StopCategory.IMMEDIATE
+    assert [e.level for e in cut.events] == ["error"]  # one line: the fault, nothing else
+    assert cut.events[0].message.startswith(
+        "FAULT NONFINITE: zero torque (category 0, controlled stop cut short), latched")
 
 
 def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
@@ -326,6 +620,9 @@ def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
     core.request_mode(Mode.OFF)
     stop = feed.run(0.2, q=q, qd=(1.0, 0.0))
     assert stop[0].stop == StopCategory.CONTROLLED and stop[-1].torque[0] < 0.0
+    assert [(e.level, e.message) for e in stop[0].events] == [
+        ("warning", "operator stop (mode off): controlled stop (category 1: lowered under "
+                    "damping for at most 2 s, then zero torque)")]
     done = feed.run(2.0, q=q, qd=(1.0, 0.0))
     assert done[-1].torque == (0.0, 0.0) and done[-1].stop == StopCategory.NONE
     assert not core.safety.faults  # an operator stop is no fault
@@ -336,7 +633,17 @@ def test_mode_off_from_torque_on_is_a_controlled_stop_not_a_drop():
 def test_reset_is_refused_while_the_estop_is_pressed():
     core = make_core()
     ok, message = core.reset(estop=True)
-    assert not ok and "estop" in message
+    assert not ok and message == "release /estop first"
+
+
+def test_reset_says_what_it_cleared():
+    core = make_core()
+    assert core.reset(estop=False) == (True, "nothing latched; torque ramps in again")
+    core.latch(Fault.STATE_SOURCE)
+    assert core.reset(estop=False) == (True, "cleared STATE_SOURCE; torque ramps in again")
+    assert not core.safety.faults
+    after = step_at(core, 0.0)  # no stop left over: nothing "completes", nothing stops
+    assert after.stop == StopCategory.NONE and after.events == ()
 
 
 # ----- damping capped for the achieved loop period ------------------------------------------------
@@ -515,6 +822,65 @@ def test_a_gap_in_the_stamps_restarts_the_acceleration_estimate():
     assert sample.acceleration is None
 
 
+def test_a_sample_keeps_its_stamp_and_effort():
+    sample = JointSample()
+    assert math.isnan(sample.stamp) and not sample.seen
+    sample.set(5.0, (0.1, 0.2), (0.0, 0.0), (1.5, -2.5), stamp=4.9)
+    assert sample.stamp == 4.9 and sample.received_at == 5.0 and sample.age(5.25) == 0.25
+    assert sample.effort == (1.5, -2.5)
+    sample.set(5.002, (0.1, 0.2), (0.0, 0.0))  # no effort, no stamp: the effort is kept
+    assert sample.effort == (1.5, -2.5) and sample.stamp == 5.002
+
+
+def test_the_acceleration_estimate_of_both_joints_by_hand():
+    """First derivative as is, then the low-pass a + k (raw − a), k = dt / (τ + dt)."""
+    from exo_ros.control.tick import ACCELERATION_TAU
+
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (0.01, 0.02), stamp=0.002)
+    assert sample.acceleration == pytest.approx((5.0, 10.0))
+    sample.set(0.004, (0.0, 0.0), (0.01, 0.06), stamp=0.004)  # raw (0, 20)
+    k = 0.002 / (ACCELERATION_TAU + 0.002)
+    assert sample.acceleration == pytest.approx((5.0 - k * 5.0, 10.0 + k * 10.0), rel=1e-12)
+
+
+def test_acceleration_at_exactly_the_gap_and_on_a_repeated_stamp():
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.1, (0.0, 0.0), (0.1, 0.0), stamp=0.1)  # exactly ACCELERATION_GAP apart: used
+    assert sample.acceleration == pytest.approx((1.0, 0.0))
+    sample.set(0.2, (0.0, 0.0), (math.nan, 0.0), stamp=0.2)  # a refused velocity: kept
+    assert sample.acceleration == pytest.approx((1.0, 0.0))
+    sample.set(0.25, (0.0, 0.0), (0.0, 0.0), stamp=0.25)
+    sample.set(0.3, (0.0, 0.0), (0.05, 0.0), stamp=0.3)
+    assert sample.acceleration is not None
+    sample.set(0.3, (0.0, 0.0), (0.05, 0.0), stamp=0.3)  # the same stamp again: no derivative
+    assert sample.acceleration is None
+
+
+def test_an_acceleration_too_large_for_a_float_is_none():
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (-1e308, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (1e308, 0.0), stamp=0.002)  # (2e308 / dt) overflows
+    assert sample.acceleration is None
+    sample = JointSample()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (3e305, 3e305), stamp=0.002)  # each finite, not together
+    assert sample.acceleration is None
+
+
+def test_an_invalidated_sample_is_unusable_until_the_next_one():
+    sample = JointSample()
+    sample.set(0.0, (0.1, 0.2), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.1, 0.2), (0.01, 0.0), stamp=0.002)
+    sample.invalidate()
+    assert not sample.finite and sample.acceleration is None
+    assert sample.stamp == 0.002 and sample.age(0.01) == pytest.approx(0.008)
+    sample.set(0.004, (0.1, 0.2), (0.0, 0.0), stamp=0.004)
+    assert sample.finite
+
+
 def test_feedforward_uses_the_masters_estimated_acceleration():
     """The documented inertial feedforward M(q)·q̈_m: with the acceleration estimated from the
     master's stamped velocities the knee's 0.5 Hz ±20° tracking error falls about tenfold
@@ -581,3 +947,162 @@ def test_a_plant_unlike_the_model_still_engages_holds_and_is_told_apart(error):
     true_weight = loop.plant.leg.gravity_torque(*loop.q)
     assert verdict.measured == pytest.approx(true_weight, abs=0.05)  # it reads the plant
     assert verdict.ok == (error == "friction x2"), verdict.message()
+
+
+# ----- assist-as-needed and gait mirroring: the core's sequencing around them ------------------
+
+def assist_core(assist, gains=None):
+    from exo_ros.control.assist import AssistSettings  # noqa: F401  (the type of `assist`)
+
+    leg = SUBJECT2.joint_space_leg()
+    layer = SafetyLayer.for_patient(SUBJECT2, MOTORS, SafetyConfig(), period=0.002)
+    core = ControlCore(leg, Controller(leg, gains or ControlGains(), SUBJECT2.limits), layer,
+                       ControlSettings(period=0.002), assist=assist)
+    core.request_mode(Mode.ASSIST)
+    return core
+
+
+ASSIST_POSE = (45 * DEG, 10 * DEG)  # knee ≠ ankle: an error taken from the wrong joint shows
+
+
+def test_assist_adapts_only_once_torque_is_fully_on_and_keeps_the_damping_ratio():
+    """ASSIST enters at kp_max and keeps it while torque ramps in (1 s); then, the leg on the
+    master (no error), kp forgets towards kp_min on both joints; the damping follows as
+    kd·√(kp/kp_follow) (`damping_for`), the follow gains' damping ratio."""
+    from exo_ros.control.assist import AssistSettings, damping_for
+    from exo_ros.control.law import MAX_KD
+
+    settings = AssistSettings(forgetting_time=1.0)
+    core = assist_core(settings)
+    feed = Feed(core)
+    ramp = feed.run(0.9, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert all(r.mode == Mode.ASSIST and r.safety.ramp < 1.0 for r in ramp)
+    assert core.controller.applied_kp == settings.kp_max
+    assert core.controller.applied_kd == ControlGains().kd  # kp_max = follow kp: follow kd
+    feed.run(1.5, q=ASSIST_POSE, master=ASSIST_POSE)
+    kp = core.controller.applied_kp
+    assert all(lo < k < 0.6 * hi for k, lo, hi in zip(kp, settings.kp_min, settings.kp_max,
+                                                      strict=True))
+    follow = ControlGains()
+    expected = tuple(damping_for(kp[j], follow.kp[j], follow.kd[j], MAX_KD[j]) for j in (0, 1))
+    assert core.controller.applied_kd == pytest.approx(expected, rel=1e-12)
+
+
+def test_assist_is_held_at_kp_max_during_the_engagement_blend():
+    """12° from the master: the blend runs after the ramp; K stays kp_max until it is over
+    (the 12° error inside a 15° deadband adds nothing), then forgets."""
+    from exo_ros.control.assist import AssistSettings
+
+    settings = AssistSettings(forgetting_time=1.0, error_deadband=0.26)
+    core = assist_core(settings)
+    feed = Feed(core)
+    slave = (ASSIST_POSE[0] + 12 * DEG, ASSIST_POSE[1])
+    kps, blending = [], []
+    for _ in range(1500):
+        r = feed.run(0.002, q=slave, master=ASSIST_POSE)[0]
+        kps.append(core.controller.applied_kp)
+        blending.append(r.safety.ramp < 1.0 or r.q_ref[0] != pytest.approx(ASSIST_POSE[0],
+                                                                           abs=1e-12))
+    assert sum(blending) > 1.0 / feed.period  # ramp then blend: more than a second
+    assert all(kp == settings.kp_max for kp, b in zip(kps, blending, strict=True) if b)
+    assert kps[-1][0] < settings.kp_max[0]
+
+
+def test_assist_restarts_at_kp_max_when_torque_returns_and_takes_new_settings():
+    from exo_ros.control.assist import AssistSettings
+
+    settings = AssistSettings(forgetting_time=1.0)
+    core = assist_core(settings)
+    feed = Feed(core)
+    feed.run(3.0, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp[0] < 0.5 * settings.kp_max[0]
+    feed.run(0.1, q=ASSIST_POSE, master=ASSIST_POSE, slave_fresh=False)  # stale: torque off
+    feed.run(0.01, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp == settings.kp_max  # re-entry: full guidance
+    lower = AssistSettings(kp_min=(2.0, 0.5), kp_max=(20.0, 5.0), forgetting_time=1.0)
+    core.set_assist(lower)
+    feed.run(0.004, q=ASSIST_POSE, master=ASSIST_POSE)
+    assert core.controller.applied_kp == lower.kp_max  # K clamped into the new bound
+
+
+def test_new_gains_take_effect_in_the_next_tick():
+    core = make_core()
+    core.request_mode(Mode.HOLD)
+    feed = Feed(core)
+    q = (40 * DEG, 0.0)
+    feed.run(1.5, q=q)
+    stiffer = ControlGains(kp=(30.0, 5.0), kd=(1.0, 0.2))
+    core.set_gains(stiffer)
+    feed.run(0.002, q=q)
+    assert core.controller.gains == stiffer
+    assert core.controller.applied_kp == stiffer.kp and core.controller.applied_kd == stiffer.kd
+
+
+def test_mirror_gait_counts_the_periods_from_the_masters_first_sample():
+    """Ticks before the master's first sample feed the gait estimate nothing."""
+    core = make_core()
+    core.request_mode(Mode.MIRROR_GAIT)
+    feed = Feed(core)
+    feed.run(0.02, q=(45 * DEG, 0.0))  # no master yet: the stale fallback
+    first = feed.run(0.002, q=(45 * DEG, 0.0), master=(45 * DEG, 0.0))[0]
+    assert first.mode == Mode.HOLD
+    assert [e.message for e in first.events] == [
+        "mirror_gait: master gait not regular (0 of 3 periods measured since the start): "
+        "fallback to hold"]
+
+
+def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose():
+    """A 2 s sine on the master's knee: HOLD (one warning) until three periods agree, then
+    MIRROR_GAIT (one info line), engaged from the leg's pose, the reference then the master
+    half a period ago; a stale master falls back to hold and mirroring resumes, announced by
+    the mirror alone (no "following")."""
+    core = make_core()
+    core.request_mode(Mode.MIRROR_GAIT)
+    feed = Feed(core)
+    pose = (45 * DEG, 0.0)
+    w = 2.0 * math.pi / 2.0
+
+    def knee(t):
+        return 45 * DEG + 20 * DEG * math.sin(w * t)
+
+    results = []
+    for _ in range(round(10.0 / feed.period)):
+        feed.master.set(feed.t, (knee(feed.t), 0.0), (20 * DEG * w * math.cos(w * feed.t), 0.0))
+        feed.slave.set(feed.t, pose, (0.0, 0.0))
+        results.append(core.step(feed.t, feed.master, feed.slave))
+        feed.t += feed.period
+    events = [(i, e) for i, r in enumerate(results) for e in r.events]
+    assert results[0].mode == Mode.HOLD and core.gait_fallback is False
+    warned = [(i, e) for i, e in events if "not regular" in e.message]
+    assert [i for i, _ in warned] == [0] and warned[0][1].level == "warning"
+    assert warned[0][1].message.endswith("): fallback to hold")
+    first = next(i for i, r in enumerate(results) if r.mode == Mode.MIRROR_GAIT)
+    assert all(r.mode == Mode.HOLD for r in results[:first])
+    assert all(r.mode == Mode.MIRROR_GAIT for r in results[first:])
+    announced = [(i, e) for i, e in events if "gait regular" in e.message]
+    assert len(announced) == 1 and announced[0][0] == first
+    assert announced[0][1] == dataclasses.replace(announced[0][1], level="info")
+    assert announced[0][1].message == (
+        "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late")
+    assert results[first].q_ref == pytest.approx(pose, abs=1e-9)  # engaged from the pose
+    # The delayed reference carries the master's estimated acceleration (the feedforward's).
+    t = (len(results) - 1) * feed.period
+    _, _, acceleration = core.gait.reference(t)[0]
+    amplitude = 20 * DEG * w * w
+    assert acceleration[0] == pytest.approx(-amplitude * math.sin(w * (t - 1.0)),
+                                            abs=0.1 * amplitude)
+    t_first = first * feed.period
+    assert t_first < 10.0 - 2.5
+    for i in range(first + round(2.2 / feed.period), len(results)):
+        t = i * feed.period
+        assert results[i].q_ref[0] == pytest.approx(knee(t - 1.0), abs=0.3 * DEG)
+    stale = feed.run(0.3, q=pose)  # the master stops sending
+    assert stale[-1].mode == Mode.HOLD
+    back = []
+    for _ in range(5):
+        feed.master.set(feed.t, (knee(feed.t), 0.0), (20 * DEG * w * math.cos(w * feed.t), 0.0))
+        back += feed.run(feed.period, q=pose)
+    assert back[0].mode == Mode.MIRROR_GAIT
+    assert [e.message for e in back[0].events] == [
+        "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late"]
+    assert not any(e for r in back[1:] for e in r.events)
