@@ -83,7 +83,9 @@ class Rig:
         self.wait_control(lambda st: values(st)["ramp"] == "1.00" and st.level < ERROR,
                           timeout, "torque ramped in")
         time.sleep(0.5)  # engaged
-        return self.knee_commands(time.monotonic() - 0.1)[-1]
+        # the latest command (a loaded host may deliver none in a short window: wait for one)
+        return wait_for(lambda: self.knee_commands(time.monotonic() - 0.5), 5.0,
+                        "a command after the ramp")[-1]
 
     def intrude(self, topic):
         """A second node publishing `topic` (a second driver or master, a bag replay)."""
