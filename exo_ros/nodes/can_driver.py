@@ -80,6 +80,7 @@ from exo_ros.nodes.common import (
     estop_params,
     frame_ranges,
     make_executor,
+    publisher_names,
     refuse_sim_time,
     run_node,
     steady_timer,
@@ -583,12 +584,10 @@ class CanDriverNode(LifecycleNode):
             return
         if self.count_publishers(COMMAND_TOPIC) <= 1:
             return
-        infos = self.get_publishers_info_by_topic(COMMAND_TOPIC)
-        if len(infos) <= 1:
+        names = publisher_names(self, COMMAND_TOPIC)
+        if len(names) <= 1:
             return
-        names = sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
-                       for i in infos)
-        detail = f"{len(infos)} publishers on {COMMAND_TOPIC}: " + ", ".join(names)
+        detail = f"{len(names)} publishers on {COMMAND_TOPIC}: " + ", ".join(names)
         driver.refuse_commands(DriverFault.COMMAND_SOURCE, detail)
         self.get_logger().error(f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")
         self._publish_diag()

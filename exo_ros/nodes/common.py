@@ -301,6 +301,14 @@ def _calibrated(node: Node, device: Device, device_file: str) -> Device:
     return calibrate(device, device_file, explicit)
 
 
+def publisher_names(node: Node, topic: str) -> list[str]:
+    """The nodes publishing `topic` (namespace/name), sorted; for the one-source checks of the
+    driver's commands and the controller's inputs.
+    """
+    return sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
+                  for i in node.get_publishers_info_by_topic(topic))
+
+
 def steady_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
     """A timer on the steady clock: loops and watchdogs never depend on ROS time.
 

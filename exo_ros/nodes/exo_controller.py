@@ -83,6 +83,7 @@ from exo_ros.nodes.common import (
     declare_patient,
     estop_params,
     frame_ranges,
+    publisher_names,
     refuse_sim_time,
     run_node,
     steady_timer,
@@ -272,12 +273,6 @@ def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
     position, velocity, effort, stamp = values
     sample.set(now, position, velocity, effort, stamp=stamp)
     return True
-
-
-def publisher_names(node: Node, topic: str) -> list[str]:
-    """The nodes publishing `topic` (namespace/name), sorted; for the one-source checks."""
-    return sorted("/".join(p for p in (i.node_namespace.strip("/"), i.node_name) if p)
-                  for i in node.get_publishers_info_by_topic(topic))
 
 
 class ControlPart:
