@@ -83,7 +83,13 @@ class HostBus:
                 out.append(fb)
         return out
 
+    def drain(self) -> None:
+        """Drop frames already queued: a late reply to an earlier ENTER is not this one's."""
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
+
     def ask(self, motor_id: int, seconds: float = 0.3) -> list[Any]:
+        self.drain()
         self.enter(motor_id)
         return [fb for fb in self.replies(seconds) if fb.motor_id == motor_id]
 
@@ -117,7 +123,9 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
             assert proc.poll() is None, (tmp_path / "sim_plant.log").read_text()
             return host.ask(1, 0.2)
 
-        (fb,) = wait_for(knee_reply, 20.0, "a reply from motor 1 after ENTER")
+        # While the node starts, ENTERs sent by earlier polls may be answered together with
+        # this one: the newest reply is the one under test.
+        fb = wait_for(knee_reply, 20.0, "a reply from motor 1 after ENTER")[-1]
         # The default pose is the zero-torque rest with the anatomical stops: the relaxed foot
         # on its stop (about −43°, not the paper's free foot at −90°), the knee a little past
         # 90° so that the leg's centre of mass hangs below it.
