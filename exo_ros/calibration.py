@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from exo_ros.canbus.homing import forget_joint, write_text_atomically
 from exo_ros.canbus.joint_map import position_field_problem
-from exo_ros.patient import ConfigError, read_yaml
+from exo_ros.schema import ConfigError, read_yaml
 
 if TYPE_CHECKING:
     from exo_ros.device import Device

@@ -18,9 +18,22 @@ from typing import Any
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap, position_field_problem
 from exo_ros.canbus.protocol import VALID_PROTOCOLS
-from exo_ros.canbus.specs import FIRMWARE_SPECS, FIRMWARES, V3_SPEED_UNITS, VALID_MODELS, motor_spec
+from exo_ros.canbus.specs import (
+    FIRMWARE_SPECS,
+    FIRMWARES,
+    V3_SPEED_UNITS,
+    VALID_MODELS,
+    MotorSpec,
+    motor_spec,
+)
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.patient import ConfigError, read_parameters_file
+from exo_ros.schema import (
+    ConfigError,
+    Field,
+    config_error,
+    read_parameters_file,
+    refuse_unknown,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,9 +95,6 @@ class Device:
         return out
 
 
-MOTOR_FIELDS = ("can_id", "model", "firmware", "direction", "zero_offset", "joint_gear",
-                "torque_scale", "torque_limit", "temperature_offset_c", "temperature",
-                "position_min", "position_max", "p_max", "v_max", "t_max", "v3_speed_unit")
 #: `calibration` (top level): "optional" (default: the record beside the device file is applied
 #: when it exists) or "required" (the zeros were homed with `exo_can zero`: no record = error).
 CALIBRATION_CHOICES = ("optional", "required")
@@ -94,6 +104,85 @@ TEMPERATURE_CHOICES = ("reported", "none")
 #: Per-motor range overrides (symmetric: the field spans ±value) -> MotorSpec (min, max) fields.
 RANGE_KEYS = {"p_max": ("p_min", "p_max"), "v_max": ("v_min", "v_max"),
               "t_max": ("t_min", "t_max")}
+#: The frame's mechanical range at a joint lies within one turn either way (rad).
+FRAME_BOUND = 2 * math.pi
+
+#: The device's top-level fields (every one has a default).
+DEVICE_SCHEMA: tuple[Field, ...] = (
+    Field("bus.interface", str, "python-can interface: socketcan, virtual, udp_multicast, ...",
+          "socketcan", nonempty=True),
+    Field("bus.channel", str, "CAN channel: can0, vcan0, a virtual channel name or a multicast "
+          "group", "can0", nonempty=True),
+    Field("bus.bitrate", int, "bit rate (bit/s); ignored by virtual buses", 1_000_000,
+          unit="bit/s", lo=10_000, hi=8_000_000),
+    Field("protocol", str, "CAN protocol of the motors", "ak_mit",
+          choices=tuple(sorted(VALID_PROTOCOLS))),
+    Field("joints", list, "joint order of the device: " + ", ".join(JOINT_NAMES),
+          list(JOINT_NAMES)),
+    Field("calibration", str, "required: the zeros were homed (exo_can zero) and a missing "
+          "homing record is an error; optional: the record is applied when present",
+          "optional", choices=CALIBRATION_CHOICES),
+)
+
+
+def motor_schema(joint: str, spec: MotorSpec | None = None,
+                 torque_ceiling: float | None = None) -> tuple[Field, ...]:
+    """The fields of `motors.<joint>.*`. The zero offset's and the torque limit's bounds
+    depend on the motor (its MIT position field; its torque range × joint_gear ×
+    torque_scale): without `spec` / `torque_ceiling` those bounds are left open.
+    """
+    p = f"motors.{joint}."
+    zero_lo, zero_hi = (spec.p_min, spec.p_max) if spec is not None else (None, None)
+    return (
+        Field(p + "can_id", int, f"{joint} motor's CAN id", lo=1, hi=0x7F),
+        Field(p + "model", str, f"{joint} motor model: " + ", ".join(sorted(VALID_MODELS)),
+              nonempty=True),
+        Field(p + "firmware", str, f"{joint} motor firmware: the framing and the MIT ranges",
+              "legacy", choices=FIRMWARES),
+        Field(p + "direction", int, f"{joint} joint = direction × (motor − zero_offset) / "
+              "joint_gear: 1 or -1", 1, lo=-1, hi=1),
+        Field(p + "zero_offset", float, f"{joint} motor position at joint zero, motor rad "
+              "(a homing record's wins)", 0.0, unit="rad", lo=zero_lo, hi=zero_hi),
+        Field(p + "joint_gear", float, f"{joint}: extra reduction between motor output and "
+              "joint", 1.0, lo=0.01, hi=100.0),
+        Field(p + "torque_scale", float, f"{joint}: calibrated true torque / reported torque",
+              1.0, lo=0.1, hi=10.0),
+        Field(p + "torque_limit", float, f"{joint} torque limit at the joint, N·m (never above "
+              "the motor's range)", unit="N·m", lo=0.0, hi=torque_ceiling),
+        Field(p + "temperature_offset_c", float, f"{joint}: °C the firmware adds to its "
+              "temperature reading", 0.0, unit="°C", lo=-100.0, hi=100.0),
+        Field(p + "temperature", str, f"{joint}: reported (8-byte replies required) or none "
+              "(6-byte replies, NO over-temperature protection)", "reported",
+              choices=TEMPERATURE_CHOICES),
+        Field(p + "position_min", float, f"{joint} frame's mechanical range, lower end at the "
+              "joint, rad", unit="rad", lo=-FRAME_BOUND, hi=FRAME_BOUND),
+        Field(p + "position_max", float, f"{joint} frame's mechanical range, upper end at the "
+              "joint, rad", unit="rad", lo=-FRAME_BOUND, hi=FRAME_BOUND),
+        *(Field(p + key, float, f"{joint} MIT {what} range ±value, from the motor's manual "
+                "(default: the model's and firmware's)", None, unit=unit, lo=0.01, hi=1e4)
+          for key, what, unit in (("p_max", "position", "rad"), ("v_max", "velocity", "rad/s"),
+                                  ("t_max", "torque", "N·m"))),
+        Field(p + "v3_speed_unit", str, f"{joint}, V3 only: the velocity field's unit",
+              None, choices=V3_SPEED_UNITS),
+    )
+
+
+MOTOR_FIELDS = tuple(f.name.rsplit(".", 1)[1] for f in motor_schema("joint"))
+
+
+def device_schema(device: Device | None = None) -> list[Field]:
+    """Every device field, the motors' bounds those of `device`'s motors when given: the one
+    schema the file validation and the nodes' declared parameters share.
+    """
+    fields = list(DEVICE_SCHEMA)
+    for joint in (device.joints if device is not None else JOINT_NAMES):
+        if device is None:
+            fields.extend(motor_schema(joint))
+            continue
+        m = device.motors[joint]
+        fields.extend(motor_schema(joint, m.spec,
+                                   m.spec.torque_abs_max * m.joint_gear * m.torque_scale))
+    return fields
 
 
 def _explicit_ranges(spec: Any, prefix: str) -> dict[str, Any]:
@@ -111,119 +200,89 @@ def _explicit_ranges(spec: Any, prefix: str) -> dict[str, Any]:
     return out
 
 
-def _number(source: str, key: str, value: Any, lo: float, hi: float, integer: bool = False
-            ) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{source}: {key}: expected a number, got {value!r}")
-    if integer and int(value) != value:
-        raise ConfigError(f"{source}: {key}: expected an integer, got {value!r}")
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise ConfigError(f"{source}: {key}: {value!r} outside the allowed range [{lo:g}, {hi:g}]")
-    return value
-
-
 def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> Device:
-    """Validate flat device parameters; raise ConfigError naming source, key and range."""
-    def get(key: str, default: Any = None) -> Any:
-        if key in params:
-            return params[key]
-        if default is None:
-            raise ConfigError(f"{source}: {key}: missing")
-        return default
+    """Validate flat device parameters; raise ConfigError naming source, key and range.
 
-    interface = get("bus.interface", "socketcan")
-    channel = get("bus.channel", "can0")
-    for key, value in (("bus.interface", interface), ("bus.channel", channel)):
-        if not isinstance(value, str) or not value:
-            raise ConfigError(f"{source}: {key}: expected a non-empty string, got {value!r}")
-    bitrate = int(_number(source, "bus.bitrate", get("bus.bitrate", 1_000_000), 10_000,
-                          8_000_000, integer=True))
-    protocol = get("protocol", "ak_mit")
-    if protocol not in VALID_PROTOCOLS:
-        raise ConfigError(f"{source}: protocol: {protocol!r} is not one of "
-                          f"{', '.join(sorted(VALID_PROTOCOLS))}")
-    joints = tuple(get("joints", list(JOINT_NAMES)))
+    A key under ``motors.`` that is no field of a joint of the device (``motors.kne.*``, a
+    misspelt field) is refused: it would otherwise silently leave a default in use.
+    """
+    top = {f.name: f.take(params, source) for f in DEVICE_SCHEMA}
+    joints = tuple(top["joints"])
     if sorted(joints) != sorted(JOINT_NAMES):
-        raise ConfigError(f"{source}: joints: expected {list(JOINT_NAMES)}, got {list(joints)}")
-    motors: dict[str, JointMotorMap] = {}
-    for joint in joints:
-        p = f"motors.{joint}."
-        for key in params:
-            if key.startswith(p) and key[len(p):] not in MOTOR_FIELDS:
-                raise ConfigError(f"{source}: {key}: unknown key (check the spelling)")
-        model = get(p + "model")
-        if not isinstance(model, str) or model.upper() not in {m.upper() for m in VALID_MODELS}:
-            raise ConfigError(f"{source}: {p}model: {model!r} is not one of "
-                              f"{', '.join(sorted(VALID_MODELS))}")
-        offset_c = _number(source, p + "temperature_offset_c", get(p + "temperature_offset_c", 0.0),
-                           -100.0, 100.0)
-        firmware = get(p + "firmware", "legacy")
-        if firmware not in FIRMWARES:
-            raise ConfigError(f"{source}: {p}firmware: {firmware!r} is not one of "
-                              f"{', '.join(FIRMWARES)}")
-        overrides: dict[str, Any] = {"temperature_offset_c": float(offset_c)}
-        for key, (lo_name, hi_name) in RANGE_KEYS.items():
-            if p + key in params:
-                value = float(_number(source, p + key, params[p + key], 0.01, 1e4))
-                overrides.update({lo_name: -value, hi_name: value})
-        if p + "v3_speed_unit" in params:
-            unit = params[p + "v3_speed_unit"]
-            if unit not in V3_SPEED_UNITS:
-                raise ConfigError(f"{source}: {p}v3_speed_unit: {unit!r} is not one of "
-                                  f"{', '.join(V3_SPEED_UNITS)}")
-            overrides["v3_speed_unit"] = unit
-        try:
-            spec = motor_spec(model, firmware, **overrides)
-        except CanbusError as exc:
-            raise ConfigError(f"{source}: {p}firmware: {exc} ({p}p_max, v_max, t_max)") from None
-        can_id = int(_number(source, p + "can_id", get(p + "can_id"), 1, 0x7F, integer=True))
-        direction = get(p + "direction", 1)
-        if direction not in (1, -1) or isinstance(direction, bool):
-            raise ConfigError(f"{source}: {p}direction: must be 1 or -1, got {direction!r}")
-        gear = float(_number(source, p + "joint_gear", get(p + "joint_gear", 1.0), 0.01, 100.0))
-        scale = float(_number(source, p + "torque_scale", get(p + "torque_scale", 1.0), 0.1, 10.0))
-        ceiling = spec.torque_abs_max * gear * scale
-        limit = float(_number(source, p + "torque_limit", get(p + "torque_limit"), 0.0, ceiling))
-        if limit <= 0.0:
-            raise ConfigError(f"{source}: {p}torque_limit: must be positive")
-        zero = float(_number(source, p + "zero_offset", get(p + "zero_offset", 0.0),
-                             spec.p_min, spec.p_max))
-        # The frame's mechanical range (required: no silent ±inf): within one turn either way.
-        for key in ("position_min", "position_max"):
-            if p + key not in params:
-                raise ConfigError(
-                    f"{source}: {p}{key}: missing: give the frame's mechanical range at the "
-                    "joint in rad (e.g. position_min: -0.1745, position_max: 2.7925); a reading "
-                    "outside it at start-up is refused, and the driver cuts torque past it")
-        lo, hi = (float(_number(source, p + key, params[p + key], -2 * math.pi, 2 * math.pi))
-                  for key in ("position_min", "position_max"))
-        if not lo < hi:
-            raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
-                              f"position_max {hi:g}")
-        temperature = get(p + "temperature", "reported")
-        if temperature not in TEMPERATURE_CHOICES:
-            raise ConfigError(f"{source}: {p}temperature: {temperature!r} is not one of "
-                              f"{', '.join(TEMPERATURE_CHOICES)}")
-        try:
-            motors[joint] = JointMotorMap(joint=joint, can_id=can_id, spec=spec,
-                                          torque_limit=limit, direction=int(direction),
-                                          zero_offset=zero, joint_gear=gear, torque_scale=scale,
-                                          position_range=(lo, hi),
-                                          temperature_reported=temperature == "reported")
-        except (ValueError, TypeError, CanbusError) as exc:
-            raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
-        problem = position_field_problem(motors[joint])
-        if problem:
-            raise ConfigError(f"{source}: {p}zero_offset: {problem}")
+        raise config_error(source, "joints", f"expected {list(JOINT_NAMES)}, got {list(joints)}")
+    refuse_unknown((key for key in params if key.startswith("motors.")),
+                   {f"motors.{joint}.{field}" for joint in joints for field in MOTOR_FIELDS},
+                   source)
+    motors = {joint: _motor(params, source, joint) for joint in joints}
     ids = [m.can_id for m in motors.values()]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{source}: motors: CAN ids must be distinct, got {ids}")
-    calibration = get("calibration", "optional")
-    if calibration not in CALIBRATION_CHOICES:
-        raise ConfigError(f"{source}: calibration: {calibration!r} is not one of "
-                          f"{', '.join(CALIBRATION_CHOICES)}")
-    return Device(BusConfig(interface, channel, bitrate), protocol, joints, motors, source,
-                  calibration_required=calibration == "required")
+    bus = BusConfig(top["bus.interface"], top["bus.channel"], top["bus.bitrate"])
+    return Device(bus, top["protocol"], joints, motors, source,
+                  calibration_required=top["calibration"] == "required")
+
+
+def _motor(params: Mapping[str, Any], source: str, joint: str) -> JointMotorMap:
+    """One joint's motor: the fields whose bounds do not depend on the motor first, then its
+    spec, then the zero offset and the torque limit against it.
+    """
+    p = f"motors.{joint}."
+
+    def take(key: str, spec: MotorSpec | None = None, ceiling: float | None = None) -> Any:
+        (field,) = (f for f in motor_schema(joint, spec, ceiling) if f.name == p + key)
+        return field.take(params, source)
+
+    model = take("model")
+    if model.upper() not in {m.upper() for m in VALID_MODELS}:
+        raise config_error(source, p + "model",
+                           f"{model!r} is not one of {', '.join(sorted(VALID_MODELS))}")
+    offset_c = take("temperature_offset_c")
+    firmware = take("firmware")
+    overrides: dict[str, Any] = {"temperature_offset_c": offset_c}
+    for key, (lo_name, hi_name) in RANGE_KEYS.items():
+        value = take(key)
+        if value is not None:
+            overrides.update({lo_name: -value, hi_name: value})
+    unit = take("v3_speed_unit")
+    if unit is not None:
+        overrides["v3_speed_unit"] = unit
+    try:
+        spec = motor_spec(model, firmware, **overrides)
+    except CanbusError as exc:
+        raise ConfigError(f"{source}: {p}firmware: {exc} ({p}p_max, v_max, t_max)") from None
+    can_id = take("can_id")
+    direction = take("direction")
+    if direction == 0:
+        raise config_error(source, p + "direction", "must be 1 or -1, got 0")
+    gear = take("joint_gear")
+    scale = take("torque_scale")
+    limit = take("torque_limit", spec, spec.torque_abs_max * gear * scale)
+    if limit <= 0.0:
+        raise ConfigError(f"{source}: {p}torque_limit: must be positive")
+    zero = take("zero_offset", spec)
+    # The frame's mechanical range (required: no silent ±inf): within one turn either way.
+    for key in ("position_min", "position_max"):
+        if p + key not in params:
+            raise ConfigError(
+                f"{source}: {p}{key}: missing: give the frame's mechanical range at the "
+                "joint in rad (e.g. position_min: -0.1745, position_max: 2.7925); a reading "
+                "outside it at start-up is refused, and the driver cuts torque past it")
+    lo, hi = take("position_min"), take("position_max")
+    if not lo < hi:
+        raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
+                          f"position_max {hi:g}")
+    reported = take("temperature") == "reported"
+    try:
+        motor = JointMotorMap(joint=joint, can_id=can_id, spec=spec, torque_limit=limit,
+                              direction=direction, zero_offset=zero, joint_gear=gear,
+                              torque_scale=scale, position_range=(lo, hi),
+                              temperature_reported=reported)
+    except (ValueError, TypeError, CanbusError) as exc:
+        raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
+    problem = position_field_problem(motor)
+    if problem:
+        raise ConfigError(f"{source}: {p}zero_offset: {problem}")
+    return motor
 
 
 def load_device_file(path: str | Path, calibration: str | Path | None = None) -> Device:

@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from exo_ros.errors import ExoError
 from exo_ros.model.anthropometry import (
     SEGMENT_FIELDS,
     SEGMENT_TABLES,
@@ -46,6 +45,13 @@ from exo_ros.model.anthropometry import (
 from exo_ros.model.dynamics import LegModel
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
+from exo_ros.schema import (
+    ConfigError,
+    Field,
+    config_error,
+    read_parameters_file,
+    refuse_unknown,
+)
 
 #: The paper's motors: 15 N·m peak after the gear (AK60-6 class).
 PAPER_MOTOR_TORQUE = 15.0
@@ -77,10 +83,6 @@ SEGMENT_RANGES: dict[str, tuple[float, float, str]] = {
 }
 #: Identified gravity scales must stay in this range (beyond it the model, not a scale, is wrong).
 GRAVITY_SCALE_RANGE = (0.5, 2.0)
-
-
-class ConfigError(ExoError, ValueError):
-    """A configuration value is missing or invalid; the message names source, key and range."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,34 +174,43 @@ class Patient:
 
 
 
-#: (key, type, default or None when required, (lo, hi) or choices, description)
-PATIENT_SCHEMA: tuple[tuple[str, type, Any, Any, str], ...] = (
-    ("patient.id", str, None, None, "patient identifier (no personal data)"),
-    ("patient.mass_kg", float, None, (20.0, 250.0), "body mass, kg"),
-    ("patient.height_m", float, None, (0.8, 2.3), "body height, m"),
-    ("patient.side", str, None, ("left", "right"), "side of the injured (slave) leg"),
-    ("patient.segment_table", str, "paper", tuple(sorted(SEGMENT_TABLES)), "segment mass table"),
-    ("patient.thigh_pitch", float, 0.0, (-math.pi / 2, math.pi / 2), "thigh above horizontal, rad"),
-    ("added_mass.shank_kg", float, 0.13, (0.0, 10.0), "exoskeleton mass on the shank, kg"),
-    ("added_mass.foot_kg", float, 0.70, (0.0, 10.0), "exoskeleton mass on the foot, kg"),
-    ("friction.knee", float, 0.3, (0.0, 5.0), "viscous knee friction, N·m·s/rad"),
-    ("friction.ankle", float, 0.3, (0.0, 5.0), "viscous ankle friction, N·m·s/rad"),
-    *((f"segments.{key}", float, NOT_MEASURED, (0.0, hi),
-       f"measured {what}: {lo:g}..{hi:g}; 0 = not measured (estimated from mass and height)")
+#: Every patient field but the joint limits (`patient_schema` adds those for the device's motors).
+PATIENT_SCHEMA: tuple[Field, ...] = (
+    Field("patient.id", str, "patient identifier (no personal data)", nonempty=True),
+    Field("patient.mass_kg", float, "body mass, kg", unit="kg", lo=20.0, hi=250.0),
+    Field("patient.height_m", float, "body height, m", unit="m", lo=0.8, hi=2.3),
+    Field("patient.side", str, "side of the injured (slave) leg", choices=("left", "right")),
+    Field("patient.segment_table", str, "segment mass table", "paper",
+          choices=tuple(sorted(SEGMENT_TABLES))),
+    Field("patient.thigh_pitch", float, "thigh above horizontal, rad", 0.0, unit="rad",
+          lo=-math.pi / 2, hi=math.pi / 2),
+    Field("added_mass.shank_kg", float, "exoskeleton mass on the shank, kg", 0.13, unit="kg",
+          lo=0.0, hi=10.0),
+    Field("added_mass.foot_kg", float, "exoskeleton mass on the foot, kg", 0.70, unit="kg",
+          lo=0.0, hi=10.0),
+    Field("friction.knee", float, "viscous knee friction, N·m·s/rad", 0.3, unit="N·m·s/rad",
+          lo=0.0, hi=5.0),
+    Field("friction.ankle", float, "viscous ankle friction, N·m·s/rad", 0.3, unit="N·m·s/rad",
+          lo=0.0, hi=5.0),
+    *(Field(f"segments.{key}", float,
+            f"measured {what}: {lo:g}..{hi:g}; 0 = not measured (estimated from mass and "
+            "height)", NOT_MEASURED, unit=what.rsplit(", ", 1)[-1], lo=0.0, hi=hi)
       for key, (lo, hi, what) in SEGMENT_RANGES.items()),
-    ("model.gravity_scale.knee", float, 1.0, GRAVITY_SCALE_RANGE,
-     "identified scale of the gravity moment only the knee carries, g(m1 lc1 + m2 L1); "
-     "1 = the body model (exo_model identify)"),
-    ("model.gravity_scale.ankle", float, 1.0, GRAVITY_SCALE_RANGE,
-     "identified scale of the foot's gravity moment about the ankle, g m2 lc2 (both joints "
-     "carry it); 1 = the body model (exo_model identify)"),
+    Field("model.gravity_scale.knee", float,
+          "identified scale of the gravity moment only the knee carries, g(m1 lc1 + m2 L1); "
+          "1 = the body model (exo_model identify)", 1.0,
+          lo=GRAVITY_SCALE_RANGE[0], hi=GRAVITY_SCALE_RANGE[1]),
+    Field("model.gravity_scale.ankle", float,
+          "identified scale of the foot's gravity moment about the ankle, g m2 lc2 (both joints "
+          "carry it); 1 = the body model (exo_model identify)", 1.0,
+          lo=GRAVITY_SCALE_RANGE[0], hi=GRAVITY_SCALE_RANGE[1]),
 )
 
 
-def patient_schema(motor_torque_limits: Mapping[str, float] | None = None
-                   ) -> list[tuple[str, type, Any, Any, str]]:
-    """Every patient parameter as (key, type, default or None, range or choices, description):
-    the one schema the file validation and the nodes' declared parameters share.
+def patient_schema(motor_torque_limits: Mapping[str, float] | None = None) -> list[Field]:
+    """Every patient field (type, default, range or choices, description): the one schema
+    the file validation and the nodes' declared parameters share; the joints' torque bounds
+    are the device's motors' (`PAPER_MOTOR_TORQUE` without a device).
     """
     motor = {j: PAPER_MOTOR_TORQUE for j in JOINT_NAMES}
     motor.update(motor_torque_limits or {})
@@ -209,43 +220,21 @@ def patient_schema(motor_torque_limits: Mapping[str, float] | None = None
     return schema
 
 
-def _joint_schema(joint: str, motor_limit: float) -> tuple[tuple[str, type, Any, Any, str], ...]:
+def _joint_schema(joint: str, motor_limit: float) -> tuple[Field, ...]:
     lo, hi = POSITION_BOUNDS[joint]
     p = f"joint_limits.{joint}."
     return (
-        (p + "min_position", float, None, (lo, hi), "lower position limit, rad"),
-        (p + "max_position", float, None, (lo, hi), "upper position limit, rad"),
-        (p + "max_velocity", float, None, (0.01, MAX_JOINT_VELOCITY), "velocity limit, rad/s"),
-        (p + "max_effort", float, None, (0.0, motor_limit), "torque limit, N·m (≤ motor)"),
+        Field(p + "min_position", float, "lower position limit, rad", unit="rad", lo=lo, hi=hi),
+        Field(p + "max_position", float, "upper position limit, rad", unit="rad", lo=lo, hi=hi),
+        Field(p + "max_velocity", float, "velocity limit, rad/s", unit="rad/s", lo=0.01,
+              hi=MAX_JOINT_VELOCITY),
+        Field(p + "max_effort", float, "torque limit, N·m (≤ motor)", unit="N·m", lo=0.0,
+              hi=motor_limit),
     )
 
 
 def _fail(source: str, key: str, message: str) -> ConfigError:
-    return ConfigError(f"{source}: {key}: {message}")
-
-
-def _check(source: str, params: Mapping[str, Any], entry: tuple) -> Any:
-    key, typ, default, allowed, desc = entry
-    if key not in params:
-        if default is None:
-            return _fail(source, key, f"missing ({desc})")
-        return default
-    value = params[key]
-    if typ is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return _fail(source, key, f"expected a number ({desc}), got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            return _fail(source, key, f"must be finite, got {value}")
-        lo, hi = allowed
-        if not lo <= value <= hi:
-            return _fail(source, key, f"{value:g} outside the allowed range [{lo:g}, {hi:g}]")
-        return value
-    if not isinstance(value, str) or not value.strip():
-        return _fail(source, key, f"expected a non-empty string ({desc}), got {value!r}")
-    if allowed is not None and value not in allowed:
-        return _fail(source, key, f"{value!r} is not one of {', '.join(allowed)}")
-    return value
+    return config_error(source, key, message)
 
 
 KNOWN_SECTIONS = ("patient.", "added_mass.", "friction.", "joint_limits.", "segments.",
@@ -266,16 +255,9 @@ def validate_patient(
     patient's range: outside it the frame's stop, not the safety layer, would end a motion.
     """
     schema = patient_schema(motor_torque_limits)
-    known = {entry[0] for entry in schema}
-    for key in sorted(params):
-        if key.startswith(KNOWN_SECTIONS) and key not in known:
-            raise _fail(source, key, "unknown key (check the spelling)")
-    values: dict[str, Any] = {}
-    for entry in schema:
-        value = _check(source, params, entry)
-        if isinstance(value, ConfigError):
-            raise value
-        values[entry[0]] = value
+    refuse_unknown((key for key in params if key.startswith(KNOWN_SECTIONS)),
+                   {field.name for field in schema}, source)
+    values = {field.name: field.take(params, source) for field in schema}
     limits = {}
     for joint in JOINT_NAMES:
         p = f"joint_limits.{joint}."
@@ -351,73 +333,6 @@ def _measured_segments(source: str, values: Mapping[str, Any]) -> MeasuredSegmen
             fields[field] = None if value == NOT_MEASURED else value
         out[segment] = SegmentMeasurement(**fields)
     return MeasuredSegments(**out)
-
-
-def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested YAML mapping → flat ROS parameter names (``a: {b: 1}`` → ``a.b``)."""
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            out.update(flatten(value, name + "."))
-        else:
-            out[name] = value
-    return out
-
-
-def read_yaml(path: str | Path) -> Any:
-    """A YAML file's document; ConfigError naming the file (and the line) instead of a
-    traceback when it cannot be read or parsed.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    return parse_yaml(text, str(path))
-
-
-def parse_yaml(text: str, source: str) -> Any:
-    """A YAML document from text (a patient file stored in a bag, ...); ConfigError naming
-    `source` (and the line) when it does not parse.
-    """
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{source}: not valid YAML{where}") from None
-
-
-def read_parameters_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
-    """Flat parameters of a ROS 2 params YAML: the ``/**`` section, then the node's own section.
-
-    Raises ConfigError (never a YAML traceback) for unreadable or malformed files.
-    """
-    return parameters_of(read_yaml(path), str(path), node_name)
-
-
-def parameters_of(document: Any, source: str, node_name: str | None = None) -> dict[str, Any]:
-    """Flat parameters of a parsed ROS 2 params document (see `read_parameters_file`)."""
-    path = source
-    if not isinstance(document, Mapping):
-        raise ConfigError(f"{path}: expected a mapping with '/**: ros__parameters:'")
-    params: dict[str, Any] = {}
-    sections = ["/**"] + ([node_name, "/" + node_name] if node_name else [])
-    found = False
-    for section in sections:
-        block = document.get(section)
-        if block is None:
-            continue
-        if not isinstance(block, Mapping) or not isinstance(block.get("ros__parameters"), Mapping):
-            raise ConfigError(f"{path}: {section}: expected a 'ros__parameters:' mapping")
-        params.update(flatten(block["ros__parameters"]))
-        found = True
-    if not found:
-        raise ConfigError(f"{path}: no '/**: ros__parameters:' section")
-    return params
 
 
 def load_patient_file(

@@ -26,7 +26,7 @@ from exo_ros.canbus.protocol import Feedback
 from exo_ros.canbus.specs import motor_spec
 from exo_ros.cli import exo_can
 from exo_ros.device import load_device_file
-from exo_ros.patient import ConfigError, read_parameters_file
+from exo_ros.schema import ConfigError, read_parameters_file
 
 SHIPPED = ROOT / "config" / "exoskeleton.yaml"
 ZERO = special_frame_data(SpecialFrame.SET_ZERO)

@@ -11,7 +11,7 @@ from paths import ROOT
 
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.sim_plant import plant_params
-from exo_ros.patient import read_parameters_file
+from exo_ros.schema import read_parameters_file
 
 
 def test_sim_plant_yaml_names_declared_parameters_with_valid_values():

@@ -121,7 +121,7 @@ def test_the_patient_is_declared_with_the_schema_of_the_file_validation(tmp_path
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
         wait_for(lambda: probe.received("/slave/joint_commands"), 30, "exo_controller up\n"
                  + node.log())
-        schema = {entry[0]: entry for entry in patient_schema({"knee": 25.0, "ankle": 15.0})}
+        schema = {f.name: f for f in patient_schema({"knee": 25.0, "ankle": 15.0})}
         names = ["patient.mass_kg", "patient.side", "joint_limits.ankle.max_effort"]
         described = probe.call("/exo_controller/describe_parameters", DescribeParameters,
                                DescribeParameters.Request(names=names)).descriptors
@@ -129,8 +129,8 @@ def test_the_patient_is_declared_with_the_schema_of_the_file_validation(tmp_path
                             GetParameters.Request(names=names)).values
         mass, side, effort = described
         assert mass.type == ParameterType.PARAMETER_DOUBLE and mass.read_only
-        assert mass.description == schema["patient.mass_kg"][4]
-        lo, hi = schema["patient.mass_kg"][3]
+        assert mass.description == schema["patient.mass_kg"].description
+        lo, hi = schema["patient.mass_kg"].range
         assert (mass.floating_point_range[0].from_value,
                 mass.floating_point_range[0].to_value) == (lo, hi)
         assert values[0].double_value == 65.0

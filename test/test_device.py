@@ -5,7 +5,7 @@ import math
 import pytest
 
 from exo_ros.device import config_path, load_device_file, validate_device
-from exo_ros.patient import ConfigError, read_parameters_file
+from exo_ros.schema import ConfigError, read_parameters_file
 
 SHIPPED = config_path("exoskeleton.yaml")
 
@@ -88,11 +88,11 @@ def test_temperature_none_must_be_explicit(params):
     ("motors.knee.can_id", 0, "x.yaml: motors.knee.can_id: 0 outside the allowed range"),
     ("motors.ankle.can_id", 1, "x.yaml: motors: CAN ids must be distinct, got [1, 1]"),
     ("motors.knee.direction", 0, "x.yaml: motors.knee.direction: must be 1 or -1"),
-    ("motors.knee.torque_limit", 500.0, "x.yaml: motors.knee.torque_limit: 500.0 outside"),
+    ("motors.knee.torque_limit", 500.0, "x.yaml: motors.knee.torque_limit: 500 outside"),
     ("motors.knee.torque_limit", 0.0, "x.yaml: motors.knee.torque_limit: must be positive"),
     ("motors.knee.position_min", 3.0, "x.yaml: motors.knee.position_min: 3 must be below "
                                       "position_max 2.7925"),
-    ("motors.ankle.position_max", 7.0, "x.yaml: motors.ankle.position_max: 7.0 outside"),
+    ("motors.ankle.position_max", 7.0, "x.yaml: motors.ankle.position_max: 7 outside"),
     ("motors.ankle.position_max", "high", "x.yaml: motors.ankle.position_max: expected a number"),
     ("motors.knee.positon_max", 1.0, "x.yaml: motors.knee.positon_max: unknown key"),
     ("bus.bitrate", 123, "x.yaml: bus.bitrate: 123 outside the allowed range"),
@@ -124,10 +124,10 @@ def test_firmware_defaults_to_legacy_and_selects_the_ranges(params):
     ({"motors.knee.firmware": "v3"},
      "x.yaml: motors.knee.firmware: motor model AK70-10 with firmware v3: no reported MIT range"),
     ({"motors.ankle.firmware": "v3"},  # AK60-6 V3 spans ±12 N·m: 15 cannot be commanded
-     "x.yaml: motors.ankle.torque_limit: 15.0 outside the allowed range [0, 12]"),
+     "x.yaml: motors.ankle.torque_limit: 15 outside the allowed range [0, 12]"),
     ({"motors.knee.v3_speed_unit": "rpm"},
      "x.yaml: motors.knee.v3_speed_unit: 'rpm' is not one of deg_s10, erpm10"),
-    ({"motors.knee.t_max": -3.0}, "x.yaml: motors.knee.t_max: -3.0 outside the allowed range"),
+    ({"motors.knee.t_max": -3.0}, "x.yaml: motors.knee.t_max: -3 outside the allowed range"),
 ])
 def test_firmware_errors_are_one_line(params, extra, message):
     params.update(extra)

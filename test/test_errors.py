@@ -56,8 +56,8 @@ def test_every_error_class_is_an_exo_error(cls: type[BaseException]) -> None:
 def test_errors_keep_the_builtin_they_extended() -> None:
     """Generic callers that catch ValueError / RuntimeError keep working."""
     from exo_ros.canbus.errors import CodecError
-    from exo_ros.patient import ConfigError
     from exo_ros.recording.bag import BagError
+    from exo_ros.schema import ConfigError
     from exo_ros.sim.plant import PlantDivergedError
 
     assert issubclass(ConfigError, ValueError) and issubclass(CodecError, ValueError)

@@ -24,7 +24,8 @@ from exo_ros.master.trajectory import (
     load_exercise,
     load_exercises,
 )
-from exo_ros.patient import ConfigError, JointLimits, load_patient_file
+from exo_ros.patient import JointLimits, load_patient_file
+from exo_ros.schema import ConfigError
 
 EXERCISES = ROOT / "config" / "exercises.yaml"
 D = math.radians
@@ -253,9 +254,9 @@ BAD = {
     "nan": (GOOD.replace("amplitude_deg: 10", "amplitude_deg: .nan"),
             "ex1.knee.amplitude_deg: must be finite"),
     "out of range": (GOOD.replace("frequency_hz: 0.5", "frequency_hz: 0"),
-                     "ex1.knee.frequency_hz: 0 outside (0, 5]"),
+                     "ex1.knee.frequency_hz: 0 outside the allowed range (0, 5]"),
     "negative amplitude": (GOOD.replace("amplitude_deg: 10", "amplitude_deg: -10"),
-                           "ex1.knee.amplitude_deg: -10 outside [0, 180]"),
+                           "ex1.knee.amplitude_deg: -10 outside the allowed range [0, 180]"),
     "unknown key": (GOOD.replace("frequency_hz: 0.5", "frequency_hz: 0.5, frequencey: 1"),
                     "ex1.knee.frequencey: unknown key"),
     "rad and deg": (GOOD.replace("position_deg: 0", "position_deg: 0, position: 0"),
@@ -270,7 +271,8 @@ BAD = {
     "waypoint duration": (GOOD.replace("{type: hold, position_deg: 0}",
                                        "{type: min_jerk, start: 0, waypoints: "
                                        "[{position: 0.1, duration_s: 0}]}"),
-                          "ex1.ankle.waypoints[0].duration_s: 0 outside (0, 3600]"),
+                          "ex1.ankle.waypoints[0].duration_s: 0 outside the allowed range "
+                          "(0, 3600]"),
     "waypoint key": (GOOD.replace("{type: hold, position_deg: 0}",
                                   "{type: min_jerk, start: 0, waypoints: "
                                   "[{position: 0.1, duration_s: 1, hold: 1}]}"),
@@ -288,7 +290,7 @@ BAD = {
                    "ex1.ankle.min: 5° must be below max"),
     "gait cadence": (GOOD.replace("{type: hold, position_deg: 0}",
                                   "{type: gait, cadence_spm: 500}"),
-                     "ex1.ankle.cadence_spm: 500 outside [1, 130]"),
+                     "ex1.ankle.cadence_spm: 500 outside the allowed range [1, 130]"),
 }
 
 

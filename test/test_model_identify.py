@@ -30,12 +30,9 @@ from exo_ros.model.identify import (
     patient_override_text,
 )
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
-from exo_ros.patient import (
-    load_patient_file,
-    patient_schema,
-    read_yaml,
-)
+from exo_ros.patient import load_patient_file, patient_schema
 from exo_ros.safety import SafetyConfig, SafetyLayer
+from exo_ros.schema import read_yaml
 
 PATIENT_FILE = PATIENTS / "subject2_65kg_170cm.yaml"
 SUBJECT2 = load_patient_file(PATIENT_FILE)
@@ -43,7 +40,7 @@ FRAME = SUBJECT2.joint_space_leg().frame
 BODY = JointSpaceLeg(SUBJECT2.body_model(), FRAME)
 LIMITS = [(SUBJECT2.limits[j].min_position, SUBJECT2.limits[j].max_position)
           for j in JOINT_NAMES]
-RANGES = {entry[0]: entry[3] for entry in patient_schema()}
+RANGES = {field.name: field.range for field in patient_schema() if field.range}
 MOTORS = (25.0, 15.0)  # config/exoskeleton.yaml: AK70-10 knee, AK60-6 ankle
 DEG = math.radians(1.0)
 

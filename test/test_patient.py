@@ -6,12 +6,8 @@ import textwrap
 import pytest
 from paths import PATIENTS
 
-from exo_ros.patient import (
-    ConfigError,
-    load_patient_file,
-    read_parameters_file,
-    validate_patient,
-)
+from exo_ros.patient import load_patient_file, validate_patient
+from exo_ros.schema import ConfigError, read_parameters_file
 
 SHIPPED = sorted(PATIENTS.glob("*.yaml"))
 

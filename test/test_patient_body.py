@@ -20,12 +20,8 @@ from exo_ros.model.anthropometry import (
     frustum_inertia,
 )
 from exo_ros.nodes.common import ParamSpec
-from exo_ros.patient import (
-    ConfigError,
-    patient_schema,
-    read_parameters_file,
-    validate_patient,
-)
+from exo_ros.patient import patient_schema, validate_patient
+from exo_ros.schema import ConfigError, read_parameters_file
 
 SUBJECT1 = PATIENTS / "subject1_90kg_190cm.yaml"
 
@@ -125,11 +121,9 @@ def test_every_value_round_trips_and_fits_the_declared_parameter():
     values = patient.to_parameters()
     assert validate_patient(values, "x") == patient
     assert values["segments.shank.length_m"] == 0.0
-    for key, typ, _default, allowed, description in patient_schema():
-        spec = ParamSpec(key, typ(values[key]), description,
-                         range=allowed if typ is float else None,
-                         choices=allowed if typ is str and allowed else None, read_only=True)
-        assert spec.reason(values[key]) == "", key
+    for field in patient_schema():
+        spec = ParamSpec.of(field, values[field.name])
+        assert spec.reason(values[field.name]) == "", field.name
 
 
 def test_the_gravity_scales_enter_the_controller_model_only():

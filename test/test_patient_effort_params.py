@@ -14,7 +14,7 @@ from exo_ros.control.tick import JointSample
 from exo_ros.model import JointSpaceLeg, LegModel
 from exo_ros.nodes.exo_controller import controller_params
 from exo_ros.nodes.sim_plant import SimPlantNode, patient_params, patient_settings
-from exo_ros.patient import ConfigError
+from exo_ros.schema import ConfigError
 from exo_ros.sim.patient import PatientKind, PatientSettings, SimulatedPatient
 
 SPECS = {s.name: s for s in patient_params()}
@@ -64,8 +64,8 @@ def test_exo_sim_patient_effort_forms(spec, expected):
     ("sine:a", "expected one of"),
     ("sine:1,2,3", "expected one of"),
     ("strong:1", "expected one of"),
-    ("sine:80", "patient_effort.amplitude.knee: 80.0 outside [0, 60]"),
-    ("delayed:0.5:3", "patient_effort.delay_s: 3.0 outside [0, 2]"),
+    ("sine:80", "patient_effort.amplitude.knee: 80 outside the allowed range [0, 60]"),
+    ("delayed:0.5:3", "patient_effort.delay_s: 3 outside the allowed range [0, 2]"),
     ("fraction:nan", "patient_effort.fraction: must be finite"),
 ])
 def test_exo_sim_refuses_a_bad_patient_effort_in_one_line(spec, needle):

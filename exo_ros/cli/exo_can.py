@@ -58,8 +58,8 @@ from exo_ros.canbus.tools import (
 )
 from exo_ros.device import Device, config_path, load_device_file
 from exo_ros.errors import ExoError
-from exo_ros.patient import ConfigError
 from exo_ros.safety.process_exit import StopRequested, announce, raise_on_signals
+from exo_ros.schema import ConfigError
 
 #: Spec used by `scan` for ids that are not in the device file (position and temperature do not
 #: depend on it; velocity and torque scaling do, so those columns are marked with "?").

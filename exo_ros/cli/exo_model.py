@@ -18,11 +18,11 @@ from typing import Any
 from exo_ros.errors import ExoError
 from exo_ros.patient import (
     PAPER_MOTOR_TORQUE,
-    ConfigError,
     Patient,
     load_patient_file,
     validate_patient,
 )
+from exo_ros.schema import ConfigError
 
 #: Defaults for a patient given only by mass and height (same as the shipped patient files).
 DEFAULT_LIMITS = {
@@ -269,7 +269,8 @@ def _bag_patient(args: argparse.Namespace, session: Any
     parsed document, a label, and the torque limits to validate it against: its own, which
     were checked against the device when the session ran (exo_model does not know the device).
     """
-    from exo_ros.patient import JOINT_NAMES, parameters_of, parse_yaml, read_yaml
+    from exo_ros.patient import JOINT_NAMES
+    from exo_ros.schema import parameters_of, parse_yaml, read_yaml
 
     if args.patient is not None:
         document, source = read_yaml(args.patient), str(args.patient)
@@ -299,8 +300,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
         record_from_session,
     )
     from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
-    from exo_ros.patient import parameters_of, parse_yaml, patient_schema
+    from exo_ros.patient import patient_schema
     from exo_ros.recording.session import load_session
+    from exo_ros.schema import parameters_of, parse_yaml
 
     selection = Selection(max_speed=args.max_speed, max_accel=args.max_accel)
     session = load_session(args.bag)
@@ -310,7 +312,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
               for j in JOINT_NAMES]
     ident = identify(record_from_session(session), body, limits, patient.friction,
                      patient.gravity_scale, selection)
-    ranges = {entry[0]: entry[3] for entry in patient_schema()}
+    ranges = {field.name: field.range for field in patient_schema() if field.range}
     values = override_values(ident, ranges)
     if args.json:
         data = ident.to_json()

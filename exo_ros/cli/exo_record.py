@@ -19,11 +19,12 @@ import sys
 import time
 from pathlib import Path
 
-from exo_ros.patient import ConfigError, read_parameters_file, validate_patient
+from exo_ros.patient import validate_patient
 from exo_ros.recording.bag import BackgroundWriter, BagError, BagWriter
 from exo_ros.recording.recover import RecoveryError, recover_bag
 from exo_ros.recording.schemas import SESSION_TOPICS
 from exo_ros.recording.session import PATIENT_FILE
+from exo_ros.schema import ConfigError, read_parameters_file
 
 
 def _split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:

@@ -36,7 +36,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from exo_ros.patient import ConfigError, load_patient_file
+from exo_ros.patient import load_patient_file
+from exo_ros.schema import ConfigError
 
 if TYPE_CHECKING:
     from exo_ros.nodes.common import StopFlag

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.patient import ConfigError, JointLimits, read_yaml
+from exo_ros.schema import REQUIRED, ConfigError, Field, Section, read_yaml
 
 __all__ = [
     "GAIT_RANGE",
@@ -537,7 +537,7 @@ def _rad_deg(x: float) -> str:
     return f"{x:.4f} rad ({math.degrees(x):.1f}°)"
 
 
-def check_limits(exercise: Exercise, limits: Mapping[str, JointLimits],
+def check_limits(exercise: Exercise, limits: Mapping[str, _Limits],
                  source: str = "patient") -> dict[str, _Extremes]:
     """Raise ConfigError unless every sampled position and speed is inside ``limits``.
 
@@ -567,67 +567,33 @@ def check_limits(exercise: Exercise, limits: Mapping[str, JointLimits],
 
 # ----- YAML -----------------------------------------------------------------------------------
 
-_REQUIRED = object()
+class _Limits(Protocol):
+    """What `check_limits` reads of a joint's limits (`exo_ros.patient.JointLimits`)."""
+
+    @property
+    def min_position(self) -> float: ...
+    @property
+    def max_position(self) -> float: ...
+    @property
+    def max_velocity(self) -> float: ...
 
 
-class _Fields:
-    """Typed access to one YAML mapping, every error naming ``source: where.key``."""
+def _number(key: str, default: Any = REQUIRED, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False) -> Field:
+    return Field(key, float, "", default, lo=lo, hi=hi, lo_open=lo_open)
 
-    def __init__(self, source: str, where: str, data: Any) -> None:
-        self.source, self.where = source, where
-        if not isinstance(data, Mapping):
-            raise self.error("", f"expected a mapping, got {data!r}")
-        self.data = data
-        self.used: set[str] = set()
 
-    def error(self, key: str, message: str) -> ConfigError:
-        name = f"{self.where}.{key}" if key else self.where
-        return ConfigError(f"{self.source}: {name}: {message}")
-
-    def number(self, key: str, default: Any = _REQUIRED, lo: float = -math.inf,
-               hi: float = math.inf, lo_open: bool = False) -> float:
-        if key not in self.data:
-            if default is _REQUIRED:
-                raise self.error(key, "missing")
-            return default
-        self.used.add(key)
-        value = self.data[key]
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(key, f"expected a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(key, f"must be finite, got {value}")
-        if value < lo or value > hi or (lo_open and value == lo):
-            left = "(" if lo_open else "["
-            raise self.error(key, f"{value:g} outside {left}{lo:g}, {hi:g}]")
-        return value
-
-    def angle(self, key: str, default: Any = _REQUIRED, lo: float = -MAX_ANGLE,
-              hi: float = MAX_ANGLE) -> float:
-        """``key`` in rad or ``key_deg`` in degrees (one of them), returned in rad."""
-        deg = key + "_deg"
-        if key in self.data and deg in self.data:
-            raise self.error(key, f"give {key} (rad) or {deg} (degrees), not both")
-        if deg in self.data:
-            return math.radians(self.number(deg, lo=math.degrees(lo), hi=math.degrees(hi)))
-        if key not in self.data and default is _REQUIRED:
-            raise self.error(key, f"missing (as {key} in rad or {deg} in degrees)")
-        return self.number(key, default, lo, hi)
-
-    def boolean(self, key: str, default: bool) -> bool:
-        if key not in self.data:
-            return default
-        self.used.add(key)
-        value = self.data[key]
-        if not isinstance(value, bool):
-            raise self.error(key, f"expected true or false, got {value!r}")
-        return value
-
-    def finish(self) -> None:
-        """Refuse unknown keys: a typo would otherwise silently use a default."""
-        for key in self.data:
-            if key not in self.used:
-                raise self.error(str(key), "unknown key (check the spelling)")
+def _angle(f: Section, key: str, default: Any = REQUIRED, lo: float = -MAX_ANGLE,
+           hi: float = MAX_ANGLE) -> float:
+    """``key`` in rad or ``key_deg`` in degrees (one of them), returned in rad."""
+    deg = key + "_deg"
+    if key in f and deg in f:
+        raise f.error(key, f"give {key} (rad) or {deg} (degrees), not both")
+    if deg in f:
+        return math.radians(f.get(_number(deg, lo=math.degrees(lo), hi=math.degrees(hi))))
+    if key not in f and default is REQUIRED:
+        raise f.error(key, f"missing (as {key} in rad or {deg} in degrees)")
+    return float(f.get(_number(key, default, lo, hi)))
 
 
 def _profile(source: str, where: str, joint: str, data: Any) -> Profile:
@@ -640,32 +606,31 @@ def _profile(source: str, where: str, joint: str, data: Any) -> Profile:
 
 
 def _build_profile(source: str, where: str, joint: str, data: Any) -> Profile:
-    f = _Fields(source, where, data)
-    kind = f.data.get("type")
-    f.used.add("type")
+    f = Section(source, where, data)
+    kind = f.raw("type")
     if kind == "hold":
-        profile: Profile = Hold(f.angle("position"))
+        profile: Profile = Hold(_angle(f, "position"))
     elif kind == "sine":
-        profile = Sine(amplitude=f.angle("amplitude", lo=0.0),
-                       centre=f.angle("centre"),
-                       frequency_hz=f.number("frequency_hz", lo=0.0, hi=MAX_FREQUENCY_HZ,
-                                             lo_open=True),
-                       phase=f.angle("phase", 0.0, lo=-TWO_PI, hi=TWO_PI),
-                       ramp_s=f.number("ramp_s", 0.0, 0.0, MAX_DURATION_S))
+        profile = Sine(amplitude=_angle(f, "amplitude", lo=0.0),
+                       centre=_angle(f, "centre"),
+                       frequency_hz=f.get(_number("frequency_hz", lo=0.0, hi=MAX_FREQUENCY_HZ,
+                                                  lo_open=True)),
+                       phase=_angle(f, "phase", 0.0, lo=-TWO_PI, hi=TWO_PI),
+                       ramp_s=f.get(_number("ramp_s", 0.0, 0.0, MAX_DURATION_S)))
     elif kind == "min_jerk":
         profile = _min_jerk(f)
     elif kind == "gait":
         lo_default, hi_default = GAIT_RANGE[joint]
-        minimum = f.angle("min", lo_default)
-        maximum = f.angle("max", hi_default)
+        minimum = _angle(f, "min", lo_default)
+        maximum = _angle(f, "max", hi_default)
         if not minimum < maximum:
             raise f.error("min", f"{math.degrees(minimum):g}° must be below max "
                                  f"{math.degrees(maximum):g}°")
-        profile = Gait(joint, f.number("cadence_spm", lo=CADENCE_RANGE_SPM[0],
-                                       hi=CADENCE_RANGE_SPM[1]),
+        profile = Gait(joint, f.get(_number("cadence_spm", lo=CADENCE_RANGE_SPM[0],
+                                            hi=CADENCE_RANGE_SPM[1])),
                        minimum, maximum,
-                       phase=f.number("phase_cycles", 0.0, 0.0, 1.0),
-                       ramp_s=f.number("ramp_s", 0.0, 0.0, MAX_DURATION_S))
+                       phase=f.get(_number("phase_cycles", 0.0, 0.0, 1.0)),
+                       ramp_s=f.get(_number("ramp_s", 0.0, 0.0, MAX_DURATION_S)))
     elif kind is None:
         raise f.error("type", "missing (one of: hold, sine, min_jerk, gait)")
     else:
@@ -674,20 +639,20 @@ def _build_profile(source: str, where: str, joint: str, data: Any) -> Profile:
     return profile
 
 
-def _min_jerk(f: _Fields) -> MinJerk:
-    start = f.angle("start")
-    repeat = f.boolean("repeat", False)
-    raw = f.data.get("waypoints")
-    f.used.add("waypoints")
+def _min_jerk(f: Section) -> MinJerk:
+    start = _angle(f, "start")
+    repeat = f.get(Field("repeat", bool, "", False))
+    raw = f.raw("waypoints")
     if not isinstance(raw, list) or not raw:
         raise f.error("waypoints", f"expected a non-empty list of {{position, duration_s, "
                                    f"hold_s}}, got {raw!r}")
     waypoints = []
     for i, item in enumerate(raw):
-        w = _Fields(f.source, f"{f.where}.waypoints[{i}]", item)
-        waypoints.append(Waypoint(w.angle("position"),
-                                  w.number("duration_s", lo=0.0, hi=MAX_DURATION_S, lo_open=True),
-                                  w.number("hold_s", 0.0, 0.0, MAX_DURATION_S)))
+        w = Section(f.source, f"{f.where}.waypoints[{i}]", item)
+        waypoints.append(Waypoint(_angle(w, "position"),
+                                  w.get(_number("duration_s", lo=0.0, hi=MAX_DURATION_S,
+                                                lo_open=True)),
+                                  w.get(_number("hold_s", 0.0, 0.0, MAX_DURATION_S))))
         w.finish()
     if repeat and abs(waypoints[-1].position - start) > 1e-9:
         raise f.error("repeat", f"a repeating move must end at its start "
@@ -714,18 +679,16 @@ def parse_exercises(document: Any, source: str) -> dict[str, Exercise]:
         if not isinstance(name, str) or not name:
             raise ConfigError(f"{source}: exercises: names must be non-empty strings, "
                               f"got {name!r}")
-        f = _Fields(source, name, body)
-        description = f.data.get("description", "")
-        f.used.add("description")
+        f = Section(source, name, body)
+        description = f.raw("description", "")
         if not isinstance(description, str):
             raise f.error("description", f"expected a string, got {description!r}")
         profiles = {}
         for joint in JOINT_NAMES:
-            if joint not in f.data:
+            if joint not in f:
                 raise f.error(joint, "missing (give a profile per joint, e.g. {type: hold, "
                                      "position_deg: 0})")
-            f.used.add(joint)
-            profiles[joint] = _profile(source, f"{name}.{joint}", joint, f.data[joint])
+            profiles[joint] = _profile(source, f"{name}.{joint}", joint, f.raw(joint))
         f.finish()
         out[name] = Exercise(name, profiles["knee"], profiles["ankle"], description)
     return out

@@ -85,7 +85,8 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
+from exo_ros.schema import ConfigError
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 COMMAND_TOPIC = "/slave/joint_commands"

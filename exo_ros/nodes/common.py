@@ -32,7 +32,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
 
-from exo_ros.device import Device, config_path, load_device_file, validate_device
+from exo_ros.device import (
+    Device,
+    config_path,
+    device_schema,
+    load_device_file,
+    validate_device,
+)
 from exo_ros.nodes.realtime import (
     GC_PERIOD,
     GC_POLICIES,
@@ -44,11 +50,9 @@ from exo_ros.nodes.realtime import (
 )
 from exo_ros.patient import (
     KNOWN_SECTIONS,
-    ConfigError,
     Patient,
     load_patient_file,
     patient_schema,
-    read_yaml,
     validate_patient,
 )
 from exo_ros.safety.process_exit import (  # noqa: F401 - StopFlag re-exported
@@ -59,6 +63,7 @@ from exo_ros.safety.process_exit import (  # noqa: F401 - StopFlag re-exported
     print_traceback,
     stop_on_signals,
 )
+from exo_ros.schema import ConfigError, Field, read_yaml
 
 #: Joint states and commands: reliable, shallow (a late sample is worse than none at 500 Hz).
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -87,7 +92,13 @@ _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEG
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One declared parameter: name, default, description, and its allowed values."""
+    """One declared parameter: a schema field (`exo_ros.schema.Field`) as ROS declares it.
+
+    `default` is the declared value; its type is the field's. The ROS descriptor carries the
+    field's range (FloatingPointRange / IntegerRange, inclusive: an open bound is enforced by
+    `reason`) or its choices; `reason` is the field's check plus `check`, for start-up values
+    and `ros2 param set` alike.
+    """
 
     name: str
     default: Any
@@ -97,6 +108,29 @@ class ParamSpec:
     read_only: bool = False
     dynamic: bool = False  # may be changed at run time (validated by `check`)
     check: Callable[[Any], str] | None = field(default=None, compare=False)
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+
+    @classmethod
+    def of(cls, schema_field: Field, value: Any = None, *, read_only: bool = True,
+           dynamic: bool = False, check: Callable[[Any], str] | None = None) -> ParamSpec:
+        """`schema_field` declared with `value` (default: the field's default)."""
+        value = schema_field.default if value is None else value
+        return cls(schema_field.name, schema_field.convert(value), schema_field.description,
+                   range=schema_field.range, choices=schema_field.choices,
+                   read_only=read_only, dynamic=dynamic, check=check,
+                   lo_open=schema_field.lo_open, hi_open=schema_field.hi_open,
+                   unit=schema_field.unit)
+
+    @property
+    def field(self) -> Field:
+        """The schema field this parameter declares."""
+        kind = list if isinstance(self.default, list | tuple) else type(self.default)
+        lo, hi = self.range if self.range is not None else (None, None)
+        return Field(self.name, kind, self.description, self.default, unit=self.unit,
+                     lo=lo, hi=hi, lo_open=self.lo_open, hi_open=self.hi_open,
+                     choices=self.choices)
 
     def descriptor(self) -> ParameterDescriptor:
         """The rcl descriptor, with the range where ROS can enforce one."""
@@ -108,7 +142,7 @@ class ParamSpec:
         elif isinstance(self.default, list):
             d.type = ParameterType.PARAMETER_STRING_ARRAY if all(
                 isinstance(v, str) for v in self.default) else ParameterType.PARAMETER_DOUBLE_ARRAY
-        if self.range is not None:
+        if self.range is not None and all(map(math.isfinite, self.range)):
             lo, hi = self.range
             if kind is int:
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
@@ -118,24 +152,16 @@ class ParamSpec:
         if self.choices:
             d.additional_constraints = "one of: " + ", ".join(self.choices)
         elif self.range is not None:
-            d.additional_constraints = f"in [{self.range[0]:g}, {self.range[1]:g}]"
+            d.additional_constraints = "in " + self.field.allowed()
         return d
 
     def reason(self, value: Any) -> str:
         """Empty when the value is acceptable, else why not (shown to `ros2 param set`)."""
-        if isinstance(self.default, float) and isinstance(value, int) and not isinstance(
-                value, bool):
-            value = float(value)
-        if type(value) is not type(self.default):
-            return f"{self.name}: expected {type(self.default).__name__}, got {value!r}"
-        if isinstance(value, float) and not math.isfinite(value):
-            return f"{self.name}: must be finite"
-        if self.range is not None and not self.range[0] <= value <= self.range[1]:
-            return f"{self.name}: {value!r} outside [{self.range[0]:g}, {self.range[1]:g}]"
-        if self.choices is not None and value not in self.choices:
-            return f"{self.name}: {value!r} is not one of {', '.join(self.choices)}"
+        problem = self.field.problem(value)
+        if problem:
+            return f"{self.name}: {problem}"
         if self.check is not None:
-            return self.check(value)
+            return self.check(self.field.convert(value))
         return ""
 
 
@@ -194,20 +220,30 @@ class DeclaredParameters:
                 callback(changed)
 
 
-def _declare_tree(node: Node, prefix: str) -> dict[str, Any]:
-    """Values of every override under `prefix` (a tree when it ends in ".", else that one
-    name: "calibration" is not "calibration_file"), declared read-only.
+def given_parameters(node: Node, names: Iterable[str]) -> dict[str, Any]:
+    """The values given to `node` (``--params-file``, ``-p``) for every name in `names` or, for
+    a name ending in ".", under it ("motors."), whether declared or not.
+
+    The one read of rclpy's overrides (it has no public one): the names are needed before they
+    are declared, so that a misspelt device key in a params file is refused (`validate_device`)
+    instead of silently leaving a default in use, and so that a parameter's range may depend on
+    another (the controller's damping check on `rate_hz`).
     """
-    out: dict[str, Any] = {}
-    for name, param in node._parameter_overrides.items():
-        under = name.startswith(prefix) if prefix.endswith(".") else name == prefix
-        if under and not node.has_parameter(name):
-            descriptor = ParameterDescriptor(name=name, read_only=True,
-                                             description="from the patient/device file")
-            out[name] = node.declare_parameter(name, param.value, descriptor).value
-        elif under:
-            out[name] = node.get_parameter(name).value
-    return out
+    wanted = tuple(names)
+    return {name: param.value for name, param in node._parameter_overrides.items()
+            if any(name.startswith(w) if w.endswith(".") else name == w for w in wanted)}
+
+
+def declare_fields(node: Node, fields: Iterable[Field], values: Mapping[str, Any]) -> None:
+    """Declare each schema field with its value in `values` (validated already; fields
+    without one are skipped), read-only, with its type, range and description: the declared
+    value is the one in use, whatever was given (`ignore_override`).
+    """
+    for schema_field in fields:
+        if values.get(schema_field.name) is None:
+            continue
+        spec = ParamSpec.of(schema_field, values[schema_field.name])
+        node.declare_parameter(spec.name, spec.default, spec.descriptor(), ignore_override=True)
 
 
 def frame_ranges(device: Device) -> dict[str, tuple[float, float]]:
@@ -229,60 +265,48 @@ def declare_patient(node: Node, motor_torque_limits: Mapping[str, float] | None,
     path = node.declare_parameter(
         "patient_file", "", ParameterDescriptor(
             description="patient YAML (alternative to --params-file)", read_only=True)).value
-    overrides = node._parameter_overrides
     if path:
         patient = load_patient_file(path, motor_torque_limits, position_ranges)
     else:
-        params = {name: p.value for name, p in overrides.items()
-                  if name.startswith(KNOWN_SECTIONS)}
+        params = given_parameters(node, KNOWN_SECTIONS)
         if not params:
             raise ConfigError("no patient given: pass --params-file PATIENT.yaml or "
                               "-p patient_file:=PATIENT.yaml")
         patient = validate_patient(params, "patient parameters", motor_torque_limits,
                                    position_ranges)
-    values = patient.to_parameters()
-    for key, typ, _default, allowed, description in patient_schema(motor_torque_limits):
-        spec = ParamSpec(key, typ(values[key]), description,
-                         range=allowed if typ is float else None,
-                         choices=allowed if typ is str and allowed else None, read_only=True)
-        overrides.pop(key, None)  # validated above; the declared value is the validated one
-        node.declare_parameter(key, spec.default, spec.descriptor())
+    declare_fields(node, patient_schema(motor_torque_limits), patient.to_parameters())
     return patient
+
+
+#: The device's parameter names (a trailing "." for a tree), as `given_parameters` takes them.
+DEVICE_PARAMETERS = ("bus.", "motors.", "protocol", "joints", "calibration")
 
 
 def declare_device(node: Node) -> Device:
     """The device from `exoskeleton_file:=PATH`, `bus.*`/`motors.*` parameters, or the default.
 
-    `bus.*` parameters override the file's (so `-p bus.interface:=virtual` always works).
+    Given parameters override the file's (so `-p bus.interface:=virtual` always works). Every
+    device parameter is then declared read-only with its type, range and description from the
+    one schema the file validation uses (`exo_ros.device.device_schema`), holding the value in
+    use (after the homing record), so `ros2 param describe` shows a range for each.
     """
     path = node.declare_parameter(
         "exoskeleton_file", "", ParameterDescriptor(
             description="device YAML; default: the shipped config/exoskeleton.yaml",
             read_only=True)).value
     base = (load_device_file(path) if path else None)
-    params: dict[str, Any] = {}
-    for prefix in ("motors.", "protocol", "joints", "calibration"):
-        params.update(_declare_tree(node, prefix))
+    params = given_parameters(node, DEVICE_PARAMETERS)
     if base is None and not any(k.startswith("motors.") for k in params):
         base = load_device_file(config_path("exoskeleton.yaml"))
     merged = dict(base.to_parameters()) if base is not None else {}
     merged.update(params)
-    defaults = merged or {}
-    bus_specs = [
-        ParamSpec("bus.interface", str(defaults.get("bus.interface", "socketcan")),
-                  "python-can interface: socketcan, virtual, udp_multicast, ...", read_only=True),
-        ParamSpec("bus.channel", str(defaults.get("bus.channel", "can0")),
-                  "CAN channel: can0, vcan0, a virtual channel name or a multicast group",
-                  read_only=True),
-        ParamSpec("bus.bitrate", int(defaults.get("bus.bitrate", 1_000_000)),
-                  "bit rate (bit/s); ignored by virtual buses", (10_000, 8_000_000),
-                  read_only=True),
-    ]
-    for spec in bus_specs:
-        merged[spec.name] = node.declare_parameter(spec.name, spec.default,
-                                                   spec.descriptor()).value
-    source = path or ("device parameters" if params else str(config_path("exoskeleton.yaml")))
-    return _calibrated(node, validate_device(merged, source), path)
+    given = any(not k.startswith("bus.") for k in params)
+    source = path or ("device parameters" if given else str(config_path("exoskeleton.yaml")))
+    device = _calibrated(node, validate_device(merged, source), path)
+    values = {f.name: f.default for f in device_schema(device) if not f.required}
+    values.update(device.to_parameters())
+    declare_fields(node, device_schema(device), values)
+    return device
 
 
 def _calibrated(node: Node, device: Device, device_file: str) -> Device:

@@ -83,13 +83,14 @@ from exo_ros.nodes.common import (
     declare_patient,
     estop_params,
     frame_ranges,
+    given_parameters,
     publisher_names,
     refuse_sim_time,
     run_node,
     steady_timer,
 )
-from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
+from exo_ros.schema import ConfigError
 
 MASTER_TOPIC = "/master/joint_states"
 SLAVE_TOPIC = "/slave/joint_states"
@@ -384,8 +385,7 @@ class ControlPart:
 
     def _declared_rate(self) -> float:
         """rate_hz as given (its spec, declared with the others, validates the range)."""
-        overrides = self._parameter_overrides
-        value = overrides["rate_hz"].value if "rate_hz" in overrides else 500.0
+        value = given_parameters(self, ("rate_hz",)).get("rate_hz", 500.0)
         return float(value) if isinstance(value, (int, float)) and value > 0 else 500.0
 
     def _kd_reason(self, joint: int, kd: float) -> str:

@@ -36,7 +36,8 @@ from exo_ros.control.slave_cycle import SlaveCycle
 from exo_ros.nodes.can_driver import CanDriverNode, driver_config, driver_params
 from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
+from exo_ros.schema import ConfigError
 
 #: Parameters both nodes declare with the same meaning: declared once, used by both, with the
 #: intersection of the two ranges (and this description where the two differ).

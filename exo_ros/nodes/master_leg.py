@@ -44,7 +44,7 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
-from exo_ros.patient import ConfigError
+from exo_ros.schema import ConfigError
 
 SOURCES = ("trajectory", "can")
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"

@@ -44,7 +44,8 @@ from exo_ros.nodes.common import (
     steady_timer,
 )
 from exo_ros.nodes.exo_controller import take_joints
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
+from exo_ros.schema import ConfigError
 from exo_ros.sim.patient import (
     MAX_DELAY,
     MAX_PATIENT_TORQUE,

@@ -128,7 +128,7 @@ def limits_from_patient_text(text: str, source: str) -> dict[str, float] | None:
     """``joint_limits.<joint>.max_effort`` of a patient parameters YAML (N·m), None if absent."""
     import yaml
 
-    from exo_ros.patient import flatten
+    from exo_ros.schema import flatten
 
     try:
         document = yaml.safe_load(text)

@@ -29,6 +29,7 @@ from exo_ros.canbus.poll import drain
 from exo_ros.errors import ExoError
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.model.simulate import rk4
+from exo_ros.schema import Field
 from exo_ros.sim.patient import SimulatedPatient
 
 __all__ = [
@@ -90,14 +91,13 @@ def rest_pose(leg: JointSpaceLeg, passive_limits: Mapping[str, tuple[float, floa
     return knee, ankle
 
 
-def _number(name: str, value: float, *, lo: float = -math.inf, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if positive and not value > 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    if value < lo:
-        raise ValueError(f"{name} must be >= {lo:g}, got {value!r}")
-    return float(value)
+def _number(name: str, value: float, *, lo: float | None = None, positive: bool = False
+            ) -> float:
+    """`value` as a finite float, at least `lo` (above 0 when `positive`); else ConfigError
+    (a ValueError) naming `name`, the value and the allowed range.
+    """
+    bound = 0.0 if positive else lo
+    return float(Field(name, float, "", lo=bound, lo_open=positive).check(value))
 
 
 class StepScheduler:
