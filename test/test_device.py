@@ -95,6 +95,7 @@ def test_temperature_none_must_be_explicit(params):
     ("motors.ankle.position_max", 7.0, "x.yaml: motors.ankle.position_max: 7 outside"),
     ("motors.ankle.position_max", "high", "x.yaml: motors.ankle.position_max: expected a number"),
     ("motors.knee.positon_max", 1.0, "x.yaml: motors.knee.positon_max: unknown key"),
+    ("motors.kne.zero_offset", 0.3, "x.yaml: motors.kne.zero_offset: unknown key"),
     ("bus.bitrate", 123, "x.yaml: bus.bitrate: 123 outside the allowed range"),
     ("protocol", "canopen", "x.yaml: protocol: 'canopen' is not one of"),
 ])
