@@ -136,7 +136,9 @@ class Field:
             return ""
         left = "(" if self.lo_open or self.lo is None else "["
         right = ")" if self.hi_open or self.hi is None else "]"
-        return f"{left}{bounds[0]:g}, {bounds[1]:g}{right}"
+        lo, hi = (str(int(b)) if self.kind is int and math.isfinite(b) else f"{b:g}"
+                  for b in bounds)
+        return f"{left}{lo}, {hi}{right}"
 
     def problem(self, value: Any) -> str:
         """Why `value` is refused, naming the value and what is allowed; empty when accepted.

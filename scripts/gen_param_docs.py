@@ -14,13 +14,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from exo_ros.device import config_path, load_device_file  # noqa: E402
+from exo_ros.device import config_path, device_schema, load_device_file  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
 from exo_ros.nodes.exo_slave import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
+from exo_ros.patient import patient_schema  # noqa: E402
+from exo_ros.schema import Field  # noqa: E402
 
 HEADER = """# Node parameters
 
@@ -38,11 +40,22 @@ def table(title: str, specs: list) -> str:
     lines = [f"## {title}", "", "| parameter | default | allowed | run-time | description |",
              "|---|---|---|---|---|"]
     for s in specs:
-        allowed = (", ".join(s.choices) if s.choices else
-                   f"[{s.range[0]:g}, {s.range[1]:g}]" if s.range else "")
+        allowed = ", ".join(s.choices) if s.choices else s.field.allowed()
         default = f"{s.default:g}" if isinstance(s.default, float) else repr(s.default)
         when = "settable" if s.dynamic else "fixed"
         lines.append(f"| `{s.name}` | {default} | {allowed} | {when} | {s.description} |")
+    return "\n".join(lines) + "\n"
+
+
+def field_table(title: str, intro: str, fields: list[Field]) -> str:
+    """A file's fields (exo_ros.schema), as every node declares them (read-only)."""
+    lines = [f"## {title}", "", intro, "", "| parameter | default | allowed | description |",
+             "|---|---|---|---|"]
+    for f in fields:
+        default = ("required" if f.required else "—" if f.default is None else
+                   f"{f.default:g}" if isinstance(f.default, float) else repr(f.default))
+        allowed = ", ".join(f.choices) if f.choices else f.allowed()
+        lines.append(f"| `{f.name}` | {default} | {allowed} | {f.description} |")
     return "\n".join(lines) + "\n"
 
 
@@ -67,7 +80,16 @@ def render() -> str:
              slave_table(joints),
              table("master_leg", master_params(device)),
              table("every node: real-time hygiene (run_node; exo_ros/nodes/realtime.py)",
-                   realtime_params())]
+                   realtime_params()),
+             field_table("every node: the patient file (exo_ros/patient.py)",
+                         "Declared read-only with the validated values. The torque bounds "
+                         "are the device's motors' (here the shipped config/exoskeleton.yaml).",
+                         patient_schema(device.torque_limits())),
+             field_table("every node: the device file (exo_ros/device.py)",
+                         "Declared read-only with the values in use (after the homing record). "
+                         "The zero offset's and the torque limit's bounds are each motor's (here "
+                         "the shipped config/exoskeleton.yaml's); — = the model's and "
+                         "firmware's table.", device_schema(device))]
     return "\n".join(parts)
 
 

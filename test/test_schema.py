@@ -102,7 +102,7 @@ def test_an_int_field_takes_integral_floats_only() -> None:
     bitrate = Field("bus.bitrate", int, "", lo=10_000, hi=8_000_000)
     assert bitrate.check(1_000_000.0) == 1_000_000 and type(bitrate.check(1e6)) is int
     assert bitrate.problem(1e6 + 0.5) == "expected an integer, got 1000000.5"
-    assert bitrate.problem(123) == "123 outside the allowed range [10000, 8e+06]"
+    assert bitrate.problem(123) == "123 outside the allowed range [10000, 8000000]"
 
 
 def test_a_float_field_converts_an_int() -> None:
