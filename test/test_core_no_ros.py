@@ -17,8 +17,9 @@ from paths import ROOT
 #: Core packages and modules: each package is walked for all its submodules.
 CORE = ["exo_ros", "exo_ros.model", "exo_ros.control", "exo_ros.safety", "exo_ros.canbus",
         "exo_ros.sim", "exo_ros.master", "exo_ros.recording", "exo_ros.paper_report",
-        "exo_ros.device", "exo_ros.patient", "exo_ros.errors", "exo_ros.cli.exo_can",
-        "exo_ros.cli.exo_model", "exo_ros.cli.exo_record", "exo_ros.cli.exo_report"]
+        "exo_ros.device", "exo_ros.patient", "exo_ros.schema", "exo_ros.errors",
+        "exo_ros.cli.exo_can", "exo_ros.cli.exo_model", "exo_ros.cli.exo_record",
+        "exo_ros.cli.exo_report"]
 #: The ROS side: these may import rclpy.
 EXEMPT = {"exo_ros.recording.recorder"}
 #: Top-level names of ROS 2 packages (the client library, its C bindings' helpers, messages).
