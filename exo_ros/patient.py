@@ -46,7 +46,6 @@ from exo_ros.model.dynamics import LegModel
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.schema import (
-    ConfigError,
     Field,
     config_error,
     read_parameters_file,
@@ -233,10 +232,6 @@ def _joint_schema(joint: str, motor_limit: float) -> tuple[Field, ...]:
     )
 
 
-def _fail(source: str, key: str, message: str) -> ConfigError:
-    return config_error(source, key, message)
-
-
 KNOWN_SECTIONS = ("patient.", "added_mass.", "friction.", "joint_limits.", "segments.",
                   "model.")
 
@@ -263,14 +258,14 @@ def validate_patient(
         p = f"joint_limits.{joint}."
         lim = JointLimits(*(values[p + f] for f in JointLimits.__slots__))
         if lim.min_position >= lim.max_position:
-            raise _fail(
+            raise config_error(
                 source,
                 p + "min_position",
                 f"{lim.min_position:g} must be below max_position {lim.max_position:g}",
             )
         rom = lim.max_position - lim.min_position
         if rom <= MIN_RANGE_OF_MOTION:
-            raise _fail(
+            raise config_error(
                 source,
                 p + "max_position",
                 f"range of motion {math.degrees(rom):.1f}° (min_position {lim.min_position:g} .. "
@@ -278,7 +273,7 @@ def validate_patient(
                 f"{math.degrees(MIN_RANGE_OF_MOTION):.0f}° (soft limits 5° inside each end)",
             )
         if lim.max_effort <= 0.0:
-            raise _fail(source, p + "max_effort", "must be positive")
+            raise config_error(source, p + "max_effort", "must be positive")
         frame = (position_ranges or {}).get(joint)
         if frame is not None:
             for field, value, bound, inside in (
@@ -286,7 +281,7 @@ def validate_patient(
                 ("max_position", lim.max_position, "position_max", lim.max_position <= frame[1]),
             ):
                 if not inside:
-                    raise _fail(
+                    raise config_error(
                         source,
                         p + field,
                         f"{value:g} rad ({math.degrees(value):.1f}°) outside the device frame's "
@@ -300,7 +295,7 @@ def validate_patient(
                               table=values["patient.segment_table"], measured=segments)
     except ValueError as exc:  # a centre of mass outside its segment
         segment = "foot" if str(exc).startswith("foot") else "shank"
-        raise _fail(source, f"segments.{segment}.com_m", str(exc)) from None
+        raise config_error(source, f"segments.{segment}.com_m", str(exc)) from None
     return Patient(
         id=values["patient.id"],
         mass_kg=values["patient.mass_kg"],
@@ -327,7 +322,7 @@ def _measured_segments(source: str, values: Mapping[str, Any]) -> MeasuredSegmen
             value = values[f"segments.{key}"]
             lo, hi, what = SEGMENT_RANGES[key]
             if value != NOT_MEASURED and not lo <= value <= hi:
-                raise _fail(source, f"segments.{key}",
+                raise config_error(source, f"segments.{key}",
                             f"{value:g} outside the physical range [{lo:g}, {hi:g}] of the "
                             f"{what} (0 = not measured)")
             fields[field] = None if value == NOT_MEASURED else value
