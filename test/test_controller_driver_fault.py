@@ -18,11 +18,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from paths import PATIENTS
 from rosproc import NodeProcess, Probe, fresh_domain, fresh_group, needs_netns, wait_for
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from test_controller_inputs import joint_state
 from test_suite_session import Streamer, values
 
-from exo_ros.nodes.common import STATE_QOS
+from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
 from exo_ros.patient import load_patient_file
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
@@ -59,6 +60,8 @@ def chain(tmp_path):
         probe.subscribe(topic, JointState, STATE_QOS)
     probe.subscribe("/diagnostics", DiagnosticArray)
     master = probe.publisher("/master/joint_states", JointState)
+    # the e-stop released and latched: the driver starts without its 2 s wait for a state
+    probe.publisher("/estop", Bool, ESTOP_QOS).publish(Bool(data=False))
     stream = Streamer(master, lambda t: joint_state(probe, LIFTED))
     procs = [NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "rate_hz:=500.0"], domain,
                          tmp_path)]

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -51,11 +52,18 @@ def test_session_follows_records_and_reports(tmp_path):
 def test_ctrl_c_still_closes_the_bag_and_writes_the_report(tmp_path, presses):
     """One Ctrl-C, or three (the next two while the session stops and writes its report)."""
     proc = exo_sim("--duration", "60", "--out", str(tmp_path))
-    time.sleep(12)
+    watchdog = threading.Timer(90.0, proc.kill)  # a session that never follows: no hang
+    watchdog.start()
+    lines = []
+    while sum("/60 s] follow" in line for line in lines) < 3:  # 3 s into the session
+        lines.append(proc.stdout.readline())
+        assert lines[-1], "".join(lines)
+    watchdog.cancel()
     for _ in range(presses):
         proc.send_signal(signal.SIGINT)
         time.sleep(0.2)
     out, _ = proc.communicate(timeout=120)
+    out = "".join(lines) + out
     assert proc.returncode == 0, out
     assert "interrupted after" in out and "Traceback" not in out, out
     assert ("already stopping safely" in out) is (presses > 1), out
@@ -283,8 +291,6 @@ def test_a_mirror_gait_session_holds_then_mirrors_half_a_cycle_late(tmp_path):
 def test_hangup_stops_every_node_and_ctrl_z_is_refused(tmp_path):
     """A closed terminal ends the session like Ctrl-C (motors stopped, bag closed, report),
     with status 129; Ctrl-Z before it is refused and the session runs on."""
-    import threading
-
     proc = exo_sim("--duration", "60", "--out", str(tmp_path))
     watchdog = threading.Timer(90.0, proc.kill)  # a paused session would block the reads
     watchdog.start()

@@ -29,7 +29,7 @@ from exo_ros.paper_report import (
 )
 from exo_ros.paper_report.subjects import _feasibility_section
 
-DURATION = 10.0  # plotted span for the test run (the report's default is the paper's 20 s)
+DURATION = 5.0  # plotted span for the test run (the report's default is the paper's 20 s)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 EXPECTED_PNGS = (
     "fig05_position.png",

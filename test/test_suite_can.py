@@ -64,7 +64,12 @@ class Suite:
             self.probe.subscribe(topic, JointState)
         self.probe.subscribe("/diagnostics", DiagnosticArray)
         self.commands = self.probe.publisher("/slave/joint_commands", JointState)
+        # The lab's e-stop, released and latched (transient local): every driver this rig
+        # starts knows the e-stop state once it discovers the probe, instead of waiting its
+        # whole estop.startup_wait_s (2 s) for a publisher that never comes (test_estop
+        # tests that wait and its refusals).
         self.estop_pub = self.probe.publisher("/estop", Bool, ESTOP_QOS)
+        self.estop_pub.publish(Bool(data=False))
         self.plant = NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "publish_rate_hz:=200.0",
                                                              *plant_args], self.domain, tmp_path)
         wait_for(lambda: self.probe.last("/sim/joint_states"), 60,
