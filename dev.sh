@@ -15,6 +15,9 @@ ROOT=$PWD
 VENV=${EXO_VENV:-$ROOT/.venv}
 PY=${PYTHON:-python3}
 
+# The test layers that start node processes, rclpy nodes or the VM (pyproject markers).
+PROCESS_LAYERS="ros or netns or vcan"
+
 log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
 
 setup() {
@@ -79,8 +82,19 @@ case "${1:-}" in
     fi
     log "ruff"
     ruff check .
-    log "pytest (inside an isolated network namespace where possible)"
-    exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
+    if [ $# -gt 0 ]; then  # a selection of one's own: one pytest, as given
+      log "pytest $* (inside an isolated network namespace where possible)"
+      exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
+    fi
+    # The whole suite in two layers, both inside an isolated network namespace where
+    # possible. The unit layer (no node process, no VM: CPU-bound) runs on two workers; the
+    # process and VM layers run one test at a time, as their timing is part of what they test.
+    status=0
+    log "pytest: the unit layer, on two workers"
+    scripts/in-netns.sh python -m pytest -n 2 -m "not ($PROCESS_LAYERS)" --durations=15 || status=$?
+    log "pytest: the node-process and VM layers, one test at a time"
+    scripts/in-netns.sh python -m pytest -m "$PROCESS_LAYERS" --durations=25 || status=$?
+    exit "$status"
     ;;
   bench)
     shift

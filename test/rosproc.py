@@ -76,6 +76,31 @@ def _domain_range() -> tuple[int, int]:
     return bounds
 
 
+def worker_slice(text: str, worker: int, workers: int) -> str:
+    """Worker `worker`'s share (of `workers`) of the domain slice `text` ("" = 1-101), as
+    EXO_TEST_DOMAINS text: pytest-xdist's workers share one network namespace."""
+    lo, hi = (1, 101) if not text else (int(text.partition("-")[0]),
+                                        int(text.partition("-")[2] or text.partition("-")[0]))
+    width = (hi - lo + 1) // workers
+    if width < 2:
+        raise ValueError(f"EXO_TEST_DOMAINS={text!r}: too few domains for {workers} workers")
+    first = lo + worker * width
+    return f"{first}-{first + width - 1}"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist (./dev.sh test runs the unit layer on two workers) the workers share
+    one network namespace: each takes a slice of the domains of its own, and its in-process
+    rclpy nodes (default context) the first of them, so two nodes of one name never meet."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if worker:
+        share = worker_slice(os.environ.get("EXO_TEST_DOMAINS", ""),
+                             int(worker.removeprefix("gw")),
+                             int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
+        os.environ["EXO_TEST_DOMAINS"] = share
+        os.environ["ROS_DOMAIN_ID"] = share.partition("-")[0]
+
+
 def fresh_group() -> str:
     """A multicast group for python-can's udp_multicast, unique within this process."""
     return f"239.74.{(os.getpid() % 200) + 1}.{next(_groups)}"

@@ -237,7 +237,8 @@ def test_reruns_are_listed_in_the_terminal_summary(pytester: pytest.Pytester, re
         def test_x():
             rosproc.report_rerun("host stalled 612 ms")
         """)
-    result = pytester.runpytest_inprocess("-p", "rosproc", "-p", "no:cacheprovider")
+    result = pytester.runpytest_inprocess("-p", "rosproc", "-p", "no:cacheprovider",
+                                          "-p", "no:xdist")  # the suite's own workers: not here
     result.assert_outcomes(passed=1, warnings=1)
     result.stdout.fnmatch_lines(["*RerunWarning: test_fake.py::test_x runs again*",
                                  "*exo_ros: 1 reruns after host stalls*",
@@ -335,7 +336,21 @@ def test_a_refused_transition_is_false() -> None:
     assert len(change.sent) == 1
 
 
-def test_fresh_domains_stay_where_dds_ports_are_not_ephemeral() -> None:
+def test_fresh_domains_stay_where_dds_ports_are_not_ephemeral(monkeypatch) -> None:
+    monkeypatch.delenv("EXO_TEST_DOMAINS", raising=False)  # the whole range, not a run's slice
     domains = [rosproc.fresh_domain() for _ in range(250)]
     assert set(domains) <= set(range(1, 102)) - {0, 42}
     assert len(set(domains[:50])) == 50  # no repeat among one run's first tests
+
+
+@pytest.mark.parametrize(("given", "worker", "workers", "share"), [
+    ("", 0, 2, "1-50"), ("", 1, 2, "51-100"), ("1-40", 0, 2, "1-20"), ("1-40", 1, 2, "21-40"),
+    ("41-48", 3, 4, "47-48"),
+])
+def test_each_xdist_worker_gets_its_own_domains(given, worker, workers, share) -> None:
+    assert rosproc.worker_slice(given, worker, workers) == share
+
+
+def test_a_slice_too_small_for_the_workers_is_refused() -> None:
+    with pytest.raises(ValueError, match="too few domains for 3 workers"):
+        rosproc.worker_slice("7-11", 0, 3)
