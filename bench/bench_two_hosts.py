@@ -80,12 +80,13 @@ def run_slave(out: Path, rate: float) -> int:
 
         def _tick(self) -> None:
             super()._tick()
-            used = (self._master_stamped
-                    and self.master.age(time.monotonic()) <= self._master_timeout)
+            runtime = self.runtime
+            used = (runtime.master_stamped
+                    and runtime.master.age(time.monotonic()) <= runtime.master_timeout)
             now = time.time()
             self.rec["tick_t"].append(now)
-            self.rec["tick_age"].append(now - self.master.stamp if used else math.nan)
-            self.rec["tick_fallback"].append(float(self.core.fallback_active))
+            self.rec["tick_age"].append(now - runtime.master.stamp if used else math.nan)
+            self.rec["tick_fallback"].append(float(runtime.core.fallback_active))
 
         def _on_master(self, msg: Any) -> None:
             self.rec["arrival_t"].append(time.time())

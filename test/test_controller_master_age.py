@@ -34,7 +34,7 @@ def controller():
         Parameter("patient_file", value=str(PATIENT))])
     # The ticks and the diagnostics below are milliseconds apart; a host stall of a second
     # between them must not empty the window (its span is tested in test_control_window.py).
-    node.age_window_s = 60.0
+    node.runtime.age_window_s = 60.0
     published = []
     node.diag_pub = type("Capture", (), {"publish": staticmethod(published.append)})()
     node.published_diagnostics = published
@@ -109,12 +109,13 @@ def test_a_sample_the_master_watchdog_refuses_is_no_age_at_use(controller):
     using it, so it adds no age; a fresh arrival does again."""
     from exo_ros.nodes.exo_controller import take_joints
 
+    runtime = controller.runtime
     timeout = controller.params["master_timeout"]
-    take_joints(controller.master, master_message(time.time()), time.monotonic() - 2 * timeout)
-    controller._master_stamped = True
+    take_joints(runtime.master, master_message(time.time()), time.monotonic() - 2 * timeout)
+    runtime.master_stamped = True
     for _ in range(5):
         controller._tick()
-    assert controller.core.fallback_active
+    assert runtime.core.fallback_active
     values = control_values(controller)
     assert [values[k] for k in KEYS] == ["n/a"] * 3 and values["master_age_at_use_ticks"] == "0"
     controller._on_master(master_message(time.time()))

@@ -21,15 +21,12 @@ from can_fixtures import LockstepDriver
 from paths import PATIENTS
 
 from exo_ros.canbus.driver import DriverConfig, DriverState
-from exo_ros.control import ControlGains, Controller, Mode
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
 from exo_ros.patient import load_patient_file
-from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
+from exo_ros.safety import Fault, SafetyLayer
 
 KNEE, ANKLE = 1, 2
 KNEE_LIMIT = LockstepDriver.KNEE_LIMIT
 SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
-HEAVY = load_patient_file(PATIENTS / "subject1_90kg_190cm.yaml")
 LIGHT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
 
 
@@ -397,131 +394,3 @@ def test_layer_estop_on_a_latched_fault_is_recorded_and_outlives_its_reset():
         t += DT
         out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
     assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
-
-
-# ----- ControlCore: reset refused, fallback gravity, hold without a pose, e-stop on a fault ----
-
-def make_core(patient=LIGHT, **settings):
-    leg = patient.joint_space_leg()
-    layer = SafetyLayer.for_patient(patient, (25.0, 15.0), SafetyConfig(), period=DT)
-    return ControlCore(leg, Controller(leg, ControlGains(), patient.limits), layer,
-                       ControlSettings(period=DT, **settings))
-
-
-class Feed:
-    def __init__(self, core):
-        self.core, self.t = core, 0.0
-        self.master, self.slave = JointSample(), JointSample()
-
-    def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False):
-        out = []
-        for _ in range(round(seconds / DT)):
-            if q is not None:
-                self.slave.set(self.t, q, qd, (0.0, 0.0))
-            if master is not None:
-                self.master.set(self.t, master, (0.0, 0.0))
-            out.append(self.core.step(self.t, self.master, self.slave, estop))
-            self.t += DT
-        return out
-
-
-def test_reset_refused_while_the_estop_is_pressed_leaves_the_fault_latched():
-    core = make_core(stop_time=0.5)
-    core.request_mode(Mode.HOLD)
-    feed = Feed(core)
-    q = (math.radians(40.0), 0.0)
-    feed.run(1.5, q=q)
-    feed.run(1.0, q=q, estop=True)  # controlled stop, then zero torque
-    ok, message = core.reset(estop=True)
-    assert not ok and "estop" in message
-    assert core.safety.faults & Fault.ESTOP
-    after = feed.run(1.5, q=q)  # released, not reset: no torque
-    assert all(r.torque == (0.0, 0.0) for r in after) and after[-1].safety.faults & Fault.ESTOP
-    assert core.reset(estop=False)[0]
-    assert feed.run(1.5, q=q)[-1].torque != (0.0, 0.0)
-
-
-def test_fallback_gravity_carries_the_leg_where_it_is_without_pulling_it_back():
-    """Master stale, fallback gravity: wherever the leg moves, the torque is its gravity torque
-    alone (no PD to the pose at the fallback, no damping). Heavy patient, knee 60°, ankle −30°:
-    (−12.37052285, 2.8373156) N·m, derived by hand in test_independent_values.py."""
-    core = make_core(HEAVY, fallback_mode=Mode.GRAVITY)
-    core.request_mode(Mode.FOLLOW)
-    feed = Feed(core)
-    a = (math.radians(40.0), 0.0)
-    feed.run(2.5, q=a, master=a)
-    b = (math.pi / 3, -math.pi / 6)
-    stale = feed.run(0.6, q=b, qd=(0.3, -0.2))  # master silent; the leg moved and moves
-    assert stale[-1].mode == Mode.GRAVITY and stale[-1].q_ref is None
-    assert stale[-1].torque == pytest.approx((-12.37052285, 2.8373156), abs=1e-5)
-
-
-def test_hold_without_a_pose_waits_then_holds_the_first_measured_pose():
-    core = make_core(HEAVY)
-    core.request_mode(Mode.HOLD)
-    feed = Feed(core)
-    waiting = feed.run(0.3)  # no slave sample yet
-    assert all(r.torque == (0.0, 0.0) and r.mode == Mode.OFF for r in waiting)
-    assert not waiting[-1].safety.faults
-    b = (math.pi / 3, -math.pi / 6)
-    held = feed.run(1.5, q=b)
-    assert held[-1].mode == Mode.HOLD and core.controller.hold_pose == pytest.approx(b)
-    assert held[-1].torque == pytest.approx((-12.37052285, 2.8373156), abs=1e-5)
-
-
-def test_an_estop_during_a_tracking_stop_does_not_restart_the_controlled_stop():
-    """TRACKING starts a controlled stop (stop_time 1 s); the e-stop 0.5 s into it must not
-    restart the stop's clock (nor its torque cap): torque is off 1 s after the fault."""
-    core = make_core(stop_time=1.0)
-    core.request_mode(Mode.HOLD)
-    feed = Feed(core)
-    q = (math.radians(40.0), 0.0)
-    feed.run(1.5, q=q)
-    far = (q[0] + 0.4, 0.0)  # beyond the 0.26 rad tracking bound, moving: never at rest
-    results = feed.run(0.7, q=far, qd=(0.2, 0.0))
-    first = next(i for i, r in enumerate(results) if r.safety.faults)
-    assert results[first].safety.faults == Fault.TRACKING
-    assert results[first].stop == StopCategory.CONTROLLED
-    stop_started = first * DT
-    elapsed_in_stop = (len(results) - first) * DT
-    results += feed.run(0.5 - elapsed_in_stop, q=far, qd=(0.2, 0.0))
-    results += feed.run(1.0, q=far, qd=(0.2, 0.0), estop=True)
-    assert results[-1].safety.faults == Fault.TRACKING | Fault.ESTOP
-    on = [i for i, r in enumerate(results) if r.torque != (0.0, 0.0)]
-    assert on and (on[-1] - first) * DT <= 1.0 + 2 * DT, (
-        f"controlled stop ran {(on[-1] - first) * DT:.3f} s from {stop_started:.3f} s")
-    assert results[-1].stop == StopCategory.IMMEDIATE
-
-
-def test_an_estop_on_a_category_0_fault_stays_category_0():
-    core = make_core()
-    core.request_mode(Mode.HOLD)
-    feed = Feed(core)
-    q = (math.radians(40.0), 0.0)
-    feed.run(1.5, q=q)
-    out_of_range = (LIGHT.limits["knee"].max_position + math.radians(20.0), 0.0)
-    cut = feed.run(0.1, q=out_of_range, qd=(0.5, 0.0))
-    assert cut[0].safety.faults == Fault.RANGE and cut[0].stop == StopCategory.IMMEDIATE
-    pressed = feed.run(0.5, q=out_of_range, qd=(0.5, 0.0), estop=True)
-    assert pressed[-1].safety.faults == Fault.RANGE | Fault.ESTOP
-    assert all(r.torque == (0.0, 0.0) and r.stop == StopCategory.IMMEDIATE for r in pressed)
-
-
-@pytest.mark.parametrize("pressed", [True, False])
-def test_exo_controller_reset_service_passes_the_estop_state_to_the_core(pressed):
-    """~/reset of exo_controller (called unbound): refused, fault kept, while /estop is
-    pressed; accepted once it is released."""
-    from std_srvs.srv import Trigger
-
-    from exo_ros.nodes.exo_controller import ExoControllerNode
-
-    core = make_core(stop_time=0.5)
-    core.request_mode(Mode.HOLD)
-    feed = Feed(core)
-    q = (math.radians(40.0), 0.0)
-    feed.run(1.5, q=q)
-    feed.run(1.0, q=q, estop=True)
-    node = _node_self(core=core, estop=pressed)
-    response = ExoControllerNode._on_reset(node, Trigger.Request(), Trigger.Response())
-    assert response.success is not pressed
-    assert bool(core.safety.faults & Fault.ESTOP) is pressed

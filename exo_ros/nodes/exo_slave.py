@@ -132,15 +132,14 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         except ValueError as exc:
             raise ConfigError(f"node {self.get_name()}: parameter {exc}") from None
         self._control_build(self.device.torque_limits())
-        self._control_log_start()
 
     def _declare_patient(self) -> Patient:
         """Required here: the controller's model is the patient's."""
         return declare_patient(self, self.device.torque_limits(), frame_ranges(self.device))
 
     def _parameter_specs(self) -> list[ParamSpec]:
-        self._control_model()  # the kd check needs the inertia and the period
-        return slave_params(self.device.joints, self._kd_reason)
+        model = self._control_model()  # the kd check needs the inertia and the period
+        return slave_params(self.device.joints, model.kd_reason)
 
     def _driver_values(self) -> Mapping[str, Any]:
         return driver_values(self.params.values, self.device.joints)
@@ -149,7 +148,9 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         """can_driver's configure; then the loop around its driver."""
         result = super().on_configure(state)
         if self.driver is not None:
-            self.slave_cycle = SlaveCycle(self.driver, self.core, self.master, self.slave)
+            runtime = self.runtime
+            self.slave_cycle = SlaveCycle(self.driver, runtime.core, runtime.master,
+                                          runtime.slave)
         return result
 
     def _teardown(self) -> None:
@@ -164,15 +165,14 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         now = self._note_cycle()
         stamp = self.get_clock().now()
         before = self.driver.fault
-        self._control_before(now)
+        self.runtime.before_tick(now, time.time())
         # The edge, not the level: a press released before this cycle still latches it.
         result = cycle.step(now, self.estop_input.take_engaged(),
                             stamp=stamp.nanoseconds * 1e-9)
         driver = self.driver
-        self.driver_ok = result.driver_ok
-        self.driver_detail = "" if result.driver_ok else (
-            f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value)
-        self._control_after(now, result.tick)
+        self.runtime.set_driver(result.driver_ok, "" if result.driver_ok else (
+            f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value))
+        self.runtime.after_tick(now, result.tick)
         self._log_new_fault(before)
         msg_stamp = stamp.to_msg()
         self._publish_states(result.fresh, msg_stamp)
@@ -206,7 +206,6 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status.extend(self._control_statuses(time.monotonic()))
-        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         arr.status.extend(self._driver_statuses())
         self._diag_pub.publish(arr)
 

@@ -1,0 +1,119 @@
+"""The controller's diagnostics as typed records, with their names and keys defined once.
+
+`ControllerRuntime.statuses` returns `StatusRecord`s; the node turns each into a
+diagnostic_msgs/DiagnosticStatus in one small function, `recording.metrics` reads bags by these
+names and keys and `recording.synthetic` fakes them from here: no module spells a key itself,
+and nothing reads the human message (`ControlKey.MASTER_STALE` says what "master data stale"
+says, machine-readably).
+
+No ROS here: the levels are DiagnosticStatus's byte values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Final
+
+from exo_ros.model.joint_space import JOINT_NAMES
+
+__all__ = [
+    "CONTROL_STATUS",
+    "DRIVER_STATUS",
+    "ESTOP_STATUS",
+    "HARDWARE_ID",
+    "MODEL_STATUS",
+    "TORQUE_STATUS",
+    "ControlKey",
+    "Level",
+    "StatusRecord",
+    "assist_kp_key",
+    "flag",
+]
+
+HARDWARE_ID: Final = "exo_controller"
+#: The controller's statuses on /diagnostics.
+CONTROL_STATUS: Final = "exo_controller: control"
+TORQUE_STATUS: Final = "exo_controller: torque"
+MODEL_STATUS: Final = "exo_controller: model"
+ESTOP_STATUS: Final = "exo_controller: e-stop"
+#: The driver's status the controller follows (its values "state" and "fault").
+DRIVER_STATUS: Final = "can_driver: bus"
+
+
+class Level(IntEnum):
+    """A status's level (diagnostic_msgs/DiagnosticStatus OK / WARN / ERROR / STALE)."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+class ControlKey:
+    """The keys of the "exo_controller: control" status's values."""
+
+    MODE: Final = "mode"  # the mode in effect (off | gravity | follow | hold | assist | ...)
+    REQUESTED_MODE: Final = "requested_mode"
+    STOP: Final = "stop"  # none | immediate | controlled
+    APPLIED_KP: Final = "applied_kp"
+    APPLIED_KD: Final = "applied_kd"
+    PERIOD_ESTIMATE_MS: Final = "period_estimate_ms"
+    FAULTS: Final = "faults"
+    WARNINGS: Final = "warnings"  # SafetyWarning names, e.g. MASTER_TIMEOUT
+    RAMP: Final = "ramp"  # "1.00": full torque
+    ENGAGE: Final = "engage"  # "1.00": the reference is the master's; n/a outside tracking
+    RATE_HZ: Final = "rate_hz"
+    MAX_PERIOD_MS: Final = "max_period_ms"
+    MASTER_AGE_MS: Final = "master_age_ms"
+    SLAVE_AGE_MS: Final = "slave_age_ms"
+    ESTOP: Final = "estop"
+    #: "true" while the master's data is stale (the fallback is on for its age, not for a
+    #: refusal): the machine-readable form of the message "master data stale".
+    MASTER_STALE: Final = "master_stale"
+    MASTER_REFUSED: Final = "master_refused"
+    MASTER_REFUSED_BECAUSE: Final = "master_refused_because"
+    MASTER_PUBLISHERS: Final = "master_publishers"
+    SLAVE_REFUSED_STAMPS: Final = "slave_refused_stamps"
+    DRIVER: Final = "driver"
+    MASTER_AGE_AT_USE_P50_MS: Final = "master_age_at_use_p50_ms"
+    MASTER_AGE_AT_USE_P99_MS: Final = "master_age_at_use_p99_ms"
+    MASTER_AGE_AT_USE_MAX_MS: Final = "master_age_at_use_max_ms"
+    MASTER_AGE_AT_USE_TICKS: Final = "master_age_at_use_ticks"
+    GAIT_PERIOD_S: Final = "gait_period_s"
+    GAIT_AMPLITUDE_DEG: Final = "gait_amplitude_deg"
+    GAIT_REGULAR: Final = "gait_regular"
+    GAIT_IRREGULAR_BECAUSE: Final = "gait_irregular_because"
+    #: Prefix of `assist_kp.<joint>` (assist mode only): the stiffness applied now, N·m/rad.
+    ASSIST_KP_PREFIX: Final = "assist_kp."
+    #: The three master-age-at-use percentiles, p50 / p99 / max (ms).
+    MASTER_AGE_AT_USE: Final = (MASTER_AGE_AT_USE_P50_MS, MASTER_AGE_AT_USE_P99_MS,
+                                MASTER_AGE_AT_USE_MAX_MS)
+
+
+def assist_kp_key(joint: str) -> str:
+    """`assist_kp.<joint>`; ValueError for a joint the controller does not have."""
+    if joint not in JOINT_NAMES:
+        raise ValueError(f"assist_kp_key: no joint {joint!r} (knee | ankle)")
+    return ControlKey.ASSIST_KP_PREFIX + joint
+
+
+def flag(value: bool) -> str:
+    """A boolean value as the statuses write it ("true" / "false")."""
+    return "true" if value else "false"
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRecord:
+    """One status of the controller's diagnostics, ROS-free: `values` in publishing order."""
+
+    name: str
+    level: Level
+    message: str
+    values: tuple[tuple[str, str], ...] = ()
+    hardware_id: str = HARDWARE_ID
+
+    def value_map(self) -> Mapping[str, str]:
+        """The values by key (tests, readers)."""
+        return dict(self.values)
