@@ -10,10 +10,11 @@ documented bound; the torque never leaves the safety layer's limits.
 import math
 
 import pytest
+from core_harness import Feed, make_core
 from leg_sim import ClosedLoop, plant_with_passive_stops
 from paths import PATIENTS
 
-from exo_ros.control import ControlGains, Controller, Mode
+from exo_ros.control import ControlGains, Mode
 from exo_ros.control.assist import (
     MAX_ADAPT_STEP,
     AssistAdaptation,
@@ -21,9 +22,9 @@ from exo_ros.control.assist import (
     damping_for,
 )
 from exo_ros.control.law import MAX_KD, MAX_KP, MAX_SAMPLED_DAMPING, MAX_SAMPLED_STIFFNESS
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
+from exo_ros.control.tick import StopCategory
 from exo_ros.patient import load_patient_file
-from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
+from exo_ros.safety import Fault, SafetyConfig
 from exo_ros.sim.patient import PatientSettings, SimulatedPatient
 
 SUBJECT2 = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -191,35 +192,6 @@ def test_damping_keeps_the_follow_gains_damping_ratio():
 
 
 # ----- sequencing in ControlCore ----------------------------------------------------------------
-
-def make_core(rate=500.0, gains=None, assist=None, config=None, **settings):
-    leg = SUBJECT2.joint_space_leg()
-    period = 1.0 / rate
-    layer = SafetyLayer.for_patient(SUBJECT2, MOTORS, config or SafetyConfig(), period=period)
-    return ControlCore(leg, Controller(leg, gains or ControlGains(), SUBJECT2.limits), layer,
-                       ControlSettings(period=period, **settings), assist=assist)
-
-
-class Feed:
-    """Ticks a core at a fixed period with hand-made samples; records the applied kp."""
-
-    def __init__(self, core, period=0.002):
-        self.core, self.period, self.t = core, period, 0.0
-        self.master, self.slave = JointSample(), JointSample()
-        self.kp = []
-
-    def run(self, seconds, q, master, estop=False, slave_fresh=True, master_fresh=True):
-        results = []
-        for _ in range(round(seconds / self.period)):
-            if slave_fresh:
-                self.slave.set(self.t, q, (0.0, 0.0), (0.0, 0.0))
-            if master_fresh:
-                self.master.set(self.t, master, (0.0, 0.0))
-            results.append(self.core.step(self.t, self.master, self.slave, estop))
-            self.kp.append(self.core.controller.applied_kp)
-            self.t += self.period
-        return results
-
 
 POSE = (math.radians(45.0), 0.0)
 FAST = AssistSettings(forgetting_time=1.0)

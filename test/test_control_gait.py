@@ -9,13 +9,15 @@ mirror_gait (and not in follow), and an irregular master falls back to hold and 
 import math
 import random
 
+import core_harness
 import pytest
+from core_harness import make_core
 from hypothesis import given
 from hypothesis import strategies as st
 from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
 from paths import PATIENTS
 
-from exo_ros.control import ControlGains, Controller, Mode
+from exo_ros.control import Mode
 from exo_ros.control.gait import (
     HYSTERESIS_FRACTION,
     DelayLine,
@@ -23,12 +25,11 @@ from exo_ros.control.gait import (
     GaitPeriod,
     GaitSettings,
 )
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample
+from exo_ros.control.tick import ControlSettings
 from exo_ros.control.window import TimedRing
 from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
 from exo_ros.patient import load_patient_file
-from exo_ros.safety import SafetyConfig, SafetyLayer
 from exo_ros.sim.plant import rest_pose
 
 SUBJECT2 = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -283,15 +284,6 @@ def test_around_finds_the_samples_either_side_like_a_scan(steps, queries, capaci
 
 # ----- the control core: closed loops -------------------------------------------------------
 
-def make_core(mode, rate=500.0):
-    period = 1.0 / rate
-    layer = SafetyLayer.for_patient(SUBJECT2, MOTORS, SafetyConfig(), period=period)
-    core = ControlCore(LEG, Controller(LEG, ControlGains(), SUBJECT2.limits), layer,
-                       ControlSettings(period=period))
-    core.request_mode(mode)
-    return core
-
-
 def lag_of_the_fundamental(times, master, slave, period):
     """How far `slave` lags `master`, as a fraction of the cycle (0..1): the difference of the
     phases of their components at 1 / `period`, over whole cycles."""
@@ -313,7 +305,7 @@ def gait_like_loops():
     """The seated leg (knee ≈ 96°) under mirror_gait and follow with the gait_like master."""
     loops = {}
     for mode, seconds in ((Mode.MIRROR_GAIT, 27.0), (Mode.FOLLOW, 20.0)):
-        loop = ClosedLoop(make_core(mode), plant_with_passive_stops(SUBJECT2),
+        loop = ClosedLoop(make_core(mode=mode), plant_with_passive_stops(SUBJECT2),
                           rest_pose(LEG, PASSIVE_RANGE), period=DT, delay=2)
         loops[mode] = loop.run(seconds, gait_like_master)
     return loops
@@ -375,7 +367,7 @@ def test_an_irregular_master_falls_back_to_hold_and_mirroring_resumes_from_the_p
         q, v = knee(t)
         return (q, 0.0), (v, 0.0)
 
-    core = make_core(Mode.MIRROR_GAIT)
+    core = make_core(mode=Mode.MIRROR_GAIT)
     loop = ClosedLoop(core, plant_with_passive_stops(SUBJECT2), (45 * DEG, 0.0), period=DT,
                       delay=2)
     loop.run(end, master)
@@ -406,28 +398,17 @@ def test_an_irregular_master_falls_back_to_hold_and_mirroring_resumes_from_the_p
 
 # ----- the control core: sequencing ---------------------------------------------------------
 
-class Feed:
+class Feed(core_harness.Feed):
     """Ticks a core at 500 Hz with a master knee signal and the slave at a fixed pose."""
 
-    def __init__(self, core):
-        self.core = core
-        self.t = 0.0
-        self.master, self.slave = JointSample(), JointSample()
-
     def run(self, seconds, knee=None, q=(45 * DEG, 0.0)):
-        results = []
-        for _ in range(round(seconds / DT)):
-            self.slave.set(self.t, q, (0.0, 0.0), (0.0, 0.0))
-            if knee is not None:
-                self.master.set(self.t, (knee(self.t), 0.0), (0.0, 0.0))
-            results.append(self.core.step(self.t, self.master, self.slave))
-            self.t += DT
-        return results
+        master = None if knee is None else (lambda t: (knee(t), 0.0))
+        return super().run(seconds, q=q, master=master)
 
 
 def test_switching_to_mirror_gait_during_a_regular_gait_mirrors_at_once():
     """The estimate runs in every mode: a walking master is mirrored from the first tick."""
-    core = make_core(Mode.FOLLOW)
+    core = make_core(mode=Mode.FOLLOW)
     feed = Feed(core)
     feed.run(8.0, sine(2.0))
     core.request_mode(Mode.MIRROR_GAIT)
@@ -442,7 +423,7 @@ def test_a_stale_master_in_mirror_gait_falls_back_like_follow(silence, restarted
     """Stale master: the follow fallback (hold). A gap shorter than min_period / 2 (a host
     stall) is bridged and mirroring resumes as soon as the data is fresh, re-engaged from the
     pose; a longer one may have hidden an excursion: the estimate starts over."""
-    core = make_core(Mode.MIRROR_GAIT)
+    core = make_core(mode=Mode.MIRROR_GAIT)
     feed = Feed(core)
     assert feed.run(8.0, sine(2.0))[-1].mode == Mode.MIRROR_GAIT
     stale = feed.run(silence)  # the master stops sending
@@ -467,7 +448,7 @@ def test_a_stale_master_in_mirror_gait_falls_back_like_follow(silence, restarted
 def test_a_non_finite_master_in_mirror_gait_holds_without_a_fault():
     """A non-finite master is refused before the mirror sees it (in follow too: a fallback,
     not a NONFINITE drop); the mirror holds the pose, no fault."""
-    core = make_core(Mode.MIRROR_GAIT)
+    core = make_core(mode=Mode.MIRROR_GAIT)
     feed = Feed(core)
     feed.run(8.0, sine(2.0))
     bad = feed.run(0.2, lambda t: math.nan)

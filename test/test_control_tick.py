@@ -11,6 +11,7 @@ import itertools
 import math
 
 import pytest
+from core_harness import Feed, make_core
 from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
 from paths import PATIENTS
 
@@ -34,34 +35,6 @@ MOTORS = (25.0, 15.0)  # config/exoskeleton.yaml: AK70-10 knee, AK60-6 ankle
 SLOW_LOOP_GAINS = ControlGains(kp=(25.0, 3.0), kd=(2.5, 0.1))
 DEG = math.radians(1.0)
 REST = rest_pose(LEG, PASSIVE_RANGE)  # seated, relaxed: knee ≈ 96°, foot on its stop ≈ −43.5°
-
-
-def make_core(rate=500.0, gains=None, config=None, patient=SUBJECT2, **settings):
-    leg = patient.joint_space_leg()
-    period = 1.0 / rate
-    layer = SafetyLayer.for_patient(patient, MOTORS, config or SafetyConfig(), period=period)
-    return ControlCore(leg, Controller(leg, gains or ControlGains(), patient.limits), layer,
-                       ControlSettings(period=period, **settings))
-
-
-class Feed:
-    """Ticks a core at a fixed period with samples set by the test."""
-
-    def __init__(self, core, period=0.002):
-        self.core, self.period = core, period
-        self.t = 0.0
-        self.master, self.slave = JointSample(), JointSample()
-
-    def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False, slave_fresh=True):
-        results = []
-        for _ in range(round(seconds / self.period)):
-            if q is not None and slave_fresh:
-                self.slave.set(self.t, q, qd, (0.0, 0.0))
-            if master is not None:
-                self.master.set(self.t, master, (0.0, 0.0))
-            results.append(self.core.step(self.t, self.master, self.slave, estop))
-            self.t += self.period
-        return results
 
 
 # ----- settings ---------------------------------------------------------------------------------
