@@ -380,3 +380,26 @@ def test_the_estop_in_a_bag_is_the_or_of_its_sources_and_names_who_pressed(tmp_p
     events = [e for e in compute_metrics(session).events if e.level == "ESTOP"]
     assert [(round(e.time - (press - session.start_ns) * 1e-9, 6), e.message) for e in events] \
         == [(0.0, "e-stop engaged (pressed by oneshot)")]
+
+
+def test_the_master_link_reads_master_stale_and_the_message_only_in_old_bags():
+    """The control status's `master_stale` key decides, whatever the message says (a message
+    is for people); a bag recorded before the key existed is read by its message."""
+    from exo_ros.control.diagnostics import CONTROL_STATUS, ControlKey
+    from exo_ros.recording.metrics import master_link
+    from exo_ros.recording.session import StatusSample
+
+    def status(t, stale=None, message="mode follow"):
+        values = {ControlKey.MODE: "follow", ControlKey.WARNINGS: "none",
+                  **dict.fromkeys(ControlKey.MASTER_AGE_AT_USE, "5.00")}
+        if stale is not None:
+            values[ControlKey.MASTER_STALE] = stale
+        return StatusSample(round(t * 1e9), CONTROL_STATUS, OK, message, tuple(values.items()))
+
+    hidden = "driver inactive: zero torque; re-engages from the measured pose once it is back"
+    assert master_link([status(0.0, "false"), status(0.5, "true", message=hidden),
+                        status(1.0, "false")]).fallbacks == 1
+    assert master_link([status(0.0, "false"), status(0.5, "false", message="master data stale"),
+                        status(1.0, "false")]).fallbacks == 0
+    old = [status(0.0), status(0.5, message="master data stale: hold"), status(1.0)]
+    assert master_link(old).fallbacks == 1

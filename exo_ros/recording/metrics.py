@@ -53,7 +53,8 @@ Definitions (SI units, angles in rad; the report shows degrees):
   stamp: transport, the link and the wait for the tick), from the controller statuses' 1-s
   windows (`master_age_at_use_p50_ms` / `_p99_ms` / `_max_ms`): the median of their p50, the
   largest p99 and the largest max; and the fallbacks: entries into the master-stale fallback
-  (a status saying "master data stale" or warning MASTER_TIMEOUT) after the master had been
+  (a status with `master_stale` "true" or warning MASTER_TIMEOUT; in a bag recorded before
+  the key existed, one saying "master data stale") after the master had been
   fresh once (waiting for the master at the start is not one). With the master on another
   host the age needs the two clocks synchronised (NTP/PTP); the fallback does not (it times
   the arrivals on the controller's steady clock).
@@ -70,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from exo_ros.control.diagnostics import CONTROL_STATUS, ControlKey
 from exo_ros.recording.session import (
     COMMANDS,
     LEVEL_NAMES,
@@ -84,10 +86,11 @@ from exo_ros.recording.session import (
 
 SATURATION_MARGIN = 0.01
 MAX_GAP = 0.1  # s
-CONTROL_STATUS = "exo_controller: control"
-ASSIST_KEY = "assist_kp."
-MASTER_AGE_KEYS = ("master_age_at_use_p50_ms", "master_age_at_use_p99_ms",
-                   "master_age_at_use_max_ms")
+ASSIST_KEY = ControlKey.ASSIST_KP_PREFIX
+MASTER_AGE_KEYS = ControlKey.MASTER_AGE_AT_USE
+#: Old bags only: recorded before the control status had `master_stale`, they say it in the
+#: message alone.
+OLD_BAG_STALE_MESSAGE = "master data stale"
 #: Repetition segmentation: hysteresis as a fraction of the master knee's range, and the
 #: smallest range that is an exercise at all (rad).
 REPETITION_HYSTERESIS = 0.1
@@ -381,7 +384,7 @@ def detect_events(statuses: Iterable[StatusSample], estop: Iterable[tuple[int, b
 def _gait_period(values: Mapping[str, str]) -> float | None:
     """The gait period (s) a control status reports, None when it has none."""
     try:
-        period = float(values.get("gait_period_s", "n/a"))
+        period = float(values.get(ControlKey.GAIT_PERIOD_S, "n/a"))
     except ValueError:
         return None
     return period if math.isfinite(period) and period > 0 else None
@@ -389,11 +392,11 @@ def _gait_period(values: Mapping[str, str]) -> float | None:
 
 def _following(status: StatusSample) -> bool:
     values = dict(status.values)
-    mode = values.get("mode")
+    mode = values.get(ControlKey.MODE)
     tracking = mode in ("follow", "assist") or (
         mode == "mirror_gait" and _gait_period(values) is not None)
-    return (status.level == 0 and tracking
-            and values.get("ramp") == "1.00" and values.get("engage", "1.00") == "1.00")
+    return (status.level == 0 and tracking and values.get(ControlKey.RAMP) == "1.00"
+            and values.get(ControlKey.ENGAGE, "1.00") == "1.00")
 
 
 def reference_delay(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.ndarray:
@@ -407,8 +410,9 @@ def reference_delay(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.nd
     if not control:
         return out
     times = np.array([c[0] for c in control], dtype=np.int64)
-    delays = np.array([round(0.5e9 * (_gait_period(v) or 0.0)) if v.get("mode") == "mirror_gait"
-                       else 0 for _, v in control], dtype=np.int64)
+    delays = np.array([round(0.5e9 * (_gait_period(v) or 0.0))
+                       if v.get(ControlKey.MODE) == "mirror_gait" else 0 for _, v in control],
+                      dtype=np.int64)
     latest = np.searchsorted(times, t_ns, side="right") - 1
     out[latest >= 0] = delays[latest[latest >= 0]]
     return out
@@ -609,6 +613,18 @@ def _number(text: str | None) -> float:
         return math.nan
 
 
+def _master_stale(message: str, values: Mapping[str, str]) -> bool:
+    """A control status says the master's data is stale: its `master_stale` key, or its
+    warning MASTER_TIMEOUT.
+    """
+    if "MASTER_TIMEOUT" in values.get(ControlKey.WARNINGS, ""):
+        return True
+    if ControlKey.MASTER_STALE in values:
+        return values[ControlKey.MASTER_STALE] == "true"
+    # Old bags only (recorded before the key existed): the message is all they have.
+    return message.startswith(OLD_BAG_STALE_MESSAGE)
+
+
 def master_link(statuses: Iterable[StatusSample]) -> MasterLink | None:
     """The master link figures of the controller statuses, None when none has a master age."""
     ages: list[tuple[float, float, float]] = []
@@ -616,8 +632,7 @@ def master_link(statuses: Iterable[StatusSample]) -> MasterLink | None:
     for st in sorted((s for s in statuses if s.name == CONTROL_STATUS), key=lambda s: s.log_ns):
         values = dict(st.values)
         age = tuple(_number(values.get(k)) for k in MASTER_AGE_KEYS)
-        stale = (st.message.startswith("master data stale")
-                 or "MASTER_TIMEOUT" in values.get("warnings", ""))
+        stale = _master_stale(st.message, values)
         if stale and fresh_once and not stale_before:
             fallbacks += 1
         stale_before = stale

@@ -13,6 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from exo_ros.control.diagnostics import (
+    CONTROL_STATUS,
+    DRIVER_STATUS,
+    ControlKey,
+    Level,
+    assist_kp_key,
+    flag,
+)
 from exo_ros.recording.metadata import TopicInfo, qos_dict
 from exo_ros.recording.schemas import SESSION_TOPICS, definition, typestore
 
@@ -151,11 +159,13 @@ def exercise_session(start_ns: int, *, duration: float = 12.0, rate: float = 200
                             joint_state(ns, names, effort=tau_p[i] - truth_bias)))
     fault_ticks = set(range(2, 2 + 2 * faults, 2))  # ERROR at these status ticks, OK between
     for tick in range(1, int(duration / 0.5)):
-        values = {"mode": "assist" if assist_kp else "follow", "ramp": "1.00", "engage": "1.00"}
-        values.update({f"assist_kp.{j}": f"{kp:.3f}" for j, kp in (assist_kp or {}).items()})
+        mode = "assist" if assist_kp else "follow"
+        values = {ControlKey.MODE: mode, ControlKey.RAMP: "1.00", ControlKey.ENGAGE: "1.00",
+                  ControlKey.MASTER_STALE: flag(False)}
+        values.update({assist_kp_key(j): f"{kp:.3f}" for j, kp in (assist_kp or {}).items()})
         bus = (2, "FAULT NO_REPLY") if tick in fault_ticks else (0, "enabled")
         stamp = start_ns + round(tick * 0.5e9)
         entries.append(("/diagnostics", stamp, diagnostic_array(stamp, [
-            ("exo_controller: control", 0, f"mode {values['mode']}", values),
-            ("can_driver: bus", bus[0], bus[1], {})])))
+            (CONTROL_STATUS, int(Level.OK), f"mode {mode}", values),
+            (DRIVER_STATUS, bus[0], bus[1], {})])))
     return entries
