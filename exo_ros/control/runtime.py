@@ -88,9 +88,12 @@ def assist_settings_from(values: Mapping[str, Any]) -> AssistSettings:
             raise ValueError(f"{name} {value!r} must be a number")
         return float(value)
 
+    def per_joint(bound: str) -> tuple[float, float]:
+        knee, ankle = (number(f"assist.{bound}.{j}") for j in JOINT_NAMES)
+        return knee, ankle
+
     return AssistSettings(
-        kp_min=tuple(number(f"assist.kp_min.{j}") for j in JOINT_NAMES),
-        kp_max=tuple(number(f"assist.kp_max.{j}") for j in JOINT_NAMES),
+        kp_min=per_joint("kp_min"), kp_max=per_joint("kp_max"),
         forgetting_time=number("assist.forgetting_time"),
         error_gain=number("assist.error_gain"),
         error_deadband=number("assist.error_deadband"))
@@ -283,10 +286,13 @@ class ControllerRuntime:
         self.master_age_at_use = TimedRing(int(2 * config.rate_hz * self.age_window_s) + 16)
         self.master_stamped = False  # the last master sample carried a header stamp
         self.master_timeout = config.safety.master_timeout
-        ranges = tuple((patient.limits[j].min_position, patient.limits[j].max_position)
-                       for j in JOINT_NAMES)
+        knee, ankle = (patient.limits[j] for j in JOINT_NAMES)
+        check = config.master_check
         self.master_input = MasterInput(self.master, MasterBounds(
-            ranges=ranges, **config.master_check),  # type: ignore[arg-type]
+            ranges=((knee.min_position, knee.max_position),
+                    (ankle.min_position, ankle.max_position)),
+            max_velocity=check["max_velocity"], max_acceleration=check["max_acceleration"],
+            range_margin=check["range_margin"], stamp_tolerance=check["stamp_tolerance"]),
             hold_off=self.master_timeout)
         self._master_sources = ""  # the publishers when there is more than one, else ""
         self._inputs_checked = -math.inf  # when the topics' publishers were last counted
@@ -317,7 +323,7 @@ class ControllerRuntime:
 
     def fault_names(self) -> str:
         """Latched faults as text (for tests and the session runner)."""
-        return self.safety.faults.name if self.safety.faults else "none"
+        return str(self.safety.faults.name) if self.safety.faults else "none"
 
     def start_line(self) -> str:
         """The start-up log line: patient, mode, rate, torque limits."""
@@ -560,8 +566,8 @@ class ControllerRuntime:
             k.APPLIED_KP: ", ".join(f"{v:.3g}" for v in self.controller.applied_kp),
             k.APPLIED_KD: ", ".join(f"{v:.3g}" for v in self.controller.applied_kd),
             k.PERIOD_ESTIMATE_MS: f"{core.period_estimate * 1e3:.2f}",
-            k.FAULTS: out.faults.name if out and out.faults else "none",
-            k.WARNINGS: out.warnings.name if out and out.warnings else "none",
+            k.FAULTS: str(out.faults.name) if out and out.faults else "none",
+            k.WARNINGS: str(out.warnings.name) if out and out.warnings else "none",
             k.RAMP: f"{out.ramp:.2f}" if out else "0",
             k.ENGAGE: f"{core.engage.progress(now):.2f}" if self.mode in TRACKING_MODES
             else "n/a",
