@@ -396,22 +396,23 @@ def _print_progress(t: float, duration: float, controller: Any, remote: bool = F
     `remote` adds the master sample's age at use (median over the last second).
     """
     deg = math.degrees
-    ref, meas = controller.master.position, controller.slave.position
-    out = controller.last_output
+    runtime = controller.runtime  # exo_ros.control.runtime.ControllerRuntime
+    ref, meas = runtime.master.position, runtime.slave.position
+    out = runtime.last_output
     torque = out.torque if out is not None else (math.nan, math.nan)
     assist = ""
-    if controller.mode.name == "ASSIST":
-        kp = controller.controller.applied_kp
+    if runtime.mode.name == "ASSIST":
+        kp = runtime.controller.applied_kp
         assist = f"  assist kp {kp[0]:.1f} {kp[1]:.1f} N·m/rad"
-    print(f"[{t:5.1f}/{duration:g} s] {controller.mode.name.lower():7s} knee ref "
+    print(f"[{t:5.1f}/{duration:g} s] {runtime.mode.name.lower():7s} knee ref "
           f"{deg(ref[0]):6.1f}° meas {deg(meas[0]):6.1f}° err {deg(ref[0] - meas[0]):+5.1f}°  "
           f"ankle ref {deg(ref[1]):5.1f}° meas {deg(meas[1]):5.1f}°  τ {torque[0]:+6.2f} "
-          f"{torque[1]:+5.2f} N·m{assist}  faults {controller.fault_names()}"
-          f"{_master_age_text(controller) if remote else ''}", flush=True)
+          f"{torque[1]:+5.2f} N·m{assist}  faults {runtime.fault_names()}"
+          f"{_master_age_text(runtime) if remote else ''}", flush=True)
 
 
-def _master_age_text(controller: Any) -> str:
-    stats = controller.master_age_at_use.stats(time.monotonic(), controller.age_window_s)
+def _master_age_text(runtime: Any) -> str:
+    stats = runtime.master_age_at_use.stats(time.monotonic(), runtime.age_window_s)
     return "  master age n/a" if stats is None else f"  master age {stats.p50 * 1e3:.1f} ms"
 
 
