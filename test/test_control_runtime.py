@@ -383,3 +383,18 @@ def test_an_estop_on_a_category_0_fault_stays_category_0():
     pressed = feed.run(0.5, q=out_of_range, qd=(0.5, 0.0), estop=True)
     assert pressed[-1].safety.faults == Fault.RANGE | Fault.ESTOP
     assert all(r.torque == (0.0, 0.0) and r.stop == StopCategory.IMMEDIATE for r in pressed)
+
+
+@pytest.mark.parametrize("level", list(Level))
+def test_the_node_turns_a_record_into_a_diagnostic_status(level):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from exo_ros.control.diagnostics import StatusRecord
+    from exo_ros.nodes.exo_controller import diagnostic_status
+
+    status = diagnostic_status(StatusRecord(CONTROL_STATUS, level, "mode follow",
+                                            ((ControlKey.MODE, "follow"), ("x", "1"))))
+    assert isinstance(status, DiagnosticStatus)
+    assert status.level == bytes([level.value]) and status.message == "mode follow"
+    assert (status.name, status.hardware_id) == (CONTROL_STATUS, "exo_controller")
+    assert [(kv.key, kv.value) for kv in status.values] == [("mode", "follow"), ("x", "1")]
