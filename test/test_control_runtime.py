@@ -34,8 +34,9 @@ from exo_ros.control.runtime import (
     ControllerRuntime,
 )
 from exo_ros.control.tick import StopCategory
-from exo_ros.patient import ConfigError, load_patient_file
+from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault
+from exo_ros.schema import ConfigError
 
 HEAVY = load_patient_file(PATIENTS / "subject1_90kg_190cm.yaml")
 DT = 0.002

@@ -48,8 +48,9 @@ from exo_ros.control.participation import DEFAULT_FILTER_TAU, ParticipationEstim
 from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory, TickResult
 from exo_ros.control.window import TickTimes, TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyOutput, SafetyWarning
+from exo_ros.schema import ConfigError
 
 __all__ = [
     "ASSIST_PARAMS",

@@ -60,6 +60,7 @@ from exo_ros.nodes.common import (
     declare_device,
     declare_patient,
     frame_ranges,
+    given_parameters,
     publisher_names,
     refuse_sim_time,
     run_node,
@@ -115,8 +116,7 @@ class ControlPart:
 
     def _control_model(self) -> ControlModel:
         """The patient's leg model at the declared `rate_hz` (for the rate-aware kd check)."""
-        overrides = self._parameter_overrides
-        value = overrides["rate_hz"].value if "rate_hz" in overrides else 500.0
+        value = given_parameters(self, ("rate_hz",)).get("rate_hz", 500.0)
         rate = float(value) if isinstance(value, (int, float)) and value > 0 else 500.0
         self.control_model = ControlModel.for_patient(self.patient, rate)
         return self.control_model
