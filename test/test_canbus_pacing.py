@@ -3,20 +3,15 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 import random
 import types
 
-import can
 import pytest
-from can_fixtures import EmulatedMotors, FakeClock, knee_ankle_maps
 
-from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
 from exo_ros.canbus.pacing import WritePacer
 
 P = 0.002  # cycle period, s
-_channels = itertools.count()
 
 
 def simulate(arrivals, seconds, period=P):
@@ -93,48 +88,6 @@ def test_a_slower_publisher_is_written_as_it_arrives():
 def test_invalid_settings_are_refused(kwargs):
     with pytest.raises(ValueError):
         WritePacer(**kwargs)
-
-
-def test_can_driver_writes_an_arriving_command_before_its_next_cycle():
-    """The node's subscription callback (called unbound on a stand-in): the command's frame
-    is on the bus at once; a second one within the budget waits for the cycle."""
-    from rclpy.clock import Clock
-    from sensor_msgs.msg import JointState
-
-    from exo_ros.nodes.can_driver import CanDriverNode
-
-    maps = knee_ankle_maps(1, 2)
-    channel = f"pacing-{next(_channels)}"
-    motors = EmulatedMotors(channel, {m.can_id: m.spec for m in maps.values()})
-    clock = FakeClock()
-    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
-                         config=DriverConfig(ramp_time=0.05), clock=clock)
-    try:
-        driver.enable()
-        clock.advance(0.1)  # past the ramp
-        assert driver.state is DriverState.ENABLED
-        # a long period: the second command below is "early" however slow this host is
-        node = types.SimpleNamespace(driver=driver, _pacer=WritePacer(10.0),
-                                     _source_checked=math.inf, get_clock=Clock)
-        node._on_command = lambda msg: CanDriverNode._on_command(node, msg)
-
-        def command(knee):
-            msg = JointState()
-            msg.header.stamp = Clock().now().to_msg()
-            msg.name, msg.effort = ["knee", "ankle"], [knee, 0.0]
-            CanDriverNode._on_command_arrival(node, msg)
-
-        sent, frames = driver.status["knee"].sent, len(motors.frames_to(1))
-        command(3.0)
-        assert driver.status["knee"].sent == sent + 1  # written in the callback, no cycle
-        assert driver.status["knee"].commanded_torque == pytest.approx(3.0)
-        motors.wait_handled(sum(st.sent for st in driver.status.values()))
-        assert len(motors.frames_to(1)) == frames + 1
-        command(4.0)  # within half a period of the last write: left to the cycle
-        assert driver.status["knee"].sent == sent + 1 and node._pacer.pending
-    finally:
-        driver.close()
-        motors.close()
 
 
 def test_replies_go_out_together_a_late_one_is_waited_for_once():

@@ -3,9 +3,9 @@
 Driver tests run `MotorDriver` against the emulated motors on a python-can `virtual` bus with a
 fake clock, lock-step (the same scheme as test_driver_safety.py), and decode the frames the
 motors received. Frames that need no reply (set zero) are captured with a second `virtual` bus
-on the same channel. Node refusals that have no core function (`CanDriverNode._on_command`,
-`on_activate`, `_on_reset`, `_on_zero`) are called unbound on a stand-in `self`: no rclpy
-init, no process, no spin.
+on the same channel. The driver node's refusals are unit tests of its supervisor
+(test_canbus_supervisor.py); exo_controller's ~/reset is called unbound on a stand-in `self`:
+no rclpy init, no process, no spin.
 
 Driver faults are compared by name (``fault.name == "ESTOP"``): the driver's enum is being
 renamed.
@@ -53,117 +53,12 @@ def zero_torque(cmd):
     return cmd.kp == 0.0 and cmd.kd == 0.0 and abs(cmd.t_ff) < 0.02
 
 
-# ----- e-stop: commands refused while latched; enable refused by the node --------------------
-
-def test_driver_after_an_estop_sends_no_torque_whatever_is_commanded(rig):
-    """Core level, "refuse" = while the ESTOP is latched no command reaches a motor (motor mode
-    off, nothing but zero-torque frames) until the driver is explicitly re-enabled. Enabling
-    itself is not guarded in MotorDriver: that refusal is CanDriverNode.on_activate (below)."""
-    rig.driver.gains["knee"] = (0.0, 0.0)
-    rig.enable()
-    rig.run(0.3, knee=8.0, ankle=2.0)
-    rig.driver.estop()
-    while rig.driver.state is DriverState.STOPPING:
-        rig.step(0.01, knee=8.0, ankle=2.0)
-    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name == "ESTOP"
-    since = rig.mark()
-    rig.run(0.2, knee=8.0, ankle=2.0)
-    for can_id in (KNEE, ANKLE):
-        assert all(zero_torque(c) for c in rig.motors.commands_to(can_id, since))
-        assert not rig.motors.emulators[can_id].motor_mode
-    assert rig.driver.state is DriverState.FAULT and rig.driver.fault.name == "ESTOP"
-
-
 def _node_self(**attrs):
     logger = types.SimpleNamespace(error=lambda *_: None, warning=lambda *_: None,
                                    info=lambda *_: None)
     estop = types.SimpleNamespace(describe=lambda: "pressed by test")
     return types.SimpleNamespace(get_logger=lambda: logger, estop_input=estop,
                                  _publish_diag=lambda: None, **attrs)
-
-
-class RecordingDriver:
-    """Stands in for MotorDriver where only the calls matter."""
-
-    def __init__(self, state=DriverState.CONNECTED, fault=None):
-        from exo_ros.canbus.driver import DriverCounters
-
-        self.state = state
-        self.fault = fault
-        self.counters = DriverCounters()
-        self.calls: list[tuple] = []
-
-    def enable(self):
-        self.calls.append(("enable",))
-
-    def reset(self):
-        self.calls.append(("reset",))
-
-    def set_command(self, joint, effort, position=None, velocity=None, *, age=None):
-        self.calls.append(("set_command", joint, effort, position, velocity, age))
-        return True
-
-
-def test_can_driver_on_activate_is_refused_while_the_estop_is_engaged():
-    from lifecycle_msgs.msg import State
-    from rclpy.lifecycle import TransitionCallbackReturn
-
-    from exo_ros.nodes.can_driver import CanDriverNode
-
-    driver = RecordingDriver()
-    node = _node_self(estop_engaged=True, driver=driver)
-    assert CanDriverNode.on_activate(node, State()) == TransitionCallbackReturn.FAILURE
-    assert driver.calls == []  # motor mode never entered
-
-
-def test_can_driver_reset_after_an_estop_is_refused_even_when_released():
-    """The driver's fault is ESTOP, /estop released: ~/reset refuses (re-activation only)."""
-    from std_srvs.srv import Trigger
-
-    from exo_ros.nodes.can_driver import CanDriverNode
-
-    estop_fault = types.SimpleNamespace(name="ESTOP")
-    driver = RecordingDriver(DriverState.FAULT, estop_fault)
-    node = _node_self(estop_engaged=False, driver=driver, autostart_refused="",
-                      lifecycle_state=lambda: "active")
-    response = CanDriverNode._on_reset(node, Trigger.Request(), Trigger.Response())
-    assert not response.success and "re-activate" in response.message
-    assert driver.calls == []
-
-
-# ----- commands with mismatched array lengths (node level: there is no core function) ---------
-
-def _command(names, effort, position=(), velocity=()):
-    from rclpy.clock import Clock
-    from sensor_msgs.msg import JointState
-
-    msg = JointState()
-    msg.header.stamp = Clock().now().to_msg()
-    msg.name, msg.effort = list(names), list(effort)
-    msg.position, msg.velocity = list(position), list(velocity)
-    return msg
-
-
-@pytest.mark.parametrize("fields", [
-    dict(effort=[1.0]),  # 2 names, 1 effort
-    dict(effort=[1.0, 2.0, 3.0]),
-    dict(effort=[1.0, 2.0], position=[0.5]),
-    dict(effort=[1.0, 2.0], velocity=[0.1, 0.2, 0.3]),
-])
-def test_a_command_with_mismatched_array_lengths_is_rejected_whole(fields):
-    from rclpy.clock import Clock
-
-    from exo_ros.nodes.can_driver import CanDriverNode
-
-    driver = RecordingDriver(DriverState.ENABLED)
-    node = _node_self(driver=driver, _source_checked=math.inf, get_clock=Clock)
-    CanDriverNode._on_command(node, _command(("knee", "ankle"), **fields))
-    assert driver.calls == [] and driver.counters.rejected_commands == 1
-    # the same message with matching lengths is passed on joint by joint
-    CanDriverNode._on_command(node, _command(("knee", "ankle"), (1.0, 2.0), (0.5, 0.6)))
-    assert [c[:4] for c in driver.calls] == [("set_command", "knee", 1.0, 0.5),
-                                             ("set_command", "ankle", 2.0, 0.6)]
-    assert driver.counters.rejected_commands == 1
 
 
 # ----- set zero: the frame actually goes out -----------------------------------------------
@@ -183,26 +78,6 @@ def test_zero_refused_while_enabled_sends_no_set_zero_frame(rig):
     with pytest.raises(Exception, match="refusing to set zero"):
         rig.driver.zero()
     assert SET_ZERO not in [bytes(m.data) for m in rig.sniffed()]
-
-
-@pytest.mark.parametrize(("state", "sent"), [("inactive", True), ("active", False),
-                                              ("unconfigured", False)])
-def test_can_driver_zero_service_sends_the_frame_only_when_inactive(rig, state, sent,
-                                                                    tmp_path):
-    from std_srvs.srv import Trigger
-
-    from exo_ros.nodes.can_driver import CanDriverNode
-
-    record = tmp_path / "lab.calibration.yaml"
-    device = types.SimpleNamespace(motors=rig.maps, protocol="ak_mit")
-    node = _node_self(driver=rig.driver, lifecycle_state=lambda: state, device=device,
-                      pose_file=None, _zeroed_at=None, _zero_record_target=lambda: record)
-    rig.sniffed()
-    response = CanDriverNode._on_zero(node, Trigger.Request(), Trigger.Response())
-    ids = [m.arbitration_id for m in rig.sniffed() if bytes(m.data) == SET_ZERO]
-    assert response.success is sent
-    assert ids == ([KNEE, ANKLE] if sent else [])
-    assert record.exists() is sent  # a zero set is a zero recorded
 
 
 # ----- DriverConfig: every field's bounds -----------------------------------------------------

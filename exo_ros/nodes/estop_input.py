@@ -17,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from std_msgs.msg import Bool
 
+from exo_ros.canbus.supervisor import DiagRecord, estop_record
 from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, steady_timer
 from exo_ros.safety.estop import (
     ANONYMOUS,
@@ -160,25 +161,17 @@ class EstopInput:
             self._on_change(True)
 
     def status(self, name: str) -> DiagnosticStatus:
-        """ERROR while engaged, WARN before the first message with the deadman on, else OK
-        (no e-stop publisher in a simulated session is not news). The values list every
-        source with its state and age, and the refused message counts.
-        """
-        core = self.core
-        level = (DiagnosticStatus.ERROR if core.engaged else
-                 DiagnosticStatus.WARN if not core.heartbeat_heard and core.heartbeat_timeout > 0
-                 else DiagnosticStatus.OK)
-        status = DiagnosticStatus(level=level, name=name, message=self.describe(),
-                                  hardware_id=f"{ESTOP_TOPIC}, {ESTOP_SOURCES_TOPIC}")
-        now = time.monotonic()
-        values = {"engaged": str(core.engaged),
-                  "heartbeat_timeout_s": f"{core.heartbeat_timeout:g}",
-                  "heartbeat_source": core.heartbeat_source or "(any identified)",
-                  "heartbeat_lost": str(core.heartbeat_lost),
-                  **core.rows(now)}
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        return status
+        """The e-stop's status (`exo_ros.canbus.supervisor.estop_record`)."""
+        return diagnostic_status(estop_record(self.core, name, time.monotonic()))
 
 
-__all__ = ["ANONYMOUS", "ESTOP_SOURCES_TOPIC", "ESTOP_TOPIC", "EstopInput", "source_message",
-           "sources_array"]
+def diagnostic_status(record: DiagRecord) -> DiagnosticStatus:
+    """A typed record as diagnostic_msgs/DiagnosticStatus (the one place records meet ROS)."""
+    status = DiagnosticStatus(level=bytes([record.level]), name=record.name,
+                              message=record.message, hardware_id=record.hardware_id)
+    status.values = [KeyValue(key=k, value=v) for k, v in record.values]
+    return status
+
+
+__all__ = ["ANONYMOUS", "ESTOP_SOURCES_TOPIC", "ESTOP_TOPIC", "EstopInput", "diagnostic_status",
+           "source_message", "sources_array"]

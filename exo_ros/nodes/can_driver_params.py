@@ -1,0 +1,72 @@
+"""can_driver's parameter table (`exo_ros.nodes.can_driver`; exo_slave declares a union with
+exo_controller's): name, default, description and range of each, the documentation of
+`docs/parameters.md`.
+"""
+
+from __future__ import annotations
+
+from exo_ros.canbus.driver import DEFAULT_STOP_DAMPING, MIN_RAMP_TIME, TEMPERATURE_LOST_DERATE_MAX
+from exo_ros.nodes.common import ParamSpec, estop_params
+
+
+def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
+    """The driver's parameter table (documentation is the description)."""
+    specs = [
+        ParamSpec("autostart", True, "configure and activate on start-up", read_only=True),
+        ParamSpec("homing.check", True, "with exoskeleton_file: record the pose at every clean "
+                  "stop and refuse a configure or activate that reads a whole number of motor "
+                  "revolutions away from it (lost zero); false for a simulated plant, whose "
+                  "start pose is not the last session's", read_only=True),
+        ParamSpec("autostart_retry_s", 1.0, "with autostart: retry a failed configure every this "
+                  "many s (motors not powered yet); 0 = give up", (0.0, 60.0), read_only=True),
+        ParamSpec("estop.startup_wait_s", 2.0, "with autostart: s to wait for the /estop state "
+                  "before starting (pressed, or silent with the deadman on: no start); ends "
+                  "with the first message; DDS discovery takes 1-2 s on a loaded host",
+                  (0.0, 30.0), read_only=True),
+        ParamSpec("rate_hz", 500.0, "bus cycle rate: one command and one reply per motor",
+                  (10.0, 1900.0), read_only=True),
+        ParamSpec("command_timeout", 0.05, "s without a fresh command → zero torque (WARN)",
+                  (0.005, 1.0), read_only=True),
+        ParamSpec("reply_timeout", 0.02, "s without a motor reply → ERROR, all motors off",
+                  (0.002, 1.0), read_only=True),
+        ParamSpec("startup_timeout", 0.5, "s to wait for each motor at configure/activate",
+                  (0.05, 2.0), read_only=True),
+        ParamSpec("ramp_time", 0.5, "s to ramp torque in after every activation and every "
+                  "command gap; 0 is refused (it would step the torque on)",
+                  (MIN_RAMP_TIME, 5.0), read_only=True),
+        ParamSpec("temperature_soft_c", 60.0, "°C where torque derating starts",
+                  (20.0, 120.0), read_only=True),
+        ParamSpec("temperature_hard_c", 80.0, "°C where the driver faults",
+                  (25.0, 130.0), read_only=True),
+        ParamSpec("temperature_lost_derate", 0.5, "torque fraction left to a motor that "
+                  "reported its temperature and then replies without it (6-byte replies: no "
+                  "temperature, no error code): WARN, latched until re-activation; 0 = zero "
+                  "torque", (0.0, TEMPERATURE_LOST_DERATE_MAX), read_only=True),
+        ParamSpec("diagnostics_rate_hz", 2.0, "rate of /diagnostics", (0.1, 50.0),
+                  read_only=True),
+        ParamSpec("temperature_startup_min_c", 5.0, "°C: a motor colder than this at configure "
+                  "is refused (room-temperature plausibility: a firmware offset?)",
+                  (-20.0, 30.0), read_only=True),
+        ParamSpec("temperature_startup_max_c", 50.0, "°C: a motor warmer than this at configure "
+                  "is refused (a +40 °C firmware offset, or a motor still hot)",
+                  (25.0, 80.0), read_only=True),
+        ParamSpec("stop_time", 3.0, "s: longest e-stop controlled stop (motor-side damping) "
+                  "before zero torque and exit motor mode", (0.1, 5.0), read_only=True),
+        ParamSpec("stop_support_time", 2.0, "s: during the e-stop's stop, the patient model's "
+                  "gravity support fades from full to zero over this long (the motors' kd field "
+                  "alone lets a knee fall too fast); 0 = pure damping; below stop_time",
+                  (0.0, 4.9), read_only=True),
+        *estop_params(),
+    ]
+    for joint in joints:
+        specs += [
+            ParamSpec(f"gains.{joint}.kp", 0.0, f"{joint} motor-side stiffness, N·m/rad, used "
+                      "only with a commanded position", (0.0, 200.0), read_only=True),
+            ParamSpec(f"gains.{joint}.kd", 0.0, f"{joint} motor-side damping, N·m·s/rad, used "
+                      "only with a commanded position/velocity", (0.0, 5.0), read_only=True),
+            ParamSpec(f"stop_damping.{joint}", DEFAULT_STOP_DAMPING.get(joint, 1.0),
+                      f"{joint} motor-side damping during the e-stop's controlled stop, "
+                      "N·m·s/rad (clipped to what the motor's kd field can carry)",
+                      (0.0, 20.0), read_only=True),
+        ]
+    return specs

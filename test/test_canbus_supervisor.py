@@ -1,0 +1,809 @@
+"""`DriverSupervisor`: the can_driver's refusals, command checks, autostart, e-stop, reset, zero
+and diagnostic records, without ROS (no rclpy init, no process, no spin).
+
+Stand-ins: `Estop` (the e-stop input's state), `Lines` (the log), `Lifecycle` (the node's
+transitions, which call the supervisor as the node's callbacks do), `RecordingDriver` (only the
+calls matter); where frames matter, the lock-step rig (`can_fixtures.LockstepDriver`) or the
+emulated motors on a virtual bus.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+import types
+
+import can
+import pytest
+from can_fixtures import EmulatedMotors, FakeClock, LockstepDriver, knee_ankle_maps
+from paths import PATIENTS, ROOT
+
+from exo_ros.canbus.driver import (
+    DriverConfig,
+    DriverCounters,
+    DriverFault,
+    DriverState,
+    MotorDriver,
+)
+from exo_ros.canbus.errors import CanbusError
+from exo_ros.canbus.homing import write_shutdown_pose
+from exo_ros.canbus.pacing import WritePacer
+from exo_ros.canbus.supervisor import (
+    COMMAND_TOPIC,
+    SOURCE_CHECK_PERIOD,
+    BusKey,
+    DiagRecord,
+    DriverSupervisor,
+    EstopKey,
+    Level,
+    MotorKey,
+    Outcome,
+    SupervisorConfig,
+    command_age,
+    estop_record,
+    zero_record_target,
+)
+from exo_ros.device import config_path, load_device_file, validate_device
+from exo_ros.patient import load_patient_file
+from exo_ros.safety.estop import EstopSources, SourceMessage
+
+KNEE, ANKLE = 1, 2
+SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
+PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+JOINTS = ("knee", "ankle")
+_channels = itertools.count()
+
+
+def defaults(**overrides) -> dict:
+    """can_driver's declared defaults (its parameter table), with `overrides`."""
+    from exo_ros.nodes.can_driver import driver_params
+
+    values = {s.name: s.default for s in driver_params(JOINTS)}
+    unknown = set(overrides) - set(values)
+    assert not unknown, unknown
+    return {**values, **overrides}
+
+
+class Estop:
+    """The e-stop input as the supervisor reads it."""
+
+    def __init__(self, engaged=False, state_known=True, heartbeat_timeout=0.0):
+        self.engaged, self.state_known = engaged, state_known
+        self.heartbeat_timeout = heartbeat_timeout
+
+    def describe(self) -> str:
+        return "pressed by test" if self.engaged else "released"
+
+
+class Lines:
+    """The log: (level, line) in order."""
+
+    def __init__(self):
+        self.lines: list[tuple[str, str]] = []
+
+    def info(self, message):
+        self.lines.append(("info", message))
+
+    def warning(self, message):
+        self.lines.append(("warning", message))
+
+    def error(self, message):
+        self.lines.append(("error", message))
+
+    def having(self, text: str) -> list[tuple[str, str]]:
+        return [line for line in self.lines if text in line[1]]
+
+
+class Lifecycle:
+    """The node's lifecycle: a transition calls the supervisor as the node's callback does."""
+
+    def __init__(self, state="unconfigured", configure=None, activate=None):
+        self.state = state
+        self.calls: list[str] = []
+        self._configure, self._activate = configure, activate
+
+    def lifecycle_state(self) -> str:
+        return self.state
+
+    def trigger_configure(self):
+        self.calls.append("configure")
+        if self._configure is None or self._configure():
+            self.state = "inactive"
+
+    def trigger_activate(self):
+        self.calls.append("activate")
+        if self._activate is None or self._activate():
+            self.state = "active"
+
+
+class RecordingDriver:
+    """Stands in for MotorDriver where only the calls matter."""
+
+    def __init__(self, state=DriverState.CONNECTED, fault=None, fail=None):
+        self.state, self.fault, self.fault_detail = state, fault, ""
+        self.counters = DriverCounters()
+        self.calls: list[tuple] = []
+        self._fail = fail or set()
+
+    def _call(self, *call):
+        self.calls.append(call)
+        if call[0] in self._fail:
+            raise CanbusError(f"{call[0]} failed by test")
+
+    def enable(self):
+        self._call("enable")
+
+    def disable(self):
+        self._call("disable")
+
+    def reset(self):
+        self._call("reset")
+
+    def estop(self):
+        self._call("estop")
+
+    def zero(self):
+        self._call("zero")
+        return ["knee", "ankle"]
+
+    def set_command(self, joint, effort, position=None, velocity=None, *, age=None):
+        self.calls.append(("set_command", joint, effort, position, velocity, age))
+        return True
+
+
+def wait_until(condition, timeout: float = 5.0) -> None:
+    """The emulated motors answer on a thread of their own."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.001)
+
+
+def device_on(channel: str = "unused"):
+    """The shipped device on a python-can virtual channel."""
+    device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
+    return validate_device({**device.to_parameters(), "bus.interface": "virtual",
+                            "bus.channel": channel}, "test")
+
+
+def supervisor(driver=None, *, estop=None, values=None, device=None, patient=PATIENT,
+               clock=None, **config):
+    """A supervisor with `driver` in place of a configured one (None: unconfigured); the
+    defaults but autostart (`defaults()` for the start-up wait).
+    """
+    log = Lines()
+    sup = DriverSupervisor(SupervisorConfig(JOINTS, values or defaults(autostart=False),
+                                            **config),
+                           device or device_on(), patient, estop or Estop(), log,
+                           clock=clock or FakeClock())
+    sup.driver = driver
+    return sup, log
+
+
+# ----- lifecycle refusals ---------------------------------------------------------------------
+
+def test_configure_is_refused_while_the_estop_is_engaged():
+    sup, log = supervisor(estop=Estop(engaged=True))
+    assert sup.configure() is False and sup.driver is None
+    assert log.lines == [("error", "configure refused: e-stop pressed by test")]
+
+
+def test_configure_fails_on_an_inconsistent_pair_before_opening_the_bus():
+    sup, log = supervisor(values=defaults(stop_time=1.0, stop_support_time=2.0))
+    assert sup.configure() is False and sup.driver is None
+    [(level, line)] = log.lines
+    assert level == "error" and line.startswith("configure failed: ") and (
+        "stop_support_time" in line)
+
+
+def test_configure_fails_when_the_bus_does_not_open():
+    device = validate_device({**device_on().to_parameters(), "bus.interface": "no_such_bus"},
+                             "test")
+    sup, log = supervisor(device=device)
+    assert sup.configure() is False and sup.driver is None
+    assert log.lines[0][0] == "error" and log.lines[0][1].startswith("configure failed: ")
+
+
+@pytest.fixture
+def motors():
+    channel = f"supervisor-{next(_channels)}"
+    device = device_on(channel)
+    emulated = EmulatedMotors(channel, {m.can_id: m.spec for m in device.motors.values()})
+    emulated.positions.update({KNEE: 0.5, ANKLE: -0.1})
+    yield device, emulated
+    emulated.close()
+
+
+def test_configure_checks_the_motors_and_activate_enables_them(motors):
+    device, emulated = motors
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    try:
+        assert sup.configure() is True
+        assert sup.driver is not None and sup.pacer is not None
+        assert log.having("bring-up checks passed") and log.having(
+            "configured: virtual:" + device.bus.channel)
+        assert sup.activate() is True
+        assert sup.driver.state is DriverState.ENABLED
+        assert log.lines[-1] == ("info", "active: motor mode on, torque ramping in")
+        wait_until(lambda: all(e.motor_mode for e in emulated.emulators.values()))
+        sup.deactivate()
+        assert sup.driver.state is DriverState.CONNECTED
+        wait_until(lambda: not any(e.motor_mode for e in emulated.emulators.values()))
+    finally:
+        sup.teardown()
+    assert sup.driver is None and sup.pacer is None
+
+
+def test_configure_refuses_a_motor_a_whole_revolution_from_the_last_clean_stop(motors, tmp_path):
+    device, _emulated = motors
+    pose = tmp_path / "pose.yaml"
+    rev = 2 * math.pi / device.motors["knee"].spec.gear_ratio
+    write_shutdown_pose(pose, {"knee": 0.5 - rev, "ankle": -0.1})
+    sup, log = supervisor(device=device, pose_file=pose, clock=time.monotonic)
+    assert sup.configure() is False and sup.driver is None
+    assert log.lines[-1][0] == "error" and str(pose) in log.lines[-1][1]
+
+
+def test_activate_is_refused_while_the_estop_is_engaged():
+    driver = RecordingDriver()
+    sup, log = supervisor(driver, estop=Estop(engaged=True))
+    assert sup.activate() is False
+    assert driver.calls == []  # motor mode never entered
+    assert log.lines == [("error", "activate refused: e-stop pressed by test")]
+
+
+def test_activate_is_refused_after_a_zero_until_restarted(tmp_path):
+    driver = RecordingDriver()
+    sup, log = supervisor(driver)
+    sup.zeroed_at = tmp_path / "lab.calibration.yaml"
+    assert sup.activate() is False and driver.calls == []
+    assert "restart the node" in log.lines[-1][1] and str(sup.zeroed_at) in log.lines[-1][1]
+
+
+def test_a_failed_enable_exits_motor_mode_again():
+    driver = RecordingDriver(fail={"enable"})
+    sup, log = supervisor(driver)
+    assert sup.activate() is False
+    assert driver.calls == [("enable",), ("disable",)]
+    assert log.lines == [("error", "activate failed: enable failed by test")]
+
+
+def test_activate_clears_a_refused_autostart():
+    sup, _log = supervisor(RecordingDriver())
+    sup.autostart_refused = "e-stop pressed by test"
+    assert sup.activate() is True and sup.autostart_refused == ""
+
+
+# ----- commands -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fields", [
+    dict(effort=[1.0]),  # 2 names, 1 effort
+    dict(effort=[1.0, 2.0, 3.0]),
+    dict(effort=[1.0, 2.0], position=[0.5]),
+    dict(effort=[1.0, 2.0], velocity=[0.1, 0.2, 0.3]),
+])
+def test_a_command_with_mismatched_array_lengths_is_rejected_whole(fields):
+    driver = RecordingDriver(DriverState.ENABLED)
+    sup, _log = supervisor(driver)
+    fields = {"position": [], "velocity": [], **fields}
+    assert sup.command(JOINTS, age=0.0, **fields) is False
+    assert driver.calls == [] and driver.counters.rejected_commands == 1
+    # the same message with matching lengths is passed on joint by joint, with its age
+    assert sup.command(JOINTS, [1.0, 2.0], [0.5, 0.6], [], age=0.01) is True
+    assert driver.calls == [("set_command", "knee", 1.0, 0.5, None, 0.01),
+                            ("set_command", "ankle", 2.0, 0.6, None, 0.01)]
+    assert driver.counters.rejected_commands == 1
+
+
+def test_no_command_is_taken_while_unconfigured():
+    sup, _log = supervisor(None)
+    assert sup.command(JOINTS, [1.0, 2.0], [], [], age=0.0) is False
+
+
+def test_command_age_from_the_stamp():
+    assert command_age(0, 5_000_000_000) == math.inf  # a hand-made message: no stamp
+    assert command_age(4_990_000_000, 5_000_000_000) == pytest.approx(0.01)
+    assert command_age(5_020_000_000, 5_000_000_000) == pytest.approx(0.02)  # in the future
+
+
+@pytest.fixture
+def rig():
+    r = LockstepDriver(sniff=True)
+    yield r
+    r.close()
+
+
+def test_stale_nonfinite_and_unknown_commands_reach_no_motor(rig):
+    """The driver's own checks behind the supervisor's: a replayed stamp (older than
+    command_timeout), no stamp, NaN/inf and an unknown name are counted and not taken."""
+    sup, _log = supervisor(rig.driver)
+    rig.enable()
+    c = rig.driver.counters
+    assert not sup.command(JOINTS, [1.0, 1.0], [], [], age=0.051)
+    assert not sup.command(JOINTS, [1.0, 1.0], [], [], age=command_age(0, 1))
+    assert c.stale_commands == 4
+    assert not sup.command(JOINTS, [math.nan, math.inf], [], [], age=0.0)
+    assert c.nonfinite_commands == 2
+    assert not sup.command(["hip"], [1.0], [], [], age=0.0)
+    assert c.unknown_joints == 1 and c.rejected_commands == 7
+    assert sup.command(JOINTS, [1.0, 1.0], [], [], age=0.05)  # exactly command_timeout
+
+
+def test_an_arriving_command_is_written_before_the_next_cycle():
+    """Within the frame budget (`WritePacer`) at once; a second one within the period waits
+    for the cycle, which writes it."""
+    maps = knee_ankle_maps(1, 2)
+    channel = f"supervisor-pacing-{next(_channels)}"
+    motors = EmulatedMotors(channel, {m.can_id: m.spec for m in maps.values()})
+    clock = FakeClock()
+    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
+                         config=DriverConfig(ramp_time=0.05), clock=clock)
+    try:
+        driver.enable()
+        clock.advance(0.1)  # past the ramp
+        sup, _log = supervisor(driver, clock=clock)
+        sup.pacer = WritePacer(0.01)  # fake time: the second command is "early"
+        sent = driver.status["knee"].sent
+        assert sup.command(JOINTS, [3.0, 0.0], [], [], age=0.0)
+        sup.write_on_arrival()
+        assert driver.status["knee"].sent == sent + 1  # written at arrival, no cycle
+        assert driver.status["knee"].commanded_torque == pytest.approx(3.0)
+        assert sup.command(JOINTS, [4.0, 0.0], [], [], age=0.0)
+        sup.write_on_arrival()
+        assert driver.status["knee"].sent == sent + 1 and sup.pacer.pending
+        clock.advance(0.01)
+        sup.write_cycle(clock.t)
+        assert driver.status["knee"].sent == sent + 2
+        assert driver.status["knee"].commanded_torque == pytest.approx(4.0)
+    finally:
+        driver.close()
+        motors.close()
+
+
+def test_the_cycle_writes_outside_enabled_whatever_the_pacer_says():
+    driver = types.SimpleNamespace(state=DriverState.FAULT, writes=0)
+    driver.write = lambda: setattr(driver, "writes", driver.writes + 1)
+    sup, _log = supervisor(driver)
+    sup.pacer = WritePacer(10.0)
+    sup.write_cycle(0.0)
+    sup.write_on_arrival()  # never at arrival outside ENABLED
+    assert driver.writes == 1
+
+
+def test_the_source_check_runs_at_most_every_period():
+    clock = FakeClock()
+    sup, _log = supervisor(RecordingDriver(DriverState.ENABLED), clock=clock)
+    assert sup.source_check_due() and not sup.source_check_due()
+    clock.advance(SOURCE_CHECK_PERIOD / 2)
+    assert not sup.source_check_due()
+    clock.advance(SOURCE_CHECK_PERIOD / 2)
+    assert sup.source_check_due()
+
+
+def test_a_second_command_publisher_latches_command_source(rig):
+    sup, log = supervisor(rig.driver)
+    assert not sup.source_check_wanted  # not enabled: no rule
+    assert not sup.refuse_command_sources(["a", "b"])
+    rig.enable()
+    assert sup.source_check_wanted
+    assert not sup.refuse_command_sources(["/exo_controller"])
+    assert log.lines == []
+    assert sup.refuse_command_sources(["/exo_controller", "/ros2bag"])
+    assert rig.driver.fault is DriverFault.COMMAND_SOURCE
+    detail = f"2 publishers on {COMMAND_TOPIC}: /exo_controller, /ros2bag"
+    assert rig.driver.fault_detail == detail
+    assert log.lines == [("error", f"FAULT COMMAND_SOURCE: {detail}; all motors at zero torque")]
+    assert not sup.source_check_wanted  # latched: not again
+
+
+# ----- e-stop ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("state", "stops"), [(DriverState.ENABLED, True),
+                                              (DriverState.FAULT, True),
+                                              (DriverState.CONNECTED, False)])
+def test_a_press_stops_an_enabled_or_faulted_driver(state, stops):
+    driver = RecordingDriver(state)
+    sup, log = supervisor(driver, estop=Estop(engaged=True))
+    sup.on_estop(True)
+    assert driver.calls == ([("estop",)] if stops else [])
+    assert log.lines == [("error", "E-STOP (pressed by test): controlled stop, then zero torque "
+                                   "and motor mode off (latched until re-activation)")]
+
+
+def test_a_release_does_nothing():
+    driver = RecordingDriver(DriverState.ENABLED)
+    sup, log = supervisor(driver)
+    sup.on_estop(False)
+    assert driver.calls == [] and log.lines == []
+
+
+def test_driver_after_an_estop_sends_no_torque_whatever_is_commanded(rig):
+    """While the ESTOP is latched no command reaches a motor (motor mode off, nothing but
+    zero-torque frames); enabling again is refused while it is engaged (`activate`)."""
+    sup, _log = supervisor(rig.driver, estop=Estop(engaged=True))
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=2.0)
+    sup.on_estop(True)
+    while rig.driver.state is DriverState.STOPPING:
+        rig.step(0.01, knee=8.0, ankle=2.0)
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+    since = rig.mark()
+    rig.run(0.2, knee=8.0, ankle=2.0)
+    for can_id in (KNEE, ANKLE):
+        commands = rig.motors.commands_to(can_id, since)
+        assert all(c.kp == c.kd == 0.0 and abs(c.t_ff) < 0.02 for c in commands)
+        assert not rig.motors.emulators[can_id].motor_mode
+    assert sup.activate() is False and rig.driver.state is DriverState.FAULT
+
+
+# ----- reset ----------------------------------------------------------------------------------
+
+def test_reset_after_an_estop_is_refused_even_when_released():
+    """The driver's fault is ESTOP, /estop released: ~/reset refuses (re-activation only)."""
+    driver = RecordingDriver(DriverState.FAULT, DriverFault.ESTOP)
+    sup, _log = supervisor(driver)
+    outcome = sup.reset(Lifecycle("active"))
+    assert not outcome.ok and "re-activate" in outcome.message
+    assert driver.calls == []
+
+
+def test_reset_is_refused_while_the_estop_is_engaged():
+    driver = RecordingDriver(DriverState.FAULT, DriverFault.REPLY_TIMEOUT)
+    sup, _log = supervisor(driver, estop=Estop(engaged=True))
+    outcome = sup.reset(Lifecycle("active"))
+    assert outcome == Outcome(False, "e-stop (pressed by test): release it (every source: "
+                                     "exo_estop --release [--source NAME | --all]) and "
+                                     "re-activate the node")
+    assert driver.calls == []
+
+
+@pytest.mark.parametrize("driver", [None, RecordingDriver(DriverState.ENABLED)])
+def test_reset_without_a_fault_has_nothing_to_reset(driver):
+    sup, _log = supervisor(driver)
+    assert sup.reset(Lifecycle("active")) == Outcome(False, "nothing to reset")
+
+
+def test_reset_clears_a_latched_fault():
+    driver = RecordingDriver(DriverState.FAULT, DriverFault.REPLY_TIMEOUT)
+    sup, log = supervisor(driver)
+    assert sup.reset(Lifecycle("active")) == Outcome(True, "fault cleared, torque ramping in")
+    assert driver.calls == [("reset",)]
+    assert log.lines == [("warning", "fault cleared, torque ramping in")]
+
+
+def test_a_failed_reset_answers_why():
+    driver = RecordingDriver(DriverState.FAULT, DriverFault.REPLY_TIMEOUT, fail={"reset"})
+    sup, _log = supervisor(driver)
+    assert sup.reset(Lifecycle("active")) == Outcome(False, "reset failed by test")
+
+
+def test_reset_after_a_refused_autostart_is_the_operators_start():
+    estop = Estop(engaged=True)
+    sup, log = supervisor(None, estop=estop)
+    sup.autostart_refused = "e-stop pressed by test"
+    lifecycle = Lifecycle()
+    assert sup.reset(lifecycle) == Outcome(False, "e-stop pressed by test: release it first")
+    assert lifecycle.calls == []
+    estop.engaged = False
+    assert sup.reset(lifecycle) == Outcome(True, "started: motor mode on, torque ramping in")
+    assert lifecycle.calls == ["configure", "activate"] and sup.autostart_refused == ""
+    assert ("warning", "~/reset: starting (autostart was refused by the e-stop)") in log.lines
+
+
+@pytest.mark.parametrize(("retry", "message"), [(1.0, "start failed (see the log); retrying"),
+                                                (0.0, "start failed (see the log)")])
+def test_reset_after_a_refused_autostart_that_fails_to_start(retry, message):
+    sup, _log = supervisor(None, values=defaults(autostart_retry_s=retry))
+    sup.autostart_refused = "e-stop pressed by test"
+    assert sup.reset(Lifecycle(configure=lambda: False)) == Outcome(False, message)
+    assert sup.retrying is (retry > 0)
+
+
+# ----- autostart ------------------------------------------------------------------------------
+
+def test_autostart_configures_and_activates():
+    sup, _log = supervisor(None)
+    lifecycle = Lifecycle()
+    sup.autostart(lifecycle)
+    assert lifecycle.calls == ["configure", "activate"] and lifecycle.state == "active"
+    assert not sup.retrying and not sup.autostart_refused
+
+
+def test_autostart_is_refused_for_good_while_the_estop_is_engaged():
+    estop = Estop(engaged=True)
+    sup, log = supervisor(None, estop=estop)
+    lifecycle = Lifecycle()
+    sup.autostart(lifecycle)
+    assert lifecycle.calls == [] and sup.autostart_refused == "e-stop pressed by test"
+    assert log.lines == [("error", "autostart refused: e-stop pressed by test; motors left out "
+                                   "of motor mode. Release the e-stop, then call ~/reset "
+                                   "(std_srvs/Trigger) or configure/activate the lifecycle "
+                                   "node")]
+    estop.engaged = False
+    sup.autostart(lifecycle)  # released since: still refused
+    assert lifecycle.calls == []
+
+
+def test_a_press_during_configure_refuses_the_activation():
+    estop = Estop()
+    sup, _log = supervisor(None, estop=estop)
+
+    def configure():
+        estop.engaged = True
+        return True
+
+    lifecycle = Lifecycle(configure=configure)
+    sup.autostart(lifecycle)
+    assert lifecycle.calls == ["configure"] and lifecycle.state == "inactive"
+    assert sup.autostart_refused == "e-stop pressed by test"
+
+
+def test_autostart_retries_while_the_motors_do_not_answer():
+    sup, log = supervisor(None, values=defaults(autostart_retry_s=0.5))
+    lifecycle = Lifecycle(configure=lambda: False)
+    sup.autostart(lifecycle)
+    sup.autostart(lifecycle)
+    assert sup.retrying and lifecycle.calls == ["configure", "configure"]
+    assert log.having("autostart: retrying") == [("warning", "autostart: retrying every 0.5 s")]
+    lifecycle._configure = None
+    sup.autostart(lifecycle)
+    assert lifecycle.state == "active" and not sup.retrying
+
+
+def test_autostart_gives_up_without_a_retry_period():
+    sup, log = supervisor(None, values=defaults(autostart_retry_s=0.0))
+    sup.autostart(Lifecycle(configure=lambda: False))
+    assert not sup.retrying and log.lines == []
+
+
+@pytest.mark.parametrize(("retrying", "when"), [(False, "during the start-up wait"),
+                                                (True, "while retrying")])
+def test_a_press_during_the_wait_or_the_retries_refuses_the_autostart(retrying, when):
+    sup, _log = supervisor(None, estop=Estop(engaged=True), values=defaults())
+    assert sup.waiting  # autostart defaults to true
+    if retrying:
+        sup.waiting, sup.retrying = False, True
+    sup.on_estop(True)
+    assert not sup.waiting and not sup.retrying
+    assert sup.autostart_refused == f"e-stop pressed by test {when}"
+
+
+def test_without_autostart_nothing_waits():
+    sup, _log = supervisor(None, values=defaults(autostart=False))
+    lifecycle = Lifecycle()
+    sup.startup_step(lifecycle)
+    assert not sup.waiting and lifecycle.calls == []
+
+
+def test_the_startup_wait_ends_with_the_first_estop_message():
+    clock, estop = FakeClock(), Estop(state_known=False)
+    sup, log = supervisor(None, estop=estop, clock=clock, values=defaults())
+    lifecycle = Lifecycle()
+    sup.startup_step(lifecycle)
+    assert sup.waiting and lifecycle.calls == []
+    estop.state_known = True
+    sup.startup_step(lifecycle)
+    assert not sup.waiting and lifecycle.state == "active" and log.lines == []
+
+
+def test_a_silent_estop_starts_after_the_wait_with_a_warning():
+    clock = FakeClock()
+    sup, log = supervisor(None, estop=Estop(state_known=False), clock=clock, values=defaults())
+    lifecycle = Lifecycle()
+    clock.advance(1.99)
+    sup.startup_step(lifecycle)
+    assert sup.waiting
+    clock.advance(0.01)
+    sup.startup_step(lifecycle)
+    assert not sup.waiting and lifecycle.state == "active"
+    assert log.lines == [("warning", "no /estop message within 2 s: starting without an e-stop "
+                                     "state (no e-stop publisher yet?)")]
+
+
+def test_a_silent_deadman_refuses_the_autostart():
+    clock = FakeClock()
+    sup, _log = supervisor(None, estop=Estop(state_known=False, heartbeat_timeout=0.5),
+                           clock=clock, values=defaults())
+    clock.advance(2.0)
+    lifecycle = Lifecycle()
+    sup.startup_step(lifecycle)
+    assert lifecycle.calls == [] and sup.autostart_refused.startswith(
+        "no e-stop heartbeat within 2 s (deadman on")
+
+
+# ----- zero -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("state", "sent"), [("inactive", True), ("active", False),
+                                              ("unconfigured", False)])
+def test_zero_sends_the_frame_only_when_inactive(rig, state, sent, tmp_path):
+    record = tmp_path / "lab.calibration.yaml"
+    device = types.SimpleNamespace(motors=rig.maps, protocol="ak_mit")
+    sup, _log = supervisor(rig.driver, device=device, zero_target=record)
+    rig.sniffed()
+    outcome = sup.zero(state)
+    ids = [m.arbitration_id for m in rig.sniffed() if bytes(m.data) == SET_ZERO]
+    assert outcome.ok is sent
+    assert ids == ([KNEE, ANKLE] if sent else [])
+    assert record.exists() is sent  # a zero set is a zero recorded
+    assert sup.zeroed_at == (record if sent else None)
+    if not sent:
+        assert outcome.message == f"zero is only allowed when inactive (now {state})"
+    else:
+        assert outcome.message.startswith("zero set on knee, ankle (motors silent ~1 s); ")
+        assert outcome.message.endswith("; restart the node to use it")
+
+
+def test_zero_without_a_record_target_is_refused_and_sends_nothing():
+    driver = RecordingDriver()
+    sup, log = supervisor(driver, zero_target=None)
+    outcome = sup.zero("inactive")
+    assert not outcome.ok and "exo_can zero --exoskeleton LAB_FILE" in outcome.message
+    assert driver.calls == [] and log.lines == [("error", outcome.message)]
+
+
+def test_a_failed_zero_answers_why(tmp_path):
+    driver = RecordingDriver(fail={"zero"})
+    sup, log = supervisor(driver, zero_target=tmp_path / "c.yaml")
+    assert sup.zero("inactive") == Outcome(False, "zero failed: zero failed by test")
+    assert sup.zeroed_at is None and log.lines[-1][0] == "error"
+
+
+def test_zero_record_target(tmp_path):
+    lab = tmp_path / "lab.yaml"
+    assert zero_record_target(str(tmp_path / "c.yaml"), str(lab)) == tmp_path / "c.yaml"
+    assert zero_record_target("", "") is None
+    assert zero_record_target("", str(config_path("exoskeleton.yaml"))) is None  # template
+    assert zero_record_target("", str(lab)) == tmp_path / "lab.calibration.yaml"
+
+
+# ----- faults, the safe stop ------------------------------------------------------------------
+
+def test_a_new_fault_is_logged_once_with_the_notices(rig):
+    sup, log = supervisor(rig.driver)
+    rig.enable()
+    assert not sup.log_new_fault(None)
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "two publishers")
+    assert sup.log_new_fault(None)
+    assert log.lines[-1] == ("error", "FAULT COMMAND_SOURCE: two publishers; all motors at zero "
+                                      "torque")
+    assert not sup.log_new_fault(rig.driver.fault)  # already latched before this cycle
+
+
+def test_safe_stop_finishes_the_estop_stop_then_closes(rig):
+    sup, log = supervisor(rig.driver, values=defaults(rate_hz=500.0))
+    rig.enable()
+    rig.run(0.1, knee=2.0, ankle=0.0)
+    rig.driver.estop()
+    periods = []
+    rig.driver.cycle = lambda: (periods.append(1), rig.driver._latch(
+        DriverFault.ESTOP, "stopped", exit_mode=True))
+    sup.safe_stop()
+    assert periods == [1] and rig.driver.state is DriverState.CLOSED
+    assert log.having("stop requested during the e-stop's controlled stop: finishing it")
+
+
+# ----- records --------------------------------------------------------------------------------
+
+def test_unconfigured_the_records_are_the_estop_alone():
+    sup, _log = supervisor(None)
+    estop = DiagRecord(Level.OK, "can_driver: e-stop", "released")
+    assert sup.records(0, estop) == [estop]
+
+
+def _bus(sup, publishers=1):
+    records = sup.records(publishers, DiagRecord(Level.OK, "e", "released"))
+    assert [r.name for r in records] == ["can_driver: bus", "e", "can_driver: knee motor",
+                                         "can_driver: ankle motor"]
+    return records
+
+
+def test_the_bus_record_through_the_driver_states(rig):
+    sup, _log = supervisor(rig.driver, device=types.SimpleNamespace(
+        bus=types.SimpleNamespace(interface="virtual", channel="ch", bitrate=1_000_000)))
+    bus = _bus(sup)[0]
+    assert (bus.level, bus.message, bus.hardware_id) == (Level.OK, "connected", "virtual:ch")
+    assert [k for k, _ in bus.values] == [k.value for k in BusKey]
+    assert bus.value(BusKey.FAULT) == "none" and bus.value(BusKey.COMMAND_PUBLISHERS) == "1"
+    assert bus.value(BusKey.ESTOP) == "False" and bus.value(BusKey.STOPPING) == "False"
+    rig.enable()
+    rig.run(0.06)  # no command for longer than command_timeout
+    bus = _bus(sup)[0]
+    assert (bus.level, bus.message) == (Level.WARN, "no fresh command: zero torque")
+    assert bus.value(BusKey.STATE) == "enabled"
+    rig.run(0.1, knee=1.0, ankle=0.0)
+    assert _bus(sup)[0].level == Level.OK
+    rig.driver.estop()
+    bus = _bus(sup)[0]
+    assert bus.level == Level.ERROR and bus.message.startswith(
+        "STOPPING ESTOP: controlled stop, motor-side damping for ")
+    assert bus.value(BusKey.STOPPING) == "True"
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "x")
+    bus = _bus(sup)[0]
+    assert (bus.level, bus.value(BusKey.FAULT)) == (Level.ERROR, "ESTOP")
+    assert bus.message.startswith("FAULT ESTOP: e-stop pressed: controlled stop; cut by "
+                                  "COMMAND_SOURCE: x")
+
+
+def test_the_longest_cycle_period_is_the_longest_since_the_last_records(rig):
+    clock = FakeClock()
+    sup, _log = supervisor(rig.driver, clock=clock)
+    for dt in (0.0, 0.002, 0.007, 0.002):
+        clock.advance(dt)
+        sup.note_cycle()
+    bus = _bus(sup)[0]
+    assert float(bus.value(BusKey.MAX_CYCLE_PERIOD_MS)) == pytest.approx(7.0, abs=0.01)
+    assert bus.value(BusKey.CYCLE_RATE_HZ) == "4.0"
+    assert _bus(sup)[0].value(BusKey.MAX_CYCLE_PERIOD_MS) == "0.00"
+
+
+def test_the_motor_records(rig):
+    sup, _log = supervisor(rig.driver)
+    rig.enable()
+    rig.run(0.05, knee=1.0, ankle=0.0)
+    knee = _bus(sup)[2]
+    assert (knee.level, knee.message, knee.hardware_id) == (Level.OK, "ok", "can id 1")
+    assert [k for k, _ in knee.values] == [k.value for k in MotorKey]
+    rig.motors.emulators[KNEE].temperature_override_c = 70.0
+    rig.run(0.02, knee=1.0, ankle=0.0)
+    knee = _bus(sup)[2]
+    assert (knee.level, knee.message) == (Level.WARN, "hot: torque derated to 50%")
+    assert knee.value(MotorKey.DERATE) == "0.50" and knee.value(MotorKey.TEMPERATURE_C) == "70.0"
+    rig.motors.emulators[ANKLE].error_code = 4
+    rig.run(0.01, knee=1.0, ankle=0.0)
+    ankle = _bus(sup)[3]
+    assert (ankle.level, ankle.message) == (Level.ERROR, "error code 4")
+
+
+def test_a_silent_motor_record_says_no_reply(rig):
+    sup, _log = supervisor(rig.driver, clock=rig.clock)
+    rig.enable()
+    rig.run(0.01, knee=1.0, ankle=0.0)
+    rig.motors.emulators[ANKLE].drop_replies = True
+    rig.run(0.01, knee=1.0, ankle=0.0)  # 10 ms: below the 20 ms reply_timeout, no fault
+    rig.clock.advance(0.03)
+    ankle = _bus(sup)[3]
+    assert (ankle.level, ankle.message) == (Level.ERROR, "no reply")
+
+
+def test_the_estop_record():
+    sources = EstopSources(heartbeat_timeout=0.0, start=0.0)
+    record = estop_record(sources, "can_driver: e-stop", 1.0)
+    assert (record.level, record.message, record.hardware_id) == (
+        Level.OK, "no e-stop message yet", "/estop, /estop/sources")
+    assert [k for k, _ in record.values][:4] == [k.value for k in EstopKey]
+    assert record.value(EstopKey.HEARTBEAT_SOURCE) == "(any identified)"
+    sources.anonymous(True, 1.0)
+    record = estop_record(sources, "n", 2.0)
+    assert (record.level, record.message) == (Level.ERROR, "pressed by anonymous")
+    assert record.value(EstopKey.ENGAGED) == "True"
+    assert record.value("source.anonymous") == "PRESSED, 1.00 s ago (anonymous Bool)"
+    deadman = EstopSources(heartbeat_timeout=0.5, heartbeat_source="op", start=0.0)
+    assert estop_record(deadman, "n", 0.1).level == Level.WARN  # before the first heartbeat
+    deadman.identified(SourceMessage("op", False, 10.0, 1), 0.2, 10.0)
+    assert estop_record(deadman, "n", 0.3).level == Level.OK
+
+
+def test_a_record_as_a_diagnostic_status():
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from exo_ros.nodes.estop_input import diagnostic_status
+
+    status = diagnostic_status(DiagRecord(Level.WARN, "can_driver: bus", "m", "virtual:ch",
+                                          (("state", "enabled"), ("fault", "none"))))
+    assert status.level == DiagnosticStatus.WARN and status.name == "can_driver: bus"
+    assert (status.message, status.hardware_id) == ("m", "virtual:ch")
+    assert [(kv.key, kv.value) for kv in status.values] == [("state", "enabled"),
+                                                            ("fault", "none")]
+    assert [diagnostic_status(DiagRecord(level, "n", "m")).level for level in Level] == [
+        DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR]
+
+
+def test_a_record_is_frozen():
+    record = DiagRecord(Level.OK, "n", "m")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        record.level = Level.ERROR  # type: ignore[misc]
+    with pytest.raises(KeyError):
+        record.value("state")
