@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from exo_ros.nodes.can_driver import driver_config, driver_params
+from exo_ros.canbus.supervisor import driver_config
+from exo_ros.nodes.can_driver import driver_params
 from exo_ros.nodes.exo_controller import controller_params
 from exo_ros.nodes.exo_slave import DRIVER_FIXED, SHARED, driver_values, slave_params
 

@@ -63,6 +63,9 @@ from exo_ros.safety.estop import EstopSources
 COMMAND_TOPIC = "/slave/joint_commands"
 #: Seconds between two checks of the command topic's publishers from the command callback.
 SOURCE_CHECK_PERIOD = 0.05
+#: The records' names on /diagnostics (exo_controller follows the bus record's state and fault).
+BUS_RECORD = "can_driver: bus"
+ESTOP_RECORD = "can_driver: e-stop"
 #: The e-stop's topics (the e-stop record's hardware id).
 ESTOP_TOPICS = "/estop, /estop/sources"
 
@@ -142,6 +145,11 @@ class DiagRecord:
             if k == key:
                 return v
         raise KeyError(key)
+
+
+def motor_record(joint: str) -> str:
+    """The name of a joint's motor record."""
+    return f"can_driver: {joint} motor"
 
 
 def _values(pairs: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:
@@ -777,7 +785,7 @@ class DriverSupervisor:
         elif driver.state is DriverState.ENABLED and driver.command_stale:
             level, message = Level.WARN, "no fresh command: zero torque"
         bus_cfg = self.device.bus
-        bus = DiagRecord(level, "can_driver: bus", message,
+        bus = DiagRecord(level, BUS_RECORD, message,
                          f"{bus_cfg.interface}:{bus_cfg.channel}", _values({
             BusKey.STATE: driver.state.value,
             BusKey.FAULT: driver.fault.name if driver.fault else "none",
@@ -817,7 +825,7 @@ class DriverSupervisor:
                 f"derated to {min(st.derate, driver.config.temperature_lost_derate):.0%}")
         elif st.derate < 1.0 or st.severity.value == 1:
             level, message = Level.WARN, f"hot: torque derated to {st.derate:.0%}"
-        return DiagRecord(level, f"can_driver: {joint} motor", message, f"can id {st.can_id}",
+        return DiagRecord(level, motor_record(joint), message, f"can id {st.can_id}",
                           _values({
             MotorKey.TEMPERATURE_C: "n/a" if st.temperature_c is None else
             f"{st.temperature_c:.1f}" + (" (last known)" if st.temperature_lost else ""),
@@ -834,7 +842,9 @@ class DriverSupervisor:
 
 
 __all__ = [
+    "BUS_RECORD",
     "COMMAND_TOPIC",
+    "ESTOP_RECORD",
     "SOURCE_CHECK_PERIOD",
     "BusKey",
     "DiagRecord",
@@ -850,5 +860,6 @@ __all__ = [
     "command_age",
     "driver_config",
     "estop_record",
+    "motor_record",
     "zero_record_target",
 ]

@@ -33,26 +33,21 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.driver import DriverFault, JointReading, MotorDriver
-from exo_ros.canbus.homing import pose_path_for
 from exo_ros.canbus.supervisor import (
     COMMAND_TOPIC,
+    ESTOP_RECORD,
     DriverSupervisor,
-    SupervisorConfig,
     command_age,
-    driver_config,
     estop_record,
-    zero_record_target,
 )
 from exo_ros.device import Device
-from exo_ros.nodes.can_driver_params import driver_params
+from exo_ros.nodes.can_driver_params import driver_params, optional_patient, supervisor_config
 from exo_ros.nodes.common import (
     STATE_QOS,
     DeclaredParameters,
     EstopInput,
     ParamSpec,
     declare_device,
-    declare_patient,
-    frame_ranges,
     make_executor,
     publisher_names,
     refuse_sim_time,
@@ -60,9 +55,9 @@ from exo_ros.nodes.common import (
     steady_timer,
 )
 from exo_ros.nodes.estop_input import diagnostic_status
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
 
-__all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_config", "driver_params", "main"]
+__all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_params", "main"]
 
 
 class CanDriverNode(LifecycleNode):
@@ -78,13 +73,10 @@ class CanDriverNode(LifecycleNode):
         self.device: Device = declare_device(self)
         self.patient: Patient | None = self._declare_patient()
         self.params = DeclaredParameters(self, self._parameter_specs())
-        self._timer = None
-        self._retry_timer = None
-        self._startup_timer = None
+        self._timer = self._retry_timer = self._startup_timer = self._states_pub = None
         # From the start: the e-stop's state is reported while unconfigured too.
         self._diag_timer = steady_timer(self, 1.0 / self.params["diagnostics_rate_hz"],
                                         self._publish_diag)
-        self._states_pub = None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if self.commands_from_topic:
             self.create_subscription(JointState, COMMAND_TOPIC, self._on_command_arrival,
@@ -94,8 +86,9 @@ class CanDriverNode(LifecycleNode):
                                       self.params["estop.heartbeat_timeout"],
                                       first_message_grace=self.params["estop.startup_wait_s"],
                                       heartbeat_source=self.params["estop.heartbeat_source"])
-        self.supervisor = DriverSupervisor(self._supervisor_config(), self.device, self.patient,
-                                           self.estop_input, self.get_logger())
+        config = supervisor_config(self, self.device, self._driver_values())
+        self.supervisor = DriverSupervisor(config, self.device, self.patient, self.estop_input,
+                                           self.get_logger())
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
         if self.params["autostart"]:
@@ -104,22 +97,9 @@ class CanDriverNode(LifecycleNode):
             self.get_logger().info(f"waiting up to {self.params['estop.startup_wait_s']:g} s "
                                    "for the /estop state before starting")
 
-    def _supervisor_config(self) -> SupervisorConfig:
-        """The parameters, the homing pose file and the ~/zero record for the supervisor."""
-        values, device_file = self._driver_values(), self.get_parameter("exoskeleton_file").value
-        pose = pose_path_for(device_file) if device_file and values["homing.check"] else None
-        zero = zero_record_target(self.get_parameter("calibration_file").value, device_file)
-        return SupervisorConfig(self.device.joints, dict(values), pose, zero)
-
     def _declare_patient(self) -> Patient | None:
         """The patient file, optional here: without one the device's torque limits apply."""
-        try:
-            return declare_patient(self, self.device.torque_limits(), frame_ranges(self.device))
-        except ConfigError as exc:
-            if "no patient given" not in str(exc):
-                raise
-            self.get_logger().warning("no patient file: torques limited by the device only")
-            return None
+        return optional_patient(self, self.device)
 
     def _parameter_specs(self) -> list[ParamSpec]:
         """This node's parameter table (the composed exo_slave declares a union)."""
@@ -149,11 +129,7 @@ class CanDriverNode(LifecycleNode):
         return self.supervisor.waiting
 
     def complete_startup(self, timeout: float = 30.0) -> str:
-        """Spin this node alone until the autostart has run; the lifecycle state after it.
-
-        For in-process sessions (exo_sim, benches) that need the driver started before they
-        build the other nodes.
-        """
+        """Spin alone until the autostart has run (in-process sessions); the state after it."""
         executor = make_executor(False, self.context)
         executor.add_node(self)
         try:
@@ -183,8 +159,6 @@ class CanDriverNode(LifecycleNode):
         elif not self.supervisor.retrying and self._retry_timer is not None:
             self.destroy_timer(self._retry_timer)
             self._retry_timer = None
-
-    # ----- lifecycle ------------------------------------------------------------------------
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the bus and check every motor answers (→ inactive, or stay unconfigured)."""
@@ -230,8 +204,6 @@ class CanDriverNode(LifecycleNode):
     def safe_stop(self) -> None:
         """Every exit path: the supervisor's safe stop (`DriverSupervisor.safe_stop`)."""
         self.supervisor.safe_stop()
-
-    # ----- callbacks ------------------------------------------------------------------------
 
     def _on_command_arrival(self, msg: JointState) -> None:
         """/slave/joint_commands: take it, write it at once within the frame budget."""
@@ -283,14 +255,11 @@ class CanDriverNode(LifecycleNode):
         driver = self.driver
         if driver is None:
             return
-        now = self._note_cycle()
+        now = self.supervisor.note_cycle()
         before = driver.fault
         self._publish_states(self.supervisor.read(), self.get_clock().now().to_msg())
         self.supervisor.write_cycle(now)
         self._log_new_fault(before)
-
-    def _note_cycle(self) -> float:
-        return self.supervisor.note_cycle()
 
     def _log_new_fault(self, before: DriverFault | None) -> None:
         if self.supervisor.log_new_fault(before):
@@ -317,7 +286,7 @@ class CanDriverNode(LifecycleNode):
         if self.driver is not None:
             self._check_command_source()
             publishers = self.count_publishers(COMMAND_TOPIC)
-        estop = estop_record(self.estop_input.core, "can_driver: e-stop", time.monotonic())
+        estop = estop_record(self.estop_input.core, ESTOP_RECORD, time.monotonic())
         return [diagnostic_status(r) for r in self.supervisor.records(publishers, estop)]
 
 

@@ -1,12 +1,21 @@
-"""can_driver's parameter table (`exo_ros.nodes.can_driver`; exo_slave declares a union with
-exo_controller's): name, default, description and range of each, the documentation of
-`docs/parameters.md`.
+"""can_driver's declarations (`exo_ros.nodes.can_driver`): its parameter table (exo_slave
+declares a union with exo_controller's; the descriptions are `docs/parameters.md`), the optional
+patient file, and the supervisor's configuration from the declared values.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
+from rclpy.node import Node
+
 from exo_ros.canbus.driver import DEFAULT_STOP_DAMPING, MIN_RAMP_TIME, TEMPERATURE_LOST_DERATE_MAX
-from exo_ros.nodes.common import ParamSpec, estop_params
+from exo_ros.canbus.homing import pose_path_for
+from exo_ros.canbus.supervisor import SupervisorConfig, zero_record_target
+from exo_ros.device import Device
+from exo_ros.nodes.common import ParamSpec, declare_patient, estop_params, frame_ranges
+from exo_ros.patient import ConfigError, Patient
 
 
 def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
@@ -70,3 +79,27 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                       (0.0, 20.0), read_only=True),
         ]
     return specs
+
+
+def optional_patient(node: Node, device: Device) -> Patient | None:
+    """The patient file, optional for the driver: without one the device's torque limits
+    apply (and the e-stop's controlled stop has no gravity support).
+    """
+    try:
+        return declare_patient(node, device.torque_limits(), frame_ranges(device))
+    except ConfigError as exc:
+        if "no patient given" not in str(exc):
+            raise
+        node.get_logger().warning("no patient file: torques limited by the device only")
+        return None
+
+
+def supervisor_config(node: Node, device: Device, values: Mapping[str, Any]
+                      ) -> SupervisorConfig:
+    """The driver's values (by `driver_params` name) with the last clean stop's pose file (the
+    homing check, beside a known device file) and where ~/zero records.
+    """
+    device_file = node.get_parameter("exoskeleton_file").value
+    pose = pose_path_for(device_file) if device_file and values["homing.check"] else None
+    zero = zero_record_target(node.get_parameter("calibration_file").value, device_file)
+    return SupervisorConfig(device.joints, dict(values), pose, zero)

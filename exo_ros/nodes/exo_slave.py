@@ -32,8 +32,9 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.driver import DriverState
+from exo_ros.canbus.supervisor import driver_config
 from exo_ros.control.slave_cycle import SlaveCycle
-from exo_ros.nodes.can_driver import CanDriverNode, driver_config, driver_params
+from exo_ros.nodes.can_driver import CanDriverNode, driver_params
 from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
 from exo_ros.patient import ConfigError, Patient
@@ -161,7 +162,7 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         cycle = self.slave_cycle
         if cycle is None or self.driver is None:
             return
-        now = self._note_cycle()
+        now = self.supervisor.note_cycle()
         stamp = self.get_clock().now()
         before = self.driver.fault
         self._control_before(now)
