@@ -672,17 +672,38 @@ def test_a_new_fault_is_logged_once_with_the_notices(rig):
     assert not sup.log_new_fault(rig.driver.fault)  # already latched before this cycle
 
 
-def test_safe_stop_finishes_the_estop_stop_then_closes(rig):
-    sup, log = supervisor(rig.driver, values=defaults(rate_hz=500.0))
+def test_safe_stop_finishes_the_estop_stop_then_closes():
+    """A stop asked for during the e-stop's controlled stop (category 1): the damping frames
+    go on until the stop's end, then zero torque and motor mode off, and the bus is closed."""
+    rig = LockstepDriver(config=DriverConfig(reply_timeout=0.02, command_timeout=0.05,
+                                             ramp_time=0.2, startup_timeout=0.5,
+                                             stop_time=0.2, stop_support_time=0.0))
+    try:
+        sup, log = supervisor(rig.driver, values=defaults(rate_hz=500.0))
+        rig.enable()
+        rig.run(0.3, knee=4.0, ankle=0.0)
+        sup.on_estop(True)
+        assert rig.driver.stopping
+        since = rig.mark()
+        sup.safe_stop()
+        assert rig.driver.state is DriverState.CLOSED
+        assert log.lines[-1] == ("warning", "stop requested during the e-stop's controlled "
+                                            "stop: finishing it (up to 0.2 s more) before zero "
+                                            "torque and motor mode off")
+        wait_until(lambda: not any(e.motor_mode for e in rig.motors.emulators.values()))
+        damping = [c for c in rig.motors.commands_to(KNEE, since) if c.kd > 0.0]
+        assert len(damping) > 10  # cycled at 500 Hz through the stop, not cut at once
+    finally:
+        rig.close()
+
+
+def test_safe_stop_without_a_stop_under_way_closes_at_once(rig):
+    sup, log = supervisor(rig.driver)
     rig.enable()
-    rig.run(0.1, knee=2.0, ankle=0.0)
-    rig.driver.estop()
-    periods = []
-    rig.driver.cycle = lambda: (periods.append(1), rig.driver._latch(
-        DriverFault.ESTOP, "stopped", exit_mode=True))
     sup.safe_stop()
-    assert periods == [1] and rig.driver.state is DriverState.CLOSED
-    assert log.having("stop requested during the e-stop's controlled stop: finishing it")
+    assert rig.driver.state is DriverState.CLOSED and log.lines == []
+    sup, _log = supervisor(None)
+    sup.safe_stop()  # unconfigured: nothing to stop
 
 
 # ----- records --------------------------------------------------------------------------------
@@ -807,3 +828,16 @@ def test_a_record_is_frozen():
         record.level = Level.ERROR  # type: ignore[misc]
     with pytest.raises(KeyError):
         record.value("state")
+
+
+def test_the_config_is_a_snapshot_of_the_values():
+    values = defaults()
+    config = SupervisorConfig(JOINTS, values)
+    values["rate_hz"] = 10.0
+    assert config["rate_hz"] == 500.0 and config.period == pytest.approx(0.002)
+    with pytest.raises(TypeError):
+        config.values["rate_hz"] = 10.0  # type: ignore[index]
+    assert config.gains() == {"knee": (0.0, 0.0), "ankle": (0.0, 0.0)}
+    assert set(config.stop_damping()) == set(JOINTS)
+    options = config.selftest_options()
+    assert options.max_latency_ms == pytest.approx(10.0)  # half the 20 ms reply_timeout

@@ -37,6 +37,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, Protocol
 
 from exo_ros.calibration import calibration_path_for, record_zero
@@ -256,6 +257,9 @@ class SupervisorConfig:
     values: Mapping[str, Any]
     pose_file: Path | None = None  # the last clean stop's pose (homing check), None = off
     zero_target: Path | None = None  # where ~/zero records (None: refused)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values", MappingProxyType(dict(self.values)))
 
     def __getitem__(self, name: str) -> Any:
         return self.values[name]
