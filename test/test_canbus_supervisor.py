@@ -841,3 +841,54 @@ def test_the_config_is_a_snapshot_of_the_values():
     assert set(config.stop_damping()) == set(JOINTS)
     options = config.selftest_options()
     assert options.max_latency_ms == pytest.approx(10.0)  # half the 20 ms reply_timeout
+
+
+def test_a_motor_past_its_hard_range_record_says_the_outward_torque_is_cut(rig):
+    sup, _log = supervisor(rig.driver)
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.motors.positions[KNEE] = LockstepDriver.KNEE_RANGE[1] + 0.1
+    rig.run(0.3, knee=5.0, ankle=0.0)  # pushing further out
+    knee = _bus(sup)[2]
+    assert (knee.level, knee.message) == (Level.WARN,
+                                          "at or beyond its hard range: outward torque cut")
+    assert int(knee.value(MotorKey.RANGE_CUTS)) > 0
+
+
+def test_a_motor_that_stops_reporting_its_temperature_is_derated(rig):
+    sup, _log = supervisor(rig.driver)
+    rig.enable()
+    rig.run(0.05, knee=1.0, ankle=0.0)
+    rig.motors.emulators[KNEE].reply_dlc = 6  # no temperature, no error byte any more
+    rig.run(0.05, knee=1.0, ankle=0.0)
+    knee = _bus(sup)[2]
+    assert knee.level == Level.WARN and knee.message.startswith(
+        "temperature no longer reported (last ")
+    assert knee.message.endswith("torque derated to 50%")
+    assert knee.value(MotorKey.TEMPERATURE_C).endswith(" (last known)")
+
+
+def test_a_motor_without_a_temperature_says_it_has_no_thermal_protection():
+    maps = knee_ankle_maps()
+    maps["ankle"] = dataclasses.replace(maps["ankle"], temperature_reported=False)
+    rig = LockstepDriver(maps=maps)
+    try:
+        rig.motors.emulators[ANKLE].reply_dlc = 6
+        sup, _log = supervisor(rig.driver)
+        rig.enable()
+        rig.run(0.05, knee=1.0, ankle=0.0)
+        ankle = _bus(sup)[3]
+        assert (ankle.level, ankle.message) == (
+            Level.WARN, "temperature not reported: no thermal protection")
+        assert ankle.value(MotorKey.TEMPERATURE_C) == "n/a"
+    finally:
+        rig.close()
+
+
+def test_configure_refuses_a_motor_reporting_an_error_and_closes_the_bus(motors):
+    device, emulated = motors
+    emulated.emulators[KNEE].error_code = 4
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    assert sup.configure() is False and sup.driver is None and sup.pacer is None
+    level, line = log.lines[-1]
+    assert level == "error" and line.startswith("configure failed: ") and "knee" in line
