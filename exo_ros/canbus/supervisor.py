@@ -6,9 +6,10 @@ the node used to decide in its callbacks: the lifecycle refusals (e-stop engaged
 lengths, the stamp's age: replay and staleness; names, NaN/inf and the limits are the driver's),
 the single-publisher rule on the command topic, the autostart's wait and retries, the e-stop's
 controlled stop and the fault latching, ~/reset and ~/zero. It answers with plain values:
-`Outcome` for a service, booleans for a transition, `DiagRecord`s for /diagnostics (keys in
-`BusKey`, `MotorKey`, `EstopKey`, defined once here), and logs through any object with
-`info/warning/error(str)` (rclpy's logger, or a list in a test).
+`Outcome` for a service, booleans for a transition, `exo_ros.diagnostics.DiagRecord`s for
+/diagnostics (keys in `BusKey` and `MotorKey`, defined once here; the e-stop's are
+`exo_ros.diagnostics.EstopKey`), and logs through any object with `info/warning/error(str)`
+(rclpy's logger, or a list in a test).
 
 With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings the node to active,
 on its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop
@@ -35,7 +36,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum, StrEnum
+from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Protocol
@@ -57,8 +58,8 @@ from exo_ros.canbus.protocol import MotorProtocol, get_protocol
 from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, run_selftest
 from exo_ros.control.window import TickTimes
 from exo_ros.device import Device, config_path
+from exo_ros.diagnostics import DiagRecord, Level, values_of
 from exo_ros.patient import ConfigError, Patient
-from exo_ros.safety.estop import EstopSources
 
 #: The command topic (named in the command-source fault).
 COMMAND_TOPIC = "/slave/joint_commands"
@@ -67,19 +68,9 @@ SOURCE_CHECK_PERIOD = 0.05
 #: The records' names on /diagnostics (exo_controller follows the bus record's state and fault).
 BUS_RECORD = "can_driver: bus"
 ESTOP_RECORD = "can_driver: e-stop"
-#: The e-stop's topics (the e-stop record's hardware id).
-ESTOP_TOPICS = "/estop, /estop/sources"
 
 
-# ----- records ---------------------------------------------------------------------------------
-
-class Level(IntEnum):
-    """A record's level: diagnostic_msgs/DiagnosticStatus's byte values."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-
+# ----- records (exo_ros.diagnostics) ------------------------------------------------------------
 
 class BusKey(StrEnum):
     """The keys of the "can_driver: bus" record (read by recording/ and the tests)."""
@@ -121,56 +112,9 @@ class MotorKey(StrEnum):
     EFFORT = "effort"
 
 
-class EstopKey(StrEnum):
-    """The fixed keys of an e-stop record (then `source.<name>`, `refused.<why>`, `presses`)."""
-
-    ENGAGED = "engaged"
-    HEARTBEAT_TIMEOUT_S = "heartbeat_timeout_s"
-    HEARTBEAT_SOURCE = "heartbeat_source"
-    HEARTBEAT_LOST = "heartbeat_lost"
-
-
-@dataclass(frozen=True, slots=True)
-class DiagRecord:
-    """One diagnostic status without ROS: level, name, message, hardware id, key/values."""
-
-    level: Level
-    name: str
-    message: str
-    hardware_id: str = ""
-    values: tuple[tuple[str, str], ...] = ()
-
-    def value(self, key: str) -> str:
-        """The value of `key` (KeyError when absent)."""
-        for k, v in self.values:
-            if k == key:
-                return v
-        raise KeyError(key)
-
-
 def motor_record(joint: str) -> str:
     """The name of a joint's motor record."""
     return f"can_driver: {joint} motor"
-
-
-def _values(pairs: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:
-    return tuple((str(k), str(v)) for k, v in pairs.items())
-
-
-def estop_record(sources: EstopSources, name: str, now: float) -> DiagRecord:
-    """The e-stop's record: ERROR while engaged, WARN before the first heartbeat with the
-    deadman on, else OK (no e-stop publisher in a simulated session is not news). The values
-    list every source with its state and age, and the refused message counts.
-    """
-    level = (Level.ERROR if sources.engaged else
-             Level.WARN if not sources.heartbeat_heard and sources.heartbeat_timeout > 0
-             else Level.OK)
-    values = {EstopKey.ENGAGED: sources.engaged,
-              EstopKey.HEARTBEAT_TIMEOUT_S: f"{sources.heartbeat_timeout:g}",
-              EstopKey.HEARTBEAT_SOURCE: sources.heartbeat_source or "(any identified)",
-              EstopKey.HEARTBEAT_LOST: sources.heartbeat_lost,
-              **sources.rows(now)}
-    return DiagRecord(level, name, sources.describe(), ESTOP_TOPICS, _values(values))
 
 
 @dataclass(frozen=True, slots=True)
@@ -790,7 +734,7 @@ class DriverSupervisor:
             level, message = Level.WARN, "no fresh command: zero torque"
         bus_cfg = self.device.bus
         bus = DiagRecord(level, BUS_RECORD, message,
-                         f"{bus_cfg.interface}:{bus_cfg.channel}", _values({
+                         f"{bus_cfg.interface}:{bus_cfg.channel}", values_of({
             BusKey.STATE: driver.state.value,
             BusKey.FAULT: driver.fault.name if driver.fault else "none",
             BusKey.BUS_LOAD: f"{driver.bus_load(bus_cfg.bitrate):.3f}",
@@ -830,7 +774,7 @@ class DriverSupervisor:
         elif st.derate < 1.0 or st.severity.value == 1:
             level, message = Level.WARN, f"hot: torque derated to {st.derate:.0%}"
         return DiagRecord(level, motor_record(joint), message, f"can id {st.can_id}",
-                          _values({
+                          values_of({
             MotorKey.TEMPERATURE_C: "n/a" if st.temperature_c is None else
             f"{st.temperature_c:.1f}" + (" (last known)" if st.temperature_lost else ""),
             MotorKey.TEMPERATURE_LOST_REPLIES: st.temperature_lost_replies,
@@ -853,7 +797,6 @@ __all__ = [
     "BusKey",
     "DiagRecord",
     "DriverSupervisor",
-    "EstopKey",
     "EstopView",
     "Level",
     "Lifecycle",
@@ -863,7 +806,6 @@ __all__ = [
     "SupervisorConfig",
     "command_age",
     "driver_config",
-    "estop_record",
     "motor_record",
     "zero_record_target",
 ]

@@ -33,14 +33,9 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.driver import DriverFault, JointReading, MotorDriver
-from exo_ros.canbus.supervisor import (
-    COMMAND_TOPIC,
-    ESTOP_RECORD,
-    DriverSupervisor,
-    command_age,
-    estop_record,
-)
+from exo_ros.canbus.supervisor import COMMAND_TOPIC, ESTOP_RECORD, DriverSupervisor, command_age
 from exo_ros.device import Device
+from exo_ros.diagnostics import estop_record
 from exo_ros.nodes.can_driver_params import driver_params, optional_patient, supervisor_config
 from exo_ros.nodes.common import (
     STATE_QOS,

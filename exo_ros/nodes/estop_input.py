@@ -17,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from std_msgs.msg import Bool
 
-from exo_ros.canbus.supervisor import DiagRecord, estop_record
+from exo_ros.diagnostics import DiagRecord, estop_record
 from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, steady_timer
 from exo_ros.safety.estop import (
     ANONYMOUS,
@@ -161,7 +161,7 @@ class EstopInput:
             self._on_change(True)
 
     def status(self, name: str) -> DiagnosticStatus:
-        """The e-stop's status (`exo_ros.canbus.supervisor.estop_record`)."""
+        """The e-stop's status (`exo_ros.diagnostics.estop_record`)."""
         return diagnostic_status(estop_record(self.core, name, time.monotonic()))
 
 
