@@ -59,7 +59,8 @@ from exo_ros.canbus.selftest import CONFIGURE_CHECKS, SelftestOptions, Verdict, 
 from exo_ros.control.window import TickTimes
 from exo_ros.device import Device, config_path
 from exo_ros.diagnostics import DiagRecord, Level, values_of
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
+from exo_ros.schema import ConfigError
 
 #: The command topic (named in the command-source fault).
 COMMAND_TOPIC = "/slave/joint_commands"

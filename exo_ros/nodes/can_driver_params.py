@@ -15,7 +15,8 @@ from exo_ros.canbus.homing import pose_path_for
 from exo_ros.canbus.supervisor import SupervisorConfig, zero_record_target
 from exo_ros.device import Device
 from exo_ros.nodes.common import ParamSpec, declare_patient, estop_params, frame_ranges
-from exo_ros.patient import ConfigError, Patient
+from exo_ros.patient import Patient
+from exo_ros.schema import ConfigError
 
 
 def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
