@@ -45,6 +45,7 @@ SCOPE: dict[str, tuple[str, ...]] = {
     "exo_ros/safety/limits.py": ("test/test_safety_limits.py",),
     "exo_ros/safety/layer.py": ("test/test_safety_layer.py",),
     "exo_ros/safety/estop.py": ("test/test_safety_estop.py",),
+    "exo_ros/safety/controlled_stop.py": ("test/test_safety_controlled_stop.py",),
     "exo_ros/canbus/ak_mit.py": ("test/test_canbus_codec.py",),
     "exo_ros/canbus/ak_v3.py": ("test/test_canbus_v3.py",),
     "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_driver_safety.py"),
