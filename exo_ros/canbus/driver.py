@@ -65,6 +65,13 @@ from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
 from exo_ros.canbus.specs import V3_SPEED_UNITS
 from exo_ros.canbus.speed_check import SpeedCheckConfig, SpeedUnitCheck
+from exo_ros.safety.controlled_stop import (
+    MAX_STOP_TIME,
+    ControlledStop,
+    StopConfig,
+    StopPhase,
+    bounded_damping,
+)
 
 if TYPE_CHECKING:
     import can
@@ -74,13 +81,6 @@ FRAME_BITS = 125
 
 #: E-stop damping per joint, N·m·s/rad at the joint (clipped to what the motor can encode).
 DEFAULT_STOP_DAMPING = {"knee": 8.0, "ankle": 1.0}
-#: A joint slower than this (rad/s) counts as at rest for ending a controlled stop early.
-STOP_REST_VELOCITY = 0.05
-#: Every joint must stay at rest this long (s) to end the stop early ...
-STOP_REST_TIME = 0.3
-#: ... and never before this much of the stop has passed (s): a leg held still at the instant
-#: of the stop has not started to fall yet.
-STOP_MIN_TIME = 0.5
 #: Cycles an exit-motor-mode lost to a send error is resent before the driver gives up.
 EXIT_RETRIES = 50
 #: Largest torque fraction a motor keeps once it stops reporting its temperature.
@@ -243,8 +243,8 @@ class DriverConfig:
             raise ValueError(f"temperature_lost_derate={lost} must be in "
                              f"[0, {TEMPERATURE_LOST_DERATE_MAX:g}]: a motor whose temperature "
                              "is no longer read must not keep its full torque")
-        if not (math.isfinite(self.stop_time) and 0.0 < self.stop_time <= 5.0):
-            raise ValueError(f"stop_time={self.stop_time} must be in (0, 5] s")
+        if not (math.isfinite(self.stop_time) and 0.0 < self.stop_time <= MAX_STOP_TIME):
+            raise ValueError(f"stop_time={self.stop_time} must be in (0, {MAX_STOP_TIME:g}] s")
         if not (math.isfinite(self.stop_torque_floor) and 0.0 <= self.stop_torque_floor <= 5.0):
             raise ValueError(f"stop_torque_floor={self.stop_torque_floor} must be in [0, 5] N·m")
         support = self.stop_support_time
@@ -365,11 +365,10 @@ class MotorDriver:
         self._exit_on_fault = True
         self._last_sent: dict[int, bytes] = {}
         self._closed = False
-        # Controlled stop (e-stop, category 1): when it began, the torque bound per joint,
-        # and since when every joint has been at rest.
-        self._stop_started = -math.inf
-        self._stop_bound: dict[str, float] = {}
-        self._rest_since: float | None = None
+        #: The e-stop's controlled stop (category 1): its start, bounds and rest detector;
+        #: a new one for every e-stop (re-pressed during a stop, the running one goes on).
+        self._stop_config = StopConfig(self.config.stop_time)
+        self._controlled = ControlledStop(self._stop_config)
         #: One-line warnings for the node's log (telemetry lost, ...): `take_notices`.
         self._notices: list[str] = []
 
@@ -738,15 +737,17 @@ class MotorDriver:
         self.fault = DriverFault.ESTOP
         self.fault_detail = "e-stop pressed: controlled stop"
         self.state = DriverState.STOPPING
-        self._stop_started = now
-        self._rest_since = None
         floor = self.config.stop_torque_floor
         # The damping may never brake harder than the torque the joint had when the stop
         # began (nor than its limit); a small floor keeps a leg at rest damped if it falls.
-        self._stop_bound = {
-            j: min(self.effort_limit[j], max(floor, abs(st.commanded_torque),
-                                             abs(st.effort) if math.isfinite(st.effort) else 0.0))
-            for j, st in self.status.items()}
+        bounds = []
+        for joint in self.joints:
+            st = self.status[joint]
+            effort = abs(st.effort) if math.isfinite(st.effort) else 0.0
+            bounds.append(min(self.effort_limit[joint],
+                              max(floor, abs(st.commanded_torque), effort)))
+        self._controlled = ControlledStop(self._stop_config)
+        self._controlled.begin(now, bounds)
         self._send_stop_damping()
 
     @property
@@ -758,7 +759,7 @@ class MotorDriver:
         """Seconds since the controlled stop began (0 when not stopping)."""
         if self.state is not DriverState.STOPPING:
             return 0.0
-        return (self.clock() if now is None else now) - self._stop_started
+        return (self.clock() if now is None else now) - self._controlled.started
 
     def finish_stop(self, period: float, sleep: Callable[[float], None] = time.sleep) -> float:
         """Run the e-stop's controlled stop to its end, one cycle per `period` s: a stop asked
@@ -986,20 +987,17 @@ class MotorDriver:
 
     def _stop_cycle(self, now: float) -> None:
         """One cycle of the controlled stop: damping, or its end (zero torque, exit)."""
-        elapsed = now - self._stop_started
-        at_rest = all(self._stop_speed(j) < STOP_REST_VELOCITY for j in self.joints)
-        if not at_rest:
-            self._rest_since = None
-        elif self._rest_since is None:
-            self._rest_since = now
-        rested = self._rest_since is not None and now - self._rest_since >= STOP_REST_TIME
+        stop = self._controlled
         # At rest counts only once the support has faded: a supported leg at rest falls when
         # the torque goes off.
-        supported = self.gravity is not None and elapsed < self.config.stop_support_time
-        if elapsed >= self.config.stop_time or (
-                elapsed >= STOP_MIN_TIME and rested and not supported):
-            self.fault_detail = (f"e-stop pressed: controlled stop ended after {elapsed:.2f} s"
-                                 + (" (at rest)" if rested else ""))
+        supported = self.gravity is not None and (
+            now - stop.started < self.config.stop_support_time)
+        step = stop.step(now, [self.status[j].velocity for j in self.joints],
+                         [self.stop_damping[j] for j in self.joints],
+                         speeds=[self._stop_speed(j) for j in self.joints], supported=supported)
+        if step.phase is not StopPhase.DAMPING:
+            self.fault_detail = (f"e-stop pressed: controlled stop ended after "
+                                 f"{step.elapsed:.2f} s" + (" (at rest)" if step.rested else ""))
             self.state = DriverState.FAULT
             self._exit_on_fault = True
             self._stop_all(exit_mode=True)
@@ -1014,7 +1012,7 @@ class MotorDriver:
         fade = self.config.stop_support_time
         if self.gravity is None or fade <= 0.0:
             return zero
-        factor = 1.0 - (self.clock() - self._stop_started) / fade
+        factor = 1.0 - (self.clock() - self._controlled.started) / fade
         positions = {j: st.position for j, st in self.status.items()}
         if factor <= 0.0 or not all(math.isfinite(p) for p in positions.values()):
             return zero
@@ -1023,9 +1021,8 @@ class MotorDriver:
         except (ValueError, ArithmeticError):
             return zero
         support = {}
-        for joint in self.joints:
+        for joint, bound in zip(self.joints, self._controlled.bounds, strict=True):
             value = factor * float(held.get(joint, 0.0))
-            bound = self._stop_bound[joint]
             support[joint] = max(-bound, min(bound, value)) if math.isfinite(value) else 0.0
         return support
 
@@ -1035,15 +1032,13 @@ class MotorDriver:
         began, and together never the joint's torque limit.
         """
         support = self._stop_support()
-        for joint in self.joints:
+        for joint, bound in zip(self.joints, self._controlled.bounds, strict=True):
             st, m = self.status[joint], self.motors[joint]
-            kd = self.stop_damping[joint]
             speed = self._stop_speed(joint)
             speed = speed if math.isfinite(speed) else 0.0
             t_ff = support[joint]
-            room = min(self._stop_bound[joint], self.effort_limit[joint] - abs(t_ff))
-            if kd * speed > room:
-                kd = max(0.0, room) / speed
+            room = min(bound, self.effort_limit[joint] - abs(t_ff))
+            kd = bounded_damping(self.stop_damping[joint], speed, room)
             motor_cmd = joint_to_motor_command(m, 0.0, 0.0, t_ff, 0.0, kd)
             motor_cmd = MitCommand(0.0, 0.0, 0.0, motor_cmd.kd, motor_cmd.t_ff)  # kp = 0
             st.commanded_torque = t_ff - kd * (st.velocity if math.isfinite(st.velocity)
