@@ -53,10 +53,23 @@ from exo_ros.control.law import (
     Mode,
 )
 from exo_ros.model.joint_space import JointSpaceLeg
+from exo_ros.safety.controlled_stop import (
+    MAX_STOP_TIME,
+    MIN_STOP_TIME,
+    REST_SPEED,
+    REST_TIME,
+    ControlledStop,
+    StopConfig,
+    StopPhase,
+)
 from exo_ros.safety.layer import Fault, SafetyLayer, SafetyOutput, SafetyWarning
 
 __all__ = [
     "CATEGORY_0_FAULTS",
+    "MAX_STOP_TIME",
+    "MIN_STOP_TIME",
+    "REST_SPEED",
+    "REST_TIME",
     "ControlCore",
     "ControlSettings",
     "JointSample",
@@ -75,14 +88,6 @@ PERIOD_WINDOW = 20
 MAX_PERIOD_ESTIMATE = 0.1
 #: References and hold poses are kept this far inside the soft-limit zones (rad, 1°).
 REFERENCE_INSET = math.radians(1.0)
-#: Longest controlled stop accepted, s (the issue's bound: at most 5 s).
-MAX_STOP_TIME = 5.0
-#: A joint slower than this (rad/s) counts as at rest for the end of a controlled stop.
-REST_SPEED = 0.05
-#: ... for this long (s), and not before the stop has run `MIN_STOP_TIME` (a leg held still at
-#: the instant of the stop is about to move under gravity).
-REST_TIME = 0.3
-MIN_STOP_TIME = 0.5
 
 
 class StopCategory(IntEnum):
@@ -279,9 +284,10 @@ class ControlCore:
         self._driver_ok = True  # the driver applies torque (ControlCore.step's driver_ok)
         self._enable_latch = True  # False for one tick after reset(): the layer re-arms
         self._stop = StopCategory.NONE
-        self._stop_started = -math.inf
-        self._stop_cap = (0.0, 0.0)
-        self._still_since = math.inf
+        #: The controlled stop (category 1): its start, torque caps and rest detector; a new
+        #: one for every stop begun from none (`_begin_stop`).
+        self._stop_config = StopConfig(self.settings.stop_time)
+        self._controlled = ControlledStop(self._stop_config)
         self._logged_faults = Fault.NONE
         self._logged_stale = False
         self._stale_since = math.inf
@@ -528,9 +534,8 @@ class ControlCore:
         """Start (or escalate to) a stop of `category`; returns what happens, for the log."""
         if category == StopCategory.CONTROLLED and self._stop == StopCategory.NONE:
             last = self.last.torque if self.last is not None else (0.0, 0.0)
-            self._stop_cap = (abs(last[0]), abs(last[1]))
-            self._stop_started = now
-            self._still_since = math.inf
+            self._controlled = ControlledStop(self._stop_config)
+            self._controlled.begin(now, last)
             self._stop = category
             return (f"controlled stop (category 1: lowered under damping for at most "
                     f"{self.settings.stop_time:g} s, then zero torque)")
@@ -542,7 +547,6 @@ class ControlCore:
 
     def _end_stop(self) -> None:
         self._stop = StopCategory.NONE
-        self._still_since = math.inf
 
     def _stop_torque(self, now: float, out: SafetyOutput, qd: tuple[float, float],
                      finite_q: bool, events: list[TickEvent]) -> tuple[float, float]:
@@ -550,30 +554,22 @@ class ControlCore:
         if self._stop == StopCategory.IMMEDIATE:
             return 0.0, 0.0  # until reset()
         fresh = not out.warnings & SafetyWarning.STATE_TIMEOUT
-        if not (fresh and finite_q and math.isfinite(qd[0]) and math.isfinite(qd[1])):
+        # The stop's damper is a sampled one too: capped for the achieved period.
+        damping = [min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
+                   for c, i in zip(self.settings.stop_damping, self.inertia, strict=True)]
+        step = self._controlled.step(now, qd, damping, trusted=fresh and finite_q and (
+            math.isfinite(qd[0]) and math.isfinite(qd[1])))
+        if step.phase is StopPhase.CUT:
             events.append(TickEvent("error", "controlled stop: slave data not trusted any more: "
                                              "torque off now (category 0)"))
             self._stop = StopCategory.IMMEDIATE
-            return 0.0, 0.0
-        elapsed = now - self._stop_started
-        if abs(qd[0]) < REST_SPEED and abs(qd[1]) < REST_SPEED:
-            self._still_since = min(self._still_since, now)
-        else:
-            self._still_since = math.inf
-        at_rest = elapsed >= MIN_STOP_TIME and now - self._still_since >= REST_TIME
-        if at_rest or elapsed >= self.settings.stop_time:
+        elif step.phase is not StopPhase.DAMPING:
             events.append(TickEvent(
-                "warning", f"controlled stop complete after {elapsed:.2f} s "
-                f"({'at rest' if at_rest else 'time limit'}): torque off"))
+                "warning", f"controlled stop complete after {step.elapsed:.2f} s "
+                f"({'at rest' if step.phase is StopPhase.AT_REST else 'time limit'}): torque off"))
             # A fault stays latched (zero torque until reset); an operator stop is over.
             self._stop = StopCategory.IMMEDIATE if out.faults else StopCategory.NONE
-            return 0.0, 0.0
-        # The stop's damper is a sampled one too: capped for the achieved period.
-        c0, c1 = (min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
-                  for c, i in zip(self.settings.stop_damping, self.inertia, strict=True))
-        cap0, cap1 = self._stop_cap
-        t0 = max(-cap0, min(cap0, -c0 * qd[0]))
-        t1 = max(-cap1, min(cap1, -c1 * qd[1]))
+        t0, t1 = step.torque
         return t0, t1
 
     def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,
