@@ -50,7 +50,7 @@ class StopPhase(enum.Enum):
     DAMPING = "damping"  # category 1: lowered under bounded damping
     AT_REST = "at rest"  # ended early, the leg at rest: zero torque
     TIME_LIMIT = "time limit"  # ended at stop_time: zero torque
-    CUT = "cut"  # category 0: feedback not trusted, or ended from outside: zero torque
+    CUT = "cut"  # category 0: the feedback is not trusted any more: zero torque
 
     @property
     def torque_off(self) -> bool:
@@ -95,8 +95,8 @@ def bounded_damping(damping: float, speed: float, bound: float) -> float:
 
 class ControlledStop:
     """The state of one controlled stop: when it began, the torque bound per joint, and since
-    when every joint has been at rest. `begin` starts it, `step` runs it once per cycle,
-    `cut` ends it from outside (a category-0 fault, a reset, a disable).
+    when every joint has been at rest. `begin` starts it, `step` runs it once per cycle until
+    it ends. The callers make a new one for every stop their own state machine begins.
     """
 
     def __init__(self, config: StopConfig) -> None:
@@ -120,20 +120,6 @@ class ControlledStop:
         self.bounds = tuple(abs(b) if math.isfinite(b) else 0.0 for b in bounds)
         self._still_since = math.inf
         return True
-
-    def cut(self) -> None:
-        """End a running stop at once (category 0); an ended one keeps how it ended."""
-        if self.phase is StopPhase.DAMPING:
-            self.phase = StopPhase.CUT
-
-    @property
-    def running(self) -> bool:
-        """True while the stop damps (category 1)."""
-        return self.phase is StopPhase.DAMPING
-
-    def elapsed(self, now: float) -> float:
-        """Seconds since the stop began (0 when it is not running)."""
-        return now - self.started if self.phase is StopPhase.DAMPING else 0.0
 
     def step(self, now: float, velocities: Sequence[float], damping: Sequence[float], *,
              speeds: Sequence[float] | None = None, supported: bool = False,
