@@ -32,8 +32,17 @@ def begun(stop_time=3.0, bounds=(20.0, 5.0), now=0.0):
 
 def run(stop, times, velocities=STILL, **kwargs):
     """One step per time; `velocities` a pair or a function of the time."""
-    return [stop.step(t, velocities(t) if callable(velocities) else velocities, DAMPING,
-                      **kwargs) for t in times]
+    return [stop.step(t, velocities(t) if callable(velocities) else velocities, **kwargs)
+            for t in times]
+
+
+def run_with_torque(stop, times, velocities, **kwargs):
+    """(step, the torque after it) per time, as a host-side caller uses them."""
+    out = []
+    for t in times:
+        step = stop.step(t, velocities, **kwargs)
+        out.append((step, stop.torque(velocities, DAMPING)))
+    return out
 
 
 def first_end(steps):
@@ -96,8 +105,8 @@ def test_bounded_damping_never_goes_negative():
 def test_a_new_stop_is_idle_and_applies_nothing():
     stop = ControlledStop(StopConfig())
     assert stop.phase is StopPhase.IDLE and stop.started == -math.inf and stop.bounds == ()
-    assert stop.step(1.0, (1.0, -1.0), DAMPING) == StopStep(StopPhase.IDLE, 0.0, False,
-                                                           (0.0, 0.0))
+    assert stop.step(1.0, (1.0, -1.0)) == StopStep(StopPhase.IDLE, 0.0, False)
+    assert stop.torque((1.0, -1.0), DAMPING) == (0.0, 0.0)
 
 
 def test_begin_keeps_the_bounds_as_magnitudes():
@@ -110,8 +119,8 @@ def test_begin_keeps_the_bounds_as_magnitudes():
 def test_a_bound_that_is_not_finite_gives_that_joint_no_damping_torque(bad):
     stop = begun(bounds=(bad, 2.0))
     assert stop.bounds == (0.0, 2.0)
-    step = stop.step(0.1, (1.0, -1.0), DAMPING)
-    assert step.torque == (0.0, 1.0)
+    stop.step(0.1, (1.0, -1.0))
+    assert stop.torque((1.0, -1.0), DAMPING) == (0.0, 1.0)
 
 
 def test_re_triggered_during_a_stop_the_running_stop_keeps_its_start_and_bounds():
@@ -121,26 +130,27 @@ def test_re_triggered_during_a_stop_the_running_stop_keeps_its_start_and_bounds(
     run(stop, [0.25, 0.5], velocities=(1.0, 0.0))
     assert not stop.begin(0.75, (1.0, 1.0))
     assert stop.started == 0.0 and stop.bounds == (20.0, 5.0)
-    steps = run(stop, [0.75, 1.0], velocities=(1.0, 0.0))
-    assert steps[0].phase is StopPhase.DAMPING and steps[0].elapsed == 0.75
-    assert steps[0].torque == (-8.0, -0.0)
-    assert steps[1].phase is StopPhase.TIME_LIMIT  # at the first stop's limit
+    (step, torque), (last, _) = run_with_torque(stop, [0.75, 1.0], (1.0, 0.0))
+    assert step.phase is StopPhase.DAMPING and step.elapsed == 0.75
+    assert torque == (-8.0, 0.0)  # the first stop's bound: 20 N·m, not 1
+    assert last.phase is StopPhase.TIME_LIMIT  # at the first stop's limit
 
 
 def test_re_triggered_the_rest_detector_goes_on():
     stop = begun(stop_time=5.0)
     run(stop, [0.0, 0.25])
     assert not stop.begin(0.25, (20.0, 5.0))
-    assert stop.step(0.5, STILL, DAMPING).phase is StopPhase.AT_REST
+    assert stop.step(0.5, STILL).phase is StopPhase.AT_REST
 
 
 def test_a_stop_begun_again_after_its_end_is_a_new_stop():
     stop = begun(stop_time=0.5, bounds=(20.0, 5.0))
-    assert stop.step(0.5, (1.0, 0.0), DAMPING).phase is StopPhase.TIME_LIMIT
+    assert stop.step(0.5, (1.0, 0.0)).phase is StopPhase.TIME_LIMIT
     assert stop.begin(10.0, (4.0, 1.0))
     assert stop.phase is StopPhase.DAMPING and stop.started == 10.0
     assert stop.bounds == (4.0, 1.0)
-    assert stop.step(10.25, (1.0, 0.0), DAMPING).torque == (-4.0, -0.0)
+    assert stop.step(10.25, (1.0, 0.0)).phase is StopPhase.DAMPING
+    assert stop.torque((1.0, 0.0), DAMPING) == (-4.0, 0.0)
 
 
 def test_a_new_stop_does_not_inherit_the_previous_stops_rest():
@@ -159,34 +169,36 @@ def test_a_new_stop_does_not_inherit_the_previous_stops_rest():
 
 def test_the_damping_torque_opposes_the_motion():
     stop = begun(bounds=(20.0, 5.0))
-    step = stop.step(0.1, (1.5, -2.0), DAMPING)
-    assert step.phase is StopPhase.DAMPING
-    assert step.torque == (-12.0, 2.0)
+    assert stop.torque((1.5, -2.0), DAMPING) == (-12.0, 2.0)
+    assert stop.torque((-1.5, 2.0), DAMPING) == (12.0, -2.0)
 
 
 def test_the_damping_torque_never_exceeds_the_torque_the_stop_began_with():
     stop = begun(bounds=(10.0, 0.5))
-    assert stop.step(0.1, (3.0, -2.0), DAMPING).torque == (-10.0, 0.5)
-    assert stop.step(0.2, (-3.0, 2.0), DAMPING).torque == (10.0, -0.5)
+    assert stop.torque((3.0, -2.0), DAMPING) == (-10.0, 0.5)
+    assert stop.torque((-3.0, 2.0), DAMPING) == (10.0, -0.5)
+    # exactly at the bound: the bound
+    assert stop.torque((1.25, -0.5), DAMPING) == (-10.0, 0.5)
 
 
 def test_a_stop_begun_with_no_torque_has_none_to_brake_with():
     stop = begun(bounds=(0.0, 0.0))
-    assert stop.step(0.1, (3.0, -2.0), DAMPING).torque == (0.0, 0.0)
+    assert stop.torque((3.0, -2.0), DAMPING) == (0.0, 0.0)
 
 
 def test_a_joint_without_a_finite_velocity_gets_no_damping_torque_and_is_never_at_rest():
     stop = begun(stop_time=2.0)
     steps = run(stop, [0.0, 0.5, 1.0], velocities=(math.nan, -1.0))
     assert all(s.phase is StopPhase.DAMPING for s in steps)
-    assert steps[-1].torque == (0.0, 1.0)
+    assert stop.torque((math.nan, -1.0), DAMPING) == (0.0, 1.0)
+    assert stop.torque((0.5, math.inf), DAMPING) == (-4.0, 0.0)
     assert not steps[-1].rested
 
 
 def test_the_damping_needs_one_value_per_joint():
     stop = begun()
     with pytest.raises(ValueError):
-        stop.step(0.1, (1.0, 1.0), (8.0,))
+        stop.torque((1.0, 1.0), (8.0,))
 
 
 # ----- rest, the minimum and the maximum stop time -------------------------------------------
@@ -213,7 +225,8 @@ def test_still_from_the_start_the_stop_ends_at_exactly_min_stop_time():
     steps = run(stop, [0.0, 0.25, before, MIN_STOP_TIME])
     assert [s.phase for s in steps[:-1]] == [StopPhase.DAMPING] * 3
     assert steps[-2].rested  # at rest long enough, but too early
-    assert steps[-1] == StopStep(StopPhase.AT_REST, MIN_STOP_TIME, True, (0.0, 0.0))
+    assert steps[-1] == StopStep(StopPhase.AT_REST, MIN_STOP_TIME, True)
+    assert stop.torque((1.0, -1.0), DAMPING) == (0.0, 0.0)
 
 
 def test_still_from_a_moment_into_the_stop_it_ends_at_exactly_rest_time_later():
@@ -237,10 +250,10 @@ def test_a_movement_restarts_the_rest_time():
 def test_a_leg_that_keeps_moving_ends_at_exactly_stop_time_with_zero_torque():
     """The issue 23 finding: the completing step itself is zero torque on both joints."""
     stop = begun(stop_time=0.75)
-    steps = run(stop, [0.0, 0.5, math.nextafter(0.75, 0.0), 0.75], velocities=(1.0, -1.0))
-    assert [s.phase for s in steps] == [StopPhase.DAMPING] * 3 + [StopPhase.TIME_LIMIT]
-    assert steps[-2].torque == (-8.0, 1.0)
-    assert steps[-1] == StopStep(StopPhase.TIME_LIMIT, 0.75, False, (0.0, 0.0))
+    steps = run_with_torque(stop, [0.0, 0.5, math.nextafter(0.75, 0.0), 0.75], (1.0, -1.0))
+    assert [s.phase for s, _ in steps] == [StopPhase.DAMPING] * 3 + [StopPhase.TIME_LIMIT]
+    assert steps[-2][1] == (-8.0, 1.0)
+    assert steps[-1] == (StopStep(StopPhase.TIME_LIMIT, 0.75, False), (0.0, 0.0))
 
 
 def test_at_rest_and_at_the_time_limit_in_one_step_the_stop_ended_at_rest():
@@ -259,23 +272,23 @@ def test_a_supported_leg_at_rest_is_not_dropped_but_the_time_limit_still_ends_th
     stop = begun(stop_time=1.0)
     steps = run(stop, [0.0, 0.5, 0.75, 1.0], supported=True)
     assert [s.phase for s in steps[:-1]] == [StopPhase.DAMPING] * 3
-    assert steps[-1] == StopStep(StopPhase.TIME_LIMIT, 1.0, True, (0.0, 0.0))
+    assert steps[-1] == StopStep(StopPhase.TIME_LIMIT, 1.0, True)
 
 
 def test_once_the_support_has_faded_a_leg_at_rest_ends_the_stop():
     stop = begun(stop_time=3.0)
     run(stop, [0.0, 0.5, 0.75], supported=True)
-    assert stop.step(1.0, STILL, DAMPING, supported=False).phase is StopPhase.AT_REST
+    assert stop.step(1.0, STILL, supported=False).phase is StopPhase.AT_REST
 
 
 def test_the_speeds_a_caller_knows_better_decide_rest_not_the_velocities():
     """A V3 motor whose speed unit is not verified: the larger, derived speed counts."""
     stop = begun(stop_time=1.0)
-    steps = run(stop, [0.0, 0.5, 1.0], velocities=(0.01, 0.0), speeds=(0.2, 0.0))
-    assert not any(s.rested for s in steps)
-    assert steps[-1].phase is StopPhase.TIME_LIMIT
+    steps = run_with_torque(stop, [0.0, 0.5, 1.0], (0.01, 0.0), speeds=(0.2, 0.0))
+    assert not any(s.rested for s, _ in steps)
+    assert steps[-1][0].phase is StopPhase.TIME_LIMIT
     # ... while the torque still damps the reported velocity.
-    assert steps[1].torque == (-0.08, -0.0)
+    assert steps[1][1] == (-0.08, 0.0)
 
 
 def test_a_speed_that_is_not_a_number_is_never_at_rest():
@@ -289,19 +302,19 @@ def test_a_speed_that_is_not_a_number_is_never_at_rest():
 
 def test_feedback_no_longer_trusted_cuts_the_stop_to_zero_torque_at_once():
     stop = begun(stop_time=3.0)
-    assert stop.step(0.25, (1.0, -1.0), DAMPING).torque == (-8.0, 1.0)
-    step = stop.step(0.5, (1.0, -1.0), DAMPING, trusted=False)
-    assert step == StopStep(StopPhase.CUT, 0.5, False, (0.0, 0.0))
+    assert run_with_torque(stop, [0.25], (1.0, -1.0))[0][1] == (-8.0, 1.0)
+    cut = run_with_torque(stop, [0.5], (1.0, -1.0), trusted=False)
+    assert cut == [(StopStep(StopPhase.CUT, 0.5, False), (0.0, 0.0))]
     assert stop.phase is StopPhase.CUT
     # Trusted again, the cut stays: no damping comes back.
-    again = stop.step(0.75, (1.0, -1.0), DAMPING)
-    assert again == StopStep(StopPhase.CUT, 0.0, False, (0.0, 0.0))
+    again = run_with_torque(stop, [0.75], (1.0, -1.0))
+    assert again == [(StopStep(StopPhase.CUT, 0.0, False), (0.0, 0.0))]
 
 
 def test_untrusted_feedback_wins_over_rest_and_time_limit():
     stop = begun(stop_time=0.5)
     run(stop, [0.0, 0.25])
-    assert stop.step(0.5, STILL, DAMPING, trusted=False).phase is StopPhase.CUT
+    assert stop.step(0.5, STILL, trusted=False).phase is StopPhase.CUT
 
 
 @pytest.mark.parametrize("end", [StopPhase.AT_REST, StopPhase.TIME_LIMIT])
@@ -309,6 +322,6 @@ def test_an_ended_stop_stays_ended_at_zero_torque(end):
     stop = begun(stop_time=0.5)
     velocities = STILL if end is StopPhase.AT_REST else (1.0, 1.0)
     assert run(stop, [0.0, 0.5], velocities=velocities)[-1].phase is end
-    after = stop.step(0.75, (2.0, -2.0), DAMPING)
-    assert after == StopStep(end, 0.0, False, (0.0, 0.0))
+    after = run_with_torque(stop, [0.75], (2.0, -2.0))
+    assert after == [(StopStep(end, 0.0, False), (0.0, 0.0))]
     assert stop.phase is end

@@ -993,7 +993,6 @@ class MotorDriver:
         supported = self.gravity is not None and (
             now - stop.started < self.config.stop_support_time)
         step = stop.step(now, [self.status[j].velocity for j in self.joints],
-                         [self.stop_damping[j] for j in self.joints],
                          speeds=[self._stop_speed(j) for j in self.joints], supported=supported)
         if step.phase is not StopPhase.DAMPING:
             self.fault_detail = (f"e-stop pressed: controlled stop ended after "

@@ -554,10 +554,7 @@ class ControlCore:
         if self._stop == StopCategory.IMMEDIATE:
             return 0.0, 0.0  # until reset()
         fresh = not out.warnings & SafetyWarning.STATE_TIMEOUT
-        # The stop's damper is a sampled one too: capped for the achieved period.
-        damping = [min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
-                   for c, i in zip(self.settings.stop_damping, self.inertia, strict=True)]
-        step = self._controlled.step(now, qd, damping, trusted=fresh and finite_q and (
+        step = self._controlled.step(now, qd, trusted=fresh and finite_q and (
             math.isfinite(qd[0]) and math.isfinite(qd[1])))
         if step.phase is StopPhase.CUT:
             events.append(TickEvent("error", "controlled stop: slave data not trusted any more: "
@@ -569,7 +566,10 @@ class ControlCore:
                 f"({'at rest' if step.phase is StopPhase.AT_REST else 'time limit'}): torque off"))
             # A fault stays latched (zero torque until reset); an operator stop is over.
             self._stop = StopCategory.IMMEDIATE if out.faults else StopCategory.NONE
-        t0, t1 = step.torque
+        # The stop's damper is a sampled one too: capped for the achieved period.
+        damping = [min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
+                   for c, i in zip(self.settings.stop_damping, self.inertia, strict=True)]
+        t0, t1 = self._controlled.torque(qd, damping)  # exactly zero once it ended
         return t0, t1
 
     def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,

@@ -10,7 +10,7 @@ harder than the torque each joint had when the stop began. It ends with zero tor
 * **cut** — the feedback is not trusted any more (category 0 at once).
 
 `can_driver` damps on the motor side (kd with kp = 0, `bounded_damping`), `exo_controller`
-host-side (`StopStep.torque`); both decide when the stop ends here. No ROS, no I/O, scalar math.
+host-side (`ControlledStop.torque`); both decide here when the stop ends. No ROS, no I/O.
 """
 
 from __future__ import annotations
@@ -73,14 +73,13 @@ class StopConfig:
 @dataclass(frozen=True, slots=True)
 class StopStep:
     """One cycle of a stop: its phase, how long it has run (s; 0 when it is not running or
-    already over), whether every joint has been at rest for `REST_TIME` (also when the time
-    limit ended it), and the damping torque per joint (N·m; exactly zero unless DAMPING).
+    already over), and whether every joint has been at rest for `REST_TIME` (also when the
+    time limit ended it).
     """
 
     phase: StopPhase
     elapsed: float
     rested: bool
-    torque: tuple[float, ...]
 
 
 def bounded_damping(damping: float, speed: float, bound: float) -> float:
@@ -95,8 +94,9 @@ def bounded_damping(damping: float, speed: float, bound: float) -> float:
 
 class ControlledStop:
     """The state of one controlled stop: when it began, the torque bound per joint, and since
-    when every joint has been at rest. `begin` starts it, `step` runs it once per cycle until
-    it ends. The callers make a new one for every stop their own state machine begins.
+    when every joint has been at rest. `begin` starts it, `step` decides once per cycle
+    whether it goes on, `torque` is its damping (for a host-side damper). The callers make a
+    new one for every stop their own state machine begins.
     """
 
     def __init__(self, config: StopConfig) -> None:
@@ -121,11 +121,10 @@ class ControlledStop:
         self._still_since = math.inf
         return True
 
-    def step(self, now: float, velocities: Sequence[float], damping: Sequence[float], *,
+    def step(self, now: float, velocities: Sequence[float], *,
              speeds: Sequence[float] | None = None, supported: bool = False,
              trusted: bool = True) -> StopStep:
-        """One cycle at `now` (s) with the measured joint velocities (rad/s) and the damping
-        to apply (N·m·s/rad per joint).
+        """One cycle at `now` (s) with the measured joint velocities (rad/s): goes on, or ends.
 
         `speeds`: |velocity| per joint for the rest decision where a caller knows better than
         the reported velocity (a V3 speed unit not verified yet); NaN is never at rest.
@@ -133,16 +132,13 @@ class ControlledStop:
         end the stop (a supported leg at rest falls when the torque goes off).
         `trusted` false: the feedback cannot be trusted any more: cut (category 0).
         """
-        zero = (0.0,) * len(velocities)
         if self.phase is not StopPhase.DAMPING:
-            return StopStep(self.phase, 0.0, False, zero)
+            return StopStep(self.phase, 0.0, False)
         elapsed = now - self.started
         if not trusted:
             self.phase = StopPhase.CUT
-            return StopStep(self.phase, elapsed, False, zero)
-        if speeds is None:
-            speeds = [abs(v) for v in velocities]
-        if all(s < REST_SPEED for s in speeds):
+            return StopStep(self.phase, elapsed, False)
+        if all(abs(s) < REST_SPEED for s in (velocities if speeds is None else speeds)):
             self._still_since = min(self._still_since, now)
         else:
             self._still_since = math.inf
@@ -151,8 +147,15 @@ class ControlledStop:
             self.phase = StopPhase.AT_REST
         elif elapsed >= self.config.stop_time:
             self.phase = StopPhase.TIME_LIMIT
+        return StopStep(self.phase, elapsed, rested)
+
+    def torque(self, velocities: Sequence[float], damping: Sequence[float]
+               ) -> tuple[float, ...]:
+        """The host-side damping torque per joint (N·m) for the measured velocities (rad/s)
+        and the damping to apply (N·m·s/rad): −c·q̇ within each joint's bound while DAMPING
+        (zero for a velocity that is not a finite number); exactly zero in every other phase.
+        """
         if self.phase is not StopPhase.DAMPING:
-            return StopStep(self.phase, elapsed, rested, zero)
-        torque = tuple(max(-b, min(b, -c * v)) if math.isfinite(v) else 0.0
-                       for b, c, v in zip(self.bounds, damping, velocities, strict=True))
-        return StopStep(self.phase, elapsed, rested, torque)
+            return (0.0,) * len(velocities)
+        return tuple([max(-b, min(b, -c * v)) if math.isfinite(v) else 0.0
+                      for b, c, v in zip(self.bounds, damping, velocities, strict=True)])
