@@ -1003,6 +1003,11 @@ class MotorDriver:
             return
         self._send_stop_damping()
 
+    def _stop_bounds(self) -> list[tuple[str, float]]:
+        """(joint, the stop's torque bound in N·m) per joint: the bounds are in joint order."""
+        bounds = self._controlled.bounds
+        return [(joint, bounds[i]) for i, joint in enumerate(self.joints)]
+
     def _stop_support(self) -> dict[str, float]:
         """The stop's gravity support per joint (N·m): the model's holding torque × a factor
         fading from 1 to 0 over `stop_support_time`; zero without a model or a finite pose.
@@ -1020,7 +1025,7 @@ class MotorDriver:
         except (ValueError, ArithmeticError):
             return zero
         support = {}
-        for joint, bound in zip(self.joints, self._controlled.bounds, strict=True):
+        for joint, bound in self._stop_bounds():
             value = factor * float(held.get(joint, 0.0))
             support[joint] = max(-bound, min(bound, value)) if math.isfinite(value) else 0.0
         return support
@@ -1031,7 +1036,7 @@ class MotorDriver:
         began, and together never the joint's torque limit.
         """
         support = self._stop_support()
-        for joint, bound in zip(self.joints, self._controlled.bounds, strict=True):
+        for joint, bound in self._stop_bounds():
             st, m = self.status[joint], self.motors[joint]
             speed = self._stop_speed(joint)
             speed = speed if math.isfinite(speed) else 0.0

@@ -554,8 +554,8 @@ class ControlCore:
         if self._stop == StopCategory.IMMEDIATE:
             return 0.0, 0.0  # until reset()
         fresh = not out.warnings & SafetyWarning.STATE_TIMEOUT
-        step = self._controlled.step(now, qd, trusted=fresh and finite_q and (
-            math.isfinite(qd[0]) and math.isfinite(qd[1])))
+        trusted = fresh and finite_q and math.isfinite(qd[0]) and math.isfinite(qd[1])
+        step = self._controlled.step(now, qd, trusted=trusted)
         if step.phase is StopPhase.CUT:
             events.append(TickEvent("error", "controlled stop: slave data not trusted any more: "
                                              "torque off now (category 0)"))
@@ -567,9 +567,9 @@ class ControlCore:
             # A fault stays latched (zero torque until reset); an operator stop is over.
             self._stop = StopCategory.IMMEDIATE if out.faults else StopCategory.NONE
         # The stop's damper is a sampled one too: capped for the achieved period.
-        damping = [min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
-                   for c, i in zip(self.settings.stop_damping, self.inertia, strict=True)]
-        t0, t1 = self._controlled.torque(qd, damping)  # exactly zero once it ended
+        c0, c1 = (min(c, MAX_SAMPLED_DAMPING * i / self._period_estimate)
+                  for c, i in zip(self.settings.stop_damping, self.inertia, strict=True))
+        t0, t1 = self._controlled.torque(qd, (c0, c1))  # exactly zero once it ended
         return t0, t1
 
     def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,
