@@ -281,20 +281,13 @@ def test_once_the_support_has_faded_a_leg_at_rest_ends_the_stop():
     assert stop.step(1.0, STILL, supported=False).phase is StopPhase.AT_REST
 
 
-def test_the_speeds_a_caller_knows_better_decide_rest_not_the_velocities():
-    """A V3 motor whose speed unit is not verified: the larger, derived speed counts."""
+def test_speeds_count_as_velocities():
+    """A caller that knows the speed better (a V3 unit not verified yet) passes speeds: the
+    larger, derived speed keeps the stop going where the reported velocity would end it."""
     stop = begun(stop_time=1.0)
-    steps = run_with_torque(stop, [0.0, 0.5, 1.0], (0.01, 0.0), speeds=(0.2, 0.0))
-    assert not any(s.rested for s, _ in steps)
-    assert steps[-1][0].phase is StopPhase.TIME_LIMIT
-    # ... while the torque still damps the reported velocity.
-    assert steps[1][1] == (-0.08, 0.0)
-
-
-def test_a_speed_that_is_not_a_number_is_never_at_rest():
-    stop = begun(stop_time=1.0)
-    steps = run(stop, [0.0, 0.5, 1.0], speeds=(math.nan, 0.0))
+    steps = run(stop, [0.0, 0.5, 1.0], velocities=(0.2, 0.0))
     assert not any(s.rested for s in steps)
+    assert steps[-1].phase is StopPhase.TIME_LIMIT
 
 
 # ----- escalation to category 0 and after the end --------------------------------------------

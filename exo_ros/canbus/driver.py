@@ -740,14 +740,12 @@ class MotorDriver:
         floor = self.config.stop_torque_floor
         # The damping may never brake harder than the torque the joint had when the stop
         # began (nor than its limit); a small floor keeps a leg at rest damped if it falls.
-        bounds = []
-        for joint in self.joints:
-            st = self.status[joint]
-            effort = abs(st.effort) if math.isfinite(st.effort) else 0.0
-            bounds.append(min(self.effort_limit[joint],
-                              max(floor, abs(st.commanded_torque), effort)))
+        bound = {
+            j: min(self.effort_limit[j], max(floor, abs(st.commanded_torque),
+                                             abs(st.effort) if math.isfinite(st.effort) else 0.0))
+            for j, st in self.status.items()}
         self._controlled = ControlledStop(self._stop_config)
-        self._controlled.begin(now, bounds)
+        self._controlled.begin(now, [bound[j] for j in self.joints])
         self._send_stop_damping()
 
     @property
@@ -992,8 +990,8 @@ class MotorDriver:
         # the torque goes off.
         supported = self.gravity is not None and (
             now - stop.started < self.config.stop_support_time)
-        step = stop.step(now, [self.status[j].velocity for j in self.joints],
-                         speeds=[self._stop_speed(j) for j in self.joints], supported=supported)
+        # The speeds, not the reported velocities: an unverified V3 unit takes the larger.
+        step = stop.step(now, [self._stop_speed(j) for j in self.joints], supported=supported)
         if step.phase is not StopPhase.DAMPING:
             self.fault_detail = (f"e-stop pressed: controlled stop ended after "
                                  f"{step.elapsed:.2f} s" + (" (at rest)" if step.rested else ""))

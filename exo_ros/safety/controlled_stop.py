@@ -121,13 +121,12 @@ class ControlledStop:
         self._still_since = math.inf
         return True
 
-    def step(self, now: float, velocities: Sequence[float], *,
-             speeds: Sequence[float] | None = None, supported: bool = False,
+    def step(self, now: float, velocities: Sequence[float], *, supported: bool = False,
              trusted: bool = True) -> StopStep:
-        """One cycle at `now` (s) with the measured joint velocities (rad/s): goes on, or ends.
+        """One cycle at `now` (s) with the joint velocities (rad/s; or speeds, where a caller
+        knows better than the reported velocity: a V3 speed unit not verified yet): goes on,
+        or ends. A velocity that is not a number is never at rest.
 
-        `speeds`: |velocity| per joint for the rest decision where a caller knows better than
-        the reported velocity (a V3 speed unit not verified yet); NaN is never at rest.
         `supported`: the leg is still held by a gravity support, so being at rest does not
         end the stop (a supported leg at rest falls when the torque goes off).
         `trusted` false: the feedback cannot be trusted any more: cut (category 0).
@@ -138,7 +137,7 @@ class ControlledStop:
         if not trusted:
             self.phase = StopPhase.CUT
             return StopStep(self.phase, elapsed, False)
-        if all(abs(s) < REST_SPEED for s in (velocities if speeds is None else speeds)):
+        if all(abs(v) < REST_SPEED for v in velocities):
             self._still_since = min(self._still_since, now)
         else:
             self._still_since = math.inf
