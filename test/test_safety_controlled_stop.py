@@ -94,9 +94,12 @@ def test_bounded_damping_at_rest_keeps_the_damping_for_when_the_leg_moves():
     assert bounded_damping(8.0, 0.0, 0.0) == 8.0
 
 
-def test_bounded_damping_never_goes_negative():
-    # A bound that is not positive allows no damping torque, never a pushing one.
-    assert bounded_damping(8.0, 2.0, -1.0) == 0.0
+@pytest.mark.parametrize("bound", [-1.0, math.nan])
+def test_bounded_damping_never_goes_negative(bound):
+    # A bound that is not positive (or not a number) allows no damping torque, never a
+    # pushing one; at rest there is nothing to bound.
+    assert bounded_damping(8.0, 2.0, bound) == 0.0
+    assert bounded_damping(8.0, 0.0, bound) == 8.0
 
 
 # ----- begin and re-trigger ------------------------------------------------------------------

@@ -85,10 +85,12 @@ class StopStep:
 def bounded_damping(damping: float, speed: float, bound: float) -> float:
     """The damping (N·m·s/rad) a motor-side damper may use at `speed` (rad/s, ≥ 0) so that
     its torque damping·speed stays within `bound` (N·m): `damping` itself if it does, else
-    the damping that gives exactly the bound (zero for a bound that is not positive).
+    the damping that gives exactly the bound (a bound that is not positive, or not a number,
+    allows no damping torque at all).
     """
+    bound = max(0.0, bound)
     if damping * speed > bound:
-        return max(0.0, bound) / speed
+        return bound / speed
     return damping
 
 
