@@ -24,6 +24,7 @@ class Level(IntEnum):
     OK = 0
     WARN = 1
     ERROR = 2
+    STALE = 3
 
 
 class EstopKey(StrEnum):
@@ -51,6 +52,10 @@ class DiagRecord:
             if k == key:
                 return v
         raise KeyError(key)
+
+    def value_map(self) -> dict[str, str]:
+        """The values by key (tests, readers)."""
+        return dict(self.values)
 
 
 def values_of(pairs: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:

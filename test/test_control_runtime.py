@@ -390,11 +390,11 @@ def test_an_estop_on_a_category_0_fault_stays_category_0():
 def test_the_node_turns_a_record_into_a_diagnostic_status(level):
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from exo_ros.control.diagnostics import StatusRecord
-    from exo_ros.nodes.exo_controller import diagnostic_status
+    from exo_ros.control.diagnostics import control_record
+    from exo_ros.nodes.estop_input import diagnostic_status
 
-    status = diagnostic_status(StatusRecord(CONTROL_STATUS, level, "mode follow",
-                                            ((ControlKey.MODE, "follow"), ("x", "1"))))
+    status = diagnostic_status(control_record(CONTROL_STATUS, level, "mode follow",
+                                              ((ControlKey.MODE, "follow"), ("x", "1"))))
     assert isinstance(status, DiagnosticStatus)
     assert status.level == bytes([level.value]) and status.message == "mode follow"
     assert (status.name, status.hardware_id) == (CONTROL_STATUS, "exo_controller")

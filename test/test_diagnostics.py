@@ -41,7 +41,8 @@ def test_a_record_as_a_diagnostic_status():
     assert [(kv.key, kv.value) for kv in status.values] == [("state", "enabled"),
                                                             ("fault", "none")]
     assert [diagnostic_status(DiagRecord(level, "n", "m")).level for level in Level] == [
-        DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR]
+        DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+        DiagnosticStatus.STALE]
 
 
 def test_a_record_is_frozen():

@@ -1,21 +1,19 @@
 """The controller's diagnostics as typed records, with their names and keys defined once.
 
-`ControllerRuntime.statuses` returns `StatusRecord`s; the node turns each into a
+`ControllerRuntime.statuses` returns `exo_ros.diagnostics.DiagRecord`s; the node turns each into a
 diagnostic_msgs/DiagnosticStatus in one small function, `recording.metrics` reads bags by these
 names and keys and `recording.synthetic` fakes them from here: no module spells a key itself,
 and nothing reads the human message (`ControlKey.MASTER_STALE` says what "master data stale"
 says, machine-readably).
 
-No ROS here: the levels are DiagnosticStatus's byte values.
+No ROS here: the records and levels are `exo_ros.diagnostics`', shared with the driver.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from enum import IntEnum
 from typing import Final
 
+from exo_ros.diagnostics import DiagRecord, Level
 from exo_ros.model.joint_space import JOINT_NAMES
 
 __all__ = [
@@ -26,9 +24,10 @@ __all__ = [
     "MODEL_STATUS",
     "TORQUE_STATUS",
     "ControlKey",
+    "DiagRecord",
     "Level",
-    "StatusRecord",
     "assist_kp_key",
+    "control_record",
     "flag",
 ]
 
@@ -40,15 +39,6 @@ MODEL_STATUS: Final = "exo_controller: model"
 ESTOP_STATUS: Final = "exo_controller: e-stop"
 #: The driver's status the controller follows (its values "state" and "fault").
 DRIVER_STATUS: Final = "can_driver: bus"
-
-
-class Level(IntEnum):
-    """A status's level (diagnostic_msgs/DiagnosticStatus OK / WARN / ERROR / STALE)."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-    STALE = 3
 
 
 class ControlKey:
@@ -104,16 +94,7 @@ def flag(value: bool) -> str:
     return "true" if value else "false"
 
 
-@dataclass(frozen=True, slots=True)
-class StatusRecord:
-    """One status of the controller's diagnostics, ROS-free: `values` in publishing order."""
-
-    name: str
-    level: Level
-    message: str
-    values: tuple[tuple[str, str], ...] = ()
-    hardware_id: str = HARDWARE_ID
-
-    def value_map(self) -> Mapping[str, str]:
-        """The values by key (tests, readers)."""
-        return dict(self.values)
+def control_record(name: str, level: Level, message: str,
+                   values: tuple[tuple[str, str], ...] = ()) -> DiagRecord:
+    """One status of the controller's (hardware id `exo_controller`), values in order."""
+    return DiagRecord(level, name, message, HARDWARE_ID, values)

@@ -14,7 +14,8 @@ together) and the patient, and owns what the node used to decide in its callback
 * **run-time changes** of gains, mode, assist bound and the participation filter;
 * the **tick** (`ControlCore.step`, with the bookkeeping before and after it: the master's age
   at use, the gravity-model check, the saturation counts, the tick's log lines);
-* the **diagnostics**: typed `StatusRecord`s with the keys of `exo_ros.control.diagnostics`.
+* the **diagnostics**: typed records (`exo_ros.diagnostics.DiagRecord`) with the keys of
+  `exo_ros.control.diagnostics`.
 
 Log lines go to the `emit(level, message)` port (level: info | warning | error), so a test
 reads them as a list. Monotonic `now` is the caller's (s); `clock_now` is the publishers' clock
@@ -35,9 +36,10 @@ from exo_ros.control.diagnostics import (
     MODEL_STATUS,
     TORQUE_STATUS,
     ControlKey,
+    DiagRecord,
     Level,
-    StatusRecord,
     assist_kp_key,
+    control_record,
     flag,
 )
 from exo_ros.control.gait import GaitSettings
@@ -521,7 +523,7 @@ class ControllerRuntime:
 
     # ----- diagnostics ----------------------------------------------------------------------
 
-    def statuses(self, now: float) -> tuple[StatusRecord, StatusRecord, StatusRecord]:
+    def statuses(self, now: float) -> tuple[DiagRecord, DiagRecord, DiagRecord]:
         """The controller's diagnostics: control, torque, model (the e-stop's is the host's)."""
         return self.control_status(now), self.torque_status(), self.model_status()
 
@@ -555,7 +557,7 @@ class ControllerRuntime:
             level, message = Level.ERROR, message + "; controlled stop in progress"
         return level, message, stale
 
-    def control_status(self, now: float) -> StatusRecord:
+    def control_status(self, now: float) -> DiagRecord:
         """"exo_controller: control": mode, faults, stops, inputs, the master's age at use."""
         out = self.last_output
         core, k = self.core, ControlKey
@@ -589,7 +591,7 @@ class ControllerRuntime:
         if self.mode == Mode.ASSIST:  # the stiffness the assist mode applies now, N·m/rad
             for name, kp in zip(JOINT_NAMES, self.controller.applied_kp, strict=True):
                 values[assist_kp_key(name)] = f"{kp:.2f}"
-        return StatusRecord(CONTROL_STATUS, level, message, tuple(values.items()))
+        return control_record(CONTROL_STATUS, level, message, tuple(values.items()))
 
     def _gait_values(self, now: float) -> dict[str, str]:
         """The master's gait as mirror_gait sees it (estimated in every mode)."""
@@ -615,7 +617,7 @@ class ControllerRuntime:
                 keys[2]: f"{stats.max * 1e3:.2f}",
                 ControlKey.MASTER_AGE_AT_USE_TICKS: str(stats.count)}
 
-    def torque_status(self) -> StatusRecord:
+    def torque_status(self) -> DiagRecord:
         """Saturation is reported, not hidden: where the model says a pose cannot be held."""
         out = self.last_output
         ref = self.master.position if self.mode in TRACKING_MODES else self.slave.position
@@ -639,16 +641,16 @@ class ControllerRuntime:
               for i, j in enumerate(JOINT_NAMES)),
             *((f"{j}_limit", f"{self.safety.torque_limits[i]:.2f}")
               for i, j in enumerate(JOINT_NAMES)))
-        return StatusRecord(TORQUE_STATUS, level, "; ".join(lines) if lines else "no reference",
+        return control_record(TORQUE_STATUS, level, "; ".join(lines) if lines else "no reference",
                             values)
 
-    def model_status(self) -> StatusRecord:
+    def model_status(self) -> DiagRecord:
         """The gravity model against the motors' torque at rest (field lesson: a wrong mass or
         a missing exoskeleton part makes gravity compensation drift).
         """
         verdict = self.gravity_check.verdict()
         if verdict is None:
-            return StatusRecord(MODEL_STATUS, Level.OK,
+            return control_record(MODEL_STATUS, Level.OK,
                                 "no rest long enough yet to compare the gravity model")
         values = (
             *((f"{j}_{what}", f"{per_joint[i]:.3f}")
@@ -657,5 +659,5 @@ class ControllerRuntime:
                                       ("gravity_measured", verdict.measured),
                                       ("gravity_mismatch", verdict.mismatch))),
             ("still_s", f"{verdict.still_s:.1f}"))
-        return StatusRecord(MODEL_STATUS, Level.OK if verdict.ok else Level.WARN,
+        return control_record(MODEL_STATUS, Level.OK if verdict.ok else Level.WARN,
                             verdict.message(), values)

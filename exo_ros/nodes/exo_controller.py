@@ -30,7 +30,7 @@ import contextlib
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -38,7 +38,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from exo_ros.control.diagnostics import DRIVER_STATUS, ESTOP_STATUS, StatusRecord
+from exo_ros.control.diagnostics import DRIVER_STATUS, ESTOP_STATUS
 from exo_ros.control.runtime import (
     ASSIST_PARAMS,
     MASTER_TOPIC,
@@ -67,6 +67,7 @@ from exo_ros.nodes.common import (
     steady_timer,
 )
 from exo_ros.nodes.controller_params import controller_params
+from exo_ros.nodes.estop_input import diagnostic_status
 from exo_ros.safety import Fault
 
 #: How long the exit path waits for the driver to acknowledge the final zero command, s.
@@ -92,13 +93,6 @@ def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
     position, velocity, effort, stamp = values
     sample.set(now, position, velocity, effort, stamp=stamp)
     return True
-
-
-def diagnostic_status(record: StatusRecord) -> DiagnosticStatus:
-    """A runtime's typed record as a diagnostic_msgs/DiagnosticStatus."""
-    return DiagnosticStatus(level=bytes([int(record.level)]), name=record.name,
-                            message=record.message, hardware_id=record.hardware_id,
-                            values=[KeyValue(key=k, value=v) for k, v in record.values])
 
 
 class ControlPart:
