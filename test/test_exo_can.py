@@ -18,8 +18,14 @@ import pytest
 from can_fixtures import EmulatedMotors
 
 from exo_ros.canbus.ak_mit import MitCommand, SpecialFrame, encode_command, special_frame_data
+from exo_ros.canbus.frame_classifier import (
+    FrameDecoder,
+    FrameKind,
+    MotorInfo,
+    format_ids,
+    parse_ids,
+)
 from exo_ros.canbus.specs import motor_spec
-from exo_ros.canbus.tools import FrameDecoder, FrameKind, MotorInfo, format_ids, parse_ids
 from exo_ros.cli import exo_can
 
 KNEE = motor_spec("AK70-10")  # id 1 in config/exoskeleton.yaml
@@ -440,7 +446,7 @@ KNEE_V3 = motor_spec("AK80-9", "v3")  # AK70-10 has no published V3 ranges
 def test_decoder_reads_v3_commands_replies_and_set_origin():
     from exo_ros.canbus import ak_v3
     from exo_ros.canbus.ak_mit import MitReply
-    from exo_ros.canbus.tools import format_frame, frame_to_json
+    from exo_ros.canbus.frame_classifier import format_frame, frame_to_json
 
     dec = FrameDecoder({1: MotorInfo("knee", KNEE_V3)})
     cmd = dec.decode(ak_v3.command_id(1), ak_v3.encode_command(COMMAND, KNEE_V3).data,

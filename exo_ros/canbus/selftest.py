@@ -29,10 +29,10 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, MitCommand
+from exo_ros.canbus.frame_classifier import error_name
 from exo_ros.canbus.homing import check_homing, joint_revolution
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, to_message
-from exo_ros.canbus.tools import error_name
 
 if TYPE_CHECKING:
     import can

@@ -28,6 +28,17 @@ from exo_ros.calibration import calibration_path_for, record_zero
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
+from exo_ros.canbus.frame_classifier import (
+    DecodedFrame,
+    FrameDecoder,
+    FrameKind,
+    MotorInfo,
+    error_name,
+    format_frame,
+    format_ids,
+    frame_to_json,
+    parse_ids,
+)
 from exo_ros.canbus.homing import pose_path_for, read_shutdown_pose
 from exo_ros.canbus.protocol import (
     AkMitProtocol,
@@ -45,17 +56,6 @@ from exo_ros.canbus.selftest import (
     run_selftest,
 )
 from exo_ros.canbus.specs import VALID_MODELS, MotorSpec, motor_spec
-from exo_ros.canbus.tools import (
-    DecodedFrame,
-    FrameDecoder,
-    FrameKind,
-    MotorInfo,
-    error_name,
-    format_frame,
-    format_ids,
-    frame_to_json,
-    parse_ids,
-)
 from exo_ros.device import Device, config_path, load_device_file
 from exo_ros.errors import ExoError
 from exo_ros.patient import ConfigError

@@ -1,4 +1,4 @@
-"""Pure helpers for the `exo_can` bench tool: id ranges and the classification of bus frames.
+"""The classification of bus frames for the `exo_can` bench tool, and its motor id ranges.
 
 A bench tool sees every frame on the bus, not just the replies a driver waits for, so it must tell
 host commands, motor replies, special frames and foreign traffic apart from the bytes alone. The
