@@ -142,7 +142,7 @@ Mover = Callable[[str, str], None]
 
 @dataclasses.dataclass(slots=True)
 class _Sample:
-    t: float  # receive timestamp of the reply (kernel/bus time), s
+    received_at: float  # receive timestamp of the reply (kernel/bus time), s
     feedback: Feedback
 
 
@@ -231,14 +231,14 @@ def _deg(rad: float) -> str:
 class _MotorTest:
     """The checks of one joint's motor, in order; appends rows to ``results``."""
 
-    def __init__(self, joint: str, m: JointMotorMap, session: _Session,
+    def __init__(self, joint: str, motor: JointMotorMap, session: _Session,
                  options: SelftestOptions, mover: Mover | None, stored_pose: float | None,
                  sleep: Callable[[float], None], checks: frozenset[str] = frozenset(CHECKS)
                  ) -> None:
         self.joint = joint
-        self.m = m
-        self.s = session
-        self.o = options
+        self.motor = motor
+        self.session = session
+        self.options = options
         self.mover = mover
         self.stored_pose = stored_pose
         self.sleep = sleep
@@ -247,7 +247,7 @@ class _MotorTest:
 
     def add(self, check: str, verdict: Verdict, measured: str, action: str = "",
             value: float | None = None) -> None:
-        self.results.append(CheckResult(self.joint, self.m.can_id, check, verdict, measured,
+        self.results.append(CheckResult(self.joint, self.motor.can_id, check, verdict, measured,
                                         action, value))
 
     def skip_rest(self, reason: str) -> None:
@@ -257,7 +257,7 @@ class _MotorTest:
                 self.add(check, Verdict.SKIP, reason)
 
     def joint_position(self, fb: Feedback) -> float:
-        return motor_to_joint_state(self.m, fb)[0]
+        return motor_to_joint_state(self.motor, fb)[0]
 
     def run(self) -> list[CheckResult]:
         try:
@@ -276,61 +276,63 @@ class _MotorTest:
             if "host-silence timeout" in self.checks:
                 self.host_silence()
         finally:
-            self.s.release()
+            self.session.release()
         return [r for r in self.results if r.check in self.checks]
 
     # ----- checks -----------------------------------------------------------------------------
 
     def answers(self) -> _Sample | None:
-        s = self.s
-        s.drain()
-        enable = s.protocol.enable_frames(self.m.can_id)
-        s.send(enable)
-        got = s.wait() if any(f.expects_reply for f in enable) else None
+        session = self.session
+        session.drain()
+        enable = session.protocol.enable_frames(self.motor.can_id)
+        session.send(enable)
+        got = session.wait() if any(f.expects_reply for f in enable) else None
         answered_enable = got is not None
-        reply, _ = s.exchange(ZERO_COMMAND)
+        reply, _ = session.exchange(ZERO_COMMAND)
         got = reply or got
         if got is None:
-            extra = (f"; {s.undecoded} frame(s) arrived that protocol {s.protocol.name!r} does "
-                     "not read as this motor's (another firmware profile or CAN id?)"
-                     if s.undecoded else "")
+            extra = (f"; {session.undecoded} frame(s) arrived that protocol "
+                     f"{session.protocol.name!r} does not read as this motor's (another "
+                     "firmware profile or CAN id?)"
+                     if session.undecoded else "")
             self.add("answers", Verdict.FAIL,
-                     f"no reply within {s.options.reply_timeout_s * 1e3:g} ms to enable or a "
+                     f"no reply within {session.options.reply_timeout_s * 1e3:g} ms to enable or a "
                      f"zero-torque command{extra}",
                      f"check power, CAN wiring and 120 Ω termination, the id (exo_can scan), "
-                     f"and that the device file's protocol ({s.protocol.name}) matches the "
+                     f"and that the device file's protocol ({session.protocol.name}) matches the "
                      "motor's firmware")
             return None
         how = "enable and zero-torque command" if answered_enable and reply else (
             "zero-torque command" if reply else "enable only")
         self.add("answers", Verdict.PASS if reply else Verdict.FAIL,
-                 f"replies in protocol {s.protocol.name} to {how}",
+                 f"replies in protocol {session.protocol.name} to {how}",
                  "" if reply else "the motor answers enable but not commands: check the "
                  "firmware mode (MIT) and profile")
         return got if reply else None
 
     def latency(self) -> bool:
         rtts: list[float] = []
-        for _ in range(self.o.latency_samples):
-            got, rtt = self.s.exchange(ZERO_COMMAND)
+        for _ in range(self.options.latency_samples):
+            got, rtt = self.session.exchange(ZERO_COMMAND)
             if got is None:
                 self.add("reply latency", Verdict.FAIL,
-                         f"{len(rtts)} of {self.o.latency_samples} zero-torque commands answered",
+                         f"{len(rtts)} of {self.options.latency_samples} zero-torque commands "
+                         "answered",
                          "lost replies: check bus load, termination and error counters "
                          "(ip -s link show)")
                 return False
             rtts.append(rtt)
         rtts.sort()
         median_ms = rtts[len(rtts) // 2] * 1e3
-        ok = median_ms <= self.o.max_latency_ms
+        ok = median_ms <= self.options.max_latency_ms
         self.add("reply latency", Verdict.PASS if ok else Verdict.FAIL,
                  f"median {median_ms:.2f} ms, max {rtts[-1] * 1e3:.2f} ms over {len(rtts)}",
-                 "" if ok else f"slower than {self.o.max_latency_ms:g} ms: check the bitrate, "
-                 "bus load and the host's CAN adapter", median_ms)
+                 "" if ok else f"slower than {self.options.max_latency_ms:g} ms: check the "
+                 "bitrate, bus load and the host's CAN adapter", median_ms)
         return True
 
     def position(self, fb: Feedback) -> None:
-        lo, hi = self.m.position_range
+        lo, hi = self.motor.position_range
         q = self.joint_position(fb)
         if not (math.isfinite(lo) or math.isfinite(hi)):
             self.add("position in range", Verdict.SKIP, f"reads {_deg(q)}; no range configured",
@@ -341,43 +343,43 @@ class _MotorTest:
             self.add("position in range", Verdict.PASS,
                      f"{_deg(q)} in {math.degrees(lo):.0f}°..{math.degrees(hi):.0f}°", "", q)
             return
-        rev = joint_revolution(self.m.spec.gear_ratio, self.m.joint_gear)
+        rev = joint_revolution(self.motor.spec.gear_ratio, self.motor.joint_gear)
         hint = ""
         for k in (1, -1, 2, -2, 3, -3):
             if lo <= q - k * rev <= hi:
                 hint = (f" ({k:+d} × {math.degrees(rev):.0f}° from inside the range: "
-                        f"{abs(k)} motor revolution(s) through the {self.m.spec.gear_ratio:g}:1 "
-                        "gear)")
+                        f"{abs(k)} motor revolution(s) through the "
+                        f"{self.motor.spec.gear_ratio:g}:1 gear)")
                 break
         self.add("position in range", Verdict.FAIL,
                  f"{_deg(q)} outside {math.degrees(lo):.0f}°..{math.degrees(hi):.0f}°{hint}",
                  f"lost zero: check the joint, put it at its reference pose and re-home "
-                 f"(exo_can zero --id {self.m.can_id})", q)
+                 f"(exo_can zero --id {self.motor.can_id})", q)
 
     def homing(self, fb: Feedback) -> None:
         q = self.joint_position(fb)
         if self.stored_pose is None:
             self.add("pose since shutdown", Verdict.SKIP, "no last-clean-shutdown pose on file")
             return
-        gear = self.m.spec.gear_ratio * self.m.joint_gear
+        gear = self.motor.spec.gear_ratio * self.motor.joint_gear
         problem = check_homing(self.stored_pose, q, gear, joint=self.joint,
-                               tolerance=self.o.homing_tolerance_rad)
+                               tolerance=self.options.homing_tolerance_rad)
         if problem is None:
             self.add("pose since shutdown", Verdict.PASS,
                      f"{_deg(q)}, {_deg(q - self.stored_pose)} from the shutdown pose", "", q)
         else:
             self.add("pose since shutdown", Verdict.FAIL, problem.message,
-                     problem.recovery(self.m.can_id), problem.jump)
+                     problem.recovery(self.motor.can_id), problem.jump)
 
     def temperature_and_error(self, fb: Feedback) -> None:
         t = fb.temperature_c
         if t is None:
-            verdict = Verdict.SKIP if not self.m.temperature_reported else Verdict.FAIL
+            verdict = Verdict.SKIP if not self.motor.temperature_reported else Verdict.FAIL
             self.add("temperature", verdict, "not reported (6-byte replies)",
                      "" if verdict is Verdict.SKIP else "the driver refuses it: use firmware "
                      f"with 8-byte replies or set motors.{self.joint}.temperature: none")
         else:
-            lo, hi = self.o.temperature_min_c, self.o.temperature_max_c
+            lo, hi = self.options.temperature_min_c, self.options.temperature_max_c
             ok = lo <= t <= hi
             self.add("temperature", Verdict.PASS if ok else Verdict.FAIL,
                      f"{t:g} °C (room {lo:g}..{hi:g} °C)",
@@ -388,7 +390,7 @@ class _MotorTest:
         if code is None:
             self.add("error byte", Verdict.SKIP, "not reported (6-byte replies)")
             return
-        name = error_name(code, self.m.spec.firmware)
+        name = error_name(code, self.motor.spec.firmware)
         ok = code == 0
         self.add("error byte", Verdict.PASS if ok else Verdict.FAIL, f"{code} ({name})",
                  "" if ok else "clear the cause (supply voltage, wiring, encoder), power-cycle "
@@ -403,37 +405,37 @@ class _MotorTest:
         instruction = MOVE_INSTRUCTIONS.get(self.joint,
                                             f"move the {self.joint} in its positive direction")
         self.mover(self.joint, f"{instruction} by at least "
-                   f"{math.degrees(self.o.min_motion_rad):.0f}° and back, within "
-                   f"{self.o.move_s:g} s")
+                   f"{math.degrees(self.options.min_motion_rad):.0f}° and back, within "
+                   f"{self.options.move_s:g} s")
         samples: list[_Sample] = []
-        deadline = self.s.clock() + self.o.move_s
-        while self.s.clock() < deadline:
-            got, rtt = self.s.exchange(ZERO_COMMAND)
+        deadline = self.session.clock() + self.options.move_s
+        while self.session.clock() < deadline:
+            got, rtt = self.session.exchange(ZERO_COMMAND)
             if got is not None:
                 samples.append(got)
-            self.sleep(max(0.0, self.o.command_period_s - rtt))
-        times = [x.t for x in samples]
+            self.sleep(max(0.0, self.options.command_period_s - rtt))
+        times = [x.received_at for x in samples]
         q = [self.joint_position(x.feedback) for x in samples]
-        v = [motor_to_joint_state(self.m, x.feedback)[1] for x in samples]
+        v = [motor_to_joint_state(self.motor, x.feedback)[1] for x in samples]
         excursion = max((qi - q[0] for qi in q), key=abs, default=0.0)
         fit = motion_ratio(times, q, v)
-        moved = abs(excursion) >= self.o.min_motion_rad
-        fast = fit is not None and fit[1] >= self.o.min_speed_rad_s
+        moved = abs(excursion) >= self.options.min_motion_rad
+        fast = fit is not None and fit[1] >= self.options.min_speed_rad_s
         if not (moved and fast):
             what = (f"moved {abs(math.degrees(excursion)):.1f}° (peak "
                     f"{0.0 if fit is None else fit[1]:.2f} rad/s) in {len(samples)} replies")
             again = (f"repeat and {instruction} by at least "
-                     f"{math.degrees(self.o.min_motion_rad):.0f}° at a steady pace")
+                     f"{math.degrees(self.options.min_motion_rad):.0f}° at a steady pace")
             self.add("velocity scaling", Verdict.FAIL, what, again)
             self.add("sign", Verdict.FAIL, what, again)
             return
         ratio = fit[0]
-        ok = self.o.velocity_ratio_min <= ratio <= self.o.velocity_ratio_max
+        ok = self.options.velocity_ratio_min <= ratio <= self.options.velocity_ratio_max
         self.add("velocity scaling", Verdict.PASS if ok else Verdict.FAIL,
                  f"d(position)/dt = {ratio:.3f} × reported velocity",
                  "" if ok else "check V_MAX / firmware ranges: the motor scales its velocity "
-                 f"field with other limits than the host's {self.m.spec.model} "
-                 f"(±{self.m.spec.v_max:g} rad/s); every velocity and kd is off by this ratio",
+                 f"field with other limits than the host's {self.motor.spec.model} "
+                 f"(±{self.motor.spec.v_max:g} rad/s); every velocity and kd is off by this ratio",
                  ratio)
         if excursion > 0:
             self.add("sign", Verdict.PASS, f"{instruction}: reading rose by {_deg(excursion)}",
@@ -441,41 +443,42 @@ class _MotorTest:
         else:
             self.add("sign", Verdict.FAIL,
                      f"{instruction}: reading fell by {_deg(excursion)}",
-                     f"set motors.{self.joint}.direction to {-self.m.direction} in the device "
+                     f"set motors.{self.joint}.direction to {-self.motor.direction} in the device "
                      "file (the motor is mounted the other way round)", excursion)
 
     def host_silence(self) -> None:
-        o, m = self.o, self.m
-        hold = joint_to_motor_command(m, 0.0, 0.0, min(o.hold_torque_nm, m.torque_limit))
+        options, motor = self.options, self.motor
+        hold = joint_to_motor_command(motor, 0.0, 0.0,
+                                      min(options.hold_torque_nm, motor.torque_limit))
         hold = MitCommand(0.0, 0.0, 0.0, 0.0, hold.t_ff)  # kp = kd = 0: a pure small torque
         held_nm = math.nan
-        deadline = self.s.clock() + o.hold_s
+        deadline = self.session.clock() + options.hold_s
         while True:
-            got, _ = self.s.exchange(hold)
+            got, _ = self.session.exchange(hold)
             if got is not None:  # the largest torque reported toward the command
-                tau = motor_to_joint_state(m, got.feedback)[2]
-                if not tau * hold.t_ff * m.direction <= held_nm * hold.t_ff * m.direction:
+                tau = motor_to_joint_state(motor, got.feedback)[2]
+                if not tau * hold.t_ff * motor.direction <= held_nm * hold.t_ff * motor.direction:
                     held_nm = tau
-            if self.s.clock() >= deadline:
+            if self.session.clock() >= deadline:
                 break
-            self.sleep(o.command_period_s)
-        target = min(o.hold_torque_nm, m.torque_limit)
+            self.sleep(options.command_period_s)
+        target = min(options.hold_torque_nm, motor.torque_limit)
         if not (abs(held_nm) >= 0.5 * target and held_nm * target > 0):
             self.add("host-silence timeout", Verdict.FAIL,
-                     f"commanded {target:g} N·m, reported {held_nm:+.3f} N·m: not checkable",
+                     f"commanded {target:g} N·motor, reported {held_nm:+.3f} N·m: not checkable",
                      "the motor does not report the commanded torque: check T_MAX / firmware "
                      "ranges and torque_scale")
             return
-        self.s.drain()
-        self.sleep(o.host_timeout_s)  # silence: nothing is sent to this motor
-        got, _ = self.s.exchange(ZERO_COMMAND)  # the probe; also leaves the motor torque-free
+        self.session.drain()
+        self.sleep(options.host_timeout_s)  # silence: nothing is sent to this motor
+        got, _ = self.session.exchange(ZERO_COMMAND)  # the probe; also leaves the motor torque-free
         if got is None:
             self.add("host-silence timeout", Verdict.FAIL, "no reply after the silence",
                      "the motor stopped answering: check power and wiring")
             return
-        after = motor_to_joint_state(m, got.feedback)[2]
-        lsb = m.spec.t_lsb * m.joint_gear * m.torque_scale
-        silence_ms = o.host_timeout_s * 1e3
+        after = motor_to_joint_state(motor, got.feedback)[2]
+        lsb = motor.spec.t_lsb * motor.joint_gear * motor.torque_scale
+        silence_ms = options.host_timeout_s * 1e3
         if abs(after) <= max(0.25 * abs(held_nm), 2 * lsb):
             self.add("host-silence timeout", Verdict.PASS,
                      f"{held_nm:+.2f} N·m held, {after:+.3f} N·m after {silence_ms:g} ms of "
@@ -483,7 +486,7 @@ class _MotorTest:
         else:
             self.add("host-silence timeout", Verdict.FAIL,
                      f"the motor keeps its last command when the host is silent: {after:+.2f} "
-                     f"N·m after {silence_ms:g} ms (commanded {held_nm:+.2f} N·m)",
+                     f"N·m after {silence_ms:g} ms (commanded {held_nm:+.2f} N·motor)",
                      "set the firmware's CAN timeout in the motor's serial menu ('CAN Timeout "
                      f"(cycles)', 0 = none) to at most {silence_ms:g} ms; until then a crashed "
                      "host leaves its last torque on and only the hardware e-stop removes it",
@@ -517,10 +520,10 @@ def run_selftest(
         raise ValueError(f"unknown self-test check(s) {unknown}; known: {', '.join(CHECKS)}")
     results: list[CheckResult] = []
     for joint in (motors if joints is None else joints):
-        m = motors[joint]
-        session = _Session(bus, protocol, m.can_id, options, clock)
+        motor = motors[joint]
+        session = _Session(bus, protocol, motor.can_id, options, clock)
         stored = None if stored_pose is None else stored_pose.get(joint)
-        results.extend(_MotorTest(joint, m, session, options, mover, stored, sleep,
+        results.extend(_MotorTest(joint, motor, session, options, mover, stored, sleep,
                                   wanted).run())
     return results
 
