@@ -42,7 +42,7 @@ __all__ = [
     "Exercise",
     "Gait",
     "Hold",
-    "JointSample",
+    "JointSetpoint",
     "MinJerk",
     "Profile",
     "Sample",
@@ -64,8 +64,8 @@ MAX_DURATION_S = 3600.0
 CADENCE_RANGE_SPM = (1.0, 130.0)
 
 
-class JointSample(NamedTuple):
-    """One joint at one instant: rad, rad/s, rad/s²."""
+class JointSetpoint(NamedTuple):
+    """One joint's reference at one instant (what a `Profile` gives): rad, rad/s, rad/s²."""
 
     position: float
     velocity: float
@@ -91,7 +91,7 @@ class Profile(Protocol):
     def horizon_s(self) -> float:
         """Time after which the motion only repeats or holds: sampling [0, horizon] covers it."""
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Position, velocity and acceleration at ``t`` s."""
 
 
@@ -135,9 +135,9 @@ class Hold:
         """Constant from the start."""
         return 0.0
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Constant position, zero velocity and acceleration."""
-        return JointSample(self.position, 0.0, 0.0)
+        return JointSetpoint(self.position, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +172,7 @@ class Sine:
         """Ramp plus one period."""
         return self.ramp_s + 1.0 / self.frequency_hz
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Analytic position, velocity and acceleration (product rule over the ramp)."""
         t = max(t, 0.0)
         w = TWO_PI * self.frequency_hz
@@ -183,7 +183,7 @@ class Sine:
         else:
             r, dr, ddr = 1.0, 0.0, 0.0
         a = self.amplitude
-        return JointSample(self.centre + a * r * s,
+        return JointSetpoint(self.centre + a * r * s,
                            a * (dr * s + r * w * c),
                            a * (ddr * s + 2.0 * dr * w * c - r * w * w * s))
 
@@ -263,26 +263,26 @@ class MinJerk:
         """Times at which each move ends (the extremes of the motion), s."""
         return tuple(s + w.duration_s for s, w in zip(self._starts, self.waypoints, strict=True))
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Quintic within a move, constant during holds and after the end (unless repeating)."""
         if t <= 0.0:
-            return JointSample(self.start, 0.0, 0.0)
+            return JointSetpoint(self.start, 0.0, 0.0)
         total = self._total
         if t >= total:
             if not self.repeat:
-                return JointSample(self.waypoints[-1].position, 0.0, 0.0)
+                return JointSetpoint(self.waypoints[-1].position, 0.0, 0.0)
             t = math.fmod(t, total)
         i = bisect.bisect_right(self._starts, t) - 1
         w = self.waypoints[i]
         q0 = self.start if i == 0 else self.waypoints[i - 1].position
         tau = t - self._starts[i]
         if tau >= w.duration_s:
-            return JointSample(w.position, 0.0, 0.0)
+            return JointSetpoint(w.position, 0.0, 0.0)
         d = w.position - q0
         T = w.duration_s
         s = tau / T
         s2 = s * s
-        return JointSample(q0 + d * s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
+        return JointSetpoint(q0 + d * s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
                            d * 30.0 * s2 * (1.0 - 2.0 * s + s2) / T,
                            d * 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2) / (T * T))
 
@@ -390,7 +390,7 @@ class Gait:
         """Ramp plus one stride."""
         return self.ramp_s + self.period_s
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Series value and derivatives (chain rule: dφ/dt = 1 / period)."""
         t = max(t, 0.0)
         rate = 1.0 / self.period_s
@@ -401,7 +401,7 @@ class Gait:
             r, dr, ddr = _ramp(t, self.ramp_s)
         else:
             r, dr, ddr = 1.0, 0.0, 0.0
-        return JointSample(self._mean + r * f, dr * f + r * df, ddr * f + 2.0 * dr * df + r * ddf)
+        return JointSetpoint(self._mean + r * f, dr * f + r * df, ddr * f + 2.0 * dr * df + r * ddf)
 
 
 @dataclass(frozen=True, slots=True)
@@ -439,12 +439,12 @@ class Scaled:
         inner = getattr(self.profile, "waypoint_times", None)
         return inner() if inner is not None else ()
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """``c + k (q - c) + offset``, ``k dq``, ``k ddq``."""
         q, dq, ddq = self.profile.sample(t)
         c = self.profile.centre
         k = self.rom_scale
-        return JointSample(c + k * (q - c) + self.offset, k * dq, k * ddq)
+        return JointSetpoint(c + k * (q - c) + self.offset, k * dq, k * ddq)
 
 
 @dataclass(frozen=True, slots=True)
