@@ -7,7 +7,7 @@ can close the loop around the control law and the safety layer in a few lines.
 import collections
 import math
 
-from exo_ros.control.tick import JointSample
+from exo_ros.control.tick import LatestJointState
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.model.simulate import rk4
 
@@ -66,7 +66,7 @@ class ClosedLoop:
         self.core, self.plant, self.patient = core, plant, patient
         self.q, self.qd = tuple(q0), (0.0, 0.0)
         self.period, self.delay = period, delay
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
         self.t = 0.0
         self.applied = (0.0, 0.0)
         self._seen = collections.deque()

@@ -21,7 +21,7 @@ from exo_ros.control.assist import (
     damping_for,
 )
 from exo_ros.control.law import MAX_KD, MAX_KP, MAX_SAMPLED_DAMPING, MAX_SAMPLED_STIFFNESS
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState, StopCategory
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 from exo_ros.sim.patient import PatientSettings, SimulatedPatient
@@ -205,7 +205,7 @@ class Feed:
 
     def __init__(self, core, period=0.002):
         self.core, self.period, self.t = core, period, 0.0
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
         self.kp = []
 
     def run(self, seconds, q, master, estop=False, slave_fresh=True, master_fresh=True):

@@ -23,7 +23,7 @@ from exo_ros.control.gait import (
     GaitPeriod,
     GaitSettings,
 )
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState
 from exo_ros.control.window import TimedRing
 from exo_ros.device import config_path
 from exo_ros.master.trajectory import load_exercise
@@ -412,7 +412,7 @@ class Feed:
     def __init__(self, core):
         self.core = core
         self.t = 0.0
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
 
     def run(self, seconds, knee=None, q=(45 * DEG, 0.0)):
         results = []

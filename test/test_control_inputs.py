@@ -10,7 +10,7 @@ from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.inputs import MasterBounds, MasterInput, stamp_problem
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import SafetyConfig, SafetyLayer
@@ -22,7 +22,7 @@ POSE = (math.radians(45.0), 0.0)
 
 
 def gate(hold_off=0.1, **bounds):
-    sample = JointSample()
+    sample = LatestJointState()
     return MasterInput(sample, MasterBounds(RANGES, **bounds), hold_off), sample
 
 
@@ -118,7 +118,7 @@ def test_the_review_case_1e6_rad_s_at_the_same_pose_gives_no_torque_jump():
                        ControlSettings(period=0.002))
     core.request_mode(Mode.FOLLOW)
     master, sample = gate()
-    slave = JointSample()
+    slave = LatestJointState()
     torques, modes = [], []
     for i in range(2000):  # 3 s following, then 1 s of the bad master
         t = i * 0.002

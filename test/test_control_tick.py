@@ -19,7 +19,7 @@ from exo_ros.control.law import MAX_SAMPLED_DAMPING, MAX_SAMPLED_STIFFNESS
 from exo_ros.control.tick import (
     ControlCore,
     ControlSettings,
-    JointSample,
+    LatestJointState,
     StopCategory,
 )
 from exo_ros.patient import load_patient_file
@@ -50,7 +50,7 @@ class Feed:
     def __init__(self, core, period=0.002):
         self.core, self.period = core, period
         self.t = 0.0
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
 
     def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False, slave_fresh=True):
         results = []
@@ -121,7 +121,7 @@ def test_the_period_estimate_is_a_running_mean_of_the_achieved_period():
 def test_master_data_exactly_master_timeout_old_is_still_fresh():
     core = make_core(config=SafetyConfig(master_timeout=0.125))
     core.request_mode(Mode.FOLLOW)
-    slave, master = JointSample(), JointSample()
+    slave, master = LatestJointState(), LatestJointState()
     q = (45 * DEG, 0.0)
     master.set(1.0, q, (0.0, 0.0))
     assert step_at(core, 1.125, q=q, master=master, slave=slave).mode == Mode.FOLLOW
@@ -406,14 +406,14 @@ def test_slave_data_going_stale_during_a_controlled_stop_turns_it_into_category_
 def step_at(core, t, q=(40 * DEG, 0.0), qd=(0.0, 0.0), estop=False, master=None,
             slave=None):
     """One tick at exactly `t` with a fresh slave sample (and the master's, if given)."""
-    slave = slave if slave is not None else JointSample()
+    slave = slave if slave is not None else LatestJointState()
     slave.set(t, q, qd, (0.0, 0.0))
-    master = master if master is not None else JointSample()
+    master = master if master is not None else LatestJointState()
     return core.step(t, master, slave, estop)
 
 
 def stop_ticks(core, times, qd, estop=True):
-    slave = JointSample()
+    slave = LatestJointState()
     return [step_at(core, t, qd=qd(t) if callable(qd) else qd, estop=estop, slave=slave)
             for t in times]
 
@@ -800,7 +800,7 @@ def test_a_sample_estimates_its_acceleration_from_stamped_velocities():
     filter's time constant (20 ms), within 3 % of the amplitude A ω²."""
     from exo_ros.control.tick import ACCELERATION_TAU
 
-    sample = JointSample()
+    sample = LatestJointState()
     amplitude, w = math.radians(20.0), 2.0 * math.pi * 0.5
     worst = 0.0
     for k in range(2000):
@@ -813,7 +813,7 @@ def test_a_sample_estimates_its_acceleration_from_stamped_velocities():
 
 
 def test_a_gap_in_the_stamps_restarts_the_acceleration_estimate():
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
     assert sample.acceleration is None
     sample.set(0.002, (0.0, 0.0), (0.01, 0.0), stamp=0.002)
@@ -823,7 +823,7 @@ def test_a_gap_in_the_stamps_restarts_the_acceleration_estimate():
 
 
 def test_a_sample_keeps_its_stamp_and_effort():
-    sample = JointSample()
+    sample = LatestJointState()
     assert math.isnan(sample.stamp) and not sample.seen
     sample.set(5.0, (0.1, 0.2), (0.0, 0.0), (1.5, -2.5), stamp=4.9)
     assert sample.stamp == 4.9 and sample.received_at == 5.0 and sample.age(5.25) == 0.25
@@ -836,7 +836,7 @@ def test_the_acceleration_estimate_of_both_joints_by_hand():
     """First derivative as is, then the low-pass a + k (raw − a), k = dt / (τ + dt)."""
     from exo_ros.control.tick import ACCELERATION_TAU
 
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
     sample.set(0.002, (0.0, 0.0), (0.01, 0.02), stamp=0.002)
     assert sample.acceleration == pytest.approx((5.0, 10.0))
@@ -846,7 +846,7 @@ def test_the_acceleration_estimate_of_both_joints_by_hand():
 
 
 def test_acceleration_at_exactly_the_gap_and_on_a_repeated_stamp():
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
     sample.set(0.1, (0.0, 0.0), (0.1, 0.0), stamp=0.1)  # exactly ACCELERATION_GAP apart: used
     assert sample.acceleration == pytest.approx((1.0, 0.0))
@@ -860,18 +860,18 @@ def test_acceleration_at_exactly_the_gap_and_on_a_repeated_stamp():
 
 
 def test_an_acceleration_too_large_for_a_float_is_none():
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (-1e308, 0.0), stamp=0.0)
     sample.set(0.002, (0.0, 0.0), (1e308, 0.0), stamp=0.002)  # (2e308 / dt) overflows
     assert sample.acceleration is None
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
     sample.set(0.002, (0.0, 0.0), (3e305, 3e305), stamp=0.002)  # each finite, not together
     assert sample.acceleration is None
 
 
 def test_an_invalidated_sample_is_unusable_until_the_next_one():
-    sample = JointSample()
+    sample = LatestJointState()
     sample.set(0.0, (0.1, 0.2), (0.0, 0.0), stamp=0.0)
     sample.set(0.002, (0.1, 0.2), (0.01, 0.0), stamp=0.002)
     sample.invalidate()

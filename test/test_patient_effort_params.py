@@ -10,7 +10,7 @@ from sensor_msgs.msg import JointState
 
 from exo_ros.cli.exo_sim import patient_effort_overrides
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, FILTER_TAU_RANGE
-from exo_ros.control.tick import JointSample
+from exo_ros.control.tick import LatestJointState
 from exo_ros.model import JointSpaceLeg, LegModel
 from exo_ros.nodes.exo_controller import controller_params
 from exo_ros.nodes.sim_plant import SimPlantNode, patient_params, patient_settings
@@ -103,7 +103,7 @@ class FakePlantNode:
         self.patient_joined = False
         self._motor_mode_since = math.inf
         self._sine_sign = 0.0
-        self._intent = JointSample()
+        self._intent = LatestJointState()
         self.logged = []
 
     def get_logger(self):

@@ -22,7 +22,7 @@ from paths import PATIENTS
 
 from exo_ros.canbus.driver import DriverConfig, DriverState
 from exo_ros.control import ControlGains, Controller, Mode
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState, StopCategory
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 
@@ -411,7 +411,7 @@ def make_core(patient=LIGHT, **settings):
 class Feed:
     def __init__(self, core):
         self.core, self.t = core, 0.0
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
 
     def run(self, seconds, q=None, qd=(0.0, 0.0), master=None, estop=False):
         out = []

@@ -19,7 +19,7 @@ from paths import PATIENTS, ROOT
 from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.slave_cycle import SlaveCycle
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState
 from exo_ros.device import load_device_file
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
@@ -60,7 +60,7 @@ class Rig:
         self.core = ControlCore(LEG, Controller(LEG, ControlGains(), PATIENT.limits), layer,
                                 ControlSettings(period=DT))
         self.core.request_mode(Mode.FOLLOW)
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
         self.cycle = SlaveCycle(self.driver, self.core, self.master, self.slave)
         self._enable()
 
@@ -212,6 +212,6 @@ def test_a_driver_without_a_motor_for_a_joint_is_refused():
     driver = MotorDriver(can.Bus(interface="virtual", channel=channel), knee_only)
     try:
         with pytest.raises(ValueError, match="no motor for ankle"):
-            SlaveCycle(driver, None, JointSample(), JointSample())  # type: ignore[arg-type]
+            SlaveCycle(driver, None, LatestJointState(), LatestJointState())  # type: ignore[arg-type]
     finally:
         driver.close()

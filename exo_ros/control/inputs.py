@@ -34,7 +34,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from exo_ros.control.tick import JointSample
+from exo_ros.control.tick import LatestJointState
 
 __all__ = [
     "MASTER_CHECK_BOUNDS",
@@ -108,7 +108,7 @@ _JOINTS = ("knee", "ankle")
 class MasterInput:
     """The gate between /master/joint_states and the controller's master sample."""
 
-    def __init__(self, sample: JointSample, bounds: MasterBounds, hold_off: float) -> None:
+    def __init__(self, sample: LatestJointState, bounds: MasterBounds, hold_off: float) -> None:
         self.sample = sample
         self.bounds = bounds
         self.hold_off = hold_off

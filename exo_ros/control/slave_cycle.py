@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from exo_ros.canbus.driver import DriverState, JointReading, MotorDriver, NewReplies
-from exo_ros.control.tick import ControlCore, JointSample, TickResult
+from exo_ros.control.tick import ControlCore, LatestJointState, TickResult
 from exo_ros.model.joint_space import JOINT_NAMES
 
 __all__ = ["CycleResult", "SlaveCycle"]
@@ -48,8 +48,8 @@ class CycleResult:
 class SlaveCycle:
     """read → update → write around one `MotorDriver` and one `ControlCore`."""
 
-    def __init__(self, driver: MotorDriver, core: ControlCore, master: JointSample,
-                 slave: JointSample) -> None:
+    def __init__(self, driver: MotorDriver, core: ControlCore, master: LatestJointState,
+                 slave: LatestJointState) -> None:
         """`master` is the reference the caller keeps current (a subscription); `slave` is
         written here from the driver's replies.
         """

@@ -59,7 +59,7 @@ __all__ = [
     "CATEGORY_0_FAULTS",
     "ControlCore",
     "ControlSettings",
-    "JointSample",
+    "LatestJointState",
     "StopCategory",
     "TickEvent",
     "TickResult",
@@ -134,7 +134,7 @@ ACCELERATION_TAU = 0.02
 ACCELERATION_GAP = 0.1
 
 
-class JointSample:
+class LatestJointState:
     """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s).
 
     `acceleration` is estimated from consecutive velocities and their stamps (the sender's
@@ -332,7 +332,7 @@ class ControlCore:
         """
         self.safety.latch(fault)
 
-    def step(self, now: float, master: JointSample, slave: JointSample,
+    def step(self, now: float, master: LatestJointState, slave: LatestJointState,
              estop: bool = False, driver_ok: bool = True) -> TickResult:
         """One tick at monotonic time `now` (s) with the latest samples and the e-stop input.
 
@@ -480,7 +480,8 @@ class ControlCore:
         r0, r1 = self.controller.clip_reference(q_ref)
         self.assist.update(now, (r0 - q[0], r1 - q[1]), self._stiffness_cap)
 
-    def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:
+    def _effective_mode(self, now: float, master: LatestJointState, events: list[TickEvent]
+                        ) -> Mode:
         """The requested mode, or the fallback while master data is stale (FOLLOW, ASSIST and
         MIRROR_GAIT), or HOLD while the gait to mirror is not regular.
         """
@@ -576,7 +577,7 @@ class ControlCore:
         t1 = max(-cap1, min(cap1, -c1 * qd[1]))
         return t0, t1
 
-    def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,
+    def _log_stale(self, out: SafetyOutput, slave: LatestJointState, now: float,
                    events: list[TickEvent]) -> None:
         # Stale before the first sample is start-up, not news.
         stale = bool(out.warnings & SafetyWarning.STATE_TIMEOUT) and slave.seen

@@ -67,7 +67,7 @@ from exo_ros.control.tick import (
     MAX_STOP_TIME,
     ControlCore,
     ControlSettings,
-    JointSample,
+    LatestJointState,
     StopCategory,
     TickResult,
 )
@@ -263,7 +263,7 @@ def joint_values(msg: JointState) -> tuple[list[float], list[float], list[float]
     return position, velocity, effort, stamp if stamp > 0.0 else None
 
 
-def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
+def take_joints(sample: LatestJointState, msg: JointState, now: float) -> bool:
     """Store a JointState's knee and ankle by name; a message missing one of them (or its
     position) changes nothing, so it does not refresh the sample's age either.
     """
@@ -335,8 +335,8 @@ class ControlPart:
                 min_amplitude=p["mirror_gait.min_amplitude"], periods=p["mirror_gait.periods"])),
             inertia=self.inertia, assist=assist)
         self.core.request_mode(MODES[p["mode"]])
-        self.master = JointSample()
-        self.slave = JointSample()
+        self.master = LatestJointState()
+        self.slave = LatestJointState()
         #: The master sample's age when a tick uses it (wall clock − its header stamp, s),
         #: per tick; the diagnostics give p50/p99/max over the last `age_window_s`.
         self.age_window_s = 1.0

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from exo_ros.canbus.bus import BusOpenError, open_bus
-from exo_ros.control.tick import JointSample
+from exo_ros.control.tick import LatestJointState
 from exo_ros.device import Device
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
@@ -247,7 +247,7 @@ class SimPlantNode(Node):
         self.patient_joined = False
         self._motor_mode_since = math.inf
         self._sine_sign = 0.0
-        self._intent = JointSample()
+        self._intent = LatestJointState()
         self._intent_sub: Any = None
         self._subscribe_intent()
         self.params.on_change.append(self._on_change)
@@ -363,7 +363,7 @@ class SimPlantNode(Node):
 
     def _on_master(self, msg: JointState) -> None:
         """The master's sample is the patient's intent, at the plant's clock on receipt; its
-        acceleration is estimated from the stamped velocities (JointSample).
+        acceleration is estimated from the stamped velocities (LatestJointState).
         """
         sample = self._intent
         if take_joints(sample, msg, time.monotonic()):
