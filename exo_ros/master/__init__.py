@@ -19,10 +19,9 @@ from exo_ros.master.trajectory import (
     load_exercise,
     load_exercises,
 )
-from exo_ros.master.velocity import Estimate, VelocityEstimator, VelocityFilterConfig
+from exo_ros.master.velocity import VelocityEstimate, VelocityEstimator, VelocityFilterConfig
 
 __all__ = [
-    "Estimate",
     "Exercise",
     "Gait",
     "Hold",
@@ -30,6 +29,7 @@ __all__ = [
     "Sample",
     "Scaled",
     "Sine",
+    "VelocityEstimate",
     "VelocityEstimator",
     "VelocityFilterConfig",
     "Waypoint",

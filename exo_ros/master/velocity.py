@@ -25,10 +25,10 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-__all__ = ["Estimate", "VelocityEstimator", "VelocityFilterConfig"]
+__all__ = ["VelocityEstimate", "VelocityEstimator", "VelocityFilterConfig"]
 
 
-class Estimate(NamedTuple):
+class VelocityEstimate(NamedTuple):
     """Newest position (rad), filtered velocity (rad/s), sample time (s), and whether fresh."""
 
     position: float
@@ -133,9 +133,9 @@ class VelocityEstimator:
             self._velocity = v + dt / (self._tau + dt) * (raw - v)
         return True
 
-    def estimate(self, now: float) -> Estimate:
+    def estimate(self, now: float) -> VelocityEstimate:
         """The estimate at ``now``: ``valid`` only when fresh (age in [-timeout, timeout])."""
         v = self._velocity
         age = now - self._stamp
         valid = v == v and -self._timeout <= age <= self._timeout
-        return Estimate(self._position, v, self._stamp, valid)
+        return VelocityEstimate(self._position, v, self._stamp, valid)
