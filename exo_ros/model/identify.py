@@ -49,9 +49,9 @@ from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 
 __all__ = [
     "PARAMETERS",
-    "Estimate",
     "Identification",
     "IdentificationError",
+    "ParameterEstimate",
     "Selection",
     "SlaveRecord",
     "identify",
@@ -133,7 +133,7 @@ class Selection:
 
 
 @dataclass(frozen=True)
-class Estimate:
+class ParameterEstimate:
     """One identified parameter; `prior` is the value the patient file had."""
 
     name: str
@@ -156,7 +156,7 @@ class Estimate:
 class Identification:
     """The result: estimates in `PARAMETERS` order and how much data they rest on."""
 
-    estimates: tuple[Estimate, ...]
+    estimates: tuple[ParameterEstimate, ...]
     blocks_used: int
     blocks_total: int
     duration_s: float
@@ -165,7 +165,7 @@ class Identification:
     selection: Selection
     source: str
 
-    def __getitem__(self, name: str) -> Estimate:
+    def __getitem__(self, name: str) -> ParameterEstimate:
         for e in self.estimates:
             if e.name == name:
                 return e
@@ -482,11 +482,13 @@ def identify(record: SlaveRecord, body: JointSpaceLeg,
             precise = half <= MAX_RELATIVE_HALF_WIDTH * scale
             note = "" if precise or key is None else (
                 f"CI ±{100 * half / scale:.0f} %: too wide to write, file value kept")
-            estimates.append(Estimate(name, unit, value, se, (value - half, value + half),
-                                      priors[col], True, note, precise and key is not None))
+            estimates.append(ParameterEstimate(
+                name, unit, value, se, (value - half, value + half), priors[col], True, note,
+                precise and key is not None))
         else:
-            estimates.append(Estimate(name, unit, math.nan, math.nan, (math.nan, math.nan),
-                                      priors[col], False, notes.get(col, "")))
+            estimates.append(ParameterEstimate(
+                name, unit, math.nan, math.nan, (math.nan, math.nan), priors[col], False,
+                notes.get(col, "")))
     return Identification(tuple(estimates), n, blocks.total, duration, resid_rms, rho, sel,
                           where)
 
@@ -496,8 +498,8 @@ def identify(record: SlaveRecord, body: JointSpaceLeg,
 def override_values(ident: Identification, ranges: Mapping[str, tuple[float, float]]
                     ) -> dict[str, float]:
     """Patient-file keys → identified values to write (only what the controller's model uses:
-    the gravity scales and the viscous friction, each only when precise enough, `Estimate.write`;
-    Coulomb friction is reported, not written).
+    the gravity scales and the viscous friction, each only when precise enough,
+    `ParameterEstimate.write`; Coulomb friction is reported, not written).
 
     `ranges` are the patient file's allowed ranges per key. A negative viscous friction whose
     interval includes 0 is written as 0; any other value outside its range is refused.
