@@ -19,7 +19,7 @@ the anonymous /estop Bool is never one) as a press, so `exo_estop --heartbeat` m
 released before the driver starts (else it stays out of motor mode until released and
 `ros2 service call /can_driver/reset std_srvs/srv/Trigger`).
 
-Real-time hygiene is on (`realtime.*`, exo_ros/nodes/realtime.py): SCHED_FIFO (the driver,
+Real-time hygiene is on (`realtime.*`, exo_ros/realtime.py): SCHED_FIFO (the driver,
 whose watchdogs are the last line, above the master leg, above the controller), memory locked,
 the start-up heap frozen out of the GC. It needs rtprio and memlock rights (a node that is
 refused says so in one warning line and runs without). CPU affinity stays off: which core to

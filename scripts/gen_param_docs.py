@@ -66,7 +66,7 @@ def render() -> str:
              table("exo_controller", controller_params()),
              slave_table(joints),
              table("master_leg", master_params(device)),
-             table("every node: real-time hygiene (run_node; exo_ros/nodes/realtime.py)",
+             table("every node: real-time hygiene (run_node; exo_ros/realtime.py)",
                    realtime_params())]
     return "\n".join(parts)
 

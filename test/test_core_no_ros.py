@@ -14,11 +14,12 @@ import sys
 
 from paths import ROOT
 
-#: Core packages and modules: each package is walked for all its submodules.
+#: Core packages and modules: each package is walked for all its submodules; `exo_ros` for
+#: its top-level modules (device, patient, calibration, realtime, ...).
 CORE = ["exo_ros", "exo_ros.model", "exo_ros.control", "exo_ros.safety", "exo_ros.canbus",
         "exo_ros.sim", "exo_ros.master", "exo_ros.recording", "exo_ros.paper_report",
-        "exo_ros.device", "exo_ros.patient", "exo_ros.errors", "exo_ros.cli.exo_can",
-        "exo_ros.cli.exo_model", "exo_ros.cli.exo_record", "exo_ros.cli.exo_report"]
+        "exo_ros.cli.exo_can", "exo_ros.cli.exo_model", "exo_ros.cli.exo_record",
+        "exo_ros.cli.exo_report"]
 #: The ROS side: these may import rclpy.
 EXEMPT = {"exo_ros.recording.recorder"}
 #: Top-level names of ROS 2 packages (the client library, its C bindings' helpers, messages).
@@ -46,9 +47,10 @@ def core_modules() -> list[str]:
     names = []
     for name in CORE:
         path = ROOT.joinpath(*name.split("."))
-        if path.is_dir() and name != "exo_ros":
+        if path.is_dir():
+            files = sorted(path.glob("*.py") if name == "exo_ros" else path.rglob("*.py"))
             names += [".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(
-                ".__init__") for p in sorted(path.rglob("*.py"))]
+                ".__init__") for p in files]
         else:
             names.append(name)
     return [n for n in names if n not in EXEMPT]
@@ -59,7 +61,8 @@ def test_no_core_module_imports_ros() -> None:
     # The walk really covers the packages (not an empty list passing vacuously).
     for module in ("exo_ros.model.dynamics", "exo_ros.control.law", "exo_ros.safety.layer",
                    "exo_ros.canbus.driver", "exo_ros.sim.plant", "exo_ros.master.can_source",
-                   "exo_ros.recording.bag", "exo_ros.device", "exo_ros.patient"):
+                   "exo_ros.recording.bag", "exo_ros.device", "exo_ros.patient",
+                   "exo_ros.calibration", "exo_ros.realtime"):
         assert module in modules
     proc = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps([modules, ROS])],
                           capture_output=True, text=True, cwd=ROOT, timeout=300, check=False)

@@ -1,4 +1,4 @@
-"""Real-time hygiene (exo_ros.nodes.realtime): what is asked for is applied to every thread of
+"""Real-time hygiene (exo_ros.realtime): what is asked for is applied to every thread of
 the process, and a refusal is one warning line that says what to do.
 
 The machine runs these as root, so SCHED_FIFO, affinity and mlockall really apply; every test
@@ -15,8 +15,8 @@ import threading
 
 import pytest
 
-from exo_ros.nodes import realtime
-from exo_ros.nodes.realtime import RealtimeSettings, apply_realtime
+from exo_ros import realtime
+from exo_ros.realtime import RealtimeSettings, apply_realtime
 
 
 def _thread_ids() -> list[int]:

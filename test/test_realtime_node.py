@@ -90,7 +90,7 @@ def test_the_parameters_are_declared_with_ranges_and_freeze_brings_its_collector
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from exo_ros.nodes import realtime
+    from exo_ros import realtime
     from exo_ros.nodes.common import apply_node_realtime
 
     context = Context()

@@ -33,15 +33,6 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
 
 from exo_ros.device import Device, config_path, load_device_file, validate_device
-from exo_ros.nodes.realtime import (
-    GC_PERIOD,
-    GC_POLICIES,
-    MAX_PRIORITY,
-    RealtimeReport,
-    RealtimeSettings,
-    YoungCollector,
-    apply_realtime,
-)
 from exo_ros.patient import (
     KNOWN_SECTIONS,
     ConfigError,
@@ -50,6 +41,15 @@ from exo_ros.patient import (
     patient_schema,
     read_yaml,
     validate_patient,
+)
+from exo_ros.realtime import (
+    GC_PERIOD,
+    GC_POLICIES,
+    MAX_PRIORITY,
+    RealtimeReport,
+    RealtimeSettings,
+    YoungCollector,
+    apply_realtime,
 )
 from exo_ros.safety.process_exit import (  # noqa: F401 - StopFlag re-exported
     StopFlag,
@@ -380,7 +380,7 @@ def __getattr__(name: str) -> Any:
 def realtime_params() -> list[ParamSpec]:
     """`realtime.*`, the same in every node (`run_node` declares and applies them): all off by
     default; launch/hardware.launch.py turns them on. Fixed while the node runs (applied once,
-    after start-up: `exo_ros.nodes.realtime`).
+    after start-up: `exo_ros.realtime`).
     """
     return [
         ParamSpec("realtime.priority", 0, "SCHED_FIFO priority of the process's threads "
