@@ -1,4 +1,4 @@
-"""The composed loop's cycle (`exo_ros.control.slave_cycle.SlaveCycle`, what `exo_slave` runs):
+"""The composed loop's cycle (`exo_ros.slave_cycle.SlaveCycle`, what `exo_slave` runs):
 `MotorDriver` + `ControlCore` against `SimulatedPlant` on a python-can virtual bus, real frames,
 in simulated time and lock-step (the plant answers the frames of one cycle before the next),
 no ROS.
@@ -18,12 +18,12 @@ from paths import PATIENTS, ROOT
 
 from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
 from exo_ros.control import ControlGains, Controller, Mode
-from exo_ros.control.slave_cycle import SlaveCycle
 from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState
 from exo_ros.device import load_device_file
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 from exo_ros.sim.plant import SimulatedPlant
+from exo_ros.slave_cycle import SlaveCycle
 
 PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
 DEVICE = load_device_file(ROOT / "config" / "exoskeleton.yaml")

@@ -1,6 +1,6 @@
 """`exo_slave`: exo_controller and can_driver composed in one process, one loop.
 
-One steady-clock timer at `rate_hz` runs, per cycle, the ROS-free `exo_ros.control.slave_cycle.
+One steady-clock timer at `rate_hz` runs, per cycle, the ROS-free `exo_ros.slave_cycle.
 SlaveCycle`: the driver reads the motors' replies → the slave sample is updated from them
 directly → `ControlCore.step` → the torque goes to the driver (stamped now) → the driver writes
 the frames, with its own limits, ramp, watchdogs and e-stop stop. A measured state and the
@@ -32,11 +32,11 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.driver import DriverState
-from exo_ros.control.slave_cycle import SlaveCycle
 from exo_ros.nodes.can_driver import CanDriverNode, driver_config, driver_params
 from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
 from exo_ros.patient import ConfigError, Patient
+from exo_ros.slave_cycle import SlaveCycle
 
 #: Parameters both nodes declare with the same meaning: declared once, used by both, with the
 #: intersection of the two ranges (and this description where the two differ).

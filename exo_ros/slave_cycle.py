@@ -17,6 +17,9 @@ that loop for the slave leg. Per cycle, at one instant `now`:
 
 Against the separate processes (controller tick → DDS → driver cycle), a measured state reaches
 the bus in the same cycle: no second timer wait, no DDS hop. Not thread-safe (one loop).
+
+It sits above both halves it composes (the bus I/O of `exo_ros.canbus` and the control of
+`exo_ros.control`), so that control never depends on I/O (test/test_layers.py).
 """
 
 from __future__ import annotations
