@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from paths import PATIENTS
 
-from exo_ros.model.urdf import leg_urdf
 from exo_ros.patient import load_patient_file
+from exo_ros.urdf import leg_urdf
 
 
 @pytest.fixture(scope="module")

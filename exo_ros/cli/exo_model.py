@@ -253,7 +253,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_urdf(args: argparse.Namespace) -> int:
     """URDF of the patient's leg on stdout (or --out FILE)."""
-    from exo_ros.model.urdf import leg_urdf
+    from exo_ros.urdf import leg_urdf
 
     text = leg_urdf(_patient(args))
     if args.out:

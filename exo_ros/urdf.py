@@ -5,6 +5,9 @@ centre) at the patient's thigh pitch, beside it on the patient's `side` (the sla
 `knee` and `ankle` are revolute joints whose positive direction is the anatomical one (knee
 flexion, ankle dorsiflexion), so joint states from the topics drive the URDF as they are.
 Link frames sit at the proximal joint, with the link along its local +x.
+
+Built from a `Patient` (the model, the limits, the side and the name), so it sits beside
+exo_ros.patient, above exo_ros.model (test/test_layers.py).
 """
 
 from __future__ import annotations
