@@ -296,11 +296,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
         identify,
         override_values,
         patient_override_text,
-        record_from_session,
     )
     from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
     from exo_ros.patient import parameters_of, parse_yaml, patient_schema
-    from exo_ros.recording.session import load_session
+    from exo_ros.recording.session import load_session, slave_record
 
     selection = Selection(max_speed=args.max_speed, max_accel=args.max_accel)
     session = load_session(args.bag)
@@ -308,7 +307,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     body = JointSpaceLeg(patient.body_model(), JointFrame(patient.thigh_pitch))
     limits = [(patient.limits[j].min_position, patient.limits[j].max_position)
               for j in JOINT_NAMES]
-    ident = identify(record_from_session(session), body, limits, patient.friction,
+    ident = identify(slave_record(session), body, limits, patient.friction,
                      patient.gravity_scale, selection)
     ranges = {entry[0]: entry[3] for entry in patient_schema()}
     values = override_values(ident, ranges)

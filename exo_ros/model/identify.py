@@ -57,7 +57,6 @@ __all__ = [
     "identify",
     "override_values",
     "patient_override_text",
-    "record_from_session",
 ]
 
 #: θ in order: (name, unit, the patient-file key it overrides or None).
@@ -210,31 +209,6 @@ class Identification:
 
 
 # ----- data ---------------------------------------------------------------------------------
-
-def record_from_session(session: Any) -> SlaveRecord:
-    """/slave/joint_states of a `exo_ros.recording.session.SessionData` as a `SlaveRecord`:
-    the messages that carry both joints, on their header stamps (receive time if unstamped).
-    """
-    from exo_ros.recording.session import SLAVE
-
-    knee, ankle = session.joint(SLAVE, "knee"), session.joint(SLAVE, "ankle")
-    if knee is None or ankle is None or len(knee) == 0 or len(ankle) == 0:
-        raise IdentificationError(
-            f"{session.source}: no {SLAVE} with both knee and ankle: nothing to identify from")
-    stamped = bool(np.all(knee.stamp_ns > 0) and np.all(ankle.stamp_ns > 0))
-    tk = knee.stamp_ns if stamped else knee.log_ns
-    ta = ankle.stamp_ns if stamped else ankle.log_ns
-    common, ik, ia = np.intersect1d(tk, ta, assume_unique=False, return_indices=True)
-    if not np.isfinite(knee.effort[ik]).any():
-        raise IdentificationError(f"{session.source}: {SLAVE} carries no effort (the motors' "
-                                  "measured torque): nothing to identify from")
-    return SlaveRecord(
-        t=(common - common[0]) * 1e-9 if len(common) else np.zeros(0),
-        position=np.column_stack([knee.position[ik], ankle.position[ia]]),
-        velocity=np.column_stack([knee.velocity[ik], ankle.velocity[ia]]),
-        effort=np.column_stack([knee.effort[ik], ankle.effort[ia]]),
-        source=session.source)
-
 
 @dataclass(frozen=True)
 class _Blocks:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from exo_ros.errors import ExoError
+from exo_ros.model.identify import IdentificationError, SlaveRecord
 from exo_ros.recording.metadata import read_metadata
 from exo_ros.safety.estop import ANONYMOUS, EstopSources, source_messages
 
@@ -298,3 +299,27 @@ def load_session(bag: str | Path) -> SessionData:
         session.limits = limits_from_diagnostics(statuses, session.joints or JOINTS)
         session.limits_source = "diagnostics" if session.limits else "none"
     return session
+
+
+def slave_record(session: SessionData) -> SlaveRecord:
+    """The session's /slave/joint_states as the `SlaveRecord` that `exo_ros.model.identify`
+    fits: the messages that carry both joints, on their header stamps (receive time if
+    unstamped). IdentificationError when there is nothing to identify from.
+    """
+    knee, ankle = session.joint(SLAVE, "knee"), session.joint(SLAVE, "ankle")
+    if knee is None or ankle is None or len(knee) == 0 or len(ankle) == 0:
+        raise IdentificationError(
+            f"{session.source}: no {SLAVE} with both knee and ankle: nothing to identify from")
+    stamped = bool(np.all(knee.stamp_ns > 0) and np.all(ankle.stamp_ns > 0))
+    tk = knee.stamp_ns if stamped else knee.log_ns
+    ta = ankle.stamp_ns if stamped else ankle.log_ns
+    common, ik, ia = np.intersect1d(tk, ta, assume_unique=False, return_indices=True)
+    if not np.isfinite(knee.effort[ik]).any():
+        raise IdentificationError(f"{session.source}: {SLAVE} carries no effort (the motors' "
+                                  "measured torque): nothing to identify from")
+    return SlaveRecord(
+        t=(common - common[0]) * 1e-9 if len(common) else np.zeros(0),
+        position=np.column_stack([knee.position[ik], ankle.position[ia]]),
+        velocity=np.column_stack([knee.velocity[ik], ankle.velocity[ia]]),
+        effort=np.column_stack([knee.effort[ik], ankle.effort[ia]]),
+        source=session.source)
