@@ -48,6 +48,7 @@ import numpy as np
 import rosproc
 from bench_model import Case, build_mujoco, cpu_name, run_benchmark
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.ak_mit import (
     MitCommand,
     MitReply,
@@ -61,7 +62,7 @@ from exo_ros.canbus.bus import multicast_socket, open_bus
 from exo_ros.canbus.driver import FRAME_BITS, DriverConfig, MotorDriver
 from exo_ros.canbus.joint_map import joint_to_motor_command
 from exo_ros.canbus.protocol import AkMitProtocol, to_message
-from exo_ros.device import Device, config_path, load_device_file
+from exo_ros.device import Device, config_path
 from exo_ros.patient import Patient, load_patient_file
 from exo_ros.sim.plant import SimulatedPlant
 

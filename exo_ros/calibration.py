@@ -27,14 +27,12 @@ import datetime
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from exo_ros.canbus.homing import forget_joint, write_text_atomically
 from exo_ros.canbus.joint_map import position_field_problem
+from exo_ros.device import Device, read_device_file
 from exo_ros.patient import ConfigError, read_yaml
-
-if TYPE_CHECKING:
-    from exo_ros.device import Device
 
 __all__ = [
     "CALIBRATION_SUFFIX",
@@ -43,6 +41,7 @@ __all__ = [
     "apply_calibration",
     "calibrate",
     "calibration_path_for",
+    "load_device_file",
     "read_calibration",
     "record_zero",
     "write_zero_record",
@@ -134,6 +133,18 @@ def write_zero_record(path: str | Path, record: ZeroRecord) -> None:
             "# applied over the device file's zero_offset by exo_ros.device\n"
             + yaml.safe_dump(body, sort_keys=False, allow_unicode=True))
     write_text_atomically(path, text)
+
+
+def load_device_file(path: str | Path, calibration: str | Path | None = None) -> Device:
+    """Read and validate a device file, then apply its calibration file when there is one.
+
+    The calibration (the zeros written by `exo_can zero`) is ``calibration`` or, by default,
+    ``<device>.calibration.yaml`` beside the device file; its ``zero_offset`` replaces the
+    device file's (the precedence: this module's docstring). An explicit ``calibration``
+    path that does not exist is an error; a missing default file is one only when the device
+    file says ``calibration: required``.
+    """
+    return calibrate(read_device_file(path), path, calibration)
 
 
 def calibrate(device: Device, device_file: str | Path | None,

@@ -226,19 +226,13 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
                   calibration_required=calibration == "required")
 
 
-def load_device_file(path: str | Path, calibration: str | Path | None = None) -> Device:
-    """Read and validate a device file, then apply its calibration file when there is one.
+def read_device_file(path: str | Path) -> Device:
+    """Read and validate a device file as it is written, its own ``zero_offset``s included.
 
-    The calibration (the zeros written by `exo_can zero`) is ``calibration`` or, by default,
-    ``<device>.calibration.yaml`` beside the device file; its ``zero_offset`` replaces the
-    device file's (see exo_ros.calibration for the precedence). An explicit ``calibration``
-    path that does not exist is an error; a missing default file is one only when the device
-    file says ``calibration: required``.
+    What the nodes and tools run on is the device with its homing record applied:
+    `exo_ros.calibration.load_device_file` (the one place the record is looked up).
     """
-    from exo_ros.calibration import calibrate
-
-    device = validate_device(read_parameters_file(path), str(path))
-    return calibrate(device, path, calibration)
+    return validate_device(read_parameters_file(path), str(path))
 
 
 def session_firmware(device: Device, firmware: str) -> tuple[dict[str, Any], list[str]]:

@@ -14,7 +14,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from exo_ros.device import config_path, load_device_file  # noqa: E402
+from exo_ros.calibration import load_device_file  # noqa: E402
+from exo_ros.device import config_path  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402

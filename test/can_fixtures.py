@@ -113,7 +113,8 @@ def shipped_device(firmware: str = "legacy"):
     it: same joints and ids, that profile's framing and ranges."""
     from paths import ROOT
 
-    from exo_ros.device import load_device_file, session_firmware, validate_device
+    from exo_ros.calibration import load_device_file
+    from exo_ros.device import session_firmware, validate_device
 
     device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
     overrides, _ = session_firmware(device, firmware)

@@ -17,6 +17,7 @@ from exo_ros.calibration import (
     ZeroRecord,
     apply_calibration,
     calibration_path_for,
+    load_device_file,
     read_calibration,
     write_zero_record,
 )
@@ -25,7 +26,6 @@ from exo_ros.canbus.joint_map import motor_to_joint_state
 from exo_ros.canbus.protocol import Feedback
 from exo_ros.canbus.specs import motor_spec
 from exo_ros.cli import exo_can
-from exo_ros.device import load_device_file
 from exo_ros.patient import ConfigError, read_parameters_file
 
 SHIPPED = ROOT / "config" / "exoskeleton.yaml"
@@ -259,6 +259,52 @@ def test_nodes_apply_the_record_over_the_device_parameters(device_file):
         bare = Node("calib_probe2", context=ctx, parameter_overrides=params)
         assert declare_device(bare).motors["knee"].zero_offset == 0.0  # no file known
         bare.destroy_node()
+    finally:
+        ctx.try_shutdown()
+
+
+@pytest.mark.netns
+@pytest.mark.ros
+@needs_netns
+def test_nodes_look_the_record_up_once_as_the_core_does(device_file, tmp_path):
+    """`calibration_file:=` replaces the record beside the device file (exo_ros.calibration.
+    calibrate's rule, the same as `exo_can --calibration`), and is enough for a device file that
+    says `calibration: required` with no record beside it: the node looks the record up once."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from exo_ros.calibration import load_device_file
+    from exo_ros.nodes.common import declare_device
+
+    explicit = tmp_path / "elsewhere.calibration.yaml"
+    write_zero_record(explicit, ZeroRecord("ankle", 2, "AK60-6", 0.3))
+    required = device_file.with_name("required.yaml")
+    shutil.copy(device_file, required)
+    _require_calibration(required)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=fresh_domain())
+    try:
+        node = Node("calib_required", context=ctx, parameter_overrides=[
+            Parameter("exoskeleton_file", value=str(required)),
+            Parameter("calibration_file", value=str(explicit))])
+        device = declare_device(node)
+        assert device.calibration == str(explicit)
+        assert (device.motors["knee"].zero_offset, device.motors["ankle"].zero_offset) == (
+            0.0, 0.3)
+        assert device == load_device_file(required, calibration=explicit)
+        node.destroy_node()
+        write_zero_record(calibration_path_for(device_file),
+                          ZeroRecord("knee", 1, "AK70-10", 0.2))
+        both = Node("calib_both", context=ctx, parameter_overrides=[
+            Parameter("exoskeleton_file", value=str(device_file)),
+            Parameter("calibration_file", value=str(explicit))])
+        device = declare_device(both)
+        assert (device.motors["knee"].zero_offset, device.motors["ankle"].zero_offset) == (
+            0.0, 0.3)
+        assert device == load_device_file(device_file, calibration=explicit)
+        both.destroy_node()
     finally:
         ctx.try_shutdown()
 

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from exo_ros.device import config_path, load_device_file, validate_device
+from exo_ros.calibration import load_device_file
+from exo_ros.device import config_path, validate_device
 from exo_ros.patient import ConfigError, read_parameters_file
 
 SHIPPED = config_path("exoskeleton.yaml")

@@ -22,8 +22,9 @@ from rosproc import ROOT, NodeProcess, fresh_domain, fresh_group, needs_netns, w
 from std_msgs.msg import Bool
 from test_suite_can import Suite
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.ak_mit import SpecialFrame, decode_command, parse_special
-from exo_ros.device import config_path, load_device_file
+from exo_ros.device import config_path
 from exo_ros.safety.process_exit import STOP_SIGNALS
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]

@@ -44,9 +44,10 @@ class Motors:
     """The device's two AK motors, emulated on the udp_multicast group; every frame recorded."""
 
     def __init__(self, group: str) -> None:
+        from exo_ros.calibration import load_device_file
         from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.emulator import AkMotorEmulator
-        from exo_ros.device import config_path, load_device_file
+        from exo_ros.device import config_path
 
         device = load_device_file(config_path("exoskeleton.yaml"))
         self.emus = {m.can_id: AkMotorEmulator(m.can_id, m.spec) for m in device.motors.values()}

@@ -9,9 +9,10 @@ import math
 import can
 import pytest
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.ak_mit import MotorError, SpecialFrame, parse_special
 from exo_ros.canbus.emulator import AkMotorEmulator
-from exo_ros.device import config_path, load_device_file
+from exo_ros.device import config_path
 from exo_ros.master.can_source import PassiveMasterReader, master_joint_maps, master_protocol
 from exo_ros.master.velocity import VelocityFilterConfig
 

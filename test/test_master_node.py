@@ -217,9 +217,10 @@ class Motors:
     """Two emulated AK motors answering on the udp_multicast bus, driven by a thread here."""
 
     def __init__(self, motion: Callable[[float], dict[int, tuple[float, float]]]) -> None:
+        from exo_ros.calibration import load_device_file
         from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.emulator import AkMotorEmulator
-        from exo_ros.device import config_path, load_device_file
+        from exo_ros.device import config_path
 
         device = load_device_file(config_path("exoskeleton.yaml"))
         self.emus = {m.can_id: AkMotorEmulator(m.can_id, m.spec)

@@ -180,7 +180,8 @@ def test_patient_range_outside_the_frames_mechanical_range(key, value, frame_key
 
 
 def test_shipped_patients_fit_the_shipped_frame():
-    from exo_ros.device import config_path, load_device_file
+    from exo_ros.calibration import load_device_file
+    from exo_ros.device import config_path
 
     device = load_device_file(config_path("exoskeleton.yaml"))
     ranges = {j: m.position_range for j, m in device.motors.items()}

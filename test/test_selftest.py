@@ -18,11 +18,12 @@ import uuid
 import can
 import pytest
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.homing import write_shutdown_pose
 from exo_ros.canbus.specs import motor_spec
 from exo_ros.cli import exo_can
-from exo_ros.device import config_path, load_device_file
+from exo_ros.device import config_path
 
 DEVICE = load_device_file(config_path("exoskeleton.yaml"))  # knee AK70-10 id 1, ankle AK60-6 id 2
 REST = {"knee": 0.3, "ankle": 0.0}  # joint rad, inside the frame's range

@@ -11,10 +11,10 @@ from pathlib import Path
 import can
 import pytest
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.ak_mit import MitCommand, SpecialFrame, encode_command, special_frame_data
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.protocol import AkMitProtocol, Feedback, Frame, to_message
-from exo_ros.device import load_device_file
 from exo_ros.model.joint_space import JointSpaceLeg
 from exo_ros.model.simulate import simulate_rk4
 from exo_ros.patient import load_patient_file

@@ -57,9 +57,9 @@ class HostBus:
     """The test as the CAN host on the node's udp_multicast group."""
 
     def __init__(self) -> None:
+        from exo_ros.calibration import load_device_file
         from exo_ros.canbus.bus import open_bus
         from exo_ros.canbus.protocol import AkMitProtocol
-        from exo_ros.device import load_device_file
 
         self.device = load_device_file(ROOT / "config" / "exoskeleton.yaml")
         self.proto = AkMitProtocol({m.can_id: m.spec for m in self.device.motors.values()})

@@ -16,10 +16,10 @@ import pytest
 from leg_sim import PASSIVE_RANGE
 from paths import PATIENTS, ROOT
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.driver import DriverConfig, DriverState, MotorDriver
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState
-from exo_ros.device import load_device_file
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
 from exo_ros.sim.plant import SimulatedPlant

@@ -100,8 +100,9 @@ def test_sim_plant_and_master_leg_keep_running_with_sim_time_and_no_clock(contex
 @needs_netns
 def test_driver_and_controller_timers_are_steady(context):
     """The driver's bus cycle (created at configure) and the controller's loop."""
+    from exo_ros.calibration import load_device_file
     from exo_ros.canbus.emulator import AkMotorEmulator
-    from exo_ros.device import config_path, load_device_file
+    from exo_ros.device import config_path
     from exo_ros.nodes.can_driver import CanDriverNode
     from exo_ros.nodes.exo_controller import ExoControllerNode
 

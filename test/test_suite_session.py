@@ -32,7 +32,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from exo_ros.device import config_path, load_device_file
+from exo_ros.calibration import load_device_file
+from exo_ros.device import config_path
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
 from exo_ros.patient import load_patient_file

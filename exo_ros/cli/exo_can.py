@@ -24,7 +24,7 @@ from pathlib import Path
 
 import can
 
-from exo_ros.calibration import calibration_path_for, record_zero
+from exo_ros.calibration import calibration_path_for, load_device_file, record_zero
 from exo_ros.canbus.ak_mit import ZERO_COMMAND, SpecialFrame, special_frame_data
 from exo_ros.canbus.bus import BusOpenError, open_bus
 from exo_ros.canbus.errors import CanbusError
@@ -56,7 +56,7 @@ from exo_ros.canbus.selftest import (
     run_selftest,
 )
 from exo_ros.canbus.specs import VALID_MODELS, MotorSpec, motor_spec
-from exo_ros.device import Device, config_path, load_device_file
+from exo_ros.device import Device, config_path
 from exo_ros.errors import ExoError
 from exo_ros.patient import ConfigError
 from exo_ros.safety.process_exit import StopRequested, announce, raise_on_signals

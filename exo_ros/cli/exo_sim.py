@@ -132,7 +132,8 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     Returns the patient, device and exercises paths and the device parameter overrides of
     ``--firmware`` (empty without it), which are printed with their notes.
     """
-    from exo_ros.device import config_path, load_device_file, session_firmware, validate_device
+    from exo_ros.calibration import load_device_file
+    from exo_ros.device import config_path, session_firmware, validate_device
     from exo_ros.master.trajectory import check_limits, load_exercise
 
     if not 1.0 <= args.duration <= 3600.0:
@@ -357,8 +358,8 @@ def _damping_for_rate(patient_path: Path, device_path: Path, rate: float, quiet:
     """
     from rclpy.parameter import Parameter
 
+    from exo_ros.calibration import load_device_file
     from exo_ros.control.law import MAX_SAMPLED_DAMPING, ControlGains
-    from exo_ros.device import load_device_file
     from exo_ros.model.joint_space import JOINT_NAMES
 
     patient = load_patient_file(patient_path, load_device_file(device_path).torque_limits())

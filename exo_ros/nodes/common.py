@@ -32,7 +32,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
 
-from exo_ros.device import Device, config_path, load_device_file, validate_device
+from exo_ros.calibration import calibrate
+from exo_ros.device import Device, config_path, read_device_file, validate_device
 from exo_ros.patient import (
     KNOWN_SECTIONS,
     ConfigError,
@@ -259,12 +260,15 @@ def declare_device(node: Node) -> Device:
         "exoskeleton_file", "", ParameterDescriptor(
             description="device YAML; default: the shipped config/exoskeleton.yaml",
             read_only=True)).value
-    base = (load_device_file(path) if path else None)
+    # The file as written: its homing record is applied once, over the merged parameters.
+    device_file = path
+    base = (read_device_file(path) if path else None)
     params: dict[str, Any] = {}
     for prefix in ("motors.", "protocol", "joints", "calibration"):
         params.update(_declare_tree(node, prefix))
     if base is None and not any(k.startswith("motors.") for k in params):
-        base = load_device_file(config_path("exoskeleton.yaml"))
+        device_file = str(config_path("exoskeleton.yaml"))
+        base = read_device_file(device_file)
     merged = dict(base.to_parameters()) if base is not None else {}
     merged.update(params)
     defaults = merged or {}
@@ -282,16 +286,15 @@ def declare_device(node: Node) -> Device:
         merged[spec.name] = node.declare_parameter(spec.name, spec.default,
                                                    spec.descriptor()).value
     source = path or ("device parameters" if params else str(config_path("exoskeleton.yaml")))
-    return _calibrated(node, validate_device(merged, source), path)
+    return _calibrated(node, validate_device(merged, source), device_file)
 
 
 def _calibrated(node: Node, device: Device, device_file: str) -> Device:
-    """Apply the homing record (`exo_can zero`): `calibration_file:=PATH`, else the one beside
-    `exoskeleton_file` when it exists. Its zero offsets win over the device parameters, which a
-    launch file passes from the same device file (precedence: exo_ros/calibration.py).
+    """The device with its homing record (`exo_can zero`) applied by the core's one lookup,
+    `exo_ros.calibration.calibrate`: `calibration_file:=PATH`, else the record beside the
+    device file. Its zero offsets win over the device parameters, which a launch file passes
+    from the same device file (precedence: exo_ros/calibration.py).
     """
-    from exo_ros.calibration import calibrate
-
     explicit = node.declare_parameter(
         "calibration_file", "", ParameterDescriptor(
             description="homing record written by exo_can zero; default: "

@@ -34,7 +34,8 @@ def _ankle_on_v3() -> list[str]:
     """Parameters that put the ankle motor (plant and driver alike) on the V3 firmware
     profile, the knee staying legacy: both framings cross real SocketCAN in one session, the
     kernel filters pass both id forms, and the foot's weight below travels in V3 frames."""
-    from exo_ros.device import config_path, load_device_file, session_firmware
+    from exo_ros.calibration import load_device_file
+    from exo_ros.device import config_path, session_firmware
 
     device_file = config_path("exoskeleton.yaml")
     overrides, _ = session_firmware(load_device_file(device_file), "v3")
