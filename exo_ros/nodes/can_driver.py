@@ -73,7 +73,6 @@ from exo_ros.device import Device, config_path
 from exo_ros.nodes.common import (
     STATE_QOS,
     DeclaredParameters,
-    EstopInput,
     ParamSpec,
     declare_device,
     declare_patient,
@@ -85,6 +84,7 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
+from exo_ros.nodes.estop_input import EstopInput
 from exo_ros.patient import ConfigError, Patient
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR

@@ -371,15 +371,6 @@ def estop_params() -> list[ParamSpec]:
         read_only=True)]
 
 
-def __getattr__(name: str) -> Any:
-    """`EstopInput` lives in exo_ros.nodes.estop_input (it needs this module): re-exported."""
-    if name == "EstopInput":
-        from exo_ros.nodes.estop_input import EstopInput
-
-        return EstopInput
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def realtime_params() -> list[ParamSpec]:
     """`realtime.*`, the same in every node (`run_node` declares and applies them): all off by
     default; launch/hardware.launch.py turns them on. Fixed while the node runs (applied once,

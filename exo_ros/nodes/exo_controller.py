@@ -77,7 +77,6 @@ from exo_ros.nodes.common import (
     MASTER_QOS,
     STATE_QOS,
     DeclaredParameters,
-    EstopInput,
     ParamSpec,
     declare_device,
     declare_patient,
@@ -88,6 +87,7 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
+from exo_ros.nodes.estop_input import EstopInput
 from exo_ros.patient import ConfigError
 from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 
