@@ -600,7 +600,10 @@ class MotorDriver:
         origin_of = getattr(self.protocol, "reply_origin", None)
         if probe is None or origin_of is None:
             return [], silent
-        other = {j: "legacy" if self.protocol.firmware(self.motors[j].can_id) == "v3" else "v3"
+        # attr-defined: firmware and release_frames are the mixed-firmware protocol's, which
+        # the probe_frames/reply_origin check above has found (MotorProtocol has neither).
+        other = {j: "legacy" if self.protocol.firmware(  # type: ignore[attr-defined]
+                     self.motors[j].can_id) == "v3" else "v3"
                  for j in silent}
         wanted = {(other[j], self.motors[j].can_id): j for j in silent}
         for (firmware, can_id) in wanted:
@@ -623,7 +626,8 @@ class MotorDriver:
         for joint in silent:
             if joint in found:
                 can_id = self.motors[joint].can_id
-                for frame in self.protocol.release_frames(can_id, other[joint]):
+                for frame in self.protocol.release_frames(  # type: ignore[attr-defined]
+                        can_id, other[joint]):  # the mixed-firmware protocol's (above)
                     self._send(frame)
                 kind = "V3" if other[joint] == "v3" else "legacy"
                 hints.append(f"{joint} (id {can_id}) answers with {kind} frames; set "

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 from exo_ros.canbus.ak_mit import MitCommand
 from exo_ros.canbus.specs import MotorSpec, motor_spec
@@ -109,9 +109,11 @@ class JointMotorMap:
             )
 
     @classmethod
-    def from_model(cls, model: str, **fields: object) -> JointMotorMap:
-        """Build a map from a registry model name (``fields`` as the dataclass)."""
-        return cls(spec=motor_spec(model), **fields)  # type: ignore[arg-type]
+    def from_model(cls, model: str, **fields: Any) -> JointMotorMap:
+        """Build a map from a registry model name (``fields`` as the dataclass, which checks
+        each one).
+        """
+        return cls(spec=motor_spec(model), **fields)
 
     @property
     def max_joint_torque(self) -> float:

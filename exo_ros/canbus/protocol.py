@@ -246,7 +246,7 @@ class AkMitProtocol(MotorProtocol):
         """The firmware profile configured for ``motor_id`` (``legacy`` or ``v3``)."""
         return self.spec(motor_id).firmware
 
-    def _frames(self, table: dict[int, tuple[Frame, ...]], motor_id: int) -> tuple[Frame, ...]:
+    def _frames(self, table: Mapping[int, tuple[Frame, ...]], motor_id: int) -> tuple[Frame, ...]:
         try:
             return table[motor_id]
         except KeyError:

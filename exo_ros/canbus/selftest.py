@@ -421,7 +421,7 @@ class _MotorTest:
         fit = motion_ratio(times, q, v)
         moved = abs(excursion) >= self.options.min_motion_rad
         fast = fit is not None and fit[1] >= self.options.min_speed_rad_s
-        if not (moved and fast):
+        if fit is None or not (moved and fast):  # (fast is False without a fit)
             what = (f"moved {abs(math.degrees(excursion)):.1f}° (peak "
                     f"{0.0 if fit is None else fit[1]:.2f} rad/s) in {len(samples)} replies")
             again = (f"repeat and {instruction} by at least "

@@ -16,6 +16,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from types import MappingProxyType
+from typing import Any
 
 from exo_ros.canbus.errors import UnknownModelError
 
@@ -237,4 +238,5 @@ def motor_spec(model: str, firmware: str = "legacy", **overrides: float | str) -
                 f"(documented for {fw}: {', '.join(documented)}); give the ranges explicitly "
                 f"from the motor's manual")
         base = _build(key, fw, 1.0, 1.0, 1.0)
-    return dataclasses.replace(base, **overrides) if overrides else base
+    changes: dict[str, Any] = overrides  # field by field; MotorSpec checks each value
+    return dataclasses.replace(base, **changes) if changes else base

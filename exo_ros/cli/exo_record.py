@@ -18,12 +18,16 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from exo_ros.patient import ConfigError, read_parameters_file, validate_patient
 from exo_ros.recording.bag import BackgroundWriter, BagError, BagWriter
 from exo_ros.recording.recover import RecoveryError, recover_bag
 from exo_ros.recording.schemas import SESSION_TOPICS
 from exo_ros.recording.session import PATIENT_FILE
+
+if TYPE_CHECKING:
+    from exo_ros.recording.recorder import RecorderNode
 
 
 def _split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -137,22 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     received: dict[str, int] = {}
     failed = False
 
-    def make() -> object:
+    def make() -> RecorderNode:
         from exo_ros.recording.recorder import RecorderNode
 
         return RecorderNode(topics, background, args.duration)
 
-    def on_exit(node: object) -> None:
+    def on_exit(node: RecorderNode) -> None:
         nonlocal failed
-        received.update(node.finish())  # type: ignore[attr-defined]
-        failed = bool(node.failed)  # type: ignore[attr-defined]
+        received.update(node.finish())
+        failed = bool(node.failed)
 
     from exo_ros.nodes.common import run_node
 
     # Raw (serialized) subscriptions make the EventsExecutor's spin_once fail with
     # "SystemError: null argument to internal routine" in these wheels: single-threaded here.
     try:
-        run_node(make, args=[sys.argv[0], *ros_args], on_exit=on_exit,  # type: ignore[arg-type]
+        run_node(make, args=[sys.argv[0], *ros_args], on_exit=on_exit,
                  events_executor=False)
     finally:
         closed = _close(background, out)

@@ -136,10 +136,10 @@ class MasterInput:
         stored, "hold-off" while an earlier refusal holds).
         """
         why = self._problem(clock_now, stamp, position, velocity)
-        if why:
+        if why or stamp is None:  # (no stamp is always a problem: "no header stamp")
             self._refuse(now, why)
             return why
-        self._last = (stamp, (float(position[0]), float(position[1])),  # type: ignore[assignment]
+        self._last = (stamp, (float(position[0]), float(position[1])),
                       (float(velocity[0]), float(velocity[1])))
         if self.refusing(now):
             return "hold-off"
@@ -159,7 +159,7 @@ class MasterInput:
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
             return "not finite"
         why = stamp_problem(stamp, clock_now, b.stamp_tolerance)
-        if why:
+        if why or stamp is None:  # (no stamp is always a problem: "no header stamp")
             return why
         for j, (q, (lo, hi)) in enumerate(zip(position, b.ranges, strict=True)):
             if not lo - b.range_margin <= q <= hi + b.range_margin:
@@ -173,7 +173,7 @@ class MasterInput:
         if self._last is None:
             return ""
         last_stamp, last_q, last_v = self._last
-        dt = stamp - last_stamp  # type: ignore[operator]
+        dt = stamp - last_stamp
         if not 0.0 < dt <= COMPARE_GAP:
             return ""
         for j in range(2):

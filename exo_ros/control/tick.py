@@ -379,6 +379,8 @@ class ControlCore:
         qdd_ref = None
         if mode in TRACKING_MODES:
             if mode == Mode.MIRROR_GAIT:
+                # misc (unpacking Reference | None): _effective_mode returns MIRROR_GAIT only
+                # with a mirrored reference set (HOLD until the gait is regular).
                 q_ref, qd_ref, qdd_ref = self._mirror_ref  # type: ignore[misc]
             else:
                 q_ref, qd_ref = master.position, master.velocity

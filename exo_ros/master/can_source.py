@@ -165,7 +165,7 @@ class PassiveMasterReader:
             return False
         fb = self._protocol.parse_feedback(msg.arbitration_id, msg.data, msg.is_extended_id)
         m = self._by_id.get(fb.motor_id) if fb is not None else None
-        if m is None:
+        if fb is None or m is None:
             self.foreign_frames += 1
             return False
         stamp = msg.timestamp

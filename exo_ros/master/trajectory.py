@@ -355,25 +355,24 @@ class Gait:
             raise ValueError(f"Gait.joint must be one of {', '.join(GAIT_SERIES)}, got "
                              f"{self.joint!r}")
         lo_default, hi_default = GAIT_RANGE[self.joint]
-        if self.minimum is None:
-            object.__setattr__(self, "minimum", lo_default)
-        if self.maximum is None:
-            object.__setattr__(self, "maximum", hi_default)
-        _finite("Gait", cadence_spm=self.cadence_spm, minimum=self.minimum,
-                maximum=self.maximum, phase=self.phase, ramp_s=self.ramp_s)
+        minimum = lo_default if self.minimum is None else self.minimum
+        maximum = hi_default if self.maximum is None else self.maximum
+        object.__setattr__(self, "minimum", minimum)
+        object.__setattr__(self, "maximum", maximum)
+        _finite("Gait", cadence_spm=self.cadence_spm, minimum=minimum, maximum=maximum,
+                phase=self.phase, ramp_s=self.ramp_s)
         lo, hi = CADENCE_RANGE_SPM
         if not lo <= self.cadence_spm <= hi:
             raise ValueError(f"Gait.cadence_spm must be in [{lo:g}, {hi:g}], got "
                              f"{self.cadence_spm}")
-        if not self.minimum < self.maximum:
-            raise ValueError(f"Gait.minimum {self.minimum:g} must be below maximum "
-                             f"{self.maximum:g}")
+        if not minimum < maximum:
+            raise ValueError(f"Gait.minimum {minimum:g} must be below maximum {maximum:g}")
         if not 0.0 <= self.ramp_s <= MAX_DURATION_S:
             raise ValueError(f"Gait.ramp_s must be in [0, {MAX_DURATION_S:g}] s, got {self.ramp_s}")
         fmin, fmax = _GAIT_EXTREMES[self.joint]
-        gain = (self.maximum - self.minimum) / (fmax - fmin)
+        gain = (maximum - minimum) / (fmax - fmin)
         object.__setattr__(self, "_gain", gain)
-        object.__setattr__(self, "_mean", self.minimum - gain * fmin)
+        object.__setattr__(self, "_mean", minimum - gain * fmin)
 
     @property
     def period_s(self) -> float:
@@ -520,15 +519,16 @@ def joint_extremes(profile: Profile, step_s: float = 1e-3,
     extra = getattr(profile, "waypoint_times", None)
     if extra is not None:
         times.extend(extra())
-    lo = hi = speed = None
-    t_lo = t_hi = t_speed = 0.0
-    for t in times:
+    q, dq, _ = profile.sample(times[0])  # n >= 1: two times at least
+    lo, hi, speed = q, q, abs(dq)
+    t_lo = t_hi = t_speed = times[0]
+    for t in times[1:]:
         q, dq, _ = profile.sample(t)
-        if lo is None or q < lo:
+        if q < lo:
             lo, t_lo = q, t
-        if hi is None or q > hi:
+        if q > hi:
             hi, t_hi = q, t
-        if speed is None or abs(dq) > speed:
+        if abs(dq) > speed:
             speed, t_speed = abs(dq), t
     return _Extremes(lo, t_lo, hi, t_hi, speed, t_speed)
 

@@ -247,8 +247,9 @@ def _blocks(record: SlaveRecord, leg: JointSpaceLeg, limits: Sequence[tuple[floa
         np.isfinite(tau).all(1)
     t, q, qd, tau = t[finite], q[finite], qd[finite], tau[finite]
     if len(t) < 2:
-        return _Blocks(np.zeros(0, dtype=np.int64), *(np.zeros((0, 2)) for _ in range(7)),
-                       total=0)
+        empty = np.zeros((0, 2))
+        return _Blocks(np.zeros(0, dtype=np.int64), q=empty, qd=empty, qdd=empty, tau=empty,
+                       phi_a=empty, phi_b=empty, sgn=empty, total=0)
     ids = np.floor((t - t[0]) / sel.block_s).astype(np.int64)
     n = int(ids[-1]) + 1
     count = np.bincount(ids, minlength=n).astype(float)
@@ -269,10 +270,10 @@ def _blocks(record: SlaveRecord, leg: JointSpaceLeg, limits: Sequence[tuple[floa
     shank_term = a * np.cos(th1)  # model frame: G1 = shank_term + foot_term, G2 = foot_term
     foot_term = b * np.cos(th1 + th2)
     to_joint = leg.frame.torque_from_model  # anatomical knee = −τ1, ankle = τ2
-    per_sample = {
-        "phi_a": to_joint(shank_term, 0.0)[0],
-        "phi_b_knee": to_joint(foot_term, 0.0)[0],
-        "phi_b_ankle": to_joint(0.0, foot_term)[1],
+    per_sample = {  # arrays (the frame's maps are elementwise; typed on floats)
+        "phi_a": np.asarray(to_joint(shank_term, 0.0)[0]),
+        "phi_b_knee": np.asarray(to_joint(foot_term, 0.0)[0]),
+        "phi_b_ankle": np.asarray(to_joint(0.0, foot_term)[1]),
     }
     safe = np.maximum(count, 1.0)
 

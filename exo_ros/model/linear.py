@@ -88,7 +88,7 @@ def linearize(
     B = np.zeros((4, 2))
     B[1, :] = minv[0]
     B[3, :] = minv[1]
-    return LinearModel(A, B, OUTPUT_MATRIX.copy(), (q1, w1, q2, w2), tuple(tau), "exact")
+    return LinearModel(A, B, OUTPUT_MATRIX.copy(), (q1, w1, q2, w2), (tau[0], tau[1]), "exact")
 
 
 def linearize_paper_style(
@@ -184,8 +184,10 @@ def analyze(lin: LinearModel) -> LinearAnalysis:
     """Controllability and observability, MIMO and per channel (u_i → y_i), plus modes."""
     co = controllability_matrix(lin.A, lin.B)
     ob = observability_matrix(lin.A, lin.C)
-    co_per = tuple(controllability_matrix(lin.A, lin.B[:, [i]]) for i in range(2))
-    ob_per = tuple(observability_matrix(lin.A, lin.C[[i], :]) for i in range(2))
+    co_per = (controllability_matrix(lin.A, lin.B[:, [0]]),
+              controllability_matrix(lin.A, lin.B[:, [1]]))
+    ob_per = (observability_matrix(lin.A, lin.C[[0], :]),
+              observability_matrix(lin.A, lin.C[[1], :]))
     return LinearAnalysis(
         controllability_rank=matrix_rank(co),
         observability_rank=matrix_rank(ob),
@@ -193,7 +195,7 @@ def analyze(lin: LinearModel) -> LinearAnalysis:
         observability_rank_per_output=(matrix_rank(ob_per[0]), matrix_rank(ob_per[1])),
         controllability=co,
         observability=ob,
-        controllability_per_input=co_per,  # type: ignore[arg-type]
-        observability_per_output=ob_per,  # type: ignore[arg-type]
+        controllability_per_input=co_per,
+        observability_per_output=ob_per,
         modes=modes(lin.A),
     )

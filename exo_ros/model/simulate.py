@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -52,7 +53,18 @@ def rk4(accel: Accel, q: Pair, qd: Pair, dt: float) -> tuple[Pair, Pair]:
              w2 + s * (a2 + 2.0 * b2 + 2.0 * c2 + d2)))
 
 
-def rk4_step(leg: LegDynamics, state: State, tau: tuple[float, float], dt: float) -> State:
+class ForwardDynamics(Protocol):
+    """What `rk4_step` integrates: joint accelerations from the state and the torques
+    (`LegDynamics`, and the paper report's coefficient model).
+    """
+
+    def forward(self, q1: float, q2: float, qd1: float, qd2: float, tau1: float, tau2: float
+                ) -> tuple[float, float]:
+        """q̈ (rad/s²) in the model frame."""
+        ...
+
+
+def rk4_step(leg: ForwardDynamics, state: State, tau: tuple[float, float], dt: float) -> State:
     """One `rk4` step of the model with the torque held over the step (zero-order hold)."""
     t1, t2 = tau
     f = leg.forward
@@ -94,16 +106,17 @@ def simulate_rk4(
     steps = int(round(duration / dt))
     n_rec = steps // record_every + 1
     out = np.empty((n_rec, 7))
-    state = tuple(float(v) for v in initial)
+    q1, q2, w1, w2 = initial
+    state: State = (float(q1), float(q2), float(w1), float(w2))
     k = 0
     for i in range(steps + 1):
         t = i * dt
-        tau = u(t, state)  # type: ignore[arg-type]
+        tau = u(t, state)
         if i % record_every == 0:
             out[k] = (t, state[0], state[1], state[2], state[3], tau[0], tau[1])
             k += 1
         if i < steps:
-            state = rk4_step(leg, state, tau, dt)  # type: ignore[arg-type]
+            state = rk4_step(leg, state, tau, dt)
     out = out[:k]
     return Trajectory(out[:, 0], out[:, 1:3], out[:, 3:5], out[:, 5:7])
 
@@ -136,7 +149,7 @@ def simulate_reference(
     )
     if not sol.success:
         raise RuntimeError(f"solve_ivp failed: {sol.message}")
-    taus = np.array([u(t, tuple(sol.y[:, i])) for i, t in enumerate(sol.t)])  # type: ignore[arg-type]
+    taus = np.array([u(t, tuple(sol.y[:, i])) for i, t in enumerate(sol.t)])
     return Trajectory(sol.t, sol.y[0:2].T, sol.y[2:4].T, taus)
 
 

@@ -213,6 +213,7 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
 
 def main(args: list[str] | None = None) -> int:
     """`ros2 run exo_ros exo_slave`."""
+    # attr-defined: run_node hands on_exit the node as a plain Node; it is this ExoSlaveNode.
     return run_node(ExoSlaveNode, args=args,
                     on_exit=lambda node: node.safe_stop())  # type: ignore[attr-defined]
 

@@ -103,7 +103,8 @@ def _plot_phase(
 
 
 
-def _bounded_ylim(runs: Sequence[SweepRun], joint: int, keep: np.ndarray) -> tuple[float, float]:
+def _bounded_ylim(runs: Sequence[SweepRun | LinearSweep], joint: int, keep: np.ndarray
+                  ) -> tuple[float, float]:
     bounded = [r.traj.q[keep[: len(r.traj.t)], joint] * DEG for r in runs if not r.ran_away]
     if not bounded:
         return (-360.0, 360.0)
@@ -115,7 +116,8 @@ def _bounded_ylim(runs: Sequence[SweepRun], joint: int, keep: np.ndarray) -> tup
 
 
 def _sweep_axes(
-    ax: Any, runs: Sequence[SweepRun], joint: int, channel: int, duration: float, title: str
+    ax: Any, runs: Sequence[SweepRun | LinearSweep], joint: int, channel: int, duration: float,
+    title: str,
 ) -> None:
     """Plot one joint's angle for each run of a sweep, with analytic equilibria dashed."""
     colors = _colors(len(runs))
@@ -192,8 +194,8 @@ def _plot_sweep_pair(
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2))
-    _sweep_axes(axes[0], left, joint, channel, duration, titles[0])  # type: ignore[arg-type]
-    _sweep_axes(axes[1], right, joint, channel, duration, titles[1])  # type: ignore[arg-type]
+    _sweep_axes(axes[0], left, joint, channel, duration, titles[0])
+    _sweep_axes(axes[1], right, joint, channel, duration, titles[1])
     if note:
         axes[0].text(
             0.02, 0.03, note, transform=axes[0].transAxes, fontsize=8, va="bottom",
@@ -238,7 +240,7 @@ def _plot_feasibility(
                 np.degrees(res.angles), res.required, lw=2.0 if k == 0 else 1.1,
                 ls="-" if k == 0 else "--", color=f"C{k}", label=f"required, {label}",
             )
-        main = results[0][1 + j]
+        main = results[0][1:][j]
         ax.axhline(
             main.torque_limit, color="r", lw=1.5, label=f"motor limit {main.torque_limit:g} N·m"
         )

@@ -93,13 +93,14 @@ def simulate_coefficients(
     dyn = CoefficientDynamics(coefficients)
     steps = int(round(duration / dt))
     rows: list[tuple[float, ...]] = []
-    state = tuple(float(v) for v in initial)
+    q1, q2, w1, w2 = initial
+    state: State = (float(q1), float(q2), float(w1), float(w2))
     for i in range(steps + 1):
         if i % record_every == 0:
             rows.append((i * dt, *state))
         if i == steps or not (abs(state[0]) < bound and abs(state[1]) < bound):
             break
-        state = rk4_step(dyn, state, torque, dt)  # type: ignore[arg-type]
+        state = rk4_step(dyn, state, torque, dt)
     out = np.array(rows)
     tau = np.tile(np.asarray(torque, dtype=float), (len(out), 1))
     return Trajectory(out[:, 0], out[:, 1:3], out[:, 3:5], tau)

@@ -476,7 +476,7 @@ def segment_repetitions(t: np.ndarray, q: np.ndarray, *,
         if below_before[k] - below_before[since] > 0:  # some q[since..k-1] ≤ low
             crossings.append(float(t[k - 1] + (mean - q[k - 1]) / (q[k] - q[k - 1])
                                    * (t[k] - t[k - 1])))
-            since = k
+            since = int(k)
     return tuple(Repetition(i + 1, a, b) for i, (a, b) in
                  enumerate(itertools.pairwise(crossings)))
 
@@ -615,7 +615,9 @@ def master_link(statuses: Iterable[StatusSample]) -> MasterLink | None:
     fallbacks, fresh_once, stale_before = 0, False, False
     for st in sorted((s for s in statuses if s.name == CONTROL_STATUS), key=lambda s: s.log_ns):
         values = dict(st.values)
-        age = tuple(_number(values.get(k)) for k in MASTER_AGE_KEYS)
+        p50_key, p99_key, max_key = MASTER_AGE_KEYS
+        age = (_number(values.get(p50_key)), _number(values.get(p99_key)),
+               _number(values.get(max_key)))
         stale = (st.message.startswith("master data stale")
                  or "MASTER_TIMEOUT" in values.get("warnings", ""))
         if stale and fresh_once and not stale_before:

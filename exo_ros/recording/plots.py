@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -34,7 +35,8 @@ from exo_ros.recording.session import (
 )
 
 #: Legends beside the axes, so they never hide data.
-_LEGEND = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8, "frameon": False}
+_LEGEND: dict[str, Any] = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8,
+                           "frameon": False}
 _LEVEL_COLOURS = {1: ("WARN", "#f0a202"), 2: ("ERROR", "#d62728"), 3: ("STALE", "#7f7f7f")}
 
 
@@ -121,7 +123,7 @@ def plot_torques(session: SessionData, metrics: SessionMetrics, path: Path) -> P
         else:
             t = _t(session, cmd.log_ns)
             ax.plot(t, cmd.effort, lw=0.8, label="commanded")
-            if limit:
+            if m is not None and limit:  # (no limit without the joint's metrics)
                 ax.axhline(limit, color="#d62728", ls="--", lw=1.0,
                            label=f"±limit {limit:g} N·m ({metrics.limits_source})")
                 ax.axhline(-limit, color="#d62728", ls="--", lw=1.0)
@@ -209,10 +211,11 @@ def plot_participation(session: SessionData, metrics: SessionMetrics, path: Path
     repetition boundaries; last panel: the patient's share of the positive work per repetition.
     """
     part = metrics.participation
-    joints = list(part.joints) if part is not None else []
+    per_joint = part.joints if part is not None else {}
+    joints = list(per_joint)
     n = 2 * len(joints) + 1
-    fig, axes = plt.subplots(n, 1, figsize=(12, 2.3 * n + 0.6), squeeze=False)
-    axes = list(axes[:, 0])
+    fig, grid = plt.subplots(n, 1, figsize=(12, 2.3 * n + 0.6), squeeze=False)
+    axes = list(grid[:, 0])
     fig.suptitle("Participation: the patient's own torque vs the device's (/slave/joint_states)")
     for ax in axes[1:-1]:  # the time panels share their axis; the last one is per repetition
         ax.sharex(axes[0])
@@ -246,7 +249,7 @@ def plot_participation(session: SessionData, metrics: SessionMetrics, path: Path
     width = 0.8 / max(len(joints), 1)
     drawn = False
     for i, joint in enumerate(joints):
-        jp = part.joints[joint]
+        jp = per_joint[joint]
         if not jp.repetitions:
             continue
         idx = np.array([r.index for r in metrics.repetitions], dtype=float)

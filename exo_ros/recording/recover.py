@@ -89,9 +89,10 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
         return data
     if compression == "zstd":
         try:
+            # import-not-found: the standard library's from Python 3.14 (mypy checks for 3.10)
             from compression import zstd  # type: ignore[import-not-found]
         except ImportError:
-            from backports import zstd  # type: ignore[import-not-found,no-redef]
+            from backports import zstd
         return zstd.decompress(data)
     if compression == "lz4":
         import lz4.frame

@@ -257,7 +257,7 @@ def load_session(bag: str | Path) -> SessionData:
                       if c.topic in builders or c.topic in (DIAGNOSTICS, ESTOP, ESTOP_SOURCES)]
             for conn, log_ns, raw in reader.messages(connections=wanted):
                 counts[conn.topic] = counts.get(conn.topic, 0) + 1
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)  # the msgtype's dataclass
                 if conn.topic in builders and conn.msgtype == "sensor_msgs/msg/JointState":
                     stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                     builders[conn.topic].add(log_ns, stamp, msg.name, msg.position,

@@ -81,14 +81,15 @@ def write_bag(path: str | Path, entries: Iterable[Entry], *, writer: str = "rosb
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Writer(path, version=9, storage_plugin=plugin) as bag:
+    with Writer(path, version=9, storage_plugin=plugin) as rosbags_bag:
         for key, value in (custom_data or {}).items():
-            bag.set_custom_data(key, value)
+            rosbags_bag.set_custom_data(key, value)
         conns: dict[str, Any] = {}
         for topic, log_ns, msg in entries:
             if topic not in conns:
-                conns[topic] = bag.add_connection(topic, _type_of(topic, msg), typestore=store)
-            bag.write(conns[topic], log_ns, store.serialize_cdr(msg, msg.__msgtype__))
+                conns[topic] = rosbags_bag.add_connection(topic, _type_of(topic, msg),
+                                                          typestore=store)
+            rosbags_bag.write(conns[topic], log_ns, store.serialize_cdr(msg, msg.__msgtype__))
     return path
 
 

@@ -271,7 +271,7 @@ class SafetyLayer:
         joints = tuple(joints)
         if len(joints) != 2 or not all(isinstance(j, JointSafety) for j in joints):
             raise ValueError("SafetyLayer.joints must be (knee, ankle) JointSafety")
-        self._joints: tuple[JointSafety, JointSafety] = joints  # type: ignore[assignment]
+        self._joints: tuple[JointSafety, JointSafety] = (joints[0], joints[1])
         self._soft = [joints[0].soft, joints[1].soft]
         self._period = 0.0
         self._config = config or SafetyConfig()

@@ -62,14 +62,14 @@ STOP_SIGNALS: dict[int, StopSignal] = {s.signum: s for s in (
     StopSignal(signal.SIGQUIT, "Ctrl-\\", 128 + signal.SIGQUIT),
 )}
 #: The signals that would pause the process (job control): refused, said once.
-PAUSE_SIGNALS = (signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU)
+PAUSE_SIGNALS: tuple[int, ...] = (signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU)
 #: Exit status after an unhandled exception (in a callback, a thread, or the safe stop).
 FAILURE_STATUS = 1
 
 _ALREADY_STOPPING = b"exo_ros: already stopping safely; further signals are ignored " \
                     b"(SIGKILL forces it)\n"
 #: The refusal's line per pause signal, made before any handler runs (a handler builds nothing).
-_PAUSE_REFUSED = {
+_PAUSE_REFUSED: dict[int, bytes] = {
     sig: (f"exo_ros: {signal.Signals(sig).name} refused: a process that drives motors cannot "
           "be paused (its watchdogs would freeze with the motors' torque on); stop it with "
           "Ctrl-C (SIGINT) or SIGTERM, or press the e-stop\n").encode()
@@ -211,7 +211,7 @@ def _pause_refuser(stop: StopFlag) -> Callable[[int, FrameType | None], None]:
     return on_pause
 
 
-def _stopping_hook(stop: StopFlag, default: Callable[[threading.ExceptHookArgs], None]
+def _stopping_hook(stop: StopFlag, default: Callable[[threading.ExceptHookArgs], object]
                    ) -> Callable[[threading.ExceptHookArgs], None]:
     """threading.excepthook: the traceback as before, then the stop, as a failure."""
 
