@@ -12,7 +12,7 @@ import pytest
 from paths import ROOT
 
 IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "install", "log", "out", "*.egg-info",
-                                "__pycache__", ".pytest_cache", ".ruff_cache")
+                                "__pycache__", ".pytest_cache", ".ruff_cache", ".mypy_cache")
 
 
 def setup_executables():
