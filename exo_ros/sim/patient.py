@@ -40,6 +40,8 @@ INTENT_TIMEOUT = 0.5
 MAX_PATIENT_TORQUE = (60.0, 30.0)
 #: Longest delay of a ``delayed`` patient, s.
 MAX_DELAY = 2.0
+#: One intended sample: (t s, q rad, q̇ rad/s, q̈ rad/s²), each a (knee, ankle) pair.
+IntentSample = tuple[float, tuple[float, float], tuple[float, float], tuple[float, float]]
 
 
 class PatientKind(str, Enum):
@@ -105,8 +107,7 @@ class SimulatedPatient:
         self._leg = leg
         self.settings = settings or PatientSettings()
         # (t, q, q̇, q̈) of the intended motion, oldest first; kept for the delay plus a margin.
-        self._intent: deque[tuple[float, tuple[float, float], tuple[float, float],
-                                  tuple[float, float]]] = deque()
+        self._intent: deque[IntentSample] = deque()
         self._last = (0.0, 0.0)
 
     @property
@@ -134,9 +135,9 @@ class SimulatedPatient:
         while len(self._intent) > 2 and t - self._intent[1][0] > keep:
             self._intent.popleft()
 
-    def _intent_at(self, t: float):
+    def _intent_at(self, t: float) -> IntentSample | None:
         """The latest intended sample taken at or before `t`, if it is recent enough."""
-        chosen = None
+        chosen: IntentSample | None = None
         for sample in reversed(self._intent):
             if sample[0] <= t:
                 chosen = sample
