@@ -9,8 +9,9 @@ one too). ``from exo_ros.canbus import ak_v3`` is an edge to the module ``exo_ro
 The layers, lowest first. A module may import its own unit and any unit of a lower layer; a
 unit of the same layer is a peer it must not know (so control, the bus I/O and recording stay
 independent of each other), and a higher layer never. Every module of the package belongs to
-exactly one unit (a module name or a package prefix; the longest prefix wins), so a new module
-is placed here when it is added.
+exactly one unit: ``a.b`` names one module, ``a.b.*`` a package and everything in it (the
+longest match wins). So a new module is placed here when it is added, and a new module of
+canbus, whose modules are listed one by one, must say whether it is wire format or bus I/O.
 
 layer        units                                 why here
 -----------  ------------------------------------  ---------------------------------------------
@@ -21,12 +22,14 @@ foundations  model, canbus wire, realtime          mechanics, the motors' wire f
                                                    real-time calls: pure, independent
 patient      patient                               the patient file: the leg's model and limits
 configured   device, safety, urdf, paper_report    what the patient and the motor specs give
-domain       control, canbus I/O, recording        the control law, the bus (driver, emulator,
-                                                   polling, homing record, self-test), the bags:
-                                                   peers, so control never depends on I/O
+domain       control, canbus I/O                   the control law and the bus (driver, emulator,
+                                                   polling, homing record, self-test): peers, so
+                                                   control never depends on I/O
 composition  calibration, sim, master,             a domain unit with the configuration: the
-             slave_cycle                           homing record on the device, the plant on
-                                                   emulated motors, the master leg, the loop
+             slave_cycle, recording                homing record on the device, the plant on
+                                                   emulated motors, the master leg, the loop;
+                                                   the bags and what is read from them (what
+                                                   the domain publishes)
 nodes        nodes                                 rclpy adapters over the core
 cli          cli                                   entry points (exo_sim, exo_estop start nodes)
 """
@@ -43,7 +46,7 @@ from paths import ROOT
 
 @dataclass(frozen=True)
 class Layer:
-    """One row of the table: its units (name → module names or package prefixes) and why."""
+    """One row of the table: its units (name → modules, ``a.b`` or ``a.b.*``) and why."""
 
     name: str
     why: str
@@ -63,23 +66,23 @@ LAYERS: tuple[Layer, ...] = (
     Layer("base", "the exception tree: imports no exo_ros module",
           {"errors": ("exo_ros.errors",), "package root": ("exo_ros",)}),
     Layer("schema", "configuration field specs, ConfigError, YAML reading",
-          {"schema": ("exo_ros.schema",)}),
+          {"schema": ("exo_ros.schema", "exo_ros.schema.*")}),
     Layer("foundations", "mechanics, the motors' wire format, the OS real-time calls",
-          {"model": ("exo_ros.model",), "canbus wire": CANBUS_WIRE,
+          {"model": ("exo_ros.model.*",), "canbus wire": CANBUS_WIRE,
            "realtime": ("exo_ros.realtime",)}),
     Layer("patient", "the patient file: the leg's model with its limits",
           {"patient": ("exo_ros.patient",)}),
     Layer("configured", "what the patient and the motor specs give",
-          {"device": ("exo_ros.device",), "safety": ("exo_ros.safety",),
-           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report",)}),
-    Layer("domain", "control, bus I/O and recording: peers, so control never depends on I/O",
-          {"control": ("exo_ros.control",), "canbus I/O": CANBUS_IO,
-           "recording": ("exo_ros.recording",)}),
+          {"device": ("exo_ros.device",), "safety": ("exo_ros.safety.*",),
+           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",)}),
+    Layer("domain", "control and the bus I/O: peers, so control never depends on I/O",
+          {"control": ("exo_ros.control.*",), "canbus I/O": CANBUS_IO}),
     Layer("composition", "a domain unit combined with the configuration",
-          {"calibration": ("exo_ros.calibration",), "sim": ("exo_ros.sim",),
-           "master": ("exo_ros.master",), "slave_cycle": ("exo_ros.slave_cycle",)}),
-    Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes",)}),
-    Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli",)}),
+          {"calibration": ("exo_ros.calibration",), "sim": ("exo_ros.sim.*",),
+           "master": ("exo_ros.master.*",), "slave_cycle": ("exo_ros.slave_cycle",),
+           "recording": ("exo_ros.recording.*",)}),
+    Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes.*",)}),
+    Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli.*",)}),
 )
 #: Units that may have no module yet (being written in parallel).
 NOT_YET = {"schema"}
@@ -178,16 +181,17 @@ def _cycle_through(component: Sequence[str], graph: Mapping[str, set[str]]) -> l
 
 
 def unit_of(module: str, layers: Sequence[Layer]) -> tuple[int, str] | None:
-    """(layer index, unit name) of `module`: the unit with the longest matching prefix (the
-    package's root, a name without a dot, matches only itself)."""
+    """(layer index, unit name) of `module`: the unit with the longest matching pattern
+    (``a.b``: that module; ``a.b.*``: the package a.b and its modules)."""
     best: tuple[int, int, str] | None = None
     for i, layer in enumerate(layers):
-        for unit, prefixes in layer.units.items():
-            for prefix in prefixes:
-                matches = module == prefix or (
-                    "." in prefix and module.startswith(prefix + "."))
-                if matches and (best is None or len(prefix) > best[0]):
-                    best = (len(prefix), i, unit)
+        for unit, patterns in layer.units.items():
+            for pattern in patterns:
+                package = pattern.removesuffix(".*")
+                matches = module == package or (
+                    pattern.endswith(".*") and module.startswith(package + "."))
+                if matches and (best is None or len(package) > best[0]):
+                    best = (len(package), i, unit)
     return None if best is None else (best[1], best[2])
 
 
@@ -238,7 +242,7 @@ def test_no_upward_import_and_peers_independent() -> None:
 
 def test_every_unit_has_a_module() -> None:
     """A unit that matches nothing is a typo or a module that moved: the table is stale."""
-    empty = [unit for layer in LAYERS for unit, prefixes in layer.units.items()
+    empty = [unit for layer in LAYERS for unit in layer.units
              if unit not in NOT_YET and not any(unit_of(m, LAYERS) == (LAYERS.index(layer), unit)
                                                 for m in GRAPH)]
     assert not empty, f"units without a module: {empty}"
@@ -267,8 +271,8 @@ def test_the_checks_find_what_they_look_for(tmp_path: Path) -> None:
     assert graph["toy.low.b"] == {"toy.mid.c", "toy.low.a"}
     assert graph["toy.mid.c"] == {"toy.low.a", "toy.mid.d"}
     assert cycles(graph) == [["toy.low.a", "toy.low.b", "toy.low.a"]]
-    layers = (Layer("low", "", {"root": ("toy",), "low": ("toy.low",)}),
-              Layer("mid", "", {"c": ("toy.mid", "toy.mid.c"), "d": ("toy.mid.d",)}))
+    layers = (Layer("low", "", {"root": ("toy",), "low": ("toy.low.*",)}),
+              Layer("mid", "", {"c": ("toy.mid.*",), "d": ("toy.mid.d",)}))
     assert layer_violations(graph, layers) == [
         "toy.extra is in no layer: add it to LAYERS in test/test_layers.py",
         "toy.low.b imports toy.mid.c (layer mid above low)",
