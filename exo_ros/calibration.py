@@ -32,7 +32,7 @@ from typing import Any
 from exo_ros.canbus.homing import forget_joint, write_text_atomically
 from exo_ros.canbus.joint_map import position_field_problem
 from exo_ros.device import Device, read_device_file
-from exo_ros.patient import ConfigError, read_yaml
+from exo_ros.schema import ConfigError, read_yaml
 
 __all__ = [
     "CALIBRATION_SUFFIX",

@@ -15,7 +15,7 @@ import sys
 from paths import ROOT
 
 #: Core packages and modules: each package is walked for all its submodules; `exo_ros` for
-#: its top-level modules (device, patient, calibration, realtime, ...).
+#: its top-level modules (device, patient, schema, calibration, realtime, ...).
 CORE = ["exo_ros", "exo_ros.model", "exo_ros.control", "exo_ros.safety", "exo_ros.canbus",
         "exo_ros.sim", "exo_ros.master", "exo_ros.recording", "exo_ros.paper_report",
         "exo_ros.cli.exo_can", "exo_ros.cli.exo_model", "exo_ros.cli.exo_record",
@@ -62,7 +62,7 @@ def test_no_core_module_imports_ros() -> None:
     for module in ("exo_ros.model.dynamics", "exo_ros.control.law", "exo_ros.safety.layer",
                    "exo_ros.canbus.driver", "exo_ros.sim.plant", "exo_ros.master.can_source",
                    "exo_ros.recording.bag", "exo_ros.device", "exo_ros.patient",
-                   "exo_ros.calibration", "exo_ros.realtime"):
+                   "exo_ros.calibration", "exo_ros.realtime", "exo_ros.schema"):
         assert module in modules
     proc = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps([modules, ROS])],
                           capture_output=True, text=True, cwd=ROOT, timeout=300, check=False)
