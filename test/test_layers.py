@@ -22,6 +22,8 @@ foundations  model, canbus wire, realtime          mechanics, the motors' wire f
                                                    real-time calls: pure, independent
 patient      patient                               the patient file: the leg's model and limits
 configured   device, safety, urdf, paper_report    what the patient and the motor specs give
+records      diagnostics                           the typed diagnostic records (and the e-stop's)
+                                                   that the units above report with
 domain       control, canbus I/O                   the control law and the bus (driver, emulator,
                                                    polling, homing record, self-test): peers, so
                                                    control never depends on I/O
@@ -30,6 +32,8 @@ composition  calibration, sim, master,             a domain unit with the config
                                                    emulated motors, the master leg, the loop;
                                                    the bags and what is read from them (what
                                                    the domain publishes)
+runtime      driver supervisor                     the driver's policy over the bus, the device,
+                                                   the homing record and the tick times
 nodes        nodes                                 rclpy adapters over the core
 cli          cli                                   entry points (exo_sim, exo_estop start nodes)
 """
@@ -75,12 +79,16 @@ LAYERS: tuple[Layer, ...] = (
     Layer("configured", "what the patient and the motor specs give",
           {"device": ("exo_ros.device",), "safety": ("exo_ros.safety.*",),
            "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",)}),
+    Layer("records", "the typed diagnostic records the units above report with",
+          {"diagnostics": ("exo_ros.diagnostics",)}),
     Layer("domain", "control and the bus I/O: peers, so control never depends on I/O",
           {"control": ("exo_ros.control.*",), "canbus I/O": CANBUS_IO}),
     Layer("composition", "a domain unit combined with the configuration",
           {"calibration": ("exo_ros.calibration",), "sim": ("exo_ros.sim.*",),
            "master": ("exo_ros.master.*",), "slave_cycle": ("exo_ros.slave_cycle",),
            "recording": ("exo_ros.recording.*",)}),
+    Layer("runtime", "the driver's policy over the bus, the device and the homing record",
+          {"driver supervisor": ("exo_ros.canbus.supervisor",)}),
     Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes.*",)}),
     Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli.*",)}),
 )
