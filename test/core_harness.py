@@ -13,7 +13,7 @@ from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.assist import AssistSettings
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, TickResult
+from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState, TickResult
 from exo_ros.patient import Patient, load_patient_file
 from exo_ros.safety import SafetyConfig, SafetyLayer
 
@@ -51,7 +51,7 @@ class Feed:
     def __init__(self, core: ControlCore, period: float = 0.002) -> None:
         self.core, self.period = core, period
         self.t = 0.0
-        self.master, self.slave = JointSample(), JointSample()
+        self.master, self.slave = LatestJointState(), LatestJointState()
         self.kp: list[tuple[float, float]] = []
 
     def run(self, seconds: float, q: Sequence[float] | None = None,

@@ -20,6 +20,7 @@ import pytest
 from can_fixtures import EmulatedMotors, FakeClock, LockstepDriver, knee_ankle_maps
 from paths import PATIENTS, ROOT
 
+from exo_ros.calibration import load_device_file
 from exo_ros.canbus.driver import (
     DriverConfig,
     DriverCounters,
@@ -41,7 +42,7 @@ from exo_ros.canbus.supervisor import (
     command_age,
     zero_record_target,
 )
-from exo_ros.device import config_path, load_device_file, validate_device
+from exo_ros.device import config_path, validate_device
 from exo_ros.diagnostics import DiagRecord, Level
 from exo_ros.patient import load_patient_file
 

@@ -47,7 +47,13 @@ from exo_ros.control.inputs import MASTER_CHECK_DEFAULTS, MasterBounds, MasterIn
 from exo_ros.control.law import TRACKING_MODES, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, ParticipationEstimator
-from exo_ros.control.tick import ControlCore, ControlSettings, JointSample, StopCategory, TickResult
+from exo_ros.control.tick import (
+    ControlCore,
+    ControlSettings,
+    LatestJointState,
+    StopCategory,
+    TickResult,
+)
 from exo_ros.control.window import TickTimes, TimedRing
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 from exo_ros.patient import Patient
@@ -281,8 +287,8 @@ class ControllerRuntime:
         self.core = ControlCore(self.leg, self.controller, self.safety, config.settings,
                                 inertia=self.model.inertia, assist=config.assist)
         self.core.request_mode(config.mode)
-        self.master = JointSample()
-        self.slave = JointSample()
+        self.master = LatestJointState()
+        self.slave = LatestJointState()
         #: The master sample's age when a tick uses it (wall clock − its header stamp, s),
         #: per tick; the diagnostics give p50/p99/max over the last `age_window_s`.
         self.age_window_s = AGE_WINDOW_S

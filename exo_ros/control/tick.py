@@ -72,7 +72,7 @@ __all__ = [
     "REST_TIME",
     "ControlCore",
     "ControlSettings",
-    "JointSample",
+    "LatestJointState",
     "StopCategory",
     "TickEvent",
     "TickResult",
@@ -139,7 +139,7 @@ ACCELERATION_TAU = 0.02
 ACCELERATION_GAP = 0.1
 
 
-class JointSample:
+class LatestJointState:
     """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s).
 
     `acceleration` is estimated from consecutive velocities and their stamps (the sender's
@@ -338,7 +338,7 @@ class ControlCore:
         """
         self.safety.latch(fault)
 
-    def step(self, now: float, master: JointSample, slave: JointSample,
+    def step(self, now: float, master: LatestJointState, slave: LatestJointState,
              estop: bool = False, driver_ok: bool = True) -> TickResult:
         """One tick at monotonic time `now` (s) with the latest samples and the e-stop input.
 
@@ -385,6 +385,8 @@ class ControlCore:
         qdd_ref = None
         if mode in TRACKING_MODES:
             if mode == Mode.MIRROR_GAIT:
+                # misc (unpacking Reference | None): _effective_mode returns MIRROR_GAIT only
+                # with a mirrored reference set (HOLD until the gait is regular).
                 q_ref, qd_ref, qdd_ref = self._mirror_ref  # type: ignore[misc]
             else:
                 q_ref, qd_ref = master.position, master.velocity
@@ -486,7 +488,8 @@ class ControlCore:
         r0, r1 = self.controller.clip_reference(q_ref)
         self.assist.update(now, (r0 - q[0], r1 - q[1]), self._stiffness_cap)
 
-    def _effective_mode(self, now: float, master: JointSample, events: list[TickEvent]) -> Mode:
+    def _effective_mode(self, now: float, master: LatestJointState, events: list[TickEvent]
+                        ) -> Mode:
         """The requested mode, or the fallback while master data is stale (FOLLOW, ASSIST and
         MIRROR_GAIT), or HOLD while the gait to mirror is not regular.
         """
@@ -572,7 +575,7 @@ class ControlCore:
         t0, t1 = self._controlled.torque(qd, (c0, c1))  # exactly zero once it ended
         return t0, t1
 
-    def _log_stale(self, out: SafetyOutput, slave: JointSample, now: float,
+    def _log_stale(self, out: SafetyOutput, slave: LatestJointState, now: float,
                    events: list[TickEvent]) -> None:
         # Stale before the first sample is start-up, not news.
         stale = bool(out.warnings & SafetyWarning.STATE_TIMEOUT) and slave.seen

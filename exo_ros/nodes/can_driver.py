@@ -40,7 +40,6 @@ from exo_ros.nodes.can_driver_params import driver_params, optional_patient, sup
 from exo_ros.nodes.common import (
     STATE_QOS,
     DeclaredParameters,
-    EstopInput,
     ParamSpec,
     declare_device,
     make_executor,
@@ -49,7 +48,7 @@ from exo_ros.nodes.common import (
     run_node,
     steady_timer,
 )
-from exo_ros.nodes.estop_input import diagnostic_status
+from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
 from exo_ros.patient import Patient
 
 __all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_params", "main"]

@@ -50,13 +50,12 @@ from exo_ros.control.runtime import (
     assist_settings_from,
 )
 from exo_ros.control.runtime import joint_values as _joint_values
-from exo_ros.control.tick import JointSample, TickResult
+from exo_ros.control.tick import LatestJointState, TickResult
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import (
     MASTER_QOS,
     STATE_QOS,
     DeclaredParameters,
-    EstopInput,
     declare_device,
     declare_patient,
     frame_ranges,
@@ -67,7 +66,7 @@ from exo_ros.nodes.common import (
     steady_timer,
 )
 from exo_ros.nodes.controller_params import controller_params
-from exo_ros.nodes.estop_input import diagnostic_status
+from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
 from exo_ros.safety import Fault
 
 #: How long the exit path waits for the driver to acknowledge the final zero command, s.
@@ -83,7 +82,7 @@ def joint_values(msg: JointState) -> tuple[list[float], list[float], list[float]
     return _joint_values(msg.name, msg.position, msg.velocity, msg.effort, stamp)
 
 
-def take_joints(sample: JointSample, msg: JointState, now: float) -> bool:
+def take_joints(sample: LatestJointState, msg: JointState, now: float) -> bool:
     """Store a JointState's knee and ankle by name; a message missing one of them (or its
     position) changes nothing, so it does not refresh the sample's age either.
     """
