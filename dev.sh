@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One entry point for a fresh machine (Debian/Ubuntu, Python 3.10+):
+# One entry point for a fresh machine (Debian/Ubuntu, Python 3.11+):
 #   ./dev.sh demo   set up .venv and run the main job: a simulated master–slave session
 #                   (20 s, bag + report in out/session/; extra arguments go to exo_sim)
 #   ./dev.sh report set up .venv and reproduce the paper's model results (out/model-report/)
@@ -21,8 +21,8 @@ PROCESS_LAYERS="ros or netns or vcan"
 log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
 
 setup() {
-  if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
-    echo "exo_ros needs Python 3.10 or newer ($PY is $("$PY" -V 2>&1))" >&2
+  if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    echo "exo_ros needs Python 3.11 or newer ($PY is $("$PY" -V 2>&1))" >&2
     exit 1
   fi
   if [ ! -x "$VENV/bin/python" ]; then

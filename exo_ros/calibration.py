@@ -78,7 +78,7 @@ class ZeroRecord:
     def to_yaml(self) -> dict[str, Any]:
         """The record's mapping in the file (without the joint, which is its key)."""
         out = {name: getattr(self, name) for name in _FIELDS}
-        out["date"] = self.date or datetime.datetime.now(datetime.timezone.utc).isoformat(
+        out["date"] = self.date or datetime.datetime.now(datetime.UTC).isoformat(
             timespec="seconds")
         return out
 

@@ -79,7 +79,7 @@ def test_pose_file_round_trip(tmp_path, monkeypatch):
     assert in_dir.name.endswith(".last_pose.yaml")
     assert elsewhere != in_dir  # two device files of the same name never share a pose
     assert read_shutdown_pose(path) is None  # no file yet: nothing to compare
-    when = datetime.datetime(2026, 12, 17, 12, 0, tzinfo=datetime.timezone.utc)
+    when = datetime.datetime(2026, 12, 17, 12, 0, tzinfo=datetime.UTC)
     write_shutdown_pose(path, {"knee": 0.31, "ankle": -0.02}, when)
     assert read_shutdown_pose(path) == {"knee": 0.31, "ankle": -0.02}
     assert "2026-12-17T12:00:00+00:00" in path.read_text()

@@ -160,7 +160,7 @@ def write_shutdown_pose(path: str | Path, pose: Mapping[str, float],
         if not math.isfinite(value):
             raise ValueError(f"pose of {joint} must be finite, got {value}")
         joints[str(joint)] = float(value)
-    when = when or datetime.datetime.now(datetime.timezone.utc)
+    when = when or datetime.datetime.now(datetime.UTC)
     text = ("# written by the CAN driver at a clean shutdown; compared at the next start-up\n"
             + yaml.safe_dump({"clean_shutdown": when.isoformat(), "joints": joints},
                              sort_keys=False))

@@ -333,7 +333,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.out:
         import datetime
 
-        when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
         header = (f"exo_model identify {args.bag} ({when}): from {source}; "
                   f"{ident.used_s:.1f} s of slow motion or holds")
         text = patient_override_text(document, values, ident, header)

@@ -24,7 +24,7 @@ import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from exo_ros.errors import ExoError
@@ -59,7 +59,7 @@ class SessionSummary:
     @property
     def start(self) -> datetime:
         """Recording time, UTC."""
-        return datetime.fromtimestamp(self.start_ns * 1e-9, tz=timezone.utc)
+        return datetime.fromtimestamp(self.start_ns * 1e-9, tz=UTC)
 
 
 @dataclass(frozen=True)
