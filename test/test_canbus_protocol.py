@@ -282,6 +282,8 @@ def test_host_and_emulator_on_a_virtual_bus() -> None:
 def test_canbus_imports_only_stdlib_and_python_can() -> None:
     """The core stays ROS-free and numpy-free (1 kHz path), checked on the source. PyYAML
     only as a lazy import inside a function (the homing record's file I/O, off the cycle).
+    Which exo_ros modules canbus may import is test_layers' table (the wire format only lower
+    layers; the bus I/O also safety; the supervisor the domain below it).
     """
     allowed = set(sys.stdlib_module_names) | {"can", "exo_ros"}
     for path in sorted(CANBUS_DIR.glob("*.py")):
@@ -298,9 +300,6 @@ def test_canbus_imports_only_stdlib_and_python_can() -> None:
             for name in names:
                 ok = allowed | ({"yaml"} if id(node) in lazy else set())
                 assert name.split(".")[0] in ok, f"{path.name} imports {name}"
-                if name.startswith("exo_ros"):  # itself, and the project's error root
-                    assert name.startswith("exo_ros.canbus") or name == "exo_ros.errors", \
-                        f"{path.name} imports {name}"
 
 
 def test_import_does_not_load_python_can() -> None:

@@ -17,7 +17,6 @@ layer        units                                 why here
 -----------  ------------------------------------  ---------------------------------------------
 base         errors, package root                  the exception tree: imports no exo_ros module
 schema       schema                                configuration field specs, ConfigError, YAML
-                                                   (issue 18; may not exist yet)
 foundations  model, canbus wire, realtime          mechanics, the motors' wire format, the OS
                                                    real-time calls: pure, independent
 patient      patient                               the patient file: the leg's model and limits
@@ -92,8 +91,6 @@ LAYERS: tuple[Layer, ...] = (
     Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes.*",)}),
     Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli.*",)}),
 )
-#: Units that may have no module yet (being written in parallel).
-NOT_YET = {"schema"}
 
 
 def package_modules(root: Path, package: str) -> dict[str, Path]:
@@ -251,8 +248,7 @@ def test_no_upward_import_and_peers_independent() -> None:
 def test_every_unit_has_a_module() -> None:
     """A unit that matches nothing is a typo or a module that moved: the table is stale."""
     empty = [unit for layer in LAYERS for unit in layer.units
-             if unit not in NOT_YET and not any(unit_of(m, LAYERS) == (LAYERS.index(layer), unit)
-                                                for m in GRAPH)]
+             if not any(unit_of(m, LAYERS) == (LAYERS.index(layer), unit) for m in GRAPH)]
     assert not empty, f"units without a module: {empty}"
 
 
