@@ -7,7 +7,9 @@
 #   ./dev.sh setup  only set up .venv
 #   ./dev.sh bench  set up .venv (it has the peers Pinocchio and MuJoCo) and run bench/
 #   ./dev.sh mutants  set up .venv with mutmut and coverage and run the mutation testing of
-#                   the safety-critical modules (docs/mutation.md; outside the test suite)
+#                   the safety-critical modules, all or [MODULE ...] (each run records its row
+#                   in docs/mutation.json, docs/mutation.md is the table; --check: all fresh
+#                   and meeting the goals?; outside the test suite)
 # Re-running is cheap: the venv is reused and pip only installs what changed.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -100,7 +102,7 @@ case "${1:-}" in
     python scripts/mutants.py "$@"
     ;;
   *)
-    sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac

@@ -15,18 +15,26 @@ Entries match a survivor by path, original line and mutated line (the line numbe
 reader: an entry whose number drifted still matches, and the run says so). Branch coverage
 (coverage.py, branch = true) of the same tests on the same module is measured beside it.
 
-The table of results (mutants, killed, equivalent, unexplained, kill ratio, branch coverage per
-module) is written to docs/mutation.md; the exit status is 1 when a module misses a goal
-(`GOALS`) or a survivor is unexplained, which the run lists with its diff.
+Each module's run records its result (mutants, killed, equivalent, unexplained, kill ratio,
+branch coverage, the module's source hash, the date, the tools' versions) as one row of
+docs/mutation.json, and every run regenerates the table docs/mutation.md from that file, so one
+module can be rerun alone. A row whose module's source changed since its run is marked stale,
+and a module of `SCOPE` without a row is marked not run. The exit status is 1 when a module run
+misses a goal (`GOALS`) or a survivor is unexplained, which the run lists with its diff; with
+`--check` (no mutants run) it is 1 when any row of the table misses a goal, is stale or is
+missing.
 
     python scripts/mutants.py                       # every module in SCOPE
-    python scripts/mutants.py exo_ros/safety/limits.py --no-write   # one module, no docs
+    python scripts/mutants.py exo_ros/safety/limits.py              # one module: its row
+    python scripts/mutants.py exo_ros/safety/limits.py --no-write   # one module, nothing written
+    python scripts/mutants.py --check               # the table from the rows; are all goals met?
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import json
 import os
 import re
@@ -56,6 +64,8 @@ SCOPE: dict[str, tuple[str, ...]] = {
 GOALS = {"kill_ratio": 0.95, "branch_coverage": 0.95}
 EQUIVALENT_FILE = ROOT / "test" / "mutants-equivalent.txt"
 REPORT_FILE = ROOT / "docs" / "mutation.md"
+#: Each module's last recorded run (the table is made from it).
+RESULTS_FILE = ROOT / "docs" / "mutation.json"
 #: What a scratch copy needs to import the package and run its tests.
 COPIED = ("exo_ros", "test", "config", "pyproject.toml", "setup.cfg")
 #: mutmut's statuses that mean the tests noticed the mutant.
@@ -119,19 +129,117 @@ class ModuleResult:
 
     def misses(self) -> list[str]:
         """The goals this module misses, in words (empty: all met)."""
-        out = []
-        if self.kill_ratio < GOALS["kill_ratio"]:
-            out.append(f"kill ratio {self.kill_ratio:.1%} < {GOALS['kill_ratio']:.0%}")
-        if self.branch_coverage < GOALS["branch_coverage"]:
-            out.append(f"branch coverage {self.branch_coverage:.1%} < "
-                       f"{GOALS['branch_coverage']:.0%}")
-        if self.unexplained:
-            out.append(f"{len(self.unexplained)} survivor(s) neither killed nor listed")
-        return out
+        return goal_misses(self.kill_ratio, self.branch_coverage, len(self.unexplained))
+
+    def row(self, source: bytes, tools: dict[str, str], date: str) -> Row:
+        """Its row of the results file, for the module's source as it was run."""
+        return Row(module=self.module, mutants=self.total, killed=self.killed,
+                   equivalent=len(self.equivalent), unexplained=len(self.unexplained),
+                   branches=self.branches, lines=self.lines, source_sha256=source_hash(source),
+                   date=date, tools=tools)
 
 
-def read_equivalents(path: Path = EQUIVALENT_FILE) -> list[Equivalent]:
+def goal_misses(kill_ratio: float, branch_coverage: float, unexplained: int) -> list[str]:
+    """The goals missed by these numbers, in words (empty: all met)."""
+    out = []
+    if kill_ratio < GOALS["kill_ratio"]:
+        out.append(f"kill ratio {kill_ratio:.1%} < {GOALS['kill_ratio']:.0%}")
+    if branch_coverage < GOALS["branch_coverage"]:
+        out.append(f"branch coverage {branch_coverage:.1%} < {GOALS['branch_coverage']:.0%}")
+    if unexplained:
+        out.append(f"{unexplained} survivor(s) neither killed nor listed")
+    return out
+
+
+def source_hash(source: bytes) -> str:
+    """What a row remembers of the module it was run on (a changed module makes it stale)."""
+    return hashlib.sha256(source).hexdigest()
+
+
+@dataclass(frozen=True)
+class Row:
+    """One module's recorded run: a row of docs/mutation.json and of the table."""
+
+    module: str
+    mutants: int
+    killed: int
+    equivalent: int
+    unexplained: int
+    branches: tuple[int, int]  # covered, all
+    lines: tuple[int, int]
+    source_sha256: str
+    date: str  # ISO date of the run
+    tools: dict[str, str]  # name → version (mutmut, coverage, python)
+
+    @property
+    def kill_ratio(self) -> float:
+        return self.killed / self.mutants if self.mutants else 1.0
+
+    @property
+    def branch_coverage(self) -> float:
+        covered, total = self.branches
+        return covered / total if total else 1.0
+
+    def misses(self) -> list[str]:
+        """The goals its run missed, in words."""
+        return goal_misses(self.kill_ratio, self.branch_coverage, self.unexplained)
+
+    def is_stale(self, source: bytes) -> bool:
+        """Whether the module's source is no longer the one this row was run on."""
+        return source_hash(source) != self.source_sha256
+
+    def to_json(self) -> dict[str, object]:
+        return {"mutants": self.mutants, "killed": self.killed, "equivalent": self.equivalent,
+                "unexplained": self.unexplained, "kill_ratio": round(self.kill_ratio, 4),
+                "branches": list(self.branches), "branch_coverage":
+                round(self.branch_coverage, 4), "lines": list(self.lines),
+                "source_sha256": self.source_sha256, "date": self.date, "tools": self.tools}
+
+    @classmethod
+    def from_json(cls, module: str, data: dict) -> Row:
+        covered, branches = data["branches"]
+        lines_covered, lines = data["lines"]
+        return cls(module=module, mutants=int(data["mutants"]), killed=int(data["killed"]),
+                   equivalent=int(data["equivalent"]), unexplained=int(data["unexplained"]),
+                   branches=(int(covered), int(branches)),
+                   lines=(int(lines_covered), int(lines)),
+                   source_sha256=str(data["source_sha256"]), date=str(data["date"]),
+                   tools={str(k): str(v) for k, v in data["tools"].items()})
+
+
+def read_results(path: Path | None = None) -> dict[str, Row]:
+    """The recorded rows by module (none yet: empty); a malformed file is an error naming it."""
+    path = RESULTS_FILE if path is None else path
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return {module: Row.from_json(module, row) for module, row in data["modules"].items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise SystemExit(f"{path}: not a results file ({type(exc).__name__}: {exc}); rerun "
+                         "the modules or restore it from git") from None
+
+
+def write_results(rows: dict[str, Row], path: Path | None = None) -> None:
+    """The rows, one object per module in sorted order (a rerun changes only its own lines)."""
+    path = RESULTS_FILE if path is None else path
+    data = {"modules": {module: rows[module].to_json() for module in sorted(rows)}}
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def row_problems(module: str, row: Row | None, source: bytes | None) -> list[str]:
+    """Why a module's row does not show its goals met now: missing, stale, or goals missed."""
+    if row is None:
+        return ["not run"]
+    if source is None:
+        return ["the module no longer exists"]
+    problems = ["stale: the module changed since its run"] if row.is_stale(source) else []
+    return problems + row.misses()
+
+
+def read_equivalents(path: Path | None = None) -> list[Equivalent]:
     """The equivalent list; a malformed line is an error naming it."""
+    path = EQUIVALENT_FILE if path is None else path
     out = []
     if not path.exists():
         return out
@@ -256,42 +364,86 @@ def explain(result: ModuleResult, survivors: list[tuple[Mutation, str]],
     return notes
 
 
-def report(results: list[ModuleResult]) -> str:
-    """docs/mutation.md: the table, the goals, how it was made."""
-    rows = ["| module | unit tests | mutants | killed | equivalent (listed) | unexplained | "
-            "kill ratio | branch coverage | lines |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in results:
-        covered, branches = r.branches
-        lines_covered, lines = r.lines
-        rows.append(
-            f"| `{r.module}` | {', '.join(f'`{t}`' for t in SCOPE[r.module])} | {r.total} | "
-            f"{r.killed} | {len(r.equivalent)} | {len(r.unexplained)} | {r.kill_ratio:.1%} | "
-            f"{r.branch_coverage:.1%} ({covered}/{branches}) | "
-            f"{lines_covered / lines if lines else 1.0:.1%} |")
-    from importlib.metadata import version
+def _read_source(module: str, root: Path) -> bytes | None:
+    path = root / module
+    return path.read_bytes() if path.exists() else None
 
-    tool = f"mutmut {version('mutmut')}, coverage {version('coverage')}"
+
+def report(rows: dict[str, Row], scope: dict[str, tuple[str, ...]] | None = None,
+           root: Path | None = None) -> str:
+    """docs/mutation.md from the recorded rows: the table, the goals, how each row was made.
+
+    Every module of `scope` has a row (not run yet: says so); a row whose module changed since
+    its run is marked stale, and so is any recorded module no longer in scope.
+    """
+    scope = SCOPE if scope is None else scope
+    root = ROOT if root is None else root
+    table = ["| module | unit tests | mutants | killed | equivalent (listed) | unexplained | "
+             "kill ratio | branch coverage | lines | run | state |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    tools: set[str] = set()
+    for module in [*scope, *sorted(set(rows) - set(scope))]:
+        tests = ", ".join(f"`{t}`" for t in scope.get(module, ())) or "(not in SCOPE)"
+        row = rows.get(module)
+        if row is None:
+            table.append(f"| `{module}` | {tests} | | | | | | | | | **not run** |")
+            continue
+        problems = row_problems(module, row, _read_source(module, root))
+        if module not in scope:
+            problems.insert(0, "not in SCOPE")
+        covered, branches = row.branches
+        lines_covered, lines = row.lines
+        state = "ok" if not problems else "**" + "; ".join(problems) + "**"
+        table.append(
+            f"| `{module}` | {tests} | {row.mutants} | {row.killed} | {row.equivalent} | "
+            f"{row.unexplained} | {row.kill_ratio:.1%} | {row.branch_coverage:.1%} "
+            f"({covered}/{branches}) | {lines_covered / lines if lines else 1.0:.1%} | "
+            f"{row.date} | {state} |")
+        tools.add(", ".join(f"{name} {version}" for name, version in sorted(row.tools.items())))
     return "\n".join([
         "# Mutation testing and branch coverage of the safety-critical code", "",
-        "Written by `./dev.sh mutants` (scripts/mutants.py); do not edit by hand. Each mutant is "
-        "one small seeded fault (mutmut's operators: comparisons, arithmetic, constants, boolean "
-        "operators, `min`/`max`, returned values, ...) run against the module's own unit tests; "
-        "it is *killed* when a test fails (a timeout counts: the tests noticed). A survivor is "
-        "either killed by a new behavioural test or listed in `test/mutants-equivalent.txt` "
-        "with the reason it cannot change behaviour. Branch coverage: coverage.py with "
-        "`--branch`, the same tests, the same module.", "",
+        "Written by `./dev.sh mutants` (scripts/mutants.py) from the rows of docs/mutation.json; "
+        "do not edit by hand. Each module's run records its own row, so a module can be rerun "
+        "alone. Each mutant is one small seeded fault (mutmut's operators: comparisons, "
+        "arithmetic, constants, boolean operators, `min`/`max`, returned values, ...) run "
+        "against the module's own unit tests; it is *killed* when a test fails (a timeout "
+        "counts: the tests noticed). A survivor is either killed by a new behavioural test or "
+        "listed in `test/mutants-equivalent.txt` with the reason it cannot change behaviour. "
+        "Branch coverage: coverage.py with `--branch`, the same tests, the same module. A row "
+        "is *stale* when its module's source changed since the run (rerun "
+        "`./dev.sh mutants MODULE`); `./dev.sh mutants --check` fails on a stale, missing or "
+        "failing row.", "",
         f"Goals per module: kill ratio ≥ {GOALS['kill_ratio']:.0%} of all mutants, no "
         f"unexplained survivor, branch coverage ≥ {GOALS['branch_coverage']:.0%}.", "",
-        *rows, "",
-        f"Made {datetime.date.today().isoformat()} with {tool}, Python "
-        f"{sys.version.split()[0]}.", ""])
+        *table, "",
+        "Made with " + ("; ".join(sorted(tools)) if tools else "(no run recorded)") + ".", ""])
+
+
+def tool_versions() -> dict[str, str]:
+    """The versions a row was made with."""
+    from importlib.metadata import version
+
+    return {"mutmut": version("mutmut"), "coverage": version("coverage"),
+            "python": sys.version.split()[0]}
+
+
+def check(rows: dict[str, Row], scope: dict[str, tuple[str, ...]] | None = None,
+          root: Path | None = None) -> list[str]:
+    """Every module of SCOPE whose row is missing, stale or misses a goal, in words."""
+    scope = SCOPE if scope is None else scope
+    root = ROOT if root is None else root
+    return [f"{module}: {'; '.join(problems)}" for module in scope
+            if (problems := row_problems(module, rows.get(module), _read_source(module, root)))]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("modules", nargs="*", help="modules of SCOPE (default: all)")
-    parser.add_argument("--no-write", action="store_true", help="do not rewrite docs/mutation.md")
+    parser.add_argument("--no-write", action="store_true",
+                        help="record nothing: neither docs/mutation.json nor docs/mutation.md")
+    parser.add_argument("--check", action="store_true",
+                        help="run no mutants: rewrite docs/mutation.md from docs/mutation.json "
+                             "and fail if a module's row is missing, stale or misses a goal")
     parser.add_argument("--keep", action="store_true", help="keep the scratch copies")
     parser.add_argument("--jobs", type=int, default=None,
                         help="mutants run at once (default: one per CPU)")
@@ -299,14 +451,27 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [m for m in args.modules if m not in SCOPE]
     if unknown:
         parser.error(f"not in SCOPE: {', '.join(unknown)} (scripts/mutants.py)")
+    if args.check and args.modules:
+        parser.error("--check runs no module: give it none")
+    rows = read_results()
+    if args.check:
+        if not args.no_write:
+            REPORT_FILE.write_text(report(rows), encoding="utf-8")
+        problems = check(rows)
+        for problem in problems:
+            print(f"[mutants] {problem}")
+        print(f"[mutants] {len(SCOPE) - len(problems)} of {len(SCOPE)} modules meet the goals")
+        return 1 if problems else 0
     modules = args.modules or list(SCOPE)
     equivalents = read_equivalents()
     workdir = Path(tempfile.mkdtemp(prefix="exo_mutants_"))
-    results, failed = [], False
+    failed = False
+    tools = tool_versions()
     try:
         for module in modules:
             tests = SCOPE[module]
             print(f"[mutants] {module} ({', '.join(tests)})", flush=True)
+            source = (ROOT / module).read_bytes()  # the source the mutants are made from
             result = ModuleResult(module)
             result.statuses, survivors = run_mutants(module, tests, workdir, args.jobs)
             result.branches, result.lines = branch_coverage(module, tests, workdir)
@@ -321,15 +486,18 @@ def main(argv: list[str] | None = None) -> int:
                   f"equivalent, {len(result.unexplained)} unexplained; kill ratio "
                   f"{result.kill_ratio:.1%}, branch coverage {result.branch_coverage:.1%}"
                   + (f"  MISSES: {'; '.join(misses)}" if misses else "  ok"), flush=True)
-            results.append(result)
+            if not args.no_write:  # each module's row as soon as it is done
+                rows = read_results()  # another run may have recorded a row meanwhile
+                rows[module] = result.row(source, tools, datetime.date.today().isoformat())
+                write_results(rows)
+                REPORT_FILE.write_text(report(rows), encoding="utf-8")
+                print(f"[mutants] recorded in {RESULTS_FILE.relative_to(ROOT)}, "
+                      f"{REPORT_FILE.relative_to(ROOT)}", flush=True)
     finally:
         if args.keep:
             print(f"[mutants] scratch copies kept in {workdir}")
         else:
             shutil.rmtree(workdir, ignore_errors=True)
-    if not args.no_write and not args.modules:
-        REPORT_FILE.write_text(report(results), encoding="utf-8")
-        print(f"[mutants] wrote {REPORT_FILE.relative_to(ROOT)}")
     return 1 if failed else 0
 
 
