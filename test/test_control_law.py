@@ -6,7 +6,7 @@ import pytest
 from paths import PATIENTS
 
 from exo_ros.control import MAX_KP, ControlGains, Controller, HoldingCheck, Mode, holding_feasible
-from exo_ros.control.law import MAX_SAMPLED_DAMPING, sampled_damping_warnings
+from exo_ros.control.law import MAX_KD, MAX_SAMPLED_DAMPING, sampled_damping_warnings
 from exo_ros.patient import load_patient_file
 
 PATIENT = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
@@ -43,6 +43,14 @@ def test_default_gains_are_gentle():
 def test_gains_validation_names_the_field(field, kwargs):
     with pytest.raises(ValueError, match=field):
         ControlGains(**kwargs)
+
+
+def test_gains_exactly_at_their_maxima_and_zero_are_accepted():
+    g = ControlGains(kp=MAX_KP, kd=MAX_KD, gravity_fraction=0.0)
+    assert g.kp == MAX_KP and g.kd == MAX_KD
+    assert ControlGains(kp=(0.0, 0.0), kd=(0.0, 0.0), gravity_fraction=1.0).kp == (0.0, 0.0)
+    with pytest.raises(ValueError, match=r"ControlGains\.kd\[ankle\]=3\.01 outside \[0, 3\.0\]"):
+        ControlGains(kd=(MAX_KD[0], 3.01))
 
 
 def test_off_gives_zero_and_is_the_initial_mode():
@@ -119,7 +127,7 @@ def test_set_gains_and_mode_values():
     c = controller()
     c.set_gains(ControlGains(kp=(20.0, 5.0)))
     assert c.gains.kp == (20.0, 5.0)
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="gains must be ControlGains, got dict"):
         c.set_gains({"kp": (1.0, 1.0)})
     c.set_mode(2)
     assert c.mode is Mode.FOLLOW
@@ -132,6 +140,14 @@ def test_nan_input_propagates_for_the_safety_layer_to_reject():
     c.set_mode(Mode.FOLLOW)
     tau = c.compute(Q, QD, (math.nan, 0.0), (0.0, 0.0))
     assert math.isnan(tau[0])
+
+
+def test_no_gravity_fraction_never_consults_the_model():
+    """With gravity_fraction 0, GRAVITY is exactly zero torque, even at a pose the model
+    cannot evaluate (the safety layer, not the law, refuses that pose)."""
+    c = controller(gravity_fraction=0.0)
+    c.set_mode(Mode.GRAVITY)
+    assert c.compute((math.nan, 0.0), (0.0, 0.0), None, None) == (0.0, 0.0)
 
 
 def test_holding_feasible_reports_the_straight_knee_of_a_heavy_patient():
@@ -169,6 +185,23 @@ def test_damping_too_high_for_the_loop_period_is_explained():
     assert kd[1] / rate / inertia[1] == pytest.approx(MAX_SAMPLED_DAMPING, rel=0.01)
     assert sampled_damping_warnings((kd[0], kd_max * 0.999), inertia, 1 / 50) == []
     assert sampled_damping_warnings(kd, inertia, 1 / (rate * 1.01)) == []
+    # the kd remedy by hand: 0.5 · I / dt
+    assert kd_max == pytest.approx(float(f"{MAX_SAMPLED_DAMPING * inertia[1] * 50:.3g}"))
+
+
+def test_damping_exactly_at_the_threshold_is_fine_and_just_past_it_is_not():
+    # kd·dt/I = 2 · 0.0625 / 0.25 = 0.5 exactly (binary fractions)
+    assert sampled_damping_warnings((2.0, 0.0), (0.25, 1.0), 0.0625) == []
+    [warning] = sampled_damping_warnings((2.0000001, 0.0), (0.25, 1.0), 0.0625)
+    assert warning.startswith("gains.knee.kd 2 N·m·s/rad at 16 Hz: kd·dt/I = 0.50")
+    assert warning.endswith("lower the kd to ≤ 2")
+
+
+def test_damping_warnings_refuse_gains_and_inertias_of_different_joints_counts():
+    with pytest.raises(ValueError):
+        sampled_damping_warnings((5.0, 0.7, 9.0), (0.1, 0.01), 0.002)
+    with pytest.raises(ValueError):
+        sampled_damping_warnings((5.0, 0.7), (0.1,), 0.002)
 
 
 # ----- reference range, gain caps, ASSIST's gains, MIRROR_GAIT ------------------------------------
@@ -187,11 +220,31 @@ def test_the_reference_range_clips_references_the_hold_pose_and_clip_reference()
     assert tau == pytest.approx((40.0 * 0.1, 0.0), abs=1e-12)
 
 
-@pytest.mark.parametrize("ranges", [[(1.5, 0.2), (-0.4, 0.3)], [(0.2, 1.5), (0.3, 0.3)]])
+@pytest.mark.parametrize("ranges", [[(1.5, 0.2), (-0.4, 0.3)], [(0.2, 1.5), (0.3, 0.3)],
+                                    [(0.7, 0.7), (-0.4, 0.3)]])
 def test_a_reference_range_must_be_increasing(ranges):
     c = controller()
     with pytest.raises(ValueError, match=r"reference ranges .* must be increasing"):
         c.set_reference_range(ranges)
+
+
+@pytest.mark.parametrize("joint", [0, 1])
+def test_a_clipped_reference_tracks_the_bound_at_rest_with_feedforward(joint):
+    """A joint whose reference is clipped tracks the bound with zero reference velocity and
+    acceleration, the other joint keeps its own (by hand: the same law on the clipped
+    reference)."""
+    c = controller(feedforward=True)
+    c.set_reference_range([(0.2, 1.5), (-0.4, 0.3)])
+    c.set_mode(Mode.FOLLOW)
+    q, qd = (0.7, 0.1), (0.2, -0.1)
+    ref, vref, aref = [0.8, 0.0], [1.0, 2.0], [3.0, -4.0]
+    ref[joint] = (2.0, 0.9)[joint]
+    tau = c.compute(q, qd, ref, vref, aref)
+    ref[joint], vref[joint], aref[joint] = (1.5, 0.3)[joint], 0.0, 0.0
+    g, inv = LEG.gravity_torque(*q), LEG.inverse(q, vref, aref)
+    expected = [g[i] + (40.0, 10.0)[i] * (ref[i] - q[i]) + (5.0, 0.7)[i] * (vref[i] - qd[i])
+                + inv[i] - g[i] for i in (0, 1)]
+    assert tau == pytest.approx(expected, rel=1e-12)
 
 
 def test_without_limits_references_are_not_clipped():
@@ -215,6 +268,12 @@ def test_gain_caps_bound_the_applied_gains_per_joint():
     g = LEG.gravity_torque(*Q)
     assert c.compute(Q, QD, None, None) == pytest.approx(
         (g[0] - 40.0 * Q[0] - 2.0 * QD[0], g[1] - 4.0 * Q[1] - 0.7 * QD[1]))
+
+
+def test_assist_before_any_adaptation_applies_the_configured_gains():
+    c = controller(kp=(30.0, 6.0), kd=(4.0, 0.5))
+    c.set_mode(Mode.ASSIST)
+    assert c.applied_kp == (30.0, 6.0) and c.applied_kd == (4.0, 0.5)
 
 
 def test_assist_uses_its_own_gains_capped_and_the_follow_law():
