@@ -253,7 +253,6 @@ class SafetyLayer:
         "_prev",
         "_ramp_elapsed",
         "_soft",
-        "_torque_was_on",
         "_track_time",
     )
 
@@ -280,8 +279,10 @@ class SafetyLayer:
         self._armed = True
         self._last_now: float | None = None
         self._prev = [0.0, 0.0]
-        self._ramp_elapsed = 0.0
-        self._torque_was_on = False
+        #: Seconds of torque since the last stop; None while torque is off (the ramp restarts).
+        self._ramp_elapsed: float | None = None
+        #: Per joint, how long the tracking error has been past its bound. Zeroed whenever the
+        #: ramp is incomplete, which every torque-on tick after a stop is: a stop needs no reset.
         self._track_time = [0.0, 0.0]
 
     @classmethod
@@ -358,7 +359,8 @@ class SafetyLayer:
 
     def latch(self, fault: Fault) -> None:
         """Latch a fault the caller found outside `step` (STATE_SOURCE): zero torque from the
-        next step until `reset()` and a fresh enable.
+        next step until `reset()` and a fresh enable. `step` latches its own faults the same
+        way: the first fault disarms.
         """
         if fault and not self._faults:
             self._armed = False
@@ -366,9 +368,7 @@ class SafetyLayer:
 
     def _stop(self) -> None:
         self._prev[0] = self._prev[1] = 0.0
-        self._ramp_elapsed = 0.0
-        self._torque_was_on = False
-        self._track_time[0] = self._track_time[1] = 0.0
+        self._ramp_elapsed = None
 
     def step(
         self,
@@ -435,9 +435,7 @@ class SafetyLayer:
                 if not lim.min_position - m <= value <= lim.max_position + m:
                     faults |= Fault.RANGE
 
-        if faults and not self._faults:
-            self._armed = False
-        self._faults = faults
+        self.latch(faults)
         if not enable:
             self._armed = True
             warnings |= SafetyWarning.DISABLED
@@ -447,11 +445,10 @@ class SafetyLayer:
             return self._off(faults, warnings, fallback)
 
         # Ramp-in: restarts at 0 on the first torque-on tick after any stop.
-        if self._torque_was_on:
-            self._ramp_elapsed += dt
-        else:
+        if self._ramp_elapsed is None:
             self._ramp_elapsed = 0.0
-            self._torque_was_on = True
+        else:
+            self._ramp_elapsed += dt
         x = self._ramp_elapsed / cfg.ramp_time
         if x >= 1.0:
             ramp = 1.0
@@ -470,8 +467,7 @@ class SafetyLayer:
                 else:
                     self._track_time[i] = 0.0
             if faults:
-                self._faults = faults
-                self._armed = False
+                self.latch(faults)
                 return self._off(faults, warnings, fallback)
         else:
             self._track_time[0] = self._track_time[1] = 0.0
