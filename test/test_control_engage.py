@@ -23,6 +23,43 @@ def test_duration_is_validated():
             EngageBlend(bad)
 
 
+def test_the_longest_duration_and_zero_are_accepted():
+    assert EngageBlend(10.0).duration == 10.0
+    assert EngageBlend(0).duration == 0.0
+
+
+def test_a_blend_never_armed_is_complete_and_passes_the_master_through():
+    blend = EngageBlend(2.0)
+    assert blend.progress(0.0) == 1.0
+    assert blend.apply(0.0, (0.8, -0.1), (0.3, 0.2)) == ((0.8, -0.1), (0.3, 0.2))
+    blend.postpone(5.0)  # torque ramping in with nothing armed: still complete
+    assert blend.progress(5.0) == 1.0 and blend.progress(6.0) == 1.0
+
+
+def test_a_disabled_blend_is_complete_at_any_time_a_nan_clock_included():
+    step = EngageBlend(0.0)
+    step.rearm(1.0, (1.5, -0.5), (0.5, 0.1))
+    for now in (0.0, 1.0, math.nan):
+        assert step.progress(now) == 1.0
+
+
+def test_no_offset_arms_nothing_even_for_a_tick_stamped_before_the_rearm():
+    blend = EngageBlend(2.0)
+    blend.rearm(1.0, (0.8, -0.1), (0.8, -0.1))  # slave already at the master
+    assert blend.progress(0.5) == 1.0 and blend.progress(1.0) == 1.0
+    assert blend.apply(0.5, (0.8, -0.1), (0.3, 0.0)) == ((0.8, -0.1), (0.3, 0.0))
+
+
+def test_the_blend_is_complete_exactly_at_its_end():
+    """At now == start + blend, even where (now − start)/blend rounds to just under 1."""
+    blend = EngageBlend(0.1)
+    blend.rearm(0.7, (1.5, 0.0), (0.8, 0.0))  # 40° offset: the whole 0.1 s
+    end = 0.7 + 0.1
+    assert (end - 0.7) / 0.1 < 1.0  # the rounding this test is about
+    assert blend.progress(end) == 1.0
+    assert blend.apply(end, (0.8, 0.0), (0.2, 0.0)) == ((0.8, 0.0), (0.2, 0.0))
+
+
 @given(q=st.tuples(angles, angles), r=st.tuples(angles, angles), v=st.tuples(speeds, speeds),
        duration=st.floats(0.1, 10.0))
 def test_starts_at_the_measured_pose_with_the_master_velocity(q, r, v, duration):
