@@ -21,9 +21,10 @@ from exo_ros.control.tick import (
     ControlSettings,
     JointSample,
     StopCategory,
+    TickEvent,
 )
 from exo_ros.patient import load_patient_file
-from exo_ros.safety import Fault, SafetyConfig, SafetyLayer
+from exo_ros.safety import Fault, SafetyConfig, SafetyLayer, SafetyWarning
 from exo_ros.safety.limits import MAX_SPRING_GAIN
 from exo_ros.sim.plant import rest_pose
 
@@ -1106,3 +1107,205 @@ def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose(
     assert [e.message for e in back[0].events] == [
         "mirror_gait: master gait regular (period 2.00 s): mirroring 1.00 s late"]
     assert not any(e for r in back[1:] for e in r.events)
+
+
+# ----- from the mutants (issue 23): first ticks, boundaries, what the layer is told -------------
+
+def test_a_fresh_sample_has_no_effort_and_no_acceleration():
+    sample = JointSample()
+    assert sample.acceleration is None and all(math.isnan(e) for e in sample.effort)
+    sample.set(0.0, (0.1, 0.2), (0.0, 0.0))  # no effort given: still unknown
+    assert sample.acceleration is None and all(math.isnan(e) for e in sample.effort)
+
+
+def test_a_new_core_is_off_not_in_a_fallback_and_reports_it_before_its_first_tick():
+    core = make_core()
+    assert core.mode == Mode.OFF
+    assert core.fallback_active is False and core.gait_fallback is False
+
+
+def test_references_are_kept_one_degree_inside_both_soft_limits():
+    core = make_core()
+    soft = [j.soft for j in core.safety.joints]
+    assert core.controller.clip_reference((10.0, 10.0)) == pytest.approx(
+        (soft[0].soft_upper - DEG, soft[1].soft_upper - DEG), abs=1e-12)
+    assert core.controller.clip_reference((-10.0, -10.0)) == pytest.approx(
+        (soft[0].soft_lower + DEG, soft[1].soft_lower + DEG), abs=1e-12)
+
+
+def test_the_first_tick_of_a_torque_mode_is_torque_on_at_ramp_zero():
+    """No extra disabled tick at start-up: the ramp starts on the very first tick."""
+    core = make_core()
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core)
+    first, second = feed.run(0.004, q=(60 * DEG, 0.0))
+    assert first.safety.torque_on and first.safety.ramp == 0.0
+    assert not first.safety.warnings & SafetyWarning.DISABLED
+    assert second.safety.ramp > 0.0
+
+
+def test_following_a_fresh_master_logs_no_fallback_and_no_fresh_again_line():
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    results = Feed(core).run(0.5, q=(60 * DEG, 0.0), master=(60 * DEG, 0.0))
+    assert not any(e for r in results for e in r.events)
+    assert core.fallback_active is False
+
+
+def test_the_end_of_a_fallback_is_an_info_line_and_clears_the_flag():
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    q = (60 * DEG, 0.0)
+    feed.run(0.5, q=q, master=q)
+    feed.run(0.3, q=q)  # master silent: fallback
+    assert core.fallback_active is True
+    back = feed.run(0.002, q=q, master=q)[0]
+    assert back.events == (TickEvent("info", "master data fresh again: following"),)
+    assert core.fallback_active is False
+
+
+def test_leaving_mirror_gait_clears_its_fallback_flag():
+    core = make_core()
+    core.request_mode(Mode.MIRROR_GAIT)
+    feed = Feed(core)
+    feed.run(0.1, q=(45 * DEG, 0.0), master=(45 * DEG, 0.0))
+    assert core.gait_fallback is True
+    core.request_mode(Mode.HOLD)
+    feed.run(0.002, q=(45 * DEG, 0.0), master=(45 * DEG, 0.0))
+    assert core.gait_fallback is False
+
+
+def test_the_gait_mirror_uses_the_settings_gait_estimator():
+    """A 0.8 s gait is below the default minimum period (1 s): mirrored only when the
+    settings' GaitSettings accept it."""
+    from exo_ros.control.gait import GaitSettings
+
+    def modes(**settings):
+        core = make_core(**settings)
+        core.request_mode(Mode.MIRROR_GAIT)
+        feed = Feed(core)
+        w = 2.0 * math.pi / 0.8
+        out = []
+        for _ in range(round(4.0 / feed.period)):
+            feed.master.set(feed.t, (45 * DEG + 20 * DEG * math.sin(w * feed.t), 0.0),
+                            (20 * DEG * w * math.cos(w * feed.t), 0.0))
+            feed.slave.set(feed.t, (45 * DEG, 0.0), (0.0, 0.0))
+            out.append(core.step(feed.t, feed.master, feed.slave).mode)
+            feed.t += feed.period
+        return out
+
+    assert Mode.MIRROR_GAIT not in modes()
+    assert modes(gait=GaitSettings(min_period=0.5))[-1] == Mode.MIRROR_GAIT
+
+
+def test_the_gait_mirror_remembers_half_the_longest_gait_at_the_loops_own_rate():
+    core = make_core(rate=1000.0)
+    assert core.gait.delay_line.capacity >= 0.5 * core.settings.gait.max_period / 0.001
+
+
+def test_slave_data_exactly_state_lost_time_old_is_not_lost_yet():
+    core = make_core(state_lost_time=1.0)
+    core.request_mode(Mode.GRAVITY)
+    master, slave = JointSample(), JointSample()
+    slave.set(0.0, (60 * DEG, 0.0), (0.0, 0.0))
+    core.step(0.0, master, slave)
+    core.step(1.0, master, slave)  # age exactly 1.0 s
+    assert not core.safety.faults & Fault.STATE_LOST
+    core.step(1.002, master, slave)
+    assert core.safety.faults & Fault.STATE_LOST
+
+
+def test_a_leg_that_cannot_follow_latches_tracking_with_the_reference_in_the_line():
+    """The layer is given the reference: a slave stuck 20° from a fresh master is a TRACKING
+    fault once the ramp is over, logged with the measured pose and the reference."""
+    core = make_core(engage_time=0.0)
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    results = feed.run(2.0, q=(40 * DEG, 0.0), master=(60 * DEG, 0.0))
+    assert core.safety.faults & Fault.TRACKING
+    [line] = [e for r in results for e in r.events if e.message.startswith("FAULT")]
+    assert line.message.startswith("FAULT TRACKING: controlled stop")
+    assert line.message.endswith("(measured knee 40.0°, ankle 0.0°, reference knee 60.0°, "
+                                 "ankle 0.0°)")
+
+
+@pytest.mark.parametrize("mode", [Mode.HOLD, Mode.GRAVITY])
+def test_the_layer_is_not_told_a_master_age_outside_the_tracking_modes(mode):
+    """In HOLD or GRAVITY the master is not used: its age (stale, or never seen) is no
+    MASTER_TIMEOUT of the layer."""
+    core = make_core()
+    core.request_mode(mode)
+    results = Feed(core).run(0.3, q=(60 * DEG, 0.0))
+    assert not any(r.safety.warnings & SafetyWarning.MASTER_TIMEOUT for r in results)
+    assert not any(r.safety.fallback for r in results)
+
+
+def test_a_master_sample_from_the_future_is_flagged_by_the_layer():
+    """A master stamped after `now` by more than master_timeout (clocks that disagree): the
+    core follows it (not aged), and the layer flags MASTER_TIMEOUT with its age."""
+    core = make_core()
+    core.request_mode(Mode.FOLLOW)
+    master, slave = JointSample(), JointSample()
+    master.set(1.0, (60 * DEG, 0.0), (0.0, 0.0))
+    slave.set(0.5, (60 * DEG, 0.0), (0.0, 0.0))
+    out = core.step(0.5, master, slave)
+    assert out.mode == Mode.FOLLOW
+    assert out.safety.warnings & SafetyWarning.MASTER_TIMEOUT and out.safety.fallback
+
+
+def test_the_knee_stiffness_is_capped_for_a_slow_loop_too():
+    core = make_core(rate=500.0)
+    core.request_mode(Mode.GRAVITY)
+    feed = Feed(core, period=0.05)  # 20 Hz
+    feed.run(4.0, q=(60 * DEG, 0.0))
+    knee_cap = MAX_SAMPLED_STIFFNESS * core.inertia[0] / core.period_estimate ** 2
+    assert knee_cap < ControlGains().kp[0]
+    assert core.controller.applied_kp[0] == pytest.approx(knee_cap, rel=1e-12)
+
+
+def test_assist_never_adapts_its_stiffness_above_what_the_loop_may_apply():
+    """At 50 Hz the ankle's rate-aware cap is below kp_max: an error that keeps asking for
+    more guidance holds K at the cap, not at kp_max."""
+    from exo_ros.control.assist import AssistSettings
+
+    settings = AssistSettings(forgetting_time=1.0)
+    core = assist_core(settings)
+    feed = Feed(core, period=0.02)
+    slave = (ASSIST_POSE[0], ASSIST_POSE[1] - 8 * DEG)  # 8° behind at the ankle
+    results = feed.run(4.0, q=slave, master=ASSIST_POSE)
+    assert not any(r.safety.faults for r in results)
+    cap = MAX_SAMPLED_STIFFNESS * core.inertia[1] / core.period_estimate ** 2
+    assert cap < settings.kp_max[1]
+    assert core.assist.kp[1] == pytest.approx(cap, rel=1e-9)
+
+
+def test_the_slave_gap_line_gives_its_age_in_milliseconds_capped_for_an_absurd_one():
+    for age, text in ((2.0, "slave data stale (2000 ms)"),
+                      (2e9, "slave data stale (1000000000000 ms)")):
+        core = make_core()
+        core.request_mode(Mode.GRAVITY)
+        master, slave = JointSample(), JointSample()
+        slave.set(0.0, (60 * DEG, 0.0), (0.0, 0.0))
+        core.step(0.0, master, slave)
+        events = core.step(age, master, slave).events
+        assert any(e.message.startswith(text) for e in events), events
+
+
+def test_assist_holds_its_stiffness_while_the_layer_flags_the_master():
+    """A master stamped in the future (clocks that disagree) is MASTER_TIMEOUT for the layer:
+    ASSIST freezes its adaptation, K neither forgets nor grows."""
+    from exo_ros.control.assist import AssistSettings
+
+    core = assist_core(AssistSettings(forgetting_time=1.0))
+    feed = Feed(core)
+    feed.run(2.5, q=ASSIST_POSE, master=ASSIST_POSE)  # ramped in, forgetting
+    before = core.assist.kp
+    assert before[0] < AssistSettings().kp_max[0]
+    for _ in range(50):
+        feed.master.set(feed.t + 0.5, ASSIST_POSE, (0.0, 0.0))
+        feed.slave.set(feed.t, ASSIST_POSE, (0.0, 0.0))
+        out = core.step(feed.t, feed.master, feed.slave)
+        assert out.mode == Mode.ASSIST and out.safety.warnings & SafetyWarning.MASTER_TIMEOUT
+        feed.t += feed.period
+    assert core.assist.kp == before
