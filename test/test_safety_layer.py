@@ -130,6 +130,25 @@ def test_soft_zone_pushes_back_and_hard_limit_cuts_outward_torque_at_once(clock)
         out.torque[0] + clock.layer.config.slew_rate * DT)  # and relaxes at the slew rate
 
 
+def test_a_small_push_back_from_the_lower_soft_zone_is_slewed_in_not_jumped(clock):
+    """The soft law demanding less than 1 N·m of push-back (lo > 0) still builds up at the
+    slew rate: the cut only removes outward torque, it never adds inward torque at once."""
+    from exo_ros.safety.limits import effort_bounds
+
+    knee = PATIENT.limits["knee"]
+    soft = clock.layer.joints[0].soft
+    leg = PATIENT.joint_space_leg()
+    step = clock.layer.config.slew_rate * DT
+    candidates = [knee.min_position + i * 1e-4 for i in range(2000)]
+    q = next(c for c in candidates if 2 * step < effort_bounds(
+        knee, soft, c, 0.0, clock.layer.torque_limits[0], leg.gravity_torque(c, 0.0)[0])[0] < 1.0)
+    ramped(clock, tau=(0.0, 0.0))
+    assert clock.layer.last_torque[0] == pytest.approx(0.0, abs=1e-12)
+    out = clock.tick(tau=(0.0, 0.0), q=(q, 0.0))
+    assert out.torque[0] == pytest.approx(clock.layer.last_torque[0])
+    assert out.torque[0] == pytest.approx(step) and out.joint_flags("knee") & Limited.SLEW
+
+
 def test_velocity_limit_leaves_only_braking(clock):
     ramped(clock)
     vmax = PATIENT.limits["knee"].max_velocity
