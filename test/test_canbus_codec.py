@@ -370,6 +370,15 @@ def test_encode_reply_rejects_bad_arguments() -> None:
         encode_reply(MitReply(1, math.nan, 0.0, 0.0), AK80_9)
 
 
+def test_encode_reply_motor_id_ends() -> None:
+    """The reply's first byte is the motor id: 0 and 0xFF fit, 0x100 and -1 do not."""
+    assert encode_reply(MitReply(0xFF, 0.0, 0.0, 0.0), AK80_9)[0] == 0xFF
+    assert encode_reply(MitReply(0, 0.0, 0.0, 0.0), AK80_9)[0] == 0
+    for bad in (0x100, -1):
+        with pytest.raises(CodecError, match=f"reply motor id must fit in one byte, got {bad}"):
+            encode_reply(MitReply(bad, 0.0, 0.0, 0.0), AK80_9)
+
+
 def test_encode_reply_error_byte_ends() -> None:
     """The error byte takes 0..255 (unknown codes included); 256 and -1 do not fit."""
     assert encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 255), AK80_9)[7] == 0xFF
