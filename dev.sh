@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One entry point for a fresh machine (Debian/Ubuntu, Python 3.10+):
+# One entry point for a fresh machine (Debian/Ubuntu, Python 3.11+):
 #   ./dev.sh demo   set up .venv and run the main job: a simulated master–slave session
 #                   (20 s, bag + report in out/session/; extra arguments go to exo_sim)
 #   ./dev.sh report set up .venv and reproduce the paper's model results (out/model-report/)
@@ -17,11 +17,14 @@ ROOT=$PWD
 VENV=${EXO_VENV:-$ROOT/.venv}
 PY=${PYTHON:-python3}
 
+# The test layers that start node processes, rclpy nodes or the VM (pyproject markers).
+PROCESS_LAYERS="ros or netns or vcan"
+
 log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
 
 setup() {
-  if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
-    echo "exo_ros needs Python 3.10 or newer ($PY is $("$PY" -V 2>&1))" >&2
+  if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    echo "exo_ros needs Python 3.11 or newer ($PY is $("$PY" -V 2>&1))" >&2
     exit 1
   fi
   if [ ! -x "$VENV/bin/python" ]; then
@@ -81,8 +84,19 @@ case "${1:-}" in
     fi
     log "ruff"
     ruff check .
-    log "pytest (inside an isolated network namespace where possible)"
-    exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
+    if [ $# -gt 0 ]; then  # a selection of one's own: one pytest, as given
+      log "pytest $* (inside an isolated network namespace where possible)"
+      exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
+    fi
+    # The whole suite in two layers, both inside an isolated network namespace where
+    # possible. The unit layer (no node process, no VM: CPU-bound) runs on two workers; the
+    # process and VM layers run one test at a time, as their timing is part of what they test.
+    status=0
+    log "pytest: the unit layer, on two workers"
+    scripts/in-netns.sh python -m pytest -n 2 -m "not ($PROCESS_LAYERS)" --durations=15 || status=$?
+    log "pytest: the node-process and VM layers, one test at a time"
+    scripts/in-netns.sh python -m pytest -m "$PROCESS_LAYERS" --durations=25 || status=$?
+    exit "$status"
     ;;
   bench)
     shift

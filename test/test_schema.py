@@ -6,11 +6,11 @@ import math
 
 import pytest
 
+from exo_ros.calibration import load_device_file
 from exo_ros.device import (
     DEVICE_SCHEMA,
     MOTOR_FIELDS,
     device_schema,
-    load_device_file,
     motor_schema,
 )
 from exo_ros.device import config_path as device_config_path

@@ -16,7 +16,8 @@ from paths import PATIENTS, ROOT
 from rosproc import NodeProcess, Probe, fresh_domain, needs_netns, wait_for
 from sensor_msgs.msg import JointState
 
-from exo_ros.device import device_schema, load_device_file
+from exo_ros.calibration import load_device_file
+from exo_ros.device import device_schema
 from exo_ros.nodes.common import STATE_QOS
 from exo_ros.patient import patient_schema
 

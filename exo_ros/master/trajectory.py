@@ -42,7 +42,7 @@ __all__ = [
     "Exercise",
     "Gait",
     "Hold",
-    "JointSample",
+    "JointSetpoint",
     "MinJerk",
     "Profile",
     "Sample",
@@ -64,8 +64,8 @@ MAX_DURATION_S = 3600.0
 CADENCE_RANGE_SPM = (1.0, 130.0)
 
 
-class JointSample(NamedTuple):
-    """One joint at one instant: rad, rad/s, rad/s²."""
+class JointSetpoint(NamedTuple):
+    """One joint's reference at one instant (what a `Profile` gives): rad, rad/s, rad/s²."""
 
     position: float
     velocity: float
@@ -91,7 +91,7 @@ class Profile(Protocol):
     def horizon_s(self) -> float:
         """Time after which the motion only repeats or holds: sampling [0, horizon] covers it."""
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Position, velocity and acceleration at ``t`` s."""
 
 
@@ -135,9 +135,9 @@ class Hold:
         """Constant from the start."""
         return 0.0
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Constant position, zero velocity and acceleration."""
-        return JointSample(self.position, 0.0, 0.0)
+        return JointSetpoint(self.position, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +172,7 @@ class Sine:
         """Ramp plus one period."""
         return self.ramp_s + 1.0 / self.frequency_hz
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Analytic position, velocity and acceleration (product rule over the ramp)."""
         t = max(t, 0.0)
         w = TWO_PI * self.frequency_hz
@@ -183,7 +183,7 @@ class Sine:
         else:
             r, dr, ddr = 1.0, 0.0, 0.0
         a = self.amplitude
-        return JointSample(self.centre + a * r * s,
+        return JointSetpoint(self.centre + a * r * s,
                            a * (dr * s + r * w * c),
                            a * (ddr * s + 2.0 * dr * w * c - r * w * w * s))
 
@@ -263,26 +263,26 @@ class MinJerk:
         """Times at which each move ends (the extremes of the motion), s."""
         return tuple(s + w.duration_s for s, w in zip(self._starts, self.waypoints, strict=True))
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Quintic within a move, constant during holds and after the end (unless repeating)."""
         if t <= 0.0:
-            return JointSample(self.start, 0.0, 0.0)
+            return JointSetpoint(self.start, 0.0, 0.0)
         total = self._total
         if t >= total:
             if not self.repeat:
-                return JointSample(self.waypoints[-1].position, 0.0, 0.0)
+                return JointSetpoint(self.waypoints[-1].position, 0.0, 0.0)
             t = math.fmod(t, total)
         i = bisect.bisect_right(self._starts, t) - 1
         w = self.waypoints[i]
         q0 = self.start if i == 0 else self.waypoints[i - 1].position
         tau = t - self._starts[i]
         if tau >= w.duration_s:
-            return JointSample(w.position, 0.0, 0.0)
+            return JointSetpoint(w.position, 0.0, 0.0)
         d = w.position - q0
         T = w.duration_s
         s = tau / T
         s2 = s * s
-        return JointSample(q0 + d * s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
+        return JointSetpoint(q0 + d * s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
                            d * 30.0 * s2 * (1.0 - 2.0 * s + s2) / T,
                            d * 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2) / (T * T))
 
@@ -355,25 +355,24 @@ class Gait:
             raise ValueError(f"Gait.joint must be one of {', '.join(GAIT_SERIES)}, got "
                              f"{self.joint!r}")
         lo_default, hi_default = GAIT_RANGE[self.joint]
-        if self.minimum is None:
-            object.__setattr__(self, "minimum", lo_default)
-        if self.maximum is None:
-            object.__setattr__(self, "maximum", hi_default)
-        _finite("Gait", cadence_spm=self.cadence_spm, minimum=self.minimum,
-                maximum=self.maximum, phase=self.phase, ramp_s=self.ramp_s)
+        minimum = lo_default if self.minimum is None else self.minimum
+        maximum = hi_default if self.maximum is None else self.maximum
+        object.__setattr__(self, "minimum", minimum)
+        object.__setattr__(self, "maximum", maximum)
+        _finite("Gait", cadence_spm=self.cadence_spm, minimum=minimum, maximum=maximum,
+                phase=self.phase, ramp_s=self.ramp_s)
         lo, hi = CADENCE_RANGE_SPM
         if not lo <= self.cadence_spm <= hi:
             raise ValueError(f"Gait.cadence_spm must be in [{lo:g}, {hi:g}], got "
                              f"{self.cadence_spm}")
-        if not self.minimum < self.maximum:
-            raise ValueError(f"Gait.minimum {self.minimum:g} must be below maximum "
-                             f"{self.maximum:g}")
+        if not minimum < maximum:
+            raise ValueError(f"Gait.minimum {minimum:g} must be below maximum {maximum:g}")
         if not 0.0 <= self.ramp_s <= MAX_DURATION_S:
             raise ValueError(f"Gait.ramp_s must be in [0, {MAX_DURATION_S:g}] s, got {self.ramp_s}")
         fmin, fmax = _GAIT_EXTREMES[self.joint]
-        gain = (self.maximum - self.minimum) / (fmax - fmin)
+        gain = (maximum - minimum) / (fmax - fmin)
         object.__setattr__(self, "_gain", gain)
-        object.__setattr__(self, "_mean", self.minimum - gain * fmin)
+        object.__setattr__(self, "_mean", minimum - gain * fmin)
 
     @property
     def period_s(self) -> float:
@@ -390,7 +389,7 @@ class Gait:
         """Ramp plus one stride."""
         return self.ramp_s + self.period_s
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """Series value and derivatives (chain rule: dφ/dt = 1 / period)."""
         t = max(t, 0.0)
         rate = 1.0 / self.period_s
@@ -401,7 +400,7 @@ class Gait:
             r, dr, ddr = _ramp(t, self.ramp_s)
         else:
             r, dr, ddr = 1.0, 0.0, 0.0
-        return JointSample(self._mean + r * f, dr * f + r * df, ddr * f + 2.0 * dr * df + r * ddf)
+        return JointSetpoint(self._mean + r * f, dr * f + r * df, ddr * f + 2.0 * dr * df + r * ddf)
 
 
 @dataclass(frozen=True, slots=True)
@@ -439,12 +438,12 @@ class Scaled:
         inner = getattr(self.profile, "waypoint_times", None)
         return inner() if inner is not None else ()
 
-    def sample(self, t: float) -> JointSample:
+    def sample(self, t: float) -> JointSetpoint:
         """``c + k (q - c) + offset``, ``k dq``, ``k ddq``."""
         q, dq, ddq = self.profile.sample(t)
         c = self.profile.centre
         k = self.rom_scale
-        return JointSample(c + k * (q - c) + self.offset, k * dq, k * ddq)
+        return JointSetpoint(c + k * (q - c) + self.offset, k * dq, k * ddq)
 
 
 @dataclass(frozen=True, slots=True)
@@ -520,15 +519,16 @@ def joint_extremes(profile: Profile, step_s: float = 1e-3,
     extra = getattr(profile, "waypoint_times", None)
     if extra is not None:
         times.extend(extra())
-    lo = hi = speed = None
-    t_lo = t_hi = t_speed = 0.0
-    for t in times:
+    q, dq, _ = profile.sample(times[0])  # n >= 1: two times at least
+    lo, hi, speed = q, q, abs(dq)
+    t_lo = t_hi = t_speed = times[0]
+    for t in times[1:]:
         q, dq, _ = profile.sample(t)
-        if lo is None or q < lo:
+        if q < lo:
             lo, t_lo = q, t
-        if hi is None or q > hi:
+        if q > hi:
             hi, t_hi = q, t
-        if speed is None or abs(dq) > speed:
+        if abs(dq) > speed:
             speed, t_speed = abs(dq), t
     return _Extremes(lo, t_lo, hi, t_hi, speed, t_speed)
 

@@ -49,15 +49,14 @@ from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
 
 __all__ = [
     "PARAMETERS",
-    "Estimate",
     "Identification",
     "IdentificationError",
+    "ParameterEstimate",
     "Selection",
     "SlaveRecord",
     "identify",
     "override_values",
     "patient_override_text",
-    "record_from_session",
 ]
 
 #: θ in order: (name, unit, the patient-file key it overrides or None).
@@ -133,7 +132,7 @@ class Selection:
 
 
 @dataclass(frozen=True)
-class Estimate:
+class ParameterEstimate:
     """One identified parameter; `prior` is the value the patient file had."""
 
     name: str
@@ -156,7 +155,7 @@ class Estimate:
 class Identification:
     """The result: estimates in `PARAMETERS` order and how much data they rest on."""
 
-    estimates: tuple[Estimate, ...]
+    estimates: tuple[ParameterEstimate, ...]
     blocks_used: int
     blocks_total: int
     duration_s: float
@@ -165,7 +164,7 @@ class Identification:
     selection: Selection
     source: str
 
-    def __getitem__(self, name: str) -> Estimate:
+    def __getitem__(self, name: str) -> ParameterEstimate:
         for e in self.estimates:
             if e.name == name:
                 return e
@@ -211,31 +210,6 @@ class Identification:
 
 # ----- data ---------------------------------------------------------------------------------
 
-def record_from_session(session: Any) -> SlaveRecord:
-    """/slave/joint_states of a `exo_ros.recording.session.SessionData` as a `SlaveRecord`:
-    the messages that carry both joints, on their header stamps (receive time if unstamped).
-    """
-    from exo_ros.recording.session import SLAVE
-
-    knee, ankle = session.joint(SLAVE, "knee"), session.joint(SLAVE, "ankle")
-    if knee is None or ankle is None or len(knee) == 0 or len(ankle) == 0:
-        raise IdentificationError(
-            f"{session.source}: no {SLAVE} with both knee and ankle: nothing to identify from")
-    stamped = bool(np.all(knee.stamp_ns > 0) and np.all(ankle.stamp_ns > 0))
-    tk = knee.stamp_ns if stamped else knee.log_ns
-    ta = ankle.stamp_ns if stamped else ankle.log_ns
-    common, ik, ia = np.intersect1d(tk, ta, assume_unique=False, return_indices=True)
-    if not np.isfinite(knee.effort[ik]).any():
-        raise IdentificationError(f"{session.source}: {SLAVE} carries no effort (the motors' "
-                                  "measured torque): nothing to identify from")
-    return SlaveRecord(
-        t=(common - common[0]) * 1e-9 if len(common) else np.zeros(0),
-        position=np.column_stack([knee.position[ik], ankle.position[ia]]),
-        velocity=np.column_stack([knee.velocity[ik], ankle.velocity[ia]]),
-        effort=np.column_stack([knee.effort[ik], ankle.effort[ia]]),
-        source=session.source)
-
-
 @dataclass(frozen=True)
 class _Blocks:
     """Per usable block: means and regressors, time order kept (`index`)."""
@@ -273,8 +247,9 @@ def _blocks(record: SlaveRecord, leg: JointSpaceLeg, limits: Sequence[tuple[floa
         np.isfinite(tau).all(1)
     t, q, qd, tau = t[finite], q[finite], qd[finite], tau[finite]
     if len(t) < 2:
-        return _Blocks(np.zeros(0, dtype=np.int64), *(np.zeros((0, 2)) for _ in range(7)),
-                       total=0)
+        empty = np.zeros((0, 2))
+        return _Blocks(np.zeros(0, dtype=np.int64), q=empty, qd=empty, qdd=empty, tau=empty,
+                       phi_a=empty, phi_b=empty, sgn=empty, total=0)
     ids = np.floor((t - t[0]) / sel.block_s).astype(np.int64)
     n = int(ids[-1]) + 1
     count = np.bincount(ids, minlength=n).astype(float)
@@ -295,10 +270,10 @@ def _blocks(record: SlaveRecord, leg: JointSpaceLeg, limits: Sequence[tuple[floa
     shank_term = a * np.cos(th1)  # model frame: G1 = shank_term + foot_term, G2 = foot_term
     foot_term = b * np.cos(th1 + th2)
     to_joint = leg.frame.torque_from_model  # anatomical knee = −τ1, ankle = τ2
-    per_sample = {
-        "phi_a": to_joint(shank_term, 0.0)[0],
-        "phi_b_knee": to_joint(foot_term, 0.0)[0],
-        "phi_b_ankle": to_joint(0.0, foot_term)[1],
+    per_sample = {  # arrays (the frame's maps are elementwise; typed on floats)
+        "phi_a": np.asarray(to_joint(shank_term, 0.0)[0]),
+        "phi_b_knee": np.asarray(to_joint(foot_term, 0.0)[0]),
+        "phi_b_ankle": np.asarray(to_joint(0.0, foot_term)[1]),
     }
     safe = np.maximum(count, 1.0)
 
@@ -482,11 +457,13 @@ def identify(record: SlaveRecord, body: JointSpaceLeg,
             precise = half <= MAX_RELATIVE_HALF_WIDTH * scale
             note = "" if precise or key is None else (
                 f"CI ±{100 * half / scale:.0f} %: too wide to write, file value kept")
-            estimates.append(Estimate(name, unit, value, se, (value - half, value + half),
-                                      priors[col], True, note, precise and key is not None))
+            estimates.append(ParameterEstimate(
+                name, unit, value, se, (value - half, value + half), priors[col], True, note,
+                precise and key is not None))
         else:
-            estimates.append(Estimate(name, unit, math.nan, math.nan, (math.nan, math.nan),
-                                      priors[col], False, notes.get(col, "")))
+            estimates.append(ParameterEstimate(
+                name, unit, math.nan, math.nan, (math.nan, math.nan), priors[col], False,
+                notes.get(col, "")))
     return Identification(tuple(estimates), n, blocks.total, duration, resid_rms, rho, sel,
                           where)
 
@@ -496,8 +473,8 @@ def identify(record: SlaveRecord, body: JointSpaceLeg,
 def override_values(ident: Identification, ranges: Mapping[str, tuple[float, float]]
                     ) -> dict[str, float]:
     """Patient-file keys → identified values to write (only what the controller's model uses:
-    the gravity scales and the viscous friction, each only when precise enough, `Estimate.write`;
-    Coulomb friction is reported, not written).
+    the gravity scales and the viscous friction, each only when precise enough,
+    `ParameterEstimate.write`; Coulomb friction is reported, not written).
 
     `ranges` are the patient file's allowed ranges per key. A negative viscous friction whose
     interval includes 0 is written as 0; any other value outside its range is refused.

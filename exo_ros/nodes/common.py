@@ -32,14 +32,16 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
 
-from exo_ros.device import (
-    Device,
-    config_path,
-    device_schema,
-    load_device_file,
-    validate_device,
+from exo_ros.calibration import calibrate
+from exo_ros.device import Device, config_path, device_schema, read_device_file, validate_device
+from exo_ros.patient import (
+    KNOWN_SECTIONS,
+    Patient,
+    load_patient_file,
+    patient_schema,
+    validate_patient,
 )
-from exo_ros.nodes.realtime import (
+from exo_ros.realtime import (
     GC_PERIOD,
     GC_POLICIES,
     MAX_PRIORITY,
@@ -47,13 +49,6 @@ from exo_ros.nodes.realtime import (
     RealtimeSettings,
     YoungCollector,
     apply_realtime,
-)
-from exo_ros.patient import (
-    KNOWN_SECTIONS,
-    Patient,
-    load_patient_file,
-    patient_schema,
-    validate_patient,
 )
 from exo_ros.safety.process_exit import (  # noqa: F401 - StopFlag re-exported
     StopFlag,
@@ -294,15 +289,18 @@ def declare_device(node: Node) -> Device:
         "exoskeleton_file", "", ParameterDescriptor(
             description="device YAML; default: the shipped config/exoskeleton.yaml",
             read_only=True)).value
-    base = (load_device_file(path) if path else None)
+    # The file as written: its homing record is applied once, over the merged parameters.
+    device_file = path
+    base = (read_device_file(path) if path else None)
     params = given_parameters(node, DEVICE_PARAMETERS)
     if base is None and not any(k.startswith("motors.") for k in params):
-        base = load_device_file(config_path("exoskeleton.yaml"))
+        device_file = str(config_path("exoskeleton.yaml"))
+        base = read_device_file(device_file)
     merged = dict(base.to_parameters()) if base is not None else {}
     merged.update(params)
     given = any(not k.startswith("bus.") for k in params)
     source = path or ("device parameters" if given else str(config_path("exoskeleton.yaml")))
-    device = _calibrated(node, validate_device(merged, source), path)
+    device = _calibrated(node, validate_device(merged, source), device_file)
     values = {f.name: f.default for f in device_schema(device) if not f.required}
     values.update(device.to_parameters())
     declare_fields(node, device_schema(device), values)
@@ -310,12 +308,11 @@ def declare_device(node: Node) -> Device:
 
 
 def _calibrated(node: Node, device: Device, device_file: str) -> Device:
-    """Apply the homing record (`exo_can zero`): `calibration_file:=PATH`, else the one beside
-    `exoskeleton_file` when it exists. Its zero offsets win over the device parameters, which a
-    launch file passes from the same device file (precedence: exo_ros/calibration.py).
+    """The device with its homing record (`exo_can zero`) applied by the core's one lookup,
+    `exo_ros.calibration.calibrate`: `calibration_file:=PATH`, else the record beside the
+    device file. Its zero offsets win over the device parameters, which a launch file passes
+    from the same device file (precedence: exo_ros/calibration.py).
     """
-    from exo_ros.calibration import calibrate
-
     explicit = node.declare_parameter(
         "calibration_file", "", ParameterDescriptor(
             description="homing record written by exo_can zero; default: "
@@ -392,19 +389,10 @@ def estop_params() -> list[ParamSpec]:
         read_only=True)]
 
 
-def __getattr__(name: str) -> Any:
-    """`EstopInput` lives in exo_ros.nodes.estop_input (it needs this module): re-exported."""
-    if name == "EstopInput":
-        from exo_ros.nodes.estop_input import EstopInput
-
-        return EstopInput
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def realtime_params() -> list[ParamSpec]:
     """`realtime.*`, the same in every node (`run_node` declares and applies them): all off by
     default; launch/hardware.launch.py turns them on. Fixed while the node runs (applied once,
-    after start-up: `exo_ros.nodes.realtime`).
+    after start-up: `exo_ros.realtime`).
     """
     return [
         ParamSpec("realtime.priority", 0, "SCHED_FIFO priority of the process's threads "

@@ -17,6 +17,9 @@ that loop for the slave leg. Per cycle, at one instant `now`:
 
 Against the separate processes (controller tick → DDS → driver cycle), a measured state reaches
 the bus in the same cycle: no second timer wait, no DDS hop. Not thread-safe (one loop).
+
+It sits above both halves it composes (the bus I/O of `exo_ros.canbus` and the control of
+`exo_ros.control`), so that control never depends on I/O (test/test_layers.py).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from exo_ros.canbus.driver import DriverState, JointReading, MotorDriver, NewReplies
-from exo_ros.control.tick import ControlCore, JointSample, TickResult
+from exo_ros.control.tick import ControlCore, LatestJointState, TickResult
 from exo_ros.model.joint_space import JOINT_NAMES
 
 __all__ = ["CycleResult", "SlaveCycle"]
@@ -48,8 +51,8 @@ class CycleResult:
 class SlaveCycle:
     """read → update → write around one `MotorDriver` and one `ControlCore`."""
 
-    def __init__(self, driver: MotorDriver, core: ControlCore, master: JointSample,
-                 slave: JointSample) -> None:
+    def __init__(self, driver: MotorDriver, core: ControlCore, master: LatestJointState,
+                 slave: LatestJointState) -> None:
         """`master` is the reference the caller keeps current (a subscription); `slave` is
         written here from the driver's replies.
         """
