@@ -1085,7 +1085,7 @@ def test_mirror_gait_holds_until_the_gait_is_regular_then_mirrors_from_the_pose(
 # ----- from the mutants (issue 23): first ticks, boundaries, what the layer is told -------------
 
 def test_a_fresh_sample_has_no_effort_and_no_acceleration():
-    sample = JointSample()
+    sample = LatestJointState()
     assert sample.acceleration is None and all(math.isnan(e) for e in sample.effort)
     sample.set(0.0, (0.1, 0.2), (0.0, 0.0))  # no effort given: still unknown
     assert sample.acceleration is None and all(math.isnan(e) for e in sample.effort)
@@ -1180,7 +1180,7 @@ def test_the_gait_mirror_remembers_half_the_longest_gait_at_the_loops_own_rate()
 def test_slave_data_exactly_state_lost_time_old_is_not_lost_yet():
     core = make_core(state_lost_time=1.0)
     core.request_mode(Mode.GRAVITY)
-    master, slave = JointSample(), JointSample()
+    master, slave = LatestJointState(), LatestJointState()
     slave.set(0.0, (60 * DEG, 0.0), (0.0, 0.0))
     core.step(0.0, master, slave)
     core.step(1.0, master, slave)  # age exactly 1.0 s
@@ -1219,7 +1219,7 @@ def test_a_master_sample_from_the_future_is_flagged_by_the_layer():
     core follows it (not aged), and the layer flags MASTER_TIMEOUT with its age."""
     core = make_core()
     core.request_mode(Mode.FOLLOW)
-    master, slave = JointSample(), JointSample()
+    master, slave = LatestJointState(), LatestJointState()
     master.set(1.0, (60 * DEG, 0.0), (0.0, 0.0))
     slave.set(0.5, (60 * DEG, 0.0), (0.0, 0.0))
     out = core.step(0.5, master, slave)
@@ -1258,7 +1258,7 @@ def test_the_slave_gap_line_gives_its_age_in_milliseconds_capped_for_an_absurd_o
                       (2e9, "slave data stale (1000000000000 ms)")):
         core = make_core()
         core.request_mode(Mode.GRAVITY)
-        master, slave = JointSample(), JointSample()
+        master, slave = LatestJointState(), LatestJointState()
         slave.set(0.0, (60 * DEG, 0.0), (0.0, 0.0))
         core.step(0.0, master, slave)
         events = core.step(age, master, slave).events
