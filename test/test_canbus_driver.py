@@ -396,3 +396,70 @@ def test_with_block_stops_the_motors_and_closes_the_bus(maps, body_raises):
         assert not any(e.motor_mode for e in motors.emulators.values())
     finally:
         motors.close()
+
+
+# ----- DriverConfig: every watchdog and limit at and just outside its bounds ------------------
+
+_EPS = 1e-9
+#: (settings, what the message says). Each bound at exactly its value is accepted below.
+_REFUSED = [
+    *[({name: value}, rf"^{name}={value!r} must be in \(0, 2\] s$")
+      for name in ("reply_timeout", "command_timeout", "startup_timeout")
+      for value in (0.0, -0.01, 2.0 + 1e-6, math.nan, math.inf)],
+    *[({"ramp_time": value}, rf"^ramp_time={value!r} must be in \[0.05, 10\] s: 0 would step "
+       "the torque on at every enable$") for value in (0.05 - _EPS, 10.0 + 1e-6, math.nan)],
+    ({"temperature_soft_c": 20.0 - _EPS},
+     r"^temperature_soft_c=19.99.* must be in \[20, 120\] °C$"),
+    ({"temperature_soft_c": 120.0 + 1e-6, "temperature_hard_c": 125.0},
+     r"^temperature_soft_c=120.0.* must be in \[20, 120\] °C$"),
+    ({"temperature_soft_c": math.inf}, r"^temperature_soft_c=inf must be in \[20, 120\] °C$"),
+    ({"temperature_hard_c": 25.0 - _EPS, "temperature_soft_c": 20.0},
+     r"^temperature_hard_c=24.99.* must be in \[25, 130\] °C$"),
+    ({"temperature_hard_c": 130.0 + 1e-6},
+     r"^temperature_hard_c=130.0.* must be in \[25, 130\] °C$"),
+    ({"temperature_hard_c": math.nan}, r"^temperature_hard_c=nan must be in \[25, 130\] °C$"),
+    ({"temperature_soft_c": 80.0}, r"^temperature_soft_c must be below temperature_hard_c$"),
+    ({"temperature_startup_min_c": 50.0},
+     r"^start-up temperature window 50.0..50.0 °C must be increasing and end at or below "
+     r"temperature_hard_c$"),
+    ({"temperature_startup_max_c": 80.0 + 1e-6}, r"^start-up temperature window 5.0..80.0"),
+    ({"temperature_startup_min_c": math.nan}, r"^start-up temperature window nan..50.0"),
+    ({"temperature_startup_min_c": -math.inf}, r"^start-up temperature window -inf..50.0"),
+    ({"temperature_startup_max_c": math.nan}, r"^start-up temperature window 5.0..nan"),
+    ({"temperature_lost_derate": 0.9 + 1e-6},
+     r"^temperature_lost_derate=0.90.* must be in \[0, 0.9\]: a motor whose temperature is no "
+     "longer read must not keep its full torque$"),
+    ({"temperature_lost_derate": -_EPS}, r"^temperature_lost_derate=-1e-09 must be in \[0, 0.9\]"),
+    *[({"stop_time": value}, rf"^stop_time={value!r} must be in \(0, 5\] s$")
+      for value in (0.0, 5.0 + 1e-6, math.nan)],
+    *[({"stop_torque_floor": value}, rf"^stop_torque_floor={value!r} must be in \[0, 5\] N·m$")
+      for value in (-_EPS, 5.0 + 1e-6, math.nan)],
+    *[({"stop_support_time": value, "stop_time": 3.0},
+       rf"^stop_support_time={value!r} must be in \[0, stop_time=3\) s: the support has to fade "
+       "before the stop ends, or the leg is dropped from a held pose$")
+      for value in (-_EPS, 3.0, math.inf)],
+]
+
+
+@pytest.mark.parametrize(("settings", "message"), _REFUSED,
+                         ids=[",".join(f"{k}={v}" for k, v in s.items()) for s, _ in _REFUSED])
+def test_config_refuses_each_setting_just_outside_its_bounds(settings, message):
+    with pytest.raises(ValueError, match=message):
+        DriverConfig(**settings)
+
+
+@pytest.mark.parametrize("settings", [
+    {"reply_timeout": 2.0, "command_timeout": 2.0, "startup_timeout": 2.0},
+    {"reply_timeout": 1e-6, "command_timeout": 1e-6, "startup_timeout": 1e-6},
+    {"ramp_time": 0.05}, {"ramp_time": 10.0},
+    {"temperature_soft_c": 20.0, "temperature_hard_c": 25.0, "temperature_startup_max_c": 25.0},
+    {"temperature_soft_c": 120.0, "temperature_hard_c": 130.0},
+    {"temperature_soft_c": 79.9, "temperature_hard_c": 80.0},
+    {"temperature_startup_min_c": 49.9, "temperature_startup_max_c": 80.0},
+    {"temperature_lost_derate": 0.0}, {"temperature_lost_derate": 0.9},
+    {"stop_time": 5.0, "stop_support_time": 4.9}, {"stop_time": 1e-6, "stop_support_time": 0.0},
+    {"stop_torque_floor": 0.0}, {"stop_torque_floor": 5.0},
+], ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_config_accepts_each_bound_itself(settings):
+    config = DriverConfig(**settings)
+    assert all(getattr(config, k) == v for k, v in settings.items())

@@ -8,12 +8,13 @@ the frames the motors received: what the motor would do, not what the driver say
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import replace
 
 import can
 import pytest
-from can_fixtures import LockstepDriver, knee_ankle_maps
+from can_fixtures import FakeClock, LockstepDriver, knee_ankle_maps, shipped_device
 
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
@@ -21,8 +22,10 @@ from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
     DriverState,
+    MotorDriver,
     NoReplyError,
 )
+from exo_ros.canbus.emulator import AkMotorEmulator
 
 KNEE, ANKLE = 1, 2
 KNEE_LIMIT = LockstepDriver.KNEE_LIMIT  # the patient's, below the device's 25 N·m
@@ -546,3 +549,111 @@ def test_torque_ramps_in_again_after_a_command_gap(rig):
     assert 1.0 < rig.last(KNEE).t_ff < 9.0  # half-way through the ramp
     rig.run(0.15, knee=10.0, ankle=0.0)
     assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.02)
+
+
+# ----- motors that answer inside `send`: the firmware profiles and the V3 speed check --------
+
+class InlineMotors(can.BusABC):
+    """Emulated motors answering inside `send`, no thread: each frame the driver sends is
+    handled at once (at the fake clock's time) and the reply waits for the driver's next read,
+    so the driver and the motors go in lock step. `specs` are what the motors really speak,
+    whatever the driver is configured for; `positions` and `velocities` are their state
+    (motor units), `silent` the ids that answer nothing.
+    """
+
+    def __init__(self, specs, clock):
+        super().__init__(channel="inline")
+        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
+        self.positions = dict.fromkeys(specs, 0.0)
+        self.velocities = dict.fromkeys(specs, 0.0)
+        self.silent: set[int] = set()
+        self.clock = clock
+        self.received: list[can.Message] = []
+        self._replies: collections.deque[can.Message] = collections.deque()
+
+    def send(self, msg, timeout=None):
+        self.received.append(msg)
+        for i, emu in self.emulators.items():
+            if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
+                continue
+            emu.set_state(self.positions[i], self.velocities[i])
+            reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
+            if reply is not None:
+                self._replies.append(can.Message(
+                    arbitration_id=emu.reply_arbitration_id, data=reply,
+                    is_extended_id=emu.reply_is_extended_id))
+
+    def _recv_internal(self, timeout):
+        return (self._replies.popleft() if self._replies else None), False
+
+    def torque_free(self) -> bool:
+        """No motor produces torque (out of motor mode, or a zero command: a 12-bit torque
+        field has no exact zero, half an LSB may be left)."""
+        return all(abs(e.torque(0.3, 0.0)) <= e.spec.t_lsb / 2 + 1e-9
+                   for e in self.emulators.values())
+
+
+def inline_rig(motor_firmware, driver_firmware, config=None, **kwargs):
+    """(driver, motors, clock): the shipped knee and ankle, the motors speaking
+    `motor_firmware`, the driver configured for `driver_firmware`."""
+    clock = FakeClock()
+    motors = InlineMotors({m.can_id: m.spec for m in shipped_device(motor_firmware)
+                           .motors.values()}, clock)
+    driver = MotorDriver(motors, shipped_device(driver_firmware).motors, clock=clock,
+                         config=config or DriverConfig(reply_timeout=0.02, ramp_time=0.2,
+                                                       startup_timeout=0.2), **kwargs)
+    return driver, motors, clock
+
+
+@pytest.mark.parametrize(("motors_speak", "driver_expects", "kind"), [
+    ("v3", "legacy", "V3"), ("legacy", "v3", "legacy")])
+def test_motors_in_the_other_firmware_profile_are_named_with_the_setting(
+        motors_speak, driver_expects, kind):
+    """Both motors answer only in the other profile: start-up and enable name each with the
+    setting to change (and nothing is reported silent; joints in name order), and the probe
+    leaves them without torque."""
+    driver, motors, _ = inline_rig(motors_speak, driver_expects)
+    hints = (f"ankle (id 2) answers with {kind} frames; set motors.ankle.firmware: {motors_speak}"
+             f"; knee (id 1) answers with {kind} frames; set motors.knee.firmware: {motors_speak}")
+    with pytest.raises(NoReplyError) as err:
+        driver.check_motors()
+    assert str(err.value) == hints
+    assert motors.torque_free()
+    if motors_speak == "legacy":  # the probe entered motor mode: the release left it again
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    with pytest.raises(NoReplyError) as err:
+        driver.enable()
+    assert str(err.value) == f"enable failed: {hints}"
+    assert driver.state is DriverState.CONNECTED and motors.torque_free()
+    driver.close()
+
+
+def test_a_motor_in_the_other_profile_and_a_silent_one_are_told_apart():
+    driver, motors, _ = inline_rig("v3", "legacy")
+    motors.silent.add(2)
+    hint = "knee (id 1) answers with V3 frames; set motors.knee.firmware: v3"
+    with pytest.raises(NoReplyError) as err:
+        driver.check_motors()
+    assert str(err.value) == (
+        f"{hint}; no reply from ankle (id 2) after enter motor mode within 0.2 s: check power, "
+        "wiring, the CAN id, MIT mode and firmware")
+    with pytest.raises(NoReplyError) as err:
+        driver.enable()
+    assert str(err.value) == f"enable failed: {hint}; no reply from ankle"
+    assert motors.torque_free()
+    driver.close()
+
+
+def test_silent_motors_in_either_profile_are_reported_silent():
+    """Nobody answers in the other profile either: no hint, both named silent."""
+    driver, motors, _ = inline_rig("legacy", "legacy")
+    motors.silent.update({1, 2})
+    with pytest.raises(NoReplyError) as err:
+        driver.check_motors()
+    assert str(err.value) == (
+        "no reply from ankle (id 2), knee (id 1) after enter motor mode within 0.2 s: check "
+        "power, wiring, the CAN id, MIT mode and firmware")
+    with pytest.raises(NoReplyError) as err:
+        driver.enable()
+    assert str(err.value) == "enable failed: no reply from ankle, knee"
+    driver.close()
