@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import math
+import re
 from dataclasses import replace
 
 import can
@@ -593,13 +594,21 @@ class InlineMotors(can.BusABC):
                    for e in self.emulators.values())
 
 
-def inline_rig(motor_firmware, driver_firmware, config=None, **kwargs):
-    """(driver, motors, clock): the shipped knee and ankle, the motors speaking
-    `motor_firmware`, the driver configured for `driver_firmware`."""
+def with_speed_unit(maps, joint, unit):
+    """`maps` with `joint`'s V3 reply speed read in `unit`."""
+    return {**maps, joint: replace(maps[joint], spec=replace(maps[joint].spec,
+                                                               v3_speed_unit=unit))}
+
+
+def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, driver_maps=None,
+               **kwargs):
+    """(driver, motors, clock): the shipped knee and ankle (or `motor_maps`/`driver_maps`),
+    the motors speaking `motor_firmware`, the driver configured for `driver_firmware`."""
     clock = FakeClock()
-    motors = InlineMotors({m.can_id: m.spec for m in shipped_device(motor_firmware)
-                           .motors.values()}, clock)
-    driver = MotorDriver(motors, shipped_device(driver_firmware).motors, clock=clock,
+    motor_maps = motor_maps or shipped_device(motor_firmware).motors
+    motors = InlineMotors({m.can_id: m.spec for m in motor_maps.values()}, clock)
+    driver = MotorDriver(motors, driver_maps or shipped_device(driver_firmware).motors,
+                         clock=clock,
                          config=config or DriverConfig(reply_timeout=0.02, ramp_time=0.2,
                                                        startup_timeout=0.2), **kwargs)
     return driver, motors, clock
@@ -656,4 +665,87 @@ def test_silent_motors_in_either_profile_are_reported_silent():
     with pytest.raises(NoReplyError) as err:
         driver.enable()
     assert str(err.value) == "enable failed: no reply from ankle, knee"
+    driver.close()
+
+
+def move_knee(driver, motors, clock, speed, seconds, reported=None, dt=0.002):
+    """Cycle the driver while the knee moves at `speed` (rad/s, joint = motor here), its
+    motor reporting `reported` (default: the true speed); stops early at a fault."""
+    for _ in range(round(seconds / dt)):
+        clock.advance(dt)
+        motors.positions[1] += speed * dt
+        motors.velocities[1] = speed if reported is None else reported
+        driver.cycle()
+        if driver.state is not DriverState.ENABLED:
+            return
+
+
+def erpm10_lsb(spec):
+    """rad/s per count of a V3 speed field in 10 electrical rpm, by hand."""
+    return 10.0 / spec.pole_pairs / spec.gear_ratio * 2.0 * math.pi / 60.0
+
+
+def test_a_v3_speed_unit_that_does_not_match_the_position_latches_a_fault_naming_it():
+    """The knee's motor reports its speed in erpm10, the driver reads deg_s10: within the
+    first window of travel the reported speed is R = deg_s10 / erpm10 times d(position)/dt,
+    and the next cycle latches V3_SPEED_UNIT (zero torque, motor mode left) with the ratio,
+    the setting and the unit the motor looks like."""
+    v3 = shipped_device("v3").motors
+    driver, motors, clock = inline_rig("v3", "v3", motor_maps=with_speed_unit(
+        v3, "knee", "erpm10"), driver_maps=with_speed_unit(v3, "knee", "deg_s10"))
+    motors.positions[1] = 0.5
+    clock.advance(0.01)
+    driver.enable()
+    assert driver.status["knee"].speed_verified == 0
+    move_knee(driver, motors, clock, speed=2.0, seconds=0.5)
+    assert driver.state is DriverState.FAULT and driver.fault is DriverFault.V3_SPEED_UNIT
+    expected = math.radians(10.0) / erpm10_lsb(v3["knee"].spec)
+    m = re.fullmatch(r"knee \(id 1\) reports (\S+)× the speed its position changes at \(over "
+                     r"\+0\.1[5-7] rad\): motors\.knee\.v3_speed_unit is 'deg_s10'; the motor's "
+                     r"looks like 'erpm10' \((\S+)× apart\)", driver.fault_detail)
+    assert m, driver.fault_detail
+    assert float(m[1]) == pytest.approx(expected, rel=0.03)
+    assert float(m[2]) == pytest.approx(expected, rel=0.005)  # the units' ratio, exactly
+    assert driver.status["knee"].speed_verified == 0
+    assert motors.torque_free()
+    driver.close()
+
+
+def test_a_v3_speed_that_matches_no_unit_latches_the_fault_without_a_hint():
+    """A knee that moves while its motor reports no speed at all: no unit explains it."""
+    driver, motors, clock = inline_rig("v3", "v3")
+    clock.advance(0.01)
+    driver.enable()
+    move_knee(driver, motors, clock, speed=2.0, seconds=0.5, reported=0.0)
+    assert driver.fault is DriverFault.V3_SPEED_UNIT
+    assert re.fullmatch(r"knee \(id 1\) reports 0× the speed its position changes at \(over "
+                        r"\+0\.1[5-7] rad\): motors\.knee\.v3_speed_unit is 'deg_s10'",
+                        driver.fault_detail), driver.fault_detail
+    driver.close()
+
+
+def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
+    driver, motors, clock = inline_rig("v3", "v3")
+    clock.advance(0.01)
+    driver.enable()
+    move_knee(driver, motors, clock, speed=2.0, seconds=0.4)
+    assert driver.state is DriverState.ENABLED and driver.fault is None
+    st = driver.status["knee"]
+    assert st.speed_verified >= 2 and st.speed_mismatch == ""
+    assert driver.status["ankle"].speed_verified == 0  # never moved: never checked
+    driver.disable()
+    driver.enable()
+    assert st.speed_verified == 0
+    move_knee(driver, motors, clock, speed=-2.0, seconds=0.2)
+    assert st.speed_verified >= 1 and driver.state is DriverState.ENABLED
+    driver.close()
+
+
+def test_legacy_motors_have_no_speed_check():
+    driver, motors, clock = inline_rig("legacy", "legacy")
+    clock.advance(0.01)
+    driver.enable()
+    move_knee(driver, motors, clock, speed=2.0, seconds=0.3, reported=0.0)
+    assert driver.state is DriverState.ENABLED
+    assert driver.status["knee"].speed_verified is None
     driver.close()
