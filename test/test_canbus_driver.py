@@ -13,14 +13,18 @@ import can
 import pytest
 from can_fixtures import EmulatedMotors
 
+from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
     DriverState,
     ImplausiblePositionError,
+    JointReading,
     MotorDriver,
+    NewReplies,
     NoReplyError,
 )
+from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap
 
 _channels = itertools.count()
@@ -72,6 +76,12 @@ def test_check_motors_answers(rig):
     assert all(st.received >= 1 for st in status.values())
     time.sleep(0.02)  # the responder thread handles the exit frames asynchronously
     assert not any(e.motor_mode for e in motors.emulators.values())  # left in rest mode
+    for can_id in (1, 2):  # a zero command before the exit: nothing held from before
+        cmd = motors.last_command(can_id)
+        assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+        assert motors.frames_to(can_id)[-1] == special_frame_data(SpecialFrame.EXIT_MOTOR_MODE)
+    assert driver.counters.send_errors == 0 and driver.fault is None
+    assert driver.state is DriverState.CONNECTED
 
 
 def test_check_motors_names_the_silent_motor(rig):
@@ -329,12 +339,23 @@ def test_send_error_is_a_fault_not_a_traceback(maps):
 
 
 def test_zero_refused_while_enabled(rig):
-    driver, _motors = rig
+    driver, motors = rig
     driver.enable()
-    with pytest.raises(Exception, match="refusing to set zero"):
+    with pytest.raises(CanbusError, match=r"^refusing to set zero while motors are enabled$"):
         driver.zero()
     driver.disable()
+    with pytest.raises(CanbusError, match=r"^unknown joint 'hip'$"):
+        driver.zero("hip")
     assert driver.zero("knee") == ["knee"]
+    time.sleep(0.05)
+    now = time.monotonic()
+    # The emulated firmware takes the zero and is silent for a while afterwards.
+    assert motors.emulators[1].is_silent(now) and not motors.emulators[2].is_silent(now)
+    assert motors.frames_to(1)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
+    assert driver.zero() == ["knee", "ankle"]
+    time.sleep(0.05)
+    assert motors.frames_to(2)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
+    assert driver.fault is None and driver.counters.send_errors == 0
 
 
 def test_close_exits_motor_mode(rig):
@@ -463,3 +484,46 @@ def test_config_refuses_each_setting_just_outside_its_bounds(settings, message):
 def test_config_accepts_each_bound_itself(settings):
     config = DriverConfig(**settings)
     assert all(getattr(config, k) == v for k, v in settings.items())
+
+
+# ----- NewReplies: each reply goes out once, the joints together ------------------------------
+
+def _replies(counts, fresh=True):
+    """A driver stand-in with these reply counts, and its readings (all `fresh` or not)."""
+    import types
+
+    status = {j: types.SimpleNamespace(received=n) for j, n in counts.items()}
+    reading = JointReading(0.1, 0.0, 0.0, fresh)
+    return types.SimpleNamespace(status=status), dict.fromkeys(counts, reading)
+
+
+def test_new_replies_of_every_joint_go_out_at_once_and_only_once():
+    driver, readings = _replies({"knee": 1, "ankle": 1})
+    new = NewReplies()
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+    assert new.take(driver, readings) == []  # the same replies: nothing
+    driver.status["knee"].received = driver.status["ankle"].received = 2
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+
+
+def test_new_replies_of_some_joints_are_held_back_once():
+    driver, readings = _replies({"knee": 0, "ankle": 0})
+    new = NewReplies()
+    assert new.take(driver, readings) == []  # nothing yet (a fresh flag alone is not a reply)
+    driver.status["knee"].received = 1
+    assert new.take(driver, readings) == []  # held: the ankle's reply is on its way
+    assert [j for j, _ in new.take(driver, readings)] == ["knee"]  # it was not: as it is
+    driver.status["knee"].received = 2
+    assert new.take(driver, readings) == []  # held again, once
+    driver.status["ankle"].received = 1
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+
+
+def test_new_replies_leave_out_joints_that_are_not_fresh():
+    driver, readings = _replies({"knee": 1, "ankle": 1})
+    readings["ankle"] = JointReading(0.2, 0.0, 0.0, False)
+    new = NewReplies()
+    assert new.take(driver, readings) == []
+    assert new.take(driver, readings) == [("knee", readings["knee"])]
+    driver, stale = _replies({"knee": 3, "ankle": 3}, fresh=False)
+    assert NewReplies().take(driver, stale) == []

@@ -353,16 +353,77 @@ def test_failed_reset_stays_in_fault(rig):
     rig.motors.emulators[ANKLE].drop_replies = True
     rig.run(0.05, knee=3.0, ankle=0.0)
     assert rig.driver.fault is DriverFault.REPLY_TIMEOUT
+    detail = rig.driver.fault_detail
     with pytest.raises(NoReplyError):
         rig.driver.reset()
     assert rig.driver.state is DriverState.FAULT
     assert rig.driver.fault is DriverFault.REPLY_TIMEOUT
-    assert "reset failed" in rig.driver.fault_detail
+    assert rig.driver.fault_detail == (
+        f"{detail}; reset failed: enable failed: no reply from ankle")
+    rig.settle()
+    since = rig.mark()
     rig.run(0.02, knee=3.0, ankle=0.0)
     assert rig.driver.state is DriverState.FAULT
+    assert not rig.motors.commands_to(KNEE, since)  # out of motor mode: nothing sent
     rig.motors.emulators[ANKLE].drop_replies = False
     rig.driver.reset()
     assert rig.driver.state is DriverState.ENABLED and rig.driver.fault is None
+
+
+def test_a_failed_reset_without_a_fault_latches_one():
+    """A reset while enabled (no fault) that fails: latched as a lost motor, the reason alone
+    in the detail, motors out of motor mode and left alone."""
+    r = Rig()
+    try:
+        r.enable()
+        r.run(0.05, knee=3.0, ankle=0.0)
+        r.motors.emulators[ANKLE].drop_replies = True
+        with pytest.raises(NoReplyError):
+            r.driver.reset()
+        assert r.driver.state is DriverState.FAULT
+        assert r.driver.fault is DriverFault.REPLY_TIMEOUT
+        assert r.driver.fault_detail == "reset failed: enable failed: no reply from ankle"
+        r.settle()
+        since = r.mark()
+        r.run(0.02, knee=3.0, ankle=0.0)
+        assert not r.motors.commands_to(KNEE, since)
+        assert not any(e.motor_mode for e in r.motors.emulators.values())
+    finally:
+        r.close()
+
+
+def test_reset_outside_a_fault_or_a_session_does_nothing(rig):
+    rig.driver.reset()  # connected, never enabled
+    assert rig.driver.state is DriverState.CONNECTED
+    assert not any(e.motor_mode for e in rig.motors.emulators.values())
+
+
+def test_refused_commands_latch_zero_torque_in_motor_mode(rig):
+    """A second command source (the node's check): the fault it names is latched with its
+    detail, every motor gets zero torque and stays in motor mode, still read."""
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.enable()
+    rig.run(0.3, knee=8.0, ankle=2.0)
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "two publishers on /slave/effort")
+    assert rig.driver.state is DriverState.FAULT
+    assert rig.driver.fault is DriverFault.COMMAND_SOURCE
+    assert rig.driver.fault_detail == "two publishers on /slave/effort"
+    received = rig.driver.status["knee"].received
+    since = rig.mark()
+    rig.run(0.05, knee=8.0, ankle=2.0)
+    for can_id in (KNEE, ANKLE):
+        sent = rig.motors.commands_to(can_id, since)
+        assert len(sent) >= 20
+        assert all((c.kp, c.kd) == (0.0, 0.0) and abs(c.t_ff) < 0.02 for c in sent)
+    assert all(e.motor_mode for e in rig.motors.emulators.values())
+    assert rig.driver.status["knee"].received > received + 20
+    rig.driver.disable()
+    assert rig.driver.state is DriverState.CONNECTED and rig.driver.fault is None
+    rig.settle()
+    assert not any(e.motor_mode for e in rig.motors.emulators.values())
+    rig.driver.close()
+    rig.driver.disable()  # after close: stays closed
+    assert rig.driver.state is DriverState.CLOSED
 
 
 class LosesExits(can.BusABC):
@@ -422,16 +483,21 @@ def test_exit_resend_is_bounded():
 # ----- 4. start-up temperature: room temperature, and a missing reading ---------------------
 
 @pytest.mark.parametrize("reading, accepted", [(25.0, True), (65.0, False), (3.0, False),
-                                               (49.0, True)])
+                                               (49.0, True), (5.0, True), (50.0, True),
+                                               (4.0, False), (51.0, False)])
 def test_startup_temperature_is_checked_against_room_temperature(reading, accepted):
+    """The window's ends are in it (the reply's temperature is whole degrees)."""
     rig = Rig()
     try:
         rig.motors.emulators[ANKLE].temperature_override_c = reading  # 65 = 25 + a 40 offset
         if accepted:
             rig.driver.check_motors()
         else:
-            with pytest.raises(NoReplyError, match=r"ankle \(id 2\): implausible start-up "
-                               r"temperature .* outside the room-temperature window 5..50 °C"):
+            with pytest.raises(NoReplyError, match=(
+                    rf"^ankle \(id 2\): implausible start-up temperature {reading:g} °C, "
+                    r"outside the room-temperature window 5..50 °C \(temperature_startup_min_c/"
+                    r"max_c\): a firmware temperature offset \(motors.ankle.temperature_offset_c, "
+                    r"e.g. 40\), or a motor still hot: let it cool$")):
                 rig.driver.check_motors()
     finally:
         rig.close()
