@@ -9,6 +9,7 @@ the frames the motors received: what the motor would do, not what the driver say
 from __future__ import annotations
 
 import collections
+import errno
 import math
 import re
 from dataclasses import replace
@@ -815,3 +816,78 @@ def test_legacy_motors_have_no_speed_check():
     assert driver.state is DriverState.ENABLED
     assert driver.status["knee"].speed_verified is None
     driver.close()
+
+
+class FailsSends(can.BusABC):
+    """A bus whose next `failures` sends fail (any frame), like a full SocketCAN queue."""
+
+    def __init__(self, inner, failures=0):
+        super().__init__(channel="fails-sends")
+        self.inner = inner
+        self.failures = failures
+        self.error = can.CanOperationError("Failed to transmit: No buffer space available",
+                                           error_code=errno.ENOBUFS)
+
+    def send(self, msg, timeout=None):
+        if self.failures:
+            self.failures -= 1
+            raise self.error
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner.recv(timeout), True
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_a_send_error_during_the_controlled_stop_cuts_it_and_exits_on_the_next_cycles():
+    """The damping frame is lost (ENOBUFS): the stop is cut (category 0), the e-stop stays
+    the fault with the cause in its detail, and zero torque and exit reach every motor (resent
+    at the end of that cycle and after)."""
+    rig = Rig(bus_wrapper=FailsSends, gains={"knee": (200.0, 1.0)})
+    try:
+        held_then_estop(rig, knee_velocity=2.0)
+        rig.driver.bus.failures = 1
+        rig.step()
+        assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+        assert rig.driver.fault_detail == (
+            "e-stop pressed: controlled stop; cut by BUS_ERROR: send buffer full (ENOBUFS)")
+        rig.run(0.01)
+        assert not any(e.motor_mode for e in rig.motors.emulators.values())
+        assert not any(st.exit_owed for st in rig.driver.status.values())
+        for can_id in (KNEE, ANKLE):
+            cmd = rig.last(can_id)
+            assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+    finally:
+        rig.close()
+
+
+def test_the_first_fault_stays_latched_and_an_estop_replaces_it(rig):
+    rig.enable()
+    rig.run(0.05, knee=3.0, ankle=0.0)
+    rig.motors.emulators[KNEE].error_code = 4  # under-voltage: motor mode kept
+    rig.run(0.01, knee=3.0, ankle=0.0)
+    assert rig.driver.fault is DriverFault.MOTOR_ERROR
+    detail = rig.driver.fault_detail
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "two publishers")
+    assert rig.driver.fault is DriverFault.MOTOR_ERROR and rig.driver.fault_detail == detail
+    rig.driver.estop()  # in a fault: at once, and the e-stop is what is latched
+    assert rig.driver.fault is DriverFault.ESTOP and rig.driver.fault_detail == "e-stop pressed"
+    assert rig.driver.state is DriverState.FAULT
+    rig.settle()
+    assert not any(e.motor_mode for e in rig.motors.emulators.values())
+
+
+def test_a_fault_outside_a_session_keeps_the_state_but_an_estop_latches(rig):
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "two publishers")
+    assert rig.driver.state is DriverState.CONNECTED
+    assert rig.driver.fault is DriverFault.COMMAND_SOURCE
+    rig.driver.estop()
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+    rig.driver.estop()  # twice: the same latch
+    assert rig.driver.fault_detail == "e-stop pressed"
+    rig.driver.disable()
+    rig.enable()
+    assert rig.driver.state is DriverState.ENABLED and rig.driver.fault is None
