@@ -527,3 +527,39 @@ def test_new_replies_leave_out_joints_that_are_not_fresh():
     assert new.take(driver, readings) == [("knee", readings["knee"])]
     driver, stale = _replies({"knee": 3, "ankle": 3}, fresh=False)
     assert NewReplies().take(driver, stale) == []
+
+
+class SetClock:
+    """A clock that reads exactly what the test set (bucket and window edges hit exactly)."""
+
+    def __init__(self, t=0.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def test_bus_load_counts_frames_in_tenth_second_buckets_over_one_second(maps):
+    """Frames are counted in buckets that start at a frame and last 0.1 s; the load is every
+    bucket that started at most 1 s ago (its edge included), × bits per frame / bitrate."""
+    from exo_ros.canbus.driver import FRAME_BITS
+
+    clock = SetClock()
+    driver = MotorDriver(can.Bus(interface="virtual", channel=f"load-{next(_channels)}"), maps,
+                         clock=clock)
+    load = {}
+    try:
+        for t in (0.0, 0.05, 0.1, 1.0):  # set-zero: one frame per motor, no reply expected
+            clock.t = t
+            driver.zero()
+        for t in (1.0, 1.05, 1.5, 2.0, 2.5):
+            clock.t = t
+            load[t] = driver.bus_load(1_000_000) * 1e6 / FRAME_BITS
+        assert driver.bus_load(500_000) == 0.0
+        clock.t = 1.0
+        assert driver.bus_load(500_000) == pytest.approx(2 * 8 * FRAME_BITS / 1e6)
+    finally:
+        driver.close()
+    # 0.0 holds 4 frames (0.05 joins it), 0.1 (exactly 0.1 later) starts a bucket of 2, 1.0
+    # another of 2 (the one at 0.0 is exactly 1 s old then: still counted).
+    assert load == pytest.approx({1.0: 8, 1.05: 4, 1.5: 2, 2.0: 2, 2.5: 0})

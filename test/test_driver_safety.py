@@ -121,6 +121,25 @@ def test_impedance_bound_uses_the_target_the_motor_receives_after_the_codec_clam
         rig.close()
 
 
+def test_the_codec_clamped_target_is_mapped_back_through_the_joint_gear():
+    """An external reduction of 2 (motor rad per joint rad) and the zero offset near the
+    field's end: a target of 0.6 rad is motor 12.7 rad, clamped to 12.5, so the motor holds
+    joint 0.5 rad; from the knee at 0.45 rad the spring (kp 200 N·m/rad at the joint) gives
+    200 × 0.05 = 10 N·m, within the 12 N·m limit: nothing else is lowered."""
+    maps = knee_ankle_maps(KNEE, ANKLE)
+    maps["knee"] = replace(maps["knee"], zero_offset=11.5, joint_gear=2.0)
+    rig = Rig(maps=maps, gains={"knee": (200.0, 0.0)})
+    try:
+        rig.motors.positions[KNEE] = 11.5 + 2.0 * 0.45
+        rig.enable()
+        rig.run(0.3, knee=(0.0, 0.6, None), ankle=0.0)
+        assert rig.driver.readings()["knee"].position == pytest.approx(0.45, abs=1e-3)
+        assert rig.driver.status["knee"].commanded_torque == pytest.approx(10.0, abs=0.05)
+        assert rig.last(KNEE).p_des == pytest.approx(12.5, abs=1e-3)
+    finally:
+        rig.close()
+
+
 # ----- the hard range from the driver's own measurement (issue 17, item 5) -------------------
 
 @pytest.fixture
