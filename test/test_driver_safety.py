@@ -686,11 +686,24 @@ def with_speed_unit(maps, joint, unit):
                                                                v3_speed_unit=unit))}
 
 
+class SetClock:
+    """A clock that reads exactly what the test set: boundaries are hit exactly."""
+
+    def __init__(self, t=10.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+    def advance(self, dt):
+        self.t += dt
+
+
 def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, driver_maps=None,
-               **kwargs):
+               clock=None, **kwargs):
     """(driver, motors, clock): the shipped knee and ankle (or `motor_maps`/`driver_maps`),
     the motors speaking `motor_firmware`, the driver configured for `driver_firmware`."""
-    clock = FakeClock()
+    clock = clock or FakeClock()
     motor_maps = motor_maps or shipped_device(motor_firmware).motors
     motors = InlineMotors({m.can_id: m.spec for m in motor_maps.values()}, clock)
     driver = MotorDriver(motors, driver_maps or shipped_device(driver_firmware).motors,
@@ -910,3 +923,68 @@ def test_a_fault_outside_a_session_keeps_the_state_but_an_estop_latches(rig):
     rig.driver.disable()
     rig.enable()
     assert rig.driver.state is DriverState.ENABLED and rig.driver.fault is None
+
+
+# ----- exact boundaries, on a clock the test sets ---------------------------------------------
+
+#: Powers of two: the times below add up exactly.
+EXACT = DriverConfig(reply_timeout=0.03125, command_timeout=0.0625, ramp_time=0.25,
+                     startup_timeout=0.2)
+
+
+@pytest.fixture
+def exact():
+    """(driver, motors, clock) enabled at t = 10 s on a clock that moves only when told."""
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       effort_limits={"knee": 12.0})
+    driver.enable()
+    yield driver, motors, clock
+    driver.close()
+
+
+def test_the_ramp_is_a_half_cosine_from_the_enable(exact):
+    driver, _, _ = exact
+    half_cosine = {-0.1: 0.0, 0.0: 0.0, 0.0625: (1 - math.sqrt(0.5)) / 2, 0.125: 0.5,
+                   0.1875: (1 + math.sqrt(0.5)) / 2, 0.25: 1.0, 0.5: 1.0}
+    for after, factor in half_cosine.items():
+        assert driver.ramp_factor(10.0 + after) == pytest.approx(factor, abs=1e-12), after
+
+
+def test_a_command_exactly_command_timeout_old_still_counts(exact):
+    driver, motors, clock = exact
+    clock.t = 11.0  # ramp done
+    assert driver.set_command("knee", 5.0) and driver.set_command("ankle", 0.0)
+    clock.t = 11.0 + EXACT.command_timeout
+    driver.cycle()
+    assert not driver.command_stale
+    assert motors.emulators[1].target.t_ff == pytest.approx(5.0, abs=0.02)
+    clock.t = 11.0 + EXACT.command_timeout + 1e-6
+    driver.cycle()
+    assert driver.command_stale and driver.counters.command_timeouts == 1
+    assert motors.emulators[1].target.t_ff == pytest.approx(0.0, abs=0.02)
+
+
+def test_a_command_stamp_exactly_command_timeout_old_is_accepted(exact):
+    driver, _, _ = exact
+    assert driver.set_command("knee", 2, position=0.5, velocity=-0.25,
+                              age=EXACT.command_timeout)
+    cmd = driver.commands["knee"]
+    assert (cmd.effort, cmd.position, cmd.velocity, cmd.received_at) == (2.0, 0.5, -0.25, 10.0)
+    assert isinstance(cmd.effort, float)
+    assert not driver.set_command("knee", 3.0, age=EXACT.command_timeout + 1e-9)
+    assert driver.counters.stale_commands == 1 and driver.counters.rejected_commands == 1
+
+
+@pytest.mark.parametrize("bad", [{"effort": "1.0"}, {"effort": None}, {"velocity": math.nan},
+                                 {"velocity": math.inf}, {"position": -math.inf},
+                                 {"position": "0.5"}])
+def test_commands_that_are_not_finite_numbers_are_refused_and_counted(exact, bad):
+    driver, _, _ = exact
+    command = {"effort": 1.0, "position": 0.5, "velocity": 0.0, **bad}
+    assert not driver.set_command("knee", command.pop("effort"), **command)
+    assert driver.counters.nonfinite_commands == 1 and driver.counters.rejected_commands == 1
+    assert driver.counters.unknown_joints == 0
+    assert driver.commands["knee"].received_at == -math.inf  # nothing accepted
+    assert not driver.set_command("hip", 1.0)
+    assert driver.counters.unknown_joints == 1 and driver.counters.rejected_commands == 2
+    assert driver.counters.nonfinite_commands == 1
