@@ -207,6 +207,7 @@ def held_then_estop(rig, knee_velocity, knee_effort=8.0):
     rig.settle()
     assert rig.driver.state is DriverState.STOPPING
     assert rig.driver.fault is DriverFault.ESTOP
+    assert rig.driver.fault_detail == "e-stop pressed: controlled stop"
 
 
 def test_estop_damps_with_kp_zero_and_no_feed_forward(rig):
@@ -988,3 +989,63 @@ def test_commands_that_are_not_finite_numbers_are_refused_and_counted(exact, bad
     assert not driver.set_command("hip", 1.0)
     assert driver.counters.unknown_joints == 1 and driver.counters.rejected_commands == 2
     assert driver.counters.nonfinite_commands == 1
+
+
+def test_a_gap_restarts_the_ramp_at_the_first_fresh_command_and_is_counted_once(exact):
+    driver, motors, clock = exact
+    knee = motors.emulators[1]
+
+    def at(t, command=True):
+        clock.t = t
+        if command:
+            driver.set_command("knee", 8.0)
+            driver.set_command("ankle", 0.0)
+        driver.cycle()
+        return knee.target.t_ff
+
+    assert at(11.0) == pytest.approx(8.0, abs=0.02)
+    assert at(11.5, command=False) == pytest.approx(0.0, abs=0.02)  # stale: zero torque
+    assert at(11.75, command=False) == pytest.approx(0.0, abs=0.02)
+    assert driver.counters.command_timeouts == 1  # one gap, however long
+    assert at(12.0) == pytest.approx(0.0, abs=0.02)  # fresh again: the ramp starts over
+    assert at(12.0625) == pytest.approx(8.0 * (1 - math.sqrt(0.5)) / 2, abs=0.02)
+    assert at(12.125) == pytest.approx(4.0, abs=0.02)
+    assert at(12.25) == pytest.approx(8.0, abs=0.02)
+    at(12.5, command=False)
+    assert driver.counters.command_timeouts == 2
+
+
+def test_a_joint_without_a_command_gets_zero_torque_the_other_its_own(exact):
+    driver, motors, clock = exact
+    clock.t = 11.0
+    driver.set_command("knee", 8.0)
+    driver.cycle()
+    assert driver.command_stale  # the ankle has none
+    assert motors.emulators[1].target.t_ff == pytest.approx(8.0, abs=0.02)
+    ankle = motors.emulators[2].target
+    assert (ankle.t_ff, ankle.kp, ankle.kd) == pytest.approx((0.0, 0.0, 0.0), abs=0.02)
+    assert driver.status["ankle"].commanded_torque == 0.0
+    assert driver.status["knee"].commanded_torque == pytest.approx(8.0)
+    assert driver.status["knee"].clamped == 0  # within every limit: nothing counted
+    driver.set_command("knee", 30.0)
+    driver.cycle()
+    assert driver.status["knee"].clamped == 1
+    assert motors.emulators[1].target.t_ff == pytest.approx(12.0, abs=0.02)
+
+
+@pytest.mark.parametrize(("celsius", "derate"), [(75.0, 0.25), (65.0, 0.5), (60.0, 0.5)])
+def test_a_hot_motor_that_stops_reporting_keeps_the_lower_derate(rig, celsius, derate):
+    """Thermal derate (80 − T) / 20 above 60 °C, and at most temperature_lost_derate (0.5)
+    once the temperature is lost: the lower of the two."""
+    rig.driver.gains["knee"] = (0.0, 0.0)
+    rig.motors.emulators[KNEE].temperature_override_c = 25.0
+    rig.enable()
+    rig.motors.emulators[KNEE].temperature_override_c = celsius
+    rig.run(0.3, knee=10.0, ankle=0.0)
+    thermal = min(1.0, (80.0 - celsius) / 20.0)
+    assert rig.driver.status["knee"].derate == pytest.approx(thermal)
+    rig.motors.emulators[KNEE].reply_dlc = 6
+    rig.run(0.02, knee=10.0, ankle=0.0)
+    assert rig.driver.status["knee"].temperature_lost
+    assert rig.driver.status["knee"].derate == pytest.approx(derate)
+    assert rig.last(KNEE).t_ff == pytest.approx(min(10.0, KNEE_LIMIT * derate), abs=0.05)
