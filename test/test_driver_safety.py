@@ -645,8 +645,8 @@ class InlineMotors(can.BusABC):
     """Emulated motors answering inside `send`, no thread: each frame the driver sends is
     handled at once (at the fake clock's time) and the reply waits for the driver's next read,
     so the driver and the motors go in lock step. `specs` are what the motors really speak,
-    whatever the driver is configured for; `positions` and `velocities` are their state
-    (motor units), `silent` the ids that answer nothing.
+    whatever the driver is configured for; `positions`, `velocities` and `torques` are what
+    they report (motor units), `silent` the ids that answer nothing.
     """
 
     def __init__(self, specs, clock):
@@ -654,6 +654,7 @@ class InlineMotors(can.BusABC):
         self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
         self.positions = dict.fromkeys(specs, 0.0)
         self.velocities = dict.fromkeys(specs, 0.0)
+        self.torques = dict.fromkeys(specs, 0.0)  # what each motor reports it produces
         self.silent: set[int] = set()
         self.clock = clock
         self.received: list[can.Message] = []
@@ -664,7 +665,7 @@ class InlineMotors(can.BusABC):
         for i, emu in self.emulators.items():
             if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
                 continue
-            emu.set_state(self.positions[i], self.velocities[i])
+            emu.set_state(self.positions[i], self.velocities[i], self.torques[i])
             reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
             if reply is not None:
                 self._replies.append(can.Message(
@@ -1049,3 +1050,21 @@ def test_a_hot_motor_that_stops_reporting_keeps_the_lower_derate(rig, celsius, d
     assert rig.driver.status["knee"].temperature_lost
     assert rig.driver.status["knee"].derate == pytest.approx(derate)
     assert rig.last(KNEE).t_ff == pytest.approx(min(10.0, KNEE_LIMIT * derate), abs=0.05)
+
+
+def test_the_stop_bound_is_the_larger_of_the_commanded_and_the_measured_torque(exact):
+    """The knee was commanded 3 N·m but measures 9 (the leg pushes): the stop's damping may
+    brake with up to 9 N·m, kd·|v| = 9 at 2 rad/s (its 5 N·m·s/rad cap would give 10)."""
+    driver, motors, clock = exact
+    clock.t = 11.0
+    motors.velocities[1], motors.torques[1] = 2.0, 9.0
+    driver.set_command("knee", 3.0)
+    driver.set_command("ankle", 0.0)
+    driver.cycle()
+    clock.t = 11.002
+    driver.cycle()  # reads the reply to the command above
+    assert driver.status["knee"].effort == pytest.approx(9.0, abs=0.05)
+    driver.estop()
+    speed = abs(driver.status["knee"].velocity)
+    target = motors.emulators[1].target
+    assert target.kp == 0.0 and target.kd * speed == pytest.approx(9.0, abs=0.05)
