@@ -563,3 +563,76 @@ def test_bus_load_counts_frames_in_tenth_second_buckets_over_one_second(maps):
     # 0.0 holds 4 frames (0.05 joins it), 0.1 (exactly 0.1 later) starts a bucket of 2, 1.0
     # another of 2 (the one at 0.0 is exactly 1 s old then: still counted).
     assert load == pytest.approx({1.0: 8, 1.05: 4, 1.5: 2, 2.0: 2, 2.5: 0})
+
+
+# ----- construction: the limits each joint ends up with ---------------------------------------
+
+def _bus():
+    return can.Bus(interface="virtual", channel=f"ctor-{next(_channels)}")
+
+
+def test_each_joint_gets_the_lower_torque_limit_and_the_patient_or_frame_range(maps):
+    from dataclasses import replace
+
+    from exo_ros.canbus.protocol import get_protocol
+
+    maps = {**maps, "knee": replace(maps["knee"], position_range=(-0.17, 2.79))}
+    protocol = get_protocol("ak_mit", {m.can_id: m.spec for m in maps.values()})
+    driver = MotorDriver(_bus(), maps, protocol=protocol,
+                         effort_limits={"knee": 30.0, "ankle": 9.0},
+                         position_limits={"ankle": (-0.5, 0.3)})
+    try:
+        assert driver.protocol is protocol
+        assert driver.effort_limit == {"knee": 25.0, "ankle": 9.0}  # device 25, patient 9
+        assert driver.position_limit == {"knee": (-0.17, 2.79), "ankle": (-0.5, 0.3)}
+        assert driver.gains == {"knee": (0.0, 0.0), "ankle": (0.0, 0.0)}
+        # The e-stop's damping: knee 8 N·m·s/rad capped at what the kd field carries (5).
+        assert driver.stop_damping == {"knee": 5.0, "ankle": 1.0}
+        assert driver.state is DriverState.CONNECTED and driver.fault is None
+    finally:
+        driver.close()
+    driver = MotorDriver(_bus(), maps, gains={"knee": (50.0, 1.0)}, stop_damping={"ankle": 0.5})
+    try:
+        assert driver.effort_limit == {"knee": 25.0, "ankle": 15.0}
+        assert driver.position_limit["ankle"] == (-math.inf, math.inf)
+        assert driver.gains == {"knee": (50.0, 1.0), "ankle": (0.0, 0.0)}
+        assert driver.stop_damping == {"knee": 5.0, "ankle": 0.5}
+    finally:
+        driver.close()
+
+
+def test_a_joint_with_no_default_stop_damping_gets_one_and_its_gear_widens_the_cap():
+    """Joint damping = motor kd × gear² × torque scale: a 3:1 reduction carries 9 × 5."""
+    hip = JointMotorMap.from_model("AK70-10", joint="hip", can_id=3, torque_limit=25.0,
+                                   joint_gear=3.0)
+    driver = MotorDriver(_bus(), {"hip": hip}, stop_damping={"hip": 60.0})
+    try:
+        assert driver.stop_damping == {"hip": 45.0}
+    finally:
+        driver.close()
+    driver = MotorDriver(_bus(), {"hip": hip})
+    try:
+        assert driver.stop_damping == {"hip": 1.0}
+    finally:
+        driver.close()
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"position_limits": {"ankle": (0.3, 0.3)}},
+     r"^position limits of ankle must be increasing, got \(0.3, 0.3\)$"),
+    ({"position_limits": {"knee": (1.0, -1.0)}},
+     r"^position limits of knee must be increasing, got \(1.0, -1.0\)$"),
+    ({"stop_damping": {"knee": -0.1}}, r"^stop damping of knee must be >= 0, got -0.1$"),
+    ({"stop_damping": {"ankle": math.nan}}, r"^stop damping of ankle must be >= 0, got nan$"),
+])
+def test_inconsistent_limits_are_refused_at_construction(maps, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        MotorDriver(_bus(), maps, **kwargs)
+
+
+def test_zero_stop_damping_is_allowed(maps):
+    driver = MotorDriver(_bus(), maps, stop_damping={"knee": 0.0})
+    try:
+        assert driver.stop_damping["knee"] == 0.0
+    finally:
+        driver.close()
