@@ -1068,3 +1068,110 @@ def test_the_stop_bound_is_the_larger_of_the_commanded_and_the_measured_torque(e
     speed = abs(driver.status["knee"].velocity)
     target = motors.emulators[1].target
     assert target.kp == 0.0 and target.kd * speed == pytest.approx(9.0, abs=0.05)
+
+
+def test_a_silent_motor_latches_just_after_reply_timeout_and_is_counted_missed(exact):
+    """Silence is measured from the oldest unanswered command: at exactly reply_timeout it
+    is not yet a fault, just after it is (zero torque, motor mode kept: category 0)."""
+    driver, motors, clock = exact
+    motors.silent.add(2)
+    timeout = EXACT.reply_timeout
+
+    def cycle(t):
+        clock.t = t
+        driver.set_command("knee", 2.0)
+        driver.set_command("ankle", 1.0)
+        driver.cycle()
+
+    cycle(11.0)  # the ankle's command goes unanswered from here on
+    cycle(11.0 + timeout)
+    assert driver.state is DriverState.ENABLED and driver.fault is None
+    readings = driver.readings(11.0 + 2 * timeout)
+    assert readings["knee"].fresh and not readings["ankle"].fresh  # knee replied at 11.03125
+    assert not driver.readings(11.0 + 2 * timeout + 1e-6)["knee"].fresh
+    cycle(11.0 + timeout + 1e-6)
+    assert driver.state is DriverState.FAULT and driver.fault is DriverFault.REPLY_TIMEOUT
+    assert driver.fault_detail == "ankle (id 2) silent for 31 ms"
+    # Missed: the cycle at exactly the timeout (the latching one is in FAULT already).
+    assert driver.status["ankle"].missed == 1 and driver.status["knee"].missed == 0
+    assert motors.emulators[1].motor_mode
+    assert motors.emulators[1].target.t_ff == pytest.approx(0.0, abs=0.02)
+
+
+def test_a_silent_motor_outside_a_session_is_no_fault(exact):
+    driver, motors, clock = exact
+    driver.disable()
+    motors.silent.add(2)
+    for t in (11.0, 12.0):
+        clock.t = t
+        driver.cycle()
+    assert driver.state is DriverState.CONNECTED and driver.fault is None
+    assert driver.status["ankle"].missed == 0
+
+
+@pytest.mark.parametrize(("celsius", "faulted"), [(80.0, True), (79.0, False)])
+def test_the_hard_temperature_limit_itself_is_a_fault(exact, celsius, faulted):
+    driver, motors, clock = exact
+    motors.emulators[1].temperature_override_c = celsius
+    for t in (11.0, 11.002):
+        clock.t = t
+        driver.set_command("knee", 2.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    if faulted:
+        assert driver.fault is DriverFault.OVER_TEMPERATURE
+        assert driver.fault_detail == "knee at 80 °C"
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    else:
+        assert driver.fault is None and driver.status["knee"].derate == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(("knee", "ankle", "fault", "detail"), [
+    ({"error_code": 1, "temperature_override_c": 90.0}, {}, DriverFault.OVER_TEMPERATURE,
+     "knee (id 1) reports over-temperature (error code 1) at 90 °C"),
+    ({"error_code": 4, "temperature_override_c": 85.0}, {}, DriverFault.MOTOR_ERROR,
+     "knee (id 1) error code 4 (under voltage)"),
+    ({}, {"error_code": 3}, DriverFault.MOTOR_ERROR, "ankle (id 2) error code 3 (over voltage)"),
+    ({"error_code": 9}, {}, DriverFault.MOTOR_ERROR, "knee (id 1) error code 9 (unknown code)"),
+])
+def test_which_fault_is_latched_when_several_appear_at_once(exact, knee, ankle, fault, detail):
+    """The motor's own over-temperature flag before its other error codes, and those before
+    the driver's temperature limit."""
+    driver, motors, clock = exact
+    for can_id, faults in ((1, knee), (2, ankle)):
+        for name, value in faults.items():
+            if name == "silent":
+                motors.silent.add(can_id)
+            else:
+                setattr(motors.emulators[can_id], name, value)
+    t = 11.0
+    while driver.state is DriverState.ENABLED and t < 11.1:
+        clock.t = t
+        driver.set_command("knee", 2.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+        t += 0.002
+    assert driver.fault is fault
+    assert driver.fault_detail == detail
+
+
+def test_silence_wins_over_an_error_code_seen_in_the_same_cycle(exact):
+    """Nothing a silent motor says can be trusted: a lost motor is the fault latched."""
+    driver, motors, clock = exact
+    motors.silent.add(2)
+
+    def cycle(t):
+        clock.t = t
+        driver.set_command("knee", 2.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+
+    cycle(11.0)
+    cycle(11.03)
+    motors.emulators[1].error_code = 2  # in the reply to the next command
+    cycle(11.031)
+    assert driver.fault is None
+    cycle(11.04)
+    assert driver.fault is DriverFault.REPLY_TIMEOUT
+    assert driver.fault_detail == "ankle (id 2) silent for 40 ms"
+    assert driver.status["knee"].error_code == 2
