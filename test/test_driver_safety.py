@@ -1175,3 +1175,96 @@ def test_silence_wins_over_an_error_code_seen_in_the_same_cycle(exact):
     assert driver.fault is DriverFault.REPLY_TIMEOUT
     assert driver.fault_detail == "ankle (id 2) silent for 40 ms"
     assert driver.status["knee"].error_code == 2
+
+
+# ----- the impedance command, term by term (knee: gear 1, direction +1: joint = motor) --------
+
+def impedance_cycle(driver, motors, clock, t, command, position=1.0, velocity=0.0):
+    """Two cycles ending at `t` with the knee measured at (`position`, `velocity`): the
+    first one's reply is what the second one's command is computed from. The frame the
+    knee's motor got, and whether that second command was counted as limited."""
+    motors.positions[1], motors.velocities[1] = position, velocity
+    for at in (t - 0.001, t):
+        clamped = driver.status["knee"].clamped
+        clock.t = at
+        driver.set_command("knee", *command)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    return motors.emulators[1].target, driver.status["knee"].clamped - clamped
+
+
+def test_the_gains_follow_the_ramp_and_the_thermal_derate(exact):
+    """kp and kd are scaled by ramp × derate like the torque: half-way through the ramp
+    (0.5) at 70 °C (0.5), kp 100 → 25 and kd 2 → 0.5; the spring 25 × 0.05 fits the limit
+    12 × 0.25 = 3 N·m, so nothing else is lowered."""
+    driver, motors, clock = exact
+    driver.gains["knee"] = (100.0, 2.0)
+    motors.emulators[1].temperature_override_c = 70.0
+    target, limited = impedance_cycle(driver, motors, clock, 10.125, (0.0, 1.05, 0.0))
+    assert driver.ramp_factor(10.125) == pytest.approx(0.5)
+    assert driver.status["knee"].derate == pytest.approx(0.5)
+    assert target.kp == pytest.approx(25.0, abs=0.13) and target.kd == pytest.approx(0.5, abs=0.002)
+    assert target.p_des == pytest.approx(1.05, abs=1e-3) and abs(target.t_ff) < 0.02
+    assert driver.status["knee"].commanded_torque == pytest.approx(1.25, abs=0.01)
+    assert not limited
+
+
+@pytest.mark.parametrize(("p_des", "velocity", "room"), [
+    (1.05, -3.0, 7.0),  # spring +5, damper +15: kd keeps 12 − 5
+    (0.95, 3.0, 7.0),  # spring −5, damper −15: the same room on the other side
+    (1.11, -3.0, 1.0),  # spring +11: 1 N·m left to the damper
+])
+def test_kd_is_lowered_to_the_room_the_spring_leaves(exact, p_des, velocity, room):
+    """kp 100, kd 5, limit 12 N·m: spring + damper would exceed it, so kd becomes
+    room / |v_des − v| and the sum is exactly the limit; no feed-forward is added."""
+    driver, motors, clock = exact
+    driver.gains["knee"] = (100.0, 5.0)
+    target, limited = impedance_cycle(driver, motors, clock, 11.0, (0.0, p_des, 0.0),
+                                      velocity=velocity)
+    v = driver.status["knee"].velocity
+    assert v == pytest.approx(velocity, abs=0.02)
+    assert target.kd * abs(v) == pytest.approx(room, abs=0.05)  # the spring is quantised
+    assert abs(target.t_ff) < 0.02
+    assert driver.status["knee"].commanded_torque == pytest.approx(math.copysign(12.0, -velocity),
+                                                                  abs=0.01)
+    assert limited
+
+
+@pytest.mark.parametrize(("effort", "t_ff"), [(10.0, 7.0), (-10.0, -10.0), (-20.0, -12.0)])
+def test_the_feed_forward_gets_what_the_spring_leaves(exact, effort, t_ff):
+    """Spring +5 N·m (kp 100, 0.05 rad): the feed-forward is cut to 12 − 5 = 7 on the spring's
+    side, and to the patient's ±12 on its own (−10 fits: −5 in all)."""
+    driver, motors, clock = exact
+    driver.gains["knee"] = (100.0, 0.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (effort, 1.05, None))
+    assert target.t_ff == pytest.approx(t_ff, abs=0.02)
+    assert target.kp == pytest.approx(100.0, abs=0.13) and target.kd == 0.0
+    assert driver.status["knee"].commanded_torque == pytest.approx(5.0 + t_ff, abs=0.03)
+
+
+@pytest.mark.parametrize(("position", "velocity", "kp", "kd"), [
+    (1.05, None, 100.0, 2.0),  # a pose: spring and damping toward rest
+    (None, 0.5, 0.0, 2.0),  # a velocity: damping toward it, no spring
+    (None, None, 0.0, 0.0),  # a torque only: no impedance at all
+])
+def test_which_gains_a_command_switches_on(exact, position, velocity, kp, kd):
+    driver, motors, clock = exact
+    driver.gains["knee"] = (100.0, 2.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (1.0, position, velocity))
+    assert target.kp == pytest.approx(kp, abs=0.13) and target.kd == pytest.approx(kd, abs=0.002)
+    assert target.v_des == pytest.approx(velocity or 0.0, abs=0.03)
+    assert target.p_des == pytest.approx(position or 0.0, abs=1e-3)
+
+
+def test_a_command_exactly_at_the_limits_is_not_counted_clamped(exact):
+    """12 N·m asked at a 12 N·m limit, a pose exactly at the range's end: nothing was
+    changed, so nothing is counted; a step outside either is."""
+    driver, motors, clock = exact
+    hi = driver.position_limit["knee"][1]
+    driver.gains["knee"] = (0.0, 0.0)
+    target, limited = impedance_cycle(driver, motors, clock, 11.0, (12.0, hi, None))
+    assert target.t_ff == pytest.approx(12.0, abs=0.02)
+    assert target.p_des == pytest.approx(hi, abs=1e-3)
+    assert not limited
+    assert impedance_cycle(driver, motors, clock, 11.1, (12.0 + 1e-9, hi, None))[1]
+    assert impedance_cycle(driver, motors, clock, 11.2, (12.0, hi + 1e-9, None))[1]
