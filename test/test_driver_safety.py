@@ -1268,3 +1268,31 @@ def test_a_command_exactly_at_the_limits_is_not_counted_clamped(exact):
     assert not limited
     assert impedance_cycle(driver, motors, clock, 11.1, (12.0 + 1e-9, hi, None))[1]
     assert impedance_cycle(driver, motors, clock, 11.2, (12.0, hi + 1e-9, None))[1]
+
+
+class ProtocolWithout:
+    """A protocol that lacks the wrong-profile probe (`probe_frames`, `reply_origin`) but
+    what `keep` names: a framing the driver cannot probe in another profile."""
+
+    def __init__(self, inner, keep=()):
+        self._inner, self._keep = inner, keep
+
+    def __getattr__(self, name):
+        if name in ("probe_frames", "reply_origin") and name not in self._keep:
+            raise AttributeError(name)
+        return getattr(self._inner, name)
+
+
+@pytest.mark.parametrize("keep", [(), ("probe_frames",), ("reply_origin",)])
+def test_a_protocol_that_cannot_probe_reports_the_motors_silent(keep):
+    """Motors answering in the other profile, and no way to probe it: silent, no hint."""
+    from exo_ros.canbus.protocol import get_protocol
+
+    maps = shipped_device("legacy").motors
+    protocol = ProtocolWithout(get_protocol("ak_mit", {m.can_id: m.spec
+                                                       for m in maps.values()}), keep)
+    driver, _, _ = inline_rig("v3", "legacy", protocol=protocol)
+    with pytest.raises(NoReplyError) as err:
+        driver.check_motors()
+    assert str(err.value).startswith("no reply from ankle (id 2), knee (id 1) after enter")
+    driver.close()
