@@ -675,6 +675,10 @@ class InlineMotors(can.BusABC):
     def _recv_internal(self, timeout):
         return (self._replies.popleft() if self._replies else None), False
 
+    def inject(self, msg: can.Message) -> None:
+        """A frame from someone else on the bus, read after the pending replies."""
+        self._replies.append(msg)
+
     def torque_free(self) -> bool:
         """No motor produces torque (out of motor mode, or a zero command: a 12-bit torque
         field has no exact zero, half an LSB may be left)."""
@@ -1296,3 +1300,105 @@ def test_a_protocol_that_cannot_probe_reports_the_motors_silent(keep):
         driver.check_motors()
     assert str(err.value).startswith("no reply from ankle (id 2), knee (id 1) after enter")
     driver.close()
+
+
+@pytest.mark.parametrize(("error", "detail"), [
+    (OSError(errno.ENOBUFS, "No buffer space available"), "send buffer full (ENOBUFS)"),
+    (can.CanOperationError("Failed to transmit", error_code=errno.ENOBUFS),
+     "send buffer full (ENOBUFS)"),
+    (can.CanOperationError("Network is down"), "Network is down"),
+])
+def test_a_send_error_latches_bus_error_keeping_motor_mode(error, detail):
+    """A lost frame mid-session: BUS_ERROR with what failed (a full queue named as such),
+    counted; the motors are still in motor mode and get zero torque from the next cycle."""
+    rig = Rig(bus_wrapper=FailsSends, gains={"knee": (0.0, 0.0)})
+    try:
+        rig.enable()
+        rig.run(0.3, knee=8.0, ankle=1.0)
+        rig.driver.bus.error, rig.driver.bus.failures = error, 1
+        rig.step(knee=8.0, ankle=1.0)
+        assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.BUS_ERROR
+        assert rig.driver.fault_detail == detail
+        assert rig.driver.counters.send_errors == 1
+        rig.run(0.01, knee=8.0, ankle=1.0)
+        for can_id in (KNEE, ANKLE):
+            assert abs(rig.last(can_id).t_ff) < 0.02
+        assert all(e.motor_mode for e in rig.motors.emulators.values())
+    finally:
+        rig.close()
+
+
+def test_frames_sent_and_replies_received_are_counted_per_motor(exact):
+    driver, motors, clock = exact
+    assert [(st.sent, st.received) for st in driver.status.values()] == [(1, 1), (1, 1)]
+    for t in (11.0, 11.002, 11.004):
+        clock.t = t
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    assert [(st.sent, st.received) for st in driver.status.values()] == [(4, 3), (4, 3)]
+    assert driver.poll() == 2  # the replies to the last commands: both ours
+    for msg in (can.Message(arbitration_id=0, is_error_frame=True),
+                can.Message(arbitration_id=1, is_remote_frame=True, dlc=8),
+                can.Message(arbitration_id=0x123, data=bytes(8))):
+        motors.inject(msg)
+    assert driver.poll() == 0
+    assert driver.counters.foreign_frames == 3
+    assert [st.received for st in driver.status.values()] == [4, 4]
+
+
+def test_close_exits_motor_mode_where_it_is_on_and_sends_nothing_otherwise(exact):
+    driver, motors, clock = exact
+    motors.emulators[1].error_code = 4  # under-voltage: a fault that keeps motor mode
+    for t in (11.0, 11.002):
+        clock.t = t
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    assert driver.state is DriverState.FAULT and all(
+        e.motor_mode for e in motors.emulators.values())
+    driver.close()
+    assert not any(e.motor_mode for e in motors.emulators.values())
+    sent = len(motors.received)
+    driver.close()
+    assert len(motors.received) == sent and driver.state is DriverState.CLOSED
+
+
+def test_close_of_a_connected_driver_sends_nothing():
+    driver, motors, _ = inline_rig("legacy", "legacy")
+    driver.check_motors()
+    sent = len(motors.received)
+    driver.close()
+    assert len(motors.received) == sent
+
+
+def test_close_resends_an_exit_still_owed():
+    rig = Rig(bus_wrapper=LosesExits)
+    try:
+        rig.enable()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        rig.driver.bus.failures = 2
+        rig.driver.disable()  # both exits lost: owed
+        assert rig.driver.state is DriverState.CONNECTED
+        assert all(st.exit_owed for st in rig.driver.status.values())
+        rig.driver.close()
+        rig.settle()
+        assert not any(e.motor_mode for e in rig.motors.emulators.values())
+    finally:
+        rig.motors.close()
+
+
+class ShutdownFails(FailsSends):
+    def shutdown(self):
+        super().shutdown()
+        raise can.CanOperationError("already closed")
+
+
+def test_close_survives_a_bus_that_fails_to_shut_down():
+    rig = Rig(bus_wrapper=ShutdownFails)
+    try:
+        rig.enable()
+        rig.driver.close()
+        assert rig.driver.state is DriverState.CLOSED
+    finally:
+        rig.motors.close()
