@@ -636,3 +636,30 @@ def test_zero_stop_damping_is_allowed(maps):
         assert driver.stop_damping["knee"] == 0.0
     finally:
         driver.close()
+
+
+def test_the_wrong_profile_probe_waits_at_most_a_fifth_of_a_second(maps):
+    """Legacy motors, a driver set for V3 (a real bus, whose reads block): after the
+    start-up wait (0.5 s) the probe in the other profile ends as soon as every motor
+    answered, and waits at most 0.2 s for one that never does."""
+    from can_fixtures import shipped_device
+
+    v3 = shipped_device("v3").motors
+    legacy = shipped_device("legacy").motors
+    channel = f"driver-probe-{next(_channels)}"
+    motors = emulated(channel, legacy)
+    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), v3,
+                         config=DriverConfig(startup_timeout=0.5))
+    try:
+        spent = {}
+        for silent in (False, True):
+            motors.emulators[2].drop_replies = silent
+            start = time.monotonic()
+            with pytest.raises(NoReplyError, match=r"knee \(id 1\) answers with legacy frames"):
+                driver.check_motors()
+            spent[silent] = time.monotonic() - start
+        assert 0.5 <= spent[False] < 0.65  # all found: no wait past the start-up timeout
+        assert 0.7 <= spent[True] < 0.9  # 0.5 s + at most 0.2 s for the ankle
+    finally:
+        driver.close()
+        motors.close()

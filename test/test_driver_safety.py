@@ -18,6 +18,7 @@ import can
 import pytest
 from can_fixtures import FakeClock, LockstepDriver, knee_ankle_maps, shipped_device
 
+from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
     EXIT_RETRIES,
@@ -656,6 +657,8 @@ class InlineMotors(can.BusABC):
         self.velocities = dict.fromkeys(specs, 0.0)
         self.torques = dict.fromkeys(specs, 0.0)  # what each motor reports it produces
         self.silent: set[int] = set()
+        #: Frames someone else puts on the bus before each reply (error frames, ...).
+        self.noise: list[can.Message] = []
         self.clock = clock
         self.received: list[can.Message] = []
         self._replies: collections.deque[can.Message] = collections.deque()
@@ -667,6 +670,7 @@ class InlineMotors(can.BusABC):
                 continue
             emu.set_state(self.positions[i], self.velocities[i], self.torques[i])
             reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
+            self._replies.extend(self.noise)
             if reply is not None:
                 self._replies.append(can.Message(
                     arbitration_id=emu.reply_arbitration_id, data=reply,
@@ -1402,3 +1406,35 @@ def test_close_survives_a_bus_that_fails_to_shut_down():
         assert rig.driver.state is DriverState.CLOSED
     finally:
         rig.motors.close()
+
+
+def test_error_frames_during_the_probe_are_neither_answers_nor_its_end():
+    """An error frame shaped like the silent ankle's V3 reply comes before the knee's real
+    one: the knee is still found, the ankle still silent."""
+    driver, motors, _ = inline_rig("v3", "legacy")
+    motors.silent.add(2)
+    motors.noise = [can.Message(arbitration_id=ak_v3.reply_id(2), is_extended_id=True,
+                                is_error_frame=True, data=bytes(8))]
+    with pytest.raises(NoReplyError) as err:
+        driver.check_motors()
+    assert str(err.value).startswith(
+        "knee (id 1) answers with V3 frames; set motors.knee.firmware: v3; no reply from "
+        "ankle (id 2) after enter")
+    driver.close()
+
+
+class RecvFails(InlineMotors):
+    """Motors whose bus end cannot be read (the interface went down)."""
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError("Network is down")
+
+
+def test_a_bus_that_cannot_be_read_at_start_up_reports_the_motors_silent():
+    clock = FakeClock()
+    maps = shipped_device("legacy").motors
+    motors = RecvFails({m.can_id: m.spec for m in shipped_device("v3").motors.values()}, clock)
+    driver = MotorDriver(motors, maps, clock=clock, config=DriverConfig(startup_timeout=0.05))
+    with pytest.raises(NoReplyError, match=r"^no reply from ankle \(id 2\), knee \(id 1\) "):
+        driver.check_motors()
+    driver.close()
