@@ -1438,3 +1438,66 @@ def test_a_bus_that_cannot_be_read_at_start_up_reports_the_motors_silent():
     with pytest.raises(NoReplyError, match=r"^no reply from ankle \(id 2\), knee \(id 1\) "):
         driver.check_motors()
     driver.close()
+
+
+def unbounded(maps):
+    """`maps` without the frame's position ranges (any reading is plausible)."""
+    return {j: replace(m, position_range=(-math.inf, math.inf)) for j, m in maps.items()}
+
+
+def test_each_enable_starts_a_new_session():
+    """After disable and enable: no fault text left, the position unwrapped from the new
+    reply alone (the knee moved across the reply's ±12.5 rad wrap while disabled), the
+    range-cut count and its notice start again, and a command gap counts again."""
+    maps = unbounded(shipped_device("legacy").motors)
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       motor_maps=maps, driver_maps=maps,
+                                       position_limits={"knee": (0.0, 2.0)})
+    motors.positions[1] = 12.4
+    driver.enable()
+    assert driver.fault_detail == "" and driver.readings()["knee"].position == pytest.approx(
+        12.4, abs=1e-3)
+    for t in (11.0, 11.002):
+        clock.t = t
+        driver.set_command("knee", 3.0)  # outward, past the knee's 2 rad: cut
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    clock.t = 11.5
+    driver.cycle()  # a gap
+    assert driver.counters.command_timeouts == 1
+    assert driver.status["knee"].range_cuts == 2 and len(driver.take_notices()) == 1
+    driver.disable()
+    motors.positions[1] = -12.4
+    clock.t = 12.0
+    driver.enable()
+    assert driver.readings()["knee"].position == pytest.approx(-12.4, abs=1e-3)
+    assert driver.status["knee"].range_cuts == 0 and not driver.command_stale
+    clock.t = 12.5
+    driver.cycle()  # no command since the enable: stale, a new gap
+    assert driver.counters.command_timeouts == 2
+    for t in (13.0, 13.002, 13.004):  # after the gap the ramp starts at zero: no cut at 13.0
+        clock.t = t
+        driver.set_command("knee", -3.0)  # outward past 0 rad now
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    assert driver.status["knee"].range_cuts == 2
+    (notice,) = driver.take_notices()
+    assert notice == ("knee measured at -710.5°, at or beyond its hard range 0.0°..114.6°: "
+                      "torque pushing it further out is cut (counted in range_cuts)")
+    driver.close()
+
+
+def test_a_failed_enable_leaves_the_driver_connected_and_the_motors_out_of_motor_mode():
+    driver, motors, _ = inline_rig("legacy", "legacy")
+    motors.emulators[1].reply_dlc = 6  # no temperature: refused
+    with pytest.raises(NoReplyError, match="replies without a temperature"):
+        driver.enable()
+    assert driver.state is DriverState.CONNECTED
+    assert not any(e.motor_mode for e in motors.emulators.values())
+    motors.emulators[1].reply_dlc = 8
+    motors.silent.add(2)
+    with pytest.raises(NoReplyError, match=r"^enable failed: no reply from ankle$"):
+        driver.enable()
+    assert driver.state is DriverState.CONNECTED
+    assert not any(e.motor_mode for e in motors.emulators.values())
+    driver.close()
