@@ -430,6 +430,8 @@ def test_refused_commands_latch_zero_torque_in_motor_mode(rig):
     assert rig.driver.state is DriverState.FAULT
     assert rig.driver.fault is DriverFault.COMMAND_SOURCE
     assert rig.driver.fault_detail == "two publishers on /slave/effort"
+    # What the status tells of the motors: zero torque commanded (it was 8 N·m).
+    assert [st.commanded_torque for st in rig.driver.status.values()] == [0.0, 0.0]
     received = rig.driver.status["knee"].received
     since = rig.mark()
     rig.run(0.05, knee=8.0, ankle=2.0)
@@ -567,11 +569,13 @@ def test_a_motor_that_stops_reporting_its_temperature_is_derated_until_reactivat
     rig.run(0.3, knee=10.0, ankle=0.0)
     assert rig.last(KNEE).t_ff == pytest.approx(10.0, abs=0.05)
     assert rig.driver.take_notices() == []
+    received = rig.driver.status["knee"].received
     rig.motors.emulators[KNEE].reply_dlc = 6
     rig.run(0.05, knee=10.0, ankle=0.0)
     st = rig.driver.status["knee"]
     assert st.temperature_lost and st.temperature_c == pytest.approx(25.0)
-    assert st.temperature_lost_replies > 0
+    # Every reply read since, but the first (sent before the switch), was a 6-byte one.
+    assert st.temperature_lost_replies == st.received - received - 1 > 20
     # What the motor receives: the 12 N·m limit derated to half.
     assert rig.last(KNEE).t_ff == pytest.approx(0.5 * KNEE_LIMIT, abs=0.05)
     (notice,) = rig.driver.take_notices()
@@ -1501,3 +1505,21 @@ def test_a_failed_enable_leaves_the_driver_connected_and_the_motors_out_of_motor
     assert driver.state is DriverState.CONNECTED
     assert not any(e.motor_mode for e in motors.emulators.values())
     driver.close()
+
+
+def test_a_second_close_does_nothing_even_with_exits_still_owed():
+    """Every frame lost (the interface is down): the first close tries zero torque and the
+    exits once and releases the bus; a second close must not try again."""
+    rig = Rig(bus_wrapper=FailsSends)
+    try:
+        rig.enable()
+        rig.driver.bus.failures = 10**6
+        rig.driver.close()
+        tried = 10**6 - rig.driver.bus.failures
+        assert tried == 4  # zero and exit, two motors
+        assert rig.driver.state is DriverState.CLOSED
+        rig.driver.close()
+        rig.driver.cycle()  # closed: a cycle sends nothing either
+        assert 10**6 - rig.driver.bus.failures == tried
+    finally:
+        rig.motors.close()
