@@ -1523,3 +1523,25 @@ def test_a_second_close_does_nothing_even_with_exits_still_owed():
         assert 10**6 - rig.driver.bus.failures == tried
     finally:
         rig.motors.close()
+
+
+def test_a_reading_exactly_at_the_frames_range_end_is_plausible():
+    """The knee's reply position is 16 bits over ±12.5 rad: its range ends exactly at the
+    value a reply decodes to are inside; a nanoradian less is outside."""
+    from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
+
+    spec = shipped_device("legacy").motors["knee"].spec
+    reading = uint_to_float(float_to_uint(1.3, spec.p_min, spec.p_max, 16), spec.p_min,
+                            spec.p_max, 16)
+    maps = shipped_device("legacy").motors
+    for lo, hi, plausible in ((-0.17, reading, True), (reading, 2.79, True),
+                              (-0.17, reading - 1e-9, False), (reading + 1e-9, 2.79, False)):
+        driver_maps = {**maps, "knee": replace(maps["knee"], position_range=(lo, hi))}
+        driver, motors, _ = inline_rig("legacy", "legacy", driver_maps=driver_maps)
+        motors.positions[1] = 1.3
+        if plausible:
+            driver.check_motors()
+        else:
+            with pytest.raises(NoReplyError, match=r"^knee \(id 1\) reads 74\.5°, outside"):
+                driver.check_motors()
+        driver.close()
