@@ -197,6 +197,20 @@ def test_impedance_terms_pushing_past_the_hard_range_are_cut(ranged_rig):
     assert rig.driver.status["knee"].range_cuts > 0
 
 
+def test_only_the_term_pushing_outward_is_cut(ranged_rig):
+    """Past full flexion, an inward feed-forward with an outward velocity command: the
+    damper toward it is cut (kd 0), the inward torque goes through."""
+    rig = ranged_rig
+    rig.motors.positions[KNEE] = KNEE_RANGE[1] + 0.1
+    rig.motors.velocities[KNEE] = -0.5
+    rig.enable()
+    rig.run(0.3, knee=(-2.0, None, 3.0), ankle=0.0)
+    cmd = rig.last(KNEE)
+    assert cmd.kd == 0.0 and cmd.kp == 0.0
+    assert cmd.t_ff == pytest.approx(-2.0, abs=0.02)
+    assert rig.driver.status["knee"].range_cut_active
+
+
 def held_then_estop(rig, knee_velocity, knee_effort=8.0):
     rig.driver.gains["knee"] = (0.0, 0.0)
     rig.motors.positions[KNEE] = 0.5
@@ -227,6 +241,16 @@ def test_estop_damps_with_kp_zero_and_no_feed_forward(rig):
     assert max(cmd.kd * speed for cmd in knee) <= 8.0 + 0.01
     assert max(cmd.kd for cmd in knee) == pytest.approx(8.0 / speed, abs=0.01)
     assert rig.motors.emulators[KNEE].motor_mode
+
+
+def test_an_estop_during_the_controlled_stop_changes_nothing(rig):
+    held_then_estop(rig, knee_velocity=2.0)
+    assert rig.driver.stopping
+    before = rig.last(KNEE)
+    rig.driver.estop()
+    rig.settle()
+    assert rig.driver.stopping and rig.driver.fault_detail == "e-stop pressed: controlled stop"
+    assert rig.last(KNEE) == before
 
 
 def test_estop_of_a_leg_at_rest_still_damps_a_fall(rig):
