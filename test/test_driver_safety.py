@@ -1569,3 +1569,24 @@ def test_a_reading_exactly_at_the_frames_range_end_is_plausible():
             with pytest.raises(NoReplyError, match=r"^knee \(id 1\) reads 74\.5°, outside"):
                 driver.check_motors()
         driver.close()
+
+
+def test_an_exit_lost_on_the_way_out_of_a_fault_still_ends_the_traffic():
+    """A fatal error exits motor mode; one exit is lost to a send error on the way (a second
+    fault, BUS_ERROR, that keeps motor mode): the exit is resent, and from then on nothing
+    more goes to the motors (no zero torque to motors that left motor mode)."""
+    rig = Rig(bus_wrapper=LosesExits)
+    try:
+        rig.enable()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        rig.driver.bus.failures = 1
+        rig.motors.emulators[KNEE].error_code = 2  # over-current: fatal
+        rig.run(0.02, knee=3.0, ankle=0.0)
+        assert rig.driver.fault is DriverFault.MOTOR_ERROR
+        assert rig.driver.bus.failures == 0 and rig.driver.counters.send_errors == 1
+        assert not any(e.motor_mode for e in rig.motors.emulators.values())
+        since = rig.mark()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        assert rig.motors.received[since:] == []
+    finally:
+        rig.close()
