@@ -1249,6 +1249,8 @@ def test_the_gains_follow_the_ramp_and_the_thermal_derate(exact):
     (1.05, -3.0, 7.0),  # spring +5, damper +15: kd keeps 12 − 5
     (0.95, 3.0, 7.0),  # spring −5, damper −15: the same room on the other side
     (1.11, -3.0, 1.0),  # spring +11: 1 N·m left to the damper
+    (1.11, -0.5, 1.0),  # the same at a slow speed (|v_des − v| under 1 rad/s)
+    (0.89, 0.5, 1.0),  # and on the other side
 ])
 def test_kd_is_lowered_to_the_room_the_spring_leaves(exact, p_des, velocity, room):
     """kp 100, kd 5, limit 12 N·m: spring + damper would exceed it, so kd becomes
@@ -1276,6 +1278,19 @@ def test_the_feed_forward_gets_what_the_spring_leaves(exact, effort, t_ff):
     assert target.t_ff == pytest.approx(t_ff, abs=0.02)
     assert target.kp == pytest.approx(100.0, abs=0.13) and target.kd == 0.0
     assert driver.status["knee"].commanded_torque == pytest.approx(5.0 + t_ff, abs=0.03)
+
+
+@pytest.mark.parametrize(("effort", "t_ff"), [(-10.0, -6.0), (10.0, 10.0), (-3.0, -3.0)])
+def test_the_feed_forward_gets_what_the_damper_leaves(exact, effort, t_ff):
+    """kd 2 toward rest at +3 rad/s: the damper gives −6 N·m, so the feed-forward may go
+    down to −12 + 6 (and up to its own 12)."""
+    driver, motors, clock = exact
+    driver.gains["knee"] = (0.0, 2.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (effort, None, 0.0), velocity=3.0)
+    damper = 2.0 * -driver.status["knee"].velocity
+    assert damper == pytest.approx(-6.0, abs=0.05)
+    assert target.t_ff == pytest.approx(t_ff, abs=0.06)
+    assert driver.status["knee"].commanded_torque == pytest.approx(damper + target.t_ff, abs=0.03)
 
 
 @pytest.mark.parametrize(("position", "velocity", "kp", "kd"), [
