@@ -1274,8 +1274,9 @@ def test_the_feed_forward_gets_what_the_spring_leaves(exact, effort, t_ff):
     side, and to the patient's ±12 on its own (−10 fits: −5 in all)."""
     driver, motors, clock = exact
     driver.gains["knee"] = (100.0, 0.0)
-    target, _ = impedance_cycle(driver, motors, clock, 11.0, (effort, 1.05, None))
+    target, limited = impedance_cycle(driver, motors, clock, 11.0, (effort, 1.05, None))
     assert target.t_ff == pytest.approx(t_ff, abs=0.02)
+    assert bool(limited) is (t_ff != effort)  # counted when the feed-forward was cut
     assert target.kp == pytest.approx(100.0, abs=0.13) and target.kd == 0.0
     assert driver.status["knee"].commanded_torque == pytest.approx(5.0 + t_ff, abs=0.03)
 
@@ -1319,6 +1320,10 @@ def test_a_command_exactly_at_the_limits_is_not_counted_clamped(exact):
     assert not limited
     assert impedance_cycle(driver, motors, clock, 11.1, (12.0 + 1e-9, hi, None))[1]
     assert impedance_cycle(driver, motors, clock, 11.2, (12.0, hi + 1e-9, None))[1]
+    lo = driver.position_limit["knee"][0]
+    target, limited = impedance_cycle(driver, motors, clock, 11.3, (-12.0, lo, None))
+    assert target.t_ff == pytest.approx(-12.0, abs=0.02) and not limited
+    assert impedance_cycle(driver, motors, clock, 11.4, (-12.0, lo - 1e-9, None))[1]
 
 
 class ProtocolWithout:
