@@ -1610,3 +1610,27 @@ def test_an_exit_lost_on_the_way_out_of_a_fault_still_ends_the_traffic():
         assert rig.motors.received[since:] == []
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize(("side", "at_the_end"), [("hi", True), ("hi", False), ("lo", True),
+                                                   ("lo", False)])
+def test_a_joint_measured_exactly_at_its_hard_range_end_is_cut_outward(side, at_the_end):
+    """The range's end set to exactly what the knee's reply decodes to (16 bits over
+    ±12.5 rad): at it, torque further out is cut; a nanoradian inside, it goes through."""
+    from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
+
+    spec = shipped_device("legacy").motors["knee"].spec
+    p = uint_to_float(float_to_uint(1.3, spec.p_min, spec.p_max, 16), spec.p_min, spec.p_max,
+                      16)
+    margin = 0.0 if at_the_end else 1e-9
+    limits = (0.0, p + margin) if side == "hi" else (p - margin, 2.0)
+    outward = 5.0 if side == "hi" else -5.0
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       position_limits={"knee": limits})
+    motors.positions[1] = 1.3
+    driver.enable()
+    assert driver.readings()["knee"].position == p
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (outward, None, None), position=1.3)
+    assert target.t_ff == pytest.approx(0.0 if at_the_end else outward, abs=0.02)
+    assert driver.status["knee"].range_cut_active is at_the_end
+    driver.close()
