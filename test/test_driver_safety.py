@@ -1634,3 +1634,29 @@ def test_a_joint_measured_exactly_at_its_hard_range_end_is_cut_outward(side, at_
     assert target.t_ff == pytest.approx(0.0 if at_the_end else outward, abs=0.02)
     assert driver.status["knee"].range_cut_active is at_the_end
     driver.close()
+
+
+def test_past_the_range_small_outward_terms_are_cut_and_a_zero_damper_keeps_its_kd():
+    """Past full flexion: half a newton-metre outward is cut too, and so is a damper of
+    half a newton-metre outward; a damper that gives nothing (the velocity command equals the
+    measured velocity) keeps its kd while the outward feed-forward beside it is cut."""
+    from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
+
+    spec = shipped_device("legacy").motors["knee"].spec
+    v = uint_to_float(float_to_uint(0.0, spec.v_min, spec.v_max, 12), spec.v_min, spec.v_max,
+                      12)  # what the knee's velocity field reads at rest
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       position_limits={"knee": (0.0, 1.0)})
+    motors.positions[1] = 1.3
+    driver.enable()
+    driver.gains["knee"] = (0.0, 2.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (0.5, None, None), position=1.3)
+    assert abs(target.t_ff) < 0.02 and driver.status["knee"].range_cut_active
+    # kd 2 toward 0.25 rad/s faster outward: a 0.5 N·m damper outward, cut.
+    target, _ = impedance_cycle(driver, motors, clock, 11.1, (0.0, None, v + 0.25),
+                                position=1.3)
+    assert target.kd == 0.0 and driver.status["knee"].range_cut_active
+    assert driver.status["knee"].velocity == v
+    target, _ = impedance_cycle(driver, motors, clock, 11.2, (1.0, None, v), position=1.3)
+    assert abs(target.t_ff) < 0.02 and target.kd == pytest.approx(2.0, abs=0.002)
+    driver.close()
