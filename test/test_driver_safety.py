@@ -1660,3 +1660,22 @@ def test_past_the_range_small_outward_terms_are_cut_and_a_zero_damper_keeps_its_
     target, _ = impedance_cycle(driver, motors, clock, 11.2, (1.0, None, v), position=1.3)
     assert abs(target.t_ff) < 0.02 and target.kd == pytest.approx(2.0, abs=0.002)
     driver.close()
+
+
+def test_at_the_range_end_a_spring_that_holds_it_keeps_its_kp():
+    """Measured exactly at the range's end and asked to hold exactly there (a spring of 0,
+    inward-only around it): the outward feed-forward is cut, the spring's kp is kept."""
+    from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
+
+    spec = shipped_device("legacy").motors["knee"].spec
+    p = uint_to_float(float_to_uint(1.3, spec.p_min, spec.p_max, 16), spec.p_min, spec.p_max,
+                      16)
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       position_limits={"knee": (0.0, p)})
+    motors.positions[1] = 1.3
+    driver.enable()
+    driver.gains["knee"] = (100.0, 0.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (1.0, p, None), position=1.3)
+    assert driver.status["knee"].range_cut_active and abs(target.t_ff) < 0.02
+    assert target.kp == pytest.approx(100.0, abs=0.13) and target.p_des == pytest.approx(p)
+    driver.close()
