@@ -1657,6 +1657,7 @@ def test_past_the_range_small_outward_terms_are_cut_and_a_zero_damper_keeps_its_
                                 position=1.3)
     assert target.kd == 0.0 and driver.status["knee"].range_cut_active
     assert driver.status["knee"].velocity == v
+    assert driver.status["knee"].commanded_torque == 0.0  # nothing left of the damper
     target, _ = impedance_cycle(driver, motors, clock, 11.2, (1.0, None, v), position=1.3)
     assert abs(target.t_ff) < 0.02 and target.kd == pytest.approx(2.0, abs=0.002)
     driver.close()
