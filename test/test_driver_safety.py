@@ -1680,3 +1680,31 @@ def test_at_the_range_end_a_spring_that_holds_it_keeps_its_kp():
     assert driver.status["knee"].range_cut_active and abs(target.t_ff) < 0.02
     assert target.kp == pytest.approx(100.0, abs=0.13) and target.p_des == pytest.approx(p)
     driver.close()
+
+
+@pytest.mark.parametrize(("firmware", "fault", "detail"), [
+    ("v3", DriverFault.OVER_TEMPERATURE,
+     "knee (id 1) reports over-temperature (error code 6) at 25 °C"),  # MOSFET, V3
+    ("legacy", DriverFault.MOTOR_ERROR, "knee (id 1) error code 6 (phase current unbalance)"),
+])
+def test_an_error_code_is_read_in_its_firmware_profile(firmware, fault, detail):
+    driver, motors, clock = inline_rig(firmware, firmware, config=EXACT, clock=SetClock(10.0))
+    driver.enable()
+    motors.emulators[1].error_code = 6
+    for t in (11.0, 11.002):
+        clock.t = t
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    assert driver.fault is fault and driver.fault_detail == detail
+    driver.close()
+
+
+def test_every_silent_motor_is_named(exact):
+    driver, motors, clock = exact
+    motors.silent.update({1, 2})
+    for t in (11.0, 11.04):
+        clock.t = t
+        driver.cycle()
+    assert driver.fault is DriverFault.REPLY_TIMEOUT
+    assert driver.fault_detail == "knee (id 1) silent for 40 ms, ankle (id 2) silent for 40 ms"
