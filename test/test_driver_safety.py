@@ -1708,3 +1708,27 @@ def test_every_silent_motor_is_named(exact):
         driver.cycle()
     assert driver.fault is DriverFault.REPLY_TIMEOUT
     assert driver.fault_detail == "knee (id 1) silent for 40 ms, ankle (id 2) silent for 40 ms"
+
+
+def test_a_spring_the_codec_rounds_outward_at_the_range_end_is_cut():
+    """V3: the reply's position is a multiple of 0.1°, the command's a 16-bit step. The
+    knee measured exactly at its range's end (74.1°) and asked to hold there: the target the
+    motor receives is rounded 0.18 mrad further out, so even that spring pushes outward and
+    is cut (kp 0): the motor's law stays inward-only."""
+    from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
+
+    spec = shipped_device("v3").motors["knee"].spec
+    p = ak_v3.decode_reply(1, (741).to_bytes(2, "big") + bytes(6), spec).position
+    assert uint_to_float(float_to_uint(p, spec.p_min, spec.p_max, 16), spec.p_min,
+                         spec.p_max, 16) > p  # rounded outward
+    driver, motors, clock = inline_rig("v3", "v3", config=EXACT, clock=SetClock(10.0),
+                                       position_limits={"knee": (0.0, p)})
+    motors.positions[1] = p
+    driver.enable()
+    assert driver.readings()["knee"].position == p
+    driver.gains["knee"] = (100.0, 0.0)
+    target, _ = impedance_cycle(driver, motors, clock, 11.0, (0.0, p, None), position=p)
+    assert driver.status["knee"].range_cut_active
+    assert target.kp == 0.0 and abs(target.t_ff) < 0.02
+    assert driver.status["knee"].commanded_torque == 0.0
+    driver.close()
