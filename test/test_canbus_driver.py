@@ -558,6 +558,14 @@ def test_bus_load_counts_frames_in_tenth_second_buckets_over_one_second(maps):
         assert driver.bus_load(500_000) == 0.0
         clock.t = 1.0
         assert driver.bus_load(500_000) == pytest.approx(2 * 8 * FRAME_BITS / 1e6)
+        clock.t = 1.25  # a frame later than 1 s after the first buckets: they are dropped
+        driver.zero()
+        assert driver.bus_load(1_000_000) * 1e6 / FRAME_BITS == pytest.approx(4)  # 1.0, 1.25
+        clock.t = 100.0  # far later: one bucket, then another 0.5 s on, both counted
+        driver.zero()
+        clock.t = 100.5
+        driver.zero()
+        assert driver.bus_load(1_000_000) * 1e6 / FRAME_BITS == pytest.approx(4)
     finally:
         driver.close()
     # 0.0 holds 4 frames (0.05 joins it), 0.1 (exactly 0.1 later) starts a bucket of 2, 1.0
