@@ -1505,7 +1505,7 @@ def test_each_enable_starts_a_new_session():
     driver.enable()
     assert driver.fault_detail == "" and driver.readings()["knee"].position == pytest.approx(
         12.4, abs=1e-3)
-    for t in (11.0, 11.002):
+    for t in (11.0, 11.002, 11.004):
         clock.t = t
         driver.set_command("knee", 3.0)  # outward, past the knee's 2 rad: cut
         driver.set_command("ankle", 0.0)
@@ -1513,7 +1513,7 @@ def test_each_enable_starts_a_new_session():
     clock.t = 11.5
     driver.cycle()  # a gap
     assert driver.counters.command_timeouts == 1
-    assert driver.status["knee"].range_cuts == 2 and len(driver.take_notices()) == 1
+    assert driver.status["knee"].range_cuts == 3 and len(driver.take_notices()) == 1  # once
     driver.disable()
     motors.positions[1] = -12.4
     clock.t = 12.0
