@@ -1732,3 +1732,20 @@ def test_a_spring_the_codec_rounds_outward_at_the_range_end_is_cut():
     assert target.kp == 0.0 and abs(target.t_ff) < 0.02
     assert driver.status["knee"].commanded_torque == 0.0
     driver.close()
+
+
+def test_a_stale_command_ends_a_range_cut_and_the_predicted_torque():
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       position_limits={"knee": (0.0, 1.0)})
+    motors.positions[1] = 1.3
+    driver.enable()
+    impedance_cycle(driver, motors, clock, 11.0, (3.0, None, None), position=1.3)
+    impedance_cycle(driver, motors, clock, 11.01, (-3.0, None, None), position=1.3)
+    st = driver.status["knee"]
+    assert not st.range_cut_active and st.commanded_torque == pytest.approx(-3.0, abs=0.01)
+    impedance_cycle(driver, motors, clock, 11.02, (3.0, None, None), position=1.3)
+    assert st.range_cut_active
+    clock.t = 11.5
+    driver.cycle()  # stale: zero torque, nothing cut
+    assert driver.command_stale and not st.range_cut_active and st.commanded_torque == 0.0
+    driver.close()
