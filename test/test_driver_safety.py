@@ -1505,15 +1505,18 @@ def test_each_enable_starts_a_new_session():
     driver.enable()
     assert driver.fault_detail == "" and driver.readings()["knee"].position == pytest.approx(
         12.4, abs=1e-3)
+    notices = []
     for t in (11.0, 11.002, 11.004):
         clock.t = t
         driver.set_command("knee", 3.0)  # outward, past the knee's 2 rad: cut
         driver.set_command("ankle", 0.0)
         driver.cycle()
+        notices.append(len(driver.take_notices()))
+    assert notices == [1, 0, 0]  # at the first cut, once
     clock.t = 11.5
     driver.cycle()  # a gap
     assert driver.counters.command_timeouts == 1
-    assert driver.status["knee"].range_cuts == 3 and len(driver.take_notices()) == 1  # once
+    assert driver.status["knee"].range_cuts == 3
     driver.disable()
     motors.positions[1] = -12.4
     clock.t = 12.0
