@@ -1633,9 +1633,11 @@ def test_a_joint_measured_exactly_at_its_hard_range_end_is_cut_outward(side, at_
     motors.positions[1] = 1.3
     driver.enable()
     assert driver.readings()["knee"].position == p
-    target, _ = impedance_cycle(driver, motors, clock, 11.0, (outward, None, None), position=1.3)
+    target, limited = impedance_cycle(driver, motors, clock, 11.0, (outward, None, None),
+                                      position=1.3)
     assert target.t_ff == pytest.approx(0.0 if at_the_end else outward, abs=0.02)
     assert driver.status["knee"].range_cut_active is at_the_end
+    assert bool(limited) is at_the_end  # a cut is counted as a limited command
     driver.close()
 
 
