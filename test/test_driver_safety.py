@@ -1708,11 +1708,11 @@ def test_an_error_code_is_read_in_its_firmware_profile(firmware, fault, detail):
 def test_every_silent_motor_is_named(exact):
     driver, motors, clock = exact
     motors.silent.update({1, 2})
-    for t in (11.0, 11.04):
+    for t in (11.0, 11.0625):
         clock.t = t
         driver.cycle()
     assert driver.fault is DriverFault.REPLY_TIMEOUT
-    assert driver.fault_detail == "knee (id 1) silent for 40 ms, ankle (id 2) silent for 40 ms"
+    assert driver.fault_detail == "knee (id 1) silent for 62 ms, ankle (id 2) silent for 62 ms"
 
 
 def test_a_spring_the_codec_rounds_outward_at_the_range_end_is_cut():
@@ -1754,3 +1754,14 @@ def test_a_stale_command_ends_a_range_cut_and_the_predicted_torque():
     driver.cycle()  # stale: zero torque, nothing cut
     assert driver.command_stale and not st.range_cut_active and st.commanded_torque == 0.0
     driver.close()
+
+
+def test_every_refused_command_is_counted_by_its_reason(exact):
+    driver, _, _ = exact
+    for _ in range(2):
+        assert not driver.set_command("hip", 1.0)
+        assert not driver.set_command("knee", math.nan)
+        assert not driver.set_command("knee", 1.0, age=1.0)
+    c = driver.counters
+    assert (c.unknown_joints, c.nonfinite_commands, c.stale_commands) == (2, 2, 2)
+    assert c.rejected_commands == 6
