@@ -845,6 +845,11 @@ def test_a_v3_speed_unit_that_does_not_match_the_position_latches_a_fault_naming
     assert float(m[2]) == pytest.approx(expected, rel=0.005)  # the units' ratio, exactly
     assert driver.status["knee"].speed_verified == 0
     assert motors.torque_free()
+    sent = len(motors.received)
+    for _ in range(5):  # released (V3: the zero command is its "exit"): nothing more is sent
+        clock.advance(0.002)
+        driver.cycle()
+    assert len(motors.received) == sent
     driver.close()
 
 
