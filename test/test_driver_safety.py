@@ -878,8 +878,8 @@ def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
     driver.disable()
     driver.enable()
     assert st.speed_verified == 0
-    move_knee(driver, motors, clock, speed=-2.0, seconds=0.2)
-    assert st.speed_verified >= 1 and driver.state is DriverState.ENABLED
+    move_knee(driver, motors, clock, speed=-2.0, seconds=0.1)  # 0.15 rad: one window
+    assert st.speed_verified == 1 and driver.state is DriverState.ENABLED
     driver.close()
 
 
@@ -1770,3 +1770,23 @@ def test_every_refused_command_is_counted_by_its_reason(exact):
     c = driver.counters
     assert (c.unknown_joints, c.nonfinite_commands, c.stale_commands) == (2, 2, 2)
     assert c.rejected_commands == 6
+
+
+def test_an_estop_right_after_an_enable_brakes_with_the_floor_alone():
+    """No command sent yet: nothing commanded, nothing measured, so the stop's bound is the
+    floor (0 here): no damping at all, whatever the last session commanded."""
+    config = replace(EXACT, stop_torque_floor=0.0)
+    driver, motors, clock = inline_rig("legacy", "legacy", config=config, clock=SetClock(10.0))
+    driver.enable()
+    for t in (11.0, 11.002):
+        clock.t = t
+        driver.set_command("knee", 8.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    driver.disable()
+    motors.velocities[1] = 1.0
+    driver.enable()
+    driver.estop()
+    assert driver.state is DriverState.STOPPING
+    assert motors.emulators[1].target.kd == pytest.approx(0.0, abs=0.01)  # the field's zero
+    driver.close()
