@@ -12,6 +12,7 @@ import collections
 import errno
 import math
 import re
+import time
 from dataclasses import replace
 
 import can
@@ -1790,3 +1791,29 @@ def test_an_estop_right_after_an_enable_brakes_with_the_floor_alone():
     assert driver.state is DriverState.STOPPING
     assert motors.emulators[1].target.kd == pytest.approx(0.0, abs=0.01)  # the field's zero
     driver.close()
+
+
+class FullQueue(FailsSends):
+    """A send queue that stays full: each send waits its timeout (at most 0.5 s; forever
+    without one), as SocketCAN does, then fails."""
+
+    def send(self, msg, timeout=None):
+        if self.failures:
+            time.sleep(0.5 if timeout is None else min(timeout, 0.5))
+        super().send(msg, timeout)
+
+
+def test_a_full_send_queue_holds_a_cycle_only_milliseconds():
+    rig = Rig(bus_wrapper=FullQueue)
+    try:
+        rig.enable()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        rig.driver.bus.failures = 10**6
+        start = time.monotonic()
+        rig.driver.set_command("knee", 3.0)
+        rig.driver.cycle()
+        assert time.monotonic() - start < 0.1
+        assert rig.driver.fault is DriverFault.BUS_ERROR
+    finally:
+        rig.driver.bus.failures = 0
+        rig.close()
