@@ -688,12 +688,15 @@ class InlineMotors(can.BusABC):
         self.silent: set[int] = set()
         #: Frames someone else puts on the bus before each reply (error frames, ...).
         self.noise: list[can.Message] = []
+        self.echo = False
         self.clock = clock
         self.received: list[can.Message] = []
         self._replies: collections.deque[can.Message] = collections.deque()
 
     def send(self, msg, timeout=None):
         self.received.append(msg)
+        if self.echo:  # like udp_multicast: the sender reads its own frames too
+            self._replies.append(msg)
         for i, emu in self.emulators.items():
             if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
                 continue
@@ -1817,3 +1820,20 @@ def test_a_full_send_queue_holds_a_cycle_only_milliseconds():
     finally:
         rig.driver.bus.failures = 0
         rig.close()
+
+
+def test_every_own_frame_read_back_is_counted_as_an_echo_not_a_reply():
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0))
+    motors.echo = True
+    driver.enable()
+    for t in (11.0, 11.002, 11.004):
+        clock.t = t
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.cycle()
+    driver.poll()
+    sent = sum(st.sent for st in driver.status.values())
+    assert sent == 8  # enter, then three commands, per motor
+    assert driver.counters.echoed_frames == sent and driver.counters.foreign_frames == 0
+    assert [st.received for st in driver.status.values()] == [4, 4]
+    driver.close()
