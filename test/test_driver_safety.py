@@ -1071,6 +1071,7 @@ def test_a_joint_without_a_command_gets_zero_torque_the_other_its_own(exact):
     ankle = motors.emulators[2].target
     assert (ankle.t_ff, ankle.kp, ankle.kd) == pytest.approx((0.0, 0.0, 0.0), abs=0.02)
     assert driver.status["ankle"].commanded_torque == 0.0
+    assert driver.status["ankle"].clamped == 0  # zero torque for want of a command: not a limit
     assert driver.status["knee"].commanded_torque == pytest.approx(8.0)
     assert driver.status["knee"].clamped == 0  # within every limit: nothing counted
     driver.set_command("knee", 30.0)
