@@ -568,8 +568,11 @@ def test_replies_without_temperature_are_refused_unless_declared():
     try:
         rig.motors.emulators[KNEE].reply_dlc = 6
         for step in (rig.driver.check_motors, rig.driver.enable):
-            with pytest.raises(NoReplyError, match=r"knee \(id 1\) replies without a temperature"
-                               r".*motors.knee.temperature: none"):
+            with pytest.raises(NoReplyError, match=(
+                    r"^knee \(id 1\) replies without a temperature \(6-byte replies\): no "
+                    r"over-temperature protection is possible\. Use firmware with 8-byte "
+                    r"replies, or accept it explicitly with motors\.knee\.temperature: none in "
+                    r"the device file$")):
                 step()
             assert rig.driver.state is not DriverState.ENABLED
     finally:
