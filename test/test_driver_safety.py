@@ -1841,3 +1841,28 @@ def test_every_own_frame_read_back_is_counted_as_an_echo_not_a_reply():
     assert driver.counters.echoed_frames == sent and driver.counters.foreign_frames == 0
     assert [st.received for st in driver.status.values()] == [4, 4]
     driver.close()
+
+
+class LosesOneExit(LosesExits):
+    """Exits to `can_id` alone fail, `failures` times."""
+
+    can_id = ANKLE
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id != self.can_id:
+            return self.inner.send(msg, timeout)
+        return super().send(msg, timeout)
+
+
+def test_an_exit_owed_by_the_second_motor_alone_is_resent():
+    rig = Rig(bus_wrapper=LosesOneExit)
+    try:
+        rig.enable()
+        rig.run(0.05, knee=3.0, ankle=0.0)
+        rig.driver.bus.failures = 1
+        rig.driver.disable()
+        assert [st.exit_owed for st in rig.driver.status.values()] == [0, EXIT_RETRIES]
+        rig.run(0.01)
+        assert not any(e.motor_mode for e in rig.motors.emulators.values())
+    finally:
+        rig.close()
