@@ -1133,16 +1133,21 @@ def test_a_silent_motor_latches_just_after_reply_timeout_and_is_counted_missed(e
         driver.cycle()
 
     cycle(11.0)  # the ankle's command goes unanswered from here on
+    cycle(11.01)
     cycle(11.0 + timeout)
     assert driver.state is DriverState.ENABLED and driver.fault is None
+    assert driver.status["ankle"].missed == 2 and driver.status["knee"].missed == 0
     readings = driver.readings(11.0 + 2 * timeout)
     assert readings["knee"].fresh and not readings["ankle"].fresh  # knee replied at 11.03125
+    st = driver.status["knee"]
+    assert (readings["knee"].position, readings["knee"].velocity, readings["knee"].effort) == (
+        st.position, st.velocity, st.effort)
     assert not driver.readings(11.0 + 2 * timeout + 1e-6)["knee"].fresh
     cycle(11.0 + timeout + 1e-6)
     assert driver.state is DriverState.FAULT and driver.fault is DriverFault.REPLY_TIMEOUT
     assert driver.fault_detail == "ankle (id 2) silent for 31 ms"
-    # Missed: the cycle at exactly the timeout (the latching one is in FAULT already).
-    assert driver.status["ankle"].missed == 1 and driver.status["knee"].missed == 0
+    # Missed: not the latching cycle, which is in FAULT already.
+    assert driver.status["ankle"].missed == 2 and driver.status["knee"].missed == 0
     assert motors.emulators[1].motor_mode
     assert motors.emulators[1].target.t_ff == pytest.approx(0.0, abs=0.02)
 
