@@ -1871,3 +1871,26 @@ def test_an_exit_owed_by_the_second_motor_alone_is_resent():
         assert not any(e.motor_mode for e in rig.motors.emulators.values())
     finally:
         rig.close()
+
+
+def test_a_motor_whose_replies_sometimes_lack_the_temperature_is_refused():
+    """At start-up the knee answers once without and once with its temperature: any reply
+    without it is enough to refuse (nothing could protect it while those come)."""
+    from exo_ros.canbus.ak_mit import MitReply, encode_reply
+
+    spec = shipped_device("legacy").motors["knee"].spec
+    driver, motors, _ = inline_rig("legacy", "legacy")
+    six = encode_reply(MitReply(1, 0.0, 0.0, 0.0, 25.0, 0), spec, 6)
+    motors.noise = [can.Message(arbitration_id=0, data=six, is_extended_id=False)]
+    with pytest.raises(NoReplyError, match=r"^knee \(id 1\) replies without a temperature"):
+        driver.check_motors()
+    driver.close()
+
+
+def test_an_error_frame_shaped_like_a_reply_is_not_one(exact):
+    driver, motors, _ = exact
+    received = driver.status["knee"].received
+    motors.inject(can.Message(arbitration_id=0, is_error_frame=True,
+                              data=motors.emulators[1].reply_payload()))
+    assert driver.poll() == 0
+    assert driver.status["knee"].received == received and driver.counters.foreign_frames == 1
