@@ -1890,7 +1890,7 @@ def test_a_motor_whose_replies_sometimes_lack_the_temperature_is_refused():
 def test_an_error_frame_shaped_like_a_reply_is_not_one(exact):
     driver, motors, _ = exact
     received = driver.status["knee"].received
-    motors.inject(can.Message(arbitration_id=0, is_error_frame=True,
+    motors.inject(can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False,
                               data=motors.emulators[1].reply_payload()))
     assert driver.poll() == 0
     assert driver.status["knee"].received == received and driver.counters.foreign_frames == 1
