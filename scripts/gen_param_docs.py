@@ -14,7 +14,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from exo_ros.device import config_path, device_schema, load_device_file  # noqa: E402
+from exo_ros.calibration import load_device_file  # noqa: E402
+from exo_ros.device import config_path, device_schema  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
@@ -79,7 +80,7 @@ def render() -> str:
              table("exo_controller", controller_params()),
              slave_table(joints),
              table("master_leg", master_params(device)),
-             table("every node: real-time hygiene (run_node; exo_ros/nodes/realtime.py)",
+             table("every node: real-time hygiene (run_node; exo_ros/realtime.py)",
                    realtime_params()),
              field_table("every node: the patient file (exo_ros/patient.py)",
                          "Declared read-only with the validated values. The torque bounds "

@@ -253,7 +253,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_urdf(args: argparse.Namespace) -> int:
     """URDF of the patient's leg on stdout (or --out FILE)."""
-    from exo_ros.model.urdf import leg_urdf
+    from exo_ros.urdf import leg_urdf
 
     text = leg_urdf(_patient(args))
     if args.out:
@@ -297,11 +297,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
         identify,
         override_values,
         patient_override_text,
-        record_from_session,
     )
     from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
     from exo_ros.patient import patient_schema
-    from exo_ros.recording.session import load_session
+    from exo_ros.recording.session import load_session, slave_record
     from exo_ros.schema import parameters_of, parse_yaml
 
     selection = Selection(max_speed=args.max_speed, max_accel=args.max_accel)
@@ -310,7 +309,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     body = JointSpaceLeg(patient.body_model(), JointFrame(patient.thigh_pitch))
     limits = [(patient.limits[j].min_position, patient.limits[j].max_position)
               for j in JOINT_NAMES]
-    ident = identify(record_from_session(session), body, limits, patient.friction,
+    ident = identify(slave_record(session), body, limits, patient.friction,
                      patient.gravity_scale, selection)
     ranges = {field.name: field.range for field in patient_schema() if field.range}
     values = override_values(ident, ranges)
@@ -334,7 +333,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.out:
         import datetime
 
-        when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         header = (f"exo_model identify {args.bag} ({when}): from {source}; "
                   f"{ident.used_s:.1f} s of slow motion or holds")
         text = patient_override_text(document, values, ident, header)

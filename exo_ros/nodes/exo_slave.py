@@ -1,6 +1,6 @@
 """`exo_slave`: exo_controller and can_driver composed in one process, one loop.
 
-One steady-clock timer at `rate_hz` runs, per cycle, the ROS-free `exo_ros.control.slave_cycle.
+One steady-clock timer at `rate_hz` runs, per cycle, the ROS-free `exo_ros.slave_cycle.
 SlaveCycle`: the driver reads the motors' replies → the slave sample is updated from them
 directly → `ControlCore.step` → the torque goes to the driver (stamped now) → the driver writes
 the frames, with its own limits, ramp, watchdogs and e-stop stop. A measured state and the
@@ -32,12 +32,13 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.driver import DriverState
-from exo_ros.control.slave_cycle import SlaveCycle
-from exo_ros.nodes.can_driver import CanDriverNode, driver_config, driver_params
+from exo_ros.canbus.supervisor import driver_config
+from exo_ros.nodes.can_driver import CanDriverNode, driver_params
 from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
 from exo_ros.patient import Patient
 from exo_ros.schema import ConfigError
+from exo_ros.slave_cycle import SlaveCycle
 
 #: Parameters both nodes declare with the same meaning: declared once, used by both, with the
 #: intersection of the two ranges (and this description where the two differ).
@@ -133,15 +134,14 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         except ValueError as exc:
             raise ConfigError(f"node {self.get_name()}: parameter {exc}") from None
         self._control_build(self.device.torque_limits())
-        self._control_log_start()
 
     def _declare_patient(self) -> Patient:
         """Required here: the controller's model is the patient's."""
         return declare_patient(self, self.device.torque_limits(), frame_ranges(self.device))
 
     def _parameter_specs(self) -> list[ParamSpec]:
-        self._control_model()  # the kd check needs the inertia and the period
-        return slave_params(self.device.joints, self._kd_reason)
+        model = self._control_model()  # the kd check needs the inertia and the period
+        return slave_params(self.device.joints, model.kd_reason)
 
     def _driver_values(self) -> Mapping[str, Any]:
         return driver_values(self.params.values, self.device.joints)
@@ -150,7 +150,9 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         """can_driver's configure; then the loop around its driver."""
         result = super().on_configure(state)
         if self.driver is not None:
-            self.slave_cycle = SlaveCycle(self.driver, self.core, self.master, self.slave)
+            runtime = self.runtime
+            self.slave_cycle = SlaveCycle(self.driver, runtime.core, runtime.master,
+                                          runtime.slave)
         return result
 
     def _teardown(self) -> None:
@@ -162,18 +164,17 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         cycle = self.slave_cycle
         if cycle is None or self.driver is None:
             return
-        now = self._note_cycle()
+        now = self.supervisor.note_cycle()
         stamp = self.get_clock().now()
         before = self.driver.fault
-        self._control_before(now)
+        self.runtime.before_tick(now, time.time())
         # The edge, not the level: a press released before this cycle still latches it.
         result = cycle.step(now, self.estop_input.take_engaged(),
                             stamp=stamp.nanoseconds * 1e-9)
         driver = self.driver
-        self.driver_ok = result.driver_ok
-        self.driver_detail = "" if result.driver_ok else (
-            f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value)
-        self._control_after(now, result.tick)
+        self.runtime.set_driver(result.driver_ok, "" if result.driver_ok else (
+            f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value))
+        self.runtime.after_tick(now, result.tick)
         self._log_new_fault(before)
         msg_stamp = stamp.to_msg()
         self._publish_states(result.fresh, msg_stamp)
@@ -207,13 +208,13 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status.extend(self._control_statuses(time.monotonic()))
-        arr.status.append(self.estop_input.status("exo_controller: e-stop"))
         arr.status.extend(self._driver_statuses())
         self._diag_pub.publish(arr)
 
 
 def main(args: list[str] | None = None) -> int:
     """`ros2 run exo_ros exo_slave`."""
+    # attr-defined: run_node hands on_exit the node as a plain Node; it is this ExoSlaveNode.
     return run_node(ExoSlaveNode, args=args,
                     on_exit=lambda node: node.safe_stop())  # type: ignore[attr-defined]
 
