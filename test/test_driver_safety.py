@@ -1840,7 +1840,7 @@ def test_every_own_frame_read_back_is_counted_as_an_echo_not_a_reply():
         driver.set_command("knee", 1.0)
         driver.set_command("ankle", 0.0)
         driver.cycle()
-    driver.poll()
+    assert driver.poll() == 2  # the two replies are ours, the two echoes before them are not
     sent = sum(st.sent for st in driver.status.values())
     assert sent == 8  # enter, then three commands, per motor
     assert driver.counters.echoed_frames == sent and driver.counters.foreign_frames == 0
