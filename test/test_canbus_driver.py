@@ -13,14 +13,18 @@ import can
 import pytest
 from can_fixtures import EmulatedMotors
 
+from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
     DriverState,
     ImplausiblePositionError,
+    JointReading,
     MotorDriver,
+    NewReplies,
     NoReplyError,
 )
+from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap
 
 _channels = itertools.count()
@@ -72,6 +76,12 @@ def test_check_motors_answers(rig):
     assert all(st.received >= 1 for st in status.values())
     time.sleep(0.02)  # the responder thread handles the exit frames asynchronously
     assert not any(e.motor_mode for e in motors.emulators.values())  # left in rest mode
+    for can_id in (1, 2):  # a zero command before the exit: nothing held from before
+        cmd = motors.last_command(can_id)
+        assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+        assert motors.frames_to(can_id)[-1] == special_frame_data(SpecialFrame.EXIT_MOTOR_MODE)
+    assert driver.counters.send_errors == 0 and driver.fault is None
+    assert driver.state is DriverState.CONNECTED
 
 
 def test_check_motors_names_the_silent_motor(rig):
@@ -329,12 +339,23 @@ def test_send_error_is_a_fault_not_a_traceback(maps):
 
 
 def test_zero_refused_while_enabled(rig):
-    driver, _motors = rig
+    driver, motors = rig
     driver.enable()
-    with pytest.raises(Exception, match="refusing to set zero"):
+    with pytest.raises(CanbusError, match=r"^refusing to set zero while motors are enabled$"):
         driver.zero()
     driver.disable()
+    with pytest.raises(CanbusError, match=r"^unknown joint 'hip'$"):
+        driver.zero("hip")
     assert driver.zero("knee") == ["knee"]
+    time.sleep(0.05)
+    now = time.monotonic()
+    # The emulated firmware takes the zero and is silent for a while afterwards.
+    assert motors.emulators[1].is_silent(now) and not motors.emulators[2].is_silent(now)
+    assert motors.frames_to(1)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
+    assert driver.zero() == ["knee", "ankle"]
+    time.sleep(0.05)
+    assert motors.frames_to(2)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
+    assert driver.fault is None and driver.counters.send_errors == 0
 
 
 def test_close_exits_motor_mode(rig):
@@ -395,4 +416,258 @@ def test_with_block_stops_the_motors_and_closes_the_bus(maps, body_raises):
         time.sleep(0.02)
         assert not any(e.motor_mode for e in motors.emulators.values())
     finally:
+        motors.close()
+
+
+# ----- DriverConfig: every watchdog and limit at and just outside its bounds ------------------
+
+_EPS = 1e-9
+#: (settings, what the message says). Each bound at exactly its value is accepted below.
+_REFUSED = [
+    *[({name: value}, rf"^{name}={value!r} must be in \(0, 2\] s$")
+      for name in ("reply_timeout", "command_timeout", "startup_timeout")
+      for value in (0.0, -0.01, 2.0 + 1e-6, math.nan, math.inf)],
+    *[({"ramp_time": value}, rf"^ramp_time={value!r} must be in \[0.05, 10\] s: 0 would step "
+       "the torque on at every enable$") for value in (0.05 - _EPS, 10.0 + 1e-6, math.nan)],
+    ({"temperature_soft_c": 20.0 - _EPS},
+     r"^temperature_soft_c=19.99.* must be in \[20, 120\] °C$"),
+    ({"temperature_soft_c": 120.0 + 1e-6, "temperature_hard_c": 125.0},
+     r"^temperature_soft_c=120.0.* must be in \[20, 120\] °C$"),
+    ({"temperature_soft_c": math.inf}, r"^temperature_soft_c=inf must be in \[20, 120\] °C$"),
+    ({"temperature_hard_c": 25.0 - _EPS, "temperature_soft_c": 20.0},
+     r"^temperature_hard_c=24.99.* must be in \[25, 130\] °C$"),
+    ({"temperature_hard_c": 130.0 + 1e-6},
+     r"^temperature_hard_c=130.0.* must be in \[25, 130\] °C$"),
+    ({"temperature_hard_c": math.nan}, r"^temperature_hard_c=nan must be in \[25, 130\] °C$"),
+    ({"temperature_soft_c": 80.0}, r"^temperature_soft_c must be below temperature_hard_c$"),
+    ({"temperature_startup_min_c": 50.0},
+     r"^start-up temperature window 50.0..50.0 °C must be increasing and end at or below "
+     r"temperature_hard_c$"),
+    ({"temperature_startup_max_c": 80.0 + 1e-6}, r"^start-up temperature window 5.0..80.0"),
+    ({"temperature_startup_min_c": math.nan}, r"^start-up temperature window nan..50.0"),
+    ({"temperature_startup_min_c": -math.inf}, r"^start-up temperature window -inf..50.0"),
+    ({"temperature_startup_max_c": math.nan}, r"^start-up temperature window 5.0..nan"),
+    ({"temperature_lost_derate": 0.9 + 1e-6},
+     r"^temperature_lost_derate=0.90.* must be in \[0, 0.9\]: a motor whose temperature is no "
+     "longer read must not keep its full torque$"),
+    ({"temperature_lost_derate": -_EPS}, r"^temperature_lost_derate=-1e-09 must be in \[0, 0.9\]"),
+    *[({"stop_time": value}, rf"^stop_time={value!r} must be in \(0, 5\] s$")
+      for value in (0.0, 5.0 + 1e-6, math.nan)],
+    *[({"stop_torque_floor": value}, rf"^stop_torque_floor={value!r} must be in \[0, 5\] N·m$")
+      for value in (-_EPS, 5.0 + 1e-6, math.nan)],
+    *[({"stop_support_time": value, "stop_time": 3.0},
+       rf"^stop_support_time={value!r} must be in \[0, stop_time=3\) s: the support has to fade "
+       "before the stop ends, or the leg is dropped from a held pose$")
+      for value in (-_EPS, 3.0, math.inf)],
+]
+
+
+@pytest.mark.parametrize(("settings", "message"), _REFUSED,
+                         ids=[",".join(f"{k}={v}" for k, v in s.items()) for s, _ in _REFUSED])
+def test_config_refuses_each_setting_just_outside_its_bounds(settings, message):
+    with pytest.raises(ValueError, match=message):
+        DriverConfig(**settings)
+
+
+@pytest.mark.parametrize("settings", [
+    {"reply_timeout": 2.0, "command_timeout": 2.0, "startup_timeout": 2.0},
+    {"reply_timeout": 1e-6, "command_timeout": 1e-6, "startup_timeout": 1e-6},
+    {"ramp_time": 0.05}, {"ramp_time": 10.0},
+    {"temperature_soft_c": 20.0, "temperature_hard_c": 25.0, "temperature_startup_max_c": 25.0},
+    {"temperature_soft_c": 120.0, "temperature_hard_c": 130.0},
+    {"temperature_soft_c": 79.9, "temperature_hard_c": 80.0},
+    {"temperature_startup_min_c": 49.9, "temperature_startup_max_c": 80.0},
+    {"temperature_lost_derate": 0.0}, {"temperature_lost_derate": 0.9},
+    {"stop_time": 5.0, "stop_support_time": 4.9}, {"stop_time": 1e-6, "stop_support_time": 0.0},
+    {"stop_torque_floor": 0.0}, {"stop_torque_floor": 5.0},
+], ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+def test_config_accepts_each_bound_itself(settings):
+    config = DriverConfig(**settings)
+    assert all(getattr(config, k) == v for k, v in settings.items())
+
+
+# ----- NewReplies: each reply goes out once, the joints together ------------------------------
+
+def _replies(counts, fresh=True):
+    """A driver stand-in with these reply counts, and its readings (all `fresh` or not)."""
+    import types
+
+    status = {j: types.SimpleNamespace(received=n) for j, n in counts.items()}
+    reading = JointReading(0.1, 0.0, 0.0, fresh)
+    return types.SimpleNamespace(status=status), dict.fromkeys(counts, reading)
+
+
+def test_new_replies_of_every_joint_go_out_at_once_and_only_once():
+    driver, readings = _replies({"knee": 1, "ankle": 1})
+    new = NewReplies()
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+    assert new.take(driver, readings) == []  # the same replies: nothing
+    driver.status["knee"].received = driver.status["ankle"].received = 2
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+
+
+def test_new_replies_of_some_joints_are_held_back_once():
+    driver, readings = _replies({"knee": 0, "ankle": 0})
+    new = NewReplies()
+    assert new.take(driver, readings) == []  # nothing yet (a fresh flag alone is not a reply)
+    driver.status["knee"].received = 1
+    assert new.take(driver, readings) == []  # held: the ankle's reply is on its way
+    assert [j for j, _ in new.take(driver, readings)] == ["knee"]  # it was not: as it is
+    driver.status["knee"].received = 2
+    assert new.take(driver, readings) == []  # held again, once
+    driver.status["ankle"].received = 1
+    assert [j for j, _ in new.take(driver, readings)] == ["knee", "ankle"]
+
+
+def test_new_replies_leave_out_joints_that_are_not_fresh():
+    driver, readings = _replies({"knee": 1, "ankle": 1})
+    readings["ankle"] = JointReading(0.2, 0.0, 0.0, False)
+    new = NewReplies()
+    assert new.take(driver, readings) == []
+    assert new.take(driver, readings) == [("knee", readings["knee"])]
+    driver, stale = _replies({"knee": 3, "ankle": 3}, fresh=False)
+    assert NewReplies().take(driver, stale) == []
+
+
+class SetClock:
+    """A clock that reads exactly what the test set (bucket and window edges hit exactly)."""
+
+    def __init__(self, t=0.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def test_bus_load_counts_frames_in_tenth_second_buckets_over_one_second(maps):
+    """Frames are counted in buckets that start at a frame and last 0.1 s; the load is every
+    bucket that started at most 1 s ago (its edge included), × bits per frame / bitrate."""
+    from exo_ros.canbus.driver import FRAME_BITS
+
+    clock = SetClock()
+    driver = MotorDriver(can.Bus(interface="virtual", channel=f"load-{next(_channels)}"), maps,
+                         clock=clock)
+    load = {}
+    try:
+        for t in (0.0, 0.05, 0.1, 1.0):  # set-zero: one frame per motor, no reply expected
+            clock.t = t
+            driver.zero()
+        for t in (1.0, 1.05, 1.5, 2.0, 2.5):
+            clock.t = t
+            load[t] = driver.bus_load(1_000_000) * 1e6 / FRAME_BITS
+        assert driver.bus_load(500_000) == 0.0
+        clock.t = 1.0
+        assert driver.bus_load(500_000) == pytest.approx(2 * 8 * FRAME_BITS / 1e6)
+        clock.t = 1.25  # a frame later than 1 s after the first buckets: they are dropped
+        driver.zero()
+        assert driver.bus_load(1_000_000) * 1e6 / FRAME_BITS == pytest.approx(4)  # 1.0, 1.25
+        clock.t = 100.0  # far later: one bucket, then another 0.5 s on, both counted
+        driver.zero()
+        clock.t = 100.5
+        driver.zero()
+        assert driver.bus_load(1_000_000) * 1e6 / FRAME_BITS == pytest.approx(4)
+    finally:
+        driver.close()
+    # 0.0 holds 4 frames (0.05 joins it), 0.1 (exactly 0.1 later) starts a bucket of 2, 1.0
+    # another of 2 (the one at 0.0 is exactly 1 s old then: still counted).
+    assert load == pytest.approx({1.0: 8, 1.05: 4, 1.5: 2, 2.0: 2, 2.5: 0})
+
+
+# ----- construction: the limits each joint ends up with ---------------------------------------
+
+def _bus():
+    return can.Bus(interface="virtual", channel=f"ctor-{next(_channels)}")
+
+
+def test_each_joint_gets_the_lower_torque_limit_and_the_patient_or_frame_range(maps):
+    from dataclasses import replace
+
+    from exo_ros.canbus.protocol import get_protocol
+
+    maps = {**maps, "knee": replace(maps["knee"], position_range=(-0.17, 2.79))}
+    protocol = get_protocol("ak_mit", {m.can_id: m.spec for m in maps.values()})
+    driver = MotorDriver(_bus(), maps, protocol=protocol,
+                         effort_limits={"knee": 30.0, "ankle": 9.0},
+                         position_limits={"ankle": (-0.5, 0.3)})
+    try:
+        assert driver.protocol is protocol
+        assert driver.effort_limit == {"knee": 25.0, "ankle": 9.0}  # device 25, patient 9
+        assert driver.position_limit == {"knee": (-0.17, 2.79), "ankle": (-0.5, 0.3)}
+        assert driver.gains == {"knee": (0.0, 0.0), "ankle": (0.0, 0.0)}
+        # The e-stop's damping: knee 8 N·m·s/rad capped at what the kd field carries (5).
+        assert driver.stop_damping == {"knee": 5.0, "ankle": 1.0}
+        assert driver.state is DriverState.CONNECTED and driver.fault is None
+    finally:
+        driver.close()
+    driver = MotorDriver(_bus(), maps, gains={"knee": (50.0, 1.0)}, stop_damping={"ankle": 0.5})
+    try:
+        assert driver.effort_limit == {"knee": 25.0, "ankle": 15.0}
+        assert driver.position_limit["ankle"] == (-math.inf, math.inf)
+        assert driver.gains == {"knee": (50.0, 1.0), "ankle": (0.0, 0.0)}
+        assert driver.stop_damping == {"knee": 5.0, "ankle": 0.5}
+    finally:
+        driver.close()
+
+
+def test_a_joint_with_no_default_stop_damping_gets_one_and_its_gear_widens_the_cap():
+    """Joint damping = motor kd × gear² × torque scale: a 3:1 reduction carries 9 × 5."""
+    hip = JointMotorMap.from_model("AK70-10", joint="hip", can_id=3, torque_limit=25.0,
+                                   joint_gear=3.0)
+    driver = MotorDriver(_bus(), {"hip": hip}, stop_damping={"hip": 60.0})
+    try:
+        assert driver.stop_damping == {"hip": 45.0}
+    finally:
+        driver.close()
+    driver = MotorDriver(_bus(), {"hip": hip})
+    try:
+        assert driver.stop_damping == {"hip": 1.0}
+    finally:
+        driver.close()
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"position_limits": {"ankle": (0.3, 0.3)}},
+     r"^position limits of ankle must be increasing, got \(0.3, 0.3\)$"),
+    ({"position_limits": {"knee": (1.0, -1.0)}},
+     r"^position limits of knee must be increasing, got \(1.0, -1.0\)$"),
+    ({"stop_damping": {"knee": -0.1}}, r"^stop damping of knee must be >= 0, got -0.1$"),
+    ({"stop_damping": {"ankle": math.nan}}, r"^stop damping of ankle must be >= 0, got nan$"),
+])
+def test_inconsistent_limits_are_refused_at_construction(maps, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        MotorDriver(_bus(), maps, **kwargs)
+
+
+def test_zero_stop_damping_is_allowed(maps):
+    driver = MotorDriver(_bus(), maps, stop_damping={"knee": 0.0})
+    try:
+        assert driver.stop_damping["knee"] == 0.0
+    finally:
+        driver.close()
+
+
+def test_the_wrong_profile_probe_waits_at_most_a_fifth_of_a_second(maps):
+    """Legacy motors, a driver set for V3 (a real bus, whose reads block): after the
+    start-up wait (0.5 s) the probe in the other profile ends as soon as every motor
+    answered, and waits at most 0.2 s for one that never does."""
+    from can_fixtures import shipped_device
+
+    v3 = shipped_device("v3").motors
+    legacy = shipped_device("legacy").motors
+    channel = f"driver-probe-{next(_channels)}"
+    motors = emulated(channel, legacy)
+    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), v3,
+                         config=DriverConfig(startup_timeout=0.5))
+    try:
+        spent = {}
+        for silent in (False, True):
+            motors.emulators[2].drop_replies = silent
+            start = time.monotonic()
+            with pytest.raises(NoReplyError, match=r"knee \(id 1\) answers with legacy frames"):
+                driver.check_motors()
+            spent[silent] = time.monotonic() - start
+        assert 0.5 <= spent[False] < 0.65  # all found: no wait past the start-up timeout
+        assert 0.7 <= spent[True] < 0.9  # 0.5 s + at most 0.2 s for the ankle
+    finally:
+        driver.close()
         motors.close()
