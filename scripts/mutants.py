@@ -421,11 +421,16 @@ def report(rows: dict[str, Row], scope: dict[str, tuple[str, ...]] | None = None
 
 
 def tool_versions() -> dict[str, str]:
-    """The versions a row was made with."""
-    from importlib.metadata import version
+    """The versions a row is made with; a clear stop where the tools are not installed (a
+    run without mutmut would otherwise count no mutant and pass)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    return {"mutmut": version("mutmut"), "coverage": version("coverage"),
-            "python": sys.version.split()[0]}
+    try:
+        return {"mutmut": version("mutmut"), "coverage": version("coverage"),
+                "python": sys.version.split()[0]}
+    except PackageNotFoundError as exc:
+        raise SystemExit(f"mutants: {exc.name} is not installed: `./dev.sh mutants` installs "
+                         "it (requirements-mutants.txt)") from None
 
 
 def check(rows: dict[str, Row], scope: dict[str, tuple[str, ...]] | None = None,

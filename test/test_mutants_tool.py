@@ -174,6 +174,9 @@ def _fake_run(monkeypatch, statuses: Counter, survivors: list) -> None:
                         (statuses, survivors))
     monkeypatch.setattr(mutants, "branch_coverage", lambda module, tests, workdir:
                         ((48, 50), (100, 100)))
+    monkeypatch.setattr(mutants, "tool_versions", lambda: {"mutmut": "3.10.0",
+                                                           "coverage": "7.17.3",
+                                                           "python": "3.11.7"})
 
 
 def test_a_module_run_records_its_row_keeps_the_others_and_regenerates_the_table(
@@ -212,3 +215,15 @@ def test_check_takes_no_module_and_an_unknown_module_is_refused(project):
         mutants.main(["--check", "pkg/a.py"])
     with pytest.raises(SystemExit):
         mutants.main(["pkg/c.py"])
+
+
+def test_a_run_without_mutmut_installed_stops_with_the_remedy(monkeypatch) -> None:
+    """Not a pass with no mutants counted: one line saying how to install the tools."""
+    import importlib.metadata
+
+    def missing(name: str) -> str:
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", missing)
+    with pytest.raises(SystemExit, match=r"mutmut is not installed: `./dev.sh mutants`"):
+        mutants.tool_versions()
