@@ -475,18 +475,15 @@ def test_refused_commands_latch_zero_torque_in_motor_mode(rig):
     assert rig.driver.state is DriverState.CLOSED
 
 
-class LosesExits(can.BusABC):
-    """A bus whose sends of exit-motor-mode fail `failures` times (ENOBUFS-like)."""
+class WrappedBus(can.BusABC):
+    """A bus in front of `inner` that passes everything through; subclasses make sends fail."""
 
-    def __init__(self, inner, failures=0):
-        super().__init__(channel="loses-exits")
+    def __init__(self, inner, failures=0, channel="wrapped"):
+        super().__init__(channel=channel)
         self.inner = inner
         self.failures = failures
 
     def send(self, msg, timeout=None):
-        if self.failures and bytes(msg.data) == special_frame_data(SpecialFrame.EXIT_MOTOR_MODE):
-            self.failures -= 1
-            raise can.CanOperationError("Failed to transmit: No buffer space available")
         self.inner.send(msg, timeout)
 
     def _recv_internal(self, timeout):
@@ -495,6 +492,19 @@ class LosesExits(can.BusABC):
     def shutdown(self):
         self.inner.shutdown()
         super().shutdown()
+
+
+class LosesExits(WrappedBus):
+    """A bus whose sends of exit-motor-mode fail `failures` times (ENOBUFS-like)."""
+
+    def __init__(self, inner, failures=0):
+        super().__init__(inner, failures, channel="loses-exits")
+
+    def send(self, msg, timeout=None):
+        if self.failures and bytes(msg.data) == special_frame_data(SpecialFrame.EXIT_MOTOR_MODE):
+            self.failures -= 1
+            raise can.CanOperationError("Failed to transmit: No buffer space available")
+        self.inner.send(msg, timeout)
 
 
 def test_exit_lost_to_a_send_error_is_resent():
@@ -900,13 +910,11 @@ def test_legacy_motors_have_no_speed_check():
     driver.close()
 
 
-class FailsSends(can.BusABC):
+class FailsSends(WrappedBus):
     """A bus whose next `failures` sends fail (any frame), like a full SocketCAN queue."""
 
     def __init__(self, inner, failures=0):
-        super().__init__(channel="fails-sends")
-        self.inner = inner
-        self.failures = failures
+        super().__init__(inner, failures, channel="fails-sends")
         self.error = can.CanOperationError("Failed to transmit: No buffer space available",
                                            error_code=errno.ENOBUFS)
 
@@ -915,13 +923,6 @@ class FailsSends(can.BusABC):
             self.failures -= 1
             raise self.error
         self.inner.send(msg, timeout)
-
-    def _recv_internal(self, timeout):
-        return self.inner.recv(timeout), True
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
 
 
 def test_a_send_error_during_the_controlled_stop_cuts_it_and_exits_on_the_next_cycles():
