@@ -44,8 +44,7 @@ class EngageBlend:
             raise ValueError(f"engage duration {duration!r} outside [0, {MAX_ENGAGE_TIME:g}] s")
         self._duration = float(duration)
         self._blend = self._duration  # this engagement's duration (≤ duration)
-        self._offset = (0.0, 0.0)
-        self._started = -math.inf
+        self._disarm()
 
     @property
     def duration(self) -> float:
@@ -64,7 +63,11 @@ class EngageBlend:
             self._offset, self._started = offset, now
             self._blend = self._duration * min(1.0, largest / FULL_OFFSET)
         else:
-            self._offset, self._started = (0.0, 0.0), -math.inf
+            self._disarm()
+
+    def _disarm(self) -> None:
+        """No blend: `progress` is 1 while `_started` is -inf, the reference the master's."""
+        self._offset, self._started = (0.0, 0.0), -math.inf
 
     def postpone(self, now: float) -> None:
         """Keep the whole offset until `now`: the blend starts later (while torque ramps in)."""
