@@ -151,7 +151,7 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
           f"within {worst:.2f} N·m of the measured pose's holding torque")
     # The bug this guards against, the lift back to 70° after the reset, saturates at the
     # 15 N·m limit, ~10 N·m or more away. The hold's PD answering the leg's sag while torque
-    # ramps in, paired with poses across two processes by stamp, measured 1.5-3.1 N·m.
+    # ramps in, paired with poses across two processes by stamp: measured 2.2-3.1 N·m.
     assert worst < 5.0
     final = latest_pose(probe)
     assert abs(final[0] - sunk[0]) < 5 * DEG, (math.degrees(final[0]), math.degrees(sunk[0]))
