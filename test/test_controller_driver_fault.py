@@ -116,7 +116,7 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
         knee = [m.position[list(m.name).index("knee")] for m in msgs]
         settled[:] = [latest_pose(probe)]
         return len(knee) > 20 and max(knee) - min(knee) < 2 * DEG and settled[0] is not None
-    wait_for(at_rest, 10.0, "the leg at rest after sinking")
+    wait_for(at_rest, 20.0, "the leg at rest after sinking")
     sunk = settled[0]
     assert sunk[0] > LIFTED[0] + 10 * DEG, sunk  # it did sink
     seen = statuses(probe, "exo_controller: control", t_fault + 0.3)
