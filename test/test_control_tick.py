@@ -430,7 +430,7 @@ def test_a_controlled_stop_ends_at_exactly_stop_time_while_the_leg_moves():
 
 @pytest.mark.parametrize("qd", [(0.05, 0.0), (0.0, -0.05)])
 def test_a_joint_at_exactly_rest_speed_is_not_at_rest(qd):
-    from exo_ros.control.tick import REST_SPEED
+    from exo_ros.safety.controlled_stop import REST_SPEED
 
     assert max(abs(v) for v in qd) == REST_SPEED
     core = make_core(stop_time=1.0)

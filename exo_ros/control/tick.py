@@ -55,9 +55,6 @@ from exo_ros.control.law import (
 from exo_ros.model.joint_space import JointSpaceLeg
 from exo_ros.safety.controlled_stop import (
     MAX_STOP_TIME,
-    MIN_STOP_TIME,
-    REST_SPEED,
-    REST_TIME,
     ControlledStop,
     StopConfig,
     StopPhase,
@@ -66,10 +63,6 @@ from exo_ros.safety.layer import Fault, SafetyLayer, SafetyOutput, SafetyWarning
 
 __all__ = [
     "CATEGORY_0_FAULTS",
-    "MAX_STOP_TIME",
-    "MIN_STOP_TIME",
-    "REST_SPEED",
-    "REST_TIME",
     "ControlCore",
     "ControlSettings",
     "LatestJointState",

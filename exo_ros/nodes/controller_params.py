@@ -22,10 +22,11 @@ from exo_ros.control.inputs import MASTER_CHECK_BOUNDS, MASTER_CHECK_DEFAULTS
 from exo_ros.control.law import MAX_KD, MAX_KP
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, FILTER_TAU_RANGE
 from exo_ros.control.runtime import MODES
-from exo_ros.control.tick import MAX_STOP_TIME, ControlSettings
+from exo_ros.control.tick import ControlSettings
 from exo_ros.model.joint_space import JOINT_NAMES
 from exo_ros.nodes.common import ParamSpec, estop_params
 from exo_ros.safety import SafetyConfig
+from exo_ros.safety.controlled_stop import MAX_STOP_TIME
 
 __all__ = ["controller_params"]
 
