@@ -21,6 +21,7 @@ EXECUTABLES = {
     "exo_report": "exo_ros.cli.exo_report:main",
     "exo_sim": "exo_ros.cli.exo_sim:main",
     "exo_estop": "exo_ros.cli.exo_estop:main",
+    "exo_console": "exo_ros.nodes.exo_console:main",
 }
 
 
@@ -51,6 +52,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    # The console's page and its assets, served from the installed package (no CDN).
+    package_data={f"{PACKAGE}.console": ["static/*.html", "static/*.js", "static/*.css"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

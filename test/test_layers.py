@@ -31,8 +31,9 @@ composition  calibration, sim, master,             a domain unit with the config
                                                    emulated motors, the master leg, the loop;
                                                    the bags and what is read from them (what
                                                    the domain publishes)
-runtime      driver supervisor                     the driver's policy over the bus, the device,
-                                                   the homing record and the tick times
+runtime      driver supervisor, console            the driver's policy over the bus, the device,
+                                                   the homing record and the tick times; the
+                                                   console's words, requests, actions and page
 nodes        nodes                                 rclpy adapters over the core
 cli          cli                                   entry points (exo_sim, exo_estop start nodes)
 """
@@ -86,8 +87,10 @@ LAYERS: tuple[Layer, ...] = (
           {"calibration": ("exo_ros.calibration",), "sim": ("exo_ros.sim.*",),
            "master": ("exo_ros.master.*",), "slave_cycle": ("exo_ros.slave_cycle",),
            "recording": ("exo_ros.recording.*",)}),
-    Layer("runtime", "the driver's policy over the bus, the device and the homing record",
-          {"driver supervisor": ("exo_ros.canbus.supervisor",)}),
+    Layer("runtime", "the driver's policy over the bus, the device and the homing record; the "
+          "console's words, requests and actions over the patients directory and the reports",
+          {"driver supervisor": ("exo_ros.canbus.supervisor",),
+           "console": ("exo_ros.console.*",)}),
     Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes.*",)}),
     Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli.*",)}),
 )

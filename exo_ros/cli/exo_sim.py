@@ -82,7 +82,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="plant masses / model masses: tests the controller against model error")
     p.add_argument("--rate", type=float, default=500.0,
                    help="control, bus and master rate, Hz (the plant steps at 1 kHz)")
-    p.add_argument("--out", type=Path, required=True, help="output directory (bag/, report.md)")
+    p.add_argument("--out", type=Path, help="output directory (bag/, report.md); required "
+                   "unless --console")
+    p.add_argument("--console", action="store_true",
+                   help="serve the therapist's console (exo_console) instead of running one "
+                        "session: each session is started and finished from the page, recorded "
+                        "in the patients directory (--patients); Ctrl-C closes it")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
@@ -420,8 +425,18 @@ def _master_age_text(runtime: Any) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """`exo_sim` / `ros2 run exo_ros exo_sim`."""
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    from exo_ros.console.web import add_console_arguments
+
+    add_console_arguments(parser.add_argument_group("console (--console)"))
+    args = parser.parse_args(argv)
+    if args.out is None and not args.console:
+        parser.error("--out is required (unless --console)")
     try:
+        if args.console:
+            from exo_ros.cli.sim_console import run_console
+
+            return run_console(args, SIM_TIMEOUT, _damping_for_rate)
         return run_session(args)
     except ConfigError as exc:
         print(f"exo_sim: error: {exc}", file=sys.stderr)

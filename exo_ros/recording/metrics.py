@@ -109,6 +109,28 @@ class Event:
 
 
 @dataclass(frozen=True)
+class Action:
+    """An operator's action from the console (/console/events): who started, stopped or
+    pressed STOP, and when.
+    """
+
+    time: float  # s since the start of the bag
+    action: str  # start | finish | stop | release | reset | refused
+    source: str  # who: the console's client
+    message: str
+
+
+def console_actions(samples: Iterable[StatusSample], start_ns: int) -> tuple[Action, ...]:
+    """The console's action records, in time order."""
+    out = []
+    for st in sorted(samples, key=lambda s: s.log_ns):
+        values = dict(st.values)
+        out.append(Action((st.log_ns - start_ns) * 1e-9, st.name.removeprefix("exo_console: "),
+                          values.get("source", "unknown"), st.message))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class JointMetrics:
     """The numbers of one joint (rad, N·m, s). NaN where the bag has no data for them."""
 
@@ -239,6 +261,7 @@ class SessionMetrics:
     participation: Participation | None = None  # None: /slave/patient_effort not recorded
     assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
     master_link: MasterLink | None = None  # None: no master age in the diagnostics
+    actions: tuple[Action, ...] = ()  # the console's actions; (): none recorded
 
     def event_counts(self) -> dict[str, int]:
         """Events per level."""
@@ -714,4 +737,5 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         repetitions=repetitions,
         participation=compute_participation(session, repetitions, max_gap=max_gap),
         assistance=assistance_levels(session.statuses),
-        master_link=master_link(session.statuses))
+        master_link=master_link(session.statuses),
+        actions=console_actions(session.actions, session.start_ns))

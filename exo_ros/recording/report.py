@@ -92,6 +92,7 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
                          f"| {message} |")
         if len(m.events) > MAX_EVENT_ROWS:
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
+    lines += _actions_markdown(m)
     lines += _master_link_markdown(m)
     lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
     lines += ["", "## Plots", ""]
@@ -106,6 +107,18 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
 
 def _pct(share: float) -> str:
     return fmt(share, 1, 100.0)
+
+
+def _actions_markdown(m: SessionMetrics) -> list[str]:
+    """Who started, stopped or pressed STOP (the console's actions), when any were recorded."""
+    if not m.actions:
+        return []
+    lines = ["", "## Operator actions (console)", "", "| time (s) | action | by | what |",
+             "|---:|---|---|---|"]
+    for a in m.actions:
+        lines.append(f"| {a.time:.3f} | {a.action} | {a.source} | "
+                     f"{a.message.replace('|', chr(92) + '|')} |")
+    return lines
 
 
 def _master_link_markdown(m: SessionMetrics) -> list[str]:

@@ -27,6 +27,9 @@ MASTER, SLAVE, COMMANDS, SIM = (
 PATIENT_EFFORT, SIM_PATIENT_EFFORT = "/slave/patient_effort", "/sim/patient_effort"
 JOINT_TOPICS = (MASTER, SLAVE, COMMANDS, SIM, PATIENT_EFFORT, SIM_PATIENT_EFFORT)
 DIAGNOSTICS, ESTOP, ESTOP_SOURCES = "/diagnostics", "/estop", "/estop/sources"
+#: The operator console's actions (exo_console): one DiagnosticArray per action, status name
+#: "exo_console: <action>", message = what was done, values `source` (who) and `time`.
+CONSOLE_EVENTS = "/console/events"
 JOINTS = ("knee", "ankle")
 PATIENT_FILE = "patient.yaml"
 
@@ -84,6 +87,8 @@ class SessionData:
     #: The patient file stored with the bag (text) and where it was found, None if none.
     patient_yaml: str | None = None
     patient_source: str = "none"
+    #: The console's actions (/console/events), each as a status sample, in log order.
+    actions: list[StatusSample] = field(default_factory=list)
 
     def joint(self, topic: str, joint: str) -> JointSeries | None:
         """The series of `joint` on `topic`, None if never seen."""
@@ -248,13 +253,15 @@ def load_session(bag: str | Path) -> SessionData:
     bag_dir = bag if bag.is_dir() else bag.parent
     builders = {t: _SeriesBuilder() for t in JOINT_TOPICS}
     statuses: list[StatusSample] = []
+    actions: list[StatusSample] = []
     estop = _EstopLevel()
     counts: dict[str, int] = {}
     try:
         with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             start, end = reader.start_time, reader.end_time
             wanted = [c for c in reader.connections
-                      if c.topic in builders or c.topic in (DIAGNOSTICS, ESTOP, ESTOP_SOURCES)]
+                      if c.topic in builders
+                      or c.topic in (DIAGNOSTICS, ESTOP, ESTOP_SOURCES, CONSOLE_EVENTS)]
             for conn, log_ns, raw in reader.messages(connections=wanted):
                 counts[conn.topic] = counts.get(conn.topic, 0) + 1
                 msg: Any = reader.deserialize(raw, conn.msgtype)  # the msgtype's dataclass
@@ -262,12 +269,13 @@ def load_session(bag: str | Path) -> SessionData:
                     stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                     builders[conn.topic].add(log_ns, stamp, msg.name, msg.position,
                                              msg.velocity, msg.effort)
-                elif conn.topic == DIAGNOSTICS and \
+                elif conn.topic in (DIAGNOSTICS, CONSOLE_EVENTS) and \
                         conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+                    into = statuses if conn.topic == DIAGNOSTICS else actions
                     for st in msg.status:
                         level = st.level if isinstance(st.level, int) else int.from_bytes(
                             bytes(st.level), "little")
-                        statuses.append(StatusSample(
+                        into.append(StatusSample(
                             log_ns, st.name, int(level), st.message,
                             tuple((kv.key, kv.value) for kv in st.values)))
                 elif conn.topic == ESTOP and conn.msgtype == "std_msgs/msg/Bool":
@@ -286,7 +294,7 @@ def load_session(bag: str | Path) -> SessionData:
                           end_ns=int(end) if counts else 0,
                           series={t: b.build() for t, b in builders.items() if b.cols},
                           statuses=statuses, estop=estop.levels,
-                          estop_presses=estop.presses, topic_counts=counts)
+                          estop_presses=estop.presses, topic_counts=counts, actions=actions)
     info = read_metadata(bag_dir)
     patient = _patient_text(bag_dir, info)
     if patient is not None:

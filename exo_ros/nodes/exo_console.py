@@ -1,0 +1,369 @@
+"""exo_console: the therapist's console, one web page over the running nodes.
+
+    exo_console [--host 127.0.0.1] [--port 8080] [--patients DIR] [--exercises-file FILE]
+                [--allow-remote --token TOKEN]
+
+One more node on the graph: it watches /master/joint_states, /slave/joint_states,
+/diagnostics and /estop, publishes /estop (true: the page's STOP, one more e-stop source) and
+/console/events (every action the page took, with its time and source; recorded in the
+session's bag), and calls the controller's and the driver's own parameters and services. The
+nodes do not depend on it: closing or killing the console changes nothing they do (a STOP it
+pressed stays latched in them, as any press). The words, the validation and the rules of the
+actions are in `exo_ros.console`; `exo_sim --console` runs a simulated session behind it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from exo_ros.console.live import ConsoleEvent, LiveState
+from exo_ros.console.patients import patients_dir
+from exo_ros.console.requests import ASSISTANCE, StartRequest
+from exo_ros.console.service import ConsoleService
+from exo_ros.console.web import WebServer, add_console_arguments, check_bind, make_app
+from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, MASTER_QOS, STATE_QOS
+from exo_ros.schema import ConfigError
+
+EVENTS_TOPIC = "/console/events"
+EVENTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+CONTROLLER, DRIVER = "exo_controller", "can_driver"
+#: How long a service or parameter call may take before the page is told, s.
+CALL_TIMEOUT = 5.0
+#: The longest controlled stop (the controller's stop_time is at most 5 s) plus margin, s.
+FINISH_WAIT = 6.0
+
+
+class ConsoleNode(Node):
+    """The console's presence on the graph: what it watches and the two topics it sends."""
+
+    def __init__(self, live: LiveState, **kwargs: Any) -> None:
+        super().__init__("exo_console", **kwargs)
+        self.live = live
+        self.create_subscription(JointState, "/master/joint_states", self._on_master,
+                                 MASTER_QOS)
+        self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
+        self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_VOLATILE_QOS)
+        self.estop_pub = self.create_publisher(Bool, "/estop", ESTOP_QOS)
+        self.events_pub = self.create_publisher(DiagnosticArray, EVENTS_TOPIC, EVENTS_QOS)
+
+    def _on_master(self, msg: JointState) -> None:
+        self.live.on_master(msg.name, msg.position)
+
+    def _on_slave(self, msg: JointState) -> None:
+        self.live.on_slave(msg.name, msg.position, msg.effort)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level[0] if isinstance(st.level, bytes | bytearray) else int(st.level)
+            self.live.on_status(st.name, level, st.message,
+                                {kv.key: kv.value for kv in st.values})
+
+    def _on_estop(self, msg: Bool) -> None:
+        self.live.on_estop(bool(msg.data))
+
+    def press(self, pressed: bool) -> None:
+        """/estop true (STOP) or false (releases the anonymous source: this press only)."""
+        self.estop_pub.publish(Bool(data=pressed))
+
+    def publish_event(self, event: ConsoleEvent) -> None:
+        """One action on /console/events (the session's recorder writes it into the bag)."""
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(level=bytes([0]), name=f"exo_console: {event.action}",
+                                  message=event.detail, hardware_id="exo_console")
+        status.values = [KeyValue(key="source", value=event.source),
+                         KeyValue(key="time", value=f"{event.time:.3f}")]
+        array.status = [status]
+        self.events_pub.publish(array)
+
+    # ----- calls on the other nodes (from the web server's worker threads) -------------------
+
+    def call(self, service: str, srv_type: Any, request: Any = None,
+             timeout: float = CALL_TIMEOUT) -> Any:
+        """A service call answered within `timeout`; ConfigError with the reason otherwise.
+        The console node must be spinning on another thread (it is: `spin_in_background`).
+        """
+        client = self.create_client(srv_type, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise ConfigError(f"{service}: not available (is the node running?)")
+            future = client.call_async(request if request is not None else srv_type.Request())
+            done = threading.Event()
+            future.add_done_callback(lambda _: done.set())
+            if not done.wait(timeout):
+                raise ConfigError(f"{service}: no answer within {timeout:g} s")
+            return future.result()
+        finally:
+            self.destroy_client(client)
+
+    def set_parameters(self, node: str, **values: Any) -> None:
+        """Set parameters on `node`; ConfigError with the node's own reason when refused."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg()
+                              for k, v in values.items()]
+        result = self.call(f"/{node}/set_parameters", SetParameters, request)
+        for name, r in zip(values, result.results, strict=True):
+            if not r.successful:
+                raise ConfigError(f"{node} refused {name} = {values[name]!r}: {r.reason}")
+
+    def get_parameter_value(self, node: str, name: str) -> Any:
+        """One parameter of `node` (its plain Python value)."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        request = GetParameters.Request(names=[name])
+        result = self.call(f"/{node}/get_parameters", GetParameters, request)
+        return parameter_value_to_python(result.values[0])
+
+
+class GraphRunner:
+    """Session actions over nodes already running on the graph (the device's launch).
+
+    Start: records the session topics and the console's events into the session folder and
+    sets the controller's mode (the nodes' patient must be the one picked). Finish: mode off
+    (the controller's operator stop: a controlled stop), the bag closed, the report made.
+    """
+
+    def __init__(self, node: ConsoleNode) -> None:
+        self.node = node
+        self._recording: tuple[Any, Any, Any, threading.Thread, Any] | None = None
+        self.folder: Path | None = None
+
+    def press_estop(self, pressed: bool) -> None:
+        """/estop from the console node."""
+        self.node.press(pressed)
+
+    def record_event(self, event: ConsoleEvent) -> None:
+        """On /console/events, which the session's recorder writes into its bag."""
+        self.node.publish_event(event)
+
+    def start_recording(self, request: StartRequest, folder: Path, extra: dict[str, str]
+                        ) -> None:
+        """The session's bag: the session topics and the console's events."""
+        from exo_ros.nodes.common import make_executor
+        from exo_ros.recording.bag import BackgroundWriter, BagWriter
+        from exo_ros.recording.recorder import RecorderNode
+        from exo_ros.recording.schemas import SESSION_TOPICS
+        from exo_ros.recording.session import PATIENT_FILE
+
+        folder.mkdir(parents=True, exist_ok=True)
+        bag_dir = folder / "bag"
+        text = request.patient.path.read_text(encoding="utf-8")
+        writer = BagWriter(bag_dir, custom_data={
+            "exo_ros.recorder": "exo_console", "exo_ros.patient_file": PATIENT_FILE,
+            "exo_ros.patient_source": str(request.patient.path), "exo_ros.patient_yaml": text,
+            "exo_ros.exercise": request.exercise, "exo_ros.mode": request.mode, **extra})
+        (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
+        background = BackgroundWriter(writer)
+        topics: dict[str, str | None] = {
+            **SESSION_TOPICS, EVENTS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray"}
+        recorder = RecorderNode(topics, background, context=self.node.context)
+        executor = make_executor(False, self.node.context)  # serialized subscriptions
+        executor.add_node(recorder)
+        halt = threading.Event()
+
+        def spin() -> None:
+            while not halt.is_set() and self.node.context.ok():
+                executor.spin_once(timeout_sec=0.05)
+
+        thread = threading.Thread(target=spin, name="exo_console-recorder", daemon=True)
+        thread.start()
+        self._recording = (recorder, background, halt, thread, executor)
+        self.folder = folder
+
+    def stop_recording(self) -> Path:
+        """Close the bag and write the report beside it; returns report.md."""
+        from exo_ros.recording.report import make_report
+
+        assert self._recording is not None and self.folder is not None
+        recorder, background, halt, thread, executor = self._recording
+        self._recording = None
+        recorder.finish()
+        halt.set()
+        thread.join(2.0)
+        with contextlib.suppress(Exception):
+            executor.remove_node(recorder)
+        recorder.destroy_node()
+        background.close()
+        return make_report(self.folder / "bag", self.folder).markdown
+
+    def start_session(self, request: StartRequest, folder: Path) -> None:
+        """Check the nodes' patient, record, set the mode (the page's values, the node's
+        validation).
+        """
+        running = self.node.get_parameter_value(CONTROLLER, "patient.id")
+        if running != request.patient.id:
+            raise ConfigError(f"the running nodes are set up for patient {running!r}, not "
+                              f"{request.patient.id!r}: restart them with that patient file")
+        self.start_recording(request, folder, {})
+        try:
+            values: dict[str, Any] = {"mode": request.mode}
+            if request.mode == "assist":
+                values["assist.error_gain"] = ASSISTANCE[request.assistance]
+            self.node.set_parameters(CONTROLLER, **values)
+        except ConfigError:
+            self.stop_recording()
+            raise
+
+    def controlled_stop(self) -> None:
+        """Mode off: the controller's operator stop; waits for it to end."""
+        self.node.set_parameters(CONTROLLER, mode="off")
+        deadline = time.monotonic() + FINISH_WAIT
+        while time.monotonic() < deadline:
+            control = self.node.live.snapshot()
+            if control["mode"] == "off" and "lowering" not in control["status"]:
+                break
+            time.sleep(0.1)
+
+    def finish_session(self) -> Path:
+        """Controlled stop, then the bag and the report."""
+        try:
+            self.controlled_stop()
+        finally:
+            report = self.stop_recording()
+        return report
+
+    def reset(self) -> str:
+        """The explicit re-enable: the driver re-activated after an e-stop (or its ~/reset
+        for another fault), then the controller's ~/reset. Each answer is said.
+        """
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        from std_srvs.srv import Trigger
+
+        said = []
+        snap = self.node.live.snapshot()
+        driver_estop = any(f["key"] == "driver.ESTOP" for f in snap["faults"]) or \
+            snap["estop"]["engaged"]
+        if driver_estop:
+            for label, tid in (("deactivate", Transition.TRANSITION_DEACTIVATE),
+                               ("activate", Transition.TRANSITION_ACTIVATE)):
+                req = ChangeState.Request()
+                req.transition.id = tid
+                try:
+                    ok = self.node.call(f"/{DRIVER}/change_state", ChangeState, req).success
+                except ConfigError as exc:
+                    said.append(f"motors: {exc}")
+                    break
+                said.append(f"motors {label}: {'done' if ok else 'refused (see the log)'}")
+        else:
+            try:
+                r = self.node.call(f"/{DRIVER}/reset", Trigger)
+                said.append(f"motors: {r.message}")
+            except ConfigError as exc:
+                said.append(f"motors: {exc}")
+        try:
+            r = self.node.call(f"/{CONTROLLER}/reset", Trigger)
+            said.append(f"controller: {r.message}")
+        except ConfigError as exc:
+            said.append(f"controller: {exc}")
+        return "; ".join(said)
+
+
+def spin_in_background(node: Node, halt: threading.Event) -> threading.Thread:
+    """Spin the console node on its own thread (the web server's calls wait on it)."""
+    from exo_ros.nodes.common import make_executor
+
+    executor = make_executor(True, node.context)
+    executor.add_node(node)
+
+    def run() -> None:
+        while not halt.is_set() and node.context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except Exception:
+                if not node.context.ok():
+                    break
+                raise
+
+    thread = threading.Thread(target=run, name="spin-exo_console", daemon=True)
+    thread.start()
+    return thread
+
+
+def make_console(args: argparse.Namespace, make_runner: Callable[[ConsoleNode], Any],
+                 exercises: Path, torque_limits: dict[str, float] | None,
+                 log: Callable[[str], None]) -> tuple[ConsoleNode, Any, ConsoleService,
+                                                      WebServer]:
+    """The console node, its runner, the service and the web server, serving."""
+    warning = check_bind(args.host, args.allow_remote, args.token)
+    folder = patients_dir(args.patients)
+    live = LiveState()
+    node = ConsoleNode(live)
+    runner = make_runner(node)
+    service = ConsoleService(runner, live, folder, exercises, torque_limits, log=log)
+    server = WebServer(make_app(service, args.token), args.host, args.port)
+    if warning:
+        log(warning)
+    log(f"exo_console: serving {server.url} (patients {folder}); Ctrl-C to close the console "
+        "(the nodes carry on)")
+    return node, runner, service, server
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`exo_console` / `ros2 run exo_ros exo_console`."""
+    import rclpy
+
+    from exo_ros.calibration import load_device_file
+    from exo_ros.device import config_path
+    from exo_ros.nodes.common import init_rclpy, stop_on_signals
+    from exo_ros.safety.process_exit import announce, exit_line
+
+    p = argparse.ArgumentParser(prog="exo_console", description=__doc__.splitlines()[0])
+    add_console_arguments(p)
+    p.add_argument("--exercises-file", type=Path, help="exercises YAML (default: shipped)")
+    p.add_argument("--exoskeleton", type=Path, help="device YAML (default: the shipped one)")
+    args, ros = p.parse_known_args(argv)
+    log = _printer
+    try:
+        device = load_device_file(args.exoskeleton or config_path("exoskeleton.yaml"))
+        exercises = args.exercises_file or Path(config_path("exercises.yaml"))
+        init_rclpy(["exo_console", *ros])
+        with stop_on_signals() as stop:
+            node, runner, service, server = make_console(
+                args, GraphRunner, exercises, device.torque_limits(), log)
+            halt = threading.Event()
+            thread = spin_in_background(node, halt)
+            try:
+                while not stop.is_set() and thread.is_alive():
+                    time.sleep(0.2)
+            finally:
+                server.close()
+                if service.folder is not None:  # a session still recording: close its bag
+                    with contextlib.suppress(Exception):
+                        runner.stop_recording()
+                halt.set()
+                thread.join(2.0)
+                node.destroy_node()
+                rclpy.try_shutdown()
+        announce(exit_line("exo_console", stop, "the console closed (the nodes carry on)"))
+        return stop.exit_status()
+    except ConfigError as exc:
+        print(f"exo_console: error: {exc}", file=sys.stderr)  # noqa: T201 - before any log
+        return 2
+
+
+def _printer(line: str) -> None:
+    print(line, flush=True)  # noqa: T201 - the console's log is its stdout
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
