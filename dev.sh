@@ -82,6 +82,9 @@ case "${1:-}" in
     if [ "$(id -u)" = 0 ] && [ -x scripts/vm-deps.sh ]; then
       scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip (fail under CI)"
     fi
+    if [ "$(id -u)" = 0 ] && [ -x scripts/browser-deps.sh ]; then
+      scripts/browser-deps.sh || log "chromium unavailable: the console's browser test will fail"
+    fi
     log "ruff"
     ruff check .
     if [ $# -gt 0 ]; then  # a selection of one's own: one pytest, as given

@@ -178,6 +178,12 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import rclpy
 
+    # The session's nodes are built at each Start: import them now, not on the first click.
+    import exo_ros.nodes.can_driver
+    import exo_ros.nodes.exo_controller
+    import exo_ros.nodes.master_leg
+    import exo_ros.nodes.sim_plant
+    import exo_ros.recording.recorder  # noqa: F401
     from exo_ros.calibration import load_device_file
     from exo_ros.device import config_path
     from exo_ros.nodes.common import init_rclpy, stop_on_signals

@@ -41,6 +41,8 @@ EVENTS_TOPIC = "/console/events"
 EVENTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 CONTROLLER, DRIVER = "exo_controller", "can_driver"
+#: The page's view of the joint states: one sample per this period, s.
+SAMPLE_PERIOD = 0.04
 #: How long a service or parameter call may take before the page is told, s.
 CALL_TIMEOUT = 5.0
 #: The longest controlled stop (the controller's stop_time is at most 5 s) plus margin, s.
@@ -53,13 +55,31 @@ class ConsoleNode(Node):
     def __init__(self, live: LiveState, **kwargs: Any) -> None:
         super().__init__("exo_console", **kwargs)
         self.live = live
-        self.create_subscription(JointState, "/master/joint_states", self._on_master,
-                                 MASTER_QOS)
-        self.create_subscription(JointState, "/slave/joint_states", self._on_slave, STATE_QOS)
+        # The joint states come at the loop's rate (500 Hz); the page needs 20 Hz of them, and
+        # in exo_sim --console this process runs the loop too: raw, decoded only when due.
+        self._due = {"/master/joint_states": 0.0, "/slave/joint_states": 0.0}
+        self.create_subscription(JointState, "/master/joint_states",
+                                 self._sampled("/master/joint_states", self._on_master),
+                                 MASTER_QOS, raw=True)
+        self.create_subscription(JointState, "/slave/joint_states",
+                                 self._sampled("/slave/joint_states", self._on_slave),
+                                 STATE_QOS, raw=True)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
         self.create_subscription(Bool, "/estop", self._on_estop, ESTOP_VOLATILE_QOS)
         self.estop_pub = self.create_publisher(Bool, "/estop", ESTOP_QOS)
         self.events_pub = self.create_publisher(DiagnosticArray, EVENTS_TOPIC, EVENTS_QOS)
+
+    def _sampled(self, topic: str, handle: Callable[[JointState], None]
+                 ) -> Callable[[bytes], None]:
+        from rclpy.serialization import deserialize_message
+
+        def on_raw(data: bytes) -> None:
+            now = time.monotonic()
+            if now >= self._due[topic]:
+                self._due[topic] = now + SAMPLE_PERIOD
+                handle(deserialize_message(data, JointState))
+
+        return on_raw
 
     def _on_master(self, msg: JointState) -> None:
         self.live.on_master(msg.name, msg.position)
@@ -224,14 +244,18 @@ class GraphRunner:
             raise
 
     def controlled_stop(self) -> None:
-        """Mode off: the controller's operator stop; waits for it to end."""
+        """Mode off: the controller's operator stop; waits for it to end (not at all when
+        the motors are already off: after an e-stop or a driver fault there is nothing to
+        lower).
+        """
         self.node.set_parameters(CONTROLLER, mode="off")
         deadline = time.monotonic() + FINISH_WAIT
         while time.monotonic() < deadline:
-            control = self.node.live.snapshot()
-            if control["mode"] == "off" and "lowering" not in control["status"]:
+            snap = self.node.live.snapshot()
+            if snap["motors"] == "off" or (snap["mode"] == "off"
+                                           and not snap["status"].startswith("stopping")):
                 break
-            time.sleep(0.1)
+            time.sleep(0.05)
 
     def finish_session(self) -> Path:
         """Controlled stop, then the bag and the report."""
