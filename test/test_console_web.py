@@ -115,6 +115,20 @@ def test_one_session_at_a_time_and_none_while_stop_is_pressed(service):
     assert service.reset("a").startswith("motors: done")
 
 
+def test_a_release_the_runner_refuses_leaves_stop_pressed(service):
+    service.stop("a")
+
+    def refuse(pressed):
+        if not pressed:
+            raise ConfigError("1 other publisher(s) on /estop")
+
+    service.runner.press_estop = refuse
+    with pytest.raises(RequestError, match="other publisher"):
+        service.release("a")
+    assert service.live.console_pressed is True
+    assert [e.action for e in service.runner.events] == ["stop", "refused"]
+
+
 def test_the_release_steps_are_the_explicit_ones():
     text = " ".join(RELEASE_STEPS)
     assert "Release STOP" in text and "Reset" in text and "elsewhere" in text

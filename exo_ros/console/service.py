@@ -99,8 +99,14 @@ class ConsoleService:
         self.event("stop", source, "STOP pressed: /estop true")
 
     def release(self, source: str) -> str:
-        """Release this console's STOP (only its own press; Reset is a separate step)."""
-        self.runner.press_estop(False)
+        """Release this console's STOP (only its own press; Reset is a separate step); the
+        runner's refusal (ConfigError) leaves it pressed.
+        """
+        try:
+            self.runner.press_estop(False)
+        except ConfigError as exc:
+            self.event("refused", source, f"release: {exc}")
+            raise RequestError(str(exc)) from None
         self.live.console_pressed = False
         self.event("release", source, "STOP released: /estop false")
         return "STOP released. Press Reset to re-enable the motors once every e-stop is released."

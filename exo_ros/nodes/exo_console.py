@@ -168,7 +168,16 @@ class GraphRunner:
         self.folder: Path | None = None
 
     def press_estop(self, pressed: bool) -> None:
-        """/estop from the console node."""
+        """/estop from the console node. A release is refused while another node publishes
+        on /estop: the anonymous source is one source, and /estop false would release that
+        node's press too (a button bridge's), which only its own release may do.
+        """
+        if not pressed:
+            others = self.node.count_publishers("/estop") - 1
+            if others > 0:
+                raise ConfigError(f"{others} other publisher(s) on /estop: a release from here "
+                                  "would release their press too; release it where it was "
+                                  "pressed (or exo_estop --release --all)")
         self.node.press(pressed)
 
     def record_event(self, event: ConsoleEvent) -> None:
