@@ -223,10 +223,7 @@ def test_a_session_from_the_page(console):
         [a["action"] for a in metrics["actions"]][:2] == ["start", "stop"], metrics["actions"]
     log = console["log"].read_text()
     assert "exo_console: " in log and "stop by page at 127.0.0.1" in log
-
-    # Progress across this patient's sessions (one so far).
-    d.find_element("id", "progress-btn").click()
-    wait_for(lambda: "progress" in _text(d, "progress").lower(), 30.0, "the progress view")
+    # (The progress view over several sessions: test_console_web.py, on synthetic bags.)
 
 
 def test_the_page_requests_only_loopback(console):

@@ -239,3 +239,28 @@ def test_with_a_token_every_request_must_carry_it(service):
 def test_the_report_of_no_session_is_none(service):
     assert service.report() is None
     assert isinstance(STATIC, Path)
+
+
+def test_the_progress_view_of_one_patients_sessions(service):
+    from exo_ros.recording.synthetic import exercise_session, write_bag
+
+    text = (PATIENTS / "subject2_65kg_170cm.yaml").read_text()
+    root = service.patients_dir / "sessions" / "subject2"
+    t0, week = 1_700_000_000 * 10**9, 7 * 86_400 * 10**9
+    for i, amplitude in enumerate((0.2, 0.3)):
+        entries = exercise_session(t0 + i * week, duration=4.0, rate=50.0,
+                                   amplitude={"knee": amplitude, "ankle": amplitude / 2})
+        write_bag(root / f"2023111{i}-090000" / "bag", entries,
+                  custom_data={"exo_ros.patient_yaml": text})
+
+    async def story(client):
+        view = await (await client.get("/api/progress/subject2_65kg_170cm")).json()
+        assert view["ok"] and view["sessions"] == 2 and view["plot"] == "progress.png"
+        assert "subject2" in view["markdown"]
+        png = await client.get("/api/progress/subject2_65kg_170cm/progress.png")
+        assert png.status == 200 and (await png.read()).startswith(b"\x89PNG")
+        assert (await client.get("/api/progress/nobody/progress.png")).status == 404
+        return True
+
+    assert run(story, service)
+    assert (root / "progress" / "progress.csv").is_file()
