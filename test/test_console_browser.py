@@ -247,7 +247,11 @@ def test_the_page_requests_only_loopback(console):
         if message["method"] == "Network.requestWillBeSent":
             urls.append(message["params"]["request"]["url"])
     assert urls, "no request logged"
-    outside = [u for u in urls if urlparse(u).scheme not in ("data", "blob")
-               and urlparse(u).hostname not in ("127.0.0.1", "localhost")]
+    # Network requests (http, https, ws, wss) only to loopback; the rest never leaves the
+    # browser (its own chrome:// new-tab page before the first navigation, data:, blob:).
+    network = [u for u in urls if urlparse(u).scheme in ("http", "https", "ws", "wss")]
+    local = {"data", "blob", "about", "chrome"}
+    assert all(urlparse(u).scheme in local for u in urls if u not in network), urls
+    outside = [u for u in network if urlparse(u).hostname not in ("127.0.0.1", "localhost")]
     assert not outside, outside
     assert any(u.endswith("/api/state") for u in urls)

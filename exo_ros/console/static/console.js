@@ -102,6 +102,12 @@ function draw(joint, limits) {
   g.fillText(`grey: master, blue: leg; red: limits ${lo}°..${hi}°`, 4, 12);
 }
 
+function selectedLimits(joint) {
+  // Before a session starts the console knows the limits from the picked patient's file.
+  const p = config && config.patients.find(q => q.key === $("patient").value);
+  return p && p.limits[joint] ? p.limits[joint] : {};
+}
+
 function render(s) {
   lastState = s;
   $("status").textContent = s.status;
@@ -109,6 +115,7 @@ function render(s) {
   const now = performance.now() / 1000;
   for (const j of JOINTS) {
     const d = s.joints[j];
+    if (!Object.keys(d.limits).length) d.limits = selectedLimits(j);
     $(j + "-master").textContent = fmt(d.master_deg, 1);
     $(j + "-slave").textContent = fmt(d.slave_deg, 1);
     $(j + "-torque").textContent = fmt(d.torque, 2);
