@@ -4,8 +4,9 @@
 selenium drives Debian's chromium through chromedriver (both installed by ./dev.sh test). One
 module-scoped session: start it from the page, see the live values change, see a fault
 injected on sim_plant in words within 1 s, press STOP and see /estop true on the graph within
-200 ms and the torque go to zero, finish and see the report (the page's actions listed in
-it); the browser's network log holds no request outside loopback.
+200 ms and the torque go to zero, release and reset it with the page's explicit steps, finish
+and see the report (the page's actions listed in it); the browser's network log holds no
+request outside loopback.
 """
 
 from __future__ import annotations
@@ -192,6 +193,10 @@ def test_a_session_from_the_page(console):
     words = _faults(d)["motor.knee.hot"]
     assert "knee motor is hot" in words and "What to do:" in words, words
     print(f"fault in words after {time.monotonic() - injected:.3f} s")
+    d.save_screenshot(str(console["patients"] / "console.png"))  # the README's picture
+    shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")
+    if shot:
+        shutil.copy(console["patients"] / "console.png", shot)
 
     # STOP: /estop true on the graph within 200 ms of the press, the torque down to zero.
     # The press is timed in the page (wall clock, as the probe's arrivals), so webdriver's
@@ -213,10 +218,19 @@ def test_a_session_from_the_page(console):
     assert "estop.console" in _fault_keys(d)
     assert d.find_element("id", "release-box").is_displayed()  # the explicit steps
     assert "Release STOP" in d.find_element("id", "release-steps").text
-    d.save_screenshot(str(console["patients"] / "console.png"))
-    shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")
-    if shot:
-        shutil.copy(console["patients"] / "console.png", shot)
+
+    # The explicit steps back: Release STOP (/estop false), then Reset (the driver
+    # re-activated, the controller's latch cleared): the leg is taken up again.
+    released = time.time()
+    d.find_element("id", "release").click()
+    wait_for(lambda: [m for m in probe.received("/estop", since=released) if not m.data],
+             5.0, "/estop false")
+    assert _text(d, "status").startswith("stopped"), _text(d, "status")  # not by itself
+    d.find_element("id", "reset").click()
+    wait_for(lambda: "motors activate: done" in _text(d, "message"), 20.0,
+             "the reset's answer" + _log_tail(console))
+    wait_for(lambda: _text(d, "status").startswith(TRACKING_WORDS), 20.0,
+             "the leg taken up again" + _log_tail(console))
 
     # Finish: the bag closed, the report shown with the page's actions in it.
     d.find_element("id", "finish").click()
@@ -225,13 +239,13 @@ def test_a_session_from_the_page(console):
     assert "knee" in _text(d, "report-table")
     report = _text(d, "report")
     assert "Operator actions (console)" in report
-    for action in ("start", "stop", "finish"):
+    for action in ("start", "stop", "release", "reset", "finish"):
         assert f"| {action} | page at 127.0.0.1 |" in report, report
     folders = list((console["patients"] / "sessions" / "subject2").iterdir())
     assert len(folders) == 1 and (folders[0] / "bag" / "metadata.yaml").is_file()
     metrics = json.loads((folders[0] / "metrics.json").read_text())
-    assert [a["action"] for a in metrics["actions"]][:3] == ["refused", "start", "stop"] or \
-        [a["action"] for a in metrics["actions"]][:2] == ["start", "stop"], metrics["actions"]
+    assert [a["action"] for a in metrics["actions"]] == [
+        "start", "stop", "release", "reset", "finish"], metrics["actions"]
     log = console["log"].read_text()
     assert "exo_console: " in log and "stop by page at 127.0.0.1" in log
     # (The progress view over several sessions: test_console_web.py, on synthetic bags.)

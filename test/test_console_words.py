@@ -118,6 +118,15 @@ def test_the_e_stop_is_said_once_whoever_pressed():
     assert "Release STOP" in fault_texts(pressed, NOW, True)[0].next_step
 
 
+def test_lost_data_after_the_motors_stopped_is_no_second_fault():
+    lost = control(ERROR, "slave data stale: zero torque", faults="STATE_LOST")
+    assert keys({CONTROL_STATUS: lost, BUS_STATUS: bus()}) == ["controller.STATE_LOST",
+                                                               "slave.stale"]
+    assert keys({CONTROL_STATUS: lost, BUS_STATUS: bus(ERROR, fault="REPLY_TIMEOUT")}) == [
+        "driver.REPLY_TIMEOUT"]
+    assert keys({CONTROL_STATUS: lost, BUS_STATUS: bus()}, pressed=True) == ["estop.console"]
+
+
 @pytest.mark.parametrize(("message", "key"), [
     ("no reply", "motor.ankle.silent"),
     ("error code 3", "motor.ankle.error"),

@@ -155,6 +155,11 @@ def fault_texts(statuses: Mapping[str, StatusView], now: float,
     elif estop:
         out.append(FaultText("estop", ERROR, "An e-stop is pressed (a button or another "
                              "console).", "Release it where it was pressed, then Reset."))
+    bus_fresh = bus is not None and now - bus.received < STATUS_STALE_S
+    # With the motors stopped (an e-stop's or a driver fault's) the driver sends no more
+    # replies, so the controller's lost-data words are a consequence, not a second fault.
+    motors_stopped = estop or (bus_fresh and bus is not None
+                               and bus.get("fault", "none") != "none")
     if control is None or now - control.received >= STATUS_STALE_S:
         out.append(FaultText("controller.missing", ERROR, "No controller is running.",
                              "Start a session, or ask a technician to start the device."))
@@ -164,7 +169,8 @@ def fault_texts(statuses: Mapping[str, StatusView], now: float,
             what, step = CONTROLLER_FAULTS.get(name, (f"Controller fault {name}.",
                                                       "Reset; call a technician if it "
                                                       "repeats."))
-            if not (name == "ESTOP" and estop):
+            if not (name == "ESTOP" and estop) and not (name == "STATE_LOST"
+                                                        and motors_stopped):
                 out.append(FaultText(f"controller.{name}", ERROR, what, step))
         if control.get("master_stale") == "true":
             out.append(FaultText("master.lost", WARN, "The master leg's signal is lost: the "
@@ -175,7 +181,7 @@ def fault_texts(statuses: Mapping[str, StatusView], now: float,
                                  f"implausible ({control.get('master_refused_because')}): the "
                                  "device holds the leg.", "Check the master leg; following "
                                  "resumes by itself."))
-        if "slave data stale" in control.message:
+        if "slave data stale" in control.message and not motors_stopped:
             out.append(FaultText("slave.stale", ERROR, "The leg's sensors are late: torque is "
                                  "off until they are back.", "Wait a moment; check the CAN "
                                  "cable if it persists."))
