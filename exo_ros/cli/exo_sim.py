@@ -87,7 +87,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--console", action="store_true",
                    help="serve the therapist's console (exo_console) instead of running one "
                         "session: each session is started and finished from the page, recorded "
-                        "in the patients directory (--patients); Ctrl-C closes it")
+                        "in the patients directory (--patients); the patient, exercise, range of "
+                        "motion and mode are picked on the page (--patient, --exercise, --mode, "
+                        "--duration, --firmware do not apply; --rate, --plant-mass-scale and "
+                        "--patient-effort do); Ctrl-C closes it")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
@@ -436,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.console:
             from exo_ros.cli.sim_console import run_console
 
-            return run_console(args, SIM_TIMEOUT, _damping_for_rate)
+            return run_console(args, SIM_TIMEOUT, _damping_for_rate,
+                               patient_effort_overrides)
         return run_session(args)
     except ConfigError as exc:
         print(f"exo_sim: error: {exc}", file=sys.stderr)

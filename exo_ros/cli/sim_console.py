@@ -29,7 +29,8 @@ class SimRunner:
 
     def __init__(self, node: Any, args: argparse.Namespace, device_path: Path,
                  exercises: Path, sim_timeout: float,
-                 damping: Callable[[Path, Path, float, bool], list[Any]]) -> None:
+                 damping: Callable[[Path, Path, float, bool], list[Any]],
+                 patient_effort: Callable[[str], dict[str, Any]]) -> None:
         from exo_ros.nodes.exo_console import GraphRunner
 
         self.graph = GraphRunner(node)
@@ -39,6 +40,7 @@ class SimRunner:
         self.exercises = exercises
         self.sim_timeout = sim_timeout  # exo_sim's watchdog timeouts (host pauses)
         self.damping = damping  # exo_sim's kd overrides for the rate and the patient
+        self.patient_effort = patient_effort  # exo_sim's --patient-effort → sim_plant's
         self.channel = f"exo_sim_console_{os.getpid()}"
         self._nodes: list[Any] = []
         self._owners: list[Any] = []
@@ -96,7 +98,10 @@ class SimRunner:
         halt = threading.Event()
         self._halt = halt
         try:
-            plant = SimPlantNode(parameter_overrides=common)
+            plant = SimPlantNode(parameter_overrides=[
+                *common, Parameter("plant.mass_scale", value=float(self.args.plant_mass_scale)),
+                *(Parameter(name, value=value) for name, value
+                  in self.patient_effort(self.args.patient_effort).items())])
             self._nodes.append(plant)
             self._owners.append(plant)
             self._spin([plant], True, halt)
@@ -170,10 +175,17 @@ class SimRunner:
 
 
 def run_console(args: argparse.Namespace, sim_timeout: float,
-                damping: Callable[[Path, Path, float, bool], list[Any]]) -> int:
+                damping: Callable[[Path, Path, float, bool], list[Any]],
+                patient_effort: Callable[[str], dict[str, Any]]) -> int:
     """Serve the console with simulated sessions behind it, until Ctrl-C (`sim_timeout`,
-    `damping`: exo_sim's watchdog timeouts and kd overrides, as its own sessions use them).
+    `damping`, `patient_effort`: exo_sim's watchdog timeouts, kd overrides and simulated
+    patient, as its own sessions use them). Bad inputs: ConfigError before anything starts.
     """
+    if not 50.0 <= args.rate <= 1000.0:
+        raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
+    if not 0.5 <= args.plant_mass_scale <= 2.0:
+        raise ConfigError(f"--plant-mass-scale {args.plant_mass_scale:g} outside [0.5, 2]")
+    patient_effort(args.patient_effort)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import rclpy
@@ -206,7 +218,8 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
         thread: threading.Thread | None = None
         try:
             node, runner, _service, server = make_console(
-                args, lambda n: SimRunner(n, args, device_path, exercises, sim_timeout, damping),
+                args, lambda n: SimRunner(n, args, device_path, exercises, sim_timeout, damping,
+                                    patient_effort),
                 exercises, device.torque_limits(), log)
             thread = spin_in_background(node, halt)
             while not stop.is_set() and thread.is_alive():
