@@ -15,7 +15,14 @@ from paths import PATIENTS, ROOT
 from exo_ros.console.live import LiveState
 from exo_ros.console.requests import RequestError
 from exo_ros.console.service import RELEASE_STEPS, ConsoleService
-from exo_ros.console.web import CSP, STATIC, check_bind, is_loopback, make_app
+from exo_ros.console.web import (
+    CSP,
+    STATIC,
+    check_bind,
+    foreign_request,
+    is_loopback,
+    make_app,
+)
 from exo_ros.schema import ConfigError
 
 EXERCISES = ROOT / "config" / "exercises.yaml"
@@ -160,6 +167,21 @@ def test_binding_elsewhere_needs_the_flag_and_a_token_and_says_so():
     assert "WARNING: serving on 0.0.0.0" in check_bind("0.0.0.0", True, "x" * 20)
 
 
+def test_another_sites_page_cannot_act_through_the_browser():
+    ok = ("POST", "127.0.0.1:8080", "http://127.0.0.1:8080", "application/json", True)
+    assert foreign_request(*ok) == ""
+    assert foreign_request("POST", "127.0.0.1:8080", None, "application/json", True) == ""
+    assert foreign_request("GET", "localhost:8080", None, "", True) == ""
+    assert foreign_request("GET", "[::1]:8080", None, "", True) == ""
+    assert "Origin 'http://evil.example'" in foreign_request(
+        "POST", "127.0.0.1:8080", "http://evil.example", "application/json", True)
+    assert "application/json" in foreign_request("POST", "127.0.0.1:8080", None,
+                                                 "text/plain", True)
+    assert "is not this machine" in foreign_request("GET", "evil.example:8080", None, "",
+                                                    True)  # DNS rebinding
+    assert foreign_request("GET", "192.0.2.10:8080", None, "", False) == ""  # --allow-remote
+
+
 def test_the_assets_ship_in_the_package_and_refer_to_nothing_outside():
     names = sorted(p.name for p in STATIC.iterdir())
     assert names == ["console.css", "console.js", "index.html"]
@@ -194,17 +216,19 @@ def test_the_api_over_http(service):
         bad = await client.post("/api/session/start", json={**START, "gains": {"knee": 1}})
         assert bad.status == 400
         assert "gains: not accepted from the console" in (await bad.json())["error"]
-        junk = await client.post("/api/session/start", data="{not json")
+        junk = await client.post("/api/session/start", data="{not json",
+                                 headers={"Content-Type": "application/json"})
         assert "JSON object" in (await junk.json())["error"]
         ok = await client.post("/api/session/start", json=START)
         assert (await ok.json())["ok"] is True
         state = await (await client.get("/api/state")).json()
         assert state["session"]["state"] == "running"
         assert state["joints"]["knee"]["limits"]["max_deg"] == 120.0
-        stop = await client.post("/api/stop")
+        assert (await client.post("/api/stop", data="x")).status == 403  # no JSON: refused
+        stop = await client.post("/api/stop", json={})
         assert (await stop.json())["ok"] is True
         assert (await (await client.get("/api/state")).json())["estop"]["console"] is True
-        done = await (await client.post("/api/session/finish")).json()
+        done = await (await client.post("/api/session/finish", json={})).json()
         assert done["ok"] and done["message"].endswith("report.md")
         report = (await (await client.get("/api/report")).json())["report"]
         assert report["plots"] == ["angles.png"]
@@ -226,7 +250,7 @@ def test_with_a_token_every_request_must_carry_it(service):
 
     async def story(client):
         assert (await client.get("/api/state")).status == 403
-        assert (await client.post("/api/stop")).status == 403
+        assert (await client.post("/api/stop", json={})).status == 403
         assert (await client.get("/api/state", headers={"X-Exo-Token": "wrong"})).status == 403
         assert (await client.get("/api/state", headers={"X-Exo-Token": token})).status == 200
         assert (await client.get(f"/?token={token}")).status == 200

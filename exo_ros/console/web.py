@@ -61,13 +61,37 @@ def _source(request: web.Request) -> str:
     return f"page at {request.remote or 'unknown'}"
 
 
-def make_app(service: ConsoleService, token: str = "") -> web.Application:
-    """The aiohttp application over `service` (`token`: required on every request if set)."""
+def foreign_request(method: str, host: str, origin: str | None, content_type: str,
+                    loopback_only: bool) -> str:
+    """Why a request is not the page's own ("" when it is): another site's page in the same
+    browser (a cross-origin POST, or one without a JSON body, which would skip the browser's
+    preflight), or a name that is not this machine's (DNS rebinding) while serving loopback.
+    """
+    hostname = host.rsplit(":", 1)[0].strip("[]") if host else ""
+    if loopback_only and not is_loopback(hostname):
+        return f"Host {host!r} is not this machine"
+    if method == "POST":
+        if origin is not None and origin != f"http://{host}":
+            return f"Origin {origin!r} is not this console"
+        if content_type != "application/json":
+            return "actions must be sent as application/json"
+    return ""
+
+
+def make_app(service: ConsoleService, token: str = "", loopback_only: bool = True
+             ) -> web.Application:
+    """The aiohttp application over `service` (`token`: required on every request if set;
+    `loopback_only`: requests must name a loopback host).
+    """
 
     @web.middleware
     async def guard(request: web.Request,
                     handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
                     ) -> web.StreamResponse:
+        why = foreign_request(request.method, request.host, request.headers.get("Origin"),
+                              request.content_type, loopback_only)
+        if why:
+            return web.json_response({"ok": False, "error": why}, status=403)
         if token:
             given = request.headers.get(TOKEN_HEADER) or request.query.get("token", "")
             if not hmac.compare_digest(given.encode(), token.encode()):

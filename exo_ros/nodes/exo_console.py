@@ -343,7 +343,8 @@ def make_console(args: argparse.Namespace, make_runner: Callable[[ConsoleNode], 
     node = ConsoleNode(live)
     runner = make_runner(node)
     service = ConsoleService(runner, live, folder, exercises, torque_limits, log=log)
-    server = WebServer(make_app(service, args.token), args.host, args.port)
+    server = WebServer(make_app(service, args.token, loopback_only=not warning),
+                       args.host, args.port)
     if warning:
         log(warning)
     log(f"exo_console: serving {server.url} (patients {folder}); Ctrl-C to close the console "
