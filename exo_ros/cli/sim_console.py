@@ -23,6 +23,10 @@ from typing import Any
 from exo_ros.console.requests import ASSISTANCE, StartRequest
 from exo_ros.schema import ConfigError
 
+#: The statuses the page reads (the motors', the controller's) at 5 Hz rather than the nodes'
+#: 2 Hz default: a fault reaches the therapist's screen within a fifth of a second.
+DIAGNOSTICS_RATE_HZ = 5.0
+
 
 class SimRunner:
     """A `SessionRunner` that builds each session's simulated nodes (see the module doc)."""
@@ -112,6 +116,7 @@ class SimRunner:
                 Parameter("reply_timeout", value=timeout),
                 Parameter("command_timeout", value=timeout),
                 Parameter("estop.startup_wait_s", value=0.0),
+                Parameter("diagnostics_rate_hz", value=DIAGNOSTICS_RATE_HZ),
                 Parameter("homing.check", value=False)])
             self._nodes.append(self.driver)
             if self.driver.complete_startup() != "active":
@@ -121,6 +126,7 @@ class SimRunner:
                 Parameter("mode", value=request.mode),
                 Parameter("state_timeout", value=timeout),
                 Parameter("master_timeout", value=timeout),
+                Parameter("diagnostics_rate_hz", value=DIAGNOSTICS_RATE_HZ),
                 *self.damping(request.patient.path, self.device_path, rate, True)]
             if request.mode == "assist":
                 controller_params.append(Parameter("assist.error_gain",
