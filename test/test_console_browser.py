@@ -146,6 +146,11 @@ def _fault_keys(driver) -> list[str]:
 
 def test_a_session_from_the_page(console):
     d, probe = console["driver"], console["probe"]
+    began = time.monotonic()
+
+    def phase(what: str) -> None:  # the phases' times, for --durations hunting (-s)
+        print(f"[{time.monotonic() - began:5.1f} s] {what}")
+
     from selenium.webdriver.support.ui import Select
 
     wait_for(lambda: Select(d.find_element("id", "patient")).options, 10.0, "the patients")
@@ -169,6 +174,8 @@ def test_a_session_from_the_page(console):
     wait_for(lambda: _text(d, "session-state").startswith("running"), 20.0, "the session")
     assert "rom_scale 0.8" in _text(d, "session-state")
 
+    phase("started")
+
     # Live: the leg follows the master's exercise; the angles move, the torque holds it up.
     # "following" once the torque has ramped in and the reference has blended onto the
     # master (about 3 s); on a loaded host the leg may still be engaging, or holding while a
@@ -186,6 +193,8 @@ def test_a_session_from_the_page(console):
                                                                       _log_tail(console))
     assert _text(d, "knee-limit") == "15.0"
 
+    phase("live values moving")
+
     # A fault injected on sim_plant, in words within 1 s.
     probe.set_parameters("sim_plant", **{"fault.knee.temperature_c": 70.0})
     injected = time.monotonic()
@@ -197,6 +206,8 @@ def test_a_session_from_the_page(console):
     shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")
     if shot:
         shutil.copy(console["patients"] / "console.png", shot)
+
+    phase("fault in words")
 
     # STOP: /estop true on the graph within 200 ms of the press, the torque down to zero.
     # The press is timed in the page (wall clock, as the probe's arrivals), so webdriver's
@@ -219,6 +230,8 @@ def test_a_session_from_the_page(console):
     assert d.find_element("id", "release-box").is_displayed()  # the explicit steps
     assert "Release STOP" in d.find_element("id", "release-steps").text
 
+    phase("zero torque after STOP")
+
     # The explicit steps back: Release STOP (/estop false), then Reset (the driver
     # re-activated, the controller's latch cleared): the leg is taken up again.
     released = time.time()
@@ -231,6 +244,8 @@ def test_a_session_from_the_page(console):
              "the reset's answer" + _log_tail(console))
     wait_for(lambda: _text(d, "status").startswith(TRACKING_WORDS), 20.0,
              "the leg taken up again" + _log_tail(console))
+
+    phase("released, reset, taken up again")
 
     # Finish: the bag closed, the report shown with the page's actions in it.
     d.find_element("id", "finish").click()
@@ -246,6 +261,7 @@ def test_a_session_from_the_page(console):
     metrics = json.loads((folders[0] / "metrics.json").read_text())
     assert [a["action"] for a in metrics["actions"]] == [
         "start", "stop", "release", "reset", "finish"], metrics["actions"]
+    phase("finished, report shown")
     log = console["log"].read_text()
     assert "exo_console: " in log and "stop by page at 127.0.0.1" in log
     # (The progress view over several sessions: test_console_web.py, on synthetic bags.)
