@@ -771,8 +771,9 @@ def test_an_immediate_stop_from_knee_30_is_zero_torque_within_one_cycle():
 
 def test_a_sample_estimates_its_acceleration_from_stamped_velocities():
     """v = A ω cos ωt sampled at 500 Hz: the estimate follows a = −A ω² sin ωt delayed by the
-    filter's time constant (20 ms), within 3 % of the amplitude A ω²."""
-    from exo_ros.control.tick import ACCELERATION_TAU
+    cascade's time constants (3 × 10 ms) and half a sample (the difference), within 3 % of
+    the amplitude A ω²."""
+    from exo_ros.control.tick import ACCELERATION_STAGES, ACCELERATION_TAU
 
     sample = LatestJointState()
     amplitude, w = math.radians(20.0), 2.0 * math.pi * 0.5
@@ -781,7 +782,8 @@ def test_a_sample_estimates_its_acceleration_from_stamped_velocities():
         t = k * 0.002
         sample.set(100.0 + t, (0.0, 0.0), (amplitude * w * math.cos(w * t), 0.0), stamp=t)
         if t > 0.5:
-            expected = -amplitude * w * w * math.sin(w * (t - ACCELERATION_TAU))
+            delay = ACCELERATION_STAGES * ACCELERATION_TAU + 0.001
+            expected = -amplitude * w * w * math.sin(w * (t - delay))
             worst = max(worst, abs(sample.acceleration[0] - expected))
     assert worst < 0.03 * amplitude * w * w
 
@@ -807,16 +809,39 @@ def test_a_sample_keeps_its_stamp_and_effort():
 
 
 def test_the_acceleration_estimate_of_both_joints_by_hand():
-    """First derivative as is, then the low-pass a + k (raw − a), k = dt / (τ + dt)."""
-    from exo_ros.control.tick import ACCELERATION_TAU
+    """First derivative as is (it seeds every stage), then each stage of the cascade
+    s += k (its input − s), k = dt / (τ + dt), the last stage's output the estimate."""
+    from exo_ros.control.tick import ACCELERATION_STAGES, ACCELERATION_TAU
 
+    assert ACCELERATION_STAGES == 3
     sample = LatestJointState()
     sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
     sample.set(0.002, (0.0, 0.0), (0.01, 0.02), stamp=0.002)
     assert sample.acceleration == pytest.approx((5.0, 10.0))
     sample.set(0.004, (0.0, 0.0), (0.01, 0.06), stamp=0.004)  # raw (0, 20)
     k = 0.002 / (ACCELERATION_TAU + 0.002)
-    assert sample.acceleration == pytest.approx((5.0 - k * 5.0, 10.0 + k * 10.0), rel=1e-12)
+    # the step of the input, (−5, +10), reaches the third stage as k³ of it
+    assert sample.acceleration == pytest.approx((5.0 - k**3 * 5.0, 10.0 + k**3 * 10.0),
+                                                rel=1e-12)
+    sample.set(0.006, (0.0, 0.0), (0.01, 0.06), stamp=0.006)  # raw (0, 0)
+    s1 = 5.0 - k * 5.0
+    s1, s2 = s1 + k * (0.0 - s1), 5.0 - k * k * 5.0
+    s2 = s2 + k * (s1 - s2)
+    s3 = 5.0 - k**3 * 5.0
+    assert sample.acceleration[0] == pytest.approx(s3 + k * (s2 - s3), rel=1e-12)
+
+
+def test_a_non_finite_derivative_restarts_the_acceleration_estimate():
+    """A refused (NaN) velocity between two good ones: None, then a fresh seed, never a NaN
+    carried in the filter's state."""
+    sample = LatestJointState()
+    sample.set(0.0, (0.0, 0.0), (0.0, 0.0), stamp=0.0)
+    sample.set(0.002, (0.0, 0.0), (0.01, 0.0), stamp=0.002)
+    sample.set(0.004, (0.0, 0.0), (math.nan, 0.0), stamp=0.004)
+    sample.set(0.006, (0.0, 0.0), (0.01, 0.0), stamp=0.006)
+    assert sample.acceleration is None
+    sample.set(0.008, (0.0, 0.0), (0.03, 0.0), stamp=0.008)
+    assert sample.acceleration == pytest.approx((10.0, 0.0))
 
 
 def test_acceleration_at_exactly_the_gap_and_on_a_repeated_stamp():
@@ -858,7 +883,7 @@ def test_an_invalidated_sample_is_unusable_until_the_next_one():
 def test_feedforward_uses_the_masters_estimated_acceleration():
     """The documented inertial feedforward M(q)·q̈_m: with the acceleration estimated from the
     master's stamped velocities the knee's 0.5 Hz ±20° tracking error falls about tenfold
-    (measured 1.8° → 0.19° RMS); without an acceleration (the old node never had one) the
+    (measured 1.8° → 0.24° RMS); without an acceleration (the old node never had one) the
     feedforward did almost nothing (1.8°)."""
     def rms(feedforward):
         core = make_core(gains=ControlGains(feedforward=feedforward))

@@ -125,9 +125,13 @@ class ControlSettings:
                 f"ControlSettings.stop_damping={self.stop_damping!r}: two values in (0, 50]")
 
 
-#: Time constant (s) of the low-pass on the differentiated velocity that estimates a sample's
-#: acceleration: the estimate lags the true one by about this much.
-ACCELERATION_TAU = 0.02
+#: Time constant (s) of each of the `ACCELERATION_STAGES` first-order low-passes in cascade
+#: on the differentiated velocity that estimate a sample's acceleration. The cascade lags the
+#: true acceleration by about their sum (plus, for an encoder master, its velocity filter's
+#: τ); a cascade cuts the noise of a differentiated, quantised velocity far more than one
+#: filter of the same delay would (its gain falls as f⁻ⁿ above 1/(2πτ)).
+ACCELERATION_TAU = 0.01
+ACCELERATION_STAGES = 3
 #: Samples further apart than this (s) restart the acceleration estimate.
 ACCELERATION_GAP = 0.1
 
@@ -136,12 +140,14 @@ class LatestJointState:
     """The latest complete (knee, ankle) sample of a topic and when it arrived (monotonic s).
 
     `acceleration` is estimated from consecutive velocities and their stamps (the sender's
-    clock, so delivery jitter does not enter the derivative), low-passed with
-    `ACCELERATION_TAU`: JointState carries no acceleration, and the model feedforward needs
-    the master's. None until two samples close enough in time have arrived.
+    clock, so delivery jitter does not enter the derivative), low-passed by a cascade of
+    `ACCELERATION_STAGES` first-order filters of `ACCELERATION_TAU` each: JointState carries
+    no acceleration, and the model feedforward needs the master's. None until two samples
+    close enough in time have arrived (the first derivative then seeds every stage).
     """
 
-    __slots__ = ("_stamp", "acceleration", "effort", "position", "received_at", "velocity")
+    __slots__ = ("_stages", "_stamp", "acceleration", "effort", "position", "received_at",
+                 "velocity")
 
     def __init__(self) -> None:
         self.position = (math.nan, math.nan)
@@ -150,6 +156,7 @@ class LatestJointState:
         self.acceleration: tuple[float, float] | None = None
         self.received_at = -math.inf
         self._stamp = math.nan
+        self._stages: list[list[float]] = []  # per stage [knee, ankle]; empty: not seeded
 
     def set(self, now: float, position: Sequence[float], velocity: Sequence[float],
             effort: Sequence[float] | None = None, stamp: float | None = None) -> None:
@@ -160,14 +167,23 @@ class LatestJointState:
         if 0.0 < dt <= ACCELERATION_GAP and math.isfinite(v0) and math.isfinite(v1):
             p0, p1 = self.velocity
             raw0, raw1 = (v0 - p0) / dt, (v1 - p1) / dt
-            if self.acceleration is None:
-                self.acceleration = (raw0, raw1) if math.isfinite(raw0 + raw1) else None
+            stages = self._stages
+            if not math.isfinite(raw0 + raw1):
+                # (after a refused velocity, or an overflow): restart rather than carry a NaN
+                self.acceleration = None
+                self._stages = []
+            elif not stages:
+                self._stages = [[raw0, raw1] for _ in range(ACCELERATION_STAGES)]
+                self.acceleration = (raw0, raw1)
             else:
                 k = dt / (ACCELERATION_TAU + dt)
-                a0, a1 = self.acceleration
-                self.acceleration = (a0 + k * (raw0 - a0), a1 + k * (raw1 - a1))
+                for stage in stages:
+                    raw0 = stage[0] = stage[0] + k * (raw0 - stage[0])
+                    raw1 = stage[1] = stage[1] + k * (raw1 - stage[1])
+                self.acceleration = (raw0, raw1)
         elif not 0.0 < dt <= ACCELERATION_GAP:
             self.acceleration = None
+            self._stages = []
         self._stamp = stamp
         self.position = (float(position[0]), float(position[1]))
         self.velocity = (v0, v1)
@@ -183,6 +199,7 @@ class LatestJointState:
         self.position = (math.nan, math.nan)
         self.velocity = (math.nan, math.nan)
         self.acceleration = None
+        self._stages = []
 
     @property
     def finite(self) -> bool:

@@ -48,8 +48,10 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   "while its gait is not regular)", choices=tuple(MODES), dynamic=True),
         ParamSpec("gravity_fraction", 1.0, "fraction of the model's gravity torque applied",
                   (0.0, 1.0), dynamic=True),
-        ParamSpec("feedforward", False, "add the model's inertial/Coriolis torque of the "
-                  "master motion", dynamic=True),
+        ParamSpec("feedforward", True, "add the model's inertial/Coriolis torque of the "
+                  "master motion, M(q)·q̈_m + C(q, q̇_m)·q̇_m on the master's estimated "
+                  "acceleration (without it the slave overshoots the master's swing by about "
+                  "I·ω²/Kp); false: the PD law alone", dynamic=True),
         ParamSpec("fallback_mode", "hold", "mode when master data goes stale: hold | gravity",
                   choices=("hold", "gravity"), read_only=True),
         ParamSpec("master_timeout", 0.1, "s: master data older than this → fallback mode",
