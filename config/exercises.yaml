@@ -18,6 +18,10 @@
 #   gait:     cadence_spm, min, max (defaults: knee      stylised normal-gait pattern (Fourier fit,
 #             5..60°, ankle -15..10°), phase_cycles (0),  see GAIT_SERIES), stride = 120/cadence s,
 #             ramp_s (0)                                 ramped in about its mean like sine
+#   chirp:    amplitude, centre, f_start_hz (0.1),       logarithmic sweep f_start → f_end over
+#             f_end_hz (2.0), sweep_s (60), ramp_s (3)   sweep_s, ramped in and out, then holds
+#                                                        the centre (the report's frequency
+#                                                        response)
 exercises:
   knee_sine_20deg_0p5hz:
     description: "Knee flexion/extension ±20° about 45° at 0.5 Hz, ankle held neutral"
@@ -70,6 +74,11 @@ exercises:
     description: "Stylised gait pattern at therapy speed: 24 steps/min (5 s stride), 5 s ramp"
     knee: {type: gait, cadence_spm: 24.0, ramp_s: 5.0}
     ankle: {type: gait, cadence_spm: 24.0, ramp_s: 5.0}
+
+  chirp:
+    description: "Frequency response: knee ±4° about 45° and ankle ±3° about -5°, log sweep 0.1 → 2 Hz in 60 s (run exo_sim --duration 70)"
+    knee: {type: chirp, amplitude_deg: 4.0, centre_deg: 45.0, f_start_hz: 0.1, f_end_hz: 2.0, sweep_s: 60.0, ramp_s: 3.0}
+    ankle: {type: chirp, amplitude_deg: 3.0, centre_deg: -5.0, f_start_hz: 0.1, f_end_hz: 2.0, sweep_s: 60.0, ramp_s: 3.0}
 
   hold:
     description: "Hold a relaxed pose: knee 30° flexed, ankle neutral"

@@ -12,6 +12,7 @@ from paths import PATIENTS, ROOT
 
 from exo_ros.master.trajectory import (
     GAIT_RANGE,
+    Chirp,
     Exercise,
     Gait,
     Hold,
@@ -34,8 +35,10 @@ SINE = Sine(amplitude=D(20), centre=D(45), frequency_hz=0.5, phase=0.3, ramp_s=2
 MINJERK = MinJerk(D(90), (Waypoint(D(10), 4.0, 2.0), Waypoint(D(90), 4.0, 2.0)), repeat=True)
 GAIT_KNEE = Gait("knee", 24.0, ramp_s=5.0)
 GAIT_ANKLE = Gait("ankle", 24.0, ramp_s=5.0, phase=0.25)
+CHIRP = Chirp(D(4), D(45), 0.1, 2.0, sweep_s=10.0, ramp_s=2.0)
 PROFILES = {"sine": SINE, "min_jerk": MINJERK, "gait_knee": GAIT_KNEE,
-            "gait_ankle": GAIT_ANKLE, "scaled": Scaled(SINE, 0.6, 0.1), "hold": Hold(0.2)}
+            "gait_ankle": GAIT_ANKLE, "scaled": Scaled(SINE, 0.6, 0.1), "hold": Hold(0.2),
+            "chirp": CHIRP}
 
 
 def _fd(profile, t: float, h: float = 1e-5) -> tuple[float, float]:
@@ -199,6 +202,41 @@ def test_exercise_sample_layout_and_start_pose() -> None:
     assert ex.sample(-1.0) == ex.sample(0.0)
     with pytest.raises(KeyError):
         ex.profile("hip")
+
+
+def test_a_chirp_sweeps_its_frequency_logarithmically_and_rests_at_both_ends() -> None:
+    c = Chirp(D(4), D(45), 0.1, 2.0, sweep_s=60.0, ramp_s=3.0)
+    assert c.frequency_hz(0.0) == 0.1 and c.frequency_hz(60.0) == pytest.approx(2.0)
+    assert c.frequency_hz(30.0) == pytest.approx(math.sqrt(0.2))  # the geometric mean
+    for t in (0.0, 60.0, 61.0, -1.0):
+        assert c.sample(t) == (D(45), 0.0, 0.0)
+    assert c.sample(59.9999).velocity == pytest.approx(0.0, abs=1e-6)
+    # between the ramps: full amplitude, the phase's rate the instantaneous frequency
+    t = 40.0
+    q, v, _ = c.sample(t)
+    f = c.frequency_hz(t)
+    assert math.hypot((q - D(45)) / D(4), v / (D(4) * 2 * math.pi * f)) == pytest.approx(1.0)
+    ext = joint_extremes(c)
+    assert ext.max_position == pytest.approx(D(49), abs=1e-4)
+    assert ext.min_position == pytest.approx(D(41), abs=1e-4)
+
+
+@pytest.mark.parametrize("kw", [dict(f_start_hz=2.0, f_end_hz=1.0), dict(f_start_hz=0.0),
+                                dict(f_end_hz=6.0), dict(ramp_s=40.0), dict(sweep_s=0.0),
+                                dict(amplitude=-0.1)])
+def test_a_chirp_refuses_a_backward_or_impossible_sweep(kw) -> None:
+    args = dict(amplitude=D(4), centre=D(45), f_start_hz=0.1, f_end_hz=2.0, sweep_s=60.0,
+                ramp_s=3.0) | kw
+    with pytest.raises(ValueError):
+        Chirp(**args)
+
+
+def test_the_shipped_chirp_exercise_is_a_sweep_of_both_joints() -> None:
+    ex = load_exercise(EXERCISES, "chirp")
+    assert ex.knee == Chirp(D(4), D(45), 0.1, 2.0, 60.0, 3.0)
+    assert ex.ankle == Chirp(D(3), D(-5), 0.1, 2.0, 60.0, 3.0)
+    patient = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
+    check_limits(ex, patient.limits)
 
 
 # ----- YAML loader ----------------------------------------------------------------------------

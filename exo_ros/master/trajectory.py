@@ -17,6 +17,9 @@ Profiles:
   own duration followed by a hold; zero velocity and acceleration at every waypoint. Optionally
   repeated (the last waypoint must then return to the start).
 * `Gait`: a stylised normal-gait pattern (see `GAIT_SERIES`), ramped in like `Sine`.
+* `Chirp`: a logarithmic frequency sweep ``centre + r(t) A sin θ(t)`` from ``f_start_hz`` to
+  ``f_end_hz`` over ``sweep_s``, ramped in and out (then it holds the centre): the excitation
+  of the report's frequency response (slave/master amplitude and phase against frequency).
 * `Scaled`: range-of-motion scaling about a profile's centre plus an offset (therapy
   progression).
 
@@ -39,6 +42,7 @@ from exo_ros.schema import REQUIRED, ConfigError, Field, Section, read_yaml
 __all__ = [
     "GAIT_RANGE",
     "GAIT_SERIES",
+    "Chirp",
     "Exercise",
     "Gait",
     "Hold",
@@ -186,6 +190,73 @@ class Sine:
         return JointSetpoint(self.centre + a * r * s,
                            a * (dr * s + r * w * c),
                            a * (ddr * s + 2.0 * dr * w * c - r * w * w * s))
+
+
+@dataclass(frozen=True, slots=True)
+class Chirp:
+    """A logarithmic sweep about ``centre``: amplitude (rad), ``f_start_hz`` → ``f_end_hz``
+    over ``sweep_s``, the amplitude ramped in over the first ``ramp_s`` and out over the last.
+
+    Instantaneous frequency f(t) = f₀ κ^(t/T), κ = f₁/f₀, so every octave gets the same time
+    (a frequency response is read on a log axis); phase θ(t) = 2π f₀ T (κ^(t/T) − 1) / ln κ.
+    Before the start and after ``sweep_s`` it holds the centre at rest.
+    """
+
+    amplitude: float
+    centre: float
+    f_start_hz: float = 0.1
+    f_end_hz: float = 2.0
+    sweep_s: float = 60.0
+    ramp_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        """Refuse a sweep that would jump, run backwards or have no steady part."""
+        _finite("Chirp", amplitude=self.amplitude, centre=self.centre,
+                f_start_hz=self.f_start_hz, f_end_hz=self.f_end_hz, sweep_s=self.sweep_s,
+                ramp_s=self.ramp_s)
+        if not 0.0 <= self.amplitude <= MAX_ANGLE:
+            raise ValueError(f"Chirp.amplitude must be in [0, π] rad, got {self.amplitude}")
+        if not 0.0 < self.f_start_hz < self.f_end_hz <= MAX_FREQUENCY_HZ:
+            raise ValueError(f"Chirp needs 0 < f_start_hz < f_end_hz <= {MAX_FREQUENCY_HZ:g} "
+                             f"Hz, got {self.f_start_hz} -> {self.f_end_hz}")
+        if not 0.0 < self.sweep_s <= MAX_DURATION_S:
+            raise ValueError(f"Chirp.sweep_s must be in (0, {MAX_DURATION_S:g}] s, got "
+                             f"{self.sweep_s}")
+        if not 0.0 <= 2.0 * self.ramp_s <= self.sweep_s:
+            raise ValueError(f"Chirp.ramp_s must be in [0, sweep_s / 2], got {self.ramp_s}")
+
+    @property
+    def horizon_s(self) -> float:
+        """The sweep (then it holds)."""
+        return self.sweep_s
+
+    def frequency_hz(self, t: float) -> float:
+        """Instantaneous frequency at ``t`` s (f_start before, f_end after the sweep)."""
+        t = min(max(t, 0.0), self.sweep_s)
+        return self.f_start_hz * (self.f_end_hz / self.f_start_hz) ** (t / self.sweep_s)
+
+    def sample(self, t: float) -> JointSetpoint:
+        """Analytic position, velocity and acceleration (product rule over the ramps)."""
+        T = self.sweep_s
+        if t <= 0.0 or t >= T:
+            return JointSetpoint(self.centre, 0.0, 0.0)
+        rate = math.log(self.f_end_hz / self.f_start_hz) / T
+        f = self.f_start_hz * math.exp(rate * t)
+        th = TWO_PI * (f - self.f_start_hz) / rate
+        thd = TWO_PI * f
+        thdd = thd * rate
+        s, c = math.sin(th), math.cos(th)
+        if self.ramp_s > 0.0 and t < self.ramp_s:
+            r, dr, ddr = _ramp(t, self.ramp_s)
+        elif self.ramp_s > 0.0 and t > T - self.ramp_s:
+            r, dr, ddr = _ramp(T - t, self.ramp_s)
+            dr = -dr
+        else:
+            r, dr, ddr = 1.0, 0.0, 0.0
+        a = self.amplitude
+        return JointSetpoint(self.centre + a * r * s,
+                             a * (dr * s + r * thd * c),
+                             a * (ddr * s + 2.0 * dr * thd * c + r * (thdd * c - thd * thd * s)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -617,6 +688,16 @@ def _build_profile(source: str, where: str, joint: str, data: Any) -> Profile:
                                                   lo_open=True)),
                        phase=_angle(f, "phase", 0.0, lo=-TWO_PI, hi=TWO_PI),
                        ramp_s=f.get(_number("ramp_s", 0.0, 0.0, MAX_DURATION_S)))
+    elif kind == "chirp":
+        profile = Chirp(amplitude=_angle(f, "amplitude", lo=0.0),
+                        centre=_angle(f, "centre"),
+                        f_start_hz=f.get(_number("f_start_hz", 0.1, 0.0, MAX_FREQUENCY_HZ,
+                                                 lo_open=True)),
+                        f_end_hz=f.get(_number("f_end_hz", 2.0, 0.0, MAX_FREQUENCY_HZ,
+                                               lo_open=True)),
+                        sweep_s=f.get(_number("sweep_s", 60.0, 0.0, MAX_DURATION_S,
+                                              lo_open=True)),
+                        ramp_s=f.get(_number("ramp_s", 3.0, 0.0, MAX_DURATION_S)))
     elif kind == "min_jerk":
         profile = _min_jerk(f)
     elif kind == "gait":
@@ -632,9 +713,9 @@ def _build_profile(source: str, where: str, joint: str, data: Any) -> Profile:
                        phase=f.get(_number("phase_cycles", 0.0, 0.0, 1.0)),
                        ramp_s=f.get(_number("ramp_s", 0.0, 0.0, MAX_DURATION_S)))
     elif kind is None:
-        raise f.error("type", "missing (one of: hold, sine, min_jerk, gait)")
+        raise f.error("type", "missing (one of: hold, sine, min_jerk, gait, chirp)")
     else:
-        raise f.error("type", f"{kind!r} is not one of: hold, sine, min_jerk, gait")
+        raise f.error("type", f"{kind!r} is not one of: hold, sine, min_jerk, gait, chirp")
     f.finish()
     return profile
 
