@@ -21,6 +21,11 @@ Definitions (SI units, angles in rad; the report shows degrees):
   published about once a second and changes slowly). The whole-session RMS includes the
   engagement from the seated rest pose and every fault, which are not tracking, and is always
   against the master itself; NaN when the bag has no such diagnostics.
+- frequency response (`exo_ros.recording.frequency`): per joint, the slave's measured
+  position against the master's (interpolated at the slave's samples, as for the error) over
+  the longest stretch of following (the whole overlap when the bag has no controller
+  statuses): gain (dB) and phase (deg) against frequency, the −3 dB bandwidth and the peak.
+  Only where the master sweeps at least two octaves (the `chirp` exercise); absent otherwise.
 - torque: peak = max |τ|, RMS = sqrt(mean(τ²)) of the commanded effort.
 - time in saturation: each command sample holds until the next one (at most `max_gap`, the last
   one the median period); summed where |τ| ≥ (1 − margin)·limit, margin = 1 % by default.
@@ -72,6 +77,7 @@ from typing import Any
 import numpy as np
 
 from exo_ros.control.diagnostics import CONTROL_STATUS, ControlKey
+from exo_ros.recording.frequency import FrequencyResponse, frequency_response
 from exo_ros.recording.session import (
     COMMANDS,
     LEVEL_NAMES,
@@ -239,6 +245,8 @@ class SessionMetrics:
     participation: Participation | None = None  # None: /slave/patient_effort not recorded
     assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
     master_link: MasterLink | None = None  # None: no master age in the diagnostics
+    #: per joint; a joint is absent when its master swept no band (not a `chirp` session)
+    frequency_response: dict[str, FrequencyResponse] = field(default_factory=dict)
 
     def event_counts(self) -> dict[str, int]:
         """Events per level."""
@@ -433,6 +441,46 @@ def following_mask(statuses: Iterable[StatusSample], t_ns: np.ndarray) -> np.nda
     mask = np.zeros(len(t_ns), dtype=bool)
     mask[inside] = ok[after[inside] - 1] & ok[after[inside]]
     return mask
+
+
+def _longest_run(mask: np.ndarray) -> slice:
+    """The longest run of True in `mask` (an empty slice when there is none)."""
+    best, start, best_len = slice(0, 0), None, 0
+    for i, value in enumerate(itertools.chain(mask.tolist(), [False])):
+        if value and start is None:
+            start = i
+        elif not value and start is not None:
+            if i - start > best_len:
+                best, best_len = slice(start, i), i - start
+            start = None
+    return best
+
+
+def joint_frequency_response(session: SessionData, joint: str, *, max_gap: float = MAX_GAP
+                             ) -> FrequencyResponse | None:
+    """`joint`'s slave/master frequency response over the longest stretch of following (see
+    the module docstring); None without both series or without a swept band.
+    """
+    ref, meas = session.joint(MASTER, joint), session.joint(SLAVE, joint)
+    if ref is None or meas is None:
+        return None
+    base = time_base(ref, meas)
+
+    def times(series: JointSeries) -> np.ndarray:
+        return (series.stamp_ns if base == "stamp" else series.log_ns).astype(np.int64)
+
+    rt, rq = _sorted_valid(times(ref), ref.position)
+    mt, mq = _sorted_valid(times(meas), meas.position)
+    order = np.argsort(times(meas), kind="stable")
+    mlog = meas.log_ns[order][np.isfinite(meas.position[order])]
+    if len(rt) < 2 or len(mt) == 0:
+        return None
+    inside, q_ref = _interpolate(rt, rq, mt, max_gap)
+    control = any(st.name == CONTROL_STATUS for st in session.statuses)
+    usable = inside & following_mask(session.statuses, mlog) if control else inside
+    run = _longest_run(usable)
+    t = (mt[run] - mt[0]) * 1e-9
+    return frequency_response(joint, t, q_ref[run], mq[run])
 
 
 def _rms(x: np.ndarray) -> float:
@@ -714,4 +762,6 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         repetitions=repetitions,
         participation=compute_participation(session, repetitions, max_gap=max_gap),
         assistance=assistance_levels(session.statuses),
-        master_link=master_link(session.statuses))
+        master_link=master_link(session.statuses),
+        frequency_response={j: r for j in joints if (r := joint_frequency_response(
+            session, j, max_gap=max_gap)) is not None})

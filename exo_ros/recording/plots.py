@@ -1,5 +1,5 @@
 """The report's figures (matplotlib, Agg): angles, tracking error, torques, diagnostics,
-participation and assistance level.
+participation, assistance level and the frequency response (Bode plot).
 
 Angles are plotted in degrees (the therapist's unit), torques in N·m, time in seconds since the
 start of the bag (receive time, the one clock every topic shares).
@@ -8,6 +8,7 @@ start of the bag (receive time, the one clock every topic shares).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +18,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from exo_ros.recording.frequency import FrequencyResponse
 from exo_ros.recording.metrics import (
+    JointMetrics,
     SessionMetrics,
     assist_series,
+    following_mask,
     joint_power,
+    reference_delay,
     time_base,
     tracking_error,
 )
@@ -87,8 +92,24 @@ def plot_angles(session: SessionData, path: Path) -> Path:
     return _save(fig, path)
 
 
+def tracking_band(m: JointMetrics) -> tuple[float, str]:
+    """The ±band the tracking plot draws (deg) and its legend: the RMS while following when
+    the session has any (the engagement from rest, faults and holds are not tracking), else
+    the whole session's.
+    """
+    if m.following_samples:
+        rms = m.following_rms_error_deg
+        return rms, f"±RMS while following = {rms:.2f}°"
+    rms = m.rms_error_deg
+    return rms, f"±RMS (whole session: no following status) = {rms:.2f}°"
+
+
 def plot_tracking_error(session: SessionData, metrics: SessionMetrics, path: Path) -> Path:
-    """The error slave − master per joint, with ±RMS bands."""
+    """The error slave − master per joint: the samples while following (the controller
+    following at full torque, engagement complete; in mirror_gait against the master it
+    replays) with the ±RMS-while-following band, the rest (engagement, faults, holds) pale.
+    Without controller statuses: the whole session and its RMS.
+    """
     joints = session.joints
     fig, axes = _axes(len(joints), "Tracking error (slave measured − master reference)")
     for ax, joint in zip(axes, joints, strict=False):
@@ -97,10 +118,22 @@ def plot_tracking_error(session: SessionData, metrics: SessionMetrics, path: Pat
         if ref is None or meas is None or m is None or m.samples == 0:
             _empty(ax, "needs both /master/joint_states and /slave/joint_states")
         else:
-            t, e = tracking_error(ref, meas, base=time_base(ref, meas))
-            ax.plot(_t(session, t), np.degrees(e), lw=0.8, label="error")
-            rms = m.rms_error_deg
-            ax.axhline(rms, color="#d62728", ls="--", lw=0.8, label=f"±RMS = {rms:.2f}°")
+            base = time_base(ref, meas)
+            t, e = tracking_error(ref, meas, base=base)
+            delay = reference_delay(session.statuses, meas.log_ns)
+            tf, ef = tracking_error(ref, meas, base=base, delay_ns=delay) if delay.any() \
+                else (t, e)
+            follow = following_mask(session.statuses, tf)
+            if follow.any():
+                ax.plot(_t(session, t), np.degrees(e), lw=0.6, color="#bbbbbb",
+                        label="error (not following)")
+                shown = np.where(follow, np.degrees(ef), np.nan)
+                ax.plot(_t(session, tf), shown, lw=0.8, color="#1f77b4",
+                        label="error while following")
+            else:
+                ax.plot(_t(session, t), np.degrees(e), lw=0.8, label="error")
+            rms, label = tracking_band(m)
+            ax.axhline(rms, color="#d62728", ls="--", lw=0.8, label=label)
             ax.axhline(-rms, color="#d62728", ls="--", lw=0.8)
             ax.legend(**_LEGEND)
         ax.set_title(joint)
@@ -291,3 +324,48 @@ def plot_assistance(session: SessionData, metrics: SessionMetrics, path: Path) -
     ax.set_ylabel("kp (N·m/rad)")
     ax.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def plot_bode(curves: Mapping[str, Mapping[str, FrequencyResponse]], path: Path,
+              title: str = "Frequency response: slave / master") -> Path:
+    """Gain (dB) and phase (deg) against frequency per joint (one column each), one line per
+    labelled set of responses (e.g. with and without feedforward), the −3 dB level and each
+    bandwidth marked.
+    """
+    joints = sorted({j for c in curves.values() for j in c},
+                    key=lambda j: (j != "knee", j != "ankle", j))
+    fig, axes = plt.subplots(2, max(len(joints), 1), figsize=(6 * max(len(joints), 1), 6.4),
+                             sharex="col", squeeze=False)
+    fig.suptitle(title)
+    for col, joint in enumerate(joints):
+        gain_ax, phase_ax = axes[0][col], axes[1][col]
+        for label, responses in curves.items():
+            r = responses.get(joint)
+            if r is None:
+                continue
+            bw = ("no −3 dB in band" if not math.isfinite(r.bandwidth_hz)
+                  else f"−3 dB at {r.bandwidth_hz:.2f} Hz")
+            line, = gain_ax.semilogx(r.frequency_hz, r.gain_db, lw=1.2,
+                                     label=f"{label}: peak {r.peak_db:+.2f} dB at "
+                                     f"{r.peak_hz:.2f} Hz, {bw}")
+            phase_ax.semilogx(r.frequency_hz, r.phase_deg, lw=1.2, color=line.get_color(),
+                              label=label)
+            if math.isfinite(r.bandwidth_hz):
+                gain_ax.axvline(r.bandwidth_hz, color=line.get_color(), ls=":", lw=0.8)
+        gain_ax.axhline(0.0, color="#555555", lw=0.6)
+        gain_ax.axhline(-3.0, color="#d62728", ls="--", lw=0.8)
+        gain_ax.set_title(joint)
+        gain_ax.set_ylabel("gain (dB)")
+        phase_ax.set_ylabel("phase (deg)")
+        phase_ax.set_xlabel("frequency (Hz)")
+        for ax in (gain_ax, phase_ax):
+            ax.grid(alpha=0.3, which="both")
+        gain_ax.legend(fontsize=7, loc="lower left", frameon=False)
+    if not joints:
+        _empty(axes[0][0], "no swept master motion (run the chirp exercise)")
+    return _save(fig, path)
+
+
+def plot_frequency_response(metrics: SessionMetrics, path: Path) -> Path:
+    """The session's own frequency response (`SessionMetrics.frequency_response`)."""
+    return plot_bode({"session": metrics.frequency_response}, path)

@@ -7,12 +7,15 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from exo_ros.recording.metrics import JointMetrics, SessionMetrics, compute_metrics
 from exo_ros.recording.plots import (
     fmt,
     plot_angles,
     plot_assistance,
     plot_diagnostics,
+    plot_frequency_response,
     plot_participation,
     plot_torques,
     plot_tracking_error,
@@ -94,11 +97,13 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
     lines += _master_link_markdown(m)
     lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
+    lines += _frequency_markdown(m)
     lines += ["", "## Plots", ""]
     titles = {"angles": "Master vs slave angles", "tracking_error": "Tracking error",
               "torques": "Commanded torques and limits", "diagnostics": "Diagnostics timeline",
               "participation": "Participation: patient vs device",
-              "assistance": "Assistance level"}
+              "assistance": "Assistance level",
+              "frequency_response": "Frequency response (slave / master)"}
     for key, path in plots.items():
         lines += [f"### {titles[key]}", "", f"![{titles[key]}]({path.name})", ""]
     return "\n".join(lines)
@@ -217,6 +222,42 @@ def _assistance_markdown(m: SessionMetrics) -> list[str]:
     return lines
 
 
+#: Frequencies (Hz) at which the report's table reads the response, where in the band.
+FREQUENCY_TABLE_HZ = (0.2, 0.5, 1.0, 2.0)
+
+
+def _frequency_markdown(m: SessionMetrics) -> list[str]:
+    lines = ["", "## Frequency response", ""]
+    if not m.frequency_response:
+        return [*lines, "Not measured: the master did not sweep a band of frequencies (at "
+                "least two octaves) in this session; run the `chirp` exercise (`exo_sim "
+                "--exercise chirp --duration 70`)."]
+    lines += [
+        "The slave's measured position against the master's, per joint, over the longest "
+        "stretch of following: gain = 20·log10 |Q_slave(f) / Q_master(f)| (0 dB: the slave "
+        "moves as much as the master; above: it overshoots), phase (negative: the slave "
+        "lags), where the master has energy. Bandwidth: the lowest frequency at which the "
+        "gain falls below −3 dB (n/a: not within the band); peak: the largest gain.",
+        "",
+        "| joint | band (Hz) | record (s) | bandwidth −3 dB (Hz) | peak (dB) | at (Hz) | "
+        + " | ".join(f"gain / phase at {f:g} Hz" for f in FREQUENCY_TABLE_HZ) + " |",
+        "|---|---|---:|---:|---:|---:|" + "---:|" * len(FREQUENCY_TABLE_HZ),
+    ]
+    for joint, r in m.frequency_response.items():
+        cells = []
+        for f in FREQUENCY_TABLE_HZ:
+            if r.frequency_hz[0] <= f <= r.frequency_hz[-1]:
+                g = float(np.interp(math.log(f), np.log(r.frequency_hz), r.gain_db))
+                p = float(np.interp(math.log(f), np.log(r.frequency_hz), r.phase_deg))
+                cells.append(f"{g:+.2f} dB / {p:.1f}°")
+            else:
+                cells.append("n/a")
+        lines.append(f"| {joint} | {r.frequency_hz[0]:.3g}–{r.frequency_hz[-1]:.3g} "
+                     f"| {r.seconds:.1f} | {fmt(r.bandwidth_hz, 2)} | {r.peak_db:+.2f} "
+                     f"| {r.peak_hz:.2f} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def make_report(bag: str | Path, out_dir: str | Path, *,
                 saturation_margin: float = 0.01) -> Report:
     """Read `bag`, compute the metrics, write the plots, report.md and metrics.json."""
@@ -234,6 +275,9 @@ def make_report(bag: str | Path, out_dir: str | Path, *,
         plots["participation"] = plot_participation(session, metrics, out / "participation.png")
     if metrics.assistance:
         plots["assistance"] = plot_assistance(session, metrics, out / "assistance.png")
+    if metrics.frequency_response:
+        plots["frequency_response"] = plot_frequency_response(metrics,
+                                                              out / "frequency_response.png")
     md = out / "report.md"
     md.write_text(_markdown(session, metrics, plots) + "\n", encoding="utf-8")
     js = out / "metrics.json"
