@@ -76,8 +76,8 @@ exercises:
     ankle: {type: gait, cadence_spm: 24.0, ramp_s: 5.0}
 
   chirp:
-    description: "Frequency response: knee ±4° about 45° and ankle ±3° about -5°, log sweep 0.1 → 2 Hz in 60 s (run exo_sim --duration 70)"
-    knee: {type: chirp, amplitude_deg: 4.0, centre_deg: 45.0, f_start_hz: 0.1, f_end_hz: 2.0, sweep_s: 60.0, ramp_s: 3.0}
+    description: "Frequency response: knee ±3° about 70° and ankle ±3° about -5°, log sweep 0.1 → 2 Hz in 60 s (run exo_sim --duration 66)"
+    knee: {type: chirp, amplitude_deg: 3.0, centre_deg: 70.0, f_start_hz: 0.1, f_end_hz: 2.0, sweep_s: 60.0, ramp_s: 3.0}
     ankle: {type: chirp, amplitude_deg: 3.0, centre_deg: -5.0, f_start_hz: 0.1, f_end_hz: 2.0, sweep_s: 60.0, ramp_s: 3.0}
 
   hold:

@@ -2,10 +2,12 @@
 
 Runs simulated sessions with `exo_sim` (every node, real CAN frames on a virtual bus), then
 `exo_report --progress` over them and `exo_model identify` on a slow-sweep session against a
-plant 20 % heavier than the model, and copies the report figures to docs/images/. DDS sends
-multicast, so run it inside a network namespace:
+plant 20 % heavier than the model, and copies the report figures to docs/images/; `frequency`:
+the `chirp` exercise in the ROS-free closed loop with and without the feedforward, their
+frequency responses (each from its bag, as the report computes it) in one Bode figure. DDS
+sends multicast, so run it inside a network namespace:
 
-    scripts/in-netns.sh python scripts/make_readme_figures.py        # ~5 min
+    scripts/in-netns.sh python scripts/make_readme_figures.py        # ~8 min
 """
 
 from __future__ import annotations
@@ -49,8 +51,9 @@ def run(argv: list[str], log: Path) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--keep", type=Path, help="keep the sessions in this directory")
-    parser.add_argument("--only", default="sessions,progress,identify",
-                        help="comma-separated subset of sessions, progress, identify")
+    parser.add_argument("--only", default="sessions,progress,identify,frequency",
+                        help="comma-separated subset of sessions, progress, identify, "
+                             "frequency")
     args = parser.parse_args()
     only = set(args.only.split(","))
     work = args.keep or Path(tempfile.mkdtemp(prefix="exo_readme_"))
@@ -68,6 +71,8 @@ def main() -> int:
         progress(work)
     if "identify" in only:
         identify(work)
+    if "frequency" in only:
+        frequency(work)
     print(f"pictures in {IMAGES}; sessions in {work}")
     return 0
 
@@ -109,6 +114,47 @@ def identify(work: Path) -> None:
     text = (work / "identify.log").read_text().replace(str(sweeps), "S").replace(
         f"{work}/", "")
     (IMAGES / "identify.txt").write_text(text)  # no machine paths in the repository
+
+
+def frequency(work: Path) -> None:
+    """The default gains' frequency response with and without the feedforward.
+
+    From the ROS-free closed loop of test/tracking_sim.py (the controller's core at 500 Hz, the
+    leg's physics at 1 kHz, the master read through its encoders) on the `chirp` exercise, not
+    from exo_sim: a loaded host slows exo_sim's loops (and with them the response), the figure
+    is about the control law. Each run is written into a bag and read back through the
+    report's own `compute_metrics`; `exo_sim --exercise chirp --duration 66` puts the same
+    section into a real session's report.
+    """
+    sys.path.insert(0, str(ROOT / "test"))
+    from tracking_sim import exercise, track
+
+    from exo_ros.recording.metrics import compute_metrics
+    from exo_ros.recording.plots import plot_bode
+    from exo_ros.recording.session import load_session
+    from exo_ros.recording.synthetic import joint_state, write_bag
+
+    curves = {}
+    names = ["knee", "ankle"]
+    for label, feedforward in (("PD + feedforward (default)", True), ("PD only", False)):
+        print(f"closed loop, chirp, feedforward {feedforward}", flush=True)
+        run_ = track(exercise("chirp"), feedforward=feedforward, master="can", duration=66.0,
+                     settle=4.0)
+        entries = []
+        for (t, q, qd, _tau, _result), (qm, vm) in zip(run_.loop.trace, run_.published,
+                                                      strict=True):
+            if t < 4.0:  # the engagement from rest: not the law's response
+                continue
+            ns = PROGRESS_T0 + round(t * 1e9)
+            entries.append(("/master/joint_states", ns, joint_state(ns, names, qm, vm)))
+            entries.append(("/slave/joint_states", ns + 100_000, joint_state(ns, names, q, qd)))
+        bag = work / ("chirp_ff" if feedforward else "chirp_pd")
+        shutil.rmtree(bag, ignore_errors=True)
+        write_bag(bag, entries)
+        curves[label] = compute_metrics(load_session(bag)).frequency_response
+    plot_bode(curves, IMAGES / "frequency_response.png",
+              "Frequency response, default gains (65 kg patient, 500 Hz, encoder master): "
+              "slave / master")
 
 
 if __name__ == "__main__":

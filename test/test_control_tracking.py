@@ -54,6 +54,13 @@ def test_the_node_default_is_the_feedforward():
     assert gains_from(default_values(feedforward=False)).feedforward is False
 
 
+def test_exo_sim_turns_the_feedforward_off_on_request():
+    from exo_ros.cli.exo_sim import _parser
+
+    assert _parser().parse_args(["--out", "x"]).no_feedforward is False
+    assert _parser().parse_args(["--no-feedforward", "--out", "x"]).no_feedforward is True
+
+
 @pytest.mark.parametrize("master", ["exact", "can"])
 def test_the_default_exercise_follows_within_half_a_degree(default_runs, master):
     off, on = default_runs[(False, master)], default_runs[(True, master)]

@@ -46,6 +46,9 @@ def test_session_follows_records_and_reports(tmp_path):
     assert knee["following_rms_error"] < math.radians(5.0), knee
     assert "while following" in out
     assert f"report {tmp_path / 'report.md'}" in out
+    # a sine is one frequency, not a sweep: the section says how to measure one
+    assert "## Frequency response" in report and metrics["frequency_response"] == {}
+    assert "![Tracking error](tracking_error.png)" in report
 
 
 @pytest.mark.parametrize("presses", [1, 3])

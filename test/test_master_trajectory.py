@@ -233,7 +233,9 @@ def test_a_chirp_refuses_a_backward_or_impossible_sweep(kw) -> None:
 
 def test_the_shipped_chirp_exercise_is_a_sweep_of_both_joints() -> None:
     ex = load_exercise(EXERCISES, "chirp")
-    assert ex.knee == Chirp(D(4), D(45), 0.1, 2.0, 60.0, 3.0)
+    # flexed to 70°, where the knee's holding torque leaves room for the sweep's inertial
+    # torque at 2 Hz (I·A·ω² ≈ 5.7 N·m) under the 15 N·m limit
+    assert ex.knee == Chirp(D(3), D(70), 0.1, 2.0, 60.0, 3.0)
     assert ex.ankle == Chirp(D(3), D(-5), 0.1, 2.0, 60.0, 3.0)
     patient = load_patient_file(PATIENTS / "subject2_65kg_170cm.yaml")
     check_limits(ex, patient.limits)

@@ -93,6 +93,7 @@ class TrackingRun:
     ripple: tuple[float, float]
     faulted: bool
     loop: ClosedLoop
+    published: list[tuple[tuple[float, float], tuple[float, float]]]  # per tick: q_m, q̇_m
 
 
 #: Ripple: the commanded torque minus its centred moving mean over this many ticks (50 ms at
@@ -147,4 +148,4 @@ def track(ex: Exercise, *, feedforward: bool, master: str = "exact", mass_scale:
     return TrackingRun(
         tuple(math.degrees(math.sqrt(s / n)) for s in sq),  # type: ignore[arg-type]
         (math.degrees(peak[0]), math.degrees(peak[1])),
-        (ripple_rms(torques[0]), ripple_rms(torques[1])), faulted, loop)
+        (ripple_rms(torques[0]), ripple_rms(torques[1])), faulted, loop, published)

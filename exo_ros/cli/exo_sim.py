@@ -1,6 +1,7 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
+            [--no-feedforward]
             [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
             [--duration S] --out DIR
 
@@ -63,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"exercise from exercises.yaml (default {DEFAULT_EXERCISE})")
     p.add_argument("--exercises-file", type=Path, help="exercises YAML (default: shipped)")
     p.add_argument("--mode", default="follow", choices=MODES, help="controller mode")
+    p.add_argument("--no-feedforward", action="store_true",
+                   help="the PD law alone: exo_controller's feedforward false (default true: "
+                        "the model's inertial torque of the master's motion)")
     p.add_argument("--firmware", choices=("legacy", "v3"),
                    help="motor firmware profile of every motor for this session (default: "
                         "each motor's motors.<joint>.firmware in the device file)")
@@ -254,6 +258,7 @@ def run_session(args: argparse.Namespace) -> int:
                     "exo_ros.exercise": (args.exercise if args.master == "local"
                                          else "remote master"),
                     "exo_ros.master": args.master, "exo_ros.mode": args.mode,
+                    "exo_ros.feedforward": str(not args.no_feedforward).lower(),
                     "exo_ros.firmware": args.firmware or "device file"})
                 (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
                 background = BackgroundWriter(writer)
@@ -277,6 +282,7 @@ def run_session(args: argparse.Namespace) -> int:
                 raise ConfigError("can_driver did not become active (see its log above)")
             controller = ExoControllerNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
+                Parameter("feedforward", value=not args.no_feedforward),
                 Parameter("state_timeout", value=SIM_TIMEOUT),
                 Parameter("master_timeout", value=SIM_TIMEOUT),
                 *_damping_for_rate(patient_path, device_path, rate, args.quiet)])

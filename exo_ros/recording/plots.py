@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 from exo_ros.recording.frequency import FrequencyResponse
@@ -42,6 +43,8 @@ from exo_ros.recording.session import (
 #: Legends beside the axes, so they never hide data.
 _LEGEND: dict[str, Any] = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8,
                            "frameon": False}
+#: Frequency ticks of the Bode plot, Hz (1-2-5).
+_BODE_TICKS = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 _LEVEL_COLOURS = {1: ("WARN", "#f0a202"), 2: ("ERROR", "#d62728"), 3: ("STALE", "#7f7f7f")}
 
 
@@ -360,6 +363,9 @@ def plot_bode(curves: Mapping[str, Mapping[str, FrequencyResponse]], path: Path,
         phase_ax.set_xlabel("frequency (Hz)")
         for ax in (gain_ax, phase_ax):
             ax.grid(alpha=0.3, which="both")
+            ax.xaxis.set_major_locator(matplotlib.ticker.FixedLocator(_BODE_TICKS))
+            ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         gain_ax.legend(fontsize=7, loc="lower left", frameon=False)
     if not joints:
         _empty(axes[0][0], "no swept master motion (run the chirp exercise)")

@@ -231,7 +231,7 @@ def _frequency_markdown(m: SessionMetrics) -> list[str]:
     if not m.frequency_response:
         return [*lines, "Not measured: the master did not sweep a band of frequencies (at "
                 "least two octaves) in this session; run the `chirp` exercise (`exo_sim "
-                "--exercise chirp --duration 70`)."]
+                "--exercise chirp --duration 66`)."]
     lines += [
         "The slave's measured position against the master's, per joint, over the longest "
         "stretch of following: gain = 20·log10 |Q_slave(f) / Q_master(f)| (0 dB: the slave "
