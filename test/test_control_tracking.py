@@ -22,6 +22,7 @@ The ×1.2 mass error is a gravity error the feedforward does not see (a static o
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -31,6 +32,7 @@ from tracking_sim import POSITION_LSB, EncoderMaster, exercise, ripple_rms, trac
 from exo_ros.control import ControlGains
 from exo_ros.control.runtime import gains_from
 from exo_ros.control.tick import ACCELERATION_STAGES, ACCELERATION_TAU, LatestJointState
+from exo_ros.safety.layer import Limited
 
 DEFAULT = "knee_sine_20deg_0p5hz"
 #: (duration, settle) s: the engagement and the exercise's ramp over, then two cycles (sine)
@@ -96,6 +98,21 @@ def test_a_heavier_leg_than_the_model_is_no_worse_with_the_feedforward():
     off = run(DEFAULT, feedforward=False, master="can", mass_scale=1.2)
     on = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2)
     assert not on.faulted and on.rms_deg[0] < off.rms_deg[0] and on.rms_deg[0] < 3.5
+
+
+@pytest.mark.parametrize("offset_deg", [8.0, 17.0])
+def test_the_feedforward_joins_without_a_step_when_the_engagement_completes(offset_deg):
+    """The leg starts `offset_deg` away from the master and engages: the feedforward follows
+    the master's acceleration through the blend (which moves with the master), so no torque
+    step appears when the blend completes (before: up to I·|q̈_m|, 2.4 N·m here, cut to the
+    slew limit's 0.2 N·m per tick). After the torque's ramp-in the command changes by no
+    more than 0.05 N·m per tick, as without the feedforward."""
+    start = (math.radians(45.0 + offset_deg), 0.0)
+    r = track(exercise(DEFAULT), feedforward=True, duration=6.0, settle=5.0, start=start)
+    trace = [x for x in r.loop.trace if x[0] > 1.2]  # after the ramp-in
+    steps = [abs(b[3][0] - a[3][0]) for a, b in itertools.pairwise(trace)]
+    assert not r.faulted and max(steps) < 0.05
+    assert not any(x[4].safety.limited[0] & Limited.SLEW for x in trace)
 
 
 # ----- the acceleration estimate: noise gain and delay ----------------------------------------

@@ -114,10 +114,12 @@ def ripple_rms(values: list[float], window: int = RIPPLE_WINDOW) -> float:
 
 def track(ex: Exercise, *, feedforward: bool, master: str = "exact", mass_scale: float = 1.0,
           rate: float = 500.0, duration: float = 12.0, settle: float = 6.0,
-          gains: ControlGains | None = None, seed: int = 1) -> TrackingRun:
-    """Follow `ex` for `duration` s from its start pose (the engagement included); measure
-    from `settle` s. `master`: "exact" or "can"; `mass_scale`: the plant's masses against the
-    controller's model (1.2: the model 20 % light).
+          gains: ControlGains | None = None, seed: int = 1,
+          start: tuple[float, float] | None = None) -> TrackingRun:
+    """Follow `ex` for `duration` s from its start pose (or the leg at `start`, rad: the
+    engagement from there included); measure from `settle` s. `master`: "exact" or "can";
+    `mass_scale`: the plant's masses against the controller's model (1.2: the model 20 %
+    light).
     """
     period = 1.0 / rate
     core = make_core(rate, gains or ControlGains(feedforward=feedforward), mode=Mode.FOLLOW)
@@ -130,7 +132,8 @@ def track(ex: Exercise, *, feedforward: bool, master: str = "exact", mass_scale:
         published.append(sample)
         return sample
 
-    loop = ClosedLoop(core, plant, ex.start_position, period=period)
+    loop = ClosedLoop(core, plant, ex.start_position if start is None else start,
+                      period=period)
     loop.run(duration, recorded)
     sq, peak, n = [0.0, 0.0], [0.0, 0.0], 0
     torques: tuple[list[float], list[float]] = ([], [])

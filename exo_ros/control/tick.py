@@ -403,9 +403,11 @@ class ControlCore:
                 qdd_ref = master.acceleration
             if self._torque_off:
                 self.engage.rearm(now, q, q_ref)
+            # The blend moves with the master (r = r_m + (1 − s)·offset), so the master's
+            # acceleration is the feedforward's all along: the torque it adds is there from
+            # the start instead of stepping in when the blend completes (the blend's own
+            # −s̈·offset is left to the PD law, as small as its 2 s cosine makes it).
             q_ref, qd_ref = self.engage.apply(now, q_ref, qd_ref)
-            if self.engage.progress(now) < 1.0:
-                qdd_ref = None  # the blend's own acceleration is not the master's
         elif mode == Mode.HOLD:
             q_ref = self.controller.hold_pose
         self._cap_damping()
