@@ -53,6 +53,18 @@ setup() {
   export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
 }
 
+# The Debian packages the VM (and browser) layers need, as root and only what is missing; a
+# layer whose packages are unavailable skips its tests (fails them under CI).
+system_deps() {
+  [ "$(id -u)" = 0 ] || return 0
+  local script
+  for script in scripts/vm-deps.sh scripts/browser-deps.sh; do
+    if [ -x "$script" ]; then
+      "$script" || log "$script failed: its tests will skip (fail under CI)"
+    fi
+  done
+}
+
 case "${1:-}" in
   setup)
     setup
@@ -79,21 +91,26 @@ case "${1:-}" in
   test)
     shift
     setup
-    if [ "$(id -u)" = 0 ] && [ -x scripts/vm-deps.sh ]; then
-      scripts/vm-deps.sh || log "VM dependencies unavailable: the vcan tests will skip (fail under CI)"
-    fi
     log "ruff"
     ruff check .
     if [ $# -gt 0 ]; then  # a selection of one's own: one pytest, as given
+      system_deps
       log "pytest $* (inside an isolated network namespace where possible)"
       exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
     fi
     # The whole suite in two layers, both inside an isolated network namespace where
-    # possible. The unit layer (no node process, no VM: CPU-bound) runs on two workers; the
-    # process and VM layers run one test at a time, as their timing is part of what they test.
+    # possible. The unit layer (no node process, no VM: CPU-bound) runs on two workers while
+    # the Debian packages of the later layers install beside it (they need the network, which
+    # the tests' namespace has not); the process and VM layers run one test at a time, as
+    # their timing is part of what they test.
     status=0
-    log "pytest: the unit layer, on two workers"
+    deps_log=$(mktemp)
+    system_deps >"$deps_log" 2>&1 &
+    deps_pid=$!
+    log "pytest: the unit layer, on two workers (system packages installing beside it)"
     scripts/in-netns.sh python -m pytest -n 2 -m "not ($PROCESS_LAYERS)" --durations=15 || status=$?
+    wait "$deps_pid" || true
+    sed 's/^/  /' "$deps_log"
     log "pytest: the node-process and VM layers, one test at a time"
     scripts/in-netns.sh python -m pytest -m "$PROCESS_LAYERS" --durations=25 || status=$?
     exit "$status"
