@@ -88,6 +88,32 @@ def test_follow_feedforward_adds_inverse_dynamics_minus_gravity():
     assert c.compute(Q, QD, ref, vref) == pytest.approx(LEG.inverse(Q, vref, (0.0, 0.0)))
 
 
+def test_assist_scales_the_feedforward_by_its_share_of_the_follow_stiffness():
+    """ASSIST with kp at a quarter of the follow kp (knee) and at it (ankle): the inertial
+    feedforward is a quarter (knee) and whole (ankle); FOLLOW always applies all of it."""
+    c = controller(feedforward=True, kp=(40.0, 10.0), kd=(0.0, 0.0), gravity_fraction=0.0)
+    ref, vref, aref = Q, (0.5, -0.3), (2.0, 1.0)
+    ff = [i - g for i, g in zip(LEG.inverse(Q, vref, aref), LEG.gravity_torque(*Q), strict=True)]
+    c.set_mode(Mode.ASSIST)
+    c.set_assist_gains((10.0, 10.0), (0.0, 0.0))
+    assert c.assist_share == (0.25, 1.0)
+    knee, ankle = c.compute(Q, (0.0, 0.0), ref, vref, aref)
+    assert knee == pytest.approx(0.25 * ff[0] + 10.0 * (ref[0] - Q[0]))
+    assert ankle == pytest.approx(ff[1] + 10.0 * (ref[1] - Q[1]))
+    c.set_assist_gains((80.0, 0.0), (0.0, 0.0))  # above the follow kp: still all of it, once
+    assert c.assist_share == (1.0, 0.0)
+    c.set_mode(Mode.FOLLOW)
+    assert c.compute(Q, (0.0, 0.0), ref, vref, aref) == pytest.approx(
+        (ff[0] + 40.0 * (ref[0] - Q[0]), ff[1] + 10.0 * (ref[1] - Q[1])))
+
+
+def test_assist_share_is_whole_where_the_follow_stiffness_is_zero():
+    c = controller(feedforward=True, kp=(0.0, 10.0))
+    c.set_mode(Mode.ASSIST)
+    c.set_assist_gains((5.0, 5.0), (0.0, 0.0))
+    assert c.assist_share == (1.0, 0.5)
+
+
 def test_follow_clips_references_and_drops_their_rates():
     c = controller(gravity_fraction=0.0)
     c.set_mode(Mode.FOLLOW)

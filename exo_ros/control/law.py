@@ -7,7 +7,9 @@ Modes (τ per joint, Ĝ = the patient model's gravity torque, f = gravity fracti
     FOLLOW   τ = f Ĝ(q) + Kp (q_m − q) + Kd (q̇_m − q̇) [+ M(q) q̈_m + V(q, q̇_m)]
     HOLD     τ = f Ĝ(q) + Kp (q_hold − q) − Kd q̇          q_hold captured when HOLD is entered
     ASSIST   as FOLLOW with Kp, Kd set per tick by the caller (`set_assist_gains`): the
-             assist-as-needed stiffness of `exo_ros.control.assist`, capped like Kp and Kd
+             assist-as-needed stiffness of `exo_ros.control.assist`, capped like Kp and Kd;
+             the feedforward scaled by the guidance's share, min(1, Kp_assist / Kp_follow)
+             per joint, so that it fades with the stiffness (help only as needed)
     MIRROR_GAIT  the FOLLOW law on the master delayed by half its gait period (the caller,
              `exo_ros.control.tick`, passes the delayed reference: `exo_ros.control.gait`)
 
@@ -279,6 +281,20 @@ class Controller:
         if g.feedforward:
             i0, i1 = self._leg.inverse((q0, q1), (v0, v1), (a0, a1))
             s0, s1 = self._leg.gravity_torque(q0, q1)
-            t0 += i0 - s0
-            t1 += i1 - s1
+            f0 = f1 = 1.0
+            if mode == Mode.ASSIST:  # the feedforward is guidance too: it fades with Kp
+                f0, f1 = self.assist_share
+            t0 += f0 * (i0 - s0)
+            t1 += f1 * (i1 - s1)
         return t0, t1
+
+    @property
+    def assist_share(self) -> tuple[float, float]:
+        """ASSIST's guidance as a share of the follow mode's (knee, ankle): the applied kp over
+        the configured follow kp, within [0, 1] (1 where the follow kp is 0); what ASSIST
+        scales the feedforward by.
+        """
+        out = []
+        for applied, full in zip(self.applied_kp, self._gains.kp, strict=True):
+            out.append(1.0 if full <= 0.0 else min(1.0, max(0.0, applied / full)))
+        return out[0], out[1]
