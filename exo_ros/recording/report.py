@@ -223,7 +223,7 @@ def _assistance_markdown(m: SessionMetrics) -> list[str]:
 
 
 #: Frequencies (Hz) at which the report's table reads the response, where in the band.
-FREQUENCY_TABLE_HZ = (0.2, 0.5, 1.0, 2.0)
+FREQUENCY_TABLE_HZ = (0.2, 0.5, 1.0, 1.5)
 
 
 def _frequency_markdown(m: SessionMetrics) -> list[str]:
