@@ -19,6 +19,7 @@ PY=${PYTHON:-python3}
 
 # The test layers that start node processes, rclpy nodes or the VM (pyproject markers).
 PROCESS_LAYERS="ros or netns or vcan"
+VM_LAYER="vcan"
 
 log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
 
@@ -98,11 +99,13 @@ case "${1:-}" in
       log "pytest $* (inside an isolated network namespace where possible)"
       exec scripts/in-netns.sh python -m pytest --durations=25 "$@"
     fi
-    # The whole suite in two layers, both inside an isolated network namespace where
+    # The whole suite in three layers, each inside an isolated network namespace where
     # possible. The unit layer (no node process, no VM: CPU-bound) runs on two workers while
     # the Debian packages of the later layers install beside it (they need the network, which
-    # the tests' namespace has not); the process and VM layers run one test at a time, as
-    # their timing is part of what they test.
+    # the tests' namespace has not). Then the node-process layer runs one test at a time, as
+    # its timing is part of what it tests, and the VM layer beside it at the lowest CPU
+    # priority: the emulated guest takes only the CPU the node processes leave idle, and its
+    # checks are functional, never timing (test/vm/).
     status=0
     deps_log=$(mktemp)
     system_deps >"$deps_log" 2>&1 &
@@ -111,8 +114,19 @@ case "${1:-}" in
     scripts/in-netns.sh python -m pytest -n 2 -m "not ($PROCESS_LAYERS)" --durations=15 || status=$?
     wait "$deps_pid" || true
     sed 's/^/  /' "$deps_log"
-    log "pytest: the node-process and VM layers, one test at a time"
-    scripts/in-netns.sh python -m pytest -m "$PROCESS_LAYERS" --durations=25 || status=$?
+    vm_log=$(mktemp)
+    log "pytest: the VM layer, at nice 19 beside the node-process layer (its output follows)"
+    nice -n 19 scripts/in-netns.sh python -m pytest -p no:cacheprovider -m "$VM_LAYER" \
+      --durations=10 >"$vm_log" 2>&1 &
+    vm_pid=$!
+    log "pytest: the node-process layer, one test at a time"
+    scripts/in-netns.sh python -m pytest -m "($PROCESS_LAYERS) and not ($VM_LAYER)" \
+      --durations=25 || status=$?
+    log "pytest: the VM layer's output"
+    vm_status=0
+    wait "$vm_pid" || vm_status=$?
+    cat "$vm_log"
+    [ "$vm_status" = 0 ] || status=$vm_status
     exit "$status"
     ;;
   bench)

@@ -78,10 +78,13 @@ def test_nonzero_exit_code_propagates(probe: dict[str, Any]) -> None:
 
 
 def test_timeout_is_reported(exo_vm: ModuleType) -> None:
-    """A command that outlives its timeout is killed and reported as timed out."""
+    """A command that outlives its timeout is killed and reported as timed out.
+
+    The timeout covers the boot too, and the suite runs the VM at the lowest CPU priority
+    beside the node processes (dev.sh): 40 s leaves a slow boot room to print."""
     t0 = time.monotonic()
-    res = exo_vm.run_in_vm("echo started; sleep 600", timeout_s=15)
+    res = exo_vm.run_in_vm("echo started; sleep 600", timeout_s=40)
     assert res.timed_out
     assert res.returncode == 124
     assert "started" in res.output
-    assert time.monotonic() - t0 < 60
+    assert time.monotonic() - t0 < 120
