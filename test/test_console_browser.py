@@ -49,8 +49,9 @@ def _free_port() -> int:
 
 def browser(profile: Path):
     if not (os.access(CHROMIUM, os.X_OK) and os.access(CHROMEDRIVER, os.X_OK)):
-        pytest.fail("chromium and chromium-driver are not installed: ./dev.sh test installs "
-                    "them (apt-get install chromium chromium-driver)")
+        # A skip of this netns layer test is a failure under CI (test/required_layers.py).
+        pytest.skip("chromium and chromium-driver are not installed: ./dev.sh test installs "
+                    "them (scripts/browser-deps.sh)")
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
