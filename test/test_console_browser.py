@@ -196,13 +196,23 @@ def test_a_session_from_the_page(console):
 
     phase("live values moving")
 
-    # A fault injected on sim_plant, in words within 1 s.
+    # A fault injected on sim_plant, in words within 1 s: the page notes (wall clock) when
+    # the words first appear, so webdriver's own round trips are not counted; the injection
+    # is timed before the parameter call (the plant applies it somewhere within the call).
+    d.execute_script(
+        "window.faultSeenAt = {}; new MutationObserver(() => {"
+        " for (const li of document.querySelectorAll('#faults li[data-key]'))"
+        "  if (!(li.dataset.key in window.faultSeenAt))"
+        "   window.faultSeenAt[li.dataset.key] = performance.timeOrigin + performance.now();"
+        "}).observe(document.getElementById('faults'), {childList: true});")
+    injected = time.time()
     probe.set_parameters("sim_plant", **{"fault.knee.temperature_c": 70.0})
-    injected = time.monotonic()
-    wait_for(lambda: "motor.knee.hot" in _fault_keys(d), FAULT_WITHIN_S, "the fault in words")
+    wait_for(lambda: "motor.knee.hot" in _fault_keys(d), 5.0, "the fault in words")
+    seen = d.execute_script("return window.faultSeenAt['motor.knee.hot']") / 1000.0
+    assert seen - injected <= FAULT_WITHIN_S, seen - injected
     words = _faults(d)["motor.knee.hot"]
     assert "knee motor is hot" in words and "What to do:" in words, words
-    print(f"fault in words after {time.monotonic() - injected:.3f} s")
+    print(f"fault in words {seen - injected:.3f} s after the injection")
     d.save_screenshot(str(console["patients"] / "console.png"))  # the README's picture
     shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")
     if shot:
