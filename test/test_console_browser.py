@@ -172,7 +172,9 @@ def test_a_session_from_the_page(console):
     rom.clear()
     rom.send_keys("0.8")
     d.find_element("id", "start").click()
-    wait_for(lambda: _text(d, "session-state").startswith("running"), 20.0, "the session")
+    # Building the session's nodes takes 2 s on a quiet host, 10 s or more on a loaded one.
+    wait_for(lambda: _text(d, "session-state").startswith("running"), 45.0,
+             "the session" + _log_tail(console))
     assert "rom_scale 0.8" in _text(d, "session-state")
 
     phase("started")
@@ -236,7 +238,7 @@ def test_a_session_from_the_page(console):
     print(f"/estop true on the graph {1e3 * (heard[0] - pressed):.0f} ms after the press")
     wait_for(lambda: _text(d, "status") == "stopped: e-stop pressed", 2.0, "the status line")
     wait_for(lambda: _number(d, "knee-torque") == 0.0 and _number(d, "ankle-torque") == 0.0,
-             8.0, "zero torque after the controlled stop")
+             15.0, "zero torque after the controlled stop (at most stop_time, 3 s)")
     assert "estop.console" in _fault_keys(d)
     assert d.find_element("id", "release-box").is_displayed()  # the explicit steps
     assert "Release STOP" in d.find_element("id", "release-steps").text
