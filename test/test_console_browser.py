@@ -123,6 +123,14 @@ def _log_tail(console) -> str:
     return "\n--- exo_sim ---\n" + console["log"].read_text()[-2500:]
 
 
+def _wait(console, predicate, timeout: float, what: str):
+    """wait_for, whose failure quotes exo_sim's output as it is then."""
+    try:
+        return wait_for(predicate, timeout, what)
+    except pytest.fail.Exception:
+        pytest.fail(f"timed out after {timeout:g} s waiting for {what}{_log_tail(console)}")
+
+
 def _text(driver, element_id: str) -> str:
     return driver.execute_script(f"return document.getElementById('{element_id}').innerText")
 
@@ -173,8 +181,8 @@ def test_a_session_from_the_page(console):
     rom.send_keys("0.8")
     d.find_element("id", "start").click()
     # Building the session's nodes takes 2 s on a quiet host, 10 s or more on a loaded one.
-    wait_for(lambda: _text(d, "session-state").startswith("running"), 45.0,
-             "the session" + _log_tail(console))
+    _wait(console, lambda: _text(d, "session-state").startswith("running"), 45.0,
+          "the session")
     assert "rom_scale 0.8" in _text(d, "session-state")
 
     phase("started")
@@ -183,7 +191,8 @@ def test_a_session_from_the_page(console):
     # "following" once the torque has ramped in and the reference has blended onto the
     # master (about 3 s); on a loaded host the leg may still be engaging, or holding while a
     # late master sample counts as lost: the values must move all the same.
-    wait_for(lambda: _text(d, "status").startswith(TRACKING_WORDS), 30.0, "the leg under control")
+    _wait(console, lambda: _text(d, "status").startswith(TRACKING_WORDS), 30.0,
+          "the leg under control")
     knee, torque = [], []
     for _ in range(40):
         knee.append(_number(d, "knee-slave"))
@@ -253,10 +262,10 @@ def test_a_session_from_the_page(console):
              5.0, "/estop false")
     assert _text(d, "status").startswith("stopped"), _text(d, "status")  # not by itself
     d.find_element("id", "reset").click()
-    wait_for(lambda: "motors activate: done" in _text(d, "message"), 20.0,
-             "the reset's answer" + _log_tail(console))
-    wait_for(lambda: _text(d, "status").startswith(TRACKING_WORDS), 20.0,
-             "the leg taken up again" + _log_tail(console))
+    _wait(console, lambda: "motors activate: done" in _text(d, "message"), 20.0,
+          "the reset's answer")
+    _wait(console, lambda: _text(d, "status").startswith(TRACKING_WORDS), 20.0,
+          "the leg taken up again")
 
     phase("released, reset, taken up again")
 
