@@ -285,6 +285,7 @@ def test_a_session_from_the_page(console):
         "start", "stop", "release", "reset", "finish"], metrics["actions"]
     phase("finished, report shown")
     log = console["log"].read_text()
+    print(*[line for line in log.splitlines() if line.startswith("exo_sim: finish:")])
     assert "exo_console: " in log and "stop by page at 127.0.0.1" in log
     # (The progress view over several sessions: test_console_web.py, on synthetic bags.)
 

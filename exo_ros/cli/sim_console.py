@@ -147,12 +147,19 @@ class SimRunner:
 
     def finish_session(self) -> Path:
         """The controller's controlled stop, the driver's safe stop, the bag, the report."""
+        began = time.monotonic()
         try:
             with contextlib.suppress(ConfigError):
                 self.graph.controlled_stop()
         finally:
+            stopped = time.monotonic()
             self._teardown()
-        return self.graph.stop_recording()
+        down = time.monotonic()
+        report = self.graph.stop_recording()
+        print(f"exo_sim: finish: controlled stop {stopped - began:.1f} s, nodes stopped "
+              f"{down - stopped:.1f} s, bag closed and report written "
+              f"{time.monotonic() - down:.1f} s", flush=True)
+        return report
 
     def _teardown(self) -> None:
         """Safe stop first (zero torque, motors out of motor mode), then the nodes go."""
