@@ -20,7 +20,8 @@ schema       schema                                configuration field specs, Co
 foundations  model, canbus wire, realtime          mechanics, the motors' wire format, the OS
                                                    real-time calls: pure, independent
 patient      patient                               the patient file: the leg's model and limits
-configured   device, safety, urdf, paper_report    what the patient and the motor specs give
+configured   device, safety, urdf, paper_report,   what the patient and the motor specs give
+             view                                  (view: the leg's frames from a URDF)
 records      diagnostics                           the typed diagnostic records (and the e-stop's)
                                                    that the units above report with
 domain       control, canbus I/O                   the control law and the bus (driver, emulator,
@@ -77,7 +78,8 @@ LAYERS: tuple[Layer, ...] = (
           {"patient": ("exo_ros.patient",)}),
     Layer("configured", "what the patient and the motor specs give",
           {"device": ("exo_ros.device",), "safety": ("exo_ros.safety.*",),
-           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",)}),
+           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",),
+           "view": ("exo_ros.view.*",)}),
     Layer("records", "the typed diagnostic records the units above report with",
           {"diagnostics": ("exo_ros.diagnostics",)}),
     Layer("domain", "control and the bus I/O: peers, so control never depends on I/O",
