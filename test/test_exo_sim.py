@@ -46,6 +46,15 @@ def test_session_follows_records_and_reports(tmp_path):
     assert knee["following_rms_error"] < math.radians(5.0), knee
     assert "while following" in out
     assert f"report {tmp_path / 'report.md'}" in out
+    # The leg for a 3D view (issue 19): the description and the transforms, /tf at 20 Hz
+    # of the slave's and the master's joint states (half of it on a busy host is plenty).
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "bag"]) as reader:
+        in_bag = {c.topic: c.msgcount for c in reader.connections}
+    assert in_bag["/robot_description"] == in_bag["/tf_static"] == 1, in_bag
+    assert in_bag["/master/robot_description"] == 1, in_bag
+    assert in_bag["/tf"] > 0.5 * 2 * 20 * 5, in_bag
 
 
 @pytest.mark.parametrize("presses", [1, 3])

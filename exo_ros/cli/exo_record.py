@@ -5,7 +5,9 @@
 
 The bag is ``BAG/BAG_0.mcap`` + ``BAG/metadata.yaml`` (rosbag2 Jazzy layout, readable by
 ``ros2 bag info/play``, rosbags and Foxglove); ``--patient`` stores the patient file with it as
-``BAG/patient.yaml`` (also in metadata custom_data and as an MCAP attachment). SIGINT/SIGTERM or
+``BAG/patient.yaml`` (also in metadata custom_data and as an MCAP attachment) and the leg for a
+3D view: /robot_description and /tf_static from the patient's generated URDF, /tf from the
+joint states (exo_ros.recording.leg_bag). SIGINT/SIGTERM or
 ``--duration`` close the bag cleanly; after SIGKILL or a crash at most the last ~0.25 s are lost
 and ``exo_record --recover BAG`` makes the rest readable. See docs/recording.md.
 Errors exit with status 2 and one line.
@@ -20,7 +22,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from exo_ros.patient import validate_patient
+from exo_ros.patient import Patient, validate_patient
 from exo_ros.recording.bag import BackgroundWriter, BagError, BagWriter
 from exo_ros.recording.recover import RecoveryError, recover_bag
 from exo_ros.recording.schemas import SESSION_TOPICS
@@ -80,11 +82,17 @@ def _topics(specs: list[str] | None) -> dict[str, str | None]:
     return out
 
 
-def _patient(path: Path) -> tuple[str, str]:
-    """(file text, patient id); validated so a typo is caught before the session starts."""
+def _read_patient(path: Path) -> tuple[str, Patient]:
+    """(file text, patient); validated so a typo is caught before the session starts."""
     params = read_parameters_file(path)
     patient = validate_patient(params, str(path), {"knee": float("inf"), "ankle": float("inf")})
-    return path.read_text(encoding="utf-8"), patient.id
+    return path.read_text(encoding="utf-8"), patient
+
+
+def _patient(path: Path) -> tuple[str, str]:
+    """(file text, patient id) of a validated patient file."""
+    text, patient = _read_patient(path)
+    return text, patient.id
 
 
 def _recover(bag: Path) -> int:
@@ -118,16 +126,17 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path(time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
     custom = {"exo_ros.recorder": "exo_record"}
     patient_text = None
+    patient: Patient | None = None
     try:
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
         if not 0.01 <= args.flush_interval <= 1.0:
             raise ConfigError("--flush-interval must be in [0.01, 1] s")
         if args.patient is not None:
-            patient_text, patient_id = _patient(args.patient)
+            patient_text, patient = _read_patient(args.patient)
             custom.update({"exo_ros.patient_file": PATIENT_FILE,
                            "exo_ros.patient_source": str(args.patient),
-                           "exo_ros.patient_id": patient_id,
+                           "exo_ros.patient_id": patient.id,
                            "exo_ros.patient_yaml": patient_text})
         topics = _topics(args.topics)
         writer = BagWriter(out, custom_data=custom, chunk_interval=args.flush_interval)
@@ -143,9 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     failed = False
 
     def make() -> RecorderNode:
+        from exo_ros.recording.leg_bag import patient_bag_leg
         from exo_ros.recording.recorder import RecorderNode
 
-        return RecorderNode(topics, background, args.duration)
+        leg = patient_bag_leg(patient, background) if patient is not None else None
+        return RecorderNode(topics, background, args.duration, leg=leg)
 
     def on_exit(node: RecorderNode) -> None:
         nonlocal failed

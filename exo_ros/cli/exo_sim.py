@@ -257,7 +257,13 @@ def run_session(args: argparse.Namespace) -> int:
                     "exo_ros.firmware": args.firmware or "device file"})
                 (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
                 background = BackgroundWriter(writer)
-                recorder = RecorderNode(dict(SESSION_TOPICS), background)
+                from exo_ros.calibration import load_device_file
+                from exo_ros.recording.leg_bag import patient_bag_leg
+
+                torques = load_device_file(device_path).torque_limits()
+                leg = patient_bag_leg(load_patient_file(patient_path, torques), background,
+                                      (torques["knee"], torques["ankle"]))
+                recorder = RecorderNode(dict(SESSION_TOPICS), background, leg=leg)
                 nodes.append(recorder)
                 # Serialized subscriptions need the single-threaded executor (docs/recording.md).
                 threads.append(_spin_thread(recorder, False, halt))

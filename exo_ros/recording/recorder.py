@@ -9,6 +9,10 @@ transient-local only if every publisher is (so /estop's latched value is recorde
 a session are subscribed at start-up (nothing is missed while discovery runs); a subscription
 that turns out incompatible with a later publisher is re-created. Each topic is registered in the
 bag at its first message, with the offered QoS profiles of the publishers seen then.
+
+Given the patient's leg (`exo_ros.recording.leg_bag.BagLeg`), the bag also carries the leg for
+a 3D view: /robot_description, /master/robot_description and /tf_static (transient local) at
+the start, and /tf from the joint states as they arrive, written like any message.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from rclpy.qos import (
 )
 
 from exo_ros.recording.bag import BackgroundWriter
+from exo_ros.recording.leg_bag import BagLeg
 from exo_ros.recording.metadata import TopicInfo, qos_dict
 from exo_ros.recording.schemas import SESSION_TOPICS, definition
 
@@ -85,12 +90,17 @@ class RecorderNode(Node):
     """Records `topics` (name → type, None = discover) through `writer`."""
 
     def __init__(self, topics: dict[str, str | None], writer: BackgroundWriter,
-                 duration: float | None = None, **kwargs: Any) -> None:
+                 duration: float | None = None, leg: BagLeg | None = None,
+                 **kwargs: Any) -> None:
         super().__init__("exo_record", **kwargs)
         self.writer = writer
         self.failed = False
+        self._leg = leg
         self._topics = {name: _Topic(name, msgtype or SESSION_TOPICS.get(name))
-                        for name, msgtype in topics.items()}
+                        for name, msgtype in topics.items() if leg is None
+                        or name not in leg.topics}
+        if leg is not None:
+            leg.start(time.time_ns())
         self._poll_graph()
         self._graph_timer = self.create_timer(0.5, self._poll_graph)
         if duration is not None:
@@ -155,6 +165,7 @@ class RecorderNode(Node):
         write = self.writer.write
         name = topic.name
         now_ns = time.time_ns
+        leg = self._leg if self._leg is not None and name in self._leg.sources else None
 
         def on_message(data: bytes, info: dict[str, Any]) -> None:
             log_ns = info.get("received_timestamp") or now_ns()
@@ -163,6 +174,8 @@ class RecorderNode(Node):
             topic.received += 1
             write(name, log_ns, data, info.get("source_timestamp") or log_ns,
                   info.get("publication_sequence_number") or 0)
+            if leg is not None:
+                leg.on_message(name, log_ns, data)  # rate-limited: mostly nothing
 
         return on_message
 
@@ -200,4 +213,5 @@ class RecorderNode(Node):
                 # Listed in the bag with 0 messages, so a report can tell "silent" from
                 # "not recorded".
                 self._register(topic)
-        return {t.name: t.received for t in self._topics.values()}
+        received = {t.name: t.received for t in self._topics.values()}
+        return {**received, **(self._leg.written if self._leg is not None else {})}
