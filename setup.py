@@ -21,6 +21,7 @@ EXECUTABLES = {
     "exo_report": "exo_ros.cli.exo_report:main",
     "exo_sim": "exo_ros.cli.exo_sim:main",
     "exo_estop": "exo_ros.cli.exo_estop:main",
+    "exo_view": "exo_ros.nodes.exo_view:main",
 }
 
 

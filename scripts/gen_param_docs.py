@@ -20,6 +20,7 @@ from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
 from exo_ros.nodes.exo_slave import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
+from exo_ros.nodes.exo_view import view_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
 from exo_ros.patient import patient_schema  # noqa: E402
@@ -80,6 +81,7 @@ def render() -> str:
              table("exo_controller", controller_params()),
              slave_table(joints),
              table("master_leg", master_params(device)),
+             table("exo_view (read-only Foxglove bridge)", view_params()),
              table("every node: real-time hygiene (run_node; exo_ros/realtime.py)",
                    realtime_params()),
              field_table("every node: the patient file (exo_ros/patient.py)",

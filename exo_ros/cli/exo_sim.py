@@ -1,6 +1,6 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
-    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
+    exo_sim [--view] [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
             [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
             [--duration S] --out DIR
 
@@ -85,7 +85,36 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory (bag/, report.md)")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--view", action="store_true",
+                   help="also run exo_view (its own process): watch the session live in "
+                        "Foxglove at ws://127.0.0.1:8765")
     return p
+
+
+def start_view(patient_path: Path, device_path: Path) -> Any:
+    """exo_view as a process of its own (the loop never pays for a client), on this
+    process's ROS domain, with the session's patient and device files.
+    """
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "exo_ros.nodes.exo_view", "--ros-args",
+                             "-p", f"patient_file:={patient_path}",
+                             "-p", f"exoskeleton_file:={device_path}"])
+
+
+def stop_view(view: Any) -> None:
+    """SIGINT, then wait (its exit line is printed by it); SIGKILL if it hangs."""
+    import signal
+    import subprocess
+
+    if view is None or view.poll() is not None:
+        return
+    view.send_signal(signal.SIGINT)
+    try:
+        view.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        view.kill()
+        view.wait()
 
 
 def patient_effort_overrides(spec: str) -> dict[str, Any]:
@@ -216,6 +245,7 @@ def run_session(args: argparse.Namespace) -> int:
     for name, value in device_overrides.items():  # --firmware: the same for every node
         ros_args += ["-p", f"{name}:={value}"]
     init_rclpy(ros_args)
+    view = start_view(patient_path, device_path) if args.view else None
     # The signals stay ours through the safe stop and the bag closing: a second Ctrl-C
     # there must not cut them short (stop_on_signals).
     with stop_on_signals() as stop:
@@ -335,6 +365,7 @@ def run_session(args: argparse.Namespace) -> int:
             rclpy.try_shutdown()
             if background is not None:
                 background.close()
+            stop_view(view)
     elapsed = time.monotonic() - started
     if stop.signals:
         print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)
