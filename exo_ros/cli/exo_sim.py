@@ -1,8 +1,8 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
-    exo_sim [--view] [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
+    exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
             [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
-            [--duration S] --out DIR
+            [--duration S] [--view] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -19,10 +19,11 @@ small for its torque_limit, the session says which documented range it uses inst
 (`exo_ros.device.session_firmware`). `--patient-effort` gives the simulated leg a patient who
 pushes too (sim_plant's `patient_effort.*`, joining 3 s after the motors enter motor mode); the
 controller's estimate of that torque (/slave/patient_effort) and the truth (/sim/patient_effort)
-are recorded. `--master remote` runs the slave side only: no master_leg in the process, the
-controller follows whatever master_leg the DDS graph brings (another host: set ROS_STATIC_PEERS,
-README "Master and slave on two hosts"); the progress lines then show the master sample's age at
-use, and the report its link figures.
+are recorded. `--view` also starts exo_view in a process of its own: the session live in
+Foxglove at ws://127.0.0.1:8765 (exo_ros.nodes.exo_view). `--master remote` runs the slave
+side only: no master_leg in the process, the controller follows whatever master_leg the DDS
+graph brings (another host: set ROS_STATIC_PEERS, README "Master and slave on two hosts"); the
+progress lines then show the master sample's age at use, and the report its link figures.
 """
 
 from __future__ import annotations
