@@ -59,6 +59,7 @@ setup(
         (f"share/{PACKAGE}/config/patients", glob("config/patients/*.yaml")),
         (f"share/{PACKAGE}/config/foxglove", glob("config/foxglove/*.json")),
         (f"share/{PACKAGE}/config/rviz", glob("config/rviz/*.rviz")),
+        (f"share/{PACKAGE}/config/ros2_control", glob("config/ros2_control/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         *ament_wrappers(),
     ],

@@ -56,11 +56,53 @@ def _link(name: str, mass: float, com: float, inertia: float, axial: float, leng
 """
 
 
-def leg_urdf(patient: Patient, motor_torque: tuple[float, float] | None = None) -> str:
+#: ros2_control's topic-based system (ros-controls/topic_based_hardware_interfaces): C++
+#: hardware that talks to the device's own topics, since a Python hardware interface is not
+#: possible. can_driver stays the hardware, with every limit and watchdog.
+ROS2_CONTROL_PLUGIN = "joint_state_topic_hardware_interface/JointStateTopicSystem"
+ROS2_CONTROL_COMMANDS = "/slave/joint_commands"
+ROS2_CONTROL_STATES = "/slave/joint_states"
+#: The system publishes only when the summed |position state − position command| exceeds this
+#: threshold. An effort-only joint has no position command (it stays 0), so near 0 rad (a
+#: straight knee, the ankle at its zero) the default 1e-5 would leave the torques unpublished
+#: and can_driver's command watchdog would stop the motors: negative = always publish.
+ROS2_CONTROL_TRIGGER_THRESHOLD = -1.0
+
+
+def ros2_control_tag(joints: tuple[tuple[str, float], ...]) -> str:
+    """The ``<ros2_control>`` tag for (joint, max effort N·m) pairs: an effort command
+    interface bounded to ±max effort, position/velocity/effort state interfaces.
+    """
+    lines = ['  <ros2_control name="exo_slave" type="system">\n',
+             "    <hardware>\n",
+             f"      <plugin>{ROS2_CONTROL_PLUGIN}</plugin>\n",
+             f'      <param name="joint_commands_topic">{ROS2_CONTROL_COMMANDS}</param>\n',
+             f'      <param name="joint_states_topic">{ROS2_CONTROL_STATES}</param>\n',
+             '      <param name="trigger_joint_command_threshold">'
+             f"{ROS2_CONTROL_TRIGGER_THRESHOLD:g}</param>\n",
+             '      <param name="sum_wrapped_joint_states">false</param>\n',
+             "    </hardware>\n"]
+    for name, effort in joints:
+        lines += [f'    <joint name="{escape(name)}">\n',
+                  '      <command_interface name="effort">\n',
+                  f'        <param name="min">{-effort:.4f}</param>\n',
+                  f'        <param name="max">{effort:.4f}</param>\n',
+                  "      </command_interface>\n",
+                  '      <state_interface name="position"/>\n',
+                  '      <state_interface name="velocity"/>\n',
+                  '      <state_interface name="effort"/>\n',
+                  "    </joint>\n"]
+    lines.append("  </ros2_control>\n")
+    return "".join(lines)
+
+
+def leg_urdf(patient: Patient, motor_torque: tuple[float, float] | None = None, *,
+             ros2_control: bool = False) -> str:
     """The URDF text of the patient's leg (masses include the exoskeleton's added masses).
 
     Joint effort limits are the patient's `max_effort` (or the given motor torques if lower),
     damping is the model's viscous friction. Gravity is the consumer's (usually 9.81).
+    `ros2_control` adds the tag of `ros2_control_tag` with the same effort limits.
     """
     model = patient.leg_model()
     rho = body_density(patient.mass_kg, patient.height_m)
@@ -128,6 +170,8 @@ def leg_urdf(patient: Patient, motor_torque: tuple[float, float] | None = None) 
         f'    <limit lower="{ankle.min_position:.6f}" upper="{ankle.max_position:.6f}" '
         f'effort="{efforts[1]:.4f}" velocity="{ankle.max_velocity:.4f}"/>\n'
         f'    <dynamics damping="{model.friction2:.6f}" friction="0"/>\n  </joint>\n',
+        ros2_control_tag((("knee", efforts[0]), ("ankle", efforts[1]))) if ros2_control
+        else "",
         "</robot>\n",
     ]
     return "".join(parts)

@@ -255,7 +255,7 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     """URDF of the patient's leg on stdout (or --out FILE)."""
     from exo_ros.urdf import leg_urdf
 
-    text = leg_urdf(_patient(args))
+    text = leg_urdf(_patient(args), ros2_control=args.ros2_control)
     if args.out:
         Path(args.out).write_text(text, encoding="utf-8")
     else:
@@ -391,6 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("urdf", help="URDF of the patient's leg")
     _add_patient_args(p)
     p.add_argument("--out", help="write to this file instead of stdout")
+    p.add_argument("--ros2-control", action="store_true",
+                   help="add the <ros2_control> tag of the topic-based system "
+                        "(JointStateTopicSystem on /slave/joint_commands and /slave/joint_states; "
+                        "config/ros2_control/exo_controllers.yaml)")
     p.set_defaults(func=cmd_urdf)
 
     p = sub.add_parser("identify", help="gravity scales and friction from a session bag")

@@ -114,7 +114,7 @@ def parse_joints(urdf: str) -> list[UrdfJoint]:
     except ET.ParseError as exc:
         raise ConfigError(f"URDF is not XML: {exc}") from None
     joints = []
-    for element in root.iter("joint"):
+    for element in root.findall("joint"):  # not the joints of a <ros2_control> tag
         name = element.get("name", "")
         kind = element.get("type", "")
         if kind not in SUPPORTED_TYPES:
@@ -213,7 +213,7 @@ def prefixed_urdf(urdf: str, prefix: str, robot_name: str | None = None) -> str:
         root.set("name", robot_name)
     for link in root.iter("link"):
         link.set("name", prefix + link.get("name", ""))
-    for joint in root.iter("joint"):
+    for joint in root.findall("joint"):
         joint.set("name", prefix + joint.get("name", ""))
         for tag in ("parent", "child"):
             element = joint.find(tag)
