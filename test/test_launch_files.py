@@ -24,6 +24,7 @@ def fake_launch_modules(monkeypatch):
     subs = types.ModuleType("launch.substitutions")
     subs.LaunchConfiguration = lambda name: ("arg", name)
     subs.PathJoinSubstitution = lambda parts: ("join", tuple(parts))
+    subs.Command = lambda parts: ("command", tuple(parts))
     launch_ros = types.ModuleType("launch_ros")
     ros_actions = types.ModuleType("launch_ros.actions")
     ros_actions.Node = type("Node", (Recorder,), {})
@@ -32,11 +33,14 @@ def fake_launch_modules(monkeypatch):
     conditions.UnlessCondition = type("UnlessCondition", (Recorder,), {})
     ros_subs = types.ModuleType("launch_ros.substitutions")
     ros_subs.FindPackageShare = lambda pkg: ("share", pkg)
+    descriptions = types.ModuleType("launch_ros.parameter_descriptions")
+    descriptions.ParameterValue = type("ParameterValue", (Recorder,), {})
     for name, module in {"launch": launch, "launch.actions": actions,
                          "launch.substitutions": subs, "launch.conditions": conditions,
                          "launch_ros": launch_ros,
                          "launch_ros.actions": ros_actions,
-                         "launch_ros.substitutions": ros_subs}.items():
+                         "launch_ros.substitutions": ros_subs,
+                         "launch_ros.parameter_descriptions": descriptions}.items():
         monkeypatch.setitem(sys.modules, name, module)
 
 
@@ -48,9 +52,14 @@ def load(monkeypatch, name):
     return module.generate_launch_description()
 
 
-def nodes_of(description):
+#: The optional viewers (`view:=true`, `rviz:=true`): no control loop among them.
+VIEWERS = ("exo_view", "robot_state_publisher", "static_transform_publisher", "rviz2")
+
+
+def nodes_of(description, viewers=False):
+    """executable → Node kwargs; the viewers only if asked for."""
     return {a.kwargs["executable"]: a.kwargs for a in description
-            if type(a).__name__ == "Node"}
+            if type(a).__name__ == "Node" and (viewers or a.kwargs["executable"] not in VIEWERS)}
 
 
 def args_of(description):
@@ -141,3 +150,59 @@ def test_hardware_composed_option_swaps_the_two_nodes_for_exo_slave(monkeypatch)
     overrides = nodes["exo_slave"]["parameters"][-1]
     assert overrides["exoskeleton_file"] == ("arg", "exoskeleton")
     assert overrides["mode"] == ("arg", "mode")
+
+
+@pytest.mark.parametrize("name", ["sim", "hardware"])
+def test_view_and_rviz_are_off_by_default_and_start_the_viewers(monkeypatch, name):
+    """`view:=true` starts exo_view with the session's files; `rviz:=true` RViz with two
+    robot_state_publishers on the patient's generated URDF (the leg on /slave/joint_states,
+    the ghost under master/ on /master/joint_states), the ghost's root and RViz's config."""
+    description = load(monkeypatch, name)
+    args = args_of(description)
+    assert args["view"]["default_value"] == args["rviz"]["default_value"] == "false"
+    nodes = [a.kwargs for a in description if type(a).__name__ == "Node"]
+    viewers = [n for n in nodes if n["executable"] in VIEWERS]
+    assert {n["executable"] for n in viewers} == set(VIEWERS)
+    for node in viewers:
+        want = ("arg", "view") if node["executable"] == "exo_view" else ("arg", "rviz")
+        assert type(node["condition"]).__name__ == "IfCondition"
+        assert node["condition"].args[0] == want, node
+    view = next(n for n in viewers if n["executable"] == "exo_view")
+    assert view["package"] == "exo_ros" and '"exo_view"' in SETUP_EXECUTABLES
+    assert view["parameters"] == [("arg", "patient"), ("arg", "exoskeleton")]
+    publishers = [n for n in viewers if n["executable"] == "robot_state_publisher"]
+    remaps = sorted(dict(n["remappings"])["joint_states"] for n in publishers)
+    assert remaps == ["/master/joint_states", "/slave/joint_states"]
+    for node in publishers:
+        urdf = node["parameters"][0]["robot_description"]
+        assert urdf.args[0] == ("command", ("exo_model urdf --patient ", ("arg", "patient")))
+    ghost = next(n for n in publishers if n["name"] == "master_state_publisher")
+    assert ghost["parameters"][0]["frame_prefix"] == "master/"
+    rviz = next(n for n in viewers if n["executable"] == "rviz2")
+    assert rviz["arguments"][0] == "-d"
+    assert rviz["arguments"][1] == ("join", (("share", "exo_ros"), "config", "rviz",
+                                             "exo.rviz"))
+
+
+def test_rviz_config_shows_the_leg_and_its_ghost():
+    """config/rviz/exo.rviz: fixed frame the URDF's root, the two descriptions the
+    robot_state_publishers of `rviz:=true` publish (latched), the ghost translucent."""
+    import yaml
+    from paths import PATIENTS
+
+    from exo_ros.patient import load_patient_file
+    from exo_ros.urdf import leg_urdf
+    from exo_ros.view.kinematics import LegKinematics
+
+    doc = yaml.safe_load((ROOT / "config" / "rviz" / "exo.rviz").read_text())
+    manager = doc["Visualization Manager"]
+    legs = LegKinematics.from_urdf(leg_urdf(load_patient_file(
+        PATIENTS / "subject2_65kg_170cm.yaml")))
+    assert manager["Global Options"]["Fixed Frame"] == legs.static()[0].parent == "base_link"
+    models = {d["Description Topic"]["Value"]: d for d in manager["Displays"]
+              if d["Class"] == "rviz_default_plugins/RobotModel"}
+    assert set(models) == {"/robot_description", "/master/robot_description"}
+    for model in models.values():
+        assert model["Description Topic"]["Durability Policy"] == "Transient Local"
+    assert models["/master/robot_description"]["TF Prefix"] == "master"
+    assert models["/master/robot_description"]["Alpha"] < 1.0
