@@ -25,8 +25,8 @@ pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
 URL = "ws://127.0.0.1:8765"  # exo_view's default address
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk's WebSocket protocol (ws-protocol's successor)
 OP_MESSAGE_DATA = 0x01  # server → client binary opcode; client → server: its own message data
-SESSION_S = 7.0
-WATCH_S = 3.0  # of /slave/joint_states, while the session follows
+SESSION_S = 6.0
+WATCH_S = 2.5  # of /slave/joint_states, while the session follows
 
 
 def schema_store(channel):

@@ -10,6 +10,10 @@ a patient, the leg is there too (exo_ros.view.leg_topics): /robot_description, t
 translucent ghost /master/robot_description, /tf_static, and /tf from the measured joint angles
 at `tf_rate_hz`; the latched ones are sent again when a client subscribes to them.
 
+Nothing is subscribed on the ROS graph until a client subscribes to a channel (and each ROS
+subscription is dropped when no client wants its channel any more; /tf needs the two joint
+state topics): with no client, exo_view costs the graph nothing but its discovery.
+
 Read-only: the server offers no capability (no client publishing, no parameters, no services),
 so a client's advertise or message is refused by the SDK, and this node has no publisher.
 Loopback by default; another `host` needs `allow_remote` and says so in one warning line.
@@ -76,19 +80,42 @@ def channel_table(with_leg: bool) -> dict[str, tuple[str, str]]:
 
 
 class _Listener:
-    """Asks the node to resend the latched topics when a client subscribes to one."""
+    """The clients' subscriptions by channel topic, kept by the server's own thread; the
+    node's timer reads them (`wanted`) and asks for the latched topics again (`resend`).
+    """
 
     def __init__(self) -> None:
         self.resend = threading.Event()
-        self.clients: set[int] = set()
+        self.changed = threading.Event()
+        self._lock = threading.Lock()
+        self._clients: dict[str, set[int]] = {}
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        self.clients.add(int(client.id))
+        with self._lock:
+            self._clients.setdefault(str(channel.topic), set()).add(int(client.id))
+        self.changed.set()
         if channel.topic in LATCHED_LEG_TOPICS:
             self.resend.set()
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
-        del client, channel
+        with self._lock:
+            self._clients.get(str(channel.topic), set()).discard(int(client.id))
+        self.changed.set()
+
+    def watched(self) -> set[str]:
+        """The channel topics at least one client is subscribed to."""
+        with self._lock:
+            return {topic for topic, clients in self._clients.items() if clients}
+
+
+def ros_topics_for(watched: set[str], tf_sources: frozenset[str]) -> set[str]:
+    """The session topics to subscribe on the graph for the `watched` channels (/tf is made
+    from `tf_sources`, the joint states).
+    """
+    wanted = {t for t in watched if t in SESSION_TOPICS}
+    if TF in watched:
+        wanted |= tf_sources
+    return wanted
 
 
 class ExoViewNode(Node):
@@ -113,14 +140,12 @@ class ExoViewNode(Node):
             server_listener=self.listener, context=self.fg,
             message_backlog_size=int(self.params["message_backlog"]))
         self.forwarded: dict[str, int] = {topic: 0 for topic in self.channels}
-        self._subscriptions = []
-        for topic, msgtype in SESSION_TOPICS.items():
-            for qos in self._qos(topic):
-                self._subscriptions.append(self.create_subscription(
-                    message_class(msgtype), topic, self._forward(topic), qos, raw=True))
+        self._watched_subscriptions: dict[str, list[Any]] = {}
+        self._tf_sources = (frozenset(self.leg.sources) if self.leg is not None
+                            else frozenset())
         self._send_latched()
         self._last_resend = time.monotonic()
-        self._timer = self.create_timer(0.1, self._resend_latched)
+        self._timer = self.create_timer(0.1, self._on_timer)
         if warning is not None:
             self.get_logger().warning(warning)
         self.get_logger().info(
@@ -182,7 +207,23 @@ class ExoViewNode(Node):
             self.channels[topic].log(data, log_time=now)
             self.forwarded[topic] += 1
 
-    def _resend_latched(self) -> None:
+    def _sync_subscriptions(self) -> None:
+        """Subscribe what the clients watch, drop what nobody does."""
+        self.listener.changed.clear()
+        wanted = ros_topics_for(self.listener.watched(), self._tf_sources)
+        for topic in sorted(set(self._watched_subscriptions) - wanted):
+            for subscription in self._watched_subscriptions.pop(topic):
+                self.destroy_subscription(subscription)
+        for topic in sorted(wanted - set(self._watched_subscriptions)):
+            cls = message_class(SESSION_TOPICS[topic])
+            self._watched_subscriptions[topic] = [
+                self.create_subscription(cls, topic, self._forward(topic), qos, raw=True)
+                for qos in self._qos(topic)]
+
+    def _on_timer(self) -> None:
+        """10 Hz: the subscriptions the clients want; the latched topics when due."""
+        if self.listener.changed.is_set():
+            self._sync_subscriptions()
         now = time.monotonic()
         if self.listener.resend.is_set() or now - self._last_resend >= RESEND_PERIOD:
             self.listener.resend.clear()
