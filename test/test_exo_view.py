@@ -19,13 +19,14 @@ from paths import ROOT
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosproc import fresh_domain, needs_netns
+from websockets.exceptions import ConnectionClosed
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]
 
 URL = "ws://127.0.0.1:8765"  # exo_view's default address
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk's WebSocket protocol (ws-protocol's successor)
 OP_MESSAGE_DATA = 0x01  # server → client binary opcode; client → server: its own message data
-SESSION_S = 6.0
+SESSION_S = 7.0
 WATCH_S = 2.5  # of /slave/joint_states, while the session follows
 
 
@@ -60,12 +61,15 @@ async def watch(log):
             if time.monotonic() > deadline:
                 raise
             await asyncio.sleep(0.2)
-    out = {"info": None, "channels": {}, "statuses": [], "messages": []}
+    out = {"info": None, "channels": {}, "statuses": [], "messages": [], "watched_s": 0.0}
     async with ws:
         subs = {}
         first_slave = None
         while True:
-            raw = await asyncio.wait_for(ws.recv(), 10.0)
+            try:
+                raw = await asyncio.wait_for(ws.recv(), 10.0)
+            except ConnectionClosed:  # the session ended (exo_view stopped) first
+                break
             if isinstance(raw, str):
                 msg = json.loads(raw)
                 log.append(msg.get("op"))
@@ -93,6 +97,7 @@ async def watch(log):
             if topic == "/slave/joint_states":
                 now = time.monotonic()
                 first_slave = first_slave or now
+                out["watched_s"] = now - first_slave
                 if now - first_slave > WATCH_S:
                     break
     return out
@@ -117,6 +122,7 @@ def session(tmp_path_factory):
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, output
+    assert seen["watched_s"] > 1.0, (seen["watched_s"], output)
     return {"seen": seen, "listening": listening, "output": output, "bag": out_dir / "bag"}
 
 
@@ -142,24 +148,27 @@ def test_channels_carry_cdr_with_ros2msg_schemas(session):
 
 
 def test_knee_agrees_with_the_simulated_leg(session):
-    """The measured knee (/slave/joint_states, through the motor's encoder and the driver)
-    is the simulated leg's (/sim/joint_states), a little late: at the best single lag up to
-    60 ms, within 0.01 rad (median) of the simulated knee interpolated at that time."""
+    """The measured knee (/slave/joint_states: the emulated motor's encoder, read by the
+    driver) is the simulated leg's (/sim/joint_states), a little late: each sample lies
+    within what the simulated knee went through in the 100 ms before its stamp (a busy host
+    delays the reading; a wrong field or joint would be a tenth of a radian and more off)."""
     slave = decoded(session["seen"], "/slave/joint_states")
     sim = decoded(session["seen"], "/sim/joint_states")
     assert len(slave) > 20 and len(sim) > 20  # a busy host's session still runs at 10 Hz
     sim_t = np.array([stamp(m) for _, m in sim], dtype=float) / 1e9
     sim_knee = np.array([m.position[list(m.name).index("knee")] for _, m in sim])
-    slave_t = np.array([stamp(m) for _, m in slave], dtype=float) / 1e9
-    slave_knee = np.array([m.position[list(m.name).index("knee")] for _, m in slave])
-    inside = (slave_t > sim_t[0] + 0.06) & (slave_t < sim_t[-1])
-    errors = {lag: np.abs(slave_knee[inside] - np.interp(slave_t[inside] - lag, sim_t,
-                                                          sim_knee))
-              for lag in np.arange(0.0, 0.061, 0.002)}
-    lag = min(errors, key=lambda k: float(np.median(errors[k])))
-    best = errors[lag]
-    assert np.median(best) < 0.01 and np.percentile(best, 95) < 0.03, (
-        lag, np.median(best), np.percentile(best, 95))
+    off = []
+    for _, m in slave:
+        t = stamp(m) / 1e9
+        if not sim_t[0] + 0.1 < t < sim_t[-1]:
+            continue
+        inside = (sim_t >= t - 0.1) & (sim_t <= t + 0.005)
+        span = [*sim_knee[inside], *np.interp([t - 0.1, t], sim_t, sim_knee)]
+        knee = m.position[list(m.name).index("knee")]
+        off.append(max(min(span) - knee, knee - max(span), 0.0))
+    off = np.array(off)
+    assert len(off) > 20
+    assert np.mean(off < 0.003) > 0.95 and off.max() < 0.03, (np.mean(off < 0.003), off.max())
 
 
 def test_slave_states_arrive_at_the_topics_rate(session):

@@ -17,13 +17,15 @@ state topics): with no client, exo_view costs the graph nothing but its discover
 Read-only: the server offers no capability (no client publishing, no parameters, no services),
 so a client's advertise or message is refused by the SDK, and this node has no publisher.
 Loopback by default; another `host` needs `allow_remote` and says so in one warning line.
-The loop does not pay for it: this is a process of its own, its subscriptions are best effort
-(no acknowledgement or resend asked of the publishers), and each client's queue is bounded
-(`message_backlog`, the oldest data dropped first).
+The loop does not pay for it: this is a process of its own, at a lower CPU priority (`nice`:
+on a busy host the view drops messages, not the loop its cycles), its subscriptions are best
+effort (no acknowledgement or resend asked of the publishers), and each client's queue is
+bounded (`message_backlog`, the oldest data dropped first).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Any
@@ -68,6 +70,9 @@ def view_params() -> list[ParamSpec]:
         ParamSpec("message_backlog", 1024, "messages queued per client before the oldest is "
                   "dropped (a slow client never slows the graph)", range=(16, 100000),
                   read_only=True),
+        ParamSpec("nice", 10, "CPU niceness added to this process at start: on a busy host "
+                  "the control loop's processes come first, the view drops messages",
+                  range=(0, 19), read_only=True),
     ]
 
 
@@ -146,6 +151,8 @@ class ExoViewNode(Node):
         self._send_latched()
         self._last_resend = time.monotonic()
         self._timer = self.create_timer(0.1, self._on_timer)
+        if int(self.params["nice"]) > 0:  # once set up: the start-up is not slowed
+            os.nice(int(self.params["nice"]))
         if warning is not None:
             self.get_logger().warning(warning)
         self.get_logger().info(
