@@ -2,7 +2,7 @@
 with exo_view and no client, and with a Foxglove client connected and subscribed to every
 channel, interleaved in one run so that all of them see the same machine.
 
-    scripts/in-netns.sh python bench/bench_view_cost.py              # ~45 s
+    scripts/in-netns.sh python bench/bench_view_cost.py              # ~60 s
     scripts/in-netns.sh python bench/bench_view_cost.py --phase 8 --json
 
 exo_sim (the slave loop: can_driver + exo_controller with the plant and the master in one
@@ -10,8 +10,10 @@ process, 500 Hz) records its bag; exo_view is started as its own process after t
 phase and stopped before the last; the client is the `websockets` package speaking the SDK's
 protocol (as test/test_exo_view.py does), reading everything it is sent. Per phase, from the
 bag's /slave/joint_states header stamps (the driver's cycle): the rate, and the period between
-two cycles (median, p99, max); from /proc: CPU % of the exo_sim and exo_view processes; and the
-messages per second the client received. Phase order: none, view, client, view, client, none.
+two cycles (median, p99, max); from /proc: CPU % of the exo_sim and exo_view processes and
+exo_sim's CPU per slave cycle (what a cycle costs, whatever share of the cores a busy host
+leaves it); and the messages per second the client received. Phase order: none, then view
+and client three times, then none again.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ PATIENT = ROOT / "config" / "patients" / "subject2_65kg_170cm.yaml"
 DEVICE = ROOT / "config" / "exoskeleton.yaml"
 #: Seconds of the session before the first phase (start-up, engagement from rest).
 WARMUP = 6.0
-PHASES = ("none", "view", "client", "view", "client", "none")
+PHASES = ("none", "view", "client", "view", "client", "view", "client", "none")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -99,7 +101,7 @@ def periods(stamps: list[int]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--phase", type=float, default=6.0, help="seconds per phase")
+    p.add_argument("--phase", type=float, default=4.0, help="seconds per phase")
     p.add_argument("--json", action="store_true", help="one JSON line instead of a table")
     args = p.parse_args(argv)
     if os.environ.get("EXO_IN_NETNS") != "1":
@@ -174,18 +176,24 @@ def main(argv: list[str] | None = None) -> int:
     stamps.sort()
     for row in rows:
         inside = [s for s in stamps if row["start_ns"] <= s < row["end_ns"]]
-        row["slave_rate_hz"] = len(inside) / ((row["end_ns"] - row["start_ns"]) / 1e9)
+        seconds = (row["end_ns"] - row["start_ns"]) / 1e9
+        row["slave_rate_hz"] = len(inside) / seconds
+        # The whole exo_sim process's CPU per slave cycle (plant, master, recorder included):
+        # what a cycle costs whatever share of the cores the host leaves it.
+        row["exo_sim_cpu_ms_per_cycle"] = (10 * row["exo_sim_cpu_pct"] * seconds / len(inside)
+                                           if inside else float("nan"))
         row.update(periods(inside))
     if args.json:
         print(json.dumps(rows))
         return 0
     print("\n".join(summary[-12:]))
-    print("phase       slave Hz  period ms: median    p99     max  exo_sim CPU %  "
+    print("phase       slave Hz  period ms: median    p99     max  exo_sim CPU %  ms/cycle  "
           "exo_view CPU %  client msg/s")
     for r in rows:
         print(f"{r['phase']:10s} {r['slave_rate_hz']:8.1f} {r['median_ms']:17.2f} "
               f"{r['p99_ms']:6.2f} {r['max_ms']:7.1f} {r['exo_sim_cpu_pct']:14.0f} "
-              f"{r['exo_view_cpu_pct']:15.0f} {r['client_msgs_per_s']:13.0f}")
+              f"{r['exo_sim_cpu_ms_per_cycle']:9.2f} {r['exo_view_cpu_pct']:15.0f} "
+              f"{r['client_msgs_per_s']:13.0f}")
     return 0
 
 
