@@ -10,9 +10,10 @@ process, 500 Hz) records its bag; exo_view is started as its own process after t
 phase and stopped before the last; the client is the `websockets` package speaking the SDK's
 protocol (as test/test_exo_view.py does), reading everything it is sent. Per phase, from the
 bag's /slave/joint_states header stamps (the driver's cycle): the rate, and the period between
-two cycles (median, p99, max); from /proc: CPU % of the exo_sim and exo_view processes and
-exo_sim's CPU per slave cycle (what a cycle costs, whatever share of the cores a busy host
-leaves it); and the messages per second the client received. Phase order: none, then view
+two cycles (median, p99, max), over the client's subscribed window in a client phase; from
+/proc, over the whole phase: CPU % of the exo_sim and exo_view processes; and the messages per
+second the client received. The client runs in its own process (`--client-nice`: a Foxglove
+on this host at normal priority by default, the worst case). Phase order: none, then view
 and client three times, then none again.
 """
 
@@ -48,8 +49,9 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-async def client(seconds: float) -> int:
-    """Connect, subscribe to every channel, read for `seconds`; messages received."""
+async def client(seconds: float) -> tuple[int, int, int]:
+    """Connect, subscribe to every channel, read for `seconds`: (messages received, wall
+    time of the subscription and of the end, ns)."""
     import websockets
 
     deadline = time.monotonic() + 20.0
@@ -62,6 +64,7 @@ async def client(seconds: float) -> int:
                 raise
             await asyncio.sleep(0.1)
     count = 0
+    start_ns = 0
     async with ws:
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
@@ -74,9 +77,19 @@ async def client(seconds: float) -> int:
                 if msg["op"] == "advertise":
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                         {"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]}))
+                    start_ns = time.time_ns()
             else:
                 count += 1
-    return count
+    return count, start_ns, time.time_ns()
+
+
+def run_client(seconds: float, nice: int) -> tuple[int, int, int]:
+    """`client` in a process of its own at niceness `nice`."""
+    done = subprocess.run(["nice", "-n", str(nice), sys.executable, __file__,
+                           "--client-only", f"{seconds:g}"], capture_output=True, text=True,
+                          check=True, timeout=seconds + 60)
+    count, start_ns, end_ns = (int(v) for v in done.stdout.split()[-3:])
+    return count, start_ns, end_ns
 
 
 def wait_for_server(timeout: float = 20.0) -> None:
@@ -103,7 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--phase", type=float, default=4.0, help="seconds per phase")
     p.add_argument("--json", action="store_true", help="one JSON line instead of a table")
+    p.add_argument("--client-nice", type=int, default=0, metavar="N",
+                   help="run the client at this niceness (default 0: a Foxglove on this host "
+                        "at normal priority, the worst case)")
+    p.add_argument("--client-only", type=float, metavar="S", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.client_only is not None:  # the client's own process (see run_client)
+        print(*asyncio.run(client(args.client_only)))
+        return 0
     if os.environ.get("EXO_IN_NETNS") != "1":
         print("run it inside scripts/in-netns.sh (its own loopback and ROS graph)",
               file=sys.stderr)
@@ -143,16 +163,23 @@ def main(argv: list[str] | None = None) -> int:
                 start_ns = time.time_ns()
                 cpu_sim = cpu_seconds(sim.pid)
                 cpu_view = cpu_seconds(view.pid) if view is not None else 0.0
-                received = (asyncio.run(client(args.phase)) if phase == "client"
-                            else (time.sleep(args.phase) or 0))
+                if phase == "client":  # the rates over the client's subscribed window
+                    received, window_start, window_end = run_client(args.phase,
+                                                                    args.client_nice)
+                else:
+                    time.sleep(args.phase)
+                    received = 0
                 end_ns = time.time_ns()
                 seconds = (end_ns - start_ns) / 1e9
+                if phase != "client":
+                    window_start, window_end = start_ns, end_ns
                 rows.append({
-                    "phase": f"{i + 1} {phase}", "start_ns": start_ns, "end_ns": end_ns,
+                    "phase": f"{i + 1} {phase}", "start_ns": window_start,
+                    "end_ns": window_end,
                     "exo_sim_cpu_pct": 100 * (cpu_seconds(sim.pid) - cpu_sim) / seconds,
                     "exo_view_cpu_pct": (100 * (cpu_seconds(view.pid) - cpu_view) / seconds
                                          if view is not None else 0.0),
-                    "client_msgs_per_s": received / seconds})
+                    "client_msgs_per_s": received / ((window_end - window_start) / 1e9)})
             sim.send_signal(signal.SIGINT)  # the session ends now: the bag is closed
             out, _ = sim.communicate(timeout=120)
         finally:
@@ -176,24 +203,18 @@ def main(argv: list[str] | None = None) -> int:
     stamps.sort()
     for row in rows:
         inside = [s for s in stamps if row["start_ns"] <= s < row["end_ns"]]
-        seconds = (row["end_ns"] - row["start_ns"]) / 1e9
-        row["slave_rate_hz"] = len(inside) / seconds
-        # The whole exo_sim process's CPU per slave cycle (plant, master, recorder included):
-        # what a cycle costs whatever share of the cores the host leaves it.
-        row["exo_sim_cpu_ms_per_cycle"] = (10 * row["exo_sim_cpu_pct"] * seconds / len(inside)
-                                           if inside else float("nan"))
+        row["slave_rate_hz"] = len(inside) / ((row["end_ns"] - row["start_ns"]) / 1e9)
         row.update(periods(inside))
     if args.json:
         print(json.dumps(rows))
         return 0
     print("\n".join(summary[-12:]))
-    print("phase       slave Hz  period ms: median    p99     max  exo_sim CPU %  ms/cycle  "
+    print("phase       slave Hz  period ms: median    p99     max  exo_sim CPU %  "
           "exo_view CPU %  client msg/s")
     for r in rows:
         print(f"{r['phase']:10s} {r['slave_rate_hz']:8.1f} {r['median_ms']:17.2f} "
               f"{r['p99_ms']:6.2f} {r['max_ms']:7.1f} {r['exo_sim_cpu_pct']:14.0f} "
-              f"{r['exo_sim_cpu_ms_per_cycle']:9.2f} {r['exo_view_cpu_pct']:15.0f} "
-              f"{r['client_msgs_per_s']:13.0f}")
+              f"{r['exo_view_cpu_pct']:15.0f} {r['client_msgs_per_s']:13.0f}")
     return 0
 
 
