@@ -75,6 +75,9 @@ async def watch(log):
                 log.append(msg.get("op"))
                 if msg["op"] == "serverInfo":
                     out["info"] = msg
+                    # The listening sockets while the server surely runs (this netns's).
+                    out["listening"] = (Path("/proc/net/tcp").read_text()
+                                        + Path("/proc/net/tcp6").read_text())
                 elif msg["op"] == "advertise":
                     for ch in msg["channels"]:
                         out["channels"][ch["id"]] = ch
@@ -115,7 +118,6 @@ def session(tmp_path_factory):
     try:
         ops = []
         seen = asyncio.run(watch(ops))
-        listening = Path("/proc/net/tcp").read_text() + Path("/proc/net/tcp6").read_text()
         output, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -123,7 +125,8 @@ def session(tmp_path_factory):
             proc.communicate()
     assert proc.returncode == 0, output
     assert seen["watched_s"] > 1.0, (seen["watched_s"], output)
-    return {"seen": seen, "listening": listening, "output": output, "bag": out_dir / "bag"}
+    return {"seen": seen, "listening": seen["listening"], "output": output,
+            "bag": out_dir / "bag"}
 
 
 def decoded(seen, topic):
