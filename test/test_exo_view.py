@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import websockets
 from paths import ROOT
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -54,8 +55,7 @@ async def watch(log):
     deadline = time.monotonic() + 40.0
     while True:
         try:
-            ws = await __import__("websockets").connect(URL, subprotocols=[SUBPROTOCOL],
-                                                        max_size=None)
+            ws = await websockets.connect(URL, subprotocols=[SUBPROTOCOL], max_size=None)
             break
         except OSError:
             if time.monotonic() > deadline:
