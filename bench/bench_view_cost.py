@@ -130,8 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     env = {**os.environ, "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", "42"),
            "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    # exo_view's start (~3 s on a busy host) happens between phases: a margin for it.
-    total = WARMUP + args.phase * len(PHASES) + 15.0
+    # exo_view's start (~3 s on a busy host) and each client's (~1-2 s) happen outside the
+    # phases: a margin for them (the session is ended by SIGINT after the last phase).
+    total = WARMUP + (args.phase + 3.0) * len(PHASES) + 15.0
     with tempfile.TemporaryDirectory() as tmp:
         sim = subprocess.Popen([sys.executable, "-m", "exo_ros.cli.exo_sim", "--quiet",
                                 "--duration", f"{total:g}", "--out", tmp], cwd=ROOT, env=env,
