@@ -131,8 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     env = {**os.environ, "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", "42"),
            "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     # exo_view's start (~3 s on a busy host) and each client's (~1-2 s) happen outside the
-    # phases: a margin for them (the session is ended by SIGINT after the last phase).
-    total = WARMUP + (args.phase + 3.0) * len(PHASES) + 15.0
+    # phases: a wide margin, since the session is ended by SIGINT after the last phase (a
+    # session that ended by itself would be interrupted while writing its report).
+    total = WARMUP + (args.phase + 3.0) * len(PHASES) + 60.0
     with tempfile.TemporaryDirectory() as tmp:
         sim = subprocess.Popen([sys.executable, "-m", "exo_ros.cli.exo_sim", "--quiet",
                                 "--duration", f"{total:g}", "--out", tmp], cwd=ROOT, env=env,
