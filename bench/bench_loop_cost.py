@@ -53,7 +53,7 @@ def build(pkg: str, node_module: str, cls_name: str, channel: str) -> tuple[Any,
     from rclpy.parameter import Parameter
 
     device_mod = importlib.import_module(f"{pkg}.device")
-    device = device_mod.load_device_file(device_mod.config_path("exoskeleton.yaml"))
+    device = device_mod.read_device_file(device_mod.config_path("exoskeleton.yaml"))
     motors = EmulatedMotors(channel, {m.can_id: m.spec for m in device.motors.values()})
     motors.positions.update({m.can_id: 0.7 if j == "knee" else 0.0
                              for j, m in device.motors.items()})
