@@ -351,7 +351,7 @@ def _on_exit(node: Any) -> None:
 
 def child_main(spec: str, executor: str, ros_args: list[str]) -> int:
     """``--node module:Class``: run one node through exo_ros' own run_node with the executor."""
-    from exo_ros.nodes.common import run_node
+    from exo_ros.nodes.run import run_node
 
     module, cls_name = spec.split(":")
     cls = getattr(importlib.import_module(module), cls_name)

@@ -14,7 +14,7 @@ error of a simulated session (subject2, knee ±20° at 0.5 Hz).
 Two set-ups, each with the EventsExecutor (driven by spin_once, as run_node does) and the
 SingleThreadedExecutor in the same run:
 
-* in one process: the three nodes in one executor (exo_ros.nodes.common.spin), the plant
+* in one process: the three nodes in one executor (exo_ros.nodes.run.spin), the plant
   (SimulatedPlant) in a 1 kHz thread, python-can ``virtual`` bus;
 * across processes: the four nodes as processes (run_node with the chosen executor; the plant
   always on the EventsExecutor), python-can udp_multicast and DDS.
@@ -483,8 +483,8 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from exo_ros.nodes.common import spin
     from exo_ros.nodes.master_leg import MasterLegNode
+    from exo_ros.nodes.run import spin
 
     channel = f"bench-control-{os.getpid()}-{domain}"
     context = Context()

@@ -67,7 +67,8 @@ def run_slave(out: Path, rate: float) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from exo_ros.nodes import exo_controller
-    from exo_ros.nodes.common import init_rclpy, make_executor, stop_on_signals
+    from exo_ros.nodes.run import init_rclpy, make_executor
+    from exo_ros.safety.process_exit import stop_on_signals
 
     class TracedController(exo_controller.ExoControllerNode):
         """Per tick (wall time, age at use or NaN, fallback active); per master sample

@@ -6,7 +6,7 @@ and to the garbage collector's full collections (the rclpy/numpy start-up heap i
 are OS settings, not ROS ones: this module makes the calls (no rclpy) and says, one line each,
 what it applied and what the system refused and why. Everything is off by default
 (`RealtimeSettings()`); launch/hardware.launch.py turns it on. The nodes get the settings as
-`realtime.*` parameters (`exo_ros.nodes.common.realtime_params`, applied by `run_node`).
+`realtime.*` parameters (`exo_ros.nodes.run.realtime_params`, applied by `run_node`).
 
 Scope: the *process*. Priority and affinity are set on every thread that exists when
 `apply_realtime` runs (the DDS receive threads deliver the master sample and the commands: a

@@ -4,7 +4,7 @@ Patient and device files, exercise files, the simulated plant's settings and eve
 declared parameters are checked by the same `Field`, so a value that is missing, of the wrong
 type, not finite or out of range fails the same way everywhere: one line naming the source, the
 field, the value and what is allowed (`ConfigError`), never a traceback. The nodes turn a field
-into a ROS ``ParameterDescriptor`` (`exo_ros.nodes.common.ParamSpec`), so ``ros2 param
+into a ROS ``ParameterDescriptor`` (`exo_ros.nodes.params.ParamSpec`), so ``ros2 param
 describe`` shows the range the file validation uses, and docs/parameters.md is generated from
 the same tables. No ROS import here: the core and the CLIs use it too.
 

@@ -348,7 +348,7 @@ class Probe:
 
     def subscribe(self, topic: str, msg_type: Any, qos: Any = None) -> None:
         """Record every message on `topic` with its arrival time (`clock`)."""
-        from exo_ros.nodes.common import STATE_QOS
+        from exo_ros.nodes.qos import STATE_QOS
 
         self.messages.setdefault(topic, [])
 
@@ -393,7 +393,7 @@ class Probe:
 
     def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
         """A publisher on `topic`."""
-        from exo_ros.nodes.common import STATE_QOS
+        from exo_ros.nodes.qos import STATE_QOS
 
         return self.node.create_publisher(msg_type, topic, qos or STATE_QOS)
 

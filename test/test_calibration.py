@@ -243,7 +243,7 @@ def test_nodes_apply_the_record_over_the_device_parameters(device_file):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from exo_ros.nodes.common import declare_device
+    from exo_ros.nodes.patient_device import declare_device
 
     write_zero_record(calibration_path_for(device_file), ZeroRecord("knee", 1, "AK70-10", 0.2))
     params = [Parameter(k, value=v) for k, v in read_parameters_file(device_file).items()]
@@ -276,7 +276,7 @@ def test_nodes_look_the_record_up_once_as_the_core_does(device_file, tmp_path):
     from rclpy.parameter import Parameter
 
     from exo_ros.calibration import load_device_file
-    from exo_ros.nodes.common import declare_device
+    from exo_ros.nodes.patient_device import declare_device
 
     explicit = tmp_path / "elsewhere.calibration.yaml"
     write_zero_record(explicit, ZeroRecord("ankle", 2, "AK60-6", 0.3))

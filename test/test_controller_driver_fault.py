@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from test_controller_inputs import joint_state
 from test_suite_session import Streamer, values
 
-from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
+from exo_ros.nodes.qos import ESTOP_QOS, STATE_QOS
 from exo_ros.patient import load_patient_file
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from test_suite_session import Streamer, values
 
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.nodes.common import STATE_QOS
+from exo_ros.nodes.qos import STATE_QOS
 from exo_ros.patient import load_patient_file
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, needs_netns]

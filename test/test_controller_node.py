@@ -15,7 +15,7 @@ from paths import PATIENTS, ROOT
 from rosproc import NodeProcess, Probe, fresh_domain, needs_netns, wait_for
 from sensor_msgs.msg import JointState
 
-from exo_ros.nodes.common import STATE_QOS
+from exo_ros.nodes.qos import STATE_QOS
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, needs_netns]
 

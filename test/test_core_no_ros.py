@@ -73,8 +73,8 @@ def test_no_core_module_imports_ros() -> None:
 
 def test_the_check_names_the_module_that_imports_ros() -> None:
     """The same script on a node module: found, and attributed to it, not to what ran first."""
-    names = ["exo_ros.model", "exo_ros.nodes.common"]
+    names = ["exo_ros.model", "exo_ros.nodes.qos"]
     proc = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps([names, ROS])],
                           capture_output=True, text=True, cwd=ROOT, timeout=300, check=True)
     found = json.loads(proc.stdout.splitlines()[-1])
-    assert list(found) == ["exo_ros.nodes.common"] and "rclpy" in found["exo_ros.nodes.common"]
+    assert list(found) == ["exo_ros.nodes.qos"] and "rclpy" in found["exo_ros.nodes.qos"]

@@ -107,7 +107,7 @@ def test_clean_deactivate_writes_the_pose_and_the_next_configure_accepts_it(cont
 
 
 def test_an_exit_by_signal_writes_the_pose_too(context, setup):
-    """SIGINT/SIGTERM end in safe_stop (exo_ros.nodes.common.run_node): a clean stop there
+    """SIGINT/SIGTERM end in safe_stop (exo_ros.nodes.run.run_node): a clean stop there
     is a clean shutdown for the homing check, like a deactivate."""
     device_file, channel, motors = setup
     pose_file = pose_path_for(device_file)

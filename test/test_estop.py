@@ -26,8 +26,8 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from exo_ros.canbus.ak_mit import SpecialFrame, parse_special
-from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
 from exo_ros.nodes.estop_input import ESTOP_SOURCES_TOPIC
+from exo_ros.nodes.qos import ESTOP_QOS, STATE_QOS
 
 SOURCES = ESTOP_SOURCES_TOPIC
 

@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from exo_ros.nodes.common import ESTOP_QOS
+from exo_ros.nodes.qos import ESTOP_QOS
 from exo_ros.patient import load_patient_file
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]

@@ -90,7 +90,7 @@ def test_hardware_master_reads_its_own_frame_passively(monkeypatch):
 
 
 def test_hardware_turns_the_estop_deadman_on(monkeypatch):
-    from exo_ros.nodes.common import heartbeat_param
+    from exo_ros.nodes.params import heartbeat_param
 
     nodes = nodes_of(load(monkeypatch, "hardware"))
     for exe in ("can_driver", "exo_controller", "exo_slave"):
@@ -101,7 +101,7 @@ def test_hardware_turns_the_estop_deadman_on(monkeypatch):
 def test_hardware_turns_real_time_hygiene_on_for_every_node(monkeypatch):
     """Every hardware node asks for SCHED_FIFO, locked memory and the frozen GC, with values
     its declared parameters accept; the simulation launch leaves them off (the defaults)."""
-    from exo_ros.nodes.common import realtime_params
+    from exo_ros.nodes.run import realtime_params
 
     specs = {spec.name: spec for spec in realtime_params()}
     nodes = nodes_of(load(monkeypatch, "hardware"))

@@ -77,7 +77,7 @@ class Listener:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from exo_ros.nodes.common import STATE_QOS
+        from exo_ros.nodes.qos import STATE_QOS
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=DOMAIN_ID)

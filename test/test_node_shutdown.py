@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.netns, needs_netns]
 NODE = textwrap.dedent("""
     import os, signal, sys, time
     from rclpy.node import Node
-    from exo_ros.nodes.common import run_node
+    from exo_ros.nodes.run import run_node
 
     class Sender(Node):
         def __init__(self):
@@ -124,7 +124,7 @@ def test_a_signal_after_the_safe_stop_is_not_a_kill():
 FAULTY = textwrap.dedent("""
     import os, signal, sys, threading
     from rclpy.node import Node
-    from exo_ros.nodes.common import run_node
+    from exo_ros.nodes.run import run_node
 
     where = sys.argv[1]
 

@@ -19,7 +19,7 @@ from exo_ros.model.anthropometry import (
     compute_anthropometry,
     frustum_inertia,
 )
-from exo_ros.nodes.common import ParamSpec
+from exo_ros.nodes.params import ParamSpec
 from exo_ros.patient import patient_schema, validate_patient
 from exo_ros.schema import ConfigError, read_parameters_file
 

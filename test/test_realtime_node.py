@@ -16,7 +16,7 @@ from paths import PATIENTS, ROOT
 from rosproc import NodeProcess, Probe, fresh_domain, needs_netns, thread_policies, wait_for
 from sensor_msgs.msg import JointState
 
-from exo_ros.nodes.common import STATE_QOS
+from exo_ros.nodes.qos import STATE_QOS
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, needs_netns]
 
@@ -91,7 +91,7 @@ def test_the_parameters_are_declared_with_ranges_and_freeze_brings_its_collector
     from rclpy.parameter import Parameter
 
     from exo_ros import realtime
-    from exo_ros.nodes.common import apply_node_realtime
+    from exo_ros.nodes.run import apply_node_realtime
 
     context = Context()
     rclpy.init(context=context, domain_id=fresh_domain())

@@ -312,7 +312,7 @@ def test_recorder_qos_follows_the_publishers_like_rosbag2():
         R.RELIABLE, D.TRANSIENT_LOCAL)
     assert adapted_qos("/estop", [pub(R.RELIABLE, D.TRANSIENT_LOCAL),
                                   pub(R.BEST_EFFORT, D.VOLATILE)]) == (R.BEST_EFFORT, D.VOLATILE)
-    from exo_ros.nodes.common import ESTOP_QOS
+    from exo_ros.nodes.qos import ESTOP_QOS
 
     assert qos_to_dict(ESTOP_QOS) == qos_dict(depth=1, durability="transient_local",
                                           liveliness="system_default")

@@ -114,7 +114,7 @@ def test_sigint_closes_a_readable_bag_with_the_patient_file(tmp_path, probe):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool
 
-    from exo_ros.nodes.common import ESTOP_QOS
+    from exo_ros.nodes.qos import ESTOP_QOS
 
     estop = probe.publisher("/estop", Bool, ESTOP_QOS)
     estop.publish(Bool(data=True))  # latched before the recorder exists

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 
 from exo_ros.calibration import load_device_file
 from exo_ros.device import device_schema
-from exo_ros.nodes.common import STATE_QOS
+from exo_ros.nodes.qos import STATE_QOS
 from exo_ros.patient import patient_schema
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, needs_netns]

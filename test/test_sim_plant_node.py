@@ -109,7 +109,7 @@ def test_node_replies_publishes_and_takes_faults_at_run_time(tmp_path, host) -> 
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    from exo_ros.nodes.common import STATE_QOS
+    from exo_ros.nodes.qos import STATE_QOS
 
     proc = start_node(tmp_path / "sim_plant.log", "-p", "bus.interface:=udp_multicast",
                       "-p", f"bus.channel:={GROUP}", "-p", f"patient_file:={PATIENT}",

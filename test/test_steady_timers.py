@@ -23,11 +23,11 @@ _channels = itertools.count()
 
 
 def test_no_node_creates_a_timer_on_the_ros_clock():
-    """Only common.steady_timer calls create_timer (a static guard for new timers)."""
+    """Only clock.steady_timer calls create_timer (a static guard for new timers)."""
     offenders = []
     for path in sorted((ROOT / "exo_ros" / "nodes").glob("*.py")):
         for n, line in enumerate(path.read_text().splitlines(), 1):
-            if re.search(r"\bcreate_timer\(", line) and path.name != "common.py":
+            if re.search(r"\bcreate_timer\(", line) and path.name != "clock.py":
                 offenders.append(f"{path.name}:{n}: {line.strip()}")
     assert not offenders, offenders
 

@@ -16,7 +16,7 @@ from paths import ROOT
 
 CHILD = textwrap.dedent("""
     import os, signal, sys, time
-    from exo_ros.nodes.common import stop_on_signals
+    from exo_ros.safety.process_exit import stop_on_signals
 
     inside = injected = 0
     with stop_on_signals() as stop:

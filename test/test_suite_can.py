@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger
 from exo_ros.canbus.bus import open_bus
 from exo_ros.device import config_path
 from exo_ros.model.dynamics import LegDynamics
-from exo_ros.nodes.common import ESTOP_QOS
+from exo_ros.nodes.qos import ESTOP_QOS
 from exo_ros.patient import load_patient_file
 
 pytestmark = [pytest.mark.netns, pytest.mark.ros, pytest.mark.slow, needs_netns]

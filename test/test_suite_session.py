@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 from exo_ros.calibration import load_device_file
 from exo_ros.device import config_path
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.nodes.common import ESTOP_QOS, STATE_QOS
+from exo_ros.nodes.qos import ESTOP_QOS, STATE_QOS
 from exo_ros.patient import load_patient_file
 from exo_ros.safety import SafetyLayer
 

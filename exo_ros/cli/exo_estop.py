@@ -42,7 +42,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from exo_ros.nodes.common import StopFlag
+    from exo_ros.safety.process_exit import StopFlag
 
 PRESS, RELEASE, TOGGLE, QUIT, EOF = "press", "release", "toggle", "quit", "eof"
 _WORDS = {"press": PRESS, "p": PRESS, "true": PRESS, "1": PRESS,
@@ -210,8 +210,10 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
 
-    from exo_ros.nodes.common import ESTOP_QOS, init_rclpy, stop_on_signals
     from exo_ros.nodes.estop_input import ESTOP_SOURCES_TOPIC
+    from exo_ros.nodes.qos import ESTOP_QOS
+    from exo_ros.nodes.run import init_rclpy
+    from exo_ros.safety.process_exit import stop_on_signals
 
     init_rclpy([sys.argv[0]])
     node = rclpy.create_node(f"exo_estop_{os.getpid()}")

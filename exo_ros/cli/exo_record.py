@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         received.update(node.finish())
         failed = bool(node.failed)
 
-    from exo_ros.nodes.common import run_node
+    from exo_ros.nodes.run import run_node
 
     # Raw (serialized) subscriptions make the EventsExecutor's spin_once fail with
     # "SystemError: null argument to internal routine" in these wheels: single-threaded here.

@@ -40,7 +40,7 @@ from exo_ros.patient import load_patient_file
 from exo_ros.schema import ConfigError
 
 if TYPE_CHECKING:
-    from exo_ros.nodes.common import StopFlag
+    from exo_ros.safety.process_exit import StopFlag
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
@@ -165,7 +165,7 @@ def _spin_thread(node: Any, events: bool, halt: StopFlag) -> threading.Thread:
     session's stop (a failure: exit status 1); one from a context shut down under it ends the
     thread quietly.
     """
-    from exo_ros.nodes.common import make_executor
+    from exo_ros.nodes.run import make_executor
 
     executor = make_executor(events, node.context)
     executor.add_node(node)
@@ -193,15 +193,17 @@ def run_session(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from exo_ros.nodes.can_driver import CanDriverNode
-    from exo_ros.nodes.common import StopFlag, init_rclpy, make_executor, stop_on_signals
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
+    from exo_ros.nodes.run import init_rclpy, make_executor
     from exo_ros.nodes.sim_plant import SimPlantNode
     from exo_ros.safety.process_exit import (
+        StopFlag,
         announce,
         describe_exception,
         exit_line,
         print_traceback,
+        stop_on_signals,
     )
 
     out: Path = args.out

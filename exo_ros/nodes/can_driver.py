@@ -37,18 +37,12 @@ from exo_ros.canbus.supervisor import COMMAND_TOPIC, ESTOP_RECORD, DriverSupervi
 from exo_ros.device import Device
 from exo_ros.diagnostics import estop_record
 from exo_ros.nodes.can_driver_params import driver_params, optional_patient, supervisor_config
-from exo_ros.nodes.common import (
-    STATE_QOS,
-    DeclaredParameters,
-    ParamSpec,
-    declare_device,
-    make_executor,
-    publisher_names,
-    refuse_sim_time,
-    run_node,
-    steady_timer,
-)
+from exo_ros.nodes.clock import refuse_sim_time, steady_timer
 from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
+from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.patient_device import declare_device
+from exo_ros.nodes.qos import STATE_QOS, publisher_names
+from exo_ros.nodes.run import make_executor, run_node
 from exo_ros.patient import Patient
 
 __all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_params", "main"]

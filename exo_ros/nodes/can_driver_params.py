@@ -14,7 +14,8 @@ from exo_ros.canbus.driver import DEFAULT_STOP_DAMPING, MIN_RAMP_TIME, TEMPERATU
 from exo_ros.canbus.homing import pose_path_for
 from exo_ros.canbus.supervisor import SupervisorConfig, zero_record_target
 from exo_ros.device import Device
-from exo_ros.nodes.common import ParamSpec, declare_patient, estop_params, frame_ranges
+from exo_ros.nodes.params import ParamSpec, estop_params
+from exo_ros.nodes.patient_device import declare_patient, frame_ranges
 from exo_ros.patient import Patient
 from exo_ros.schema import ConfigError
 

@@ -24,7 +24,7 @@ from exo_ros.control.participation import DEFAULT_FILTER_TAU, FILTER_TAU_RANGE
 from exo_ros.control.runtime import MODES
 from exo_ros.control.tick import ControlSettings
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.nodes.common import ParamSpec, estop_params
+from exo_ros.nodes.params import ParamSpec, estop_params
 from exo_ros.safety import SafetyConfig
 from exo_ros.safety.controlled_stop import MAX_STOP_TIME
 

@@ -18,7 +18,8 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from exo_ros.diagnostics import DiagRecord, estop_record
-from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, steady_timer
+from exo_ros.nodes.clock import steady_timer
+from exo_ros.nodes.qos import ESTOP_QOS, ESTOP_VOLATILE_QOS
 from exo_ros.safety.estop import (
     ANONYMOUS,
     EstopSources,

@@ -52,21 +52,13 @@ from exo_ros.control.runtime import (
 from exo_ros.control.runtime import joint_values as _joint_values
 from exo_ros.control.tick import LatestJointState, TickResult
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.nodes.common import (
-    MASTER_QOS,
-    STATE_QOS,
-    DeclaredParameters,
-    declare_device,
-    declare_patient,
-    frame_ranges,
-    given_parameters,
-    publisher_names,
-    refuse_sim_time,
-    run_node,
-    steady_timer,
-)
+from exo_ros.nodes.clock import refuse_sim_time, steady_timer
 from exo_ros.nodes.controller_params import controller_params
 from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
+from exo_ros.nodes.params import DeclaredParameters, given_parameters
+from exo_ros.nodes.patient_device import declare_device, declare_patient, frame_ranges
+from exo_ros.nodes.qos import MASTER_QOS, STATE_QOS, publisher_names
+from exo_ros.nodes.run import run_node
 from exo_ros.safety import Fault
 
 #: How long the exit path waits for the driver to acknowledge the final zero command, s.

@@ -34,8 +34,10 @@ from std_srvs.srv import Trigger
 from exo_ros.canbus.driver import DriverState
 from exo_ros.canbus.supervisor import driver_config
 from exo_ros.nodes.can_driver import CanDriverNode, driver_params
-from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
+from exo_ros.nodes.params import ParamSpec
+from exo_ros.nodes.patient_device import declare_patient, frame_ranges
+from exo_ros.nodes.run import run_node
 from exo_ros.patient import Patient
 from exo_ros.schema import ConfigError
 from exo_ros.slave_cycle import SlaveCycle

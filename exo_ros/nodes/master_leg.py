@@ -34,16 +34,11 @@ from exo_ros.device import Device, config_path
 from exo_ros.master.trajectory import Exercise, check_limits, load_exercise
 from exo_ros.master.velocity import VelocityFilterConfig
 from exo_ros.model.joint_space import JOINT_NAMES
-from exo_ros.nodes.common import (
-    STATE_QOS,
-    DeclaredParameters,
-    ParamSpec,
-    declare_device,
-    declare_patient,
-    frame_ranges,
-    run_node,
-    steady_timer,
-)
+from exo_ros.nodes.clock import steady_timer
+from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.patient_device import declare_device, declare_patient, frame_ranges
+from exo_ros.nodes.qos import STATE_QOS
+from exo_ros.nodes.run import run_node
 from exo_ros.schema import ConfigError
 
 SOURCES = ("trajectory", "can")

@@ -33,17 +33,12 @@ from exo_ros.control.tick import LatestJointState
 from exo_ros.device import Device
 from exo_ros.model.frames import JointFrame
 from exo_ros.model.joint_space import JOINT_NAMES, JointSpaceLeg
-from exo_ros.nodes.common import (
-    STATE_QOS,
-    DeclaredParameters,
-    ParamSpec,
-    declare_device,
-    declare_patient,
-    frame_ranges,
-    run_node,
-    steady_timer,
-)
+from exo_ros.nodes.clock import steady_timer
 from exo_ros.nodes.exo_controller import take_joints
+from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.patient_device import declare_device, declare_patient, frame_ranges
+from exo_ros.nodes.qos import STATE_QOS
+from exo_ros.nodes.run import run_node
 from exo_ros.patient import Patient
 from exo_ros.schema import ConfigError
 from exo_ros.sim.patient import (
