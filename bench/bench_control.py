@@ -222,7 +222,7 @@ class _StateStamps:
         self.bench_states: list[int] = []
 
     def _publish_states(self, fresh: Sequence[tuple[str, Any]], stamp: Any) -> None:
-        if self._states_pub is not None and any(j == "knee" for j, _ in fresh):
+        if self.bus.states_pub is not None and any(j == "knee" for j, _ in fresh):
             self.bench_states.append(stamp_ns(stamp))
         super()._publish_states(fresh, stamp)
 
@@ -248,7 +248,7 @@ class _Traced:
         super().__init__(**kwargs)
         self.bench_master_ns = 0
         self.bench_trace: list[tuple[int, int, float, float]] = []
-        self.cmd_pub = _TracingPublisher(self.cmd_pub, self)
+        self.control.cmd_pub = _TracingPublisher(self.control.cmd_pub, self)
 
     def _on_master(self, msg: Any) -> None:
         self.bench_master_ns = stamp_ns(msg.header.stamp)

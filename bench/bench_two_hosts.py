@@ -66,7 +66,7 @@ def run_slave(out: Path, rate: float) -> int:
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from exo_ros.nodes import exo_controller
+    from exo_ros.nodes import control_part, exo_controller
     from exo_ros.nodes.run import init_rclpy, make_executor
     from exo_ros.safety.process_exit import stop_on_signals
 
@@ -96,19 +96,19 @@ def run_slave(out: Path, rate: float) -> int:
             super()._on_master(msg)
 
     init_rclpy(["bench"])
-    shipped = exo_controller.MASTER_QOS
+    shipped = control_part.MASTER_QOS
     other = (ReliabilityPolicy.BEST_EFFORT if shipped.reliability == ReliabilityPolicy.RELIABLE
              else ReliabilityPolicy.RELIABLE)
     nodes = {}
     for label, reliability in (("shipped", shipped.reliability), ("peer", other)):
-        exo_controller.MASTER_QOS = QoSProfile(depth=shipped.depth, history=shipped.history,
+        control_part.MASTER_QOS = QoSProfile(depth=shipped.depth, history=shipped.history,
                                                reliability=reliability)
         nodes[label] = TracedController(namespace=label, parameter_overrides=[
             Parameter("patient_file", value=str(PATIENT)), Parameter("rate_hz", value=rate),
             # the default ankle damping rings below ~61 Hz (the node refuses it); no leg here
             Parameter("gains.ankle.kd", value=0.3)])
         nodes[label].rec["reliability"] = reliability.name.lower()
-    exo_controller.MASTER_QOS = shipped
+    control_part.MASTER_QOS = shipped
     executor = make_executor(True, nodes["shipped"].context)
     for node in nodes.values():
         executor.add_node(node)

@@ -22,80 +22,62 @@ a simulated /clock can neither stop the bus cycle and its watchdogs nor stamp it
 
 from __future__ import annotations
 
-import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from exo_ros.canbus.driver import DriverFault, JointReading, MotorDriver
-from exo_ros.canbus.supervisor import COMMAND_TOPIC, ESTOP_RECORD, DriverSupervisor, command_age
+from exo_ros.canbus.driver import JointReading, MotorDriver
+from exo_ros.canbus.supervisor import COMMAND_TOPIC, DriverSupervisor, command_age
 from exo_ros.device import Device
-from exo_ros.diagnostics import estop_record
 from exo_ros.nodes.can_driver_params import driver_params, optional_patient, supervisor_config
 from exo_ros.nodes.clock import refuse_sim_time, steady_timer
-from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
-from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.driver_part import DriverPart, lifecycle_state
+from exo_ros.nodes.estop_input import EstopInput
+from exo_ros.nodes.params import DeclaredParameters
 from exo_ros.nodes.patient_device import declare_device
 from exo_ros.nodes.qos import STATE_QOS, publisher_names
-from exo_ros.nodes.run import make_executor, run_node
+from exo_ros.nodes.run import run_node
 from exo_ros.patient import Patient
 
 __all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_params", "main"]
 
 
 class CanDriverNode(LifecycleNode):
-    """The slave leg's motors as a ROS 2 lifecycle node: wiring around `DriverSupervisor`."""
-
-    NODE_NAME = "can_driver"
-    #: Commands come from /slave/joint_commands (the composed exo_slave computes its own).
-    commands_from_topic = True
+    """The slave leg's motors as a ROS 2 lifecycle node: wiring around `DriverSupervisor`
+    (`exo_ros.nodes.driver_part.DriverPart`) and the /slave/joint_commands subscription.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(self.NODE_NAME, **kwargs)
+        super().__init__("can_driver", **kwargs)
         refuse_sim_time(self)
         self.device: Device = declare_device(self)
-        self.patient: Patient | None = self._declare_patient()
-        self.params = DeclaredParameters(self, self._parameter_specs())
-        self._timer = self._retry_timer = self._startup_timer = self._states_pub = None
+        self.patient: Patient | None = optional_patient(self, self.device)
+        self.params = p = DeclaredParameters(self, driver_params(self.device.joints))
         # From the start: the e-stop's state is reported while unconfigured too.
-        self._diag_timer = steady_timer(self, 1.0 / self.params["diagnostics_rate_hz"],
+        self._diag_timer = steady_timer(self, 1.0 / p["diagnostics_rate_hz"],
                                         self._publish_diag)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        if self.commands_from_topic:
-            self.create_subscription(JointState, COMMAND_TOPIC, self._on_command_arrival,
-                                     STATE_QOS)
+        self.create_subscription(JointState, COMMAND_TOPIC, self._on_command_arrival,
+                                 STATE_QOS)
         # Silent from the start: the start-up wait decides (no message in it = refuse).
-        self.estop_input = EstopInput(self, self._on_estop,
-                                      self.params["estop.heartbeat_timeout"],
-                                      first_message_grace=self.params["estop.startup_wait_s"],
-                                      heartbeat_source=self.params["estop.heartbeat_source"])
-        config = supervisor_config(self, self.device, self._driver_values())
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"],
+                                      first_message_grace=p["estop.startup_wait_s"],
+                                      heartbeat_source=p["estop.heartbeat_source"])
+        config = supervisor_config(self, self.device, p.values)
         self.supervisor = DriverSupervisor(config, self.device, self.patient, self.estop_input,
                                            self.get_logger())
+        self.bus = DriverPart(self, self.supervisor, self.estop_input,
+                              autostart=p["autostart"],
+                              startup_wait_s=p["estop.startup_wait_s"],
+                              retry_s=p["autostart_retry_s"], publish_diag=self._publish_diag,
+                              on_cycle=self._on_cycle)
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        if self.params["autostart"]:
-            # Not here: before the first spin no /estop message can have arrived.
-            self._startup_timer = steady_timer(self, 0.02, self._startup_step)
-            self.get_logger().info(f"waiting up to {self.params['estop.startup_wait_s']:g} s "
-                                   "for the /estop state before starting")
-
-    def _declare_patient(self) -> Patient | None:
-        """The patient file, optional here: without one the device's torque limits apply."""
-        return optional_patient(self, self.device)
-
-    def _parameter_specs(self) -> list[ParamSpec]:
-        """This node's parameter table (the composed exo_slave declares a union)."""
-        return driver_params(self.device.joints)
-
-    def _driver_values(self) -> Mapping[str, Any]:
-        """The driver's parameter values by their `driver_params` names."""
-        return self.params.values
 
     @property
     def driver(self) -> MotorDriver | None:
@@ -109,7 +91,7 @@ class CanDriverNode(LifecycleNode):
 
     def lifecycle_state(self) -> str:
         """The current lifecycle state label (unconfigured, inactive, active, ...)."""
-        return self._state_machine.current_state[1]
+        return lifecycle_state(self)
 
     @property
     def startup_pending(self) -> bool:
@@ -118,76 +100,33 @@ class CanDriverNode(LifecycleNode):
 
     def complete_startup(self, timeout: float = 30.0) -> str:
         """Spin alone until the autostart has run (in-process sessions); the state after it."""
-        executor = make_executor(False, self.context)
-        executor.add_node(self)
-        try:
-            deadline = time.monotonic() + timeout
-            while self.startup_pending and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-        finally:
-            executor.remove_node(self)
-        return self.lifecycle_state()
-
-    def _startup_step(self) -> None:
-        self.supervisor.startup_step(self)
-        self._sync_timers()
-
-    def _autostart(self) -> None:
-        self.supervisor.autostart(self)
-        self._sync_timers()
-
-    def _sync_timers(self) -> None:
-        """The start-up wait's and the retry's timers, as the supervisor wants them."""
-        if not self.supervisor.waiting and self._startup_timer is not None:
-            self.destroy_timer(self._startup_timer)
-            self._startup_timer = None
-        if self.supervisor.retrying and self._retry_timer is None:
-            self._retry_timer = steady_timer(self, self.params["autostart_retry_s"],
-                                             self._autostart)
-        elif not self.supervisor.retrying and self._retry_timer is not None:
-            self.destroy_timer(self._retry_timer)
-            self._retry_timer = None
+        return self.bus.complete_startup(timeout)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the bus and check every motor answers (→ inactive, or stay unconfigured)."""
-        if not self.supervisor.configure():
+        if not self.bus.configure():
             return TransitionCallbackReturn.FAILURE
-        self._states_pub = self.create_publisher(JointState, "/slave/joint_states", STATE_QOS)
-        self._timer = steady_timer(self, self.supervisor.config.period, self._on_cycle)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
-        if not self.supervisor.activate():
+        if not self.bus.activate():
             return TransitionCallbackReturn.FAILURE
-        self._publish_diag()
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Zero torque, exit motor mode (→ inactive)."""
-        if self.driver is not None:
-            self.supervisor.deactivate()
-            self._publish_diag()
-        self.get_logger().info("inactive: zero torque, motor mode off")
+        self.bus.deactivate()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Cleanup (→ unconfigured), shutdown (→ finalized), an exception in a transition
         (on_error): zero torque, exit motor mode, close the bus.
         """
-        self._teardown()
+        self.bus.teardown()
         return TransitionCallbackReturn.SUCCESS
 
     on_shutdown = on_error = on_cleanup
-
-    def _teardown(self) -> None:
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        self._timer = None
-        if self._states_pub is not None:
-            self.destroy_publisher(self._states_pub)
-            self._states_pub = None
-        self.supervisor.teardown()
 
     def safe_stop(self) -> None:
         """Every exit path: the supervisor's safe stop (`DriverSupervisor.safe_stop`)."""
@@ -211,31 +150,25 @@ class CanDriverNode(LifecycleNode):
 
     def _check_command_source(self) -> None:
         """One publisher only on the command topic (`refuse_command_sources`)."""
-        if not self.commands_from_topic or not self.supervisor.source_check_wanted or (
-                self.count_publishers(COMMAND_TOPIC) <= 1):
+        if not self.supervisor.source_check_wanted or self.count_publishers(COMMAND_TOPIC) <= 1:
             return
         if self.supervisor.refuse_command_sources(publisher_names(self, COMMAND_TOPIC)):
             self._publish_diag()
 
     def _on_estop(self, engaged: bool) -> None:
-        """A press: the driver's controlled stop (`DriverSupervisor.on_estop`)."""
-        self.supervisor.on_estop(engaged)
-        self._sync_timers()
+        self.bus.on_estop(engaged)
 
     def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """Set every motor's zero at the current pose (`DriverSupervisor.zero`)."""
-        outcome = self.supervisor.zero(self.lifecycle_state())
+        outcome = self.bus.zero()
         response.success, response.message = outcome.ok, outcome.message
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """Clear a latched fault, or start what the e-stop refused (`DriverSupervisor.reset`)."""
-        outcome = self.supervisor.reset(self)
-        self._sync_timers()
+        outcome = self.bus.reset()
         response.success, response.message = outcome.ok, outcome.message
-        if outcome.ok:
-            self._publish_diag()  # the controller ramps in from the measured pose on this
         return response
 
     def _on_cycle(self) -> None:
@@ -247,35 +180,20 @@ class CanDriverNode(LifecycleNode):
         before = driver.fault
         self._publish_states(self.supervisor.read(), self.get_clock().now().to_msg())
         self.supervisor.write_cycle(now)
-        self._log_new_fault(before)
-
-    def _log_new_fault(self, before: DriverFault | None) -> None:
-        if self.supervisor.log_new_fault(before):
-            self._publish_diag()  # at once: the controller re-engages after it (DRIVER_STATUS)
+        self.bus.log_new_fault(before)
 
     def _publish_states(self, fresh: Sequence[tuple[str, JointReading]], stamp: Any) -> None:
-        """/slave/joint_states: only the joints with a reply since the last message."""
-        if fresh and self._states_pub is not None:
-            msg = JointState(name=[j for j, _ in fresh], position=[r.position for _, r in fresh],
-                             velocity=[r.velocity for _, r in fresh],
-                             effort=[r.effort for _, r in fresh])
-            msg.header.stamp = stamp
-            self._states_pub.publish(msg)
+        self.bus.publish_states(fresh, stamp)
 
     def _publish_diag(self) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.extend(self._driver_statuses())
-        self._diag_pub.publish(arr)
-
-    def _driver_statuses(self) -> list[DiagnosticStatus]:
-        """The driver's diagnostics: bus, e-stop, one per motor (unconfigured: the e-stop)."""
         publishers = 0
         if self.driver is not None:
             self._check_command_source()
             publishers = self.count_publishers(COMMAND_TOPIC)
-        estop = estop_record(self.estop_input.core, ESTOP_RECORD, time.monotonic())
-        return [diagnostic_status(r) for r in self.supervisor.records(publishers, estop)]
+        arr.status.extend(self.bus.statuses(publishers))
+        self._diag_pub.publish(arr)
 
 
 def main(args: list[str] | None = None) -> int:

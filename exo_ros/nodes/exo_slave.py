@@ -24,19 +24,25 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from exo_ros.canbus.driver import DriverState
-from exo_ros.canbus.supervisor import driver_config
-from exo_ros.nodes.can_driver import CanDriverNode, driver_params
-from exo_ros.nodes.exo_controller import ControlPart, controller_params
-from exo_ros.nodes.params import ParamSpec
-from exo_ros.nodes.patient_device import declare_patient, frame_ranges
+from exo_ros.canbus.driver import DriverState, JointReading, MotorDriver
+from exo_ros.canbus.supervisor import COMMAND_TOPIC, DriverSupervisor, driver_config
+from exo_ros.device import Device
+from exo_ros.nodes.can_driver_params import driver_params, supervisor_config
+from exo_ros.nodes.clock import refuse_sim_time, steady_timer
+from exo_ros.nodes.control_part import ControlPart, control_model
+from exo_ros.nodes.controller_params import controller_params
+from exo_ros.nodes.driver_part import DriverPart, lifecycle_state
+from exo_ros.nodes.estop_input import EstopInput
+from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.patient_device import declare_device, declare_patient, frame_ranges
 from exo_ros.nodes.run import run_node
 from exo_ros.patient import Patient
 from exo_ros.schema import ConfigError
@@ -122,84 +128,168 @@ def driver_values(values: Mapping[str, Any], joints: tuple[str, ...]) -> dict[st
     return out
 
 
-class ExoSlaveNode(ControlPart, CanDriverNode):
-    """exo_controller's law in can_driver's bus cycle: one process, one loop."""
+class ExoSlaveNode(LifecycleNode):
+    """exo_controller's law in can_driver's bus cycle: one process, one loop.
 
-    NODE_NAME = "exo_slave"
-    commands_from_topic = False
+    Composed, not inherited: a `DriverPart` (the supervisor's wiring, as in can_driver) and a
+    `ControlPart` (the controller runtime's, as in exo_controller), joined by the ROS-free
+    `SlaveCycle` that this node's bus cycle steps.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
+        super().__init__("exo_slave", **kwargs)
+        refuse_sim_time(self)
+        self.device: Device = declare_device(self)
+        motor_limits = self.device.torque_limits()
+        # Required here: the controller's model is the patient's.
+        self.patient: Patient = declare_patient(self, motor_limits, frame_ranges(self.device))
+        # The kd check of the table needs the inertia and the period.
+        self.control_model = control_model(self, self.patient)
+        self.params = p = DeclaredParameters(self, slave_params(
+            self.device.joints, self.control_model.kd_reason))
         self.slave_cycle: SlaveCycle | None = None
-        super().__init__(**kwargs)
+        # From the start: the e-stop's state is reported while unconfigured too.
+        self._diag_timer = steady_timer(self, 1.0 / p["diagnostics_rate_hz"],
+                                        self._publish_diag)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        # Silent from the start: the start-up wait decides (no message in it = refuse).
+        self.estop_input = EstopInput(self, self._on_estop, p["estop.heartbeat_timeout"],
+                                      first_message_grace=p["estop.startup_wait_s"],
+                                      heartbeat_source=p["estop.heartbeat_source"])
+        values = driver_values(p.values, self.device.joints)
+        self.supervisor = DriverSupervisor(supervisor_config(self, self.device, values),
+                                           self.device, self.patient, self.estop_input,
+                                           self.get_logger())
+        self.create_service(Trigger, "~/zero", self._on_zero)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.bus = DriverPart(self, self.supervisor, self.estop_input,
+                              autostart=p["autostart"],
+                              startup_wait_s=p["estop.startup_wait_s"],
+                              retry_s=p["autostart_retry_s"], publish_diag=self._publish_diag,
+                              on_cycle=self._on_cycle)
         try:  # shared stop_time: the driver's stop_support_time must stay below it
-            driver_config(self._driver_values())
+            driver_config(values)
         except ValueError as exc:
             raise ConfigError(f"node {self.get_name()}: parameter {exc}") from None
-        self._control_build(self.device.torque_limits())
+        self.control = ControlPart(self, p, self.patient, self.control_model, motor_limits,
+                                   slave_from_topic=False)
+        self.runtime = self.control.runtime
+        self.control.subscribe_master(self._on_master)
+        self.control.attach_estop(self.estop_input)
 
-    def _declare_patient(self) -> Patient:
-        """Required here: the controller's model is the patient's."""
-        return declare_patient(self, self.device.torque_limits(), frame_ranges(self.device))
+    @property
+    def driver(self) -> MotorDriver | None:
+        """The motors' driver while configured."""
+        return self.supervisor.driver
 
-    def _parameter_specs(self) -> list[ParamSpec]:
-        model = self._control_model()  # the kd check needs the inertia and the period
-        return slave_params(self.device.joints, model.kd_reason)
+    @property
+    def autostart_refused(self) -> str:
+        """Why the e-stop stopped the autostart ("" = it did not)."""
+        return self.supervisor.autostart_refused
 
-    def _driver_values(self) -> Mapping[str, Any]:
-        return driver_values(self.params.values, self.device.joints)
+    @property
+    def cmd_pub(self) -> Any:
+        """/slave/joint_commands' publisher (the record of what each cycle commanded)."""
+        return self.control.cmd_pub
+
+    def lifecycle_state(self) -> str:
+        """The current lifecycle state label (unconfigured, inactive, active, ...)."""
+        return lifecycle_state(self)
+
+    @property
+    def startup_pending(self) -> bool:
+        """The autostart still waits for the e-stop state (its first step has not run)."""
+        return self.supervisor.waiting
+
+    def complete_startup(self, timeout: float = 30.0) -> str:
+        """Spin alone until the autostart has run (in-process sessions); the state after it."""
+        return self.bus.complete_startup(timeout)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """can_driver's configure; then the loop around its driver."""
-        result = super().on_configure(state)
-        if self.driver is not None:
-            runtime = self.runtime
-            self.slave_cycle = SlaveCycle(self.driver, runtime.core, runtime.master,
-                                          runtime.slave)
-        return result
+        if not self.bus.configure():
+            return TransitionCallbackReturn.FAILURE
+        driver, runtime = self.driver, self.runtime
+        if driver is not None:
+            self.slave_cycle = SlaveCycle(driver, runtime.core, runtime.master, runtime.slave)
+        return TransitionCallbackReturn.SUCCESS
 
-    def _teardown(self) -> None:
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
+        if not self.bus.activate():
+            return TransitionCallbackReturn.FAILURE
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Zero torque, exit motor mode (→ inactive)."""
+        self.bus.deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Cleanup, shutdown, on_error: the loop gone; zero torque, exit, close the bus."""
         self.slave_cycle = None
-        super()._teardown()
+        self.bus.teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    on_shutdown = on_error = on_cleanup
+
+    def safe_stop(self) -> None:
+        """Every exit path: the supervisor's safe stop (`DriverSupervisor.safe_stop`)."""
+        self.supervisor.safe_stop()
+
+    def fault_names(self) -> str:
+        """The controller's latched faults as text (for tests and the session runner)."""
+        return self.control.fault_names()
+
+    def _on_master(self, msg: JointState) -> None:
+        self.control.on_master(msg)
 
     def _on_cycle(self) -> None:
         """One cycle: replies read, the tick, frames written; then the topics."""
-        cycle = self.slave_cycle
-        if cycle is None or self.driver is None:
+        cycle, driver = self.slave_cycle, self.driver
+        if cycle is None or driver is None:
             return
         now = self.supervisor.note_cycle()
         stamp = self.get_clock().now()
-        before = self.driver.fault
+        before = driver.fault
         self.runtime.before_tick(now, time.time())
         # The edge, not the level: a press released before this cycle still latches it.
         result = cycle.step(now, self.estop_input.take_engaged(),
                             stamp=stamp.nanoseconds * 1e-9)
-        driver = self.driver
         self.runtime.set_driver(result.driver_ok, "" if result.driver_ok else (
             f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value))
         self.runtime.after_tick(now, result.tick)
-        self._log_new_fault(before)
+        self.bus.log_new_fault(before)
         msg_stamp = stamp.to_msg()
         self._publish_states(result.fresh, msg_stamp)
-        self._publish_command(result.tick, msg_stamp)
+        self.control.publish_command(result.tick, msg_stamp)
         if result.sample_updated:
-            self._publish_participation(msg_stamp)
+            self.control.publish_participation(msg_stamp)
+
+    def _publish_states(self, fresh: Sequence[tuple[str, JointReading]], stamp: Any) -> None:
+        self.bus.publish_states(fresh, stamp)
 
     def _on_estop(self, engaged: bool) -> None:
         """The one e-stop input: the controller's controlled stop and the driver's."""
-        ControlPart._on_estop(self, engaged)
-        CanDriverNode._on_estop(self, engaged)
+        self.control.on_estop(engaged)
+        self.bus.on_estop(engaged)
+
+    def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Set every motor's zero at the current pose (`DriverSupervisor.zero`)."""
+        outcome = self.bus.zero()
+        response.success, response.message = outcome.ok, outcome.message
+        return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         """One ~/reset for both: the controller's latched faults, then the driver's fault
         (or the start the e-stop refused), each as its own node's ~/reset does.
         """
-        control = ControlPart._on_reset(self, request, Trigger.Response())
-        ok, message = control.success, control.message
+        ok, message = self.control.reset()
         driver = self.driver
         if self.autostart_refused or (driver is not None and driver.state is DriverState.FAULT):
-            answer = CanDriverNode._on_reset(self, request, Trigger.Response())
-            ok, message = ok and answer.success, f"controller: {message}; driver: " \
+            answer = self.bus.reset()
+            ok, message = ok and answer.ok, f"controller: {message}; driver: " \
                 f"{answer.message}"
         else:
             message = f"controller: {message}; driver: no fault"
@@ -209,8 +299,9 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
     def _publish_diag(self) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.extend(self._control_statuses(time.monotonic()))
-        arr.status.extend(self._driver_statuses())
+        arr.status.extend(self.control.statuses(time.monotonic()))
+        publishers = self.count_publishers(COMMAND_TOPIC) if self.driver is not None else 0
+        arr.status.extend(self.bus.statuses(publishers))
         self._diag_pub.publish(arr)
 
 
