@@ -7,9 +7,9 @@ lengths, the stamp's age: replay and staleness; names, NaN/inf and the limits ar
 the single-publisher rule on the command topic, the autostart's wait and retries, the e-stop's
 controlled stop and the fault latching, ~/reset and ~/zero. It answers with plain values:
 `Outcome` for a service, booleans for a transition, `exo_ros.diagnostics.DiagRecord`s for
-/diagnostics (keys in `BusKey` and `MotorKey`, defined once here; the e-stop's are
-`exo_ros.diagnostics.EstopKey`), and logs through any object with `info/warning/error(str)`
-(rclpy's logger, or a list in a test).
+/diagnostics (keys in `BusKey` and `MotorKey`, defined once in
+`exo_ros.canbus.diagnostic_keys`; the e-stop's are `exo_ros.diagnostics.EstopKey`), and logs
+through any object with `info/warning/error(str)` (rclpy's logger, or a list in a test).
 
 With `autostart` (default true) `ros2 run exo_ros can_driver` alone brings the node to active,
 on its first spins (subscriptions live): it waits up to `estop.startup_wait_s` for the e-stop
@@ -36,13 +36,20 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Protocol
 
 from exo_ros.calibration import calibration_path_for, record_zero
 from exo_ros.canbus.bus import BusOpenError, open_bus
+from exo_ros.canbus.diagnostic_keys import (
+    BUS_RECORD,
+    ESTOP_RECORD,
+    FAULT_NONE,
+    BusKey,
+    MotorKey,
+    motor_record,
+)
 from exo_ros.canbus.driver import (
     DriverConfig,
     DriverFault,
@@ -66,56 +73,6 @@ from exo_ros.schema import ConfigError
 COMMAND_TOPIC = "/slave/joint_commands"
 #: Seconds between two checks of the command topic's publishers from the command callback.
 SOURCE_CHECK_PERIOD = 0.05
-#: The records' names on /diagnostics (exo_controller follows the bus record's state and fault).
-BUS_RECORD = "can_driver: bus"
-ESTOP_RECORD = "can_driver: e-stop"
-
-
-# ----- records (exo_ros.diagnostics) ------------------------------------------------------------
-
-class BusKey(StrEnum):
-    """The keys of the "can_driver: bus" record (read by recording/ and the tests)."""
-
-    STATE = "state"
-    FAULT = "fault"
-    BUS_LOAD = "bus_load"
-    CYCLE_RATE_HZ = "cycle_rate_hz"
-    MAX_CYCLE_PERIOD_MS = "max_cycle_period_ms"
-    FOREIGN_FRAMES = "foreign_frames"
-    REJECTED_COMMANDS = "rejected_commands"
-    NONFINITE_COMMANDS = "nonfinite_commands"
-    UNKNOWN_JOINTS = "unknown_joints"
-    COMMAND_TIMEOUTS = "command_timeouts"
-    STALE_COMMANDS = "stale_commands"
-    SEND_ERRORS = "send_errors"
-    EXIT_RETRIES_EXHAUSTED = "exit_retries_exhausted"
-    COMMAND_PUBLISHERS = "command_publishers"
-    STOPPING = "stopping"
-    ESTOP = "estop"
-
-
-class MotorKey(StrEnum):
-    """The keys of each "can_driver: <joint> motor" record."""
-
-    TEMPERATURE_C = "temperature_c"
-    TEMPERATURE_LOST_REPLIES = "temperature_lost_replies"
-    ERROR_CODE = "error_code"
-    REPLY_AGE_MS = "reply_age_ms"
-    FRAMES_SENT = "frames_sent"
-    FRAMES_RECEIVED = "frames_received"
-    REPLIES_MISSED = "replies_missed"
-    COMMANDS_CLAMPED = "commands_clamped"
-    RANGE_CUTS = "range_cuts"
-    V3_SPEED_UNIT_VERIFIED = "v3_speed_unit_verified"
-    DERATE = "derate"
-    EXIT_OWED = "exit_owed"
-    POSITION = "position"
-    EFFORT = "effort"
-
-
-def motor_record(joint: str) -> str:
-    """The name of a joint's motor record."""
-    return f"can_driver: {joint} motor"
 
 
 @dataclass(frozen=True, slots=True)
@@ -737,7 +694,7 @@ class DriverSupervisor:
         bus = DiagRecord(level, BUS_RECORD, message,
                          f"{bus_cfg.interface}:{bus_cfg.channel}", values_of({
             BusKey.STATE: driver.state.value,
-            BusKey.FAULT: driver.fault.name if driver.fault else "none",
+            BusKey.FAULT: driver.fault.name if driver.fault else FAULT_NONE,
             BusKey.BUS_LOAD: f"{driver.bus_load(bus_cfg.bitrate):.3f}",
             BusKey.CYCLE_RATE_HZ: f"{rate:.1f}",
             BusKey.MAX_CYCLE_PERIOD_MS: f"{stats.max_period * 1e3:.2f}",

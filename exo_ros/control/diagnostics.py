@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Final
 
+from exo_ros.canbus.diagnostic_keys import BUS_RECORD
 from exo_ros.diagnostics import DiagRecord, Level
 from exo_ros.model.joint_space import JOINT_NAMES
 
@@ -37,8 +38,8 @@ CONTROL_STATUS: Final = "exo_controller: control"
 TORQUE_STATUS: Final = "exo_controller: torque"
 MODEL_STATUS: Final = "exo_controller: model"
 ESTOP_STATUS: Final = "exo_controller: e-stop"
-#: The driver's status the controller follows (its values "state" and "fault").
-DRIVER_STATUS: Final = "can_driver: bus"
+#: The driver's status the controller follows (its values `BusKey.STATE` and `BusKey.FAULT`).
+DRIVER_STATUS: Final = BUS_RECORD
 
 
 class ControlKey:

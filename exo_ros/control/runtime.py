@@ -29,6 +29,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from exo_ros.canbus.diagnostic_keys import ENABLED_STATE, FAULT_NONE, BusKey
 from exo_ros.control import ControlGains, Controller, Mode, holding_feasible
 from exo_ros.control.assist import AssistSettings
 from exo_ros.control.diagnostics import (
@@ -470,12 +471,12 @@ class ControllerRuntime:
         """The driver's "can_driver: bus" status: torque is applied only while it is enabled
         without a fault (it publishes every change of its fault at once).
         """
-        state, fault = values.get("state", ""), values.get("fault", "none")
-        ok = state == "enabled" and fault == "none"
+        state, fault = values.get(BusKey.STATE, ""), values.get(BusKey.FAULT, FAULT_NONE)
+        ok = state == ENABLED_STATE and fault == FAULT_NONE
         if ok != self.driver_ok:
             self.emit("warning", f"driver: {message}: " + (
                 "torque ramps in from the measured pose" if ok else "zero torque"))
-        self.set_driver(ok, "" if ok else (f"{state} {fault}" if fault != "none" else state))
+        self.set_driver(ok, "" if ok else (f"{state} {fault}" if fault != FAULT_NONE else state))
 
     def set_driver(self, ok: bool, detail: str = "") -> None:
         """Whether the driver applies torque, and why not (exo_slave reads its driver)."""

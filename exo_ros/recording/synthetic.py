@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from exo_ros.canbus.diagnostic_keys import BUS_RECORD, ENABLED_STATE, FAULT_NONE, BusKey
 from exo_ros.control.diagnostics import (
     CONTROL_STATUS,
-    DRIVER_STATUS,
     ControlKey,
     Level,
     assist_kp_key,
@@ -126,7 +126,7 @@ def exercise_session(start_ns: int, *, duration: float = 12.0, rate: float = 200
     `amplitude`, `tracking_offset` and `share` may be given per joint (a mapping).
     `truth_bias`: also `/sim/patient_effort` = estimate − bias. `assist_kp`: the controller's
     status carries `assist_kp.<joint>` (mode assist) every 0.5 s. `faults`: that many ERROR
-    transitions of "can_driver: bus".
+    transitions of the driver's bus record (`BUS_RECORD`, with its state and fault).
     """
     n = int(round(duration * rate))
     t = (np.arange(n) + 0.5) / rate
@@ -164,9 +164,12 @@ def exercise_session(start_ns: int, *, duration: float = 12.0, rate: float = 200
         values = {ControlKey.MODE: mode, ControlKey.RAMP: "1.00", ControlKey.ENGAGE: "1.00",
                   ControlKey.MASTER_STALE: flag(False)}
         values.update({assist_kp_key(j): f"{kp:.3f}" for j, kp in (assist_kp or {}).items()})
-        bus = (2, "FAULT NO_REPLY") if tick in fault_ticks else (0, "enabled")
+        faulted = tick in fault_ticks
+        state, fault = ("fault", "NO_REPLY") if faulted else (ENABLED_STATE, FAULT_NONE)
+        bus_values: dict[str, str] = {BusKey.STATE: state, BusKey.FAULT: fault}
         stamp = start_ns + round(tick * 0.5e9)
         entries.append(("/diagnostics", stamp, diagnostic_array(stamp, [
             (CONTROL_STATUS, int(Level.OK), f"mode {mode}", values),
-            (DRIVER_STATUS, bus[0], bus[1], {})])))
+            (BUS_RECORD, 2 if faulted else 0, f"FAULT {fault}" if faulted else state,
+             bus_values)])))
     return entries
