@@ -4,7 +4,7 @@ Driver tests run `MotorDriver` against the emulated motors on a python-can `virt
 fake clock, lock-step (the same scheme as test_driver_safety.py), and decode the frames the
 motors received. Frames that need no reply (set zero) are captured with a second `virtual` bus
 on the same channel. The driver node's refusals are unit tests of its supervisor
-(test_canbus_supervisor.py); exo_controller's ~/reset is called unbound on a stand-in `self`:
+(test_canbus_supervisor.py), the controller's ~/reset of its runtime (test_control_runtime.py):
 no rclpy init, no process, no spin.
 
 Driver faults are compared by name (``fault.name == "ESTOP"``): the driver's enum is being
@@ -14,7 +14,6 @@ renamed.
 from __future__ import annotations
 
 import math
-import types
 
 import pytest
 from can_fixtures import LockstepDriver
@@ -48,14 +47,6 @@ def rig():
 
 def zero_torque(cmd):
     return cmd.kp == 0.0 and cmd.kd == 0.0 and abs(cmd.t_ff) < 0.02
-
-
-def _node_self(**attrs):
-    logger = types.SimpleNamespace(error=lambda *_: None, warning=lambda *_: None,
-                                   info=lambda *_: None)
-    estop = types.SimpleNamespace(describe=lambda: "pressed by test")
-    return types.SimpleNamespace(get_logger=lambda: logger, estop_input=estop,
-                                 _publish_diag=lambda: None, **attrs)
 
 
 # ----- set zero: the frame actually goes out -----------------------------------------------

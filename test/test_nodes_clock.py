@@ -1,4 +1,5 @@
-"""Every node's loops and watchdogs run on the steady clock, whatever use_sim_time says.
+"""Every node's loops and watchdogs run on the steady clock (`exo_ros.nodes.clock.steady_timer`),
+whatever use_sim_time says.
 
 On the ROS clock a timer stops when use_sim_time is true and no /clock arrives: the driver's
 bus cycle (its command timeout and reply checks with it) would stop while the motors keep the
