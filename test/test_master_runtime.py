@@ -162,3 +162,17 @@ def test_close_is_safe_twice(can_rig):
 def test_an_unknown_source_is_refused():
     with pytest.raises(ConfigError, match="source 'file'"):
         MasterConfig("file", 100.0)
+
+
+def test_the_nodes_declared_defaults_build_the_config_the_runtime_takes():
+    """Every name MasterConfig.from_values reads is one master_leg declares (no drift between
+    the node's table and the runtime): the declared defaults build the default trajectory."""
+    from exo_ros.nodes.master_leg import parameter_specs
+
+    values = {spec.name: spec.default for spec in parameter_specs(DEVICE)}
+    config = MasterConfig.from_values(values)
+    ids = tuple(DEVICE.motors[j].can_id for j in ("knee", "ankle"))
+    assert config == MasterConfig("trajectory", 500.0, bus_interface=DEVICE.bus.interface,
+                                  bus_channel=DEVICE.bus.channel, master_ids=ids)
+    runtime = MasterRuntime(config, DEVICE, PATIENT, now=0.0, wall=0.0)
+    assert runtime.exercise is not None and runtime.exercise.name == EXERCISE
