@@ -18,7 +18,7 @@ from exo_ros.calibration import load_device_file  # noqa: E402
 from exo_ros.device import config_path, device_schema  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
-from exo_ros.nodes.exo_slave import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
+from exo_ros.nodes.exo_slave_params import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.run import realtime_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402

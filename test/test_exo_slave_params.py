@@ -7,7 +7,7 @@ import pytest
 from exo_ros.canbus.supervisor import driver_config
 from exo_ros.nodes.can_driver import driver_params
 from exo_ros.nodes.exo_controller import controller_params
-from exo_ros.nodes.exo_slave import DRIVER_FIXED, SHARED, driver_values, slave_params
+from exo_ros.nodes.exo_slave_params import DRIVER_FIXED, SHARED, driver_values, slave_params
 
 JOINTS = ("knee", "ankle")
 
