@@ -18,8 +18,9 @@ from rclpy.lifecycle import LifecycleNode
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 
+from exo_ros.canbus.diagnostic_keys import ESTOP_RECORD
 from exo_ros.canbus.driver import DriverFault, JointReading, MotorDriver
-from exo_ros.canbus.supervisor import ESTOP_RECORD, DriverSupervisor, Outcome
+from exo_ros.canbus.supervisor import DriverSupervisor, Outcome
 from exo_ros.diagnostics import estop_record
 from exo_ros.nodes.clock import steady_timer
 from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
