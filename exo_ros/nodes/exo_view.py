@@ -34,7 +34,8 @@ import foxglove
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from exo_ros.nodes.common import DeclaredParameters, ParamSpec, declare_device, declare_patient
+from exo_ros.nodes.params import DeclaredParameters, ParamSpec
+from exo_ros.nodes.patient_device import declare_device, declare_patient
 from exo_ros.recording.recorder import LATCHED_TOPICS, message_class
 from exo_ros.recording.schemas import SESSION_TOPICS, definition
 from exo_ros.schema import ConfigError
@@ -251,7 +252,7 @@ class ExoViewNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """`exo_view` / `ros2 run exo_ros exo_view`."""
-    from exo_ros.nodes.common import run_node
+    from exo_ros.nodes.run import run_node
 
     # Raw (serialized) subscriptions need the single-threaded executor (docs/recording.md).
     return run_node(ExoViewNode, events_executor=False, args=args)
