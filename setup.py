@@ -21,6 +21,7 @@ EXECUTABLES = {
     "exo_report": "exo_ros.cli.exo_report:main",
     "exo_sim": "exo_ros.cli.exo_sim:main",
     "exo_estop": "exo_ros.cli.exo_estop:main",
+    "exo_view": "exo_ros.nodes.exo_view:main",
 }
 
 
@@ -56,6 +57,9 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/patients", glob("config/patients/*.yaml")),
+        (f"share/{PACKAGE}/config/foxglove", glob("config/foxglove/*.json")),
+        (f"share/{PACKAGE}/config/rviz", glob("config/rviz/*.rviz")),
+        (f"share/{PACKAGE}/config/ros2_control", glob("config/ros2_control/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         *ament_wrappers(),
     ],

@@ -3,7 +3,7 @@
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
             [--no-feedforward]
             [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
-            [--duration S] --out DIR
+            [--duration S] [--view] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -20,10 +20,11 @@ small for its torque_limit, the session says which documented range it uses inst
 (`exo_ros.device.session_firmware`). `--patient-effort` gives the simulated leg a patient who
 pushes too (sim_plant's `patient_effort.*`, joining 3 s after the motors enter motor mode); the
 controller's estimate of that torque (/slave/patient_effort) and the truth (/sim/patient_effort)
-are recorded. `--master remote` runs the slave side only: no master_leg in the process, the
-controller follows whatever master_leg the DDS graph brings (another host: set ROS_STATIC_PEERS,
-README "Master and slave on two hosts"); the progress lines then show the master sample's age at
-use, and the report its link figures.
+are recorded. `--view` also starts exo_view in a process of its own: the session live in
+Foxglove at ws://127.0.0.1:8765 (exo_ros.nodes.exo_view). `--master remote` runs the slave
+side only: no master_leg in the process, the controller follows whatever master_leg the DDS
+graph brings (another host: set ROS_STATIC_PEERS, README "Master and slave on two hosts"); the
+progress lines then show the master sample's age at use, and the report its link figures.
 """
 
 from __future__ import annotations
@@ -89,7 +90,37 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory (bag/, report.md)")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--view", action="store_true",
+                   help="also run exo_view (its own process): watch the session live in "
+                        "Foxglove at ws://127.0.0.1:8765")
     return p
+
+
+def start_view(patient_path: Path, device_path: Path) -> Any:
+    """exo_view as a process of its own (niced; what a client costs the loop:
+    bench/bench_view_cost.py), on this process's ROS domain, with the session's patient and
+    device files.
+    """
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "exo_ros.nodes.exo_view", "--ros-args",
+                             "-p", f"patient_file:={patient_path}",
+                             "-p", f"exoskeleton_file:={device_path}"])
+
+
+def stop_view(view: Any) -> None:
+    """SIGINT, then wait (its exit line is printed by it); SIGKILL if it hangs."""
+    import signal
+    import subprocess
+
+    if view is None or view.poll() is not None:
+        return
+    view.send_signal(signal.SIGINT)
+    try:
+        view.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        view.kill()
+        view.wait()
 
 
 def patient_effort_overrides(spec: str) -> dict[str, Any]:
@@ -222,6 +253,7 @@ def run_session(args: argparse.Namespace) -> int:
     for name, value in device_overrides.items():  # --firmware: the same for every node
         ros_args += ["-p", f"{name}:={value}"]
     init_rclpy(ros_args)
+    view = start_view(patient_path, device_path) if args.view else None
     # The signals stay ours through the safe stop and the bag closing: a second Ctrl-C
     # there must not cut them short (stop_on_signals).
     with stop_on_signals() as stop:
@@ -264,7 +296,13 @@ def run_session(args: argparse.Namespace) -> int:
                     "exo_ros.firmware": args.firmware or "device file"})
                 (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
                 background = BackgroundWriter(writer)
-                recorder = RecorderNode(dict(SESSION_TOPICS), background)
+                from exo_ros.calibration import load_device_file
+                from exo_ros.recording.leg_bag import patient_bag_leg
+
+                torques = load_device_file(device_path).torque_limits()
+                leg = patient_bag_leg(load_patient_file(patient_path, torques), background,
+                                      (torques["knee"], torques["ankle"]))
+                recorder = RecorderNode(dict(SESSION_TOPICS), background, leg=leg)
                 nodes.append(recorder)
                 # Serialized subscriptions need the single-threaded executor (docs/recording.md).
                 threads.append(_spin_thread(recorder, False, halt))
@@ -337,6 +375,7 @@ def run_session(args: argparse.Namespace) -> int:
             rclpy.try_shutdown()
             if background is not None:
                 background.close()
+            stop_view(view)
     elapsed = time.monotonic() - started
     if stop.signals:
         print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)
