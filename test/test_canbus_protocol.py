@@ -195,7 +195,7 @@ def test_can_filters_work_on_a_python_can_bus(proto: AkMitProtocol) -> None:
 
 def test_registry_lookup() -> None:
     """The config string selects the class; positional and keyword args are passed on."""
-    assert VALID_PROTOCOLS == frozenset(PROTOCOLS) == {"ak_mit"}
+    assert VALID_PROTOCOLS == frozenset(PROTOCOLS) == {"ak_mit", "cia402"}
     assert protocol_class("ak_mit") is AkMitProtocol
     p = get_protocol("ak_mit", {3: AK80_9}, master_id=5)
     assert isinstance(p, MotorProtocol) and isinstance(p, AkMitProtocol)

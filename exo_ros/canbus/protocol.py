@@ -379,6 +379,7 @@ class AkMitProtocol(MotorProtocol):
 
 PROTOCOLS: dict[str, tuple[str, str]] = {
     "ak_mit": ("exo_ros.canbus.protocol", "AkMitProtocol"),
+    "cia402": ("exo_ros.canbus.cia402", "Cia402Protocol"),
 }
 """Config string -> (module, class). Add a protocol here; it is imported only when chosen."""
 
