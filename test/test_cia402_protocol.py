@@ -123,6 +123,7 @@ def test_fault_reset_only_on_request_and_one_edge(proto: Cia402Protocol) -> None
     for _ in range(3):  # never automatic
         assert rpdo(proto.enable_frames(1)[0])[1] == DISABLE_VOLTAGE
     proto.request_fault_reset()
+    assert not proto.reset_pending(2)  # only drives in FAULT get the edge
     assert rpdo(proto.enable_frames(1)[0])[1] == FAULT_RESET  # rising edge of bit 7
     assert rpdo(proto.enable_frames(1)[0])[1] == DISABLE_VOLTAGE  # once per request
     feed(proto, tpdos(1, STATUSWORD["switch on disabled"]))  # transition 15
@@ -173,17 +174,18 @@ def test_emcy_heartbeat_and_restart_are_drive_faults(proto: Cia402Protocol) -> N
     assert proto.observe(0x701, b"\x05", 0.1) and proto.observe(0x702, b"\x05", 0.1)
     assert proto.drive_faults(0.2) == []
     assert proto.drive_faults(0.26)[0][0] == 1  # > 150 ms without node 1's heartbeat...
-    assert "heartbeat lost" in proto.drive_faults(0.26)[0][1]
+    assert proto.drive_faults(0.26)[0][1:2] == ("lost",)
+    assert "heartbeat lost" in proto.drive_faults(0.26)[0][2]
     proto.observe(0x701, b"\x05", 0.26)
     proto.observe(0x702, b"\x05", 0.26)
     assert proto.observe(0x081, struct.pack("<HB5s", 0x4310, 0x09, b""), 0.27)
-    assert proto.drive_faults(0.27) == [(1, "EMCY 0x4310 (excess temperature drive), error "
-                                            "register 0x09")]
+    assert proto.drive_faults(0.27) == [(1, "emcy", "EMCY 0x4310 (excess temperature drive), "
+                                                    "error register 0x09")]
     proto.clear_faults()
     proto.observe(0x082, struct.pack("<HB5s", 0x0000, 0x00, b""), 0.28)  # error reset: none
     assert proto.drive_faults(0.28) == []
     proto.observe(0x702, b"\x00", 0.29)  # boot-up: the drive restarted
-    assert "boot-up" in proto.drive_faults(0.29)[0][1]
+    assert "boot-up" in proto.drive_faults(0.29)[0][2]
     assert not proto.observe(0x181, b"\x00" * 6, 0.3)  # a TPDO is feedback, not an event
 
 

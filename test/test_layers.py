@@ -63,7 +63,8 @@ CANBUS_WIRE = ("exo_ros.canbus", "exo_ros.canbus.errors", "exo_ros.canbus.ak_mit
                "exo_ros.canbus.pacing", "exo_ros.canbus.speed_check", "exo_ros.canbus.cia402")
 #: What talks to a bus (or to the homing files beside the device file).
 CANBUS_IO = ("exo_ros.canbus.bus", "exo_ros.canbus.poll", "exo_ros.canbus.driver",
-             "exo_ros.canbus.emulator", "exo_ros.canbus.homing", "exo_ros.canbus.selftest")
+             "exo_ros.canbus.emulator", "exo_ros.canbus.homing", "exo_ros.canbus.selftest",
+             "exo_ros.canbus.cia402_link")
 
 LAYERS: tuple[Layer, ...] = (
     Layer("base", "the exception tree: imports no exo_ros module",

@@ -271,7 +271,7 @@ class _Drive:
     heartbeat_at: float | None = None
     nmt_state: int | None = None
     configured: bool = False
-    faults: list[str] = dataclasses.field(default_factory=list)
+    faults: list[tuple[str, str]] = dataclasses.field(default_factory=list)
     last_emcy: int | None = None
 
     @property
@@ -369,9 +369,20 @@ class Cia402Protocol(MotorProtocol):
         d.faults.clear()
 
     def request_fault_reset(self) -> None:
-        """An operator's reset: drives in FAULT get one fault-reset edge on their next frame."""
+        """An operator's reset: each drive in FAULT now gets one fault-reset edge on its next
+        frame (a drive that faults later does not: `cancel_fault_reset` after the attempt).
+        """
         for d in self._drives.values():
-            d.reset_requested = True
+            d.reset_requested = d.state is State.FAULT
+
+    def reset_pending(self, node_id: int) -> bool:
+        """A fault reset was requested for ``node_id`` and has not gone out yet."""
+        return self._drive(node_id).reset_requested
+
+    def cancel_fault_reset(self) -> None:
+        """Drop every fault-reset request not sent (the reset attempt is over)."""
+        for d in self._drives.values():
+            d.reset_requested = False
 
     def clear_faults(self) -> None:
         """Forget the recorded EMCY/heartbeat faults (an explicit recovery is under way)."""
@@ -394,7 +405,7 @@ class Cia402Protocol(MotorProtocol):
         limit = min(d.spec.t_max, d.max_torque_nm)
         torque_nm = max(-limit, min(limit, torque_nm))
         return Frame(RPDO1_BASE + node_id, _RPDO1.pack(int(cw), d.spec.permille(torque_nm)),
-                     expects_reply=True)
+                     expects_reply=True, motor_id=node_id)
 
     def enable_frames(self, motor_id: int) -> tuple[Frame, ...]:
         """Want OPERATION ENABLED: the next controlword of the sequence, zero torque."""
@@ -495,30 +506,34 @@ class Cia402Protocol(MotorProtocol):
         code = int.from_bytes(data[:2], "little")
         d.last_emcy = code
         if code != 0:  # 0x0000: "error reset / no error"
-            d.faults.append(f"EMCY 0x{code:04X} ({emcy_description(code)}), error register "
-                            f"0x{data[2]:02X}")
+            d.faults.append(("emcy", f"EMCY 0x{code:04X} ({emcy_description(code)}), error "
+                                     f"register 0x{data[2]:02X}"))
 
     def _on_heartbeat(self, d: _Drive, state: int, now: float) -> None:
         state &= 0x7F
         d.heartbeat_at = now
         if d.configured and state == 0x00:
-            d.faults.append("boot-up: the drive restarted and lost its configuration")
+            d.faults.append(("lost", "boot-up: the drive restarted and lost its "
+                                     "configuration (configure again)"))
         elif d.configured and state != 0x05 and d.nmt_state == 0x05:
-            d.faults.append(f"NMT state {NMT_STATES.get(state, hex(state))}: left operational")
+            d.faults.append(("lost", f"NMT state {NMT_STATES.get(state, hex(state))}: left "
+                                     "operational"))
         d.nmt_state = state
 
-    def drive_faults(self, now: float) -> list[tuple[int, str]]:
-        """(node id, what) of every configured drive with an EMCY, a restart, an NMT state
-        change or a heartbeat older than ``drive_heartbeat_timeout_ms``.
+    def drive_faults(self, now: float) -> list[tuple[int, str, str]]:
+        """(node id, kind, what) of every configured drive with an EMCY (kind "emcy"), a
+        restart, an NMT state change or a heartbeat older than ``drive_heartbeat_timeout_ms``
+        (kind "lost").
         """
-        out: list[tuple[int, str]] = []
+        out: list[tuple[int, str, str]] = []
         timeout = self.timing.drive_heartbeat_timeout_ms / 1000.0
         for node_id, d in self._drives.items():
-            for what in d.faults:
-                out.append((node_id, what))
+            for kind, what in d.faults:
+                out.append((node_id, kind, what))
             if d.configured and d.heartbeat_at is not None and now - d.heartbeat_at > timeout:
-                out.append((node_id, f"heartbeat lost ({(now - d.heartbeat_at) * 1e3:.0f} ms, "
-                                     f"timeout {self.timing.drive_heartbeat_timeout_ms} ms)"))
+                age_ms = (now - d.heartbeat_at) * 1e3
+                out.append((node_id, "lost", f"heartbeat lost ({age_ms:.0f} ms, timeout "
+                                             f"{self.timing.drive_heartbeat_timeout_ms} ms)"))
         return out
 
     def fault_description(self, node_id: int, code: int | None) -> str:

@@ -29,7 +29,13 @@ Rules (each has a test that provokes it):
   `motors.<joint>.v3_speed_unit`) latches V3_SPEED_UNIT; until a window verified it, the
   e-stop's damping bound and its end at rest take the larger of the reported and the
   position-derived speed;
-* foreign or malformed frames are ignored and counted.
+* foreign or malformed frames are ignored and counted;
+* CiA 402 drives (`exo_ros.canbus.cia402`) are configured over SDO at `check_motors`
+  (`exo_ros.canbus.cia402_link`), brought to OPERATION ENABLED by `enable` from their
+  statusword, one step per round (RPDOs, then SYNC), and taken out of it (shutdown) on every
+  fault; a drive's FAULT, a statusword leaving OPERATION ENABLED, an EMCY, a lost or
+  restarted heartbeat latch like a motor error. A drive in FAULT is reset (controlword bit 7)
+  only by `reset`, never by `enable`.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
 firmware keeps its last command, so the last torque persists until power is cut. That is why
@@ -59,6 +65,7 @@ from exo_ros.canbus.ak_mit import (
 )
 from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_CODES
 from exo_ros.canbus.ak_v3 import speed_lsb
+from exo_ros.canbus.cia402 import Cia402Protocol, State
 from exo_ros.canbus.errors import CanbusError, Severity
 from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
 from exo_ros.canbus.poll import drain
@@ -109,6 +116,9 @@ class DriverFault(enum.Enum):
     BUS_ERROR = "CAN send failed"
     COMMAND_SOURCE = "commands from more than one source"
     V3_SPEED_UNIT = "V3 reply speed does not match the derivative of its position"
+    DRIVE_STATE = "CiA 402 drive in FAULT or out of OPERATION ENABLED"
+    DRIVE_EMCY = "CiA 402 drive sent an emergency message (EMCY)"
+    DRIVE_LOST = "CiA 402 drive heartbeat lost, or the drive restarted"
 
 
 class NoReplyError(CanbusError):
@@ -327,6 +337,12 @@ class MotorDriver:
             specs = {m.can_id: m.spec for m in self.motors.values()}
             protocol = get_protocol(protocol, specs)
         self.protocol = protocol
+        #: A CiA 402 protocol: SDO configuration, statusword power-up, SYNC after each round.
+        self._cia402 = protocol if isinstance(protocol, Cia402Protocol) else None
+        self._sync_owed = False
+        self._rounds = 0  # SYNCs sent (one per round of RPDOs)
+        #: What `check_motors` read from each CiA 402 drive (identity, rated torque, ...).
+        self.drive_info: dict[int, dict[str, int]] = {}
         self._by_id = {m.can_id: j for j, m in self.motors.items()}
         limits = dict(effort_limits or {})
         self.effort_limit = {j: min(m.torque_limit, limits.get(j, math.inf))
@@ -390,6 +406,8 @@ class MotorDriver:
             self._latch(DriverFault.BUS_ERROR, detail, exit_mode=False, send=False)
             return False
         joint = self._by_id.get(frame.addressee)  # V3 ids are (8 << 8) | motor id
+        if self._cia402 is not None and frame.expects_reply:
+            self._sync_owed = True  # an RPDO: the drives apply it at the next SYNC
         if joint is not None:
             st = self.status[joint]
             st.sent += 1
@@ -398,6 +416,18 @@ class MotorDriver:
                 st.unanswered_since = self.clock()
         self._count_frame()
         return True
+
+    def _end_round(self, *, always: bool = False) -> None:
+        """CiA 402: after a round of RPDOs (or at every `write` with ``always``), the SYNC
+        that makes the drives apply them and answer, and the host's heartbeat when it is due.
+        """
+        if self._cia402 is None or not (self._sync_owed or always):
+            return
+        self._sync_owed = False
+        self._rounds += 1
+        for frame in self._cia402.cycle_frames(self.clock()):
+            if not self._send(frame):
+                return
 
     def _count_frame(self) -> None:
         now = self.clock()
@@ -429,6 +459,10 @@ class MotorDriver:
             # Our own frame echoed back (udp_multicast, receive_own_messages buses).
             self.counters.echoed_frames += 1
             return False
+        if self._cia402 is not None and not msg.is_extended_id and self._cia402.observe(
+                msg.arbitration_id, data, self.clock()):
+            self._count_frame()  # an EMCY or a heartbeat: `_check_faults` reads them
+            return False
         feedback = self.protocol.parse_feedback(msg.arbitration_id, data, msg.is_extended_id)
         if feedback is None or feedback.motor_id not in self._by_id:
             self.counters.foreign_frames += 1
@@ -450,7 +484,7 @@ class MotorDriver:
         check = self._speed_checks.get(joint)
         if check is not None:
             self._check_speed_unit(joint, check)
-        if fb.temperature_c is None and m.temperature_reported:
+        if fb.temperature_c is None and m.temperature_reported and self._cia402 is None:
             # A reply without temperature and error byte from a motor that reports them: the
             # last known values stay (visible), and the loss is latched (derated, WARN).
             st.temperature_lost_replies += 1
@@ -529,19 +563,30 @@ class MotorDriver:
     def check_motors(self) -> dict[str, MotorStatus]:
         """Start-up check: every motor answers enter-motor-mode, then is left in rest mode.
 
-        Raises NoReplyError naming the silent motors, or an implausible temperature.
+        CiA 402 drives are configured first (SDO, `exo_ros.canbus.cia402_link`), then asked
+        for their state (no transition). Raises NoReplyError naming the silent motors, or an
+        implausible temperature; a drive that refuses its configuration raises its
+        DriveConfigError.
         """
+        if self._cia402 is not None:
+            from exo_ros.canbus.cia402_link import configure_drives
+
+            drive_limits = {m.can_id: self.effort_limit[j] / (m.joint_gear * m.torque_scale)
+                            for j, m in self.motors.items()}
+            self.drive_info = configure_drives(self.bus, self._cia402, drive_limits, self.clock)
         self.poll()  # drop what is queued: only replies to these frames count
         self._forget_temperatures()
         counted = self._reply_counts()
         for joint in self.joints:
-            for frame in self.protocol.enable_frames(self.motors[joint].can_id):
+            for frame in self.protocol.state_request_frames(self.motors[joint].can_id):
                 self._send(frame)
+        self._end_round()
         silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
         for joint in self.joints:
             self._send(self.protocol.command_frame(self.motors[joint].can_id, ZERO_COMMAND).frame)
             for frame in self.protocol.disable_frames(self.motors[joint].can_id):
                 self._send(frame)
+        self._end_round()
         if silent:
             hints, silent = self._wrong_profile_hints(silent)
             ids = ", ".join(f"{j} (id {self.motors[j].can_id})" for j in silent)
@@ -584,7 +629,7 @@ class MotorDriver:
             m = self.motors[joint]
             st = self.status[joint]
             if (st.temperature_c is None or st.temperature_lost_replies) and (
-                    m.temperature_reported):
+                    m.temperature_reported) and self._cia402 is None:
                 raise NoReplyError(
                     f"{joint} (id {m.can_id}) replies without a temperature (6-byte replies): "
                     "no over-temperature protection is possible. Use firmware with 8-byte "
@@ -660,15 +705,19 @@ class MotorDriver:
             st.unanswered_since = None
         self._forget_temperatures()
         counted = self._reply_counts()
-        for joint in self.joints:
-            for frame in self.protocol.enable_frames(self.motors[joint].can_id):
-                self._send(frame)
-        silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
-        if silent or self.fault is not None:
+        problem = ""
+        if self._cia402 is not None:
+            silent, problem = self._power_up()
+        else:
+            for joint in self.joints:
+                for frame in self.protocol.enable_frames(self.motors[joint].can_id):
+                    self._send(frame)
+            silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
+        if silent or problem or self.fault is not None:
             self._stop_all(exit_mode=True)
             self.state = DriverState.CONNECTED
             hints, silent = self._wrong_profile_hints(silent) if silent else ([], [])
-            what = self.fault_detail if self.fault is not None else "; ".join(
+            what = self.fault_detail if self.fault is not None else problem or "; ".join(
                 hints + (["no reply from " + ", ".join(silent)] if silent else []))
             raise NoReplyError(f"enable failed: {what}")
         try:
@@ -694,6 +743,49 @@ class MotorDriver:
         self._enabled_at = self.clock()
         self.state = DriverState.ENABLED
 
+    def _power_up(self) -> tuple[list[str], str]:
+        """CiA 402: step every drive through its power state machine to OPERATION ENABLED,
+        one round (RPDOs, SYNC, the replies) per step, each controlword chosen from the
+        statusword the drive last reported. Returns (silent joints, what stopped it) with
+        ([], "") when every drive is there. A drive in FAULT stops it unless `reset` asked
+        for a fault reset (then it has until `startup_timeout` to leave FAULT).
+        """
+        proto = self._cia402
+        assert proto is not None
+        proto.clear_faults()  # an explicit recovery: EMCYs before it are answered
+        resetting = {j for j, m in self.motors.items() if proto.reset_pending(m.can_id)}
+        deadline = time.monotonic() + self.config.startup_timeout
+        try:
+            while True:
+                states = {j: proto.state(m.can_id) for j, m in self.motors.items()}
+                if all(s is State.OPERATION_ENABLED for s in states.values()):
+                    return [], ""
+                faulted = [j for j, s in states.items() if s is State.FAULT]
+                refused = [j for j in faulted if j not in resetting]
+                late = time.monotonic() > deadline
+                if refused or (faulted and late):
+                    return [], "; ".join(
+                        f"{j} (node {self.motors[j].can_id}) "
+                        + proto.fault_description(self.motors[j].can_id,
+                                                  proto.statusword(self.motors[j].can_id))
+                        + (": still in FAULT after a fault reset" if j in resetting else
+                           ": a drive in FAULT is reset only by ~/reset")
+                        for j in faulted)
+                if late:
+                    return [], ("not in operation enabled within "
+                                f"{self.config.startup_timeout:g} s: " + ", ".join(
+                                    f"{j} {s.value}" for j, s in states.items()))
+                counted = self._reply_counts()
+                for m in self.motors.values():
+                    for frame in self.protocol.enable_frames(m.can_id):
+                        self._send(frame)
+                self._end_round()
+                silent = self._wait_replies(self.joints, counted, self.config.startup_timeout)
+                if silent:
+                    return silent, ""
+        finally:
+            proto.cancel_fault_reset()
+
     def disable(self) -> None:
         """Zero torque, then exit motor mode on every motor."""
         self._stop_all(exit_mode=True)
@@ -710,6 +802,8 @@ class MotorDriver:
         if self.state not in (DriverState.FAULT, DriverState.ENABLED):
             return
         fault, detail = self.fault, self.fault_detail
+        if self._cia402 is not None:
+            self._cia402.request_fault_reset()  # the only place a fault reset is asked for
         try:
             self.enable()
         except CanbusError as exc:
@@ -751,6 +845,7 @@ class MotorDriver:
         self._controlled = ControlledStop(self._stop_config)
         self._controlled.begin(now, [bound[j] for j in self.joints])
         self._send_stop_damping()
+        self._end_round()
 
     @property
     def stopping(self) -> bool:
@@ -829,6 +924,7 @@ class MotorDriver:
                 st.exit_owed = 0 if sent else EXIT_RETRIES
         if exit_mode and self.state is DriverState.FAULT:
             self._exit_on_fault = True  # a send error on the way does not undo the exit
+        self._end_round()
 
     def _resend_owed_exits(self) -> None:
         """Retry exit motor mode where a send error lost it (bounded: EXIT_RETRIES cycles)."""
@@ -848,6 +944,8 @@ class MotorDriver:
 
     def _latch(self, fault: DriverFault, detail: str, *, exit_mode: bool,
                send: bool = True) -> None:
+        if self._cia402 is not None:
+            exit_mode = True  # CiA 402: every fault takes the power stage off (shutdown)
         if self.state is DriverState.STOPPING and fault is not DriverFault.ESTOP:
             # A category-0 fault during the controlled stop cuts it at once: the e-stop stays
             # the latched fault (recovery only by re-activation), the cause is in the detail.
@@ -943,6 +1041,7 @@ class MotorDriver:
         fault that keeps motor mode; then any exit-motor-mode a send error still owes.
         """
         now = self.clock()
+        rounds = self._rounds
         if self.state is DriverState.ENABLED:
             self._send_commands(now)
         elif self.state is DriverState.STOPPING:
@@ -952,6 +1051,9 @@ class MotorDriver:
             self._stop_all(exit_mode=False)
         if self.state is not DriverState.CLOSED:
             self._resend_owed_exits()
+            # CiA 402: one SYNC per write (the drives keep answering, their states are read
+            # in every lifecycle state) and the host's heartbeat the drives watch (0x1016).
+            self._end_round(always=self._rounds == rounds)
 
     def _check_faults(self, now: float) -> None:
         """Category-0 faults: the motors' own feedback is not trusted, torque off at once."""
@@ -961,10 +1063,23 @@ class MotorDriver:
         if silent:
             self._latch(DriverFault.REPLY_TIMEOUT, ", ".join(silent), exit_mode=False)
             return
+        if self._cia402 is not None:
+            events = self._cia402.drive_faults(now)
+            if events:
+                kind = events[0][1]
+                self._latch(DriverFault.DRIVE_EMCY if kind == "emcy" else DriverFault.DRIVE_LOST,
+                            "; ".join(f"{self._by_id[n]} (node {n}) {what}"
+                                      for n, _, what in events), exit_mode=True)
+                return
         for joint, st in self.status.items():
             if st.speed_mismatch:
                 # The velocity is not what it says: the stop's damping bound cannot be trusted.
                 self._latch(DriverFault.V3_SPEED_UNIT, st.speed_mismatch, exit_mode=True)
+                return
+            if self._cia402 is not None and st.severity >= Severity.NONFATAL:
+                self._latch(DriverFault.DRIVE_STATE, f"{joint} (node {st.can_id}) "
+                            + self._cia402.fault_description(st.can_id, st.error_code),
+                            exit_mode=True)
                 return
             firmware = self.motors[joint].spec.firmware
             if st.severity >= Severity.NONFATAL and st.error_code in (

@@ -257,7 +257,8 @@ class Cia402DriveEmulator:
             if self.operational:
                 self._on_sync()
         elif arbitration_id == 0x200 + nid:
-            if self.operational and len(data) == self._rpdo_size():
+            valid = not int(self._raw(0x1400, 1)) & 0x80000000
+            if self.operational and valid and len(data) == self._rpdo_size():
                 if self._rpdo_type() <= 240:
                     self._pending_rpdo = data  # applied at the next SYNC
                 else:
@@ -396,6 +397,15 @@ class DriveResponder:
                 for d in self.drives:
                     out.extend(d.advance(now))
             self._send(out)
+
+    def inject(self, action: Any) -> None:
+        """Run ``action()`` under the drives' lock (a fault injection from the test's thread)
+        and send the frames it returns, if any.
+        """
+        with self.lock:
+            frames = action()
+        if frames:
+            self._send(frames)
 
     def close(self) -> None:
         """Stop the thread and release the bus (twice is fine)."""

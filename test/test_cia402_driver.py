@@ -1,0 +1,308 @@
+"""MotorDriver on CiA 402 drives, on the virtual bus against the emulated drives (in-process).
+
+The same driver core as the AK path: configuration over SDO (canopen), the power-up from the
+statusword, torque with direction and gearing, and every fault injected from outside the
+driver (at the drive) latching with every drive taken out of OPERATION ENABLED at zero torque.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import time
+
+import can
+import pytest
+
+from exo_ros.canbus.cia402 import cia402_spec
+from exo_ros.canbus.cia402_link import DriveConfigError
+from exo_ros.canbus.driver import DriverConfig, DriverFault, DriverState, MotorDriver, NoReplyError
+from exo_ros.canbus.joint_map import JointMotorMap
+from exo_ros.sim.cia402_drive import (
+    SW_FAULT,
+    SW_OPERATION_ENABLED,
+    SW_READY,
+    SW_SWITCH_ON_DISABLED,
+    Cia402DriveEmulator,
+    DriveResponder,
+)
+
+_channels = itertools.count()
+RATED = 10.0
+PERIOD = 0.002
+
+
+class SetClock:
+    """A clock that reads exactly what the test set."""
+
+    def __init__(self, t: float = 10.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class InlineDrives(can.BusABC):
+    """Emulated drives answering inside `send`, no thread: every frame the driver sends is
+    handled at once at the fake clock's time, and the drives' answers wait for the driver's
+    next read (lock step: no timing flake under load). `advance` runs the drives' own time
+    (heartbeats, the consumer watchdog) when the host sends nothing.
+    """
+
+    def __init__(self, drives, clock: SetClock) -> None:
+        super().__init__(channel="inline")
+        self.drives = list(drives)
+        self.clock = clock
+        self._out: collections.deque[can.Message] = collections.deque()
+
+    def _queue(self, frames) -> None:
+        self._out.extend(can.Message(arbitration_id=i, data=d, is_extended_id=False)
+                         for i, d in frames)
+
+    def send(self, msg, timeout=None):
+        for d in self.drives:
+            self._queue(d.handle(msg.arbitration_id, msg.data, self.clock.t))
+        self.advance()
+
+    def advance(self) -> None:
+        for d in self.drives:
+            self._queue(d.advance(self.clock.t))
+
+    def inject(self, action) -> None:
+        """A fault injected at a drive; the frames it sends go on the bus."""
+        self._queue(action() or [])
+
+    def _recv_internal(self, timeout):
+        if not self._out and timeout:
+            time.sleep(min(timeout, 0.0005))  # canopen's SDO thread during configure
+        return (self._out.popleft() if self._out else None), False
+
+
+class Rig:
+    """Two emulated drives (knee node 1, ankle node 2) and a driver: on python-can's virtual
+    bus with the drives in a thread (``inline=False``), or in lock step with a set clock.
+    """
+
+    def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000) -> None:
+        self.drives = {1: Cia402DriveEmulator(1), 2: Cia402DriveEmulator(2)}
+        for d in self.drives.values():
+            d.node.data_store.setdefault(0x6076, {})[0] = rated_in_drive.to_bytes(4, "little")
+        spec = cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0)
+        self.motors = {
+            "knee": JointMotorMap(joint="knee", can_id=1, spec=spec, torque_limit=24.0,
+                                  direction=-1, joint_gear=2.0, position_range=(-1.0, 2.0)),
+            "ankle": JointMotorMap(joint="ankle", can_id=2, spec=spec, torque_limit=10.0,
+                                   position_range=(-1.0, 1.0)),
+        }
+        self.inline = inline
+        if inline:
+            self.clock = SetClock()
+            self.bus = InlineDrives(self.drives.values(), self.clock)
+            for d in self.drives.values():
+                self.bus.inject(d.boot)
+            self.responder = None
+            config, clock = DriverConfig(ramp_time=0.05), self.clock
+        else:
+            channel = f"cia402-driver-{next(_channels)}"
+            self.responder = DriveResponder(can.Bus(interface="virtual", channel=channel),
+                                            self.drives.values())
+            self.bus = can.Bus(interface="virtual", channel=channel)
+            # A drive thread shares two loaded cores: the AK threaded rigs' reply timeout.
+            config, clock = DriverConfig(reply_timeout=0.1, ramp_time=0.05), time.monotonic
+        self.driver = MotorDriver(self.bus, self.motors, protocol="cia402", config=config,
+                                  clock=clock, effort_limits={"knee": 20.0})
+
+    def inject(self, action) -> None:
+        (self.bus if self.inline else self.responder).inject(action)
+
+    def run(self, seconds: float, efforts: dict[str, float] | None = None,
+            until=None) -> None:
+        for _ in range(round(seconds / PERIOD)):
+            for joint, effort in (efforts or {}).items():
+                self.driver.set_command(joint, effort)
+            self.driver.cycle()
+            if until is not None and until():
+                return
+            if self.inline:
+                self.clock.t += PERIOD
+                self.bus.advance()
+            else:
+                time.sleep(PERIOD)
+
+    def idle(self, seconds: float) -> None:
+        """The host sends nothing for `seconds` (a hung process)."""
+        if self.inline:
+            for _ in range(round(seconds / PERIOD)):
+                self.clock.t += PERIOD
+                self.bus.advance()
+        else:
+            time.sleep(seconds)
+
+    def close(self) -> None:
+        self.driver.close()
+        if self.responder is not None:
+            self.responder.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def bus_rig():
+    r = Rig(inline=False)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def settle(predicate, timeout: float = 0.3) -> bool:
+    """Wait for the drives' thread to have handled what was sent."""
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.002)
+    return predicate()
+
+
+def enabled(rig: Rig) -> None:
+    rig.driver.check_motors()
+    rig.driver.enable()
+    assert rig.driver.state is DriverState.ENABLED
+
+
+def test_configure_writes_the_drive(bus_rig: Rig) -> None:
+    rig = bus_rig
+    info = rig.driver.check_motors()
+    assert set(info) == {"knee", "ankle"}
+    for node_id, drive in rig.drives.items():
+        od = drive.node.sdo
+        assert drive.operational
+        assert od[0x6060].raw == 10  # cyclic synchronous torque
+        assert od[0x1017].raw == 50
+        assert od[0x1016][1].raw == (0x7F << 16) | 150
+        assert od[0x6007].raw == 1  # abort connection: fault
+        assert [od[0x1600][i].raw for i in (1, 2)] == [0x60400010, 0x60710010]
+        assert [od[0x1A00][i].raw for i in (1, 2)] == [0x60410010, 0x60640020]
+        assert [od[0x1A01][i].raw for i in (1, 2)] == [0x606C0020, 0x60770010]
+        assert od[0x1400][2].raw == od[0x1800][2].raw == od[0x1801][2].raw == 1  # on SYNC
+        assert drive.statusword == SW_SWITCH_ON_DISABLED  # configure enables nothing
+        assert rig.driver.drive_info[node_id]["product_code"] == 0x402
+    # Max torque from min(device, patient) at the drive side: knee 20 N·m / gear 2 = 10 N·m.
+    assert rig.drives[1].node.sdo[0x6072].raw == 1000
+    assert rig.drives[2].node.sdo[0x6072].raw == 1000  # ankle: its 10 N·m torque_limit
+
+
+def test_enable_follows_the_statusword_and_torque_reaches_the_drive(bus_rig: Rig) -> None:
+    rig = bus_rig
+    enabled(rig)
+    for drive in rig.drives.values():
+        assert drive.statusword == SW_OPERATION_ENABLED
+        changes = [cw for i, cw in enumerate(drive.controlwords)
+                   if i == 0 or cw != drive.controlwords[i - 1]]
+        assert changes[-3:] == [0x0006, 0x0007, 0x000F]
+        assert 0x0080 not in drive.controlwords
+    rig.run(0.15, {"knee": 4.0, "ankle": -3.0})
+    assert rig.driver.fault is None, rig.driver.fault_detail
+    # Joint torque -> drive torque: knee direction -1 and joint_gear 2.
+    assert settle(lambda: rig.drives[1].torque() == pytest.approx(-2.0, abs=0.011))
+    assert rig.drives[2].torque() == pytest.approx(-3.0, abs=0.011)
+    assert rig.driver.status["knee"].received > 20
+    # The drive's limit is the patient's: 30 N·m asked at the knee -> 20 N·m -> 10 N·m there.
+    rig.run(0.1, {"knee": 30.0, "ankle": 0.0})
+    assert settle(lambda: rig.drives[1].torque() == pytest.approx(-10.0, abs=0.011))
+    rig.driver.disable()
+    assert settle(lambda: all(d.statusword == SW_READY and d.torque() == 0.0
+                              for d in rig.drives.values()))
+
+
+def _fault(rig: Rig, node: int, how: str):
+    drive = rig.drives[node]
+    return {
+        "fault": lambda: drive.inject_fault(0x2310),
+        "emcy": lambda: drive.send_emcy(0x4310),
+        "heartbeat": lambda: setattr(drive, "silence_heartbeat", True),
+        "tpdo": lambda: setattr(drive, "drop_tpdo", True),
+        "statusword": lambda: drive.drop_to(SW_SWITCH_ON_DISABLED),
+        "reboot": drive.reboot,
+    }[how]
+
+
+@pytest.mark.parametrize(("how", "fault", "words"), [
+    ("fault", DriverFault.DRIVE_EMCY, "EMCY 0x2310"),
+    ("emcy", DriverFault.DRIVE_EMCY, "excess temperature"),
+    ("heartbeat", DriverFault.DRIVE_LOST, "heartbeat lost"),
+    ("tpdo", DriverFault.REPLY_TIMEOUT, "silent"),
+    ("statusword", DriverFault.DRIVE_STATE, "left operation enabled"),
+    ("reboot", DriverFault.DRIVE_LOST, "boot-up"),
+])
+def test_every_drive_fault_latches_and_takes_every_drive_out(rig: Rig, how, fault, words):
+    enabled(rig)
+    rig.run(0.08, {"knee": 4.0, "ankle": 3.0})
+    assert all(d.torque() != 0.0 for d in rig.drives.values())
+    rig.inject(_fault(rig, 2, how))
+    rig.run(0.4, {"knee": 4.0, "ankle": 3.0}, until=lambda: rig.driver.fault is not None)
+    assert rig.driver.state is DriverState.FAULT
+    assert rig.driver.fault is fault and words in rig.driver.fault_detail
+    rig.run(0.05, {"knee": 4.0, "ankle": 3.0})  # commands keep coming: latched
+    assert rig.driver.state is DriverState.FAULT
+    assert settle(lambda: all(d.torque() == 0.0 and d.statusword != SW_OPERATION_ENABLED
+                              for d in rig.drives.values()))
+    assert rig.drives[1].statusword == SW_READY  # the healthy drive: shutdown
+
+
+def test_fault_reset_only_from_reset(rig: Rig) -> None:
+    enabled(rig)
+    rig.inject(lambda: rig.drives[1].inject_fault(0x2310))
+    rig.run(0.3, until=lambda: rig.driver.fault is not None)
+    assert rig.drives[1].statusword == SW_FAULT
+    rig.driver.disable()
+    with pytest.raises(NoReplyError, match="reset only by ~/reset"):
+        rig.driver.enable()  # re-activation never resets a drive's fault
+    rig.run(0.05)
+    assert 0x0080 not in rig.drives[1].controlwords and rig.drives[1].statusword == SW_FAULT
+    rig.inject(lambda: rig.drives[1].inject_fault(0x2310))
+    rig.run(0.05)
+    rig.driver.estop()  # latch a fault again, then the operator's reset
+    rig.driver.reset()
+    assert rig.driver.state is DriverState.ENABLED
+    assert rig.drives[1].controlwords.count(0x0080) == 1  # one rising edge of bit 7
+    assert rig.drives[1].statusword == SW_OPERATION_ENABLED
+
+
+def test_estop_is_the_category_1_stop_then_shutdown(rig: Rig) -> None:
+    enabled(rig)
+    rig.run(0.08, {"knee": 4.0, "ankle": 3.0})
+    rig.driver.estop()
+    assert rig.driver.state is DriverState.STOPPING
+    rig.run(3.5, {"knee": 4.0, "ankle": 3.0},
+            until=lambda: rig.driver.state is not DriverState.STOPPING)
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+    assert "at rest" in rig.driver.fault_detail  # the joints do not move: ends at once
+    assert settle(lambda: all(d.torque() == 0.0 and d.statusword == SW_READY
+                              for d in rig.drives.values()))
+
+
+def test_the_drive_guards_a_silent_host(rig: Rig) -> None:
+    """The drive's own last line (0x1016 consumer, 0x6007 fault) when the host stops."""
+    enabled(rig)
+    rig.run(0.08, {"knee": 4.0, "ankle": 3.0})
+    rig.idle(0.3)  # the host's process hangs: no RPDO, no SYNC, no heartbeat
+    assert all(d.host_timeouts == 1 and d.statusword == SW_FAULT and d.torque() == 0.0
+               for d in rig.drives.values())
+    rig.run(0.1, until=lambda: rig.driver.fault is not None)
+    assert rig.driver.fault is DriverFault.DRIVE_EMCY and "0x8130" in rig.driver.fault_detail
+
+
+def test_a_wrong_rated_torque_is_refused_at_configure() -> None:
+    r = Rig(rated_in_drive=12000)
+    try:
+        with pytest.raises(DriveConfigError, match="rated torque"):
+            r.driver.check_motors()
+    finally:
+        r.close()
