@@ -56,6 +56,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/patients", glob("config/patients/*.yaml")),
+        (f"share/{PACKAGE}/config/eds", glob("config/eds/*.eds")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         *ament_wrappers(),
     ],

@@ -15,6 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from exo_ros.canbus.cia402 import (
+    CIA402_MODEL,
+    DEFAULT_EDS,
+    DEFAULT_EDS_NAME,
+    Cia402Spec,
+    Mode,
+    cia402_spec,
+)
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap, position_field_problem
 from exo_ros.canbus.protocol import VALID_PROTOCOLS
@@ -86,7 +94,10 @@ class Device:
             })
             if not m.temperature_reported:
                 out[p + "temperature"] = "none"
-            out.update(_explicit_ranges(m.spec, p))
+            if isinstance(m.spec, Cia402Spec):
+                out.update(_cia402_parameters(m.spec, p))
+            else:
+                out.update(_explicit_ranges(m.spec, p))
             lo, hi = m.position_range
             if math.isfinite(lo):
                 out[p + "position_min"] = lo
@@ -164,6 +175,19 @@ def motor_schema(joint: str, spec: MotorSpec | None = None,
                                   ("t_max", "torque", "N·m"))),
         Field(p + "v3_speed_unit", str, f"{joint}, V3 only: the velocity field's unit",
               None, choices=V3_SPEED_UNITS),
+        Field(p + "eds", str, f"{joint}, protocol cia402: the drive's EDS/DCF file (relative "
+              "to the device file; default: the shipped generic_cia402.eds)", None),
+        Field(p + "rated_torque_nm", float, f"{joint}, cia402: the drive's motor rated torque "
+              "(0x6076), the per-mille base of every torque", None, unit="N·m", lo=0.001,
+              hi=1e4),
+        Field(p + "counts_per_rad", float, f"{joint}, cia402: position actual (0x6064) units "
+              "per rad at the drive output", None, lo=1e-6, hi=1e9),
+        Field(p + "velocity_units_per_rad_s", float, f"{joint}, cia402: velocity actual "
+              "(0x606C) units per rad/s (default: counts_per_rad, increments/s)", None,
+              lo=1e-6, hi=1e9),
+        Field(p + "mode", int, f"{joint}, cia402: modes of operation (0x6060): 10 cyclic "
+              "synchronous torque, 4 profile torque (drives without CST)",
+              int(Mode.CYCLIC_SYNCHRONOUS_TORQUE), lo=4, hi=10),
     )
 
 
@@ -200,6 +224,24 @@ def _explicit_ranges(spec: Any, prefix: str) -> dict[str, Any]:
     return out
 
 
+#: The keys a cia402 motor needs besides the common ones (the others are AK-only).
+CIA402_REQUIRED = ("rated_torque_nm", "counts_per_rad", "t_max")
+#: AK-only keys a cia402 motor refuses (they would be silently ignored).
+CIA402_REFUSED = ("firmware", "p_max", "v3_speed_unit", "temperature_offset_c", "temperature")
+
+
+def _cia402_parameters(spec: Cia402Spec, prefix: str) -> dict[str, Any]:
+    """A CiA 402 motor's own keys (for `to_parameters`)."""
+    out: dict[str, Any] = {prefix + "rated_torque_nm": spec.rated_torque_nm,
+                           prefix + "counts_per_rad": spec.counts_per_rad,
+                           prefix + "velocity_units_per_rad_s": spec.velocity_units_per_rad_s,
+                           prefix + "mode": int(spec.mode), prefix + "t_max": spec.t_max,
+                           prefix + "v_max": spec.v_max}
+    if Path(spec.eds).name != Path(DEFAULT_EDS_NAME).name:
+        out[prefix + "eds"] = spec.eds
+    return out
+
+
 def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> Device:
     """Validate flat device parameters; raise ConfigError naming source, key and range.
 
@@ -213,7 +255,8 @@ def validate_device(params: Mapping[str, Any], source: str = "<parameters>") -> 
     refuse_unknown((key for key in params if key.startswith("motors.")),
                    {f"motors.{joint}.{field}" for joint in joints for field in MOTOR_FIELDS},
                    source)
-    motors = {joint: _motor(params, source, joint) for joint in joints}
+    motors = {joint: (_cia402_motor(params, source, joint) if top["protocol"] == "cia402"
+                      else _motor(params, source, joint)) for joint in joints}
     ids = [m.can_id for m in motors.values()]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{source}: motors: CAN ids must be distinct, got {ids}")
@@ -283,6 +326,73 @@ def _motor(params: Mapping[str, Any], source: str, joint: str) -> JointMotorMap:
     if problem:
         raise ConfigError(f"{source}: {p}zero_offset: {problem}")
     return motor
+
+
+def _cia402_motor(params: Mapping[str, Any], source: str, joint: str) -> JointMotorMap:
+    """One joint's CiA 402 drive (``protocol: cia402``): ``model: cia402``, the drive's
+    scaling, its peak torque ``t_max`` (N·m at its output) and the common mapping fields.
+    """
+    p = f"motors.{joint}."
+
+    def take(key: str, ceiling: float | None = None) -> Any:
+        (field,) = (f for f in motor_schema(joint, None, ceiling) if f.name == p + key)
+        return field.take(params, source)
+
+    model = take("model")
+    if model.lower() != CIA402_MODEL:
+        raise config_error(source, p + "model", f"protocol cia402 needs model "
+                           f"{CIA402_MODEL!r}, got {model!r}")
+    for key in CIA402_REQUIRED:
+        if params.get(p + key) is None:
+            raise config_error(source, p + key, "missing: a cia402 drive needs "
+                               + ", ".join(CIA402_REQUIRED) + " (from the drive's manual/EDS)")
+    for key in CIA402_REFUSED:
+        (field,) = (f for f in motor_schema(joint) if f.name == p + key)
+        if p + key in params and params[p + key] != field.default:
+            raise config_error(source, p + key, "an AK setting; a cia402 drive has no such "
+                               "setting (it guards its own temperature: EMCY and FAULT)")
+    eds = take("eds")
+    if eds is None:
+        try:
+            eds = str(config_path(DEFAULT_EDS_NAME))
+        except ConfigError:
+            eds = DEFAULT_EDS
+    elif not Path(eds).is_absolute() and source not in ("<parameters>", ""):
+        eds = str(Path(source).resolve().parent / eds)
+    if not Path(eds).is_file():
+        raise config_error(source, p + "eds", f"no such file: {eds}")
+    rated = take("rated_torque_nm")
+    counts = take("counts_per_rad")
+    speed_units = take("velocity_units_per_rad_s")
+    v_max = take("v_max")
+    try:
+        spec = cia402_spec(rated_torque_nm=rated, peak_torque_nm=take("t_max"),
+                           counts_per_rad=counts, velocity_units_per_rad_s=speed_units,
+                           mode=take("mode"), eds=eds,
+                           max_speed_rad_s=50.0 if v_max is None else v_max)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
+    gear, scale = take("joint_gear"), take("torque_scale")
+    limit = take("torque_limit", spec.torque_abs_max * gear * scale)
+    if limit <= 0.0:
+        raise ConfigError(f"{source}: {p}torque_limit: must be positive")
+    for key in ("position_min", "position_max"):
+        if p + key not in params:
+            raise ConfigError(f"{source}: {p}{key}: missing: give the frame's mechanical range "
+                              "at the joint in rad")
+    lo, hi = take("position_min"), take("position_max")
+    if not lo < hi:
+        raise ConfigError(f"{source}: {p}position_min: {lo:g} must be below "
+                          f"position_max {hi:g}")
+    direction = take("direction")
+    if direction == 0:
+        raise config_error(source, p + "direction", "must be 1 or -1, got 0")
+    try:
+        return JointMotorMap(joint=joint, can_id=take("can_id"), spec=spec, torque_limit=limit,
+                             direction=direction, zero_offset=take("zero_offset"),
+                             joint_gear=gear, torque_scale=scale, position_range=(lo, hi))
+    except (ValueError, TypeError, CanbusError) as exc:
+        raise ConfigError(f"{source}: motors.{joint}: {exc}") from None
 
 
 def read_device_file(path: str | Path) -> Device:

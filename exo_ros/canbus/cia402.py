@@ -56,9 +56,10 @@ __all__ = [
 
 #: The `model` name of a generic CiA 402 drive in a device file.
 CIA402_MODEL = "cia402"
-#: The shipped generic object dictionary (what the emulator serves and the host configures).
-DEFAULT_EDS = str(Path(__file__).resolve().parent.parent.parent / "config" / "eds"
-                  / "generic_cia402.eds")
+#: The shipped generic object dictionary (what the emulator serves and the host configures),
+#: under config/ (`exo_ros.device.config_path` finds it installed); DEFAULT_EDS in a checkout.
+DEFAULT_EDS_NAME = "eds/generic_cia402.eds"
+DEFAULT_EDS = str(Path(__file__).resolve().parent.parent.parent / "config" / DEFAULT_EDS_NAME)
 
 NMT_ID = 0x000
 SYNC_ID = 0x080
@@ -215,7 +216,9 @@ def cia402_spec(*, rated_torque_nm: float, peak_torque_nm: float,
         >>> s.permille(2.5), s.torque_nm(250)
         (250, 2.5)
     """
-    return Cia402Spec(model=CIA402_MODEL, p_min=-4 * math.pi, p_max=4 * math.pi,
+    # kp/kd: the host evaluates the law, no frame field bounds them (the torque limit does).
+    return Cia402Spec(model=CIA402_MODEL, p_min=-4 * math.pi, p_max=4 * math.pi, kp_max=2000.0,
+                      kd_max=50.0,
                       v_min=-max_speed_rad_s, v_max=max_speed_rad_s, t_min=-peak_torque_nm,
                       t_max=peak_torque_nm, gear_ratio=1.0, rated_torque_nm=rated_torque_nm,
                       counts_per_rad=counts_per_rad,
