@@ -129,6 +129,7 @@ class Cia402DriveEmulator:
 
     def _set_raw(self, index: int, value: int) -> None:
         obj = self.node.object_dictionary[index]
+        assert isinstance(obj, canopen.objectdictionary.ODVariable)
         self.node.data_store.setdefault(index, {})[0] = obj.encode_raw(value)
 
     @property
@@ -418,3 +419,90 @@ class DriveResponder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class PlantDrive(Cia402DriveEmulator):
+    """A drive as `exo_ros.sim.plant.SimulatedPlant` drives its motors: the AK emulator's
+    attributes the plant and sim_plant read (motor_mode, temperatures, the fault knobs).
+
+    ``drop_replies`` drops the TPDOs; a non-zero ``error_code`` is a drive fault (EMCY
+    0xFF00 | code, device specific, then FAULT); a ``temperature_override_c`` at or above
+    ``over_temperature_c`` is the drive's own over-temperature (EMCY 0x4310, FAULT).
+    """
+
+    firmware = "cia402"
+
+    def __init__(self, node_id: int, spec: Any, *, over_temperature_c: float = 80.0,
+                 ambient_c: float = 25.0) -> None:
+        super().__init__(node_id, spec.eds, counts_per_rad=spec.counts_per_rad,
+                         velocity_units_per_rad_s=spec.velocity_units_per_rad_s)
+        self.motor_id = node_id
+        self.spec = spec
+        self.over_temperature_c = over_temperature_c
+        self.ambient_c = ambient_c
+        self.reply_dlc = 8
+        self._error_code = 0
+        self._temperature_override: float | None = None
+
+    @property
+    def motor_mode(self) -> bool:
+        """OPERATION ENABLED: the drive applies torque."""
+        return self.statusword == SW_OPERATION_ENABLED
+
+    @property
+    def drop_replies(self) -> bool:
+        """The TPDOs are dropped (a silent drive)."""
+        return self.drop_tpdo
+
+    @drop_replies.setter
+    def drop_replies(self, value: bool) -> None:
+        self.drop_tpdo = bool(value)
+
+    @property
+    def error_code(self) -> int:
+        """The injected device-specific fault code (0: none)."""
+        return self._error_code
+
+    @error_code.setter
+    def error_code(self, code: int) -> None:
+        if code and code != self._error_code:
+            self.inject_fault(0xFF00 | (code & 0xFF))
+        self._error_code = code
+
+    @property
+    def temperature_override_c(self) -> float | None:
+        """An injected drive temperature (None: ambient)."""
+        return self._temperature_override
+
+    @temperature_override_c.setter
+    def temperature_override_c(self, value: float | None) -> None:
+        self._temperature_override = value
+        if value is not None and value >= self.over_temperature_c and (
+                self.statusword != SW_FAULT):
+            self.inject_fault(0x4310)
+
+    @property
+    def temperature_c(self) -> float:
+        """The drive's temperature (not on the bus: the drive guards it itself)."""
+        return self.ambient_c if self._temperature_override is None else self._temperature_override
+
+    @property
+    def model_temperature_c(self) -> float:
+        return self.ambient_c
+
+    @property
+    def reported_error(self) -> int:
+        """0x603F error code."""
+        return int(self._raw(0x603F))
+
+    def is_silent(self, now: float) -> bool:
+        return False
+
+    def torque(self, position: float = 0.0, velocity: float = 0.0) -> float:
+        """The drive's torque (a torque loop: independent of the motion within a step)."""
+        return super().torque()
+
+    def set_state(self, position: float, velocity: float,
+                  effort: float | None = None) -> None:
+        """The plant's motion at the drive output."""
+        super().set_state(position, velocity)

@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 
+from exo_ros.canbus.cia402 import Cia402Spec
 from exo_ros.canbus.emulator import AkMotorEmulator
 from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.canbus.poll import drain
@@ -292,13 +293,33 @@ class SimulatedPlant:
         self._max_frames = max_frames_per_call
         self._maps = MappingProxyType({j: motors[j] for j in JOINT_NAMES})
         options = dict(emulator_options or {})
-        self._emus = MappingProxyType({
-            j: AkMotorEmulator(m.can_id, m.spec, master_id=master_id, **options)
-            for j, m in self._maps.items()})
-        # Routing by (identifier, extended): each emulator listens in its firmware's framing.
-        self._routes = {key: (j, e) for j, e in self._emus.items() for key in e.command_ids}
-        self._reply_ids = frozenset({(master_id, False)} | {
-            (e.reply_arbitration_id, e.reply_is_extended_id) for e in self._emus.values()})
+        #: CiA 402 drives (every motor's spec a Cia402Spec): CANopen frames, broadcast
+        #: NMT/SYNC, several frames per answer (`exo_ros.sim.cia402_drive.PlantDrive`).
+        self._canopen = all(isinstance(m.spec, Cia402Spec) for m in self._maps.values())
+        #: AkMotorEmulator, or PlantDrive (the same attributes the plant and sim_plant read).
+        self._emus: MappingProxyType[str, Any]
+        if self._canopen:
+            from exo_ros.sim.cia402_drive import PlantDrive
+
+            drive_options = {k: v for k, v in options.items()
+                             if k in ("over_temperature_c", "ambient_c")}
+            self._emus = MappingProxyType({j: PlantDrive(m.can_id, m.spec, **drive_options)
+                                           for j, m in self._maps.items()})
+            self._routes = {}
+            node_ids = [m.can_id for m in self._maps.values()]
+            self._reply_ids = frozenset((base + i, False) for i in node_ids
+                                        for base in (0x080, 0x180, 0x280, 0x580, 0x700))
+            self._drive_rx = frozenset({0x000, 0x080} | {base + i for i in node_ids
+                                                         for base in (0x200, 0x600)}
+                                       | set(range(0x701, 0x780)) - {0x700 + i for i in node_ids})
+        else:
+            self._emus = MappingProxyType({
+                j: AkMotorEmulator(m.can_id, m.spec, master_id=master_id, **options)
+                for j, m in self._maps.items()})
+            # Routing by (identifier, extended): each emulator listens in its firmware's framing.
+            self._routes = {key: (j, e) for j, e in self._emus.items() for key in e.command_ids}
+            self._reply_ids = frozenset({(master_id, False)} | {
+                (e.reply_arbitration_id, e.reply_is_extended_id) for e in self._emus.values()})
         coulomb = dict(coulomb_friction or {})
         limits = dict(motor_torque_limits or {})
         for name, table in (("coulomb_friction", coulomb), ("motor_torque_limits", limits)):
@@ -332,6 +353,10 @@ class SimulatedPlant:
         self._qk = self._qa = self._wk = self._wa = 0.0
         self._time = 0.0
         self.reset(initial_position, initial_velocity)
+        if self._canopen:
+            for emu in self._emus.values():  # power-up: boot-up messages, pre-operational
+                for arbitration_id, data in emu.boot():
+                    self._send(arbitration_id, data)
 
     # ----- configuration and state --------------------------------------------------------
 
@@ -527,6 +552,9 @@ class SimulatedPlant:
         if msg.is_error_frame or msg.is_remote_frame:
             c.foreign += 1
             return
+        if self._canopen:
+            self._on_canopen_frame(msg, now)
+            return
         key = (msg.arbitration_id, bool(msg.is_extended_id))
         hit = self._routes.get(key)
         if hit is None:
@@ -554,6 +582,29 @@ class SimulatedPlant:
         else:
             self._send(emu.reply_arbitration_id, reply, emu.reply_is_extended_id)
 
+    def _on_canopen_frame(self, msg: can.Message, now: float) -> None:
+        """Every drive sees every host frame (NMT and SYNC are broadcast); each answers with
+        the frames it sends (SDO replies, TPDOs at SYNC), after the plant's latency.
+        """
+        c = self.counters
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
+        if key in self._reply_ids:
+            c.host_bound += 1
+            return
+        if msg.is_extended_id or msg.arbitration_id not in self._drive_rx:
+            c.foreign += 1
+            return
+        c.accepted += 1
+        for joint, emu in self._emus.items():
+            frames = emu.handle(msg.arbitration_id, msg.data, now)
+            latency = self._latency + self._joint_latency[joint]
+            for arbitration_id, data in frames:
+                if latency > 0.0:
+                    heapq.heappush(self._queue, (now + latency, next(self._seq),
+                                                 arbitration_id, False, data))
+                else:
+                    self._send(arbitration_id, data)
+
     def _flush(self, now: float) -> None:
         queue = self._queue
         while queue and queue[0][0] <= now:
@@ -580,7 +631,10 @@ class SimulatedPlant:
         if n:
             self._run(n)
         for emu in self._emus.values():
-            emu.advance(now)  # thermal model
+            frames = emu.advance(now)  # thermal model; a CiA 402 drive's heartbeat
+            if frames:
+                for arbitration_id, data in frames:
+                    self._send(arbitration_id, data)
         if n:
             self._sync_emulators()
         return n
