@@ -213,6 +213,17 @@ class SupervisorConfig:
         """The driver's timing and thermal limits (ValueError names an inconsistent pair)."""
         return driver_config(self.values)
 
+    def protocol_options(self, protocol: str) -> dict[str, Any]:
+        """Keyword arguments of the protocol's constructor: CiA 402's heartbeat watchdogs."""
+        if protocol != "cia402":
+            return {}
+        from exo_ros.canbus.cia402 import Cia402Timing
+
+        return {"timing": Cia402Timing(
+            drive_heartbeat_timeout_ms=round(
+                1000 * self.values.get("cia402.heartbeat_timeout", 0.15)),
+            host_timeout_ms=round(1000 * self.values.get("cia402.host_timeout", 0.15)))}
+
     @property
     def period(self) -> float:
         """The bus cycle's period, s."""
@@ -373,7 +384,8 @@ class DriverSupervisor:
                           for j, lim in self.patient.limits.items()} if self.patient else None)
             stop_damping = cfg.stop_damping()
             protocol = get_protocol(device.protocol,
-                                    {m.can_id: m.spec for m in device.motors.values()})
+                                    {m.can_id: m.spec for m in device.motors.values()},
+                                    **cfg.protocol_options(device.protocol))
             bus = open_bus(bus_cfg.interface, bus_cfg.channel, bus_cfg.bitrate,
                            can_filters=protocol.can_filters())
         except (BusOpenError, ValueError, CanbusError) as exc:
@@ -396,7 +408,14 @@ class DriverSupervisor:
         try:
             driver.check_motors()
             self.check_homing()
-            self.bring_up_checks(protocol)
+            if driver.drive_info:
+                # CiA 402: configured over SDO, every value written read back, the state read.
+                self.log.info("CiA 402 drives configured: " + ", ".join(
+                    f"node {n} (vendor 0x{i['vendor_id']:08X}, product 0x{i['product_code']:08X},"
+                    f" max torque {i['max_torque_permille']} ‰ of "
+                    f"{i['rated_torque_mnm'] / 1000:g} N·m)" for n, i in driver.drive_info.items()))
+            else:
+                self.bring_up_checks(protocol)
         except CanbusError as exc:
             self.log.error(f"configure failed: {exc}")
             driver.close()

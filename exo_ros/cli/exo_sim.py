@@ -1,7 +1,8 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
-            [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
+            [--protocol ak_mit|cia402] [--firmware legacy|v3] [--patient-effort SPEC]
+            [--master local|remote]
             [--duration S] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
@@ -16,7 +17,9 @@ The watchdogs are those of the nodes with timeouts of `SIM_TIMEOUT` (host pauses
 of a simulation). `--firmware` puts every motor on one firmware profile for the session (driver
 and emulated motors alike); where a motor's model has no documented range for it, or one too
 small for its torque_limit, the session says which documented range it uses instead
-(`exo_ros.device.session_firmware`). `--patient-effort` gives the simulated leg a patient who
+(`exo_ros.device.session_firmware`). `--protocol cia402` runs the session on CiA 402 drives
+over CANopen (config/exoskeleton_cia402.yaml: the driver configures the emulated drives over
+SDO and runs them with SYNC-based PDOs). `--patient-effort` gives the simulated leg a patient who
 pushes too (sim_plant's `patient_effort.*`, joining 3 s after the motors enter motor mode); the
 controller's estimate of that torque (/slave/patient_effort) and the truth (/sim/patient_effort)
 are recorded. `--master remote` runs the slave side only: no master_leg in the process, the
@@ -63,6 +66,10 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"exercise from exercises.yaml (default {DEFAULT_EXERCISE})")
     p.add_argument("--exercises-file", type=Path, help="exercises YAML (default: shipped)")
     p.add_argument("--mode", default="follow", choices=MODES, help="controller mode")
+    p.add_argument("--protocol", choices=("ak_mit", "cia402"),
+                   help="motor protocol of the session: its shipped device file "
+                        "(config/exoskeleton.yaml, config/exoskeleton_cia402.yaml) unless "
+                        "--exoskeleton names one, which must then speak it")
     p.add_argument("--firmware", choices=("legacy", "v3"),
                    help="motor firmware profile of every motor for this session (default: "
                         "each motor's motors.<joint>.firmware in the device file)")
@@ -144,8 +151,15 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     if not 50.0 <= args.rate <= 1000.0:
         raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
     patient_effort_overrides(args.patient_effort)
-    device_path = args.exoskeleton or config_path("exoskeleton.yaml")
+    default_device = ("exoskeleton_cia402.yaml" if args.protocol == "cia402"
+                      else "exoskeleton.yaml")
+    device_path = args.exoskeleton or config_path(default_device)
     device = load_device_file(device_path)
+    if args.protocol and device.protocol != args.protocol:
+        raise ConfigError(f"--protocol {args.protocol}: {device_path} speaks {device.protocol}")
+    if args.firmware and device.protocol != "ak_mit":
+        raise ConfigError(f"--firmware {args.firmware} is an AK setting; {device_path} speaks "
+                          f"{device.protocol}")
     overrides: dict[str, Any] = {}
     if args.firmware:
         overrides, notes = session_firmware(device, args.firmware)
@@ -157,6 +171,13 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     exercises = args.exercises_file or config_path("exercises.yaml")
     check_limits(load_exercise(exercises, args.exercise), patient.limits, str(exercises))
     return Path(patient_path), Path(device_path), Path(exercises), overrides
+
+
+def device_protocol(device_path: Path) -> str:
+    """The protocol the session's device file names."""
+    from exo_ros.calibration import load_device_file
+
+    return load_device_file(device_path).protocol
 
 
 def _spin_thread(node: Any, events: bool, halt: StopFlag) -> threading.Thread:
@@ -267,6 +288,8 @@ def run_session(args: argparse.Namespace) -> int:
                 # reply within a millisecond; the 20 ms default is for them).
                 Parameter("reply_timeout", value=SIM_TIMEOUT),
                 Parameter("command_timeout", value=SIM_TIMEOUT),
+                Parameter("cia402.heartbeat_timeout", value=SIM_TIMEOUT),
+                Parameter("cia402.host_timeout", value=SIM_TIMEOUT),
                 # No e-stop publisher in a simulated session: nothing to wait for.
                 Parameter("estop.startup_wait_s", value=0.0),
                 # A simulated leg starts wherever the plant puts it: no zero to lose, and no pose
@@ -275,13 +298,18 @@ def run_session(args: argparse.Namespace) -> int:
             nodes.append(driver)
             if driver.complete_startup() != "active":
                 raise ConfigError("can_driver did not become active (see its log above)")
+            # CiA 402 drives watch the host's heartbeat from activation on (0x1016): the driver
+            # cycles on a thread of its own from now, not once the other nodes are built.
+            own_thread = device_protocol(device_path) == "cia402"
+            if own_thread:
+                threads.append(_spin_thread(driver, True, halt))
             controller = ExoControllerNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
                 Parameter("state_timeout", value=SIM_TIMEOUT),
                 Parameter("master_timeout", value=SIM_TIMEOUT),
                 *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
             nodes.append(controller)
-            spun = [driver, controller]
+            spun = [controller] if own_thread else [driver, controller]
             if args.master == "local":  # remote: the master_leg of another host, over DDS
                 master = MasterLegNode(parameter_overrides=[
                     Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),

@@ -41,6 +41,12 @@ def driver_params(joints: tuple[str, ...]) -> list[ParamSpec]:
                   (0.002, 1.0), read_only=True),
         ParamSpec("startup_timeout", 0.5, "s to wait for each motor at configure/activate",
                   (0.05, 2.0), read_only=True),
+        ParamSpec("cia402.heartbeat_timeout", 0.15, "protocol cia402: s without a drive's "
+                  "heartbeat (produced every 50 ms) → ERROR, all drives off",
+                  (0.06, 2.0), read_only=True),
+        ParamSpec("cia402.host_timeout", 0.15, "protocol cia402: the drives' own timeout of "
+                  "the host's heartbeat (0x1016; sent every 50 ms): on it they fault (0x6007)",
+                  (0.06, 2.0), read_only=True),
         ParamSpec("ramp_time", 0.5, "s to ramp torque in after every activation and every "
                   "command gap; 0 is refused (it would step the torque on)",
                   (MIN_RAMP_TIME, 5.0), read_only=True),
