@@ -86,7 +86,7 @@ class Rig:
     def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000) -> None:
         self.drives = {1: Cia402DriveEmulator(1), 2: Cia402DriveEmulator(2)}
         for d in self.drives.values():
-            d.node.data_store.setdefault(0x6076, {})[0] = rated_in_drive.to_bytes(4, "little")
+            d.node.sdo[0x6076].raw = rated_in_drive  # the drive's own motor data
         spec = cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0)
         self.motors = {
             "knee": JointMotorMap(joint="knee", can_id=1, spec=spec, torque_limit=24.0,

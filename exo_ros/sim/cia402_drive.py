@@ -43,6 +43,10 @@ SW_OPERATION_ENABLED = 0x0237
 SW_QUICK_STOP = 0x0217
 SW_FAULT = 0x0218
 
+#: Objects the drive changes or the RPDO writes every cycle: held in the emulator's memo, not
+#: in the object dictionary's store (SDO reads get them through the read callback).
+LIVE = frozenset({0x1001, 0x603F, 0x6040, 0x6041, 0x6061, 0x6064, 0x606C, 0x6071, 0x6077})
+
 _STATE_NAMES = {SW_NOT_READY: "NOT READY TO SWITCH ON", SW_SWITCH_ON_DISABLED: "SWITCH ON DISABLED",
                 SW_READY: "READY TO SWITCH ON", SW_SWITCHED_ON: "SWITCHED ON",
                 SW_OPERATION_ENABLED: "OPERATION ENABLED", SW_QUICK_STOP: "QUICK STOP ACTIVE",
@@ -102,6 +106,9 @@ class Cia402DriveEmulator:
         self._network.add_node(self.node)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
+        self._values: dict[tuple[int, int], Any] = {}
+        self._mappings: dict[int, list[tuple[int, int, int]]] = {}
+        self._packers: dict[tuple[int, int], Any] = {}
         # Fault injection.
         self.drop_tpdo = False
         self.silence_heartbeat = False
@@ -121,16 +128,38 @@ class Cia402DriveEmulator:
 
     # ----- object dictionary --------------------------------------------------------------
 
-    def _raw(self, index: int, subindex: int = 0) -> Any:
+    def _od(self, index: int, subindex: int) -> canopen.objectdictionary.ODVariable:
         obj = self.node.object_dictionary[index]
         if not isinstance(obj, canopen.objectdictionary.ODVariable):
             obj = obj[subindex]
-        return obj.decode_raw(self.node.get_data(index, subindex))
+        assert isinstance(obj, canopen.objectdictionary.ODVariable)
+        return obj
+
+    def _raw(self, index: int, subindex: int = 0) -> Any:
+        """An object's value, memoised until it is written (a SYNC reads a dozen). The live
+        objects (`LIVE`) are held here only: SDO reads get them through `_on_read`.
+        """
+        key = (index, subindex)
+        try:
+            return self._values[key]
+        except KeyError:
+            pass
+        if index == 0x6041:
+            return self.statusword
+        value = self._od(index, subindex).decode_raw(self.node.get_data(index, subindex))
+        if index != 0x6061:
+            self._values[key] = value
+        return value
 
     def _set_raw(self, index: int, value: int) -> None:
-        obj = self.node.object_dictionary[index]
-        assert isinstance(obj, canopen.objectdictionary.ODVariable)
-        self.node.data_store.setdefault(index, {})[0] = obj.encode_raw(value)
+        """A live object's new value (no encoding: the PDOs and SDO reads encode it)."""
+        self._values[(index, 0)] = value
+
+    def _encoded(self, index: int, subindex: int) -> bytes:
+        """A mapped object's bytes for a TPDO, from its memoised value."""
+        key = (index, subindex)
+        packer = self._packers.get(key) or self._encoded_packer(index, subindex)
+        return bytes(packer.pack(self._raw(index, subindex)))
 
     @property
     def state(self) -> str:
@@ -148,15 +177,23 @@ class Cia402DriveEmulator:
         return self.node.nmt.state == "OPERATIONAL"
 
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
-        """SDO reads of the live objects: the statusword and the mode display."""
+        """SDO reads of the live objects: the statusword, the mode display, the actual
+        values and what the RPDO wrote.
+        """
         if index == 0x6041:
             return self.statusword
         if index == 0x6061:
             return int(self._raw(0x6060))
+        if index in LIVE:
+            value = self._values.get((index, subindex))
+            return None if value is None else int(value)
         return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
-        """SDO (or RPDO) writes: the controlword drives the state machine."""
+        """SDO writes: the memo follows, the controlword drives the state machine."""
+        self._values[(index, subindex)] = od.decode_raw(data)
+        if 0x1400 <= index <= 0x1BFF:
+            self._mappings.clear()
         if index == 0x6040:
             self._apply_controlword(int.from_bytes(data[:2], "little"))
 
@@ -219,6 +256,8 @@ class Cia402DriveEmulator:
     def reboot(self) -> list[tuple[int, bytes]]:
         """A drive reset mid-session: configuration lost, boot-up heartbeat, pre-operational."""
         self.node.data_store.clear()
+        self._values.clear()
+        self._mappings.clear()
         self.statusword = SW_NOT_READY
         self._pending_rpdo = None
         self._host_seen_at = None
@@ -281,11 +320,15 @@ class Cia402DriveEmulator:
             return 0
 
     def _mapping(self, index: int) -> list[tuple[int, int, int]]:
+        cached = self._mappings.get(index)
+        if cached is not None:
+            return cached
         n = int(self._raw(index, 0))
         out = []
         for sub in range(1, n + 1):
             entry = int(self._raw(index, sub))
             out.append((entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF))
+        self._mappings[index] = out
         return out
 
     def _rpdo_size(self) -> int:
@@ -299,7 +342,20 @@ class Cia402DriveEmulator:
         for index, sub, bits in self._mapping(0x1600):
             chunk = data[offset:offset + bits // 8]
             offset += bits // 8
-            self.node.set_data(index, sub, chunk)  # write callbacks see the controlword
+            if index in LIVE:  # the cyclic objects: no trip through the object dictionary
+                key = (index, sub)
+                packer = self._packers.get(key) or self._encoded_packer(index, sub)
+                (self._values[key],) = packer.unpack(chunk)
+                if index == 0x6040:
+                    self._apply_controlword(self._values[key])
+            else:
+                self.node.set_data(index, sub, chunk)  # write callbacks see it
+
+    def _encoded_packer(self, index: int, subindex: int) -> Any:
+        od = self._od(index, subindex)
+        assert od.data_type is not None
+        packer = self._packers[(index, subindex)] = od.STRUCT_TYPES[od.data_type]
+        return packer
 
     def _on_sync(self) -> None:
         if self._pending_rpdo is not None:
@@ -312,7 +368,7 @@ class Cia402DriveEmulator:
             cob = int(self._raw(comm, 1))
             if cob & 0x80000000 or int(self._raw(comm, 2)) > 240:
                 continue
-            payload = b"".join(self.node.get_data(index, sub)
+            payload = b"".join(self._encoded(index, sub)
                                for index, sub, _ in self._mapping(mapping))
             self._outbox.frames.append((cob & 0x7FF, payload))
 
