@@ -299,6 +299,12 @@ def test_the_drive_guards_a_silent_host(rig: Rig) -> None:
     assert rig.driver.fault is DriverFault.DRIVE_EMCY and "0x8130" in rig.driver.fault_detail
 
 
+def test_a_missing_drive_fails_configure_with_its_node(rig: Rig) -> None:
+    rig.bus.drives.remove(rig.drives[2])  # node 2 unpowered: no SDO answer
+    with pytest.raises(DriveConfigError, match="node 2: device type 0x1000: No SDO"):
+        rig.driver.check_motors()
+
+
 def test_a_wrong_rated_torque_is_refused_at_configure() -> None:
     r = Rig(rated_in_drive=12000)
     try:

@@ -579,3 +579,82 @@ def emcy_description(code: int) -> str:
         if name is not None:
             return name
     return "unknown"
+
+
+_NMT_COMMANDS = {0x01: "start (operational)", 0x02: "stop", 0x80: "enter pre-operational",
+                 0x81: "reset node", 0x82: "reset communication"}
+_CONTROLWORD_NAMES = {Command.DISABLE_VOLTAGE: "disable voltage", Command.QUICK_STOP: "quick stop",
+                      Command.SHUTDOWN: "shutdown", Command.SWITCH_ON: "switch on",
+                      Command.ENABLE_OPERATION: "enable operation",
+                      Command.FAULT_RESET: "fault reset"}
+_SDO_CLIENT = {0x2F: "download 1 B", 0x2B: "download 2 B", 0x27: "download 3 B",
+               0x23: "download 4 B", 0x22: "download", 0x40: "upload request", 0x80: "abort"}
+_SDO_SERVER = {0x60: "download confirmed", 0x4F: "upload 1 B", 0x4B: "upload 2 B",
+               0x47: "upload 3 B", 0x43: "upload 4 B", 0x42: "upload", 0x80: "abort"}
+
+
+def controlword_name(cw: int) -> str:
+    """The controlword's command (bits 7, 3..0), by the standard's table."""
+    for command, name in _CONTROLWORD_NAMES.items():
+        if command is Command.FAULT_RESET:
+            if cw & 0x80:
+                return name
+        elif cw & 0x8F == command:
+            return name
+    return "no standard command"
+
+
+def name_frame(arbitration_id: int, data: bytes | bytearray, *, is_extended_id: bool = False,
+               host_node_id: int = 0x7F) -> tuple[str, int | None, str]:
+    """A CANopen frame in words for a monitor: (kind, node id or None, what), with the PDOs
+    read in this driver's mapping (RPDO1 controlword + target torque; TPDO1 statusword +
+    position; TPDO2 velocity + torque). Kind: nmt, sync, emcy, rpdo, tpdo, sdo, heartbeat,
+    or foreign.
+
+    Example:
+        >>> name_frame(0x201, bytes.fromhex("0f00 fa00"))
+        ('rpdo', 1, 'RPDO1 controlword 0x000F (enable operation), target torque 250 ‰')
+        >>> name_frame(0x181, bytes.fromhex("3702 00000000"))[2]
+        'TPDO1 statusword 0x0237 (operation enabled), position 0'
+    """
+    data = bytes(data)
+    if is_extended_id:
+        return "foreign", None, "extended id (CANopen uses 11-bit ids)"
+    if arbitration_id == NMT_ID:
+        if len(data) != 2:
+            return "foreign", None, "NMT of a wrong length"
+        target = "all nodes" if data[1] == 0 else f"node {data[1]}"
+        return "nmt", data[1] or None, (f"NMT {_NMT_COMMANDS.get(data[0], hex(data[0]))}, "
+                                        f"{target}")
+    if arbitration_id == SYNC_ID:
+        return "sync", None, "SYNC" + (f" counter {data[0]}" if data else "")
+    base, node = arbitration_id & 0x780, arbitration_id & 0x7F
+    if node == 0:
+        return "foreign", None, "not a CANopen id"
+    if base == EMCY_BASE and len(data) >= 3:
+        code = int.from_bytes(data[:2], "little")
+        return "emcy", node, (f"EMCY 0x{code:04X} ({emcy_description(code)}), error register "
+                              f"0x{data[2]:02X}")
+    if base == RPDO1_BASE and len(data) == _RPDO1.size:
+        cw, torque = _RPDO1.unpack(data)
+        return "rpdo", node, (f"RPDO1 controlword 0x{cw:04X} ({controlword_name(cw)}), target "
+                              f"torque {torque} ‰")
+    if base == TPDO1_BASE and len(data) == _TPDO1.size:
+        sw, position = _TPDO1.unpack(data)
+        return "tpdo", node, (f"TPDO1 statusword 0x{sw:04X} ({state_of(sw).value}), position "
+                              f"{position}")
+    if base == TPDO2_BASE and len(data) == _TPDO2.size:
+        speed, torque = _TPDO2.unpack(data)
+        return "tpdo", node, f"TPDO2 velocity {speed}, torque {torque} ‰"
+    if base in (SDO_RX_BASE, SDO_TX_BASE) and len(data) == 8:
+        table = _SDO_CLIENT if base == SDO_RX_BASE else _SDO_SERVER
+        index, sub = int.from_bytes(data[1:3], "little"), data[3]
+        what = table.get(data[0], f"segment 0x{data[0]:02X}")
+        value = int.from_bytes(data[4:], "little")
+        arrow = "request" if base == SDO_RX_BASE else "response"
+        return "sdo", node, f"SDO {arrow} {what} 0x{index:04X}:{sub:02X} data 0x{value:08X}"
+    if base == HEARTBEAT_BASE and len(data) == 1:
+        who = "host" if node == host_node_id else "node"
+        state = NMT_STATES.get(data[0] & 0x7F, hex(data[0]))
+        return "heartbeat", node, f"heartbeat ({who}) {state}"
+    return "foreign", node, "not a frame of this driver's CANopen set"

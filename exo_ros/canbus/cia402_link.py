@@ -78,7 +78,7 @@ def configure_drives(bus: can.BusABC, protocol: Cia402Protocol,
             node = canopen.RemoteNode(node_id, spec.eds)
             network.add_node(node)
             node.sdo.RESPONSE_TIMEOUT = sdo_timeout
-            node.sdo.MAX_RETRIES = 0
+            node.sdo.MAX_RETRIES = 1  # one try (0 would retry forever)
             what = "NMT pre-operational"
             node.nmt.state = "PRE-OPERATIONAL"
             what = "device type 0x1000"

@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -192,9 +193,80 @@ def probe(bus: can.BusABC, motor_id: int, spec: MotorSpec, timeout: float) -> Fe
     return got
 
 
+def _sdo_value(node: Any, index: int, subindex: int) -> int | None:
+    """One SDO upload as an int (None when the node does not answer or refuses)."""
+    try:
+        return int.from_bytes(node.sdo.upload(index, subindex), "little")
+    except Exception:
+        return None
+
+
+def cmd_scan_canopen(args: argparse.Namespace, device: Device) -> int:
+    """CANopen nodes: the boot-ups and heartbeats heard, then per id the device type (0x1000)
+    and identity (0x1018) over SDO (reads only: no state changes, no torque).
+    """
+    import canopen
+
+    from exo_ros.canbus.cia402 import NMT_STATES
+
+    ids = [i for i in parse_ids(args.ids) if i <= 127]
+    known = {m.can_id: joint for joint, m in device.motors.items()}
+    bus = _open(args, device)
+    network = canopen.Network(bus)
+    notifier = can.Notifier(bus, network.listeners, timeout=0.01)
+    heard: dict[int, str] = {}
+
+    def on_heartbeat(can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) == 1:
+            heard[can_id - 0x700] = NMT_STATES.get(data[0] & 0x7F, hex(data[0]))
+
+    try:
+        for node_id in range(1, 128):
+            network.subscribe(0x700 + node_id, on_heartbeat)
+        print(f"exo_can scan: {_bus_name(args, device)}, CANopen node ids {format_ids(ids)}, "
+              f"device {device.source}")
+        time.sleep(max(BUSY_LISTEN_S, 3 * args.timeout))  # heartbeats (50 ms when configured)
+        print(f"{'node':>4}  {'joint':<6} {'device type':<22} {'vendor':<10} {'product':<10} "
+              f"{'revision':<10} {'serial':<10} heartbeat")
+        answered: list[int] = []
+        for node_id in ids:
+            node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+            network.add_node(node)
+            node.sdo.RESPONSE_TIMEOUT = args.timeout
+            node.sdo.MAX_RETRIES = 1  # one try (0 would retry forever)
+            device_type = _sdo_value(node, 0x1000, 0)
+            if device_type is None:
+                continue
+            answered.append(node_id)
+            identity = [_sdo_value(node, 0x1018, sub) for sub in (1, 2, 3, 4)]
+            profile = device_type & 0xFFFF
+            kind = f"0x{device_type:08X} ({'CiA 402' if profile == 402 else f'CiA {profile}'})"
+            cells = ["-" if v is None else f"0x{v:08X}" for v in identity]
+            print(f"{node_id:>4}  {known.get(node_id, '-'):<6} {kind:<22} {cells[0]:<10} "
+                  f"{cells[1]:<10} {cells[2]:<10} {cells[3]:<10} {heard.get(node_id, 'none')}")
+    finally:
+        notifier.stop(timeout=0.5)
+        bus.shutdown()
+    silent = [f"{joint} (node {i})" for i, joint in known.items() if i not in answered]
+    only_heard = sorted(set(heard) - set(ids))
+    if only_heard:
+        print(f"heartbeats also from node(s) {format_ids(only_heard)} (outside --ids)")
+    if silent:
+        print(f"no SDO answer from the device file's {', '.join(silent)}")
+    if not answered:
+        print("no CANopen node answered an SDO read: check power, wiring and termination, the "
+              f"bitrate ({args.bitrate or device.bus.bitrate} bit/s on every node) and the node "
+              "ids set on the drives")
+        return 1
+    print(f"{len(answered)} of {len(ids)} node ids answered")
+    return 0
+
+
 def cmd_scan(args: argparse.Namespace) -> int:
     """Find the answering motor ids and print their state."""
     device = _load_device(args)
+    if device.protocol == "cia402":
+        return cmd_scan_canopen(args, device)
     ids = parse_ids(args.ids)
     known = _known_motors(device)
     fallback = motor_spec(args.model or SCAN_FALLBACK_MODEL)
@@ -403,9 +475,63 @@ class _Printer:
         return f"{total} frames ({parts})"
 
 
+class _CanopenPrinter:
+    """CANopen frames named (`exo_ros.canbus.cia402.name_frame`), as text or JSON lines."""
+
+    def __init__(self, as_json: bool, device: Device) -> None:
+        self.as_json = as_json
+        self.joints = {m.can_id: joint for joint, m in device.motors.items()}
+        self.counts: collections.Counter[str] = collections.Counter()
+
+    def message(self, msg: can.Message, t: float) -> None:
+        from exo_ros.canbus.cia402 import name_frame
+
+        kind, node, what = name_frame(msg.arbitration_id, bytes(msg.data),
+                                      is_extended_id=msg.is_extended_id)
+        if msg.is_error_frame or msg.is_remote_frame:
+            kind, node, what = "foreign", None, "error frame" if msg.is_error_frame else "remote"
+        self.counts[kind] += 1
+        joint = self.joints.get(node) if node is not None else None
+        if self.as_json:
+            print(json.dumps({"t": round(t, 6), "id": msg.arbitration_id, "kind": kind,
+                              "node": node, "joint": joint, "data": bytes(msg.data).hex(),
+                              "text": what}, ensure_ascii=False), flush=True)
+        else:
+            who = f"node {node}" + (f" ({joint})" if joint else "") if node else "-"
+            print(f"{t:10.4f}  {msg.arbitration_id:03X}  {kind:<9} {who:<16} {what}",
+                  flush=True)
+
+    def summary(self) -> str:
+        total = sum(self.counts.values())
+        return f"{total} frames (" + ", ".join(f"{n} {k}" for k, n in sorted(
+            self.counts.items())) + ")"
+
+
+def _monitor_canopen(args: argparse.Namespace, device: Device) -> int:
+    out = _CanopenPrinter(args.json, device)
+    bus = _open(args, device)
+    t0 = time.time()
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    print(f"exo_can monitor: {_bus_name(args, device)}, CANopen (Ctrl-C to stop)",
+          file=sys.stderr)
+    try:
+        while deadline is None or (remaining := deadline - time.monotonic()) > 0:
+            msg = bus.recv(timeout=0.1 if deadline is None else min(0.1, remaining))
+            if msg is not None:
+                out.message(msg, msg.timestamp - t0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    print(out.summary(), file=sys.stderr)
+    return 0
+
+
 def cmd_monitor(args: argparse.Namespace) -> int:
     """Decode every frame on the bus until --duration elapses or Ctrl-C."""
     device = _load_device(args)
+    if device.protocol == "cia402":
+        return _monitor_canopen(args, device)
     decoder = FrameDecoder(_known_motors(device), fallback=_fallback_spec(args))
     out = _Printer(args.json)
     bus = _open(args, device)
@@ -430,6 +556,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
     device = _load_device(args)
     decoder = FrameDecoder(_known_motors(device), fallback=_fallback_spec(args))
     out = _Printer(args.json)
+    canopen_out = _CanopenPrinter(args.json, device) if device.protocol == "cia402" else None
     path: Path = args.file
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
@@ -438,12 +565,15 @@ def cmd_decode(args: argparse.Namespace) -> int:
         with can.LogReader(path) as reader:
             for msg in reader:
                 t0 = msg.timestamp if t0 is None else t0
+                if canopen_out is not None:
+                    canopen_out.message(msg, msg.timestamp - t0)
+                    continue
                 out(_decode_message(decoder, msg), msg.timestamp - t0, msg.timestamp)
     except (ValueError, IndexError, OSError) as exc:
         done = sum(out.counts.values())
         raise ValueError(f"{path}: cannot read as a CAN log (after {done} frames): {exc}"
                          ) from None
-    print(out.summary(), file=sys.stderr)
+    print((canopen_out or out).summary(), file=sys.stderr)
     return 0
 
 
