@@ -288,6 +288,16 @@ def test_estop_is_the_category_1_stop_then_shutdown(rig: Rig) -> None:
                               for d in rig.drives.values()))
 
 
+def test_a_clean_close_leaves_the_drives_pre_operational_not_faulted(rig: Rig) -> None:
+    enabled(rig)
+    rig.run(0.05, {"knee": 4.0, "ankle": 3.0})
+    rig.driver.close()
+    rig.idle(0.3)  # no heartbeat from the host any more
+    for drive in rig.drives.values():
+        assert drive.nmt_state == "PRE-OPERATIONAL" and drive.host_timeouts == 0
+        assert drive.statusword == SW_READY and drive.torque() == 0.0
+
+
 def test_the_drive_guards_a_silent_host(rig: Rig) -> None:
     """The drive's own last line (0x1016 consumer, 0x6007 fault) when the host stops."""
     enabled(rig)

@@ -442,6 +442,15 @@ class Cia402Protocol(MotorProtocol):
         clamped = ("t_ff",) if abs(torque) > limit else ()
         return CommandFrame(self._rpdo(motor_id, torque), clamped)
 
+    def release_frames(self) -> tuple[Frame, ...]:
+        """At a clean close, after the shutdown: NMT enter pre-operational to every drive, so
+        that the PDOs stop and the end of the host's heartbeat is no fault (a killed host's
+        silence in operational still is: 0x1016, 0x6007).
+        """
+        for d in self._drives.values():
+            d.configured = False
+        return tuple(Frame(NMT_ID, bytes((0x80, i))) for i in self._ids)
+
     def cycle_frames(self, now: float) -> tuple[Frame, ...]:
         """After each round of RPDOs: SYNC (the drives apply them and answer), plus the host's
         heartbeat when it is due.

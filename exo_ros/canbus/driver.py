@@ -888,6 +888,10 @@ class MotorDriver:
         if self.state in (DriverState.ENABLED, DriverState.FAULT, DriverState.STOPPING) or any(
                 st.exit_owed for st in self.status.values()):
             self._stop_all(exit_mode=True)
+        if self._cia402 is not None:
+            self._stop_all(exit_mode=True)  # shutdown, applied at its SYNC
+            for frame in self._cia402.release_frames():
+                self._send(frame)
         self._closed = True
         self.state = DriverState.CLOSED
         with contextlib.suppress(Exception):
