@@ -4,7 +4,9 @@ name the frames (NMT, SYNC, PDO, SDO, EMCY, heartbeat). In process, on a virtual
 from __future__ import annotations
 
 import itertools
+import json
 import struct
+import time
 
 import can
 import pytest
@@ -83,3 +85,40 @@ def test_decode_names_every_canopen_frame(tmp_path, capsys) -> None:
 def test_controlwords_are_named_by_the_standard(cw, name) -> None:
     assert name_frame(0x205, struct.pack("<Hh", cw, 0))[2].startswith(
         f"RPDO1 controlword 0x{cw:04X} ({name})")
+
+
+def test_selftest_passes_on_a_healthy_drive(capsys) -> None:
+    name = f"cia402-exo-can-{next(_channels)}"
+    drives = [Cia402DriveEmulator(1), Cia402DriveEmulator(2)]
+    with DriveResponder(can.Bus(interface="virtual", channel=name), drives):
+        status = exo_can.main(["selftest", "--interface", "virtual", "--channel", name,
+                               "--exoskeleton", DEVICE, "--no-input", "--json"])
+        deadline = time.monotonic() + 1.0  # the drives' thread handles the last frames
+        while time.monotonic() < deadline and not all(
+                d.nmt_state == "PRE-OPERATIONAL" for d in drives):
+            time.sleep(0.005)
+    out = capsys.readouterr().out
+    report = json.loads(out)
+    assert status == 0 and report["passed"], out
+    rows = {(r["joint"], r["check"]): r["verdict"] for r in report["results"]}
+    for joint in ("knee", "ankle"):
+        for check in ("mode supported", "rated torque", "torque limit written back",
+                      "PDO mapping accepted", "heartbeat present", "consumer timeout set",
+                      "state"):
+            assert rows[(joint, check)] == "PASS", (joint, check)
+        assert rows[(joint, "sign and velocity")] == "SKIP"  # needs the operator
+    assert all(d.nmt_state == "PRE-OPERATIONAL" and d.torque() == 0.0 for d in drives)
+
+
+def test_selftest_names_a_drive_without_cst(capsys) -> None:
+    name = f"cia402-exo-can-{next(_channels)}"
+    drives = [Cia402DriveEmulator(1), Cia402DriveEmulator(2)]
+    drives[1].node.object_dictionary[0x6502].default = 1 << 3  # profile torque only
+    with DriveResponder(can.Bus(interface="virtual", channel=name), drives):
+        status = exo_can.main(["selftest", "--interface", "virtual", "--channel", name,
+                               "--exoskeleton", DEVICE, "--no-input", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert status == 1
+    (fail,) = [r for r in report["results"] if r["verdict"] == "FAIL"]
+    assert fail["joint"] == "ankle" and fail["check"] == "mode supported"
+    assert "set mode: 4 (profile torque)" in fail["measured"]

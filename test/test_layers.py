@@ -64,7 +64,7 @@ CANBUS_WIRE = ("exo_ros.canbus", "exo_ros.canbus.errors", "exo_ros.canbus.ak_mit
 #: What talks to a bus (or to the homing files beside the device file).
 CANBUS_IO = ("exo_ros.canbus.bus", "exo_ros.canbus.poll", "exo_ros.canbus.driver",
              "exo_ros.canbus.emulator", "exo_ros.canbus.homing", "exo_ros.canbus.selftest",
-             "exo_ros.canbus.cia402_link")
+             "exo_ros.canbus.cia402_link", "exo_ros.canbus.cia402_selftest")
 
 LAYERS: tuple[Layer, ...] = (
     Layer("base", "the exception tree: imports no exo_ros module",

@@ -30,7 +30,7 @@ from exo_ros.canbus.errors import CanbusError
 if TYPE_CHECKING:
     import can
 
-__all__ = ["DriveConfigError", "configure_drives"]
+__all__ = ["DriveConfigError", "configure_drives", "read_objects"]
 
 #: 0x6502 bit per mode of operation (CiA 402: bit 3 profile torque, bit 9 CST).
 SUPPORTED_MODE_BIT = {Mode.PROFILE_TORQUE: 1 << 3, Mode.CYCLIC_SYNCHRONOUS_TORQUE: 1 << 9}
@@ -145,3 +145,37 @@ def configure_drives(bus: can.BusABC, protocol: Cia402Protocol,
             for nid in list(network):
                 del network[nid]
     return found
+
+
+def read_objects(bus: can.BusABC, protocol: Cia402Protocol,
+                 objects: list[tuple[int, int]], timeout: float = 0.3
+                 ) -> dict[int, dict[tuple[int, int], int | None]]:
+    """SDO reads of ``objects`` from every drive: node id -> (index, subindex) -> value (None
+    for an object the drive did not give). A short-lived receive thread, as in configure.
+    """
+    import can
+    import canopen
+
+    network = canopen.Network(bus)
+    notifier = can.Notifier(bus, network.listeners, timeout=0.005)
+    out: dict[int, dict[tuple[int, int], int | None]] = {}
+    try:
+        for node_id in protocol.motor_ids:
+            node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+            network.add_node(node)
+            node.sdo.RESPONSE_TIMEOUT = timeout
+            node.sdo.MAX_RETRIES = 1  # one try (0 would retry forever)
+            values: dict[tuple[int, int], int | None] = {}
+            for index, subindex in objects:
+                try:
+                    values[(index, subindex)] = int.from_bytes(node.sdo.upload(index, subindex),
+                                                               "little")
+                except Exception:
+                    values[(index, subindex)] = None
+            out[node_id] = values
+    finally:
+        notifier.stop(timeout=0.5)
+        with contextlib.suppress(Exception):
+            for nid in list(network):
+                del network[nid]
+    return out

@@ -423,6 +423,8 @@ def cmd_selftest(args: argparse.Namespace) -> int:
     pose_file = args.pose_file or pose_path_for(device.source)
     stored = read_shutdown_pose(pose_file)
     joints = [args.joint] if args.joint else list(device.joints)
+    if device.protocol == "cia402":
+        return _selftest_canopen(args, device, options, mover, joints)
     bus = _open(args, device)
     try:
         _check_quiet(bus, FrameDecoder(_known_motors(device)), args.force, "a self-test")
@@ -440,6 +442,56 @@ def cmd_selftest(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"device": device.source, "protocol": device.protocol,
                           "pose_file": str(pose_file) if stored is not None else None,
+                          "passed": not failed, "results": [r.to_json() for r in results]},
+                         ensure_ascii=False, indent=1))
+    else:
+        print(format_table(results))
+        counts = {v: sum(r.verdict is v for r in results) for v in Verdict}
+        print(f"{counts[Verdict.PASS]} PASS, {counts[Verdict.FAIL]} FAIL, "
+              f"{counts[Verdict.SKIP]} SKIP (not verified)")
+        print("self-test FAILED: fix each FAIL before a patient is in the device" if failed
+              else "self-test passed")
+    return 1 if failed else 0
+
+
+def _check_quiet_canopen(bus: can.BusABC, device: Device, force: bool, what: str) -> None:
+    """Refuse when a host already runs the drives (SYNC or RPDOs to them), unless ``force``."""
+    nodes = {m.can_id for m in device.motors.values()}
+    deadline = time.monotonic() + BUSY_LISTEN_S
+    busy = False
+    while (remaining := deadline - time.monotonic()) > 0:
+        msg = bus.recv(timeout=remaining)
+        if msg is None:
+            break
+        busy |= msg.arbitration_id == 0x080 or (msg.arbitration_id - 0x200) in nodes
+    if busy and not force:
+        raise Refused(f"the bus is busy: SYNC / RPDOs to the drives in {BUSY_LISTEN_S:g} s (is "
+                      f"can_driver running?); {what} would disturb it: stop it first, or pass "
+                      "--force")
+
+
+def _selftest_canopen(args: argparse.Namespace, device: Device, options: SelftestOptions,
+                      mover: Mover | None, joints: list[str]) -> int:
+    """The CiA 402 drives' bring-up checks (`exo_ros.canbus.cia402_selftest`); no torque."""
+    from exo_ros.canbus.cia402 import Cia402Protocol
+    from exo_ros.canbus.cia402_selftest import run_cia402_selftest
+
+    protocol = _device_protocol(device)
+    assert isinstance(protocol, Cia402Protocol)
+    bus = _open(args, device)
+    try:
+        _check_quiet_canopen(bus, device, args.force, "a self-test")
+        if not args.json:
+            print(f"exo_can selftest: {_bus_name(args, device)}, device {device.source}, "
+                  "protocol cia402: each drive is configured as can_driver does it and left "
+                  "shut down, no torque", flush=True)
+        results = run_cia402_selftest(bus, device.motors, protocol, options, mover=mover,
+                                      joints=joints)
+    finally:
+        bus.shutdown()
+    failed = [r for r in results if r.verdict is Verdict.FAIL]
+    if args.json:
+        print(json.dumps({"device": device.source, "protocol": device.protocol,
                           "passed": not failed, "results": [r.to_json() for r in results]},
                          ensure_ascii=False, indent=1))
     else:
