@@ -17,6 +17,7 @@ import pytest
 from exo_ros.canbus.cia402 import cia402_spec
 from exo_ros.canbus.cia402_link import DriveConfigError
 from exo_ros.canbus.driver import DriverConfig, DriverFault, DriverState, MotorDriver, NoReplyError
+from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.sim.cia402_drive import (
     SW_FAULT,
@@ -307,6 +308,12 @@ def test_the_drive_guards_a_silent_host(rig: Rig) -> None:
                for d in rig.drives.values())
     rig.run(0.1, until=lambda: rig.driver.fault is not None)
     assert rig.driver.fault is DriverFault.DRIVE_EMCY and "0x8130" in rig.driver.fault_detail
+
+
+def test_zero_is_refused_on_cia402(rig: Rig) -> None:
+    rig.driver.check_motors()
+    with pytest.raises(CanbusError, match="not supported on CiA 402"):
+        rig.driver.zero()
 
 
 def test_a_missing_drive_fails_configure_with_its_node(rig: Rig) -> None:

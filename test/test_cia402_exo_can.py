@@ -122,3 +122,9 @@ def test_selftest_names_a_drive_without_cst(capsys) -> None:
     (fail,) = [r for r in report["results"] if r["verdict"] == "FAIL"]
     assert fail["joint"] == "ankle" and fail["check"] == "mode supported"
     assert "set mode: 4 (profile torque)" in fail["measured"]
+
+
+def test_zero_is_refused_on_cia402(capsys) -> None:
+    assert exo_can.main(["zero", "--interface", "virtual", "--channel", "cia402-zero",
+                         "--exoskeleton", DEVICE, "--id", "1", "--yes"]) == 2
+    assert "zero is not supported on CiA 402 drives" in capsys.readouterr().err

@@ -908,6 +908,10 @@ class MotorDriver:
         """Set the encoder zero of one or all motors; refused while enabled."""
         if self.state is DriverState.ENABLED:
             raise CanbusError("refusing to set zero while motors are enabled")
+        if self._cia402 is not None:
+            raise CanbusError("zero is not supported on CiA 402 drives yet: set motors.<joint>."
+                              "zero_offset in the device file, or home the drive with its "
+                              "vendor tool")
         joints = [joint] if joint else list(self.joints)
         for j in joints:
             if j not in self.motors:

@@ -185,7 +185,9 @@ def zero_record_target(calibration_file: str, exoskeleton_file: str) -> Path | N
     if not exoskeleton_file:
         return None
     with contextlib.suppress(ConfigError):
-        if Path(exoskeleton_file).resolve() == config_path("exoskeleton.yaml").resolve():
+        shipped = {config_path(name).resolve()
+                   for name in ("exoskeleton.yaml", "exoskeleton_cia402.yaml")}
+        if Path(exoskeleton_file).resolve() in shipped:
             return None
     return calibration_path_for(exoskeleton_file)
 

@@ -74,6 +74,12 @@ BUSY_LISTEN_S = 0.2
 ZERO_SILENCE_S = 1.5
 
 
+#: Homing a CiA 402 drive is not implemented: the device file's zero_offset is what counts.
+ZERO_CIA402 = ("zero is not supported on CiA 402 drives yet: set motors.<joint>.zero_offset in "
+               "the device file (the drive's position at joint zero, rad at its output), or "
+               "home the drive with its vendor tool")
+
+
 class Refused(ExoError):  # noqa: N818 - a refusal, not a failure of the tool
     """The tool declines to act (no confirmation, busy bus); the message says how to proceed."""
 
@@ -343,6 +349,8 @@ def _record_zero(args: argparse.Namespace, device: Device, joint: str | None,
 def cmd_zero(args: argparse.Namespace) -> int:
     """Make the motor's current position its zero, after confirmation, and record it."""
     device = _load_device(args)
+    if device.protocol == "cia402":
+        raise Refused(ZERO_CIA402)
     if not 1 <= args.id <= 0xFF:
         raise ValueError(f"--id must be in 1..255, got {args.id}")
     if not args.yes and not sys.stdin.isatty():
