@@ -281,7 +281,8 @@ def test_host_and_emulator_on_a_virtual_bus() -> None:
 
 def test_canbus_imports_only_stdlib_and_python_can() -> None:
     """The core stays ROS-free and numpy-free (1 kHz path), checked on the source. PyYAML
-    only as a lazy import inside a function (the homing record's file I/O, off the cycle).
+    only as a lazy import inside a function (the homing record's file I/O, off the cycle),
+    and so canopen (CiA 402 drives' SDO configuration at configure, off the cycle).
     Which exo_ros modules canbus may import is test_layers' table (the wire format only lower
     layers; the bus I/O also safety; the supervisor the domain below it).
     """
@@ -298,7 +299,7 @@ def test_canbus_imports_only_stdlib_and_python_can() -> None:
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 names = [node.module]
             for name in names:
-                ok = allowed | ({"yaml"} if id(node) in lazy else set())
+                ok = allowed | ({"yaml", "canopen"} if id(node) in lazy else set())
                 assert name.split(".")[0] in ok, f"{path.name} imports {name}"
 
 
