@@ -257,6 +257,22 @@ def test_every_drive_fault_latches_and_takes_every_drive_out(rig: Rig, how, faul
     assert rig.drives[1].statusword == SW_READY  # the healthy drive: shutdown
 
 
+def test_deactivate_then_activate_walks_the_sequence_again(rig: Rig) -> None:
+    enabled(rig)
+    rig.driver.disable()
+    rig.run(0.02)
+    assert all(d.statusword == SW_READY for d in rig.drives.values())
+    rig.driver.enable()  # ready to switch on -> switch on -> enable operation
+    assert rig.driver.state is DriverState.ENABLED
+    for drive in rig.drives.values():
+        assert drive.statusword == SW_OPERATION_ENABLED
+        changes = [cw for i, cw in enumerate(drive.controlwords)
+                   if i == 0 or cw != drive.controlwords[i - 1]]
+        assert changes[-3:] == [0x0006, 0x0007, 0x000F]
+    rig.run(0.1, {"knee": 4.0, "ankle": 3.0})
+    assert rig.drives[2].torque() == pytest.approx(3.0, abs=0.011) and rig.driver.fault is None
+
+
 def test_fault_reset_only_from_reset(rig: Rig) -> None:
     enabled(rig)
     rig.inject(lambda: rig.drives[1].inject_fault(0x2310))
