@@ -84,11 +84,12 @@ class Rig:
     bus with the drives in a thread (``inline=False``), or in lock step with a set clock.
     """
 
-    def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000) -> None:
+    def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000, mode: int = 10
+                 ) -> None:
         self.drives = {1: Cia402DriveEmulator(1), 2: Cia402DriveEmulator(2)}
         for d in self.drives.values():
             d.node.sdo[0x6076].raw = rated_in_drive  # the drive's own motor data
-        spec = cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0)
+        spec = cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0, mode=mode)
         self.motors = {
             "knee": JointMotorMap(joint="knee", can_id=1, spec=spec, torque_limit=24.0,
                                   direction=-1, joint_gear=2.0, position_range=(-1.0, 2.0)),
@@ -336,6 +337,20 @@ def test_a_missing_drive_fails_configure_with_its_node(rig: Rig) -> None:
     rig.bus.drives.remove(rig.drives[2])  # node 2 unpowered: no SDO answer
     with pytest.raises(DriveConfigError, match="node 2: device type 0x1000: No SDO"):
         rig.driver.check_motors()
+
+
+def test_profile_torque_for_drives_without_cst() -> None:
+    """mode 4: the RPDO is event-driven (applied on arrival), the TPDOs still answer SYNC."""
+    r = Rig(mode=4)
+    try:
+        enabled(r)
+        for drive in r.drives.values():
+            assert drive.node.sdo[0x6060].raw == 4 and drive.node.sdo[0x1400][2].raw == 255
+            assert drive.node.sdo[0x1800][2].raw == 1
+        r.run(0.1, {"knee": 4.0, "ankle": 3.0})
+        assert r.drives[2].torque() == pytest.approx(3.0, abs=0.011) and r.driver.fault is None
+    finally:
+        r.close()
 
 
 def test_a_wrong_rated_torque_is_refused_at_configure() -> None:
