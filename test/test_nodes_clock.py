@@ -1,4 +1,5 @@
-"""Every node's loops and watchdogs run on the steady clock, whatever use_sim_time says.
+"""Every node's loops and watchdogs run on the steady clock (`exo_ros.nodes.clock.steady_timer`),
+whatever use_sim_time says.
 
 On the ROS clock a timer stops when use_sim_time is true and no /clock arrives: the driver's
 bus cycle (its command timeout and reply checks with it) would stop while the motors keep the
@@ -23,11 +24,11 @@ _channels = itertools.count()
 
 
 def test_no_node_creates_a_timer_on_the_ros_clock():
-    """Only common.steady_timer calls create_timer (a static guard for new timers)."""
+    """Only clock.steady_timer calls create_timer (a static guard for new timers)."""
     offenders = []
     for path in sorted((ROOT / "exo_ros" / "nodes").glob("*.py")):
         for n, line in enumerate(path.read_text().splitlines(), 1):
-            if re.search(r"\bcreate_timer\(", line) and path.name != "common.py":
+            if re.search(r"\bcreate_timer\(", line) and path.name != "clock.py":
                 offenders.append(f"{path.name}:{n}: {line.strip()}")
     assert not offenders, offenders
 
