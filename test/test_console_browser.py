@@ -87,7 +87,7 @@ def console(tmp_path_factory):
     try:
         from std_msgs.msg import Bool
 
-        from exo_ros.nodes.common import ESTOP_VOLATILE_QOS
+        from exo_ros.nodes.qos import ESTOP_VOLATILE_QOS
 
         probe.subscribe("/estop", Bool, ESTOP_VOLATILE_QOS)
         url = f"http://127.0.0.1:{port}/"

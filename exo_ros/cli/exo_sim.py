@@ -1,9 +1,9 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
-            [--no-feedforward]
-            [--firmware legacy|v3] [--patient-effort SPEC] [--master local|remote]
-            [--duration S] --out DIR
+            [--no-feedforward] [--protocol ak_mit|cia402] [--firmware legacy|v3]
+            [--patient-effort SPEC] [--master local|remote]
+            [--duration S] [--view] --out DIR
 
 Runs master_leg (trajectory source), exo_controller, can_driver and sim_plant in one process on
 a python-can `virtual` bus (real encoded CAN frames between driver and plant), records the
@@ -17,13 +17,16 @@ The watchdogs are those of the nodes with timeouts of `SIM_TIMEOUT` (host pauses
 of a simulation). `--firmware` puts every motor on one firmware profile for the session (driver
 and emulated motors alike); where a motor's model has no documented range for it, or one too
 small for its torque_limit, the session says which documented range it uses instead
-(`exo_ros.device.session_firmware`). `--patient-effort` gives the simulated leg a patient who
+(`exo_ros.device.session_firmware`). `--protocol cia402` runs the session on CiA 402 drives
+over CANopen (config/exoskeleton_cia402.yaml: the driver configures the emulated drives over
+SDO and runs them with SYNC-based PDOs). `--patient-effort` gives the simulated leg a patient who
 pushes too (sim_plant's `patient_effort.*`, joining 3 s after the motors enter motor mode); the
 controller's estimate of that torque (/slave/patient_effort) and the truth (/sim/patient_effort)
-are recorded. `--master remote` runs the slave side only: no master_leg in the process, the
-controller follows whatever master_leg the DDS graph brings (another host: set ROS_STATIC_PEERS,
-README "Master and slave on two hosts"); the progress lines then show the master sample's age at
-use, and the report its link figures.
+are recorded. `--view` also starts exo_view in a process of its own: the session live in
+Foxglove at ws://127.0.0.1:8765 (exo_ros.nodes.exo_view). `--master remote` runs the slave
+side only: no master_leg in the process, the controller follows whatever master_leg the DDS
+graph brings (another host: set ROS_STATIC_PEERS, README "Master and slave on two hosts"); the
+progress lines then show the master sample's age at use, and the report its link figures.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from exo_ros.patient import load_patient_file
 from exo_ros.schema import ConfigError
 
 if TYPE_CHECKING:
-    from exo_ros.nodes.common import StopFlag
+    from exo_ros.safety.process_exit import StopFlag
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
@@ -67,6 +70,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-feedforward", action="store_true",
                    help="the PD law alone: exo_controller's feedforward false (default true: "
                         "the model's inertial torque of the master's motion)")
+    p.add_argument("--protocol", choices=("ak_mit", "cia402"),
+                   help="motor protocol of the session: its shipped device file "
+                        "(config/exoskeleton.yaml, config/exoskeleton_cia402.yaml) unless "
+                        "--exoskeleton names one, which must then speak it")
     p.add_argument("--firmware", choices=("legacy", "v3"),
                    help="motor firmware profile of every motor for this session (default: "
                         "each motor's motors.<joint>.firmware in the device file)")
@@ -97,7 +104,37 @@ def _parser() -> argparse.ArgumentParser:
                         "--patient-effort do); Ctrl-C closes it")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--view", action="store_true",
+                   help="also run exo_view (its own process): watch the session live in "
+                        "Foxglove at ws://127.0.0.1:8765")
     return p
+
+
+def start_view(patient_path: Path, device_path: Path) -> Any:
+    """exo_view as a process of its own (niced; what a client costs the loop:
+    bench/bench_view_cost.py), on this process's ROS domain, with the session's patient and
+    device files.
+    """
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "exo_ros.nodes.exo_view", "--ros-args",
+                             "-p", f"patient_file:={patient_path}",
+                             "-p", f"exoskeleton_file:={device_path}"])
+
+
+def stop_view(view: Any) -> None:
+    """SIGINT, then wait (its exit line is printed by it); SIGKILL if it hangs."""
+    import signal
+    import subprocess
+
+    if view is None or view.poll() is not None:
+        return
+    view.send_signal(signal.SIGINT)
+    try:
+        view.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        view.kill()
+        view.wait()
 
 
 def patient_effort_overrides(spec: str) -> dict[str, Any]:
@@ -156,8 +193,15 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     if not 50.0 <= args.rate <= 1000.0:
         raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
     patient_effort_overrides(args.patient_effort)
-    device_path = args.exoskeleton or config_path("exoskeleton.yaml")
+    default_device = ("exoskeleton_cia402.yaml" if args.protocol == "cia402"
+                      else "exoskeleton.yaml")
+    device_path = args.exoskeleton or config_path(default_device)
     device = load_device_file(device_path)
+    if args.protocol and device.protocol != args.protocol:
+        raise ConfigError(f"--protocol {args.protocol}: {device_path} speaks {device.protocol}")
+    if args.firmware and device.protocol != "ak_mit":
+        raise ConfigError(f"--firmware {args.firmware} is an AK setting; {device_path} speaks "
+                          f"{device.protocol}")
     overrides: dict[str, Any] = {}
     if args.firmware:
         overrides, notes = session_firmware(device, args.firmware)
@@ -171,13 +215,20 @@ def _validate(args: argparse.Namespace) -> tuple[Path, Path, Path, dict[str, Any
     return Path(patient_path), Path(device_path), Path(exercises), overrides
 
 
+def device_protocol(device_path: Path) -> str:
+    """The protocol the session's device file names."""
+    from exo_ros.calibration import load_device_file
+
+    return load_device_file(device_path).protocol
+
+
 def _spin_thread(node: Any, events: bool, halt: StopFlag) -> threading.Thread:
     """Spin `node` on a thread of its own until `halt`. An exception in one of its callbacks
     ends the thread through threading.excepthook, which `stop_on_signals` turns into the
     session's stop (a failure: exit status 1); one from a context shut down under it ends the
     thread quietly.
     """
-    from exo_ros.nodes.common import make_executor
+    from exo_ros.nodes.run import make_executor
 
     executor = make_executor(events, node.context)
     executor.add_node(node)
@@ -205,15 +256,17 @@ def run_session(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from exo_ros.nodes.can_driver import CanDriverNode
-    from exo_ros.nodes.common import StopFlag, init_rclpy, make_executor, stop_on_signals
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
+    from exo_ros.nodes.run import init_rclpy, make_executor
     from exo_ros.nodes.sim_plant import SimPlantNode
     from exo_ros.safety.process_exit import (
+        StopFlag,
         announce,
         describe_exception,
         exit_line,
         print_traceback,
+        stop_on_signals,
     )
 
     out: Path = args.out
@@ -228,6 +281,7 @@ def run_session(args: argparse.Namespace) -> int:
     for name, value in device_overrides.items():  # --firmware: the same for every node
         ros_args += ["-p", f"{name}:={value}"]
     init_rclpy(ros_args)
+    view = start_view(patient_path, device_path) if args.view else None
     # The signals stay ours through the safe stop and the bag closing: a second Ctrl-C
     # there must not cut them short (stop_on_signals).
     with stop_on_signals() as stop:
@@ -270,7 +324,13 @@ def run_session(args: argparse.Namespace) -> int:
                     "exo_ros.firmware": args.firmware or "device file"})
                 (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
                 background = BackgroundWriter(writer)
-                recorder = RecorderNode(dict(SESSION_TOPICS), background)
+                from exo_ros.calibration import load_device_file
+                from exo_ros.recording.leg_bag import patient_bag_leg
+
+                torques = load_device_file(device_path).torque_limits()
+                leg = patient_bag_leg(load_patient_file(patient_path, torques), background,
+                                      (torques["knee"], torques["ankle"]))
+                recorder = RecorderNode(dict(SESSION_TOPICS), background, leg=leg)
                 nodes.append(recorder)
                 # Serialized subscriptions need the single-threaded executor (docs/recording.md).
                 threads.append(_spin_thread(recorder, False, halt))
@@ -280,6 +340,8 @@ def run_session(args: argparse.Namespace) -> int:
                 # reply within a millisecond; the 20 ms default is for them).
                 Parameter("reply_timeout", value=SIM_TIMEOUT),
                 Parameter("command_timeout", value=SIM_TIMEOUT),
+                Parameter("cia402.heartbeat_timeout", value=SIM_TIMEOUT),
+                Parameter("cia402.host_timeout", value=SIM_TIMEOUT),
                 # No e-stop publisher in a simulated session: nothing to wait for.
                 Parameter("estop.startup_wait_s", value=0.0),
                 # A simulated leg starts wherever the plant puts it: no zero to lose, and no pose
@@ -288,6 +350,11 @@ def run_session(args: argparse.Namespace) -> int:
             nodes.append(driver)
             if driver.complete_startup() != "active":
                 raise ConfigError("can_driver did not become active (see its log above)")
+            # CiA 402 drives watch the host's heartbeat from activation on (0x1016): the driver
+            # cycles on a thread of its own from now, not once the other nodes are built.
+            own_thread = device_protocol(device_path) == "cia402"
+            if own_thread:
+                threads.append(_spin_thread(driver, True, halt))
             controller = ExoControllerNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
                 Parameter("feedforward", value=not args.no_feedforward),
@@ -295,7 +362,7 @@ def run_session(args: argparse.Namespace) -> int:
                 Parameter("master_timeout", value=SIM_TIMEOUT),
                 *_damping_for_rate(patient_path, device_path, rate, args.quiet)])
             nodes.append(controller)
-            spun = [driver, controller]
+            spun = [controller] if own_thread else [driver, controller]
             if args.master == "local":  # remote: the master_leg of another host, over DDS
                 master = MasterLegNode(parameter_overrides=[
                     Parameter("rate_hz", value=rate), Parameter("exercise", value=args.exercise),
@@ -343,6 +410,7 @@ def run_session(args: argparse.Namespace) -> int:
             rclpy.try_shutdown()
             if background is not None:
                 background.close()
+            stop_view(view)
     elapsed = time.monotonic() - started
     if stop.signals:
         print(f"exo_sim: interrupted after {elapsed:.1f} s", flush=True)

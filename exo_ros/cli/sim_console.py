@@ -65,7 +65,7 @@ class SimRunner:
         return self.graph.reset()
 
     def _spin(self, nodes: list[Any], events: bool, halt: threading.Event) -> None:
-        from exo_ros.nodes.common import make_executor
+        from exo_ros.nodes.run import make_executor
 
         executor = make_executor(events, self.node.context)
         for n in nodes:
@@ -211,9 +211,9 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     import exo_ros.recording.recorder  # noqa: F401
     from exo_ros.calibration import load_device_file
     from exo_ros.device import config_path
-    from exo_ros.nodes.common import init_rclpy, stop_on_signals
     from exo_ros.nodes.exo_console import make_console, spin_in_background
-    from exo_ros.safety.process_exit import announce, exit_line
+    from exo_ros.nodes.run import init_rclpy
+    from exo_ros.safety.process_exit import announce, exit_line, stop_on_signals
 
     device_path = Path(args.exoskeleton or config_path("exoskeleton.yaml"))
     device = load_device_file(device_path)

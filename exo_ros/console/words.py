@@ -87,6 +87,17 @@ DRIVER_FAULTS: dict[str, tuple[str, str]] = {
     "V3_SPEED_UNIT": ("A motor's speed reading does not match its motion (a firmware "
                       "setting).",
                       "Have a technician fix the device file (v3_speed_unit) and restart."),
+    "DRIVE_STATE": ("A drive left its enabled state or reported a fault: all motors were "
+                    "switched to zero torque.",
+                    "Check the drive's fault display, then re-enable the motors; call a "
+                    "technician if it repeats."),
+    "DRIVE_EMCY": ("A drive sent an emergency message: all motors were switched to zero "
+                   "torque.",
+                   "Note the drive's error, re-enable the motors; call a technician if it "
+                   "repeats."),
+    "DRIVE_LOST": ("A drive stopped answering or restarted: all motors were switched to zero "
+                   "torque.",
+                   "Check the drive's power and CAN cable, then re-enable the motors."),
 }
 
 _HOT = re.compile(r"hot: torque derated to (\d+)%")

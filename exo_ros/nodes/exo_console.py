@@ -34,7 +34,7 @@ from exo_ros.console.patients import patients_dir
 from exo_ros.console.requests import ASSISTANCE, StartRequest
 from exo_ros.console.service import ConsoleService
 from exo_ros.console.web import WebServer, add_console_arguments, check_bind, make_app
-from exo_ros.nodes.common import ESTOP_QOS, ESTOP_VOLATILE_QOS, MASTER_QOS, STATE_QOS
+from exo_ros.nodes.qos import ESTOP_QOS, ESTOP_VOLATILE_QOS, MASTER_QOS, STATE_QOS
 from exo_ros.schema import ConfigError
 
 EVENTS_TOPIC = "/console/events"
@@ -187,7 +187,7 @@ class GraphRunner:
     def start_recording(self, request: StartRequest, folder: Path, extra: dict[str, str]
                         ) -> None:
         """The session's bag: the session topics and the console's events."""
-        from exo_ros.nodes.common import make_executor
+        from exo_ros.nodes.run import make_executor
         from exo_ros.recording.bag import BackgroundWriter, BagWriter
         from exo_ros.recording.recorder import RecorderNode
         from exo_ros.recording.schemas import SESSION_TOPICS
@@ -313,7 +313,7 @@ class GraphRunner:
 
 def spin_in_background(node: Node, halt: threading.Event) -> threading.Thread:
     """Spin the console node on its own thread (the web server's calls wait on it)."""
-    from exo_ros.nodes.common import make_executor
+    from exo_ros.nodes.run import make_executor
 
     executor = make_executor(True, node.context)
     executor.add_node(node)
@@ -358,8 +358,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from exo_ros.calibration import load_device_file
     from exo_ros.device import config_path
-    from exo_ros.nodes.common import init_rclpy, stop_on_signals
-    from exo_ros.safety.process_exit import announce, exit_line
+    from exo_ros.nodes.run import init_rclpy
+    from exo_ros.safety.process_exit import announce, exit_line, stop_on_signals
 
     p = argparse.ArgumentParser(prog="exo_console", description=__doc__.splitlines()[0])
     add_console_arguments(p)
