@@ -99,9 +99,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="serve the therapist's console (exo_console) instead of running one "
                         "session: each session is started and finished from the page, recorded "
                         "in the patients directory (--patients); the patient, exercise, range of "
-                        "motion and mode are picked on the page (--patient, --exercise, --mode, "
-                        "--duration, --firmware do not apply; --rate, --plant-mass-scale and "
-                        "--patient-effort do); Ctrl-C closes it")
+                        "motion and mode are picked on the page (--patient, --exercise, --mode and "
+                        "--duration are not used; --firmware, --protocol, --master remote, "
+                        "--no-feedforward, --view and --no-bag are refused; --rate, "
+                        "--plant-mass-scale and --patient-effort apply); Ctrl-C closes it")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--view", action="store_true",

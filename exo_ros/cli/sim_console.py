@@ -194,6 +194,13 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     `damping`, `patient_effort`: exo_sim's watchdog timeouts, kd overrides and simulated
     patient, as its own sessions use them). Bad inputs: ConfigError before anything starts.
     """
+    not_here = [flag for flag, given in (
+        ("--firmware", args.firmware is not None), ("--protocol", args.protocol is not None),
+        ("--master remote", args.master != "local"), ("--no-feedforward", args.no_feedforward),
+        ("--view", args.view), ("--no-bag", args.no_bag)) if given]
+    if not_here:
+        raise ConfigError(f"{', '.join(not_here)}: not with --console (its sessions run the "
+                          "device file's motors with a local master, recorded)")
     if not 50.0 <= args.rate <= 1000.0:
         raise ConfigError(f"--rate {args.rate:g} outside [50, 1000] Hz")
     if not 0.5 <= args.plant_mass_scale <= 2.0:
