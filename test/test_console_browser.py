@@ -11,6 +11,7 @@ request outside loopback.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -224,10 +225,11 @@ def test_a_session_from_the_page(console):
     words = _faults(d)["motor.knee.hot"]
     assert "knee motor is hot" in words and "What to do:" in words, words
     print(f"fault in words {seen - injected:.3f} s after the injection")
-    d.save_screenshot(str(console["patients"] / "console.png"))  # the README's picture
-    shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")
-    if shot:
-        shutil.copy(console["patients"] / "console.png", shot)
+    shot = os.environ.get("EXO_CONSOLE_SCREENSHOT")  # the README's picture: docs/images/
+    if shot:  # taken once the leg follows (the suite's run does not wait for it)
+        with contextlib.suppress(pytest.fail.Exception):
+            wait_for(lambda: _text(d, "status") == "following", 10.0, "following")
+        d.save_screenshot(shot)
 
     phase("fault in words")
 
