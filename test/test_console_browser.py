@@ -129,7 +129,9 @@ def _wait(console, predicate, timeout: float, what: str):
     try:
         return wait_for(predicate, timeout, what)
     except pytest.fail.Exception:
-        pytest.fail(f"timed out after {timeout:g} s waiting for {what}{_log_tail(console)}")
+        status = _text(console["driver"], "status")
+        pytest.fail(f"timed out after {timeout:g} s waiting for {what} (the status line: "
+                    f"{status!r}){_log_tail(console)}")
 
 
 def _text(driver, element_id: str) -> str:

@@ -101,6 +101,7 @@ class SimRunner:
                   Parameter("exoskeleton_file", value=str(self.device_path))]
         halt = threading.Event()
         self._halt = halt
+        sys.setswitchinterval(0.0005)  # as exo_sim: the 1 kHz plant shares the GIL
         try:
             plant = SimPlantNode(parameter_overrides=[
                 *common, Parameter("plant.mass_scale", value=float(self.args.plant_mass_scale)),
@@ -155,6 +156,9 @@ class SimRunner:
             stopped = time.monotonic()
             self._teardown()
         down = time.monotonic()
+        # No loop runs any more: the default GIL hand-over (5 ms) for the report's plots,
+        # which the 1 kHz plant's 0.5 ms would slow (set again at the next start).
+        sys.setswitchinterval(0.005)
         report = self.graph.stop_recording()
         print(f"exo_sim: finish: controlled stop {stopped - began:.1f} s, nodes stopped "
               f"{down - stopped:.1f} s, bag closed and report written "
@@ -226,7 +230,6 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     device = load_device_file(device_path)
     exercises = Path(args.exercises_file or config_path("exercises.yaml"))
     init_rclpy(["exo_sim"])
-    sys.setswitchinterval(0.0005)  # as exo_sim: the 1 kHz plant shares the GIL
 
     def log(line: str) -> None:
         print(line, flush=True)

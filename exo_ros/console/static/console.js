@@ -152,12 +152,17 @@ function render(s) {
 }
 
 async function poll() {
+  // 10 Hz while the leg can move (a session running, or the controller in a mode with
+  // torque), 2 Hz otherwise: an idle page leaves the computer to the device and the report.
+  let fast = true;
   try {
-    render(await api("/api/state"));
+    const s = await api("/api/state");
+    render(s);
+    fast = s.session.state === "running" || (s.mode !== null && s.mode !== "off");
   } catch (e) {
     $("status").textContent = "console not reachable (the device is not affected)";
   }
-  setTimeout(poll, 100);
+  setTimeout(poll, fast ? 100 : 500);
 }
 
 async function showReport() {
