@@ -82,7 +82,16 @@ def test_the_reset_after_an_e_stop_re_activates_the_driver_then_resets_the_contr
     node = FakeNode()
     node.live.on_status(BUS_STATUS, 2, "FAULT ESTOP", {"state": "fault", "fault": "ESTOP",
                                                         "estop": "False"})
-    said = GraphRunner(node).reset()
+    runner = GraphRunner(node)
+    waited = []
+
+    def fresh_states(timeout=3.0):  # the re-activated driver's first states, then the reset
+        waited.append([c[1] for c in node.log])
+        return True
+
+    runner.wait_for_slave_states = fresh_states
+    said = runner.reset()
+    assert waited == [["/can_driver/change_state", "/can_driver/change_state"]]
     assert [c[1:] for c in node.log] == [
         ("/can_driver/change_state", Transition.TRANSITION_DEACTIVATE),
         ("/can_driver/change_state", Transition.TRANSITION_ACTIVATE),
@@ -98,6 +107,14 @@ def test_the_reset_after_another_fault_is_the_drivers_own():
     said = GraphRunner(node).reset()
     assert [c[1] for c in node.log] == ["/can_driver/reset", "/exo_controller/reset"]
     assert said.startswith("motors: /can_driver/reset ok")
+
+
+def test_waiting_for_the_legs_states_after_a_re_activation():
+    node = FakeNode()
+    runner = GraphRunner(node)
+    assert runner.wait_for_slave_states(timeout=0.05) is False
+    node.live.on_slave(["knee", "ankle"], [0.5, 0.0], [1.0, 0.0])
+    assert runner.wait_for_slave_states(timeout=0.05) is True
 
 
 def test_the_finish_is_the_controllers_operator_stop():

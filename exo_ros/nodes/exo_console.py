@@ -45,6 +45,8 @@ CONTROLLER, DRIVER = "exo_controller", "can_driver"
 SAMPLE_PERIOD = 0.04
 #: How long a service or parameter call may take before the page is told, s.
 CALL_TIMEOUT = 5.0
+#: How long a reset waits for the re-activated driver's first joint states, s.
+RESET_WAIT = 3.0
 #: The longest controlled stop (the controller's stop_time is at most 5 s) plus margin, s.
 FINISH_WAIT = 6.0
 
@@ -274,6 +276,15 @@ class GraphRunner:
             report = self.stop_recording()
         return report
 
+    def wait_for_slave_states(self, timeout: float = RESET_WAIT) -> bool:
+        """Until the leg's joint states are fresh again (False after `timeout`)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if _has_slave_states(self.node.live.snapshot()):
+                return True
+            time.sleep(0.02)
+        return False
+
     def reset(self) -> str:
         """The explicit re-enable: the driver re-activated after an e-stop (or its ~/reset
         for another fault), then the controller's ~/reset. Each answer is said.
@@ -297,6 +308,9 @@ class GraphRunner:
                     said.append(f"motors: {exc}")
                     break
                 said.append(f"motors {label}: {'done' if ok else 'refused (see the log)'}")
+            # The controller's reset clears its lost-data latch only if the leg's data is
+            # fresh by then: wait for the re-activated driver's first states.
+            self.wait_for_slave_states()
         else:
             try:
                 r = self.node.call(f"/{DRIVER}/reset", Trigger)
@@ -309,6 +323,10 @@ class GraphRunner:
         except ConfigError as exc:
             said.append(f"controller: {exc}")
         return "; ".join(said)
+
+
+def _has_slave_states(snapshot: dict[str, Any]) -> bool:
+    return all(j["slave_deg"] is not None for j in snapshot["joints"].values())
 
 
 def spin_in_background(node: Node, halt: threading.Event) -> threading.Thread:
