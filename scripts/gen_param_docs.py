@@ -19,7 +19,7 @@ from exo_ros.device import config_path, device_schema  # noqa: E402
 from exo_ros.nodes.can_driver import driver_params  # noqa: E402
 from exo_ros.nodes.common import realtime_params  # noqa: E402
 from exo_ros.nodes.exo_controller import controller_params  # noqa: E402
-from exo_ros.nodes.exo_slave import DRIVER_PREFIX, SHARED, slave_params  # noqa: E402
+from exo_ros.nodes.exo_slave import DRIVER_PREFIX, PUBLISH_RATE, SHARED, slave_params  # noqa: E402
 from exo_ros.nodes.master_leg import parameter_specs as master_params  # noqa: E402
 from exo_ros.nodes.sim_plant import plant_params  # noqa: E402
 from exo_ros.patient import patient_schema  # noqa: E402
@@ -61,9 +61,10 @@ def field_table(title: str, intro: str, fields: list[Field]) -> str:
 
 
 def slave_table(joints: tuple[str, ...]) -> str:
-    """exo_slave: only where its union differs from the two nodes' tables."""
+    """exo_slave: where its union differs from the two nodes' tables, and its own."""
     specs = [s for s in slave_params(joints)
-             if s.name in SHARED or s.name.startswith(DRIVER_PREFIX)]
+             if s.name in SHARED or s.name.startswith(DRIVER_PREFIX)
+             or s.name == PUBLISH_RATE.name]
     return table("exo_slave (exo_controller + can_driver in one loop)", specs) + (
         "\nEvery other parameter of exo_controller and can_driver above, once, under the same "
         "name, except can_driver's `gains.<joint>.kp/kd` (the commands are torques: no "

@@ -17,8 +17,9 @@ layer        units                                 why here
 -----------  ------------------------------------  ---------------------------------------------
 base         errors, package root                  the exception tree: imports no exo_ros module
 schema       schema                                configuration field specs, ConfigError, YAML
-foundations  model, canbus wire, realtime          mechanics, the motors' wire format, the OS
-                                                   real-time calls: pure, independent
+foundations  model, canbus wire, realtime,         mechanics, the motors' wire format, the OS
+             publish_rate                          real-time calls, a loop's publication
+                                                   rate: pure, independent
 patient      patient                               the patient file: the leg's model and limits
 configured   device, safety, urdf, paper_report    what the patient and the motor specs give
 records      diagnostics                           the typed diagnostic records (and the e-stop's)
@@ -72,7 +73,7 @@ LAYERS: tuple[Layer, ...] = (
           {"schema": ("exo_ros.schema", "exo_ros.schema.*")}),
     Layer("foundations", "mechanics, the motors' wire format, the OS real-time calls",
           {"model": ("exo_ros.model.*",), "canbus wire": CANBUS_WIRE,
-           "realtime": ("exo_ros.realtime",)}),
+           "realtime": ("exo_ros.realtime",), "publish_rate": ("exo_ros.publish_rate",)}),
     Layer("patient", "the patient file: the leg's model with its limits",
           {"patient": ("exo_ros.patient",)}),
     Layer("configured", "what the patient and the motor specs give",

@@ -153,8 +153,11 @@ class ControlPart:
         sample's header stamp; the clock's now when it had none).
         """
         estimate = self.runtime.participation_estimate()
-        if estimate is None:
-            return
+        if estimate is not None:
+            self._publish_effort(estimate, stamp)
+
+    def _publish_effort(self, estimate: tuple[float, float], stamp: Any) -> None:
+        """/slave/patient_effort: `estimate` (N·m), stamped `stamp` (now when unstamped)."""
         out = JointState()
         out.header.stamp = stamp if stamp.sec > 0 or stamp.nanosec > 0 else \
             self.get_clock().now().to_msg()

@@ -7,8 +7,10 @@ the frames, with its own limits, ramp, watchdogs and e-stop stop. A measured sta
 command computed from it are on the bus in the same cycle: no second timer wait, no DDS hop.
 
 The topics stay what the two nodes publish, for recording and monitoring: /slave/joint_states
-(the replies this cycle read), /slave/joint_commands (what the controller commanded),
-/slave/patient_effort (per complete slave sample) and /diagnostics with both nodes' statuses
+(the replies read), /slave/joint_commands (what the controller commanded),
+/slave/patient_effort (from complete slave samples), these three at most at `publish_rate_hz`
+(every n-th cycle, the newest of each: `exo_ros.publish_rate`; the bus still gets one command
+per motor every cycle), and /diagnostics with both nodes' statuses
 under their usual names ("exo_controller: control", "can_driver: bus", ...). It subscribes
 /master/joint_states and /estop like exo_controller and does not listen to
 /slave/joint_commands.
@@ -37,6 +39,12 @@ from exo_ros.nodes.can_driver import CanDriverNode, driver_params
 from exo_ros.nodes.common import ParamSpec, declare_patient, frame_ranges, run_node
 from exo_ros.nodes.exo_controller import ControlPart, controller_params
 from exo_ros.patient import Patient
+from exo_ros.publish_rate import (
+    DEFAULT_PUBLISH_RATE_HZ,
+    PUBLISH_RATE_RANGE,
+    MonitorDecimator,
+    decimation,
+)
 from exo_ros.schema import ConfigError
 from exo_ros.slave_cycle import SlaveCycle
 
@@ -58,6 +66,13 @@ DRIVER_PREFIX = "driver."
 #: commands are torques computed in the same cycle (no position: no motor-side impedance; never
 #: stale, so no command timeout to set).
 DRIVER_FIXED = {"command_timeout": 0.05}
+#: exo_slave's own parameter: its topics only record what the cycle did (exo_ros.publish_rate).
+PUBLISH_RATE = ParamSpec(
+    "publish_rate_hz", DEFAULT_PUBLISH_RATE_HZ, "Hz: most often /slave/joint_states, "
+    "/slave/joint_commands and /slave/patient_effort are published (every "
+    "ceil(rate_hz / publish_rate_hz)-th cycle, with the newest reading of each joint and "
+    "estimate since the last); the motors still get one command per cycle",
+    PUBLISH_RATE_RANGE, read_only=True)
 
 
 def _driver_only(name: str) -> bool:
@@ -102,6 +117,9 @@ def slave_params(joints: tuple[str, ...], kd_check: Callable[[int, float], str] 
                 raise ValueError(f"exo_slave parameters: {name} declared twice")
             specs[name] = dataclasses.replace(spec, name=name,
                                               description=f"driver: {spec.description}")
+    if PUBLISH_RATE.name in specs:
+        raise ValueError(f"exo_slave parameters: {PUBLISH_RATE.name} declared twice")
+    specs[PUBLISH_RATE.name] = PUBLISH_RATE
     return list(specs.values())
 
 
@@ -128,6 +146,7 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
 
     def __init__(self, **kwargs: Any) -> None:
         self.slave_cycle: SlaveCycle | None = None
+        self.monitor: MonitorDecimator[Any] | None = None
         super().__init__(**kwargs)
         try:  # shared stop_time: the driver's stop_support_time must stay below it
             driver_config(self._driver_values())
@@ -153,6 +172,8 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
             runtime = self.runtime
             self.slave_cycle = SlaveCycle(self.driver, runtime.core, runtime.master,
                                           runtime.slave)
+            self.monitor = MonitorDecimator(decimation(self.params["rate_hz"],
+                                                       self.params["publish_rate_hz"]))
         return result
 
     def _teardown(self) -> None:
@@ -161,8 +182,8 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
 
     def _on_cycle(self) -> None:
         """One cycle: replies read, the tick, frames written; then the topics."""
-        cycle = self.slave_cycle
-        if cycle is None or self.driver is None:
+        cycle, monitor = self.slave_cycle, self.monitor
+        if cycle is None or monitor is None or self.driver is None:
             return
         now = self.supervisor.note_cycle()
         stamp = self.get_clock().now()
@@ -176,11 +197,14 @@ class ExoSlaveNode(ControlPart, CanDriverNode):
             f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value))
         self.runtime.after_tick(now, result.tick)
         self._log_new_fault(before)
-        msg_stamp = stamp.to_msg()
-        self._publish_states(result.fresh, msg_stamp)
-        self._publish_command(result.tick, msg_stamp)
-        if result.sample_updated:
-            self._publish_participation(msg_stamp)
+        due = monitor.offer(stamp, result.fresh, self.runtime.participation_estimate()
+                            if result.sample_updated else None)
+        if due is not None:  # every n-th cycle (publish_rate_hz), the newest since the last
+            if due.states:
+                self._publish_states(due.states, due.states_stamp.to_msg())
+            self._publish_command(result.tick, stamp.to_msg())
+            if due.effort is not None:
+                self._publish_effort(due.effort, due.effort_stamp.to_msg())
 
     def _on_estop(self, engaged: bool) -> None:
         """The one e-stop input: the controller's controlled stop and the driver's."""
