@@ -58,6 +58,9 @@ Definitions (SI units, angles in rad; the report shows degrees):
   fresh once (waiting for the master at the start is not one). With the master on another
   host the age needs the two clocks synchronised (NTP/PTP); the fallback does not (it times
   the arrivals on the controller's steady clock).
+- who stopped the session: its first fault, and whether the host (a starved thread, by the
+  loops' own longest periods) rather than the patient or the device caused it
+  (`exo_ros.recording.host_stop`).
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from exo_ros.control.diagnostics import CONTROL_STATUS, ControlKey
+from exo_ros.recording.host_stop import SessionStop, who_stopped
 from exo_ros.recording.session import (
     COMMANDS,
     LEVEL_NAMES,
@@ -239,6 +243,7 @@ class SessionMetrics:
     participation: Participation | None = None  # None: /slave/patient_effort not recorded
     assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
     master_link: MasterLink | None = None  # None: no master age in the diagnostics
+    stop: SessionStop | None = None  # the first fault and who caused it (host_stop); None: none
 
     def event_counts(self) -> dict[str, int]:
         """Events per level."""
@@ -714,4 +719,5 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         repetitions=repetitions,
         participation=compute_participation(session, repetitions, max_gap=max_gap),
         assistance=assistance_levels(session.statuses),
-        master_link=master_link(session.statuses))
+        master_link=master_link(session.statuses),
+        stop=who_stopped(session.statuses, session.start_ns))

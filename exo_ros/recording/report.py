@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from exo_ros.recording.host_stop import stop_markdown
 from exo_ros.recording.metrics import JointMetrics, SessionMetrics, compute_metrics
 from exo_ros.recording.plots import (
     fmt,
@@ -92,6 +93,7 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
                          f"| {message} |")
         if len(m.events) > MAX_EVENT_ROWS:
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
+    lines += stop_markdown(m.stop)
     lines += _master_link_markdown(m)
     lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
     lines += ["", "## Plots", ""]
