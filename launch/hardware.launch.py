@@ -4,10 +4,18 @@
     exo_estop --heartbeat          # in its own terminal, first: the software e-stop
     ros2 launch exo_ros hardware.launch.py patient:=/path/to/patient.yaml
 
-`composed:=true` runs the slave side as one process, `exo_slave` (exo_controller's law inside
+The slave side runs composed by default: one process, `exo_slave` (exo_controller's law inside
 can_driver's bus cycle: measurement → command → frames in one cycle, no DDS hop; its services
-are /exo_slave/reset and /exo_slave/zero) instead of can_driver + exo_controller; see the
-README (Composed slave loop) for when to use which.
+are /exo_slave/reset and /exo_slave/zero), at `rate_hz:=1000.0`. Why: it is the arrangement
+that holds the rate it is given. Under a two-core load with real-time scheduling the composed
+loop kept 948–995 ticks/s of 1 kHz with no fault, while the four processes (master, controller,
+driver, and the motors) needed the whole real-time share of two cores at 1 kHz and latched a
+fault in three runs of four (bench/README.md, "Under load at 1 kHz", and "The loop's cost").
+One process is one SCHED_FIFO thread to give a core, and nothing between the measurement and
+the command but the computation. `composed:=false` runs can_driver + exo_controller instead
+(development, a controller elsewhere); they keep their parameter files' rate (500 Hz by
+default), which is what the separate processes hold, and `rate_hz` does not apply to them.
+See the README (Composed slave loop) for when to use which.
 
 The master leg's frame reads its motors in passive MIT mode (kp = kd = t_ff = 0) on
 `master_channel` (default can1, a second bus); the slave leg's motors are on the device file's
@@ -37,6 +45,9 @@ from launch import LaunchDescription
 #: s without a heartbeat on /estop/sources before the driver and the controller treat it as
 #: pressed.
 HEARTBEAT_TIMEOUT = 0.5
+#: Hz: the composed loop's default rate (launch argument `rate_hz`): the rate it holds under
+#: load with real-time scheduling (see the module docstring).
+COMPOSED_RATE_HZ = "1000.0"
 #: SCHED_FIFO priority per node (1..98).
 REALTIME_PRIORITY = {"can_driver": 80, "exo_slave": 80, "master_leg": 75, "exo_controller": 70}
 
@@ -48,7 +59,7 @@ def realtime(node: str) -> dict[str, object]:
 
 
 def generate_launch_description() -> LaunchDescription:
-    """master_leg (can) → exo_controller → can_driver ⇄ can0 (or → exo_slave ⇄ can0)."""
+    """master_leg (can) → exo_slave ⇄ can0 (or → exo_controller → can_driver ⇄ can0)."""
     config = PathJoinSubstitution([FindPackageShare("exo_ros"), "config"])
     files = [LaunchConfiguration("patient"), LaunchConfiguration("exoskeleton")]
     composed = LaunchConfiguration("composed")
@@ -64,9 +75,13 @@ def generate_launch_description() -> LaunchDescription:
                               description="CAN channel of the master leg's frame"),
         DeclareLaunchArgument("mode", default_value="gravity",
                               description="exo_controller start mode (follow after checks)"),
-        DeclareLaunchArgument("composed", default_value="false",
-                              description="true: exo_slave (controller and driver in one loop) "
-                                          "instead of exo_controller + can_driver"),
+        DeclareLaunchArgument("composed", default_value="true",
+                              description="true (default): exo_slave, controller and driver in "
+                                          "one loop, the arrangement that holds its rate; "
+                                          "false: exo_controller + can_driver"),
+        DeclareLaunchArgument("rate_hz", default_value=COMPOSED_RATE_HZ,
+                              description="exo_slave's loop rate, Hz (composed only; the "
+                                          "separate nodes keep their files' rate_hz)"),
         Node(package="exo_ros", executable="can_driver", name="can_driver", output="screen",
              parameters=[*files, {**driver, **realtime("can_driver")}],
              condition=UnlessCondition(composed)),
@@ -77,6 +92,7 @@ def generate_launch_description() -> LaunchDescription:
              condition=UnlessCondition(composed)),
         Node(package="exo_ros", executable="exo_slave", name="exo_slave", output="screen",
              parameters=[*files, {**driver, "mode": LaunchConfiguration("mode"),
+                                  "rate_hz": LaunchConfiguration("rate_hz"),
                                   **realtime("exo_slave")}],
              condition=IfCondition(composed)),
         Node(package="exo_ros", executable="master_leg", name="master_leg", output="screen",

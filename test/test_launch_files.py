@@ -123,11 +123,13 @@ def test_hardware_turns_real_time_hygiene_on_for_every_node(monkeypatch):
 
 
 def test_hardware_composed_option_swaps_the_two_nodes_for_exo_slave(monkeypatch):
-    """`composed:=true` starts exo_slave instead of can_driver + exo_controller (default:
-    false, the separate processes); exo_slave gets the driver's device file and the
-    controller's start mode, and master_leg runs either way."""
+    """`composed:=true` (the default: the arrangement that holds its rate, at 1 kHz) starts
+    exo_slave instead of can_driver + exo_controller; exo_slave gets the driver's device
+    file, the controller's start mode and the launch's rate, and master_leg runs either way."""
     description = load(monkeypatch, "hardware")
-    assert args_of(description)["composed"]["default_value"] == "false"
+    args = args_of(description)
+    assert args["composed"]["default_value"] == "true"
+    assert float(args["rate_hz"]["default_value"]) == 1000.0
     nodes = nodes_of(description)
 
     def condition(exe):
@@ -139,5 +141,8 @@ def test_hardware_composed_option_swaps_the_two_nodes_for_exo_slave(monkeypatch)
         "UnlessCondition", ("arg", "composed"))
     assert condition("master_leg") is None
     overrides = nodes["exo_slave"]["parameters"][-1]
+    assert overrides["rate_hz"] == ("arg", "rate_hz")
+    assert not any("rate_hz" in p for exe in ("can_driver", "exo_controller")
+                   for p in nodes[exe]["parameters"] if isinstance(p, dict))
     assert overrides["exoskeleton_file"] == ("arg", "exoskeleton")
     assert overrides["mode"] == ("arg", "mode")
