@@ -38,7 +38,10 @@ every row), the bench's own probe and frame recorder run under SCHED_FIFO below 
 the report is one table with the bare loop's rows (`--only bare`: the loop alone, normal and
 SCHED_FIFO) as the floor, the slave topics' message rates and gaps (the publishing nodes record
 their header stamps: a subscriber in the loaded bench would miss messages), and each real-time 1 kHz
-row checked against its goals. `--watchdogs production` keeps every node's default timeouts.
+row checked against its goals; issue 21's goals are relative to the floor measured in the same
+run (`floor_verdict`: the composed form at 1 kHz against the bare SCHED_FIFO loop, the four
+processes at 500 Hz against nominal). `--watchdogs production` keeps every node's default
+timeouts.
 
 Needs an isolated network namespace (DDS and udp_multicast): run it through scripts/in-netns.sh.
 """
@@ -568,10 +571,11 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
 
 def xproc_run(rate: float, executor: str, seconds: float, domain: int,
               realtime: str = "off", composed: bool = False, watchdogs: str = "relaxed",
-              instrument_nice: int = 0) -> dict[str, Any]:
+              instrument_nice: int = 0, publish_rate: float | None = None) -> dict[str, Any]:
     """Four processes started together: sim_plant (held), can_driver, exo_controller, master_leg
     (`composed`: three, exo_slave for the driver and the controller); `realtime`: a mode of
-    `realtime_args`; `watchdogs`: of `WATCHDOGS`; `instrument_nice`: `favour_instrument`."""
+    `realtime_args`; `watchdogs`: of `WATCHDOGS`; `instrument_nice`: `favour_instrument`;
+    `publish_rate`: exo_slave's `publish_rate_hz` (None: its default)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
@@ -600,8 +604,10 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
             driver_args = ["-p", f"driver.ramp_time:={driver['ramp_time']!r}", *(
                 ["-p", f"reply_timeout:={driver['reply_timeout']!r}"]
                 if "reply_timeout" in driver else [])]
+            publish = ([] if publish_rate is None
+                       else ["-p", f"publish_rate_hz:={float(publish_rate)!r}"])
             procs["slave"] = NodeProc("bench_control:TracedSlave", executor, [
-                *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2", *driver_args,
+                *common, *bus, *rate_arg, "-p", "autostart_retry_s:=0.2", *driver_args, *publish,
                 *controller_args, *realtime_args("slave", realtime)],
                 domain, log_dir, "exo_slave", env={"EXO_BENCH_TRACE": str(trace_path),
                                                    "EXO_BENCH_STATES": str(states_path)})
@@ -656,7 +662,7 @@ def xproc_run(rate: float, executor: str, seconds: float, domain: int,
     result: dict[str, Any] = {
         "setup": "exo_slave (composed)" if composed else "processes", "rate_hz": rate,
         "executor": executor, "seconds": wall,
-        "realtime": realtime, "watchdogs": watchdogs,
+        "realtime": realtime, "watchdogs": watchdogs, "publish_rate_hz": publish_rate,
         "cpu_pct": {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0},
         "floor_period_ms": floor_stats, "steal_pct": steal_pct(steal0, steal1)}
     _window(result, dump["trace"], frames, rate, t0, t1)
@@ -740,6 +746,53 @@ def goal_verdict(r: dict[str, Any]) -> str:
         "met" if not missed else "missed: " + ", ".join(missed))
 
 
+#: Issue 21's goals under the load, against the floor measured in the same run (the bare
+#: SCHED_FIFO loop at the same rate: a VM loses ticks to its host that no priority wins back):
+#: the composed form at 1 kHz reaches this share of the floor's ticks, its period p99 within
+#: this many ms of the floor's, no period longer than the floor's longest + this many ms.
+FLOOR_TICKS_SHARE, FLOOR_P99_MS, FLOOR_MAX_MS = 0.995, 0.5, 2.0
+#: ... and the four processes at 500 Hz: this share of the nominal rate, no period over this.
+XPROC_500_SHARE, XPROC_500_MAX_MS = 0.99, 10.0
+
+
+def floor_verdict(r: dict[str, Any], runs: Sequence[dict[str, Any]]) -> str:
+    """A real-time row under load against issue 21's goals: the composed form at 1 kHz against
+    the bare SCHED_FIFO loop of the same run, the four processes at 500 Hz against nominal.
+    Empty for the rows the goals do not cover.
+    """
+    if r.get("realtime", "off") == "off" or r["setup"] == "bare loop":
+        return ""
+    period = r["controller_period_ms"]
+    faulted = r["faults"]["controller"] != "none" or r["faults"].get("driver", "none") not in (
+        "none", "n/a")
+    checks: list[tuple[str, float, float, str]] = []  # (name, value, bound, op)
+    if r["setup"].startswith("exo_slave") and r["rate_hz"] == 1000.0:
+        floor = next((f for f in runs if f["setup"] == "bare loop" and f["realtime"] == "on"
+                      and f["rate_hz"] == r["rate_hz"]), None)
+        if floor is None:
+            return f"{_label(r)}: no SCHED_FIFO bare loop at {r['rate_hz']:g} Hz in this run " \
+                   "(--only bare,...) to hold it against"
+        fp = floor["controller_period_ms"]
+        checks = [("ticks/s", period["rate_hz"], FLOOR_TICKS_SHARE * fp["rate_hz"], ">="),
+                  ("period p99 (ms)", period["p99"], fp["p99"] + FLOOR_P99_MS, "<="),
+                  ("longest period (ms)", period["max"], fp["max"] + FLOOR_MAX_MS, "<=")]
+        what = (f"≥ {100 * FLOOR_TICKS_SHARE:g} % of the floor's ticks, p99 within "
+                f"{FLOOR_P99_MS:g} ms and the longest period within {FLOOR_MAX_MS:g} ms of the "
+                "floor's")
+    elif r["setup"] == "processes" and r["rate_hz"] == 500.0:
+        checks = [("ticks/s", period["rate_hz"], XPROC_500_SHARE * r["rate_hz"], ">="),
+                  ("longest period (ms)", period["max"], XPROC_500_MAX_MS, "<=")]
+        what = (f"≥ {100 * XPROC_500_SHARE:g} % of nominal, no period over "
+                f"{XPROC_500_MAX_MS:g} ms")
+    else:
+        return ""
+    missed = ["fault latched"] if faulted else []
+    missed += [f"{name} {value:.3g} (bound {bound:.4g})" for name, value, bound, op in checks
+               if not (value >= bound if op == ">=" else value <= bound)]  # NaN: missed
+    return f"{_label(r)} at {r['rate_hz']:g} Hz: issue 21 ({what}, no fault) " + (
+        "met" if not missed else "missed: " + ", ".join(missed))
+
+
 def loaded_markdown(result: dict[str, Any]) -> str:
     """The table of a `--load` invocation: every row under the same load, the bare loop first."""
     m = result["meta"]
@@ -765,6 +818,7 @@ def loaded_markdown(result: dict[str, Any]) -> str:
             f"{_f(mf['p50'])} / {_f(mf['p99'])} / {_f(mf['max'])} | {topics} | {cpu} | "
             f"{_f(r.get('steal_pct', math.nan), '.1f')} | {faults} |")
     verdicts = [v for v in map(goal_verdict, result["runs"]) if v]
+    verdicts += [v for v in (floor_verdict(r, result["runs"]) for r in result["runs"]) if v]
     if verdicts:
         lines += ["", *(f"- {v}" for v in verdicts)]
     return "\n".join(lines)
@@ -790,7 +844,9 @@ def _f(x: float, fmt: str = ".2f") -> str:
 def _label(r: dict[str, Any]) -> str:
     faulted = r["faults"]["controller"] != "none"
     mode = r.get("realtime", "off")
-    return r["setup"] + (f", realtime {mode}" if mode != "off" else "") + (
+    return r["setup"] + (f", topics at {r['publish_rate_hz']:g} Hz"
+                         if r.get("publish_rate_hz") else "") + (
+        f", realtime {mode}" if mode != "off" else "") + (
         f" (fault {r['faults']['controller']})" if faulted else "") + (
         ", retried" if r.get("retried") else "")
 
@@ -871,6 +927,8 @@ def main(argv: list[str] | None = None) -> int:
                    "for the plant), priority "
                    "(SCHED_FIFO only), memory (mlockall + frozen GC only), or a sequence such "
                    "as off,on,off,on (each combination once per entry, in that order)")
+    p.add_argument("--publish-rate", type=float, default=None, metavar="HZ",
+                   help="exo_slave's publish_rate_hz (default: the node's)")
     p.add_argument("--load", type=int, default=0, metavar="N",
                    help="N busy processes (SCHED_OTHER) for the whole invocation, the bench's "
                    "own threads real-time; adds the bare-loop rows and prints the loaded table")
@@ -941,7 +999,7 @@ def _runs(args: argparse.Namespace, parts: set[str], rates: list[float], executo
         for i, (rate, executor, rt, composed) in enumerate(runs):
             result["runs"].append(xproc_run(
                 rate, executor, seconds, DOMAIN_XPROC + i % 4, rt, composed, args.watchdogs,
-                INSTRUMENT_NICE if args.load > 0 else 0))
+                INSTRUMENT_NICE if args.load > 0 else 0, args.publish_rate))
 
 
 if __name__ == "__main__":
