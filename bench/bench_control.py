@@ -270,7 +270,30 @@ class TracedController(_Traced, ExoControllerNode):
 
 
 class TracedSlave(_StateStamps, _Traced, ExoSlaveNode):
-    """exo_slave (controller and driver in one loop), traced, its state stamps recorded."""
+    """exo_slave (controller and driver in one loop), traced, its state stamps recorded.
+
+    Its /slave/joint_commands is decimated (`publish_rate_hz`): the trace is every cycle's
+    command, taken from the cycle itself, as the bus gets it.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.cmd_pub = self.cmd_pub._real  # the cycle traces, not the topic
+
+    def on_configure(self, state: Any) -> Any:
+        result = super().on_configure(state)
+        cycle = self.slave_cycle
+        if cycle is not None:
+            step = cycle.step
+
+            def traced(now: float, estop: bool, stamp: float | None = None) -> Any:
+                out = step(now, estop, stamp=stamp)
+                self.bench_trace.append((round((now if stamp is None else stamp) * 1e9),
+                                         self.bench_master_ns, *out.tick.torque))
+                return out
+
+            cycle.step = traced  # type: ignore[method-assign]
+        return result
 
 
 class _Hold:
