@@ -348,6 +348,8 @@ def run_session(args: argparse.Namespace) -> int:
               f"rest included), max {math.degrees(jm.max_error):.2f}°, peak torque "
               f"{jm.peak_torque:.2f} N·m, saturated {jm.saturation_time:.2f} s")
     print(f"  events: {len(report.metrics.events)}")
+    if report.metrics.stop is not None:  # who stopped it: the host (a starved thread) or not
+        print(f"  {report.metrics.stop.sentence()}")
     print(f"exo_sim: report {report.markdown}")
     return stop.exit_status()
 
