@@ -68,6 +68,51 @@ def slope_mb_per_h(samples: list[tuple[float, float]]) -> float:
     return cov / var * 3600.0 / MB if var > 0 else float("nan")
 
 
+def _describe(obj: Any) -> str:
+    """A referrer in one line: its type, and where it helps, what it is."""
+    kind = type(obj).__qualname__
+    if isinstance(obj, dict):
+        return f"dict with keys {sorted(map(str, obj))[:8]}"
+    if isinstance(obj, (list, tuple)):
+        return f"{kind} of {len(obj)}"
+    if hasattr(obj, "__dict__") or hasattr(obj, "__slots__"):
+        return f"{type(obj).__module__}.{kind}"
+    return kind
+
+
+def _holders(top: list[Any], sites: int = 3, depth: int = 3) -> list[str]:
+    """For the growing exo_ros sites among `top`, what holds one object allocated there (a
+    chain of referrers, `depth` deep): who keeps the growth alive."""
+    import gc
+    import tracemalloc
+
+    wanted = [(s.traceback[0].filename, s.traceback[0].lineno) for s in top
+              if s.size_diff > 0 and "/exo_ros/" in s.traceback[0].filename][:sites]
+    if not wanted:
+        return []
+    found: dict[tuple[str, int], Any] = {}
+    objects = gc.get_objects()
+    for obj in objects:
+        tb = tracemalloc.get_object_traceback(obj)
+        if tb is not None and (tb[0].filename, tb[0].lineno) in wanted:
+            found.setdefault((tb[0].filename, tb[0].lineno), obj)
+            if len(found) == len(wanted):
+                break
+    lines = []
+    for (filename, lineno), obj in found.items():
+        chain, current = [], obj
+        for _ in range(depth):
+            refs = [r for r in gc.get_referrers(current)
+                    if r is not found and r is not objects and type(r).__name__ != "frame"]
+            if not refs:
+                break
+            current = refs[0]
+            chain.append(_describe(current))
+        lines.append(f"  held: {filename}:{lineno} {_describe(obj)} <- " + " <- ".join(chain))
+    del objects
+    return lines
+
+
 def trace_child(argv: list[str]) -> int:
     """`--child-sim`: exo_sim's main under tracemalloc, growth reports on a thread."""
     import tracemalloc
@@ -88,6 +133,7 @@ def trace_child(argv: list[str]) -> int:
                      f"{tracemalloc.get_traced_memory()[0] / MB:.1f} MB"]
             lines += [f"{s.size_diff / 1024:+10.1f} KiB {s.count_diff:+8d} blocks  "
                       f"{s.traceback[0].filename}:{s.traceback[0].lineno}" for s in top]
+            lines += _holders(top)
             with out.open("a") as f:
                 f.write("\n".join(lines) + "\n\n")
 
