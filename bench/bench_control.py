@@ -14,7 +14,7 @@ error of a simulated session (subject2, knee ±20° at 0.5 Hz).
 Two set-ups, each with the EventsExecutor (driven by spin_once, as run_node does) and the
 SingleThreadedExecutor in the same run:
 
-* in one process: the three nodes in one executor (exo_ros.nodes.common.spin), the plant
+* in one process: the three nodes in one executor (exo_ros.nodes.run.spin), the plant
   (SimulatedPlant) in a 1 kHz thread, python-can ``virtual`` bus;
 * across processes: the four nodes as processes (run_node with the chosen executor; the plant
   always on the EventsExecutor), python-can udp_multicast and DDS.
@@ -225,7 +225,7 @@ class _StateStamps:
         self.bench_states: list[int] = []
 
     def _publish_states(self, fresh: Sequence[tuple[str, Any]], stamp: Any) -> None:
-        if self._states_pub is not None and any(j == "knee" for j, _ in fresh):
+        if self.bus.states_pub is not None and any(j == "knee" for j, _ in fresh):
             self.bench_states.append(stamp_ns(stamp))
         super()._publish_states(fresh, stamp)
 
@@ -251,7 +251,7 @@ class _Traced:
         super().__init__(**kwargs)
         self.bench_master_ns = 0
         self.bench_trace: list[tuple[int, int, float, float]] = []
-        self.cmd_pub = _TracingPublisher(self.cmd_pub, self)
+        self.control.cmd_pub = _TracingPublisher(self.control.cmd_pub, self)
 
     def _on_master(self, msg: Any) -> None:
         self.bench_master_ns = stamp_ns(msg.header.stamp)
@@ -509,8 +509,8 @@ def inproc_run(rate: float, executor: str, seconds: float, domain: int, session:
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from exo_ros.nodes.common import spin
     from exo_ros.nodes.master_leg import MasterLegNode
+    from exo_ros.nodes.run import spin
 
     channel = f"bench-control-{os.getpid()}-{domain}"
     context = Context()

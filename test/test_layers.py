@@ -21,7 +21,8 @@ foundations  model, canbus wire, realtime,         mechanics, the motors' wire f
              publish_rate                          real-time calls, a loop's publication
                                                    rate: pure, independent
 patient      patient                               the patient file: the leg's model and limits
-configured   device, safety, urdf, paper_report    what the patient and the motor specs give
+configured   device, safety, urdf, paper_report,   what the patient and the motor specs give
+             view                                  (view: the leg's frames from a URDF)
 records      diagnostics                           the typed diagnostic records (and the e-stop's)
                                                    that the units above report with
 domain       control, canbus I/O                   the control law and the bus (driver, emulator,
@@ -61,10 +62,11 @@ class Layer:
 CANBUS_WIRE = ("exo_ros.canbus", "exo_ros.canbus.errors", "exo_ros.canbus.ak_mit",
                "exo_ros.canbus.ak_v3", "exo_ros.canbus.specs", "exo_ros.canbus.protocol",
                "exo_ros.canbus.joint_map", "exo_ros.canbus.frame_classifier",
-               "exo_ros.canbus.pacing", "exo_ros.canbus.speed_check")
+               "exo_ros.canbus.pacing", "exo_ros.canbus.speed_check", "exo_ros.canbus.cia402")
 #: What talks to a bus (or to the homing files beside the device file).
 CANBUS_IO = ("exo_ros.canbus.bus", "exo_ros.canbus.poll", "exo_ros.canbus.driver",
-             "exo_ros.canbus.emulator", "exo_ros.canbus.homing", "exo_ros.canbus.selftest")
+             "exo_ros.canbus.emulator", "exo_ros.canbus.homing", "exo_ros.canbus.selftest",
+             "exo_ros.canbus.cia402_link", "exo_ros.canbus.cia402_selftest")
 
 LAYERS: tuple[Layer, ...] = (
     Layer("base", "the exception tree: imports no exo_ros module",
@@ -78,9 +80,11 @@ LAYERS: tuple[Layer, ...] = (
           {"patient": ("exo_ros.patient",)}),
     Layer("configured", "what the patient and the motor specs give",
           {"device": ("exo_ros.device",), "safety": ("exo_ros.safety.*",),
-           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",)}),
+           "urdf": ("exo_ros.urdf",), "paper_report": ("exo_ros.paper_report.*",),
+           "view": ("exo_ros.view.*",)}),
     Layer("records", "the typed diagnostic records the units above report with",
-          {"diagnostics": ("exo_ros.diagnostics",)}),
+          {"diagnostics": ("exo_ros.diagnostics",),
+           "driver keys": ("exo_ros.canbus.diagnostic_keys",)}),
     Layer("domain", "control and the bus I/O: peers, so control never depends on I/O",
           {"control": ("exo_ros.control.*",), "canbus I/O": CANBUS_IO}),
     Layer("composition", "a domain unit combined with the configuration",

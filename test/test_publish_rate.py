@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from test_slave_cycle import Rig
 
-from exo_ros.nodes.exo_slave import PUBLISH_RATE, slave_params
+from exo_ros.nodes.exo_slave_params import PUBLISH_RATE, slave_params
 from exo_ros.publish_rate import (
     DEFAULT_PUBLISH_RATE_HZ,
     Decimator,
