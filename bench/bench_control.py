@@ -278,7 +278,7 @@ class TracedSlave(_StateStamps, _Traced, ExoSlaveNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.cmd_pub = self.cmd_pub._real  # the cycle traces, not the topic
+        self.control.cmd_pub = self.control.cmd_pub._real  # the cycle traces, not the topic
 
     def on_configure(self, state: Any) -> Any:
         result = super().on_configure(state)

@@ -204,8 +204,9 @@ def composed(rate: float, publish_rate: float | None, bus: str, channel: str, cy
         meter.wrap(node.slave_cycle.core, "step", "control step")
         for name in ("before_tick", "after_tick", "set_driver"):
             meter.wrap(node.runtime, name, "control step")
-        for name in ("_publish_states", "_publish_command", "_publish_effort"):
-            meter.wrap(node, name, "publishing")
+        meter.wrap(node, "_publish_states", "publishing")
+        for name in ("publish_command", "publish_effort"):
+            meter.wrap(node.control, name, "publishing")
         meter.wrap(node, "_on_master", "inputs")
         meter.wrap(node, "_publish_diag", "diagnostics")
         start = time.monotonic()
@@ -254,13 +255,13 @@ def separate(rate: float, bus: str, channel: str, cycles: int, warmup: int) -> d
         d.wrap(driver, "_on_command", "inputs")
         d.wrap(driver, "_publish_diag", "diagnostics")
         c.wrap(controller.runtime, "tick", "control step")
-        c.wrap(controller, "_publish_command", "publishing")
-        c.wrap(controller, "_publish_participation", "publishing")
+        c.wrap(controller.control, "publish_command", "publishing")
+        c.wrap(controller.control, "publish_participation", "publishing")
         c.wrap(controller, "_on_master", "inputs")
         c.wrap(controller, "_on_slave", "inputs")
         c.wrap(controller, "_publish_diag", "diagnostics")
-        _capture(driver._states_pub, states)
-        _capture(controller.cmd_pub, commands)
+        _capture(driver.bus.states_pub, states)
+        _capture(controller.control.cmd_pub, commands)
         start = time.monotonic()
         counting = [False]
 
