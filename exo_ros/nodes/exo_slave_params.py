@@ -11,6 +11,7 @@ from typing import Any
 from exo_ros.nodes.can_driver_params import driver_params
 from exo_ros.nodes.controller_params import controller_params
 from exo_ros.nodes.params import ParamSpec
+from exo_ros.publish_rate import DEFAULT_PUBLISH_RATE_HZ, PUBLISH_RATE_RANGE
 
 __all__ = ["DRIVER_FIXED", "DRIVER_PREFIX", "SHARED", "driver_values", "slave_params"]
 
@@ -32,6 +33,13 @@ DRIVER_PREFIX = "driver."
 #: commands are torques computed in the same cycle (no position: no motor-side impedance; never
 #: stale, so no command timeout to set).
 DRIVER_FIXED = {"command_timeout": 0.05}
+#: exo_slave's own parameter: its topics only record what the cycle did (exo_ros.publish_rate).
+PUBLISH_RATE = ParamSpec(
+    "publish_rate_hz", DEFAULT_PUBLISH_RATE_HZ, "Hz: most often /slave/joint_states, "
+    "/slave/joint_commands and /slave/patient_effort are published (every "
+    "ceil(rate_hz / publish_rate_hz)-th cycle, with the newest reading of each joint and "
+    "estimate since the last); the motors still get one command per cycle",
+    PUBLISH_RATE_RANGE, read_only=True)
 
 
 def _driver_only(name: str) -> bool:
@@ -76,6 +84,9 @@ def slave_params(joints: tuple[str, ...], kd_check: Callable[[int, float], str] 
                 raise ValueError(f"exo_slave parameters: {name} declared twice")
             specs[name] = dataclasses.replace(spec, name=name,
                                               description=f"driver: {spec.description}")
+    if PUBLISH_RATE.name in specs:
+        raise ValueError(f"exo_slave parameters: {PUBLISH_RATE.name} declared twice")
+    specs[PUBLISH_RATE.name] = PUBLISH_RATE
     return list(specs.values())
 
 

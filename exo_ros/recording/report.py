@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exo_ros.recording.host_stop import stop_markdown
 from exo_ros.recording.metrics import JointMetrics, SessionMetrics, compute_metrics
 from exo_ros.recording.plots import (
     fmt,
@@ -96,6 +97,7 @@ def _markdown(session: SessionData, m: SessionMetrics, plots: dict[str, Path]) -
         if len(m.events) > MAX_EVENT_ROWS:
             lines.append(f"\n… {len(m.events) - MAX_EVENT_ROWS} more in metrics.json")
     lines += _actions_markdown(m)
+    lines += stop_markdown(m.stop)
     lines += _master_link_markdown(m)
     lines += _repetitions_markdown(m) + _participation_markdown(m) + _assistance_markdown(m)
     lines += _frequency_markdown(m)
