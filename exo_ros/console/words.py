@@ -11,9 +11,10 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-CONTROL_STATUS = "exo_controller: control"
-MODEL_STATUS = "exo_controller: model"
-BUS_STATUS = "can_driver: bus"
+from exo_ros.canbus.diagnostic_keys import BUS_RECORD
+from exo_ros.control.diagnostics import CONTROL_STATUS, MODEL_STATUS
+
+BUS_STATUS = BUS_RECORD
 MOTOR_PREFIX = "can_driver: "
 MOTOR_SUFFIX = " motor"
 #: A status older than this is no longer the node's word (its node is gone or silent), s.

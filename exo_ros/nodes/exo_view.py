@@ -34,6 +34,7 @@ import foxglove
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from exo_ros.nodes.clock import steady_timer
 from exo_ros.nodes.params import DeclaredParameters, ParamSpec
 from exo_ros.nodes.patient_device import declare_device, declare_patient
 from exo_ros.recording.recorder import LATCHED_TOPICS, message_class
@@ -151,7 +152,7 @@ class ExoViewNode(Node):
                             else frozenset())
         self._send_latched()
         self._last_resend = time.monotonic()
-        self._timer = self.create_timer(0.1, self._on_timer)
+        self._timer = steady_timer(self, 0.1, self._on_timer)
         if int(self.params["nice"]) > 0:  # once set up: the start-up is not slowed
             os.nice(int(self.params["nice"]))
         if warning is not None:
