@@ -1,9 +1,10 @@
-"""CAN fixtures on python-can's virtual bus: emulated AK motors (test_canbus_driver,
-test_exo_can), a lock-step driver rig with a fake clock, and a simulated plant answering in real
-time on a thread of its own."""
+"""CAN fixtures on python-can's virtual bus: emulated AK motors (test_exo_can, ...), motors
+that answer inside `send` (InlineMotors: no thread, no wall clock), a lock-step driver rig with
+a fake clock on either, and a simulated plant answering in real time on a thread of its own."""
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 import threading
@@ -92,6 +93,94 @@ class EmulatedMotors:
         self.bus.shutdown()
 
 
+class InlineMotors(can.BusABC):
+    """Emulated motors answering inside `send`, no thread: each frame the driver sends is
+    handled at once (at the fake clock's time) and the reply waits for the driver's next read,
+    so the driver and the motors go in lock step and a test takes no wall time. `specs` are
+    what the motors really speak, whatever the driver is configured for; `positions`,
+    `velocities` and `torques` are what they report (motor units), `silent` the ids that
+    answer nothing. The same reading interface as `EmulatedMotors` (`received`,
+    `commands_to`, `last_command`, ...).
+    """
+
+    def __init__(self, specs: Mapping[int, MotorSpec], clock) -> None:
+        super().__init__(channel="inline")
+        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
+        self.positions = dict.fromkeys(specs, 0.0)
+        self.velocities = dict.fromkeys(specs, 0.0)
+        self.torques = dict.fromkeys(specs, 0.0)  # what each motor reports it produces
+        self.silent: set[int] = set()
+        #: Frames someone else puts on the bus before each reply (error frames, ...).
+        self.noise: list[can.Message] = []
+        self.echo = False
+        self.clock = clock
+        self.received: list[can.Message] = []
+        self._replies: collections.deque[can.Message] = collections.deque()
+
+    def send(self, msg, timeout=None):
+        self.received.append(msg)
+        if self.echo:  # like udp_multicast: the sender reads its own frames too
+            self._replies.append(msg)
+        for i, emu in self.emulators.items():
+            if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
+                continue
+            emu.set_state(self.positions[i], self.velocities[i], self.torques[i])
+            reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
+            self._replies.extend(self.noise)
+            if reply is not None:
+                self._replies.append(can.Message(
+                    arbitration_id=emu.reply_arbitration_id, data=reply,
+                    is_extended_id=emu.reply_is_extended_id))
+
+    def _recv_internal(self, timeout):
+        return (self._replies.popleft() if self._replies else None), False
+
+    def inject(self, msg: can.Message) -> None:
+        """A frame from someone else on the bus, read after the pending replies."""
+        self._replies.append(msg)
+
+    def torque_free(self) -> bool:
+        """No motor produces torque (out of motor mode, or a zero command: a 12-bit torque
+        field has no exact zero, half an LSB may be left)."""
+        return all(abs(e.torque(0.3, 0.0)) <= e.spec.t_lsb / 2 + 1e-9
+                   for e in self.emulators.values())
+
+    def commands_to(self, can_id: int, since: int = 0) -> list[MitCommand]:
+        """Every MIT command (special frames left out) received for ``can_id`` from index
+        ``since`` of `received` on, decoded."""
+        spec = self.emulators[can_id].spec
+        return [decode_command(bytes(m.data), spec) for m in self.received[since:]
+                if m.arbitration_id == can_id and bytes(m.data[:7]) != b"\xff" * 7]
+
+    def frames_to(self, can_id: int) -> list[bytes]:
+        """The data of every frame received for ``can_id``."""
+        return [bytes(m.data) for m in self.received if m.arbitration_id == can_id]
+
+    def last_command(self, can_id: int) -> MitCommand | None:
+        """The latest MIT command (not a special frame) received for ``can_id``, decoded."""
+        spec = self.emulators[can_id].spec
+        for msg in reversed(self.received):
+            if msg.arbitration_id == can_id and bytes(msg.data[:7]) != b"\xff" * 7:
+                return decode_command(bytes(msg.data), spec)
+        return None
+
+    def close(self) -> None:
+        """Nothing runs: the same ending as `EmulatedMotors` for the rigs."""
+
+
+class SetClock:
+    """A clock that reads exactly what the test set: boundaries are hit exactly."""
+
+    def __init__(self, t: float = 10.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
 class FakeClock:
     """Monotonic fake time for MotorDriver(clock=...): `advance` moves it; each read adds 1 µs
     so that it strictly increases.
@@ -140,8 +229,10 @@ class LockstepDriver:
     wall-clock timing (test_driver_safety, test_safety_paths).
 
     `bus_wrapper` wraps the driver's bus (a bus that loses frames); `sniff` adds a second bus
-    on the channel that sees every frame, the ones that need no reply included. The patient's
-    knee limits (12 N·m, 0..120°) are the defaults of `effort_limits` and `position_limits`.
+    on the channel that sees every frame, the ones that need no reply included. `inline`: the
+    motors answer inside `send` (InlineMotors) instead of on a thread: the same lock step with
+    no wall time spent waiting (no sniffer then). The patient's knee limits (12 N·m, 0..120°)
+    are the defaults of `effort_limits` and `position_limits`.
     """
 
     KNEE_LIMIT = 12.0
@@ -149,26 +240,37 @@ class LockstepDriver:
     _channels = itertools.count()
 
     def __init__(self, maps: Mapping | None = None, bus_wrapper=None, sniff: bool = False,
-                 config=None, **driver_kwargs) -> None:
+                 config=None, inline: bool = False, **driver_kwargs) -> None:
         from exo_ros.canbus.driver import DriverConfig, MotorDriver
 
         self.maps = maps or knee_ankle_maps()
-        channel = f"lockstep-{next(self._channels)}"
-        self.motors = EmulatedMotors(channel, {m.can_id: m.spec for m in self.maps.values()})
-        self.sniffer = can.Bus(interface="virtual", channel=channel) if sniff else None
+        specs = {m.can_id: m.spec for m in self.maps.values()}
         self.clock = FakeClock()
-        bus = can.Bus(interface="virtual", channel=channel)
+        if inline:
+            if sniff:
+                raise ValueError("the inline motors are the bus: there is nothing to sniff")
+            self.motors: EmulatedMotors | InlineMotors = InlineMotors(specs, self.clock)
+            self.sniffer = None
+            bus: can.BusABC = self.motors
+        else:
+            channel = f"lockstep-{next(self._channels)}"
+            self.motors = EmulatedMotors(channel, specs)
+            self.sniffer = can.Bus(interface="virtual", channel=channel) if sniff else None
+            bus = can.Bus(interface="virtual", channel=channel)
         if bus_wrapper is not None:
             bus = bus_wrapper(bus)
+        # Inline motors answer before `send` returns: a silent one is known at once, and the
+        # start-up wait (wall clock) need not be long.
         config = config or DriverConfig(reply_timeout=0.02, command_timeout=0.05,
-                                        ramp_time=0.2, startup_timeout=0.5)
+                                        ramp_time=0.2, startup_timeout=0.05 if inline else 0.5)
         driver_kwargs.setdefault("effort_limits", {"knee": self.KNEE_LIMIT})
         driver_kwargs.setdefault("position_limits", {"knee": self.KNEE_RANGE})
         self.driver = MotorDriver(bus, self.maps, config=config, clock=self.clock,
                                   **driver_kwargs)
 
     def settle(self) -> None:
-        self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
+        if isinstance(self.motors, EmulatedMotors):  # inline motors have answered already
+            self.motors.wait_handled(sum(st.sent for st in self.driver.status.values()))
 
     def enable(self) -> None:
         self.clock.advance(0.01)

@@ -1,6 +1,10 @@
-"""MotorDriver against emulated AK motors on a python-can virtual bus: real encoded frames.
+"""MotorDriver against emulated AK motors: real encoded frames.
 
-Each fail-safe rule of the driver is provoked here through the emulator's fault injection.
+Each fail-safe rule of the driver is provoked here through the emulator's fault injection. The
+motors answer inside the bus's `send` (can_fixtures.InlineMotors) and the driver runs on a fake
+clock, so each cycle reads the replies to the previous one and no test waits on the wall clock;
+a few tests that are about the bus itself (a real one, its reads, its shutdown) keep python-can's
+virtual bus with motors on a thread (EmulatedMotors).
 """
 
 import contextlib
@@ -11,7 +15,7 @@ import time
 
 import can
 import pytest
-from can_fixtures import EmulatedMotors
+from can_fixtures import EmulatedMotors, FakeClock, InlineMotors
 
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.canbus.driver import (
@@ -44,29 +48,40 @@ def maps():
     }
 
 
+def inline(maps, config=None, **kwargs):
+    """(driver, motors): the motors of ``maps`` answering inside ``send``, on a fake clock.
+    The start-up wait is short: an answer is there before ``send`` returns."""
+    clock = FakeClock()
+    motors = InlineMotors({m.can_id: m.spec for m in maps.values()}, clock)
+    driver = MotorDriver(motors, maps, config=config or DriverConfig(startup_timeout=0.05),
+                         clock=clock, **kwargs)
+    return driver, motors
+
+
 @pytest.fixture
 def rig(maps):
-    channel = f"driver-test-{next(_channels)}"
-    motors = emulated(channel, maps)
-    host = can.Bus(interface="virtual", channel=channel)
-    # reply_timeout 0.1 s: the emulated motors answer from a Python thread on a shared machine.
-    config = DriverConfig(reply_timeout=0.1, command_timeout=0.05, ramp_time=0.2,
-                          startup_timeout=0.5)
-    driver = MotorDriver(host, maps, config=config, effort_limits={"knee": 12.0})
+    config = DriverConfig(reply_timeout=0.02, command_timeout=0.05, ramp_time=0.2,
+                          startup_timeout=0.05)
+    driver, motors = inline(maps, config, effort_limits={"knee": 12.0})
     yield driver, motors
     driver.close()
-    motors.close()
 
 
 def run_cycles(driver, seconds, command=None, period=0.002):
-    end = time.monotonic() + seconds
+    """`seconds` of cycles every `period`, with `command` (joint → effort) set before each: on
+    the driver's fake clock (advanced), or on the wall clock (slept) for a real-time one."""
     readings = None
-    while time.monotonic() < end:
+    fake = hasattr(driver.clock, "advance")
+    end = (driver.clock.t if fake else time.monotonic()) + seconds
+    while (driver.clock.t if fake else time.monotonic()) < end - 1e-9:
         if command:
             for joint, effort in command.items():
                 driver.set_command(joint, effort)
         readings = driver.cycle()
-        time.sleep(period)
+        if fake:
+            driver.clock.advance(period)
+        else:
+            time.sleep(period)
     return readings
 
 
@@ -74,7 +89,6 @@ def test_check_motors_answers(rig):
     driver, motors = rig
     status = driver.check_motors()
     assert all(st.received >= 1 for st in status.values())
-    time.sleep(0.02)  # the responder thread handles the exit frames asynchronously
     assert not any(e.motor_mode for e in motors.emulators.values())  # left in rest mode
     for can_id in (1, 2):  # a zero command before the exit: nothing held from before
         cmd = motors.last_command(can_id)
@@ -102,12 +116,8 @@ def ranged(maps, knee=(-0.17, 2.79)):
 def test_reading_outside_the_mechanical_range_is_refused_at_start_up(maps, knee_position):
     """A lost zero makes the knee read a pose the frame cannot take: configure and activate
     both refuse with what to do, and the motors are left out of motor mode."""
-    channel = f"driver-test-{next(_channels)}"
-    maps = ranged(maps)
-    motors = emulated(channel, maps)
+    driver, motors = inline(ranged(maps))
     motors.positions[1] = knee_position
-    driver = MotorDriver(can.Bus(interface="virtual", channel=channel), maps,
-                         config=DriverConfig(reply_timeout=0.1, startup_timeout=0.5))
     try:
         for step in (driver.check_motors, driver.enable):
             with pytest.raises(ImplausiblePositionError, match=(
@@ -115,14 +125,12 @@ def test_reading_outside_the_mechanical_range_is_refused_at_start_up(maps, knee_
                     r"-10°..160° .*exo_can zero --id 1")):
                 step()
             assert driver.state is not DriverState.ENABLED
-            time.sleep(0.05)
             assert not any(e.motor_mode for e in motors.emulators.values())
         motors.positions[1] = 1.0  # re-zeroed: a real pose again
         driver.enable()
         assert driver.state is DriverState.ENABLED
     finally:
         driver.close()
-        motors.close()
 
 
 def test_enable_ramps_torque_from_zero(rig):
@@ -131,11 +139,9 @@ def test_enable_ramps_torque_from_zero(rig):
     assert driver.state is DriverState.ENABLED
     driver.set_command("knee", 10.0)
     driver.cycle()
-    time.sleep(0.02)
     first = motors.last_command(1)
     assert first is not None and abs(first.t_ff) < 1.0  # no kick on enable
     run_cycles(driver, 0.4, {"knee": 10.0, "ankle": 2.0})
-    time.sleep(0.02)
     assert motors.last_command(1).t_ff == pytest.approx(10.0, abs=0.02)
     # direction −1 applied in the one mapping function
     assert motors.last_command(2).t_ff == pytest.approx(-2.0, abs=0.02)
@@ -145,7 +151,6 @@ def test_effort_limited_by_patient_and_device(rig):
     driver, motors = rig
     driver.enable()
     run_cycles(driver, 0.35, {"knee": 40.0, "ankle": -40.0})
-    time.sleep(0.02)
     assert motors.last_command(1).t_ff == pytest.approx(12.0, abs=0.02)  # patient max_effort
     assert motors.last_command(2).t_ff == pytest.approx(15.0, abs=0.02)  # device limit, sign −1
 
@@ -156,7 +161,6 @@ def test_command_timeout_gives_zero_torque(rig):
     run_cycles(driver, 0.3, {"knee": 8.0, "ankle": 1.0})
     assert not driver.command_stale
     run_cycles(driver, 0.12)  # nothing fresh for longer than command_timeout
-    time.sleep(0.02)
     assert driver.command_stale
     assert driver.counters.command_timeouts >= 1  # one per stale transition (load adds more)
     cmd = motors.last_command(1)
@@ -195,7 +199,6 @@ def test_reply_timeout_latches_and_zeroes_all(rig):
     run_cycles(driver, 0.3, {"knee": 6.0, "ankle": 1.0})
     assert driver.state is DriverState.FAULT
     assert driver.fault is DriverFault.REPLY_TIMEOUT and "ankle" in driver.fault_detail
-    time.sleep(0.02)
     assert motors.last_command(1).t_ff == pytest.approx(0.0, abs=0.01)  # the other motor too
     motors.emulators[2].drop_replies = False
     run_cycles(driver, 0.1, {"knee": 6.0, "ankle": 1.0})
@@ -210,7 +213,7 @@ def test_host_stall_is_not_a_lost_motor(rig):
     driver, _ = rig
     driver.enable()
     run_cycles(driver, 0.2, {"knee": 3.0, "ankle": 0.0})
-    time.sleep(3 * driver.config.reply_timeout)  # the host stalls; nothing was sent
+    driver.clock.advance(3 * driver.config.reply_timeout)  # the host stalls; nothing was sent
     run_cycles(driver, 0.1, {"knee": 3.0, "ankle": 0.0})
     assert driver.state is DriverState.ENABLED and driver.fault is None
 
@@ -222,7 +225,6 @@ def test_fatal_error_code_exits_motor_mode(rig):
     motors.emulators[1].error_code = 2  # over-current
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
     assert driver.fault is DriverFault.MOTOR_ERROR
-    time.sleep(0.02)
     assert not motors.emulators[1].motor_mode and not motors.emulators[2].motor_mode
 
 
@@ -236,7 +238,6 @@ def test_under_voltage_latches_zero_torque_in_motor_mode(rig):
     run_cycles(driver, 0.05, {"knee": 3.0, "ankle": 0.0})
     assert driver.state is DriverState.FAULT and driver.fault is DriverFault.MOTOR_ERROR
     assert "error code 4 (under voltage)" in driver.fault_detail
-    time.sleep(0.02)
     assert motors.emulators[1].motor_mode
 
 
@@ -245,7 +246,6 @@ def test_temperature_derates_then_faults(rig):
     driver.enable()
     motors.emulators[1].temperature_override_c = 70.0  # halfway between 60 and 80
     run_cycles(driver, 0.35, {"knee": 10.0, "ankle": 0.0})
-    time.sleep(0.02)
     # The torque limit (12 N·m for this patient) is derated to half: 10 N·m asked, 6 given.
     assert motors.last_command(1).t_ff == pytest.approx(6.0, abs=0.1)
     motors.emulators[1].temperature_override_c = 85.0
@@ -260,7 +260,6 @@ def test_estop_latched_until_reenabled(rig):
     driver.estop()  # a controlled stop first (test_driver_safety.py), then exit
     assert driver.fault is DriverFault.ESTOP and driver.state is DriverState.STOPPING
     run_cycles(driver, 0.7, {"knee": 5.0, "ankle": 0.0})  # at rest: ends after 0.5..0.8 s
-    time.sleep(0.02)
     assert not motors.emulators[1].motor_mode
     run_cycles(driver, 0.05, {"knee": 5.0, "ankle": 0.0})
     assert driver.state is DriverState.FAULT
@@ -278,8 +277,7 @@ def test_foreign_and_malformed_frames_counted(rig, maps):
         can.Message(arbitration_id=0, data=b"\x09" + bytes(7)),  # unknown motor in D0
         can.Message(arbitration_id=0x18FF0001, data=bytes(8), is_extended_id=True),
     ):
-        motors.bus.send(msg)
-    time.sleep(0.02)
+        motors.inject(msg)
     driver.cycle()
     assert driver.counters.foreign_frames >= 4
     assert driver.state is DriverState.ENABLED
@@ -287,15 +285,13 @@ def test_foreign_and_malformed_frames_counted(rig, maps):
 
 def test_own_frames_echoed_back_are_not_replies(maps):
     """udp_multicast delivers a sender's own frames: a command must never read as a reply."""
-    channel = f"driver-echo-{next(_channels)}"
-    motors = emulated(channel, maps)
-    host = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
-    driver = MotorDriver(host, maps, config=DriverConfig(startup_timeout=0.3))
+    driver, motors = inline(maps)
+    motors.echo = True
     try:
         driver.enable()
         # A command whose first byte is the motor's own id (p_des ≈ −12.4 rad) would parse as
         # a reply from that motor if the echo were not recognised.
-        driver.commands["knee"].received_at = time.monotonic()
+        driver.commands["knee"].received_at = driver.clock()
         driver.commands["knee"].position = -12.4
         driver.gains["knee"] = (1.0, 0.0)
         run_cycles(driver, 0.05, {"ankle": 0.0})
@@ -303,7 +299,6 @@ def test_own_frames_echoed_back_are_not_replies(maps):
         assert driver.status["knee"].position == pytest.approx(0.0, abs=1e-3)
     finally:
         driver.close()
-        motors.close()
 
 
 class FailingBus(can.BusABC):
@@ -347,13 +342,11 @@ def test_zero_refused_while_enabled(rig):
     with pytest.raises(CanbusError, match=r"^unknown joint 'hip'$"):
         driver.zero("hip")
     assert driver.zero("knee") == ["knee"]
-    time.sleep(0.05)
-    now = time.monotonic()
+    now = driver.clock.t
     # The emulated firmware takes the zero and is silent for a while afterwards.
     assert motors.emulators[1].is_silent(now) and not motors.emulators[2].is_silent(now)
     assert motors.frames_to(1)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
     assert driver.zero() == ["knee", "ankle"]
-    time.sleep(0.05)
     assert motors.frames_to(2)[-1] == special_frame_data(SpecialFrame.SET_ZERO)
     assert driver.fault is None and driver.counters.send_errors == 0
 
@@ -363,7 +356,6 @@ def test_close_exits_motor_mode(rig):
     driver.enable()
     run_cycles(driver, 0.05, {"knee": 2.0, "ankle": 0.0})
     driver.close()
-    time.sleep(0.02)
     assert not any(e.motor_mode for e in motors.emulators.values())
 
 

@@ -1,14 +1,13 @@
-"""MotorDriver's safety rules from the safety review, on a virtual bus with a fake clock.
+"""MotorDriver's safety rules from the safety review, on emulated motors with a fake clock.
 
-The emulated motors answer in their own thread; `step` advances the fake clock, runs one
-driver cycle and waits until the motors have handled every frame, so each cycle sees the
-replies to the previous one and no assertion depends on wall-clock timing. Every check decodes
+The emulated motors answer inside the bus's `send` (can_fixtures.InlineMotors); `step`
+advances the fake clock and runs one driver cycle, so each cycle sees the replies to the
+previous one and no assertion depends on wall-clock timing (nor spends any). Every check decodes
 the frames the motors received: what the motor would do, not what the driver says it did.
 """
 
 from __future__ import annotations
 
-import collections
 import errno
 import math
 import re
@@ -17,7 +16,14 @@ from dataclasses import replace
 
 import can
 import pytest
-from can_fixtures import FakeClock, LockstepDriver, knee_ankle_maps, shipped_device
+from can_fixtures import (
+    FakeClock,
+    InlineMotors,
+    LockstepDriver,
+    SetClock,
+    knee_ankle_maps,
+    shipped_device,
+)
 
 from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
@@ -29,7 +35,6 @@ from exo_ros.canbus.driver import (
     MotorDriver,
     NoReplyError,
 )
-from exo_ros.canbus.emulator import AkMotorEmulator
 
 KNEE, ANKLE = 1, 2
 KNEE_LIMIT = LockstepDriver.KNEE_LIMIT  # the patient's, below the device's 25 N·m
@@ -38,7 +43,12 @@ KNEE_RANGE = LockstepDriver.KNEE_RANGE  # the patient's knee range, rad
 TOL = 0.15
 
 
-Rig = LockstepDriver
+class Rig(LockstepDriver):
+    """The lock-step rig with motors that answer inside `send`: no thread to wait for, no
+    wall time spent, every cycle the same on any machine."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(inline=True, **kwargs)
 
 
 @pytest.fixture
@@ -684,74 +694,10 @@ def test_torque_ramps_in_again_after_a_command_gap(rig):
 
 # ----- motors that answer inside `send`: the firmware profiles and the V3 speed check --------
 
-class InlineMotors(can.BusABC):
-    """Emulated motors answering inside `send`, no thread: each frame the driver sends is
-    handled at once (at the fake clock's time) and the reply waits for the driver's next read,
-    so the driver and the motors go in lock step. `specs` are what the motors really speak,
-    whatever the driver is configured for; `positions`, `velocities` and `torques` are what
-    they report (motor units), `silent` the ids that answer nothing.
-    """
-
-    def __init__(self, specs, clock):
-        super().__init__(channel="inline")
-        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
-        self.positions = dict.fromkeys(specs, 0.0)
-        self.velocities = dict.fromkeys(specs, 0.0)
-        self.torques = dict.fromkeys(specs, 0.0)  # what each motor reports it produces
-        self.silent: set[int] = set()
-        #: Frames someone else puts on the bus before each reply (error frames, ...).
-        self.noise: list[can.Message] = []
-        self.echo = False
-        self.clock = clock
-        self.received: list[can.Message] = []
-        self._replies: collections.deque[can.Message] = collections.deque()
-
-    def send(self, msg, timeout=None):
-        self.received.append(msg)
-        if self.echo:  # like udp_multicast: the sender reads its own frames too
-            self._replies.append(msg)
-        for i, emu in self.emulators.items():
-            if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
-                continue
-            emu.set_state(self.positions[i], self.velocities[i], self.torques[i])
-            reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
-            self._replies.extend(self.noise)
-            if reply is not None:
-                self._replies.append(can.Message(
-                    arbitration_id=emu.reply_arbitration_id, data=reply,
-                    is_extended_id=emu.reply_is_extended_id))
-
-    def _recv_internal(self, timeout):
-        return (self._replies.popleft() if self._replies else None), False
-
-    def inject(self, msg: can.Message) -> None:
-        """A frame from someone else on the bus, read after the pending replies."""
-        self._replies.append(msg)
-
-    def torque_free(self) -> bool:
-        """No motor produces torque (out of motor mode, or a zero command: a 12-bit torque
-        field has no exact zero, half an LSB may be left)."""
-        return all(abs(e.torque(0.3, 0.0)) <= e.spec.t_lsb / 2 + 1e-9
-                   for e in self.emulators.values())
-
-
 def with_speed_unit(maps, joint, unit):
     """`maps` with `joint`'s V3 reply speed read in `unit`."""
     return {**maps, joint: replace(maps[joint], spec=replace(maps[joint].spec,
                                                                v3_speed_unit=unit))}
-
-
-class SetClock:
-    """A clock that reads exactly what the test set: boundaries are hit exactly."""
-
-    def __init__(self, t=10.0):
-        self.t = t
-
-    def __call__(self):
-        return self.t
-
-    def advance(self, dt):
-        self.t += dt
 
 
 def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, driver_maps=None,
