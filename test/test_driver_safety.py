@@ -710,7 +710,7 @@ def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, dr
     driver = MotorDriver(motors, driver_maps or shipped_device(driver_firmware).motors,
                          clock=clock,
                          config=config or DriverConfig(reply_timeout=0.02, ramp_time=0.2,
-                                                       startup_timeout=0.2), **kwargs)
+                                                       startup_timeout=0.05), **kwargs)
     return driver, motors, clock
 
 
@@ -744,7 +744,7 @@ def test_a_motor_in_the_other_profile_and_a_silent_one_are_told_apart():
     with pytest.raises(NoReplyError) as err:
         driver.check_motors()
     assert str(err.value) == (
-        f"{hint}; no reply from ankle (id 2) after enter motor mode within 0.2 s: check power, "
+        f"{hint}; no reply from ankle (id 2) after enter motor mode within 0.05 s: check power, "
         "wiring, the CAN id, MIT mode and firmware")
     with pytest.raises(NoReplyError) as err:
         driver.enable()
@@ -760,7 +760,7 @@ def test_silent_motors_in_either_profile_are_reported_silent():
     with pytest.raises(NoReplyError) as err:
         driver.check_motors()
     assert str(err.value) == (
-        "no reply from ankle (id 2), knee (id 1) after enter motor mode within 0.2 s: check "
+        "no reply from ankle (id 2), knee (id 1) after enter motor mode within 0.05 s: check "
         "power, wiring, the CAN id, MIT mode and firmware")
     with pytest.raises(NoReplyError) as err:
         driver.enable()
@@ -926,7 +926,7 @@ def test_a_fault_outside_a_session_keeps_the_state_but_an_estop_latches(rig):
 
 #: Powers of two: the times below add up exactly.
 EXACT = DriverConfig(reply_timeout=0.03125, command_timeout=0.0625, ramp_time=0.25,
-                     startup_timeout=0.2)
+                     startup_timeout=0.05)
 
 
 @pytest.fixture
