@@ -1,6 +1,7 @@
 """MotorDriver.finish_stop: a stop asked for during the e-stop's controlled stop (category 1)
 runs that stop to its end, bounded by stop_time, instead of cutting it to torque off (the
-node's safe stop calls it; test_driver_exits.py shows it from outside)."""
+node's safe stop calls it; test_driver_exits.py shows it from outside). The motors answer
+inside the bus's send (LockstepDriver(inline=True)): no thread to wait for."""
 
 from __future__ import annotations
 
@@ -16,17 +17,14 @@ KNEE = 1
 
 @pytest.fixture
 def rig():
-    r = LockstepDriver()
+    r = LockstepDriver(inline=True)
     yield r
     r.close()
 
 
 def lockstep_sleep(rig):
-    """finish_stop's wait, in the rig's fake time (and the motors' replies handled)."""
-    def sleep(dt):
-        rig.clock.advance(dt)
-        rig.settle()
-    return sleep
+    """finish_stop's wait, in the rig's fake time."""
+    return rig.clock.advance
 
 
 def test_finish_stop_damps_to_the_end_then_close_exits(rig):
@@ -57,9 +55,9 @@ def test_finish_stop_does_nothing_outside_a_controlled_stop(rig):
 def test_finish_stop_is_bounded_when_the_stop_never_ends():
     """A clock that never moves (a stop that would never end by itself): it returns after
     the rest of stop_time on the wall clock."""
-    rig = LockstepDriver(config=DriverConfig(reply_timeout=0.02, command_timeout=0.05,
-                                             ramp_time=0.2, startup_timeout=0.5,
-                                             stop_time=0.3, stop_support_time=0.1))
+    config = DriverConfig(reply_timeout=0.02, command_timeout=0.05, ramp_time=0.2,
+                          startup_timeout=0.05, stop_time=0.3, stop_support_time=0.1)
+    rig = LockstepDriver(inline=True, config=config)
     rig.enable()
     rig.driver.estop()
     spent = rig.driver.finish_stop(0.01, sleep=lambda dt: time.sleep(0.005))
