@@ -1099,6 +1099,43 @@ def test_a_silent_motor_latches_just_after_reply_timeout_and_is_counted_missed(e
     assert motors.emulators[1].target.t_ff == pytest.approx(0.0, abs=0.02)
 
 
+class SlowReads(InlineMotors):
+    """Inline motors whose every frame read takes `lag` s of the driver's clock (a host that
+    stalls while it drains the bus)."""
+
+    lag = 0.0
+
+    def _recv_internal(self, timeout):
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None:
+            self.clock.advance(self.lag)
+        return msg, filtered
+
+
+def test_the_replies_a_cycle_read_are_fresh_in_its_readings_however_long_the_read_took():
+    """Freshness is judged at the cycle's own time: a reply read in this cycle is the newest
+    there is, even when draining the bus took longer than reply_timeout (the host stalled)."""
+    clock = SetClock(10.0)
+    maps = shipped_device("legacy").motors
+    motors = SlowReads({m.can_id: m.spec for m in maps.values()}, clock)
+    driver = MotorDriver(motors, maps, clock=clock, config=EXACT)
+    try:
+        driver.enable()
+        clock.t = 11.0
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.write()
+        motors.lag = 2 * EXACT.reply_timeout  # each of the two replies: 62.5 ms to read
+        readings = driver.read()
+        assert clock.t == 11.0 + 4 * EXACT.reply_timeout
+        assert all(r.fresh for r in readings.values())
+        assert driver.state is DriverState.ENABLED
+        # Judged afterwards, the knee's reply (read first) is older than reply_timeout.
+        assert not driver.readings()["knee"].fresh and driver.readings()["ankle"].fresh
+    finally:
+        driver.close()
+
+
 def test_a_silent_motor_outside_a_session_is_no_fault(exact):
     driver, motors, clock = exact
     driver.disable()
