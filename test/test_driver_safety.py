@@ -1789,6 +1789,55 @@ def test_an_estop_right_after_an_enable_brakes_with_the_floor_alone():
     driver.close()
 
 
+def test_a_supported_stop_of_a_leg_at_rest_ends_the_cycle_its_support_has_faded():
+    """At rest throughout, but held by the gravity support: the stop goes on until the
+    support has faded (stop_support_time, 2 s), and ends at rest on exactly that cycle; the
+    detail says how long it took and why, and nothing more is sent after the exit."""
+    clock = SetClock(10.0)
+    driver, motors, _ = inline_rig("legacy", "legacy", config=EXACT, clock=clock,
+                                   gravity=lambda q: {"knee": 1.5, "ankle": 0.0})
+    try:
+        driver.enable()
+        driver.estop()
+        for t in (10.5, 11.0, 11.5, 11.75, 11.96875):
+            clock.t = t
+            driver.cycle()
+            assert driver.state is DriverState.STOPPING, t
+        clock.t = 10.0 + EXACT.stop_support_time
+        driver.cycle()
+        assert driver.state is DriverState.FAULT and driver.fault is DriverFault.ESTOP
+        assert driver.fault_detail == (
+            "e-stop pressed: controlled stop ended after 2.00 s (at rest)")
+        assert motors.torque_free() and not any(e.motor_mode for e in motors.emulators.values())
+        sent = len(motors.received)
+        for t in (12.25, 12.5):
+            clock.t = t
+            driver.cycle()
+        assert len(motors.received) == sent  # out of motor mode: left alone
+    finally:
+        driver.close()
+
+
+def test_a_stop_of_a_moving_leg_ends_at_stop_time_and_says_so():
+    clock = SetClock(10.0)
+    driver, motors, _ = inline_rig("legacy", "legacy", config=EXACT, clock=clock)
+    try:
+        driver.enable()
+        motors.velocities[1] = 0.5  # never at rest
+        driver.estop()
+        for t in (11.0, 12.0, 12.96875):
+            clock.t = t
+            driver.cycle()
+            assert driver.state is DriverState.STOPPING, t
+        clock.t = 10.0 + EXACT.stop_time
+        driver.cycle()
+        assert driver.state is DriverState.FAULT and driver.fault is DriverFault.ESTOP
+        assert driver.fault_detail == "e-stop pressed: controlled stop ended after 3.00 s"
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    finally:
+        driver.close()
+
+
 class FullQueue(FailsSends):
     """A send queue that stays full: each send waits its timeout (at most 0.5 s; forever
     without one), as SocketCAN does, then fails."""
