@@ -1838,6 +1838,56 @@ def test_a_stop_of_a_moving_leg_ends_at_stop_time_and_says_so():
         driver.close()
 
 
+def frame_torque(driver, motors, joint, cmd):
+    """The joint torque (N·m) a decoded motor command produces at the motor's reported state."""
+    m = driver.motors[joint]
+    tau = predicted(cmd, motors.positions[m.can_id], motors.velocities[m.can_id])
+    return m.direction * m.joint_gear * m.torque_scale * tau
+
+
+@pytest.mark.parametrize("support_time", [0.0, 0.5])
+def test_the_stop_support_is_the_model_at_the_measured_pose_fading_over_its_time(support_time):
+    """The model's holding torque at the measured pose × (1 − t / stop_support_time) as t_ff,
+    then none (0 s: none at all); a joint the model says nothing about gets none. The status
+    predicts the torque each frame produces (damper + support)."""
+    config = replace(EXACT, stop_support_time=support_time)
+    clock = SetClock(10.0)
+    poses = []
+
+    def model(q):
+        poses.append(dict(q))
+        return {"knee": 3.0 * math.cos(q["knee"])}  # the ankle: nothing said
+
+    driver, motors, _ = inline_rig("legacy", "legacy", config=config, clock=clock,
+                                   gravity=model)
+    try:
+        motors.positions.update({1: 1.0, 2: 0.25})
+        motors.velocities[1] = 0.5  # a moving knee: never at rest
+        driver.enable()
+        knee, ankle = driver.status["knee"], driver.status["ankle"]
+        pose = {"knee": knee.position, "ankle": ankle.position}
+        driver.estop()
+        for t in (10.0, 10.125, 10.25, 10.375, 10.5, 10.75, 11.0):
+            clock.t = t
+            if t > 10.0:
+                driver.cycle()
+            assert driver.state is DriverState.STOPPING
+            fade = max(0.0, 1.0 - (t - 10.0) / support_time) if support_time else 0.0
+            cmd = motors.emulators[1].target
+            t_ff = driver.motors["knee"].direction * driver.motors["knee"].torque_scale * (
+                driver.motors["knee"].joint_gear * cmd.t_ff)
+            assert t_ff == pytest.approx(fade * 3.0 * math.cos(knee.position), abs=0.02), t
+            assert abs(motors.emulators[2].target.t_ff) < 0.02, t
+            assert cmd.kd > 0.0 and cmd.kp == 0.0
+            assert knee.commanded_torque == pytest.approx(
+                frame_torque(driver, motors, "knee", cmd), abs=TOL), t
+        # Evaluated at the measured pose while there is support to give (0 s: never).
+        assert bool(poses) == (support_time > 0.0)
+        assert all(q == pytest.approx(pose) for q in poses)
+    finally:
+        driver.close()
+
+
 class FullQueue(FailsSends):
     """A send queue that stays full: each send waits its timeout (at most 0.5 s; forever
     without one), as SocketCAN does, then fails."""
