@@ -67,3 +67,36 @@ def test_finish_stop_is_bounded_when_the_stop_never_ends():
     rig.settle()
     rig.motors.close()
     assert not any(e.motor_mode for e in rig.motors.emulators.values())
+
+
+def test_finish_stop_waits_only_for_what_is_left_of_stop_time():
+    """A stop 0.2 s into its 0.3 s when the finish is asked for, on a clock that then holds
+    still (the stop cannot end by itself): finish_stop cycles for the 0.1 s left plus one
+    period on the wall clock, not for the whole stop_time again."""
+    config = DriverConfig(reply_timeout=0.02, command_timeout=0.05, ramp_time=0.2,
+                          startup_timeout=0.05, stop_time=0.3, stop_support_time=0.1)
+    rig = LockstepDriver(inline=True, config=config)
+    try:
+        rig.enable()
+        rig.driver.estop()
+        rig.clock.advance(0.2)
+        assert rig.driver.stop_elapsed() == pytest.approx(0.2, abs=1e-3)
+        spent = rig.driver.finish_stop(0.02, sleep=lambda dt: time.sleep(dt / 4))
+        assert 0.1 + 0.02 <= spent < 0.1 + 0.02 + 0.08
+        assert rig.driver.state is DriverState.STOPPING
+    finally:
+        rig.close()
+
+
+def test_stop_elapsed_counts_from_the_estop_and_is_zero_outside_a_stop(rig):
+    rig.enable()
+    assert rig.driver.stop_elapsed() == 0.0 and rig.driver.stop_elapsed(1e9) == 0.0
+    rig.run(0.1, knee=3.0, ankle=0.0)
+    start = rig.clock.t
+    rig.driver.estop()
+    assert rig.driver.stop_elapsed(start + 0.25) == pytest.approx(0.25, abs=1e-4)
+    rig.clock.advance(0.5)
+    assert rig.driver.stop_elapsed() == pytest.approx(0.5, abs=1e-4)
+    assert rig.driver.stopping
+    rig.driver.disable()
+    assert rig.driver.stop_elapsed() == 0.0 and not rig.driver.stopping
