@@ -889,6 +889,9 @@ def test_a_send_error_during_the_controlled_stop_cuts_it_and_exits_on_the_next_c
         for can_id in (KNEE, ANKLE):
             cmd = rig.last(can_id)
             assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+        since = rig.mark()
+        rig.run(0.01)
+        assert rig.mark() == since  # out of motor mode: left alone, no zero torque spam
     finally:
         rig.close()
 
