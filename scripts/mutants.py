@@ -470,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[mutants] {len(SCOPE) - len(problems)} of {len(SCOPE)} modules meet the goals")
         return 1 if problems else 0
     modules = args.modules or list(SCOPE)
-    equivalents = read_equivalents()
+    read_equivalents()  # a malformed list stops the run now, not after its mutants
     workdir = Path(tempfile.mkdtemp(prefix="exo_mutants_"))
     failed = False
     tools = tool_versions()
@@ -482,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
             result = ModuleResult(module)
             result.statuses, survivors = run_mutants(module, tests, workdir, args.jobs)
             result.branches, result.lines = branch_coverage(module, tests, workdir)
-            for note in explain(result, survivors, equivalents):
+            # Read again now: a module's run is long, its list may be completed meanwhile.
+            for note in explain(result, survivors, read_equivalents()):
                 print(f"  note: {note}")
             for mutation, diff in result.unexplained:
                 print(f"  UNEXPLAINED {mutation.entry()}\n" + "".join(
