@@ -831,6 +831,8 @@ def test_a_v3_speed_that_matches_no_unit_latches_the_fault_without_a_hint():
 
 def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
     driver, motors, clock = inline_rig("v3", "v3")
+    # Before any session the diagnostics show no verified window yet (0, not "n/a").
+    assert [st.speed_verified for st in driver.status.values()] == [0, 0]
     clock.advance(0.01)
     driver.enable()
     move_knee(driver, motors, clock, speed=2.0, seconds=0.4)
