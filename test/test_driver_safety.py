@@ -1500,6 +1500,30 @@ def unbounded(maps):
     return {j: replace(m, position_range=(-math.inf, math.inf)) for j, m in maps.items()}
 
 
+def test_an_enable_clears_a_range_cut_the_last_session_left_active():
+    """The diagnostics' "range cut active" belongs to a session: a new one has cut nothing
+    yet, even when the last one ended in the middle of a cut."""
+    maps = unbounded(shipped_device("legacy").motors)
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       motor_maps=maps, driver_maps=maps,
+                                       position_limits={"knee": (0.0, 2.0)})
+    try:
+        motors.positions[1] = 2.5  # past the knee's 2 rad
+        driver.enable()
+        for t in (11.0, 11.002):
+            clock.t = t
+            driver.set_command("knee", 3.0)  # outward: cut
+            driver.set_command("ankle", 0.0)
+            driver.cycle()
+        assert driver.status["knee"].range_cut_active
+        driver.disable()
+        motors.positions[1] = 1.0
+        driver.enable()
+        assert not driver.status["knee"].range_cut_active
+    finally:
+        driver.close()
+
+
 def test_each_enable_starts_a_new_session():
     """After disable and enable: no fault text left, the position unwrapped from the new
     reply alone (the knee moved across the reply's ±12.5 rad wrap while disabled), the
