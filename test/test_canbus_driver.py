@@ -565,6 +565,25 @@ def test_bus_load_counts_frames_in_tenth_second_buckets_over_one_second(maps):
     assert load == pytest.approx({1.0: 8, 1.05: 4, 1.5: 2, 2.0: 2, 2.5: 0})
 
 
+def test_a_bucket_leaves_the_load_window_with_the_frames_it_took_in(maps):
+    """Far from t = 0 (a monotonic clock in a long session): a frame 62.5 ms after a bucket
+    began joins it, and leaves the one-second window with it, 1 s after the bucket began."""
+    from exo_ros.canbus.driver import FRAME_BITS
+
+    clock = SetClock(64.0)
+    driver = MotorDriver(_bus(), maps, clock=clock)
+    try:
+        driver.zero()  # set-zero: one frame per motor, no reply expected
+        clock.t = 64.0625
+        driver.zero()
+        clock.t = 64.96875
+        assert driver.bus_load(1_000_000) * 1e6 / FRAME_BITS == pytest.approx(4)
+        clock.t = 65.03125  # the bucket began 1.03 s ago: all four frames are out
+        assert driver.bus_load(1_000_000) == 0.0
+    finally:
+        driver.close()
+
+
 # ----- construction: the limits each joint ends up with ---------------------------------------
 
 def _bus():
