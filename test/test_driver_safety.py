@@ -1361,8 +1361,16 @@ def test_a_protocol_that_cannot_probe_reports_the_motors_silent(keep):
     driver.close()
 
 
+def errno_only(number):
+    """An OSError that carries its errno but prints no number (nor anything else)."""
+    exc = OSError()
+    exc.errno = number
+    return exc
+
+
 @pytest.mark.parametrize(("error", "detail"), [
     (OSError(errno.ENOBUFS, "No buffer space available"), "send buffer full (ENOBUFS)"),
+    (errno_only(errno.ENOBUFS), "send buffer full (ENOBUFS)"),
     (can.CanOperationError("Failed to transmit", error_code=errno.ENOBUFS),
      "send buffer full (ENOBUFS)"),
     (can.CanOperationError("Network is down"), "Network is down"),
@@ -1379,6 +1387,9 @@ def test_a_send_error_latches_bus_error_keeping_motor_mode(error, detail):
         assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.BUS_ERROR
         assert rig.driver.fault_detail == detail
         assert rig.driver.counters.send_errors == 1
+        rig.driver.bus.failures = 1  # a second lost frame (a zero torque): counted too
+        rig.step(knee=8.0, ankle=1.0)
+        assert rig.driver.counters.send_errors == 2 and rig.driver.fault_detail == detail
         rig.run(0.01, knee=8.0, ankle=1.0)
         for can_id in (KNEE, ANKLE):
             assert abs(rig.last(can_id).t_ff) < 0.02
