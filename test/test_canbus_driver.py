@@ -634,6 +634,14 @@ def test_a_joint_with_no_default_stop_damping_gets_one_and_its_gear_widens_the_c
         assert driver.stop_damping == {"hip": 1.0}
     finally:
         driver.close()
+    # A torque scale of 1.25 (the output is 1.25 × what the firmware reports) widens it too.
+    scaled = JointMotorMap.from_model("AK70-10", joint="hip", can_id=3, torque_limit=25.0,
+                                      joint_gear=3.0, torque_scale=1.25)
+    driver = MotorDriver(_bus(), {"hip": scaled}, stop_damping={"hip": 60.0})
+    try:
+        assert driver.stop_damping == {"hip": pytest.approx(5.0 * 9.0 * 1.25)}
+    finally:
+        driver.close()
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
