@@ -1442,15 +1442,16 @@ def test_close_of_a_connected_driver_sends_nothing():
     assert len(motors.received) == sent
 
 
-def test_close_resends_an_exit_still_owed():
+@pytest.mark.parametrize("lost", [1, 2], ids=["the_knee_alone", "both"])
+def test_close_resends_an_exit_still_owed(lost):
     rig = Rig(bus_wrapper=LosesExits)
     try:
         rig.enable()
         rig.run(0.05, knee=3.0, ankle=0.0)
-        rig.driver.bus.failures = 2
-        rig.driver.disable()  # both exits lost: owed
+        rig.driver.bus.failures = lost
+        rig.driver.disable()  # the first `lost` exits lost (the knee's first): owed
         assert rig.driver.state is DriverState.CONNECTED
-        assert all(st.exit_owed for st in rig.driver.status.values())
+        assert [bool(st.exit_owed) for st in rig.driver.status.values()] == [True, lost == 2]
         rig.driver.close()
         rig.settle()
         assert not any(e.motor_mode for e in rig.motors.emulators.values())
