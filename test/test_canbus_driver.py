@@ -608,6 +608,9 @@ def test_each_joint_gets_the_lower_torque_limit_and_the_patient_or_frame_range(m
         # The e-stop's damping: knee 8 N·m·s/rad capped at what the kd field carries (5).
         assert driver.stop_damping == {"knee": 5.0, "ankle": 1.0}
         assert driver.state is DriverState.CONNECTED and driver.fault is None
+        # Each motor's status names its joint and id (what the diagnostics report it as).
+        assert [(st.joint, st.can_id) for st in driver.status.values()] == [
+            ("knee", 1), ("ankle", 2)]
     finally:
         driver.close()
     driver = MotorDriver(_bus(), maps, gains={"knee": (50.0, 1.0)}, stop_damping={"ankle": 0.5})

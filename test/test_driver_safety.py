@@ -848,6 +848,24 @@ def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
     driver.close()
 
 
+def test_the_speed_check_runs_with_the_thresholds_it_is_given():
+    """A check that wants 0.3 rad of travel per window (the default: 0.15): 0.2 rad verify
+    nothing yet, 0.4 rad one window."""
+    from exo_ros.canbus.speed_check import SpeedCheckConfig
+
+    driver, motors, clock = inline_rig("v3", "v3", speed_check=SpeedCheckConfig(min_travel=0.3))
+    try:
+        clock.advance(0.01)
+        driver.enable()
+        move_knee(driver, motors, clock, speed=2.0, seconds=0.1)
+        assert driver.status["knee"].speed_verified == 0
+        move_knee(driver, motors, clock, speed=2.0, seconds=0.1)
+        assert driver.status["knee"].speed_verified == 1
+        assert driver.state is DriverState.ENABLED
+    finally:
+        driver.close()
+
+
 def test_legacy_motors_have_no_speed_check():
     driver, motors, clock = inline_rig("legacy", "legacy")
     clock.advance(0.01)
