@@ -866,6 +866,28 @@ def test_the_speed_check_runs_with_the_thresholds_it_is_given():
         driver.close()
 
 
+def test_an_unverified_v3_speed_that_reads_a_moving_leg_as_still_does_not_end_the_stop():
+    """A V3 knee moving at 0.5 rad/s (too slow for a check window: its unit is never
+    verified) that reports no speed at all: the stop takes the position's derivative, so the
+    leg is not at rest and the stop damps on past its earliest end at rest (0.5 s)."""
+    driver, motors, clock = inline_rig("v3", "v3")
+    try:
+        motors.positions[1] = 0.5
+        clock.advance(0.01)
+        driver.enable()
+        move_knee(driver, motors, clock, speed=0.5, seconds=0.1, reported=0.0)
+        driver.estop()
+        for _ in range(500):  # 1 s of the stop, the knee still sinking at 0.5 rad/s
+            clock.advance(0.002)
+            motors.positions[1] += 0.5 * 0.002
+            driver.cycle()
+        assert driver.state is DriverState.STOPPING
+        assert driver.status["knee"].speed_verified == 0
+        assert motors.emulators[1].target.kd > 0.0  # still damping
+    finally:
+        driver.close()
+
+
 def test_legacy_motors_have_no_speed_check():
     driver, motors, clock = inline_rig("legacy", "legacy")
     clock.advance(0.01)
