@@ -17,8 +17,9 @@ layer        units                                 why here
 -----------  ------------------------------------  ---------------------------------------------
 base         errors, package root                  the exception tree: imports no exo_ros module
 schema       schema                                configuration field specs, ConfigError, YAML
-foundations  model, canbus wire, realtime          mechanics, the motors' wire format, the OS
-                                                   real-time calls: pure, independent
+foundations  model, canbus wire, realtime,         mechanics, the motors' wire format, the OS
+             publish_rate                          real-time calls, a loop's publication
+                                                   rate: pure, independent
 patient      patient                               the patient file: the leg's model and limits
 configured   device, safety, urdf, paper_report,   what the patient and the motor specs give
              view                                  (view: the leg's frames from a URDF)
@@ -32,8 +33,9 @@ composition  calibration, sim, master,             a domain unit with the config
                                                    emulated motors, the master leg, the loop;
                                                    the bags and what is read from them (what
                                                    the domain publishes)
-runtime      driver supervisor                     the driver's policy over the bus, the device,
-                                                   the homing record and the tick times
+runtime      driver supervisor, console            the driver's policy over the bus, the device,
+                                                   the homing record and the tick times; the
+                                                   console's words, requests, actions and page
 nodes        nodes                                 rclpy adapters over the core
 cli          cli                                   entry points (exo_sim, exo_estop start nodes)
 """
@@ -74,7 +76,7 @@ LAYERS: tuple[Layer, ...] = (
           {"schema": ("exo_ros.schema", "exo_ros.schema.*")}),
     Layer("foundations", "mechanics, the motors' wire format, the OS real-time calls",
           {"model": ("exo_ros.model.*",), "canbus wire": CANBUS_WIRE,
-           "realtime": ("exo_ros.realtime",)}),
+           "realtime": ("exo_ros.realtime",), "publish_rate": ("exo_ros.publish_rate",)}),
     Layer("patient", "the patient file: the leg's model with its limits",
           {"patient": ("exo_ros.patient",)}),
     Layer("configured", "what the patient and the motor specs give",
@@ -90,8 +92,10 @@ LAYERS: tuple[Layer, ...] = (
           {"calibration": ("exo_ros.calibration",), "sim": ("exo_ros.sim.*",),
            "master": ("exo_ros.master.*",), "slave_cycle": ("exo_ros.slave_cycle",),
            "recording": ("exo_ros.recording.*",)}),
-    Layer("runtime", "the driver's policy over the bus, the device and the homing record",
-          {"driver supervisor": ("exo_ros.canbus.supervisor",)}),
+    Layer("runtime", "the driver's policy over the bus, the device and the homing record; the "
+          "console's words, requests and actions over the patients directory and the reports",
+          {"driver supervisor": ("exo_ros.canbus.supervisor",),
+           "console": ("exo_ros.console.*",)}),
     Layer("nodes", "rclpy adapters over the core", {"nodes": ("exo_ros.nodes.*",)}),
     Layer("cli", "entry points; exo_sim and exo_estop start nodes", {"cli": ("exo_ros.cli.*",)}),
 )

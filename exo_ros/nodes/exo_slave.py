@@ -7,8 +7,10 @@ the frames, with its own limits, ramp, watchdogs and e-stop stop. A measured sta
 command computed from it are on the bus in the same cycle: no second timer wait, no DDS hop.
 
 The topics stay what the two nodes publish, for recording and monitoring: /slave/joint_states
-(the replies this cycle read), /slave/joint_commands (what the controller commanded),
-/slave/patient_effort (per complete slave sample) and /diagnostics with both nodes' statuses
+(the replies read), /slave/joint_commands (what the controller commanded),
+/slave/patient_effort (from complete slave samples), these three at most at `publish_rate_hz`
+(every n-th cycle, the newest of each: `exo_ros.publish_rate`; the bus still gets one command
+per motor every cycle), and /diagnostics with both nodes' statuses
 under their usual names ("exo_controller: control", "can_driver: bus", ...). It subscribes
 /master/joint_states and /estop like exo_controller and does not listen to
 /slave/joint_commands.
@@ -44,6 +46,7 @@ from exo_ros.nodes.params import DeclaredParameters
 from exo_ros.nodes.patient_device import declare_device, declare_patient, frame_ranges
 from exo_ros.nodes.run import run_node
 from exo_ros.patient import Patient
+from exo_ros.publish_rate import MonitorDecimator, decimation
 from exo_ros.schema import ConfigError
 from exo_ros.slave_cycle import SlaveCycle
 
@@ -68,6 +71,7 @@ class ExoSlaveNode(LifecycleNode):
         self.params = p = DeclaredParameters(self, slave_params(
             self.device.joints, self.control_model.kd_reason))
         self.slave_cycle: SlaveCycle | None = None
+        self.monitor: MonitorDecimator[Any] | None = None
         # From the start: the e-stop's state is reported while unconfigured too.
         self._diag_timer = steady_timer(self, 1.0 / p["diagnostics_rate_hz"],
                                         self._publish_diag)
@@ -132,6 +136,8 @@ class ExoSlaveNode(LifecycleNode):
         driver, runtime = self.driver, self.runtime
         if driver is not None:
             self.slave_cycle = SlaveCycle(driver, runtime.core, runtime.master, runtime.slave)
+            self.monitor = MonitorDecimator(decimation(self.params["rate_hz"],
+                                                       self.params["publish_rate_hz"]))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -166,8 +172,8 @@ class ExoSlaveNode(LifecycleNode):
 
     def _on_cycle(self) -> None:
         """One cycle: replies read, the tick, frames written; then the topics."""
-        cycle, driver = self.slave_cycle, self.driver
-        if cycle is None or driver is None:
+        cycle, driver, monitor = self.slave_cycle, self.driver, self.monitor
+        if cycle is None or driver is None or monitor is None:
             return
         now = self.supervisor.note_cycle()
         stamp = self.get_clock().now()
@@ -180,11 +186,14 @@ class ExoSlaveNode(LifecycleNode):
             f"{driver.state.value} {driver.fault.name}" if driver.fault else driver.state.value))
         self.runtime.after_tick(now, result.tick)
         self.bus.log_new_fault(before)
-        msg_stamp = stamp.to_msg()
-        self._publish_states(result.fresh, msg_stamp)
-        self.control.publish_command(result.tick, msg_stamp)
-        if result.sample_updated:
-            self.control.publish_participation(msg_stamp)
+        due = monitor.offer(stamp, result.fresh, self.runtime.participation_estimate()
+                            if result.sample_updated else None)
+        if due is not None:  # every n-th cycle (publish_rate_hz), the newest since the last
+            if due.states:
+                self._publish_states(due.states, due.states_stamp.to_msg())
+            self.control.publish_command(result.tick, stamp.to_msg())
+            if due.effort is not None:
+                self.control.publish_effort(due.effort, due.effort_stamp.to_msg())
 
     def _publish_states(self, fresh: Sequence[tuple[str, JointReading]], stamp: Any) -> None:
         self.bus.publish_states(fresh, stamp)

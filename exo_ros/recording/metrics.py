@@ -63,6 +63,9 @@ Definitions (SI units, angles in rad; the report shows degrees):
   fresh once (waiting for the master at the start is not one). With the master on another
   host the age needs the two clocks synchronised (NTP/PTP); the fallback does not (it times
   the arrivals on the controller's steady clock).
+- who stopped the session: its first fault, and whether the host (a starved thread, by the
+  loops' own longest periods) rather than the patient or the device caused it
+  (`exo_ros.recording.host_stop`).
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ import numpy as np
 
 from exo_ros.control.diagnostics import CONTROL_STATUS, ControlKey
 from exo_ros.recording.frequency import FrequencyResponse, frequency_response
+from exo_ros.recording.host_stop import SessionStop, who_stopped
 from exo_ros.recording.session import (
     COMMANDS,
     LEVEL_NAMES,
@@ -112,6 +116,28 @@ class Event:
     level: str  # WARN, ERROR, STALE or ESTOP
     message: str
     joint: str | None = None
+
+
+@dataclass(frozen=True)
+class Action:
+    """An operator's action from the console (/console/events): who started, stopped or
+    pressed STOP, and when.
+    """
+
+    time: float  # s since the start of the bag
+    action: str  # start | finish | stop | release | reset | refused
+    source: str  # who: the console's client
+    message: str
+
+
+def console_actions(samples: Iterable[StatusSample], start_ns: int) -> tuple[Action, ...]:
+    """The console's action records, in time order."""
+    out = []
+    for st in sorted(samples, key=lambda s: s.log_ns):
+        values = dict(st.values)
+        out.append(Action((st.log_ns - start_ns) * 1e-9, st.name.removeprefix("exo_console: "),
+                          values.get("source", "unknown"), st.message))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -245,6 +271,8 @@ class SessionMetrics:
     participation: Participation | None = None  # None: /slave/patient_effort not recorded
     assistance: dict[str, AssistLevel] = field(default_factory=dict)  # {}: not recorded
     master_link: MasterLink | None = None  # None: no master age in the diagnostics
+    actions: tuple[Action, ...] = ()  # the console's actions; (): none recorded
+    stop: SessionStop | None = None  # the first fault and who caused it (host_stop); None: none
     #: per joint; a joint is absent when its master swept no band (not a `chirp` session)
     frequency_response: dict[str, FrequencyResponse] = field(default_factory=dict)
 
@@ -763,5 +791,7 @@ def compute_metrics(session: SessionData, *, saturation_margin: float = SATURATI
         participation=compute_participation(session, repetitions, max_gap=max_gap),
         assistance=assistance_levels(session.statuses),
         master_link=master_link(session.statuses),
+        actions=console_actions(session.actions, session.start_ns),
         frequency_response={j: r for j in joints if (r := joint_frequency_response(
-            session, j, max_gap=max_gap)) is not None})
+            session, j, max_gap=max_gap)) is not None},
+        stop=who_stopped(session.statuses, session.start_ns))
