@@ -56,7 +56,8 @@ SCOPE: dict[str, tuple[str, ...]] = {
     "exo_ros/safety/controlled_stop.py": ("test/test_safety_controlled_stop.py",),
     "exo_ros/canbus/ak_mit.py": ("test/test_canbus_codec.py",),
     "exo_ros/canbus/ak_v3.py": ("test/test_canbus_v3.py",),
-    "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_driver_safety.py"),
+    "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_driver_safety.py",
+                                 "test/test_driver_finish_stop.py"),
     "exo_ros/control/law.py": ("test/test_control_law.py",),
     "exo_ros/control/engage.py": ("test/test_control_engage.py",),
     "exo_ros/control/tick.py": ("test/test_control_tick.py",),
@@ -469,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[mutants] {len(SCOPE) - len(problems)} of {len(SCOPE)} modules meet the goals")
         return 1 if problems else 0
     modules = args.modules or list(SCOPE)
-    equivalents = read_equivalents()
+    read_equivalents()  # a malformed list stops the run now, not after its mutants
     workdir = Path(tempfile.mkdtemp(prefix="exo_mutants_"))
     failed = False
     tools = tool_versions()
@@ -481,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
             result = ModuleResult(module)
             result.statuses, survivors = run_mutants(module, tests, workdir, args.jobs)
             result.branches, result.lines = branch_coverage(module, tests, workdir)
-            for note in explain(result, survivors, equivalents):
+            # Read again now: a module's run is long, its list may be completed meanwhile.
+            for note in explain(result, survivors, read_equivalents()):
                 print(f"  note: {note}")
             for mutation, diff in result.unexplained:
                 print(f"  UNEXPLAINED {mutation.entry()}\n" + "".join(

@@ -1,14 +1,13 @@
-"""MotorDriver's safety rules from the safety review, on a virtual bus with a fake clock.
+"""MotorDriver's safety rules from the safety review, on emulated motors with a fake clock.
 
-The emulated motors answer in their own thread; `step` advances the fake clock, runs one
-driver cycle and waits until the motors have handled every frame, so each cycle sees the
-replies to the previous one and no assertion depends on wall-clock timing. Every check decodes
+The emulated motors answer inside the bus's `send` (can_fixtures.InlineMotors); `step`
+advances the fake clock and runs one driver cycle, so each cycle sees the replies to the
+previous one and no assertion depends on wall-clock timing (nor spends any). Every check decodes
 the frames the motors received: what the motor would do, not what the driver says it did.
 """
 
 from __future__ import annotations
 
-import collections
 import errno
 import math
 import re
@@ -17,7 +16,14 @@ from dataclasses import replace
 
 import can
 import pytest
-from can_fixtures import FakeClock, LockstepDriver, knee_ankle_maps, shipped_device
+from can_fixtures import (
+    FakeClock,
+    InlineMotors,
+    LockstepDriver,
+    SetClock,
+    knee_ankle_maps,
+    shipped_device,
+)
 
 from exo_ros.canbus import ak_v3
 from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
@@ -29,7 +35,6 @@ from exo_ros.canbus.driver import (
     MotorDriver,
     NoReplyError,
 )
-from exo_ros.canbus.emulator import AkMotorEmulator
 
 KNEE, ANKLE = 1, 2
 KNEE_LIMIT = LockstepDriver.KNEE_LIMIT  # the patient's, below the device's 25 N·m
@@ -38,7 +43,12 @@ KNEE_RANGE = LockstepDriver.KNEE_RANGE  # the patient's knee range, rad
 TOL = 0.15
 
 
-Rig = LockstepDriver
+class Rig(LockstepDriver):
+    """The lock-step rig with motors that answer inside `send`: no thread to wait for, no
+    wall time spent, every cycle the same on any machine."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(inline=True, **kwargs)
 
 
 @pytest.fixture
@@ -684,74 +694,10 @@ def test_torque_ramps_in_again_after_a_command_gap(rig):
 
 # ----- motors that answer inside `send`: the firmware profiles and the V3 speed check --------
 
-class InlineMotors(can.BusABC):
-    """Emulated motors answering inside `send`, no thread: each frame the driver sends is
-    handled at once (at the fake clock's time) and the reply waits for the driver's next read,
-    so the driver and the motors go in lock step. `specs` are what the motors really speak,
-    whatever the driver is configured for; `positions`, `velocities` and `torques` are what
-    they report (motor units), `silent` the ids that answer nothing.
-    """
-
-    def __init__(self, specs, clock):
-        super().__init__(channel="inline")
-        self.emulators = {i: AkMotorEmulator(i, s) for i, s in specs.items()}
-        self.positions = dict.fromkeys(specs, 0.0)
-        self.velocities = dict.fromkeys(specs, 0.0)
-        self.torques = dict.fromkeys(specs, 0.0)  # what each motor reports it produces
-        self.silent: set[int] = set()
-        #: Frames someone else puts on the bus before each reply (error frames, ...).
-        self.noise: list[can.Message] = []
-        self.echo = False
-        self.clock = clock
-        self.received: list[can.Message] = []
-        self._replies: collections.deque[can.Message] = collections.deque()
-
-    def send(self, msg, timeout=None):
-        self.received.append(msg)
-        if self.echo:  # like udp_multicast: the sender reads its own frames too
-            self._replies.append(msg)
-        for i, emu in self.emulators.items():
-            if i in self.silent or not emu.accepts(msg.arbitration_id, msg.is_extended_id):
-                continue
-            emu.set_state(self.positions[i], self.velocities[i], self.torques[i])
-            reply = emu.handle(bytes(msg.data), self.clock.t, msg.arbitration_id)
-            self._replies.extend(self.noise)
-            if reply is not None:
-                self._replies.append(can.Message(
-                    arbitration_id=emu.reply_arbitration_id, data=reply,
-                    is_extended_id=emu.reply_is_extended_id))
-
-    def _recv_internal(self, timeout):
-        return (self._replies.popleft() if self._replies else None), False
-
-    def inject(self, msg: can.Message) -> None:
-        """A frame from someone else on the bus, read after the pending replies."""
-        self._replies.append(msg)
-
-    def torque_free(self) -> bool:
-        """No motor produces torque (out of motor mode, or a zero command: a 12-bit torque
-        field has no exact zero, half an LSB may be left)."""
-        return all(abs(e.torque(0.3, 0.0)) <= e.spec.t_lsb / 2 + 1e-9
-                   for e in self.emulators.values())
-
-
 def with_speed_unit(maps, joint, unit):
     """`maps` with `joint`'s V3 reply speed read in `unit`."""
     return {**maps, joint: replace(maps[joint], spec=replace(maps[joint].spec,
                                                                v3_speed_unit=unit))}
-
-
-class SetClock:
-    """A clock that reads exactly what the test set: boundaries are hit exactly."""
-
-    def __init__(self, t=10.0):
-        self.t = t
-
-    def __call__(self):
-        return self.t
-
-    def advance(self, dt):
-        self.t += dt
 
 
 def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, driver_maps=None,
@@ -764,7 +710,7 @@ def inline_rig(motor_firmware, driver_firmware, config=None, motor_maps=None, dr
     driver = MotorDriver(motors, driver_maps or shipped_device(driver_firmware).motors,
                          clock=clock,
                          config=config or DriverConfig(reply_timeout=0.02, ramp_time=0.2,
-                                                       startup_timeout=0.2), **kwargs)
+                                                       startup_timeout=0.05), **kwargs)
     return driver, motors, clock
 
 
@@ -798,7 +744,7 @@ def test_a_motor_in_the_other_profile_and_a_silent_one_are_told_apart():
     with pytest.raises(NoReplyError) as err:
         driver.check_motors()
     assert str(err.value) == (
-        f"{hint}; no reply from ankle (id 2) after enter motor mode within 0.2 s: check power, "
+        f"{hint}; no reply from ankle (id 2) after enter motor mode within 0.05 s: check power, "
         "wiring, the CAN id, MIT mode and firmware")
     with pytest.raises(NoReplyError) as err:
         driver.enable()
@@ -814,7 +760,7 @@ def test_silent_motors_in_either_profile_are_reported_silent():
     with pytest.raises(NoReplyError) as err:
         driver.check_motors()
     assert str(err.value) == (
-        "no reply from ankle (id 2), knee (id 1) after enter motor mode within 0.2 s: check "
+        "no reply from ankle (id 2), knee (id 1) after enter motor mode within 0.05 s: check "
         "power, wiring, the CAN id, MIT mode and firmware")
     with pytest.raises(NoReplyError) as err:
         driver.enable()
@@ -885,6 +831,8 @@ def test_a_v3_speed_that_matches_no_unit_latches_the_fault_without_a_hint():
 
 def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
     driver, motors, clock = inline_rig("v3", "v3")
+    # Before any session the diagnostics show no verified window yet (0, not "n/a").
+    assert [st.speed_verified for st in driver.status.values()] == [0, 0]
     clock.advance(0.01)
     driver.enable()
     move_knee(driver, motors, clock, speed=2.0, seconds=0.4)
@@ -898,6 +846,46 @@ def test_a_matching_v3_speed_unit_is_counted_verified_until_the_next_enable():
     move_knee(driver, motors, clock, speed=-2.0, seconds=0.1)  # 0.15 rad: one window
     assert st.speed_verified == 1 and driver.state is DriverState.ENABLED
     driver.close()
+
+
+def test_the_speed_check_runs_with_the_thresholds_it_is_given():
+    """A check that wants 0.3 rad of travel per window (the default: 0.15): 0.2 rad verify
+    nothing yet, 0.4 rad one window."""
+    from exo_ros.canbus.speed_check import SpeedCheckConfig
+
+    driver, motors, clock = inline_rig("v3", "v3", speed_check=SpeedCheckConfig(min_travel=0.3))
+    try:
+        clock.advance(0.01)
+        driver.enable()
+        move_knee(driver, motors, clock, speed=2.0, seconds=0.1)
+        assert driver.status["knee"].speed_verified == 0
+        move_knee(driver, motors, clock, speed=2.0, seconds=0.1)
+        assert driver.status["knee"].speed_verified == 1
+        assert driver.state is DriverState.ENABLED
+    finally:
+        driver.close()
+
+
+def test_an_unverified_v3_speed_that_reads_a_moving_leg_as_still_does_not_end_the_stop():
+    """A V3 knee moving at 0.5 rad/s (too slow for a check window: its unit is never
+    verified) that reports no speed at all: the stop takes the position's derivative, so the
+    leg is not at rest and the stop damps on past its earliest end at rest (0.5 s)."""
+    driver, motors, clock = inline_rig("v3", "v3")
+    try:
+        motors.positions[1] = 0.5
+        clock.advance(0.01)
+        driver.enable()
+        move_knee(driver, motors, clock, speed=0.5, seconds=0.1, reported=0.0)
+        driver.estop()
+        for _ in range(500):  # 1 s of the stop, the knee still sinking at 0.5 rad/s
+            clock.advance(0.002)
+            motors.positions[1] += 0.5 * 0.002
+            driver.cycle()
+        assert driver.state is DriverState.STOPPING
+        assert driver.status["knee"].speed_verified == 0
+        assert motors.emulators[1].target.kd > 0.0  # still damping
+    finally:
+        driver.close()
 
 
 def test_legacy_motors_have_no_speed_check():
@@ -943,6 +931,9 @@ def test_a_send_error_during_the_controlled_stop_cuts_it_and_exits_on_the_next_c
         for can_id in (KNEE, ANKLE):
             cmd = rig.last(can_id)
             assert (cmd.kp, cmd.kd) == (0.0, 0.0) and abs(cmd.t_ff) < 0.02
+        since = rig.mark()
+        rig.run(0.01)
+        assert rig.mark() == since  # out of motor mode: left alone, no zero torque spam
     finally:
         rig.close()
 
@@ -980,7 +971,7 @@ def test_a_fault_outside_a_session_keeps_the_state_but_an_estop_latches(rig):
 
 #: Powers of two: the times below add up exactly.
 EXACT = DriverConfig(reply_timeout=0.03125, command_timeout=0.0625, ramp_time=0.25,
-                     startup_timeout=0.2)
+                     startup_timeout=0.05)
 
 
 @pytest.fixture
@@ -1151,6 +1142,43 @@ def test_a_silent_motor_latches_just_after_reply_timeout_and_is_counted_missed(e
     assert driver.status["ankle"].missed == 2 and driver.status["knee"].missed == 0
     assert motors.emulators[1].motor_mode
     assert motors.emulators[1].target.t_ff == pytest.approx(0.0, abs=0.02)
+
+
+class SlowReads(InlineMotors):
+    """Inline motors whose every frame read takes `lag` s of the driver's clock (a host that
+    stalls while it drains the bus)."""
+
+    lag = 0.0
+
+    def _recv_internal(self, timeout):
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None:
+            self.clock.advance(self.lag)
+        return msg, filtered
+
+
+def test_the_replies_a_cycle_read_are_fresh_in_its_readings_however_long_the_read_took():
+    """Freshness is judged at the cycle's own time: a reply read in this cycle is the newest
+    there is, even when draining the bus took longer than reply_timeout (the host stalled)."""
+    clock = SetClock(10.0)
+    maps = shipped_device("legacy").motors
+    motors = SlowReads({m.can_id: m.spec for m in maps.values()}, clock)
+    driver = MotorDriver(motors, maps, clock=clock, config=EXACT)
+    try:
+        driver.enable()
+        clock.t = 11.0
+        driver.set_command("knee", 1.0)
+        driver.set_command("ankle", 0.0)
+        driver.write()
+        motors.lag = 2 * EXACT.reply_timeout  # each of the two replies: 62.5 ms to read
+        readings = driver.read()
+        assert clock.t == 11.0 + 4 * EXACT.reply_timeout
+        assert all(r.fresh for r in readings.values())
+        assert driver.state is DriverState.ENABLED
+        # Judged afterwards, the knee's reply (read first) is older than reply_timeout.
+        assert not driver.readings()["knee"].fresh and driver.readings()["ankle"].fresh
+    finally:
+        driver.close()
 
 
 def test_a_silent_motor_outside_a_session_is_no_fault(exact):
@@ -1373,8 +1401,16 @@ def test_a_protocol_that_cannot_probe_reports_the_motors_silent(keep):
     driver.close()
 
 
+def errno_only(number):
+    """An OSError that carries its errno but prints no number (nor anything else)."""
+    exc = OSError()
+    exc.errno = number
+    return exc
+
+
 @pytest.mark.parametrize(("error", "detail"), [
     (OSError(errno.ENOBUFS, "No buffer space available"), "send buffer full (ENOBUFS)"),
+    (errno_only(errno.ENOBUFS), "send buffer full (ENOBUFS)"),
     (can.CanOperationError("Failed to transmit", error_code=errno.ENOBUFS),
      "send buffer full (ENOBUFS)"),
     (can.CanOperationError("Network is down"), "Network is down"),
@@ -1391,6 +1427,9 @@ def test_a_send_error_latches_bus_error_keeping_motor_mode(error, detail):
         assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.BUS_ERROR
         assert rig.driver.fault_detail == detail
         assert rig.driver.counters.send_errors == 1
+        rig.driver.bus.failures = 1  # a second lost frame (a zero torque): counted too
+        rig.step(knee=8.0, ankle=1.0)
+        assert rig.driver.counters.send_errors == 2 and rig.driver.fault_detail == detail
         rig.run(0.01, knee=8.0, ankle=1.0)
         for can_id in (KNEE, ANKLE):
             assert abs(rig.last(can_id).t_ff) < 0.02
@@ -1443,15 +1482,16 @@ def test_close_of_a_connected_driver_sends_nothing():
     assert len(motors.received) == sent
 
 
-def test_close_resends_an_exit_still_owed():
+@pytest.mark.parametrize("lost", [1, 2], ids=["the_knee_alone", "both"])
+def test_close_resends_an_exit_still_owed(lost):
     rig = Rig(bus_wrapper=LosesExits)
     try:
         rig.enable()
         rig.run(0.05, knee=3.0, ankle=0.0)
-        rig.driver.bus.failures = 2
-        rig.driver.disable()  # both exits lost: owed
+        rig.driver.bus.failures = lost
+        rig.driver.disable()  # the first `lost` exits lost (the knee's first): owed
         assert rig.driver.state is DriverState.CONNECTED
-        assert all(st.exit_owed for st in rig.driver.status.values())
+        assert [bool(st.exit_owed) for st in rig.driver.status.values()] == [True, lost == 2]
         rig.driver.close()
         rig.settle()
         assert not any(e.motor_mode for e in rig.motors.emulators.values())
@@ -1510,6 +1550,30 @@ def test_a_bus_that_cannot_be_read_at_start_up_reports_the_motors_silent():
 def unbounded(maps):
     """`maps` without the frame's position ranges (any reading is plausible)."""
     return {j: replace(m, position_range=(-math.inf, math.inf)) for j, m in maps.items()}
+
+
+def test_an_enable_clears_a_range_cut_the_last_session_left_active():
+    """The diagnostics' "range cut active" belongs to a session: a new one has cut nothing
+    yet, even when the last one ended in the middle of a cut."""
+    maps = unbounded(shipped_device("legacy").motors)
+    driver, motors, clock = inline_rig("legacy", "legacy", config=EXACT, clock=SetClock(10.0),
+                                       motor_maps=maps, driver_maps=maps,
+                                       position_limits={"knee": (0.0, 2.0)})
+    try:
+        motors.positions[1] = 2.5  # past the knee's 2 rad
+        driver.enable()
+        for t in (11.0, 11.002):
+            clock.t = t
+            driver.set_command("knee", 3.0)  # outward: cut
+            driver.set_command("ankle", 0.0)
+            driver.cycle()
+        assert driver.status["knee"].range_cut_active
+        driver.disable()
+        motors.positions[1] = 1.0
+        driver.enable()
+        assert not driver.status["knee"].range_cut_active
+    finally:
+        driver.close()
 
 
 def test_each_enable_starts_a_new_session():
@@ -1804,6 +1868,105 @@ def test_an_estop_right_after_an_enable_brakes_with_the_floor_alone():
     assert driver.state is DriverState.STOPPING
     assert motors.emulators[1].target.kd == pytest.approx(0.0, abs=0.01)  # the field's zero
     driver.close()
+
+
+def test_a_supported_stop_of_a_leg_at_rest_ends_the_cycle_its_support_has_faded():
+    """At rest throughout, but held by the gravity support: the stop goes on until the
+    support has faded (stop_support_time, 2 s), and ends at rest on exactly that cycle; the
+    detail says how long it took and why, and nothing more is sent after the exit."""
+    clock = SetClock(10.0)
+    driver, motors, _ = inline_rig("legacy", "legacy", config=EXACT, clock=clock,
+                                   gravity=lambda q: {"knee": 1.5, "ankle": 0.0})
+    try:
+        driver.enable()
+        driver.estop()
+        for t in (10.5, 11.0, 11.5, 11.75, 11.96875):
+            clock.t = t
+            driver.cycle()
+            assert driver.state is DriverState.STOPPING, t
+        clock.t = 10.0 + EXACT.stop_support_time
+        driver.cycle()
+        assert driver.state is DriverState.FAULT and driver.fault is DriverFault.ESTOP
+        assert driver.fault_detail == (
+            "e-stop pressed: controlled stop ended after 2.00 s (at rest)")
+        assert motors.torque_free() and not any(e.motor_mode for e in motors.emulators.values())
+        sent = len(motors.received)
+        for t in (12.25, 12.5):
+            clock.t = t
+            driver.cycle()
+        assert len(motors.received) == sent  # out of motor mode: left alone
+    finally:
+        driver.close()
+
+
+def test_a_stop_of_a_moving_leg_ends_at_stop_time_and_says_so():
+    clock = SetClock(10.0)
+    driver, motors, _ = inline_rig("legacy", "legacy", config=EXACT, clock=clock)
+    try:
+        driver.enable()
+        motors.velocities[1] = 0.5  # never at rest
+        driver.estop()
+        for t in (11.0, 12.0, 12.96875):
+            clock.t = t
+            driver.cycle()
+            assert driver.state is DriverState.STOPPING, t
+        clock.t = 10.0 + EXACT.stop_time
+        driver.cycle()
+        assert driver.state is DriverState.FAULT and driver.fault is DriverFault.ESTOP
+        assert driver.fault_detail == "e-stop pressed: controlled stop ended after 3.00 s"
+        assert not any(e.motor_mode for e in motors.emulators.values())
+    finally:
+        driver.close()
+
+
+def frame_torque(driver, motors, joint, cmd):
+    """The joint torque (N·m) a decoded motor command produces at the motor's reported state."""
+    m = driver.motors[joint]
+    tau = predicted(cmd, motors.positions[m.can_id], motors.velocities[m.can_id])
+    return m.direction * m.joint_gear * m.torque_scale * tau
+
+
+@pytest.mark.parametrize("support_time", [0.0, 0.5])
+def test_the_stop_support_is_the_model_at_the_measured_pose_fading_over_its_time(support_time):
+    """The model's holding torque at the measured pose × (1 − t / stop_support_time) as t_ff,
+    then none (0 s: none at all); a joint the model says nothing about gets none. The status
+    predicts the torque each frame produces (damper + support)."""
+    config = replace(EXACT, stop_support_time=support_time)
+    clock = SetClock(10.0)
+    poses = []
+
+    def model(q):
+        poses.append(dict(q))
+        return {"knee": 3.0 * math.cos(q["knee"])}  # the ankle: nothing said
+
+    driver, motors, _ = inline_rig("legacy", "legacy", config=config, clock=clock,
+                                   gravity=model)
+    try:
+        motors.positions.update({1: 1.0, 2: 0.25})
+        motors.velocities[1] = 0.5  # a moving knee: never at rest
+        driver.enable()
+        knee, ankle = driver.status["knee"], driver.status["ankle"]
+        pose = {"knee": knee.position, "ankle": ankle.position}
+        driver.estop()
+        for t in (10.0, 10.125, 10.25, 10.375, 10.5, 10.75, 11.0):
+            clock.t = t
+            if t > 10.0:
+                driver.cycle()
+            assert driver.state is DriverState.STOPPING
+            fade = max(0.0, 1.0 - (t - 10.0) / support_time) if support_time else 0.0
+            cmd = motors.emulators[1].target
+            t_ff = driver.motors["knee"].direction * driver.motors["knee"].torque_scale * (
+                driver.motors["knee"].joint_gear * cmd.t_ff)
+            assert t_ff == pytest.approx(fade * 3.0 * math.cos(knee.position), abs=0.02), t
+            assert abs(motors.emulators[2].target.t_ff) < 0.02, t
+            assert cmd.kd > 0.0 and cmd.kp == 0.0
+            assert knee.commanded_torque == pytest.approx(
+                frame_torque(driver, motors, "knee", cmd), abs=TOL), t
+        # Evaluated at the measured pose while there is support to give (0 s: never).
+        assert bool(poses) == (support_time > 0.0)
+        assert all(q == pytest.approx(pose) for q in poses)
+    finally:
+        driver.close()
 
 
 class FullQueue(FailsSends):
