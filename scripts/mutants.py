@@ -272,7 +272,10 @@ def mutation_of(module: str, diff: str, source: str | None = None) -> Mutation:
 
 
 def _scratch_copy(module: str, tests: tuple[str, ...], into: Path) -> Path:
-    """The repository's working tree (uncommitted tests included) with a mutmut section."""
+    """The repository's working tree (uncommitted tests included) with a mutmut section: the
+    one snapshot a module's run takes its mutants, its coverage and its source hash from.
+    """
+    into.mkdir()
     for name in COPIED:
         src = ROOT / name
         if src.is_dir():
@@ -303,12 +306,11 @@ def _mutmut(args: list[str], cwd: Path, capture: bool = True) -> str:
     return done.stdout or ""
 
 
-def run_mutants(module: str, tests: tuple[str, ...], workdir: Path, jobs: int | None = None
+def run_mutants(module: str, scratch: Path, jobs: int | None = None
                 ) -> tuple[Counter[str], list[tuple[Mutation, str]]]:
-    """mutmut on `module` with `tests` in a scratch copy: statuses, and each survivor."""
-    scratch = workdir / module.replace("/", "_")
-    scratch.mkdir()
-    _scratch_copy(module, tests, scratch)
+    """mutmut on `module` in the scratch copy (`_scratch_copy`): statuses, and each survivor
+    (its line numbered in the scratch copy's source, the one the mutants were made from).
+    """
     _mutmut(["run", *(["--max-children", str(jobs)] if jobs else [])], scratch)
     statuses: Counter[str] = Counter()
     survived = []
@@ -320,24 +322,34 @@ def run_mutants(module: str, tests: tuple[str, ...], workdir: Path, jobs: int | 
         if status not in DETECTED:
             survived.append(name)
     survivors = []
+    source = (scratch / module).read_text(encoding="utf-8")
     for name in survived:
         diff = _mutmut(["show", name], scratch)
-        survivors.append((mutation_of(module, diff), diff))
+        survivors.append((mutation_of(module, diff, source), diff))
     return statuses, survivors
 
 
-def branch_coverage(module: str, tests: tuple[str, ...], workdir: Path
+def branch_coverage(module: str, tests: tuple[str, ...], scratch: Path
                     ) -> tuple[tuple[int, int], tuple[int, int]]:
-    """(covered, all) branches and lines of `module` under `tests` (coverage.py, branch)."""
-    data = workdir / f"{module.replace('/', '_')}.coverage"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", COVERAGE_FILE=str(data))
-    subprocess.run([sys.executable, "-m", "coverage", "run", "--branch", f"--include={module}",
-                    "-m", "pytest", "-q", "-p", "no:random_order", "-p", "no:cacheprovider",
-                    *tests], cwd=ROOT, env=env, check=False, capture_output=True)
-    out = workdir / "coverage.json"
-    subprocess.run([sys.executable, "-m", "coverage", "json", "-o", str(out)], cwd=ROOT,
+    """(covered, all) branches and lines of `module` under `tests` (coverage.py, branch), in
+    the scratch copy the mutants come from: the working tree may change during a long run.
+    """
+    data = scratch.parent / f"{scratch.name}.coverage"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", COVERAGE_FILE=str(data),
+               PYTHONDONTWRITEBYTECODE="1")
+    # `-m` puts the scratch copy first on sys.path: its package, not the editable install's.
+    done = subprocess.run([sys.executable, "-m", "coverage", "run", "--branch",
+                           f"--include={module}", "-m", "pytest", "-q", "-p", "no:random_order",
+                           "-p", "no:cacheprovider", *tests], cwd=scratch, env=env, check=False,
+                          capture_output=True, text=True)
+    out = scratch.parent / f"{scratch.name}.coverage.json"
+    subprocess.run([sys.executable, "-m", "coverage", "json", "-o", str(out)], cwd=scratch,
                    env=env, check=True, capture_output=True)
-    summary = json.loads(out.read_text())["files"][module]["summary"]
+    files = json.loads(out.read_text())["files"]
+    if module not in files:
+        raise SystemExit(f"coverage: {module} of {scratch} not measured by {' '.join(tests)}:"
+                         f"\n{done.stdout[-3000:]}{done.stderr[-3000:]}")
+    summary = files[module]["summary"]
     return ((summary["covered_branches"], summary["num_branches"]),
             (summary["covered_lines"], summary["num_statements"]))
 
@@ -478,10 +490,12 @@ def main(argv: list[str] | None = None) -> int:
         for module in modules:
             tests = SCOPE[module]
             print(f"[mutants] {module} ({', '.join(tests)})", flush=True)
-            source = (ROOT / module).read_bytes()  # the source the mutants are made from
+            # One snapshot for the mutants, the coverage and the row's source hash.
+            scratch = _scratch_copy(module, tests, workdir / module.replace("/", "_"))
+            source = (scratch / module).read_bytes()
             result = ModuleResult(module)
-            result.statuses, survivors = run_mutants(module, tests, workdir, args.jobs)
-            result.branches, result.lines = branch_coverage(module, tests, workdir)
+            result.statuses, survivors = run_mutants(module, scratch, args.jobs)
+            result.branches, result.lines = branch_coverage(module, tests, scratch)
             # Read again now: a module's run is long, its list may be completed meanwhile.
             for note in explain(result, survivors, read_equivalents()):
                 print(f"  note: {note}")

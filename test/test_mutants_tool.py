@@ -94,6 +94,7 @@ def project(tmp_path, monkeypatch):
     monkeypatch.setattr(mutants, "RESULTS_FILE", tmp_path / "docs" / "mutation.json")
     monkeypatch.setattr(mutants, "REPORT_FILE", tmp_path / "docs" / "mutation.md")
     monkeypatch.setattr(mutants, "EQUIVALENT_FILE", tmp_path / "eq.txt")
+    monkeypatch.setattr(mutants, "COPIED", ("pkg", "test"))  # what a run's scratch copy takes
     return tmp_path
 
 
@@ -170,10 +171,14 @@ def test_check_rewrites_the_table_and_fails_on_a_stale_missing_or_failing_row(pr
 
 
 def _fake_run(monkeypatch, statuses: Counter, survivors: list) -> None:
-    monkeypatch.setattr(mutants, "run_mutants", lambda module, tests, workdir, jobs:
+    monkeypatch.setattr(mutants, "run_mutants", lambda module, scratch, jobs:
                         (statuses, survivors))
-    monkeypatch.setattr(mutants, "branch_coverage", lambda module, tests, workdir:
+    monkeypatch.setattr(mutants, "branch_coverage", lambda module, tests, scratch:
                         ((48, 50), (100, 100)))
+    _fake_tools(monkeypatch)
+
+
+def _fake_tools(monkeypatch) -> None:
     monkeypatch.setattr(mutants, "tool_versions", lambda: {"mutmut": "3.10.0",
                                                            "coverage": "7.17.3",
                                                            "python": "3.11.7"})
@@ -227,3 +232,28 @@ def test_a_run_without_mutmut_installed_stops_with_the_remedy(monkeypatch) -> No
     monkeypatch.setattr(importlib.metadata, "version", missing)
     with pytest.raises(SystemExit, match=r"mutmut is not installed: `./dev.sh mutants`"):
         mutants.tool_versions()
+
+
+BRANCHY = "def f(x):\n    if x:\n        return 1\n    return 2\n"
+
+
+def test_branch_coverage_and_the_hash_come_from_the_copy_the_mutants_were_made_from(
+        project, monkeypatch):
+    """A module edited in the working tree during its (long) run does not lend the row its
+    coverage: the tests run on the run's scratch copy, as the mutants did.
+    """
+    (project / "pkg" / "a.py").write_text(BRANCHY)
+    (project / "test").mkdir()
+    (project / "test" / "test_a.py").write_text(
+        "from pkg.a import f\n\n\ndef test_f():\n    assert f(True) == 1\n")
+
+    def edited_during_the_run(*args):
+        (project / "pkg" / "a.py").write_text("def f(x):\n    return 1\n")  # no branch
+        return Counter(killed=20), []
+
+    monkeypatch.setattr(mutants, "run_mutants", edited_during_the_run)
+    _fake_tools(monkeypatch)
+    assert mutants.main(["pkg/a.py"]) == 1  # one of the copy's two branches: 50 %
+    row = mutants.read_results()["pkg/a.py"]
+    assert row.branches == (1, 2) and row.lines == (3, 4)
+    assert row.source_sha256 == mutants.source_hash(BRANCHY.encode())
