@@ -8,6 +8,7 @@ driver (at the drive) latching with every drive taken out of OPERATION ENABLED a
 from __future__ import annotations
 
 import collections
+import dataclasses
 import itertools
 import time
 
@@ -21,6 +22,7 @@ from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.sim.cia402_drive import (
     SW_FAULT,
+    SW_NOT_READY,
     SW_OPERATION_ENABLED,
     SW_READY,
     SW_SWITCH_ON_DISABLED,
@@ -84,15 +86,16 @@ class Rig:
     bus with the drives in a thread (``inline=False``), or in lock step with a set clock.
     """
 
-    def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000, mode: int = 10
-                 ) -> None:
+    def __init__(self, *, inline: bool = True, rated_in_drive: int = 10000, mode: int = 10,
+                 knee_torque_scale: float = 1.0) -> None:
         self.drives = {1: Cia402DriveEmulator(1), 2: Cia402DriveEmulator(2)}
         for d in self.drives.values():
             d.node.sdo[0x6076].raw = rated_in_drive  # the drive's own motor data
         spec = cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0, mode=mode)
         self.motors = {
             "knee": JointMotorMap(joint="knee", can_id=1, spec=spec, torque_limit=24.0,
-                                  direction=-1, joint_gear=2.0, position_range=(-1.0, 2.0)),
+                                  direction=-1, joint_gear=2.0, position_range=(-1.0, 2.0),
+                                  torque_scale=knee_torque_scale),
             "ankle": JointMotorMap(joint="ankle", can_id=2, spec=spec, torque_limit=10.0,
                                    position_range=(-1.0, 1.0)),
         }
@@ -358,5 +361,154 @@ def test_a_wrong_rated_torque_is_refused_at_configure() -> None:
     try:
         with pytest.raises(DriveConfigError, match="rated torque"):
             r.driver.check_motors()
+    finally:
+        r.close()
+
+
+def _quick_startup(rig: Rig, seconds: float = 0.05) -> None:
+    """A short start-up timeout: the power-up's failures in a test's time."""
+    rig.driver.config = dataclasses.replace(rig.driver.config, startup_timeout=seconds)
+
+
+def _reset_edges(drive: Cia402DriveEmulator) -> int:
+    """Rising edges of controlword bit 7 (fault reset) the drive applied."""
+    cws = [0, *drive.controlwords]
+    return sum(1 for a, b in itertools.pairwise(cws) if b & 0x80 and not a & 0x80)
+
+
+def test_a_drive_stuck_short_of_operation_enabled_fails_enable_and_both_are_shut_down(
+        rig: Rig) -> None:
+    """A drive that never leaves NOT READY TO SWITCH ON (its own start-up unfinished): enable
+    gives up after startup_timeout naming each drive's state; the other drive, already on its
+    way, is taken back to READY TO SWITCH ON with no torque."""
+    rig.driver.check_motors()
+    _quick_startup(rig)
+    rig.drives[1].drop_to(SW_NOT_READY)
+    with pytest.raises(NoReplyError, match=r"enable failed: not in operation enabled within "
+                                           r"0\.05 s: knee not ready to switch on, ankle "):
+        rig.driver.enable()
+    assert rig.driver.state is DriverState.CONNECTED
+    assert rig.drives[2].statusword == SW_READY and rig.drives[2].torque() == 0.0
+    rig.run(0.02, {"knee": 4.0, "ankle": 3.0})  # not enabled: commands reach no drive
+    assert all(d.torque() == 0.0 for d in rig.drives.values())
+
+
+def test_a_drive_silent_during_the_power_up_fails_enable_naming_it(rig: Rig) -> None:
+    rig.driver.check_motors()
+    _quick_startup(rig)
+    rig.drives[2].drop_tpdo = True  # answers SDO and heartbeats, not the SYNC
+    with pytest.raises(NoReplyError, match=r"enable failed: no reply from ankle$"):
+        rig.driver.enable()
+    assert rig.driver.state is DriverState.CONNECTED
+    assert all(d.statusword != SW_OPERATION_ENABLED and d.torque() == 0.0
+               for d in rig.drives.values())
+
+
+def test_a_reset_that_leaves_a_drive_in_fault_stays_latched_with_one_reset_edge(
+        rig: Rig) -> None:
+    """The fault's cause persists (the drive faults again at once): the reset fails after
+    startup_timeout, the driver stays in FAULT with its first fault, both drives without
+    torque, and the drive got one fault-reset edge, not a reset loop."""
+    enabled(rig)
+    drive = rig.drives[1]
+    rig.inject(lambda: drive.inject_fault(0x2310))
+    rig.run(0.3, until=lambda: rig.driver.fault is not None)
+    assert rig.driver.fault is DriverFault.DRIVE_EMCY
+    rig.run(0.01)
+    assert rig.driver.status["knee"].error_code == SW_FAULT  # the host reads it in FAULT
+    apply = drive._apply_controlword
+
+    def faults_again(cw: int) -> None:
+        apply(cw)
+        drive.statusword = SW_FAULT
+
+    drive._apply_controlword = faults_again
+    _quick_startup(rig)
+    with pytest.raises(NoReplyError, match=r"knee \(node 1\) statusword 0x0218: fault, "
+                                           r"last EMCY 0x2310 .*: still in FAULT after a "
+                                           r"fault reset"):
+        rig.driver.reset()
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.DRIVE_EMCY
+    assert "EMCY 0x2310" in rig.driver.fault_detail
+    assert "reset failed: enable failed" in rig.driver.fault_detail
+    assert _reset_edges(drive) == 1
+    rig.run(0.05, {"knee": 4.0, "ankle": 3.0})
+    assert rig.driver.state is DriverState.FAULT
+    assert rig.drives[2].statusword == SW_READY
+    assert all(d.torque() == 0.0 for d in rig.drives.values())
+
+
+def test_a_reset_request_that_found_no_fault_is_dropped_not_kept_for_a_later_fault(
+        rig: Rig) -> None:
+    """The drive clears its own fault just before the operator's reset (the host still knew it
+    in FAULT when the reset was asked for): no edge is sent, and the request ends with that
+    attempt, so a later fault of the drive is again refused by a plain re-activation. The
+    EMCY before the reset is answered by it: the reset's session does not trip on it."""
+    enabled(rig)
+    drive = rig.drives[1]
+    rig.inject(lambda: drive.inject_fault(0x2310))
+    rig.run(0.3, until=lambda: rig.driver.fault is not None)
+    rig.run(0.01)
+    assert rig.driver.status["knee"].error_code == SW_FAULT  # the host reads it in FAULT
+    drive.drop_to(SW_SWITCH_ON_DISABLED)
+    rig.driver.write()  # its SYNC: the drives' answers wait for the reset's first read
+    rig.driver.reset()
+    assert rig.driver.state is DriverState.ENABLED and _reset_edges(drive) == 0
+    rig.run(0.05, {"knee": 4.0, "ankle": 3.0})
+    assert rig.driver.fault is None, rig.driver.fault_detail
+    assert rig.drives[2].torque() == pytest.approx(3.0, abs=0.011)
+
+    rig.inject(lambda: drive.inject_fault(0x2310))  # later: the drive faults again
+    rig.run(0.3, until=lambda: rig.driver.fault is not None)
+    rig.driver.disable()
+    with pytest.raises(NoReplyError, match="reset only by ~/reset"):
+        rig.driver.enable()
+    assert _reset_edges(drive) == 0 and drive.statusword == SW_FAULT
+
+
+def test_a_connected_driver_keeps_the_drives_fed_and_read_without_enabling(rig: Rig) -> None:
+    """Out of ENABLED (configured, not yet enabled) every cycle still sends the SYNC and the
+    host's heartbeat: the drives' watchdog of the host stays quiet and their states are read.
+    """
+    rig.driver.check_motors()
+    received = rig.driver.status["knee"].received
+    rig.run(0.3)  # 150 cycles, twice the drives' 150 ms host timeout
+    assert rig.driver.state is DriverState.CONNECTED
+    assert all(d.host_timeouts == 0 and d.statusword == SW_SWITCH_ON_DISABLED
+               for d in rig.drives.values())
+    assert rig.driver.status["knee"].received >= received + 140
+
+
+def test_a_close_without_enable_still_releases_the_drives(rig: Rig) -> None:
+    """Configured, never enabled, then closed: the drives go pre-operational (no PDO, no
+    watchdog of the host), so the host's silence afterwards is no fault."""
+    rig.driver.check_motors()
+    rig.run(0.02)
+    rig.driver.close()
+    rig.idle(0.3)
+    for drive in rig.drives.values():
+        assert drive.nmt_state == "PRE-OPERATIONAL" and drive.host_timeouts == 0
+        assert drive.statusword == SW_SWITCH_ON_DISABLED and drive.torque() == 0.0
+
+
+def test_faults_of_both_drives_in_one_read_are_named_in_one_detail(rig: Rig) -> None:
+    enabled(rig)
+    rig.inject(lambda: rig.drives[1].send_emcy(0x4310))
+    rig.inject(lambda: rig.drives[2].send_emcy(0x3210))
+    rig.run(0.1, until=lambda: rig.driver.fault is not None)
+    assert rig.driver.fault is DriverFault.DRIVE_EMCY
+    assert "knee (node 1) EMCY 0x4310" in rig.driver.fault_detail
+    assert "ankle (node 2) EMCY 0x3210" in rig.driver.fault_detail
+
+
+def test_the_drives_max_torque_is_the_joint_limit_through_gear_and_torque_scale() -> None:
+    """The limit configured in the drive (0x6072) and the host's agree at a torque scale
+    other than 1: knee min(24, patient 20) N·m / (gear 2 × scale 0.8) = 12.5 N·m."""
+    r = Rig(knee_torque_scale=0.8)
+    try:
+        enabled(r)
+        assert r.drives[1].node.sdo[0x6072].raw == 1250  # per mille of the rated 10 N·m
+        r.run(0.1, {"knee": 30.0, "ankle": 0.0})
+        assert r.drives[1].torque() == pytest.approx(-12.5, abs=0.011)
     finally:
         r.close()
