@@ -512,3 +512,26 @@ def test_the_drives_max_torque_is_the_joint_limit_through_gear_and_torque_scale(
         assert r.drives[1].torque() == pytest.approx(-12.5, abs=0.011)
     finally:
         r.close()
+
+
+def test_a_send_error_takes_every_drive_out_on_the_next_cycles(rig: Rig) -> None:
+    """A CAN send error (the SYNC lost to a full buffer) latches BUS_ERROR without a frame of
+    its own: the shutdown (zero torque, power stage off) goes out on the next cycles, so the
+    drives do not keep the last torque while the host's SYNC and heartbeat feed their watchdog.
+    """
+    enabled(rig)
+    rig.run(0.08, {"knee": 4.0, "ankle": 3.0})
+    assert all(d.torque() != 0.0 for d in rig.drives.values())
+    send, lost = rig.bus.send, []
+
+    def loses_one_sync(msg, timeout=None):
+        if msg.arbitration_id == 0x080 and not lost:
+            lost.append(msg)
+            raise can.CanOperationError("No buffer space available [Error Code 105]")
+        send(msg, timeout)
+
+    rig.bus.send = loses_one_sync
+    rig.run(0.05, {"knee": 4.0, "ankle": 3.0})
+    assert lost and rig.driver.state is DriverState.FAULT
+    assert rig.driver.fault is DriverFault.BUS_ERROR and "ENOBUFS" in rig.driver.fault_detail
+    assert all(d.statusword == SW_READY and d.torque() == 0.0 for d in rig.drives.values())

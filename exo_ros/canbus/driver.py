@@ -33,8 +33,9 @@ Rules (each has a test that provokes it):
 * CiA 402 drives (`exo_ros.canbus.cia402`) are configured over SDO at `check_motors`
   (`exo_ros.canbus.cia402_link`), brought to OPERATION ENABLED by `enable` from their
   statusword, one step per round (RPDOs, then SYNC), and taken out of it (shutdown) on every
-  fault; a drive's FAULT, a statusword leaving OPERATION ENABLED, an EMCY, a lost or
-  restarted heartbeat latch like a motor error. A drive in FAULT is reset (controlword bit 7)
+  fault (after a send error, on the next cycles: a drive keeps its last torque until told);
+  a drive's FAULT, a statusword leaving OPERATION ENABLED, an EMCY, a lost or restarted
+  heartbeat latch like a motor error. A drive in FAULT is reset (controlword bit 7)
   only by `reset`, never by `enable`.
 
 The driver answers for what it can see. A killed process (SIGKILL) cannot send anything: AK
@@ -959,9 +960,6 @@ class MotorDriver:
             # the latched fault (recovery only by re-activation), the cause is in the detail.
             self.fault_detail = f"{self.fault_detail}; cut by {fault.name}: {detail}"
             exit_mode = True
-            if not send:  # a send error: zero torque and exit on the next cycles
-                for st in self.status.values():
-                    st.exit_owed = EXIT_RETRIES
         elif self.fault is None or fault is DriverFault.ESTOP:
             self.fault = fault
             self.fault_detail = detail
@@ -970,6 +968,11 @@ class MotorDriver:
         self._exit_on_fault = exit_mode
         if send:
             self._stop_all(exit_mode)
+        elif exit_mode:
+            # A send error (the controlled stop cut, or any on CiA 402, whose drives keep the
+            # last torque in OPERATION ENABLED): zero torque and exit on the next cycles.
+            for st in self.status.values():
+                st.exit_owed = EXIT_RETRIES
 
     # ----- commands -------------------------------------------------------------------------
 
