@@ -15,7 +15,7 @@ import time
 import can
 import pytest
 
-from exo_ros.canbus.cia402 import cia402_spec
+from exo_ros.canbus.cia402 import cia402_spec, emcy_description
 from exo_ros.canbus.cia402_link import DriveConfigError
 from exo_ros.canbus.driver import DriverConfig, DriverFault, DriverState, MotorDriver, NoReplyError
 from exo_ros.canbus.errors import CanbusError
@@ -332,8 +332,11 @@ def test_the_drive_guards_a_silent_host(rig: Rig) -> None:
 
 def test_zero_is_refused_on_cia402(rig: Rig) -> None:
     rig.driver.check_motors()
-    with pytest.raises(CanbusError, match="not supported on CiA 402"):
+    with pytest.raises(CanbusError) as refused:
         rig.driver.zero()
+    assert str(refused.value) == (  # the remedy, in full
+        "zero is not supported on CiA 402 drives yet: set motors.<joint>.zero_offset in the "
+        "device file, or home the drive with its vendor tool")
 
 
 def test_a_missing_drive_fails_configure_with_its_node(rig: Rig) -> None:
@@ -363,6 +366,11 @@ def test_a_wrong_rated_torque_is_refused_at_configure() -> None:
             r.driver.check_motors()
     finally:
         r.close()
+
+
+#: How the knee's FAULT after EMCY 0x2310 reads in the driver's messages.
+KNEE_FAULT = ("knee (node 1) statusword 0x0218: fault, last EMCY 0x2310 "
+              f"({emcy_description(0x2310)})")
 
 
 def _quick_startup(rig: Rig, seconds: float = 0.05) -> None:
@@ -424,10 +432,9 @@ def test_a_reset_that_leaves_a_drive_in_fault_stays_latched_with_one_reset_edge(
 
     drive._apply_controlword = faults_again
     _quick_startup(rig)
-    with pytest.raises(NoReplyError, match=r"knee \(node 1\) statusword 0x0218: fault, "
-                                           r"last EMCY 0x2310 .*: still in FAULT after a "
-                                           r"fault reset"):
+    with pytest.raises(NoReplyError) as failed:
         rig.driver.reset()
+    assert str(failed.value) == f"enable failed: {KNEE_FAULT}: still in FAULT after a fault reset"
     assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.DRIVE_EMCY
     assert "EMCY 0x2310" in rig.driver.fault_detail
     assert "reset failed: enable failed" in rig.driver.fault_detail
@@ -535,3 +542,26 @@ def test_a_send_error_takes_every_drive_out_on_the_next_cycles(rig: Rig) -> None
     assert lost and rig.driver.state is DriverState.FAULT
     assert rig.driver.fault is DriverFault.BUS_ERROR and "ENOBUFS" in rig.driver.fault_detail
     assert all(d.statusword == SW_READY and d.torque() == 0.0 for d in rig.drives.values())
+
+
+def test_a_drive_in_fault_is_refused_at_once_and_nothing_is_powered_up(rig: Rig) -> None:
+    """Re-activation with a drive in FAULT stops before any transition (the healthy drive is
+    not enabled meanwhile); with both in FAULT the message names both, each with its remedy."""
+    enabled(rig)
+    rig.inject(lambda: rig.drives[1].inject_fault(0x2310))
+    rig.run(0.3, until=lambda: rig.driver.fault is not None)
+    rig.run(0.01)
+    rig.driver.disable()
+    mark = len(rig.drives[2].controlwords)
+    with pytest.raises(NoReplyError) as refused:
+        rig.driver.enable()
+    remedy = ": a drive in FAULT is reset only by ~/reset"
+    assert str(refused.value) == f"enable failed: {KNEE_FAULT}{remedy}"
+    assert 0x000F not in rig.drives[2].controlwords[mark:]  # enable operation never sent
+    assert rig.drives[2].statusword == SW_READY
+    rig.inject(lambda: rig.drives[2].inject_fault(0x2310))
+    rig.run(0.01)
+    with pytest.raises(NoReplyError) as refused:
+        rig.driver.enable()
+    ankle = KNEE_FAULT.replace("knee (node 1)", "ankle (node 2)")
+    assert str(refused.value) == f"enable failed: {KNEE_FAULT}{remedy}; {ankle}{remedy}"
