@@ -1,21 +1,17 @@
 """The simulated patient's and the participation estimate's parameters (no processes):
 sim_plant's `patient_effort.*` table, exo_sim's `--patient-effort` forms, the controller's
-`participation.filter_tau`."""
-
-import math
-from types import SimpleNamespace
+`participation.filter_tau`. The patient's joining and intent are the runtime's
+(test_sim_runtime.py)."""
 
 import pytest
-from sensor_msgs.msg import JointState
 
 from exo_ros.cli.exo_sim import patient_effort_overrides
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, FILTER_TAU_RANGE
-from exo_ros.control.tick import LatestJointState
-from exo_ros.model import JointSpaceLeg, LegModel
 from exo_ros.nodes.exo_controller import controller_params
-from exo_ros.nodes.sim_plant import SimPlantNode, patient_params, patient_settings
+from exo_ros.nodes.sim_plant_params import patient_params
 from exo_ros.schema import ConfigError
-from exo_ros.sim.patient import PatientKind, PatientSettings, SimulatedPatient
+from exo_ros.sim.patient import PatientKind, PatientSettings
+from exo_ros.sim.runtime import patient_settings
 
 SPECS = {s.name: s for s in patient_params()}
 
@@ -80,83 +76,3 @@ def test_the_controller_declares_the_estimate_filter():
     assert spec.default == DEFAULT_FILTER_TAU and spec.range == FILTER_TAU_RANGE
     assert spec.dynamic and "lag" in spec.description
     assert spec.reason(0.0) and not spec.reason(0.05)
-
-
-# ----- sim_plant's patient handling, on a stand-in for the node (no DDS) -----------------------
-
-class FakePlantNode:
-    """What SimPlantNode's patient methods use: the plant's clock and motors, the patient,
-    the parameters; the methods themselves are the node's."""
-
-    _on_master = SimPlantNode._on_master
-    _join_patient = SimPlantNode._join_patient
-    _attach_patient = SimPlantNode._attach_patient
-
-    def __init__(self, settings, start_after_s=3.0):
-        self.leg = JointSpaceLeg(LegModel.from_anthropometrics(65.0, 1.70))
-        self.simulated_patient = SimulatedPatient(self.leg, settings)
-        self.emulators = {"knee": SimpleNamespace(motor_mode=False),
-                          "ankle": SimpleNamespace(motor_mode=False)}
-        self.plant = SimpleNamespace(state=SimpleNamespace(time=0.0), patient=None,
-                                     emulators=self.emulators)
-        self.params = {"patient_effort.start_after_s": start_after_s}
-        self.patient_joined = False
-        self._motor_mode_since = math.inf
-        self._sine_sign = 0.0
-        self._intent = LatestJointState()
-        self.logged = []
-
-    def get_logger(self):
-        return SimpleNamespace(info=self.logged.append)
-
-
-def joint_state(stamp, position, velocity):
-    msg = JointState()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp), round(stamp % 1 * 1e9)
-    msg.name = ["ankle", "knee"]  # by name, not by order
-    msg.position = [position[1], position[0]]
-    msg.velocity = [velocity[1], velocity[0]]
-    return msg
-
-
-def test_the_master_sample_is_the_patients_intent_on_the_plants_clock():
-    """A fraction patient copies the master: its torque is the share of what the master's
-    motion (position, velocity, acceleration estimated from the stamped velocities) needs."""
-    node = FakePlantNode(PatientSettings(kind="fraction", fraction=0.5))
-    for k in range(20):
-        node.plant.state.time = 5.0 + 0.002 * k  # the plant's clock, not the stamps'
-        node._on_master(joint_state(1000.0 + 0.002 * k, (0.5, 0.1), (1.0 + 0.004 * k, 0.0)))
-    need = node.leg.inverse((0.5, 0.1), (1.0 + 0.004 * 19, 0.0), node._intent.acceleration)
-    assert node._intent.acceleration[0] == pytest.approx(2.0, rel=0.01)
-    assert node.simulated_patient.torque(5.04, (0.5, 0.1), (1.076, 0.0)) == pytest.approx(
-        (0.5 * need[0], 0.5 * need[1]))
-
-
-def test_the_patient_joins_after_motor_mode_and_a_sine_at_a_zero_crossing():
-    node = FakePlantNode(PatientSettings(kind="sine", amplitude=(6.0, 1.5), frequency_hz=0.5),
-                         start_after_s=0.0)
-    node._join_patient(0.3)
-    assert not node.patient_joined  # no motor mode yet
-    for emu in node.emulators.values():
-        emu.motor_mode = True
-    for t in (0.3, 0.6, 0.9):  # sin(πt) > 0 throughout: no crossing yet
-        node._join_patient(t)
-        assert not node.patient_joined and node.plant.patient is None
-    node._join_patient(1.01)  # crossed zero at 1.0 s
-    assert node.patient_joined and node.plant.patient is node.simulated_patient
-    assert node.logged
-
-
-def test_the_patient_waits_start_after_s_of_motor_mode():
-    node = FakePlantNode(PatientSettings(kind="fraction", fraction=0.5), start_after_s=30.0)
-    for emu in node.emulators.values():
-        emu.motor_mode = True
-    node._join_patient(0.0)
-    assert not node.patient_joined
-    node.params["patient_effort.start_after_s"] = 0.0
-    node._join_patient(0.0)
-    assert node.patient_joined and node.plant.patient is node.simulated_patient
-    # A passive patient is never evaluated by the plant.
-    node.simulated_patient.settings = PatientSettings()
-    node._attach_patient()
-    assert node.plant.patient is None
