@@ -184,7 +184,7 @@ class SimRunner:
 
     def close(self) -> Path | None:
         """Ctrl-C with a session running: the safe stop, the bag closed (no report)."""
-        if self.graph.folder is None or self.graph._recording is None:
+        if not self.graph.recording_active:
             self._teardown()
             return None
         self._teardown()

@@ -9,7 +9,9 @@ One more node on the graph: it watches /master/joint_states, /slave/joint_states
 session's bag), and calls the controller's and the driver's own parameters and services. The
 nodes do not depend on it: closing or killing the console changes nothing they do (a STOP it
 pressed stays latched in them, as any press). The words, the validation and the rules of the
-actions are in `exo_ros.console`; `exo_sim --console` runs a simulated session behind it.
+actions are in `exo_ros.console` (the session over the graph: `exo_ros.console.graph`); the
+session's bag is `exo_ros.nodes.console_recording`'s; `exo_sim --console` runs a simulated
+session behind it.
 """
 
 from __future__ import annotations
@@ -23,32 +25,28 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
+from exo_ros.console.graph import EVENTS_TOPIC, GraphSession, Transition, event_record
 from exo_ros.console.live import ConsoleEvent, LiveState
 from exo_ros.console.patients import patients_dir
-from exo_ros.console.requests import ASSISTANCE, StartRequest
 from exo_ros.console.service import ConsoleService
 from exo_ros.console.web import WebServer, add_console_arguments, check_bind, make_app
+from exo_ros.nodes.console_recording import BagRecording
+from exo_ros.nodes.estop_input import diagnostic_status
 from exo_ros.nodes.qos import ESTOP_QOS, ESTOP_VOLATILE_QOS, MASTER_QOS, STATE_QOS
 from exo_ros.schema import ConfigError
 
-EVENTS_TOPIC = "/console/events"
 EVENTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-CONTROLLER, DRIVER = "exo_controller", "can_driver"
 #: The page's view of the joint states: one sample per this period, s.
 SAMPLE_PERIOD = 0.04
 #: How long a service or parameter call may take before the page is told, s.
 CALL_TIMEOUT = 5.0
-#: How long a reset waits for the re-activated driver's first joint states, s.
-RESET_WAIT = 3.0
-#: The longest controlled stop (the controller's stop_time is at most 5 s) plus margin, s.
-FINISH_WAIT = 6.0
 
 
 class ConsoleNode(Node):
@@ -106,11 +104,7 @@ class ConsoleNode(Node):
         """One action on /console/events (the session's recorder writes it into the bag)."""
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        status = DiagnosticStatus(level=bytes([0]), name=f"exo_console: {event.action}",
-                                  message=event.detail, hardware_id="exo_console")
-        status.values = [KeyValue(key="source", value=event.source),
-                         KeyValue(key="time", value=f"{event.time:.3f}")]
-        array.status = [status]
+        array.status = [diagnostic_status(event_record(event))]
         self.events_pub.publish(array)
 
     # ----- calls on the other nodes (from the web server's worker threads) -------------------
@@ -155,178 +149,28 @@ class ConsoleNode(Node):
         result = self.call(f"/{node}/get_parameters", GetParameters, request)
         return parameter_value_to_python(result.values[0])
 
-
-class GraphRunner:
-    """Session actions over nodes already running on the graph (the device's launch).
-
-    Start: records the session topics and the console's events into the session folder and
-    sets the controller's mode (the nodes' patient must be the one picked). Finish: mode off
-    (the controller's operator stop: a controlled stop), the bag closed, the report made.
-    """
-
-    def __init__(self, node: ConsoleNode) -> None:
-        self.node = node
-        self._recording: tuple[Any, Any, Any, threading.Thread, Any] | None = None
-        self.folder: Path | None = None
-
-    def press_estop(self, pressed: bool) -> None:
-        """/estop from the console node. A release is refused while another node publishes
-        on /estop: the anonymous source is one source, and /estop false would release that
-        node's press too (a button bridge's), which only its own release may do.
-        """
-        if not pressed:
-            others = self.node.count_publishers("/estop") - 1
-            if others > 0:
-                raise ConfigError(f"{others} other publisher(s) on /estop: a release from here "
-                                  "would release their press too; release it where it was "
-                                  "pressed (or exo_estop --release --all)")
-        self.node.press(pressed)
-
-    def record_event(self, event: ConsoleEvent) -> None:
-        """On /console/events, which the session's recorder writes into its bag."""
-        self.node.publish_event(event)
-
-    def start_recording(self, request: StartRequest, folder: Path, extra: dict[str, str]
-                        ) -> None:
-        """The session's bag: the session topics and the console's events."""
-        from exo_ros.nodes.run import make_executor
-        from exo_ros.recording.bag import BackgroundWriter, BagWriter
-        from exo_ros.recording.recorder import RecorderNode
-        from exo_ros.recording.schemas import SESSION_TOPICS
-        from exo_ros.recording.session import PATIENT_FILE
-
-        folder.mkdir(parents=True, exist_ok=True)
-        bag_dir = folder / "bag"
-        text = request.patient.path.read_text(encoding="utf-8")
-        writer = BagWriter(bag_dir, custom_data={
-            "exo_ros.recorder": "exo_console", "exo_ros.patient_file": PATIENT_FILE,
-            "exo_ros.patient_source": str(request.patient.path), "exo_ros.patient_yaml": text,
-            "exo_ros.exercise": request.exercise, "exo_ros.mode": request.mode, **extra})
-        (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
-        background = BackgroundWriter(writer)
-        topics: dict[str, str | None] = {
-            **SESSION_TOPICS, EVENTS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray"}
-        recorder = RecorderNode(topics, background, context=self.node.context)
-        executor = make_executor(False, self.node.context)  # serialized subscriptions
-        executor.add_node(recorder)
-        halt = threading.Event()
-
-        def spin() -> None:
-            while not halt.is_set() and self.node.context.ok():
-                executor.spin_once(timeout_sec=0.05)
-
-        thread = threading.Thread(target=spin, name="exo_console-recorder", daemon=True)
-        thread.start()
-        self._recording = (recorder, background, halt, thread, executor)
-        self.folder = folder
-
-    def stop_recording(self) -> Path:
-        """Close the bag and write the report beside it; returns report.md."""
-        from exo_ros.recording.report import make_report
-
-        assert self._recording is not None and self.folder is not None
-        recorder, background, halt, thread, executor = self._recording
-        self._recording = None
-        recorder.finish()
-        halt.set()
-        thread.join(2.0)
-        with contextlib.suppress(Exception):
-            executor.remove_node(recorder)
-        recorder.destroy_node()
-        background.close()
-        return make_report(self.folder / "bag", self.folder).markdown
-
-    def start_session(self, request: StartRequest, folder: Path) -> None:
-        """Check the nodes' patient, record, set the mode (the page's values, the node's
-        validation).
-        """
-        running = self.node.get_parameter_value(CONTROLLER, "patient.id")
-        if running != request.patient.id:
-            raise ConfigError(f"the running nodes are set up for patient {running!r}, not "
-                              f"{request.patient.id!r}: restart them with that patient file")
-        self.start_recording(request, folder, {})
-        try:
-            values: dict[str, Any] = {"mode": request.mode}
-            if request.mode == "assist":
-                values["assist.error_gain"] = ASSISTANCE[request.assistance]
-            self.node.set_parameters(CONTROLLER, **values)
-        except ConfigError:
-            self.stop_recording()
-            raise
-
-    def controlled_stop(self) -> None:
-        """Mode off: the controller's operator stop; waits for it to end (not at all when
-        the motors are already off: after an e-stop or a driver fault there is nothing to
-        lower).
-        """
-        self.node.set_parameters(CONTROLLER, mode="off")
-        deadline = time.monotonic() + FINISH_WAIT
-        while time.monotonic() < deadline:
-            snap = self.node.live.snapshot()
-            if snap["motors"] == "off" or (snap["mode"] == "off"
-                                           and not snap["status"].startswith("stopping")):
-                break
-            time.sleep(0.05)
-
-    def finish_session(self) -> Path:
-        """Controlled stop, then the bag and the report."""
-        try:
-            self.controlled_stop()
-        finally:
-            report = self.stop_recording()
-        return report
-
-    def wait_for_slave_states(self, timeout: float = RESET_WAIT) -> bool:
-        """Until the leg's joint states are fresh again (False after `timeout`)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if _has_slave_states(self.node.live.snapshot()):
-                return True
-            time.sleep(0.02)
-        return False
-
-    def reset(self) -> str:
-        """The explicit re-enable: the driver re-activated after an e-stop (or its ~/reset
-        for another fault), then the controller's ~/reset. Each answer is said.
-        """
-        from lifecycle_msgs.msg import Transition
+    def change_state(self, node: str, transition: Transition) -> bool:
+        """A lifecycle transition of `node` (its ~/change_state); whether it succeeded."""
+        from lifecycle_msgs.msg import Transition as TransitionMsg
         from lifecycle_msgs.srv import ChangeState
+
+        request = ChangeState.Request()
+        request.transition.id = {"deactivate": TransitionMsg.TRANSITION_DEACTIVATE,
+                                 "activate": TransitionMsg.TRANSITION_ACTIVATE}[transition]
+        return bool(self.call(f"/{node}/change_state", ChangeState, request).success)
+
+    def trigger(self, service: str) -> str:
+        """A std_srvs/Trigger call; its answer's message."""
         from std_srvs.srv import Trigger
 
-        said = []
-        snap = self.node.live.snapshot()
-        driver_estop = any(f["key"] == "driver.ESTOP" for f in snap["faults"]) or \
-            snap["estop"]["engaged"]
-        if driver_estop:
-            for label, tid in (("deactivate", Transition.TRANSITION_DEACTIVATE),
-                               ("activate", Transition.TRANSITION_ACTIVATE)):
-                req = ChangeState.Request()
-                req.transition.id = tid
-                try:
-                    ok = self.node.call(f"/{DRIVER}/change_state", ChangeState, req).success
-                except ConfigError as exc:
-                    said.append(f"motors: {exc}")
-                    break
-                said.append(f"motors {label}: {'done' if ok else 'refused (see the log)'}")
-            # The controller's reset clears its lost-data latch only if the leg's data is
-            # fresh by then: wait for the re-activated driver's first states.
-            self.wait_for_slave_states()
-        else:
-            try:
-                r = self.node.call(f"/{DRIVER}/reset", Trigger)
-                said.append(f"motors: {r.message}")
-            except ConfigError as exc:
-                said.append(f"motors: {exc}")
-        try:
-            r = self.node.call(f"/{CONTROLLER}/reset", Trigger)
-            said.append(f"controller: {r.message}")
-        except ConfigError as exc:
-            said.append(f"controller: {exc}")
-        return "; ".join(said)
+        return str(self.call(service, Trigger).message)
 
 
-def _has_slave_states(snapshot: dict[str, Any]) -> bool:
-    return all(j["slave_deg"] is not None for j in snapshot["joints"].values())
+class GraphRunner(GraphSession):
+    """`GraphSession` (exo_ros.console.graph) over the console node and its bag."""
+
+    def __init__(self, node: ConsoleNode) -> None:
+        super().__init__(node, BagRecording(node))
 
 
 def spin_in_background(node: Node, halt: threading.Event) -> threading.Thread:
