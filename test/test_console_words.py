@@ -175,3 +175,23 @@ def test_the_live_snapshot_degrees_staleness_and_motors_off():
     assert s["joints"]["knee"]["torque"] == 0.0 and s["motors"] == "off"
     live.on_estop(True)
     assert live.snapshot()["estop"]["engaged"] is True
+
+
+def test_the_driver_s_e_stop_latch_is_read_from_its_own_record():
+    """Reset re-activates the driver when its record shows the latch, even while the page's
+    fault list hides it (a record from before the release still shows the e-stop pressed)."""
+    live = LiveState(clock=lambda: NOW)
+    assert not live.driver_estop_latched()  # no driver heard yet
+    live.on_status(BUS_STATUS, OK, "enabled", dict(bus().values))
+    assert not live.driver_estop_latched()
+    live.on_status(BUS_STATUS, ERROR, "FAULT ESTOP", dict(bus(fault="ESTOP", state="fault",
+                                                              estop="True").values))
+    live.on_status(CONTROL_STATUS, OK, "mode follow", dict(control(estop="False").values))
+    assert live.driver_estop_latched()
+    assert "driver.ESTOP" not in [f["key"] for f in live.snapshot()["faults"]]  # hidden there
+    live.on_status(BUS_STATUS, ERROR, "FAULT ESTOP", dict(bus(fault="ESTOP", state="fault",
+                                                              estop="False").values))
+    assert live.driver_estop_latched()  # released, not yet re-activated
+    live.on_status(BUS_STATUS, ERROR, "FAULT REPLY_TIMEOUT", dict(bus(
+        fault="REPLY_TIMEOUT", state="fault").values))
+    assert not live.driver_estop_latched()  # another fault: the driver's ~/reset clears it

@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from exo_ros.canbus.diagnostic_keys import BusKey
 from exo_ros.console.words import (
     BUS_STATUS,
     CONTROL_STATUS,
@@ -27,6 +28,8 @@ JOINTS = ("knee", "ankle")
 SAMPLE_STALE_S = 0.5
 #: The driver's states (its "can_driver: bus" status) in which no motor is in motor mode.
 MOTORS_OFF_STATES = ("fault", "connected", "closed")
+#: The driver's fault name for its e-stop latch (canbus.driver.DriverFault.ESTOP).
+ESTOP_FAULT = "ESTOP"
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +101,19 @@ class LiveState:
         """The anonymous /estop source as last heard on the graph."""
         with self._lock:
             self._estop_topic = pressed
+
+    def driver_estop_latched(self) -> bool:
+        """Whether the driver's latest bus record shows its e-stop latch: pressed, or released
+        and not yet re-activated. Only a deactivate / activate clears that latch (its ~/reset
+        refuses), so the console's Reset decides from the driver's own record, not from the
+        page's fault list: that hides the latch while any record still shows the e-stop
+        pressed, which the driver's record does for up to one diagnostics period after a
+        release.
+        """
+        with self._lock:
+            bus = self._statuses.get(BUS_STATUS)
+        return bus is not None and (bus.get(BusKey.FAULT) == ESTOP_FAULT
+                                    or bus.get(BusKey.ESTOP) == "True")
 
     def snapshot(self) -> dict[str, Any]:
         """The page's live JSON: joints (deg, N·m), status line, faults, e-stop, session."""

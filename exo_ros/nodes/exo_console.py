@@ -295,8 +295,7 @@ class GraphRunner:
 
         said = []
         snap = self.node.live.snapshot()
-        driver_estop = any(f["key"] == "driver.ESTOP" for f in snap["faults"]) or \
-            snap["estop"]["engaged"]
+        driver_estop = self.node.live.driver_estop_latched() or snap["estop"]["engaged"]
         if driver_estop:
             for label, tid in (("deactivate", Transition.TRANSITION_DEACTIVATE),
                                ("activate", Transition.TRANSITION_ACTIVATE)):
