@@ -31,12 +31,12 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from exo_ros.canbus.driver import JointReading, MotorDriver
+from exo_ros.canbus.driver import JointReading
 from exo_ros.canbus.supervisor import COMMAND_TOPIC, DriverSupervisor, command_age
 from exo_ros.device import Device
 from exo_ros.nodes.can_driver_params import driver_params, optional_patient, supervisor_config
 from exo_ros.nodes.clock import refuse_sim_time, steady_timer
-from exo_ros.nodes.driver_part import DriverPart, lifecycle_state
+from exo_ros.nodes.driver_part import DriverFacade, DriverPart
 from exo_ros.nodes.estop_input import EstopInput
 from exo_ros.nodes.params import DeclaredParameters
 from exo_ros.nodes.patient_device import declare_device
@@ -47,7 +47,7 @@ from exo_ros.patient import Patient
 __all__ = ["COMMAND_TOPIC", "CanDriverNode", "driver_params", "main"]
 
 
-class CanDriverNode(LifecycleNode):
+class CanDriverNode(DriverFacade, LifecycleNode):
     """The slave leg's motors as a ROS 2 lifecycle node: wiring around `DriverSupervisor`
     (`exo_ros.nodes.driver_part.DriverPart`) and the /slave/joint_commands subscription.
     """
@@ -79,28 +79,7 @@ class CanDriverNode(LifecycleNode):
         self.create_service(Trigger, "~/zero", self._on_zero)
         self.create_service(Trigger, "~/reset", self._on_reset)
 
-    @property
-    def driver(self) -> MotorDriver | None:
-        """The motors' driver while configured."""
-        return self.supervisor.driver
 
-    @property
-    def autostart_refused(self) -> str:
-        """Why the e-stop stopped the autostart ("" = it did not)."""
-        return self.supervisor.autostart_refused
-
-    def lifecycle_state(self) -> str:
-        """The current lifecycle state label (unconfigured, inactive, active, ...)."""
-        return lifecycle_state(self)
-
-    @property
-    def startup_pending(self) -> bool:
-        """The autostart still waits for the e-stop state (its first step has not run)."""
-        return self.supervisor.waiting
-
-    def complete_startup(self, timeout: float = 30.0) -> str:
-        """Spin alone until the autostart has run (in-process sessions); the state after it."""
-        return self.bus.complete_startup(timeout)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the bus and check every motor answers (→ inactive, or stay unconfigured)."""

@@ -27,7 +27,7 @@ from exo_ros.nodes.estop_input import EstopInput, diagnostic_status
 from exo_ros.nodes.qos import STATE_QOS
 from exo_ros.nodes.run import make_executor
 
-__all__ = ["DriverPart", "lifecycle_state"]
+__all__ = ["DriverFacade", "DriverPart", "lifecycle_state"]
 
 
 def lifecycle_state(node: LifecycleNode) -> str:
@@ -178,3 +178,36 @@ class DriverPart:
         estop = estop_record(self.estop_input.core, ESTOP_RECORD, time.monotonic())
         return [diagnostic_status(r)
                 for r in self.supervisor.records(command_publishers, estop)]
+
+
+class DriverFacade:
+    """What a node holding a `DriverPart` shows of it (can_driver and exo_slave alike): the
+    in-process sessions and the tests read these on the node. The node sets `supervisor`
+    and `bus`.
+    """
+
+    supervisor: DriverSupervisor
+    bus: DriverPart
+
+    @property
+    def driver(self) -> MotorDriver | None:
+        """The motors' driver while configured."""
+        return self.supervisor.driver
+
+    @property
+    def autostart_refused(self) -> str:
+        """Why the e-stop stopped the autostart ("" = it did not)."""
+        return self.supervisor.autostart_refused
+
+    def lifecycle_state(self) -> str:
+        """The current lifecycle state label (unconfigured, inactive, active, ...)."""
+        return lifecycle_state(self)  # type: ignore[arg-type]  # mixed into a LifecycleNode
+
+    @property
+    def startup_pending(self) -> bool:
+        """The autostart still waits for the e-stop state (its first step has not run)."""
+        return self.supervisor.waiting
+
+    def complete_startup(self, timeout: float = 30.0) -> str:
+        """Spin alone until the autostart has run (in-process sessions); the state after it."""
+        return self.bus.complete_startup(timeout)

@@ -33,13 +33,13 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from exo_ros.canbus.driver import DriverState, JointReading, MotorDriver
+from exo_ros.canbus.driver import DriverState, JointReading
 from exo_ros.canbus.supervisor import COMMAND_TOPIC, DriverSupervisor, driver_config
 from exo_ros.device import Device
 from exo_ros.nodes.can_driver_params import supervisor_config
 from exo_ros.nodes.clock import refuse_sim_time, steady_timer
 from exo_ros.nodes.control_part import ControlPart, control_model
-from exo_ros.nodes.driver_part import DriverPart, lifecycle_state
+from exo_ros.nodes.driver_part import DriverFacade, DriverPart
 from exo_ros.nodes.estop_input import EstopInput
 from exo_ros.nodes.exo_slave_params import driver_values, slave_params
 from exo_ros.nodes.params import DeclaredParameters
@@ -51,7 +51,7 @@ from exo_ros.schema import ConfigError
 from exo_ros.slave_cycle import SlaveCycle
 
 
-class ExoSlaveNode(LifecycleNode):
+class ExoSlaveNode(DriverFacade, LifecycleNode):
     """exo_controller's law in can_driver's bus cycle: one process, one loop.
 
     Composed, not inherited: a `DriverPart` (the supervisor's wiring, as in can_driver) and a
@@ -101,33 +101,12 @@ class ExoSlaveNode(LifecycleNode):
         self.control.subscribe_master(self._on_master)
         self.control.attach_estop(self.estop_input)
 
-    @property
-    def driver(self) -> MotorDriver | None:
-        """The motors' driver while configured."""
-        return self.supervisor.driver
-
-    @property
-    def autostart_refused(self) -> str:
-        """Why the e-stop stopped the autostart ("" = it did not)."""
-        return self.supervisor.autostart_refused
 
     @property
     def cmd_pub(self) -> Any:
         """/slave/joint_commands' publisher (the record of what each cycle commanded)."""
         return self.control.cmd_pub
 
-    def lifecycle_state(self) -> str:
-        """The current lifecycle state label (unconfigured, inactive, active, ...)."""
-        return lifecycle_state(self)
-
-    @property
-    def startup_pending(self) -> bool:
-        """The autostart still waits for the e-stop state (its first step has not run)."""
-        return self.supervisor.waiting
-
-    def complete_startup(self, timeout: float = 30.0) -> str:
-        """Spin alone until the autostart has run (in-process sessions); the state after it."""
-        return self.bus.complete_startup(timeout)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """can_driver's configure; then the loop around its driver."""
