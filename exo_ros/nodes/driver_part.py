@@ -201,7 +201,7 @@ class DriverFacade:
 
     def lifecycle_state(self) -> str:
         """The current lifecycle state label (unconfigured, inactive, active, ...)."""
-        return lifecycle_state(self)  # type: ignore[arg-type]  # mixed into a LifecycleNode
+        return lifecycle_state(self)  # mixed into a LifecycleNode
 
     @property
     def startup_pending(self) -> bool:
