@@ -56,7 +56,7 @@ SCOPE: dict[str, tuple[str, ...]] = {
     "exo_ros/safety/controlled_stop.py": ("test/test_safety_controlled_stop.py",),
     "exo_ros/canbus/ak_mit.py": ("test/test_canbus_codec.py",),
     "exo_ros/canbus/ak_v3.py": ("test/test_canbus_v3.py",),
-    "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_driver_safety.py",
+    "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_canbus_driver_safety.py",
                                  "test/test_driver_finish_stop.py"),
     "exo_ros/control/law.py": ("test/test_control_law.py",),
     "exo_ros/control/engage.py": ("test/test_control_engage.py",),

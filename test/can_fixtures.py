@@ -226,7 +226,7 @@ class LockstepDriver:
     """A MotorDriver on a virtual bus with the emulated motors and a fake clock, run in lock
     step: `step` advances the clock, runs one cycle and waits until the motors have handled its
     frames, so each cycle sees the replies to the previous one and nothing depends on
-    wall-clock timing (test_driver_safety, test_safety_paths).
+    wall-clock timing (test_canbus_driver_safety, test_canbus_driver_edges).
 
     `bus_wrapper` wraps the driver's bus (a bus that loses frames); `sniff` adds a second bus
     on the channel that sees every frame, the ones that need no reply included. `inline`: the

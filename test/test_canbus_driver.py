@@ -231,7 +231,7 @@ def test_fatal_error_code_exits_motor_mode(rig):
 def test_under_voltage_latches_zero_torque_in_motor_mode(rig):
     """Under-voltage (code 4) is not fatal for the motor, but no check may only warn: zero
     torque on every motor, latched; motor mode kept so the motors are still read
-    (test_driver_safety.py decodes the frames)."""
+    (test_canbus_driver_safety.py decodes the frames)."""
     driver, motors = rig
     driver.enable()
     motors.emulators[1].error_code = 4
@@ -257,7 +257,7 @@ def test_estop_latched_until_reenabled(rig):
     driver, motors = rig
     driver.enable()
     run_cycles(driver, 0.1, {"knee": 5.0, "ankle": 0.0})
-    driver.estop()  # a controlled stop first (test_driver_safety.py), then exit
+    driver.estop()  # a controlled stop first (test_canbus_driver_safety.py), then exit
     assert driver.fault is DriverFault.ESTOP and driver.state is DriverState.STOPPING
     run_cycles(driver, 0.7, {"knee": 5.0, "ankle": 0.0})  # at rest: ends after 0.5..0.8 s
     assert not motors.emulators[1].motor_mode

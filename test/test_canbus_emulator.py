@@ -184,7 +184,7 @@ def test_freeze_encoder(enabled: AkMotorEmulator) -> None:
 
 def test_temperature_override_and_over_temperature_flag(enabled: AkMotorEmulator) -> None:
     """Above the limit the reply carries error 1; the emulated motor keeps its output: the
-    host's latched fault stops it (test_driver_safety.py)."""
+    host's latched fault stops it (test_canbus_driver_safety.py)."""
     enabled.temperature_override_c = 70.0
     r = decode_reply(enabled.handle(_cmd(t=2.0), 0.0) or b"", AK80_9)
     assert (r.temperature_c, r.error) == (70.0, MotorError.NONE)

@@ -3,8 +3,8 @@
 The runtime is built from the node's default parameters (its table) and driven call by call:
 the inputs and their refusals, the publishers of the input topics (a fake graph), the driver's
 status, the e-stop and reset, run-time changes, the tick and the typed diagnostic records. Its
-log lines are read from the `emit` port. The core's e-stop and stop-category paths (moved here
-from the node stand-ins of test_safety_paths.py) run on the shared harness.
+log lines are read from the `emit` port. The core's e-stop and stop-category paths run on the
+shared harness.
 """
 
 from __future__ import annotations
@@ -307,7 +307,6 @@ def test_the_master_age_at_use_counts_the_ticks_that_used_a_stamped_sample():
 
 
 # ----- ControlCore: reset refused, fallback gravity, hold without a pose, e-stop on a fault ----
-# (moved from test_safety_paths.py)
 
 def test_reset_refused_while_the_estop_is_pressed_leaves_the_fault_latched():
     core = make_core(stop_time=0.5, mode=Mode.HOLD)

@@ -71,7 +71,7 @@ def test_zero_offset_that_puts_the_range_outside_the_position_field_is_refused(
 
 def test_temperature_none_must_be_explicit(params):
     """Replies without a temperature are only accepted when the file says so (the driver
-    refuses them otherwise: test_driver_safety.py)."""
+    refuses them otherwise: test_canbus_driver_safety.py)."""
     device = validate_device(params, "x.yaml")
     assert device.motors["knee"].temperature_reported
     params["motors.knee.temperature"] = "none"

@@ -793,3 +793,25 @@ def test_the_first_set_period_applies_whatever_its_value():
     assert out.torque[1] == pytest.approx(effort_bounds(
         ankle.limits, soft, MID[1], 0.0, ankle.torque_limit, gravity)[0], rel=1e-9)
     assert out.torque[1] - gravity > -0.1
+
+
+def test_layer_estop_on_a_latched_fault_is_recorded_and_outlives_its_reset():
+    layer = SafetyLayer.for_patient(PATIENT, (25.0, 15.0))
+    t = 100.0
+    for _ in range(600):
+        t += DT
+        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
+    assert out.torque == (5.0, 1.0)
+    t += DT
+    assert layer.step(t, (math.nan, 1.0), MID, (0.0, 0.0), enable=True).faults == Fault.NONFINITE
+    t += DT
+    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True, estop=True)
+    assert out.faults == Fault.NONFINITE | Fault.ESTOP and out.torque == (0.0, 0.0)
+    layer.reset()  # the e-stop is still pressed: NONFINITE clears, ESTOP latches again
+    t += DT
+    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=False, estop=True)
+    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
+    for _ in range(10):  # released, enabled: still latched
+        t += DT
+        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
+    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)

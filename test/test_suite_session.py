@@ -826,7 +826,7 @@ def test_estop_zero_torque_latched_until_reset_and_reactivation(healthy):
     t0 = time.monotonic()
     s.estop_pub.publish(Bool(data=True))
     # can_driver: a controlled stop first (category 1, motor-side damping for at most
-    # stop_time = 3 s), then zero torque and exit motor mode (test_driver_safety.py).
+    # stop_time = 3 s), then zero torque and exit motor mode (test_canbus_driver_safety.py).
     wait_for(lambda: s.latest("can_driver: bus").message.startswith("FAULT ESTOP"), 5.0,
              "the end of the controlled stop")
     wait_for(lambda: s.sim(time.monotonic() - 0.05) and all(

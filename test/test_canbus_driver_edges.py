@@ -1,7 +1,8 @@
-"""Safety paths the suite did not provoke yet (test-suite issue), at core level.
+"""canbus.driver at its edges: set zero's frames, the config's bounds, the enable ramp, the
+clamp and miss counters, an e-stop on a latched fault.
 
-Driver tests run `MotorDriver` against the emulated motors on a python-can `virtual` bus with a
-fake clock, lock-step (the same scheme as test_driver_safety.py), and decode the frames the
+Tests run `MotorDriver` against the emulated motors on a python-can `virtual` bus with a
+fake clock, lock-step (the same scheme as test_canbus_driver_safety.py), and decode the frames the
 motors received. Frames that need no reply (set zero) are captured with a second `virtual` bus
 on the same channel. The driver node's refusals are unit tests of its supervisor
 (test_canbus_supervisor.py), the controller's ~/reset of its runtime (test_control_runtime.py):
@@ -21,7 +22,6 @@ from paths import PATIENTS
 
 from exo_ros.canbus.driver import DriverConfig, DriverState
 from exo_ros.patient import load_patient_file
-from exo_ros.safety import Fault, SafetyLayer
 
 KNEE, ANKLE = 1, 2
 KNEE_LIMIT = LockstepDriver.KNEE_LIMIT
@@ -234,29 +234,3 @@ def test_driver_estop_on_a_latched_fault_exits_at_once_and_latches_estop(rig, fi
     for can_id in (KNEE, ANKLE):
         assert all(zero_torque(c) for c in rig.motors.commands_to(can_id, since))
     assert rig.driver.fault.name == "ESTOP"
-
-
-DT = 0.002
-MID = (0.8, 0.0)
-
-
-def test_layer_estop_on_a_latched_fault_is_recorded_and_outlives_its_reset():
-    layer = SafetyLayer.for_patient(LIGHT, (25.0, 15.0))
-    t = 100.0
-    for _ in range(600):
-        t += DT
-        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
-    assert out.torque == (5.0, 1.0)
-    t += DT
-    assert layer.step(t, (math.nan, 1.0), MID, (0.0, 0.0), enable=True).faults == Fault.NONFINITE
-    t += DT
-    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True, estop=True)
-    assert out.faults == Fault.NONFINITE | Fault.ESTOP and out.torque == (0.0, 0.0)
-    layer.reset()  # the e-stop is still pressed: NONFINITE clears, ESTOP latches again
-    t += DT
-    out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=False, estop=True)
-    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
-    for _ in range(10):  # released, enabled: still latched
-        t += DT
-        out = layer.step(t, (5.0, 1.0), MID, (0.0, 0.0), enable=True)
-    assert out.faults == Fault.ESTOP and out.torque == (0.0, 0.0)
