@@ -102,10 +102,11 @@ def stop_over(snapshot: Mapping[str, Any]) -> bool:
                                            and not snapshot["status"].startswith("stopping"))
 
 
-def driver_in_estop(snapshot: Mapping[str, Any]) -> bool:
-    """The driver holds an e-stop (then a reset re-activates it rather than ~/reset)."""
-    return any(f["key"] == "driver.ESTOP" for f in snapshot["faults"]) or \
-        snapshot["estop"]["engaged"]
+def driver_in_estop(live: LiveState) -> bool:
+    """The driver holds an e-stop (then a reset re-activates it rather than ~/reset): its own
+    bus record shows the latch (`LiveState.driver_estop_latched`), or the e-stop is engaged.
+    """
+    return live.driver_estop_latched() or live.snapshot()["estop"]["engaged"]
 
 
 class GraphSession:
@@ -209,7 +210,7 @@ class GraphSession:
         for another fault), then the controller's ~/reset. Each answer is said.
         """
         said = []
-        if driver_in_estop(self.graph.live.snapshot()):
+        if driver_in_estop(self.graph.live):
             transitions: tuple[Transition, ...] = ("deactivate", "activate")
             for label in transitions:
                 try:
