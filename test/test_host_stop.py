@@ -129,8 +129,5 @@ def test_the_lateness_keys_are_the_ones_the_nodes_publish():
     assert LATENESS_KEYS[DRIVER_STATUS] == BusKey.MAX_CYCLE_PERIOD_MS and BUS_RECORD == \
         DRIVER_STATUS
     assert LATENESS_KEYS[CONTROL_STATUS] == ControlKey.MAX_PERIOD_MS
-    from pathlib import Path
-
-    plant_node = Path(__file__).parents[1] / "exo_ros" / "nodes" / "sim_plant.py"
-    assert f"{LATENESS_KEYS[PLANT_TIMING]}=" in plant_node.read_text()
-    assert f'name="{PLANT_TIMING}"' in plant_node.read_text()
+    # The plant's: test_sim_runtime reads its key off the timing record the plant publishes.
+    assert PLANT_TIMING in LATENESS_KEYS

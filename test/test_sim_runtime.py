@@ -15,6 +15,7 @@ from exo_ros.canbus.ak_mit import SpecialFrame, special_frame_data
 from exo_ros.diagnostics import Level
 from exo_ros.nodes.sim_plant_params import plant_params
 from exo_ros.patient import load_patient_file
+from exo_ros.recording.host_stop import LATENESS_KEYS
 from exo_ros.sim.patient import PatientKind
 from exo_ros.sim.plant import PlantDivergedError
 from exo_ros.sim.runtime import PASSIVE_RANGE, PlantConfig, SimPlantRuntime
@@ -184,6 +185,8 @@ def test_ticks_step_the_plant_and_the_timing_record_counts_the_window():
     timing = runtime.diagnostics()[0]
     assert timing.level == Level.WARN and "steps/s" in timing.message
     assert timing.value("tick_gap_max_ms") == "0.0"
+    # What the report's host-stop verdict reads as the plant's lateness (recording.host_stop).
+    assert LATENESS_KEYS[timing.name] == "tick_gap_max_ms"
 
 
 def test_a_diverged_plant_stops_once_and_reports_an_error(monkeypatch):
