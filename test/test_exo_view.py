@@ -163,7 +163,8 @@ def test_knee_agrees_with_the_simulated_leg(session):
     off = []
     for _, m in slave:
         t = stamp(m) / 1e9
-        if not sim_t[0] + 0.1 < t < sim_t[-1]:
+        # A message holds only the motors that replied since the last one: no knee, no check.
+        if "knee" not in m.name or not sim_t[0] + 0.1 < t < sim_t[-1]:
             continue
         inside = (sim_t >= t - 0.1) & (sim_t <= t + 0.005)
         span = [*sim_knee[inside], *np.interp([t - 0.1, t], sim_t, sim_knee)]

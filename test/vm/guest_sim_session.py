@@ -22,6 +22,8 @@ from guest_lib import BUS, Probe, Proc, Session, diag_values, log
 from guest_lib import wait_for as wait
 
 RECORD_S = 10.0
+#: The torque check's samples: commands and complete joint states in the recording.
+MIN_COMMANDS, MIN_STATES = 50, 20
 #: The largest lag (s) of the slave behind the master that the tracking check compensates:
 #: what the loop explains — ~50 ms of loop delay (50 Hz controller and driver, DDS, the
 #: emulated CPU) plus the soft PD's phase lag at 0.5 Hz — with margin. Not more: at 0.5 Hz a
@@ -143,6 +145,13 @@ def main() -> int:
             time.sleep(4.0)  # the controller's ramp and the initial transient
             start = time.monotonic()
             time.sleep(RECORD_S)
+            # A starved guest (the suite runs the VM at the lowest priority beside the node
+            # processes) delivers fewer messages in RECORD_S: record on until the checks below
+            # have their samples (at most a minute more).
+            wait(lambda: len(probe.timed("/slave/joint_commands", start)) >= MIN_COMMANDS
+                 and sum(list(m.name) == ["knee", "ankle"]
+                         for _, m in probe.timed("/slave/joint_states", start)) >= MIN_STATES,
+                 60, poll=0.5)
             master = _knee_series(probe, "/master/joint_states", start)
             slave = _knee_series(probe, "/slave/joint_states", start)
             result = tracking(master, slave)
@@ -167,8 +176,8 @@ def main() -> int:
                     and span < math.radians(10) and control.get("faults") == "none"
                     and control.get("mode") == "gravity", span_deg=math.degrees(span),
                     samples=len(slave), control=control)
-            s.check("commanded_torque_reaches_the_motors", len(carried) >= 50
-                    and len(reported) >= 20 and min(carried[-20:]) > 0.3
+            s.check("commanded_torque_reaches_the_motors", len(carried) >= MIN_COMMANDS
+                    and len(reported) >= MIN_STATES and min(carried[-20:]) > 0.3
                     and abs(sum(reported[-10:]) / 10 - sum(carried[-20:]) / 20) < 0.5,
                     commanded=carried[-5:], reported=reported[-5:])
             s.check("no_driver_fault", diags.get("can_driver: bus", {}).get("fault") == "none",
