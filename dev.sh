@@ -20,6 +20,7 @@ PY=${PYTHON:-python3}
 # The test layers that start node processes, rclpy nodes or the VM (pyproject markers).
 PROCESS_LAYERS="ros or netns or vcan"
 VM_LAYER="vcan"
+VM_CLOSED_LOOP="test/vm/test_vm_sim_suite.py::test_four_nodes_carry_the_leg_on_socketcan"
 
 log() { printf '\033[1m[exo_ros]\033[0m %s\n' "$*"; }
 
@@ -117,7 +118,7 @@ case "${1:-}" in
     vm_log=$(mktemp)
     log "pytest: the VM layer, at nice 19 beside the node-process layer (its output follows)"
     nice -n 19 scripts/in-netns.sh python -m pytest -p no:cacheprovider -m "$VM_LAYER" \
-      --durations=10 >"$vm_log" 2>&1 &
+      --deselect "$VM_CLOSED_LOOP" --durations=10 >"$vm_log" 2>&1 &
     vm_pid=$!
     log "pytest: the node-process layer, one test at a time"
     scripts/in-netns.sh python -m pytest -m "($PROCESS_LAYERS) and not ($VM_LAYER)" \
@@ -127,6 +128,10 @@ case "${1:-}" in
     wait "$vm_pid" || vm_status=$?
     cat "$vm_log"
     [ "$vm_status" = 0 ] || status=$vm_status
+    # The four nodes' guest session watches its own watchdogs: starved at nice 19 it latched
+    # REPLY_TIMEOUT, so it runs alone, at normal priority, after the process layer.
+    log "pytest: the VM's four-node session, alone"
+    scripts/in-netns.sh python -m pytest -p no:cacheprovider "$VM_CLOSED_LOOP" || status=$?
     exit "$status"
     ;;
   bench)
