@@ -44,7 +44,7 @@ from exo_ros.patient import load_patient_file
 from exo_ros.schema import ConfigError
 
 if TYPE_CHECKING:
-    from exo_ros.safety.process_exit import StopFlag
+    pass
 
 DEFAULT_PATIENT = "subject2_65kg_170cm.yaml"
 DEFAULT_EXERCISE = "knee_sine_20deg_0p5hz"
@@ -223,31 +223,6 @@ def device_protocol(device_path: Path) -> str:
     return load_device_file(device_path).protocol
 
 
-def _spin_thread(node: Any, events: bool, halt: StopFlag) -> threading.Thread:
-    """Spin `node` on a thread of its own until `halt`. An exception in one of its callbacks
-    ends the thread through threading.excepthook, which `stop_on_signals` turns into the
-    session's stop (a failure: exit status 1); one from a context shut down under it ends the
-    thread quietly.
-    """
-    from exo_ros.nodes.run import make_executor
-
-    executor = make_executor(events, node.context)
-    executor.add_node(node)
-
-    def run() -> None:
-        while not halt.is_set() and node.context.ok():
-            try:
-                executor.spin_once(timeout_sec=0.05)
-            except Exception:
-                if not node.context.ok():
-                    break  # context shut down under us: stop quietly
-                raise
-
-    thread = threading.Thread(target=run, name=f"spin-{node.get_name()}", daemon=True)
-    thread.start()
-    return thread
-
-
 def run_session(args: argparse.Namespace) -> int:
     """Build the four nodes (and the recorder), run for the duration, close, report."""
     patient_path, device_path, exercises, device_overrides = _validate(args)
@@ -259,7 +234,7 @@ def run_session(args: argparse.Namespace) -> int:
     from exo_ros.nodes.can_driver import CanDriverNode
     from exo_ros.nodes.exo_controller import ExoControllerNode
     from exo_ros.nodes.master_leg import MasterLegNode
-    from exo_ros.nodes.run import init_rclpy, make_executor
+    from exo_ros.nodes.run import init_rclpy, make_executor, spin_thread
     from exo_ros.nodes.sim_plant import SimPlantNode
     from exo_ros.safety.process_exit import (
         StopFlag,
@@ -307,7 +282,7 @@ def run_session(args: argparse.Namespace) -> int:
             nodes.append(plant)
             bus_owners.append(plant)
             # The plant answers on its own thread, so the driver's blocking start-up check can run.
-            threads.append(_spin_thread(plant, True, halt))
+            threads.append(spin_thread(plant, halt, events=True))
             if not args.no_bag:
                 from exo_ros.recording.bag import BackgroundWriter, BagWriter
                 from exo_ros.recording.recorder import RecorderNode
@@ -334,7 +309,7 @@ def run_session(args: argparse.Namespace) -> int:
                 recorder = RecorderNode(dict(SESSION_TOPICS), background, leg=leg)
                 nodes.append(recorder)
                 # Serialized subscriptions need the single-threaded executor (docs/recording.md).
-                threads.append(_spin_thread(recorder, False, halt))
+                threads.append(spin_thread(recorder, halt, events=False))
             driver = CanDriverNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate),
                 # One process, three busy threads: allow for GIL and host pauses (the real motors
@@ -355,7 +330,7 @@ def run_session(args: argparse.Namespace) -> int:
             # cycles on a thread of its own from now, not once the other nodes are built.
             own_thread = device_protocol(device_path) == "cia402"
             if own_thread:
-                threads.append(_spin_thread(driver, True, halt))
+                threads.append(spin_thread(driver, halt, events=True))
             controller = ExoControllerNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
                 Parameter("feedforward", value=not args.no_feedforward),

@@ -222,8 +222,8 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     import exo_ros.recording.recorder  # noqa: F401
     from exo_ros.calibration import load_device_file
     from exo_ros.device import config_path
-    from exo_ros.nodes.exo_console import make_console, spin_in_background
-    from exo_ros.nodes.run import init_rclpy
+    from exo_ros.nodes.exo_console import make_console
+    from exo_ros.nodes.run import init_rclpy, spin_thread
     from exo_ros.safety.process_exit import announce, exit_line, stop_on_signals
 
     device_path = Path(args.exoskeleton or config_path("exoskeleton.yaml"))
@@ -244,7 +244,7 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
                 args, lambda n: SimRunner(n, args, device_path, exercises, sim_timeout, damping,
                                     patient_effort),
                 exercises, device.torque_limits(), log)
-            thread = spin_in_background(node, halt)
+            thread = spin_thread(node, halt)
             while not stop.is_set() and thread.is_alive():
                 time.sleep(0.2)
         finally:

@@ -112,7 +112,7 @@ class ConsoleNode(Node):
     def call(self, service: str, srv_type: Any, request: Any = None,
              timeout: float = CALL_TIMEOUT) -> Any:
         """A service call answered within `timeout`; ConfigError with the reason otherwise.
-        The console node must be spinning on another thread (it is: `spin_in_background`).
+        The console node must be spinning on another thread (it is: `nodes.run.spin_thread`).
         """
         client = self.create_client(srv_type, service)
         try:
@@ -173,27 +173,6 @@ class GraphRunner(GraphSession):
         super().__init__(node, BagRecording(node))
 
 
-def spin_in_background(node: Node, halt: threading.Event) -> threading.Thread:
-    """Spin the console node on its own thread (the web server's calls wait on it)."""
-    from exo_ros.nodes.run import make_executor
-
-    executor = make_executor(True, node.context)
-    executor.add_node(node)
-
-    def run() -> None:
-        while not halt.is_set() and node.context.ok():
-            try:
-                executor.spin_once(timeout_sec=0.05)
-            except Exception:
-                if not node.context.ok():
-                    break
-                raise
-
-    thread = threading.Thread(target=run, name="spin-exo_console", daemon=True)
-    thread.start()
-    return thread
-
-
 def make_console(args: argparse.Namespace, make_runner: Callable[[ConsoleNode], Any],
                  exercises: Path, torque_limits: dict[str, float] | None,
                  log: Callable[[str], None]) -> tuple[ConsoleNode, Any, ConsoleService,
@@ -220,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from exo_ros.calibration import load_device_file
     from exo_ros.device import config_path
-    from exo_ros.nodes.run import init_rclpy
+    from exo_ros.nodes.run import init_rclpy, spin_thread
     from exo_ros.safety.process_exit import announce, exit_line, stop_on_signals
 
     p = argparse.ArgumentParser(prog="exo_console", description=__doc__.splitlines()[0])
@@ -237,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             node, runner, service, server = make_console(
                 args, GraphRunner, exercises, device.torque_limits(), log)
             halt = threading.Event()
-            thread = spin_in_background(node, halt)
+            thread = spin_thread(node, halt)
             try:
                 while not stop.is_set() and thread.is_alive():
                     time.sleep(0.2)

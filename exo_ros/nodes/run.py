@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -201,3 +202,26 @@ def spin(*nodes: Node, events_executor: bool = True,
             executor.spin_once(timeout_sec=0.1)
     for node in nodes:
         executor.remove_node(node)
+
+
+def spin_thread(node: Any, halt: Any, events: bool = True) -> threading.Thread:
+    """Spin `node` on a thread of its own until `halt` (anything with ``is_set()``) is set or
+    its context shuts down. An exception in one of its callbacks ends the thread through
+    threading.excepthook (which `stop_on_signals` turns into the process's stop); one from a
+    context shut down under it ends the thread quietly.
+    """
+    executor = make_executor(events, node.context)
+    executor.add_node(node)
+
+    def run() -> None:
+        while not halt.is_set() and node.context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except Exception:
+                if not node.context.ok():
+                    break  # context shut down under us: stop quietly
+                raise
+
+    thread = threading.Thread(target=run, name=f"spin-{node.get_name()}", daemon=True)
+    thread.start()
+    return thread
