@@ -87,17 +87,6 @@ class CanDriverNode(DriverFacade, LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
-        if not self.bus.activate():
-            return TransitionCallbackReturn.FAILURE
-        return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Zero torque, exit motor mode (→ inactive)."""
-        self.bus.deactivate()
-        return super().on_deactivate(state)
-
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Cleanup (→ unconfigured), shutdown (→ finalized), an exception in a transition
         (on_error): zero torque, exit motor mode, close the bus.

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.lifecycle import LifecycleNode
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 
@@ -181,7 +181,8 @@ class DriverPart:
 
 
 class DriverFacade:
-    """What a node holding a `DriverPart` shows of it (can_driver and exo_slave alike): the
+    """What a node holding a `DriverPart` shows of it, and its activate / deactivate transitions
+    (can_driver and exo_slave alike; mixed in before LifecycleNode): the
     in-process sessions and the tests read these on the node. The node sets `supervisor`
     and `bus`.
     """
@@ -211,3 +212,14 @@ class DriverFacade:
     def complete_startup(self, timeout: float = 30.0) -> str:
         """Spin alone until the autostart has run (in-process sessions); the state after it."""
         return self.bus.complete_startup(timeout)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
+        if not self.bus.activate():
+            return TransitionCallbackReturn.FAILURE
+        return super().on_activate(state)  # LifecycleNode's
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Zero torque, exit motor mode (→ inactive)."""
+        self.bus.deactivate()
+        return super().on_deactivate(state)  # LifecycleNode's

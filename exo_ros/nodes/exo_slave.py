@@ -119,17 +119,6 @@ class ExoSlaveNode(DriverFacade, LifecycleNode):
                                                        self.params["publish_rate_hz"]))
         return TransitionCallbackReturn.SUCCESS
 
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Enter motor mode and ramp in (→ active); refused while the e-stop is engaged."""
-        if not self.bus.activate():
-            return TransitionCallbackReturn.FAILURE
-        return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Zero torque, exit motor mode (→ inactive)."""
-        self.bus.deactivate()
-        return super().on_deactivate(state)
-
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Cleanup, shutdown, on_error: the loop gone; zero torque, exit, close the bus."""
         self.slave_cycle = None
