@@ -106,15 +106,21 @@ def fresh_group() -> str:
     return f"239.74.{(os.getpid() % 200) + 1}.{next(_groups)}"
 
 
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str, poll: float = 0.02) -> Any:
-    """Poll until `predicate()` is truthy; fail the test with `what` after `timeout` s."""
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str | Callable[[], str],
+             poll: float = 0.02) -> Any:
+    """Poll until `predicate()` is truthy; fail the test with `what` after `timeout` s.
+
+    `what` may be a callable, called only on the failure: a node's log read then, not when the
+    wait began (a log read at the start is empty and hides why the node never answered).
+    """
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+            text = what() if callable(what) else what
+            pytest.fail(f"timed out after {timeout:g} s waiting for {text}")
         time.sleep(poll)
 
 

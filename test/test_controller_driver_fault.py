@@ -71,7 +71,7 @@ def chain(tmp_path):
         procs.append(NodeProcess("exo_ros.nodes.can_driver", [
             *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
             "-p", "command_timeout:=0.5"], domain, tmp_path))
-        wait_for(lambda: latest_pose(probe), 60, "/slave/joint_states\n" + procs[1].log())
+        wait_for(lambda: latest_pose(probe), 60, lambda: "/slave/joint_states\n" + procs[1].log())
         procs.append(NodeProcess("exo_ros.nodes.exo_controller", [
             *patient, "-p", "rate_hz:=250.0", "-p", "state_timeout:=0.5",
             "-p", "master_timeout:=0.5", "-p", "tracking_time:=2.0", "-p", "ramp_time:=0.3",

@@ -73,7 +73,7 @@ class Rig:
         def check():
             st = self.control(time.monotonic() - 0.2)
             return st if st is not None and predicate(st) else None
-        return wait_for(check, timeout, f"{what}\n{self.node.log()[-3000:]}")
+        return wait_for(check, timeout, lambda: f"{what}\n{self.node.log()[-3000:]}")
 
     def knee_commands(self, since):
         return [m.effort[0] for m in self.probe.received("/slave/joint_commands", since)]

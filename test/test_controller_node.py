@@ -55,7 +55,7 @@ def test_a_damping_gain_that_would_ring_is_refused_at_run_time(tmp_path):
     probe = Probe(domain)
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
-        wait_for(lambda: probe.received("/slave/joint_commands"), 30, "exo_controller up\n"
+        wait_for(lambda: probe.received("/slave/joint_commands"), 30, lambda: "exo_controller up\n"
                  + node.log())
         # at 100 Hz the ankle's limit is 0.5 · 0.0229 / 0.01 = 1.15 N·m·s/rad
         refused = probe.set_parameters("exo_controller", **{"gains.ankle.kd": 1.5})
@@ -92,7 +92,7 @@ def test_the_last_command_on_exit_is_zero_torque(tmp_path):
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
         wait_for(lambda: any(abs(m.effort[0]) > 1.0 for m in probe.received(
-            "/slave/joint_commands")), 30, "a gravity torque command\n" + node.log())
+            "/slave/joint_commands")), 30, lambda: "a gravity torque command\n" + node.log())
         node.proc.send_signal(signal.SIGINT)
         node.proc.wait(10)
         time.sleep(0.3)
@@ -119,7 +119,7 @@ def test_the_patient_is_declared_with_the_schema_of_the_file_validation(tmp_path
     probe = Probe(domain)
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
-        wait_for(lambda: probe.received("/slave/joint_commands"), 30, "exo_controller up\n"
+        wait_for(lambda: probe.received("/slave/joint_commands"), 30, lambda: "exo_controller up\n"
                  + node.log())
         schema = {f.name: f for f in patient_schema({"knee": 25.0, "ankle": 15.0})}
         names = ["patient.mass_kg", "patient.side", "joint_limits.ankle.max_effort"]

@@ -45,7 +45,7 @@ class ExitSuite(Suite):
                                   self._log_dir, name=name, python_path=[str(SHIM)],
                                   env={"EXO_TEST_FAULT": fault, **(env or {})})
         wait_for(lambda: self.slave_since(since), 60,
-                 "/slave/joint_states from the driver\n" + self.driver.log())
+                 lambda: "/slave/joint_states from the driver\n" + self.driver.log())
         if module.endswith("can_driver"):
             wait_for(lambda: self.commands.get_subscription_count() > 0, 10,
                      "the driver's /slave/joint_commands subscription")
@@ -99,7 +99,7 @@ def fresh(suite):
         suite.driver.stop(ok=(suite.driver.proc.returncode,))
         suite.start_driver(name=f"can_driver_{time.monotonic_ns()}")
     wait_for(lambda: suite.probe.lifecycle_state("can_driver") == "active", 30,
-             "can_driver active\n" + suite.driver.log())
+             lambda: "can_driver active\n" + suite.driver.log())
     return suite
 
 
@@ -259,7 +259,7 @@ def test_master_leg_can_source_leaves_motor_mode_on_hangup(tmp_path):
         "-p", f"master_bus.channel:={group}"], fresh_domain(), tmp_path)
     try:
         wait_for(lambda: all(e.motor_mode for e in motors.emulators.values()), 60,
-                 "the master motors in motor mode\n" + node.log())
+                 lambda: "the master motors in motor mode\n" + node.log())
         node.proc.send_signal(signal.SIGHUP)
         assert node.proc.wait(10) == 129, node.log()
         time.sleep(0.2)

@@ -37,7 +37,8 @@ PATIENT = PATIENTS / "subject2_65kg_170cm.yaml"
 
 
 def wait_for(predicate, timeout, what, proc=None):
-    return _wait_for(predicate, timeout, what + ("\n" + proc.log()[-3000:] if proc else ""))
+    return _wait_for(predicate, timeout,
+                     lambda: what + ("\n" + proc.log()[-3000:] if proc else ""))
 
 
 class Motors:

@@ -33,7 +33,7 @@ def test_a_node_started_with_a_priority_runs_under_sched_fifo(tmp_path):
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
         wait_for(lambda: probe.received("/slave/joint_commands"), 30,
-                 "exo_controller commands\n" + node.log())
+                 lambda: "exo_controller commands\n" + node.log())
         assert os.sched_getscheduler(node.pid) == os.SCHED_FIFO, node.log()
         assert os.sched_getparam(node.pid).sched_priority == 10
         threads = thread_policies(node.pid)
@@ -58,7 +58,7 @@ def test_a_node_without_realtime_parameters_stays_sched_other(tmp_path):
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
         wait_for(lambda: probe.received("/slave/joint_commands"), 30,
-                 "exo_controller commands\n" + node.log())
+                 lambda: "exo_controller commands\n" + node.log())
         assert set(thread_policies(node.pid).values()) == {(os.SCHED_OTHER, 0)}
         assert "realtime:" not in node.log()
     finally:

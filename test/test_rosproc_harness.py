@@ -52,7 +52,7 @@ from rosproc import NodeProcess, wait_for
 def start(tmp_path, mode):
     node = NodeProcess("fake", [], 0, tmp_path, name="fake_" + mode,
                        command=[sys.executable, "-c", FAKE_NODE, mode])
-    wait_for(lambda: "ready" in node.log(), 20, "the fake node\\n" + node.log())
+    wait_for(lambda: "ready" in node.log(), 20, lambda: "the fake node\\n" + node.log())
     return node
 
 @pytest.fixture(params=["clean", "crash", "abort", "ignore"])
@@ -354,3 +354,18 @@ def test_each_xdist_worker_gets_its_own_domains(given, worker, workers, share) -
 def test_a_slice_too_small_for_the_workers_is_refused() -> None:
     with pytest.raises(ValueError, match="too few domains for 3 workers"):
         rosproc.worker_slice("7-11", 0, 3)
+
+
+def test_a_wait_that_times_out_reports_the_log_as_it_is_at_the_timeout():
+    """A node's log in the failure message is read when the wait gives up, not when it began
+    (a CI failure showed an empty driver log: the message had been built before the node ran).
+    """
+    lines: list[str] = []
+
+    def log() -> str:
+        lines.append("printed while the test waited")
+        return "\n".join(lines)
+
+    with pytest.raises(pytest.fail.Exception, match="printed while the test waited"):
+        rosproc.wait_for(lambda: False, 0.05, lambda: "the node\n" + log(), poll=0.01)
+    assert len(lines) == 1  # built once, on the failure

@@ -47,7 +47,7 @@ def test_every_patient_and_device_value_is_declared_with_its_range(tmp_path):
     probe = Probe(domain)
     try:
         probe.subscribe("/slave/joint_commands", JointState, STATE_QOS)
-        wait_for(lambda: probe.received("/slave/joint_commands"), 30, "exo_controller up\n"
+        wait_for(lambda: probe.received("/slave/joint_commands"), 30, lambda: "exo_controller up\n"
                  + node.log())
         described = probe.call("/exo_controller/describe_parameters", DescribeParameters,
                                DescribeParameters.Request(names=names)).descriptors

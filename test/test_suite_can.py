@@ -73,7 +73,7 @@ class Suite:
         self.plant = NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "publish_rate_hz:=200.0",
                                                              *plant_args], self.domain, tmp_path)
         wait_for(lambda: self.probe.last("/sim/joint_states"), 60,
-                 "/sim/joint_states from the plant\n" + self.plant.log())
+                 lambda: "/sim/joint_states from the plant\n" + self.plant.log())
         self._driver_args = [
             # Generous timeouts: the test process publishes from Python and the plant answers
             # from Python on a shared 2-core machine, where a 250 ms freeze of one process
@@ -91,7 +91,7 @@ class Suite:
         self.driver = NodeProcess("exo_ros.nodes.can_driver", self._driver_args, self.domain,
                                   self._log_dir, name=name)
         wait_for(lambda: self.slave_since(since), 60,
-                 "/slave/joint_states from the driver\n" + self.driver.log())
+                 lambda: "/slave/joint_states from the driver\n" + self.driver.log())
         wait_for(lambda: self.commands.get_subscription_count() > 0, 10,
                  "the driver's /slave/joint_commands subscription")
 
@@ -120,6 +120,18 @@ class Suite:
                 return
             time.sleep(0.005)
 
+    def command_until_felt(self, knee, timeout=5.0):
+        """Publish (`knee`, 0) commands until the plant's knee motor gives `knee` N·m (fails
+        after `timeout` s with the bus status and the driver's log): for a recovery, where a
+        freeze of the test process beyond command_timeout restarts the driver's ramp-in and a
+        fixed publishing time would judge the host, not the driver."""
+        def felt():
+            self.command(knee, 0.0, seconds=0.05)
+            state = self.sim()
+            return state is not None and abs(state["knee"][2] - knee) <= 0.1
+        wait_for(felt, timeout, lambda: f"{knee} N·m at the plant's knee (last {self.sim()}, "
+                 f"bus {self.bus_value('fault')!r})\n" + self.driver.log()[-2000:], poll=0.0)
+
     def sim(self):
         msg = self.probe.last("/sim/joint_states")
         return None if msg is None else dict(zip(msg.name, zip(msg.position, msg.velocity,
@@ -140,7 +152,7 @@ class Suite:
         def check():
             st = self.status("can_driver: bus", time.monotonic() - 0.5)
             return st if st is not None and predicate(st) else None
-        return wait_for(check, timeout, what + "\n" + self.driver.log()[-2000:])
+        return wait_for(check, timeout, lambda: what + "\n" + self.driver.log()[-2000:])
 
     def set_fault(self, **values):
         results = self.probe.set_parameters("sim_plant", **values)
@@ -301,8 +313,7 @@ def test_lost_motor_faults_and_recovers_only_through_lifecycle(healthy):
     assert abs(s.sim()["knee"][2]) < 0.05  # no silent recovery
     response = s.probe.call("/can_driver/reset", Trigger)
     assert response.success, response.message
-    s.command(-5.0, 0.0, seconds=1.2)
-    assert s.sim()["knee"][2] == pytest.approx(-5.0, abs=0.1)
+    s.command_until_felt(-5.0)
 
 
 def test_fatal_error_code_stops_and_exits_motor_mode(healthy):
@@ -470,7 +481,7 @@ def test_zero_only_when_inactive_and_lifecycle_cycle(own_suite):
     so the next start-up would run on another zero than the motors'; the lifecycle cycles."""
     s = own_suite
     wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
-             "can_driver active\n" + s.driver.log())
+             lambda: "can_driver active\n" + s.driver.log())
     refused = s.probe.call("/can_driver/zero", Trigger)
     assert not refused.success and "inactive" in refused.message
     s.command(-4.0, 0.0, seconds=0.6, velocity=(0.0, 0.0))
@@ -497,7 +508,7 @@ def test_zero_is_recorded_beside_the_lab_device_file_and_needs_a_restart(tmp_pat
     s = make_suite(tmp_path, device_file)
     try:
         wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
-                 "can_driver active\n" + s.driver.log())
+                 lambda: "can_driver active\n" + s.driver.log())
         assert s.probe.lifecycle("can_driver", "deactivate")
         response = s.probe.call("/can_driver/zero", Trigger)
         assert response.success, response.message
@@ -512,7 +523,7 @@ def test_zero_is_recorded_beside_the_lab_device_file_and_needs_a_restart(tmp_pat
         assert s.driver.stop() == 0, s.driver.log()
         s.start_driver(name="can_driver_restarted")  # applies the record: may activate
         wait_for(lambda: s.probe.lifecycle_state("can_driver") == "active", 30,
-                 "can_driver active after the restart\n" + s.driver.log())
+                 lambda: "can_driver active after the restart\n" + s.driver.log())
     finally:
         s.close()
 

@@ -245,14 +245,14 @@ class Session:
         self.plant = NodeProcess("exo_ros.nodes.sim_plant", [*bus, "-p", "rate_hz:=500.0"],
                                  self.domain, log_dir)
         wait_for(lambda: self.rec.since("/sim/joint_states", 0.0), 60,
-                 "/sim/joint_states\n" + self.plant.log())
+                 lambda: "/sim/joint_states\n" + self.plant.log())
         since = time.monotonic()
         self.driver = NodeProcess("exo_ros.nodes.can_driver", [
             *bus, "-p", "rate_hz:=250.0", "-p", "reply_timeout:=0.5",
             "-p", "command_timeout:=0.5", "-p", "diagnostics_rate_hz:=10.0"], self.domain,
             log_dir)
         wait_for(lambda: self.complete_slave(since), 60,
-                 "/slave/joint_states from the driver\n" + self.driver.log())
+                 lambda: "/slave/joint_states from the driver\n" + self.driver.log())
         # The controller comes up following a therapist reference that lifts the leg from
         # hanging to the exercise's start pose; master_leg then starts there.
         therapist = self.therapist()
@@ -289,7 +289,7 @@ class Session:
                     return int(values(st)["trajectory_start_ns"])
             return None
 
-        ns = wait_for(start_ns, 60, "master_leg's diagnostics\n" + self.master.log())
+        ns = wait_for(start_ns, 60, lambda: "master_leg's diagnostics\n" + self.master.log())
         self.exercise_start = ns * 1e-9 + 1.0  # + start_delay
 
     def stop_master(self):
