@@ -59,9 +59,16 @@ SCOPE: dict[str, tuple[str, ...]] = {
     "exo_ros/canbus/driver.py": ("test/test_canbus_driver.py", "test/test_canbus_driver_safety.py",
                                  "test/test_driver_finish_stop.py",
                                  "test/test_cia402_driver.py"),
+    "exo_ros/canbus/cia402.py": ("test/test_cia402_protocol.py", "test/test_cia402_device.py",
+                                 "test/test_cia402_exo_can.py", "test/test_cia402_driver.py"),
+    "exo_ros/canbus/cia402_link.py": ("test/test_cia402_link.py", "test/test_cia402_driver.py",
+                                      "test/test_cia402_exo_can.py"),
+    "exo_ros/canbus/supervisor.py": ("test/test_canbus_supervisor.py",
+                                     "test/test_exo_slave_params.py"),
     "exo_ros/control/law.py": ("test/test_control_law.py",),
     "exo_ros/control/engage.py": ("test/test_control_engage.py",),
     "exo_ros/control/tick.py": ("test/test_control_tick.py",),
+    "exo_ros/control/runtime.py": ("test/test_control_runtime.py",),
 }
 #: What each module must reach: killed / all mutants, and covered / all branches.
 GOALS = {"kill_ratio": 0.95, "branch_coverage": 0.95}
