@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 import time
 import types
 
@@ -848,3 +849,196 @@ def test_configure_refuses_a_motor_reporting_an_error_and_closes_the_bus(motors)
     assert sup.configure() is False and sup.driver is None and sup.pacer is None
     level, line = log.lines[-1]
     assert level == "error" and line.startswith("configure failed: ") and "knee" in line
+
+
+# ----- from the mutants (issue 23): the paths without a driver, the pose record, the options --
+
+def test_autostart_of_a_configured_node_only_activates_it():
+    sup, _log = supervisor(None, values=defaults())
+    lifecycle = Lifecycle(state="inactive")
+    sup.autostart(lifecycle)
+    assert lifecycle.calls == ["activate"] and lifecycle.state == "active" and not sup.retrying
+
+
+def test_unconfigured_every_step_is_a_no_op():
+    sup, log = supervisor(None)
+    sup.deactivate()
+    sup.teardown()
+    sup.write_on_arrival()
+    sup.write_cycle(1.0)
+    sup.check_homing()
+    sup.record_shutdown_pose()
+    assert sup.log_new_fault(None) is False
+    assert sup.pacer is None and sup.driver is None and log.lines == []
+
+
+class _Writes(RecordingDriver):
+    """A driver whose writes and notices are what the test looks at."""
+
+    def __init__(self, state=DriverState.ENABLED, notices=()):
+        super().__init__(state=state)
+        self._notices = list(notices)
+
+    def write(self):
+        self.calls.append(("write",))
+
+    def take_notices(self):
+        notices, self._notices = self._notices, []
+        return notices
+
+
+def test_while_enabled_the_cycle_writes_only_when_the_pacer_says_so():
+    driver = _Writes()
+    sup, _log = supervisor(driver)
+    sup.pacer = types.SimpleNamespace(cycle_writes=lambda now: False, on_arrival=lambda now: False)
+    sup.write_cycle(1.0)
+    sup.write_on_arrival()
+    assert driver.calls == []
+    sup.pacer = types.SimpleNamespace(cycle_writes=lambda now: True, on_arrival=lambda now: True)
+    sup.write_cycle(1.0)
+    sup.write_on_arrival()
+    assert driver.calls == [("write",), ("write",)]
+    sup.pacer = None  # configured without a pacer: the cycle still writes, arrivals do not
+    sup.write_cycle(1.0)
+    sup.write_on_arrival()
+    assert driver.calls == [("write",)] * 3
+
+
+def test_the_drivers_notices_are_warnings_without_a_fault():
+    driver = _Writes(notices=["knee: telemetry lost", "ankle: telemetry lost"])
+    sup, log = supervisor(driver)
+    assert sup.log_new_fault(None) is False
+    assert log.lines == [("warning", "knee: telemetry lost"), ("warning", "ankle: telemetry lost")]
+    assert sup.log_new_fault(None) is False and len(log.lines) == 2  # taken once
+
+
+def test_the_homing_check_passes_without_a_stored_pose_or_at_the_stored_pose(rig, tmp_path):
+    pose = tmp_path / "pose.yaml"
+    sup, _log = supervisor(rig.driver, pose_file=pose)
+    rig.enable()
+    rig.run(0.02, knee=0.0, ankle=0.0)
+    sup.check_homing()  # no file yet: nothing to compare
+    write_shutdown_pose(pose, {j: st.position for j, st in rig.driver.status.items()})
+    sup.check_homing()  # the same pose: no refusal
+    rev = 2 * math.pi / rig.driver.motors["knee"].spec.gear_ratio
+    write_shutdown_pose(pose, {"knee": rig.driver.status["knee"].position - rev,
+                               "ankle": rig.driver.status["ankle"].position})
+    with pytest.raises(CanbusError):
+        sup.check_homing()
+
+
+def test_no_pose_is_recorded_before_every_motor_answered(rig, tmp_path):
+    pose = tmp_path / "pose.yaml"
+    sup, log = supervisor(rig.driver, pose_file=pose)
+    sup.teardown()  # connected, never read: no fresh reading
+    assert not pose.exists() and log.lines == []
+
+
+def test_a_pose_that_cannot_be_written_is_a_warning_not_an_error(rig, tmp_path):
+    sup, log = supervisor(rig.driver, pose_file=tmp_path)  # a directory: the write fails
+    rig.enable()
+    rig.run(0.02, knee=0.0, ankle=0.0)
+    sup.deactivate()
+    [(level, line)] = log.lines
+    assert level == "warning" and line.startswith(f"shutdown pose not recorded in {tmp_path}: ")
+    assert rig.driver.state is DriverState.CONNECTED  # the stop went on
+
+
+def test_a_clean_stop_records_the_pose_and_a_faulted_one_does_not(rig, tmp_path):
+    from exo_ros.canbus.homing import read_shutdown_pose
+
+    pose = tmp_path / "pose.yaml"
+    sup, _log = supervisor(rig.driver, pose_file=pose)
+    rig.enable()
+    rig.run(0.02, knee=0.0, ankle=0.0)
+    sup.deactivate()
+    assert read_shutdown_pose(pose) == pytest.approx(
+        {j: st.position for j, st in rig.driver.status.items()})
+    pose.unlink()
+    rig.enable()
+    rig.driver.refuse_commands(DriverFault.COMMAND_SOURCE, "two publishers")
+    sup.teardown()
+    assert not pose.exists()
+
+
+def test_the_protocol_options_are_cia402s_watchdogs_only():
+    config = SupervisorConfig(JOINTS, defaults(**{"cia402.heartbeat_timeout": 0.2,
+                                                  "cia402.host_timeout": 0.3}))
+    assert config.protocol_options("ak_mit") == {}
+    timing = config.protocol_options("cia402")["timing"]
+    assert (timing.drive_heartbeat_timeout_ms, timing.host_timeout_ms) == (200, 300)
+    bare = SupervisorConfig(JOINTS, {})  # values without them: the drives' defaults
+    timing = bare.protocol_options("cia402")["timing"]
+    assert (timing.drive_heartbeat_timeout_ms, timing.host_timeout_ms) == (150, 150)
+
+
+def test_configure_without_a_patient_and_with_more_damping_than_the_kd_field_says_so(motors):
+    device, _emulated = motors
+    sup, log = supervisor(device=device, patient=None, clock=time.monotonic,
+                          values=defaults(autostart=False, **{"stop_damping.knee": 1000.0}))
+    try:
+        assert sup.configure() is True
+        kd = sup.driver.stop_damping["knee"]
+        assert kd < 1000.0
+        assert log.having("stop_damping") == [(
+            "warning", f"stop_damping.knee: 1000 N·m·s/rad is more than the motor's kd field "
+                       f"can carry: the e-stop damps with {kd:g}")]
+        assert log.having("no patient file") == [(
+            "warning", "no patient file: the e-stop's controlled stop is pure damping (no "
+                       "gravity support)")]
+        assert sup.driver.gravity is None
+    finally:
+        sup.teardown()
+
+
+def test_the_command_topic_and_the_shipped_templates():
+    assert COMMAND_TOPIC == "/slave/joint_commands"  # the topic the README names
+    assert zero_record_target("", str(config_path("exoskeleton_cia402.yaml"))) is None
+
+
+def test_the_bring_up_checks_line_names_each_check_and_each_latency(motors):
+    device, _emulated = motors
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    try:
+        assert sup.configure() is True
+        [(level, line)] = log.having("bring-up checks passed")
+        assert level == "info" and line.startswith(
+            "bring-up checks passed (answers, reply latency, position in range, temperature, "
+            "error byte); reply latency knee ")
+        assert re.fullmatch(r".*; reply latency knee \d+\.\d ms, ankle \d+\.\d ms", line)
+    finally:
+        sup.teardown()
+
+
+def test_a_failed_bring_up_check_is_named_with_its_joint_and_what_to_do(motors):
+    device, emulated = motors
+    emulated.emulators[KNEE].error_code = 4
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    assert sup.configure() is False
+    [line] = [text for level, text in log.lines if level == "error"]
+    assert line.startswith("configure failed: bring-up check failed: knee (id 1) error byte: ")
+    assert " -> " in line  # what to do
+
+
+def test_configure_on_cia402_drives_logs_what_each_drive_reported():
+    from exo_ros.sim.cia402_drive import Cia402DriveEmulator, DriveResponder
+
+    channel = f"supervisor-cia402-{next(_channels)}"
+    shipped = load_device_file(ROOT / "config" / "exoskeleton_cia402.yaml")
+    device = validate_device({**shipped.to_parameters(), "bus.interface": "virtual",
+                              "bus.channel": channel}, "test")
+    drives = [Cia402DriveEmulator(m.can_id) for m in device.motors.values()]
+    for d in drives:
+        d.node.sdo[0x6076].raw = round(1000 * device.motors["knee"].spec.rated_torque_nm)
+    with DriveResponder(can.Bus(interface="virtual", channel=channel), drives):
+        sup, log = supervisor(device=device, clock=time.monotonic)
+        try:
+            assert sup.configure() is True, log.lines
+            [(level, line)] = log.having("CiA 402 drives configured")
+            info = sup.driver.drive_info
+            assert level == "info" and line == "CiA 402 drives configured: " + ", ".join(
+                f"node {n} (vendor 0x00000000, product 0x00000402, max torque "
+                f"{info[n]['max_torque_permille']} ‰ of 10 N·m)" for n in (1, 2))
+            assert not log.having("bring-up checks")  # the SDO configuration is the check
+        finally:
+            sup.teardown()
