@@ -32,6 +32,8 @@ from exo_ros.control.runtime import (
     SOURCE_CHECK_PERIOD,
     ControllerConfig,
     ControllerRuntime,
+    ControlModel,
+    joint_values,
 )
 from exo_ros.control.tick import StopCategory
 from exo_ros.patient import load_patient_file
@@ -398,3 +400,190 @@ def test_the_node_turns_a_record_into_a_diagnostic_status(level):
     assert status.level == bytes([level.value]) and status.message == "mode follow"
     assert (status.name, status.hardware_id) == (CONTROL_STATUS, "exo_controller")
     assert [(kv.key, kv.value) for kv in status.values] == [("mode", "follow"), ("x", "1")]
+
+
+# ----- from the mutants (issue 23): the JointState reading, the headline's rows, the records ---
+
+def test_joint_values_reads_the_knee_and_ankle_by_name_in_any_order():
+    got = joint_values(["hip", "ankle", "knee"], [9.0, -0.2, 0.7], [9.0, 0.5, -1.0],
+                       [9.0, 2.0, 3.0], 12.5)
+    assert got == ([0.7, -0.2], [-1.0, 0.5], [3.0, 2.0], 12.5)
+
+
+def test_joint_values_without_velocity_or_effort_or_stamp():
+    q, qd, tau, stamp = joint_values(["knee", "ankle"], [0.7, -0.2], [], [1.0], 0.0)
+    assert (q, qd, stamp) == ([0.7, -0.2], [0.0, 0.0], None)
+    assert tau[0] == 1.0 and math.isnan(tau[1])
+    assert joint_values(["knee", "ankle"], [0.7, -0.2], [], [], -1.0)[3] is None
+    assert joint_values(["knee", "ankle"], [0.7, -0.2], [], [], 1e-9)[3] == 1e-9
+
+
+def test_joint_values_needs_both_positions():
+    assert joint_values(["knee"], [0.7], [0.0], [0.0], 1.0) is None
+    assert joint_values(["knee", "ankle"], [0.7], [0.0, 0.0], [0.0, 0.0], 1.0) is None
+    assert joint_values(["knee", "knee"], [0.7, 0.8], [], [], 1.0) is None
+
+
+@pytest.mark.parametrize("value", [True, "10"])
+def test_an_assist_value_that_is_not_a_number_is_a_config_error(value):
+    with pytest.raises(ConfigError) as info:
+        ControllerConfig.from_values(default_values(**{"assist.kp_min.knee": value}))
+    assert str(info.value) == (f"node exo_controller: parameter assist.kp_min.knee {value!r} "
+                               "must be a number")
+
+
+def test_a_damping_gain_is_judged_for_its_own_joint():
+    model = ControlModel.for_patient(SUBJECT2, 500.0)
+    assert model.period == 0.002 and model.kd_reason(0, 0.5) == ""
+    assert model.kd_reason(0, "x") == ""  # not a number: the parameter table refuses it
+    knee = model.kd_reason(0, 1e4)
+    assert knee.startswith("gains.knee.kd") and "gains.ankle" not in knee
+    ankle = model.kd_reason(1, 1e4)
+    assert ankle.startswith("gains.ankle.kd") and "gains.knee" not in ankle
+
+
+def test_the_start_line_and_the_fault_names():
+    rig = Rig()
+    limits = rig.rt.safety.torque_limits
+    assert rig.rt.start_line() == (
+        f"patient subject2 (65 kg, 1.7 m, right leg), mode follow, 500 Hz, torque limits "
+        f"knee {limits[0]:g} / ankle {limits[1]:g} N·m")
+    assert rig.rt.fault_names() == "none"
+    rig.rt.core.latch(Fault.STATE_SOURCE)
+    assert rig.rt.fault_names() == "STATE_SOURCE"
+
+
+class OneNodeTwice(Graph):
+    """Two publishers counted on a topic, both of one node (as a node's two publishers)."""
+
+    def count_publishers(self, topic: str) -> int:
+        return 2
+
+    def publisher_names(self, topic: str) -> list[str]:
+        return ["master_leg"]
+
+
+def test_two_publishers_of_one_node_are_one_source():
+    rig = Rig(OneNodeTwice(), mode="hold")
+    rig.run(1.5, master=POSE)
+    assert rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t) == ""
+    assert not rig.rt.safety.faults and not [m for lv, m in rig.lines if lv == "error"]
+    assert rig.run(0.002)[-1].torque != (0.0, 0.0)
+
+
+def test_the_same_driver_status_twice_is_logged_once():
+    rig = Rig()
+    rig.rt.driver_status("enabled", {"state": "enabled", "fault": "none"})
+    assert rig.take_lines() == []  # it was ok already
+    rig.rt.driver_status("inactive", {"state": "inactive"})
+    rig.rt.driver_status("inactive", {"state": "inactive"})
+    assert rig.take_lines() == [("warning", "driver: inactive: zero torque")]
+    assert rig.rt.driver_detail == "inactive"
+
+
+def test_the_participation_estimate_follows_the_slave_samples():
+    rig = Rig()
+    assert rig.rt.participation_estimate() is None  # no sample yet
+    for _ in range(20):
+        rig.rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (1.0, 0.5), rig.t)
+        estimate = rig.rt.participation_estimate()
+        rig.t += DT
+    assert estimate is not None and all(math.isfinite(v) for v in estimate)
+
+
+def test_the_estop_headline_before_and_during_the_controlled_stop():
+    rig = Rig(mode="hold", stop_time=0.5)
+    rig.run(1.5)
+    rig.rt.on_estop(True, "pressed by test")
+    status = rig.control()
+    assert (status.level, status.message) == (Level.ERROR, "e-stop")
+    rig.run(0.01, estop=True)
+    status = rig.control()
+    assert (status.level, status.message) == (
+        Level.ERROR, "FAULT ESTOP: zero torque; ~/reset to clear; controlled stop in progress")
+    assert status.value_map()[ControlKey.STOP] == "controlled"
+    rig.rt.on_estop(False, "released")
+    assert not rig.rt.estop
+
+
+def test_an_irregular_master_gait_is_the_hold_fallback_in_the_headline():
+    rig = Rig(mode="mirror_gait")
+    rig.run(2.5, master=POSE)  # a master at rest: no gait
+    status = rig.control()
+    assert status.level == Level.WARN
+    assert status.message.startswith("master gait not regular (") and status.message.endswith(
+        "): hold")
+    assert status.value_map()[ControlKey.GAIT_REGULAR] == "false"
+
+
+def test_the_torque_record_without_a_reference():
+    rig = Rig()
+    torque = rig.rt.torque_status()
+    assert (torque.level, torque.message) == (Level.OK, "no reference")
+    assert torque.value_map()["knee_torque"] == "0"
+
+
+def test_a_pose_the_motors_cannot_hold_is_reported_and_saturation_counted():
+    lines = []
+    config = ControllerConfig.from_values(default_values(mode="hold"))
+    rt = ControllerRuntime(config, HEAVY, {"knee": 1.0, "ankle": 0.5},
+                           emit=lambda level, msg: lines.append((level, msg)))
+    t, q = 100.0, (math.radians(60.0), math.radians(-20.0))
+    for _ in range(round(1.5 / DT)):
+        rt.offer_slave(t, t, q, (0.0, 0.0), (0.0, 0.0), t)
+        rt.tick(t, t, False)
+        t += DT
+    torque = rt.torque_status()
+    assert torque.level == Level.WARN
+    assert torque.message.startswith("saturated: knee")
+    assert int(torque.value_map()["knee_saturated_ticks"]) > 0
+    assert torque.value_map()["knee_limit"] == "1.00"
+
+
+def test_the_gravity_model_is_compared_only_at_rest_with_full_torque():
+    rig = Rig(mode="gravity")
+    assert rig.rt.model_status().message == ("no rest long enough yet to compare the gravity "
+                                             "model")
+    rig.run(3.0)  # at rest, full torque, inside the soft limits; the motors report 0 N·m
+    model = rig.rt.model_status()
+    assert [k for k, _ in model.values] == [
+        "knee_gravity_model", "knee_gravity_measured", "knee_gravity_mismatch",
+        "ankle_gravity_model", "ankle_gravity_measured", "ankle_gravity_mismatch", "still_s"]
+    assert model.value_map()["knee_gravity_measured"] == "0.000"
+    assert model.level == Level.WARN  # 0 N·m measured against the model's gravity
+
+
+def test_the_input_topics_are_the_readmes():
+    assert (MASTER_TOPIC, SLAVE_TOPIC) == ("/master/joint_states", "/slave/joint_states")
+
+
+@pytest.mark.parametrize("name, value", [("assist.forgetting_time", 5.0),
+                                         ("assist.error_gain", 2.0),
+                                         ("assist.error_deadband", 0.03)])
+def test_every_assist_setting_is_checked_and_applied_at_run_time(name, value):
+    rig = Rig()
+    assert rig.rt.check_change({name: -1.0}).startswith(f"{name} -1.0 outside [")
+    assert rig.rt.check_change({name: value}) == ""
+    rig.rt.apply_change({name: value})
+    assert getattr(rig.rt.core.assist.settings, name.split(".")[1]) == value
+
+
+def test_before_the_first_tick_the_statistics_are_not_available():
+    rig = Rig()
+    values = rig.control().value_map()
+    for key in (ControlKey.MAX_PERIOD_MS, ControlKey.GAIT_PERIOD_S,
+                ControlKey.GAIT_AMPLITUDE_DEG, *ControlKey.MASTER_AGE_AT_USE):
+        assert values[key] == "n/a", key
+    assert values[ControlKey.RAMP] == "0" and values[ControlKey.MASTER_AGE_AT_USE_TICKS] == "0"
+    gravity = Rig(mode="gravity")
+    gravity.run(0.1)
+    assert gravity.control().value_map()[ControlKey.ENGAGE] == "n/a"  # not a tracking mode
+
+
+def test_stale_slave_data_is_zero_torque_in_the_headline():
+    rig = Rig(mode="hold")
+    rig.run(1.5)
+    result = rig.run(0.06, q=None)[-1]  # no slave sample for longer than state_timeout
+    assert result.torque == (0.0, 0.0)
+    status = rig.control()
+    assert (status.level, status.message) == (Level.ERROR, "slave data stale: zero torque")
