@@ -636,3 +636,62 @@ def test_sync_emcy_and_heartbeats_are_named() -> None:
                                       (0x0001, "no standard command")])
 def test_a_controlword_is_named_by_bits_7_and_3_to_0(cw: int, name: str) -> None:
     assert controlword_name(cw) == name
+
+
+def test_an_emcy_of_exactly_three_bytes_is_read(proto: Cia402Protocol) -> None:
+    """Error code (2 bytes) and error register (1): the rest of the frame is optional."""
+    assert proto.observe(0x081, b"\x10\x23\x05", 0.0)
+    assert proto.drive_faults(0.0) == [(1, "emcy", "EMCY 0x2310 (continuous over-current), "
+                                                   "error register 0x05")]
+    assert name_frame(0x081, b"\x10\x23\x05") == (
+        "emcy", 1, "EMCY 0x2310 (continuous over-current), error register 0x05")
+
+
+def test_the_heartbeats_age_is_counted_from_its_last_heartbeat(proto: Cia402Protocol) -> None:
+    proto.mark_configured(1, now=1.0)
+    assert proto.drive_faults(2.0) == [(1, "lost", "heartbeat lost (1000 ms, timeout 150 ms)")]
+
+
+def test_the_hosts_heartbeat_is_not_early(proto: Cia402Protocol) -> None:
+    assert [any(f.arbitration_id == 0x77F for f in proto.cycle_frames(t))
+            for t in (0.0, 0.04999, 0.05)] == [True, False, True]
+
+
+def test_a_state_request_carries_no_torque_even_while_enabled(proto: Cia402Protocol) -> None:
+    proto.enable_frames(1)
+    feed(proto, tpdos(1, STATUSWORD["operation enabled"]))
+    assert rpdo(proto.state_request_frames(1)[0]) == (0x201, ENABLE_OPERATION, 0)
+
+
+def test_extended_or_misshapen_tpdos_are_no_reading(proto: Cia402Protocol) -> None:
+    for frame in tpdos(1, STATUSWORD["operation enabled"], counts=100):
+        assert proto.parse_feedback(*frame, is_extended_id=True) is None
+    assert proto.parse_feedback(0x281, bytes(6)) is None  # a lone TPDO2: the pair not complete
+    assert proto.statusword(1) is None  # the extended TPDO1 was not read
+    assert proto.parse_feedback(0x281, bytes(5)) is None
+    assert proto.parse_feedback(0x181, bytes(7)) is None
+
+
+def test_an_emcy_code_known_only_by_its_high_byte() -> None:
+    assert emcy_description(0x7311) == "sensor"  # no 0x7311, no 0x7310: 0x7300
+
+
+def test_pdos_are_named_by_their_mapping_and_length() -> None:
+    assert name_frame(0x201, struct.pack("<Hh", 0x0F, -5)) == (
+        "rpdo", 1, "RPDO1 controlword 0x000F (enable operation), target torque -5 ‰")
+    assert name_frame(0x181, struct.pack("<Hi", 0x0250, 7)) == (
+        "tpdo", 1, "TPDO1 statusword 0x0250 (switch on disabled), position 7")
+    foreign = ("foreign", 1, "not a frame of this driver's CANopen set")
+    assert name_frame(0x201, bytes(3)) == foreign  # an RPDO1 of the wrong length
+    assert name_frame(0x181, bytes(4)) == foreign  # four bytes, not on the RPDO1 id
+    assert name_frame(0x201, bytes(6)) == foreign  # six bytes, not on the TPDO2 id
+    assert name_frame(0x281, bytes(4)) == foreign
+
+
+def test_a_spec_keeps_its_eds_and_a_wrong_spec_is_named() -> None:
+    assert cia402_spec(rated_torque_nm=RATED, peak_torque_nm=30.0,
+                       eds="/lab/vendor.eds").eds == "/lab/vendor.eds"
+    with pytest.raises(TypeError) as info:
+        Cia402Protocol({3: "AK70-10"})  # type: ignore[dict-item]
+    assert str(info.value) == ("spec for node 3 must be a Cia402Spec (model 'cia402'), got "
+                               "'AK70-10'")
