@@ -256,11 +256,6 @@ class _NoGraph:
 Emit = Callable[[str, str], None]
 
 
-def _degrees(pose: Sequence[float]) -> str:
-    return ", ".join(f"{name} {math.degrees(v):.1f}°"
-                     for name, v in zip(JOINT_NAMES, pose, strict=True))
-
-
 class ControllerRuntime:
     """The controller between its inputs and its outputs (see the module docstring)."""
 
