@@ -15,7 +15,7 @@ import pytest
 from core_harness import MOTOR_LIMITS, SUBJECT2, Feed, default_values, make_core
 from paths import PATIENTS
 
-from exo_ros.control import Mode
+from exo_ros.control import Mode, holding_feasible
 from exo_ros.control.assist import AssistSettings
 from exo_ros.control.diagnostics import (
     CONTROL_STATUS,
@@ -420,6 +420,7 @@ def test_joint_values_without_velocity_or_effort_or_stamp():
 
 def test_joint_values_needs_both_positions():
     assert joint_values(["knee"], [0.7], [0.0], [0.0], 1.0) is None
+    assert joint_values(["ankle"], [0.7], [0.0], [0.0], 1.0) is None
     assert joint_values(["knee", "ankle"], [0.7], [0.0, 0.0], [0.0, 0.0], 1.0) is None
     assert joint_values(["knee", "knee"], [0.7, 0.8], [], [], 1.0) is None
 
@@ -444,10 +445,10 @@ def test_a_damping_gain_is_judged_for_its_own_joint():
 
 def test_the_start_line_and_the_fault_names():
     rig = Rig()
-    limits = rig.rt.safety.torque_limits
-    assert rig.rt.start_line() == (
-        f"patient subject2 (65 kg, 1.7 m, right leg), mode follow, 500 Hz, torque limits "
-        f"knee {limits[0]:g} / ankle {limits[1]:g} N·m")
+    config = ControllerConfig.from_values(default_values(mode="hold"))
+    small = ControllerRuntime(config, SUBJECT2, {"knee": 12.0, "ankle": 7.0})
+    assert small.start_line() == ("patient subject2 (65 kg, 1.7 m, right leg), mode hold, "
+                                  "500 Hz, torque limits knee 12 / ankle 7 N·m")
     assert rig.rt.fault_names() == "none"
     rig.rt.core.latch(Fault.STATE_SOURCE)
     assert rig.rt.fault_names() == "STATE_SOURCE"
@@ -529,23 +530,31 @@ def test_a_pose_the_motors_cannot_hold_is_reported_and_saturation_counted():
     rt = ControllerRuntime(config, HEAVY, {"knee": 1.0, "ankle": 0.5},
                            emit=lambda level, msg: lines.append((level, msg)))
     t, q = 100.0, (math.radians(60.0), math.radians(-20.0))
+    saturated = 0
     for _ in range(round(1.5 / DT)):
         rt.offer_slave(t, t, q, (0.0, 0.0), (0.0, 0.0), t)
-        rt.tick(t, t, False)
+        out = rt.tick(t, t, False).safety
+        saturated += bool(out.limited[0] & out.limited[0].SATURATED)
         t += DT
     torque = rt.torque_status()
+    assert torque.value_map()["knee_saturated_ticks"] == str(saturated)
     assert torque.level == Level.WARN
-    assert torque.message.startswith("saturated: knee")
-    assert int(torque.value_map()["knee_saturated_ticks"]) > 0
+    first, *checks = torque.message.split("; ")
+    assert first in ("saturated: knee", "saturated: knee, ankle")
+    assert checks == [c.message() for c in holding_feasible(rt.leg, q, HEAVY.limits, (1.0, 0.5))]
+    assert int(torque.value_map()["knee_saturated_ticks"]) > 100  # counted tick by tick
     assert torque.value_map()["knee_limit"] == "1.00"
 
 
 def test_the_gravity_model_is_compared_only_at_rest_with_full_torque():
     rig = Rig(mode="gravity")
-    assert rig.rt.model_status().message == ("no rest long enough yet to compare the gravity "
-                                             "model")
+    before = rig.rt.model_status()
+    assert (before.level, before.message) == (
+        Level.OK, "no rest long enough yet to compare the gravity model")
     rig.run(3.0)  # at rest, full torque, inside the soft limits; the motors report 0 N·m
     model = rig.rt.model_status()
+    assert model.name == MODEL_STATUS
+    assert model.message == rig.rt.gravity_check.verdict().message()
     assert [k for k, _ in model.values] == [
         "knee_gravity_model", "knee_gravity_measured", "knee_gravity_mismatch",
         "ankle_gravity_model", "ankle_gravity_measured", "ankle_gravity_mismatch", "still_s"]
@@ -575,6 +584,11 @@ def test_before_the_first_tick_the_statistics_are_not_available():
                 ControlKey.GAIT_AMPLITUDE_DEG, *ControlKey.MASTER_AGE_AT_USE):
         assert values[key] == "n/a", key
     assert values[ControlKey.RAMP] == "0" and values[ControlKey.MASTER_AGE_AT_USE_TICKS] == "0"
+    assert values[ControlKey.MASTER_STALE] == "false"  # nothing to be stale yet
+    assert rig.control().level == Level.OK
+    # never heard: a finite age (1e9 s), not inf, which a diagnostics reader would refuse
+    assert values[ControlKey.MASTER_AGE_MS] == values[ControlKey.SLAVE_AGE_MS] == \
+        "1000000000000.0"
     gravity = Rig(mode="gravity")
     gravity.run(0.1)
     assert gravity.control().value_map()[ControlKey.ENGAGE] == "n/a"  # not a tracking mode
@@ -587,3 +601,360 @@ def test_stale_slave_data_is_zero_torque_in_the_headline():
     assert result.torque == (0.0, 0.0)
     status = rig.control()
     assert (status.level, status.message) == (Level.ERROR, "slave data stale: zero torque")
+
+
+def test_a_normal_run_reads_ok_in_every_row():
+    rig = Rig()
+    rig.run(2.5, master=POSE)
+    values = rig.control().value_map()
+    assert values[ControlKey.DRIVER] == "ok" and values[ControlKey.MASTER_REFUSED_BECAUSE] == "-"
+    assert values[ControlKey.MASTER_REFUSED] == values[ControlKey.SLAVE_REFUSED_STAMPS] == "0"
+    # the master sample's age over the last second: every tick of it at 500 Hz
+    assert int(values[ControlKey.MASTER_AGE_AT_USE_TICKS]) in (500, 501)
+    torque = rig.rt.torque_status().value_map()
+    assert (torque["knee_saturated_ticks"], torque["ankle_saturated_ticks"]) == ("0", "0")
+    out = rig.rt.last_output
+    assert out.torque[0] != 0.0 and (torque["knee_torque"], torque["ankle_torque"]) == (
+        f"{out.torque[0]:.3f}", f"{out.torque[1]:.3f}")
+    record = rig.rt.torque_status()
+    checks = holding_feasible(rig.rt.leg, POSE, SUBJECT2.limits, rig.rt.safety.torque_limits)
+    assert record.level == Level.OK
+    assert record.message == "; ".join(check.message() for check in checks)  # both joints
+
+
+def test_a_regular_master_gait_reads_regular_with_its_period():
+    rig = Rig(mode="mirror_gait")
+    rt, period, amplitude = rig.rt, 1.2, math.radians(20.0)
+    for _ in range(round(8.0 / DT)):
+        phase = 2 * math.pi * (rig.t - 100.0) / period
+        q = (math.radians(40.0) + amplitude * math.sin(phase), 0.0)
+        qd = (amplitude * 2 * math.pi / period * math.cos(phase), 0.0)
+        rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
+        rt.offer_master(rig.t, rig.t, q, qd, rig.t)
+        rt.tick(rig.t, rig.t, False)
+        rig.t += DT
+    values = rig.control().value_map()
+    assert (values[ControlKey.GAIT_REGULAR], values[ControlKey.GAIT_IRREGULAR_BECAUSE]) == (
+        "true", "-")
+    assert float(values[ControlKey.GAIT_PERIOD_S]) == pytest.approx(period, abs=0.01)
+    assert float(values[ControlKey.GAIT_AMPLITUDE_DEG]) > 10.0
+
+
+def test_the_gravity_model_that_matches_the_motors_is_ok():
+    rig = Rig(mode="gravity")
+    effort = rig.rt.leg.gravity_torque(*POSE)
+    for _ in range(round(3.0 / DT)):
+        rig.rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), effort, rig.t)
+        rig.rt.tick(rig.t, rig.t, False)
+        rig.t += DT
+    model = rig.rt.model_status()
+    assert model.level == Level.OK and model.name == MODEL_STATUS
+
+
+def test_the_torque_record_reads_the_pose_the_mode_holds():
+    """Tracking modes: the master's pose (where the leg is taken); others: the slave's."""
+    config = ControllerConfig.from_values(default_values(mode="follow"))
+    follow = ControllerRuntime(config, HEAVY, {"knee": 4.0, "ankle": 2.0})
+    master, slave = (math.radians(70.0), 0.0), (math.radians(5.0), 0.0)
+    follow.offer_master(100.0, 100.0, master, (0.0, 0.0), 100.0)
+    follow.offer_slave(100.0, 100.0, slave, (0.0, 0.0), (0.0, 0.0), 100.0)
+    follow.tick(100.0, 100.0, False)  # follow from here on (the mode takes effect at a tick)
+    expected = holding_feasible(follow.leg, master, HEAVY.limits, follow.safety.torque_limits)
+    assert not all(c.ok for c in expected)
+    checks = follow.torque_status().message.split("; ")[-2:]  # after a saturation line
+    assert checks == [c.message() for c in expected]
+    hold = ControllerRuntime(ControllerConfig.from_values(default_values(mode="hold")), HEAVY,
+                             {"knee": 4.0, "ankle": 2.0})
+    assert hold.torque_status().message == "no reference"  # neither pose yet
+    hold.offer_slave(100.0, 100.0, slave, (0.0, 0.0), (0.0, 0.0), 100.0)
+    hold.offer_master(100.0, 100.0, master, (0.0, 0.0), 100.0)
+    hold.tick(100.0, 100.0, False)
+    assert hold.torque_status().message.split("; ")[-2:] == [c.message() for c in holding_feasible(
+        hold.leg, slave, HEAVY.limits, hold.safety.torque_limits)]
+
+
+def test_a_pose_the_motors_cannot_hold_is_a_warning_before_any_torque():
+    rt = ControllerRuntime(ControllerConfig.from_values(default_values(mode="hold")), HEAVY,
+                           {"knee": 4.0, "ankle": 2.0})
+    q = (math.radians(70.0), 0.0)
+    rt.offer_slave(100.0, 100.0, q, (0.0, 0.0), (0.0, 0.0), 100.0)
+    record = rt.torque_status()  # no tick yet: nothing saturated, the pose alone warns
+    assert record.level == Level.WARN
+    assert record.message == "; ".join(c.message() for c in holding_feasible(
+        rt.leg, q, HEAVY.limits, (4.0, 2.0)))
+
+
+def test_one_refused_master_sample_is_one_log_line_at_once():
+    rig = Rig()
+    rig.run(2.5, master=POSE)
+    rig.take_lines()
+    assert rig.rt.offer_master(rig.t, rig.t, (math.nan, 0.0), (0.0, 0.0), rig.t) == "not finite"
+    assert [level for level, _ in rig.take_lines()] == ["warning"]
+
+
+def test_a_second_publisher_is_the_reason_between_two_checks():
+    graph = Graph()
+    rig = Rig(graph)
+    rig.run(2.5, master=POSE)
+    graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
+    rig.t += SOURCE_CHECK_PERIOD
+    rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t)  # counted now
+    rig.t += DT  # before the next count
+    why = rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t)
+    assert why == f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
+    assert rig.rt.master_input.reason == why
+    assert rig.control().value_map()[ControlKey.MASTER_REFUSED_BECAUSE] == why
+
+
+def test_a_driver_status_without_a_state_is_no_torque_with_no_state_to_name():
+    rig = Rig()
+    rig.rt.driver_status("?", {})
+    assert (rig.rt.driver_ok, rig.rt.driver_detail) == (False, "")
+
+
+def test_the_control_record_of_a_normal_run_row_by_row():
+    rig = Rig()
+    rig.run(2.5, master=POSE)
+    values = rig.control().value_map()
+    kp = ", ".join(f"{v:.3g}" for v in rig.rt.controller.applied_kp)
+    defaults = default_values()
+    assert kp == f"{defaults['gains.knee.kp']:.3g}, {defaults['gains.ankle.kp']:.3g}"
+    kd = f"{defaults['gains.knee.kd']:.3g}, {defaults['gains.ankle.kd']:.3g}"
+    assert (values[ControlKey.APPLIED_KP], values[ControlKey.APPLIED_KD]) == (kp, kd)
+    assert (values[ControlKey.MODE], values[ControlKey.REQUESTED_MODE]) == ("follow", "follow")
+    assert values[ControlKey.PERIOD_ESTIMATE_MS] == "2.00"
+    assert values[ControlKey.MAX_PERIOD_MS] == "2.00"
+    assert values[ControlKey.RATE_HZ] in ("500", "501")  # the ticks of the last second
+    assert (values[ControlKey.FAULTS], values[ControlKey.WARNINGS]) == ("none", "none")
+    assert values[ControlKey.MASTER_PUBLISHERS] == "1"
+
+
+def test_the_longest_period_is_the_last_seconds():
+    rig = Rig()
+    rig.run(0.5, master=POSE)
+    rig.t += 0.05  # a 52 ms gap between two ticks
+    rig.run(0.5, master=POSE)
+    assert rig.control().value_map()[ControlKey.MAX_PERIOD_MS] == "52.00"
+    rig.run(1.0, master=POSE)  # the gap is more than a second ago
+    assert rig.control().value_map()[ControlKey.MAX_PERIOD_MS] == "2.00"
+
+
+def test_the_faults_and_warnings_rows_name_them():
+    rig = Rig(mode="hold")
+    rig.run(1.5)
+    rig.run(0.06, q=None)  # slave stale
+    assert rig.control().value_map()[ControlKey.WARNINGS] == "STATE_TIMEOUT"
+    rig.rt.core.latch(Fault.STATE_SOURCE)
+    rig.run(0.01)
+    assert rig.control().value_map()[ControlKey.FAULTS] == "STATE_SOURCE"
+
+
+def test_the_publishers_row_counts_the_master_topic():
+    graph = Graph()
+    graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
+    rig = Rig(graph)
+    assert rig.control().value_map()[ControlKey.MASTER_PUBLISHERS] == "2"
+
+
+def test_the_master_age_at_use_rows_are_in_ms():
+    rig = Rig()
+    rt = rig.rt
+    rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
+    rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t - 0.03)
+    for i in range(10):
+        rt.tick(rig.t + i * DT, rig.t, False)
+    values = rt.control_status(rig.t + 9 * DT).value_map()
+    assert [values[k] for k in ControlKey.MASTER_AGE_AT_USE] == ["30.00"] * 3
+
+
+def test_a_gait_that_stops_is_named_by_how_long_since_the_last_crossing():
+    rig = Rig(mode="mirror_gait")
+    rt, period, amplitude = rig.rt, 1.2, math.radians(20.0)
+    for _ in range(round(8.0 / DT)):
+        phase = 2 * math.pi * (rig.t - 100.0) / period
+        q = (math.radians(40.0) + amplitude * math.sin(phase), 0.0)
+        qd = (amplitude * 2 * math.pi / period * math.cos(phase), 0.0)
+        rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
+        rt.offer_master(rig.t, rig.t, q, qd, rig.t)
+        rt.tick(rig.t, rig.t, False)
+        rig.t += DT
+    rig.run(2.0, master=q)  # the master stops where it was
+    status = rig.control()
+    assert status.level == Level.WARN
+    assert status.message.startswith("master gait not regular (no knee crossing for ")
+    assert status.message.endswith("): hold")
+
+
+def test_a_second_slave_publisher_is_latched_and_logged_once():
+    graph = Graph()
+    rig = Rig(graph, mode="hold")
+    rig.run(1.5)
+    graph.names[SLAVE_TOPIC] = ["can_driver", "rosbag2_player"]
+    for _ in range(3):  # three counts, the second publisher still there
+        rig.t += SOURCE_CHECK_PERIOD
+        rig.run(0.002)
+    latched = (f"FAULT STATE_SOURCE: 2 publishers on {SLAVE_TOPIC}: can_driver, rosbag2_player "
+               "(a second node or a bag replay): which one is the leg is not known: zero torque "
+               "(category 0), latched until ~/reset")
+    assert [m for _, m in rig.lines].count(latched) == 1  # not again at every count
+
+
+def test_a_master_no_longer_heard_is_no_age_at_use():
+    rig = Rig()
+    rig.run(2.5, master=POSE)
+    assert int(rig.control().value_map()[ControlKey.MASTER_AGE_AT_USE_TICKS]) >= 500
+    rig.run(1.5)  # the master stops: its last sample is stale, not used
+    assert rig.control().value_map()[ControlKey.MASTER_AGE_AT_USE_TICKS] == "0"
+
+
+def _at_rest(rig: Rig, q, seconds: float = 3.0, effort=(0.0, 0.0)) -> None:
+    for _ in range(round(seconds / DT)):
+        rig.rt.offer_slave(rig.t, rig.t, q, (0.0, 0.0), effort, rig.t)
+        rig.rt.tick(rig.t, rig.t, False)
+        rig.t += DT
+
+
+def test_the_gravity_model_is_not_compared_beyond_a_soft_limit():
+    rig = Rig(mode="gravity")
+    lower = rig.rt.safety.joints[0].soft.soft_lower
+    _at_rest(rig, (lower - 0.02, 0.0))  # the soft law carries part of the leg there
+    assert rig.rt.gravity_check.verdict() is None
+    assert rig.rt.model_status().message.startswith("no rest long enough")
+
+
+def test_the_gravity_model_is_not_compared_without_torque():
+    rig = Rig(mode="off")
+    _at_rest(rig, POSE)
+    assert rig.rt.gravity_check.verdict() is None
+
+
+def test_the_gravity_models_rest_is_timed_by_the_ticks():
+    rig = Rig(mode="gravity")
+    _at_rest(rig, POSE, seconds=3.0)
+    still = float(rig.rt.model_status().value_map()["still_s"])
+    assert 1.0 < still <= 3.0
+
+
+def test_the_slave_samples_are_timed_by_their_stamps_not_their_arrival():
+    """The estimate differentiates the measured samples at the times they were measured: the
+    same stamped samples arriving with jitter give the same estimate."""
+    def estimate(jitter: float) -> tuple[float, float]:
+        rig = Rig()
+        out = None
+        for i in range(200):
+            stamp = 100.0 + i * DT
+            q = (0.7 + 0.1 * math.sin(4.0 * stamp), -0.1 * math.cos(3.0 * stamp))
+            qd = (0.4 * math.cos(4.0 * stamp), 0.3 * math.sin(3.0 * stamp))
+            now = stamp + (jitter if i % 2 else 0.0)
+            assert rig.rt.offer_slave(now, now, q, qd, (2.0 * q[0], q[1]), stamp)
+            out = rig.rt.participation_estimate()
+        return out
+
+    steady = estimate(0.0)
+    assert steady is not None and estimate(0.0009) == pytest.approx(steady, abs=1e-9)
+
+
+def test_a_second_master_counted_at_a_slave_sample_is_the_reason_at_once():
+    graph = Graph()
+    rig = Rig(graph)
+    rig.run(2.5, master=POSE)
+    graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
+    rig.t += SOURCE_CHECK_PERIOD
+    assert rig.rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)  # counted here
+    why = f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
+    assert rig.rt.master_input.refusing(rig.t) and rig.rt.master_input.reason == why
+
+
+def test_the_runtime_runs_on_its_config_not_the_defaults():
+    rig = Rig(**{"gains.knee.kp": 12.0, "ramp_time": 0.7, "stop_time": 2.5,
+                 "assist.forgetting_time": 5.0})
+    rt = rig.rt
+    assert rt.controller.gains.kp[0] == 12.0
+    assert rt.safety.config.ramp_time == 0.7
+    assert rt.core.settings.stop_time == 2.5
+    assert rt.core.assist.settings.forgetting_time == 5.0
+
+
+def test_a_master_reference_past_the_range_is_clipped_into_it():
+    """Inside master_check's range margin the sample is taken, the reference is not."""
+    top = SUBJECT2.limits["knee"].max_position
+    past = Rig().run(2.5, q=(top - 0.05, 0.0), master=(top + 0.05, 0.0))[-1]
+    at = Rig().run(2.5, q=(top - 0.05, 0.0), master=(top, 0.0))[-1]
+    assert past.mode == at.mode == Mode.FOLLOW
+    assert past.torque == pytest.approx(at.torque)  # pulled to the range's end, not past it
+
+
+def test_by_default_the_slave_state_is_a_topic_checked_for_a_second_publisher():
+    graph = Graph()
+    config = ControllerConfig.from_values(default_values(mode="hold"))
+    rt = ControllerRuntime(config, SUBJECT2, MOTOR_LIMITS, graph=graph)
+    graph.names[SLAVE_TOPIC] = ["can_driver", "rosbag2_player"]
+    rt.check_sources(100.0)
+    assert rt.safety.faults == Fault.STATE_SOURCE
+
+
+def test_a_slower_loop_caps_the_soft_limits_damping_for_its_period():
+    fast = ControllerRuntime(ControllerConfig.from_values(default_values()), SUBJECT2,
+                             MOTOR_LIMITS)
+    slow = ControllerRuntime(ControllerConfig.from_values(default_values(rate_hz=100.0)),
+                             SUBJECT2, MOTOR_LIMITS)
+    assert slow.model.period == 0.01 and slow.config.settings.period == 0.01
+    assert [j.soft for j in slow.safety.joints] != [j.soft for j in fast.safety.joints]
+
+
+def test_the_master_checks_are_the_configured_ones():
+    rig = Rig(**{"master_check.max_velocity": 5.0, "master_check.max_acceleration": 50.0,
+                 "master_check.range_margin": 0.1, "master_check.stamp_tolerance": 0.2})
+    bounds = rig.rt.master_input.bounds
+    assert (bounds.max_velocity, bounds.max_acceleration, bounds.range_margin,
+            bounds.stamp_tolerance) == (5.0, 50.0, 0.1, 0.2)
+    knee = SUBJECT2.limits["knee"]
+    assert bounds.ranges[0] == (knee.min_position, knee.max_position)
+    assert rig.rt.master_input.hold_off == rig.config.safety.master_timeout
+
+
+def test_at_the_slowest_rate_the_age_window_still_holds_a_second_of_ticks():
+    rig = Rig(rate_hz=10.0)
+    rt = rig.rt
+    for i in range(30):  # 3 s at 10 Hz, a stamped master sample each tick
+        t = 100.0 + i * 0.1
+        rt.offer_slave(t, t, POSE, (0.0, 0.0), (0.0, 0.0), t)
+        rt.offer_master(t, t, POSE, (0.0, 0.0), t)
+        rt.tick(t, t, False)
+    values = rt.control_status(t).value_map()
+    assert values[ControlKey.MASTER_AGE_AT_USE_TICKS] in ("10", "11")
+    assert values[ControlKey.PERIOD_ESTIMATE_MS] == "100.00"  # in ms
+
+
+#: A value other than its default for every parameter the config carries.
+SET = {"gravity_fraction": 0.8, "feedforward": False, "fallback_mode": "gravity",
+       "master_timeout": 0.2, "state_timeout": 0.04, "slew_rate": 90.0, "ramp_time": 1.5,
+       "engage_time": 2.5, "tracking_time": 0.6, "state_lost_time": 1.2, "stop_time": 2.0,
+       "participation.filter_tau": 0.03, "mirror_gait.min_period": 1.1,
+       "mirror_gait.max_period": 9.0, "mirror_gait.tolerance": 0.15,
+       "mirror_gait.min_amplitude": 0.1, "mirror_gait.periods": 4, "gains.knee.kp": 30.0,
+       "gains.knee.kd": 4.0, "gains.ankle.kp": 8.0, "gains.ankle.kd": 0.5,
+       "tracking_bound.knee": 0.3, "tracking_bound.ankle": 0.2, "stop_damping.knee": 10.0,
+       "stop_damping.ankle": 2.0, "mode": "hold"}
+
+
+def test_every_parameter_reaches_the_config():
+    config = ControllerConfig.from_values(default_values(**SET))
+    assert (config.mode, config.fallback_mode) == (Mode.HOLD, Mode.GRAVITY)
+    g = config.gains
+    assert (g.kp, g.kd, g.feedforward, g.gravity_fraction) == ((30.0, 8.0), (4.0, 0.5), False,
+                                                               0.8)
+    s = config.safety
+    assert (s.slew_rate, s.ramp_time, s.tracking_bound, s.tracking_time, s.master_timeout,
+            s.state_timeout) == (90.0, 1.5, (0.3, 0.2), 0.6, 0.2, 0.04)
+    c = config.settings
+    assert (c.period, c.fallback_mode, c.engage_time, c.state_lost_time, c.stop_time,
+            c.stop_damping) == (0.002, Mode.GRAVITY, 2.5, 1.2, 2.0, (10.0, 2.0))
+    gait = c.gait
+    assert (gait.min_period, gait.max_period, gait.tolerance, gait.min_amplitude,
+            gait.periods) == (1.1, 9.0, 0.15, 0.1, 4)
+    assert config.filter_tau == 0.03 and config.values["gains.knee.kp"] == 30.0
+    assert ControllerConfig.from_values(default_values()).gains.feedforward is True
+    rt = ControllerRuntime(config, SUBJECT2, MOTOR_LIMITS)
+    assert rt.participation.filter_tau == 0.03
+    assert rt.controller.gains == g
