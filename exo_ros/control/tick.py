@@ -148,15 +148,16 @@ class LatestJointState:
 
     __slots__ = ("_stages", "_stamp", "acceleration", "effort", "position", "received_at",
                  "velocity")
+    acceleration: tuple[float, float] | None
+    _stages: list[list[float]]  # per stage [knee, ankle]; empty: not seeded
 
     def __init__(self) -> None:
         self.position = (math.nan, math.nan)
         self.velocity = (math.nan, math.nan)
         self.effort = (math.nan, math.nan)
-        self.acceleration: tuple[float, float] | None = None
         self.received_at = -math.inf
         self._stamp = math.nan
-        self._stages: list[list[float]] = []  # per stage [knee, ankle]; empty: not seeded
+        self._forget_acceleration()
 
     def set(self, now: float, position: Sequence[float], velocity: Sequence[float],
             effort: Sequence[float] | None = None, stamp: float | None = None) -> None:
@@ -170,8 +171,7 @@ class LatestJointState:
             stages = self._stages
             if not math.isfinite(raw0 + raw1):
                 # (after a refused velocity, or an overflow): restart rather than carry a NaN
-                self.acceleration = None
-                self._stages = []
+                self._forget_acceleration()
             elif not stages:
                 self._stages = [[raw0, raw1] for _ in range(ACCELERATION_STAGES)]
                 self.acceleration = (raw0, raw1)
@@ -182,8 +182,7 @@ class LatestJointState:
                     raw1 = stage[1] = stage[1] + k * (raw1 - stage[1])
                 self.acceleration = (raw0, raw1)
         elif not 0.0 < dt <= ACCELERATION_GAP:
-            self.acceleration = None
-            self._stages = []
+            self._forget_acceleration()
         self._stamp = stamp
         self.position = (float(position[0]), float(position[1]))
         self.velocity = (v0, v1)
@@ -198,6 +197,10 @@ class LatestJointState:
         """
         self.position = (math.nan, math.nan)
         self.velocity = (math.nan, math.nan)
+        self._forget_acceleration()
+
+    def _forget_acceleration(self) -> None:
+        """No estimate until two close samples again: the next derivative seeds every stage."""
         self.acceleration = None
         self._stages = []
 
@@ -300,7 +303,6 @@ class ControlCore:
         self._controlled = ControlledStop(self._stop_config)
         self._logged_faults = Fault.NONE
         self._logged_stale = False
-        self._stale_since = math.inf
         self._last_now = math.nan
         self._period_estimate = self.settings.period
         self.last: TickResult | None = None
