@@ -1969,6 +1969,37 @@ def test_the_stop_support_is_the_model_at_the_measured_pose_fading_over_its_time
         driver.close()
 
 
+@pytest.mark.parametrize("error", [ValueError("pose outside the model"),
+                                   ZeroDivisionError("singular"), OverflowError("huge")])
+def test_a_stop_whose_gravity_model_fails_damps_without_support(error):
+    """A model that cannot give the holding torque at the measured pose (ValueError, an
+    ArithmeticError) gives no support at all, never a guess: the frames carry the damper
+    alone (kp = 0, no t_ff) and the stop goes on as one without a model."""
+    clock = SetClock(10.0)
+
+    def model(q):
+        raise error
+
+    driver, motors, _ = inline_rig("legacy", "legacy", config=EXACT, clock=clock,
+                                   gravity=model)
+    try:
+        motors.positions.update({1: 1.0, 2: 0.25})
+        motors.velocities[1] = 0.5  # a moving knee: damped
+        driver.enable()
+        driver.estop()
+        for t in (10.0, 10.25, 10.5):
+            clock.t = t
+            if t > 10.0:
+                driver.cycle()
+            assert driver.state is DriverState.STOPPING, t
+            for can_id in (1, 2):
+                cmd = motors.emulators[can_id].target
+                assert cmd.kp == 0.0 and abs(cmd.t_ff) < 0.02, (t, can_id)
+            assert motors.emulators[1].target.kd > 0.0
+    finally:
+        driver.close()
+
+
 class FullQueue(FailsSends):
     """A send queue that stays full: each send waits its timeout (at most 0.5 s; forever
     without one), as SocketCAN does, then fails."""
