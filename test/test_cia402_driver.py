@@ -243,7 +243,9 @@ def _fault(rig: Rig, node: int, how: str):
     ("emcy", DriverFault.DRIVE_EMCY, "excess temperature"),
     ("heartbeat", DriverFault.DRIVE_LOST, "heartbeat lost"),
     ("tpdo", DriverFault.REPLY_TIMEOUT, "silent"),
-    ("statusword", DriverFault.DRIVE_STATE, "left operation enabled"),
+    # the drive, the statusword it reported and the state that is
+    ("statusword", DriverFault.DRIVE_STATE, f"ankle (node 2) statusword "
+     f"0x{SW_SWITCH_ON_DISABLED:04X}: left operation enabled (switch on disabled)"),
     ("reboot", DriverFault.DRIVE_LOST, "boot-up"),
 ])
 def test_every_drive_fault_latches_and_takes_every_drive_out(rig: Rig, how, fault, words):
@@ -504,8 +506,10 @@ def test_faults_of_both_drives_in_one_read_are_named_in_one_detail(rig: Rig) -> 
     rig.inject(lambda: rig.drives[2].send_emcy(0x3210))
     rig.run(0.1, until=lambda: rig.driver.fault is not None)
     assert rig.driver.fault is DriverFault.DRIVE_EMCY
-    assert "knee (node 1) EMCY 0x4310" in rig.driver.fault_detail
-    assert "ankle (node 2) EMCY 0x3210" in rig.driver.fault_detail
+    # One part per drive, in node order, each with its own code and error register.
+    assert rig.driver.fault_detail.split("; ") == [
+        "knee (node 1) EMCY 0x4310 (excess temperature drive), error register 0x01",
+        "ankle (node 2) EMCY 0x3210 (DC link over-voltage), error register 0x01"]
 
 
 def test_the_drives_max_torque_is_the_joint_limit_through_gear_and_torque_scale() -> None:
