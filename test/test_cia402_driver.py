@@ -569,3 +569,19 @@ def test_a_drive_in_fault_is_refused_at_once_and_nothing_is_powered_up(rig: Rig)
         rig.driver.enable()
     ankle = KNEE_FAULT.replace("knee (node 1)", "ankle (node 2)")
     assert str(refused.value) == f"enable failed: {KNEE_FAULT}{remedy}; {ankle}{remedy}"
+
+
+def test_an_emcy_is_read_but_not_counted_as_a_reply(rig: Rig) -> None:
+    """poll() counts the drives' replies only: an EMCY is read (the next cycle latches it) but
+    is no reply, so it neither answers a command nor passes for a drive that is still there."""
+    enabled(rig)
+    rig.run(0.02, {"knee": 1.0, "ankle": 0.0})
+    rig.driver.poll()  # the replies to the last round
+    received = {j: st.received for j, st in rig.driver.status.items()}
+    rig.inject(lambda: rig.drives[1].send_emcy(0x4310))
+    rig.bus.advance()  # the drive's outbox onto the bus
+    assert rig.driver.poll() == 0
+    assert {j: st.received for j, st in rig.driver.status.items()} == received
+    rig.run(PERIOD)
+    assert rig.driver.fault is DriverFault.DRIVE_EMCY
+    assert rig.driver.fault_detail.startswith("knee (node 1) EMCY 0x4310")
