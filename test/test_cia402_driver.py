@@ -15,7 +15,7 @@ import time
 import can
 import pytest
 
-from exo_ros.canbus.cia402 import cia402_spec, emcy_description
+from exo_ros.canbus.cia402 import SYNC_ID, cia402_spec, emcy_description
 from exo_ros.canbus.cia402_link import DriveConfigError
 from exo_ros.canbus.driver import DriverConfig, DriverFault, DriverState, MotorDriver, NoReplyError
 from exo_ros.canbus.errors import CanbusError
@@ -585,3 +585,36 @@ def test_an_emcy_is_read_but_not_counted_as_a_reply(rig: Rig) -> None:
     rig.run(PERIOD)
     assert rig.driver.fault is DriverFault.DRIVE_EMCY
     assert rig.driver.fault_detail.startswith("knee (node 1) EMCY 0x4310")
+
+
+def test_every_cycle_sends_one_sync_through_the_stop_and_after(rig: Rig) -> None:
+    """One SYNC per cycle (the drives apply the round's RPDOs and answer once): while
+    enabled, in every cycle of the e-stop's controlled stop, in the one that ends it (its
+    shutdown round) and in FAULT afterwards, where it keeps the drives fed and read."""
+    enabled(rig)
+    sent: list[int] = []
+    send = rig.bus.send
+
+    def spy(msg, timeout=None):
+        sent.append(msg.arbitration_id)
+        send(msg, timeout)
+
+    rig.bus.send = spy
+
+    def syncs_of_one_cycle() -> int:
+        sent.clear()
+        rig.driver.set_command("knee", 4.0)
+        rig.driver.set_command("ankle", 3.0)
+        rig.driver.cycle()
+        rig.clock.t += PERIOD
+        rig.bus.advance()
+        return sent.count(SYNC_ID)
+
+    assert [syncs_of_one_cycle() for _ in range(20)] == [1] * 20
+    rig.driver.estop()
+    cycles = 0
+    while rig.driver.state is DriverState.STOPPING and cycles < 2000:
+        assert syncs_of_one_cycle() == 1, cycles
+        cycles += 1
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+    assert [syncs_of_one_cycle() for _ in range(10)] == [1] * 10
