@@ -15,7 +15,7 @@ import time
 import can
 import pytest
 
-from exo_ros.canbus.cia402 import cia402_spec, emcy_description
+from exo_ros.canbus.cia402 import SYNC_ID, cia402_spec, emcy_description
 from exo_ros.canbus.cia402_link import DriveConfigError
 from exo_ros.canbus.driver import DriverConfig, DriverFault, DriverState, MotorDriver, NoReplyError
 from exo_ros.canbus.errors import CanbusError
@@ -243,7 +243,9 @@ def _fault(rig: Rig, node: int, how: str):
     ("emcy", DriverFault.DRIVE_EMCY, "excess temperature"),
     ("heartbeat", DriverFault.DRIVE_LOST, "heartbeat lost"),
     ("tpdo", DriverFault.REPLY_TIMEOUT, "silent"),
-    ("statusword", DriverFault.DRIVE_STATE, "left operation enabled"),
+    # the drive, the statusword it reported and the state that is
+    ("statusword", DriverFault.DRIVE_STATE, f"ankle (node 2) statusword "
+     f"0x{SW_SWITCH_ON_DISABLED:04X}: left operation enabled (switch on disabled)"),
     ("reboot", DriverFault.DRIVE_LOST, "boot-up"),
 ])
 def test_every_drive_fault_latches_and_takes_every_drive_out(rig: Rig, how, fault, words):
@@ -504,8 +506,10 @@ def test_faults_of_both_drives_in_one_read_are_named_in_one_detail(rig: Rig) -> 
     rig.inject(lambda: rig.drives[2].send_emcy(0x3210))
     rig.run(0.1, until=lambda: rig.driver.fault is not None)
     assert rig.driver.fault is DriverFault.DRIVE_EMCY
-    assert "knee (node 1) EMCY 0x4310" in rig.driver.fault_detail
-    assert "ankle (node 2) EMCY 0x3210" in rig.driver.fault_detail
+    # One part per drive, in node order, each with its own code and error register.
+    assert rig.driver.fault_detail.split("; ") == [
+        "knee (node 1) EMCY 0x4310 (excess temperature drive), error register 0x01",
+        "ankle (node 2) EMCY 0x3210 (DC link over-voltage), error register 0x01"]
 
 
 def test_the_drives_max_torque_is_the_joint_limit_through_gear_and_torque_scale() -> None:
@@ -565,3 +569,52 @@ def test_a_drive_in_fault_is_refused_at_once_and_nothing_is_powered_up(rig: Rig)
         rig.driver.enable()
     ankle = KNEE_FAULT.replace("knee (node 1)", "ankle (node 2)")
     assert str(refused.value) == f"enable failed: {KNEE_FAULT}{remedy}; {ankle}{remedy}"
+
+
+def test_an_emcy_is_read_but_not_counted_as_a_reply(rig: Rig) -> None:
+    """poll() counts the drives' replies only: an EMCY is read (the next cycle latches it) but
+    is no reply, so it neither answers a command nor passes for a drive that is still there."""
+    enabled(rig)
+    rig.run(0.02, {"knee": 1.0, "ankle": 0.0})
+    rig.driver.poll()  # the replies to the last round
+    received = {j: st.received for j, st in rig.driver.status.items()}
+    rig.inject(lambda: rig.drives[1].send_emcy(0x4310))
+    rig.bus.advance()  # the drive's outbox onto the bus
+    assert rig.driver.poll() == 0
+    assert {j: st.received for j, st in rig.driver.status.items()} == received
+    rig.run(PERIOD)
+    assert rig.driver.fault is DriverFault.DRIVE_EMCY
+    assert rig.driver.fault_detail.startswith("knee (node 1) EMCY 0x4310")
+
+
+def test_every_cycle_sends_one_sync_through_the_stop_and_after(rig: Rig) -> None:
+    """One SYNC per cycle (the drives apply the round's RPDOs and answer once): while
+    enabled, in every cycle of the e-stop's controlled stop, in the one that ends it (its
+    shutdown round) and in FAULT afterwards, where it keeps the drives fed and read."""
+    enabled(rig)
+    sent: list[int] = []
+    send = rig.bus.send
+
+    def spy(msg, timeout=None):
+        sent.append(msg.arbitration_id)
+        send(msg, timeout)
+
+    rig.bus.send = spy
+
+    def syncs_of_one_cycle() -> int:
+        sent.clear()
+        rig.driver.set_command("knee", 4.0)
+        rig.driver.set_command("ankle", 3.0)
+        rig.driver.cycle()
+        rig.clock.t += PERIOD
+        rig.bus.advance()
+        return sent.count(SYNC_ID)
+
+    assert [syncs_of_one_cycle() for _ in range(20)] == [1] * 20
+    rig.driver.estop()
+    cycles = 0
+    while rig.driver.state is DriverState.STOPPING and cycles < 2000:
+        assert syncs_of_one_cycle() == 1, cycles
+        cycles += 1
+    assert rig.driver.state is DriverState.FAULT and rig.driver.fault is DriverFault.ESTOP
+    assert [syncs_of_one_cycle() for _ in range(10)] == [1] * 10
