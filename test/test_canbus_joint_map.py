@@ -21,6 +21,7 @@ from exo_ros.canbus.joint_map import (
     JointMotorMap,
     clamp_effort,
     joint_to_motor_command,
+    joint_to_motor_damping,
     motor_to_joint_state,
 )
 from exo_ros.canbus.protocol import AkMitProtocol
@@ -168,3 +169,19 @@ def test_sign_on_the_wire_with_direction_minus_one() -> None:
     reply = encode_reply(MitReply(1, 1.0, 2.0, 3.0, 25.0, 0), AK80_9)
     q, dq, tau = motor_to_joint_state(m, decode_reply(reply, AK80_9))
     assert q < 0 and dq < 0 and tau < 0
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_a_damping_command_has_no_spring_and_the_joints_damping_and_torque(direction) -> None:
+    """The controlled stop's frame: kp = 0 and p_des = v_des = 0 in motor units (not the
+    joint's zero through the offset), kd and t_ff exactly as the full mapping gives them, the
+    effort clamped to the torque limit; a NaN damping is refused."""
+    m = _map(direction=direction, zero_offset=0.3, joint_gear=2.0, torque_scale=1.25,
+             torque_limit=20.0)
+    full = joint_to_motor_command(m, 0.0, 0.0, 6.0, 0.0, 4.0)
+    assert joint_to_motor_damping(m, 6.0, 4.0) == MitCommand(0.0, 0.0, 0.0, full.kd, full.t_ff)
+    assert full.p_des == pytest.approx(0.3)  # what the stop must not send as a target
+    assert joint_to_motor_damping(m, 50.0, 0.0).t_ff == pytest.approx(direction * 20.0 / 2.5)
+    assert joint_to_motor_damping(m, -50.0, 0.0).t_ff == pytest.approx(-direction * 20.0 / 2.5)
+    with pytest.raises(ValueError, match="kd for joint knee is NaN"):
+        joint_to_motor_damping(m, 1.0, math.nan)

@@ -58,7 +58,6 @@ from typing import TYPE_CHECKING
 from exo_ros.canbus.ak_mit import (
     OVER_TEMPERATURE_CODES,
     ZERO_COMMAND,
-    MitCommand,
     PositionUnwrapper,
     float_to_uint,
     motor_fault,
@@ -68,7 +67,12 @@ from exo_ros.canbus.ak_v3 import OVER_TEMPERATURE_CODES as V3_OVER_TEMPERATURE_C
 from exo_ros.canbus.ak_v3 import speed_lsb
 from exo_ros.canbus.cia402 import Cia402Protocol, State
 from exo_ros.canbus.errors import CanbusError, Severity
-from exo_ros.canbus.joint_map import JointMotorMap, joint_to_motor_command, motor_to_joint_state
+from exo_ros.canbus.joint_map import (
+    JointMotorMap,
+    joint_to_motor_command,
+    joint_to_motor_damping,
+    motor_to_joint_state,
+)
 from exo_ros.canbus.poll import drain
 from exo_ros.canbus.protocol import Feedback, Frame, MotorProtocol, get_protocol, to_message
 from exo_ros.canbus.specs import V3_SPEED_UNITS
@@ -373,10 +377,8 @@ class MotorDriver:
         self.commands = {j: JointCommand() for j in self.joints}
         self.counters = DriverCounters()
         self._unwrap = {j: PositionUnwrapper.from_spec(m.spec) for j, m in self.motors.items()}
-        self._unwrap_ready = dict.fromkeys(self.joints, False)
         self.state = DriverState.CONNECTED
-        self.fault: DriverFault | None = None
-        self.fault_detail = ""
+        self._clear_fault()
         self.command_stale = False
         self._enabled_at = -math.inf
         self._exit_on_fault = True
@@ -694,14 +696,20 @@ class MotorDriver:
                     f"(motors.{joint}.position_min/max): lost or shifted zero? Check the leg, "
                     f"then set the zero at a known pose (exo_can zero --id {m.can_id})")
 
+    def _clear_fault(self) -> None:
+        """No fault latched, and every position unwrapper to be re-seeded from its motor's next
+        reply: the state a new driver starts in and each `enable` starts from.
+        """
+        self.fault: DriverFault | None = None
+        self.fault_detail = ""
+        self._unwrap_ready = dict.fromkeys(self.joints, False)
+
     def enable(self) -> None:
         """Enter motor mode on every motor, read the state first, then ramp torque from zero."""
         # Replies queued since the last disable carry an old pose: read them away first, so
         # that the start-up check and the first command use the motors' answers to these frames.
         self.poll()
-        self.fault = None
-        self.fault_detail = ""
-        self._unwrap_ready = dict.fromkeys(self.joints, False)
+        self._clear_fault()
         for st in self.status.values():
             st.unanswered_since = None
         self._forget_temperatures()
@@ -1126,8 +1134,7 @@ class MotorDriver:
             self.fault_detail = (f"e-stop pressed: controlled stop ended after "
                                  f"{step.elapsed:.2f} s" + (" (at rest)" if step.rested else ""))
             self.state = DriverState.FAULT
-            self._exit_on_fault = True
-            self._stop_all(exit_mode=True)
+            self._stop_all(exit_mode=True)  # in FAULT: also sets _exit_on_fault
             return
         self._send_stop_damping()
 
@@ -1171,8 +1178,7 @@ class MotorDriver:
             t_ff = support[joint]
             room = min(bound, self.effort_limit[joint] - abs(t_ff))
             kd = bounded_damping(self.stop_damping[joint], speed, room)
-            motor_cmd = joint_to_motor_command(m, 0.0, 0.0, t_ff, 0.0, kd)
-            motor_cmd = MitCommand(0.0, 0.0, 0.0, motor_cmd.kd, motor_cmd.t_ff)  # kp = 0
+            motor_cmd = joint_to_motor_damping(m, t_ff, kd)
             st.commanded_torque = t_ff - kd * (st.velocity if math.isfinite(st.velocity)
                                                else 0.0)
             encoded = self.protocol.command_frame(m.can_id, motor_cmd)

@@ -28,6 +28,7 @@ __all__ = [
     "MotorReading",
     "clamp_effort",
     "joint_to_motor_command",
+    "joint_to_motor_damping",
     "motor_position_span",
     "motor_to_joint_state",
     "position_field_problem",
@@ -161,6 +162,21 @@ def joint_to_motor_command(
         kd / ggs,
         d * effort / gs,
     )
+
+
+def joint_to_motor_damping(joint_map: JointMotorMap, effort: float, kd: float) -> MitCommand:
+    """Joint damping (N·m·s/rad) and feed-forward torque (N·m) -> a motor command with no
+    spring: kp = 0 and p_des = v_des = 0 in the motor's own units (with kp = 0 the position
+    target means nothing, so it is not the joint's zero mapped through the offset). The
+    e-stop's controlled stop sends this. The effort is clamped as in
+    `joint_to_motor_command`; a NaN kd raises ``ValueError``.
+    """
+    if kd != kd:
+        raise ValueError(f"kd for joint {joint_map.joint} is NaN")
+    effort, _ = clamp_effort(joint_map, effort)
+    gs = joint_map.joint_gear * joint_map.torque_scale
+    return MitCommand(0.0, 0.0, 0.0, kd / (joint_map.joint_gear * gs),
+                      joint_map.direction * effort / gs)
 
 
 def motor_to_joint_state(
