@@ -13,6 +13,7 @@ from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
 from exo_ros.control.assist import AssistSettings
+from exo_ros.control.integral import IntegralSettings
 from exo_ros.control.tick import ControlCore, ControlSettings, LatestJointState, TickResult
 from exo_ros.patient import Patient, load_patient_file
 from exo_ros.safety import SafetyConfig, SafetyLayer
@@ -27,15 +28,16 @@ Pose = tuple[float, float]
 def make_core(rate: float = 500.0, gains: ControlGains | None = None,
               config: SafetyConfig | None = None, patient: Patient = SUBJECT2,
               assist: AssistSettings | None = None, mode: Mode | None = None,
-              **settings: Any) -> ControlCore:
+              integral: IntegralSettings | None = None, **settings: Any) -> ControlCore:
     """A core at `rate` Hz for `patient` with the device's motors; `mode` requested if given;
-    `settings`: ControlSettings fields.
+    `integral`: FOLLOW's tracking integral (default: off); `settings`: ControlSettings fields.
     """
     leg = patient.joint_space_leg()
     period = 1.0 / rate
     layer = SafetyLayer.for_patient(patient, MOTORS, config or SafetyConfig(), period=period)
     core = ControlCore(leg, Controller(leg, gains or ControlGains(), patient.limits), layer,
-                       ControlSettings(period=period, **settings), assist=assist)
+                       ControlSettings(period=period, **settings), assist=assist,
+                       integral=integral)
     if mode is not None:
         core.request_mode(mode)
     return core

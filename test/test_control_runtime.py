@@ -26,6 +26,7 @@ from exo_ros.control.diagnostics import (
     assist_kp_key,
 )
 from exo_ros.control.inputs import MASTER_CHECK_DEFAULTS
+from exo_ros.control.integral import IntegralSettings
 from exo_ros.control.runtime import (
     MASTER_TOPIC,
     SLAVE_TOPIC,
@@ -269,6 +270,43 @@ def test_run_time_changes_mode_gains_and_the_assist_bound():
     assert float(values[assist_kp_key("knee")]) <= 30.0 and assist_kp_key("ankle") in values
     rt.apply_change({"participation.filter_tau": 0.2})
     assert rt.participation.filter_tau == 0.2
+
+
+def test_the_tracking_integral_is_on_changes_at_run_time_and_is_reported():
+    """The node's table turns FOLLOW's integral on; a run-time change reaches the core (the
+    value clamped into a smaller authority, zero when switched off), and "integral_nm" reports
+    it: here the leg held 2° above a resting master, so the knee's correction is negative."""
+    rig = Rig()
+    assert rig.rt.core.integral.settings == IntegralSettings(enabled=True)
+    master = (POSE[0] - math.radians(2.0), POSE[1])
+    rig.run(4.0, master=master)
+    knee, ankle = (float(v) for v in rig.control().value_map()[ControlKey.INTEGRAL_NM].split(", "))
+    assert knee < -0.5 and knee == pytest.approx(rig.rt.core.integral.value[0], abs=1e-3)
+    assert ankle == 0.0
+    rig.rt.apply_change({"integral.authority.knee": 0.25})
+    assert rig.rt.core.integral.value[0] == -0.25
+    rig.rt.apply_change({"integral.enabled": False})
+    rig.run(0.1, master=master)
+    assert rig.rt.core.integral.value == (0.0, 0.0)
+    assert rig.control().value_map()[ControlKey.INTEGRAL_NM] == "0.000, 0.000"
+    assert not [line for line in rig.take_lines() if "integral" in line[1]]
+    with pytest.raises(ConfigError,
+                       match=r"parameter integral\.authority\.knee 9\.0 outside \[0, 8\] N·m"):
+        ControllerConfig.from_values(default_values(**{"integral.authority.knee": 9.0}))
+
+
+def test_an_integral_faster_than_the_damping_allows_is_said_at_start_and_on_change():
+    """T_i ≥ I / (0.25·kd): with the knee's kd at 1 N·m·s/rad the default 1 s is too fast for
+    this patient's 0.38 kg·m²; the core integrates at the stable time, the log says which."""
+    rig = Rig(**{"gains.knee.kd": 1.0})
+    [(level, line)] = [x for x in rig.take_lines() if "integral" in x[1]]
+    assert level == "warning" and line.startswith(
+        "integral.time 1 s on the knee: with gains.knee.kd 1 N·m·s/rad") and "1.53 s" in line
+    rig.rt.apply_change({"gains.knee.kd": 5.0})
+    assert not rig.take_lines()
+    rig.rt.apply_change({"integral.time": 0.2})
+    assert [x[1].split(":")[0] for x in rig.take_lines()] == ["integral.time 0.2 s on the knee"]
+    assert not Rig(**{"gains.knee.kd": 1.0, "integral.enabled": False}).take_lines()
 
 
 # ----- the tick and the diagnostics ---------------------------------------------------------

@@ -30,7 +30,7 @@ from core_harness import default_values
 from tracking_sim import POSITION_LSB, EncoderMaster, exercise, ripple_rms, track
 
 from exo_ros.control import ControlGains
-from exo_ros.control.runtime import gains_from
+from exo_ros.control.runtime import gains_from, integral_settings_from
 from exo_ros.control.tick import ACCELERATION_STAGES, ACCELERATION_TAU, LatestJointState
 from exo_ros.safety.layer import Limited
 
@@ -40,9 +40,18 @@ DEFAULT = "knee_sine_20deg_0p5hz"
 SPAN = {DEFAULT: (9.0, 5.0), "gait_like": (15.0, 10.0), "knee_ankle_sine": (16.0, 8.0)}
 
 
-def run(name: str, **kw: object):
+#: FOLLOW's tracking integral as exo_controller's parameter table sets it (on).
+NODE_INTEGRAL = integral_settings_from(default_values())
+
+
+def run(name: str, *, feedforward: bool, **kw: object):
+    """`feedforward` true: the node's default law (the feedforward and the tracking integral);
+    false: the PD law alone (no integral either, unless `integral` is given).
+    """
     duration, settle = SPAN[name]
-    return track(exercise(name), duration=duration, settle=settle, **kw)  # type: ignore[arg-type]
+    kw.setdefault("integral", NODE_INTEGRAL if feedforward else None)
+    return track(exercise(name), duration=duration, settle=settle,  # type: ignore[arg-type]
+                 feedforward=feedforward, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +60,11 @@ def default_runs():
             for ff in (False, True) for master in ("exact", "can")}
 
 
-def test_the_node_default_is_the_feedforward():
+def test_the_node_default_is_the_feedforward_and_the_integral():
     assert gains_from(default_values()).feedforward is True
     assert gains_from(default_values(feedforward=False)).feedforward is False
+    assert NODE_INTEGRAL.enabled is True
+    assert integral_settings_from(default_values(**{"integral.enabled": False})).enabled is False
 
 
 def test_exo_sim_turns_the_feedforward_off_on_request():
@@ -94,10 +105,21 @@ def test_a_moving_ankle_follows_within_0p3_degree():
 
 
 def test_a_heavier_leg_than_the_model_is_no_worse_with_the_feedforward():
-    """Plant masses ×1.2: the gravity error (not the feedforward's business) dominates."""
+    """Plant masses ×1.2, the feedforward alone: the gravity error (not the feedforward's
+    business) dominates."""
     off = run(DEFAULT, feedforward=False, master="can", mass_scale=1.2)
-    on = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2)
+    on = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2, integral=None)
     assert not on.faulted and on.rms_deg[0] < off.rms_deg[0] and on.rms_deg[0] < 3.5
+    assert on.rms_deg[0] > 2.0  # the static offset 0.2·G/Kp is there
+
+
+def test_a_heavier_leg_than_the_model_follows_within_a_degree_with_the_integral():
+    """Plant masses ×1.2 with the node's default law: the tracking integral carries the
+    missing 0.2·G (issue 21: ≤ 1° there), without chatter."""
+    r = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2)
+    assert not r.faulted and r.rms_deg[0] <= 1.0 and r.rms_deg[1] <= 1.0, r.rms_deg
+    assert r.ripple[0] < 0.3 and r.ripple[1] < 0.3
+    assert r.loop.core.integral.value[0] < -1.0  # it is the integral that carries it
 
 
 @pytest.mark.parametrize("offset_deg", [8.0, 17.0])
@@ -108,7 +130,8 @@ def test_the_feedforward_joins_without_a_step_when_the_engagement_completes(offs
     slew limit's 0.2 N·m per tick). After the torque's ramp-in the command changes by no
     more than 0.05 N·m per tick, as without the feedforward."""
     start = (math.radians(45.0 + offset_deg), 0.0)
-    r = track(exercise(DEFAULT), feedforward=True, duration=6.0, settle=5.0, start=start)
+    r = track(exercise(DEFAULT), feedforward=True, duration=6.0, settle=5.0, start=start,
+              integral=NODE_INTEGRAL)
     trace = [x for x in r.loop.trace if x[0] > 1.2]  # after the ramp-in
     steps = [abs(b[3][0] - a[3][0]) for a, b in itertools.pairwise(trace)]
     assert not r.faulted and max(steps) < 0.05

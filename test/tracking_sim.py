@@ -25,6 +25,7 @@ from paths import ROOT
 
 from exo_ros.canbus.ak_mit import float_to_uint, uint_to_float
 from exo_ros.control import ControlGains, Mode
+from exo_ros.control.integral import IntegralSettings
 from exo_ros.master.trajectory import Exercise, load_exercise
 from exo_ros.master.velocity import VelocityEstimator, VelocityFilterConfig
 
@@ -115,14 +116,16 @@ def ripple_rms(values: list[float], window: int = RIPPLE_WINDOW) -> float:
 def track(ex: Exercise, *, feedforward: bool, master: str = "exact", mass_scale: float = 1.0,
           rate: float = 500.0, duration: float = 12.0, settle: float = 6.0,
           gains: ControlGains | None = None, seed: int = 1,
-          start: tuple[float, float] | None = None) -> TrackingRun:
+          start: tuple[float, float] | None = None,
+          integral: IntegralSettings | None = None) -> TrackingRun:
     """Follow `ex` for `duration` s from its start pose (or the leg at `start`, rad: the
     engagement from there included); measure from `settle` s. `master`: "exact" or "can";
     `mass_scale`: the plant's masses against the controller's model (1.2: the model 20 %
-    light).
+    light); `integral`: FOLLOW's tracking integral (default: off).
     """
     period = 1.0 / rate
-    core = make_core(rate, gains or ControlGains(feedforward=feedforward), mode=Mode.FOLLOW)
+    core = make_core(rate, gains or ControlGains(feedforward=feedforward), mode=Mode.FOLLOW,
+                     integral=integral)
     plant = plant_with_passive_stops(SUBJECT2, mass_scale)
     source = ExactMaster(ex) if master == "exact" else EncoderMaster(ex, seed=seed)
     published: list[tuple[tuple[float, float], tuple[float, float]]] = []

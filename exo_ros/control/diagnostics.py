@@ -50,6 +50,9 @@ class ControlKey:
     STOP: Final = "stop"  # none | immediate | controlled
     APPLIED_KP: Final = "applied_kp"
     APPLIED_KD: Final = "applied_kd"
+    #: FOLLOW's tracking integral (knee, ankle), N·m: what the device adds beyond its model
+    #: (a lasting value of one sign: the patient file's gravity is off).
+    INTEGRAL_NM: Final = "integral_nm"
     PERIOD_ESTIMATE_MS: Final = "period_estimate_ms"
     FAULTS: Final = "faults"
     WARNINGS: Final = "warnings"  # SafetyWarning names, e.g. MASTER_TIMEOUT

@@ -11,7 +11,9 @@ together) and the patient, and owns what the node used to decide in its callback
 * the **driver's state** ("can_driver: bus": torque only while it is enabled without a fault);
 * the **e-stop** (its level for `reset`, one log line per press) and **reset** (refused while
   it is pressed: `ControlCore.reset`);
-* **run-time changes** of gains, mode, assist bound and the participation filter;
+* **run-time changes** of gains, mode, assist bound, the tracking integral and the
+  participation filter (a warning when the integral's time is faster than the damping allows:
+  the core integrates at the slower stable time, `exo_ros.control.integral`);
 * the **tick** (`ControlCore.step`, with the bookkeeping before and after it: the master's age
   at use, the gravity-model check, the saturation counts, the tick's log lines);
 * the **diagnostics**: typed records (`exo_ros.diagnostics.DiagRecord`) with the keys of
@@ -45,6 +47,7 @@ from exo_ros.control.diagnostics import (
 )
 from exo_ros.control.gait import GaitSettings
 from exo_ros.control.inputs import MASTER_CHECK_DEFAULTS, MasterBounds, MasterInput, stamp_problem
+from exo_ros.control.integral import IntegralSettings, integral_time_warnings
 from exo_ros.control.law import TRACKING_MODES, sampled_damping_warnings
 from exo_ros.control.model_check import GravityCheck
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, ParticipationEstimator
@@ -63,6 +66,7 @@ from exo_ros.schema import ConfigError
 
 __all__ = [
     "ASSIST_PARAMS",
+    "INTEGRAL_PARAMS",
     "MASTER_TOPIC",
     "MODES",
     "SLAVE_TOPIC",
@@ -72,6 +76,7 @@ __all__ = [
     "ControllerRuntime",
     "InputGraph",
     "assist_settings_from",
+    "integral_settings_from",
     "joint_values",
 ]
 
@@ -84,6 +89,9 @@ MODES = {"off": Mode.OFF, "gravity": Mode.GRAVITY, "follow": Mode.FOLLOW, "hold"
 #: The assist-as-needed parameters (`exo_ros.control.assist`), checked together.
 ASSIST_PARAMS = (*(f"assist.{bound}.{j}" for bound in ("kp_min", "kp_max") for j in JOINT_NAMES),
                  "assist.forgetting_time", "assist.error_gain", "assist.error_deadband")
+#: FOLLOW's tracking integral's parameters (`exo_ros.control.integral`).
+INTEGRAL_PARAMS = ("integral.enabled", *(f"integral.authority.{j}" for j in JOINT_NAMES),
+                   "integral.time", "integral.leak_time")
 #: The master sample's age at use is reported over this window, s.
 AGE_WINDOW_S = 1.0
 
@@ -107,6 +115,14 @@ def assist_settings_from(values: Mapping[str, Any]) -> AssistSettings:
         forgetting_time=number("assist.forgetting_time"),
         error_gain=number("assist.error_gain"),
         error_deadband=number("assist.error_deadband"))
+
+
+def integral_settings_from(values: Mapping[str, Any]) -> IntegralSettings:
+    """FOLLOW's tracking integral from the node's parameter values (`INTEGRAL_PARAMS`)."""
+    knee, ankle = (values[f"integral.authority.{j}"] for j in JOINT_NAMES)
+    return IntegralSettings(enabled=values["integral.enabled"], authority=(knee, ankle),
+                            integral_time=values["integral.time"],
+                            leak_time=values["integral.leak_time"])
 
 
 def gains_from(values: Mapping[str, Any]) -> ControlGains:
@@ -186,6 +202,7 @@ class ControllerConfig:
     assist: AssistSettings
     master_check: Mapping[str, float]
     filter_tau: float = DEFAULT_FILTER_TAU
+    integral: IntegralSettings = field(default_factory=IntegralSettings)
     values: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -195,6 +212,7 @@ class ControllerConfig:
         p = values
         try:
             assist = assist_settings_from(p)
+            integral = integral_settings_from(p)
         except ValueError as exc:
             raise ConfigError(f"node {node}: parameter {exc}") from None
         if not p["state_lost_time"] > p["state_timeout"]:
@@ -226,7 +244,8 @@ class ControllerConfig:
         return cls(rate_hz=p["rate_hz"], mode=MODES[p["mode"]],
                    fallback_mode=MODES[p["fallback_mode"]], gains=gains_from(p), safety=safety,
                    settings=settings, assist=assist, master_check=master_check,
-                   filter_tau=p["participation.filter_tau"], values=dict(p))
+                   filter_tau=p["participation.filter_tau"], integral=integral,
+                   values=dict(p))
 
 
 class InputGraph(Protocol):
@@ -286,7 +305,8 @@ class ControllerRuntime:
             patient, [motor_limits[j] for j in JOINT_NAMES], config.safety,
             period=self.model.period)
         self.core = ControlCore(self.leg, self.controller, self.safety, config.settings,
-                                inertia=self.model.inertia, assist=config.assist)
+                                inertia=self.model.inertia, assist=config.assist,
+                                integral=config.integral)
         self.core.request_mode(config.mode)
         self.master = LatestJointState()
         self.slave = LatestJointState()
@@ -318,6 +338,7 @@ class ControllerRuntime:
         self.participation = ParticipationEstimator(self.leg, config.filter_tau)
         self._soft_ranges = [(j.soft.soft_lower, j.soft.soft_upper) for j in self.safety.joints]
         self._last_tick = math.nan
+        self._warn_integral()
 
     # ----- state ----------------------------------------------------------------------------
 
@@ -367,9 +388,23 @@ class ControllerRuntime:
         self.core.set_gains(gains_from(self._values))
         if any(name in ASSIST_PARAMS for name in changed):
             self.core.set_assist(assist_settings_from(self._values))
+        if any(name in INTEGRAL_PARAMS for name in changed):
+            self.core.set_integral(integral_settings_from(self._values))
+        if any(name in INTEGRAL_PARAMS or name.endswith(".kd") for name in changed):
+            self._warn_integral()
         if "mode" in changed:
             self.core.request_mode(MODES[changed["mode"]])
             self.emit("info", f"mode → {changed['mode']}")
+
+    def _warn_integral(self) -> None:
+        """A warning per joint where the integral's time is faster than its damping allows
+        (the core then integrates at the slower stable time).
+        """
+        settings = self.core.integral.settings
+        if settings.enabled:
+            for line in integral_time_warnings(self.controller.gains.kd, self.model.inertia,
+                                               settings.integral_time):
+                self.emit("warning", line)
 
     def on_estop(self, engaged: bool, description: str) -> None:
         """The e-stop's level changed (`description`: its sources, for the log line)."""
@@ -575,6 +610,7 @@ class ControllerRuntime:
             k.STOP: core.stopping.name.lower(),
             k.APPLIED_KP: ", ".join(f"{v:.3g}" for v in self.controller.applied_kp),
             k.APPLIED_KD: ", ".join(f"{v:.3g}" for v in self.controller.applied_kd),
+            k.INTEGRAL_NM: ", ".join(f"{v:.3f}" for v in core.integral.value),
             k.PERIOD_ESTIMATE_MS: f"{core.period_estimate * 1e3:.2f}",
             k.FAULTS: str(out.faults.name) if out and out.faults else "none",
             k.WARNINGS: str(out.warnings.name) if out and out.warnings else "none",

@@ -26,6 +26,11 @@ unit test:
 * **assist-as-needed** — ASSIST is FOLLOW (same engagement, fallback, stops, ramp) with the
   stiffness of `exo_ros.control.assist`: restarted at kp_max on every (re-)entry, adapted only
   while torque is fully on, the engagement complete and no stop or stale data, else held;
+* **the tracking integral** — FOLLOW adds a bounded, leaky integral of its error
+  (`exo_ros.control.integral`: a model's static offset, e.g. a wrong mass): reset whenever
+  torque was off, on every stop and mode change and outside FOLLOW, integrated only while
+  torque is fully on with no stop, fault or stale data, per joint only while the safety layer
+  left its command as it was, at a rate capped for the damping in effect;
 * **rate-aware gains** — the damping the loop applies (controller kd and the safety layer's
   soft-limit damper) is capped for the period the loop *achieves*, not only the nominal one: a
   loaded host that halves the rate must not turn a stable damper into an oscillator.
@@ -43,6 +48,7 @@ from enum import IntEnum
 from exo_ros.control.assist import AssistAdaptation, AssistSettings, damping_for
 from exo_ros.control.engage import EngageBlend
 from exo_ros.control.gait import GaitMirror, GaitSettings, Reference
+from exo_ros.control.integral import IntegralSettings, TrackingIntegral, integral_rate
 from exo_ros.control.law import (
     MAX_KD,
     MAX_SAMPLED_DAMPING,
@@ -59,7 +65,7 @@ from exo_ros.safety.controlled_stop import (
     StopConfig,
     StopPhase,
 )
-from exo_ros.safety.layer import Fault, SafetyLayer, SafetyOutput, SafetyWarning
+from exo_ros.safety.layer import Fault, Limited, SafetyLayer, SafetyOutput, SafetyWarning
 
 __all__ = [
     "CATEGORY_0_FAULTS",
@@ -259,10 +265,12 @@ class ControlCore:
         *,
         inertia: tuple[float, float] | None = None,
         assist: AssistSettings | None = None,
+        integral: IntegralSettings | None = None,
     ) -> None:
         """`inertia`: the smallest (knee, ankle) inertia the joints see (kg·m²), for the
         rate-aware damping cap; default: the leg's over the patient's ankle range. `assist`:
-        the bound and speed of ASSIST's adaptation (default `AssistSettings()`).
+        the bound and speed of ASSIST's adaptation (default `AssistSettings()`). `integral`:
+        FOLLOW's tracking integral (default `IntegralSettings()`: off).
         """
         self.leg = leg
         self.controller = controller
@@ -279,6 +287,7 @@ class ControlCore:
              for j in safety.joints])
         self.engage = EngageBlend(self.settings.engage_time)
         self.assist = AssistAdaptation(assist)
+        self.integral = TrackingIntegral(integral)
         self._stiffness_cap = (math.inf, math.inf)  # this tick's rate-aware kp cap
         self.requested_mode = Mode.OFF
         self.mode = Mode.OFF
@@ -318,6 +327,12 @@ class ControlCore:
     def set_assist(self, settings: AssistSettings) -> None:
         """New assist bound or speed (validated by AssistSettings); K is kept, clamped into it."""
         self.assist.set_settings(settings)
+
+    def set_integral(self, settings: IntegralSettings) -> None:
+        """New integral switch, authority or times (validated by IntegralSettings); the value
+        is kept, clamped into the new authority (zero when switched off).
+        """
+        self.integral.set_settings(settings)
 
     def reset(self, estop: bool) -> tuple[bool, str]:
         """Clear latched faults (refused while the e-stop is pressed); torque ramps in again."""
@@ -417,6 +432,11 @@ class ControlCore:
             self._apply_assist_gains()
         tau = self.controller.compute(q, qd, q_ref or q, qd_ref, qdd_ref) if finite_q \
             else (0.0, 0.0)
+        if mode != Mode.FOLLOW or self._torque_off or self._stop != StopCategory.NONE:
+            self.integral.reset()  # every engagement, stop and mode starts without it
+        elif self.integral.settings.enabled:
+            u0, u1 = self.integral.value
+            tau = (tau[0] + u0, tau[1] + u1)
         enable = mode != Mode.OFF and self._enable_latch and self._stop == StopCategory.NONE \
             and driver_ok
         self._enable_latch = True
@@ -448,6 +468,8 @@ class ControlCore:
             self.engage.postpone(now)
         if mode == Mode.ASSIST:
             self._adapt(now, out, q, q_ref)
+        elif mode == Mode.FOLLOW:
+            self._integrate(now, out, q, q_ref)
         result = TickResult(torque, out, mode, q_ref, self._stop, tuple(events))
         self.last = result
         return result
@@ -499,6 +521,26 @@ class ControlCore:
             return
         r0, r1 = self.controller.clip_reference(q_ref)
         self.assist.update(now, (r0 - q[0], r1 - q[1]), self._stiffness_cap)
+
+    def _integrate(self, now: float, out: SafetyOutput, q: tuple[float, float],
+                   q_ref: tuple[float, float] | None) -> None:
+        """FOLLOW's integral on this tick's error, only while the law acts as computed: torque
+        fully on, no fault, stop or stale data (else held, or reset by the next tick after a
+        stop), per joint only where the safety layer left the command as it was (anti-windup).
+        """
+        if (q_ref is None or self._stop != StopCategory.NONE or out.faults or not out.torque_on
+                or out.ramp < 1.0
+                or out.warnings & (SafetyWarning.STATE_TIMEOUT | SafetyWarning.MASTER_TIMEOUT)):
+            self.integral.freeze()
+            return
+        r0, r1 = self.controller.clip_reference(q_ref)
+        (kp0, kp1), (kd0, kd1) = self.controller.applied_kp, self.controller.applied_kd
+        i0, i1 = self.inertia
+        time = self.integral.settings.integral_time
+        self.integral.update(
+            now, (r0 - q[0], r1 - q[1]),
+            (integral_rate(kp0, kd0, i0, time), integral_rate(kp1, kd1, i1, time)),
+            (out.limited[0] == Limited.NONE, out.limited[1] == Limited.NONE))
 
     def _effective_mode(self, now: float, master: LatestJointState, events: list[TickEvent]
                         ) -> Mode:

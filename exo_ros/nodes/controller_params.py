@@ -19,6 +19,13 @@ from exo_ros.control.assist import (
 from exo_ros.control.engage import MAX_ENGAGE_TIME
 from exo_ros.control.gait import GaitSettings
 from exo_ros.control.inputs import MASTER_CHECK_BOUNDS, MASTER_CHECK_DEFAULTS
+from exo_ros.control.integral import (
+    INTEGRAL_TIME_RANGE,
+    LEAK_TIME_RANGE,
+    MAX_AUTHORITY,
+    MAX_INTEGRAL_RATIO,
+    IntegralSettings,
+)
 from exo_ros.control.law import MAX_KD, MAX_KP
 from exo_ros.control.participation import DEFAULT_FILTER_TAU, FILTER_TAU_RANGE
 from exo_ros.control.runtime import MODES
@@ -39,6 +46,7 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
     passes the sampled-damping rule for its rate and patient.
     """
     b = SafetyConfig.BOUNDS
+    integral = IntegralSettings()
     master_defaults = MASTER_CHECK_DEFAULTS
     specs = [
         ParamSpec("rate_hz", 500.0, "control rate", (10.0, 2000.0), read_only=True),
@@ -52,6 +60,19 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   "master motion, M(q)·q̈_m + C(q, q̇_m)·q̇_m on the master's estimated "
                   "acceleration (without it the slave overshoots the master's swing by about "
                   "I·ω²/Kp); false: the PD law alone", dynamic=True),
+        ParamSpec("integral.enabled", True, "follow mode: add a bounded, leaky integral of "
+                  "the tracking error (removes a model's static offset, e.g. a patient file's "
+                  "wrong mass: 0.2·G/Kp for 20 %), at most integral.authority.knee / .ankle; "
+                  "reset at every engagement, stop, fault and mode change; false: the law "
+                  "without it",
+                  dynamic=True),
+        ParamSpec("integral.time", integral.integral_time, "s: follow mode: the integral removes "
+                  "an offset with about this time constant (Ki = Kp / time); a time faster than "
+                  f"the damping allows (I / ({MAX_INTEGRAL_RATIO:g}·kd)) is slowed to that, with a "
+                  "warning",
+                  INTEGRAL_TIME_RANGE, dynamic=True),
+        ParamSpec("integral.leak_time", integral.leak_time, "s: follow mode: a correction "
+                  "nobody needs fades with this time constant", LEAK_TIME_RANGE, dynamic=True),
         ParamSpec("fallback_mode", "hold", "mode when master data goes stale: hold | gravity",
                   choices=("hold", "gravity"), read_only=True),
         ParamSpec("master_timeout", 0.1, "s: master data older than this → fallback mode",
@@ -134,6 +155,9 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                       (0.0, MAX_KD[i]), dynamic=True,
                       check=None if kd_check is None else
                       (lambda value, i=i: kd_check(i, value))),
+            ParamSpec(f"integral.authority.{joint}", integral.authority[i], f"{joint}: the "
+                      "most the follow mode's tracking integral adds to the law, either way, "
+                      "N·m", (0.0, MAX_AUTHORITY[i]), dynamic=True),
             ParamSpec(f"tracking_bound.{joint}", 0.26, f"{joint} tracking error bound, rad",
                       SafetyConfig.TRACKING_BOUND, read_only=True),
             ParamSpec(f"stop_damping.{joint}", stop_damping[i], f"{joint} damping of the "
