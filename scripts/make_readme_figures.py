@@ -4,8 +4,10 @@ Runs simulated sessions with `exo_sim` (every node, real CAN frames on a virtual
 `exo_report --progress` over them and `exo_model identify` on a slow-sweep session against a
 plant 20 % heavier than the model, and copies the report figures to docs/images/; `frequency`:
 the `chirp` exercise in the ROS-free closed loop with and without the feedforward, their
-frequency responses (each from its bag, as the report computes it) in one Bode figure. DDS
-sends multicast, so run it inside a network namespace:
+frequency responses (each from its bag, as the report computes it) in one Bode figure;
+`tracking`: the README's tracking table (RMS while following, the PD law alone, with the
+feedforward, with the feedforward and the tracking integral), printed. DDS sends multicast, so
+run it inside a network namespace:
 
     scripts/in-netns.sh python scripts/make_readme_figures.py        # ~8 min
 """
@@ -51,9 +53,9 @@ def run(argv: list[str], log: Path) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--keep", type=Path, help="keep the sessions in this directory")
-    parser.add_argument("--only", default="sessions,progress,identify,frequency",
+    parser.add_argument("--only", default="sessions,progress,identify,frequency,tracking",
                         help="comma-separated subset of sessions, progress, identify, "
-                             "frequency")
+                             "frequency, tracking")
     args = parser.parse_args()
     only = set(args.only.split(","))
     work = args.keep or Path(tempfile.mkdtemp(prefix="exo_readme_"))
@@ -73,6 +75,8 @@ def main() -> int:
         identify(work)
     if "frequency" in only:
         frequency(work)
+    if "tracking" in only:
+        tracking()
     print(f"pictures in {IMAGES}; sessions in {work}")
     return 0
 
@@ -155,6 +159,54 @@ def frequency(work: Path) -> None:
     plot_bode(curves, IMAGES / "frequency_response.png",
               "Frequency response, default gains (65 kg patient, 500 Hz, encoder master): "
               "slave / master")
+
+
+#: The tracking table's rows: (exercise, master, plant mass scale, label, (duration, settle) s,
+#: goal) as test/test_control_tracking.py runs and asserts them.
+TRACKING_ROWS = (
+    ("knee_sine_20deg_0p5hz", "exact", 1.0, "knee_sine_20deg_0p5hz", (9.0, 5.0),
+     "≤ 0.5 / ≤ 0.3"),
+    ("knee_sine_20deg_0p5hz", "can", 1.0, "knee_sine_20deg_0p5hz", (9.0, 5.0), "≤ 0.5 / ≤ 0.3"),
+    ("gait_like", "exact", 1.0, "gait_like", (15.0, 10.0), "≤ 0.8 / ≤ 0.3"),
+    ("gait_like", "can", 1.0, "gait_like", (15.0, 10.0), "≤ 0.8 / ≤ 0.3"),
+    ("knee_sine_20deg_0p5hz", "can", 1.2, "knee_sine, plant 20 % heavier", (9.0, 5.0),
+     "≤ 1 / ≤ 1"),
+)
+
+
+def tracking() -> None:
+    """The README's tracking table from the ROS-free closed loop of test/tracking_sim.py (the
+    controller's core at 500 Hz, default gains, 65 kg patient): RMS while following, knee /
+    ankle (deg), for the PD law alone, with the feedforward, and with the feedforward and the
+    tracking integral as exo_controller's parameter table sets them (the default); then the
+    knee's torque ripple (N·m RMS) of the encoder master on the default exercise.
+    """
+    sys.path.insert(0, str(ROOT / "test"))
+    from core_harness import default_values
+    from tracking_sim import exercise, track
+
+    from exo_ros.control.runtime import integral_settings_from
+
+    integral = integral_settings_from(default_values())
+    laws = (("PD only", False, None), ("feedforward", True, None),
+            ("feedforward + integral (default)", True, integral))
+    print("| exercise | master | " + " | ".join(label for label, _, _ in laws) + " | goal |")
+    print("|---|---|" + "---|" * len(laws) + "---|")
+    ripple = {}
+    for name, master, mass_scale, label, (duration, settle), goal in TRACKING_ROWS:
+        cells = []
+        for law, feedforward, settings in laws:
+            r = track(exercise(name), feedforward=feedforward, master=master,
+                      mass_scale=mass_scale, duration=duration, settle=settle,
+                      integral=settings)
+            cells.append(f"{r.rms_deg[0]:.2f} / {r.rms_deg[1]:.2f}" + (" (fault)" if r.faulted
+                                                                      else ""))
+            if (name, master, mass_scale) == ("knee_sine_20deg_0p5hz", "can", 1.0):
+                ripple[law] = r.ripple[0]
+        shown = "encoder" if master == "can" else master
+        print(f"| {label} | {shown} | " + " | ".join(cells) + f" | {goal} |", flush=True)
+    print("knee torque ripple, N·m RMS (encoder master, default exercise): "
+          + ", ".join(f"{law} {value:.2f}" for law, value in ripple.items()))
 
 
 if __name__ == "__main__":

@@ -5,19 +5,23 @@ physics at 1 kHz, one tick of delay each way, and the master either exact (`sour
 trajectory`) or read through its encoders (`source: can`: the reply's 16-bit position, noise,
 master_leg's velocity estimate). The PD law alone answers the master's inertia with a
 systematic error (slave/master amplitude ≈ 1 + I·ω²/Kp); the feedforward M(q)·q̈_m + C·q̇_m on
-the master's estimated acceleration removes most of it. Measured at the time of writing (deg
-RMS while following, knee/ankle; ripple N·m RMS of the knee's commanded torque above ~10 Hz):
+the master's estimated acceleration removes most of it, and the tracking integral
+(`exo_ros.control.integral`, on in the node's defaults with the feedforward) a model's static
+offset. Measured at the time of writing (deg RMS while following, knee/ankle; ripple N·m RMS of
+the knee's commanded torque above ~10 Hz; the PD law alone, + feedforward, + integral):
 
-    exercise              master   feedforward off   on            ripple off / on
-    knee_sine_20deg_0p5hz exact    1.83 / 0.74       0.24 / 0.10   0.00 / 0.00
-    knee_sine_20deg_0p5hz can      1.99 / 0.75       0.33 / 0.11   0.10 / 0.14
-    gait_like             exact    1.15 / 0.87       0.26 / 0.15   0.04 / 0.04
-    gait_like             can      1.23 / 0.90       0.31 / 0.19   0.10 / 0.14
-    knee_ankle_sine       can      0.37 / 0.32       0.05 / 0.02   0.10 / 0.13
-    knee_sine, plant ×1.2 can      3.38 / 2.55       2.90 / 1.90   0.10 / 0.14
+    exercise              master   PD alone      + feedforward  + integral    ripple
+    knee_sine_20deg_0p5hz exact    1.83 / 0.74   0.24 / 0.10    0.27 / 0.10   0.00 / 0.00 / 0.00
+    knee_sine_20deg_0p5hz can      1.99 / 0.75   0.33 / 0.11    0.36 / 0.12   0.10 / 0.14 / 0.14
+    gait_like             exact    1.15 / 0.87   0.26 / 0.15    0.29 / 0.17   0.04 / 0.04 / 0.04
+    gait_like             can      1.23 / 0.90   0.31 / 0.19    0.34 / 0.21   0.10 / 0.14 / 0.14
+    knee_ankle_sine       can      0.37 / 0.32   0.05 / 0.02    0.05 / 0.03   0.10 / 0.13 / 0.13
+    knee_sine, plant ×1.2 can      3.38 / 2.55   2.90 / 1.90    0.34 / 0.59   0.10 / 0.14 / 0.14
 
 The ×1.2 mass error is a gravity error the feedforward does not see (a static offset of
-0.2·G(q)/Kp); the default stiffness leaves it at ~2.9° (kp 120/30 would bring it to 1.0°).
+0.2·G(q)/Kp, ~2.9° at the knee under the default stiffness); the integral carries it (what is
+left is its pose-dependent part, faster than the integral's 1 s). On the exact model the
+integral costs 0.03° (it answers the feedforward's small dynamic residual too).
 """
 
 from __future__ import annotations
