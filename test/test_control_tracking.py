@@ -71,11 +71,13 @@ def test_the_node_default_is_the_feedforward_and_the_integral():
     assert integral_settings_from(default_values(**{"integral.enabled": False})).enabled is False
 
 
-def test_exo_sim_turns_the_feedforward_off_on_request():
+def test_exo_sim_turns_the_feedforward_and_the_integral_off_on_request():
     from exo_ros.cli.exo_sim import _parser
 
-    assert _parser().parse_args(["--out", "x"]).no_feedforward is False
+    default = _parser().parse_args(["--out", "x"])
+    assert default.no_feedforward is False and default.no_integral is False
     assert _parser().parse_args(["--no-feedforward", "--out", "x"]).no_feedforward is True
+    assert _parser().parse_args(["--no-integral", "--out", "x"]).no_integral is True
 
 
 @pytest.mark.parametrize("master", ["exact", "can"])

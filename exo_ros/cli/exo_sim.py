@@ -1,7 +1,7 @@
 """`exo_sim`: a whole simulated master–slave session in one command.
 
     exo_sim [--patient FILE] [--exercise NAME] [--mode follow|gravity|hold|off|assist|mirror_gait]
-            [--no-feedforward] [--protocol ak_mit|cia402] [--firmware legacy|v3]
+            [--no-feedforward] [--no-integral] [--protocol ak_mit|cia402] [--firmware legacy|v3]
             [--patient-effort SPEC] [--master local|remote]
             [--duration S] [--view] --out DIR
 
@@ -70,6 +70,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-feedforward", action="store_true",
                    help="the PD law alone: exo_controller's feedforward false (default true: "
                         "the model's inertial torque of the master's motion)")
+    p.add_argument("--no-integral", action="store_true",
+                   help="follow without the tracking integral: exo_controller's "
+                        "integral.enabled false (default true: a bounded integral of the error "
+                        "removes a model's static offset, e.g. with --plant-mass-scale)")
     p.add_argument("--protocol", choices=("ak_mit", "cia402"),
                    help="motor protocol of the session: its shipped device file "
                         "(config/exoskeleton.yaml, config/exoskeleton_cia402.yaml) unless "
@@ -101,7 +105,8 @@ def _parser() -> argparse.ArgumentParser:
                         "in the patients directory (--patients); the patient, exercise, range of "
                         "motion and mode are picked on the page (--patient, --exercise, --mode and "
                         "--duration are not used; --firmware, --protocol, --master remote, "
-                        "--no-feedforward, --view and --no-bag are refused; --rate, "
+                        "--no-feedforward, --no-integral, --view and --no-bag are refused; "
+                        "--rate, "
                         "--plant-mass-scale and --patient-effort apply); Ctrl-C closes it")
     p.add_argument("--no-bag", action="store_true", help="do not record (no report either)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -297,6 +302,7 @@ def run_session(args: argparse.Namespace) -> int:
                                          else "remote master"),
                     "exo_ros.master": args.master, "exo_ros.mode": args.mode,
                     "exo_ros.feedforward": str(not args.no_feedforward).lower(),
+                    "exo_ros.integral": str(not args.no_integral).lower(),
                     "exo_ros.firmware": args.firmware or "device file"})
                 (bag_dir / PATIENT_FILE).write_text(text, encoding="utf-8")
                 background = BackgroundWriter(writer)
@@ -334,6 +340,7 @@ def run_session(args: argparse.Namespace) -> int:
             controller = ExoControllerNode(parameter_overrides=[
                 Parameter("rate_hz", value=rate), Parameter("mode", value=args.mode),
                 Parameter("feedforward", value=not args.no_feedforward),
+                Parameter("integral.enabled", value=not args.no_integral),
                 Parameter("state_timeout", value=SIM_TIMEOUT),
                 Parameter("master_timeout", value=SIM_TIMEOUT),
                 *_damping_for_rate(patient_path, device_path, rate, args.quiet)])

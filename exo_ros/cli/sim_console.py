@@ -201,7 +201,8 @@ def run_console(args: argparse.Namespace, sim_timeout: float,
     not_here = [flag for flag, given in (
         ("--firmware", args.firmware is not None), ("--protocol", args.protocol is not None),
         ("--master remote", args.master != "local"), ("--no-feedforward", args.no_feedforward),
-        ("--view", args.view), ("--no-bag", args.no_bag)) if given]
+        ("--no-integral", args.no_integral), ("--view", args.view), ("--no-bag", args.no_bag))
+        if given]
     if not_here:
         raise ConfigError(f"{', '.join(not_here)}: not with --console (its sessions run the "
                           "device file's motors with a local master, recorded)")

@@ -3,8 +3,10 @@
 Subscribes /master/joint_states (reference) and /slave/joint_states (measured), publishes
 /slave/joint_commands (effort, N·m) at `rate_hz`, /slave/patient_effort (the patient's own
 torque, estimated from every slave sample: `exo_ros.control.participation`) and /diagnostics.
-The law is τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`); every
-torque then passes the safety layer (`exo_ros.safety`), which no parameter can switch off.
+The law is τ = f·Ĝ(q) + Kp(q_m − q) + Kd(q̇_m − q̇) [+ model feedforward] (`exo_ros.control`), in
+follow mode plus a bounded integral of the error (`integral.*`: a model's static offset,
+`exo_ros.control.integral`; diagnostics report `integral_nm`); every torque then passes the
+safety layer (`exo_ros.safety`), which no parameter can switch off.
 Mode `assist` is follow with the assist-as-needed stiffness (`exo_ros.control.assist`) between
 `assist.kp_min.<joint>` and `assist.kp_max.<joint>`; diagnostics then report `assist_kp.<joint>`.
 Mode `mirror_gait` follows the master half its gait period ago (`exo_ros.control.gait`), and
