@@ -61,7 +61,8 @@ SCOPE: dict[str, tuple[str, ...]] = {
                                  "test/test_cia402_driver.py"),
     "exo_ros/control/law.py": ("test/test_control_law.py",),
     "exo_ros/control/engage.py": ("test/test_control_engage.py",),
-    "exo_ros/control/tick.py": ("test/test_control_tick.py",),
+    "exo_ros/control/tick.py": ("test/test_control_tick.py", "test/test_control_integral.py"),
+    "exo_ros/control/integral.py": ("test/test_control_integral.py",),
 }
 #: What each module must reach: killed / all mutants, and covered / all branches.
 GOALS = {"kill_ratio": 0.95, "branch_coverage": 0.95}

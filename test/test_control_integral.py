@@ -48,6 +48,12 @@ def integrate(integral, seconds, error, rate=(40.0, 10.0), t0=0.0, free=(True, T
 
 def test_settings_are_checked():
     assert IntegralSettings().enabled is False  # the core's default; the node turns it on
+    # the ends of every range are accepted (an authority of 0: that joint gets none)
+    IntegralSettings(authority=(0.0, 0.0), integral_time=0.1, leak_time=1.0)
+    IntegralSettings(authority=MAX_AUTHORITY, integral_time=60.0, leak_time=3600.0)
+    with pytest.raises(ValueError, match=r"^integral\.authority=\(3\.0,\) must be a \(knee, "
+                                         r"ankle\) tuple$"):
+        IntegralSettings(authority=(3.0,))
     for bad in ({"enabled": 1}, {"authority": (3.0,)}, {"authority": (-0.1, 0.5)},
                 {"authority": (MAX_AUTHORITY[0] + 0.1, 0.5)}, {"authority": (3.0, math.nan)},
                 {"integral_time": 0.0}, {"integral_time": math.inf}, {"leak_time": 0.5},
@@ -116,8 +122,16 @@ def test_settings_changes_clamp_and_disabling_resets():
     assert integral.value == (0.0, 0.0)
     integrate(integral, 0.5, (1.0, 1.0))
     assert integral.value == (0.0, 0.0)
-    with pytest.raises(TypeError):
-        integral.set_settings(None)
+    with pytest.raises(TypeError, match=r"^settings must be IntegralSettings, got dict$"):
+        integral.set_settings({})
+
+
+def test_a_negative_value_is_clamped_into_a_smaller_authority_too():
+    integral = TrackingIntegral(IntegralSettings(enabled=True, authority=(3.0, 0.6)))
+    integrate(integral, 1.0, (-1.0, -1.0), rate=(100.0, 100.0))
+    assert integral.value == (-3.0, -0.6)
+    integral.set_settings(IntegralSettings(enabled=True, authority=(1.0, 0.2)))
+    assert integral.value == (-1.0, -0.2)
 
 
 def test_the_rate_is_capped_by_the_damping_in_effect():
@@ -127,6 +141,7 @@ def test_the_rate_is_capped_by_the_damping_in_effect():
     assert integral_rate(40.0, 1.0, 0.38, 1.0) == pytest.approx(
         MAX_INTEGRAL_RATIO * 1.0 * 40.0 / 0.38)
     assert integral_rate(40.0, 0.0, 0.38, 1.0) == 0.0 == integral_rate(0.0, 5.0, 0.38, 1.0)
+    assert integral_rate(1.0, 5.0, 0.38, 2.0) == 0.5
 
 
 def test_the_stability_warning_names_the_joint_and_the_time_in_effect():
@@ -136,7 +151,13 @@ def test_the_stability_warning_names_the_joint_and_the_time_in_effect():
     assert knee.startswith("integral.time 1 s on the knee: with gains.knee.kd 1 N·m·s/rad")
     assert f"≥ {0.3833 / (MAX_INTEGRAL_RATIO * 1.0):.3g} s, the time it uses" in knee
     [ankle] = integral_time_warnings((5.0, 0.0), inertia, 1.0)
-    assert "∞: no damping, no integral" in ankle
+    assert ankle.endswith("stable only with a time ≥ ∞: no damping, no integral")
+    # the bound itself is stable: I / (ratio·kd) = 0.25 / (0.25·1) = 1 s exactly
+    assert integral_time_warnings((1.0, 1.0), (0.25, 0.25), 1.0) == []
+    with pytest.raises(ValueError):
+        integral_time_warnings((5.0, 0.7, 1.0), inertia, 1.0)
+    with pytest.raises(ValueError):
+        integral_time_warnings((5.0, 0.7), (0.3,), 1.0)
 
 
 # ----- in the core ---------------------------------------------------------------------------

@@ -119,7 +119,7 @@ def integral_rate(kp: float, kd: float, inertia: float, integral_time: float) ->
     """Ki (N·m/(rad·s)) for stiffness `kp` and damping `kd` in effect on `inertia` (kg·m²):
     Kp / T_i, at most `MAX_INTEGRAL_RATIO` · Kd·Kp / I (0 without damping or stiffness).
     """
-    if kp <= 0.0 or kd <= 0.0:
+    if kd <= 0.0:
         return 0.0
     return kp / max(integral_time, inertia / (MAX_INTEGRAL_RATIO * kd))
 

@@ -13,10 +13,6 @@ Modes (τ per joint, Ĝ = the patient model's gravity torque, f = gravity fracti
     MIRROR_GAIT  the FOLLOW law on the master delayed by half its gait period (the caller,
              `exo_ros.control.tick`, passes the delayed reference: `exo_ros.control.gait`)
 
-In FOLLOW the caller (`exo_ros.control.tick`) adds a bounded integral of the tracking error to
-this law's torque, before the safety layer (`exo_ros.control.integral`: a model's static
-offset, e.g. a wrong mass).
-
 The optional feedforward uses the master's velocity and acceleration estimate (not the slave's
 noisy ones) and includes the model's viscous friction. Everything here may produce NaN from NaN
 input: the safety layer after it rejects that, and limits every torque.
