@@ -214,6 +214,28 @@ def test_no_damping_means_no_integral():
     assert loop.core.integral.value[0] == 0.0 and loop.core.integral.value[1] != 0.0
 
 
+def test_the_core_caps_the_rate_on_the_largest_inertia_each_joint_sees():
+    """The Routh bound Kd·Kp/I is tightest where I is largest: the knee's with the ankle held
+    (M11 at the ankle angle where it is largest in the ankle's range), the ankle's own M22;
+    the core integrates at that capped rate with the damping in effect."""
+    core, feed = settled_feed(gains=ControlGains(kd=(1.0, 0.7)))
+    leg = SUBJECT2.joint_space_leg()
+    ankle = SUBJECT2.limits["ankle"]
+    m11 = [leg.dynamics.mass_matrix(leg.frame.to_model(0.0, ankle.min_position + (
+        ankle.max_position - ankle.min_position) * k / 100)[1])[0][0] for k in range(101)]
+    knee_inertia = core.integral_inertia[0]
+    assert knee_inertia == pytest.approx(max(m11), rel=1e-3) and knee_inertia > core.inertia[0]
+    assert core.integral_inertia[1] > core.inertia[1]
+    before = core.integral.value[0]
+    feed.run(0.5, q=KNEE_45, master=MASTER_43)
+    ki = MAX_INTEGRAL_RATIO * 1.0 * 40.0 / knee_inertia  # capped: 16 instead of 40
+    assert ki == pytest.approx(integral_rate(40.0, 1.0, knee_inertia, ON.integral_time))
+    e = MASTER_43[0] - KNEE_45[0]
+    decay = math.exp(-0.5 / ON.leak_time)
+    assert core.integral.value[0] == pytest.approx(
+        before * decay + ki * e * ON.leak_time * (1.0 - decay), rel=1e-2)
+
+
 def settled_feed(q=KNEE_45, master=MASTER_43, **kw):
     """A Feed in FOLLOW with the slave fixed 2° below a resting master, after the ramp and the
     engagement: the integral is winding up towards the master."""

@@ -297,15 +297,16 @@ def test_the_tracking_integral_is_on_changes_at_run_time_and_is_reported():
 
 def test_an_integral_faster_than_the_damping_allows_is_said_at_start_and_on_change():
     """T_i ≥ I / (0.25·kd): with the knee's kd at 1 N·m·s/rad the default 1 s is too fast for
-    this patient's 0.38 kg·m²; the core integrates at the stable time, the log says which."""
+    this patient's largest knee inertia (0.62 kg·m², the ankle held); the core integrates at
+    the stable time, the log says which."""
     rig = Rig(**{"gains.knee.kd": 1.0})
     [(level, line)] = [x for x in rig.take_lines() if "integral" in x[1]]
     assert level == "warning" and line.startswith(
-        "integral.time 1 s on the knee: with gains.knee.kd 1 N·m·s/rad") and "1.53 s" in line
+        "integral.time 1 s on the knee: with gains.knee.kd 1 N·m·s/rad") and "2.49 s" in line
     rig.rt.apply_change({"gains.knee.kd": 5.0})
     assert not rig.take_lines()
-    rig.rt.apply_change({"integral.time": 0.2})
-    assert [x[1].split(":")[0] for x in rig.take_lines()] == ["integral.time 0.2 s on the knee"]
+    rig.rt.apply_change({"integral.time": 0.3})
+    assert [x[1].split(":")[0] for x in rig.take_lines()] == ["integral.time 0.3 s on the knee"]
     assert not Rig(**{"gains.knee.kd": 1.0, "integral.enabled": False}).take_lines()
 
 

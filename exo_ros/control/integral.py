@@ -22,8 +22,10 @@ it does not remove is the part of a gravity error that changes with the pose fas
   Kp is (Ki = Kp / T_i). The loop is then third order, I s³ + Kd s² + Kp s + Ki, stable only
   for Ki < Kd·Kp / I (Routh), i.e. T_i > I / Kd. `ControlCore` applies the rate
   Kp / max(T_i, I / (MAX_INTEGRAL_RATIO·Kd)) with the kd and kp *in effect* (after the
-  rate-aware caps): a loop whose damping is cut for a late host integrates more slowly
-  instead of ringing, and no damping means no integral (`integral_time_warnings` says so).
+  rate-aware caps) and the largest inertia the joint sees (the knee's with the ankle held,
+  `JointSpaceLeg.max_inertia`: the tightest bound): a loop whose damping is cut for a late
+  host integrates more slowly instead of ringing, and no damping means no integral
+  (`integral_time_warnings` says so).
 * **Authority** (`integral.authority.<joint>`, N·m): the most the correction may add to the
   law, either way. A patient pushing steadily against the device meets at most this much more
   than the PD law's resistance, and a wrong sign anywhere could not cost more.
@@ -88,8 +90,8 @@ class IntegralSettings:
     Off by default in the core (its callers choose; exo_controller's parameter table turns it
     on). Defaults: 3 N·m at the knee (a 20 % gravity error of a 65 kg patient needs up to 2.6 N·m,
     a 10° knee error under the default Kp costs 7 N·m) and 0.6 N·m at the ankle (0.4 N·m
-    needed); T_i = 1 s (an offset is 86 % gone 2 s after an engagement, and the knee keeps
-    3× its Routh margin: I / Kd = 0.08 s for a 65 kg patient); T_leak = 30 s.
+    needed); T_i = 1 s (an offset is 86 % gone 2 s after an engagement; 8× the knee's Routh
+    bound I / Kd = 0.12 s for a 65 kg patient's largest knee inertia); T_leak = 30 s.
     """
 
     enabled: bool = False

@@ -402,7 +402,8 @@ class ControllerRuntime:
         """
         settings = self.core.integral.settings
         if settings.enabled:
-            for line in integral_time_warnings(self.controller.gains.kd, self.model.inertia,
+            for line in integral_time_warnings(self.controller.gains.kd,
+                                               self.core.integral_inertia,
                                                settings.integral_time):
                 self.emit("warning", line)
 

@@ -276,10 +276,12 @@ class ControlCore:
         self.controller = controller
         self.safety = safety
         self.settings = settings or ControlSettings()
+        ankle = safety.joints[1].limits
         if inertia is None:
-            ankle = safety.joints[1].limits
             inertia = leg.min_effective_inertia((ankle.min_position, ankle.max_position))
         self.inertia = inertia
+        #: The largest (knee, ankle) inertia the joints see (kg·m²): the integral's rate cap.
+        self.integral_inertia = leg.max_inertia((ankle.min_position, ankle.max_position))
         # References stay a little inside the soft zones: on the boundary itself the control
         # law and the soft-limit law would take turns, tick by tick.
         controller.set_reference_range(
@@ -535,7 +537,7 @@ class ControlCore:
             return
         r0, r1 = self.controller.clip_reference(q_ref)
         (kp0, kp1), (kd0, kd1) = self.controller.applied_kp, self.controller.applied_kd
-        i0, i1 = self.inertia
+        i0, i1 = self.integral_inertia
         time = self.integral.settings.integral_time
         self.integral.update(
             now, (r0 - q[0], r1 - q[1]),

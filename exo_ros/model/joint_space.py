@@ -73,6 +73,22 @@ class JointSpaceLeg:
         q1, q2 = self.frame.to_model(*position)
         return self.dynamics.energy(q1, q2, -velocity[0], velocity[1])
 
+    def max_inertia(self, ankle_range: tuple[float, float],
+                    samples: int = 13) -> tuple[float, float]:
+        """Largest (knee, ankle) inertia (kg·m²) each joint sees with the other one held, over
+        the ankle's range (rad): where an integral at that joint has the least margin (its
+        Routh bound Kd·Kp/I is lowest there).
+        """
+        lo, hi = ankle_range
+        knee_max = ankle_max = 0.0
+        for k in range(samples):
+            ankle = lo + (hi - lo) * k / (samples - 1)
+            _, q2 = self.frame.to_model(0.0, ankle)
+            (m11, _), (_, m22) = self.dynamics.mass_matrix(q2)
+            knee_max = max(knee_max, m11)
+            ankle_max = max(ankle_max, m22)
+        return knee_max, ankle_max
+
     def min_effective_inertia(self, ankle_range: tuple[float, float],
                               samples: int = 13) -> tuple[float, float]:
         """Smallest (knee, ankle) inertia (kg·m²) each joint sees with the other one free,

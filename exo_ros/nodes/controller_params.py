@@ -68,8 +68,8 @@ def controller_params(kd_check: Callable[[int, float], str] | None = None
                   dynamic=True),
         ParamSpec("integral.time", integral.integral_time, "s: follow mode: the integral removes "
                   "an offset with about this time constant (Ki = Kp / time); a time faster than "
-                  f"the damping allows (I / ({MAX_INTEGRAL_RATIO:g}·kd)) is slowed to that, with a "
-                  "warning",
+                  f"the damping allows (I / ({MAX_INTEGRAL_RATIO:g}·kd), I the joint's largest "
+                  "inertia) is slowed to that, with a warning",
                   INTEGRAL_TIME_RANGE, dynamic=True),
         ParamSpec("integral.leak_time", integral.leak_time, "s: follow mode: a correction "
                   "nobody needs fades with this time constant", LEAK_TIME_RANGE, dynamic=True),
