@@ -33,10 +33,10 @@ it does not remove is the part of a gravity error that changes with the pose fas
   so a stale one does not outlive its cause; it leaves a residual error of the offset/Kp times
   T_i / T_leak (0.1° at the knee for the defaults and a 20 % error).
 * **Anti-windup**: the value is clamped into ±authority at every step (it never stores more
-  than it may apply); it is frozen (held, nothing integrated, the time base restarted) on a
-  joint whose command the safety layer changed in the last tick (saturation, a soft or
-  velocity limit, the slew limit), and on both while the torque ramps in, the master is stale
-  or the slave data stale or faulted;
+  than it may apply); it is held (nothing integrated) on a joint whose command the safety
+  layer changed in the tick just run (saturation, a soft or velocity limit, the slew limit),
+  and frozen on both (held, the time base restarted) while the torque ramps in, the master is
+  stale or the slave data stale or faulted;
 * **Reset** to zero whenever torque was off (every engagement), on every stop (operator,
   e-stop, fault), on every mode change and in every mode but FOLLOW (ASSIST adapts its own
   stiffness to the patient's error, which an integral would hide; GRAVITY is transparent;
