@@ -281,6 +281,54 @@ def test_stale_master_freezes_then_the_fallback_resets():
     assert core.mode == Mode.HOLD and core.integral.value == (0.0, 0.0)
 
 
+def test_the_core_passes_new_settings_on():
+    core, _ = settled_feed()
+    assert core.integral.value[0] < -0.3
+    core.set_integral(IntegralSettings(enabled=True, authority=(0.1, 0.1)))
+    assert core.integral.value[0] == -0.1 and core.integral.settings.authority == (0.1, 0.1)
+
+
+def test_nothing_is_integrated_while_the_torque_ramps_in():
+    """No engagement blend (engage_time 0): the reference is the master's from the first tick,
+    2° from the stuck leg, and no limit acts; the error is there all through the ramp-in, but
+    the law is not yet what acts: the integral stays zero until the ramp is complete."""
+    core = make_core(mode=Mode.FOLLOW, integral=ON, engage_time=0.0)
+    feed = Feed(core)
+    values = []
+    for _ in range(700):  # 1.4 s, the value after every tick
+        [r] = feed.run(DT, q=KNEE_45, master=MASTER_43)
+        assert r.safety.limited == (Limited.NONE, Limited.NONE)
+        values.append((r.safety.ramp, core.integral.value[0]))
+    ramping = [u for ramp, u in values if 0.0 < ramp < 1.0]
+    assert len(ramping) > 400 and all(u == 0.0 for u in ramping)
+    assert values[-1][0] == 1.0 and values[-1][1] < -0.1  # and it starts once it is complete
+
+
+def test_a_saturated_command_holds_the_joint_below_its_authority_anti_windup():
+    """A knee motor of 12 N·m against 10.8 N·m of gravity: a master 0.1 rad below the stuck
+    knee saturates the command within a few hundredths of a radian of blend; from then on the
+    knee's value is held where it was, far inside its authority, while the ankle (free)
+    integrates on."""
+    from exo_ros.control import Controller
+    from exo_ros.control.tick import ControlCore, ControlSettings
+    from exo_ros.safety import SafetyLayer
+
+    leg = SUBJECT2.joint_space_leg()
+    layer = SafetyLayer.for_patient(SUBJECT2, (12.0, 15.0), SafetyConfig(), period=DT)
+    core = ControlCore(leg, Controller(leg, ControlGains(), SUBJECT2.limits), layer,
+                       ControlSettings(period=DT), integral=ON)
+    core.request_mode(Mode.FOLLOW)
+    feed = Feed(core)
+    master = (KNEE_45[0] - 0.1, 0.02)
+    results = feed.run(3.5, q=KNEE_45, master=master)
+    assert all(r.safety.limited[0] & Limited.SATURATED for r in results[-250:])
+    held = core.integral.value[0]
+    more = feed.run(0.5, q=KNEE_45, master=master)
+    assert all(r.safety.limited[0] & Limited.SATURATED for r in more)
+    assert core.integral.value[0] == held and -ON.authority[0] < held <= 0.0
+    assert core.integral.value[1] > 0.0 and not any(r.safety.limited[1] for r in more)
+
+
 def test_a_saturated_command_freezes_the_joint_anti_windup():
     """A master 0.5 rad below a stuck knee: PD + gravity ask for more than the motor's 25 N·m;
     while the layer saturates the knee's command the integral holds, within its authority

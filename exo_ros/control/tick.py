@@ -470,7 +470,7 @@ class ControlCore:
             self.engage.postpone(now)
         if mode == Mode.ASSIST:
             self._adapt(now, out, q, q_ref)
-        elif mode == Mode.FOLLOW:
+        elif mode == Mode.FOLLOW and q_ref is not None:  # (always set in FOLLOW)
             self._integrate(now, out, q, q_ref)
         result = TickResult(torque, out, mode, q_ref, self._stop, tuple(events))
         self.last = result
@@ -525,14 +525,15 @@ class ControlCore:
         self.assist.update(now, (r0 - q[0], r1 - q[1]), self._stiffness_cap)
 
     def _integrate(self, now: float, out: SafetyOutput, q: tuple[float, float],
-                   q_ref: tuple[float, float] | None) -> None:
+                   q_ref: tuple[float, float]) -> None:
         """FOLLOW's integral on this tick's error, only while the law acts as computed: torque
-        fully on, no fault, stop or stale data (else held, or reset by the next tick after a
-        stop), per joint only where the safety layer left the command as it was (anti-windup).
+        fully on (else held, and reset by the next tick after a stop), per joint only where the
+        safety layer left the command as it was (anti-windup).
+
+        Ramp 1 is "fully on": `SafetyLayer.step` gives ramp 0 for a fault, a disable (every
+        stop disables) and stale slave data; a stale master is not FOLLOW (the fallback).
         """
-        if (q_ref is None or self._stop != StopCategory.NONE or out.faults or not out.torque_on
-                or out.ramp < 1.0
-                or out.warnings & (SafetyWarning.STATE_TIMEOUT | SafetyWarning.MASTER_TIMEOUT)):
+        if out.ramp < 1.0:
             self.integral.freeze()
             return
         r0, r1 = self.controller.clip_reference(q_ref)
