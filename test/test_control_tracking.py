@@ -5,19 +5,23 @@ physics at 1 kHz, one tick of delay each way, and the master either exact (`sour
 trajectory`) or read through its encoders (`source: can`: the reply's 16-bit position, noise,
 master_leg's velocity estimate). The PD law alone answers the master's inertia with a
 systematic error (slave/master amplitude ≈ 1 + I·ω²/Kp); the feedforward M(q)·q̈_m + C·q̇_m on
-the master's estimated acceleration removes most of it. Measured at the time of writing (deg
-RMS while following, knee/ankle; ripple N·m RMS of the knee's commanded torque above ~10 Hz):
+the master's estimated acceleration removes most of it, and the tracking integral
+(`exo_ros.control.integral`, on in the node's defaults with the feedforward) a model's static
+offset. Measured at the time of writing (deg RMS while following, knee/ankle; ripple N·m RMS of
+the knee's commanded torque above ~10 Hz; the PD law alone, + feedforward, + integral):
 
-    exercise              master   feedforward off   on            ripple off / on
-    knee_sine_20deg_0p5hz exact    1.83 / 0.74       0.24 / 0.10   0.00 / 0.00
-    knee_sine_20deg_0p5hz can      1.99 / 0.75       0.33 / 0.11   0.10 / 0.14
-    gait_like             exact    1.15 / 0.87       0.26 / 0.15   0.04 / 0.04
-    gait_like             can      1.23 / 0.90       0.31 / 0.19   0.10 / 0.14
-    knee_ankle_sine       can      0.37 / 0.32       0.05 / 0.02   0.10 / 0.13
-    knee_sine, plant ×1.2 can      3.38 / 2.55       2.90 / 1.90   0.10 / 0.14
+    exercise              master   PD alone      + feedforward  + integral    ripple
+    knee_sine_20deg_0p5hz exact    1.83 / 0.74   0.24 / 0.10    0.27 / 0.10   0.00 / 0.00 / 0.00
+    knee_sine_20deg_0p5hz can      1.99 / 0.75   0.33 / 0.11    0.36 / 0.12   0.10 / 0.14 / 0.14
+    gait_like             exact    1.15 / 0.87   0.26 / 0.15    0.29 / 0.17   0.04 / 0.04 / 0.04
+    gait_like             can      1.23 / 0.90   0.31 / 0.19    0.34 / 0.21   0.10 / 0.14 / 0.14
+    knee_ankle_sine       can      0.37 / 0.32   0.05 / 0.02    0.05 / 0.03   0.10 / 0.13 / 0.13
+    knee_sine, plant ×1.2 can      3.38 / 2.55   2.90 / 1.90    0.34 / 0.59   0.10 / 0.14 / 0.14
 
 The ×1.2 mass error is a gravity error the feedforward does not see (a static offset of
-0.2·G(q)/Kp); the default stiffness leaves it at ~2.9° (kp 120/30 would bring it to 1.0°).
+0.2·G(q)/Kp, ~2.9° at the knee under the default stiffness); the integral carries it (what is
+left is its pose-dependent part, faster than the integral's 1 s). On the exact model the
+integral costs 0.03° (it answers the feedforward's small dynamic residual too).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from core_harness import default_values
 from tracking_sim import POSITION_LSB, EncoderMaster, exercise, ripple_rms, track
 
 from exo_ros.control import ControlGains
-from exo_ros.control.runtime import gains_from
+from exo_ros.control.runtime import gains_from, integral_settings_from
 from exo_ros.control.tick import ACCELERATION_STAGES, ACCELERATION_TAU, LatestJointState
 from exo_ros.safety.layer import Limited
 
@@ -40,9 +44,18 @@ DEFAULT = "knee_sine_20deg_0p5hz"
 SPAN = {DEFAULT: (9.0, 5.0), "gait_like": (15.0, 10.0), "knee_ankle_sine": (16.0, 8.0)}
 
 
-def run(name: str, **kw: object):
+#: FOLLOW's tracking integral as exo_controller's parameter table sets it (on).
+NODE_INTEGRAL = integral_settings_from(default_values())
+
+
+def run(name: str, *, feedforward: bool, **kw: object):
+    """`feedforward` true: the node's default law (the feedforward and the tracking integral);
+    false: the PD law alone (no integral either, unless `integral` is given).
+    """
     duration, settle = SPAN[name]
-    return track(exercise(name), duration=duration, settle=settle, **kw)  # type: ignore[arg-type]
+    kw.setdefault("integral", NODE_INTEGRAL if feedforward else None)
+    return track(exercise(name), duration=duration, settle=settle,  # type: ignore[arg-type]
+                 feedforward=feedforward, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -51,16 +64,20 @@ def default_runs():
             for ff in (False, True) for master in ("exact", "can")}
 
 
-def test_the_node_default_is_the_feedforward():
+def test_the_node_default_is_the_feedforward_and_the_integral():
     assert gains_from(default_values()).feedforward is True
     assert gains_from(default_values(feedforward=False)).feedforward is False
+    assert NODE_INTEGRAL.enabled is True
+    assert integral_settings_from(default_values(**{"integral.enabled": False})).enabled is False
 
 
-def test_exo_sim_turns_the_feedforward_off_on_request():
+def test_exo_sim_turns_the_feedforward_and_the_integral_off_on_request():
     from exo_ros.cli.exo_sim import _parser
 
-    assert _parser().parse_args(["--out", "x"]).no_feedforward is False
+    default = _parser().parse_args(["--out", "x"])
+    assert default.no_feedforward is False and default.no_integral is False
     assert _parser().parse_args(["--no-feedforward", "--out", "x"]).no_feedforward is True
+    assert _parser().parse_args(["--no-integral", "--out", "x"]).no_integral is True
 
 
 @pytest.mark.parametrize("master", ["exact", "can"])
@@ -94,10 +111,21 @@ def test_a_moving_ankle_follows_within_0p3_degree():
 
 
 def test_a_heavier_leg_than_the_model_is_no_worse_with_the_feedforward():
-    """Plant masses ×1.2: the gravity error (not the feedforward's business) dominates."""
+    """Plant masses ×1.2, the feedforward alone: the gravity error (not the feedforward's
+    business) dominates."""
     off = run(DEFAULT, feedforward=False, master="can", mass_scale=1.2)
-    on = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2)
+    on = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2, integral=None)
     assert not on.faulted and on.rms_deg[0] < off.rms_deg[0] and on.rms_deg[0] < 3.5
+    assert on.rms_deg[0] > 2.0  # the static offset 0.2·G/Kp is there
+
+
+def test_a_heavier_leg_than_the_model_follows_within_a_degree_with_the_integral():
+    """Plant masses ×1.2 with the node's default law: the tracking integral carries the
+    missing 0.2·G (issue 21: ≤ 1° there), without chatter."""
+    r = run(DEFAULT, feedforward=True, master="can", mass_scale=1.2)
+    assert not r.faulted and r.rms_deg[0] <= 1.0 and r.rms_deg[1] <= 1.0, r.rms_deg
+    assert r.ripple[0] < 0.3 and r.ripple[1] < 0.3
+    assert r.loop.core.integral.value[0] < -1.0  # it is the integral that carries it
 
 
 @pytest.mark.parametrize("offset_deg", [8.0, 17.0])
@@ -108,7 +136,8 @@ def test_the_feedforward_joins_without_a_step_when_the_engagement_completes(offs
     slew limit's 0.2 N·m per tick). After the torque's ramp-in the command changes by no
     more than 0.05 N·m per tick, as without the feedforward."""
     start = (math.radians(45.0 + offset_deg), 0.0)
-    r = track(exercise(DEFAULT), feedforward=True, duration=6.0, settle=5.0, start=start)
+    r = track(exercise(DEFAULT), feedforward=True, duration=6.0, settle=5.0, start=start,
+              integral=NODE_INTEGRAL)
     trace = [x for x in r.loop.trace if x[0] > 1.2]  # after the ramp-in
     steps = [abs(b[3][0] - a[3][0]) for a, b in itertools.pairwise(trace)]
     assert not r.faulted and max(steps) < 0.05
