@@ -997,3 +997,13 @@ def test_every_parameter_reaches_the_config():
     rt = ControllerRuntime(config, SUBJECT2, MOTOR_LIMITS)
     assert rt.participation.filter_tau == 0.03
     assert rt.controller.gains == g
+
+
+def test_a_damping_change_checks_the_integrals_time_again():
+    """The integral's stable time depends on kd: a run-time kd change warns as an integral
+    change does."""
+    rig = Rig()
+    rig.take_lines()
+    rig.rt.apply_change({"gains.knee.kd": 0.0})
+    warnings = [m for level, m in rig.take_lines() if level == "warning"]
+    assert any(m.startswith("integral.time ") and "gains.knee.kd 0 " in m for m in warnings)
