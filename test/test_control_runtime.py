@@ -34,6 +34,7 @@ from exo_ros.control.runtime import (
     ControllerConfig,
     ControllerRuntime,
     ControlModel,
+    integral_settings_from,
     joint_values,
 )
 from exo_ros.control.tick import StopCategory
@@ -295,6 +296,16 @@ def test_the_tracking_integral_is_on_changes_at_run_time_and_is_reported():
     with pytest.raises(ConfigError,
                        match=r"parameter integral\.authority\.knee 9\.0 outside \[0, 8\] N·m"):
         ControllerConfig.from_values(default_values(**{"integral.authority.knee": 9.0}))
+
+
+def test_each_integral_parameter_reaches_its_own_setting():
+    """integral.* to IntegralSettings field by field, with values no default shares (a swapped
+    or dropped name would give another joint's authority or the default time)."""
+    settings = integral_settings_from(default_values(**{
+        "integral.enabled": False, "integral.authority.knee": 2.5,
+        "integral.authority.ankle": 0.4, "integral.time": 2.0, "integral.leak_time": 45.0}))
+    assert settings == IntegralSettings(enabled=False, authority=(2.5, 0.4), integral_time=2.0,
+                                        leak_time=45.0)
 
 
 def test_an_integral_faster_than_the_damping_allows_is_said_at_start_and_on_change():
