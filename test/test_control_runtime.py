@@ -672,17 +672,24 @@ def test_a_normal_run_reads_ok_in_every_row():
     assert record.message == "; ".join(check.message() for check in checks)  # both joints
 
 
-def test_a_regular_master_gait_reads_regular_with_its_period():
-    rig = Rig(mode="mirror_gait")
-    rt, period, amplitude = rig.rt, 1.2, math.radians(20.0)
-    for _ in range(round(8.0 / DT)):
+def walk_master(rig, period, amplitude, seconds=8.0):
+    """A regular master gait (a knee sine about 40°) for `seconds`, the slave at POSE; the
+    master's last pose."""
+    for _ in range(round(seconds / DT)):
         phase = 2 * math.pi * (rig.t - 100.0) / period
         q = (math.radians(40.0) + amplitude * math.sin(phase), 0.0)
         qd = (amplitude * 2 * math.pi / period * math.cos(phase), 0.0)
-        rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
-        rt.offer_master(rig.t, rig.t, q, qd, rig.t)
-        rt.tick(rig.t, rig.t, False)
+        rig.rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
+        rig.rt.offer_master(rig.t, rig.t, q, qd, rig.t)
+        rig.rt.tick(rig.t, rig.t, False)
         rig.t += DT
+    return q
+
+
+def test_a_regular_master_gait_reads_regular_with_its_period():
+    rig = Rig(mode="mirror_gait")
+    period, amplitude = 1.2, math.radians(20.0)
+    walk_master(rig, period, amplitude)
     values = rig.control().value_map()
     assert (values[ControlKey.GAIT_REGULAR], values[ControlKey.GAIT_IRREGULAR_BECAUSE]) == (
         "true", "-")
@@ -819,15 +826,8 @@ def test_the_master_age_at_use_rows_are_in_ms():
 
 def test_a_gait_that_stops_is_named_by_how_long_since_the_last_crossing():
     rig = Rig(mode="mirror_gait")
-    rt, period, amplitude = rig.rt, 1.2, math.radians(20.0)
-    for _ in range(round(8.0 / DT)):
-        phase = 2 * math.pi * (rig.t - 100.0) / period
-        q = (math.radians(40.0) + amplitude * math.sin(phase), 0.0)
-        qd = (amplitude * 2 * math.pi / period * math.cos(phase), 0.0)
-        rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)
-        rt.offer_master(rig.t, rig.t, q, qd, rig.t)
-        rt.tick(rig.t, rig.t, False)
-        rig.t += DT
+    period, amplitude = 1.2, math.radians(20.0)
+    q = walk_master(rig, period, amplitude)
     rig.run(2.0, master=q)  # the master stops where it was
     status = rig.control()
     assert status.level == Level.WARN
