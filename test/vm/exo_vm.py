@@ -432,7 +432,11 @@ def venv_env(**extra: str) -> dict[str, str]:
 
 def _run_script(command: str, env: dict[str, str] | None, cwd: str, nonce: str) -> str:
     """The guest-side script: clean environment, cwd, sentinels around the command."""
-    full_env = {"PATH": BASE_PATH, "HOME": "/root", "LANG": "C.UTF-8", "TERM": "dumb"}
+    # PYTHONDONTWRITEBYTECODE: the guest's root is the host's tree over 9p, and a .pyc the
+    # guest rewrote was read torn by a host process beside it ("marshal data too short": a
+    # node died before its first line while the VM layer ran beside the process layer).
+    full_env = {"PATH": BASE_PATH, "HOME": "/root", "LANG": "C.UTF-8", "TERM": "dumb",
+                "PYTHONDONTWRITEBYTECODE": "1"}
     full_env.update(env or {})
     assigns = " ".join(shlex.quote(f"{k}={v}") for k, v in full_env.items())
     return (
