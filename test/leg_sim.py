@@ -112,3 +112,19 @@ def plant_with_passive_stops(patient, mass_scale=1.0, leg_model=None):
     """
     return LegWithStops(patient, mass_scale, stops=PASSIVE_RANGE, stiffness=50.0,
                         leg_model=leg_model)
+
+
+class EstimatingCore:
+    """ControlCore as exo_controller runs it: every new slave sample also goes through the
+    participation estimator (stamped with the sample's time)."""
+
+    def __init__(self, core, estimator):
+        self.core, self.estimator = core, estimator
+        self.estimates = []  # (t, estimate)
+
+    def step(self, now, master, slave, estop=False):
+        if slave.seen:
+            e = self.estimator.update(slave.stamp, slave.position, slave.velocity, slave.effort)
+            if e is not None:
+                self.estimates.append((slave.stamp, e))
+        return self.core.step(now, master, slave, estop)

@@ -13,7 +13,7 @@ import math
 
 import pytest
 from core_harness import SUBJECT2, Feed, make_core
-from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
+from leg_sim import PASSIVE_RANGE, ClosedLoop, EstimatingCore, plant_with_passive_stops
 
 from exo_ros.control import ControlGains, GravityCheck, Mode
 from exo_ros.control.integral import (
@@ -348,23 +348,6 @@ def test_a_saturated_command_freezes_the_joint_anti_windup():
 
 # ----- what is estimated from the measurements reads the same -----------------------------
 
-class EstimatingCore:
-    """ControlCore as exo_controller runs it: every slave sample also goes through the
-    participation estimator (as test_control_participation's)."""
-
-    def __init__(self, core):
-        self.core = core
-        self.estimator = ParticipationEstimator(SUBJECT2.joint_space_leg())
-        self.estimates = []
-
-    def step(self, now, master, slave, estop=False):
-        if slave.seen:
-            e = self.estimator.update(slave.stamp, slave.position, slave.velocity, slave.effort)
-            if e is not None:
-                self.estimates.append((slave.stamp, e))
-        return self.core.step(now, master, slave, estop)
-
-
 def pushing_patient(integral):
     """The default exercise's master, a patient pushing 6 / 1.5 N·m at 0.5 Hz (exo_sim's
     `--patient-effort sine:6,1.5:0.5`), engaging from the seated rest pose."""
@@ -373,7 +356,7 @@ def pushing_patient(integral):
     ex = exercise("knee_sine_20deg_0p5hz")
     plant = plant_with_passive_stops(SUBJECT2)
     core = make_core(gains=ControlGains(feedforward=True), mode=Mode.FOLLOW, integral=integral)
-    wrapped = EstimatingCore(core)
+    wrapped = EstimatingCore(core, ParticipationEstimator(SUBJECT2.joint_space_leg()))
     patient = SimulatedPatient(plant.leg, PatientSettings(kind="sine", amplitude=(6.0, 1.5),
                                                           frequency_hz=0.5))
     loop = ClosedLoop(wrapped, plant, rest_pose(SUBJECT2.joint_space_leg(), PASSIVE_RANGE),

@@ -9,7 +9,7 @@ leg (test/leg_sim.py ClosedLoop) with a simulated patient pushing, in simulated 
 import math
 
 import pytest
-from leg_sim import PASSIVE_RANGE, ClosedLoop, plant_with_passive_stops
+from leg_sim import PASSIVE_RANGE, ClosedLoop, EstimatingCore, plant_with_passive_stops
 from paths import PATIENTS
 
 from exo_ros.control import ControlGains, Controller, Mode
@@ -175,20 +175,6 @@ def knee_sine(t):
     return (CENTRE + AMPLITUDE * math.sin(w * t), 0.0), (AMPLITUDE * w * math.cos(w * t), 0.0)
 
 
-class EstimatingCore:
-    """ControlCore as exo_controller runs it: every new slave sample also goes through the
-    participation estimator (stamped with the sample's time)."""
-
-    def __init__(self, core, estimator):
-        self.core, self.estimator = core, estimator
-        self.estimates = []  # (t, estimate)
-
-    def step(self, now, master, slave, estop=False):
-        if slave.seen:
-            e = self.estimator.update(slave.stamp, slave.position, slave.velocity, slave.effort)
-            if e is not None:
-                self.estimates.append((slave.stamp, e))
-        return self.core.step(now, master, slave, estop)
 
 
 def follow_with_patient(settings, seconds=10.0, rate=500.0, delay=2):
