@@ -304,6 +304,30 @@ def test_nothing_is_integrated_while_the_torque_ramps_in():
     assert values[-1][0] == 1.0 and values[-1][1] < -0.1  # and it starts once it is complete
 
 
+@pytest.mark.parametrize("mass_scale", [0.8, 1.0, 1.2, 1.5])
+def test_engaging_from_a_sunk_pose_the_integral_adds_no_overshoot(mass_scale):
+    """The knee hanging at 88° engages onto a master at rest at 45° (the whole 2 s blend, after
+    the ramp-in). The integral acts during the blend too: its error there is the blend's lag,
+    which it answers at its capped rate and bounded authority. It never carries the knee
+    further past the master than the PD law alone does (a leg lighter than its model
+    overshoots by itself: the integral holds it back), and it ends nearer the master."""
+    master = (math.radians(45.0), 0.0)
+
+    def engage(integral):
+        core = make_core(gains=ControlGains(feedforward=True), mode=Mode.FOLLOW,
+                         integral=integral)
+        loop = ClosedLoop(core, plant_with_passive_stops(SUBJECT2, mass_scale),
+                          (math.radians(88.0), 0.0), period=DT)
+        loop.run(6.0, lambda t: (master, (0.0, 0.0)))
+        assert not core.safety.faults
+        knee = [q[0] for _, q, _, _, _ in loop.trace]
+        return max(0.0, master[0] - min(knee)), abs(loop.q[0] - master[0])
+
+    (past_pd, end_pd), (past_i, end_i) = engage(None), engage(ON)
+    assert past_i <= past_pd + math.radians(0.05), (math.degrees(past_i), math.degrees(past_pd))
+    assert end_i <= end_pd + math.radians(0.05), (math.degrees(end_i), math.degrees(end_pd))
+
+
 def test_a_saturated_command_holds_the_joint_below_its_authority_anti_windup():
     """A knee motor of 12 N·m against 10.8 N·m of gravity: a master 0.1 rad below the stuck
     knee saturates the command within a few hundredths of a radian of blend; from then on the
