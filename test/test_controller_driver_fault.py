@@ -49,6 +49,16 @@ def latest_pose(probe, window=0.5):
     return (latest["knee"], latest["ankle"]) if {"knee", "ankle"} <= latest.keys() else None
 
 
+def at_rest(probe, since):
+    """The latest pose once the knee has stayed within 2° over the last 0.5 s (none of it
+    before `since`), else None."""
+    msgs = [m for m in probe.received("/slave/joint_states", max(time.monotonic() - 0.5, since))
+            if "knee" in m.name]
+    knee = [m.position[list(m.name).index("knee")] for m in msgs]
+    pose = latest_pose(probe)
+    return pose if len(knee) > 20 and max(knee) - min(knee) < 2 * DEG else None
+
+
 @pytest.fixture
 def chain(tmp_path):
     domain = fresh_domain()
@@ -107,17 +117,7 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
         probe, "can_driver: bus", t_fault)), 3.0, "the driver's MOTOR_ERROR")
     # The leg sinks at zero torque and settles (33° from the target: inside the tracking
     # bound, so the code before this change was not stopped by a TRACKING fault either).
-    settled = []
-
-    def at_rest():  # the knee within 2° over the last 0.5 s
-        msgs = [m for m in probe.received("/slave/joint_states",
-                                          max(time.monotonic() - 0.5, t_fault + 0.5))
-                if "knee" in m.name]
-        knee = [m.position[list(m.name).index("knee")] for m in msgs]
-        settled[:] = [latest_pose(probe)]
-        return len(knee) > 20 and max(knee) - min(knee) < 2 * DEG and settled[0] is not None
-    wait_for(at_rest, 20.0, "the leg at rest after sinking")
-    sunk = settled[0]
+    sunk = wait_for(lambda: at_rest(probe, t_fault + 0.5), 20.0, "the leg at rest after sinking")
     assert sunk[0] > LIFTED[0] + 10 * DEG, sunk  # it did sink
     seen = statuses(probe, "exo_controller: control", t_fault + 0.3)
     assert seen and all("driver fault MOTOR_ERROR: zero torque" in st.message
@@ -153,7 +153,11 @@ def test_after_a_driver_fault_and_its_reset_torque_ramps_in_at_the_measured_pose
     # 15 N·m limit, ~10 N·m or more away. The hold's PD answering the leg's sag while torque
     # ramps in, paired with poses across two processes by stamp: measured 2.2-3.1 N·m.
     assert worst < 5.0
-    final = latest_pose(probe)
+    # Where the leg comes to rest once the torque is on: a loaded host stretches the ramp-in
+    # and the sag it lets happen, so the pose is judged when the leg has stopped moving, not at
+    # a fixed time (a lift back towards 70° never comes to rest near the sunk pose).
+    final = wait_for(lambda: at_rest(probe, t_reset + 1.0), 20.0, lambda: (
+        f"the leg at rest after the reset: {latest_pose(probe)}\n" + controller.log()[-2000:]))
     assert abs(final[0] - sunk[0]) < 5 * DEG, (math.degrees(final[0]), math.degrees(sunk[0]))
     st = statuses(probe, "exo_controller: control", time.monotonic() - 0.2)[-1]
     assert values(st)["faults"] == "none" and values(st)["ramp"] == "1.00", st.message
