@@ -314,12 +314,19 @@ def phase_filters(r: Rig) -> None:
             before=before and before["foreign_frames"], after=after and after["foreign_frames"],
             state=after and after["state"], fault=after and after["fault"])
     bad = run(["cangen", "vcan0", "-I", "0", "-L", "3", "-D", "010203", "-g", "2", "-n", "50"])
-    time.sleep(1.0)
-    counted = r.fresh()
-    delta = (int(counted["foreign_frames"]) - int(after["foreign_frames"])
-             if counted and after else None)
-    s.check("wrong_dlc_on_id0_counted", bad.returncode == 0 and delta == 50, delta=delta,
-            cangen=bad.stderr)
+    base = int(after["foreign_frames"]) if after else None
+
+    def counted_delta() -> int | None:
+        values = r.fresh(timeout=5.0)
+        return None if values is None or base is None else int(values["foreign_frames"]) - base
+
+    # The count is read from the driver's diagnostics, which an emulated guest publishes (and
+    # the probe receives) late: wait for all 50, then a later status must still say 50
+    # exactly (a frame lost or counted twice fails either way).
+    reached = wait(lambda: (d := counted_delta()) is not None and d >= 50 and [d], 20.0)
+    delta = counted_delta() if reached else None
+    s.check("wrong_dlc_on_id0_counted", bad.returncode == 0 and reached == [50] and delta == 50,
+            reached=reached, delta=delta, cangen=bad.stderr)
 
 
 def _kernel_rx_frames() -> int:
