@@ -31,7 +31,9 @@ from exo_ros.canbus.driver import (
 )
 from exo_ros.canbus.errors import CanbusError
 from exo_ros.canbus.homing import write_shutdown_pose
+from exo_ros.canbus.joint_map import JointMotorMap
 from exo_ros.canbus.pacing import WritePacer
+from exo_ros.canbus.specs import motor_spec
 from exo_ros.canbus.supervisor import (
     COMMAND_TOPIC,
     SOURCE_CHECK_PERIOD,
@@ -753,7 +755,7 @@ def test_the_longest_cycle_period_is_the_longest_since_the_last_records(rig):
         clock.advance(dt)
         sup.note_cycle()
     bus = _bus(sup)[0]
-    assert float(bus.value(BusKey.MAX_CYCLE_PERIOD_MS)) == pytest.approx(7.0, abs=0.01)
+    assert bus.value(BusKey.MAX_CYCLE_PERIOD_MS) == "7.00"  # 7 ms and the fake clock's 1 µs
     assert bus.value(BusKey.CYCLE_RATE_HZ) == "4.0"
     assert _bus(sup)[0].value(BusKey.MAX_CYCLE_PERIOD_MS) == "0.00"
 
@@ -1042,3 +1044,459 @@ def test_configure_on_cia402_drives_logs_what_each_drive_reported():
             assert not log.having("bring-up checks")  # the SDO configuration is the check
         finally:
             sup.teardown()
+
+
+# ----- from the mutants (issue 23), the second round: what reaches the driver, the boundaries,
+# the lines the operator reads, the values published -------------------------------------------
+
+#: Every parameter `driver_config` maps, at a valid value none of the defaults has.
+_DRIVER_VALUES = {"reply_timeout": 0.03, "command_timeout": 0.07, "ramp_time": 0.3,
+                  "temperature_soft_c": 55.0, "temperature_hard_c": 70.0,
+                  "startup_timeout": 0.4, "temperature_startup_min_c": 3.0,
+                  "temperature_startup_max_c": 45.0, "stop_time": 2.5,
+                  "stop_support_time": 1.5, "temperature_lost_derate": 0.3}
+
+
+def test_each_driver_parameter_reaches_its_own_driver_config_field():
+    config = SupervisorConfig(JOINTS, defaults(**_DRIVER_VALUES))
+    assert config.driver_config() == DriverConfig(**_DRIVER_VALUES)
+    # the bring-up checks at configure use the same start-up timeout and temperature window
+    options = config.selftest_options()
+    assert (options.reply_timeout_s, options.temperature_min_c, options.temperature_max_c,
+            options.max_latency_ms) == (0.4, 3.0, 45.0, pytest.approx(15.0))
+
+
+def test_configure_hands_the_parameters_and_the_patients_limits_to_the_driver(motors):
+    device, _emulated = motors
+    values = defaults(autostart=False, **_DRIVER_VALUES, **{
+        "gains.knee.kp": 2.0, "gains.knee.kd": 0.2, "gains.ankle.kp": 1.0,
+        "gains.ankle.kd": 0.1, "stop_damping.knee": 0.7, "stop_damping.ankle": 0.4})
+    sup, _log = supervisor(device=device, values=values, clock=time.monotonic)
+    try:
+        assert sup.configure() is True
+        driver = sup.driver
+        assert driver.config == DriverConfig(**_DRIVER_VALUES)
+        assert driver.gains == {"knee": (2.0, 0.2), "ankle": (1.0, 0.1)}
+        assert driver.stop_damping == {"knee": 0.7, "ankle": 0.4}
+        # the patient's torque limit where it is below the motor's (knee 15 < 25 N·m) and
+        # the patient's range of motion
+        assert driver.effort_limit == {"knee": 15.0, "ankle": 15.0}
+        assert driver.position_limit == {
+            j: (PATIENT.limits[j].min_position, PATIENT.limits[j].max_position) for j in JOINTS}
+        assert driver.gravity is not None  # the e-stop's stop supports the patient's leg
+    finally:
+        sup.teardown()
+
+
+def test_configure_opens_the_devices_bus_at_its_bitrate_and_filters_foreign_frames(
+        motors, monkeypatch):
+    """The bitrate matters on an adapter that sets it (pcan, slcan); the filters keep other
+    nodes' traffic out of the driver (the kernel drops it on socketcan)."""
+    from exo_ros.canbus import supervisor as module
+
+    device, _emulated = motors
+    opened, real_open_bus = [], module.open_bus
+
+    def open_bus(interface, channel, bitrate=1_000_000, can_filters=None):
+        opened.append((interface, channel, bitrate))
+        return real_open_bus(interface, channel, bitrate, can_filters=can_filters)
+
+    monkeypatch.setattr(module, "open_bus", open_bus)
+    device = dataclasses.replace(device, bus=dataclasses.replace(device.bus, bitrate=500_000))
+    sup, _log = supervisor(device=device, clock=time.monotonic)
+    other = can.Bus(interface="virtual", channel=device.bus.channel)
+    try:
+        assert sup.configure() is True
+        assert opened == [("virtual", device.bus.channel, 500_000)]
+        other.send(can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False))
+        time.sleep(0.01)
+        sup.driver.read()
+        assert sup.driver.counters.foreign_frames == 0
+    finally:
+        other.shutdown()
+        sup.teardown()
+
+
+def test_configure_warns_of_each_motor_without_a_temperature_reading(motors):
+    device, emulated = motors
+    device = validate_device({**device.to_parameters(), "motors.ankle.temperature": "none"},
+                             "test")
+    emulated.emulators[ANKLE].reply_dlc = 6
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    try:
+        assert sup.configure() is True, log.lines
+        assert log.having("temperature: none") == [(
+            "warning", "ankle (id 2): motors.ankle.temperature: none: this motor's temperature "
+                       "is not read, NO over-temperature protection or derating")]
+    finally:
+        sup.teardown()
+
+
+def test_the_configured_line_names_every_motor(motors):
+    device, _emulated = motors
+    sup, log = supervisor(device=device, clock=time.monotonic)
+    try:
+        assert sup.configure() is True
+        assert log.lines[-1] == ("info", f"configured: virtual:{device.bus.channel}, motors "
+                                         "knee=id 1 (AK70-10, legacy firmware), ankle=id 2 "
+                                         "(AK60-6, legacy firmware)")
+    finally:
+        sup.teardown()
+
+
+def test_the_bring_up_check_uses_the_raised_temperature_window(motors):
+    """A window widened by its parameters (a cold lab, a warm one) is the bring-up check's
+    too, not only the driver's: the motors at 3 °C and at 55 °C start."""
+    device, emulated = motors
+    emulated.emulators[KNEE].temperature_override_c = 3.0
+    emulated.emulators[ANKLE].temperature_override_c = 55.0
+    sup, log = supervisor(device=device, clock=time.monotonic, values=defaults(
+        autostart=False, temperature_startup_min_c=2.0, temperature_startup_max_c=60.0))
+    try:
+        assert sup.configure() is True, log.lines
+    finally:
+        sup.teardown()
+
+
+def test_a_bring_up_latency_check_failure_names_every_motor_and_its_samples(motors):
+    """Slower than half the reply_timeout fails configure: each motor named, with the five
+    samples measured and what to do, joined in one line."""
+    device, _emulated = motors
+    sup, log = supervisor(device=device, clock=time.monotonic,
+                          values=defaults(autostart=False, reply_timeout=1e-6))
+    assert sup.configure() is False and sup.driver is None
+    [line] = [text for level, text in log.lines if level == "error"]
+    assert re.fullmatch(
+        r"configure failed: bring-up check failed: "
+        r"knee \(id 1\) reply latency: median \d+\.\d\d ms, max \d+\.\d\d ms over 5 -> slower "
+        r"than 0\.0005 ms: check the bitrate, bus load and the host's CAN adapter; "
+        r"ankle \(id 2\) reply latency: median \d+\.\d\d ms, max \d+\.\d\d ms over 5 -> slower "
+        r"than 0\.0005 ms: check the bitrate, bus load and the host's CAN adapter", line), line
+
+
+def test_configure_on_cia402_drives_sets_their_host_timeout():
+    from exo_ros.sim.cia402_drive import Cia402DriveEmulator, DriveResponder
+
+    channel = f"supervisor-cia402-{next(_channels)}"
+    shipped = load_device_file(ROOT / "config" / "exoskeleton_cia402.yaml")
+    device = validate_device({**shipped.to_parameters(), "bus.interface": "virtual",
+                              "bus.channel": channel}, "test")
+    drives = [Cia402DriveEmulator(m.can_id) for m in device.motors.values()]
+    for d in drives:
+        d.node.sdo[0x6076].raw = round(1000 * device.motors["knee"].spec.rated_torque_nm)
+    with DriveResponder(can.Bus(interface="virtual", channel=channel), drives):
+        sup, log = supervisor(device=device, clock=time.monotonic, values=defaults(
+            autostart=False, **{"cia402.host_timeout": 0.3}))
+        try:
+            assert sup.configure() is True, log.lines
+            assert [d.node.sdo[0x1016][1].raw & 0xFFFF for d in drives] == [300, 300]
+        finally:
+            sup.teardown()
+
+
+def test_the_cia402_watchdogs_to_the_millisecond():
+    config = SupervisorConfig(JOINTS, defaults(**{"cia402.heartbeat_timeout": 0.9,
+                                                  "cia402.host_timeout": 0.6}))
+    timing = config.protocol_options("cia402")["timing"]
+    assert (timing.drive_heartbeat_timeout_ms, timing.host_timeout_ms) == (900, 600)
+
+
+def test_zero_record_target_beside_a_lab_file_when_the_templates_are_not_installed(
+        tmp_path, monkeypatch):
+    """No shipped config found (an install without its share files): a lab file is still
+    recorded beside, not refused with the lookup's error."""
+    from exo_ros.canbus import supervisor as module
+    from exo_ros.schema import ConfigError
+
+    def missing(name):
+        raise ConfigError(f"config file {name} not found")
+
+    monkeypatch.setattr(module, "config_path", missing)
+    lab = tmp_path / "lab.yaml"
+    assert zero_record_target("", str(lab)) == tmp_path / "lab.calibration.yaml"
+
+
+def test_an_unconfigured_supervisor_as_made():
+    """Straight from the constructor (not the helper, which sets the driver): no driver, no
+    records but the e-stop's, no command taken, nothing to reset."""
+    estop = DiagRecord(Level.OK, "can_driver: e-stop", "released")
+    sup = DriverSupervisor(SupervisorConfig(JOINTS, defaults(autostart=False)), device_on(),
+                           PATIENT, Estop(), Lines(), clock=FakeClock())
+    assert sup.records(0, estop) == [estop]
+    assert sup.command(JOINTS, [1.0, 2.0], [], [], age=0.0) is False
+    assert sup.reset(Lifecycle()) == Outcome(False, "nothing to reset")
+    assert sup.autostart_refused == ""
+
+
+def test_read_gives_each_new_reply_once_and_starts_afresh_with_a_new_driver():
+    first, second = LockstepDriver(), LockstepDriver()
+    try:
+        sup, _log = supervisor(first.driver)
+        first.enable()
+        first.step(knee=1.0, ankle=0.0)
+        first.step(knee=1.0, ankle=0.0)
+        assert [j for j, _ in sup.read()] == ["knee", "ankle"]
+        assert sup.read() == []  # nothing new since
+        first.step(knee=1.0, ankle=0.0)
+        sup.teardown()
+        sup.driver = second.driver  # configured again: its first replies go out
+        second.enable()
+        second.step(knee=1.0, ankle=0.0)
+        assert [j for j, _ in sup.read()] == ["knee", "ankle"]
+    finally:
+        first.close()
+        second.close()
+
+
+def test_the_startup_wait_ends_at_exactly_startup_wait_s():
+    now = [100.0]
+    sup, _log = supervisor(None, estop=Estop(state_known=False), clock=lambda: now[0],
+                           values=defaults())
+    lifecycle = Lifecycle()
+    now[0] = 101.5
+    sup.startup_step(lifecycle)
+    assert sup.waiting and lifecycle.calls == []
+    now[0] = 102.0  # 2 s, the default wait
+    sup.startup_step(lifecycle)
+    assert not sup.waiting and lifecycle.state == "active"
+
+
+def test_a_silent_deadman_refusal_says_what_to_check():
+    clock = FakeClock()
+    sup, log = supervisor(None, estop=Estop(state_known=False, heartbeat_timeout=0.5),
+                          clock=clock, values=defaults())
+    clock.advance(2.0)
+    sup.startup_step(Lifecycle())
+    assert sup.autostart_refused == ("no e-stop heartbeat within 2 s (deadman on: silence is a "
+                                     "press; is exo_estop --heartbeat running?)")
+    assert log.lines[-1][1].startswith(f"autostart refused: {sup.autostart_refused}; ")
+
+
+def test_a_press_just_after_the_activation_is_the_estops_stop_not_a_refused_autostart():
+    """Active already: the press is the driver's controlled stop (on_estop); the autostart
+    must not say the motors were left out of motor mode, nor refuse a later ~/reset."""
+    estop = Estop()
+    sup, log = supervisor(None, estop=estop)
+
+    def activate():
+        estop.engaged = True
+        return True
+
+    lifecycle = Lifecycle(activate=activate)
+    sup.autostart(lifecycle)
+    assert lifecycle.state == "active" and sup.autostart_refused == ""
+    assert not log.having("autostart refused")
+
+
+@pytest.mark.parametrize("state", ["unconfigured", "inactive"])
+def test_reset_starts_nothing_the_estop_did_not_refuse(state):
+    """~/reset is the operator's start only after the e-stop refused the autostart."""
+    sup, _log = supervisor(None)
+    lifecycle = Lifecycle(state)
+    assert sup.reset(lifecycle) == Outcome(False, "nothing to reset")
+    assert lifecycle.calls == []
+
+
+def test_reset_of_an_estop_latched_while_the_wait_was_still_on_is_refused():
+    """Activated by hand during the start-up wait, then pressed: the press refuses the
+    autostart, but the node is active and its ESTOP needs re-activation, not a start."""
+    estop = Estop(engaged=True)
+    driver = RecordingDriver(DriverState.ENABLED)
+    sup, _log = supervisor(driver, estop=estop, values=defaults())
+    assert sup.waiting
+    sup.on_estop(True)
+    assert sup.autostart_refused and driver.calls == [("estop",)]
+    driver.state, driver.fault = DriverState.FAULT, DriverFault.ESTOP
+    estop.engaged = False
+    lifecycle = Lifecycle("active")
+    assert sup.reset(lifecycle) == Outcome(False, "e-stop (released): release it (every "
+                                                  "source: exo_estop --release [--source NAME "
+                                                  "| --all]) and re-activate the node")
+    assert lifecycle.calls == []
+
+
+def test_the_activate_refusal_after_a_zero_says_to_restart(tmp_path):
+    sup, log = supervisor(RecordingDriver())
+    sup.zeroed_at = tmp_path / "lab.calibration.yaml"
+    assert sup.activate() is False
+    assert log.lines == [("error", f"activate refused: a zero was set by ~/zero and recorded in "
+                                   f"{sup.zeroed_at}; this process still uses the old zero "
+                                   "offsets: restart the node")]
+
+
+def test_safe_stop_late_in_the_estop_stop_finishes_only_what_is_left():
+    rig = LockstepDriver(config=DriverConfig(reply_timeout=0.02, command_timeout=0.05,
+                                             ramp_time=0.2, startup_timeout=0.5,
+                                             stop_time=0.2, stop_support_time=0.0))
+    try:
+        sup, log = supervisor(rig.driver, values=defaults(rate_hz=500.0))
+        rig.enable()
+        rig.run(0.3, knee=4.0, ankle=0.0)
+        sup.on_estop(True)
+        rig.run(0.1, dt=0.01, knee=4.0, ankle=0.0)  # half the stop
+        assert rig.driver.stopping
+        sup.safe_stop()
+        assert log.lines[-1] == ("warning", "stop requested during the e-stop's controlled "
+                                            "stop: finishing it (up to 0.1 s more) before zero "
+                                            "torque and motor mode off")
+    finally:
+        rig.close()
+
+
+def test_the_homing_check_counts_the_joint_gear_in_a_revolution(tmp_path):
+    """Behind a 2:1 joint gear one motor revolution is half the joint angle: refused there."""
+    maps = {j: dataclasses.replace(m, joint_gear=2.0) for j, m in knee_ankle_maps().items()}
+    rig = LockstepDriver(maps=maps, position_limits={})
+    try:
+        pose = tmp_path / "pose.yaml"
+        sup, _log = supervisor(rig.driver, device=types.SimpleNamespace(motors=maps),
+                               pose_file=pose)
+        rig.enable()
+        rig.run(0.02, knee=0.0, ankle=0.0)
+        rev = 2 * math.pi / (maps["knee"].spec.gear_ratio * 2.0)
+        write_shutdown_pose(pose, {"knee": rig.driver.status["knee"].position - rev,
+                                   "ankle": rig.driver.status["ankle"].position})
+        with pytest.raises(CanbusError, match=r"exo_can zero --id 1\)"):
+            sup.check_homing()
+    finally:
+        rig.close()
+
+
+def test_no_pose_is_recorded_from_readings_older_than_reply_timeout(rig, tmp_path):
+    """Each motor answered once, but not within reply_timeout of the stop: not a clean stop's
+    pose (the leg may have moved since)."""
+    pose = tmp_path / "pose.yaml"
+    sup, log = supervisor(rig.driver, pose_file=pose)
+    rig.enable()
+    rig.run(0.02, knee=0.0, ankle=0.0)
+    rig.clock.advance(0.05)  # no cycle: every reading is stale
+    sup.deactivate()
+    assert not pose.exists() and log.lines == []
+
+
+def test_the_source_check_is_due_at_exactly_one_period():
+    now = [0.0]
+    sup, _log = supervisor(RecordingDriver(DriverState.ENABLED), clock=lambda: now[0])
+    assert sup.source_check_due()
+    now[0] = SOURCE_CHECK_PERIOD
+    assert sup.source_check_due()
+
+
+def test_every_rejected_command_is_counted():
+    driver = RecordingDriver(DriverState.ENABLED)
+    sup, _log = supervisor(driver)
+    for _ in range(3):
+        assert sup.command(JOINTS, [1.0], [], [], age=0.0) is False
+    assert driver.counters.rejected_commands == 3
+
+
+def test_a_command_with_velocities_passes_them_on():
+    driver = RecordingDriver(DriverState.ENABLED)
+    sup, _log = supervisor(driver)
+    assert sup.command(JOINTS, [1.0, 2.0], [0.5, 0.6], [0.1, -0.2], age=0.01) is True
+    assert driver.calls == [("set_command", "knee", 1.0, 0.5, 0.1, 0.01),
+                            ("set_command", "ankle", 2.0, 0.6, -0.2, 0.01)]
+
+
+def test_a_command_is_taken_when_any_joint_of_it_is(rig):
+    """A known joint before an unknown one: the known one is taken (and written on arrival)."""
+    sup, _log = supervisor(rig.driver)
+    rig.enable()
+    assert sup.command(["knee", "hip"], [1.0, 1.0], [], [], age=0.0) is True
+    assert rig.driver.counters.unknown_joints == 1
+
+
+def test_the_zero_refusal_without_a_lab_file_tells_how_to_zero():
+    sup, _log = supervisor(RecordingDriver(), zero_target=None)
+    assert sup.zero("inactive") == Outcome(False, (
+        "zero refused: no lab exoskeleton_file (the shipped device file is a template), so the "
+        "zero would not be recorded and the next start-up would not use it; run exo_can zero "
+        "--exoskeleton LAB_FILE --id ID, or start this node with exoskeleton_file:=LAB_FILE"))
+
+
+def test_a_failed_zero_is_logged_with_why(tmp_path):
+    sup, log = supervisor(RecordingDriver(fail={"zero"}), zero_target=tmp_path / "c.yaml")
+    sup.zero("inactive")
+    assert log.lines == [("error", "zero failed: zero failed by test")]
+
+
+def test_a_zero_drops_the_old_pose_and_says_each_step(rig, tmp_path):
+    """The last clean stop's pose was in the old zero: dropped (else the next start-up would
+    see a jump), and the answer and the log say so, step by step."""
+    from exo_ros.canbus.homing import read_shutdown_pose
+
+    record, pose = tmp_path / "lab.calibration.yaml", tmp_path / "pose.yaml"
+    write_shutdown_pose(pose, {"knee": 0.5, "ankle": -0.1})
+    device = types.SimpleNamespace(motors=rig.maps, protocol="ak_mit")
+    sup, log = supervisor(rig.driver, device=device, zero_target=record, pose_file=pose)
+    outcome = sup.zero("inactive")
+    assert read_shutdown_pose(pose) is None  # both joints dropped: the file is gone
+    recorded = ("recorded in {}: {} zero_offset +0.0000 rad at pose +0° (replaces the device "
+                "file's zero_offset at every start-up)")
+    assert outcome == Outcome(True, "zero set on knee, ankle (motors silent ~1 s); " + "; ".join([
+        f"dropped knee from {pose} (its pose was in the old zero)", recorded.format(record, "knee"),
+        f"dropped ankle from {pose} (its pose was in the old zero)",
+        recorded.format(record, "ankle")]) + "; restart the node to use it")
+    assert log.lines == [("warning", outcome.message)]
+
+
+def test_the_cycle_rate_counts_the_last_second_only(rig):
+    clock = FakeClock()
+    sup, _log = supervisor(rig.driver, clock=clock)
+    for _ in range(6):  # 0, 0.3, ..., 1.5 s
+        sup.note_cycle()
+        clock.advance(0.3)
+    clock.advance(-0.3)
+    assert _bus(sup)[0].value(BusKey.CYCLE_RATE_HZ) == "4.0"  # 0.6, 0.9, 1.2, 1.5 s
+
+
+def test_a_motor_record_before_its_first_reply(rig):
+    """Connected, nothing heard yet: not a motor without thermal protection (it reports its
+    temperature), no error code and no reply age yet."""
+    sup, _log = supervisor(rig.driver)
+    knee = _bus(sup)[2]
+    assert (knee.level, knee.message) == (Level.OK, "ok")
+    assert knee.value(MotorKey.ERROR_CODE) == "n/a" and knee.value(MotorKey.REPLY_AGE_MS) == "inf"
+    assert knee.value(MotorKey.TEMPERATURE_C) == "n/a"
+    assert knee.value(MotorKey.V3_SPEED_UNIT_VERIFIED) == "n/a"  # legacy firmware: no check
+
+
+def test_a_motor_record_after_its_replies(rig):
+    sup, _log = supervisor(rig.driver, clock=rig.clock)
+    rig.enable()
+    rig.run(0.02, knee=1.0, ankle=0.0)
+    rig.clock.advance(0.2)  # 200 ms since the last reply
+    knee = _bus(sup)[2]
+    assert knee.value(MotorKey.ERROR_CODE) == "0"
+    assert knee.value(MotorKey.REPLY_AGE_MS) == "200.0"
+
+
+def test_a_v3_motor_record_says_whether_its_speed_unit_is_verified():
+    maps = knee_ankle_maps()
+    maps["knee"] = JointMotorMap(spec=motor_spec("AK80-9", "v3"), joint="knee", can_id=1,
+                                 torque_limit=18.0, position_range=(-0.17, 2.79))
+    rig = LockstepDriver(maps=maps)
+    try:
+        sup, _log = supervisor(rig.driver)
+        knee, ankle = _bus(sup)[2:]
+        assert knee.value(MotorKey.V3_SPEED_UNIT_VERIFIED) == "0"  # not yet
+        assert ankle.value(MotorKey.V3_SPEED_UNIT_VERIFIED) == "n/a"
+    finally:
+        rig.close()
+
+
+def test_a_reply_exactly_reply_timeout_old_is_still_in_time(rig):
+    """As the driver's readings count it fresh (age <= reply_timeout): "no reply" only past."""
+    now = 0.0
+    sup, _log = supervisor(rig.driver, clock=lambda: now)
+    rig.enable()
+    rig.run(0.02, knee=1.0, ankle=0.0)
+    last = rig.driver.status["knee"].last_reply
+    now = last + 0.02
+    # the timeout the age is exactly (no float age is exactly 0.02 s at this clock reading)
+    rig.driver.config = dataclasses.replace(rig.driver.config, reply_timeout=now - last)
+    assert rig.driver.readings(now)["knee"].fresh
+    assert _bus(sup)[2].message != "no reply"
+    now = math.nextafter(now, math.inf)
+    assert not rig.driver.readings(now)["knee"].fresh
+    assert _bus(sup)[2].message == "no reply"
