@@ -11,7 +11,10 @@ at the rate; one subscriber process at a time, each with empty callbacks, runs o
 * ``sub+timer``    both: what exo_slave's executor carries before its cycle does any work;
 * ``sub+thread``   the subscription, and the rate paced by a Python thread sleeping to an
                    absolute deadline instead of the executor's timer;
-* ``thread``       that thread alone.
+* ``thread``       that thread alone;
+* ``sub+paced``    the subscription, and the rate paced by the spinning thread itself: it
+                   ticks at each deadline and spins the executor (``spin_once``) until the
+                   next one, so callbacks and ticks share one thread as with the timer.
 
 Every process uses exo_ros's own executor (`exo_ros.nodes.run.make_executor`, the
 EventsExecutor) spun as `run_node` spins it. The number is the subscriber process's CPU (user +
@@ -33,7 +36,7 @@ from typing import Any
 
 import _common  # noqa: F401  (exo_ros from this checkout)
 
-VARIANTS = ("sub", "timer", "sub+timer", "sub+thread", "thread")
+VARIANTS = ("sub", "timer", "sub+timer", "sub+thread", "thread", "sub+paced")
 TOPIC = "/master/joint_states"
 
 
@@ -104,8 +107,17 @@ def subscriber(variant: str, rate: float, warmup: float, seconds: float) -> dict
     executor.add_node(node)
 
     def spin() -> None:
+        if "paced" not in parts:
+            while True:
+                executor.spin_once(timeout_sec=0.1)
+        period, deadline = 1.0 / rate, time.monotonic()
         while True:
-            executor.spin_once(timeout_sec=0.1)
+            now = time.monotonic()
+            if now >= deadline:
+                tick()
+                deadline += period
+            else:
+                executor.spin_once(timeout_sec=deadline - now)
 
     threading.Thread(target=spin, daemon=True).start()
     time.sleep(warmup)
