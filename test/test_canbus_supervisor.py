@@ -9,6 +9,7 @@ emulated motors on a virtual bus.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import math
@@ -222,8 +223,11 @@ def test_configure_checks_the_motors_and_activate_enables_them(motors):
     try:
         assert sup.configure() is True
         assert sup.driver is not None and sup.pacer is not None
-        assert log.having("bring-up checks passed") and log.having(
-            "configured: virtual:" + device.bus.channel)
+        assert log.having("bring-up checks passed")
+        # the configured line names every motor, its id, model and firmware
+        assert log.having("configured: ") == [(
+            "info", f"configured: virtual:{device.bus.channel}, motors knee=id 1 (AK70-10, "
+                    "legacy firmware), ankle=id 2 (AK60-6, legacy firmware)")]
         assert sup.activate() is True
         assert sup.driver.state is DriverState.ENABLED
         assert log.lines[-1] == ("info", "active: motor mode on, torque ramping in")
@@ -527,16 +531,23 @@ def test_autostart_is_refused_for_good_while_the_estop_is_engaged():
     assert lifecycle.calls == []
 
 
-def test_a_press_during_configure_refuses_the_activation():
+def autostart_pressed_during(step):
+    """An autostart whose e-stop is pressed while the lifecycle's `step` (configure or
+    activate) runs: (supervisor, log, lifecycle) after it."""
     estop = Estop()
-    sup, _log = supervisor(None, estop=estop)
+    sup, log = supervisor(None, estop=estop)
 
-    def configure():
+    def press():
         estop.engaged = True
         return True
 
-    lifecycle = Lifecycle(configure=configure)
+    lifecycle = Lifecycle(**{step: press})
     sup.autostart(lifecycle)
+    return sup, log, lifecycle
+
+
+def test_a_press_during_configure_refuses_the_activation():
+    sup, _log, lifecycle = autostart_pressed_during("configure")
     assert lifecycle.calls == ["configure"] and lifecycle.state == "inactive"
     assert sup.autostart_refused == "e-stop pressed by test"
 
@@ -672,9 +683,11 @@ def test_a_new_fault_is_logged_once_with_the_notices(rig):
     assert not sup.log_new_fault(rig.driver.fault)  # already latched before this cycle
 
 
-def test_safe_stop_finishes_the_estop_stop_then_closes():
-    """A stop asked for during the e-stop's controlled stop (category 1): the damping frames
-    go on until the stop's end, then zero torque and motor mode off, and the bus is closed."""
+@pytest.mark.parametrize(("elapsed", "left"), [(0.0, "0.2"), (0.1, "0.1")])
+def test_safe_stop_finishes_the_estop_stop_then_closes(elapsed, left):
+    """A stop asked for during the e-stop's controlled stop (category 1), at its start or half
+    way through: the damping frames go on until the stop's end (only what is left of it), then
+    zero torque and motor mode off, and the bus is closed."""
     rig = LockstepDriver(config=DriverConfig(reply_timeout=0.02, command_timeout=0.05,
                                              ramp_time=0.2, startup_timeout=0.5,
                                              stop_time=0.2, stop_support_time=0.0))
@@ -683,13 +696,15 @@ def test_safe_stop_finishes_the_estop_stop_then_closes():
         rig.enable()
         rig.run(0.3, knee=4.0, ankle=0.0)
         sup.on_estop(True)
+        if elapsed:
+            rig.run(elapsed, dt=0.01, knee=4.0, ankle=0.0)
         assert rig.driver.stopping
         since = rig.mark()
         sup.safe_stop()
         assert rig.driver.state is DriverState.CLOSED
         assert log.lines[-1] == ("warning", "stop requested during the e-stop's controlled "
-                                            "stop: finishing it (up to 0.2 s more) before zero "
-                                            "torque and motor mode off")
+                                            f"stop: finishing it (up to {left} s more) before "
+                                            "zero torque and motor mode off")
         wait_until(lambda: not any(e.motor_mode for e in rig.motors.emulators.values()))
         damping = [c for c in rig.motors.commands_to(KNEE, since) if c.kd > 0.0]
         assert len(damping) > 10  # cycled at 500 Hz through the stop, not cut at once
@@ -1022,7 +1037,10 @@ def test_a_failed_bring_up_check_is_named_with_its_joint_and_what_to_do(motors):
     assert " -> " in line  # what to do
 
 
-def test_configure_on_cia402_drives_logs_what_each_drive_reported():
+@contextlib.contextmanager
+def cia402_drives():
+    """The shipped CiA 402 device on a virtual channel of its own, its two drives emulated
+    (rated torque 10 N·m) and answering: yields (device, drives)."""
     from exo_ros.sim.cia402_drive import Cia402DriveEmulator, DriveResponder
 
     channel = f"supervisor-cia402-{next(_channels)}"
@@ -1033,6 +1051,11 @@ def test_configure_on_cia402_drives_logs_what_each_drive_reported():
     for d in drives:
         d.node.sdo[0x6076].raw = round(1000 * device.motors["knee"].spec.rated_torque_nm)
     with DriveResponder(can.Bus(interface="virtual", channel=channel), drives):
+        yield device, drives
+
+
+def test_configure_on_cia402_drives_logs_what_each_drive_reported():
+    with cia402_drives() as (device, _drives):
         sup, log = supervisor(device=device, clock=time.monotonic)
         try:
             assert sup.configure() is True, log.lines
@@ -1132,18 +1155,6 @@ def test_configure_warns_of_each_motor_without_a_temperature_reading(motors):
         sup.teardown()
 
 
-def test_the_configured_line_names_every_motor(motors):
-    device, _emulated = motors
-    sup, log = supervisor(device=device, clock=time.monotonic)
-    try:
-        assert sup.configure() is True
-        assert log.lines[-1] == ("info", f"configured: virtual:{device.bus.channel}, motors "
-                                         "knee=id 1 (AK70-10, legacy firmware), ankle=id 2 "
-                                         "(AK60-6, legacy firmware)")
-    finally:
-        sup.teardown()
-
-
 def test_the_bring_up_check_uses_the_raised_temperature_window(motors):
     """A window widened by its parameters (a cold lab, a warm one) is the bring-up check's
     too, not only the driver's: the motors at 3 °C and at 55 °C start."""
@@ -1175,16 +1186,7 @@ def test_a_bring_up_latency_check_failure_names_every_motor_and_its_samples(moto
 
 
 def test_configure_on_cia402_drives_sets_their_host_timeout():
-    from exo_ros.sim.cia402_drive import Cia402DriveEmulator, DriveResponder
-
-    channel = f"supervisor-cia402-{next(_channels)}"
-    shipped = load_device_file(ROOT / "config" / "exoskeleton_cia402.yaml")
-    device = validate_device({**shipped.to_parameters(), "bus.interface": "virtual",
-                              "bus.channel": channel}, "test")
-    drives = [Cia402DriveEmulator(m.can_id) for m in device.motors.values()]
-    for d in drives:
-        d.node.sdo[0x6076].raw = round(1000 * device.motors["knee"].spec.rated_torque_nm)
-    with DriveResponder(can.Bus(interface="virtual", channel=channel), drives):
+    with cia402_drives() as (device, drives):
         sup, log = supervisor(device=device, clock=time.monotonic, values=defaults(
             autostart=False, **{"cia402.host_timeout": 0.3}))
         try:
@@ -1275,15 +1277,7 @@ def test_a_silent_deadman_refusal_says_what_to_check():
 def test_a_press_just_after_the_activation_is_the_estops_stop_not_a_refused_autostart():
     """Active already: the press is the driver's controlled stop (on_estop); the autostart
     must not say the motors were left out of motor mode, nor refuse a later ~/reset."""
-    estop = Estop()
-    sup, log = supervisor(None, estop=estop)
-
-    def activate():
-        estop.engaged = True
-        return True
-
-    lifecycle = Lifecycle(activate=activate)
-    sup.autostart(lifecycle)
+    sup, log, lifecycle = autostart_pressed_during("activate")
     assert lifecycle.state == "active" and sup.autostart_refused == ""
     assert not log.having("autostart refused")
 
@@ -1322,25 +1316,6 @@ def test_the_activate_refusal_after_a_zero_says_to_restart(tmp_path):
     assert log.lines == [("error", f"activate refused: a zero was set by ~/zero and recorded in "
                                    f"{sup.zeroed_at}; this process still uses the old zero "
                                    "offsets: restart the node")]
-
-
-def test_safe_stop_late_in_the_estop_stop_finishes_only_what_is_left():
-    rig = LockstepDriver(config=DriverConfig(reply_timeout=0.02, command_timeout=0.05,
-                                             ramp_time=0.2, startup_timeout=0.5,
-                                             stop_time=0.2, stop_support_time=0.0))
-    try:
-        sup, log = supervisor(rig.driver, values=defaults(rate_hz=500.0))
-        rig.enable()
-        rig.run(0.3, knee=4.0, ankle=0.0)
-        sup.on_estop(True)
-        rig.run(0.1, dt=0.01, knee=4.0, ankle=0.0)  # half the stop
-        assert rig.driver.stopping
-        sup.safe_stop()
-        assert log.lines[-1] == ("warning", "stop requested during the e-stop's controlled "
-                                            "stop: finishing it (up to 0.1 s more) before zero "
-                                            "torque and motor mode off")
-    finally:
-        rig.close()
 
 
 def test_the_homing_check_counts_the_joint_gear_in_a_revolution(tmp_path):
