@@ -859,13 +859,16 @@ def test_a_motor_without_a_temperature_says_it_has_no_thermal_protection():
         rig.close()
 
 
-def test_configure_refuses_a_motor_reporting_an_error_and_closes_the_bus(motors):
+def test_configure_refuses_a_motor_reporting_an_error_names_it_and_closes_the_bus(motors):
+    """One error line, the last: the failed bring-up check with its joint, id and what to do."""
     device, emulated = motors
     emulated.emulators[KNEE].error_code = 4
     sup, log = supervisor(device=device, clock=time.monotonic)
     assert sup.configure() is False and sup.driver is None and sup.pacer is None
-    level, line = log.lines[-1]
-    assert level == "error" and line.startswith("configure failed: ") and "knee" in line
+    [line] = [text for level, text in log.lines if level == "error"]
+    assert log.lines[-1] == ("error", line)
+    assert line.startswith("configure failed: bring-up check failed: knee (id 1) error byte: ")
+    assert " -> " in line  # what to do
 
 
 # ----- from the mutants (issue 23): the paths without a driver, the pose record, the options --
@@ -1025,16 +1028,6 @@ def test_the_bring_up_checks_line_names_each_check_and_each_latency(motors):
         assert re.fullmatch(r".*; reply latency knee \d+\.\d ms, ankle \d+\.\d ms", line)
     finally:
         sup.teardown()
-
-
-def test_a_failed_bring_up_check_is_named_with_its_joint_and_what_to_do(motors):
-    device, emulated = motors
-    emulated.emulators[KNEE].error_code = 4
-    sup, log = supervisor(device=device, clock=time.monotonic)
-    assert sup.configure() is False
-    [line] = [text for level, text in log.lines if level == "error"]
-    assert line.startswith("configure failed: bring-up check failed: knee (id 1) error byte: ")
-    assert " -> " in line  # what to do
 
 
 @contextlib.contextmanager

@@ -152,15 +152,25 @@ def test_a_silent_master_is_stale_in_the_message_and_the_key():
     assert ("warning", "master data stale: fallback to hold") in rig.lines
 
 
-def test_a_second_master_publisher_is_refused_until_one_is_left():
+def second_master_rig():
+    """A rig that has followed the master for 2.5 s (its lines taken), when a second node
+    starts publishing /master/joint_states, one source check period later: (rig, graph)."""
     graph = Graph()
     rig = Rig(graph)
     rig.run(2.5, master=POSE)
     rig.take_lines()
     graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
     rig.t += SOURCE_CHECK_PERIOD
+    return rig, graph
+
+
+SECOND_MASTER = f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
+
+
+def test_a_second_master_publisher_is_refused_until_one_is_left():
+    rig, graph = second_master_rig()
     why = rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t)
-    assert why == f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
+    assert why == SECOND_MASTER
     assert rig.take_lines() == [
         ("error", f"master refused: 2 publishers on {MASTER_TOPIC}: master_leg, "
                   "rosbag2_player; hold until one is left")]
@@ -750,15 +760,11 @@ def test_one_refused_master_sample_is_one_log_line_at_once():
 
 
 def test_a_second_publisher_is_the_reason_between_two_checks():
-    graph = Graph()
-    rig = Rig(graph)
-    rig.run(2.5, master=POSE)
-    graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
-    rig.t += SOURCE_CHECK_PERIOD
+    rig, _graph = second_master_rig()
     rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t)  # counted now
     rig.t += DT  # before the next count
     why = rig.rt.offer_master(rig.t, rig.t, POSE, (0.0, 0.0), rig.t)
-    assert why == f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
+    assert why == SECOND_MASTER
     assert rig.rt.master_input.reason == why
     assert rig.control().value_map()[ControlKey.MASTER_REFUSED_BECAUSE] == why
 
@@ -905,14 +911,9 @@ def test_the_slave_samples_are_timed_by_their_stamps_not_their_arrival():
 
 
 def test_a_second_master_counted_at_a_slave_sample_is_the_reason_at_once():
-    graph = Graph()
-    rig = Rig(graph)
-    rig.run(2.5, master=POSE)
-    graph.names[MASTER_TOPIC] = ["master_leg", "rosbag2_player"]
-    rig.t += SOURCE_CHECK_PERIOD
+    rig, _graph = second_master_rig()
     assert rig.rt.offer_slave(rig.t, rig.t, POSE, (0.0, 0.0), (0.0, 0.0), rig.t)  # counted here
-    why = f"2 publishers on {MASTER_TOPIC}: master_leg, rosbag2_player"
-    assert rig.rt.master_input.refusing(rig.t) and rig.rt.master_input.reason == why
+    assert rig.rt.master_input.refusing(rig.t) and rig.rt.master_input.reason == SECOND_MASTER
 
 
 def test_the_runtime_runs_on_its_config_not_the_defaults():
