@@ -68,7 +68,9 @@ SCOPE: dict[str, tuple[str, ...]] = {
     "exo_ros/control/law.py": ("test/test_control_law.py",),
     "exo_ros/control/engage.py": ("test/test_control_engage.py",),
     "exo_ros/control/tick.py": ("test/test_control_tick.py", "test/test_control_integral.py"),
-    "exo_ros/control/integral.py": ("test/test_control_integral.py",),
+    "exo_ros/control/integral.py": ("test/test_control_integral.py",
+                                    "test/test_control_time_base.py",
+                                    "test/test_control_assist.py"),
     "exo_ros/control/runtime.py": ("test/test_control_runtime.py",),
 }
 #: What each module must reach: killed / all mutants, and covered / all branches.

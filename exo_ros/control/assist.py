@@ -40,6 +40,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from exo_ros.control.integral import TimeBase
 from exo_ros.control.law import MAX_KP
 from exo_ros.model.joint_space import JOINT_NAMES
 
@@ -121,12 +122,12 @@ def damping_for(kp: float, kp_ref: float, kd_ref: float, kd_max: float) -> float
 class AssistAdaptation:
     """The adaptive stiffness per joint, its one piece of state (see the module docstring)."""
 
-    __slots__ = ("_kp", "_last", "settings")
+    __slots__ = ("_kp", "_time", "settings")
 
     def __init__(self, settings: AssistSettings | None = None) -> None:
         self.settings = settings or AssistSettings()
         self._kp = self.settings.kp_max
-        self._last = math.nan  # time of the last adapting tick; nan: no time base
+        self._time = TimeBase(MAX_ADAPT_STEP)  # of the last adapting tick
 
     @property
     def kp(self) -> tuple[float, float]:
@@ -150,11 +151,11 @@ class AssistAdaptation:
         """
         hi0, hi1 = self.settings.kp_max
         self._kp = (min(hi0, cap[0]), min(hi1, cap[1]))
-        self._last = math.nan
+        self._time.restart()
 
     def freeze(self) -> None:
         """This tick does not adapt: K held, and the next adapting tick starts a new time base."""
-        self._last = math.nan
+        self._time.restart()
 
     def update(self, now: float, error: Sequence[float],
                cap: Sequence[float] = (math.inf, math.inf)) -> tuple[float, float]:
@@ -162,15 +163,9 @@ class AssistAdaptation:
         largest stiffness the loop may apply (`cap`); returns K. Non-finite input holds K.
         """
         e0, e1 = error
-        dt = now - self._last
-        if not (math.isfinite(e0) and math.isfinite(e1) and math.isfinite(now)):
-            self._last = math.nan
+        dt = self._time.step(now, math.isfinite(e0) and math.isfinite(e1))
+        if dt == 0.0:
             return self._kp
-        self._last = now
-        if not dt > 0.0:  # the first tick of a time base (dt nan), or a repeated time
-            return self._kp
-        if dt > MAX_ADAPT_STEP:
-            dt = MAX_ADAPT_STEP
         s = self.settings
         decay = math.exp(-dt / s.forgetting_time)
         # The error held over the step: the ODE's exact solution for it (zero-order hold), so

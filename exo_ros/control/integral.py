@@ -146,15 +146,52 @@ def integral_time_warnings(kd: Sequence[float], inertia: Sequence[float],
     return out
 
 
+class TimeBase:
+    """The time base of an update that integrates over its ticks (this integral, and ASSIST's
+    stiffness adaptation in `exo_ros.control.assist`): the time of the last counted tick, nan
+    while there is none.
+
+    A tick with invalid input (a non-finite error or time, the update switched off) and a
+    `restart` (a freeze, a reset, an engagement) break it: the next valid tick only starts a
+    new one and integrates nothing. A repeated or backward time integrates nothing, and a host
+    stall counts as at most `max_step`: a stalled loop is not a long stretch of error.
+    """
+
+    __slots__ = ("_last", "max_step")
+
+    def __init__(self, max_step: float) -> None:
+        if not (math.isfinite(max_step) and max_step > 0.0):
+            raise ValueError(f"max_step {max_step!r} s must be finite and positive")
+        self.max_step = max_step
+        self._last = math.nan
+
+    def restart(self) -> None:
+        """No time base: the next tick starts one (and integrates nothing)."""
+        self._last = math.nan
+
+    def step(self, now: float, valid: bool = True) -> float:
+        """The tick at `now`: the step to integrate over (s, at most `max_step`), or 0.0 when
+        nothing is integrated (invalid input or time, a new time base, a repeated time).
+        """
+        dt = now - self._last
+        if not (valid and math.isfinite(now)):
+            self._last = math.nan
+            return 0.0
+        self._last = now
+        if not dt > 0.0:  # the first tick of a time base (dt nan), or a repeated time
+            return 0.0
+        return dt if dt < self.max_step else self.max_step
+
+
 class TrackingIntegral:
     """The correction per joint, its one piece of state (see the module docstring)."""
 
-    __slots__ = ("_last", "_value", "settings")
+    __slots__ = ("_time", "_value", "settings")
 
     def __init__(self, settings: IntegralSettings | None = None) -> None:
         self.settings = settings or IntegralSettings()
         self._value = (0.0, 0.0)
-        self._last = math.nan  # time of the last integrating tick; nan: no time base
+        self._time = TimeBase(MAX_INTEGRAL_STEP)  # of the last integrating tick
 
     @property
     def value(self) -> tuple[float, float]:
@@ -177,11 +214,11 @@ class TrackingIntegral:
     def reset(self) -> None:
         """Zero, and a new time base (engagement, stop, fault, mode change)."""
         self._value = (0.0, 0.0)
-        self._last = math.nan
+        self._time.restart()
 
     def freeze(self) -> None:
         """This tick integrates nothing: the value held, the next tick starts a new time base."""
-        self._last = math.nan
+        self._time.restart()
 
     def update(self, now: float, error: Sequence[float], rate: Sequence[float],
                free: Sequence[bool] = (True, True)) -> tuple[float, float]:
@@ -190,16 +227,10 @@ class TrackingIntegral:
         its value. Non-finite input holds both. Returns the value.
         """
         e0, e1 = error
-        dt = now - self._last
-        if not (math.isfinite(e0) and math.isfinite(e1) and math.isfinite(now)
-                and self.settings.enabled):
-            self._last = math.nan
+        dt = self._time.step(now, math.isfinite(e0) and math.isfinite(e1)
+                             and self.settings.enabled)
+        if dt == 0.0:
             return self._value
-        self._last = now
-        if not dt > 0.0:  # the first tick of a time base (dt nan), or a repeated time
-            return self._value
-        if dt > MAX_INTEGRAL_STEP:
-            dt = MAX_INTEGRAL_STEP
         s = self.settings
         decay = math.exp(-dt / s.leak_time)
         # The error held over the step: the exact solution of u̇ = −u/T + Ki·e (zero-order hold).
