@@ -60,9 +60,10 @@ class ExitSuite(Suite):
         return modes
 
     def hold(self):
-        """A knee torque the plant feels, then the driver's exit must remove it."""
-        self.command(HELD, 0.0, seconds=1.0)
-        assert self.sim()["knee"][2] == pytest.approx(HELD, abs=0.1), self.driver.log()
+        """A knee torque the plant feels, then the driver's exit must remove it (published
+        until felt: a driver just started may not have matched the publisher yet, and a
+        fixed publishing time would judge the host's DDS discovery, not the driver)."""
+        self.command_until_felt(HELD)
 
     def assert_motors_stopped(self):
         """Zero torque at the plant and both motors out of motor mode, while the test still
